@@ -1,0 +1,447 @@
+#include "skyshade/calib/camera_model.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <limits>
+#include <sstream>
+
+extern "C" {
+#include <mrcal/mrcal.h>
+}
+
+#include "skyshade/error.hpp"
+
+namespace skyshade::calib {
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+// RAII over mrcal's malloc()ed cameramodel (flexible array member).
+struct MrcalModelDeleter {
+  void operator()(mrcal_cameramodel_t* model) const { mrcal_free_cameramodel(&model); }
+};
+using MrcalModelPtr = std::unique_ptr<mrcal_cameramodel_t, MrcalModelDeleter>;
+
+std::string supported_names() {
+  std::string out;
+  for (const char* const* name = mrcal_supported_lensmodel_names(); *name != nullptr; ++name) {
+    if (!out.empty()) out += ", ";
+    out += *name;
+  }
+  return out;
+}
+
+mrcal_lensmodel_t lensmodel_from_name(const std::string& name) {
+  mrcal_lensmodel_t lensmodel{};
+  if (!mrcal_lensmodel_from_name(&lensmodel, name.c_str())) {
+    throw ParseError("unknown or badly configured lens model '" + name +
+                     "'; mrcal 2.2 supports: " + supported_names());
+  }
+  return lensmodel;
+}
+
+std::string lensmodel_to_name(const mrcal_lensmodel_t& lensmodel) {
+  char buffer[1024];
+  if (!mrcal_lensmodel_name(buffer, sizeof buffer, &lensmodel)) {
+    throw ParseError("mrcal could not name lens model type " +
+                     std::to_string(static_cast<int>(lensmodel.type)));
+  }
+  return buffer;
+}
+
+bool all_finite(const double* values, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i)
+    if (!std::isfinite(values[i])) return false;
+  return true;
+}
+
+}  // namespace
+
+std::string_view to_string(PointStatus status) {
+  switch (status) {
+    case PointStatus::kOk: return "ok";
+    case PointStatus::kNotFinite: return "not_finite";
+    case PointStatus::kBehindCamera: return "behind_camera";
+    case PointStatus::kOutsideImager: return "outside_imager";
+    case PointStatus::kOutsideKnots: return "outside_knots";
+    case PointStatus::kFailed: return "failed";
+  }
+  return "unknown";
+}
+
+struct CameraModel::Impl {
+  mrcal_lensmodel_t lensmodel{};
+  std::string name;
+  std::vector<double> intrinsics;
+  std::array<double, 6> rt_cam_ref{};
+  int width_px = 0;
+  int height_px = 0;
+  // Splined models: the stereographic-u rectangle the knots fully define.
+  double u_min[2] = {0, 0};
+  double u_max[2] = {0, 0};
+
+  bool splined() const { return lensmodel.type == MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC; }
+  bool needs_positive_z() const {
+    switch (lensmodel.type) {
+      case MRCAL_LENSMODEL_STEREOGRAPHIC:
+      case MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC:
+      case MRCAL_LENSMODEL_LONLAT:
+      case MRCAL_LENSMODEL_LATLON:
+        return false;
+      default:
+        return true;
+    }
+  }
+
+  // Validates everything and precomputes the knot region. Called once per construction.
+  void validate_and_prepare(const std::string& source) {
+    const int expected = mrcal_lensmodel_num_params(&lensmodel);
+    if (expected != static_cast<int>(intrinsics.size())) {
+      throw ParseError(source + ": lens model " + name + " takes " + std::to_string(expected) +
+                       " intrinsics, got " + std::to_string(intrinsics.size()));
+    }
+    for (std::size_t i = 0; i < intrinsics.size(); ++i) {
+      if (!std::isfinite(intrinsics[i])) {
+        throw ParseError(source + ": intrinsics[" + std::to_string(i) +
+                         "] is not finite: " + format_value(intrinsics[i]));
+      }
+    }
+    if (intrinsics.size() >= 2 && (intrinsics[0] <= 0 || intrinsics[1] <= 0)) {
+      throw ParseError(source + ": focal lengths must be positive, got fx=" +
+                       format_value(intrinsics[0]) + " fy=" + format_value(intrinsics[1]));
+    }
+    for (std::size_t i = 0; i < 6; ++i) {
+      if (!std::isfinite(rt_cam_ref[i])) {
+        throw ParseError(source + ": rt_cam_ref[" + std::to_string(i) +
+                         "] is not finite: " + format_value(rt_cam_ref[i]));
+      }
+    }
+    if (width_px <= 0 || height_px <= 0 || width_px > 1 << 20 || height_px > 1 << 20) {
+      throw ParseError(source + ": bad imagersize " + std::to_string(width_px) + " x " +
+                       std::to_string(height_px));
+    }
+    if (splined()) {
+      const auto& config = lensmodel.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
+      std::vector<double> ux(config.Nx), uy(config.Ny);
+      if (config.Nx < 4 || config.Ny < 4 ||
+          !mrcal_knots_for_splined_models(ux.data(), uy.data(), &lensmodel)) {
+        throw ParseError(source + ": mrcal could not place the knots of " + name);
+      }
+      // mrcal's own domain (mrcal.utils._splined_stereographic_domain): cubic splines leave
+      // one knot out on each side; quadratic ones half a segment.
+      if (config.order == 3) {
+        u_min[0] = ux[1], u_max[0] = ux[config.Nx - 2];
+        u_min[1] = uy[1], u_max[1] = uy[config.Ny - 2];
+      } else if (config.order == 2) {
+        u_min[0] = (ux[0] + ux[1]) / 2, u_max[0] = (ux[config.Nx - 2] + ux[config.Nx - 1]) / 2;
+        u_min[1] = (uy[0] + uy[1]) / 2, u_max[1] = (uy[config.Ny - 2] + uy[config.Ny - 1]) / 2;
+      } else {
+        throw ParseError(source + ": splined models of order " + std::to_string(config.order) +
+                         " are not supported (2 or 3)");
+      }
+    }
+  }
+
+  // The status of a ray before any projection is attempted.
+  PointStatus ray_status(const double* p) const {
+    if (!all_finite(p, 3)) return PointStatus::kNotFinite;
+    const double norm = std::sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+    if (!(norm > 0)) return PointStatus::kNotFinite;
+    if (needs_positive_z()) {
+      if (!(p[2] > 0)) return PointStatus::kBehindCamera;
+    } else if (lensmodel.type == MRCAL_LENSMODEL_STEREOGRAPHIC || splined()) {
+      // Stereographic: every ray except the one straight behind.
+      if (!(norm + p[2] > 1e-12 * norm)) return PointStatus::kBehindCamera;
+    }
+    if (splined()) {
+      const double scale = 2.0 / (norm + p[2]);
+      const double u[2] = {p[0] * scale, p[1] * scale};
+      for (int k = 0; k < 2; ++k)
+        if (!(u[k] >= u_min[k] && u[k] <= u_max[k])) return PointStatus::kOutsideKnots;
+    }
+    return PointStatus::kOk;
+  }
+
+  bool inside_imager(const double* q) const {
+    return q[0] >= -0.5 && q[0] <= width_px - 0.5 && q[1] >= -0.5 && q[1] <= height_px - 0.5;
+  }
+
+  void raw_project(const double* p, std::size_t n, double* q) const {
+    if (n == 0) return;
+    if (!mrcal_project(reinterpret_cast<mrcal_point2_t*>(q), nullptr, nullptr,
+                       reinterpret_cast<const mrcal_point3_t*>(p), static_cast<int>(n), &lensmodel,
+                       intrinsics.data())) {
+      throw Error("mrcal_project failed for lens model " + name);
+    }
+  }
+
+  void raw_unproject(const double* q, std::size_t n, double* v) const;
+  void unproject_by_newton(const double* q, double* v) const;
+};
+
+// mrcal 2.2 cannot unproject CAHVORE; solve it here by Gauss-Newton on the stereographic
+// parameterisation of the ray, with a numeric Jacobian of mrcal_project.
+void CameraModel::Impl::unproject_by_newton(const double* q, double* v) const {
+  const Impl& m = *this;
+  const double fx = m.intrinsics[0], fy = m.intrinsics[1], cx = m.intrinsics[2],
+               cy = m.intrinsics[3];
+  // Pinhole seed, expressed as stereographic u.
+  double px = (q[0] - cx) / fx, py = (q[1] - cy) / fy;
+  double norm = std::sqrt(px * px + py * py + 1);
+  double u[2] = {2 * px / (norm + 1), 2 * py / (norm + 1)};
+  auto ray = [](const double* uu, double* out) {
+    static constexpr double kUnitFxycxy[4] = {1, 1, 0, 0};
+    mrcal_point3_t r;
+    mrcal_unproject_stereographic(&r, nullptr, reinterpret_cast<const mrcal_point2_t*>(uu), 1,
+                                  kUnitFxycxy);
+    out[0] = r.x, out[1] = r.y, out[2] = r.z;
+  };
+  for (int iteration = 0; iteration < 50; ++iteration) {
+    double p[3], qq[2];
+    ray(u, p);
+    m.raw_project(p, 1, qq);
+    const double r0 = qq[0] - q[0], r1 = qq[1] - q[1];
+    if (std::hypot(r0, r1) < 1e-10) break;
+    double J[2][2];
+    const double h = 1e-7;
+    for (int k = 0; k < 2; ++k) {
+      double uh[2] = {u[0], u[1]};
+      uh[k] += h;
+      double ph[3], qh[2];
+      ray(uh, ph);
+      m.raw_project(ph, 1, qh);
+      J[0][k] = (qh[0] - qq[0]) / h;
+      J[1][k] = (qh[1] - qq[1]) / h;
+    }
+    const double det = J[0][0] * J[1][1] - J[0][1] * J[1][0];
+    if (!(std::abs(det) > 0)) break;
+    u[0] -= (J[1][1] * r0 - J[0][1] * r1) / det;
+    u[1] -= (-J[1][0] * r0 + J[0][0] * r1) / det;
+  }
+  ray(u, v);
+}
+
+void CameraModel::Impl::raw_unproject(const double* q, std::size_t n, double* v) const {
+  if (n == 0) return;
+  if (lensmodel.type == MRCAL_LENSMODEL_CAHVORE) {
+    for (std::size_t i = 0; i < n; ++i) unproject_by_newton(q + 2 * i, v + 3 * i);
+    return;
+  }
+  if (!mrcal_unproject(reinterpret_cast<mrcal_point3_t*>(v),
+                       reinterpret_cast<const mrcal_point2_t*>(q), static_cast<int>(n),
+                       &lensmodel, intrinsics.data())) {
+    // mrcal reports failure for the whole batch; fall back to one at a time so that one bad
+    // pixel does not poison the rest.
+    for (std::size_t i = 0; i < n; ++i) {
+      if (!mrcal_unproject(reinterpret_cast<mrcal_point3_t*>(v + 3 * i),
+                           reinterpret_cast<const mrcal_point2_t*>(q + 2 * i), 1, &lensmodel,
+                           intrinsics.data())) {
+        v[3 * i] = v[3 * i + 1] = v[3 * i + 2] = kNaN;
+      }
+    }
+  }
+}
+
+CameraModel::CameraModel(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+CameraModel::CameraModel(CameraModel&&) noexcept = default;
+CameraModel& CameraModel::operator=(CameraModel&&) noexcept = default;
+CameraModel::CameraModel(const CameraModel& other)
+    : impl_(std::make_unique<Impl>(*other.impl_)) {}
+CameraModel& CameraModel::operator=(const CameraModel& other) {
+  if (this != &other) impl_ = std::make_unique<Impl>(*other.impl_);
+  return *this;
+}
+CameraModel::~CameraModel() = default;
+
+CameraModel CameraModel::load(const std::string& path) {
+  std::ifstream file(path, std::ios::binary);
+  if (!file) throw IoError("cannot open camera model '" + path + "': " + std::strerror(errno));
+  std::ostringstream content;
+  content << file.rdbuf();
+  if (file.bad()) throw IoError("cannot read camera model '" + path + "'");
+  return parse(content.str(), path);
+}
+
+CameraModel CameraModel::parse(std::string_view text, const std::string& source_name) {
+  if (text.find_first_not_of(" \t\r\n") == std::string_view::npos) {
+    throw ParseError(source_name + ": empty camera model");
+  }
+  if (text.size() > static_cast<std::size_t>(std::numeric_limits<int>::max())) {
+    throw ParseError(source_name + ": camera model too large (" + std::to_string(text.size()) +
+                     " bytes)");
+  }
+  if (text.find('\0') != std::string_view::npos) {
+    throw ParseError(source_name + ": camera model contains NUL bytes (binary file?)");
+  }
+  MrcalModelPtr raw(mrcal_read_cameramodel_string(text.data(), static_cast<int>(text.size())));
+  if (!raw) {
+    // mrcal explains the parse failure on stderr; say which file and what to check.
+    const bool has_lensmodel = text.find("lensmodel") != std::string_view::npos;
+    throw ParseError(source_name + ": not a valid mrcal .cameramodel (" +
+                     (has_lensmodel ? std::string("garbled, truncated, or an unknown lens model; "
+                                                  "mrcal 2.2 supports: ") +
+                                          supported_names()
+                                    : std::string("no 'lensmodel' key")) +
+                     ")");
+  }
+  auto impl = std::make_unique<Impl>();
+  impl->lensmodel = raw->lensmodel;
+  impl->name = lensmodel_to_name(raw->lensmodel);
+  const int nparams = mrcal_lensmodel_num_params(&raw->lensmodel);
+  impl->intrinsics.assign(raw->intrinsics, raw->intrinsics + nparams);
+  std::copy(raw->rt_cam_ref, raw->rt_cam_ref + 6, impl->rt_cam_ref.begin());
+  impl->width_px = static_cast<int>(raw->imagersize[0]);
+  impl->height_px = static_cast<int>(raw->imagersize[1]);
+  impl->validate_and_prepare(source_name);
+  return CameraModel(std::move(impl));
+}
+
+CameraModel CameraModel::from_parameters(const std::string& lensmodel,
+                                         std::vector<double> intrinsics, int width_px,
+                                         int height_px, const std::array<double, 6>& rt_cam_ref) {
+  auto impl = std::make_unique<Impl>();
+  impl->lensmodel = lensmodel_from_name(lensmodel);
+  impl->name = lensmodel_to_name(impl->lensmodel);
+  impl->intrinsics = std::move(intrinsics);
+  impl->rt_cam_ref = rt_cam_ref;
+  impl->width_px = width_px;
+  impl->height_px = height_px;
+  impl->validate_and_prepare("camera model " + lensmodel);
+  return CameraModel(std::move(impl));
+}
+
+void CameraModel::save(const std::string& path) const {
+  const std::size_t bytes = sizeof(mrcal_cameramodel_t) + impl_->intrinsics.size() * sizeof(double);
+  MrcalModelPtr raw(static_cast<mrcal_cameramodel_t*>(std::calloc(1, bytes)));
+  if (!raw) throw Error("out of memory writing '" + path + "'");
+  std::copy(impl_->rt_cam_ref.begin(), impl_->rt_cam_ref.end(), raw->rt_cam_ref);
+  raw->imagersize[0] = static_cast<unsigned>(impl_->width_px);
+  raw->imagersize[1] = static_cast<unsigned>(impl_->height_px);
+  raw->lensmodel = impl_->lensmodel;
+  std::copy(impl_->intrinsics.begin(), impl_->intrinsics.end(), raw->intrinsics);
+  if (!mrcal_write_cameramodel_file(path.c_str(), raw.get())) {
+    throw IoError("cannot write camera model '" + path + "'");
+  }
+}
+
+std::string CameraModel::lensmodel_name() const { return impl_->name; }
+int CameraModel::width_px() const { return impl_->width_px; }
+int CameraModel::height_px() const { return impl_->height_px; }
+const std::vector<double>& CameraModel::intrinsics() const { return impl_->intrinsics; }
+const std::array<double, 6>& CameraModel::rt_cam_ref() const { return impl_->rt_cam_ref; }
+bool CameraModel::is_splined() const { return impl_->splined(); }
+bool CameraModel::supports_rays_behind() const { return !impl_->needs_positive_z(); }
+
+void CameraModel::project(const double* p_cam_xyz, std::size_t n, double* q_uv,
+                          PointStatus* status) const {
+  // Gather the projectable rays, project them in one mrcal call, scatter back.
+  std::vector<std::size_t> index;
+  index.reserve(n);
+  std::vector<double> p_ok;
+  p_ok.reserve(3 * n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const PointStatus s = impl_->ray_status(p_cam_xyz + 3 * i);
+    if (status) status[i] = s;
+    q_uv[2 * i] = q_uv[2 * i + 1] = kNaN;
+    if (s == PointStatus::kOk) {
+      index.push_back(i);
+      p_ok.insert(p_ok.end(), p_cam_xyz + 3 * i, p_cam_xyz + 3 * i + 3);
+    }
+  }
+  std::vector<double> q_ok(2 * index.size());
+  impl_->raw_project(p_ok.data(), index.size(), q_ok.data());
+  for (std::size_t k = 0; k < index.size(); ++k) {
+    double* q = q_uv + 2 * index[k];
+    q[0] = q_ok[2 * k], q[1] = q_ok[2 * k + 1];
+    PointStatus s = PointStatus::kOk;
+    if (!all_finite(q, 2)) {
+      s = PointStatus::kFailed;
+      q[0] = q[1] = kNaN;
+    } else if (!impl_->inside_imager(q)) {
+      s = PointStatus::kOutsideImager;
+    }
+    if (status) status[index[k]] = s;
+  }
+}
+
+void CameraModel::unproject(const double* q_uv, std::size_t n, double* v_cam_xyz,
+                            PointStatus* status) const {
+  std::vector<std::size_t> index;
+  index.reserve(n);
+  std::vector<double> q_ok;
+  q_ok.reserve(2 * n);
+  for (std::size_t i = 0; i < n; ++i) {
+    v_cam_xyz[3 * i] = v_cam_xyz[3 * i + 1] = v_cam_xyz[3 * i + 2] = kNaN;
+    const bool finite = all_finite(q_uv + 2 * i, 2);
+    if (status) status[i] = finite ? PointStatus::kOk : PointStatus::kNotFinite;
+    if (finite) {
+      index.push_back(i);
+      q_ok.insert(q_ok.end(), q_uv + 2 * i, q_uv + 2 * i + 2);
+    }
+  }
+  std::vector<double> v_ok(3 * index.size());
+  impl_->raw_unproject(q_ok.data(), index.size(), v_ok.data());
+
+  // Normalise, then verify: the ray must be one the model can represent and must project back.
+  std::vector<double> q_back(2 * index.size());
+  std::vector<PointStatus> ray(index.size());
+  for (std::size_t k = 0; k < index.size(); ++k) {
+    double* v = &v_ok[3 * k];
+    const double norm = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    if (std::isfinite(norm) && norm > 0) {
+      v[0] /= norm, v[1] /= norm, v[2] /= norm;
+    } else {
+      v[0] = v[1] = v[2] = kNaN;
+    }
+    ray[k] = impl_->ray_status(v);
+  }
+  impl_->raw_project(v_ok.data(), index.size(), q_back.data());
+  for (std::size_t k = 0; k < index.size(); ++k) {
+    const std::size_t i = index[k];
+    const double* q = q_uv + 2 * i;
+    const double error = std::hypot(q_back[2 * k] - q[0], q_back[2 * k + 1] - q[1]);
+    PointStatus s;
+    if (ray[k] == PointStatus::kNotFinite || ray[k] == PointStatus::kBehindCamera ||
+        !(error <= kUnprojectRoundTripTolerance_px)) {
+      s = PointStatus::kFailed;
+    } else if (ray[k] == PointStatus::kOutsideKnots) {
+      s = PointStatus::kOutsideKnots;
+    } else if (!impl_->inside_imager(q)) {
+      s = PointStatus::kOutsideImager;
+    } else {
+      s = PointStatus::kOk;
+    }
+    if (status) status[i] = s;
+    if (has_value(s)) std::copy(v_ok.begin() + 3 * k, v_ok.begin() + 3 * k + 3, v_cam_xyz + 3 * i);
+  }
+}
+
+std::vector<Eigen::Vector2d> CameraModel::project(const std::vector<Eigen::Vector3d>& p_cam,
+                                                  std::vector<PointStatus>* status) const {
+  std::vector<double> p(3 * p_cam.size()), q(2 * p_cam.size());
+  for (std::size_t i = 0; i < p_cam.size(); ++i)
+    for (int k = 0; k < 3; ++k) p[3 * i + k] = p_cam[i][k];
+  std::vector<PointStatus> s(p_cam.size());
+  project(p.data(), p_cam.size(), q.data(), s.data());
+  std::vector<Eigen::Vector2d> out(p_cam.size());
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = {q[2 * i], q[2 * i + 1]};
+  if (status) *status = std::move(s);
+  return out;
+}
+
+std::vector<Eigen::Vector3d> CameraModel::unproject(const std::vector<Eigen::Vector2d>& q_px,
+                                                    std::vector<PointStatus>* status) const {
+  std::vector<double> q(2 * q_px.size()), v(3 * q_px.size());
+  for (std::size_t i = 0; i < q_px.size(); ++i) q[2 * i] = q_px[i].x(), q[2 * i + 1] = q_px[i].y();
+  std::vector<PointStatus> s(q_px.size());
+  unproject(q.data(), q_px.size(), v.data(), s.data());
+  std::vector<Eigen::Vector3d> out(q_px.size());
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = {v[3 * i], v[3 * i + 1], v[3 * i + 2]};
+  if (status) *status = std::move(s);
+  return out;
+}
+
+}  // namespace skyshade::calib

@@ -1,0 +1,200 @@
+// The main job on bundled data, until the replay session exists: a day of the sun over the
+// Asuka site, mapped to the geodesic dome and into the sky camera through its mrcal model.
+#include <Eigen/Geometry>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <numbers>
+
+#include "args.hpp"
+#include "commands.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/site_frame.hpp"
+#include "skyshade/calib/sun.hpp"
+#include "skyshade/calib/time.hpp"
+#include "skyshade/capture/clock.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/dome.hpp"
+#include "svg.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+struct Sample {
+  std::string time;
+  calib::SunPosition sun;
+  int cell = -1;
+  Eigen::Vector2d pixel{NAN, NAN};
+  calib::PointStatus status = calib::PointStatus::kBehindCamera;
+};
+
+calib::CivilTime parse_date(const std::string& date, int utc_offset_min) {
+  calib::CivilTime t = calib::parse_iso8601(date + "T00:00:00Z");
+  t.utc_offset_min = utc_offset_min;
+  return t;
+}
+
+}  // namespace
+
+int run_demo(const Argv& argv) {
+  const Args args(argv, {"model", "date", "lat", "lon", "height", "utc-offset", "dome", "step-min", "out"},
+                  {"json"});
+  const std::string model_path = args.value("model").value_or("fixtures/camera-models/figueroa-splined.cameramodel");
+  const std::string out_dir = args.required("out");
+  const double utc_offset_h = args.number_or("utc-offset", 9);
+  const double step_min = args.number_or("step-min", 10);
+  if (!(step_min >= 1 && step_min <= 240)) throw UsageError("--step-min must be in [1, 240]");
+  if (!(std::abs(utc_offset_h) <= 18)) throw UsageError("--utc-offset must be within +-18 h");
+  calib::SunOptions sun_options;
+  // Asuka, Nara: the site of the demo (issue: the demo a newcomer runs first).
+  sun_options.latitude_deg = args.number_or("lat", 34.4700);
+  sun_options.longitude_deg = args.number_or("lon", 135.8100);
+  sun_options.height_m = args.number_or("height", 140.0);
+  const calib::CivilTime day = parse_date(args.value("date").value_or("2026-06-21"),
+                                          static_cast<int>(std::lround(utc_offset_h * 60)));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:8"));
+  const calib::CameraModel model = calib::CameraModel::load(model_path);
+  const calib::SiteFrame site({sun_options.latitude_deg, sun_options.longitude_deg, sun_options.height_m});
+  capture::Stopwatch watch;
+
+  // Sky camera looking straight up: camera x = east, y = north, z = up (x right, y down in
+  // the image), so R_enu_cam has those columns and R_cam_enu is its transpose.
+  Eigen::Matrix3d R_enu_cam;
+  R_enu_cam.col(0) = Eigen::Vector3d::UnitX();
+  R_enu_cam.col(1) = Eigen::Vector3d::UnitY();
+  R_enu_cam.col(2) = Eigen::Vector3d::UnitZ();
+  const Eigen::Matrix3d R_cam_enu = R_enu_cam.transpose();
+
+  std::vector<Sample> samples;
+  const double jd0 = calib::julian_day_ut(day);
+  const int steps = static_cast<int>(std::floor(24 * 60 / step_min));
+  std::vector<int> cell_visits(dome.size(), 0);
+  for (int k = 0; k <= steps; ++k) {
+    Sample s;
+    calib::CivilTime t = day;
+    const double minutes = k * step_min;
+    t.hour = static_cast<int>(minutes / 60);
+    t.minute = static_cast<int>(std::fmod(minutes, 60));
+    if (t.hour == 24) t.minute = 0;
+    s.time = calib::format_iso8601(t);
+    s.sun = calib::sun_position(jd0 + minutes / 1440.0, sun_options);
+    if (s.sun.elevation_deg > 0) {
+      s.cell = dome.cell_of(s.sun.dir_enu);
+      ++cell_visits[s.cell];
+      const Eigen::Vector3d v_cam = R_cam_enu * s.sun.dir_enu;
+      double q[2];
+      model.project(v_cam.data(), 1, q, &s.status);
+      s.pixel = {q[0], q[1]};
+    }
+    samples.push_back(s);
+  }
+
+  // Which dome cells does this lens see, pointed up?
+  std::vector<double> cell_dirs_cam(3 * dome.size()), cell_pixels(2 * dome.size());
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    const Eigen::Vector3d v = R_cam_enu * dome.cell(i).dir_enu;
+    for (int c = 0; c < 3; ++c) cell_dirs_cam[3 * i + c] = v[c];
+  }
+  std::vector<calib::PointStatus> cell_status(dome.size());
+  model.project(cell_dirs_cam.data(), dome.size(), cell_pixels.data(), cell_status.data());
+  std::size_t cells_seen = 0;
+  double sr_seen = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i)
+    if (cell_status[i] == calib::PointStatus::kOk) ++cells_seen, sr_seen += dome.cell(i).solid_angle_sr;
+  const double elapsed_s = watch.elapsed_s();
+
+  std::filesystem::create_directories(out_dir);
+  // The sky camera's view: image frame, dome cells it sees, the sun's track.
+  const double scale = 720.0 / std::max(model.width_px(), model.height_px());
+  Svg svg(model.width_px() * scale, model.height_px() * scale + 40);
+  svg.rect(0, 0, model.width_px() * scale, model.height_px() * scale, "fill:#102040");
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (!calib::has_value(cell_status[i])) continue;
+    const char* style = cell_status[i] == calib::PointStatus::kOk
+                            ? (cell_visits[i] ? "fill:#ffd040" : "fill:#a0c0ff")
+                            : "fill:#606060";
+    svg.circle(cell_pixels[2 * i] * scale, cell_pixels[2 * i + 1] * scale, 2.5, style);
+  }
+  std::vector<std::pair<double, double>> track;
+  for (const auto& s : samples) {
+    if (calib::has_value(s.status)) {
+      track.emplace_back(s.pixel.x() * scale, s.pixel.y() * scale);
+      if (s.time.substr(14, 5) == "00:00")
+        svg.text(s.pixel.x() * scale + 6, s.pixel.y() * scale - 4, s.time.substr(11, 2) + "h",
+                 "font-size:11px;fill:white");
+    }
+  }
+  svg.polyline(track, "stroke:#ff6020;stroke-width:2");
+  char caption[256];
+  std::snprintf(caption, sizeof caption,
+                "%s: sun track %s (UTC%+.1f) at %.4f N %.4f E; %zu of %zu %s cells in view",
+                std::filesystem::path(model_path).filename().c_str(), args.value("date").value_or("2026-06-21").c_str(),
+                utc_offset_h, sun_options.latitude_deg, sun_options.longitude_deg, cells_seen, dome.size(),
+                dome.spec().c_str());
+  svg.text(6, model.height_px() * scale + 26, caption, "font-size:12px");
+  const std::string svg_path = out_dir + "/sky_camera.svg";
+  svg.save(svg_path);
+
+  nlohmann::ordered_json j;
+  j["site"] = {{"latitude_deg", sun_options.latitude_deg},
+               {"longitude_deg", sun_options.longitude_deg},
+               {"height_m", sun_options.height_m}};
+  j["model"] = model_path;
+  j["lensmodel"] = model.lensmodel_name();
+  j["dome"] = dome.spec();
+  j["n_cells"] = dome.size();
+  j["cells_in_view"] = cells_seen;
+  j["solid_angle_in_view_sr"] = sr_seen;
+  nlohmann::ordered_json track_json = nlohmann::ordered_json::array();
+  int daylight = 0, visible = 0;
+  double max_elevation = -90;
+  std::string noon;
+  for (const auto& s : samples) {
+    nlohmann::ordered_json sj;
+    sj["time"] = s.time;
+    sj["azimuth_deg"] = s.sun.azimuth_deg;
+    sj["elevation_deg"] = s.sun.elevation_deg;
+    sj["dir_enu"] = {s.sun.dir_enu.x(), s.sun.dir_enu.y(), s.sun.dir_enu.z()};
+    sj["dome_cell"] = s.cell;
+    if (calib::has_value(s.status)) sj["pixel"] = {s.pixel.x(), s.pixel.y()};
+    else sj["pixel"] = nullptr;
+    sj["pixel_status"] = calib::to_string(s.status);
+    track_json.push_back(sj);
+    if (s.sun.elevation_deg > 0) ++daylight;
+    if (s.status == calib::PointStatus::kOk) ++visible;
+    if (s.sun.elevation_deg > max_elevation) max_elevation = s.sun.elevation_deg, noon = s.time;
+  }
+  j["samples_daylight"] = daylight;
+  j["samples_in_view"] = visible;
+  j["max_elevation_deg"] = max_elevation;
+  j["max_elevation_time"] = noon;
+  int distinct = 0;
+  for (int v : cell_visits) distinct += v > 0;
+  j["dome_cells_visited"] = distinct;
+  j["wall_s"] = elapsed_s;
+  j["sun_track"] = track_json;
+  const std::string json_path = out_dir + "/sun_track.json";
+  std::ofstream(json_path) << j.dump(1) << "\n";
+
+  std::fprintf(stderr, "demo: %zu samples in %.1f ms\n", samples.size(), elapsed_s * 1e3);
+  std::printf("site              %.4f N %.4f E, %.1f m (WGS84)\n", sun_options.latitude_deg,
+              sun_options.longitude_deg, sun_options.height_m);
+  std::printf("sky camera        %s (%s)\n", model_path.c_str(), model.lensmodel_name().c_str());
+  std::printf("dome              %s: %zu cells, %zu in the lens's valid view (%.3f of 2 pi sr)\n",
+              dome.spec().c_str(), dome.size(), cells_seen, sr_seen / (2 * std::numbers::pi));
+  std::printf("sun               %d of %zu samples in daylight, %d in view; highest %.2f deg at %s\n",
+              daylight, samples.size(), visible, max_elevation, noon.c_str());
+  std::printf("dome cells        the sun crosses %d cells\n", distinct);
+  std::printf("wrote             %s, %s\n", json_path.c_str(), svg_path.c_str());
+  if (args.flag("json")) {
+    nlohmann::ordered_json summary = j;
+    summary.erase("sun_track");
+    std::cout << summary.dump() << "\n";
+  }
+  return 0;
+}
+
+}  // namespace skyshade::cli

@@ -1,0 +1,26 @@
+#pragma once
+// One function per subcommand. Each returns the process exit code; errors are thrown
+// (UsageError -> 2, skyshade::Error -> 1) and mapped in main().
+#include <string>
+#include <vector>
+
+namespace skyshade::cli {
+
+using Argv = std::vector<std::string>;
+
+struct Command {
+  const char* name;
+  const char* summary;
+  const char* usage;
+  int (*run)(const Argv& args);
+};
+
+const std::vector<Command>& commands();
+
+int run_model(const Argv& args);
+int run_sun(const Argv& args);
+int run_dome(const Argv& args);
+int run_site(const Argv& args);
+int run_demo(const Argv& args);
+
+}  // namespace skyshade::cli

@@ -1,0 +1,103 @@
+// skyshade: one executable, git-style subcommands. The only place that picks exit codes.
+#include <cstdio>
+#include <exception>
+#include <iostream>
+#include <string>
+
+#include "args.hpp"
+#include "commands.hpp"
+#include "skyshade/error.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+int run_help(const Argv& args);
+
+const Command kHelp = {"help", "list the subcommands, or show one's usage", "skyshade help [COMMAND]",
+                       run_help};
+
+int run_help(const Argv& args) {
+  if (!args.empty()) {
+    for (const auto& c : commands()) {
+      if (args[0] == c.name) {
+        std::cout << "usage: " << c.usage << "\n\n" << c.summary << "\n";
+        return 0;
+      }
+    }
+    throw UsageError("no such command '" + args[0] + "'");
+  }
+  std::cout << "usage: skyshade COMMAND [ARGS]\n\n"
+               "Shading and shadowing of virtual architecture under the real sky.\n\ncommands:\n";
+  for (const auto& c : commands()) std::printf("  %-10s %s\n", c.name, c.summary);
+  std::cout << "\n'skyshade help COMMAND' shows a command's usage.\n";
+  return 0;
+}
+
+}  // namespace
+
+const std::vector<Command>& commands() {
+  static const std::vector<Command> list = {
+      kHelp,
+      {"model", "camera models: info, project, unproject (mrcal .cameramodel)",
+       "skyshade model info FILE [--json]\n"
+       "       skyshade model project FILE [--status]    < 'x y z' lines > 'u v' lines\n"
+       "       skyshade model unproject FILE [--status]  < 'u v' lines > 'x y z' unit vectors\n"
+       "Lines that are empty or start with '#' are skipped. 'nan nan' (or 'nan nan nan') marks a\n"
+       "point without a value; --status adds a column saying why (ok, outside_imager,\n"
+       "behind_camera, outside_knots, not_finite, failed).",
+       run_model},
+      {"sun", "the sun's position (NREL SPA) at a place and time",
+       "skyshade sun --lat DEG --lon DEG --height M --time ISO8601 [--delta-t S]\n"
+       "             [--pressure MBAR] [--temperature C] [--refraction DEG] [--slope DEG]\n"
+       "             [--azimuth-rotation DEG] [--json]\n"
+       "ISO8601 needs an offset, e.g. 2003-10-17T12:30:30-07:00 or ...Z. Height is ellipsoidal.\n"
+       "Without --delta-t, Delta-T is estimated (Espenak & Meeus).",
+       run_sun},
+      {"dome", "the geodesic dome of sky cells (directions, solid angles, polygons)",
+       "skyshade dome geodesic:F [--json] [--polygons] [--svg FILE]\n"
+       "F in [1, 32]. --json prints one object with 'cells' (dir_enu, solid_angle_sr, ...).",
+       run_dome},
+      {"site", "WGS84 <-> local ENU about a site origin (GeographicLib)",
+       "skyshade site to-enu --origin LAT,LON,H [--orthometric] [--json]     < 'lat lon h' lines\n"
+       "       skyshade site to-geodetic --origin LAT,LON,H [--orthometric] [--json] < 'e n u' lines\n"
+       "Heights are WGS84-ellipsoidal; --orthometric needs a GeographicLib geoid dataset.",
+       run_site},
+      {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
+       "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
+       "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",
+       run_demo},
+  };
+  return list;
+}
+
+}  // namespace skyshade::cli
+
+int main(int argc, char** argv) {
+  using namespace skyshade::cli;
+  const std::string command = argc > 1 ? argv[1] : "help";
+  Argv rest(argv + (argc > 1 ? 2 : 1), argv + argc);
+  const Command* found = nullptr;
+  for (const auto& c : commands())
+    if (command == c.name) found = &c;
+  if (command == "--help" || command == "-h") found = &commands()[0];
+  if (command == "--version") {
+    std::cout << "skyshade 0.1.0\n";
+    return 0;
+  }
+  if (!found) {
+    std::cerr << "skyshade: unknown command '" << command << "' (try 'skyshade help')\n";
+    return 2;
+  }
+  try {
+    return found->run(rest);
+  } catch (const UsageError& e) {
+    std::cerr << "skyshade " << found->name << ": " << e.what() << "\nusage: " << found->usage << "\n";
+    return 2;
+  } catch (const skyshade::Error& e) {
+    std::cerr << "skyshade " << found->name << ": error: " << e.what() << "\n";
+    return 1;
+  } catch (const std::exception& e) {
+    std::cerr << "skyshade " << found->name << ": unexpected error: " << e.what() << "\n";
+    return 70;
+  }
+}

@@ -1,0 +1,286 @@
+#include "skyshade/luminance/dome.hpp"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <map>
+#include <numbers>
+#include <tuple>
+
+#include "skyshade/error.hpp"
+
+namespace skyshade::luminance {
+namespace {
+
+using Eigen::Vector2d;
+using Eigen::Vector3d;
+
+constexpr double kPi = std::numbers::pi;
+
+std::vector<Vector3d> icosahedron_vertices(std::vector<std::array<int, 3>>* faces) {
+  std::vector<Vector3d> v;
+  const double z = 1.0 / std::sqrt(5.0), r = 2.0 / std::sqrt(5.0);
+  v.emplace_back(0, 0, 1);  // 0: zenith
+  for (int k = 0; k < 5; ++k) {  // 1..5: upper ring, azimuths 0, 72, ... from north (+y)
+    const double a = 2 * kPi * k / 5;
+    v.emplace_back(r * std::sin(a), r * std::cos(a), z);
+  }
+  for (int k = 0; k < 5; ++k) {  // 6..10: lower ring, azimuths 36, 108, ...
+    const double a = 2 * kPi * (k + 0.5) / 5;
+    v.emplace_back(r * std::sin(a), r * std::cos(a), -z);
+  }
+  v.emplace_back(0, 0, -1);  // 11: nadir
+  for (int k = 0; k < 5; ++k) {
+    const int u0 = 1 + k, u1 = 1 + (k + 1) % 5, l0 = 6 + k, l1 = 6 + (k + 1) % 5;
+    faces->push_back({0, u0, u1});
+    faces->push_back({u0, l0, u1});
+    faces->push_back({u1, l0, l1});
+    faces->push_back({11, l1, l0});
+  }
+  return v;
+}
+
+// All vertices of the frequency-F subdivision, deduplicated, normalised.
+std::vector<Vector3d> geodesic_vertices(int frequency) {
+  std::vector<std::array<int, 3>> faces;
+  const std::vector<Vector3d> base = icosahedron_vertices(&faces);
+  std::map<std::tuple<long long, long long, long long>, Vector3d> unique;
+  for (const auto& f : faces) {
+    for (int i = 0; i <= frequency; ++i) {
+      for (int j = 0; j <= frequency - i; ++j) {
+        const int k = frequency - i - j;
+        const Vector3d p = ((i * base[f[0]] + j * base[f[1]] + k * base[f[2]]) / frequency).normalized();
+        const auto key = std::make_tuple(std::llround(p.x() * 1e9), std::llround(p.y() * 1e9),
+                                         std::llround(p.z() * 1e9));
+        unique.emplace(key, p);
+      }
+    }
+  }
+  std::vector<Vector3d> out;
+  out.reserve(unique.size());
+  for (const auto& [key, p] : unique) out.push_back(p);
+  return out;
+}
+
+double azimuth_rad(const Vector3d& d) {
+  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
+  double a = std::atan2(d.x(), d.y());
+  return a < 0 ? a + 2 * kPi : a;
+}
+
+// Keeps the part of a convex polygon where n . x + c >= 0 (Sutherland-Hodgman).
+std::vector<Vector2d> clip(const std::vector<Vector2d>& poly, const Vector2d& n, double c) {
+  std::vector<Vector2d> out;
+  out.reserve(poly.size() + 1);
+  for (std::size_t i = 0; i < poly.size(); ++i) {
+    const Vector2d& a = poly[i];
+    const Vector2d& b = poly[(i + 1) % poly.size()];
+    const double da = n.dot(a) + c, db = n.dot(b) + c;
+    if (da >= 0) out.push_back(a);
+    if ((da >= 0) != (db >= 0)) out.push_back(a + (b - a) * (da / (da - db)));
+  }
+  // Drop near-duplicates that clipping through an existing vertex leaves behind.
+  std::vector<Vector2d> cleaned;
+  for (const auto& p : out)
+    if (cleaned.empty() || (p - cleaned.back()).norm() > 1e-13) cleaned.push_back(p);
+  while (cleaned.size() > 1 && (cleaned.front() - cleaned.back()).norm() <= 1e-13) cleaned.pop_back();
+  return cleaned;
+}
+
+// Solid angle of a convex spherical polygon (unit vertices) as a fan from an interior point.
+double solid_angle(const Vector3d& centre, const std::vector<Vector3d>& polygon) {
+  double sum = 0;
+  for (std::size_t i = 0; i < polygon.size(); ++i) {
+    const Vector3d& a = polygon[i];
+    const Vector3d& b = polygon[(i + 1) % polygon.size()];
+    // Van Oosterom & Strackee (1983).
+    const double numerator = centre.dot(a.cross(b));
+    const double denominator = 1 + centre.dot(a) + a.dot(b) + b.dot(centre);
+    sum += 2 * std::atan2(numerator, denominator);
+  }
+  return sum;
+}
+
+// The Voronoi cell of lights[i] among lights, clipped at z >= 0, in the gnomonic chart at the
+// light. Neighbours are tried nearest first and only while they can still cut the cell.
+DomeCell voronoi_cell(const std::vector<Vector3d>& lights, std::size_t i) {
+  const Vector3d& p = lights[i];
+  // Tangent basis with e1 x e2 = p, so counter-clockwise in the chart is counter-clockwise seen
+  // from outside the sphere.
+  Vector3d e1 = (std::abs(p.z()) < 0.9 ? Vector3d::UnitZ() : Vector3d::UnitX()).cross(p).normalized();
+  Vector3d e2 = p.cross(e1);
+  auto lift = [&](const Vector2d& t) { return (p + t.x() * e1 + t.y() * e2).normalized(); };
+
+  std::vector<std::pair<double, std::size_t>> by_distance;
+  by_distance.reserve(lights.size());
+  for (std::size_t j = 0; j < lights.size(); ++j)
+    if (j != i) by_distance.emplace_back(-p.dot(lights[j]), j);
+  std::sort(by_distance.begin(), by_distance.end());
+
+  const double big = 1e3;  // 89.94 deg: every cell lies well inside its light's hemisphere
+  std::vector<Vector2d> poly = {{-big, -big}, {big, -big}, {big, big}, {-big, big}};
+  // Horizon: z(p + t) >= 0.
+  poly = clip(poly, Vector2d(e1.z(), e2.z()), p.z());
+  auto radius_of = [&](const std::vector<Vector2d>& pg) {
+    double r = 0;
+    for (const auto& t : pg) r = std::max(r, std::atan(t.norm()));
+    return r;
+  };
+  for (const auto& [neg_dot, j] : by_distance) {
+    // A light further than twice the cell's radius cannot cut it (triangle inequality).
+    const double angle = std::acos(std::clamp(-neg_dot, -1.0, 1.0));
+    if (angle > 2 * radius_of(poly) + 1e-9) break;
+    const Vector3d n = p - lights[j];  // (p - q_j) . d >= 0: closer to p than to q_j
+    poly = clip(poly, Vector2d(n.dot(e1), n.dot(e2)), n.dot(p));
+  }
+  DomeCell cell;
+  cell.dir_enu = p;
+  for (const auto& t : poly) {
+    Vector3d v = lift(t);
+    if (std::abs(v.z()) < 1e-14) v.z() = 0;  // exactly on the horizon
+    cell.polygon.push_back(v);
+    cell.radius_rad = std::max(cell.radius_rad, std::acos(std::clamp(p.dot(v), -1.0, 1.0)));
+  }
+  cell.solid_angle_sr = solid_angle(p, cell.polygon);
+  return cell;
+}
+
+// The octahedral chart of the upper hemisphere and its inverse within a quadrant.
+Vector2d chart(const Vector3d& d) {
+  const double s = std::abs(d.x()) + std::abs(d.y()) + d.z();
+  return {d.x() / s, d.y() / s};
+}
+Vector3d unchart(const Vector2d& t) {
+  return Vector3d(t.x(), t.y(), 1 - std::abs(t.x()) - std::abs(t.y())).normalized();
+}
+
+}  // namespace
+
+Dome Dome::from_spec(std::string_view spec) {
+  constexpr std::string_view prefix = "geodesic:";
+  if (spec.substr(0, prefix.size()) != prefix) {
+    throw InvalidArgument("unknown dome spec '" + std::string(spec) +
+                          "': expected geodesic:F with F in [1, 32]");
+  }
+  const std::string_view number = spec.substr(prefix.size());
+  int frequency = 0;
+  const auto [end, error] = std::from_chars(number.data(), number.data() + number.size(), frequency);
+  if (error != std::errc() || end != number.data() + number.size() || number.empty()) {
+    throw InvalidArgument("bad frequency in dome spec '" + std::string(spec) +
+                          "': expected an integer in [1, 32]");
+  }
+  return geodesic(frequency);
+}
+
+Dome Dome::geodesic(int frequency) {
+  if (frequency < kMinFrequency || frequency > kMaxFrequency) {
+    throw InvalidArgument("dome frequency out of range [1, 32]: " + std::to_string(frequency));
+  }
+  std::vector<Vector3d> lights;
+  for (Vector3d v : geodesic_vertices(frequency)) {
+    if (v.z() < -1e-12) continue;
+    if (std::abs(v.z()) <= 1e-12) v = Vector3d(v.x(), v.y(), 0).normalized();
+    lights.push_back(v);
+  }
+  // Deterministic order: by zenith angle (rounded), then azimuth from north clockwise.
+  std::sort(lights.begin(), lights.end(), [](const Vector3d& a, const Vector3d& b) {
+    const long long za = std::llround(std::acos(std::clamp(a.z(), -1.0, 1.0)) * 1e9);
+    const long long zb = std::llround(std::acos(std::clamp(b.z(), -1.0, 1.0)) * 1e9);
+    if (za != zb) return za < zb;
+    return azimuth_rad(a) < azimuth_rad(b);
+  });
+  Dome dome;
+  dome.frequency_ = frequency;
+  dome.cells_.reserve(lights.size());
+  double total = 0;
+  for (std::size_t i = 0; i < lights.size(); ++i) {
+    dome.cells_.push_back(voronoi_cell(lights, i));
+    total += dome.cells_.back().solid_angle_sr;
+  }
+  if (std::abs(total - 2 * kPi) > 1e-9) {
+    throw Error("internal: dome cells of geodesic:" + std::to_string(frequency) +
+                " cover " + format_value(total) + " sr, not 2 pi");
+  }
+  dome.build_lookup();
+  return dome;
+}
+
+std::string Dome::spec() const { return "geodesic:" + std::to_string(frequency_); }
+
+void Dome::build_lookup() {
+  const std::size_t n = cells_.size();
+  light_xyz_.resize(3 * n);
+  for (std::size_t i = 0; i < n; ++i)
+    for (int k = 0; k < 3; ++k) light_xyz_[3 * i + k] = cells_[i].dir_enu[k];
+
+  // About two bins per cell width; even, so that the chart's quadrant axes are bin edges.
+  grid_size_ = std::max(8, 2 * static_cast<int>(std::ceil(2.0 * frequency_)));
+  grid_size_ += grid_size_ % 2;
+  const int G = grid_size_;
+  bin_offsets_.assign(static_cast<std::size_t>(G) * G + 1, 0);
+  bin_candidates_.clear();
+  for (int by = 0; by < G; ++by) {
+    for (int bx = 0; bx < G; ++bx) {
+      const double x0 = -1 + 2.0 * bx / G, x1 = -1 + 2.0 * (bx + 1) / G;
+      const double y0 = -1 + 2.0 * by / G, y1 = -1 + 2.0 * (by + 1) / G;
+      // The bin lies in one quadrant; clip it to the chart's diamond there.
+      const double sx = x0 + x1 >= 0 ? 1 : -1, sy = y0 + y1 >= 0 ? 1 : -1;
+      std::vector<Vector2d> poly = {{x0, y0}, {x1, y0}, {x1, y1}, {x0, y1}};
+      poly = clip(poly, Vector2d(-sx, -sy), 1.0);
+      if (poly.size() >= 3) {
+        // Within a quadrant the chart is a central projection: the bin maps to a convex
+        // spherical polygon whose farthest point from its centre is a vertex.
+        Vector3d centre = Vector3d::Zero();
+        std::vector<Vector3d> corners;
+        for (const auto& t : poly) corners.push_back(unchart(t)), centre += corners.back();
+        centre.normalize();
+        double r_bin = 0;
+        for (const auto& c : corners)
+          r_bin = std::max(r_bin, std::acos(std::clamp(centre.dot(c), -1.0, 1.0)));
+        for (std::size_t i = 0; i < n; ++i) {
+          // Light i can own a point of the bin only if it is within r_bin + its cell radius.
+          const double limit = r_bin + cells_[i].radius_rad + 1e-9;
+          if (limit >= kPi || centre.dot(cells_[i].dir_enu) >= std::cos(limit))
+            bin_candidates_.push_back(static_cast<std::uint32_t>(i));
+        }
+      }
+      bin_offsets_[static_cast<std::size_t>(by) * G + bx + 1] =
+          static_cast<std::uint32_t>(bin_candidates_.size());
+    }
+  }
+}
+
+int Dome::cell_of(const Eigen::Vector3d& d) const {
+  if (!d.allFinite() || d.z() < 0) return -1;
+  const double s = std::abs(d.x()) + std::abs(d.y()) + d.z();
+  if (!(s > 0)) return -1;
+  const Vector2d t = chart(d);
+  const int G = grid_size_;
+  const int bx = std::clamp(static_cast<int>((t.x() + 1) * 0.5 * G), 0, G - 1);
+  const int by = std::clamp(static_cast<int>((t.y() + 1) * 0.5 * G), 0, G - 1);
+  const std::size_t bin = static_cast<std::size_t>(by) * G + bx;
+  int best = -1;
+  double best_dot = -2;
+  for (std::uint32_t k = bin_offsets_[bin]; k < bin_offsets_[bin + 1]; ++k) {
+    const std::uint32_t i = bin_candidates_[k];
+    const double* l = &light_xyz_[3 * i];
+    const double dot = l[0] * d.x() + l[1] * d.y() + l[2] * d.z();
+    if (dot > best_dot || (dot == best_dot && static_cast<int>(i) < best)) best_dot = dot, best = static_cast<int>(i);
+  }
+  return best;
+}
+
+int Dome::cell_of_brute_force(const Eigen::Vector3d& d) const {
+  if (!d.allFinite() || d.z() < 0) return -1;
+  if (!(std::abs(d.x()) + std::abs(d.y()) + d.z() > 0)) return -1;
+  int best = -1;
+  double best_dot = -2;
+  for (std::size_t i = 0; i < cells_.size(); ++i) {
+    const double dot = cells_[i].dir_enu.dot(d);
+    if (dot > best_dot) best_dot = dot, best = static_cast<int>(i);
+  }
+  return best;
+}
+
+}  // namespace skyshade::luminance
