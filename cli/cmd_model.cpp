@@ -69,7 +69,7 @@ void print_rows(const std::vector<double>& values, int width, const std::vector<
 
 int run_model(const Argv& argv) {
   const Args args(argv, {}, {"json", "status"});
-  const std::string action = args.positional(0, "action (info, project, unproject)");
+  const std::string action = args.positional(0, "action (info, project, unproject, copy)");
   const std::string path = args.positional(1, "camera model FILE");
   const CameraModel model = CameraModel::load(path);
   if (action == "info") {
@@ -107,7 +107,12 @@ int run_model(const Argv& argv) {
     print_rows(out, out_width, status, args.flag("status"));
     return 0;
   }
-  throw UsageError("unknown model action '" + action + "' (info, project, unproject)");
+  if (action == "copy") {
+    // Rewrites a model at full precision; drops optimization_inputs (huge, Python-only).
+    model.save(args.positional(2, "output FILE"));
+    return 0;
+  }
+  throw UsageError("unknown model action '" + action + "' (info, project, unproject, copy)");
 }
 
 }  // namespace skyshade::cli

@@ -38,10 +38,11 @@ int run_help(const Argv& args) {
 const std::vector<Command>& commands() {
   static const std::vector<Command> list = {
       kHelp,
-      {"model", "camera models: info, project, unproject (mrcal .cameramodel)",
+      {"model", "camera models: info, project, unproject, copy (mrcal .cameramodel)",
        "skyshade model info FILE [--json]\n"
        "       skyshade model project FILE [--status]    < 'x y z' lines > 'u v' lines\n"
        "       skyshade model unproject FILE [--status]  < 'u v' lines > 'x y z' unit vectors\n"
+       "       skyshade model copy FILE OUT   (full precision, without optimization_inputs)\n"
        "Lines that are empty or start with '#' are skipped. 'nan nan' (or 'nan nan nan') marks a\n"
        "point without a value; --status adds a column saying why (ok, outside_imager,\n"
        "behind_camera, outside_knots, not_finite, failed).",

@@ -1,1 +1,35 @@
-# placeholder
+find_package(GTest REQUIRED)
+find_program(SKYSHADE_SYSTEM_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+if(NOT SKYSHADE_SYSTEM_PYTHON)
+  message(FATAL_ERROR "tests need Debian's /usr/bin/python3 (python3-mrcal is built for it)")
+endif()
+
+set(SKYSHADE_EXTERNAL_DIR "${PROJECT_SOURCE_DIR}/../shared/external" CACHE PATH
+    "Real data nobody on the project made (../shared/external)")
+
+function(skyshade_test name)
+  add_executable(${name} ${name}.cpp)
+  target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest_main skyshade::compile_options)
+  target_compile_definitions(${name} PRIVATE
+    SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
+    SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
+endfunction()
+
+include(GoogleTest)
+skyshade_test(test_camera_model skyshade::calib)
+skyshade_test(test_sun skyshade::calib)
+skyshade_test(test_site_frame skyshade::calib)
+skyshade_test(test_dome skyshade::luminance)
+skyshade_test(test_shadow_plane skyshade::runtime)
+
+# mrcal's own Python is the reference for projection (to 1e-6 px / 1e-9 rad).
+add_test(NAME mrcal_python_crosscheck
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/mrcal_crosscheck.py $<TARGET_FILE:skyshade>
+          ${PROJECT_SOURCE_DIR}/fixtures/camera-models/figueroa-splined.cameramodel
+          ${PROJECT_SOURCE_DIR}/fixtures/camera-models/figueroa-opencv8.cameramodel
+          ${PROJECT_SOURCE_DIR}/fixtures/camera-models/fisheye200-splined.cameramodel)
+# The CLI contracts, checked from outside by running the executable.
+add_test(NAME cli_contract
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
+          ${PROJECT_SOURCE_DIR})

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
@@ -19,7 +20,7 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-// RAII over mrcal's malloc()ed cameramodel (flexible array member).
+// RAII over mrcal's malloc()ed cameramodel (flexible array member), as the reader returns it.
 struct MrcalModelDeleter {
   void operator()(mrcal_cameramodel_t* model) const { mrcal_free_cameramodel(&model); }
 };
@@ -314,16 +315,35 @@ CameraModel CameraModel::from_parameters(const std::string& lensmodel,
 }
 
 void CameraModel::save(const std::string& path) const {
-  const std::size_t bytes = sizeof(mrcal_cameramodel_t) + impl_->intrinsics.size() * sizeof(double);
-  MrcalModelPtr raw(static_cast<mrcal_cameramodel_t*>(std::calloc(1, bytes)));
-  if (!raw) throw Error("out of memory writing '" + path + "'");
-  std::copy(impl_->rt_cam_ref.begin(), impl_->rt_cam_ref.end(), raw->rt_cam_ref);
-  raw->imagersize[0] = static_cast<unsigned>(impl_->width_px);
-  raw->imagersize[1] = static_cast<unsigned>(impl_->height_px);
-  raw->lensmodel = impl_->lensmodel;
-  std::copy(impl_->intrinsics.begin(), impl_->intrinsics.end(), raw->intrinsics);
-  if (!mrcal_write_cameramodel_file(path.c_str(), raw.get())) {
-    throw IoError("cannot write camera model '" + path + "'");
+  // Our own writer: mrcal 2.2's mrcal_write_cameramodel_file() prints with "%f", which keeps 6
+  // decimals (a distortion of 4.398e-05 becomes 0.000044). %.17g round-trips every double.
+  // Written to a temporary file and renamed, so a crash never leaves half a model.
+  std::string text = "# written by skyshade\n{\n    'lensmodel':  '" + impl_->name + "',\n";
+  text += "    # intrinsics are fx,fy,cx,cy,distortion0,distortion1,....\n    'intrinsics': [";
+  char buffer[40];
+  for (double v : impl_->intrinsics) {
+    std::snprintf(buffer, sizeof buffer, " %.17g,", v);
+    text += buffer;
+  }
+  text += " ],\n    # extrinsics are rt_fromref\n    'extrinsics': [";
+  for (double v : impl_->rt_cam_ref) {
+    std::snprintf(buffer, sizeof buffer, " %.17g,", v);
+    text += buffer;
+  }
+  text += " ],\n    'imagersize': [ " + std::to_string(impl_->width_px) + ", " +
+          std::to_string(impl_->height_px) + " ],\n}\n";
+  const std::string temporary = path + ".tmp";
+  {
+    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
+    if (!out) throw IoError("cannot write camera model '" + temporary + "': " + std::strerror(errno));
+    out << text;
+    out.flush();
+    if (!out) throw IoError("error writing camera model '" + temporary + "'");
+  }
+  if (std::rename(temporary.c_str(), path.c_str()) != 0) {
+    const std::string why = std::strerror(errno);
+    std::remove(temporary.c_str());
+    throw IoError("cannot rename '" + temporary + "' to '" + path + "': " + why);
   }
 }
 

@@ -138,7 +138,10 @@ DomeCell voronoi_cell(const std::vector<Vector3d>& lights, std::size_t i) {
   cell.dir_enu = p;
   for (const auto& t : poly) {
     Vector3d v = lift(t);
-    if (std::abs(v.z()) < 1e-14) v.z() = 0;  // exactly on the horizon
+    if (std::abs(v.z()) < 1e-12) {  // on the horizon: make it exactly so
+      v.z() = 0;
+      v.normalize();
+    }
     cell.polygon.push_back(v);
     cell.radius_rad = std::max(cell.radius_rad, std::acos(std::clamp(p.dot(v), -1.0, 1.0)));
   }
@@ -169,6 +172,10 @@ Dome Dome::from_spec(std::string_view spec) {
   if (error != std::errc() || end != number.data() + number.size() || number.empty()) {
     throw InvalidArgument("bad frequency in dome spec '" + std::string(spec) +
                           "': expected an integer in [1, 32]");
+  }
+  if (frequency < kMinFrequency || frequency > kMaxFrequency) {
+    throw InvalidArgument("dome frequency out of range [1, 32] in spec '" + std::string(spec) +
+                          "': " + std::to_string(frequency));
   }
   return geodesic(frequency);
 }

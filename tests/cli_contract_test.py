@@ -1,0 +1,219 @@
+#!/usr/bin/python3
+"""The CLI contracts of the foundation issue, checked from outside by running `skyshade`.
+
+usage: cli_contract_test.py SKYSHADE REPO_ROOT
+"""
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import unittest
+
+SKYSHADE = None
+ROOT = None
+
+
+def run(*args, stdin=""):
+    return subprocess.run([SKYSHADE, *args], input=stdin, capture_output=True, text=True, timeout=120)
+
+
+def model(name):
+    return os.path.join(ROOT, "fixtures", "camera-models", name)
+
+
+class Help(unittest.TestCase):
+    def test_lists_subcommands(self):
+        r = run("help")
+        self.assertEqual(r.returncode, 0)
+        for c in ("model", "sun", "dome", "site", "demo"):
+            self.assertIn(c, r.stdout)
+        self.assertEqual(run().returncode, 0, "no arguments prints help")
+
+    def test_unknown_command_is_a_usage_error(self):
+        r = run("frobnicate")
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("frobnicate", r.stderr)
+        self.assertEqual(run("help", "frobnicate").returncode, 2)
+        r = run("sun", "--lat", "1", "--bogus", "2")
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("--bogus", r.stderr)
+
+
+class Model(unittest.TestCase):
+    def test_info_json(self):
+        r = run("model", "info", model("figueroa-splined.cameramodel"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.strip().splitlines()[-1])
+        self.assertEqual(j["lensmodel"], "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170")
+        self.assertEqual(j["imagersize"], [6016, 4016])
+        self.assertEqual(j["intrinsics_count"], 1204)
+        r = run("model", "info", model("figueroa-opencv8.cameramodel"))
+        self.assertEqual(r.returncode, 0)
+        self.assertIn("LENSMODEL_OPENCV8", r.stdout)
+        self.assertIn("6016 x 4016", r.stdout)
+
+    def test_project_marks_what_cannot_project(self):
+        r = run("model", "project", model("figueroa-opencv8.cameramodel"),
+                stdin="0 0 1\n0 0 -1\nnan 0 1\n# comment\n\n0.1 0.2 1\n")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        lines = r.stdout.splitlines()
+        self.assertEqual(len(lines), 4)
+        u, v = map(float, lines[0].split())
+        self.assertAlmostEqual(u, 3004.686823, places=6)
+        self.assertAlmostEqual(v, 1997.377253, places=6)
+        self.assertEqual(lines[1], "nan nan")
+        self.assertEqual(lines[2], "nan nan")
+
+    def test_unproject_writes_unit_vectors(self):
+        r = run("model", "unproject", model("fisheye200-splined.cameramodel"), stdin="1023.5 1023.5\n100 1000\n")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        for line in r.stdout.splitlines():
+            x, y, z = map(float, line.split())
+            self.assertAlmostEqual(math.sqrt(x * x + y * y + z * z), 1.0, places=12)
+
+    def test_bad_stdin_is_refused_with_its_line(self):
+        r = run("model", "project", model("figueroa-opencv8.cameramodel"), stdin="0 0 1\n1 2\n")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("line 2", r.stderr)
+        r = run("model", "unproject", model("figueroa-opencv8.cameramodel"), stdin="1 two\n")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("two", r.stderr)
+
+    def test_bad_files(self):
+        with tempfile.TemporaryDirectory() as d:
+            garbled = os.path.join(d, "garbled.cameramodel")
+            with open(garbled, "w") as f:
+                f.write("{ this is not a model")
+            r = run("model", "info", garbled)
+            self.assertEqual(r.returncode, 1)
+            self.assertIn(garbled, r.stderr)
+            r = run("model", "info", os.path.join(d, "missing.cameramodel"))
+            self.assertEqual(r.returncode, 1)
+            self.assertIn("cannot open", r.stderr)
+            truncated = os.path.join(d, "truncated.cameramodel")
+            with open(model("figueroa-splined.cameramodel")) as f, open(truncated, "w") as g:
+                g.write(f.read()[:3000])
+            self.assertEqual(run("model", "info", truncated).returncode, 1)
+
+
+SPA_ARGS = ["sun", "--lat", "39.742476", "--lon", "-105.1786", "--height", "1830.14", "--time",
+            "2003-10-17T12:30:30-07:00", "--delta-t", "67", "--pressure", "820", "--temperature", "11"]
+
+
+class Sun(unittest.TestCase):
+    def test_spa_vector_json(self):
+        r = run(*SPA_ARGS, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.strip().splitlines()[-1])
+        self.assertAlmostEqual(j["zenith_deg"], 50.111622, delta=5e-7)
+        self.assertAlmostEqual(j["azimuth_deg"], 194.340241, delta=5e-7)
+        self.assertGreater(j["zenith_true_deg"], j["zenith_deg"])
+        d = j["dir_enu"]
+        self.assertAlmostEqual(sum(x * x for x in d), 1.0, places=12)
+        self.assertAlmostEqual(math.degrees(math.asin(d[2])), 90 - j["zenith_deg"], places=9)
+
+    def test_text_output(self):
+        r = run(*SPA_ARGS)
+        self.assertEqual(r.returncode, 0)
+        self.assertIn("50.111622", r.stdout)
+        self.assertIn("194.340241", r.stdout)
+
+    def test_night_turns_refraction_off(self):
+        r = run("sun", "--lat", "34.47", "--lon", "135.81", "--height", "100", "--time",
+                "2026-06-21T00:00:00+09:00", "--json")
+        j = json.loads(r.stdout)
+        self.assertFalse(j["refraction_applied"])
+        self.assertEqual(j["zenith_deg"], j["zenith_true_deg"])
+        self.assertTrue(j["delta_t_estimated"])
+
+    def test_refusals(self):
+        base = ["sun", "--lat", "34", "--lon", "135", "--height", "0", "--time"]
+        for args, fragment in [
+            (["sun", "--lat", "95", "--lon", "0", "--height", "0", "--time", "2026-01-01T00:00Z"], "95"),
+            (base + ["2026-01-01T00:00:00"], "offset"),
+            (base + ["6001-01-01T00:00:00Z"], "range"),
+            (base + ["2026-02-30T00:00:00Z"], "day"),
+            (["sun", "--lat", "nan", "--lon", "0", "--height", "0", "--time", "2026-01-01T00:00Z"], "nan"),
+            (["sun", "--lon", "0", "--height", "0", "--time", "2026-01-01T00:00Z"], "--lat"),
+        ]:
+            r = run(*args)
+            self.assertNotEqual(r.returncode, 0, args)
+            self.assertIn(fragment, r.stderr, args)
+
+
+class Dome(unittest.TestCase):
+    def test_json(self):
+        r = run("dome", "geodesic:8", "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout)
+        self.assertEqual(len(j["cells"]), 341)
+        total = math.fsum(c["solid_angle_sr"] for c in j["cells"])
+        self.assertAlmostEqual(total, 2 * math.pi, delta=1e-12)
+        for c in j["cells"]:
+            self.assertEqual(len(c["dir_enu"]), 3)
+            self.assertGreaterEqual(c["dir_enu"][2], 0)
+            self.assertGreater(c["solid_angle_sr"], 0)
+
+    def test_polygons_and_svg(self):
+        with tempfile.TemporaryDirectory() as d:
+            svg = os.path.join(d, "dome.svg")
+            r = run("dome", "geodesic:3", "--json", "--polygons", "--svg", svg)
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertIn("polygon_enu", json.loads(r.stdout)["cells"][0])
+            with open(svg) as f:
+                self.assertIn("<polygon", f.read())
+
+    def test_bad_spec(self):
+        for spec in ("geodesic:0", "geodesic:99", "tregenza:145"):
+            r = run("dome", spec)
+            self.assertEqual(r.returncode, 1, spec)
+            self.assertIn(spec.split(":")[0], r.stderr)
+
+
+class Site(unittest.TestCase):
+    def test_round_trip(self):
+        origin = "34.47,135.81,140"
+        r = run("site", "to-enu", "--origin", origin, stdin="34.471 135.812 150\n")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        e = r.stdout.split()
+        self.assertGreater(float(e[0]), 0)  # east
+        self.assertGreater(float(e[1]), 0)  # north
+        r = run("site", "to-geodetic", "--origin", origin, stdin=" ".join(e) + "\n")
+        lat, lon, h = map(float, r.stdout.split())
+        self.assertAlmostEqual(lat, 34.471, places=9)
+        self.assertAlmostEqual(lon, 135.812, places=9)
+        self.assertAlmostEqual(h, 150, places=5)
+
+    def test_orthometric_without_geoid(self):
+        if os.path.exists("/usr/share/GeographicLib/geoids/egm96-5.pgm"):
+            self.skipTest("a geoid dataset is installed here")
+        r = run("site", "to-enu", "--origin", "34.47,135.81,140", "--orthometric", stdin="34.47 135.81 140\n")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("geoid", r.stderr)
+
+
+class Demo(unittest.TestCase):
+    def test_writes_report_deterministically(self):
+        outputs = []
+        with tempfile.TemporaryDirectory() as d:
+            for k in range(2):
+                out = os.path.join(d, f"run{k}")
+                r = run("demo", "--model", model("fisheye200-splined.cameramodel"), "--out", out, "--json")
+                self.assertEqual(r.returncode, 0, r.stderr)
+                summary = json.loads(r.stdout.strip().splitlines()[-1])
+                self.assertGreater(summary["samples_in_view"], 0)
+                with open(os.path.join(out, "sun_track.json")) as f:
+                    j = json.load(f)
+                j.pop("wall_s")
+                outputs.append(j)
+                self.assertTrue(os.path.getsize(os.path.join(out, "sky_camera.svg")) > 1000)
+        self.assertEqual(outputs[0], outputs[1])
+        # June solstice at Asuka: noon elevation 90 - 34.47 + 23.44.
+        self.assertAlmostEqual(outputs[0]["max_elevation_deg"], 78.97, delta=0.3)
+
+
+if __name__ == "__main__":
+    SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
+    unittest.main(argv=[sys.argv[0], "-v"])

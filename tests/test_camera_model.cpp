@@ -1,0 +1,263 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/error.hpp"
+#include "test_paths.hpp"
+
+namespace skyshade::calib {
+namespace {
+
+constexpr double kRoundTripTolerance_px = 1e-6;
+
+std::string fixture(const std::string& name) { return test::fixtures_dir() + "/camera-models/" + name; }
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+// Every mrcal 2.2 lens model with plausible intrinsics for a 1000 x 800 imager.
+std::vector<CameraModel> every_lens_model() {
+  std::vector<CameraModel> models;
+  const std::vector<double> core = {500, 510, 499.5, 399.5};
+  auto with = [&](std::vector<double> extra) {
+    std::vector<double> v = core;
+    v.insert(v.end(), extra.begin(), extra.end());
+    return v;
+  };
+  models.push_back(CameraModel::from_parameters("LENSMODEL_PINHOLE", core, 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_STEREOGRAPHIC", core, 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_LONLAT", {300, 300, 499.5, 399.5}, 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_LATLON", {300, 300, 499.5, 399.5}, 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_OPENCV4", with({-0.1, 0.02, 1e-4, -2e-4}), 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_OPENCV5", with({-0.1, 0.02, 1e-4, -2e-4, -0.003}), 1000, 800));
+  models.push_back(CameraModel::from_parameters(
+      "LENSMODEL_OPENCV8", with({0.3, 0.02, 1e-4, -2e-4, 1e-4, 0.6, 0.08, 0.001}), 1000, 800));
+  models.push_back(CameraModel::from_parameters(
+      "LENSMODEL_OPENCV12", with({-0.1, 0.02, 1e-4, -2e-4, 0, 0, 0, 0, 1e-4, -1e-4, 2e-4, 1e-5}), 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_CAHVOR", with({0.01, -0.02, 0, -0.05, 0.01}), 1000, 800));
+  models.push_back(CameraModel::from_parameters("LENSMODEL_CAHVORE_linearity=0.30",
+                                                with({0.01, -0.02, 0, -0.05, 0.01, 0, 0, 0}), 1000, 800));
+  models.push_back(CameraModel::load(fixture("fisheye200-splined.cameramodel")));
+  return models;
+}
+
+TEST(CameraModel, LoadsMrcalPythonFilesWithOptimizationInputs) {
+  const CameraModel splined = CameraModel::load(fixture("figueroa-splined.cameramodel"));
+  EXPECT_EQ(splined.lensmodel_name(), "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170");
+  EXPECT_EQ(splined.width_px(), 6016);
+  EXPECT_EQ(splined.height_px(), 4016);
+  EXPECT_EQ(splined.intrinsics().size(), 4u + 2u * 30u * 20u);
+  EXPECT_NEAR(splined.intrinsics()[0], 2018.958210, 1e-5);
+  EXPECT_TRUE(splined.is_splined());
+  EXPECT_TRUE(splined.supports_rays_behind());
+
+  const CameraModel opencv8 = CameraModel::load(fixture("figueroa-opencv8.cameramodel"));
+  EXPECT_EQ(opencv8.lensmodel_name(), "LENSMODEL_OPENCV8");
+  EXPECT_EQ(opencv8.intrinsics().size(), 12u);
+  EXPECT_DOUBLE_EQ(opencv8.intrinsics()[0], 2073.872915);
+  EXPECT_FALSE(opencv8.supports_rays_behind());
+}
+
+TEST(CameraModel, FixturesAreTheExternalFiles) {
+  // fixtures/camera-models copies ../shared/external/mrcal-figueroa; they must not drift.
+  const std::string external = test::external_dir() + "/mrcal-figueroa/";
+  if (!std::filesystem::exists(external)) GTEST_SKIP() << "no " << external << " on this machine";
+  EXPECT_EQ(read_text(fixture("figueroa-splined.cameramodel")), read_text(external + "splined-0.cameramodel"));
+  EXPECT_EQ(read_text(fixture("figueroa-opencv8.cameramodel")), read_text(external + "opencv8-0.cameramodel"));
+}
+
+TEST(CameraModel, UnprojectThenProjectRoundTripsForEveryLensModel) {
+  for (const CameraModel& model : every_lens_model()) {
+    SCOPED_TRACE(model.lensmodel_name());
+    std::vector<Eigen::Vector2d> q;
+    for (double v = 0; v <= model.height_px() - 1; v += (model.height_px() - 1) / 20.0)
+      for (double u = 0; u <= model.width_px() - 1; u += (model.width_px() - 1) / 20.0) q.emplace_back(u, v);
+    std::vector<PointStatus> status;
+    const auto rays = model.unproject(q, &status);
+    std::vector<Eigen::Vector3d> good;
+    std::vector<Eigen::Vector2d> good_q;
+    for (std::size_t i = 0; i < q.size(); ++i) {
+      if (status[i] == PointStatus::kOk) {
+        EXPECT_NEAR(rays[i].norm(), 1.0, 1e-12);
+        good.push_back(rays[i]);
+        good_q.push_back(q[i]);
+      } else {
+        EXPECT_TRUE(rays[i].array().isNaN().all()) << "invalid points must not carry values";
+      }
+    }
+    EXPECT_GT(good.size(), q.size() / 2);
+    std::vector<PointStatus> status_back;
+    const auto back = model.project(good, &status_back);
+    for (std::size_t i = 0; i < good.size(); ++i) {
+      ASSERT_EQ(status_back[i], PointStatus::kOk);
+      EXPECT_LT((back[i] - good_q[i]).norm(), kRoundTripTolerance_px) << "at " << good_q[i].transpose();
+    }
+  }
+}
+
+TEST(CameraModel, BatchedEqualsOneAtATime) {
+  const CameraModel model = CameraModel::load(fixture("figueroa-splined.cameramodel"));
+  std::mt19937 rng(7);
+  std::normal_distribution<double> n(0, 1);
+  std::vector<Eigen::Vector3d> p;
+  for (int i = 0; i < 300; ++i) p.emplace_back(n(rng), n(rng), n(rng) + 1.5);
+  p.emplace_back(NAN, 0, 1);
+  p.emplace_back(0, 0, -1);
+  std::vector<PointStatus> batch_status;
+  const auto batch = model.project(p, &batch_status);
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    std::vector<PointStatus> one_status;
+    const auto one = model.project(std::vector<Eigen::Vector3d>{p[i]}, &one_status);
+    EXPECT_EQ(one_status[0], batch_status[i]);
+    if (has_value(batch_status[i])) {
+      EXPECT_EQ(one[0], batch[i]);
+    }
+  }
+}
+
+TEST(CameraModel, ValidityIsExplicit) {
+  const CameraModel opencv8 = CameraModel::load(fixture("figueroa-opencv8.cameramodel"));
+  std::vector<PointStatus> s;
+  const auto q = opencv8.project({{0, 0, 1}, {0.3, 0.1, -1}, {1, 0, 0}, {NAN, 0, 1}, {0, 0, 0},
+                                  {INFINITY, 0, 1}, {50, 0, 1}},
+                                 &s);
+  EXPECT_EQ(s[0], PointStatus::kOk);
+  EXPECT_EQ(s[1], PointStatus::kBehindCamera) << "OPENCV models cannot represent rays behind";
+  EXPECT_EQ(s[2], PointStatus::kBehindCamera) << "z = 0 is not in front";
+  EXPECT_EQ(s[3], PointStatus::kNotFinite);
+  EXPECT_EQ(s[4], PointStatus::kNotFinite) << "a zero vector is no ray";
+  EXPECT_EQ(s[5], PointStatus::kNotFinite);
+  EXPECT_EQ(s[6], PointStatus::kOutsideImager);
+  EXPECT_TRUE(std::isfinite(q[6].x())) << "outside-imager projections keep their value";
+  EXPECT_TRUE(std::isnan(q[1].x()));
+
+  const CameraModel splined = CameraModel::load(fixture("figueroa-splined.cameramodel"));
+  splined.project({{0, 0, 1}, {1, 0, -0.3}, {0, 0, -1}}, &s);
+  EXPECT_EQ(s[0], PointStatus::kOk);
+  EXPECT_EQ(s[1], PointStatus::kOutsideKnots) << "107 deg is beyond a 170 deg spline";
+  EXPECT_EQ(s[2], PointStatus::kBehindCamera);
+
+  std::vector<PointStatus> us;
+  splined.unproject({{NAN, 10}, {-1e6, 10}}, &us);
+  EXPECT_EQ(us[0], PointStatus::kNotFinite);
+  EXPECT_FALSE(has_value(us[1]));
+}
+
+TEST(CameraModel, SplinedBeyond180Degrees) {
+  const CameraModel fisheye = CameraModel::load(fixture("fisheye200-splined.cameramodel"));
+  // Rays 95 deg off the axis (5 deg behind the image plane) project and come back. The knots
+  // span 200 deg along x only (16 x 12 knots: about 150 deg along y), so go left and right.
+  const double a = 95.0 * M_PI / 180;
+  std::vector<Eigen::Vector3d> rays = {{std::sin(a), 0, std::cos(a)}, {-std::sin(a), 0.1, std::cos(a)}};
+  std::vector<PointStatus> s;
+  const auto q = fisheye.project(rays, &s);
+  ASSERT_EQ(s[0], PointStatus::kOk);
+  ASSERT_EQ(s[1], PointStatus::kOk);
+  const auto back = fisheye.unproject(q, &s);
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_EQ(s[i], PointStatus::kOk);
+    EXPECT_LT(std::acos(std::min(1.0, back[i].dot(rays[i]))), 1e-9);
+    EXPECT_LT(back[i].z(), 0) << "the ray is behind the camera's image plane";
+  }
+}
+
+TEST(CameraModel, SaveLoadRoundTrip) {
+  for (const CameraModel& model : every_lens_model()) {
+    SCOPED_TRACE(model.lensmodel_name());
+    const std::string path = testing::TempDir() + "/roundtrip.cameramodel";
+    model.save(path);
+    const CameraModel loaded = CameraModel::load(path);
+    EXPECT_EQ(loaded.lensmodel_name(), model.lensmodel_name());
+    EXPECT_EQ(loaded.width_px(), model.width_px());
+    ASSERT_EQ(loaded.intrinsics().size(), model.intrinsics().size());
+    for (std::size_t i = 0; i < model.intrinsics().size(); ++i)
+      EXPECT_EQ(loaded.intrinsics()[i], model.intrinsics()[i]) << "saving must not lose precision";
+    EXPECT_EQ(loaded.rt_cam_ref(), model.rt_cam_ref());
+  }
+}
+
+class BadModelFile : public testing::Test {
+ protected:
+  std::string write(const std::string& name, const std::string& content) {
+    const std::string path = testing::TempDir() + "/" + name;
+    std::ofstream(path, std::ios::binary) << content;
+    return path;
+  }
+  // The error must be a ParseError naming the file.
+  void expect_parse_error(const std::string& path, const std::string& fragment = "") {
+    try {
+      CameraModel::load(path);
+      ADD_FAILURE() << "loaded a bad model " << path;
+    } catch (const ParseError& e) {
+      EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+      if (!fragment.empty()) {
+        EXPECT_NE(std::string(e.what()).find(fragment), std::string::npos) << e.what();
+      }
+    }
+  }
+  const std::string good_ =
+      "{ 'lensmodel': 'LENSMODEL_PINHOLE', 'intrinsics': [500, 500, 320, 240],\n"
+      "  'imagersize': [640, 480], 'extrinsics': [0, 0, 0, 0, 0, 0] }\n";
+};
+
+TEST_F(BadModelFile, GoodControlLoads) { EXPECT_NO_THROW(CameraModel::load(write("good.cameramodel", good_))); }
+
+TEST_F(BadModelFile, MissingFileIsAnIoError) {
+  EXPECT_THROW(CameraModel::load(testing::TempDir() + "/no-such.cameramodel"), IoError);
+}
+
+TEST_F(BadModelFile, Empty) { expect_parse_error(write("empty.cameramodel", "  \n"), "empty"); }
+
+TEST_F(BadModelFile, Garbled) {
+  expect_parse_error(write("garbled.cameramodel", "{ 'lensmodel': LENSMODEL_PINHOLE }}}"));
+  expect_parse_error(write("binary.cameramodel", std::string("\x7f" "ELF\0\0\x01", 7)), "NUL");
+}
+
+TEST_F(BadModelFile, Truncated) {
+  const std::string full = read_text(fixture("figueroa-splined.cameramodel"));
+  for (std::size_t length : {std::size_t(10), std::size_t(800), std::size_t(5000)})
+    expect_parse_error(write("truncated.cameramodel", full.substr(0, length)));
+}
+
+TEST_F(BadModelFile, NotFiniteIntrinsics) {
+  std::string text = good_;
+  text.replace(text.find("500, 500"), 8, "nan, 500");
+  const std::string path = write("nan.cameramodel", text);
+  try {
+    CameraModel::load(path);
+    ADD_FAILURE() << "loaded NaN intrinsics";
+  } catch (const ParseError& e) {
+    // mrcal may refuse it itself, or hand it to us; either way a clear parse error.
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos);
+  }
+}
+
+TEST_F(BadModelFile, UnknownLensModel) {
+  std::string text = good_;
+  text.replace(text.find("LENSMODEL_PINHOLE"), 17, "LENSMODEL_FANCY99");
+  expect_parse_error(write("unknown.cameramodel", text), "LENSMODEL_OPENCV8");
+  EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_FANCY99", {1, 1, 0, 0}, 10, 10), ParseError);
+}
+
+TEST_F(BadModelFile, WrongIntrinsicsCountOrSize) {
+  std::string text = good_;
+  text.replace(text.find("320, 240"), 8, "320");
+  expect_parse_error(write("count.cameramodel", text));
+  EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {1, 1, 0}, 10, 10), ParseError);
+  EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {1, 1, 0, 0}, 0, 10), ParseError);
+  EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {-1, 1, 0, 0}, 10, 10), ParseError);
+  EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {1, INFINITY, 0, 0}, 10, 10), ParseError);
+}
+
+}  // namespace
+}  // namespace skyshade::calib
