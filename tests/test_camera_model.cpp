@@ -225,8 +225,49 @@ TEST_F(BadModelFile, Garbled) {
 
 TEST_F(BadModelFile, Truncated) {
   const std::string full = read_text(fixture("figueroa-splined.cameramodel"));
-  for (std::size_t length : {std::size_t(10), std::size_t(800), std::size_t(5000)})
+  for (std::size_t length = 10; length < full.size() - 10; length += full.size() / 53)
     expect_parse_error(write("truncated.cameramodel", full.substr(0, length)));
+}
+
+TEST_F(BadModelFile, CommentRunningToTheEnd) {
+  // mrcal 2.2 reads past its buffer on a comment without a final newline (ASan found it).
+  expect_parse_error(write("comment.cameramodel", "# generated"));
+  std::string text = good_;
+  text += "# trailing comment, no newline";
+  EXPECT_NO_THROW(CameraModel::load(write("trailing.cameramodel", text)));
+}
+
+TEST_F(BadModelFile, EveryTruncationIsRefusedCleanly) {
+  // Every prefix of a valid model either loads (only the whole) or is a ParseError: no crash,
+  // no read out of bounds (this test means most under ASan).
+  for (std::size_t length = 0; length < good_.size() - 2; ++length) {
+    SCOPED_TRACE(length);
+    EXPECT_THROW(CameraModel::parse(good_.substr(0, length), "prefix"), ParseError);
+  }
+  EXPECT_NO_THROW(CameraModel::parse(good_, "whole"));
+}
+
+TEST_F(BadModelFile, RandomCorruptionNeverCrashes) {
+  // Byte flips, deletions and insertions: each result loads as a valid model or is refused.
+  std::mt19937 rng(1234);
+  const std::string alphabet = "{}[]()'\"#,:.-+e0123456789 \nabcxyzLENSMODEL_";
+  for (int trial = 0; trial < 3000; ++trial) {
+    std::string text = good_;
+    for (int edit = 0; edit < 1 + trial % 4; ++edit) {
+      const std::size_t at = rng() % text.size();
+      const char c = alphabet[rng() % alphabet.size()];
+      switch (rng() % 3) {
+        case 0: text[at] = c; break;
+        case 1: text.erase(at, 1); break;
+        default: text.insert(at, 1, c); break;
+      }
+    }
+    try {
+      const CameraModel m = CameraModel::parse(text, "corrupt");
+      for (double v : m.intrinsics()) ASSERT_TRUE(std::isfinite(v));
+    } catch (const ParseError&) {
+    }
+  }
 }
 
 TEST_F(BadModelFile, NotFiniteIntrinsics) {

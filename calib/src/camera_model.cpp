@@ -19,6 +19,7 @@ namespace skyshade::calib {
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr std::size_t kParserPadding = 256;
 
 // RAII over mrcal's malloc()ed cameramodel (flexible array member), as the reader returns it.
 struct MrcalModelDeleter {
@@ -57,6 +58,42 @@ bool all_finite(const double* values, std::size_t n) {
   for (std::size_t i = 0; i < n; ++i)
     if (!std::isfinite(values[i])) return false;
   return true;
+}
+
+// mrcal 2.2's parser runs past the end of its buffer on an unterminated string or comment
+// (found under ASan). This lexical pre-scan refuses such text first, so that mrcal only ever
+// sees input whose strings, comments and brackets all close.
+void check_lexically_complete(std::string_view text, const std::string& source) {
+  std::vector<char> open;
+  std::size_t line = 1;
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    const char c = text[i];
+    if (c == '\n') ++line;
+    if (c == '#') {
+      while (i < text.size() && text[i] != '\n') ++i;
+      if (i < text.size()) ++line;
+    } else if (c == '\'' || c == '"') {
+      const std::size_t start_line = line;
+      for (++i; i < text.size() && text[i] != c; ++i) {
+        if (text[i] == '\\') ++i;
+        else if (text[i] == '\n') ++line;
+      }
+      if (i >= text.size())
+        throw ParseError(source + ": truncated camera model: unterminated string from line " +
+                         std::to_string(start_line));
+    } else if (c == '{' || c == '[' || c == '(') {
+      open.push_back(c);
+    } else if (c == '}' || c == ']' || c == ')') {
+      const char expected = c == '}' ? '{' : (c == ']' ? '[' : '(');
+      if (open.empty() || open.back() != expected)
+        throw ParseError(source + ": garbled camera model: unbalanced '" + std::string(1, c) +
+                         "' on line " + std::to_string(line));
+      open.pop_back();
+    }
+  }
+  if (!open.empty())
+    throw ParseError(source + ": truncated camera model: " + std::to_string(open.size()) +
+                     " unclosed bracket(s) at the end");
 }
 
 }  // namespace
@@ -277,7 +314,15 @@ CameraModel CameraModel::parse(std::string_view text, const std::string& source_
   if (text.find('\0') != std::string_view::npos) {
     throw ParseError(source_name + ": camera model contains NUL bytes (binary file?)");
   }
-  MrcalModelPtr raw(mrcal_read_cameramodel_string(text.data(), static_cast<int>(text.size())));
+  check_lexically_complete(text, source_name);
+  // mrcal 2.2's parser reads past the end of its buffer (found under ASan) when a '#' comment
+  // runs to the end without a newline: it scans for the '\n' beyond the NUL. Hand it a copy that
+  // ends in a newline, NUL-terminated with padding for its look-ahead; embedded NULs were refused
+  // above, so nothing is cut short.
+  std::string padded(text);
+  padded += '\n';
+  padded.append(kParserPadding, '\0');
+  MrcalModelPtr raw(mrcal_read_cameramodel_string(padded.c_str(), 0));
   if (!raw) {
     // mrcal explains the parse failure on stderr; say which file and what to check.
     const bool has_lensmodel = text.find("lensmodel") != std::string_view::npos;
