@@ -1,1 +1,9 @@
-
+# Benchmarks: each prints run time against error on data with known truth, side by side with
+# the naive method, as ratios. Results and the commands that made them: docs/BENCHMARKS.md.
+function(skyshade_bench name)
+  add_executable(${name} ${name}.cpp)
+  target_link_libraries(${name} PRIVATE ${ARGN} skyshade::compile_options)
+endfunction()
+skyshade_bench(bench_sun skyshade::calib)
+skyshade_bench(bench_dome skyshade::luminance)
+skyshade_bench(bench_camera_model skyshade::calib Mrcal::mrcal)

@@ -129,12 +129,14 @@ int run_demo(const Argv& argv) {
   }
   svg.polyline(track, "stroke:#ff6020;stroke-width:2");
   char caption[256];
+  std::snprintf(caption, sizeof caption, "%s, looking up (image right = east, down = north)",
+                std::filesystem::path(model_path).filename().c_str());
+  svg.text(6, model.height_px() * scale + 16, caption, "font-size:12px");
   std::snprintf(caption, sizeof caption,
-                "%s: sun track %s (UTC%+.1f) at %.4f N %.4f E; %zu of %zu %s cells in view",
-                std::filesystem::path(model_path).filename().c_str(), args.value("date").value_or("2026-06-21").c_str(),
-                utc_offset_h, sun_options.latitude_deg, sun_options.longitude_deg, cells_seen, dome.size(),
-                dome.spec().c_str());
-  svg.text(6, model.height_px() * scale + 26, caption, "font-size:12px");
+                "sun %s (UTC%+.1f) at %.4f N %.4f E; %zu of %zu %s cells in view (gold: crossed)",
+                args.value("date").value_or("2026-06-21").c_str(), utc_offset_h, sun_options.latitude_deg,
+                sun_options.longitude_deg, cells_seen, dome.size(), dome.spec().c_str());
+  svg.text(6, model.height_px() * scale + 34, caption, "font-size:12px");
   const std::string svg_path = out_dir + "/sky_camera.svg";
   svg.save(svg_path);
 

@@ -116,23 +116,29 @@ DomeCell voronoi_cell(const std::vector<Vector3d>& lights, std::size_t i) {
   by_distance.reserve(lights.size());
   for (std::size_t j = 0; j < lights.size(); ++j)
     if (j != i) by_distance.emplace_back(-p.dot(lights[j]), j);
-  std::sort(by_distance.begin(), by_distance.end());
 
   const double big = 1e3;  // 89.94 deg: every cell lies well inside its light's hemisphere
-  std::vector<Vector2d> poly = {{-big, -big}, {big, -big}, {big, big}, {-big, big}};
-  // Horizon: z(p + t) >= 0.
-  poly = clip(poly, Vector2d(e1.z(), e2.z()), p.z());
   auto radius_of = [&](const std::vector<Vector2d>& pg) {
     double r = 0;
     for (const auto& t : pg) r = std::max(r, std::atan(t.norm()));
     return r;
   };
-  for (const auto& [neg_dot, j] : by_distance) {
-    // A light further than twice the cell's radius cannot cut it (triangle inequality).
-    const double angle = std::acos(std::clamp(-neg_dot, -1.0, 1.0));
-    if (angle > 2 * radius_of(poly) + 1e-9) break;
-    const Vector3d n = p - lights[j];  // (p - q_j) . d >= 0: closer to p than to q_j
-    poly = clip(poly, Vector2d(n.dot(e1), n.dot(e2)), n.dot(p));
+  // Clip by the nearest k lights (selected, not sorted: O(n)); that suffices once the (k+1)-th
+  // nearest is further than twice the cell's radius (triangle inequality). Else double k.
+  std::vector<Vector2d> poly;
+  for (std::size_t k = std::min<std::size_t>(24, by_distance.size());; k = std::min(2 * k, by_distance.size())) {
+    std::nth_element(by_distance.begin(), by_distance.begin() + (k - 1), by_distance.end());
+    std::sort(by_distance.begin(), by_distance.begin() + k);
+    poly = {{-big, -big}, {big, -big}, {big, big}, {-big, big}};
+    poly = clip(poly, Vector2d(e1.z(), e2.z()), p.z());  // horizon: z(p + t) >= 0
+    for (std::size_t m = 0; m < k; ++m) {
+      const Vector3d n = p - lights[by_distance[m].second];  // closer to p than to light j
+      poly = clip(poly, Vector2d(n.dot(e1), n.dot(e2)), n.dot(p));
+    }
+    if (k == by_distance.size()) break;
+    const double next_angle = std::acos(std::clamp(
+        -std::min_element(by_distance.begin() + k, by_distance.end())->first, -1.0, 1.0));
+    if (next_angle > 2 * radius_of(poly) + 1e-9) break;
   }
   DomeCell cell;
   cell.dir_enu = p;

@@ -1,0 +1,37 @@
+#pragma once
+// Shared helpers for the benchmarks: best-of-N timing and a table printer. Benchmarks print
+// ratios beside absolute times (machines are noisy); none of this is in a pass/fail test.
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <functional>
+#include <string>
+#include <vector>
+
+namespace skyshade::bench {
+
+// Best wall time of `repeats` runs of fn, in seconds.
+inline double best_time_s(const std::function<void()>& fn, int repeats = 5) {
+  double best = 1e300;
+  for (int r = 0; r < repeats; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    fn();
+    const auto t1 = std::chrono::steady_clock::now();
+    best = std::min(best, std::chrono::duration<double>(t1 - t0).count());
+  }
+  return best;
+}
+
+// Keeps the optimiser from discarding a result.
+template <typename T>
+inline void keep(const T& value) {
+  asm volatile("" : : "g"(&value) : "memory");
+}
+
+inline bool has_flag(int argc, char** argv, const char* flag) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == flag) return true;
+  return false;
+}
+
+}  // namespace skyshade::bench
