@@ -22,5 +22,8 @@ int run_sun(const Argv& args);
 int run_dome(const Argv& args);
 int run_site(const Argv& args);
 int run_demo(const Argv& args);
+int run_radiometry(const Argv& args);
+int run_sky(const Argv& args);
+int run_luminance(const Argv& args);
 
 }  // namespace skyshade::cli

@@ -63,6 +63,21 @@ const std::vector<Command>& commands() {
        "       skyshade site to-geodetic --origin LAT,LON,H [--orthometric] [--json] < 'e n u' lines\n"
        "Heights are WGS84-ellipsoidal; --orthometric needs a GeographicLib geoid dataset.",
        run_site},
+      {"radiometry", "the sky camera's radiometric model: calibrate from a bracket, inspect",
+       "skyshade radiometry calibrate --bracket BRACKET.csv [--black-level N] [--saturation N]\n"
+       "             [--reference-luminance CD_M2 --reference-pixel U,V] --out RADIOMETRY.json [--json]\n"
+       "skyshade radiometry merge --bracket BRACKET.csv [--radiometry FILE] --out RADIANCE.exr [--json]",
+       run_radiometry},
+      {"sky", "simulate sky brackets with exact truth (15 CIE skies, sun, obstructions)",
+       "skyshade sky simulate --model SKY.cameramodel [--R-enu-cam r00,...,r22] [--cie-type N]\n"
+       "             [--sun-azimuth-deg A --sun-elevation-deg E] [--exposures-us A,B,C] [--dome geodesic:F]\n"
+       "             --out DIR   (writes frames, bracket.csv, radiometry.json, truth.json)",
+       run_sky},
+      {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",
+       "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
+       "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
+       "             --dome geodesic:F --json OUT.json",
+       run_luminance},
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

@@ -33,3 +33,6 @@ add_test(NAME mrcal_python_crosscheck
 add_test(NAME cli_contract
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
           ${PROJECT_SOURCE_DIR})
+skyshade_test(test_radiometry skyshade::luminance)
+skyshade_test(test_sky_simulator skyshade::luminance)
+skyshade_test(test_sky_cells skyshade::luminance)

@@ -1,0 +1,3 @@
+#include "skyshade/luminance/radiometry.hpp"
+
+namespace skyshade::luminance {}  // filled in by the radiometry work

@@ -1,0 +1,3 @@
+#include "skyshade/luminance/sky_cells.hpp"
+
+namespace skyshade::luminance {}

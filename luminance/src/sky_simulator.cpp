@@ -1,0 +1,3 @@
+#include "skyshade/luminance/sky_simulator.hpp"
+
+namespace skyshade::luminance {}  // filled in by the sky_simulator work
