@@ -1,1 +1,252 @@
 #include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+#include <functional>
+
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/sky_cells.hpp"
+
+namespace skyshade::luminance {
+namespace {
+
+using Eigen::Vector3d;
+constexpr double kDeg = M_PI / 180;
+
+// A 200 deg stereographic all-sky lens looking up (camera x = east, y = north, z = up).
+calib::CameraModel all_sky_lens(int size_px) {
+  const double f = size_px / (4 * std::tan(200.0 * kDeg / 4));
+  return calib::CameraModel::from_parameters("LENSMODEL_STEREOGRAPHIC", {f, f, (size_px - 1) / 2.0, (size_px - 1) / 2.0},
+                                             size_px, size_px);
+}
+
+// Mean radiance over each pixel footprint, by n x n point samples (denser near `hot`).
+ImageF render(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam,
+              const std::function<Vector3d(const Vector3d&)>& radiance, int n = 3,
+              const Vector3d& hot = Vector3d::Zero(), double hot_radius_rad = 0, int hot_n = 32) {
+  ImageF image(model.width_px(), model.height_px(), 3);
+  std::vector<double> q, v;
+  for (int y = 0; y < model.height_px(); ++y) {
+    for (int x = 0; x < model.width_px(); ++x) {
+      double c[3] = {double(x), double(y), 0}, dc[3];
+      std::vector<calib::PointStatus> st(1);
+      model.unproject(c, 1, dc, st.data());
+      if (!calib::has_value(st[0])) continue;
+      const Vector3d centre = R_enu_cam * Vector3d(dc[0], dc[1], dc[2]);
+      const int m = (hot_radius_rad > 0 && std::acos(std::clamp(centre.dot(hot), -1.0, 1.0)) < hot_radius_rad) ? hot_n : n;
+      q.clear();
+      for (int j = 0; j < m; ++j)
+        for (int i = 0; i < m; ++i) q.insert(q.end(), {x - 0.5 + (i + 0.5) / m, y - 0.5 + (j + 0.5) / m});
+      v.resize(q.size() / 2 * 3);
+      std::vector<calib::PointStatus> s(q.size() / 2);
+      model.unproject(q.data(), s.size(), v.data(), s.data());
+      Vector3d sum = Vector3d::Zero();
+      for (std::size_t k = 0; k < s.size(); ++k)
+        if (calib::has_value(s[k])) sum += radiance(R_enu_cam * Vector3d(v[3 * k], v[3 * k + 1], v[3 * k + 2]));
+      const Vector3d mean = sum / double(s.size());
+      for (int ch = 0; ch < 3; ++ch) image.pixel(x, y)[ch] = static_cast<float>(mean[ch]);
+    }
+  }
+  return image;
+}
+
+// Integral of f over a dome cell by recursive subdivision of its fan triangles.
+double integrate_cell(const DomeCell& cell, const std::function<double(const Vector3d&)>& f, int depth = 6) {
+  std::function<double(const Vector3d&, const Vector3d&, const Vector3d&, int)> tri =
+      [&](const Vector3d& a, const Vector3d& b, const Vector3d& c, int d) -> double {
+    if (d == 0) {
+      const double area = 2 * std::atan2(std::abs(a.dot(b.cross(c))), 1 + a.dot(b) + b.dot(c) + c.dot(a));
+      return area * f((a + b + c).normalized());
+    }
+    const Vector3d ab = (a + b).normalized(), bc = (b + c).normalized(), ca = (c + a).normalized();
+    return tri(a, ab, ca, d - 1) + tri(ab, b, bc, d - 1) + tri(ca, bc, c, d - 1) + tri(ab, bc, ca, d - 1);
+  };
+  Vector3d centre = Vector3d::Zero();
+  for (const auto& v : cell.polygon) centre += v;
+  centre.normalize();
+  double sum = 0;
+  for (std::size_t k = 0; k < cell.polygon.size(); ++k)
+    sum += tri(centre, cell.polygon[k], cell.polygon[(k + 1) % cell.polygon.size()], depth);
+  return sum;
+}
+
+Vector3d smooth_sky(const Vector3d& d) {
+  const double L = 1000 * (1 + 0.5 * d.x() + 0.3 * d.z() * d.z() + 0.2 * std::exp(-3 * std::acos(std::clamp(d.dot(Vector3d(0.3, -0.5, 0.81).normalized()), -1.0, 1.0))));
+  return Vector3d(0.9 * L, L, 1.2 * L);
+}
+
+TEST(SkyTable, SeenSolidAnglesMatchTheCells) {
+  const Dome dome = Dome::geodesic(4);
+  const SkyTable table = SkyTable::build(all_sky_lens(256), Eigen::Matrix3d::Identity(), dome);
+  double total = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    total += table.seen_solid_angle_sr()[i];
+    EXPECT_NEAR(table.coverage(i), 1.0, 2e-3) << "cell " << i << " at elevation "
+                                              << std::asin(dome.cell(i).dir_enu.z()) / kDeg;
+  }
+  EXPECT_NEAR(total, 2 * M_PI, 2 * M_PI * 2e-4) << "the whole hemisphere is in view";
+  EXPECT_GT(table.stats().boundary_samples, 0u);
+  EXPECT_LT(table.stats().boundary_samples, table.stats().samples / 2);
+}
+
+TEST(SkyTable, SmoothSkyPerCellAccuracy) {
+  const Dome dome = Dome::geodesic(4);
+  const auto model = all_sky_lens(384);
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const ImageF image = render(model, Eigen::Matrix3d::Identity(), smooth_sky);
+  const SkyMeasurement m = measure_sky(table, image);
+  EXPECT_FALSE(m.sun.visible) << "no sun in this sky";
+  double sum_sq = 0, worst = 0;
+  int counted = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;  // the criterion
+    const double truth = integrate_cell(dome.cell(i), [](const Vector3d& d) { return smooth_sky(d).y(); });
+    const double rel = m.S_rgb[i].y() / truth - 1;
+    sum_sq += rel * rel, worst = std::max(worst, std::abs(rel)), ++counted;
+  }
+  const double rms = std::sqrt(sum_sq / counted);
+  EXPECT_LT(rms, 1e-3) << "0.1 % RMS";
+  EXPECT_LT(worst, 5e-3) << "0.5 % worst";
+  // SH9 DC term: the integral of L * Y00 over the hemisphere.
+  double integral = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i)
+    integral += integrate_cell(dome.cell(i), [](const Vector3d& d) { return smooth_sky(d).y(); });
+  EXPECT_NEAR(m.sh9[0].y(), 0.282095 * integral, 0.282095 * integral * 2e-3);
+}
+
+TEST(SkyTable, StrideTwoCostsLittle) {
+  const Dome dome = Dome::geodesic(4);
+  const auto model = all_sky_lens(384);
+  SkyTableOptions options;
+  options.stride_px = 2;
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome, options);
+  const SkyMeasurement m = measure_sky(table, render(model, Eigen::Matrix3d::Identity(), smooth_sky, 2));
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+    const double truth = integrate_cell(dome.cell(i), [](const Vector3d& d) { return smooth_sky(d).y(); });
+    EXPECT_NEAR(m.S_rgb[i].y() / truth, 1.0, 5e-3) << "cell " << i;
+  }
+}
+
+TEST(SkyTable, SunIsMeasuredAndTakenOut) {
+  const Dome dome = Dome::geodesic(4);
+  const auto model = all_sky_lens(1024);  // 0.2 deg per pixel: the disc spans about 3 px
+  const Vector3d sun_dir = Vector3d(0.35, -0.42, 0.84).normalized();
+  const double sun_radius = 0.2666 * kDeg, sun_sr = 2 * M_PI * (1 - std::cos(sun_radius));
+  const double E_sun = 80000;  // lux, normal
+  const double L_sun = E_sun / sun_sr;  // uniform disc (cos factor ~1)
+  auto sky_and_sun = [&](const Vector3d& d) -> Vector3d {
+    Vector3d L = smooth_sky(d);
+    if (std::acos(std::clamp(d.dot(sun_dir), -1.0, 1.0)) < sun_radius) L += Vector3d::Constant(L_sun);
+    return L;
+  };
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const ImageF image = render(model, Eigen::Matrix3d::Identity(), sky_and_sun, 2, sun_dir, 2 * kDeg, 48);
+  const SkyMeasurement m = measure_sky(table, image);
+  ASSERT_TRUE(m.sun.visible);
+  EXPECT_FALSE(m.sun.clipped);
+  EXPECT_LT(std::acos(std::clamp(m.sun.dir_enu.dot(sun_dir), -1.0, 1.0)) / kDeg, 0.05) << "sun direction";
+  EXPECT_NEAR(m.sun.illuminance_lux / E_sun, 1.0, 0.02) << "sun illuminance within 2 %";
+  const int behind = dome.cell_of(sun_dir);
+  const double truth = integrate_cell(dome.cell(behind), [](const Vector3d& d) { return smooth_sky(d).y(); });
+  EXPECT_NEAR(m.S_rgb[behind].y() / truth, 1.0, 0.01) << "the cell behind the sun, sky filled in";
+  EXPECT_GT(m.sun.filled_sr, sun_sr);
+  const double horizontal_truth = E_sun * sun_dir.z();
+  EXPECT_NEAR(m.horizontal_illuminance_lux - m.horizontal_illuminance_sky_lux, horizontal_truth, 0.02 * horizontal_truth);
+}
+
+TEST(SkyTable, ClippedSunIsFlaggedAndEstimated) {
+  const Dome dome = Dome::geodesic(3);
+  const auto model = all_sky_lens(512);
+  const Vector3d sun_dir = Vector3d(-0.2, 0.3, 0.9).normalized();
+  auto sky_and_sun = [&](const Vector3d& d) -> Vector3d {
+    return std::acos(std::clamp(d.dot(sun_dir), -1.0, 1.0)) < 0.8 * kDeg ? Vector3d::Constant(2e6) : smooth_sky(d);
+  };
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const ImageF image = render(model, Eigen::Matrix3d::Identity(), sky_and_sun, 2);
+  std::vector<std::uint8_t> clipped(image.pixel_count(), 0);
+  for (std::size_t p = 0; p < clipped.size(); ++p) clipped[p] = image.data[3 * p + 1] >= 2e6f;
+  const SkyMeasurement m = measure_sky(table, image, &clipped);
+  ASSERT_TRUE(m.sun.visible);
+  EXPECT_TRUE(m.sun.clipped);
+  EXPECT_TRUE(m.sun.estimated);
+  EXPECT_NEAR(m.sun.illuminance_lux, clear_sky_direct_normal_lux(std::asin(m.sun.dir_enu.z()) / kDeg), 1e-6 * m.sun.illuminance_lux + 1);
+  EXPECT_LT(std::acos(std::clamp(m.sun.dir_enu.dot(sun_dir), -1.0, 1.0)) / kDeg, 0.2);
+  for (double s : m.S) EXPECT_TRUE(std::isfinite(s));
+}
+
+TEST(SkyTable, CameraPointingDownSeesNoSky) {
+  const Dome dome = Dome::geodesic(3);
+  Eigen::Matrix3d down = Eigen::Matrix3d::Identity();
+  down(1, 1) = -1, down(2, 2) = -1;  // rotation by pi about x: z_cam points down
+  const auto model = all_sky_lens(128);
+  const SkyTable table = SkyTable::build(model, down, dome);
+  // Pointing down, the image corners (118 deg off-axis) still see a band above the horizon,
+  // never the sky above 28 deg.
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    double lowest = 90;
+    for (const auto& v : dome.cell(i).polygon) lowest = std::min(lowest, std::asin(v.z()) / kDeg);
+    if (lowest > 29) {
+      EXPECT_EQ(table.coverage(i), 0) << "cell " << i;
+    }
+  }
+  EXPECT_EQ(table.coverage(0), 0) << "the zenith is behind the camera";
+  const SkyMeasurement m = measure_sky(table, render(model, down, smooth_sky, 1));
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    EXPECT_TRUE(std::isfinite(m.S[i]));
+    if (m.coverage[i] == 0) {
+      EXPECT_EQ(m.S[i], 0);
+    }
+  }
+}
+
+TEST(SkyTable, TiltedCameraAndSkylineMask) {
+  const Dome dome = Dome::geodesic(4);
+  const Eigen::Matrix3d tilt = Eigen::AngleAxisd(30 * kDeg, Vector3d::UnitX()).toRotationMatrix();
+  const auto model = all_sky_lens(384);
+  SkyTableOptions options;
+  options.horizon_elevation_deg = {10, 10, 10, 10};  // a 10 deg skyline all round
+  const SkyTable table = SkyTable::build(model, tilt, dome, options);
+  const SkyMeasurement m = measure_sky(table, render(model, tilt, smooth_sky));
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    const double elevation = std::asin(dome.cell(i).dir_enu.z()) / kDeg;
+    if (elevation > 25 && m.coverage[i] > 0.999) {
+      const double truth = integrate_cell(dome.cell(i), [](const Vector3d& d) { return smooth_sky(d).y(); });
+      EXPECT_NEAR(m.S_rgb[i].y() / truth, 1.0, 5e-3) << "cell " << i;
+    }
+    bool below = true;
+    for (const auto& v : dome.cell(i).polygon) below = below && std::asin(v.z()) / kDeg < 9.9;
+    if (below) {
+      EXPECT_EQ(m.coverage[i], 0) << "cell " << i << " lies under the skyline";
+    }
+  }
+}
+
+TEST(SkyTable, RefusesBadInput) {
+  const Dome dome = Dome::geodesic(2);
+  const auto model = all_sky_lens(64);
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  ImageF image(64, 64, 3, 100.0f);
+  EXPECT_NO_THROW(measure_sky(table, image));
+  image.pixel(32, 20)[1] = NAN;
+  try {
+    measure_sky(table, image);
+    ADD_FAILURE() << "NaN radiance accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("(32, 20)"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(measure_sky(table, ImageF(63, 64, 3)), InvalidArgument);
+  EXPECT_THROW(measure_sky(table, ImageF(64, 64, 1)), InvalidArgument);
+  Eigen::Matrix3d not_rotation = Eigen::Matrix3d::Identity() * 2;
+  EXPECT_THROW(SkyTable::build(model, not_rotation, dome), InvalidArgument);
+  SkyTableOptions bad;
+  bad.stride_px = 0;
+  EXPECT_THROW(SkyTable::build(model, Eigen::Matrix3d::Identity(), dome, bad), InvalidArgument);
+  // Night: an all-zero sky gives zeros, no sun, no NaN.
+  const SkyMeasurement night = measure_sky(table, ImageF(64, 64, 3, 0.0f));
+  EXPECT_FALSE(night.sun.visible);
+  for (double s : night.S) EXPECT_EQ(s, 0);
+}
+
+}  // namespace
+}  // namespace skyshade::luminance

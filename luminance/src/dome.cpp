@@ -17,6 +17,7 @@ using Eigen::Vector2d;
 using Eigen::Vector3d;
 
 constexpr double kPi = std::numbers::pi;
+constexpr double kCandidateMargin_rad = 1.0 * kPi / 180;
 
 std::vector<Vector3d> icosahedron_vertices(std::vector<std::array<int, 3>>* faces) {
   std::vector<Vector3d> v;
@@ -253,7 +254,9 @@ void Dome::build_lookup() {
           r_bin = std::max(r_bin, std::acos(std::clamp(centre.dot(c), -1.0, 1.0)));
         for (std::size_t i = 0; i < n; ++i) {
           // Light i can own a point of the bin only if it is within r_bin + its cell radius.
-          const double limit = r_bin + cells_[i].radius_rad + 1e-9;
+          // (+ kCandidateMargin_rad: distance_to_boundary_rad relies on every light within that
+          // margin of the bin being listed.)
+          const double limit = r_bin + cells_[i].radius_rad + kCandidateMargin_rad + 1e-9;
           if (limit >= kPi || centre.dot(cells_[i].dir_enu) >= std::cos(limit))
             bin_candidates_.push_back(static_cast<std::uint32_t>(i));
         }
@@ -282,6 +285,27 @@ int Dome::cell_of(const Eigen::Vector3d& d) const {
     if (dot > best_dot || (dot == best_dot && static_cast<int>(i) < best)) best_dot = dot, best = static_cast<int>(i);
   }
   return best;
+}
+
+double Dome::distance_to_boundary_rad(const Eigen::Vector3d& d, int cell) const {
+  double best = std::asin(std::clamp(d.z(), -1.0, 1.0));  // the horizon
+  const Vector2d t = chart(d);
+  const int G = grid_size_;
+  const int bx = std::clamp(static_cast<int>((t.x() + 1) * 0.5 * G), 0, G - 1);
+  const int by = std::clamp(static_cast<int>((t.y() + 1) * 0.5 * G), 0, G - 1);
+  const std::size_t bin = static_cast<std::size_t>(by) * G + bx;
+  // Every light whose cell can reach this bin is a candidate; the bisectors of the true
+  // neighbours are among them, and the others are further away than the true edges.
+  const Vector3d& p = cells_[cell].dir_enu;
+  for (std::uint32_t k = bin_offsets_[bin]; k < bin_offsets_[bin + 1]; ++k) {
+    const std::uint32_t j = bin_candidates_[k];
+    if (static_cast<int>(j) == cell) continue;
+    const Vector3d n = (p - cells_[j].dir_enu).normalized();
+    best = std::min(best, std::asin(std::clamp(d.dot(n), -1.0, 1.0)));
+  }
+  // Lights owning points within kCandidateMargin_rad of d are all candidates (triangle
+  // inequality), so the answer is exact up to that margin and a lower bound beyond it.
+  return std::min(best, kCandidateMargin_rad);
 }
 
 int Dome::cell_of_brute_force(const Eigen::Vector3d& d) const {

@@ -1,3 +1,518 @@
 #include "skyshade/luminance/sky_cells.hpp"
 
-namespace skyshade::luminance {}
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <deque>
+#include <numbers>
+
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/radiometry.hpp"
+
+namespace skyshade::luminance {
+namespace {
+
+using Eigen::Vector2d;
+using Eigen::Vector3d;
+constexpr double kPi = std::numbers::pi;
+constexpr double kDeg = kPi / 180;
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+// Solid angle of the spherical triangle (a, b, c), unit vectors (Van Oosterom & Strackee).
+double triangle_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c) {
+  return 2 * std::atan2(std::abs(a.dot(b.cross(c))), 1 + a.dot(b) + b.dot(c) + c.dot(a));
+}
+double quad_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c, const Vector3d& d) {
+  return triangle_sr(a, b, c) + triangle_sr(a, c, d);
+}
+
+// Real spherical harmonics, l <= 2 (Ramamoorthi & Hanrahan's normalisation and order:
+// Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22).
+std::array<double, 9> sh_basis(const Vector3d& d) {
+  const double x = d.x(), y = d.y(), z = d.z();
+  return {0.282095, 0.488603 * y, 0.488603 * z, 0.488603 * x, 1.092548 * x * y, 1.092548 * y * z,
+          0.315392 * (3 * z * z - 1), 1.092548 * x * z, 0.546274 * (x * x - y * y)};
+}
+
+// Piecewise-linear periodic skyline (deg) at an azimuth (deg from north, clockwise).
+double skyline_deg(const std::vector<double>& profile, const Vector3d& d) {
+  if (profile.empty()) return -90;
+  double az = std::atan2(d.x(), d.y()) / kDeg;
+  if (az < 0) az += 360;
+  const double step = 360.0 / static_cast<double>(profile.size());
+  const double t = az / step;
+  const std::size_t i = static_cast<std::size_t>(std::floor(t)) % profile.size();
+  const double f = t - std::floor(t);
+  return profile[i] * (1 - f) + profile[(i + 1) % profile.size()] * f;
+}
+
+// Bilinear interpolation of exactly unprojected rays on a grid of pixel positions.
+class RayGrid {
+ public:
+  RayGrid(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam, int spacing_px)
+      : spacing_(spacing_px) {
+    nx_ = static_cast<int>(std::ceil((model.width_px() + 1.0) / spacing_px)) + 1;
+    ny_ = static_cast<int>(std::ceil((model.height_px() + 1.0) / spacing_px)) + 1;
+    std::vector<double> q(2 * static_cast<std::size_t>(nx_) * ny_), v(3 * static_cast<std::size_t>(nx_) * ny_);
+    for (int j = 0; j < ny_; ++j)
+      for (int i = 0; i < nx_; ++i) {
+        const std::size_t k = static_cast<std::size_t>(j) * nx_ + i;
+        q[2 * k] = -1.0 + i * spacing_px, q[2 * k + 1] = -1.0 + j * spacing_px;
+      }
+    std::vector<calib::PointStatus> status(q.size() / 2);
+    model.unproject(q.data(), status.size(), v.data(), status.data());
+    rays_.resize(status.size());
+    for (std::size_t k = 0; k < status.size(); ++k) {
+      rays_[k] = calib::has_value(status[k]) ? Vector3d(R_enu_cam * Vector3d(v[3 * k], v[3 * k + 1], v[3 * k + 2]))
+                                             : Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+    }
+  }
+  // ENU unit ray at pixel position (u, v); NaN outside the lens's valid region.
+  Vector3d at(double u, double v) const {
+    const double fu = (u + 1.0) / spacing_, fv = (v + 1.0) / spacing_;
+    int i = static_cast<int>(std::floor(fu)), j = static_cast<int>(std::floor(fv));
+    i = std::clamp(i, 0, nx_ - 2), j = std::clamp(j, 0, ny_ - 2);
+    const double a = fu - i, b = fv - j;
+    const std::size_t k = static_cast<std::size_t>(j) * nx_ + i;
+    const Vector3d r = (1 - a) * (1 - b) * rays_[k] + a * (1 - b) * rays_[k + 1] +
+                       (1 - a) * b * rays_[k + nx_] + a * b * rays_[k + nx_ + 1];
+    return r.normalized();
+  }
+
+ private:
+  int spacing_, nx_ = 0, ny_ = 0;
+  std::vector<Vector3d> rays_;
+};
+
+}  // namespace
+
+void SkyTableOptions::validate() const {
+  if (stride_px < 1 || stride_px > 16) throw InvalidArgument("sky table: stride_px out of [1, 16]: " + std::to_string(stride_px));
+  if (boundary_subsamples < 1 || boundary_subsamples > 64)
+    throw InvalidArgument("sky table: boundary_subsamples out of [1, 64]: " + std::to_string(boundary_subsamples));
+  if (unproject_grid_px < 1 || unproject_grid_px > 64)
+    throw InvalidArgument("sky table: unproject_grid_px out of [1, 64]: " + std::to_string(unproject_grid_px));
+  if (!(std::isfinite(min_elevation_deg) && std::abs(min_elevation_deg) <= 90))
+    throw InvalidArgument("sky table: min_elevation_deg out of [-90, 90]: " + format_value(min_elevation_deg));
+  for (double e : horizon_elevation_deg)
+    if (!(std::isfinite(e) && std::abs(e) <= 90))
+      throw InvalidArgument("sky table: skyline elevation out of [-90, 90]: " + format_value(e));
+}
+
+double SkyTable::coverage(std::size_t cell) const { return seen_sr_[cell] / dome_.cell(cell).solid_angle_sr; }
+
+bool SkyTable::is_sample(int x, int y) const {
+  const int s = options_.stride_px;
+  return x >= 0 && y >= 0 && x < model_.width_px() && y < model_.height_px() && x % s == s / 2 && y % s == s / 2;
+}
+
+void SkyTable::sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const {
+  out->clear();
+  if (!is_sample(x, y)) return;
+  const int s = options_.stride_px;
+  const int lw = (model_.width_px() - s / 2 + s - 1) / s;
+  const std::size_t k = static_cast<std::size_t>(y / s) * lw + x / s;
+  const std::int32_t cell = sample_cell_[k];
+  if (cell >= 0) {
+    out->emplace_back(cell, sample_weight_[k]);
+  } else if (cell == -2) {
+    const std::uint32_t pixel = static_cast<std::uint32_t>(y) * model_.width_px() + x;
+    auto it = std::lower_bound(splits_.begin(), splits_.end(), pixel,
+                               [](const Split& a, std::uint32_t p) { return a.pixel < p; });
+    for (; it != splits_.end() && it->pixel == pixel; ++it) out->emplace_back(it->cell, it->weight_sr);
+  }
+}
+
+SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam, const Dome& dome,
+                         const SkyTableOptions& options) {
+  const auto t0 = std::chrono::steady_clock::now();
+  options.validate();
+  if (!R_enu_cam.allFinite() || (R_enu_cam.transpose() * R_enu_cam - Eigen::Matrix3d::Identity()).norm() > 1e-6 ||
+      R_enu_cam.determinant() < 0)
+    throw InvalidArgument("R_enu_cam is not a rotation (orthonormal, det +1)");
+  const int W = model.width_px(), H = model.height_px(), s = options.stride_px;
+  if (static_cast<double>(W) * H >= 4e9) throw InvalidArgument("sky table: imager too large");
+  SkyTable t(model, dome);
+  t.R_enu_cam_ = R_enu_cam;
+  t.options_ = options;
+  const std::size_t n = dome.size();
+  t.seen_sr_.assign(n, 0);
+  t.sh_integrals_.assign(n, {});
+  t.cos_zenith_integrals_.assign(n, 0);
+  // Bilinear ray interpolation errs in area by about (grid spacing in rad)^2: keep the exact
+  // grid within 0.3 deg (5e-5 relative at 2048 px / 200 deg, where 4 px = 0.4 deg).
+  int spacing = options.unproject_grid_px;
+  int m = options.boundary_subsamples;
+  {
+    double max_pixel_angle = 0;
+    for (const auto& [x, y] : {std::pair{0.5, 0.5}, {0.5, 0.25}, {0.25, 0.5}, {0.75, 0.5}, {0.5, 0.75}}) {
+      const double q[4] = {x * W, y * H, x * W + 1, y * H};
+      double v[6];
+      calib::PointStatus st[2];
+      model.unproject(q, 2, v, st);
+      if (calib::has_value(st[0]) && calib::has_value(st[1]))
+        max_pixel_angle = std::max(max_pixel_angle, std::acos(std::clamp(v[0] * v[3] + v[1] * v[4] + v[2] * v[5], -1.0, 1.0)));
+    }
+    if (max_pixel_angle > 0) {
+      spacing = std::clamp(static_cast<int>(std::floor(0.3 * kDeg / max_pixel_angle)), 1, options.unproject_grid_px);
+      // Boundary pieces go to the cell of their centre: keep pieces within 0.025 deg, so that
+      // coarse lenses are split as finely as fine ones (error ~ piece size / cell size).
+      m = std::clamp(static_cast<int>(std::ceil(s * max_pixel_angle / (0.025 * kDeg))), options.boundary_subsamples, 32);
+    }
+  }
+  const RayGrid grid(model, R_enu_cam, spacing);
+  const double min_elevation_rad = options.min_elevation_deg * kDeg;
+  // Signed angle (rad) of a ray above the sky mask (horizon, minimum elevation, skyline).
+  auto above_mask = [&](const Vector3d& d) {
+    const double limit = std::max(min_elevation_rad, skyline_deg(options.horizon_elevation_deg, d) * kDeg);
+    return std::asin(std::clamp(d.z(), -1.0, 1.0)) - limit;
+  };
+  auto add_integrals = [&](int cell, const Vector3d& d, double w) {
+    t.seen_sr_[cell] += w;
+    const auto y = sh_basis(d);
+    for (int k = 0; k < 9; ++k) t.sh_integrals_[cell][k] += w * y[k];
+    t.cos_zenith_integrals_[cell] += w * d.z();
+  };
+
+  const int lw = (W - s / 2 + s - 1) / s, lh = (H - s / 2 + s - 1) / s;
+  t.sample_cell_.assign(static_cast<std::size_t>(lw) * lh, -1);
+  t.sample_weight_.assign(static_cast<std::size_t>(lw) * lh, 0.0f);
+  std::vector<Vector3d> sub((m + 1) * (m + 1));
+  const double half = 0.5 * s;
+  for (int ky = 0; ky < lh; ++ky) {
+    const int y = ky * s + s / 2;
+    Run run{0, 0, 0, 0};
+    auto close_run = [&] {
+      if (run.count) t.runs_.push_back(run);
+      run.count = 0;
+    };
+    for (int kx = 0; kx < lw; ++kx) {
+      const int x = kx * s + s / 2;
+      const std::size_t k = static_cast<std::size_t>(ky) * lw + kx;
+      const Vector3d d = grid.at(x, y);
+      const Vector3d c[4] = {grid.at(x - half, y - half), grid.at(x + half, y - half), grid.at(x + half, y + half),
+                             grid.at(x - half, y + half)};
+      bool corners_valid = d.allFinite();
+      double radius = 0;
+      for (const auto& ci : c) {
+        corners_valid = corners_valid && ci.allFinite();
+        if (ci.allFinite() && d.allFinite()) radius = std::max(radius, std::acos(std::clamp(d.dot(ci), -1.0, 1.0)));
+      }
+      int cell = -1;
+      bool interior = false;
+      if (corners_valid) {
+        const double mask_margin = above_mask(d);
+        if (mask_margin < -radius * 1.01 - 1e-12) {  // wholly below the sky mask
+          close_run();
+          continue;
+        }
+        cell = dome.cell_of(d);
+        interior = cell >= 0 && mask_margin > radius * 1.01 + 1e-12 &&
+                   dome.distance_to_boundary_rad(d, cell) > radius * 1.01 + 1e-12;
+      } else if (!d.allFinite() && std::none_of(c, c + 4, [](const Vector3d& v) { return v.allFinite(); })) {
+        close_run();
+        continue;  // wholly outside the lens's valid region
+      }
+      const std::uint32_t pixel = static_cast<std::uint32_t>(y) * W + x;
+      if (interior) {
+        const double w = quad_sr(c[0], c[1], c[2], c[3]);
+        add_integrals(cell, d, w);
+        t.sample_cell_[k] = cell;
+        t.sample_weight_[k] = static_cast<float>(w);
+        if (run.count == 0 || run.cell != static_cast<std::uint32_t>(cell)) {
+          close_run();
+          run = Run{pixel, static_cast<std::uint32_t>(t.weights_.size()), 0, static_cast<std::uint32_t>(cell)};
+        }
+        t.weights_.push_back(static_cast<float>(w));
+        ++run.count;
+        ++t.stats_.samples;
+        continue;
+      }
+      close_run();
+      // Split: subsample the footprint; each piece goes to the cell of its centre.
+      for (int j = 0; j <= m; ++j)
+        for (int i = 0; i <= m; ++i) sub[j * (m + 1) + i] = grid.at(x - half + s * double(i) / m, y - half + s * double(j) / m);
+      double cell_w[8] = {0};
+      int cell_id[8];
+      int used = 0;
+      for (int j = 0; j < m; ++j) {
+        for (int i = 0; i < m; ++i) {
+          const Vector3d& a = sub[j * (m + 1) + i];
+          const Vector3d& b = sub[j * (m + 1) + i + 1];
+          const Vector3d& cc = sub[(j + 1) * (m + 1) + i + 1];
+          const Vector3d& dd = sub[(j + 1) * (m + 1) + i];
+          if (!(a.allFinite() && b.allFinite() && cc.allFinite() && dd.allFinite())) continue;
+          const Vector3d centre = (a + b + cc + dd).normalized();
+          if (above_mask(centre) < 0) continue;
+          const int ci = dome.cell_of(centre);
+          if (ci < 0) continue;
+          const double w = quad_sr(a, b, cc, dd);
+          add_integrals(ci, centre, w);
+          int slot = 0;
+          while (slot < used && cell_id[slot] != ci) ++slot;
+          if (slot == used) {
+            if (used == 8) continue;  // more than 8 cells in one pixel: cannot happen at F <= 32
+            cell_id[used++] = ci;
+          }
+          cell_w[slot] += w;
+        }
+      }
+      if (used == 0) continue;
+      t.sample_cell_[k] = -2;
+      ++t.stats_.samples;
+      ++t.stats_.boundary_samples;
+      for (int slot = 0; slot < used; ++slot)
+        t.splits_.push_back(Split{pixel, static_cast<std::uint32_t>(cell_id[slot]), static_cast<float>(cell_w[slot])});
+    }
+    close_run();
+  }
+  t.stats_.runs = t.runs_.size();
+  t.stats_.build_s = seconds_since(t0);
+  return t;
+}
+
+void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak) const {
+  if (radiance.width != model_.width_px() || radiance.height != model_.height_px() || radiance.channels != 3)
+    throw InvalidArgument("sky radiance is " + std::to_string(radiance.width) + "x" + std::to_string(radiance.height) +
+                          "x" + std::to_string(radiance.channels) + ", the sky table wants " +
+                          std::to_string(model_.width_px()) + "x" + std::to_string(model_.height_px()) + "x3");
+  S->assign(dome_.size(), Vector3d::Zero());
+  const float* image = radiance.data.data();
+  const std::size_t step = 3 * static_cast<std::size_t>(options_.stride_px);
+  float best = -1;
+  std::size_t best_run = 0;
+  for (std::size_t r = 0; r < runs_.size(); ++r) {
+    const Run& run = runs_[r];
+    const float* L = image + 3 * static_cast<std::size_t>(run.pixel);
+    const float* w = weights_.data() + run.weight;
+    float sr = 0, sg = 0, sb = 0, run_max = 0;
+    for (std::uint32_t i = 0; i < run.count; ++i) {
+      const float* p = L + i * step;
+      sr += w[i] * p[0];
+      sg += w[i] * p[1];
+      sb += w[i] * p[2];
+      run_max = std::max(run_max, p[1]);
+    }
+    (*S)[run.cell] += Vector3d(sr, sg, sb);
+    if (run_max > best) best = run_max, best_run = r;
+  }
+  std::uint32_t best_split_pixel = 0;
+  bool best_is_split = false;
+  for (const Split& sp : splits_) {
+    const float* p = image + 3 * static_cast<std::size_t>(sp.pixel);
+    (*S)[sp.cell] += static_cast<double>(sp.weight_sr) * Vector3d(p[0], p[1], p[2]);
+    if (p[1] > best) best = p[1], best_split_pixel = sp.pixel, best_is_split = true;
+  }
+  if (!peak) return;
+  peak->value = best;
+  std::uint32_t pixel = best_split_pixel;
+  if (!best_is_split && !runs_.empty()) {
+    const Run& run = runs_[best_run];
+    for (std::uint32_t i = 0; i < run.count; ++i)
+      if (image[3 * (run.pixel + i * options_.stride_px) + 1] == best) pixel = run.pixel + i * options_.stride_px;
+  }
+  peak->x = static_cast<int>(pixel % model_.width_px());
+  peak->y = static_cast<int>(pixel / model_.width_px());
+}
+
+double clear_sky_direct_normal_lux(double sun_elevation_deg) {
+  if (!(sun_elevation_deg > 0)) return 0;
+  const double z = 90 - sun_elevation_deg;
+  const double air_mass = 1 / (std::cos(z * kDeg) + 0.50572 * std::pow(96.07995 - z, -1.6364));
+  return 1353 * std::pow(0.7, std::pow(air_mass, 0.678)) * 93;
+}
+
+namespace {
+
+struct WindowPixel {
+  int x, y;
+  Vector3d dir;    // ENU
+  double sr;       // pixel solid angle
+  double chi;      // angle from the sun
+  double phi;      // position angle around the sun
+};
+
+}  // namespace
+
+SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const std::vector<std::uint8_t>* clipped,
+                           const SunMeasureOptions& options) {
+  const auto t0 = std::chrono::steady_clock::now();
+  if (clipped && clipped->size() != radiance.pixel_count())
+    throw InvalidArgument("clipped mask has " + std::to_string(clipped->size()) + " entries for " +
+                          std::to_string(radiance.pixel_count()) + " pixels");
+  SkyMeasurement out;
+  std::vector<Vector3d> S;
+  SkyTable::Peak peak;
+  table.accumulate(radiance, &S, &peak);
+  for (std::size_t i = 0; i < S.size(); ++i) {
+    if (!S[i].allFinite()) {
+      // Say where: the first non-finite pixel.
+      for (std::size_t p = 0; p < radiance.data.size(); ++p)
+        if (!std::isfinite(radiance.data[p]))
+          throw InvalidArgument("sky radiance is not finite at pixel (" + std::to_string(p / 3 % radiance.width) +
+                                ", " + std::to_string(p / 3 / radiance.width) + "): " + format_value(radiance.data[p]));
+      throw InvalidArgument("sky radiance sums to a non-finite value in cell " + std::to_string(i));
+    }
+  }
+  out.reduce_ms = seconds_since(t0) * 1e3;
+  const auto t1 = std::chrono::steady_clock::now();
+  const Dome& dome = table.dome();
+  const calib::CameraModel& model = table.model();
+  double seen_total = 0, Y_total = 0;
+  for (std::size_t i = 0; i < S.size(); ++i) seen_total += table.seen_solid_angle_sr()[i], Y_total += S[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
+  const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
+
+  // The sun: a peak far above the mean sky.
+  SunEstimate& sun = out.sun;
+  if (peak.x >= 0 && static_cast<double>(peak.value) > options.detect_ratio * std::max(mean_sky, 1e-30)) {
+    const int W = radiance.width, H = radiance.height;
+    auto Y = [&](int x, int y) { return luminance_of(radiance.pixel(x, y)); };
+    auto is_clipped = [&](int x, int y) { return clipped && (*clipped)[static_cast<std::size_t>(y) * W + x]; };
+    // Unprojects pixels exactly, with each pixel's solid angle from its corners.
+    auto unproject_pixels = [&](const std::vector<std::pair<int, int>>& px, std::vector<WindowPixel>* result) {
+      std::vector<double> q;
+      for (const auto& [x, y] : px) {
+        q.insert(q.end(), {double(x), double(y)});
+        for (const auto& [dx, dy] : {std::pair{-0.5, -0.5}, {0.5, -0.5}, {0.5, 0.5}, {-0.5, 0.5}})
+          q.insert(q.end(), {x + dx, y + dy});
+      }
+      std::vector<double> v(q.size() / 2 * 3);
+      std::vector<calib::PointStatus> st(q.size() / 2);
+      model.unproject(q.data(), st.size(), v.data(), st.data());
+      result->clear();
+      for (std::size_t k = 0; k < px.size(); ++k) {
+        Vector3d r[5];
+        bool ok = true;
+        for (int c = 0; c < 5; ++c) {
+          ok = ok && calib::has_value(st[5 * k + c]);
+          r[c] = table.R_enu_cam() * Vector3d(v[15 * k + 3 * c], v[15 * k + 3 * c + 1], v[15 * k + 3 * c + 2]);
+        }
+        if (ok) result->push_back({px[k].first, px[k].second, r[0], quad_sr(r[1], r[2], r[3], r[4]), 0, 0});
+      }
+    };
+    // Flood the disc (or clipped blob) from the peak above the geometric mean of peak and sky.
+    const double threshold = std::sqrt(static_cast<double>(peak.value) * std::max(mean_sky, 1e-30));
+    std::vector<std::uint8_t> visited(radiance.pixel_count(), 0);
+    std::vector<std::pair<int, int>> blob;
+    std::deque<std::pair<int, int>> queue{{peak.x, peak.y}};
+    visited[static_cast<std::size_t>(peak.y) * W + peak.x] = 1;
+    const std::size_t max_blob = 200000;
+    while (!queue.empty() && blob.size() < max_blob) {
+      const auto [x, y] = queue.front();
+      queue.pop_front();
+      blob.emplace_back(x, y);
+      for (const auto& [dx, dy] : {std::pair{1, 0}, {-1, 0}, {0, 1}, {0, -1}}) {
+        const int nx = x + dx, ny = y + dy;
+        if (nx < 0 || ny < 0 || nx >= W || ny >= H) continue;
+        const std::size_t k = static_cast<std::size_t>(ny) * W + nx;
+        if (visited[k] || !(Y(nx, ny) > threshold)) continue;
+        visited[k] = 1;
+        queue.emplace_back(nx, ny);
+      }
+    }
+    std::vector<WindowPixel> disc;
+    unproject_pixels(blob, &disc);
+    if (!disc.empty()) {
+      for (const auto& p : disc) sun.clipped = sun.clipped || is_clipped(p.x, p.y);
+      Vector3d centroid = Vector3d::Zero();
+      for (const auto& p : disc) centroid += (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr * p.dir;
+      sun.dir_enu = centroid.normalized();
+      double blob_radius = 0, pixel_angle = 0;
+      for (const auto& p : disc) {
+        blob_radius = std::max(blob_radius, std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0)));
+        pixel_angle = std::max(pixel_angle, std::sqrt(p.sr));
+      }
+      const double r_excl = std::max(blob_radius + 0.5 * pixel_angle, options.sun_radius_deg * kDeg) + options.margin_deg * kDeg;
+      const double r_ring = options.annulus_factor * r_excl;
+      // Window: every pixel within r_ring, found around the centroid's pixel.
+      double sum_x = 0, sum_y = 0, sum_w = 0;
+      for (const auto& p : disc) {
+        const double w = (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr;
+        sum_x += w * p.x, sum_y += w * p.y, sum_w += w;
+      }
+      sun.centroid_px = {sum_x / sum_w, sum_y / sum_w};
+      const int half = static_cast<int>(std::ceil(r_ring / pixel_angle * 1.5)) + 2;
+      std::vector<std::pair<int, int>> window;
+      for (int y = std::max(0, int(sun.centroid_px.y()) - half); y <= std::min(H - 1, int(sun.centroid_px.y()) + half); ++y)
+        for (int x = std::max(0, int(sun.centroid_px.x()) - half); x <= std::min(W - 1, int(sun.centroid_px.x()) + half); ++x)
+          window.emplace_back(x, y);
+      std::vector<WindowPixel> pixels;
+      unproject_pixels(window, &pixels);
+      const Vector3d e1 = (std::abs(sun.dir_enu.z()) < 0.9 ? Vector3d::UnitZ() : Vector3d::UnitX()).cross(sun.dir_enu).normalized();
+      const Vector3d e2 = sun.dir_enu.cross(e1);
+      // Fill model per channel, fitted on the ring: L = c0 + c1 chi + c2 chi cos(phi) + c3 chi sin(phi).
+      Eigen::Matrix4d A = Eigen::Matrix4d::Zero();
+      Eigen::Matrix<double, 4, 3> b = Eigen::Matrix<double, 4, 3>::Zero();
+      int ring_count = 0;
+      for (auto& p : pixels) {
+        p.chi = std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0));
+        p.phi = std::atan2(p.dir.dot(e2), p.dir.dot(e1));
+        if (p.chi < r_excl || p.chi > r_ring || is_clipped(p.x, p.y)) continue;
+        const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
+        const float* L = radiance.pixel(p.x, p.y);
+        A += f * f.transpose();
+        b += f * Eigen::RowVector3d(L[0], L[1], L[2]);
+        ++ring_count;
+      }
+      Eigen::Matrix<double, 4, 3> coeffs = Eigen::Matrix<double, 4, 3>::Zero();
+      if (ring_count >= 12) {
+        coeffs = A.ldlt().solve(b);
+      } else if (ring_count > 0) {
+        coeffs.row(0) = b.row(0) / A(0, 0);  // too few ring pixels: a constant
+      }
+      if (!coeffs.allFinite()) coeffs.setZero();
+      std::vector<std::pair<int, float>> entries;
+      double energy = 0;
+      for (const auto& p : pixels) {
+        if (p.chi >= r_excl) continue;
+        const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
+        const Eigen::Vector3d fill = (coeffs.transpose() * f).cwiseMax(0.0);
+        const float* L = radiance.pixel(p.x, p.y);
+        const Vector3d here(L[0], L[1], L[2]);
+        energy += (luminance_of(L) - fill.dot(Vector3d(0.2126, 0.7152, 0.0722))) * p.sr * std::cos(p.chi);
+        ++sun.pixels;
+        sun.filled_sr += p.sr;
+        table.sample_entries(p.x, p.y, &entries);
+        for (const auto& [cell, w] : entries) S[cell] += static_cast<double>(w) * (fill - here);
+      }
+      sun.visible = true;
+      sun.exclusion_radius_deg = r_excl / kDeg;
+      sun.illuminance_lux = std::max(0.0, energy);
+      if (sun.clipped) {
+        // The measured energy is only a lower bound: estimate, and say so.
+        const double elevation = std::asin(std::clamp(sun.dir_enu.z(), -1.0, 1.0)) / kDeg;
+        sun.illuminance_lux = std::max(sun.illuminance_lux, clear_sky_direct_normal_lux(elevation));
+        sun.estimated = true;
+      }
+    }
+  }
+
+  // Scale each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
+  const std::size_t n = dome.size();
+  out.S_rgb.assign(n, Vector3d::Zero());
+  out.S.assign(n, 0);
+  out.coverage.assign(n, 0);
+  for (auto& c : out.sh9) c.setZero();
+  for (std::size_t i = 0; i < n; ++i) {
+    const double seen = table.seen_solid_angle_sr()[i];
+    out.coverage[i] = table.coverage(i);
+    if (!(seen > 0)) continue;
+    const Vector3d mean = S[i] / seen;  // mean radiance over the seen part
+    out.S_rgb[i] = mean * dome.cell(i).solid_angle_sr;
+    out.S[i] = out.S_rgb[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
+    const double scale = 1 / out.coverage[i];
+    for (int k = 0; k < 9; ++k) out.sh9[k] += mean * table.sh_integrals()[i][k] * scale;
+    out.horizontal_illuminance_sky_lux += mean.dot(Vector3d(0.2126, 0.7152, 0.0722)) * table.cos_zenith_integrals()[i] * scale;
+  }
+  out.horizontal_illuminance_lux =
+      out.horizontal_illuminance_sky_lux + (sun.visible ? sun.illuminance_lux * std::max(0.0, sun.dir_enu.z()) : 0.0);
+  out.sun_ms = seconds_since(t1) * 1e3;
+  return out;
+}
+
+}  // namespace skyshade::luminance

@@ -45,6 +45,11 @@ class Dome {
   int cell_of(const Eigen::Vector3d& dir_enu) const;
   // The same answer by testing every light; for tests and benchmarks.
   int cell_of_brute_force(const Eigen::Vector3d& dir_enu) const;
+  // Angular distance (rad) from a unit direction inside cell `cell` to that cell's boundary
+  // (its Voronoi edges and the horizon). Exact for a convex cell: the minimum distance to the
+  // great circles that bound it, up to 1 deg; beyond that it returns 1 deg (a lower bound).
+  // Used to find the pixels that straddle a cell boundary.
+  double distance_to_boundary_rad(const Eigen::Vector3d& dir_enu, int cell) const;
 
  private:
   Dome() = default;

@@ -1,1 +1,140 @@
 #pragma once
+// Sky radiance -> S_i per dome cell, the sun as its own light, and SH9 of the rest.
+//
+// S_i is the integral of radiance over cell i (cd/m^2 * sr = lux): the illuminance the cell
+// alone gives a surface facing it (docs/LUMINANCE.md). The sun is detected, measured and taken
+// out of the cells (Radiance's 5-phase idea); the sky behind its disc is filled in from the
+// ring around it.
+//
+// Per camera pose, SkyTable is built once: each sample pixel's solid angle (from unprojected
+// pixel corners) split exactly between the cells its footprint covers (boundary pixels are
+// subsampled), and the horizon / skyline mask. Per frame, measure_sky() is one streaming pass
+// over the image plus a small window around the sun.
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/luminance/dome.hpp"
+#include "skyshade/luminance/image.hpp"
+
+namespace skyshade::luminance {
+
+struct SkyTableOptions {
+  int stride_px = 1;             // sample one pixel per stride x stride block (1 = every pixel)
+  int boundary_subsamples = 8;   // per axis, for footprints straddling a cell edge or the horizon
+  int unproject_grid_px = 4;     // exact mrcal unprojection every this many px, bilinear between
+  double min_elevation_deg = 0;  // rays below are not sky
+  // Skyline (deg) at equally spaced azimuths from north, clockwise; below it is not sky.
+  std::vector<double> horizon_elevation_deg;
+  void validate() const;  // throws InvalidArgument
+};
+
+struct SkyTableStats {
+  std::size_t samples = 0;           // sample pixels that see sky
+  std::size_t boundary_samples = 0;  // of which split between cells / the horizon
+  std::size_t runs = 0;              // interior runs (consecutive samples in one cell)
+  double build_s = 0;
+};
+
+class SkyTable {
+ public:
+  // Throws InvalidArgument (options, R_enu_cam not a rotation, image too large).
+  static SkyTable build(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam,
+                        const Dome& dome, const SkyTableOptions& options = {});
+
+  const Dome& dome() const { return dome_; }
+  const calib::CameraModel& model() const { return model_; }
+  const Eigen::Matrix3d& R_enu_cam() const { return R_enu_cam_; }
+  const SkyTableOptions& options() const { return options_; }
+  const SkyTableStats& stats() const { return stats_; }
+  // Solid angle of each cell that the camera sees as sky, and that over the cell's own.
+  const std::vector<double>& seen_solid_angle_sr() const { return seen_sr_; }
+  double coverage(std::size_t cell) const;
+  // Per-cell integrals over the seen part: of each real SH basis function (l <= 2) and of
+  // cos(zenith). With them, SH9 and horizontal illuminance follow from S_i.
+  const std::vector<std::array<double, 9>>& sh_integrals() const { return sh_integrals_; }
+  const std::vector<double>& cos_zenith_integrals() const { return cos_zenith_integrals_; }
+
+  // The streaming pass: sum of weight * radiance per cell (seen part only, no scaling), and
+  // the brightest sample (by G) for the sun search. radiance must match the model's imager.
+  struct Peak {
+    float value = 0;
+    int x = -1, y = -1;
+  };
+  void accumulate(const ImageF& radiance, std::vector<Eigen::Vector3d>* S_rgb_seen, Peak* peak) const;
+  // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
+  void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
+  bool is_sample(int x, int y) const;
+
+ private:
+  SkyTable(const calib::CameraModel& model, const Dome& dome) : model_(model), dome_(dome) {}
+  calib::CameraModel model_;
+  Dome dome_;
+  Eigen::Matrix3d R_enu_cam_;
+  SkyTableOptions options_;
+  SkyTableStats stats_;
+  struct Run {
+    std::uint32_t pixel;   // index of the first sample pixel in the image (y * W + x)
+    std::uint32_t weight;  // index of its weight in weights_
+    std::uint32_t count;   // samples in the run (stride apart)
+    std::uint32_t cell;
+  };
+  std::vector<Run> runs_;
+  std::vector<float> weights_;  // sr per interior sample, in run order
+  struct Split {
+    std::uint32_t pixel;
+    std::uint32_t cell;
+    float weight_sr;
+  };
+  std::vector<Split> splits_;  // boundary samples, sorted by pixel
+  std::vector<std::int32_t> sample_cell_;  // per sample pixel: cell, -1 not sky, -2 split
+  std::vector<float> sample_weight_;       // per sample pixel: sr (interior samples)
+  std::vector<double> seen_sr_;
+  std::vector<std::array<double, 9>> sh_integrals_;
+  std::vector<double> cos_zenith_integrals_;
+};
+
+struct SunMeasureOptions {
+  double detect_ratio = 200;      // the peak must exceed the mean sky radiance this many times
+  double margin_deg = 0.25;       // exclusion radius = disc (or clipped blob) radius + margin
+  double annulus_factor = 2;      // the fill is fitted on [r, annulus_factor * r]
+  double sun_radius_deg = 0.2666;
+};
+
+struct SunEstimate {
+  bool visible = false;
+  Eigen::Vector3d dir_enu{0, 0, 1};
+  Eigen::Vector2d centroid_px{0, 0};
+  double illuminance_lux = 0;     // normal illuminance of the disc (measured or estimated)
+  bool clipped = false;           // some disc pixel was clipped in every exposure
+  bool estimated = false;         // illuminance from a clear-sky model, not measured
+  double exclusion_radius_deg = 0;
+  std::size_t pixels = 0;         // image pixels taken out as sun
+  double filled_sr = 0;           // solid angle of sky filled in behind the sun
+};
+
+struct SkyMeasurement {
+  std::vector<Eigen::Vector3d> S_rgb;  // per cell, scaled to the whole cell by 1 / coverage
+  std::vector<double> S;               // luminance of S_rgb
+  std::vector<double> coverage;        // seen fraction of each cell
+  SunEstimate sun;
+  std::array<Eigen::Vector3d, 9> sh9;  // of the sky without the sun, RGB, real SH (l <= 2)
+  double horizontal_illuminance_sky_lux = 0;
+  double horizontal_illuminance_lux = 0;  // + sun
+  double reduce_ms = 0, sun_ms = 0;
+};
+
+// clipped (optional, one byte per pixel, from merge_bracket) says where the radiance is only a
+// lower bound. Never returns NaN: non-finite radiance is refused with InvalidArgument.
+SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance,
+                           const std::vector<std::uint8_t>* clipped = nullptr,
+                           const SunMeasureOptions& options = {});
+
+// Clear-sky direct normal illuminance (lux) at a sun elevation, for a sun clipped in every
+// exposure: Meinel's transmittance with Kasten & Young's air mass, 93 lm/W. A flagged estimate.
+double clear_sky_direct_normal_lux(double sun_elevation_deg);
+
+}  // namespace skyshade::luminance
