@@ -1,5 +1,5 @@
 add_executable(skyshade
-  main.cpp args.cpp svg.cpp cmd_model.cpp cmd_sun.cpp cmd_dome.cpp cmd_site.cpp cmd_demo.cpp
+  main.cpp args.cpp svg.cpp dome_plot.cpp cmd_model.cpp cmd_sun.cpp cmd_dome.cpp cmd_site.cpp cmd_demo.cpp
   cmd_radiometry.cpp cmd_sky.cpp cmd_luminance.cpp)
 target_link_libraries(skyshade PRIVATE
   skyshade::calib skyshade::luminance skyshade::runtime skyshade::capture

@@ -9,7 +9,7 @@
 #include "args.hpp"
 #include "commands.hpp"
 #include "skyshade/luminance/dome.hpp"
-#include "svg.hpp"
+#include "dome_plot.hpp"
 
 namespace skyshade::cli {
 namespace {
@@ -22,44 +22,6 @@ double azimuth_deg(const Eigen::Vector3d& d) {
   return a < 0 ? a + 360 : a;
 }
 double elevation_deg(const Eigen::Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) * kDeg; }
-
-// Points along the great-circle arc a -> b, for drawing cell edges.
-std::vector<Eigen::Vector3d> arc(const Eigen::Vector3d& a, const Eigen::Vector3d& b, int steps) {
-  std::vector<Eigen::Vector3d> out;
-  for (int s = 0; s < steps; ++s) out.push_back((a + (b - a) * (double(s) / steps)).normalized());
-  return out;
-}
-
-void write_dome_svg(const luminance::Dome& dome, const std::string& path) {
-  const double size = 640, centre = size / 2, radius = size / 2 - 30;
-  Svg svg(size, size);
-  auto map = [&](const Eigen::Vector3d& d) {
-    // Azimuthal equidistant, seen from above: north up, east right.
-    const double r = (90 - elevation_deg(d)) / 90 * radius, a = azimuth_deg(d) / kDeg;
-    return std::make_pair(centre + r * std::sin(a), centre - r * std::cos(a));
-  };
-  double max_sr = 0, min_sr = 1e9;
-  for (const auto& c : dome.cells()) max_sr = std::max(max_sr, c.solid_angle_sr), min_sr = std::min(min_sr, c.solid_angle_sr);
-  for (const auto& c : dome.cells()) {
-    std::vector<std::pair<double, double>> pts;
-    for (std::size_t k = 0; k < c.polygon.size(); ++k)
-      for (const auto& p : arc(c.polygon[k], c.polygon[(k + 1) % c.polygon.size()], 8)) pts.push_back(map(p));
-    const double t = max_sr > min_sr ? (c.solid_angle_sr - min_sr) / (max_sr - min_sr) : 0.5;
-    char style[128];
-    std::snprintf(style, sizeof style, "fill:rgb(%d,%d,255);stroke:#333;stroke-width:0.5",
-                  static_cast<int>(230 - 120 * t), static_cast<int>(240 - 100 * t));
-    svg.polygon(pts, style);
-    const auto [x, y] = map(c.dir_enu);
-    svg.circle(x, y, 1.5, "fill:black");
-  }
-  svg.text(centre - 5, 20, "N");
-  svg.text(size - 22, centre + 4, "E");
-  char title[160];
-  std::snprintf(title, sizeof title, "%s: %zu cells, solid angle %.2e..%.2e sr (darker = larger)",
-                dome.spec().c_str(), dome.size(), min_sr, max_sr);
-  svg.text(10, size - 10, title, "font-size:12px");
-  svg.save(path);
-}
 
 }  // namespace
 

@@ -1,0 +1,83 @@
+#include "dome_plot.hpp"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <numbers>
+
+#include "svg.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+constexpr double kDeg = 180.0 / std::numbers::pi;
+
+double azimuth_deg(const Eigen::Vector3d& d) {
+  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
+  const double a = std::atan2(d.x(), d.y()) * kDeg;
+  return a < 0 ? a + 360 : a;
+}
+double elevation_deg(const Eigen::Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) * kDeg; }
+
+// Points along the great-circle arc a -> b.
+std::vector<Eigen::Vector3d> arc(const Eigen::Vector3d& a, const Eigen::Vector3d& b, int steps) {
+  std::vector<Eigen::Vector3d> out;
+  for (int s = 0; s < steps; ++s) out.push_back((a + (b - a) * (double(s) / steps)).normalized());
+  return out;
+}
+
+}  // namespace
+
+void write_dome_svg(const luminance::Dome& dome, const std::string& path, const DomePlot& plot) {
+  const double size = 640, centre = size / 2, radius = size / 2 - 30;
+  Svg svg(size, size + 24);
+  auto map = [&](const Eigen::Vector3d& d) {
+    const double r = (90 - elevation_deg(d)) / 90 * radius, a = azimuth_deg(d) / kDeg;
+    return std::make_pair(centre + r * std::sin(a), centre - r * std::cos(a));
+  };
+  std::vector<double> v(dome.size());
+  for (std::size_t i = 0; i < dome.size(); ++i)
+    v[i] = plot.values ? (*plot.values)[i] : dome.cell(i).solid_angle_sr;
+  double lo = 1e300, hi = -1e300;
+  for (double x : v)
+    if (x > 0) lo = std::min(lo, x), hi = std::max(hi, x);
+  const bool log_scale = plot.values && lo < hi && hi / lo > 10;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    const auto& c = dome.cell(i);
+    std::vector<std::pair<double, double>> pts;
+    for (std::size_t k = 0; k < c.polygon.size(); ++k)
+      for (const auto& p : arc(c.polygon[k], c.polygon[(k + 1) % c.polygon.size()], 8)) pts.push_back(map(p));
+    double t = 0.5;
+    if (v[i] > 0 && hi > lo) t = log_scale ? std::log(v[i] / lo) / std::log(hi / lo) : (v[i] - lo) / (hi - lo);
+    char style[128];
+    if (plot.values) {  // dark blue -> white (brighter = more light)
+      std::snprintf(style, sizeof style, "fill:rgb(%d,%d,%d);stroke:#555;stroke-width:0.4",
+                    static_cast<int>(20 + 235 * t), static_cast<int>(30 + 225 * t), static_cast<int>(90 + 165 * t));
+    } else {
+      std::snprintf(style, sizeof style, "fill:rgb(%d,%d,255);stroke:#333;stroke-width:0.5",
+                    static_cast<int>(230 - 120 * t), static_cast<int>(240 - 100 * t));
+    }
+    svg.polygon(pts, style);
+    const auto [x, y] = map(c.dir_enu);
+    svg.circle(x, y, 1.2, plot.values ? "fill:#999" : "fill:black");
+  }
+  if (plot.marker_enu && plot.marker_enu->z() >= 0) {
+    const auto [x, y] = map(*plot.marker_enu);
+    svg.circle(x, y, 7, "fill:#ffcc00;stroke:#c06000;stroke-width:2");
+  }
+  svg.text(centre - 5, 20, "N");
+  svg.text(size - 22, centre + 4, "E");
+  char caption[256];
+  if (plot.values) {
+    std::snprintf(caption, sizeof caption, "%s  (%s %.3g..%.3g %s)", plot.title.c_str(), log_scale ? "log" : "linear",
+                  lo, hi, plot.value_unit.c_str());
+  } else {
+    std::snprintf(caption, sizeof caption, "%s: %zu cells, solid angle %.2e..%.2e sr (darker = larger)",
+                  dome.spec().c_str(), dome.size(), lo, hi);
+  }
+  svg.text(10, size + 14, caption, "font-size:12px");
+  svg.save(path);
+}
+
+}  // namespace skyshade::cli
