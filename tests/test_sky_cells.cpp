@@ -70,6 +70,11 @@ double integrate_cell(const DomeCell& cell, const std::function<double(const Vec
   return sum;
 }
 
+Vector3d calib_direction(double azimuth_deg, double elevation_deg) {
+  const double a = azimuth_deg * kDeg, e = elevation_deg * kDeg;
+  return {std::sin(a) * std::cos(e), std::cos(a) * std::cos(e), std::sin(e)};
+}
+
 Vector3d smooth_sky(const Vector3d& d) {
   const double L = 1000 * (1 + 0.5 * d.x() + 0.3 * d.z() * d.z() + 0.2 * std::exp(-3 * std::acos(std::clamp(d.dot(Vector3d(0.3, -0.5, 0.81).normalized()), -1.0, 1.0))));
   return Vector3d(0.9 * L, L, 1.2 * L);
@@ -153,6 +158,62 @@ TEST(SkyTable, SunIsMeasuredAndTakenOut) {
   EXPECT_GT(m.sun.filled_sr, sun_sr);
   const double horizontal_truth = E_sun * sun_dir.z();
   EXPECT_NEAR(m.horizontal_illuminance_lux - m.horizontal_illuminance_sky_lux, horizontal_truth, 0.02 * horizontal_truth);
+}
+
+// The sun where geometry is awkward: the zenith, on a cell edge, at a Voronoi vertex, low.
+class SunPlacement : public testing::TestWithParam<int> {};
+
+TEST_P(SunPlacement, AccurateAnywhere) {
+  const Dome dome = Dome::geodesic(4);
+  Vector3d sun_dir;
+  switch (GetParam()) {
+    case 0: sun_dir = Vector3d(0, 0, 1); break;                                                // zenith
+    case 1: sun_dir = (dome.cell(7).polygon[0] + dome.cell(7).polygon[1]).normalized(); break;  // edge
+    case 2: sun_dir = dome.cell(12).polygon[2]; break;                                         // vertex
+    default: sun_dir = calib_direction(100, 4); break;                                          // low
+  }
+  const auto model = all_sky_lens(768);
+  const double sun_radius = 0.2666 * kDeg, sun_sr = 2 * M_PI * (1 - std::cos(sun_radius));
+  const double E_sun = 80000, L_sun = E_sun / sun_sr;
+  auto sky = [&](const Vector3d& d) -> Vector3d { return d.z() < 0 ? Vector3d::Zero() : smooth_sky(d); };
+  auto sky_and_sun = [&](const Vector3d& d) -> Vector3d {
+    Vector3d L = sky(d);
+    if (d.z() >= 0 && std::acos(std::clamp(d.dot(sun_dir), -1.0, 1.0)) < sun_radius) L += Vector3d::Constant(L_sun);
+    return L;
+  };
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const SkyMeasurement m = measure_sky(table, render(model, Eigen::Matrix3d::Identity(), sky_and_sun, 2, sun_dir, 2 * kDeg, 40));
+  ASSERT_TRUE(m.sun.visible);
+  EXPECT_LT(std::acos(std::clamp(m.sun.dir_enu.dot(sun_dir), -1.0, 1.0)) / kDeg, 0.05);
+  EXPECT_NEAR(m.sun.illuminance_lux / E_sun, 1.0, 0.02);
+  // Every cell the exclusion zone touches keeps its sky within 1 %.
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (std::acos(std::clamp(dome.cell(i).dir_enu.dot(sun_dir), -1.0, 1.0)) > dome.cell(i).radius_rad + 1 * kDeg) continue;
+    const double truth = integrate_cell(dome.cell(i), [&](const Vector3d& d) { return sky(d).y(); });
+    EXPECT_NEAR(m.S_rgb[i].y() / truth, 1.0, 0.01) << "cell " << i;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Places, SunPlacement, testing::Values(0, 1, 2, 3));
+
+TEST(SkyTable, SunAtTheHorizon) {
+  // Half the disc below the horizon: still found, no NaN, the visible half measured.
+  const Dome dome = Dome::geodesic(4);
+  const Vector3d sun_dir = calib_direction(250, 0.05);
+  const auto model = all_sky_lens(768);
+  const double sun_radius = 0.2666 * kDeg, L_sun = 80000 / (2 * M_PI * (1 - std::cos(sun_radius)));
+  auto sky_and_sun = [&](const Vector3d& d) -> Vector3d {
+    if (d.z() < 0) return Vector3d::Zero();
+    return smooth_sky(d) + (std::acos(std::clamp(d.dot(sun_dir), -1.0, 1.0)) < sun_radius ? Vector3d::Constant(L_sun) : Vector3d::Zero());
+  };
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const SkyMeasurement m = measure_sky(table, render(model, Eigen::Matrix3d::Identity(), sky_and_sun, 2, sun_dir, 2 * kDeg, 40));
+  ASSERT_TRUE(m.sun.visible);
+  EXPECT_LT(std::acos(std::clamp(m.sun.dir_enu.dot(sun_dir), -1.0, 1.0)) / kDeg, 0.3);
+  EXPECT_GT(m.sun.illuminance_lux, 0.3 * 80000);
+  EXPECT_LT(m.sun.illuminance_lux, 0.7 * 80000);
+  for (double s : m.S) EXPECT_TRUE(std::isfinite(s));
+  EXPECT_TRUE(std::isfinite(m.horizontal_illuminance_lux));
 }
 
 TEST(SkyTable, ClippedSunIsFlaggedAndEstimated) {

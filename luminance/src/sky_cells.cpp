@@ -290,15 +290,22 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
     const Run& run = runs_[r];
     const float* L = image + 3 * static_cast<std::size_t>(run.pixel);
     const float* w = weights_.data() + run.weight;
-    float sr = 0, sg = 0, sb = 0, run_max = 0;
-    for (std::uint32_t i = 0; i < run.count; ++i) {
+    // Two independent accumulator sets: the adds' latency, not memory, bound a single chain.
+    float sr0 = 0, sg0 = 0, sb0 = 0, sr1 = 0, sg1 = 0, sb1 = 0, run_max = 0;
+    std::uint32_t i = 0;
+    for (; i + 1 < run.count; i += 2) {
       const float* p = L + i * step;
-      sr += w[i] * p[0];
-      sg += w[i] * p[1];
-      sb += w[i] * p[2];
+      const float* q = p + step;
+      sr0 += w[i] * p[0], sg0 += w[i] * p[1], sb0 += w[i] * p[2];
+      sr1 += w[i + 1] * q[0], sg1 += w[i + 1] * q[1], sb1 += w[i + 1] * q[2];
+      run_max = std::max(run_max, std::max(p[1], q[1]));
+    }
+    if (i < run.count) {
+      const float* p = L + i * step;
+      sr0 += w[i] * p[0], sg0 += w[i] * p[1], sb0 += w[i] * p[2];
       run_max = std::max(run_max, p[1]);
     }
-    (*S)[run.cell] += Vector3d(sr, sg, sb);
+    (*S)[run.cell] += Vector3d(sr0 + sr1, sg0 + sg1, sb0 + sb1);
     if (run_max > best) best = run_max, best_run = r;
   }
   std::uint32_t best_split_pixel = 0;
