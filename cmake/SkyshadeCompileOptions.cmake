@@ -5,7 +5,10 @@ target_compile_options(skyshade_compile_options INTERFACE
   -Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wno-sign-conversion -Wnon-virtual-dtor
   -Wold-style-cast -Wcast-align -Wnull-dereference -Wdouble-promotion -Wformat=2)
 if(SKYSHADE_WERROR)
-  target_compile_options(skyshade_compile_options INTERFACE -Werror)
+  # GCC 12 at -O3 reports -Wrestrict inside libstdc++'s std::string (GCC bug 105329): a false
+  # positive we keep visible but not fatal.
+  target_compile_options(skyshade_compile_options INTERFACE -Werror
+    $<$<AND:$<CXX_COMPILER_ID:GNU>,$<VERSION_LESS:$<CXX_COMPILER_VERSION>,13>>:-Wno-error=restrict>)
 endif()
 if(SKYSHADE_SANITIZE)
   target_compile_options(skyshade_compile_options INTERFACE
