@@ -1,4 +1,15 @@
-# runtime: bake, store, recombine, shade, composite (issue: Runtime). For now: shadowing planes.
+# runtime: bake (Embree), basis store (mmap), per-frame recombination; shadowing planes and the
+# scene file. docs/RUNTIME.md.
+find_package(embree 3 REQUIRED)
+find_package(Threads REQUIRED)
 skyshade_module(runtime
-  SOURCES src/shadow_plane.cpp
-  PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen)
+  SOURCES
+    src/shadow_plane.cpp
+    src/mesh.cpp
+    src/scene.cpp
+    src/ray_caster.cpp
+    src/bake.cpp
+    src/basis_store.cpp
+    src/recombine.cpp
+  PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
+  PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)

@@ -36,3 +36,7 @@ add_test(NAME cli_contract
 skyshade_test(test_radiometry skyshade::luminance)
 skyshade_test(test_sky_simulator skyshade::luminance)
 skyshade_test(test_sky_cells skyshade::luminance)
+skyshade_test(test_runtime_mesh skyshade::runtime)
+skyshade_test(test_runtime_bake skyshade::runtime)
+skyshade_test(test_runtime_store skyshade::runtime)
+skyshade_test(test_runtime_recombine skyshade::runtime)

@@ -1,0 +1,372 @@
+#include "skyshade/runtime/bake.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <mutex>
+#include <numeric>
+#include <thread>
+
+#include <Eigen/Geometry>
+
+#include "parallel.hpp"
+#include "rng.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/runtime/ray_caster.hpp"
+
+namespace skyshade::runtime {
+
+void BakeOptions::validate() const {
+  if (samples_per_cell < 1 || samples_per_cell > 4096)
+    throw InvalidArgument("samples_per_cell must be in [1, 4096], got " + std::to_string(samples_per_cell));
+  if (tile_size < 4 || tile_size > 1024 || (tile_size % 4) != 0)
+    throw InvalidArgument("tile_size must be a multiple of 4 in [4, 1024], got " + std::to_string(tile_size));
+  if (threads < 0 || threads > 1024) throw InvalidArgument("threads must be in [0, 1024], got " + std::to_string(threads));
+}
+
+// ---- Cell sampling -------------------------------------------------------------------------
+
+namespace {
+double spherical_angle(const Eigen::Vector3d& at, const Eigen::Vector3d& p, const Eigen::Vector3d& q) {
+  const Eigen::Vector3d tp = p - p.dot(at) * at, tq = q - q.dot(at) * at;
+  return std::atan2(tp.cross(tq).norm(), tp.dot(tq));
+}
+Eigen::Vector3d safe_normalized(const Eigen::Vector3d& v, const Eigen::Vector3d& fallback) {
+  const double n = v.norm();
+  return n > 1e-300 ? Eigen::Vector3d(v / n) : fallback;
+}
+}  // namespace
+
+CellSampler::CellSampler(const luminance::DomeCell& cell) {
+  const auto& poly = cell.polygon;
+  double total = 0;
+  for (std::size_t k = 0; k < poly.size(); ++k) {
+    Tri t;
+    t.a = cell.dir_enu.normalized();
+    t.b = poly[k].normalized();
+    t.c = poly[(k + 1) % poly.size()].normalized();
+    t.alpha = spherical_angle(t.a, t.b, t.c);
+    const double beta = spherical_angle(t.b, t.c, t.a), gamma = spherical_angle(t.c, t.a, t.b);
+    t.area = std::max(0.0, t.alpha + beta + gamma - M_PI);
+    t.cos_c = std::clamp(t.a.dot(t.b), -1.0, 1.0);
+    t.sin_alpha = std::sin(t.alpha);
+    t.cos_alpha = std::cos(t.alpha);
+    if (t.area <= 1e-15) continue;  // a sliver contributes nothing and breaks Arvo's formulas
+    total += t.area;
+    tris_.push_back(t);
+    cdf_.push_back(total);
+  }
+  if (tris_.empty()) throw InvalidArgument("dome cell with zero solid angle");
+  for (auto& c : cdf_) c /= total;
+  cdf_.back() = 1;
+}
+
+Eigen::Vector3d CellSampler::sample(double u1, double u2) const {
+  std::size_t k = static_cast<std::size_t>(std::upper_bound(cdf_.begin(), cdf_.end(), u1) - cdf_.begin());
+  k = std::min(k, tris_.size() - 1);
+  const double lo = k == 0 ? 0 : cdf_[k - 1];
+  const double u = std::clamp((u1 - lo) / std::max(1e-300, cdf_[k] - lo), 0.0, 1.0);
+  const Tri& t = tris_[k];
+  // Arvo, "Stratified sampling of spherical triangles" (SIGGRAPH 1995).
+  const double area_hat = u * t.area;
+  const double s = std::sin(area_hat - t.alpha), c = std::cos(area_hat - t.alpha);
+  const double uu = c - t.cos_alpha, vv = s + t.sin_alpha * t.cos_c;
+  const double den = (vv * s + uu * c) * t.sin_alpha;
+  const double q = std::clamp(std::abs(den) > 1e-300 ? ((vv * c - uu * s) * t.cos_alpha - vv) / den : 1.0, -1.0, 1.0);
+  const Eigen::Vector3d e = safe_normalized(t.c - t.c.dot(t.a) * t.a, t.c);
+  const Eigen::Vector3d c_hat = q * t.a + std::sqrt(std::max(0.0, 1 - q * q)) * e;
+  const double z = std::clamp(1 - u2 * (1 - c_hat.dot(t.b)), -1.0, 1.0);
+  const Eigen::Vector3d f = safe_normalized(c_hat - c_hat.dot(t.b) * t.b, c_hat);
+  return (z * t.b + std::sqrt(std::max(0.0, 1 - z * z)) * f).normalized();
+}
+
+double CellSampler::mean_cosine(const Eigen::Vector3d& n, int k) const {
+  double sum = 0;
+  for (int j = 0; j < k; ++j)
+    for (int i = 0; i < k; ++i) sum += std::max(0.0, n.dot(sample((i + 0.5) / k, (j + 0.5) / k)));
+  return sum / (double(k) * k);
+}
+
+double CellSampler::exact_mean_cosine(const luminance::DomeCell& cell, const Eigen::Vector3d& n) {
+  const auto& in = cell.polygon;
+  std::vector<Eigen::Vector3d> poly;
+  for (std::size_t k = 0; k < in.size(); ++k) {  // Sutherland-Hodgman against the great circle
+    const Eigen::Vector3d a = in[k].normalized(), b = in[(k + 1) % in.size()].normalized();
+    const double fa = n.dot(a), fb = n.dot(b);
+    if (fa >= 0) poly.push_back(a);
+    if ((fa >= 0) != (fb >= 0)) poly.push_back((std::abs(fa) * b + std::abs(fb) * a).normalized());
+  }
+  if (poly.size() < 3 || !(cell.solid_angle_sr > 0)) return 0;
+  double sum = 0;
+  for (std::size_t k = 0; k < poly.size(); ++k) {
+    const Eigen::Vector3d& a = poly[k];
+    const Eigen::Vector3d& b = poly[(k + 1) % poly.size()];
+    const Eigen::Vector3d c = a.cross(b);
+    const double s = c.norm();
+    if (s < 1e-300) continue;
+    sum += std::atan2(s, a.dot(b)) * n.dot(c / s);
+  }
+  return std::clamp(0.5 * std::abs(sum) / cell.solid_angle_sr, 0.0, 1.0);
+}
+
+// ---- Culling -------------------------------------------------------------------------------
+
+namespace {
+
+struct Sphere {
+  Eigen::Vector3d centre;
+  double radius;
+};
+
+// Bounding spheres of the triangles grouped on a 4x4x4 grid over the mesh's bounds: a tight
+// enough stand-in for the model to decide which (cell, tile) pairs can see it at all.
+std::vector<Sphere> clusters(const Mesh& m) {
+  std::vector<Sphere> out;
+  if (m.empty()) return out;
+  Eigen::Vector3d lo, hi;
+  m.bounds(lo, hi);
+  constexpr int g = 4;
+  const Eigen::Vector3d ext = (hi - lo).cwiseMax(Eigen::Vector3d::Constant(1e-9));
+  std::vector<Eigen::Vector3d> bmin(g * g * g, Eigen::Vector3d::Constant(1e300)),
+      bmax(g * g * g, Eigen::Vector3d::Constant(-1e300));
+  std::vector<std::vector<std::uint32_t>> members(g * g * g);
+  for (std::size_t t = 0; t < m.triangles.size(); ++t) {
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (const auto i : m.triangles[t]) c += m.vertices[i].cast<double>() / 3;
+    int id = 0;
+    for (int a = 2; a >= 0; --a)
+      id = id * g + std::clamp(static_cast<int>((c[a] - lo[a]) / ext[a] * g), 0, g - 1);
+    for (const auto i : m.triangles[t]) {
+      bmin[static_cast<std::size_t>(id)] = bmin[static_cast<std::size_t>(id)].cwiseMin(m.vertices[i].cast<double>());
+      bmax[static_cast<std::size_t>(id)] = bmax[static_cast<std::size_t>(id)].cwiseMax(m.vertices[i].cast<double>());
+    }
+    members[static_cast<std::size_t>(id)].push_back(static_cast<std::uint32_t>(t));
+  }
+  for (std::size_t id = 0; id < members.size(); ++id) {
+    if (members[id].empty()) continue;
+    const Eigen::Vector3d c = 0.5 * (bmin[id] + bmax[id]);
+    double r = 0;
+    for (const auto t : members[id])
+      for (const auto i : m.triangles[t]) r = std::max(r, (m.vertices[i].cast<double>() - c).norm());
+    out.push_back({c, r * (1 + 1e-6) + 1e-6});
+  }
+  return out;
+}
+
+// Can a ray from inside sphere (c, r_t), with a direction within `theta` of `axis` and
+// pointing to the plane's front (normal n), reach sphere s? Conservative: the spheres subtend
+// at most asin(R / L) from each other's centres.
+bool may_reach(const Eigen::Vector3d& c, double r_t, const Eigen::Vector3d& n, const Eigen::Vector3d& axis,
+               double theta, const Sphere& s) {
+  const Eigen::Vector3d w = s.centre - c;
+  if (n.dot(w) + s.radius + r_t < 0) return false;  // wholly behind the plane
+  const double R = r_t + s.radius, L = w.norm();
+  if (L <= R) return true;
+  const double angle = std::acos(std::clamp(w.dot(axis) / L, -1.0, 1.0));
+  return angle <= theta + std::asin(R / L) + 1e-9;
+}
+
+bool any_reach(const std::vector<Sphere>& ss, const Eigen::Vector3d& c, double r_t, const Eigen::Vector3d& n,
+               const Eigen::Vector3d& axis, double theta) {
+  for (const auto& s : ss)
+    if (may_reach(c, r_t, n, axis, theta, s)) return true;
+  return false;
+}
+
+struct RayBuffers {
+  std::vector<float> ox, oy, oz, dx, dy, dz, w;
+  std::vector<std::uint32_t> texel;
+  std::vector<std::uint8_t> hit_proxy, hit_model;
+  void clear() {
+    for (auto* v : {&ox, &oy, &oz, &dx, &dy, &dz, &w}) v->clear();
+    texel.clear();
+  }
+};
+
+}  // namespace
+
+// ---- The bake ------------------------------------------------------------------------------
+
+Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& options) {
+  options.validate();
+  scene.validate();
+  const auto t0 = std::chrono::steady_clock::now();
+  Basis basis;
+  basis.dome_spec = dome.spec();
+  basis.cells = dome.size();
+  basis.tile_size = options.tile_size;
+  basis.samples_per_cell = options.samples_per_cell;
+  basis.seed = options.seed;
+  basis.model_enu = scene.model_enu();
+  basis.proxy_enu = scene.proxy_enu;
+  const RayCaster model(basis.model_enu), proxy(basis.proxy_enu);
+  const std::vector<Sphere> model_spheres = clusters(basis.model_enu), proxy_spheres = clusters(basis.proxy_enu);
+  const double offset = std::max(model.ray_offset_m(), proxy.ray_offset_m());
+
+  std::vector<CellSampler> samplers;
+  samplers.reserve(dome.size());
+  for (std::size_t i = 0; i < dome.size(); ++i) samplers.emplace_back(dome.cell(i));
+
+  const int T = options.tile_size, N = options.samples_per_cell;
+  struct Item {
+    std::size_t plane;
+    int tx, ty;
+  };
+  std::vector<Item> items;
+  for (std::size_t j = 0; j < scene.planes.size(); ++j) {
+    BakedPlane bp;
+    bp.plane = scene.planes[j];
+    bp.tiles_x = (bp.plane.columns() + T - 1) / T;
+    bp.tiles_y = (bp.plane.rows() + T - 1) / T;
+    const Eigen::Vector3d n = bp.plane.normal();
+    bp.cos_weight.resize(dome.size());
+    for (std::size_t i = 0; i < dome.size(); ++i) bp.cos_weight[i] = CellSampler::exact_mean_cosine(dome.cell(i), n);
+    for (int ty = 0; ty < bp.tiles_y; ++ty)
+      for (int tx = 0; tx < bp.tiles_x; ++tx) items.push_back({j, tx, ty});
+    basis.planes.push_back(std::move(bp));
+  }
+
+  std::vector<std::vector<BakedTile>> results(items.size());
+  std::atomic<std::uint64_t> rays{0}, below{0}, culled{0}, empty{0};
+  const int threads = resolve_threads(options.threads);
+
+  parallel_for(items.size(), threads, options.progress, [&](std::size_t item) {
+    set_flush_denormals();
+    const Item it = items[item];
+    const BakedPlane& bp = basis.planes[it.plane];
+    const ShadowPlane& pl = bp.plane;
+    const Eigen::Vector3d n = pl.normal();
+    const int c0 = it.tx * T, r0 = it.ty * T;
+    const int cw = std::min(T, pl.columns() - c0), rh = std::min(T, pl.rows() - r0);
+    const Eigen::Vector3d tile_centre = pl.origin_enu + (c0 + 0.5 * cw) * pl.texel_m * pl.u_axis +
+                                        (r0 + 0.5 * rh) * pl.texel_m * pl.v_axis;
+    const double tile_radius = 0.5 * pl.texel_m * std::hypot(cw, rh) * (1 + 1e-9);
+    const std::uint32_t tile = static_cast<std::uint32_t>(it.ty * bp.tiles_x + it.tx);
+    RayBuffers rb;
+    std::vector<float> acc_w(static_cast<std::size_t>(T * T)), acc_m(acc_w.size()), acc_p(acc_w.size());
+    std::vector<BakedTile> out_model, out_proxy;
+    std::uint64_t my_rays = 0;
+    std::vector<int> perm(static_cast<std::size_t>(N));
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (bp.cos_weight[i] <= 0) {
+        below.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
+      const auto& cell = dome.cell(i);
+      const bool m_maybe = any_reach(model_spheres, tile_centre, tile_radius, n, cell.dir_enu, cell.radius_rad);
+      const bool p_maybe = any_reach(proxy_spheres, tile_centre, tile_radius, n, cell.dir_enu, cell.radius_rad);
+      if (!m_maybe && !p_maybe) {
+        culled.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
+      // Rays ordered [sample][texel]: neighbouring rays leave neighbouring texels in nearby
+      // directions, so a packet of 16 stays coherent.
+      rb.clear();
+      std::vector<Eigen::Vector3f> dirs(static_cast<std::size_t>(N * cw * rh)), origins(dirs.size());
+      std::vector<float> weights(dirs.size());
+      for (int r = 0; r < rh; ++r)
+        for (int c = 0; c < cw; ++c) {
+          const std::size_t tix = static_cast<std::size_t>(r * cw + c);
+          // One stream per (seed, plane, cell, texel): the same numbers whatever the threads.
+          Rng rng(options.seed, it.plane, i, static_cast<std::uint64_t>(r0 + r) << 32 | static_cast<std::uint64_t>(c0 + c));
+          std::iota(perm.begin(), perm.end(), 0);
+          rng.shuffle(perm);
+          std::vector<int> perm_x(perm), perm_y(perm);
+          rng.shuffle(perm_x);
+          rng.shuffle(perm_y);
+          for (int k = 0; k < N; ++k) {
+            const double u1 = (k + rng.uniform()) / N, u2 = (perm[static_cast<std::size_t>(k)] + rng.uniform()) / N;
+            const double px = (perm_x[static_cast<std::size_t>(k)] + rng.uniform()) / N,
+                         py = (perm_y[static_cast<std::size_t>(k)] + rng.uniform()) / N;
+            const Eigen::Vector3d d = samplers[i].sample(u1, u2);
+            const Eigen::Vector3d o = pl.origin_enu + (c0 + c + px) * pl.texel_m * pl.u_axis +
+                                      (r0 + r + py) * pl.texel_m * pl.v_axis + offset * n;
+            const std::size_t s = static_cast<std::size_t>(k) * static_cast<std::size_t>(cw * rh) + tix;
+            dirs[s] = d.cast<float>();
+            origins[s] = o.cast<float>();
+            weights[s] = static_cast<float>(std::max(0.0, n.dot(d)));
+          }
+        }
+      // Trace only rays with weight (a cell straddling the horizon has some below it).
+      for (std::size_t s = 0; s < dirs.size(); ++s) {
+        if (weights[s] <= 0) continue;
+        rb.ox.push_back(origins[s].x()), rb.oy.push_back(origins[s].y()), rb.oz.push_back(origins[s].z());
+        rb.dx.push_back(dirs[s].x()), rb.dy.push_back(dirs[s].y()), rb.dz.push_back(dirs[s].z());
+        rb.w.push_back(weights[s]);
+        rb.texel.push_back(static_cast<std::uint32_t>(s % static_cast<std::size_t>(cw * rh)));
+      }
+      const std::size_t nr = rb.w.size();
+      rb.hit_proxy.assign(nr, 0);
+      rb.hit_model.assign(nr, 0);
+      const auto trace = [&](const RayCaster& rc, std::vector<std::uint8_t>& hit) {
+        if (options.packets) {
+          rc.occluded_batch(nr, rb.ox.data(), rb.oy.data(), rb.oz.data(), rb.dx.data(), rb.dy.data(), rb.dz.data(), 0,
+                            hit.data());
+        } else {
+          for (std::size_t s = 0; s < nr; ++s)
+            hit[s] = rc.occluded({rb.ox[s], rb.oy[s], rb.oz[s]}, {rb.dx[s], rb.dy[s], rb.dz[s]}) ? 1 : 0;
+        }
+        my_rays += nr;
+      };
+      if (p_maybe) trace(proxy, rb.hit_proxy);
+      if (m_maybe) trace(model, rb.hit_model);
+      std::fill(acc_w.begin(), acc_w.end(), 0.f);
+      std::fill(acc_m.begin(), acc_m.end(), 0.f);
+      std::fill(acc_p.begin(), acc_p.end(), 0.f);
+      bool any_m = false, any_p = false;
+      for (std::size_t s = 0; s < nr; ++s) {
+        const std::uint32_t t = rb.texel[s];
+        acc_w[t] += rb.w[s];
+        if (rb.hit_proxy[s]) {
+          acc_p[t] += rb.w[s];
+          any_p = true;
+        } else if (rb.hit_model[s]) {  // the proxy already darkens what it blocks
+          acc_m[t] += rb.w[s];
+          any_m = true;
+        }
+      }
+      const auto emit = [&](const std::vector<float>& acc, std::uint8_t layer, std::vector<BakedTile>& out) {
+        BakedTile bt;
+        bt.cell = static_cast<std::uint32_t>(i);
+        bt.tile = tile;
+        bt.layer = layer;
+        bt.values.assign(static_cast<std::size_t>(T * T), 0.f);
+        for (int r = 0; r < rh; ++r)
+          for (int c = 0; c < cw; ++c) {
+            const std::size_t tix = static_cast<std::size_t>(r * cw + c);
+            if (acc_w[tix] > 0)
+              bt.values[static_cast<std::size_t>(r * T + c)] = std::min(1.f, acc[tix] / acc_w[tix]);
+          }
+        out.push_back(std::move(bt));
+      };
+      if (any_m) emit(acc_m, 0, out_model);
+      if (any_p) emit(acc_p, 1, out_proxy);
+      if (!any_m && !any_p) empty.fetch_add(1, std::memory_order_relaxed);
+    }
+    rays.fetch_add(my_rays, std::memory_order_relaxed);
+    for (auto& t : out_proxy) out_model.push_back(std::move(t));
+    results[item] = std::move(out_model);
+  });
+
+  for (std::size_t k = 0; k < items.size(); ++k)
+    for (auto& t : results[k]) basis.planes[items[k].plane].tiles.push_back(std::move(t));
+  for (auto& bp : basis.planes) {
+    std::stable_sort(bp.tiles.begin(), bp.tiles.end(), [](const BakedTile& a, const BakedTile& b) {
+      return std::tie(a.tile, a.layer, a.cell) < std::tie(b.tile, b.layer, b.cell);
+    });
+    basis.stats.tiles_stored += bp.tiles.size();
+  }
+  BakeStats& st = basis.stats;
+  st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  st.rays = rays.load();
+  st.rays_per_s = st.seconds > 0 ? static_cast<double>(st.rays) / st.seconds : 0;
+  st.pairs = static_cast<std::uint64_t>(items.size()) * dome.size();
+  st.pairs_below_horizon = below.load();
+  st.pairs_culled = culled.load();
+  st.pairs_traced_empty = empty.load();
+  st.threads = threads;
+  return basis;
+}
+
+}  // namespace skyshade::runtime

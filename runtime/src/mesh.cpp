@@ -1,0 +1,232 @@
+#include "skyshade/runtime/mesh.hpp"
+
+#include <charconv>
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+#include <Eigen/Geometry>
+
+#include "skyshade/error.hpp"
+
+namespace skyshade::runtime {
+namespace {
+
+std::string where(const std::string& name, std::size_t line) { return name + ":" + std::to_string(line) + ": "; }
+
+std::string_view next_token(std::string_view& s) {
+  std::size_t b = 0;
+  while (b < s.size() && (s[b] == ' ' || s[b] == '\t' || s[b] == '\r')) ++b;
+  std::size_t e = b;
+  while (e < s.size() && s[e] != ' ' && s[e] != '\t' && s[e] != '\r') ++e;
+  const std::string_view t = s.substr(b, e - b);
+  s.remove_prefix(e);
+  return t;
+}
+
+double parse_double(std::string_view t, const std::string& at) {
+  // from_chars for double is in libstdc++ 11+; it refuses "inf"/"nan" spelled out only when
+  // they are not a valid number, so we check finiteness after.
+  double v = 0;
+  const auto r = std::from_chars(t.data(), t.data() + t.size(), v);
+  if (r.ec != std::errc() || r.ptr != t.data() + t.size())
+    throw ParseError(at + "bad number '" + std::string(t) + "'");
+  if (!std::isfinite(v)) throw ParseError(at + "non-finite vertex coordinate '" + std::string(t) + "'");
+  return v;
+}
+
+}  // namespace
+
+void Mesh::append(const Mesh& other) {
+  const auto base = static_cast<std::uint32_t>(vertices.size());
+  vertices.insert(vertices.end(), other.vertices.begin(), other.vertices.end());
+  for (const auto& t : other.triangles) triangles.push_back({t[0] + base, t[1] + base, t[2] + base});
+}
+
+void Mesh::bounds(Eigen::Vector3d& min, Eigen::Vector3d& max) const {
+  min.setConstant(std::numeric_limits<double>::infinity());
+  max.setConstant(-std::numeric_limits<double>::infinity());
+  for (const auto& t : triangles)
+    for (const auto i : t) {
+      const Eigen::Vector3d p = vertices[i].cast<double>();
+      min = min.cwiseMin(p);
+      max = max.cwiseMax(p);
+    }
+}
+
+Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) {
+  Mesh m;
+  ObjStats st;
+  std::vector<std::size_t> face_line;  // line of each triangle, for the degenerate count
+  std::size_t line_no = 0;
+  std::vector<long> idx;
+  while (!text.empty()) {
+    const std::size_t nl = text.find('\n');
+    std::string_view line = text.substr(0, nl);
+    text.remove_prefix(nl == std::string_view::npos ? text.size() : nl + 1);
+    ++line_no;
+    if (const auto hash = line.find('#'); hash != std::string_view::npos) line = line.substr(0, hash);
+    const std::string_view kw = next_token(line);
+    if (kw.empty()) continue;
+    const std::string at = where(name, line_no);
+    if (kw == "v") {
+      Eigen::Vector3d p;
+      for (int k = 0; k < 3; ++k) {
+        const std::string_view t = next_token(line);
+        if (t.empty()) throw ParseError(at + "vertex needs 3 coordinates");
+        p[k] = parse_double(t, at);
+      }
+      const std::string_view w = next_token(line);  // optional homogeneous w
+      if (!w.empty()) {
+        const double wv = parse_double(w, at);
+        if (wv == 0) throw ParseError(at + "vertex w = 0");
+        p /= wv;
+      }
+      if (p.cwiseAbs().maxCoeff() > 1e30) throw ParseError(at + "vertex coordinate beyond 1e30");
+      m.vertices.push_back(p.cast<float>());
+    } else if (kw == "f") {
+      ++st.faces;
+      idx.clear();
+      for (std::string_view t = next_token(line); !t.empty(); t = next_token(line)) {
+        const std::string_view vi = t.substr(0, t.find('/'));
+        long v = 0;
+        const auto r = std::from_chars(vi.data(), vi.data() + vi.size(), v);
+        if (r.ec != std::errc() || r.ptr != vi.data() + vi.size() || v == 0)
+          throw ParseError(at + "bad face index '" + std::string(t) + "'");
+        const long n = static_cast<long>(m.vertices.size());
+        const long resolved = v > 0 ? v - 1 : n + v;  // negative: relative to the last vertex
+        if (resolved < 0 || resolved >= n)
+          throw ParseError(at + "face index " + std::to_string(v) + " out of range (" + std::to_string(n) +
+                           " vertices so far)");
+        idx.push_back(resolved);
+      }
+      if (idx.size() < 3) throw ParseError(at + "face with " + std::to_string(idx.size()) + " vertices");
+      for (std::size_t k = 1; k + 1 < idx.size(); ++k) {
+        m.triangles.push_back({static_cast<std::uint32_t>(idx[0]), static_cast<std::uint32_t>(idx[k]),
+                               static_cast<std::uint32_t>(idx[k + 1])});
+      }
+    } else {
+      ++st.lines_ignored;
+    }
+  }
+  // Degenerate triangles: relative to the model's size so that millimetre and kilometre models
+  // are treated alike. They cannot cast a shadow and some BVH builders dislike them.
+  Eigen::Vector3d lo, hi;
+  m.bounds(lo, hi);
+  const double extent = m.empty() ? 0 : (hi - lo).norm();
+  const double min_area = 1e-12 * extent * extent;
+  std::vector<std::array<std::uint32_t, 3>> kept;
+  kept.reserve(m.triangles.size());
+  for (const auto& t : m.triangles) {
+    const Eigen::Vector3d a = m.vertices[t[0]].cast<double>(), b = m.vertices[t[1]].cast<double>(),
+                          c = m.vertices[t[2]].cast<double>();
+    if (0.5 * (b - a).cross(c - a).norm() <= min_area)
+      ++st.degenerate_dropped;
+    else
+      kept.push_back(t);
+  }
+  m.triangles = std::move(kept);
+  st.triangles = m.triangles.size();
+  if (stats) *stats = st;
+  return m;
+}
+
+Mesh read_obj(const std::string& path, ObjStats* stats) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw IoError("cannot open OBJ file '" + path + "'");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  if (f.bad()) throw IoError("cannot read OBJ file '" + path + "'");
+  return parse_obj(ss.str(), path, stats);
+}
+
+void write_obj(const std::string& path, const Mesh& mesh) {
+  std::ofstream f(path);
+  if (!f) throw IoError("cannot write '" + path + "'");
+  f.precision(9);
+  for (const auto& v : mesh.vertices) f << "v " << v.x() << ' ' << v.y() << ' ' << v.z() << '\n';
+  for (const auto& t : mesh.triangles) f << "f " << t[0] + 1 << ' ' << t[1] + 1 << ' ' << t[2] + 1 << '\n';
+  if (!f) throw IoError("cannot write '" + path + "'");
+}
+
+Mesh transformed(const Mesh& mesh, const Eigen::Matrix4d& T_a_b) {
+  Mesh out = mesh;
+  const Eigen::Affine3d T(T_a_b);
+  for (auto& v : out.vertices) v = (T * v.cast<double>()).cast<float>();
+  return out;
+}
+
+namespace {
+// One face of a box subdivided into s x s quads: corner o, edges e1, e2 (e1 x e2 outward).
+void add_face(Mesh& m, const Eigen::Vector3d& o, const Eigen::Vector3d& e1, const Eigen::Vector3d& e2, int s) {
+  const auto base = static_cast<std::uint32_t>(m.vertices.size());
+  for (int j = 0; j <= s; ++j)
+    for (int i = 0; i <= s; ++i)
+      m.vertices.push_back((o + e1 * (double(i) / s) + e2 * (double(j) / s)).cast<float>());
+  const auto at = [&](int i, int j) { return base + static_cast<std::uint32_t>(j * (s + 1) + i); };
+  for (int j = 0; j < s; ++j)
+    for (int i = 0; i < s; ++i) {
+      m.triangles.push_back({at(i, j), at(i + 1, j), at(i + 1, j + 1)});
+      m.triangles.push_back({at(i, j), at(i + 1, j + 1), at(i, j + 1)});
+    }
+}
+
+Mesh subdivided_box(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, int s) {
+  Mesh m;
+  const Eigen::Vector3d d = hi - lo;
+  const Eigen::Vector3d x(d.x(), 0, 0), y(0, d.y(), 0), z(0, 0, d.z());
+  add_face(m, lo, y, x, s);          // bottom (-z)
+  add_face(m, lo + z, x, y, s);      // top (+z)
+  add_face(m, lo, x, z, s);          // -y
+  add_face(m, lo + y, z, x, s);      // +y
+  add_face(m, lo, z, y, s);          // -x
+  add_face(m, lo + x, y, z, s);      // +x
+  return m;
+}
+}  // namespace
+
+Mesh box_mesh(const Eigen::Vector3d& min, const Eigen::Vector3d& max) { return subdivided_box(min, max, 1); }
+
+void PagodaOptions::validate() const {
+  if (storeys < 1 || storeys > 64) throw InvalidArgument("pagoda storeys must be in [1, 64], got " + std::to_string(storeys));
+  if (columns < 0 || columns > 16) throw InvalidArgument("pagoda columns must be in [0, 16], got " + std::to_string(columns));
+  if (subdivision < 1 || subdivision > 64)
+    throw InvalidArgument("pagoda subdivision must be in [1, 64], got " + std::to_string(subdivision));
+  if (!(base_width_m > 0 && std::isfinite(base_width_m)))
+    throw InvalidArgument("pagoda base_width_m must be positive, got " + format_value(base_width_m));
+  if (!(storey_height_m > 0 && std::isfinite(storey_height_m)))
+    throw InvalidArgument("pagoda storey_height_m must be positive, got " + format_value(storey_height_m));
+}
+
+Mesh procedural_pagoda(const PagodaOptions& o) {
+  o.validate();
+  Mesh m;
+  const int s = o.subdivision;
+  const double h = o.storey_height_m;
+  // First storey: pillars under a roof slab, so light passes between them (a shadow with holes).
+  const double w0 = o.base_width_m;
+  const double pillar = 0.06 * w0;
+  for (int i = 0; i < o.columns; ++i)
+    for (int j = 0; j < o.columns; ++j) {
+      const double step = o.columns > 1 ? (w0 - pillar) / (o.columns - 1) : 0;
+      const double x = -w0 / 2 + pillar / 2 + i * step, y = -w0 / 2 + pillar / 2 + j * step;
+      m.append(subdivided_box({x - pillar / 2, y - pillar / 2, 0}, {x + pillar / 2, y + pillar / 2, 0.8 * h}, s));
+    }
+  double z = 0.8 * h;
+  for (int k = 0; k < o.storeys; ++k) {
+    const double w = w0 * (1.0 - 0.6 * k / std::max(1, o.storeys));
+    const double roof = 1.3 * w, slab = 0.15 * h;
+    m.append(subdivided_box({-roof / 2, -roof / 2, z}, {roof / 2, roof / 2, z + slab}, s));  // overhanging roof
+    z += slab;
+    if (k + 1 < o.storeys) {
+      const double body = 0.75 * w;
+      m.append(subdivided_box({-body / 2, -body / 2, z}, {body / 2, body / 2, z + 0.85 * h}, s));
+      z += 0.85 * h;
+    }
+  }
+  // Spire.
+  m.append(subdivided_box({-0.05 * w0, -0.05 * w0, z}, {0.05 * w0, 0.05 * w0, z + 1.5 * h}, s));
+  return m;
+}
+
+}  // namespace skyshade::runtime

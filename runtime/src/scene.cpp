@@ -1,0 +1,133 @@
+#include "skyshade/runtime/scene.hpp"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+
+#include <Eigen/Geometry>
+#include <nlohmann/json.hpp>
+
+#include "skyshade/error.hpp"
+
+namespace skyshade::runtime {
+namespace {
+
+using nlohmann::json;
+
+Eigen::Vector3d vec3(const json& j, const std::string& what) {
+  if (!j.is_array() || j.size() != 3) throw ParseError(what + " must be an array of 3 numbers");
+  Eigen::Vector3d v;
+  for (int k = 0; k < 3; ++k) {
+    if (!j[k].is_number()) throw ParseError(what + " must be an array of 3 numbers");
+    v[k] = j[k].get<double>();
+  }
+  return v;
+}
+
+Mesh load_mesh(const std::string& source, const std::string& base_dir, ObjStats& stats) {
+  if (source.rfind("procedural:", 0) == 0) {
+    const std::string kind = source.substr(11);
+    if (kind != "pagoda") throw InvalidArgument("unknown procedural model '" + kind + "' (known: pagoda)");
+    Mesh m = procedural_pagoda();
+    stats.triangles = m.triangles.size();
+    return m;
+  }
+  const std::filesystem::path p(source);
+  return read_obj(p.is_absolute() ? source : (std::filesystem::path(base_dir) / p).string(), &stats);
+}
+
+}  // namespace
+
+Eigen::Matrix4d matrix_from_rt(const Eigen::Vector3d& r, const Eigen::Vector3d& t) {
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  const double angle = r.norm();
+  if (angle > 0) T.topLeftCorner<3, 3>() = Eigen::AngleAxisd(angle, r / angle).toRotationMatrix();
+  T.topRightCorner<3, 1>() = t;
+  return T;
+}
+
+void Scene::validate() const {
+  if (planes.empty()) throw InvalidArgument("scene has no shadowing planes");
+  std::set<std::string> names;
+  for (const auto& p : planes) {
+    p.validate();
+    if (p.name.empty()) throw InvalidArgument("a shadowing plane has no name");
+    if (p.name.find_first_of("/\\") != std::string::npos || p.name == "." || p.name == "..")
+      throw InvalidArgument("plane name '" + p.name + "' is not usable as a file name");
+    if (!names.insert(p.name).second) throw InvalidArgument("duplicate plane name '" + p.name + "'");
+  }
+  if (!T_enu_model.allFinite() || (T_enu_model.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).norm() > 1e-12 ||
+      std::abs(T_enu_model.topLeftCorner<3, 3>().determinant()) < 1e-12)
+    throw InvalidArgument("T_enu_model must be a finite invertible affine transform (last row 0 0 0 1)");
+}
+
+Scene parse_scene(const std::string& text, const std::string& base_dir, const std::string& name) {
+  json j;
+  try {
+    j = json::parse(text);
+  } catch (const json::exception& e) {
+    throw ParseError(name + ": not JSON: " + e.what());
+  }
+  const std::string at = name + ": ";
+  try {
+    if (j.value("format", std::string()) != "skyshade-scene")
+      throw ParseError(at + "\"format\" must be \"skyshade-scene\"");
+    if (j.value("format_version", 0) != 1)
+      throw ParseError(at + "unsupported format_version (this build reads 1)");
+    Scene s;
+    if (!j.contains("model") || !j["model"].is_string()) throw ParseError(at + "\"model\" (a path or \"procedural:pagoda\") is required");
+    s.model_source = j["model"].get<std::string>();
+    s.model = load_mesh(s.model_source, base_dir, s.model_stats);
+    if (j.contains("T_enu_model")) {
+      const json& t = j["T_enu_model"];
+      if (t.is_array()) {
+        if (t.size() != 16) throw ParseError(at + "T_enu_model as an array must hold 16 numbers (4x4 row-major)");
+        for (int k = 0; k < 16; ++k) s.T_enu_model(k / 4, k % 4) = t[static_cast<std::size_t>(k)].get<double>();
+      } else if (t.is_object()) {
+        const Eigen::Vector3d r = t.contains("rotation_rt") ? vec3(t["rotation_rt"], at + "T_enu_model.rotation_rt")
+                                                           : Eigen::Vector3d::Zero();
+        const Eigen::Vector3d tr = t.contains("translation_m") ? vec3(t["translation_m"], at + "T_enu_model.translation_m")
+                                                              : Eigen::Vector3d::Zero();
+        const double scale = t.value("scale", 1.0);
+        if (!(scale > 0 && std::isfinite(scale))) throw InvalidArgument(at + "T_enu_model.scale must be positive");
+        s.T_enu_model = matrix_from_rt(r, tr);
+        s.T_enu_model.topLeftCorner<3, 3>() *= scale;
+      } else {
+        throw ParseError(at + "T_enu_model must be 16 numbers or {rotation_rt, translation_m, scale}");
+      }
+    }
+    if (!j.contains("planes") || !j["planes"].is_array()) throw ParseError(at + "\"planes\" (an array) is required");
+    for (const json& pj : j["planes"]) {
+      ShadowPlane p;
+      p.name = pj.at("name").get<std::string>();
+      p.origin_enu = vec3(pj.at("origin_enu"), at + "plane origin_enu");
+      p.u_axis = vec3(pj.at("u_axis"), at + "plane u_axis");
+      p.v_axis = vec3(pj.at("v_axis"), at + "plane v_axis");
+      const json& sz = pj.at("size_m");
+      if (!sz.is_array() || sz.size() != 2) throw ParseError(at + "plane size_m must be [w, h]");
+      p.size_m = {sz[0].get<double>(), sz[1].get<double>()};
+      p.texel_m = pj.at("texel_m").get<double>();
+      s.planes.push_back(p);
+    }
+    if (j.contains("proxy")) {
+      if (!j["proxy"].is_string()) throw ParseError(at + "\"proxy\" must be a path to an OBJ in ENU");
+      s.proxy_enu = load_mesh(j["proxy"].get<std::string>(), base_dir, s.proxy_stats);
+    }
+    s.validate();
+    return s;
+  } catch (const json::exception& e) {
+    throw ParseError(at + e.what());
+  }
+}
+
+Scene read_scene(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) throw IoError("cannot open scene file '" + path + "'");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return parse_scene(ss.str(), std::filesystem::path(path).parent_path().string(), path);
+}
+
+}  // namespace skyshade::runtime

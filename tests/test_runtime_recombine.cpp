@@ -1,0 +1,228 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "skyshade/error.hpp"
+#include "skyshade/runtime/basis_store.hpp"
+#include "skyshade/runtime/ray_caster.hpp"
+#include "skyshade/runtime/recombine.hpp"
+#include "test_runtime_common.hpp"
+
+namespace skyshade::runtime {
+namespace {
+
+using luminance::Dome;
+
+// A smooth sky: brighter toward the horizon in the south-east and a broad glow; radiance per
+// channel (arbitrary units).
+Eigen::Vector3d radiance(const Eigen::Vector3d& d) {
+  const double glow = std::exp(3 * (d.dot(Eigen::Vector3d(0.6, -0.5, 0.62).normalized()) - 1));
+  return Eigen::Vector3d(1.0 + 0.5 * (1 - d.z()) + 4 * glow, 1.2 + 0.3 * (1 - d.z()) + 3 * glow, 1.8 + 2 * glow);
+}
+
+struct Fixture {
+  Dome dome = Dome::geodesic(4);
+  Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 0.125);
+  BasisStore store;
+  Fixture() : store(make()) {}
+  BasisStore make() {
+    scene.model.append(box_mesh({-0.2, 1.5, 0}, {0.2, 1.9, 1.2}));
+    BakeOptions o;
+    o.samples_per_cell = 16;
+    o.tile_size = 16;
+    return BasisStore::from_bytes(serialise_basis(bake(scene, dome, o), Quantisation::u8));
+  }
+  SkyFrame sky_of(const std::function<Eigen::Vector3d(const Eigen::Vector3d&)>& L) const {
+    SkyFrame f = test::dark_sky(dome);
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      const CellSampler s(dome.cell(i));
+      Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+      for (int a = 0; a < 16; ++a)
+        for (int b = 0; b < 16; ++b) sum += L(s.sample((a + 0.5) / 16, (b + 0.5) / 16));
+      sum *= dome.cell(i).solid_angle_sr / 256;
+      f.S_rgb[i] = {sum.x(), sum.y(), sum.z()};
+    }
+    return f;
+  }
+};
+
+const Fixture& fixture() {
+  static const Fixture f;
+  return f;
+}
+
+// Brute force: 16384 stratified directions over the hemisphere per texel, each from its own
+// point in the texel, radiance-and-cosine weighted.
+TEST(Recombine, MatchesBruteForceOverManySkyDirections) {
+  const Fixture& fx = fixture();
+  Recombiner rec(fx.store);
+  const SkyFrame sky = fx.sky_of(radiance);
+  const PlaneImage& im = rec.run(sky)[0];
+  const RayCaster rc(fx.scene.model_enu());
+  const ShadowPlane& p = fx.scene.planes[0];
+  constexpr int kSide = 128;  // 128^2 = 16384 directions
+  double sq = 0, worst = 0;
+  int n = 0;
+  for (int r = 2; r < im.rows; r += 5)
+    for (int c = 1; c < im.columns; c += 5) {
+      double num[3] = {0, 0, 0}, den[3] = {0, 0, 0};
+      for (int a = 0; a < kSide; ++a)
+        for (int b = 0; b < kSide; ++b) {
+          // Uniform on the hemisphere: z uniform in [0, 1), azimuth uniform; the jitter offset
+          // by texel so that neighbouring reference texels do not share directions.
+          const double u = (a + 0.5) / kSide, v = (b + std::fmod(0.37 * (r * 31 + c), 1.0)) / kSide;
+          const double z = u, phi = 2 * M_PI * v, s = std::sqrt(1 - z * z);
+          const Eigen::Vector3d d(s * std::cos(phi), s * std::sin(phi), z);
+          const Eigen::Vector3d x = p.origin_enu + (c + std::fmod(0.618 * (a + 7 * b), 1.0)) * p.texel_m * p.u_axis +
+                                    (r + std::fmod(0.414 * (3 * a + b), 1.0)) * p.texel_m * p.v_axis;
+          const bool blocked = rc.occluded((x + 1e-5 * p.normal()).cast<float>(), d.cast<float>());
+          const Eigen::Vector3d L = radiance(d) * z;
+          for (int ch = 0; ch < 3; ++ch) {
+            den[ch] += L[ch];
+            if (blocked) num[ch] += L[ch];
+          }
+        }
+      for (int ch = 0; ch < 3; ++ch) {
+        const double e = double(im.at(c, r, ch)) - num[ch] / den[ch];
+        sq += e * e;
+        worst = std::max(worst, std::abs(e));
+        ++n;
+      }
+    }
+  const double rms = std::sqrt(sq / n);
+  // Sources: sampling noise (16 rays per texel and cell), u8 (<= 0.002), the sky's
+  // non-uniformity within a cell (geodesic:4 cells are ~ 15 deg across).
+  EXPECT_LT(rms, 0.02);
+  EXPECT_LT(worst, 0.12);
+  RecordProperty("alpha_rms", std::to_string(rms));
+}
+
+TEST(Recombine, SunShadowEdgeWithinOneTexel) {
+  const Dome dome = Dome::geodesic(2);
+  const double H = 2.0;
+  const Scene scene = test::box_scene({-1, -1, 0}, {1, 1, H}, 6, 0.05);
+  BakeOptions o;
+  o.samples_per_cell = 1;
+  const BasisStore store = BasisStore::from_bytes(serialise_basis(bake(scene, dome, o), Quantisation::u8));
+  Recombiner rec(store);
+  for (const double elevation_deg : {30.0, 45.0, 63.0}) {
+    SkyFrame sky = test::dark_sky(dome);
+    const double e = elevation_deg * M_PI / 180;
+    sky.sun_visible = true;
+    sky.sun_dir_enu = {std::cos(e), 0, std::sin(e)};  // from the east: the shadow falls west
+    sky.sun_illuminance_lux = 1e5;
+    const PlaneImage& im = rec.run(sky)[0];
+    const ShadowPlane& p = scene.planes[0];
+    const double edge_x = -1 - H / std::tan(e);
+    const int row = static_cast<int>(p.texel_coordinates({0, 0, 0}).y());
+    int first = -1;  // first shadowed texel of the row, from the west
+    for (int c = 0; c < im.columns && first < 0; ++c)
+      if (im.at(c, row, 0) > 0.5f) first = c;
+    ASSERT_GE(first, 0);
+    const double measured_x = p.origin_enu.x() + first * p.texel_m;  // the texel's west edge
+    EXPECT_LE(std::abs(measured_x - edge_x), p.texel_m) << elevation_deg;
+    EXPECT_EQ(im.at(first + 3, row, 2), 1.f);
+    EXPECT_EQ(im.at(first - 3, row, 2), 0.f);
+  }
+}
+
+TEST(Recombine, DegenerateSkiesGiveDefinedAlphaInZeroOne) {
+  const Fixture& fx = fixture();
+  Recombiner rec(fx.store);
+  const auto check = [](const std::vector<PlaneImage>& ims) {
+    for (const auto& im : ims)
+      for (const float v : im.alpha_rgb) ASSERT_TRUE(v >= 0.f && v <= 1.f && !std::isnan(v));
+  };
+  SkyFrame dark = test::dark_sky(fx.dome);
+  check(rec.run(dark));
+  for (const float v : rec.run(dark)[0].alpha_rgb) ASSERT_EQ(v, 0.f) << "all S_i zero -> alpha 0";
+  const SkyFrame sky = fx.sky_of(radiance);
+  const std::vector<float> unit = rec.run(sky)[0].alpha_rgb;
+  SkyFrame huge = sky;
+  for (auto& s : huge.S_rgb)
+    for (auto& v : s) v *= 1e9;
+  check(rec.run(huge));
+  const std::vector<float> big = rec.run(huge)[0].alpha_rgb;
+  for (std::size_t k = 0; k < unit.size(); ++k) ASSERT_NEAR(big[k], unit[k], 1e-5) << "alpha is scale-free";
+  // One bright cell among dark ones; a sun parallel to the plane (grazing): no sun term.
+  SkyFrame one = dark;
+  one.S_rgb[3] = {1e9, 0, 5};
+  one.sun_visible = true;
+  one.sun_dir_enu = {1, 0, 0};
+  one.sun_illuminance_lux = 1e5;
+  check(rec.run(one));
+  EXPECT_EQ(rec.stats().sun_rays, 0u) << "a sun in the plane lights nothing";
+  SkyFrame bad = sky;
+  bad.S_rgb[0][1] = std::nan("");
+  EXPECT_THROW(rec.run(bad), InvalidArgument);
+  bad = sky;
+  bad.S_rgb[0][1] = -1;
+  EXPECT_THROW(rec.run(bad), InvalidArgument);
+}
+
+TEST(Recombine, RefusesAnotherDome) {
+  const Fixture& fx = fixture();
+  Recombiner rec(fx.store);
+  SkyFrame other = test::dark_sky(Dome::geodesic(8));
+  try {
+    rec.run(other);
+    FAIL() << "accepted a sky on geodesic:8 for a geodesic:4 basis";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("geodesic:8"), std::string::npos);
+    EXPECT_NE(std::string(e.what()).find("geodesic:4"), std::string::npos);
+  }
+  SkyFrame short_sky = test::dark_sky(fx.dome);
+  short_sky.S_rgb.pop_back();
+  EXPECT_THROW(rec.run(short_sky), InvalidArgument);
+}
+
+TEST(Recombine, SkipsAreCountedAndBounded) {
+  const Fixture& fx = fixture();
+  RecombineOptions o;
+  o.negligible_relative = 1e-3;
+  Recombiner rec(fx.store, o);
+  SkyFrame sky = fx.sky_of(radiance);
+  for (std::size_t i = 0; i < sky.S_rgb.size(); i += 2) sky.S_rgb[i] = {1e-9, 1e-9, 1e-9};
+  const std::vector<float> a = rec.run(sky)[0].alpha_rgb;
+  EXPECT_GT(rec.stats().cells_skipped_negligible, fx.dome.size() / 3);
+  EXPECT_GT(rec.stats().entries_skipped, 0u);
+  EXPECT_LT(rec.stats().skipped_weight_fraction, 1e-3);
+  EXPECT_FALSE(rec.stats().reused);
+  rec.run(sky);
+  EXPECT_TRUE(rec.stats().reused) << "the same sky twice";
+  EXPECT_EQ(rec.stats().frames_reused, 1u);
+  RecombineOptions exact;
+  exact.negligible_relative = 0;
+  Recombiner all(fx.store, exact);
+  const std::vector<float> b = all.run(sky)[0].alpha_rgb;
+  double worst = 0;
+  for (std::size_t k = 0; k < a.size(); ++k) worst = std::max(worst, double(std::abs(a[k] - b[k])));
+  EXPECT_LE(worst, 1e-3 * double(fx.dome.size()) / 2 + 1e-5) << "skipped cells change alpha by at most their weight";
+  // Planes outside the view are skipped.
+  Recombiner hidden(fx.store);
+  hidden.set_plane_visible({false});
+  hidden.run(sky);
+  EXPECT_EQ(hidden.stats().planes_skipped_view, 1u);
+  EXPECT_EQ(hidden.stats().bytes_read, 0u);
+}
+
+TEST(Recombine, ProxyThatCoversEverythingGivesZero) {
+  // A proxy roof over the whole plane: the real surface is already in shadow, so the model
+  // removes nothing (and alpha is 0, not NaN).
+  const Dome dome = Dome::geodesic(2);
+  Scene scene = test::box_scene({-0.5, -0.5, 0}, {0.5, 0.5, 1}, 2, 0.125);
+  scene.proxy_enu = box_mesh({-50, -50, -1}, {50, 50, 3});  // the plane lies inside it
+  BakeOptions o;
+  o.samples_per_cell = 4;
+  const BasisStore store = BasisStore::from_bytes(serialise_basis(bake(scene, dome, o), Quantisation::u8));
+  Recombiner rec(store);
+  SkyFrame sky = test::dark_sky(dome);
+  for (auto& s : sky.S_rgb) s = {1, 1, 1};
+  sky.sun_visible = true;
+  sky.sun_dir_enu = Eigen::Vector3d(0, 1, 2).normalized();
+  sky.sun_illuminance_lux = 1e5;
+  for (const float v : rec.run(sky)[0].alpha_rgb) ASSERT_EQ(v, 0.f);
+}
+
+}  // namespace
+}  // namespace skyshade::runtime
