@@ -155,10 +155,10 @@ TEST(CameraModel, ValidityIsExplicit) {
 
 TEST(CameraModel, SplinedBeyond180Degrees) {
   const CameraModel fisheye = CameraModel::load(fixture("fisheye200-splined.cameramodel"));
-  // Rays 95 deg off the axis (5 deg behind the image plane) project and come back. The knots
-  // span 200 deg along x only (16 x 12 knots: about 150 deg along y), so go left and right.
+  // Rays 95 deg off the axis (5 deg behind the image plane) project and come back, along x
+  // and along y (the fixture's 16 x 16 knots span 200 deg both ways).
   const double a = 95.0 * M_PI / 180;
-  std::vector<Eigen::Vector3d> rays = {{std::sin(a), 0, std::cos(a)}, {-std::sin(a), 0.1, std::cos(a)}};
+  std::vector<Eigen::Vector3d> rays = {{std::sin(a), 0, std::cos(a)}, {-0.1, -std::sin(a), std::cos(a)}};
   std::vector<PointStatus> s;
   const auto q = fisheye.project(rays, &s);
   ASSERT_EQ(s[0], PointStatus::kOk);
