@@ -25,5 +25,7 @@ int run_demo(const Argv& args);
 int run_radiometry(const Argv& args);
 int run_sky(const Argv& args);
 int run_luminance(const Argv& args);
+int run_bake(const Argv& args);
+int run_relight(const Argv& args);
 
 }  // namespace skyshade::cli

@@ -78,6 +78,17 @@ const std::vector<Command>& commands() {
        "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
        "             --dome geodesic:F --json OUT.json",
        run_luminance},
+      {"bake", "scene + dome -> basis store: per plane and dome cell, the model's shadow (Embree)",
+       "skyshade bake --scene SCENE.json --dome geodesic:F --out BASIS [--samples N]\n"
+       "              [--quantisation u8|u16|fp16|f32] [--tile N] [--threads N] [--seed N] [--json] [--quiet]\n"
+       "SCENE.json: docs/RUNTIME.md. A progress bar goes to stderr unless --quiet.",
+       run_bake},
+      {"relight", "basis store + sky (luminance JSON) -> alpha per shadowing plane (EXR)",
+       "skyshade relight --basis BASIS --sky SKY.json --out DIR [--threads N] [--negligible REL]\n"
+       "                 [--no-sun] [--json]\n"
+       "Writes DIR/<plane>.exr: float RGB alpha (fraction of sky + sun light the model removes),\n"
+       "rows along v, columns along u. The sky must be on the basis's dome.",
+       run_relight},
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

@@ -7,6 +7,8 @@
 #include <mutex>
 #include <numeric>
 #include <thread>
+#include <ctime>
+#include <array>
 
 #include <Eigen/Geometry>
 
@@ -113,6 +115,23 @@ double CellSampler::exact_mean_cosine(const luminance::DomeCell& cell, const Eig
 // ---- Culling -------------------------------------------------------------------------------
 
 namespace {
+
+constexpr int kSets = 64;
+
+// CPU time of the calling thread: rays per CPU-second stay meaningful on a shared machine.
+class CpuTimer {
+ public:
+  CpuTimer() : start_(now()) {}
+  std::uint64_t elapsed_ns() const { return now() - start_; }
+
+ private:
+  static std::uint64_t now() {
+    timespec ts{};
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return static_cast<std::uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<std::uint64_t>(ts.tv_nsec);
+  }
+  std::uint64_t start_;
+};
 
 struct Sphere {
   Eigen::Vector3d centre;
@@ -227,7 +246,28 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
     basis.planes.push_back(std::move(bp));
   }
 
+  // Per cell, kSets Latin-hypercube sets of N directions (Arvo's map is the costly part of a
+  // ray; drawing it per texel would cost more than the ray itself).
+  std::vector<std::vector<Eigen::Vector3f>> pools(dome.size());
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    Rng rng(options.seed, ~std::uint64_t{0}, i, 0);
+    std::vector<int> perm(static_cast<std::size_t>(N));
+    pools[i].resize(static_cast<std::size_t>(kSets * N));
+    for (int set = 0; set < kSets; ++set) {
+      std::iota(perm.begin(), perm.end(), 0);
+      rng.shuffle(perm);
+      for (int k = 0; k < N; ++k) {
+        const double u1 = (k + rng.uniform()) / N, u2 = (perm[static_cast<std::size_t>(k)] + rng.uniform()) / N;
+        pools[i][static_cast<std::size_t>(set * N + k)] = samplers[i].sample(u1, u2).cast<float>();
+      }
+    }
+  }
+  std::vector<int> coprimes;  // multipliers that make (a k + b) mod N a permutation
+  for (int a = 1; a <= std::max(1, N - 1); ++a)
+    if (std::gcd(a, N) == 1) coprimes.push_back(a);
+
   std::vector<std::vector<BakedTile>> results(items.size());
+  std::atomic<std::uint64_t> cpu_ns{0};
   std::atomic<std::uint64_t> rays{0}, below{0}, culled{0}, empty{0};
   const int threads = resolve_threads(options.threads);
 
@@ -247,7 +287,10 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
     std::vector<float> acc_w(static_cast<std::size_t>(T * T)), acc_m(acc_w.size()), acc_p(acc_w.size());
     std::vector<BakedTile> out_model, out_proxy;
     std::uint64_t my_rays = 0;
-    std::vector<int> perm(static_cast<std::size_t>(N));
+    std::vector<Rng> texel_rng;
+    std::vector<std::array<int, 5>> texel_perm;  // set, a1, b1, a2, b2: position strata (a k + b) mod N
+    const Eigen::Vector3d lifted_origin = pl.origin_enu + offset * n, du = pl.texel_m * pl.u_axis, dv = pl.texel_m * pl.v_axis;
+    const CpuTimer cpu;
     for (std::size_t i = 0; i < dome.size(); ++i) {
       if (bp.cos_weight[i] <= 0) {
         below.fetch_add(1, std::memory_order_relaxed);
@@ -261,41 +304,38 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
         continue;
       }
       // Rays ordered [sample][texel]: neighbouring rays leave neighbouring texels in nearby
-      // directions, so a packet of 16 stays coherent.
+      // directions, so a packet of 16 stays coherent. Each texel draws one of kSets
+      // stratified direction sets of the cell and its own stratified, jittered positions.
       rb.clear();
-      std::vector<Eigen::Vector3f> dirs(static_cast<std::size_t>(N * cw * rh)), origins(dirs.size());
-      std::vector<float> weights(dirs.size());
+      const std::size_t nt = static_cast<std::size_t>(cw * rh);
+      texel_rng.clear();
+      texel_perm.clear();
       for (int r = 0; r < rh; ++r)
         for (int c = 0; c < cw; ++c) {
-          const std::size_t tix = static_cast<std::size_t>(r * cw + c);
           // One stream per (seed, plane, cell, texel): the same numbers whatever the threads.
           Rng rng(options.seed, it.plane, i, static_cast<std::uint64_t>(r0 + r) << 32 | static_cast<std::uint64_t>(c0 + c));
-          std::iota(perm.begin(), perm.end(), 0);
-          rng.shuffle(perm);
-          std::vector<int> perm_x(perm), perm_y(perm);
-          rng.shuffle(perm_x);
-          rng.shuffle(perm_y);
-          for (int k = 0; k < N; ++k) {
-            const double u1 = (k + rng.uniform()) / N, u2 = (perm[static_cast<std::size_t>(k)] + rng.uniform()) / N;
-            const double px = (perm_x[static_cast<std::size_t>(k)] + rng.uniform()) / N,
-                         py = (perm_y[static_cast<std::size_t>(k)] + rng.uniform()) / N;
-            const Eigen::Vector3d d = samplers[i].sample(u1, u2);
-            const Eigen::Vector3d o = pl.origin_enu + (c0 + c + px) * pl.texel_m * pl.u_axis +
-                                      (r0 + r + py) * pl.texel_m * pl.v_axis + offset * n;
-            const std::size_t s = static_cast<std::size_t>(k) * static_cast<std::size_t>(cw * rh) + tix;
-            dirs[s] = d.cast<float>();
-            origins[s] = o.cast<float>();
-            weights[s] = static_cast<float>(std::max(0.0, n.dot(d)));
-          }
+          const auto pick = [&](std::size_t n_) { return static_cast<int>(rng.next() % n_); };
+          texel_perm.push_back({pick(kSets), coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N)),
+                                coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N))});
+          texel_rng.push_back(rng);
         }
-      // Trace only rays with weight (a cell straddling the horizon has some below it).
-      for (std::size_t s = 0; s < dirs.size(); ++s) {
-        if (weights[s] <= 0) continue;
-        rb.ox.push_back(origins[s].x()), rb.oy.push_back(origins[s].y()), rb.oz.push_back(origins[s].z());
-        rb.dx.push_back(dirs[s].x()), rb.dy.push_back(dirs[s].y()), rb.dz.push_back(dirs[s].z());
-        rb.w.push_back(weights[s]);
-        rb.texel.push_back(static_cast<std::uint32_t>(s % static_cast<std::size_t>(cw * rh)));
-      }
+      const std::vector<Eigen::Vector3f>& pool = pools[i];
+      const Eigen::Vector3f nf = n.cast<float>();
+      for (int k = 0; k < N; ++k)
+        for (std::size_t tix = 0; tix < nt; ++tix) {
+          const auto& tp = texel_perm[tix];
+          const Eigen::Vector3f& d = pool[static_cast<std::size_t>(tp[0] * N + k)];
+          const float w = nf.dot(d);
+          if (w <= 0) continue;  // a cell straddling the horizon has samples below it
+          Rng& rng = texel_rng[tix];
+          const double px = ((tp[1] * k + tp[2]) % N + rng.uniform()) / N, py = ((tp[3] * k + tp[4]) % N + rng.uniform()) / N;
+          const int c = static_cast<int>(tix % static_cast<std::size_t>(cw)), r = static_cast<int>(tix / static_cast<std::size_t>(cw));
+          const Eigen::Vector3d o = lifted_origin + (c0 + c + px) * du + (r0 + r + py) * dv;
+          rb.ox.push_back(static_cast<float>(o.x())), rb.oy.push_back(static_cast<float>(o.y())), rb.oz.push_back(static_cast<float>(o.z()));
+          rb.dx.push_back(d.x()), rb.dy.push_back(d.y()), rb.dz.push_back(d.z());
+          rb.w.push_back(w);
+          rb.texel.push_back(static_cast<std::uint32_t>(tix));
+        }
       const std::size_t nr = rb.w.size();
       rb.hit_proxy.assign(nr, 0);
       rb.hit_model.assign(nr, 0);
@@ -345,6 +385,7 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
       if (!any_m && !any_p) empty.fetch_add(1, std::memory_order_relaxed);
     }
     rays.fetch_add(my_rays, std::memory_order_relaxed);
+    cpu_ns.fetch_add(cpu.elapsed_ns(), std::memory_order_relaxed);
     for (auto& t : out_proxy) out_model.push_back(std::move(t));
     results[item] = std::move(out_model);
   });
@@ -361,6 +402,8 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
   st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   st.rays = rays.load();
   st.rays_per_s = st.seconds > 0 ? static_cast<double>(st.rays) / st.seconds : 0;
+  st.cpu_seconds = static_cast<double>(cpu_ns.load()) * 1e-9;
+  st.rays_per_cpu_s = st.cpu_seconds > 0 ? static_cast<double>(st.rays) / st.cpu_seconds : 0;
   st.pairs = static_cast<std::uint64_t>(items.size()) * dome.size();
   st.pairs_below_horizon = below.load();
   st.pairs_culled = culled.load();

@@ -46,7 +46,9 @@ struct BakedPlane {
 struct BakeStats {
   double seconds = 0;
   std::uint64_t rays = 0;
-  double rays_per_s = 0;
+  double rays_per_s = 0;      // wall clock
+  double cpu_seconds = 0;     // summed over tracing threads
+  double rays_per_cpu_s = 0;  // per core, whatever else the machine is doing
   std::uint64_t pairs = 0;               // (plane, cell, tile)
   std::uint64_t pairs_below_horizon = 0;
   std::uint64_t pairs_culled = 0;        // no ray from the tile within the cell can reach the model

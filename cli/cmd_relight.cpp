@@ -1,0 +1,101 @@
+// skyshade relight: basis store + one sky -> alpha per plane (EXR), docs/RUNTIME.md.
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "args.hpp"
+#include "commands.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/runtime/basis_store.hpp"
+#include "skyshade/runtime/recombine.hpp"
+
+namespace skyshade::cli {
+
+int run_relight(const Argv& argv) {
+  const Args args(argv, {"basis", "sky", "out", "threads", "negligible"}, {"json", "no-sun"});
+  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto ms_since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+  };
+  const runtime::BasisStore store = runtime::BasisStore::open(args.required("basis"));
+  const double ms_open = ms_since(t0);
+  const auto t_sky = std::chrono::steady_clock::now();
+  const runtime::SkyFrame sky = runtime::read_sky(args.required("sky"));
+  const double ms_sky = ms_since(t_sky);
+  const std::filesystem::path out = args.required("out");
+  runtime::RecombineOptions o;
+  o.threads = static_cast<int>(args.number_or("threads", 0));
+  o.negligible_relative = args.number_or("negligible", o.negligible_relative);
+  o.sun = !args.flag("no-sun");
+  const auto t_setup = std::chrono::steady_clock::now();
+  runtime::Recombiner rec(store, o);
+  const double ms_setup = ms_since(t_setup);
+  const std::vector<runtime::PlaneImage>& images = rec.run(sky);
+  const runtime::RecombineStats& s = rec.stats();
+
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
+  // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
+  ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
+  const auto t_write = std::chrono::steady_clock::now();
+  std::vector<std::string> written;
+  for (std::size_t j = 0; j < images.size(); ++j) {
+    const runtime::PlaneImage& im = images[j];
+    const cv::Mat rgb(im.rows, im.columns, CV_32FC3, const_cast<float*>(im.alpha_rgb.data()));
+    cv::Mat bgr;
+    cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+    const std::string path = (out / (store.plane(j).plane.name + ".exr")).string();
+    bool ok = false;
+    try {
+      ok = cv::imwrite(path, bgr, {cv::IMWRITE_EXR_TYPE, cv::IMWRITE_EXR_TYPE_FLOAT});
+    } catch (const cv::Exception& e) {
+      throw IoError("cannot write '" + path + "': " + e.what());
+    }
+    if (!ok) throw IoError("cannot write '" + path + "' (OpenCV imwrite failed)");
+    written.push_back(path);
+  }
+  const double ms_write = ms_since(t_write);
+
+  if (args.flag("json")) {
+    nlohmann::ordered_json j;
+    j["basis"] = args.required("basis");
+    j["dome"] = store.dome_spec();
+    j["quantisation"] = runtime::to_string(store.quantisation());
+    j["max_quantisation_error"] = store.max_error();
+    j["planes"] = written;
+    j["sun"] = {{"visible", sky.sun_visible}, {"used", o.sun && sky.sun_visible}, {"rays", s.sun_rays}};
+    j["skips"] = {{"cells_used", s.cells_used},
+                  {"cells_skipped_negligible", s.cells_skipped_negligible},
+                  {"cells_below_horizon", s.cells_below_horizon},
+                  {"entries_used", s.entries_used},
+                  {"entries_skipped", s.entries_skipped},
+                  {"tiles_empty", s.tiles_empty},
+                  {"planes_skipped_view", s.planes_skipped_view},
+                  {"reused", s.reused},
+                  {"skipped_weight_fraction", s.skipped_weight_fraction}};
+    j["bytes_read"] = s.bytes_read;
+    j["timings_ms"] = {{"open", ms_open}, {"sky", ms_sky}, {"setup", ms_setup}, {"sun", s.ms_sun},
+                       {"sum", s.ms_sum},   {"recombine", s.ms_total}, {"write", ms_write}, {"total", ms_since(t0)}};
+    std::cout << j.dump() << "\n";
+    return 0;
+  }
+  std::printf("relit %zu planes (%s, %s): recombine %.2f ms (sum %.2f, sun %.2f), %.1f MB read\n", images.size(),
+              store.dome_spec().c_str(), runtime::to_string(store.quantisation()).c_str(), s.ms_total, s.ms_sum, s.ms_sun,
+              static_cast<double>(s.bytes_read) / 1e6);
+  std::printf("cells used %llu, negligible %llu, below horizon %llu; tiles empty %llu; sun rays %llu\n",
+              static_cast<unsigned long long>(s.cells_used), static_cast<unsigned long long>(s.cells_skipped_negligible),
+              static_cast<unsigned long long>(s.cells_below_horizon), static_cast<unsigned long long>(s.tiles_empty),
+              static_cast<unsigned long long>(s.sun_rays));
+  for (const auto& p : written) std::printf("wrote %s\n", p.c_str());
+  return 0;
+}
+
+}  // namespace skyshade::cli
