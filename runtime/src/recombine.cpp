@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
@@ -98,25 +99,29 @@ const float* half_table() {
   return table.data();
 }
 
-// acc_c[t] += k_c * value[t] over one tile: three planar accumulators so the compiler
-// vectorises the widening conversion and the multiply-adds.
-template <typename Q>
-void accumulate(const std::uint8_t* raw, std::size_t n, const float k[3], float* __restrict a0, float* __restrict a1,
-                float* __restrict a2) {
+// acc_c[t] += k_c * value[t] over one strip of a tile. The strip length is a compile-time
+// constant and the accumulators are three small planar arrays that stay in L1 while every
+// entry of the tile streams through them; GCC vectorises the widening conversion and the
+// multiply-adds, and target_clones adds an AVX2 version picked at load time.
+template <typename Q, std::size_t S>
+__attribute__((target_clones("avx2", "default"))) void accumulate(const std::uint8_t* raw, const float* k,
+                                                                 float* __restrict a0, float* __restrict a1,
+                                                                 float* __restrict a2) {
   const Q* q = reinterpret_cast<const Q*>(raw);
   const float k0 = k[0], k1 = k[1], k2 = k[2];
-  for (std::size_t t = 0; t < n; ++t) {
+  for (std::size_t t = 0; t < S; ++t) {
     const float v = static_cast<float>(q[t]);
     a0[t] += k0 * v;
     a1[t] += k1 * v;
     a2[t] += k2 * v;
   }
 }
-void accumulate_fp16(const std::uint8_t* raw, std::size_t n, const float k[3], float* __restrict a0,
-                     float* __restrict a1, float* __restrict a2) {
+template <std::size_t S>
+void accumulate_fp16(const std::uint8_t* raw, const float* k, float* __restrict a0, float* __restrict a1,
+                     float* __restrict a2) {
   const float* table = half_table();
   const std::uint16_t* q = reinterpret_cast<const std::uint16_t*>(raw);
-  for (std::size_t t = 0; t < n; ++t) {
+  for (std::size_t t = 0; t < S; ++t) {
     const float v = table[q[t]];
     a0[t] += k[0] * v;
     a1[t] += k[1] * v;
@@ -124,13 +129,41 @@ void accumulate_fp16(const std::uint8_t* raw, std::size_t n, const float k[3], f
   }
 }
 
-void accumulate_any(Quantisation q, const std::uint8_t* raw, std::size_t n, const float k[3], float* a0, float* a1,
-                    float* a2) {
+template <std::size_t S>
+void accumulate_any(Quantisation q, const std::uint8_t* raw, const float* k, float* a0, float* a1, float* a2) {
   switch (q) {
-    case Quantisation::u8: accumulate<std::uint8_t>(raw, n, k, a0, a1, a2); break;
-    case Quantisation::u16: accumulate<std::uint16_t>(raw, n, k, a0, a1, a2); break;
-    case Quantisation::fp16: accumulate_fp16(raw, n, k, a0, a1, a2); break;
-    case Quantisation::f32: accumulate<float>(raw, n, k, a0, a1, a2); break;
+    case Quantisation::u8: accumulate<std::uint8_t, S>(raw, k, a0, a1, a2); break;
+    case Quantisation::u16: accumulate<std::uint16_t, S>(raw, k, a0, a1, a2); break;
+    case Quantisation::fp16: accumulate_fp16<S>(raw, k, a0, a1, a2); break;
+    case Quantisation::f32: accumulate<float, S>(raw, k, a0, a1, a2); break;
+  }
+}
+
+struct UsedEntry {
+  const std::uint8_t* data;
+  float k[3];
+  std::uint8_t layer;
+};
+
+// One tile, strip by strip: num/den for S texels at a time over all of the tile's entries.
+template <std::size_t S>
+void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector<UsedEntry>& entries,
+              const float den0[3], bool proxy, const std::function<void(std::size_t, const float*, const float*)>& emit) {
+  alignas(64) float acc[6][S];
+  for (std::size_t s0 = 0; s0 < T2; s0 += S) {
+    for (int c = 0; c < 3; ++c) {
+      std::fill_n(acc[c], S, 0.f);
+      std::fill_n(acc[3 + c], S, den0[c]);
+    }
+    for (const UsedEntry& e : entries) {
+      if (e.layer == 0) {
+        accumulate_any<S>(q, e.data + s0 * bpv, e.k, acc[0], acc[1], acc[2]);
+      } else if (proxy) {  // the proxy's share leaves the denominator: that light never arrived
+        const float neg[3] = {-e.k[0], -e.k[1], -e.k[2]};
+        accumulate_any<S>(q, e.data + s0 * bpv, neg, acc[3], acc[4], acc[5]);
+      }
+    }
+    emit(s0, &acc[0][0], &acc[3][0]);
   }
 }
 
@@ -396,40 +429,40 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       skipped.fetch_add(my_skipped, std::memory_order_relaxed);
       return;
     }
-    thread_local std::vector<float> acc;
-    acc.assign(6 * T2, 0.f);
-    float* num[3] = {acc.data(), acc.data() + T2, acc.data() + 2 * T2};
-    float* den[3] = {acc.data() + 3 * T2, acc.data() + 4 * T2, acc.data() + 5 * T2};
-    for (int c = 0; c < 3; ++c) std::fill_n(den[c], T2, f.den[c]);
+    thread_local std::vector<UsedEntry> list;
+    list.clear();
     std::uint64_t my_bytes = 0;
     for (std::uint32_t k = b; k < e; ++k) {
       const TileEntry& en = pv.entries[k];
       if (!f.use[en.cell]) continue;
-      const float kk[3] = {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale};
-      if (en.layer == 0) {
-        accumulate_any(store.quantisation(), pv.data + en.offset, T2, kk, num[0], num[1], num[2]);
-      } else {  // the proxy's share leaves the denominator: that light never reached the texel
-        const float neg[3] = {-kk[0], -kk[1], -kk[2]};
-        accumulate_any(store.quantisation(), pv.data + en.offset, T2, neg, den[0], den[1], den[2]);
-      }
+      list.push_back({pv.data + en.offset,
+                      {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
+                      en.layer});
       my_bytes += tile_bytes;
     }
     const float floor_den = 1e-6f * (f.den[0] + f.den[1] + f.den[2] + f.sun[0] + f.sun[1] + f.sun[2]) / 3;
-    for (int r = 0; r < rh; ++r) {
-      float* out = im.alpha_rgb.data() + (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)) * 3;
-      for (int c = 0; c < cw; ++c) {
-        const std::size_t t = static_cast<std::size_t>(r * T + c);
+    const std::size_t strip = T2 % 256 == 0 ? 256 : 16;
+    const auto emit = [&](std::size_t s0, const float* num, const float* den) {
+      for (std::size_t i = 0; i < strip; ++i) {
+        const std::size_t t = s0 + i;
+        const int r = static_cast<int>(t / static_cast<std::size_t>(T)), c = static_cast<int>(t % static_cast<std::size_t>(T));
+        if (r >= rh || c >= cw) continue;
         const std::size_t g = static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c);
         const float lit = sun_here ? (f.sun_proxy[g] ? 0.f : 1.f) : (f.sun_on && !f.proxy_sun ? 1.f : 0.f);
         const float shadow = sun_here ? static_cast<float>(f.sun_model[g]) * lit : 0.f;
-        for (int ch = 0; ch < 3; ++ch) {
-          const float nn = num[ch][t] + f.sun[ch] * shadow;
-          const float dd = den[ch][t] + f.sun[ch] * lit;
+        float* out = im.alpha_rgb.data() + 3 * g;
+        for (std::size_t ch = 0; ch < 3; ++ch) {
+          const float nn = num[ch * strip + i] + f.sun[ch] * shadow;
+          const float dd = den[ch * strip + i] + f.sun[ch] * lit;
           const float a = dd > floor_den ? nn / dd : 0.f;
-          out[3 * c + ch] = a > 0.f ? (a < 1.f ? a : 1.f) : 0.f;  // also maps a NaN to 0
+          out[ch] = a > 0.f ? (a < 1.f ? a : 1.f) : 0.f;  // also maps a NaN to 0
         }
       }
-    }
+    };
+    if (strip == 256)
+      sum_tile<256>(store.quantisation(), bytes_per_value(store.quantisation()), T2, list, f.den, pv.has_proxy_layer, emit);
+    else
+      sum_tile<16>(store.quantisation(), bytes_per_value(store.quantisation()), T2, list, f.den, pv.has_proxy_layer, emit);
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
     bytes.fetch_add(my_bytes, std::memory_order_relaxed);

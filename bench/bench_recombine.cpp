@@ -1,0 +1,307 @@
+// Recombination: the paper's formula as written (dense fp32 basis images, every cell, every
+// texel) against the compact store (non-empty 64x64 tiles, u8 / u16 / fp16, negligible cells
+// skipped), on a procedural pagoda with 8 planes of 512 x 512 texels at geodesic:8.
+// Errors are against an fp64 sum over the unquantised bake; bandwidth against memcpy.
+// Also: bake rays/s with Embree packets vs one rtcOccluded1 per ray.
+//   bench_recombine [--samples N] [--threads N] [--json]
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <iostream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <Eigen/Geometry>
+#include <nlohmann/json.hpp>
+
+#include "bench_common.hpp"
+#include "skyshade/luminance/dome.hpp"
+#include "skyshade/runtime/bake.hpp"
+#include "skyshade/runtime/basis_store.hpp"
+#include "skyshade/runtime/recombine.hpp"
+
+using namespace skyshade;
+using namespace skyshade::runtime;
+
+namespace {
+
+int int_arg(int argc, char** argv, const char* name, int fallback) {
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == name) return std::stoi(argv[i + 1]);
+  return fallback;
+}
+
+Scene reference_scene() {
+  Scene s;
+  s.model = procedural_pagoda();
+  s.model_source = "procedural:pagoda";
+  const double texel = 0.0625, side = 512 * texel;  // 32 m
+  // Four ground quadrants around the pagoda...
+  for (int k = 0; k < 4; ++k) {
+    ShadowPlane p;
+    p.name = "ground" + std::to_string(k);
+    p.origin_enu = {(k & 1) ? 0.0 : -side, (k & 2) ? 0.0 : -side, 0};
+    p.size_m = {side, side};
+    p.texel_m = texel;
+    s.planes.push_back(p);
+  }
+  // ...and four facades of real buildings 14 m away, facing it.
+  const Eigen::Vector3d up(0, 0, 1);
+  for (int k = 0; k < 4; ++k) {
+    const double a = k * M_PI / 2;
+    const Eigen::Vector3d out(std::cos(a), std::sin(a), 0);  // from the pagoda to the facade
+    const Eigen::Vector3d u = up.cross(out).normalized() * -1;  // so that u x v = -out
+    ShadowPlane p;
+    p.name = "facade" + std::to_string(k);
+    p.u_axis = u;
+    p.v_axis = up;
+    p.origin_enu = 14 * out - 0.5 * side * u;
+    p.size_m = {side, side};
+    p.texel_m = texel;
+    s.planes.push_back(p);
+  }
+  return s;
+}
+
+// A clear-ish sky: brightening toward the horizon and around the sun (arbitrary units).
+Eigen::Vector3d radiance(const Eigen::Vector3d& d, const Eigen::Vector3d& sun) {
+  const double chi = std::acos(std::clamp(d.dot(sun), -1.0, 1.0));
+  const double f = (1 + 10 * std::exp(-3 * chi) + 0.45 * std::pow(d.dot(sun), 2)) * (1 - std::exp(-0.32 / std::max(0.05, d.z())));
+  return f * Eigen::Vector3d(0.55, 0.75, 1.0) * 3000;
+}
+
+SkyFrame make_sky(const luminance::Dome& dome, const Eigen::Vector3d& sun) {
+  SkyFrame f;
+  f.dome_spec = dome.spec();
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    const CellSampler s(dome.cell(i));
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    for (int a = 0; a < 8; ++a)
+      for (int b = 0; b < 8; ++b) sum += radiance(s.sample((a + 0.5) / 8, (b + 0.5) / 8), sun);
+    sum *= dome.cell(i).solid_angle_sr / 64;
+    f.S_rgb.push_back({sum.x(), sum.y(), sum.z()});
+  }
+  f.sun_visible = true;
+  f.sun_dir_enu = sun;
+  f.sun_illuminance_lux = 80000;
+  return f;
+}
+
+// The paper's per-cell image sum; same SIMD treatment as the compact kernels (AVX2 clone).
+__attribute__((target_clones("avx2", "default"))) void dense_sum(const float* __restrict b, std::size_t texels, float k0,
+                                                               float k1, float k2, float* __restrict a0,
+                                                               float* __restrict a1, float* __restrict a2) {
+  for (std::size_t t = 0; t < texels; ++t) {
+    a0[t] += k0 * b[t];
+    a1[t] += k1 * b[t];
+    a2[t] += k2 * b[t];
+  }
+}
+
+struct Row {
+  std::string name;
+  double ms = 0, max_err = 0, rms_err = 0, bytes = 0;
+};
+
+void errors(const std::vector<std::vector<double>>& ref, const std::vector<PlaneImage>& ims, Row& r) {
+  double sq = 0, mx = 0;
+  std::size_t n = 0;
+  for (std::size_t j = 0; j < ref.size(); ++j)
+    for (std::size_t k = 0; k < ref[j].size(); ++k) {
+      const double e = double(ims[j].alpha_rgb[k]) - ref[j][k];
+      sq += e * e;
+      mx = std::max(mx, std::abs(e));
+      ++n;
+    }
+  r.max_err = mx;
+  r.rms_err = std::sqrt(sq / double(n));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const bool json_out = bench::has_flag(argc, argv, "--json");
+  const int samples = int_arg(argc, argv, "--samples", 4);
+  const int hw = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int threads = int_arg(argc, argv, "--threads", hw);
+  const luminance::Dome dome = luminance::Dome::geodesic(8);
+  const Scene scene = reference_scene();
+  std::fprintf(stderr, "pagoda %zu triangles, %zu planes of 512x512, %s (%zu cells), %d samples/cell, %d threads\n",
+               scene.model.triangles.size(), scene.planes.size(), dome.spec().c_str(), dome.size(), samples, threads);
+
+  // Bake rays/s: packets vs single rays on one ground quadrant.
+  Scene one = scene;
+  one.planes = {scene.planes[0]};
+  BakeOptions bo;
+  bo.samples_per_cell = samples;
+  bo.threads = 1;
+  const BakeStats packets = bake(one, dome, bo).stats;
+  bo.packets = false;
+  const BakeStats single = bake(one, dome, bo).stats;
+
+  bo.packets = true;
+  bo.threads = threads;
+  bo.progress = [](double f) { std::fprintf(stderr, "\rbake %5.1f %%%s", 100 * f, f >= 1 ? "\n" : ""); };
+  const Basis basis = bake(scene, dome, bo);
+  const BakeStats& bs = basis.stats;
+
+  const Eigen::Vector3d sun = Eigen::Vector3d(std::sin(2.4) * std::cos(0.7), std::cos(2.4) * std::cos(0.7), std::sin(0.7)).normalized();
+  const SkyFrame sky = make_sky(dome, sun);
+  SkyFrame sky2 = sky;  // the same light, scaled: alpha is unchanged but the reuse skip is defeated
+  for (auto& s : sky2.S_rgb)
+    for (auto& v : s) v *= 1.000001;
+
+  // fp64 reference without the sun (the sun term is the same ray cast in every variant).
+  std::vector<std::vector<double>> ref(basis.planes.size());
+  for (std::size_t j = 0; j < basis.planes.size(); ++j) {
+    const BakedPlane& bp = basis.planes[j];
+    const int C = bp.plane.columns(), R = bp.plane.rows(), T = basis.tile_size;
+    std::vector<double> num(static_cast<std::size_t>(C * R) * 3, 0.0);
+    double den[3] = {0, 0, 0};
+    for (std::size_t i = 0; i < dome.size(); ++i)
+      for (int c = 0; c < 3; ++c) den[c] += sky.S_rgb[i][static_cast<std::size_t>(c)] * bp.cos_weight[i];
+    for (const BakedTile& t : bp.tiles) {
+      const int tx = static_cast<int>(t.tile) % bp.tiles_x, ty = static_cast<int>(t.tile) / bp.tiles_x;
+      for (int r = 0; r < T && ty * T + r < R; ++r)
+        for (int c = 0; c < T && tx * T + c < C; ++c) {
+          const double v = double(t.values[static_cast<std::size_t>(r * T + c)]) * bp.cos_weight[t.cell];
+          const std::size_t g = static_cast<std::size_t>((ty * T + r) * C + tx * T + c) * 3;
+          for (int ch = 0; ch < 3; ++ch) num[g + static_cast<std::size_t>(ch)] += sky.S_rgb[t.cell][static_cast<std::size_t>(ch)] * v;
+        }
+    }
+    for (std::size_t k = 0; k < num.size(); ++k) num[k] = den[k % 3] > 0 ? std::clamp(num[k] / den[k % 3], 0.0, 1.0) : 0;
+    ref[j] = std::move(num);
+  }
+
+  std::vector<Row> rows;
+  // The paper's formula as written: dense fp32 Ibasis_ij = C_ij f_ij for every cell and texel,
+  // Isum_j = sum_i S_i Ibasis_ij, one plane's images at a time (8 planes would need 2.9 GB).
+  {
+    Row r{"dense fp32, every cell (paper)"};
+    std::vector<PlaneImage> ims(basis.planes.size());
+    for (std::size_t j = 0; j < basis.planes.size(); ++j) {
+      const BakedPlane& bp = basis.planes[j];
+      const int C = bp.plane.columns(), R = bp.plane.rows(), T = basis.tile_size;
+      const std::size_t texels = static_cast<std::size_t>(C * R);
+      std::vector<float> dense(dome.size() * texels, 0.f);
+      for (const BakedTile& t : bp.tiles) {
+        const int tx = static_cast<int>(t.tile) % bp.tiles_x, ty = static_cast<int>(t.tile) / bp.tiles_x;
+        for (int rr = 0; rr < T && ty * T + rr < R; ++rr)
+          for (int c = 0; c < T && tx * T + c < C; ++c)
+            dense[t.cell * texels + static_cast<std::size_t>((ty * T + rr) * C + tx * T + c)] =
+                static_cast<float>(double(t.values[static_cast<std::size_t>(rr * T + c)]) * bp.cos_weight[t.cell]);
+      }
+      std::vector<float> acc(3 * texels);
+      double den[3] = {0, 0, 0};
+      for (std::size_t i = 0; i < dome.size(); ++i)
+        for (int c = 0; c < 3; ++c) den[c] += sky.S_rgb[i][static_cast<std::size_t>(c)] * bp.cos_weight[i];
+      const double s = bench::best_time_s([&] {
+        std::fill(acc.begin(), acc.end(), 0.f);
+        float* a0 = acc.data();
+        float* a1 = a0 + texels;
+        float* a2 = a1 + texels;
+        for (std::size_t i = 0; i < dome.size(); ++i) {
+          const float k0 = static_cast<float>(sky.S_rgb[i][0]), k1 = static_cast<float>(sky.S_rgb[i][1]),
+                      k2 = static_cast<float>(sky.S_rgb[i][2]);
+          dense_sum(dense.data() + i * texels, texels, k0, k1, k2, a0, a1, a2);
+        }
+        bench::keep(acc);
+      }, 3);
+      r.ms += 1e3 * s;
+      r.bytes += double(dense.size() * sizeof(float));
+      ims[j].columns = C;
+      ims[j].rows = R;
+      ims[j].alpha_rgb.resize(3 * texels);
+      for (std::size_t t = 0; t < texels; ++t)
+        for (int c = 0; c < 3; ++c)
+          ims[j].alpha_rgb[3 * t + static_cast<std::size_t>(c)] =
+              den[c] > 0 ? std::clamp(static_cast<float>(double(acc[static_cast<std::size_t>(c) * texels + t]) / den[c]), 0.f, 1.f) : 0.f;
+    }
+    errors(ref, ims, r);
+    rows.push_back(r);
+  }
+
+  // The compact store: tiles, skips, quantisation; one thread, then all.
+  std::size_t store_bytes_u8 = 0;
+  RecombineStats u8_stats;
+  double sun_ms = 0;
+  std::uint64_t sun_rays = 0;
+  for (const auto& [q, th] : std::vector<std::pair<Quantisation, int>>{
+           {Quantisation::u8, 1}, {Quantisation::u16, 1}, {Quantisation::fp16, 1}, {Quantisation::f32, 1}, {Quantisation::u8, threads}}) {
+    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
+    RecombineOptions o;
+    o.sun = false;
+    o.threads = th;
+    Recombiner rec(store, o);
+    Row r{"tiles " + to_string(q) + ", skips, " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
+    int flip = 0;
+    r.ms = 1e3 * bench::best_time_s([&] { rec.run((flip++ & 1) ? sky2 : sky); }, 5);
+    const RecombineStats stats = rec.stats();  // before the next run, which reuses the result
+    r.bytes = double(stats.bytes_read);
+    errors(ref, rec.run(sky), r);
+    if (q == Quantisation::u8 && th == 1) {
+      store_bytes_u8 = store.size_bytes();
+      u8_stats = stats;
+      RecombineOptions os = o;
+      os.sun = true;
+      Recombiner with_sun(store, os);
+      with_sun.run(sky);
+      sun_ms = with_sun.stats().ms_sun;
+      sun_rays = with_sun.stats().sun_rays;
+    }
+    rows.push_back(r);
+  }
+
+  // memcpy bandwidth (one thread), the wall the sums run into.
+  std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
+  const double memcpy_s = bench::best_time_s([&] { std::memcpy(dst.data(), src.data(), src.size()); bench::keep(dst); }, 3);
+  const double memcpy_gbs = double(src.size()) / memcpy_s / 1e9;
+
+  const double dense_ms = rows[0].ms;
+  if (json_out) {
+    nlohmann::ordered_json j;
+    j["scene"] = {{"triangles", scene.model.triangles.size()}, {"planes", scene.planes.size()}, {"texels", 512 * 512},
+                  {"dome", dome.spec()}, {"cells", dome.size()}, {"samples_per_cell", samples}};
+    j["bake"] = {{"seconds", bs.seconds}, {"rays", bs.rays}, {"rays_per_s", bs.rays_per_s}, {"threads", bs.threads},
+                 {"pairs", bs.pairs}, {"pairs_below_horizon", bs.pairs_below_horizon}, {"pairs_culled", bs.pairs_culled},
+                 {"pairs_traced_empty", bs.pairs_traced_empty}, {"tiles_stored", bs.tiles_stored},
+                 {"rays_per_cpu_s", bs.rays_per_cpu_s},
+                 {"one_plane_rays_per_cpu_s_packets", packets.rays_per_cpu_s}, {"one_plane_rays_per_cpu_s_single", single.rays_per_cpu_s}};
+    j["store_bytes_u8"] = store_bytes_u8;
+    j["memcpy_gb_per_s"] = memcpy_gbs;
+    j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}};
+    j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
+                     {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
+                     {"tiles_empty", u8_stats.tiles_empty}};
+    for (const Row& r : rows)
+      j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
+                               {"bytes", r.bytes}, {"gb_per_s", r.bytes / (r.ms * 1e-3) / 1e9}, {"speedup", dense_ms / r.ms}});
+    std::cout << j.dump(1) << "\n";
+    return 0;
+  }
+  std::printf("bake: %.1f s, %.3g rays, %.2f M rays/s on %d threads (%.2f M per CPU-second, ray generation included)\n"
+              "      one plane, one thread, per CPU-second: packets of 16 %.2f M rays/s, rtcOccluded1 %.2f M rays/s (x%.2f)\n",
+              bs.seconds, double(bs.rays), bs.rays_per_s / 1e6, bs.threads, bs.rays_per_cpu_s / 1e6,
+              packets.rays_per_cpu_s / 1e6, single.rays_per_cpu_s / 1e6,
+              packets.rays_per_cpu_s / std::max(1.0, single.rays_per_cpu_s));
+  std::printf("      (cell, tile) pairs %llu: below horizon %llu, culled %llu, traced empty %llu, stored %llu\n",
+              static_cast<unsigned long long>(bs.pairs), static_cast<unsigned long long>(bs.pairs_below_horizon),
+              static_cast<unsigned long long>(bs.pairs_culled), static_cast<unsigned long long>(bs.pairs_traced_empty),
+              static_cast<unsigned long long>(bs.tiles_stored));
+  std::printf("store u8 %.1f MB; memcpy %.1f GB/s; sun shadow %.2f ms (%llu rays); u8 skips: %llu cells used, %llu "
+              "negligible, %llu below horizon, %llu empty tiles\n\n",
+              double(store_bytes_u8) / 1e6, memcpy_gbs, sun_ms, static_cast<unsigned long long>(sun_rays),
+              static_cast<unsigned long long>(u8_stats.cells_used), static_cast<unsigned long long>(u8_stats.cells_skipped_negligible),
+              static_cast<unsigned long long>(u8_stats.cells_below_horizon), static_cast<unsigned long long>(u8_stats.tiles_empty));
+  std::printf("%-34s %10s %8s %10s %10s %9s %8s %8s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
+              "rms err", "MB read", "GB/s", "/memcpy");
+  for (const Row& r : rows) {
+    const double gbs = r.bytes / (r.ms * 1e-3) / 1e9;
+    std::printf("%-34s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
+                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs);
+  }
+  return 0;
+}
