@@ -23,14 +23,15 @@ Eigen::Vector3d radiance(const Eigen::Vector3d& d) {
 struct Fixture {
   Dome dome = Dome::geodesic(4);
   Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 0.125);
+  Basis basis;
   BasisStore store;
-  Fixture() : store(make()) {}
-  BasisStore make() {
+  Fixture() : basis(make()), store(BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8))) {}
+  Basis make() {
     scene.model.append(box_mesh({-0.2, 1.5, 0}, {0.2, 1.9, 1.2}));
     BakeOptions o;
     o.samples_per_cell = 16;
     o.tile_size = 16;
-    return BasisStore::from_bytes(serialise_basis(bake(scene, dome, o), Quantisation::u8));
+    return bake(scene, dome, o);
   }
   SkyFrame sky_of(const std::function<Eigen::Vector3d(const Eigen::Vector3d&)>& L) const {
     SkyFrame f = test::dark_sky(dome);
@@ -95,6 +96,28 @@ TEST(Recombine, MatchesBruteForceOverManySkyDirections) {
   EXPECT_LT(rms, 0.02);
   EXPECT_LT(worst, 0.12);
   RecordProperty("alpha_rms", std::to_string(rms));
+}
+
+// alpha is a weighted mean of stored values: quantisation moves it by at most the stated bound.
+TEST(Recombine, QuantisedAlphaWithinTheStatedBound) {
+  const Fixture& fx = fixture();
+  const BasisStore exact = BasisStore::from_bytes(serialise_basis(fx.basis, Quantisation::f32));
+  SkyFrame sky = fx.sky_of(radiance);
+  sky.sun_visible = true;
+  sky.sun_dir_enu = Eigen::Vector3d(-0.5, 0.3, 0.8).normalized();
+  sky.sun_illuminance_lux = 50;  // comparable to the sky's total in these units
+  RecombineOptions o;
+  o.negligible_relative = 0;
+  Recombiner ref(exact, o);
+  const std::vector<float> a = ref.run(sky)[0].alpha_rgb;
+  for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16}) {
+    const BasisStore st = BasisStore::from_bytes(serialise_basis(fx.basis, q));
+    Recombiner rec(st, o);
+    const std::vector<float> b = rec.run(sky)[0].alpha_rgb;
+    double worst = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) worst = std::max(worst, std::abs(double(a[k]) - double(b[k])));
+    EXPECT_LE(worst, max_quantisation_error(q) + 2e-6) << to_string(q);  // + float summation
+  }
 }
 
 TEST(Recombine, SunShadowEdgeWithinOneTexel) {
@@ -222,6 +245,27 @@ TEST(Recombine, ProxyThatCoversEverythingGivesZero) {
   sky.sun_dir_enu = Eigen::Vector3d(0, 1, 2).normalized();
   sky.sun_illuminance_lux = 1e5;
   for (const float v : rec.run(sky)[0].alpha_rgb) ASSERT_EQ(v, 0.f);
+}
+
+}  // namespace
+}  // namespace skyshade::runtime
+
+namespace skyshade::runtime {
+namespace {
+
+TEST(Recombine, SameImagesWhateverTheThreadCount) {
+  const Fixture& fx = fixture();
+  SkyFrame sky = fx.sky_of(radiance);
+  sky.sun_visible = true;
+  sky.sun_dir_enu = Eigen::Vector3d(0.3, -0.4, 0.6).normalized();
+  sky.sun_illuminance_lux = 80;
+  RecombineOptions o;
+  o.threads = 1;
+  Recombiner one(fx.store, o);
+  o.threads = 4;
+  Recombiner four(fx.store, o);
+  EXPECT_EQ(one.run(sky)[0].alpha_rgb, four.run(sky)[0].alpha_rgb);
+  EXPECT_GT(one.stats().sun_rays, 0u);
 }
 
 }  // namespace
