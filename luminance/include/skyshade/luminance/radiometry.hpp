@@ -7,6 +7,16 @@
 //   relative  = linear_c / (t * g * vignetting(x, y) * nd_transmittance)
 //   radiance  = camera_to_rgb * relative  * scale              (cd/m^2 per channel; Y = luminance)
 // with luminance Y = 0.2126 R + 0.7152 G + 0.0722 B (linear Rec. 709 / sRGB primaries).
+//
+// The inverse-response table: N >= 2 knots equally spaced over x = DN - black_level in
+// [0, saturation_dn - black_level_dn], knot i at x_i = i (saturation - black) / (N - 1),
+// linearly interpolated between knots and extrapolated along the end segments. With
+// N = saturation - black + 1 this is plain indexing, inverse_response[DN - black]. Tables from
+// recover_inverse_response are normalised so that linear(x_mid) = x_mid at x_mid = (saturation -
+// black) / 2 and linear(0) = 0: the identity obeys the same normalisation, so a recovered table
+// and "linear" give radiances on the same scale; the absolute scale is `scale`.
+#include <cstddef>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -28,21 +38,33 @@ struct Vignetting {
 struct RadiometricModel {
   static constexpr int kFormatVersion = 1;
   double black_level_dn = 0;      // subtracted first
-  double saturation_dn = 65535;   // raw values >= this are clipped (no information)
-  // DN above black -> linear sensor signal (arbitrary unit). Empty = linear (identity).
+  double saturation_dn = 65535;   // raw values >= this are clipped (no information); <= 65535
+  // DN above black -> linear sensor signal (arbitrary unit); knots as described at the top.
+  // Empty = linear (identity).
   std::vector<double> inverse_response;
   Vignetting vignetting;
   Eigen::Matrix3d camera_to_rgb = Eigen::Matrix3d::Identity();  // camera RGB -> linear Rec. 709
   double scale = 1;              // cd/m^2 per (linear unit / (s * gain))
   double nd_transmittance = 1;   // of a neutral-density filter, (0, 1]
-  double read_noise_dn = 2;      // for merge weights
+  // Noise model for merge weights, in linear units (= DN above black for a linear camera):
+  // variance = read_noise_dn^2 + linear * gain / gain_e_per_dn + quantisation (linear'(x)^2 / 12).
+  double read_noise_dn = 2;
   double gain_e_per_dn = 1;      // electrons per DN at gain 1, for shot-noise weights
 
   // Throws InvalidArgument naming the bad field.
   void validate() const;
-  // JSON file, documented in docs/LUMINANCE.md. Throws IoError/ParseError.
+  // JSON file (format_version 1; field names as the members, vignetting as {centre_px [x, y],
+  // radius_px, coefficients []}, camera_to_rgb as 3 rows of 3). format_version, black_level_dn and
+  // saturation_dn are required, the rest default as above; unknown fields are refused (a typo
+  // would otherwise silently take the default). Throws IoError (unreadable) or ParseError (naming
+  // the file: garbled, wrong type, non-finite, unknown version, invalid values).
   static RadiometricModel load(const std::string& path);
-  void save(const std::string& path) const;
+  void save(const std::string& path) const;  // validates first; IoError if it cannot write
+
+  // The table's map x = DN - black -> linear signal (identity without a table), and its inverse
+  // (the camera's forward response, for simulators: linear signal -> x).
+  double linear_of(double x_dn) const;
+  double dn_of_linear(double linear) const;
 };
 
 inline double luminance_of(const float* rgb) {
@@ -50,11 +72,22 @@ inline double luminance_of(const float* rgb) {
 }
 
 struct MergeOptions {
-  // A value within this fraction of saturation counts as clipped.
+  // A value within this fraction of (saturation - black) below saturation counts as clipped:
+  // weight zero, measured DN >= saturation - margin (saturation - black).
   double saturation_margin = 0.02;
   // Reject an exposure's estimate further than this many sigma from the consensus (moving
   // clouds between exposures).
   double outlier_sigma = 6;
+  // Samples whose linear signal is <= noise_floor_sigma * sigma(read + quantisation) get weight
+  // zero (they are mostly noise and biased by the clamp at DN 0).
+  double noise_floor_sigma = 3;
+  // Weights taper linearly to zero over the top taper_fraction of the unclipped range and between
+  // one and two noise floors, judged on the signal *predicted* from the consensus rather than on
+  // the sample itself, so that a sample's own noise does not decide whether it is used
+  // (selection bias at the cut-offs).
+  double taper_fraction = 0.1;
+
+  void validate() const;  // throws InvalidArgument
 };
 
 struct MergeResult {
@@ -69,11 +102,87 @@ struct MergeResult {
 
 // Merges a bracket (frames of one size and channel count; mono frames give R = G = B).
 // Throws InvalidArgument on an empty bracket, mismatched sizes or bad exposures.
+//
+// Per pixel and channel (a "sample" is one exposure's value of it):
+//  - usable samples: measured DN below the saturation cut and linear signal above the noise floor;
+//  - consensus: the estimate of the longest usable exposure (the lowest-variance one); if any
+//    sample disagrees with it by more than outlier_sigma and at least 3 are usable, the median
+//    instead (a cloud that moved in one exposure loses the vote);
+//  - result: inverse-variance weighted mean of the usable samples within outlier_sigma of the
+//    consensus, variances from the noise model at the consensus signal, times the tapers;
+//  - a sample clipped while a longer exposure is usable (a stuck/hot pixel) also counts as an
+//    outlier; decisions are per channel;
+//  - no usable sample: clipped in some exposure -> L(saturation) of the shortest clipped exposure
+//    (a lower bound), flagged `clipped`; otherwise the longest exposure's estimate clamped at 0,
+//    flagged `dark`. Pixel flags are set when any channel is in that state.
+// Mono frames ignore camera_to_rgb. 1-channel frames are treated as mono, not as a Bayer mosaic
+// (demosaic first). Single-threaded; 8 float lanes (AVX2, chosen at run time) or 4 (SSE2/NEON);
+// the environment variable SKYSHADE_DISABLE_AVX2=1 forces 4.
 MergeResult merge_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& model,
                           const MergeOptions& options = {});
+
+// The same into `result`, reusing its buffers when the size is unchanged (no allocation): for a
+// stream of brackets. On a throw, `result` is unchanged.
+void merge_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& model, const MergeOptions& options,
+                   MergeResult& result);
 
 // Converts one frame alone (no merge): the radiance of every pixel, clipped ones flagged.
 MergeResult radiance_of_frame(const BracketFrame& frame, const RadiometricModel& model,
                               const MergeOptions& options = {});
+
+// Writes RGB radiance as a 32-bit float OpenEXR (.exr), channels reordered for OpenCV.
+// Throws InvalidArgument (not 3 channels, other extension) or IoError.
+void write_radiance_exr(const std::string& path, const ImageF& radiance);
+
+// --- Response recovery (Debevec & Malik 1997) -------------------------------------------------
+struct RecoverOptions {
+  double black_level_dn = 0;
+  double saturation_dn = 65535;   // the table spans [0, saturation - black]
+  // Knots of the returned table; 0 = one per DN up to 4096 DN of range (8..12-bit data, plain
+  // indexing), else 4096.
+  int knots = 0;
+  // Knots of the fit, equally spaced in ln(DN - black) from max(1, range / 4096) to the range.
+  int fit_knots = 256;
+  // Smoothness: rows lambda (ln r / ln 4)^2 sqrt(data weight per knot) d2g/du2 (g = ln linear,
+  // u = ln(DN - black), in fit-knot steps, r = the median exposure ratio), so lambda is
+  // independent of the sample count, image size and bracket spacing. Tuned on 8-bit sRGB and
+  // 12/16-bit linear data.
+  double lambda = 10;
+  int max_pixels = 2000;          // sample elements (pixel, channel) used, stratified by DN
+  void validate() const;          // throws InvalidArgument
+};
+
+struct RecoverReport {
+  int knots = 0;
+  std::size_t pixels_used = 0;         // (pixel, channel) elements in the fit
+  std::size_t samples_used = 0;        // observations with non-zero weight
+  std::size_t pixels_inconsistent = 0; // candidates refused: DN fell as exposure rose (motion)
+  std::size_t pixels_rejected = 0;     // elements dropped after a fit: residual beyond 5 sigma
+  double rms_log_residual = 0;         // weighted RMS of ln(linear) - ln(E t) over the samples
+  double max_abs_log_residual = 0;     // over samples with weight >= 0.1
+  bool monotonic = true;               // the solution rose at every knot before any repair
+  int knots_adjusted = 0;              // knots raised to keep the table strictly increasing
+  double dn_min_with_data = 0;         // DN (above black) range covered by weighted samples;
+  double dn_max_with_data = 0;         // outside it the table is extrapolated by smoothness
+  double exposure_ratio = 0;           // median ratio of consecutive exposures (fit only)
+};
+
+// Recovers the inverse response from a bracket of a static scene (frames of one size, exposures
+// known): the table described at the top of this file, usable as RadiometricModel::
+// inverse_response with the same black level and saturation. The least-squares system of
+// Debevec & Malik with hat weights that are zero at DN = black and at saturation, but with g on
+// knots equally spaced in ln(DN - black) and the smoothness prior on d2g/d(ln DN)2, which leaves
+// power laws unbent; the per-sample log radiances are eliminated (Schur complement) so the solve
+// is one dense fit_knots x fit_knots system.
+// Throws InvalidArgument (fewer than 2 frames, mismatched sizes, bad options, too few samples).
+std::vector<double> recover_inverse_response(const std::vector<BracketFrame>& frames,
+                                             const RecoverOptions& options,
+                                             RecoverReport* report = nullptr);
+
+// The same fit statistics for a given table (empty = linear), for checking a model against a
+// bracket without refitting.
+RecoverReport evaluate_inverse_response(const std::vector<BracketFrame>& frames,
+                                        const std::vector<double>& inverse_response,
+                                        const RecoverOptions& options);
 
 }  // namespace skyshade::luminance
