@@ -93,9 +93,11 @@ TEST(Recombine, MatchesBruteForceOverManySkyDirections) {
   const double rms = std::sqrt(sq / n);
   // Sources: sampling noise (16 rays per texel and cell), u8 (<= 0.002), the sky's
   // non-uniformity within a cell (geodesic:4 cells are ~ 15 deg across).
-  EXPECT_LT(rms, 0.02);
-  EXPECT_LT(worst, 0.12);
+  // Measured: RMS 0.0038, worst 0.019 (about half of each bound).
+  EXPECT_LT(rms, 0.008);
+  EXPECT_LT(worst, 0.04);
   RecordProperty("alpha_rms", std::to_string(rms));
+  RecordProperty("alpha_worst", std::to_string(worst));
 }
 
 // alpha is a weighted mean of stored values: quantisation moves it by at most the stated bound.
