@@ -28,6 +28,15 @@ TEST(Obj, FanTriangulatesAndResolvesNegativeIndices) {
   EXPECT_EQ(m.triangles[4], (std::array<std::uint32_t, 3>{4, 7, 8}));
 }
 
+TEST(Obj, HomogeneousWAndVertexColours) {
+  const Mesh m = parse_obj("v 2 4 6 2\nv 1 0 0 0.5 0.5 0.5\nv 0 1 0 1 0 0 1\nf 1 2 3\n", "c.obj");
+  ASSERT_EQ(m.vertices.size(), 3u);
+  EXPECT_EQ(m.vertices[0], Eigen::Vector3f(1, 2, 3)) << "w divides";
+  EXPECT_EQ(m.vertices[1], Eigen::Vector3f(1, 0, 0)) << "colours are ignored";
+  EXPECT_THROW(parse_obj("v 1 2 3 4 5\n", "c.obj"), ParseError);
+  EXPECT_THROW(parse_obj("v 1 2 3 0\n", "c.obj"), ParseError);
+}
+
 TEST(Obj, DropsAndCountsDegenerateTriangles) {
   ObjStats st;
   const Mesh m = parse_obj("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 4\nf 1 1 4\n", "d.obj", &st);

@@ -281,7 +281,7 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
     const int cw = std::min(T, pl.columns() - c0), rh = std::min(T, pl.rows() - r0);
     const Eigen::Vector3d tile_centre = pl.origin_enu + (c0 + 0.5 * cw) * pl.texel_m * pl.u_axis +
                                         (r0 + 0.5 * rh) * pl.texel_m * pl.v_axis;
-    const double tile_radius = 0.5 * pl.texel_m * std::hypot(cw, rh) * (1 + 1e-9);
+    const double tile_radius = 0.5 * pl.texel_m * std::hypot(cw, rh) * (1 + 1e-9) + offset;  // + the lift
     const std::uint32_t tile = static_cast<std::uint32_t>(it.ty * bp.tiles_x + it.tx);
     RayBuffers rb;
     std::vector<float> acc_w(static_cast<std::size_t>(T * T)), acc_m(acc_w.size()), acc_p(acc_w.size());

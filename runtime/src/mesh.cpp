@@ -76,11 +76,16 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
         if (t.empty()) throw ParseError(at + "vertex needs 3 coordinates");
         p[k] = parse_double(t, at);
       }
-      const std::string_view w = next_token(line);  // optional homogeneous w
-      if (!w.empty()) {
-        const double wv = parse_double(w, at);
+      // One more number is the homogeneous w; three or four more are vertex colours (a common
+      // extension), ignored.
+      std::vector<std::string_view> extra;
+      for (std::string_view t = next_token(line); !t.empty(); t = next_token(line)) extra.push_back(t);
+      if (extra.size() == 1) {
+        const double wv = parse_double(extra[0], at);
         if (wv == 0) throw ParseError(at + "vertex w = 0");
         p /= wv;
+      } else if (extra.size() == 2 || extra.size() > 4) {
+        throw ParseError(at + "vertex with " + std::to_string(3 + extra.size()) + " numbers (3, 4, 6 or 7 expected)");
       }
       if (p.cwiseAbs().maxCoeff() > 1e30) throw ParseError(at + "vertex coordinate beyond 1e30");
       m.vertices.push_back(p.cast<float>());
