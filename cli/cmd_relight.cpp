@@ -18,7 +18,7 @@
 namespace skyshade::cli {
 
 int run_relight(const Argv& argv) {
-  const Args args(argv, {"basis", "sky", "out", "threads", "negligible"}, {"json", "no-sun"});
+  const Args args(argv, {"basis", "sky", "out", "threads", "negligible", "planes"}, {"json", "no-sun"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const auto t0 = std::chrono::steady_clock::now();
   const auto ms_since = [](std::chrono::steady_clock::time_point t) {
@@ -34,6 +34,19 @@ int run_relight(const Argv& argv) {
   o.threads = static_cast<int>(args.number_or("threads", 0));
   o.negligible_relative = args.number_or("negligible", o.negligible_relative);
   o.sun = !args.flag("no-sun");
+  if (const auto names = args.value("planes")) {  // the planes in view; the rest are skipped
+    o.plane_visible.assign(store.planes(), false);
+    std::size_t start = 0;
+    while (start <= names->size()) {
+      const std::size_t comma = std::min(names->find(',', start), names->size());
+      const std::string name = names->substr(start, comma - start);
+      bool found = false;
+      for (std::size_t j = 0; j < store.planes(); ++j)
+        if (store.plane(j).plane.name == name) o.plane_visible[j] = found = true;
+      if (!found) throw UsageError("--planes: the basis has no plane '" + name + "'");
+      start = comma + 1;
+    }
+  }
   const auto t_setup = std::chrono::steady_clock::now();
   runtime::Recombiner rec(store, o);
   const double ms_setup = ms_since(t_setup);
@@ -48,6 +61,7 @@ int run_relight(const Argv& argv) {
   const auto t_write = std::chrono::steady_clock::now();
   std::vector<std::string> written;
   for (std::size_t j = 0; j < images.size(); ++j) {
+    if (!o.plane_visible.empty() && !o.plane_visible[j]) continue;
     const runtime::PlaneImage& im = images[j];
     const cv::Mat rgb(im.rows, im.columns, CV_32FC3, const_cast<float*>(im.alpha_rgb.data()));
     cv::Mat bgr;
