@@ -1,6 +1,185 @@
+// skyshade luminance: a sky bracket -> S_i per dome cell, the sun as its own light, SH9.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
 #include "args.hpp"
 #include "commands.hpp"
+#include "dome_plot.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/image.hpp"
+#include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/luminance/sky_cells.hpp"
 
 namespace skyshade::cli {
-int run_luminance(const Argv&) { throw UsageError("luminance: arrives with the luminance issue"); }
+namespace {
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+Eigen::Matrix3d parse_rotation(const std::string& text) {
+  const std::vector<double> r = parse_number_list(text, "--R-enu-cam");
+  if (r.size() != 9) throw UsageError("--R-enu-cam needs 9 numbers (row-major), got " + std::to_string(r.size()));
+  Eigen::Matrix3d R;
+  for (int i = 0; i < 9; ++i) R(i / 3, i % 3) = r[i];
+  return R;
+}
+
+nlohmann::ordered_json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+}  // namespace
+
+int run_luminance(const Argv& argv) {
+  const Args args(argv,
+                  {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
+                   "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads"},
+                  {"quiet"});
+  const auto t_total = std::chrono::steady_clock::now();
+  const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
+  const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.required("dome"));
+  const std::string out_path = args.required("json");
+
+  luminance::RadiometricModel radiometry;
+  if (auto file = args.value("radiometry")) {
+    if (args.value("black-level") || args.value("saturation"))
+      throw UsageError("give --radiometry FILE or --black-level/--saturation, not both");
+    radiometry = luminance::RadiometricModel::load(*file);
+  } else {
+    radiometry.black_level_dn = args.number_or("black-level", 0);
+    radiometry.saturation_dn = args.number_or("saturation", 65535);
+    radiometry.validate();
+  }
+  auto t = std::chrono::steady_clock::now();
+  const std::vector<luminance::BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
+  const double read_ms = ms_since(t);
+  if (frames[0].image.width != model.width_px() || frames[0].image.height != model.height_px())
+    throw InvalidArgument("bracket frames are " + std::to_string(frames[0].image.width) + "x" +
+                          std::to_string(frames[0].image.height) + " but the camera model's imager is " +
+                          std::to_string(model.width_px()) + "x" + std::to_string(model.height_px()));
+
+
+  luminance::SkyTableOptions options;
+  options.stride_px = static_cast<int>(args.number_or("stride", 1));
+  options.min_elevation_deg = args.number_or("min-elevation-deg", 0);
+  if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
+  if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());
+  t = std::chrono::steady_clock::now();
+  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
+  const double table_ms = ms_since(t);
+  luminance::BracketMeasureOptions measure_options;
+  measure_options.threads = static_cast<int>(args.number_or("threads", 1));
+  t = std::chrono::steady_clock::now();
+  const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
+  const double measure_ms = ms_since(t);
+
+  nlohmann::ordered_json j;
+  j["format"] = "skyshade-sky";
+  j["format_version"] = 1;
+  j["dome"] = dome.spec();
+  j["unit"] = "S: integral of luminance over the cell, cd/m^2 * sr (= lux on a surface facing the cell)";
+  nlohmann::ordered_json cells = nlohmann::ordered_json::array();
+  for (std::size_t i = 0; i < dome.size(); ++i)
+    cells.push_back({{"dir_enu", vec(dome.cell(i).dir_enu)}, {"solid_angle_sr", dome.cell(i).solid_angle_sr}});
+  j["cells"] = cells;
+  j["S"] = m.S;
+  nlohmann::ordered_json S_rgb = nlohmann::ordered_json::array();
+  for (const auto& s : m.S_rgb) S_rgb.push_back(vec(s));
+  j["S_rgb"] = S_rgb;
+  j["coverage"] = m.coverage;
+  j["sun"] = {{"visible", m.sun.visible},
+              {"dir_enu", m.sun.visible ? vec(m.sun.dir_enu) : nlohmann::ordered_json(nullptr)},
+              {"illuminance", m.sun.illuminance_lux},
+              {"clipped", m.sun.clipped},
+              {"estimated", m.sun.estimated},
+              {"centroid_px", m.sun.visible ? nlohmann::ordered_json{m.sun.centroid_px.x(), m.sun.centroid_px.y()}
+                                            : nlohmann::ordered_json(nullptr)},
+              {"exclusion_radius_deg", m.sun.exclusion_radius_deg},
+              {"pixels", m.sun.pixels}};
+  nlohmann::ordered_json sh = nlohmann::ordered_json::array();
+  for (const auto& c : m.sh9) sh.push_back(vec(c));
+  j["sh9"] = sh;
+  j["sh9_convention"] = "real SH l<=2, order Y00 Y1-1 Y10 Y11 Y2-2 Y2-1 Y20 Y21 Y22, ENU, sky without the sun, RGB";
+  j["horizontal_illuminance_lux"] = m.horizontal_illuminance_lux;
+  j["horizontal_illuminance_sky_lux"] = m.horizontal_illuminance_sky_lux;
+  j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
+  j["table"] = {{"samples", table.stats().samples},
+                {"boundary_samples", table.stats().boundary_samples},
+                {"stride_px", options.stride_px}};
+  // Per frame: merge_and_reduce (the fused pass over the sample pixels) + sun (window merge,
+  // detection, fill). The table is built once per camera pose.
+  j["timings_ms"] = {{"read", read_ms},           {"table", table_ms}, {"merge_and_reduce", m.reduce_ms},
+                     {"sun", m.sun_ms},            {"per_frame", measure_ms}, {"total", ms_since(t_total)}};
+  if (auto truth_path = args.value("truth")) {
+    // Errors against a simulator's truth.json (skyshade sky simulate): cells above 5 deg.
+    std::ifstream in(*truth_path);
+    if (!in) throw IoError("cannot open truth file '" + *truth_path + "'");
+    nlohmann::json truth;
+    try {
+      truth = nlohmann::json::parse(in);
+    } catch (const nlohmann::json::exception& e) {
+      throw ParseError(*truth_path + ": " + e.what());
+    }
+    if (truth.value("dome", std::string()) != dome.spec() || truth["S"].size() != dome.size())
+      throw InvalidArgument(*truth_path + ": truth is for dome " + truth.value("dome", std::string("?")) +
+                            ", not " + dome.spec());
+    double sum_sq = 0, worst = 0;
+    int n = 0;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (dome.cell(i).dir_enu.z() < std::sin(5 * M_PI / 180)) continue;
+      const double rel = m.S[i] / truth["S"][i].get<double>() - 1;
+      sum_sq += rel * rel, worst = std::max(worst, std::abs(rel)), ++n;
+    }
+    nlohmann::ordered_json errors;
+    errors["S_rms"] = std::sqrt(sum_sq / std::max(n, 1));
+    errors["S_worst"] = worst;
+    const auto& ts = truth["sun"];
+    if (m.sun.visible && ts.value("visible", false)) {
+      const Eigen::Vector3d d(ts["dir_enu"][0].get<double>(), ts["dir_enu"][1].get<double>(), ts["dir_enu"][2].get<double>());
+      errors["sun_direction_deg"] = std::acos(std::clamp(d.normalized().dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
+      errors["sun_illuminance"] = m.sun.illuminance_lux / ts["illuminance"].get<double>() - 1;
+    }
+    errors["horizontal_illuminance"] = m.horizontal_illuminance_lux / truth["horizontal_illuminance_lux"].get<double>() - 1;
+    j["errors_vs_truth"] = errors;
+    std::printf("vs truth          S rms %.3f %%, worst %.3f %% (cells above 5 deg); horizontal %+.3f %%\n",
+                100 * errors["S_rms"].get<double>(), 100 * worst, 100 * errors["horizontal_illuminance"].get<double>());
+    if (errors.contains("sun_direction_deg"))
+      std::printf("                  sun %.4f deg off, illuminance %+.2f %%\n", errors["sun_direction_deg"].get<double>(),
+                  100 * errors["sun_illuminance"].get<double>());
+  }
+  std::ofstream out(out_path);
+  if (!out) throw IoError("cannot write '" + out_path + "'");
+  out << j.dump(1) << "\n";
+  if (!out) throw IoError("error writing '" + out_path + "'");
+  if (auto svg = args.value("svg")) {
+    DomePlot plot;
+    plot.title = "S_i per cell (sun excluded), " + dome.spec();
+    plot.values = &m.S;
+    plot.value_unit = "lux";
+    if (m.sun.visible) plot.marker_enu = m.sun.dir_enu;
+    write_dome_svg(dome, *svg, plot);
+  }
+  std::printf("cells             %zu (%s), sky seen %.1f %% of the dome\n", dome.size(), dome.spec().c_str(),
+              100.0 * [&] { double s = 0; for (double c : table.seen_solid_angle_sr()) s += c; return s / (2 * M_PI); }());
+  if (m.sun.visible) {
+    std::printf("sun               az %.3f el %.3f deg, %.0f lux%s%s\n",
+                std::fmod(std::atan2(m.sun.dir_enu.x(), m.sun.dir_enu.y()) * 180 / M_PI + 360, 360.0),
+                std::asin(m.sun.dir_enu.z()) * 180 / M_PI, m.sun.illuminance_lux, m.sun.clipped ? " (clipped" : "",
+                m.sun.clipped ? (m.sun.estimated ? ", estimated)" : ")") : "");
+  } else {
+    std::printf("sun               not visible\n");
+  }
+  std::printf("horizontal        %.1f lux (sky %.1f)\n", m.horizontal_illuminance_lux, m.horizontal_illuminance_sky_lux);
+  std::printf("time              per frame %.1f ms (merge+reduce %.1f, sun %.1f); table %.0f ms once per pose\n",
+              measure_ms, m.reduce_ms, m.sun_ms, table_ms);
+  std::printf("wrote             %s\n", out_path.c_str());
+  return 0;
+}
+
 }  // namespace skyshade::cli

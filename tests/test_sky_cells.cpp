@@ -5,6 +5,7 @@
 #include <functional>
 
 #include "skyshade/error.hpp"
+#include "skyshade/luminance/radiometry.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
 
 namespace skyshade::luminance {
@@ -279,6 +280,65 @@ TEST(SkyTable, TiltedCameraAndSkylineMask) {
     for (const auto& v : dome.cell(i).polygon) below = below && std::asin(v.z()) / kDeg < 9.9;
     if (below) {
       EXPECT_EQ(m.coverage[i], 0) << "cell " << i << " lies under the skyline";
+    }
+  }
+}
+
+// A 12-bit bracket of a rendered radiance image, by hand (linear sensor, no noise).
+std::vector<BracketFrame> bracket_of(const ImageF& radiance, const RadiometricModel& r, const std::vector<double>& t) {
+  std::vector<BracketFrame> frames;
+  for (double exposure : t) {
+    BracketFrame f;
+    f.exposure_s = exposure;
+    f.image = Image16(radiance.width, radiance.height, 3);
+    for (int y = 0; y < radiance.height; ++y)
+      for (int x = 0; x < radiance.width; ++x)
+        for (int c = 0; c < 3; ++c) {
+          const double v = r.vignetting.at(x, y);
+          const double dn = static_cast<double>(radiance.pixel(x, y)[c]) * exposure * v / r.scale + r.black_level_dn;
+          f.image.pixel(x, y)[c] = static_cast<std::uint16_t>(std::clamp(std::round(dn), 0.0, r.saturation_dn));
+        }
+    frames.push_back(std::move(f));
+  }
+  return frames;
+}
+
+TEST(SkyTable, BracketPathEqualsMergeThenReduce) {
+  const Dome dome = Dome::geodesic(4);
+  const auto model = all_sky_lens(512);
+  const Vector3d sun_dir = calib_direction(200, 35);
+  const double sun_radius = 0.6 * kDeg, L_sun = 1e7;
+  auto sky_and_sun = [&](const Vector3d& d) -> Vector3d {
+    return smooth_sky(d) + (std::acos(std::clamp(d.dot(sun_dir), -1.0, 1.0)) < sun_radius ? Vector3d::Constant(L_sun) : Vector3d::Zero());
+  };
+  const ImageF radiance = render(model, Eigen::Matrix3d::Identity(), sky_and_sun, 2, sun_dir, 2 * kDeg, 16);
+  RadiometricModel r;
+  r.black_level_dn = 64;
+  r.saturation_dn = 4095;
+  r.scale = 1;
+  r.vignetting.centre_px = {255.5, 255.5};
+  r.vignetting.radius_px = 256;
+  r.vignetting.coefficients = {-0.2};
+  const auto frames = bracket_of(radiance, r, {2e-4, 4e-3, 8e-2, 1.6});
+  for (int stride : {1, 2}) {
+    for (int threads : {1, 2}) {
+      SCOPED_TRACE(testing::Message() << "stride " << stride << " threads " << threads);
+      SkyTableOptions options;
+      options.stride_px = stride;
+      const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome, options);
+      const MergeResult merged = merge_bracket(frames, r);
+      const SkyMeasurement two_stage = measure_sky(table, merged.radiance, &merged.clipped);
+      BracketMeasureOptions bo;
+      bo.threads = threads;
+      BracketWorkspace workspace;
+      for (int repeat = 0; repeat < 2; ++repeat) {  // the second run reuses the workspace
+        const SkyMeasurement fused = measure_sky_bracket(table, frames, r, bo, &workspace);
+        ASSERT_EQ(fused.sun.visible, two_stage.sun.visible);
+        EXPECT_LT(std::acos(std::clamp(fused.sun.dir_enu.dot(two_stage.sun.dir_enu), -1.0, 1.0)) / kDeg, 1e-6);
+        EXPECT_NEAR(fused.sun.illuminance_lux, two_stage.sun.illuminance_lux, 1e-5 * two_stage.sun.illuminance_lux);
+        for (std::size_t i = 0; i < dome.size(); ++i)
+          EXPECT_NEAR(fused.S[i], two_stage.S[i], 1e-5 * two_stage.S[i]) << "cell " << i;
+      }
     }
   }
 }

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <deque>
 #include <numbers>
+#include <thread>
 
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
@@ -327,6 +328,121 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
   peak->y = static_cast<int>(pixel / model_.width_px());
 }
 
+namespace {
+
+}  // namespace
+
+void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                  const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
+                                  Peak* peak_out, BracketWorkspace* workspace) const {
+  BracketWorkspace local;
+  BracketWorkspace& ws = workspace ? *workspace : local;
+  if (frames.empty()) throw InvalidArgument("empty bracket");
+  for (const auto& f : frames)
+    if (f.image.width != model_.width_px() || f.image.height != model_.height_px() ||
+        (f.image.channels != 1 && f.image.channels != 3))
+      throw InvalidArgument("bracket frame '" + f.path + "' is " + std::to_string(f.image.width) + "x" +
+                            std::to_string(f.image.height) + "x" + std::to_string(f.image.channels) +
+                            ", the sky table wants " + std::to_string(model_.width_px()) + "x" +
+                            std::to_string(model_.height_px()) + " with 1 or 3 channels");
+  // The sample pixels in table order: runs, then the split samples (each once).
+  std::vector<std::uint32_t>& pixels = ws.pixels;
+  pixels.clear();
+  pixels.reserve(weights_.size() + splits_.size());
+  for (const Run& run : runs_)
+    for (std::uint32_t i = 0; i < run.count; ++i) pixels.push_back(run.pixel + i * options_.stride_px);
+  const std::size_t interior = pixels.size();
+  for (std::size_t k = 0; k < splits_.size(); ++k)
+    if (k == 0 || splits_[k].pixel != splits_[k - 1].pixel) pixels.push_back(splits_[k].pixel);
+  const std::size_t n = pixels.size();
+  // Merge the gathered samples as a compact bracket (one row per thread): the same per-pixel
+  // merge as merge_bracket on the whole frame, on a quarter of the bytes at stride 2. Vignetting
+  // is applied afterwards, at the samples' own positions.
+  RadiometricModel flat = radiometry;
+  flat.vignetting.coefficients.clear();
+  const int T = std::clamp(threads, 1, 8);
+  ws.merged.resize(T);
+  ws.compact.resize(T);
+  std::vector<MergeResult>& merged = ws.merged;
+  // (merge_bracket applies camera_to_rgb and scale: the sums come back in RGB.)
+  std::vector<std::string> errors(T);
+  auto work = [&](int t) {
+    try {
+      const std::size_t p0 = n * t / T, p1 = n * (t + 1) / T;
+      std::vector<BracketFrame>& compact = ws.compact[t];
+      compact.resize(frames.size());
+      for (std::size_t k = 0; k < frames.size(); ++k) {
+        const int c = frames[k].image.channels;
+        compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
+        const int width = static_cast<int>(std::max<std::size_t>(p1 - p0, 1));
+        if (compact[k].image.width != width || compact[k].image.channels != c) compact[k].image = Image16(width, 1, c);
+        const std::uint16_t* src = frames[k].image.data.data();
+        std::uint16_t* dst = compact[k].image.data.data();
+        for (std::size_t i = p0; i < p1; ++i)
+          for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
+      }
+      merge_bracket(compact, flat, merge, merged[t]);
+    } catch (const std::exception& e) {
+      errors[t] = e.what();
+    }
+  };
+  if (T == 1) {
+    work(0);
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 0; t < T; ++t) pool.emplace_back(work, t);
+    for (auto& th : pool) th.join();
+  }
+  for (const auto& e : errors)
+    if (!e.empty()) throw InvalidArgument(e);
+  // A cursor over the parts, for samples visited in increasing order.
+  struct Cursor {
+    const std::vector<MergeResult>* parts;
+    std::size_t n, T;
+    std::size_t part = 0, start = 0, end = 0;
+    const float* at(std::size_t i) {
+      while (i >= end || i < start) {
+        if (i < start) part = 0;
+        else ++part;
+        start = n * part / T, end = n * (part + 1) / T;
+      }
+      return (*parts)[part].radiance.data.data() + 3 * (i - start);
+    }
+  };
+  const bool vignetting = !radiometry.vignetting.coefficients.empty();
+  const int W = model_.width_px();
+  S_out->assign(dome_.size(), Vector3d::Zero());
+  Peak best;
+  auto consider = [&](const float* L, std::uint32_t pixel) {
+    if (L[1] > best.value) best.value = L[1], best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
+  };
+  Cursor cursor{&merged, n, static_cast<std::size_t>(T)};
+  cursor.end = n / T;
+  std::size_t i = 0;
+  for (const Run& run : runs_) {
+    const float* w = weights_.data() + run.weight;
+    double sr = 0, sg = 0, sb = 0;
+    for (std::uint32_t k = 0; k < run.count; ++k, ++i) {
+      const float* L = cursor.at(i);
+      double f = w[k];
+      if (vignetting) f /= radiometry.vignetting.at(pixels[i] % W, pixels[i] / W);
+      sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
+      consider(L, pixels[i]);
+    }
+    (*S_out)[run.cell] += Vector3d(sr, sg, sb);
+  }
+  std::size_t j = interior;
+  for (std::size_t k = 0; k < splits_.size(); ++k) {
+    if (k > 0 && splits_[k].pixel != splits_[k - 1].pixel) ++j;
+    const float* L = cursor.at(j);
+    double f = splits_[k].weight_sr;
+    if (vignetting) f /= radiometry.vignetting.at(splits_[k].pixel % W, splits_[k].pixel / W);
+    (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
+    consider(L, splits_[k].pixel);
+  }
+  if (peak_out) *peak_out = best;
+}
+
 double clear_sky_direct_normal_lux(double sun_elevation_deg) {
   if (!(sun_elevation_deg > 0)) return 0;
   const double z = 90 - sun_elevation_deg;
@@ -343,6 +459,168 @@ struct WindowPixel {
   double chi;      // angle from the sun
   double phi;      // position angle around the sun
 };
+
+// A window of radiance in image coordinates (the whole image, or a crop around the sun).
+struct RadianceWindow {
+  const ImageF* image;
+  int x0 = 0, y0 = 0;
+  const std::vector<std::uint8_t>* clipped = nullptr;  // same size as image, or null
+  bool contains(int x, int y) const { return x >= x0 && y >= y0 && x < x0 + image->width && y < y0 + image->height; }
+  std::size_t index(int x, int y) const { return static_cast<std::size_t>(y - y0) * image->width + (x - x0); }
+  const float* pixel(int x, int y) const { return image->pixel(x - x0, y - y0); }
+  bool is_clipped(int x, int y) const { return clipped && (*clipped)[index(x, y)]; }
+};
+
+// Finds, measures and takes out the sun around `peak` (image coordinates, inside win);
+// S (seen sums per cell) gets the fill instead of the sun.
+void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTable::Peak& peak, double mean_sky,
+                 const SunMeasureOptions& options, std::vector<Vector3d>* S_out, SunEstimate* sun_out) {
+  SunEstimate& sun = *sun_out;
+  std::vector<Vector3d>& S = *S_out;
+  auto Y = [&](int x, int y) { return luminance_of(win.pixel(x, y)); };
+  // Unprojects pixels exactly, with each pixel's solid angle from its corners.
+  auto unproject_pixels = [&](const std::vector<std::pair<int, int>>& px, std::vector<WindowPixel>* result) {
+    std::vector<double> q;
+    for (const auto& [x, y] : px) {
+      q.insert(q.end(), {double(x), double(y)});
+      for (const auto& [dx, dy] : {std::pair{-0.5, -0.5}, {0.5, -0.5}, {0.5, 0.5}, {-0.5, 0.5}})
+        q.insert(q.end(), {x + dx, y + dy});
+    }
+    std::vector<double> v(q.size() / 2 * 3);
+    std::vector<calib::PointStatus> st(q.size() / 2);
+    table.model().unproject(q.data(), st.size(), v.data(), st.data());
+    result->clear();
+    for (std::size_t k = 0; k < px.size(); ++k) {
+      Vector3d r[5];
+      bool ok = true;
+      for (int c = 0; c < 5; ++c) {
+        ok = ok && calib::has_value(st[5 * k + c]);
+        r[c] = table.R_enu_cam() * Vector3d(v[15 * k + 3 * c], v[15 * k + 3 * c + 1], v[15 * k + 3 * c + 2]);
+      }
+      if (ok) result->push_back({px[k].first, px[k].second, r[0], quad_sr(r[1], r[2], r[3], r[4]), 0, 0});
+    }
+  };
+  // Flood the disc (or clipped blob) from the peak above the geometric mean of peak and sky.
+  const double threshold = std::sqrt(static_cast<double>(peak.value) * std::max(mean_sky, 1e-30));
+  std::vector<std::uint8_t> visited(win.image->pixel_count(), 0);
+  std::vector<std::pair<int, int>> blob;
+  std::deque<std::pair<int, int>> queue{{peak.x, peak.y}};
+  visited[win.index(peak.x, peak.y)] = 1;
+  const std::size_t max_blob = 200000;
+  while (!queue.empty() && blob.size() < max_blob) {
+    const auto [x, y] = queue.front();
+    queue.pop_front();
+    blob.emplace_back(x, y);
+    for (const auto& [dx, dy] : {std::pair{1, 0}, {-1, 0}, {0, 1}, {0, -1}}) {
+      const int nx = x + dx, ny = y + dy;
+      if (!win.contains(nx, ny)) continue;
+      const std::size_t k = win.index(nx, ny);
+      if (visited[k] || !(Y(nx, ny) > threshold)) continue;
+      visited[k] = 1;
+      queue.emplace_back(nx, ny);
+    }
+  }
+  std::vector<WindowPixel> disc;
+  unproject_pixels(blob, &disc);
+  if (!disc.empty()) {
+    for (const auto& p : disc) sun.clipped = sun.clipped || win.is_clipped(p.x, p.y);
+    Vector3d centroid = Vector3d::Zero();
+    for (const auto& p : disc) centroid += (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr * p.dir;
+    sun.dir_enu = centroid.normalized();
+    double blob_radius = 0, pixel_angle = 0;
+    for (const auto& p : disc) {
+      blob_radius = std::max(blob_radius, std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0)));
+      pixel_angle = std::max(pixel_angle, std::sqrt(p.sr));
+    }
+    const double r_excl = std::max(blob_radius + 0.5 * pixel_angle, options.sun_radius_deg * kDeg) + options.margin_deg * kDeg;
+    const double r_ring = options.annulus_factor * r_excl;
+    // Window: every pixel within r_ring, found around the centroid's pixel.
+    double sum_x = 0, sum_y = 0, sum_w = 0;
+    for (const auto& p : disc) {
+      const double w = (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr;
+      sum_x += w * p.x, sum_y += w * p.y, sum_w += w;
+    }
+    sun.centroid_px = {sum_x / sum_w, sum_y / sum_w};
+    const int half = static_cast<int>(std::ceil(r_ring / pixel_angle * 1.5)) + 2;
+    std::vector<std::pair<int, int>> window;
+    for (int y = std::max(win.y0, int(sun.centroid_px.y()) - half); y <= std::min(win.y0 + win.image->height - 1, int(sun.centroid_px.y()) + half); ++y)
+      for (int x = std::max(win.x0, int(sun.centroid_px.x()) - half); x <= std::min(win.x0 + win.image->width - 1, int(sun.centroid_px.x()) + half); ++x)
+        window.emplace_back(x, y);
+    std::vector<WindowPixel> pixels;
+    unproject_pixels(window, &pixels);
+    const Vector3d e1 = (std::abs(sun.dir_enu.z()) < 0.9 ? Vector3d::UnitZ() : Vector3d::UnitX()).cross(sun.dir_enu).normalized();
+    const Vector3d e2 = sun.dir_enu.cross(e1);
+    // Fill model per channel, fitted on the ring: L = c0 + c1 chi + c2 chi cos(phi) + c3 chi sin(phi).
+    Eigen::Matrix4d A = Eigen::Matrix4d::Zero();
+    Eigen::Matrix<double, 4, 3> b = Eigen::Matrix<double, 4, 3>::Zero();
+    int ring_count = 0;
+    for (auto& p : pixels) {
+      p.chi = std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0));
+      p.phi = std::atan2(p.dir.dot(e2), p.dir.dot(e1));
+      if (p.chi < r_excl || p.chi > r_ring || win.is_clipped(p.x, p.y)) continue;
+      const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
+      const float* L = win.pixel(p.x, p.y);
+      A += f * f.transpose();
+      b += f * Eigen::RowVector3d(L[0], L[1], L[2]);
+      ++ring_count;
+    }
+    Eigen::Matrix<double, 4, 3> coeffs = Eigen::Matrix<double, 4, 3>::Zero();
+    if (ring_count >= 12) {
+      coeffs = A.ldlt().solve(b);
+    } else if (ring_count > 0) {
+      coeffs.row(0) = b.row(0) / A(0, 0);  // too few ring pixels: a constant
+    }
+    if (!coeffs.allFinite()) coeffs.setZero();
+    std::vector<std::pair<int, float>> entries;
+    double energy = 0;
+    for (const auto& p : pixels) {
+      if (p.chi >= r_excl) continue;
+      const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
+      const Eigen::Vector3d fill = (coeffs.transpose() * f).cwiseMax(0.0);
+      const float* L = win.pixel(p.x, p.y);
+      const Vector3d here(L[0], L[1], L[2]);
+      energy += (luminance_of(L) - fill.dot(Vector3d(0.2126, 0.7152, 0.0722))) * p.sr * std::cos(p.chi);
+      ++sun.pixels;
+      sun.filled_sr += p.sr;
+      table.sample_entries(p.x, p.y, &entries);
+      for (const auto& [cell, w] : entries) S[cell] += static_cast<double>(w) * (fill - here);
+    }
+    sun.visible = true;
+    sun.exclusion_radius_deg = r_excl / kDeg;
+    sun.illuminance_lux = std::max(0.0, energy);
+    if (sun.clipped) {
+      // The measured energy is only a lower bound: estimate, and say so.
+      const double elevation = std::asin(std::clamp(sun.dir_enu.z(), -1.0, 1.0)) / kDeg;
+      sun.illuminance_lux = std::max(sun.illuminance_lux, clear_sky_direct_normal_lux(elevation));
+      sun.estimated = true;
+    }
+  }
+}
+
+// Scales each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
+void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, SkyMeasurement* out_ptr) {
+  SkyMeasurement& out = *out_ptr;
+  const Dome& dome = table.dome();
+  const SunEstimate& sun = out.sun;
+  const std::size_t n = dome.size();
+  out.S_rgb.assign(n, Vector3d::Zero());
+  out.S.assign(n, 0);
+  out.coverage.assign(n, 0);
+  for (auto& c : out.sh9) c.setZero();
+  for (std::size_t i = 0; i < n; ++i) {
+    const double seen = table.seen_solid_angle_sr()[i];
+    out.coverage[i] = table.coverage(i);
+    if (!(seen > 0)) continue;
+    const Vector3d mean = S[i] / seen;  // mean radiance over the seen part
+    out.S_rgb[i] = mean * dome.cell(i).solid_angle_sr;
+    out.S[i] = out.S_rgb[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
+    const double scale = 1 / out.coverage[i];
+    for (int k = 0; k < 9; ++k) out.sh9[k] += mean * table.sh_integrals()[i][k] * scale;
+    out.horizontal_illuminance_sky_lux += mean.dot(Vector3d(0.2126, 0.7152, 0.0722)) * table.cos_zenith_integrals()[i] * scale;
+  }
+  out.horizontal_illuminance_lux =
+      out.horizontal_illuminance_sky_lux + (sun.visible ? sun.illuminance_lux * std::max(0.0, sun.dir_enu.z()) : 0.0);
+}
 
 }  // namespace
 
@@ -368,156 +646,66 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
   }
   out.reduce_ms = seconds_since(t0) * 1e3;
   const auto t1 = std::chrono::steady_clock::now();
-  const Dome& dome = table.dome();
-  const calib::CameraModel& model = table.model();
   double seen_total = 0, Y_total = 0;
   for (std::size_t i = 0; i < S.size(); ++i) seen_total += table.seen_solid_angle_sr()[i], Y_total += S[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
   const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
 
   // The sun: a peak far above the mean sky.
-  SunEstimate& sun = out.sun;
-  if (peak.x >= 0 && static_cast<double>(peak.value) > options.detect_ratio * std::max(mean_sky, 1e-30)) {
-    const int W = radiance.width, H = radiance.height;
-    auto Y = [&](int x, int y) { return luminance_of(radiance.pixel(x, y)); };
-    auto is_clipped = [&](int x, int y) { return clipped && (*clipped)[static_cast<std::size_t>(y) * W + x]; };
-    // Unprojects pixels exactly, with each pixel's solid angle from its corners.
-    auto unproject_pixels = [&](const std::vector<std::pair<int, int>>& px, std::vector<WindowPixel>* result) {
-      std::vector<double> q;
-      for (const auto& [x, y] : px) {
-        q.insert(q.end(), {double(x), double(y)});
-        for (const auto& [dx, dy] : {std::pair{-0.5, -0.5}, {0.5, -0.5}, {0.5, 0.5}, {-0.5, 0.5}})
-          q.insert(q.end(), {x + dx, y + dy});
-      }
-      std::vector<double> v(q.size() / 2 * 3);
-      std::vector<calib::PointStatus> st(q.size() / 2);
-      model.unproject(q.data(), st.size(), v.data(), st.data());
-      result->clear();
-      for (std::size_t k = 0; k < px.size(); ++k) {
-        Vector3d r[5];
-        bool ok = true;
-        for (int c = 0; c < 5; ++c) {
-          ok = ok && calib::has_value(st[5 * k + c]);
-          r[c] = table.R_enu_cam() * Vector3d(v[15 * k + 3 * c], v[15 * k + 3 * c + 1], v[15 * k + 3 * c + 2]);
-        }
-        if (ok) result->push_back({px[k].first, px[k].second, r[0], quad_sr(r[1], r[2], r[3], r[4]), 0, 0});
-      }
-    };
-    // Flood the disc (or clipped blob) from the peak above the geometric mean of peak and sky.
-    const double threshold = std::sqrt(static_cast<double>(peak.value) * std::max(mean_sky, 1e-30));
-    std::vector<std::uint8_t> visited(radiance.pixel_count(), 0);
-    std::vector<std::pair<int, int>> blob;
-    std::deque<std::pair<int, int>> queue{{peak.x, peak.y}};
-    visited[static_cast<std::size_t>(peak.y) * W + peak.x] = 1;
-    const std::size_t max_blob = 200000;
-    while (!queue.empty() && blob.size() < max_blob) {
-      const auto [x, y] = queue.front();
-      queue.pop_front();
-      blob.emplace_back(x, y);
-      for (const auto& [dx, dy] : {std::pair{1, 0}, {-1, 0}, {0, 1}, {0, -1}}) {
-        const int nx = x + dx, ny = y + dy;
-        if (nx < 0 || ny < 0 || nx >= W || ny >= H) continue;
-        const std::size_t k = static_cast<std::size_t>(ny) * W + nx;
-        if (visited[k] || !(Y(nx, ny) > threshold)) continue;
-        visited[k] = 1;
-        queue.emplace_back(nx, ny);
-      }
-    }
-    std::vector<WindowPixel> disc;
-    unproject_pixels(blob, &disc);
-    if (!disc.empty()) {
-      for (const auto& p : disc) sun.clipped = sun.clipped || is_clipped(p.x, p.y);
-      Vector3d centroid = Vector3d::Zero();
-      for (const auto& p : disc) centroid += (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr * p.dir;
-      sun.dir_enu = centroid.normalized();
-      double blob_radius = 0, pixel_angle = 0;
-      for (const auto& p : disc) {
-        blob_radius = std::max(blob_radius, std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0)));
-        pixel_angle = std::max(pixel_angle, std::sqrt(p.sr));
-      }
-      const double r_excl = std::max(blob_radius + 0.5 * pixel_angle, options.sun_radius_deg * kDeg) + options.margin_deg * kDeg;
-      const double r_ring = options.annulus_factor * r_excl;
-      // Window: every pixel within r_ring, found around the centroid's pixel.
-      double sum_x = 0, sum_y = 0, sum_w = 0;
-      for (const auto& p : disc) {
-        const double w = (sun.clipped ? 1.0 : Y(p.x, p.y)) * p.sr;
-        sum_x += w * p.x, sum_y += w * p.y, sum_w += w;
-      }
-      sun.centroid_px = {sum_x / sum_w, sum_y / sum_w};
-      const int half = static_cast<int>(std::ceil(r_ring / pixel_angle * 1.5)) + 2;
-      std::vector<std::pair<int, int>> window;
-      for (int y = std::max(0, int(sun.centroid_px.y()) - half); y <= std::min(H - 1, int(sun.centroid_px.y()) + half); ++y)
-        for (int x = std::max(0, int(sun.centroid_px.x()) - half); x <= std::min(W - 1, int(sun.centroid_px.x()) + half); ++x)
-          window.emplace_back(x, y);
-      std::vector<WindowPixel> pixels;
-      unproject_pixels(window, &pixels);
-      const Vector3d e1 = (std::abs(sun.dir_enu.z()) < 0.9 ? Vector3d::UnitZ() : Vector3d::UnitX()).cross(sun.dir_enu).normalized();
-      const Vector3d e2 = sun.dir_enu.cross(e1);
-      // Fill model per channel, fitted on the ring: L = c0 + c1 chi + c2 chi cos(phi) + c3 chi sin(phi).
-      Eigen::Matrix4d A = Eigen::Matrix4d::Zero();
-      Eigen::Matrix<double, 4, 3> b = Eigen::Matrix<double, 4, 3>::Zero();
-      int ring_count = 0;
-      for (auto& p : pixels) {
-        p.chi = std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0));
-        p.phi = std::atan2(p.dir.dot(e2), p.dir.dot(e1));
-        if (p.chi < r_excl || p.chi > r_ring || is_clipped(p.x, p.y)) continue;
-        const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
-        const float* L = radiance.pixel(p.x, p.y);
-        A += f * f.transpose();
-        b += f * Eigen::RowVector3d(L[0], L[1], L[2]);
-        ++ring_count;
-      }
-      Eigen::Matrix<double, 4, 3> coeffs = Eigen::Matrix<double, 4, 3>::Zero();
-      if (ring_count >= 12) {
-        coeffs = A.ldlt().solve(b);
-      } else if (ring_count > 0) {
-        coeffs.row(0) = b.row(0) / A(0, 0);  // too few ring pixels: a constant
-      }
-      if (!coeffs.allFinite()) coeffs.setZero();
-      std::vector<std::pair<int, float>> entries;
-      double energy = 0;
-      for (const auto& p : pixels) {
-        if (p.chi >= r_excl) continue;
-        const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
-        const Eigen::Vector3d fill = (coeffs.transpose() * f).cwiseMax(0.0);
-        const float* L = radiance.pixel(p.x, p.y);
-        const Vector3d here(L[0], L[1], L[2]);
-        energy += (luminance_of(L) - fill.dot(Vector3d(0.2126, 0.7152, 0.0722))) * p.sr * std::cos(p.chi);
-        ++sun.pixels;
-        sun.filled_sr += p.sr;
-        table.sample_entries(p.x, p.y, &entries);
-        for (const auto& [cell, w] : entries) S[cell] += static_cast<double>(w) * (fill - here);
-      }
-      sun.visible = true;
-      sun.exclusion_radius_deg = r_excl / kDeg;
-      sun.illuminance_lux = std::max(0.0, energy);
-      if (sun.clipped) {
-        // The measured energy is only a lower bound: estimate, and say so.
-        const double elevation = std::asin(std::clamp(sun.dir_enu.z(), -1.0, 1.0)) / kDeg;
-        sun.illuminance_lux = std::max(sun.illuminance_lux, clear_sky_direct_normal_lux(elevation));
-        sun.estimated = true;
-      }
-    }
-  }
+  if (peak.x >= 0 && static_cast<double>(peak.value) > options.detect_ratio * std::max(mean_sky, 1e-30))
+    measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &out.sun);
 
-  // Scale each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
-  const std::size_t n = dome.size();
-  out.S_rgb.assign(n, Vector3d::Zero());
-  out.S.assign(n, 0);
-  out.coverage.assign(n, 0);
-  for (auto& c : out.sh9) c.setZero();
-  for (std::size_t i = 0; i < n; ++i) {
-    const double seen = table.seen_solid_angle_sr()[i];
-    out.coverage[i] = table.coverage(i);
-    if (!(seen > 0)) continue;
-    const Vector3d mean = S[i] / seen;  // mean radiance over the seen part
-    out.S_rgb[i] = mean * dome.cell(i).solid_angle_sr;
-    out.S[i] = out.S_rgb[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
-    const double scale = 1 / out.coverage[i];
-    for (int k = 0; k < 9; ++k) out.sh9[k] += mean * table.sh_integrals()[i][k] * scale;
-    out.horizontal_illuminance_sky_lux += mean.dot(Vector3d(0.2126, 0.7152, 0.0722)) * table.cos_zenith_integrals()[i] * scale;
+  finish_measurement(table, S, &out);
+  out.sun_ms = seconds_since(t1) * 1e3;
+  return out;
+}
+
+}  // namespace skyshade::luminance
+
+namespace skyshade::luminance {
+
+SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<BracketFrame>& frames,
+                                   const RadiometricModel& radiometry, const BracketMeasureOptions& options,
+                                   BracketWorkspace* workspace) {
+  const auto t0 = std::chrono::steady_clock::now();
+  SkyMeasurement out;
+  std::vector<Vector3d> S;
+  SkyTable::Peak peak;
+  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, workspace);
+  out.reduce_ms = seconds_since(t0) * 1e3;
+  const auto t1 = std::chrono::steady_clock::now();
+  double seen_total = 0, Y_total = 0;
+  for (std::size_t i = 0; i < S.size(); ++i)
+    seen_total += table.seen_solid_angle_sr()[i], Y_total += S[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
+  const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
+  if (peak.x >= 0 && static_cast<double>(peak.value) > options.sun.detect_ratio * std::max(mean_sky, 1e-30)) {
+    // Merge a window around the sun in full (every pixel, every exposure), then measure there.
+    const calib::CameraModel& model = table.model();
+    const double q[4] = {peak.x - 0.5, double(peak.y), peak.x + 0.5, double(peak.y)};
+    double v[6];
+    calib::PointStatus st[2];
+    model.unproject(q, 2, v, st);
+    double pixel_angle = 0.1 * kDeg;
+    if (calib::has_value(st[0]) && calib::has_value(st[1]))
+      pixel_angle = std::max(1e-6, std::acos(std::clamp(v[0] * v[3] + v[1] * v[4] + v[2] * v[5], -1.0, 1.0)));
+    const int half = std::clamp(static_cast<int>(std::ceil(options.sun_window_deg * kDeg / pixel_angle)), 16, 2048);
+    const int x0 = std::max(0, peak.x - half), y0 = std::max(0, peak.y - half);
+    const int x1 = std::min(model.width_px(), peak.x + half + 1), y1 = std::min(model.height_px(), peak.y + half + 1);
+    std::vector<BracketFrame> crops;
+    for (const auto& f : frames) {
+      BracketFrame c;
+      c.exposure_s = f.exposure_s, c.gain = f.gain, c.path = f.path;
+      c.image = Image16(x1 - x0, y1 - y0, f.image.channels);
+      for (int y = y0; y < y1; ++y)
+        std::copy(f.image.pixel(x0, y), f.image.pixel(x0, y) + static_cast<std::size_t>(x1 - x0) * f.image.channels,
+                  c.image.pixel(0, y - y0));
+      crops.push_back(std::move(c));
+    }
+    RadiometricModel shifted = radiometry;
+    shifted.vignetting.centre_px -= Eigen::Vector2d(x0, y0);
+    const MergeResult window = merge_bracket(crops, shifted, options.merge);
+    measure_sun(table, RadianceWindow{&window.radiance, x0, y0, &window.clipped}, peak, mean_sky, options.sun, &S, &out.sun);
   }
-  out.horizontal_illuminance_lux =
-      out.horizontal_illuminance_sky_lux + (sun.visible ? sun.illuminance_lux * std::max(0.0, sun.dir_enu.z()) : 0.0);
+  finish_measurement(table, S, &out);
   out.sun_ms = seconds_since(t1) * 1e3;
   return out;
 }

@@ -19,6 +19,7 @@
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/luminance/dome.hpp"
 #include "skyshade/luminance/image.hpp"
+#include "skyshade/luminance/radiometry.hpp"
 
 namespace skyshade::luminance {
 
@@ -31,6 +32,8 @@ struct SkyTableOptions {
   std::vector<double> horizon_elevation_deg;
   void validate() const;  // throws InvalidArgument
 };
+
+struct BracketWorkspace;
 
 struct SkyTableStats {
   std::size_t samples = 0;           // sample pixels that see sky
@@ -65,6 +68,10 @@ class SkyTable {
     int x = -1, y = -1;
   };
   void accumulate(const ImageF& radiance, std::vector<Eigen::Vector3d>* S_rgb_seen, Peak* peak) const;
+  // The same pass over a raw bracket, merging each sample on the fly (see measure_sky_bracket).
+  void accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                          const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
+                          Peak* peak, BracketWorkspace* workspace = nullptr) const;
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
@@ -132,6 +139,30 @@ struct SkyMeasurement {
 SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance,
                            const std::vector<std::uint8_t>* clipped = nullptr,
                            const SunMeasureOptions& options = {});
+
+// Buffers the per-frame path reuses from frame to frame (allocating and faulting in fresh ones
+// costs more than the merge). Keep one per stream; not shared between threads.
+struct BracketWorkspace {
+  std::vector<std::uint32_t> pixels;
+  std::vector<std::vector<BracketFrame>> compact;  // per part
+  std::vector<MergeResult> merged;                 // per part
+};
+
+struct BracketMeasureOptions {
+  SunMeasureOptions sun;
+  MergeOptions merge;
+  int threads = 1;             // for the streaming merge-and-reduce pass
+  double sun_window_deg = 8;   // half-size of the fully merged window around the sun
+};
+
+// The per-frame path from a raw bracket: merges only what S_i needs. The table's sample pixels
+// are gathered into a compact bracket and merged by merge_bracket (the same per-pixel merge as
+// on a whole frame, threads over parts), then reduced; a window around the sun is merged in
+// full for the sun's measurement.
+// Throws InvalidArgument (empty bracket, sizes that differ from the table's imager).
+SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<BracketFrame>& frames,
+                                   const RadiometricModel& radiometry, const BracketMeasureOptions& options = {},
+                                   BracketWorkspace* workspace = nullptr);
 
 // Clear-sky direct normal illuminance (lux) at a sun elevation, for a sun clipped in every
 // exposure: Meinel's transmittance with Kasten & Young's air mass, 93 lm/W. A flagged estimate.
