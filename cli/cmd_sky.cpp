@@ -1,6 +1,263 @@
+// skyshade sky simulate: a bracket of a simulated sky through a real mrcal model, with the
+// exact truth (S_i per dome cell, the sun, horizontal illuminance) beside it.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <numbers>
+#include <set>
+
 #include "args.hpp"
 #include "commands.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/sun.hpp"
+#include "skyshade/calib/time.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/dome.hpp"
+#include "skyshade/luminance/image.hpp"
+#include "skyshade/luminance/sky_simulator.hpp"
 
 namespace skyshade::cli {
-int run_sky(const Argv&) { throw UsageError("sky: arrives with the luminance issue"); }
+namespace {
+
+using Eigen::Vector3d;
+constexpr double kDeg = std::numbers::pi / 180;
+
+nlohmann::ordered_json vec(const Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+int parse_int(const std::string& text, const std::string& what, int lo, int hi) {
+  const double v = parse_number(text, what);
+  if (v != std::floor(v) || v < lo || v > hi)
+    throw UsageError(what + ": expected an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + text + "'");
+  return static_cast<int>(v);
+}
+
+void write_json(const std::string& path, const nlohmann::ordered_json& j) {
+  std::ofstream out(path);
+  if (!out) throw IoError("cannot write '" + path + "'");
+  out << j.dump(1) << "\n";
+  if (!out) throw IoError("error writing '" + path + "'");
+}
+
+double elevation_deg(const Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) / kDeg; }
+double azimuth_deg(const Vector3d& d) {
+  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
+  const double a = std::atan2(d.x(), d.y()) / kDeg;
+  return a < 0 ? a + 360 : a;
+}
+
+// Progress on stderr, only when it is a terminal-sized job (a line per 10 %).
+class Progress {
+ public:
+  explicit Progress(const char* what) : what_(what) {}
+  void operator()(double fraction) {
+    const int step = static_cast<int>(fraction * 10);
+    if (step > last_) {
+      last_ = step;
+      std::fprintf(stderr, "\rsky: %s %3d%%", what_, step * 10);
+      if (step == 10) std::fprintf(stderr, "\n");
+      std::fflush(stderr);
+    }
+  }
+
+ private:
+  const char* what_;
+  int last_ = -1;
+};
+
+}  // namespace
+
+int run_sky(const Argv& argv) {
+  const Args args(argv,
+                  {"model", "R-enu-cam", "cie-type", "sun-azimuth-deg", "sun-elevation-deg", "lat", "lon", "height",
+                   "time", "zenith-luminance", "sun-illuminance", "exposures-us", "bit-depth", "seed", "dome",
+                   "horizon-deg", "supersample", "out"},
+                  {"no-noise", "bayer"});
+  if (args.positionals().empty()) throw UsageError("sky: missing the action (simulate)");
+  if (args.positionals()[0] != "simulate") throw UsageError("sky: unknown action '" + args.positionals()[0] + "'");
+  if (args.positionals().size() > 1) throw UsageError("unexpected argument '" + args.positionals()[1] + "'");
+  const std::string model_path = args.required("model");
+  const std::string out_dir = args.required("out");
+
+  // Camera: default looking straight up (camera x = east, y = north, z = up: the identity).
+  luminance::SimulatedCamera camera{calib::CameraModel::load(model_path)};
+  if (const auto r = args.value("R-enu-cam")) {
+    const std::vector<double> v = parse_number_list(*r, "--R-enu-cam");
+    if (v.size() != 9) throw UsageError("--R-enu-cam: expected 9 numbers (row-major), got " + std::to_string(v.size()));
+    for (int k = 0; k < 9; ++k) camera.R_enu_cam(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
+  }
+  if (const auto b = args.value("bit-depth")) camera.bit_depth = parse_int(*b, "--bit-depth", 8, 16);
+  if (const auto s = args.value("seed")) {
+    const double v = parse_number(*s, "--seed");
+    if (v < 0 || v != std::floor(v) || v > 9007199254740992.0) throw UsageError("--seed: expected a non-negative integer, got '" + *s + "'");
+    camera.seed = static_cast<std::uint64_t>(v);
+  }
+  if (const auto s = args.value("supersample")) camera.supersample = parse_int(*s, "--supersample", 1, 64);
+  camera.shot_noise = camera.read_noise = !args.flag("no-noise");
+  camera.bayer = args.flag("bayer");
+
+  // Scene.
+  luminance::SkyScene scene;
+  if (const auto t = args.value("cie-type")) scene.cie_type = parse_int(*t, "--cie-type", 1, 15);
+  scene.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000);
+  scene.sun_illuminance_lux = args.number_or("sun-illuminance", 80000);
+  if (const auto h = args.value("horizon-deg")) scene.horizon_elevation_deg = parse_number_list(*h, "--horizon-deg");
+  nlohmann::ordered_json sun_source;
+  const bool by_angles = args.value("sun-azimuth-deg") || args.value("sun-elevation-deg");
+  const bool by_time = args.value("time") || args.value("lat") || args.value("lon");
+  if (by_angles && by_time)
+    throw UsageError("give the sun as --sun-azimuth-deg/--sun-elevation-deg or as --lat/--lon/--time, not both");
+  if (by_time) {
+    calib::SunOptions o;
+    o.latitude_deg = args.number("lat");
+    o.longitude_deg = args.number("lon");
+    o.height_m = args.number_or("height", 0);
+    const calib::CivilTime time = calib::parse_iso8601(args.required("time"));
+    const calib::SunPosition sun = calib::sun_position(calib::julian_day_ut(time), o);
+    scene.sun_dir_enu = sun.dir_enu;
+    sun_source = {{"time", calib::format_iso8601(time)}, {"latitude_deg", o.latitude_deg},
+                  {"longitude_deg", o.longitude_deg}, {"height_m", o.height_m}, {"spa_zenith_deg", sun.zenith_deg}};
+  } else {
+    const double az = args.number_or("sun-azimuth-deg", 135), el = args.number_or("sun-elevation-deg", 45);
+    if (!(el >= -90 && el <= 90)) throw UsageError("--sun-elevation-deg must be in [-90, 90]");
+    scene.sun_dir_enu = calib::enu_from_azimuth_elevation(az, el);
+  }
+  const double sun_elevation = elevation_deg(scene.sun_dir_enu), sun_azimuth = azimuth_deg(scene.sun_dir_enu);
+  // ISO 15469's skies are defined for the sun above the horizon; below it they would be an
+  // extrapolation nobody measured.
+  if (sun_elevation < 0)
+    throw InvalidArgument("the sun is below the horizon (elevation " + format_value(sun_elevation) +
+                          " deg); the CIE skies need it above");
+  scene.validate();
+
+  std::vector<double> exposures_s;
+  {
+    const std::vector<double> us = parse_number_list(args.value("exposures-us").value_or("10,100,1000,10000,100000"), "--exposures-us");
+    std::set<double> seen;
+    for (double t : us) {
+      if (!(t > 0)) throw UsageError("--exposures-us: exposures must be > 0, got " + format_value(t));
+      if (!seen.insert(t).second) throw UsageError("--exposures-us: duplicate exposure " + format_value(t));
+      exposures_s.push_back(t / 1e6);
+    }
+    if (exposures_s.empty()) throw UsageError("--exposures-us: no exposures");
+  }
+
+  // Radiometry for simulation: a 12-bit machine-vision sensor (black 64, saturation 4095; both
+  // scaled by 2^(bits - 12) for other depths), read noise 2 DN, 2.5 e-/DN (a ~10 ke- well), and
+  // `scale` chosen so that the zenith sits mid-range in the middle exposure:
+  // L_z t_mid / scale = (saturation - black) / 2.
+  luminance::RadiometricModel& rm = camera.radiometry;
+  const double depth_scale = std::ldexp(1.0, camera.bit_depth - 12);
+  rm.black_level_dn = 64 * depth_scale;
+  rm.saturation_dn = std::ldexp(1.0, camera.bit_depth) - 1;
+  rm.read_noise_dn = 2;
+  rm.gain_e_per_dn = 2.5;
+  std::vector<double> sorted = exposures_s;
+  std::sort(sorted.begin(), sorted.end());
+  const double t_mid = sorted[sorted.size() / 2];
+  const double scale_luminance = scene.zenith_luminance_cd_m2 > 0 ? scene.zenith_luminance_cd_m2 : 5000;
+  rm.scale = scale_luminance * t_mid / ((rm.saturation_dn - rm.black_level_dn) / 2);
+
+  const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:8"));
+
+  const auto t0 = std::chrono::steady_clock::now();
+  Progress progress("rendering");
+  const std::vector<luminance::BracketFrame> frames =
+      luminance::render_bracket(scene, camera, exposures_s, [&](double f) { progress(f); });
+  const auto t1 = std::chrono::steady_clock::now();
+  const luminance::SkyTruth truth = luminance::sky_truth(scene, dome);
+  const auto t2 = std::chrono::steady_clock::now();
+
+  std::filesystem::create_directories(out_dir);
+  luminance::write_bracket(out_dir, frames);
+
+  nlohmann::ordered_json radiometry;
+  radiometry["format_version"] = luminance::RadiometricModel::kFormatVersion;
+  radiometry["black_level_dn"] = rm.black_level_dn;
+  radiometry["saturation_dn"] = rm.saturation_dn;
+  radiometry["scale"] = rm.scale;
+  radiometry["read_noise_dn"] = rm.read_noise_dn;
+  radiometry["gain_e_per_dn"] = rm.gain_e_per_dn;
+  radiometry["nd_transmittance"] = rm.nd_transmittance;
+  write_json(out_dir + "/radiometry.json", radiometry);
+
+  nlohmann::ordered_json j;
+  j["format"] = "skyshade-sky-truth";
+  j["format_version"] = 1;
+  j["dome"] = dome.spec();
+  nlohmann::ordered_json cells = nlohmann::ordered_json::array(), S = nlohmann::ordered_json::array(),
+                         S_rgb = nlohmann::ordered_json::array();
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    cells.push_back({{"dir_enu", vec(dome.cell(i).dir_enu)}, {"solid_angle_sr", dome.cell(i).solid_angle_sr}});
+    S.push_back(truth.S[i]);
+    S_rgb.push_back(vec(truth.S_rgb[i]));
+  }
+  j["cells"] = cells;
+  j["S"] = S;
+  j["S_rgb"] = S_rgb;
+  j["sun"] = {{"dir_enu", vec(truth.sun_dir_enu)},
+              {"azimuth_deg", sun_azimuth},
+              {"elevation_deg", sun_elevation},
+              {"illuminance", truth.sun_illuminance_lux},
+              {"visible", truth.sun_visible}};
+  j["horizontal_illuminance_lux"] = truth.horizontal_illuminance_lux;
+  j["horizontal_illuminance_sky_lux"] = truth.horizontal_illuminance_sky_lux;
+  j["convergence"] = {{"max_relative_error_estimate", truth.max_relative_error_estimate}, {"triangles", truth.triangles}};
+  nlohmann::ordered_json sj;
+  sj["cie_type"] = scene.cie_type;
+  sj["sun_dir_enu"] = vec(scene.sun_dir_enu);
+  if (!sun_source.is_null()) sj["sun_from"] = sun_source;
+  sj["zenith_luminance_cd_m2"] = scene.zenith_luminance_cd_m2;
+  sj["sky_rgb"] = vec(scene.sky_rgb);
+  sj["sun_visible"] = scene.sun_visible;
+  sj["sun_illuminance_lux"] = scene.sun_illuminance_lux;
+  sj["sun_radius_deg"] = scene.sun_radius_deg;
+  sj["limb_darkening"] = scene.limb_darkening;
+  sj["sun_rgb"] = vec(scene.sun_rgb);
+  sj["horizon_elevation_deg"] = scene.horizon_elevation_deg;
+  sj["obstruction_rgb_cd_m2"] = vec(scene.obstruction_rgb_cd_m2);
+  j["scene"] = sj;
+  nlohmann::ordered_json cj;
+  cj["model"] = model_path;
+  cj["lensmodel"] = camera.model.lensmodel_name();
+  cj["imager"] = {camera.model.width_px(), camera.model.height_px()};
+  cj["R_enu_cam"] = nlohmann::ordered_json::array();
+  for (int k = 0; k < 9; ++k) cj["R_enu_cam"].push_back(camera.R_enu_cam(k / 3, k % 3));
+  cj["exposures_s"] = exposures_s;
+  cj["gain"] = camera.gain;
+  cj["bit_depth"] = camera.bit_depth;
+  cj["shot_noise"] = camera.shot_noise;
+  cj["read_noise"] = camera.read_noise;
+  cj["bayer"] = camera.bayer;
+  cj["supersample"] = camera.supersample;
+  cj["seed"] = camera.seed;
+  j["camera"] = cj;
+  write_json(out_dir + "/truth.json", j);
+
+  const auto seconds = [](auto a, auto b) { return std::chrono::duration<double>(b - a).count(); };
+  std::printf("sky               CIE type %d, zenith %g cd/m^2; sun az %.3f el %.3f deg, %g lx normal (%s)\n",
+              scene.cie_type, scene.zenith_luminance_cd_m2, sun_azimuth, sun_elevation, truth.sun_illuminance_lux,
+              truth.sun_visible ? "visible" : "hidden");
+  std::printf("camera            %s, %dx%d, %d-bit%s%s\n", model_path.c_str(), camera.model.width_px(),
+              camera.model.height_px(), camera.bit_depth, camera.bayer ? ", RGGB" : "", camera.shot_noise ? "" : ", no noise");
+  std::printf("radiometry        black %g, saturation %g DN, scale %.6g (zenith mid-range at %g us)\n", rm.black_level_dn,
+              rm.saturation_dn, rm.scale, t_mid * 1e6);
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const auto& d = frames[k].image.data;
+    const std::size_t clipped = static_cast<std::size_t>(std::count(d.begin(), d.end(), static_cast<std::uint16_t>(rm.saturation_dn)));
+    std::printf("frame_%zu.png       %10g us, %zu values saturated (%.2f%%)\n", k, frames[k].exposure_s * 1e6, clipped,
+                100.0 * static_cast<double>(clipped) / static_cast<double>(d.size()));
+  }
+  std::printf("truth             %s: %zu cells; horizontal %.6g lx (sky %.6g lx); converged to %.1e\n", dome.spec().c_str(),
+              dome.size(), truth.horizontal_illuminance_lux, truth.horizontal_illuminance_sky_lux,
+              truth.max_relative_error_estimate);
+  std::printf("time              render %.2f s, truth %.2f s\n", seconds(t0, t1), seconds(t1, t2));
+  std::printf("wrote             %s/{frame_*.png, bracket.csv, radiometry.json, truth.json}\n", out_dir.c_str());
+  return 0;
+}
+
 }  // namespace skyshade::cli
