@@ -8,6 +8,7 @@ skyshade_bench(bench_sun skyshade::calib)
 skyshade_bench(bench_dome skyshade::luminance)
 skyshade_bench(bench_camera_model skyshade::calib Mrcal::mrcal)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core photo)
+skyshade_bench(bench_luminance skyshade::luminance opencv_core opencv_photo)
 # OpenCV's own HDR merges (photo) are the comparison in bench_hdr.
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)

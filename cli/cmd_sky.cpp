@@ -74,7 +74,7 @@ class Progress {
 int run_sky(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "cie-type", "sun-azimuth-deg", "sun-elevation-deg", "lat", "lon", "height",
-                   "time", "zenith-luminance", "sun-illuminance", "exposures-us", "bit-depth", "seed", "dome",
+                   "time", "zenith-luminance", "sun-illuminance", "exposures-us", "bit-depth", "seed", "dome", "scale",
                    "horizon-deg", "supersample", "out"},
                   {"no-noise", "bayer"});
   if (args.positionals().empty()) throw UsageError("sky: missing the action (simulate)");
@@ -161,6 +161,12 @@ int run_sky(const Argv& argv) {
   const double t_mid = sorted[sorted.size() / 2];
   const double scale_luminance = scene.zenith_luminance_cd_m2 > 0 ? scene.zenith_luminance_cd_m2 : 5000;
   rm.scale = scale_luminance * t_mid / ((rm.saturation_dn - rm.black_level_dn) / 2);
+  // --scale (cd/m^2 per DN/s) overrides it, e.g. to keep the disc unclipped in the shortest
+  // exposure of an ordinary ladder (the disc is ~3e5 x the zenith).
+  if (args.value("scale")) {
+    rm.scale = args.number("scale");
+    if (!(rm.scale > 0)) throw UsageError("--scale must be positive");
+  }
 
   const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:8"));
 

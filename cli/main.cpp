@@ -70,7 +70,9 @@ const std::vector<Command>& commands() {
        run_radiometry},
       {"sky", "simulate sky brackets with exact truth (15 CIE skies, sun, obstructions)",
        "skyshade sky simulate --model SKY.cameramodel [--R-enu-cam r00,...,r22] [--cie-type N]\n"
-       "             [--sun-azimuth-deg A --sun-elevation-deg E] [--exposures-us A,B,C] [--dome geodesic:F]\n"
+       "             [--sun-azimuth-deg A --sun-elevation-deg E | --lat --lon --time ISO8601] [--exposures-us A,B,C]\n"
+       "             [--scale CD_M2_PER_DN_S] [--zenith-luminance L] [--sun-illuminance E] [--horizon-deg E1,...]\n"
+       "             [--bit-depth N] [--no-noise] [--seed N] [--bayer] [--dome geodesic:F]\n"
        "             --out DIR   (writes frames, bracket.csv, radiometry.json, truth.json)",
        run_sky},
       {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",

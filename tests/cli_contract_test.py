@@ -194,6 +194,98 @@ class Site(unittest.TestCase):
         self.assertIn("geoid", r.stderr)
 
 
+class Luminance(unittest.TestCase):
+    """Simulated bracket with exact truth -> skyshade luminance, through the CLI contracts."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.sky = os.path.join(cls.tmp.name, "sky")
+        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--cie-type", "12",
+                "--sun-azimuth-deg", "135", "--sun-elevation-deg", "40", "--dome", "geodesic:6",
+                # x20 apart; scale 1 cd/m^2 per DN/s keeps the disc (~1.5e9 cd/m^2) at ~2900 DN at 2 us.
+                "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", cls.sky)
+        cls.simulate = r
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_simulate_writes_a_bracket_and_truth(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        for name in ("bracket.csv", "radiometry.json", "truth.json"):
+            self.assertTrue(os.path.exists(os.path.join(self.sky, name)), name)
+        with open(os.path.join(self.sky, "bracket.csv")) as f:
+            self.assertEqual(f.readline().strip().split(",")[:2], ["path", "exposure_s"])
+
+    def test_luminance_contract_and_accuracy(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        out = os.path.join(self.tmp.name, "sky.json")
+        svg = os.path.join(self.tmp.name, "S.svg")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--radiometry",
+                os.path.join(self.sky, "radiometry.json"), "--dome", "geodesic:6", "--json", out, "--svg", svg,
+                "--truth", os.path.join(self.sky, "truth.json"), "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            j = json.load(f)
+        for key in ("cells", "S", "S_rgb", "sun", "sh9", "timings_ms"):
+            self.assertIn(key, j)
+        self.assertEqual(len(j["cells"]), 196)
+        self.assertEqual(len(j["S"]), 196)
+        self.assertEqual(len(j["sh9"]), 9)
+        for key in ("dir_enu", "illuminance", "clipped"):
+            self.assertIn(key, j["sun"])
+        self.assertTrue(j["sun"]["visible"])
+        self.assertTrue(all(math.isfinite(x) for x in j["S"]))
+        e = j["errors_vs_truth"]
+        # The issue's accuracy goals (cells above 5 deg).
+        self.assertLess(e["S_rms"], 1e-3)
+        self.assertLess(e["S_worst"], 5e-3)
+        self.assertLess(e["sun_direction_deg"], 0.05)
+        self.assertLess(abs(e["sun_illuminance"]), 0.02)
+        self.assertLess(abs(e["horizontal_illuminance"]), 5e-3)
+        with open(svg) as f:
+            self.assertIn("<polygon", f.read())
+
+    def test_clipped_sun_is_found_and_flagged(self):
+        sky = os.path.join(self.tmp.name, "clipped")
+        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--sun-azimuth-deg", "200",
+                "--sun-elevation-deg", "50", "--dome", "geodesic:4", "--out", sky)  # default exposures: clipped
+        self.assertEqual(r.returncode, 0, r.stderr)
+        out = os.path.join(self.tmp.name, "clipped.json")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(sky, "bracket.csv"), "--radiometry", os.path.join(sky, "radiometry.json"),
+                "--dome", "geodesic:4", "--json", out, "--truth", os.path.join(sky, "truth.json"), "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            j = json.load(f)
+        self.assertTrue(j["sun"]["visible"])
+        self.assertTrue(j["sun"]["clipped"])
+        self.assertTrue(j["sun"]["estimated"])
+        self.assertLess(j["errors_vs_truth"]["sun_direction_deg"], 0.1)
+        self.assertLess(j["errors_vs_truth"]["S_rms"], 5e-3, "the clipped disc is taken out of the cells")
+
+    def test_refusals(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        base = ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--dome", "geodesic:6", "--json",
+                os.path.join(self.tmp.name, "x.json")]
+        r = run(*base[:4], "2,0,0,0,1,0,0,0,1", *base[5:], "--quiet")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("rotation", r.stderr)
+        r = run(*base[:6], os.path.join(self.tmp.name, "missing.csv"), *base[7:], "--quiet")
+        self.assertEqual(r.returncode, 1)
+        r = run(*base[:8], "geodesic:99", *base[9:], "--quiet")
+        self.assertEqual(r.returncode, 1)
+        r = run(*base, "--radiometry", os.path.join(self.sky, "radiometry.json"), "--black-level", "3")
+        self.assertEqual(r.returncode, 2)
+        # A model whose imager does not match the frames.
+        r = run("luminance", "--model", model("figueroa-opencv8.cameramodel"), *base[3:], "--quiet")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("imager", r.stderr)
+
+
 class Demo(unittest.TestCase):
     def test_writes_report_deterministically(self):
         outputs = []

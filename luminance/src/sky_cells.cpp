@@ -413,11 +413,14 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   const int W = model_.width_px();
   S_out->assign(dome_.size(), Vector3d::Zero());
   Peak best;
-  auto consider = [&](const float* L, std::uint32_t pixel) {
-    if (L[1] > best.value) best.value = L[1], best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
-  };
   Cursor cursor{&merged, n, static_cast<std::size_t>(T)};
   cursor.end = n / T;
+  auto consider = [&](const float* L, std::uint32_t pixel, std::size_t i) {
+    if (L[1] > best.value) {
+      best.value = L[1], best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
+      best.clipped = merged[cursor.part].clipped[i - cursor.start] != 0;
+    }
+  };
   std::size_t i = 0;
   for (const Run& run : runs_) {
     const float* w = weights_.data() + run.weight;
@@ -427,7 +430,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
       double f = w[k];
       if (vignetting) f /= radiometry.vignetting.at(pixels[i] % W, pixels[i] / W);
       sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
-      consider(L, pixels[i]);
+      consider(L, pixels[i], i);
     }
     (*S_out)[run.cell] += Vector3d(sr, sg, sb);
   }
@@ -438,7 +441,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     double f = splits_[k].weight_sr;
     if (vignetting) f /= radiometry.vignetting.at(splits_[k].pixel % W, splits_[k].pixel / W);
     (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
-    consider(L, splits_[k].pixel);
+    consider(L, splits_[k].pixel, j);
   }
   if (peak_out) *peak_out = best;
 }
@@ -459,6 +462,13 @@ struct WindowPixel {
   double chi;      // angle from the sun
   double phi;      // position angle around the sun
 };
+
+// The sun is a peak far above the mean sky, or one clipped in every exposure well above it.
+bool sun_detected(const SkyTable::Peak& peak, double mean_sky, const SunMeasureOptions& options) {
+  if (peak.x < 0) return false;
+  const double ratio = peak.clipped ? options.detect_ratio_clipped : options.detect_ratio;
+  return static_cast<double>(peak.value) > ratio * std::max(mean_sky, 1e-30);
+}
 
 // A window of radiance in image coordinates (the whole image, or a crop around the sun).
 struct RadianceWindow {
@@ -651,7 +661,8 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
   const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
 
   // The sun: a peak far above the mean sky.
-  if (peak.x >= 0 && static_cast<double>(peak.value) > options.detect_ratio * std::max(mean_sky, 1e-30))
+  if (clipped && peak.x >= 0) peak.clipped = (*clipped)[static_cast<std::size_t>(peak.y) * radiance.width + peak.x] != 0;
+  if (sun_detected(peak, mean_sky, options))
     measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &out.sun);
 
   finish_measurement(table, S, &out);
@@ -677,7 +688,7 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   for (std::size_t i = 0; i < S.size(); ++i)
     seen_total += table.seen_solid_angle_sr()[i], Y_total += S[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
   const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
-  if (peak.x >= 0 && static_cast<double>(peak.value) > options.sun.detect_ratio * std::max(mean_sky, 1e-30)) {
+  if (sun_detected(peak, mean_sky, options.sun)) {
     // Merge a window around the sun in full (every pixel, every exposure), then measure there.
     const calib::CameraModel& model = table.model();
     const double q[4] = {peak.x - 0.5, double(peak.y), peak.x + 0.5, double(peak.y)};

@@ -66,6 +66,7 @@ class SkyTable {
   struct Peak {
     float value = 0;
     int x = -1, y = -1;
+    bool clipped = false;  // clipped in every exposure: its value is only a lower bound
   };
   void accumulate(const ImageF& radiance, std::vector<Eigen::Vector3d>* S_rgb_seen, Peak* peak) const;
   // The same pass over a raw bracket, merging each sample on the fly (see measure_sky_bracket).
@@ -105,7 +106,8 @@ class SkyTable {
 };
 
 struct SunMeasureOptions {
-  double detect_ratio = 200;      // the peak must exceed the mean sky radiance this many times
+  double detect_ratio = 200;      // the peak must exceed the mean sky radiance this many times,
+  double detect_ratio_clipped = 10;  // or this many when it is clipped in every exposure
   double margin_deg = 0.25;       // exclusion radius = disc (or clipped blob) radius + margin
   double annulus_factor = 2;      // the fill is fitted on [r, annulus_factor * r]
   double sun_radius_deg = 0.2666;
