@@ -103,6 +103,25 @@ const float* half_table() {
 // constant and the accumulators are three small planar arrays that stay in L1 while every
 // entry of the tile streams through them; GCC vectorises the widening conversion and the
 // multiply-adds, and target_clones adds an AVX2 version picked at load time.
+// Four entries at once: one read-modify-write of the accumulators per four inputs, so the
+// loads and stores of the accumulators stop bounding the loop.
+template <typename Q, std::size_t S>
+__attribute__((target_clones("avx2", "default"))) void accumulate4(const std::uint8_t* const* raw, const float* k,
+                                                                  float* __restrict a0, float* __restrict a1,
+                                                                  float* __restrict a2) {
+  const Q* __restrict q0 = reinterpret_cast<const Q*>(raw[0]);
+  const Q* __restrict q1 = reinterpret_cast<const Q*>(raw[1]);
+  const Q* __restrict q2 = reinterpret_cast<const Q*>(raw[2]);
+  const Q* __restrict q3 = reinterpret_cast<const Q*>(raw[3]);
+  for (std::size_t t = 0; t < S; ++t) {
+    const float v0 = static_cast<float>(q0[t]), v1 = static_cast<float>(q1[t]), v2 = static_cast<float>(q2[t]),
+                v3 = static_cast<float>(q3[t]);
+    a0[t] += (k[0] * v0 + k[3] * v1) + (k[6] * v2 + k[9] * v3);
+    a1[t] += (k[1] * v0 + k[4] * v1) + (k[7] * v2 + k[10] * v3);
+    a2[t] += (k[2] * v0 + k[5] * v1) + (k[8] * v2 + k[11] * v3);
+  }
+}
+
 template <typename Q, std::size_t S>
 __attribute__((target_clones("avx2", "default"))) void accumulate(const std::uint8_t* raw, const float* k,
                                                                  float* __restrict a0, float* __restrict a1,
@@ -155,7 +174,23 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
       std::fill_n(acc[c], S, 0.f);
       std::fill_n(acc[3 + c], S, den0[c]);
     }
-    for (const UsedEntry& e : entries) {
+    std::size_t first = 0;
+    if (q == Quantisation::u8 || q == Quantisation::u16) {  // groups of four layer-0 entries
+      for (; first + 4 <= entries.size() && entries[first + 3].layer == 0; first += 4) {
+        const std::uint8_t* raw[4];
+        float k[12];
+        for (std::size_t m = 0; m < 4; ++m) {
+          raw[m] = entries[first + m].data + s0 * bpv;
+          for (std::size_t c = 0; c < 3; ++c) k[3 * m + c] = entries[first + m].k[c];
+        }
+        if (q == Quantisation::u8)
+          accumulate4<std::uint8_t, S>(raw, k, acc[0], acc[1], acc[2]);
+        else
+          accumulate4<std::uint16_t, S>(raw, k, acc[0], acc[1], acc[2]);
+      }
+    }
+    for (std::size_t m = first; m < entries.size(); ++m) {
+      const UsedEntry& e = entries[m];
       if (e.layer == 0) {
         accumulate_any<S>(q, e.data + s0 * bpv, e.k, acc[0], acc[1], acc[2]);
       } else if (proxy) {  // the proxy's share leaves the denominator: that light never arrived
