@@ -46,8 +46,11 @@ void write_png16(const std::string& path, const Image16& image) {
     throw InvalidArgument("write_png16: " + std::to_string(image.channels) + " channels");
   cv::Mat m(image.height, image.width, image.channels == 1 ? CV_16UC1 : CV_16UC3,
             const_cast<std::uint16_t*>(image.data.data()));
-  cv::Mat out = m;
+  // A fresh Mat for the BGR copy: converting into one that shares m's buffer would swap the
+  // caller's (const) pixels in place.
+  cv::Mat out;
   if (image.channels == 3) cv::cvtColor(m, out, cv::COLOR_RGB2BGR);
+  else out = m;
   bool ok = false;
   try {
     ok = cv::imwrite(path, out, {cv::IMWRITE_PNG_COMPRESSION, 1});
