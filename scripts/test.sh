@@ -22,5 +22,6 @@ if [ "${1:-}" != "--quick" ]; then
   echo "== test suite under ASan + UBSan =="
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=0:strict_string_checks=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
-  run_suite asan -DCMAKE_BUILD_TYPE=Debug -DSKYSHADE_SANITIZE=ON -DSKYSHADE_BUILD_BENCH=OFF
+  # -O2 -g: every sanitizer check stays, the renderer-heavy tests stay fast enough for CI.
+  run_suite asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DSKYSHADE_SANITIZE=ON -DSKYSHADE_BUILD_BENCH=OFF
 fi
