@@ -16,13 +16,6 @@ namespace {
 
 constexpr double kDeg = 180.0 / std::numbers::pi;
 
-double azimuth_deg(const Eigen::Vector3d& d) {
-  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
-  const double a = std::atan2(d.x(), d.y()) * kDeg;
-  return a < 0 ? a + 360 : a;
-}
-double elevation_deg(const Eigen::Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) * kDeg; }
-
 }  // namespace
 
 int run_dome(const Argv& argv) {

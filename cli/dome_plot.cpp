@@ -13,13 +13,6 @@ namespace {
 
 constexpr double kDeg = 180.0 / std::numbers::pi;
 
-double azimuth_deg(const Eigen::Vector3d& d) {
-  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
-  const double a = std::atan2(d.x(), d.y()) * kDeg;
-  return a < 0 ? a + 360 : a;
-}
-double elevation_deg(const Eigen::Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) * kDeg; }
-
 // Points along the great-circle arc a -> b.
 std::vector<Eigen::Vector3d> arc(const Eigen::Vector3d& a, const Eigen::Vector3d& b, int steps) {
   std::vector<Eigen::Vector3d> out;
@@ -28,6 +21,13 @@ std::vector<Eigen::Vector3d> arc(const Eigen::Vector3d& a, const Eigen::Vector3d
 }
 
 }  // namespace
+
+double azimuth_deg(const Eigen::Vector3d& d) {
+  if (std::hypot(d.x(), d.y()) < 1e-12) return 0;
+  const double a = std::atan2(d.x(), d.y()) * kDeg;
+  return a < 0 ? a + 360 : a;
+}
+double elevation_deg(const Eigen::Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) * kDeg; }
 
 void write_dome_svg(const luminance::Dome& dome, const std::string& path, const DomePlot& plot) {
   const double size = 640, centre = size / 2, radius = size / 2 - 30;

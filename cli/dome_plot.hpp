@@ -18,6 +18,10 @@ struct DomePlot {
   std::optional<Eigen::Vector3d> marker_enu;    // drawn as a sun symbol
 };
 
+// Azimuth (deg from north, clockwise, [0, 360)) and elevation (deg) of an ENU direction.
+double azimuth_deg(const Eigen::Vector3d& dir_enu);
+double elevation_deg(const Eigen::Vector3d& dir_enu);
+
 // Throws IoError.
 void write_dome_svg(const luminance::Dome& dome, const std::string& path, const DomePlot& plot = {});
 
