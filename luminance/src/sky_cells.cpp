@@ -230,6 +230,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
           run = Run{pixel, static_cast<std::uint32_t>(t.weights_.size()), 0, static_cast<std::uint32_t>(cell)};
         }
         t.weights_.push_back(static_cast<float>(w));
+        t.weights_z_.push_back(static_cast<float>(w * d.z()));
         ++run.count;
         ++t.stats_.samples;
         continue;
@@ -238,7 +239,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
       // Split: subsample the footprint; each piece goes to the cell of its centre.
       for (int j = 0; j <= m; ++j)
         for (int i = 0; i <= m; ++i) sub[j * (m + 1) + i] = grid.at(x - half + s * double(i) / m, y - half + s * double(j) / m);
-      double cell_w[8] = {0};
+      double cell_w[8] = {0}, cell_wz[8] = {0};
       int cell_id[8];
       int used = 0;
       for (int j = 0; j < m; ++j) {
@@ -261,6 +262,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
             cell_id[used++] = ci;
           }
           cell_w[slot] += w;
+          cell_wz[slot] += w * centre.z();
         }
       }
       if (used == 0) continue;
@@ -268,7 +270,8 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
       ++t.stats_.samples;
       ++t.stats_.boundary_samples;
       for (int slot = 0; slot < used; ++slot)
-        t.splits_.push_back(Split{pixel, static_cast<std::uint32_t>(cell_id[slot]), static_cast<float>(cell_w[slot])});
+        t.splits_.push_back(Split{pixel, static_cast<std::uint32_t>(cell_id[slot]), static_cast<float>(cell_w[slot]),
+                                  static_cast<float>(cell_wz[slot])});
     }
     close_run();
   }
@@ -277,12 +280,16 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   return t;
 }
 
-void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak) const {
+void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak,
+                          std::vector<double>* horizontal) const {
   if (radiance.width != model_.width_px() || radiance.height != model_.height_px() || radiance.channels != 3)
     throw InvalidArgument("sky radiance is " + std::to_string(radiance.width) + "x" + std::to_string(radiance.height) +
                           "x" + std::to_string(radiance.channels) + ", the sky table wants " +
                           std::to_string(model_.width_px()) + "x" + std::to_string(model_.height_px()) + "x3");
   S->assign(dome_.size(), Vector3d::Zero());
+  std::vector<double> H_local;
+  std::vector<double>& H = horizontal ? *horizontal : H_local;
+  H.assign(dome_.size(), 0.0);
   const float* image = radiance.data.data();
   const std::size_t step = 3 * static_cast<std::size_t>(options_.stride_px);
   float best = -1;
@@ -291,22 +298,27 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
     const Run& run = runs_[r];
     const float* L = image + 3 * static_cast<std::size_t>(run.pixel);
     const float* w = weights_.data() + run.weight;
+    const float* wz = weights_z_.data() + run.weight;
     // Two independent accumulator sets: the adds' latency, not memory, bound a single chain.
-    float sr0 = 0, sg0 = 0, sb0 = 0, sr1 = 0, sg1 = 0, sb1 = 0, run_max = 0;
+    float sr0 = 0, sg0 = 0, sb0 = 0, sr1 = 0, sg1 = 0, sb1 = 0, h0 = 0, h1 = 0, run_max = 0;
     std::uint32_t i = 0;
     for (; i + 1 < run.count; i += 2) {
       const float* p = L + i * step;
       const float* q = p + step;
       sr0 += w[i] * p[0], sg0 += w[i] * p[1], sb0 += w[i] * p[2];
       sr1 += w[i + 1] * q[0], sg1 += w[i + 1] * q[1], sb1 += w[i + 1] * q[2];
+      h0 += wz[i] * (0.2126f * p[0] + 0.7152f * p[1] + 0.0722f * p[2]);
+      h1 += wz[i + 1] * (0.2126f * q[0] + 0.7152f * q[1] + 0.0722f * q[2]);
       run_max = std::max(run_max, std::max(p[1], q[1]));
     }
     if (i < run.count) {
       const float* p = L + i * step;
       sr0 += w[i] * p[0], sg0 += w[i] * p[1], sb0 += w[i] * p[2];
+      h0 += wz[i] * (0.2126f * p[0] + 0.7152f * p[1] + 0.0722f * p[2]);
       run_max = std::max(run_max, p[1]);
     }
     (*S)[run.cell] += Vector3d(sr0 + sr1, sg0 + sg1, sb0 + sb1);
+    H[run.cell] += static_cast<double>(h0 + h1);
     if (run_max > best) best = run_max, best_run = r;
   }
   std::uint32_t best_split_pixel = 0;
@@ -314,6 +326,7 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
   for (const Split& sp : splits_) {
     const float* p = image + 3 * static_cast<std::size_t>(sp.pixel);
     (*S)[sp.cell] += static_cast<double>(sp.weight_sr) * Vector3d(p[0], p[1], p[2]);
+    H[sp.cell] += static_cast<double>(sp.weight_z) * luminance_of(p);
     if (p[1] > best) best = p[1], best_split_pixel = sp.pixel, best_is_split = true;
   }
   if (!peak) return;
@@ -334,7 +347,10 @@ namespace {
 
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                   const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
-                                  Peak* peak_out, BracketWorkspace* workspace) const {
+                                  Peak* peak_out, std::vector<double>* horizontal,
+                                  BracketWorkspace* workspace) const {
+  std::vector<double> H_local;
+  std::vector<double>& H = horizontal ? *horizontal : H_local;
   BracketWorkspace local;
   BracketWorkspace& ws = workspace ? *workspace : local;
   if (frames.empty()) throw InvalidArgument("empty bracket");
@@ -412,6 +428,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   const bool vignetting = !radiometry.vignetting.coefficients.empty();
   const int W = model_.width_px();
   S_out->assign(dome_.size(), Vector3d::Zero());
+  H.assign(dome_.size(), 0.0);
   Peak best;
   Cursor cursor{&merged, n, static_cast<std::size_t>(T)};
   cursor.end = n / T;
@@ -424,23 +441,33 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   std::size_t i = 0;
   for (const Run& run : runs_) {
     const float* w = weights_.data() + run.weight;
-    double sr = 0, sg = 0, sb = 0;
+    const float* wz = weights_z_.data() + run.weight;
+    double sr = 0, sg = 0, sb = 0, h = 0;
     for (std::uint32_t k = 0; k < run.count; ++k, ++i) {
       const float* L = cursor.at(i);
-      double f = w[k];
-      if (vignetting) f /= radiometry.vignetting.at(pixels[i] % W, pixels[i] / W);
+      double f = w[k], fz = wz[k];
+      if (vignetting) {
+        const double v = radiometry.vignetting.at(pixels[i] % W, pixels[i] / W);
+        f /= v, fz /= v;
+      }
       sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
+      h += fz * luminance_of(L);
       consider(L, pixels[i], i);
     }
     (*S_out)[run.cell] += Vector3d(sr, sg, sb);
+    H[run.cell] += h;
   }
   std::size_t j = interior;
   for (std::size_t k = 0; k < splits_.size(); ++k) {
     if (k > 0 && splits_[k].pixel != splits_[k - 1].pixel) ++j;
     const float* L = cursor.at(j);
-    double f = splits_[k].weight_sr;
-    if (vignetting) f /= radiometry.vignetting.at(splits_[k].pixel % W, splits_[k].pixel / W);
+    double f = splits_[k].weight_sr, fz = splits_[k].weight_z;
+    if (vignetting) {
+      const double v = radiometry.vignetting.at(splits_[k].pixel % W, splits_[k].pixel / W);
+      f /= v, fz /= v;
+    }
     (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
+    H[splits_[k].cell] += fz * luminance_of(L);
     consider(L, splits_[k].pixel, j);
   }
   if (peak_out) *peak_out = best;
@@ -484,9 +511,11 @@ struct RadianceWindow {
 // Finds, measures and takes out the sun around `peak` (image coordinates, inside win);
 // S (seen sums per cell) gets the fill instead of the sun.
 void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTable::Peak& peak, double mean_sky,
-                 const SunMeasureOptions& options, std::vector<Vector3d>* S_out, SunEstimate* sun_out) {
+                 const SunMeasureOptions& options, std::vector<Vector3d>* S_out, std::vector<double>* H_out,
+                 SunEstimate* sun_out) {
   SunEstimate& sun = *sun_out;
   std::vector<Vector3d>& S = *S_out;
+  std::vector<double>& H = *H_out;
   auto Y = [&](int x, int y) { return luminance_of(win.pixel(x, y)); };
   // Unprojects pixels exactly, with each pixel's solid angle from its corners.
   auto unproject_pixels = [&](const std::vector<std::pair<int, int>>& px, std::vector<WindowPixel>* result) {
@@ -593,7 +622,11 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
       ++sun.pixels;
       sun.filled_sr += p.sr;
       table.sample_entries(p.x, p.y, &entries);
-      for (const auto& [cell, w] : entries) S[cell] += static_cast<double>(w) * (fill - here);
+      const double dY = fill.dot(Vector3d(0.2126, 0.7152, 0.0722)) - luminance_of(L);
+      for (const auto& [cell, w] : entries) {
+        S[cell] += static_cast<double>(w) * (fill - here);
+        H[cell] += static_cast<double>(w) * p.dir.z() * dY;
+      }
     }
     sun.visible = true;
     sun.exclusion_radius_deg = r_excl / kDeg;
@@ -608,7 +641,8 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
 }
 
 // Scales each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
-void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, SkyMeasurement* out_ptr) {
+void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, const std::vector<double>& H,
+                        SkyMeasurement* out_ptr) {
   SkyMeasurement& out = *out_ptr;
   const Dome& dome = table.dome();
   const SunEstimate& sun = out.sun;
@@ -626,7 +660,9 @@ void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, S
     out.S[i] = out.S_rgb[i].dot(Vector3d(0.2126, 0.7152, 0.0722));
     const double scale = 1 / out.coverage[i];
     for (int k = 0; k < 9; ++k) out.sh9[k] += mean * table.sh_integrals()[i][k] * scale;
-    out.horizontal_illuminance_sky_lux += mean.dot(Vector3d(0.2126, 0.7152, 0.0722)) * table.cos_zenith_integrals()[i] * scale;
+    // Summed per sample (weight * cos * luminance), not mean radiance times the cell's mean
+    // cosine: low cells near a low sun hold a strong gradient (1.5 % off that way).
+    out.horizontal_illuminance_sky_lux += H[i] * scale;
   }
   out.horizontal_illuminance_lux =
       out.horizontal_illuminance_sky_lux + (sun.visible ? sun.illuminance_lux * std::max(0.0, sun.dir_enu.z()) : 0.0);
@@ -643,7 +679,8 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
   SkyMeasurement out;
   std::vector<Vector3d> S;
   SkyTable::Peak peak;
-  table.accumulate(radiance, &S, &peak);
+  std::vector<double> H;
+  table.accumulate(radiance, &S, &peak, &H);
   for (std::size_t i = 0; i < S.size(); ++i) {
     if (!S[i].allFinite()) {
       // Say where: the first non-finite pixel.
@@ -663,9 +700,9 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
   // The sun: a peak far above the mean sky.
   if (clipped && peak.x >= 0) peak.clipped = (*clipped)[static_cast<std::size_t>(peak.y) * radiance.width + peak.x] != 0;
   if (sun_detected(peak, mean_sky, options))
-    measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &out.sun);
+    measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &H, &out.sun);
 
-  finish_measurement(table, S, &out);
+  finish_measurement(table, S, H, &out);
   out.sun_ms = seconds_since(t1) * 1e3;
   return out;
 }
@@ -681,7 +718,8 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   SkyMeasurement out;
   std::vector<Vector3d> S;
   SkyTable::Peak peak;
-  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, workspace);
+  std::vector<double> H;
+  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, workspace);
   out.reduce_ms = seconds_since(t0) * 1e3;
   const auto t1 = std::chrono::steady_clock::now();
   double seen_total = 0, Y_total = 0;
@@ -714,9 +752,10 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
     RadiometricModel shifted = radiometry;
     shifted.vignetting.centre_px -= Eigen::Vector2d(x0, y0);
     const MergeResult window = merge_bracket(crops, shifted, options.merge);
-    measure_sun(table, RadianceWindow{&window.radiance, x0, y0, &window.clipped}, peak, mean_sky, options.sun, &S, &out.sun);
+    measure_sun(table, RadianceWindow{&window.radiance, x0, y0, &window.clipped}, peak, mean_sky, options.sun, &S, &H,
+                &out.sun);
   }
-  finish_measurement(table, S, &out);
+  finish_measurement(table, S, H, &out);
   out.sun_ms = seconds_since(t1) * 1e3;
   return out;
 }

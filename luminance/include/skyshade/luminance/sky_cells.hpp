@@ -68,11 +68,15 @@ class SkyTable {
     int x = -1, y = -1;
     bool clipped = false;  // clipped in every exposure: its value is only a lower bound
   };
-  void accumulate(const ImageF& radiance, std::vector<Eigen::Vector3d>* S_rgb_seen, Peak* peak) const;
+  // horizontal_seen (optional): per cell, the sum of weight * cos(zenith) * luminance, i.e. the
+  // seen part's exact contribution to the horizontal illuminance.
+  void accumulate(const ImageF& radiance, std::vector<Eigen::Vector3d>* S_rgb_seen, Peak* peak,
+                  std::vector<double>* horizontal_seen = nullptr) const;
   // The same pass over a raw bracket, merging each sample on the fly (see measure_sky_bracket).
   void accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                           const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
-                          Peak* peak, BracketWorkspace* workspace = nullptr) const;
+                          Peak* peak, std::vector<double>* horizontal_seen = nullptr,
+                          BracketWorkspace* workspace = nullptr) const;
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
@@ -91,11 +95,13 @@ class SkyTable {
     std::uint32_t cell;
   };
   std::vector<Run> runs_;
-  std::vector<float> weights_;  // sr per interior sample, in run order
+  std::vector<float> weights_;    // sr per interior sample, in run order
+  std::vector<float> weights_z_;  // the same times cos(zenith) of the sample
   struct Split {
     std::uint32_t pixel;
     std::uint32_t cell;
     float weight_sr;
+    float weight_z;  // weight_sr times the mean cos(zenith) of the sample's piece in this cell
   };
   std::vector<Split> splits_;  // boundary samples, sorted by pixel
   std::vector<std::int32_t> sample_cell_;  // per sample pixel: cell, -1 not sky, -2 split
