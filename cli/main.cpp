@@ -64,9 +64,11 @@ const std::vector<Command>& commands() {
        "Heights are WGS84-ellipsoidal; --orthometric needs a GeographicLib geoid dataset.",
        run_site},
       {"radiometry", "the sky camera's radiometric model: calibrate from a bracket, inspect",
-       "skyshade radiometry calibrate --bracket BRACKET.csv [--black-level N] [--saturation N]\n"
+       "skyshade radiometry calibrate --bracket BRACKET.csv [--black-level N] [--saturation N] [--linear]\n"
+       "             [--knots N] [--lambda L] [--read-noise DN] [--gain-e-per-dn G] [--nd T]\n"
        "             [--reference-luminance CD_M2 --reference-pixel U,V] --out RADIOMETRY.json [--json]\n"
-       "skyshade radiometry merge --bracket BRACKET.csv [--radiometry FILE] --out RADIANCE.exr [--json]",
+       "skyshade radiometry merge --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
+       "             --out RADIANCE.exr [--json]",
        run_radiometry},
       {"sky", "simulate sky brackets with exact truth (15 CIE skies, sun, obstructions)",
        "skyshade sky simulate --model SKY.cameramodel [--R-enu-cam r00,...,r22] [--cie-type N]\n"
