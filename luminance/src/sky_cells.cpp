@@ -144,7 +144,6 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   const std::size_t n = dome.size();
   t.seen_sr_.assign(n, 0);
   t.sh_integrals_.assign(n, {});
-  t.cos_zenith_integrals_.assign(n, 0);
   // Bilinear ray interpolation errs in area by about (grid spacing in rad)^2: keep the exact
   // grid within 0.3 deg (5e-5 relative at 2048 px / 200 deg, where 4 px = 0.4 deg).
   int spacing = options.unproject_grid_px;
@@ -177,7 +176,6 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
     t.seen_sr_[cell] += w;
     const auto y = sh_basis(d);
     for (int k = 0; k < 9; ++k) t.sh_integrals_[cell][k] += w * y[k];
-    t.cos_zenith_integrals_[cell] += w * d.z();
   };
 
   const int lw = (W - s / 2 + s - 1) / s, lh = (H - s / 2 + s - 1) / s;

@@ -56,10 +56,9 @@ class SkyTable {
   // Solid angle of each cell that the camera sees as sky, and that over the cell's own.
   const std::vector<double>& seen_solid_angle_sr() const { return seen_sr_; }
   double coverage(std::size_t cell) const;
-  // Per-cell integrals over the seen part: of each real SH basis function (l <= 2) and of
-  // cos(zenith). With them, SH9 and horizontal illuminance follow from S_i.
+  // Per-cell integrals of each real SH basis function (l <= 2) over the seen part: with them,
+  // SH9 follows from S_i without touching pixels again.
   const std::vector<std::array<double, 9>>& sh_integrals() const { return sh_integrals_; }
-  const std::vector<double>& cos_zenith_integrals() const { return cos_zenith_integrals_; }
 
   // The streaming pass: sum of weight * radiance per cell (seen part only, no scaling), and
   // the brightest sample (by G) for the sun search. radiance must match the model's imager.
@@ -108,7 +107,6 @@ class SkyTable {
   std::vector<float> sample_weight_;       // per sample pixel: sr (interior samples)
   std::vector<double> seen_sr_;
   std::vector<std::array<double, 9>> sh_integrals_;
-  std::vector<double> cos_zenith_integrals_;
 };
 
 struct SunMeasureOptions {
