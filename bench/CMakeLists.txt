@@ -12,3 +12,10 @@ skyshade_bench(bench_luminance skyshade::luminance opencv_core opencv_photo)
 # OpenCV's own HDR merges (photo) are the comparison in bench_hdr.
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
+# @anchor bench-detect
+# @anchor bench-solve
+# @anchor bench-capture-record
+# @anchor bench-capture-aravis
+# @anchor bench-register
+# @anchor bench-render
+# @anchor bench-session

@@ -1,5 +1,15 @@
-# capture: camera sources, brackets, recording and replay. The only module that will link
-# Aravis and V4L2 (issue: Capture); for now it holds the clocks frames carry.
+# capture: camera sources (Aravis, V4L2), HDR brackets, recording and replay. The only module that
+# links Aravis and V4L2. docs/CAPTURE.md.
+set(CAPTURE_SOURCES
+  src/clock.cpp
+  src/frame.cpp
+  # @anchor capture-sources-record (recorder, replay, v4l2)
+  # @anchor capture-sources-aravis (aravis, bracket, auto exposure)
+)
+set(CAPTURE_PRIVATE_DEPS)
+# @anchor capture-deps-record
+# @anchor capture-deps-aravis
 skyshade_module(capture
-  SOURCES src/clock.cpp
-  PUBLIC_DEPS skyshade::calib)
+  SOURCES ${CAPTURE_SOURCES}
+  PUBLIC_DEPS skyshade::calib
+  PRIVATE_DEPS ${CAPTURE_PRIVATE_DEPS})

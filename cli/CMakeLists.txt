@@ -1,6 +1,14 @@
 add_executable(skyshade
   main.cpp args.cpp svg.cpp dome_plot.cpp cmd_model.cpp cmd_sun.cpp cmd_dome.cpp cmd_site.cpp cmd_demo.cpp
-  cmd_radiometry.cpp cmd_sky.cpp cmd_luminance.cpp cmd_bake.cpp cmd_relight.cpp)
+  cmd_radiometry.cpp cmd_sky.cpp cmd_luminance.cpp cmd_bake.cpp cmd_relight.cpp
+  # @anchor cli-detect
+  # @anchor cli-solve
+  # @anchor cli-capture-record
+  # @anchor cli-capture-aravis
+  # @anchor cli-register
+  # @anchor cli-render
+  # @anchor cli-session
+)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
 target_link_libraries(skyshade PRIVATE
   skyshade::calib skyshade::luminance skyshade::runtime skyshade::capture

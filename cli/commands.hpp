@@ -27,5 +27,12 @@ int run_sky(const Argv& args);
 int run_luminance(const Argv& args);
 int run_bake(const Argv& args);
 int run_relight(const Argv& args);
+// @anchor decl-detect
+// @anchor decl-solve
+// @anchor decl-capture-record
+// @anchor decl-capture-aravis
+// @anchor decl-register
+// @anchor decl-render
+// @anchor decl-session
 
 }  // namespace skyshade::cli

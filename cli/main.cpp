@@ -94,6 +94,13 @@ const std::vector<Command>& commands() {
        "Writes DIR/<plane>.exr: float RGB alpha (fraction of sky + sun light the model removes),\n"
        "rows along v, columns along u. The sky must be on the basis's dome.",
        run_relight},
+      // @anchor commands-detect (boards, detect)
+      // @anchor commands-solve (calibrate)
+      // @anchor commands-capture-record (capture, recording)
+      // @anchor commands-capture-aravis (cameras)
+      // @anchor commands-register (register)
+      // @anchor commands-render (render)
+      // @anchor commands-session (replay, live)
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

@@ -11,5 +11,6 @@ skyshade_module(runtime
     src/bake.cpp
     src/basis_store.cpp
     src/recombine.cpp
+    # @anchor runtime-sources-render
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)

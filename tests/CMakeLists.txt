@@ -41,3 +41,10 @@ skyshade_test(test_runtime_bake skyshade::runtime)
 skyshade_test(test_runtime_store skyshade::runtime)
 skyshade_test(test_runtime_recombine skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
+# @anchor tests-detect
+# @anchor tests-solve
+# @anchor tests-capture-record
+# @anchor tests-capture-aravis
+# @anchor tests-register
+# @anchor tests-render
+# @anchor tests-session
