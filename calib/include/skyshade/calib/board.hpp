@@ -1,0 +1,101 @@
+#pragma once
+// Calibration boards: the definition file, the regular point lattice mrcal solves with, and
+// print-ready output (SVG at exact physical scale, PNG). Formats and conventions: docs/DETECTION.md.
+//
+// Board frame: origin at the lattice point (0,0) = the top-left point of the lattice as printed
+// (board seen from the front, the printed side), x to the right, y down the printed page, z into
+// the board (right-handed). Lattice points are row-major: index = row * width_n + col, point
+// (col, row) at (col * spacing_m, row * spacing_m, 0).
+#include <array>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace skyshade::calib {
+
+enum class BoardLayout {
+  kAprilGrid,   // tags on a grid; every tag corner is a lattice point (needs gap = tag size)
+  kCharuco,     // chessboard with ArUco/AprilTag markers in the white squares; inner corners
+  kChessboard,  // plain chessboard; inner corners
+};
+const char* to_string(BoardLayout layout);
+BoardLayout board_layout_from_string(const std::string& name);  // throws InvalidArgument
+
+struct BoardDefinition {
+  BoardLayout layout = BoardLayout::kAprilGrid;
+  std::string family = "tag36h11";  // AprilTag family of the tags/markers (aprilgrid, charuco)
+  // Aprilgrid: tags per row / per column. ChArUco, chessboard: squares per row / per column.
+  int cols = 6;
+  int rows = 6;
+  // Aprilgrid: edge of a tag's black border (the detector's corners). ChArUco: marker edge.
+  double tag_size_m = 0.03;
+  // Aprilgrid: white gap between neighbouring tags (= tag_size_m for the default layout).
+  double gap_m = 0.03;
+  // ChArUco, chessboard: edge of one chessboard square.
+  double square_size_m = 0.04;
+  int first_id = 0;  // id of the first tag/marker; ids run row-major from the top-left
+  // Aprilgrid only: true when ids run row-major from the BOTTOM-left (Kalibr's order).
+  bool ids_from_bottom = false;
+  double margin_m = 0.01;  // white margin around the pattern on the printed page
+  std::string source;      // provenance note (e.g. "imported from Kalibr aprilgrid.yaml X")
+
+  // The lattice mrcal takes (derived by finalize_board, stored in the file for readers).
+  int width_n = 0;
+  int height_n = 0;
+  double spacing_m = 0.0;
+
+  // Throws InvalidArgument naming the bad value (sizes, counts, families, even ChArUco rows,
+  // an aprilgrid whose tag corners do not fall on a regular lattice, ...).
+  void validate() const;
+};
+
+// Checks the layout and fills width_n, height_n, spacing_m. Throws InvalidArgument.
+BoardDefinition finalize_board(BoardDefinition board);
+
+// Definition file (JSON, docs/DETECTION.md). load_board validates and checks that a stored lattice
+// matches the one derived. Throws IoError / ParseError / InvalidArgument.
+BoardDefinition load_board(const std::string& path);
+void save_board(const BoardDefinition& board, const std::string& path);
+std::string board_to_json(const BoardDefinition& board);
+BoardDefinition board_from_json(const std::string& text, const std::string& source_name);
+
+// Kalibr's aprilgrid.yaml (target_type 'aprilgrid', tagCols, tagRows, tagSize, tagSpacing).
+// tagSpacing = gap / tag size. 1.0 maps to the default lattice; any other ratio is refused with
+// the reason (its tag corners are not one regular lattice). Kalibr numbers ids from the
+// bottom-left: ids_from_bottom is set. Throws IoError / ParseError / InvalidArgument.
+BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path);
+
+// Lattice points in the board frame (z = 0), row-major, width_n * height_n of them.
+std::vector<Eigen::Vector3d> board_points_m(const BoardDefinition& board);
+
+// Aprilgrid: for tag `id`, the lattice indices of its 4 corners in AprilTag's corner order
+// (the order of TagDetection::corners_px), or {-1,-1,-1,-1} when the id is not on the board.
+std::array<int, 4> aprilgrid_corner_indices(const BoardDefinition& board, int id);
+int board_tag_count(const BoardDefinition& board);  // tags/markers on the board
+
+// A raster of the printed pattern, 1 = white, 0 = black; pixel (c, r) covers board
+// [x0 + c/ppm, x0 + (c+1)/ppm) etc., where x0 = y0 = -(margin + the pattern's offset of the
+// lattice origin). Chosen so that every lattice point lies on a pixel boundary.
+struct BoardRaster {
+  int width = 0;
+  int height = 0;
+  double px_per_m = 0.0;
+  double origin_x_m = 0.0;  // board-frame x of the raster's left edge
+  double origin_y_m = 0.0;  // board-frame y of the raster's top edge
+  std::vector<unsigned char> pixels;  // 0 or 255, row-major
+};
+// px_per_m <= 0: the coarsest exact raster (one pixel per tag bit / square, where possible).
+BoardRaster board_raster(const BoardDefinition& board, double px_per_m = 0.0);
+// Physical extent of the printed page (pattern + margins), metres.
+Eigen::Vector2d board_page_size_m(const BoardDefinition& board);
+
+// Print-ready output: DIR/board.svg (mm units, exact scale), DIR/board.png (dpi given),
+// DIR/board.json. Creates DIR. Throws IoError.
+struct BoardFiles {
+  std::string svg, png, json;
+};
+BoardFiles write_board_files(const BoardDefinition& board, const std::string& dir, double dpi = 300);
+std::string board_svg(const BoardDefinition& board);
+
+}  // namespace skyshade::calib

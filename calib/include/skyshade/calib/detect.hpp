@@ -1,0 +1,92 @@
+#pragma once
+// Tag and board detection (libapriltag 3.3, OpenCV inside the .cpp only) with sub-pixel corner
+// refinement that holds through strongly distorted (>= 180 deg fisheye) lenses. docs/DETECTION.md.
+//
+// Pixels: (0,0) is the centre of the top-left pixel (AprilTag's 0.5 px shift is removed here).
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "skyshade/calib/board.hpp"
+
+namespace skyshade::calib {
+
+// 8-bit grey image, row-major, width * height bytes.
+struct GrayImage {
+  int width = 0;
+  int height = 0;
+  std::vector<std::uint8_t> pixels;
+  std::uint8_t at(int x, int y) const { return pixels[static_cast<std::size_t>(y) * width + x]; }
+};
+// Any format OpenCV reads, converted to grey. Throws IoError (unreadable/missing), ParseError
+// (not an image / corrupt).
+GrayImage load_gray_image(const std::string& path);
+void save_gray_image(const GrayImage& image, const std::string& path);  // PNG; throws IoError
+
+enum class CornerRefine {
+  kNone,            // AprilTag's corners as they are (quads with straight edges)
+  kEdgeFit,         // the project's: each edge fitted as a curve from the image, edges intersected
+  kCornerSubPix,    // OpenCV cornerSubPix on the tag corners (naive; worse on L-corners)
+  kAprilTagEdges,   // AprilTag's own refine_edges (buggy in 3.3; for comparison)
+};
+const char* to_string(CornerRefine refine);
+CornerRefine corner_refine_from_string(const std::string& name);  // throws InvalidArgument
+
+struct DetectOptions {
+  int threads = 0;                  // detect_board_images: images in parallel; 0 = hardware
+  int apriltag_threads = 1;         // libapriltag's own worker threads per image
+  double quad_decimate = 1.0;       // 1 = full resolution (3.3's decimation shifts corners)
+  double quad_sigma = 0.0;          // AprilTag's Gaussian blur before quad detection
+  CornerRefine refine = CornerRefine::kEdgeFit;
+  int max_hamming = 1;              // accepted bit errors per tag
+  double min_decision_margin = 20;  // weaker detections are dropped
+  // Edge fit: polynomial degree of each edge (offset along the normal as a function of the
+  // position along the edge); 2 captures the curvature a fisheye gives a straight edge.
+  int edge_degree = 2;
+  // ChArUco / chessboard saddle refinement: half window, px (0 = from the square size).
+  int saddle_half_window_px = 0;
+  void validate() const;  // throws InvalidArgument
+};
+
+struct TagDetection {
+  int id = -1;
+  std::array<Eigen::Vector2d, 4> corners_px;  // AprilTag's corner order, project pixel convention
+  double decision_margin = 0.0;
+  int hamming = 0;
+};
+
+// All tags of `family` (e.g. "tag36h11") in the image, refined per options.refine. Throws
+// InvalidArgument (unknown family, bad options, empty image).
+std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string& family,
+                                      const DetectOptions& options = {});
+
+// One view of a board: points.size() == width_n * height_n, each (x_px, y_px, weight), weight < 0
+// for a point not observed (or refused). Row-major lattice order (board.hpp).
+struct GridObservation {
+  std::string image;
+  std::vector<Eigen::Vector3d> points;
+  int tags_found = 0;        // board tags/markers detected and used
+  int tags_rejected = 0;     // detections refused (duplicated id, mirrored, off-board id, ...)
+  bool mirrored = false;     // the board was seen mirrored: refused, every point missing
+  std::vector<std::string> notes;  // why detections were refused
+  int npoints() const;       // points with weight >= 0
+};
+
+GridObservation detect_board(const GrayImage& image, const BoardDefinition& board,
+                             const DetectOptions& options = {});
+
+// Progress: called after each image with (done, total); from worker threads, serialised.
+using DetectProgress = std::function<void(std::size_t done, std::size_t total)>;
+// Loads and detects every image (options.threads in parallel). Results in the order of `paths`.
+// An unreadable image throws (IoError/ParseError naming it) after the workers have stopped.
+std::vector<GridObservation> detect_board_images(const std::vector<std::string>& paths,
+                                                 const BoardDefinition& board,
+                                                 const DetectOptions& options = {},
+                                                 const DetectProgress& progress = {});
+
+}  // namespace skyshade::calib
