@@ -9,6 +9,7 @@ set(CALIB_SOURCES
   src/site_frame.cpp
   # @anchor calib-sources-detect
   # @anchor calib-sources-solve
+  src/corners_vnl.cpp
   # @anchor calib-sources-register
 )
 set(CALIB_PRIVATE_DEPS Mrcal::mrcal GeographicLib::GeographicLib)

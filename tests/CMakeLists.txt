@@ -43,6 +43,7 @@ skyshade_test(test_runtime_recombine skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
 # @anchor tests-solve
+skyshade_test(test_calibrate_vnl skyshade::calib)
 # @anchor tests-capture-record
 # @anchor tests-capture-aravis
 # @anchor tests-register
