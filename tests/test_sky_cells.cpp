@@ -7,6 +7,7 @@
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
+#include "skyshade/luminance/sky_simulator.hpp"
 
 namespace skyshade::luminance {
 namespace {
@@ -260,6 +261,63 @@ TEST(SkyTable, CameraPointingDownSeesNoSky) {
       EXPECT_EQ(m.S[i], 0);
     }
   }
+}
+
+// Bright things that are not the sun: a disc below the horizon seen by a camera pointing down
+// (found once as a "sun" at -4.5 deg elevation, flooded through ground pixels), and a bright
+// patch far larger than any sun. Neither may be reported, and the cells stay as measured.
+TEST(SkyTable, BrightThingsThatAreNotTheSun) {
+  const Dome dome = Dome::geodesic(3);
+  const auto model = all_sky_lens(256);
+  Eigen::Matrix3d down = Eigen::Matrix3d::Identity();
+  down(1, 1) = -1, down(2, 2) = -1;
+  const Vector3d ground_spot = Vector3d(0.6, 0.0, -0.05).normalized();  // 2.9 deg below the horizon
+  auto with_spot = [&](const Vector3d& d) -> Vector3d {
+    Vector3d L = smooth_sky(d);
+    if (std::acos(std::clamp(d.dot(ground_spot), -1.0, 1.0)) < 2 * kDeg) L += Vector3d::Constant(1e7);
+    return L;
+  };
+  const SkyTable down_table = SkyTable::build(model, down, dome);
+  const SkyMeasurement m_down = measure_sky(down_table, render(model, down, with_spot, 1));
+  EXPECT_FALSE(m_down.sun.visible) << "a sun at elevation " << std::asin(m_down.sun.dir_enu.z()) / kDeg;
+  for (double S : m_down.S) EXPECT_TRUE(std::isfinite(S));
+
+  const Vector3d patch = Vector3d(0.3, 0.2, 0.93).normalized();
+  auto with_patch = [&](const Vector3d& d) -> Vector3d {
+    Vector3d L = smooth_sky(d);
+    if (std::acos(std::clamp(d.dot(patch), -1.0, 1.0)) < 12 * kDeg) L *= 1000;
+    return L;
+  };
+  const SkyTable up_table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const SkyMeasurement m_up = measure_sky(up_table, render(model, Eigen::Matrix3d::Identity(), with_patch, 1));
+  EXPECT_FALSE(m_up.sun.visible) << "a 12 deg patch taken for the sun";
+  // With no sun taken out, each cell is the plain integral of what it sees.
+  const int cell = dome.cell_of(patch);
+  const double truth = integrate_cell(dome.cell(cell), [&](const Vector3d& d) { return with_patch(d).y(); });
+  EXPECT_NEAR(m_up.S_rgb[cell].y() / truth, 1.0, 0.02);
+}
+
+// The case that found it: a clear-sky bracket measured with the camera's R_enu_cam flipped (the
+// rig mounted upside down in the site file). Only a thin band at the image rim sees sky; the
+// sun's image lies in the ground. It was reported at -4.5 deg elevation after a 1.5 s flood.
+TEST(SkyTable, UpsideDownRegistrationFindsNoSunInTheGround) {
+  SkyScene scene;
+  scene.cie_type = 12;
+  scene.sun_dir_enu = Vector3d(0.541675220419702, -0.541675220419702, 0.6427876096865394);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 0.0024807740014884646;  // as `skyshade sky simulate` picks
+  camera.radiometry.gain_e_per_dn = 2.5;
+  const std::vector<BracketFrame> frames = render_bracket(scene, camera, {1e-5, 1e-4, 1e-3, 1e-2, 1e-1});
+  Eigen::Matrix3d flipped = Eigen::Matrix3d::Identity();
+  flipped(1, 1) = -1, flipped(2, 2) = -1;
+  const SkyTable table = SkyTable::build(camera.model, flipped, Dome::geodesic(4));
+  const SkyMeasurement m = measure_sky_bracket(table, frames, camera.radiometry);
+  if (m.sun.visible) {
+    EXPECT_GE(std::asin(m.sun.dir_enu.z()) / kDeg, -0.5) << "a sun below the horizon";
+  }
+  for (double S : m.S) EXPECT_TRUE(std::isfinite(S));
 }
 
 TEST(SkyTable, TiltedCameraAndSkylineMask) {

@@ -52,6 +52,9 @@ double skyline_deg(const std::vector<double>& profile, const Vector3d& d) {
   return profile[i] * (1 - f) + profile[(i + 1) % profile.size()] * f;
 }
 
+}  // namespace
+
+namespace detail {
 // Bilinear interpolation of exactly unprojected rays on a grid of pixel positions.
 class RayGrid {
  public:
@@ -90,7 +93,9 @@ class RayGrid {
   std::vector<Vector3d> rays_;
 };
 
-}  // namespace
+}  // namespace detail
+
+using detail::RayGrid;
 
 void SkyTableOptions::validate() const {
   if (stride_px < 1 || stride_px > 16) throw InvalidArgument("sky table: stride_px out of [1, 16]: " + std::to_string(stride_px));
@@ -103,6 +108,13 @@ void SkyTableOptions::validate() const {
   for (double e : horizon_elevation_deg)
     if (!(std::isfinite(e) && std::abs(e) <= 90))
       throw InvalidArgument("sky table: skyline elevation out of [-90, 90]: " + format_value(e));
+}
+
+Vector3d SkyTable::ray_enu(double x, double y) const { return rays_->at(x, y); }
+
+double SkyTable::above_sky_mask_rad(const Vector3d& d) const {
+  const double limit = std::max(options_.min_elevation_deg * kDeg, skyline_deg(options_.horizon_elevation_deg, d) * kDeg);
+  return std::asin(std::clamp(d.z(), -1.0, 1.0)) - limit;
 }
 
 double SkyTable::coverage(std::size_t cell) const { return seen_sr_[cell] / dome_.cell(cell).solid_angle_sr; }
@@ -165,13 +177,9 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
       m = std::clamp(static_cast<int>(std::ceil(s * max_pixel_angle / (0.025 * kDeg))), options.boundary_subsamples, 32);
     }
   }
-  const RayGrid grid(model, R_enu_cam, spacing);
-  const double min_elevation_rad = options.min_elevation_deg * kDeg;
-  // Signed angle (rad) of a ray above the sky mask (horizon, minimum elevation, skyline).
-  auto above_mask = [&](const Vector3d& d) {
-    const double limit = std::max(min_elevation_rad, skyline_deg(options.horizon_elevation_deg, d) * kDeg);
-    return std::asin(std::clamp(d.z(), -1.0, 1.0)) - limit;
-  };
+  t.rays_ = std::make_shared<const RayGrid>(model, R_enu_cam, spacing);
+  const RayGrid& grid = *t.rays_;
+  auto above_mask = [&t](const Vector3d& d) { return t.above_sky_mask_rad(d); };
   auto add_integrals = [&](int cell, const Vector3d& d, double w) {
     t.seen_sr_[cell] += w;
     const auto y = sh_basis(d);
@@ -515,26 +523,18 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
   std::vector<Vector3d>& S = *S_out;
   std::vector<double>& H = *H_out;
   auto Y = [&](int x, int y) { return luminance_of(win.pixel(x, y)); };
-  // Unprojects pixels exactly, with each pixel's solid angle from its corners.
+  // Each pixel's ray and solid angle (from its corners) through the table's ray grid: exact
+  // unprojection of every window pixel cost ~5 splined unprojections per pixel (most of the
+  // per-frame sun time) for a direction change below 0.001 deg.
   auto unproject_pixels = [&](const std::vector<std::pair<int, int>>& px, std::vector<WindowPixel>* result) {
-    std::vector<double> q;
-    for (const auto& [x, y] : px) {
-      q.insert(q.end(), {double(x), double(y)});
-      for (const auto& [dx, dy] : {std::pair{-0.5, -0.5}, {0.5, -0.5}, {0.5, 0.5}, {-0.5, 0.5}})
-        q.insert(q.end(), {x + dx, y + dy});
-    }
-    std::vector<double> v(q.size() / 2 * 3);
-    std::vector<calib::PointStatus> st(q.size() / 2);
-    table.model().unproject(q.data(), st.size(), v.data(), st.data());
     result->clear();
-    for (std::size_t k = 0; k < px.size(); ++k) {
-      Vector3d r[5];
-      bool ok = true;
-      for (int c = 0; c < 5; ++c) {
-        ok = ok && calib::has_value(st[5 * k + c]);
-        r[c] = table.R_enu_cam() * Vector3d(v[15 * k + 3 * c], v[15 * k + 3 * c + 1], v[15 * k + 3 * c + 2]);
-      }
-      if (ok) result->push_back({px[k].first, px[k].second, r[0], quad_sr(r[1], r[2], r[3], r[4]), 0, 0});
+    result->reserve(px.size());
+    for (const auto& [x, y] : px) {
+      const Vector3d d = table.ray_enu(x, y);
+      const Vector3d c0 = table.ray_enu(x - 0.5, y - 0.5), c1 = table.ray_enu(x + 0.5, y - 0.5);
+      const Vector3d c2 = table.ray_enu(x + 0.5, y + 0.5), c3 = table.ray_enu(x - 0.5, y + 0.5);
+      if (d.allFinite() && c0.allFinite() && c1.allFinite() && c2.allFinite() && c3.allFinite())
+        result->push_back({x, y, d, quad_sr(c0, c1, c2, c3), 0, 0});
     }
   };
   // Flood the disc (or clipped blob) from the peak above the geometric mean of peak and sky.
@@ -543,8 +543,16 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
   std::vector<std::pair<int, int>> blob;
   std::deque<std::pair<int, int>> queue{{peak.x, peak.y}};
   visited[win.index(peak.x, peak.y)] = 1;
-  const std::size_t max_blob = 200000;
-  while (!queue.empty() && blob.size() < max_blob) {
+  // Only through pixels that see sky (a camera pointing down must not find a sun in the ground)
+  // and within max_blob_radius_deg of the peak.
+  const Vector3d peak_dir = table.ray_enu(peak.x, peak.y);
+  const double cos_max = std::cos(options.max_blob_radius_deg * kDeg);
+  auto in_sky = [&](int x, int y) {
+    const Vector3d d = table.ray_enu(x, y);
+    return d.allFinite() && table.above_sky_mask_rad(d) >= 0 && d.dot(peak_dir) >= cos_max;
+  };
+  if (!peak_dir.allFinite() || !in_sky(peak.x, peak.y)) return;
+  while (!queue.empty()) {
     const auto [x, y] = queue.front();
     queue.pop_front();
     blob.emplace_back(x, y);
@@ -552,7 +560,7 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
       const int nx = x + dx, ny = y + dy;
       if (!win.contains(nx, ny)) continue;
       const std::size_t k = win.index(nx, ny);
-      if (visited[k] || !(Y(nx, ny) > threshold)) continue;
+      if (visited[k] || !(Y(nx, ny) > threshold) || !in_sky(nx, ny)) continue;
       visited[k] = 1;
       queue.emplace_back(nx, ny);
     }
@@ -568,6 +576,12 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
     for (const auto& p : disc) {
       blob_radius = std::max(blob_radius, std::acos(std::clamp(sun.dir_enu.dot(p.dir), -1.0, 1.0)));
       pixel_angle = std::max(pixel_angle, std::sqrt(p.sr));
+    }
+    // A bright patch that fills the search radius (a reflection, a cloud edge lit from behind, a
+    // bright ground seen below a tilted camera) is not the sun: leave the cells as measured.
+    if (blob_radius > 0.9 * options.max_blob_radius_deg * kDeg) {
+      sun = SunEstimate{};
+      return;
     }
     const double r_excl = std::max(blob_radius + 0.5 * pixel_angle, options.sun_radius_deg * kDeg) + options.margin_deg * kDeg;
     const double r_ring = options.annulus_factor * r_excl;

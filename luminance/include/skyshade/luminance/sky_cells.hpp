@@ -12,6 +12,7 @@
 // over the image plus a small window around the sun.
 #include <array>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include <Eigen/Core>
@@ -34,6 +35,9 @@ struct SkyTableOptions {
 };
 
 struct BracketWorkspace;
+namespace detail {
+class RayGrid;
+}
 
 struct SkyTableStats {
   std::size_t samples = 0;           // sample pixels that see sky
@@ -79,6 +83,11 @@ class SkyTable {
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
+  // ENU unit ray at image position (x, y), from the table's ray grid (bilinear between exactly
+  // unprojected rays at most 0.3 deg apart); NaN outside the lens's valid region.
+  Eigen::Vector3d ray_enu(double x, double y) const;
+  // Signed angle (rad) of an ENU direction above the sky mask (horizon, min elevation, skyline).
+  double above_sky_mask_rad(const Eigen::Vector3d& d) const;
 
  private:
   SkyTable(const calib::CameraModel& model, const Dome& dome) : model_(model), dome_(dome) {}
@@ -107,6 +116,7 @@ class SkyTable {
   std::vector<float> sample_weight_;       // per sample pixel: sr (interior samples)
   std::vector<double> seen_sr_;
   std::vector<std::array<double, 9>> sh_integrals_;
+  std::shared_ptr<const detail::RayGrid> rays_;  // shared: tables are copied by value
 };
 
 struct SunMeasureOptions {
@@ -115,6 +125,9 @@ struct SunMeasureOptions {
   double margin_deg = 0.25;       // exclusion radius = disc (or clipped blob) radius + margin
   double annulus_factor = 2;      // the fill is fitted on [r, annulus_factor * r]
   double sun_radius_deg = 0.2666;
+  // The disc (or clipped blob, blooming included) is searched no farther than this from the
+  // peak: a bright patch larger than this is not the sun.
+  double max_blob_radius_deg = 5;
 };
 
 struct SunEstimate {
