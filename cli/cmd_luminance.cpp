@@ -5,12 +5,15 @@
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <optional>
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
 #include "commands.hpp"
 #include "dome_plot.hpp"
 #include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/sun.hpp"
+#include "skyshade/calib/time.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/image.hpp"
 #include "skyshade/luminance/radiometry.hpp"
@@ -38,7 +41,8 @@ nlohmann::ordered_json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z
 int run_luminance(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
-                   "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads"},
+                   "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
+                   "time"},
                   {"quiet"});
   const auto t_total = std::chrono::steady_clock::now();
   const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
@@ -102,6 +106,28 @@ int run_luminance(const Argv& argv) {
                                             : nlohmann::ordered_json(nullptr)},
               {"exclusion_radius_deg", m.sun.exclusion_radius_deg},
               {"pixels", m.sun.pixels}};
+  // The sun's direction by SPA at the frame's time, where the place and time are given: the
+  // check that the camera's orientation (R_enu_cam) and the detection agree.
+  std::optional<double> spa_angle_deg;
+  if (args.value("time") || args.value("lat") || args.value("lon")) {
+    calib::SunOptions o;
+    o.latitude_deg = args.number("lat");
+    o.longitude_deg = args.number("lon");
+    o.height_m = args.number_or("height", 0);
+    const calib::CivilTime when = calib::parse_iso8601(args.required("time"));
+    const calib::SunPosition spa = calib::sun_position(calib::julian_day_ut(when), o);
+    nlohmann::ordered_json s = {{"dir_enu", vec(spa.dir_enu)},
+                                {"azimuth_deg", spa.azimuth_deg},
+                                {"elevation_deg", spa.elevation_deg},
+                                {"time", calib::format_iso8601(when)}};
+    if (m.sun.visible) {
+      spa_angle_deg = std::acos(std::clamp(spa.dir_enu.dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
+      s["angle_to_measured_deg"] = *spa_angle_deg;
+    } else {
+      s["angle_to_measured_deg"] = nullptr;
+    }
+    j["sun"]["spa"] = s;
+  }
   nlohmann::ordered_json sh = nlohmann::ordered_json::array();
   for (const auto& c : m.sh9) sh.push_back(vec(c));
   j["sh9"] = sh;
@@ -174,6 +200,11 @@ int run_luminance(const Argv& argv) {
                 m.sun.clipped ? (m.sun.estimated ? ", estimated)" : ")") : "");
   } else {
     std::printf("sun               not visible\n");
+  }
+  if (j["sun"].contains("spa")) {
+    std::printf("sun by SPA        az %.3f el %.3f deg%s", j["sun"]["spa"]["azimuth_deg"].get<double>(),
+                j["sun"]["spa"]["elevation_deg"].get<double>(), spa_angle_deg ? "" : "\n");
+    if (spa_angle_deg) std::printf(", %.3f deg from the measured sun\n", *spa_angle_deg);
   }
   std::printf("horizontal        %.1f lux (sky %.1f)\n", m.horizontal_illuminance_lux, m.horizontal_illuminance_sky_lux);
   std::printf("time              per frame %.1f ms (merge+reduce %.1f, sun %.1f); table %.0f ms once per pose\n",

@@ -81,7 +81,9 @@ const std::vector<Command>& commands() {
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
        "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
        "             --dome geodesic:F --json OUT.json [--svg S.svg] [--truth TRUTH.json] [--stride N]\n"
-       "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]",
+       "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]\n"
+       "             [--lat DEG --lon DEG [--height M] --time ISO8601]   (adds sun.spa: SPA's direction and\n"
+       "             its angle to the measured sun)",
        run_luminance},
       {"bake", "scene + dome -> basis store: per plane and dome cell, the model's shadow (Embree)",
        "skyshade bake --scene SCENE.json --dome geodesic:F --out BASIS [--samples N]\n"

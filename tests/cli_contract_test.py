@@ -266,6 +266,28 @@ class Luminance(unittest.TestCase):
         self.assertLess(j["errors_vs_truth"]["sun_direction_deg"], 0.1)
         self.assertLess(j["errors_vs_truth"]["S_rms"], 5e-3, "the clipped disc is taken out of the cells")
 
+    def test_sun_is_compared_with_spa(self):
+        # Asuka, Nara at 10:00 JST on the solstice: the simulator puts the sun where SPA says, the
+        # luminance command measures it and reports the angle to SPA's direction.
+        sky = os.path.join(self.tmp.name, "asuka")
+        place = ["--lat", "34.47", "--lon", "135.81", "--time", "2026-06-21T10:00:00+09:00"]
+        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), *place, "--dome", "geodesic:4",
+                "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", sky)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        out = os.path.join(self.tmp.name, "asuka.json")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(sky, "bracket.csv"), "--radiometry", os.path.join(sky, "radiometry.json"),
+                "--dome", "geodesic:4", "--json", out, *place, "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            spa = json.load(f)["sun"]["spa"]
+        self.assertAlmostEqual(spa["azimuth_deg"], 105.236, delta=0.01)
+        self.assertLess(spa["angle_to_measured_deg"], 0.05)
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(sky, "bracket.csv"), "--dome", "geodesic:4", "--json", out,
+                "--lat", "34.47", "--quiet")
+        self.assertEqual(r.returncode, 2, "--lat without --lon/--time is a usage error")
+
     def test_refusals(self):
         self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
         base = ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
