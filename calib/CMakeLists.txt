@@ -8,12 +8,18 @@ set(CALIB_SOURCES
   src/sun.cpp
   src/site_frame.cpp
   # @anchor calib-sources-detect
+  src/board.cpp src/detect.cpp src/tag_refine.cpp src/board_render.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
   # @anchor calib-sources-register
 )
 set(CALIB_PRIVATE_DEPS Mrcal::mrcal GeographicLib::GeographicLib)
 # @anchor calib-deps-detect
+find_package(apriltag REQUIRED)
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs calib3d aruco)
+find_package(Threads REQUIRED)
+list(APPEND CALIB_PRIVATE_DEPS apriltag::apriltag opencv_core opencv_imgproc opencv_imgcodecs opencv_calib3d
+  opencv_aruco nlohmann_json::nlohmann_json Threads::Threads)
 # @anchor calib-deps-solve
 # @anchor calib-deps-register
 skyshade_module(calib

@@ -42,6 +42,8 @@ skyshade_test(test_runtime_store skyshade::runtime)
 skyshade_test(test_runtime_recombine skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
+skyshade_test(test_board skyshade::calib)
+skyshade_test(test_detect skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 # @anchor tests-capture-record

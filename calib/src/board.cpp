@@ -1,0 +1,592 @@
+// Boards: definition file, lattice, printed pattern (SVG at exact scale, PNG). docs/DETECTION.md.
+#include "skyshade/calib/board.hpp"
+
+#include <apriltag.h>
+#include <tag16h5.h>
+#include <tag25h9.h>
+#include <tag36h11.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <opencv2/aruco.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <sstream>
+
+#include "board_pattern.hpp"
+#include "skyshade/error.hpp"
+
+namespace skyshade::calib {
+namespace {
+
+using detail::AprilGridSteps;
+using detail::BoardPattern;
+using detail::TagBits;
+
+struct FamilyDeleter {
+  void (*destroy)(apriltag_family_t*);
+  void operator()(apriltag_family_t* f) const {
+    if (f) destroy(f);
+  }
+};
+using FamilyPtr = std::unique_ptr<apriltag_family_t, FamilyDeleter>;
+
+FamilyPtr make_family(const std::string& name) {
+  if (name == "tag36h11") return FamilyPtr(tag36h11_create(), FamilyDeleter{tag36h11_destroy});
+  if (name == "tag25h9") return FamilyPtr(tag25h9_create(), FamilyDeleter{tag25h9_destroy});
+  if (name == "tag16h5") return FamilyPtr(tag16h5_create(), FamilyDeleter{tag16h5_destroy});
+  throw InvalidArgument("unknown tag family '" + name + "' (known: tag36h11, tag25h9, tag16h5)");
+}
+
+// apriltag_to_image's result: image_u8_destroy is not exported by Debian's 3.3 build, so free
+// the two allocations it made (struct and buffer) ourselves.
+struct ImageU8Deleter {
+  void operator()(image_u8_t* im) const {
+    if (im) {
+      std::free(im->buf);
+      std::free(im);
+    }
+  }
+};
+
+bool near_integer(double v, double tol = 1e-6) { return std::abs(v - std::round(v)) < tol; }
+
+void check_positive(double v, const char* name) {
+  if (!std::isfinite(v) || v <= 0)
+    throw InvalidArgument(std::string("board ") + name + " must be finite and > 0, got " +
+                          format_value(v));
+}
+
+}  // namespace
+
+namespace detail {
+
+AprilGridSteps aprilgrid_steps(const BoardDefinition& board) {
+  const double r = board.gap_m / board.tag_size_m;
+  for (int k = 1; k <= 4; ++k) {
+    if (near_integer(r * k) && std::round(r * k) >= 1)
+      return {k, static_cast<int>(std::round(r * k))};
+  }
+  throw InvalidArgument(
+      "aprilgrid gap / tag size = " + format_value(r) +
+      ": its tag corners are not one regular lattice (mrcal needs one grid with one spacing; "
+      "ratios m/k with k <= 4 are accepted, with the lattice points between tags missing). "
+      "Use gap = tag size (ratio 1, Kalibr tagSpacing 1.0)");
+}
+
+int family_code_count(const std::string& family) {
+  FamilyPtr f = make_family(family);
+  return static_cast<int>(f->ncodes);
+}
+
+TagBits apriltag_bits(const std::string& family, int id) {
+  FamilyPtr f = make_family(family);
+  if (id < 0 || id >= static_cast<int>(f->ncodes))
+    throw InvalidArgument("tag id " + std::to_string(id) + " is not in " + family + " (0.." +
+                          std::to_string(f->ncodes - 1) + ")");
+  std::unique_ptr<image_u8_t, ImageU8Deleter> im(apriltag_to_image(f.get(), id));
+  TagBits out;
+  out.n = im->width;
+  out.border_offset = (f->total_width - f->width_at_border) / 2;
+  out.border_cells = f->width_at_border;
+  out.bits.resize(static_cast<std::size_t>(out.n) * out.n);
+  for (int y = 0; y < out.n; ++y)
+    for (int x = 0; x < out.n; ++x)
+      out.bits[static_cast<std::size_t>(y) * out.n + x] = im->buf[y * im->stride + x] ? 1 : 0;
+  return out;
+}
+
+TagBits aruco_bits(const std::string& family, int id) {
+  int dict_id = 0;
+  if (family == "tag36h11")
+    dict_id = cv::aruco::DICT_APRILTAG_36h11;
+  else if (family == "tag25h9")
+    dict_id = cv::aruco::DICT_APRILTAG_25h9;
+  else if (family == "tag16h5")
+    dict_id = cv::aruco::DICT_APRILTAG_16h5;
+  else
+    throw InvalidArgument("unknown marker family '" + family + "' for ChArUco");
+  cv::Ptr<cv::aruco::Dictionary> dict = cv::aruco::getPredefinedDictionary(dict_id);
+  if (id < 0 || id >= dict->bytesList.rows)
+    throw InvalidArgument("marker id " + std::to_string(id) + " is not in " + family);
+  const int n = dict->markerSize + 2;
+  cv::Mat img;
+  cv::aruco::drawMarker(dict, id, n, img, 1);
+  TagBits out;
+  out.n = n;
+  out.border_offset = 0;
+  out.border_cells = n;
+  out.bits.resize(static_cast<std::size_t>(n) * n);
+  for (int y = 0; y < n; ++y)
+    for (int x = 0; x < n; ++x)
+      out.bits[static_cast<std::size_t>(y) * n + x] = img.at<unsigned char>(y, x) > 127 ? 1 : 0;
+  return out;
+}
+
+BoardPattern::BoardPattern(const BoardDefinition& board) : board_(finalize_board(board)) {
+  const BoardDefinition& b = board_;
+  if (b.layout == BoardLayout::kAprilGrid) {
+    pitch_m_ = b.tag_size_m + b.gap_m;
+    x0_ = -b.margin_m;
+    y0_ = -b.margin_m;
+    x1_ = b.cols * b.tag_size_m + (b.cols - 1) * b.gap_m + b.margin_m;
+    y1_ = b.rows * b.tag_size_m + (b.rows - 1) * b.gap_m + b.margin_m;
+    for (int i = 0; i < b.cols * b.rows; ++i) bits_.push_back(apriltag_bits(b.family, b.first_id + i));
+  } else {
+    const double sq = b.square_size_m;
+    x0_ = -sq - b.margin_m;
+    y0_ = -sq - b.margin_m;
+    x1_ = (b.cols - 1) * sq + b.margin_m;
+    y1_ = (b.rows - 1) * sq + b.margin_m;
+    if (b.layout == BoardLayout::kCharuco) {
+      // OpenCV's CharucoBoard::create order: row-major, markers in the squares with x+y odd.
+      for (int y = 0; y < b.rows; ++y)
+        for (int x = 0; x < b.cols; ++x)
+          if ((x + y) % 2 == 1) markers_.emplace_back(x, y);
+      for (std::size_t i = 0; i < markers_.size(); ++i)
+        bits_.push_back(aruco_bits(b.family, b.first_id + static_cast<int>(i)));
+    }
+  }
+}
+
+int BoardPattern::value(double x, double y) const {
+  if (!(x >= x0_ && x < x1_ && y >= y0_ && y < y1_)) return -1;
+  const BoardDefinition& b = board_;
+  if (b.layout == BoardLayout::kAprilGrid) {
+    const int tc = static_cast<int>(std::floor(x / pitch_m_));
+    const int tr = static_cast<int>(std::floor(y / pitch_m_));
+    if (tc < 0 || tr < 0 || tc >= b.cols || tr >= b.rows) return 1;
+    const double fx = x - tc * pitch_m_, fy = y - tr * pitch_m_;
+    if (fx >= b.tag_size_m || fy >= b.tag_size_m) return 1;
+    const int row = b.ids_from_bottom ? b.rows - 1 - tr : tr;
+    const TagBits& t = bits_[static_cast<std::size_t>(row * b.cols + tc)];
+    const double cell = b.tag_size_m / t.border_cells;
+    const int ix = std::min(t.border_cells - 1, static_cast<int>(std::floor(fx / cell))) + t.border_offset;
+    const int iy = std::min(t.border_cells - 1, static_cast<int>(std::floor(fy / cell))) + t.border_offset;
+    return t.bits[static_cast<std::size_t>(iy) * t.n + ix];
+  }
+  const double sq = b.square_size_m;
+  // Square (sx, sy) of the chessboard; the lattice origin is the corner between squares 0 and 1.
+  const double px = x + sq, py = y + sq;
+  const int sx = static_cast<int>(std::floor(px / sq));
+  const int sy = static_cast<int>(std::floor(py / sq));
+  if (sx < 0 || sy < 0 || sx >= b.cols || sy >= b.rows) return 1;  // margin
+  if ((sx + sy) % 2 == 0) return 0;                                    // black square
+  if (b.layout == BoardLayout::kChessboard) return 1;
+  // White square of a ChArUco board: the marker centred in it.
+  const int index = (sy * b.cols + sx) / 2;  // markers_ order: every other square, row-major
+  const double off = (sq - b.tag_size_m) / 2;
+  const double fx = px - sx * sq - off, fy = py - sy * sq - off;
+  if (fx < 0 || fy < 0 || fx >= b.tag_size_m || fy >= b.tag_size_m) return 1;
+  const TagBits& t = bits_[static_cast<std::size_t>(index)];
+  const double cell = b.tag_size_m / t.n;
+  const int ix = std::min(t.n - 1, static_cast<int>(std::floor(fx / cell)));
+  const int iy = std::min(t.n - 1, static_cast<int>(std::floor(fy / cell)));
+  return t.bits[static_cast<std::size_t>(iy) * t.n + ix];
+}
+
+}  // namespace detail
+
+const char* to_string(BoardLayout layout) {
+  switch (layout) {
+    case BoardLayout::kAprilGrid: return "aprilgrid";
+    case BoardLayout::kCharuco: return "charuco";
+    case BoardLayout::kChessboard: return "chessboard";
+  }
+  return "?";
+}
+
+BoardLayout board_layout_from_string(const std::string& name) {
+  if (name == "aprilgrid") return BoardLayout::kAprilGrid;
+  if (name == "charuco") return BoardLayout::kCharuco;
+  if (name == "chessboard") return BoardLayout::kChessboard;
+  throw InvalidArgument("unknown board layout '" + name + "' (aprilgrid, charuco, chessboard)");
+}
+
+void BoardDefinition::validate() const {
+  if (cols < 1 || rows < 1 || cols > 1000 || rows > 1000)
+    throw InvalidArgument("board cols x rows must be 1..1000, got " + std::to_string(cols) + " x " +
+                          std::to_string(rows));
+  if (!std::isfinite(margin_m) || margin_m < 0)
+    throw InvalidArgument("board margin_m must be >= 0, got " + format_value(margin_m));
+  if (first_id < 0) throw InvalidArgument("board first_id must be >= 0, got " + std::to_string(first_id));
+  switch (layout) {
+    case BoardLayout::kAprilGrid: {
+      check_positive(tag_size_m, "tag_size_m");
+      check_positive(gap_m, "gap_m");
+      (void)detail::aprilgrid_steps(*this);
+      const int n = detail::family_code_count(family);
+      if (first_id + cols * rows > n)
+        throw InvalidArgument("aprilgrid needs ids " + std::to_string(first_id) + ".." +
+                              std::to_string(first_id + cols * rows - 1) + " but " + family +
+                              " has " + std::to_string(n));
+      if (margin_m < tag_size_m / 8 * (1 - 1e-9))
+        throw InvalidArgument("aprilgrid margin_m " + format_value(margin_m) +
+                              " is less than one tag bit (" + format_value(tag_size_m / 8) +
+                              "): the outer tags need their white quiet zone");
+      break;
+    }
+    case BoardLayout::kCharuco: {
+      check_positive(square_size_m, "square_size_m");
+      check_positive(tag_size_m, "tag_size_m (marker size)");
+      if (tag_size_m >= square_size_m)
+        throw InvalidArgument("ChArUco marker size " + format_value(tag_size_m) +
+                              " must be smaller than the square " + format_value(square_size_m));
+      if (cols < 3 || rows < 3)
+        throw InvalidArgument("ChArUco needs at least 3 x 3 squares");
+      if (rows % 2 == 0)
+        throw InvalidArgument("ChArUco rows = " + std::to_string(rows) +
+                              ": use an odd row count (OpenCV 4.6 changed the layout of boards "
+                              "with even rows; odd rows print and detect the same everywhere)");
+      (void)detail::aruco_bits(family, first_id + (cols * rows) / 2 - 1);
+      break;
+    }
+    case BoardLayout::kChessboard:
+      check_positive(square_size_m, "square_size_m");
+      if (cols < 3 || rows < 3) throw InvalidArgument("chessboard needs at least 3 x 3 squares");
+      if (cols % 2 == rows % 2)
+        throw InvalidArgument("chessboard " + std::to_string(cols) + " x " + std::to_string(rows) +
+                              " squares is symmetric under a half turn: use one even and one odd "
+                              "count so the lattice order is unambiguous");
+      break;
+  }
+}
+
+BoardDefinition finalize_board(BoardDefinition b) {
+  b.validate();
+  if (b.layout == BoardLayout::kAprilGrid) {
+    const AprilGridSteps s = detail::aprilgrid_steps(b);
+    b.spacing_m = b.tag_size_m / s.k;
+    b.width_n = (b.cols - 1) * (s.k + s.m) + s.k + 1;
+    b.height_n = (b.rows - 1) * (s.k + s.m) + s.k + 1;
+  } else {
+    b.spacing_m = b.square_size_m;
+    b.width_n = b.cols - 1;
+    b.height_n = b.rows - 1;
+  }
+  return b;
+}
+
+int board_tag_count(const BoardDefinition& board) {
+  switch (board.layout) {
+    case BoardLayout::kAprilGrid: return board.cols * board.rows;
+    case BoardLayout::kCharuco: return (board.cols * board.rows) / 2;
+    case BoardLayout::kChessboard: return 0;
+  }
+  return 0;
+}
+
+std::vector<Eigen::Vector3d> board_points_m(const BoardDefinition& board) {
+  const BoardDefinition b = finalize_board(board);
+  std::vector<Eigen::Vector3d> p;
+  p.reserve(static_cast<std::size_t>(b.width_n) * b.height_n);
+  for (int r = 0; r < b.height_n; ++r)
+    for (int c = 0; c < b.width_n; ++c) p.emplace_back(c * b.spacing_m, r * b.spacing_m, 0.0);
+  return p;
+}
+
+std::array<int, 4> aprilgrid_corner_indices(const BoardDefinition& board, int id) {
+  if (board.layout != BoardLayout::kAprilGrid)
+    throw InvalidArgument("aprilgrid_corner_indices: the board is " + std::string(to_string(board.layout)));
+  const int i = id - board.first_id;
+  if (i < 0 || i >= board.cols * board.rows) return {-1, -1, -1, -1};
+  const AprilGridSteps s = detail::aprilgrid_steps(board);
+  const int width_n = (board.cols - 1) * (s.k + s.m) + s.k + 1;
+  const int tc = i % board.cols;
+  const int tr = board.ids_from_bottom ? board.rows - 1 - i / board.cols : i / board.cols;
+  const int left = tc * (s.k + s.m), right = left + s.k;
+  const int top = tr * (s.k + s.m), bottom = top + s.k;
+  // AprilTag's order: bottom-left, bottom-right, top-right, top-left (as printed, y down).
+  return {bottom * width_n + left, bottom * width_n + right, top * width_n + right,
+          top * width_n + left};
+}
+
+std::string board_to_json(const BoardDefinition& board) {
+  const BoardDefinition b = finalize_board(board);
+  nlohmann::ordered_json j;
+  j["format"] = "skyshade-board";
+  j["version"] = 1;
+  j["layout"] = to_string(b.layout);
+  if (b.layout != BoardLayout::kChessboard) j["family"] = b.family;
+  j["cols"] = b.cols;
+  j["rows"] = b.rows;
+  if (b.layout == BoardLayout::kAprilGrid) {
+    j["tag_size_m"] = b.tag_size_m;
+    j["gap_m"] = b.gap_m;
+    j["ids_from_bottom"] = b.ids_from_bottom;
+  } else {
+    j["square_size_m"] = b.square_size_m;
+    if (b.layout == BoardLayout::kCharuco) j["marker_size_m"] = b.tag_size_m;
+  }
+  if (b.layout != BoardLayout::kChessboard) j["first_id"] = b.first_id;
+  j["margin_m"] = b.margin_m;
+  if (!b.source.empty()) j["source"] = b.source;
+  j["lattice"] = {{"width_n", b.width_n},
+                  {"height_n", b.height_n},
+                  {"spacing_m", b.spacing_m},
+                  {"order", "row-major from the top-left point: index = row * width_n + col"}};
+  return j.dump(2) + "\n";
+}
+
+BoardDefinition board_from_json(const std::string& text, const std::string& source_name) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(source_name + ": not JSON: " + e.what());
+  }
+  BoardDefinition b;
+  try {
+    if (!j.is_object() || j.value("format", "") != "skyshade-board")
+      throw ParseError(source_name + ": not a skyshade board definition (format != skyshade-board)");
+    if (j.at("version").get<int>() != 1)
+      throw ParseError(source_name + ": unsupported board version " + j.at("version").dump());
+    b.layout = board_layout_from_string(j.at("layout").get<std::string>());
+    b.family = j.value("family", std::string("tag36h11"));
+    b.cols = j.at("cols").get<int>();
+    b.rows = j.at("rows").get<int>();
+    if (b.layout == BoardLayout::kAprilGrid) {
+      b.tag_size_m = j.at("tag_size_m").get<double>();
+      b.gap_m = j.at("gap_m").get<double>();
+      b.ids_from_bottom = j.value("ids_from_bottom", false);
+    } else {
+      b.square_size_m = j.at("square_size_m").get<double>();
+      if (b.layout == BoardLayout::kCharuco) b.tag_size_m = j.at("marker_size_m").get<double>();
+    }
+    b.first_id = j.value("first_id", 0);
+    b.margin_m = j.value("margin_m", b.margin_m);
+    b.source = j.value("source", std::string());
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(source_name + ": bad board definition: " + e.what());
+  }
+  try {
+    b = finalize_board(b);
+  } catch (const InvalidArgument& e) {
+    throw InvalidArgument(source_name + ": " + e.what());
+  }
+  if (j.contains("lattice")) {
+    const auto& l = j["lattice"];
+    try {
+      if (l.at("width_n").get<int>() != b.width_n || l.at("height_n").get<int>() != b.height_n ||
+          std::abs(l.at("spacing_m").get<double>() - b.spacing_m) > 1e-12 * std::max(1.0, b.spacing_m))
+        throw ParseError(source_name + ": stored lattice " + l.dump() + " differs from the one the layout gives (" +
+                         std::to_string(b.width_n) + " x " + std::to_string(b.height_n) + ", " +
+                         format_value(b.spacing_m) + " m)");
+    } catch (const nlohmann::json::exception& e) {
+      throw ParseError(source_name + ": bad lattice: " + e.what());
+    }
+  }
+  return b;
+}
+
+namespace {
+std::string read_text(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw IoError("cannot open '" + path + "'");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  if (f.bad()) throw IoError("cannot read '" + path + "'");
+  return ss.str();
+}
+void write_text(const std::string& path, const std::string& text) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary);
+    if (!f) throw IoError("cannot write '" + tmp + "'");
+    f << text;
+    if (!f) throw IoError("cannot write '" + tmp + "'");
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw IoError("cannot rename '" + tmp + "' to '" + path + "': " + ec.message());
+}
+}  // namespace
+
+BoardDefinition load_board(const std::string& path) { return board_from_json(read_text(path), path); }
+
+void save_board(const BoardDefinition& board, const std::string& path) {
+  write_text(path, board_to_json(board));
+}
+
+BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
+  const std::string text = read_text(yaml_path);
+  std::map<std::string, std::string> kv;
+  std::istringstream in(text);
+  std::string line;
+  int lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    const auto hash = line.find('#');
+    if (hash != std::string::npos) line.resize(hash);
+    const auto colon = line.find(':');
+    auto trim = [](std::string s) {
+      const auto a = s.find_first_not_of(" \t\r'\"");
+      const auto e = s.find_last_not_of(" \t\r'\"");
+      return a == std::string::npos ? std::string() : s.substr(a, e - a + 1);
+    };
+    if (colon == std::string::npos) {
+      if (!trim(line).empty())
+        throw ParseError(yaml_path + ":" + std::to_string(lineno) + ": expected 'key: value', got '" + line + "'");
+      continue;
+    }
+    kv[trim(line.substr(0, colon))] = trim(line.substr(colon + 1));
+  }
+  auto get = [&](const char* key) {
+    auto it = kv.find(key);
+    if (it == kv.end() || it->second.empty())
+      throw ParseError(yaml_path + ": Kalibr aprilgrid needs '" + key + "'");
+    return it->second;
+  };
+  auto number = [&](const char* key) {
+    const std::string s = get(key);
+    char* end = nullptr;
+    const double v = std::strtod(s.c_str(), &end);
+    if (end == s.c_str() || *end != '\0' || !std::isfinite(v))
+      throw ParseError(yaml_path + ": '" + key + "' is not a number: '" + s + "'");
+    return v;
+  };
+  const std::string type = get("target_type");
+  if (type != "aprilgrid")
+    throw ParseError(yaml_path + ": target_type '" + type + "' is not 'aprilgrid'");
+  BoardDefinition b;
+  b.layout = BoardLayout::kAprilGrid;
+  const double cols = number("tagCols"), rows = number("tagRows");
+  if (!near_integer(cols, 1e-12) || !near_integer(rows, 1e-12))
+    throw ParseError(yaml_path + ": tagCols/tagRows must be integers");
+  b.cols = static_cast<int>(cols);
+  b.rows = static_cast<int>(rows);
+  b.tag_size_m = number("tagSize");
+  const double spacing = number("tagSpacing");
+  b.gap_m = spacing * b.tag_size_m;
+  b.ids_from_bottom = true;  // Kalibr: tag 0 at the bottom-left, ids row by row upwards
+  b.margin_m = std::max(b.tag_size_m / 4, 0.0);
+  b.source = "imported from Kalibr " + yaml_path;
+  try {
+    return finalize_board(b);
+  } catch (const InvalidArgument& e) {
+    throw InvalidArgument(yaml_path + ": tagSpacing " + format_value(spacing) + ": " + e.what());
+  }
+}
+
+Eigen::Vector2d board_page_size_m(const BoardDefinition& board) {
+  const BoardPattern p(board);
+  return {p.page_x1_m() - p.page_x0_m(), p.page_y1_m() - p.page_y0_m()};
+}
+
+BoardRaster board_raster(const BoardDefinition& board, double px_per_m) {
+  const BoardPattern p(board);
+  const BoardDefinition& b = p.board();
+  if (!(px_per_m > 0)) {
+    // Coarsest raster on which the pattern is exact where possible: one pixel per tag bit
+    // (aprilgrid) / per square (chessboard); ChArUco: 10 px per marker bit.
+    if (b.layout == BoardLayout::kAprilGrid)
+      px_per_m = 8.0 / b.tag_size_m;
+    else if (b.layout == BoardLayout::kChessboard)
+      px_per_m = 1.0 / b.square_size_m;
+    else
+      px_per_m = 10.0 * 8.0 / b.tag_size_m;
+  }
+  if (!std::isfinite(px_per_m)) throw InvalidArgument("board raster: bad px_per_m");
+  BoardRaster r;
+  r.px_per_m = px_per_m;
+  r.origin_x_m = p.page_x0_m();
+  r.origin_y_m = p.page_y0_m();
+  const double w = (p.page_x1_m() - p.page_x0_m()) * px_per_m;
+  const double h = (p.page_y1_m() - p.page_y0_m()) * px_per_m;
+  if (w * h > 4e8) throw InvalidArgument("board raster of " + format_value(w) + " x " + format_value(h) + " px is too big");
+  r.width = static_cast<int>(std::ceil(w - 1e-6));
+  r.height = static_cast<int>(std::ceil(h - 1e-6));
+  r.pixels.assign(static_cast<std::size_t>(r.width) * r.height, 255);
+  for (int y = 0; y < r.height; ++y)
+    for (int x = 0; x < r.width; ++x) {
+      const int v = p.value(r.origin_x_m + (x + 0.5) / px_per_m, r.origin_y_m + (y + 0.5) / px_per_m);
+      r.pixels[static_cast<std::size_t>(y) * r.width + x] = v == 0 ? 0 : 255;
+    }
+  return r;
+}
+
+std::string board_svg(const BoardDefinition& board) {
+  const BoardPattern p(board);
+  const BoardDefinition& b = p.board();
+  const double mm = 1000.0;
+  const double W = (p.page_x1_m() - p.page_x0_m()) * mm, H = (p.page_y1_m() - p.page_y0_m()) * mm;
+  std::ostringstream s;
+  s.precision(10);
+  s << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
+    << "<!-- skyshade board: " << to_string(b.layout) << " " << b.cols << " x " << b.rows
+    << "; print at 100 % (no scaling): 1 user unit = 1 mm. Lattice " << b.width_n << " x "
+    << b.height_n << ", spacing " << b.spacing_m * mm << " mm. -->\n"
+    << "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"" << W << "mm\" height=\"" << H
+    << "mm\" viewBox=\"0 0 " << W << " " << H << "\" shape-rendering=\"crispEdges\">\n"
+    << "<rect x=\"0\" y=\"0\" width=\"" << W << "\" height=\"" << H << "\" fill=\"#fff\"/>\n<g fill=\"#000\">\n";
+  auto rect = [&](double x_m, double y_m, double w_m, double h_m) {
+    s << "<rect x=\"" << (x_m - p.page_x0_m()) * mm << "\" y=\"" << (y_m - p.page_y0_m()) * mm
+      << "\" width=\"" << w_m * mm << "\" height=\"" << h_m * mm << "\"/>\n";
+  };
+  // Black cells of a bit image placed at (x, y) with cell size c, merged into runs per row.
+  auto bits = [&](const TagBits& t, double x, double y, double c) {
+    for (int iy = 0; iy < t.n; ++iy) {
+      int ix = 0;
+      while (ix < t.n) {
+        if (t.bits[static_cast<std::size_t>(iy) * t.n + ix]) { ++ix; continue; }
+        int e = ix;
+        while (e < t.n && !t.bits[static_cast<std::size_t>(iy) * t.n + e]) ++e;
+        rect(x + ix * c, y + iy * c, (e - ix) * c, c);
+        ix = e;
+      }
+    }
+  };
+  if (b.layout == BoardLayout::kAprilGrid) {
+    const double pitch = b.tag_size_m + b.gap_m;
+    for (int tr = 0; tr < b.rows; ++tr)
+      for (int tc = 0; tc < b.cols; ++tc) {
+        const int row = b.ids_from_bottom ? b.rows - 1 - tr : tr;
+        const TagBits& t = p.bits(row * b.cols + tc);
+        const double c = b.tag_size_m / t.border_cells;
+        bits(t, tc * pitch - t.border_offset * c, tr * pitch - t.border_offset * c, c);
+      }
+  } else {
+    const double sq = b.square_size_m;
+    for (int sy = 0; sy < b.rows; ++sy)
+      for (int sx = 0; sx < b.cols; ++sx)
+        if ((sx + sy) % 2 == 0) rect((sx - 1) * sq, (sy - 1) * sq, sq, sq);
+    if (b.layout == BoardLayout::kCharuco) {
+      const double off = (sq - b.tag_size_m) / 2;
+      const auto& m = p.charuco_marker_squares();
+      for (std::size_t i = 0; i < m.size(); ++i) {
+        const TagBits& t = p.bits(static_cast<int>(i));
+        bits(t, (m[i].first - 1) * sq + off, (m[i].second - 1) * sq + off, b.tag_size_m / t.n);
+      }
+    }
+  }
+  s << "</g>\n</svg>\n";
+  return s.str();
+}
+
+BoardFiles write_board_files(const BoardDefinition& board, const std::string& dir, double dpi) {
+  if (!(dpi > 0 && dpi <= 2400)) throw InvalidArgument("board dpi must be in (0, 2400], got " + format_value(dpi));
+  const BoardDefinition b = finalize_board(board);
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) throw IoError("cannot create '" + dir + "': " + ec.message());
+  BoardFiles files{dir + "/board.svg", dir + "/board.png", dir + "/board.json"};
+  write_text(files.svg, board_svg(b));
+  const BoardRaster r = board_raster(b, dpi / 0.0254);
+  cv::Mat img(r.height, r.width, CV_8UC1, const_cast<unsigned char*>(r.pixels.data()));
+  const std::vector<int> params = {cv::IMWRITE_PNG_COMPRESSION, 9};
+  bool ok = false;
+  try {
+    ok = cv::imwrite(files.png, img, params);
+  } catch (const cv::Exception& e) {
+    throw IoError("cannot write '" + files.png + "': " + e.what());
+  }
+  if (!ok) throw IoError("cannot write '" + files.png + "'");
+  save_board(b, files.json);
+  return files;
+}
+
+}  // namespace skyshade::calib

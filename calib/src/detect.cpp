@@ -1,0 +1,440 @@
+// Tag and board detection (docs/DETECTION.md).
+#include "skyshade/calib/detect.hpp"
+
+#include <apriltag.h>
+#include <tag16h5.h>
+#include <tag25h9.h>
+#include <tag36h11.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <exception>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <thread>
+
+#include <opencv2/aruco/charuco.hpp>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "board_pattern.hpp"
+#include "skyshade/error.hpp"
+#include "tag_refine.hpp"
+
+namespace skyshade::calib {
+namespace {
+
+// ---- RAII around libapriltag ----
+struct FamilyHandle {
+  apriltag_family_t* family = nullptr;
+  void (*destroy)(apriltag_family_t*) = nullptr;
+  explicit FamilyHandle(const std::string& name) {
+    if (name == "tag36h11") {
+      family = tag36h11_create();
+      destroy = tag36h11_destroy;
+    } else if (name == "tag25h9") {
+      family = tag25h9_create();
+      destroy = tag25h9_destroy;
+    } else if (name == "tag16h5") {
+      family = tag16h5_create();
+      destroy = tag16h5_destroy;
+    } else {
+      throw InvalidArgument("unknown tag family '" + name + "' (known: tag36h11, tag25h9, tag16h5)");
+    }
+  }
+  ~FamilyHandle() {
+    if (family) destroy(family);
+  }
+  FamilyHandle(const FamilyHandle&) = delete;
+  FamilyHandle& operator=(const FamilyHandle&) = delete;
+};
+
+class AprilTagDetector {
+ public:
+  AprilTagDetector(const std::string& family, const DetectOptions& o) : family_(family) {
+    td_ = apriltag_detector_create();
+    if (!td_) throw Error("apriltag_detector_create failed");
+    // bits_corrected sizes AprilTag's decode table; 1 keeps it small (36h11 at 2 costs ~100 MB).
+    apriltag_detector_add_family_bits(td_, family_.family, std::max(0, std::min(o.max_hamming, 2)));
+    td_->quad_decimate = static_cast<float>(o.quad_decimate);
+    td_->quad_sigma = static_cast<float>(o.quad_sigma);
+    td_->nthreads = std::max(1, o.apriltag_threads);
+    td_->refine_edges = o.refine == CornerRefine::kAprilTagEdges ? 1 : 0;
+    td_->decode_sharpening = 0.25;
+    td_->debug = 0;
+  }
+  ~AprilTagDetector() {
+    if (td_) apriltag_detector_destroy(td_);  // before the family it references
+  }
+  AprilTagDetector(const AprilTagDetector&) = delete;
+  AprilTagDetector& operator=(const AprilTagDetector&) = delete;
+
+  apriltag_detector_t* get() const { return td_; }
+  int border_cells() const { return family_.family->width_at_border; }
+
+ private:
+  FamilyHandle family_;
+  apriltag_detector_t* td_ = nullptr;
+};
+
+struct DetectionsDeleter {
+  void operator()(zarray_t* z) const {
+    if (z) apriltag_detections_destroy(z);
+  }
+};
+
+cv::Mat as_mat(const GrayImage& image) {
+  return cv::Mat(image.height, image.width, CV_8UC1, const_cast<std::uint8_t*>(image.pixels.data()));
+}
+
+void check_image(const GrayImage& image) {
+  if (image.width <= 0 || image.height <= 0 ||
+      image.pixels.size() != static_cast<std::size_t>(image.width) * image.height)
+    throw InvalidArgument("image " + std::to_string(image.width) + " x " + std::to_string(image.height) +
+                          " with " + std::to_string(image.pixels.size()) + " bytes is empty or inconsistent");
+}
+
+std::vector<TagDetection> run_apriltag(const GrayImage& image, const AprilTagDetector& det,
+                                       const DetectOptions& o) {
+  image_u8_t im{image.width, image.height, image.width, const_cast<std::uint8_t*>(image.pixels.data())};
+  std::unique_ptr<zarray_t, DetectionsDeleter> dets(apriltag_detector_detect(det.get(), &im));
+  std::vector<TagDetection> out;
+  if (!dets) return out;
+  for (int i = 0; i < zarray_size(dets.get()); ++i) {
+    apriltag_detection_t* d = nullptr;
+    zarray_get(dets.get(), i, &d);
+    if (d->hamming > o.max_hamming || static_cast<double>(d->decision_margin) < o.min_decision_margin) continue;
+    TagDetection t;
+    t.id = d->id;
+    t.hamming = d->hamming;
+    t.decision_margin = static_cast<double>(d->decision_margin);
+    // AprilTag's (0,0) is the top-left pixel's corner; ours is its centre.
+    for (int k = 0; k < 4; ++k) t.corners_px[static_cast<std::size_t>(k)] = {d->p[k][0] - 0.5, d->p[k][1] - 0.5};
+    out.push_back(t);
+  }
+  std::sort(out.begin(), out.end(), [](const TagDetection& a, const TagDetection& b) {
+    return a.id != b.id ? a.id < b.id : a.corners_px[0].x() < b.corners_px[0].x();
+  });
+  return out;
+}
+
+// Refines in place; ok per corner (all true for kNone).
+std::vector<std::array<bool, 4>> refine(const GrayImage& image, std::vector<TagDetection>& tags,
+                                        int border_cells, const DetectOptions& o) {
+  std::vector<std::array<bool, 4>> ok(tags.size(), {true, true, true, true});
+  if (o.refine == CornerRefine::kEdgeFit) {
+    for (std::size_t i = 0; i < tags.size(); ++i)
+      detail::refine_tag_corners_edgefit(image, tags[i].corners_px, border_cells, o.edge_degree, ok[i]);
+  } else if (o.refine == CornerRefine::kCornerSubPix && !tags.empty()) {
+    std::vector<cv::Point2f> pts;
+    for (const auto& t : tags)
+      for (const auto& c : t.corners_px) pts.emplace_back(static_cast<float>(c.x()), static_cast<float>(c.y()));
+    cv::cornerSubPix(as_mat(image), pts, cv::Size(3, 3), cv::Size(-1, -1),
+                     cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 40, 0.001));
+    for (std::size_t i = 0; i < tags.size(); ++i)
+      for (std::size_t k = 0; k < 4; ++k) tags[i].corners_px[k] = {pts[4 * i + k].x, pts[4 * i + k].y};
+  }
+  return ok;
+}
+
+// Signed area of the quad (image coordinates, y down): AprilTag's corner order on a tag seen
+// from its printed side winds one way; a mirrored view winds the other.
+double quad_winding(const std::array<Eigen::Vector2d, 4>& c) {
+  double a = 0;
+  for (int i = 0; i < 4; ++i) {
+    const auto& p = c[static_cast<std::size_t>(i)];
+    const auto& q = c[static_cast<std::size_t>((i + 1) % 4)];
+    a += p.x() * q.y() - q.x() * p.y();
+  }
+  return 0.5 * a;
+}
+
+GridObservation empty_observation(const BoardDefinition& b) {
+  GridObservation g;
+  g.points.assign(static_cast<std::size_t>(b.width_n) * b.height_n, Eigen::Vector3d(-1, -1, -1));
+  return g;
+}
+
+GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
+  GridObservation g = empty_observation(b);
+  AprilTagDetector det(b.family, o);
+  std::vector<TagDetection> tags = run_apriltag(image, det, o);
+  // Duplicated ids: which one is the board's cannot be told; refuse them all.
+  std::map<int, int> count;
+  for (const auto& t : tags) ++count[t.id];
+  std::vector<TagDetection> kept;
+  int mirrored = 0, off_board = 0, duplicated = 0;
+  for (const auto& t : tags) {
+    if (count[t.id] > 1) {
+      ++duplicated;
+      continue;
+    }
+    if (aprilgrid_corner_indices(b, t.id)[0] < 0) {
+      ++off_board;
+      continue;
+    }
+    // AprilTag's corners (bottom-left, bottom-right, top-right, top-left of the printed tag)
+    // have negative signed area in y-down image coordinates when seen from the printed side.
+    if (quad_winding(t.corners_px) > 0) {
+      ++mirrored;
+      continue;
+    }
+    kept.push_back(t);
+  }
+  if (duplicated) g.notes.push_back(std::to_string(duplicated) + " detections with duplicated ids refused");
+  if (off_board) g.notes.push_back(std::to_string(off_board) + " tags not on this board ignored");
+  if (mirrored) g.notes.push_back(std::to_string(mirrored) + " tags seen mirrored refused");
+  g.tags_rejected = duplicated + off_board + mirrored;
+  if (mirrored > 0 && mirrored >= static_cast<int>(kept.size())) {
+    g.mirrored = true;
+    g.notes.push_back("the board is seen mirrored: every point refused");
+    g.tags_rejected += static_cast<int>(kept.size());
+    return g;
+  }
+  const auto ok = refine(image, kept, det.border_cells(), o);
+  for (std::size_t i = 0; i < kept.size(); ++i) {
+    const auto idx = aprilgrid_corner_indices(b, kept[i].id);
+    for (std::size_t k = 0; k < 4; ++k) {
+      if (!ok[i][k]) continue;  // refinement failed (e.g. cut by the image edge): missing
+      const auto& c = kept[i].corners_px[k];
+      g.points[static_cast<std::size_t>(idx[k])] = {c.x(), c.y(), 1.0};
+    }
+  }
+  g.tags_found = static_cast<int>(kept.size());
+  return g;
+}
+
+int saddle_half_window(const std::vector<cv::Point2f>& pts, double fraction, const DetectOptions& o) {
+  if (o.saddle_half_window_px > 0) return o.saddle_half_window_px;
+  // From the median spacing of neighbouring corners (the square size in pixels).
+  std::vector<double> nn;
+  for (std::size_t i = 0; i < pts.size(); ++i) {
+    double best = 1e30;
+    for (std::size_t j = 0; j < pts.size(); ++j)
+      if (i != j) best = std::min(best, static_cast<double>(cv::norm(pts[i] - pts[j])));
+    nn.push_back(best);
+  }
+  if (nn.empty()) return 3;
+  std::nth_element(nn.begin(), nn.begin() + static_cast<long>(nn.size() / 2), nn.end());
+  return std::clamp(static_cast<int>(fraction * nn[nn.size() / 2]), 2, 15);
+}
+
+void refine_saddles(const GrayImage& image, std::vector<cv::Point2f>& pts, int half_window) {
+  if (pts.empty()) return;
+  cv::cornerSubPix(as_mat(image), pts, cv::Size(half_window, half_window), cv::Size(-1, -1),
+                   cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 60, 0.0005));
+}
+
+GridObservation detect_chessboard(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
+  GridObservation g = empty_observation(b);
+  std::vector<cv::Point2f> pts;
+  const cv::Size size(b.width_n, b.height_n);
+  const bool found = cv::findChessboardCornersSB(as_mat(image), size, pts,
+                                                 cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY);
+  if (!found || pts.size() != static_cast<std::size_t>(b.width_n) * b.height_n) return g;
+  const int w = b.width_n;
+  // Orientation: the square diagonally outside lattice point 0 is black (the top-left square).
+  auto outside_dark = [&](const std::vector<cv::Point2f>& p) {
+    const cv::Point2f q = p[0] - 0.5f * (p[1] - p[0]) - 0.5f * (p[static_cast<std::size_t>(w)] - p[0]);
+    double v = 255;
+    return detail::sample_bilinear(image, q.x, q.y, &v) && v < 128;
+  };
+  if (!outside_dark(pts)) std::reverse(pts.begin(), pts.end());  // the half-turn
+  const cv::Point2f ux = pts[1] - pts[0], uy = pts[static_cast<std::size_t>(w)] - pts[0];
+  if (ux.x * uy.y - ux.y * uy.x < 0 || !outside_dark(pts)) {
+    g.mirrored = true;
+    g.notes.push_back("chessboard seen mirrored or its orientation is ambiguous: refused");
+    return g;
+  }
+  if (o.refine != CornerRefine::kNone) refine_saddles(image, pts, saddle_half_window(pts, 0.3, o));
+  for (std::size_t i = 0; i < pts.size(); ++i) g.points[i] = {pts[i].x, pts[i].y, 1.0};
+  return g;
+}
+
+int aruco_dictionary(const std::string& family) {
+  if (family == "tag36h11") return cv::aruco::DICT_APRILTAG_36h11;
+  if (family == "tag25h9") return cv::aruco::DICT_APRILTAG_25h9;
+  if (family == "tag16h5") return cv::aruco::DICT_APRILTAG_16h5;
+  throw InvalidArgument("unknown marker family '" + family + "'");
+}
+
+GridObservation detect_charuco(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
+  GridObservation g = empty_observation(b);
+  cv::Ptr<cv::aruco::Dictionary> dict = cv::aruco::getPredefinedDictionary(aruco_dictionary(b.family));
+  cv::Ptr<cv::aruco::CharucoBoard> board = cv::aruco::CharucoBoard::create(
+      b.cols, b.rows, static_cast<float>(b.square_size_m), static_cast<float>(b.tag_size_m), dict);
+  for (std::size_t i = 0; i < board->ids.size(); ++i) board->ids[i] = b.first_id + static_cast<int>(i);
+  cv::Ptr<cv::aruco::DetectorParameters> params = cv::aruco::DetectorParameters::create();
+  params->cornerRefinementMethod = cv::aruco::CORNER_REFINE_NONE;
+  std::vector<std::vector<cv::Point2f>> corners;
+  std::vector<int> ids;
+  const cv::Mat img = as_mat(image);
+  cv::aruco::detectMarkers(img, board->dictionary, corners, ids, params);
+  // Duplicated ids cannot be attributed: drop them.
+  std::map<int, int> count;
+  for (int id : ids) ++count[id];
+  std::vector<std::vector<cv::Point2f>> kc;
+  std::vector<int> kid;
+  int off = 0, dup = 0;
+  for (std::size_t i = 0; i < ids.size(); ++i) {
+    if (count[ids[i]] > 1) { ++dup; continue; }
+    if (ids[i] < b.first_id || ids[i] >= b.first_id + static_cast<int>(board->ids.size())) { ++off; continue; }
+    kc.push_back(corners[i]);
+    kid.push_back(ids[i]);
+  }
+  g.tags_rejected = off + dup;
+  if (dup) g.notes.push_back(std::to_string(dup) + " markers with duplicated ids refused");
+  if (kid.empty()) return g;
+  std::vector<cv::Point2f> cc;
+  std::vector<int> cid;
+  cv::aruco::interpolateCornersCharuco(kc, kid, img, board, cc, cid, cv::noArray(), cv::noArray(), 2);
+  g.tags_found = static_cast<int>(kid.size());
+  if (cc.empty()) return g;
+  // Saddle refinement with a window that stays inside the white margin around the markers.
+  if (o.refine != CornerRefine::kNone) {
+    const double frac = std::clamp(0.45 * (b.square_size_m - b.tag_size_m) / b.square_size_m, 0.05, 0.3);
+    refine_saddles(image, cc, saddle_half_window(cc, frac, o));
+  }
+  // OpenCV's chessboard corner k sits at ((k % w) + 1, (k / w) + 1) squares: our lattice index k.
+  for (std::size_t i = 0; i < cc.size(); ++i)
+    if (cid[i] >= 0 && cid[i] < b.width_n * b.height_n)
+      g.points[static_cast<std::size_t>(cid[i])] = {cc[i].x, cc[i].y, 1.0};
+  return g;
+}
+
+}  // namespace
+
+const char* to_string(CornerRefine refine) {
+  switch (refine) {
+    case CornerRefine::kNone: return "none";
+    case CornerRefine::kEdgeFit: return "edgefit";
+    case CornerRefine::kCornerSubPix: return "cornersubpix";
+    case CornerRefine::kAprilTagEdges: return "apriltag-edges";
+  }
+  return "?";
+}
+
+CornerRefine corner_refine_from_string(const std::string& name) {
+  if (name == "none") return CornerRefine::kNone;
+  if (name == "edgefit") return CornerRefine::kEdgeFit;
+  if (name == "cornersubpix") return CornerRefine::kCornerSubPix;
+  if (name == "apriltag-edges") return CornerRefine::kAprilTagEdges;
+  throw InvalidArgument("unknown corner refinement '" + name + "' (none, edgefit, cornersubpix, apriltag-edges)");
+}
+
+void DetectOptions::validate() const {
+  if (threads < 0 || threads > 256) throw InvalidArgument("detect threads must be 0..256, got " + std::to_string(threads));
+  if (apriltag_threads < 1 || apriltag_threads > 256)
+    throw InvalidArgument("apriltag_threads must be 1..256, got " + std::to_string(apriltag_threads));
+  if (!(quad_decimate >= 1 && quad_decimate <= 8))
+    throw InvalidArgument("quad_decimate must be in [1, 8], got " + format_value(quad_decimate));
+  if (!(quad_sigma >= 0 && quad_sigma <= 10))
+    throw InvalidArgument("quad_sigma must be in [0, 10], got " + format_value(quad_sigma));
+  if (max_hamming < 0 || max_hamming > 2) throw InvalidArgument("max_hamming must be 0..2, got " + std::to_string(max_hamming));
+  if (!std::isfinite(min_decision_margin)) throw InvalidArgument("min_decision_margin must be finite");
+  if (edge_degree < 1 || edge_degree > 4) throw InvalidArgument("edge_degree must be 1..4, got " + std::to_string(edge_degree));
+  if (saddle_half_window_px < 0 || saddle_half_window_px > 50)
+    throw InvalidArgument("saddle_half_window_px must be 0..50, got " + std::to_string(saddle_half_window_px));
+}
+
+int GridObservation::npoints() const {
+  return static_cast<int>(std::count_if(points.begin(), points.end(), [](const Eigen::Vector3d& p) { return p.z() >= 0; }));
+}
+
+GrayImage load_gray_image(const std::string& path) {
+  {
+    std::ifstream f(path, std::ios::binary);
+    if (!f) throw IoError("cannot open image '" + path + "'");
+    char c;
+    if (!f.get(c)) throw ParseError("image '" + path + "' is empty");
+  }
+  cv::Mat m;
+  try {
+    m = cv::imread(path, cv::IMREAD_GRAYSCALE);
+  } catch (const cv::Exception& e) {
+    throw ParseError("image '" + path + "' cannot be decoded: " + e.what());
+  }
+  if (m.empty()) throw ParseError("image '" + path + "' is not an image OpenCV can decode (corrupt or unknown format)");
+  GrayImage g;
+  g.width = m.cols;
+  g.height = m.rows;
+  g.pixels.resize(static_cast<std::size_t>(m.cols) * m.rows);
+  for (int y = 0; y < m.rows; ++y) std::copy_n(m.ptr<std::uint8_t>(y), m.cols, g.pixels.data() + static_cast<std::size_t>(y) * m.cols);
+  return g;
+}
+
+void save_gray_image(const GrayImage& image, const std::string& path) {
+  check_image(image);
+  bool ok = false;
+  try {
+    ok = cv::imwrite(path, as_mat(image));
+  } catch (const cv::Exception& e) {
+    throw IoError("cannot write '" + path + "': " + e.what());
+  }
+  if (!ok) throw IoError("cannot write '" + path + "'");
+}
+
+std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string& family, const DetectOptions& o) {
+  o.validate();
+  check_image(image);
+  AprilTagDetector det(family, o);
+  std::vector<TagDetection> tags = run_apriltag(image, det, o);
+  refine(image, tags, det.border_cells(), o);
+  return tags;
+}
+
+GridObservation detect_board(const GrayImage& image, const BoardDefinition& board, const DetectOptions& o) {
+  o.validate();
+  check_image(image);
+  const BoardDefinition b = finalize_board(board);
+  switch (b.layout) {
+    case BoardLayout::kAprilGrid: return detect_aprilgrid(image, b, o);
+    case BoardLayout::kChessboard: return detect_chessboard(image, b, o);
+    case BoardLayout::kCharuco: return detect_charuco(image, b, o);
+  }
+  return empty_observation(b);
+}
+
+std::vector<GridObservation> detect_board_images(const std::vector<std::string>& paths,
+                                                 const BoardDefinition& board, const DetectOptions& o,
+                                                 const DetectProgress& progress) {
+  o.validate();
+  const BoardDefinition b = finalize_board(board);
+  std::vector<GridObservation> out(paths.size());
+  std::vector<std::exception_ptr> errors(paths.size());
+  std::atomic<std::size_t> next{0};
+  std::atomic<bool> failed{false};
+  std::size_t done = 0;
+  std::mutex mutex;
+  unsigned n = o.threads > 0 ? static_cast<unsigned>(o.threads) : std::max(1u, std::thread::hardware_concurrency());
+  n = static_cast<unsigned>(std::min<std::size_t>(n, std::max<std::size_t>(1, paths.size())));
+  auto worker = [&] {
+    for (;;) {
+      const std::size_t i = next++;
+      if (i >= paths.size() || failed) return;
+      try {
+        out[i] = detect_board(load_gray_image(paths[i]), b, o);
+        out[i].image = paths[i];
+      } catch (...) {
+        errors[i] = std::current_exception();
+        failed = true;
+      }
+      std::lock_guard<std::mutex> lock(mutex);
+      ++done;
+      if (progress) progress(done, paths.size());
+    }
+  };
+  std::vector<std::thread> pool;
+  for (unsigned t = 1; t < n; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  for (auto& e : errors)
+    if (e) std::rethrow_exception(e);
+  return out;
+}
+
+}  // namespace skyshade::calib
