@@ -18,4 +18,5 @@ skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-capture-aravis
 # @anchor bench-register
 # @anchor bench-render
+skyshade_bench(bench_shading skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json)
 # @anchor bench-session

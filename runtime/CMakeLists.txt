@@ -12,5 +12,7 @@ skyshade_module(runtime
     src/basis_store.cpp
     src/recombine.cpp
     # @anchor runtime-sources-render
+    src/sky_input.cpp
+    src/shading.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)

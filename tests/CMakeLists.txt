@@ -50,4 +50,5 @@ skyshade_test(test_calibrate_vnl skyshade::calib)
 # @anchor tests-capture-aravis
 # @anchor tests-register
 # @anchor tests-render
+skyshade_test(test_shading skyshade::runtime)
 # @anchor tests-session
