@@ -11,7 +11,11 @@ set(CALIB_SOURCES
   src/board.cpp src/detect.cpp src/tag_refine.cpp src/board_render.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
+  src/calibrate.cpp
+  src/uncertainty.cpp
   # @anchor calib-sources-register
+  src/site_file.cpp
+  src/registration.cpp
 )
 set(CALIB_PRIVATE_DEPS Mrcal::mrcal GeographicLib::GeographicLib)
 # @anchor calib-deps-detect
@@ -21,7 +25,10 @@ find_package(Threads REQUIRED)
 list(APPEND CALIB_PRIVATE_DEPS apriltag::apriltag opencv_core opencv_imgproc opencv_imgcodecs opencv_calib3d
   opencv_aruco nlohmann_json::nlohmann_json Threads::Threads)
 # @anchor calib-deps-solve
+list(APPEND CALIB_PRIVATE_DEPS cholmod)  # the Jacobian mrcal_optimizer_callback fills
 # @anchor calib-deps-register
+find_package(Ceres 2.1 REQUIRED)
+list(APPEND CALIB_PRIVATE_DEPS Ceres::ceres nlohmann_json::nlohmann_json)
 skyshade_module(calib
   SOURCES ${CALIB_SOURCES}
   PUBLIC_DEPS Eigen3::Eigen
