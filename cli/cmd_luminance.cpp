@@ -42,7 +42,7 @@ int run_luminance(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
                    "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
-                   "time"},
+                   "time", "cfa"},
                   {"quiet"});
   const auto t_total = std::chrono::steady_clock::now();
   const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
@@ -71,6 +71,9 @@ int run_luminance(const Argv& argv) {
 
   luminance::SkyTableOptions options;
   options.stride_px = static_cast<int>(args.number_or("stride", 1));
+  // The colour filter array: --cfa, else the radiometric model's (a mosaic read as mono would
+  // mix the channels without a word).
+  options.cfa = luminance::cfa_from_string(args.value("cfa").value_or(radiometry.cfa));
   options.min_elevation_deg = args.number_or("min-elevation-deg", 0);
   if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
   if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());

@@ -189,6 +189,7 @@ int run_sky(const Argv& argv) {
   radiometry["read_noise_dn"] = rm.read_noise_dn;
   radiometry["gain_e_per_dn"] = rm.gain_e_per_dn;
   radiometry["nd_transmittance"] = rm.nd_transmittance;
+  radiometry["cfa"] = camera.bayer ? "RGGB" : "none";
   write_json(out_dir + "/radiometry.json", radiometry);
 
   nlohmann::ordered_json j;

@@ -83,7 +83,8 @@ const std::vector<Command>& commands() {
        "             --dome geodesic:F --json OUT.json [--svg S.svg] [--truth TRUTH.json] [--stride N]\n"
        "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]\n"
        "             [--lat DEG --lon DEG [--height M] --time ISO8601]   (adds sun.spa: SPA's direction and\n"
-       "             its angle to the measured sun)",
+       "             its angle to the measured sun) [--cfa none|RGGB|GRBG|GBRG|BGGR] (raw mosaics; default:\n"
+       "             the radiometric model's cfa)",
        run_luminance},
       {"bake", "scene + dome -> basis store: per plane and dome cell, the model's shadow (Embree)",
        "skyshade bake --scene SCENE.json --dome geodesic:F --out BASIS [--samples N]\n"

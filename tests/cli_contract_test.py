@@ -266,6 +266,36 @@ class Luminance(unittest.TestCase):
         self.assertLess(j["errors_vs_truth"]["sun_direction_deg"], 0.1)
         self.assertLess(j["errors_vs_truth"]["S_rms"], 5e-3, "the clipped disc is taken out of the cells")
 
+    def test_bayer_mosaic_meets_the_goals(self):
+        # A raw RGGB bracket (one channel per pixel), measured on 2x2 superpixels without demosaic.
+        sky = os.path.join(self.tmp.name, "bayer")
+        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--cie-type", "7",
+                "--sun-azimuth-deg", "320", "--sun-elevation-deg", "47", "--dome", "geodesic:6", "--bayer",
+                "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", sky)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        out = os.path.join(self.tmp.name, "bayer.json")
+        base = ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(sky, "bracket.csv"), "--radiometry", os.path.join(sky, "radiometry.json"),
+                "--dome", "geodesic:6", "--json", out, "--truth", os.path.join(sky, "truth.json"), "--quiet"]
+        r = run(*base, "--cfa", "RGGB")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            e = json.load(f)["errors_vs_truth"]
+        self.assertLess(e["S_rms"], 1e-3)
+        self.assertLess(e["S_worst"], 5e-3)
+        self.assertLess(e["sun_direction_deg"], 0.05)
+        self.assertLess(abs(e["sun_illuminance"]), 0.02)
+        self.assertLess(abs(e["horizontal_illuminance"]), 5e-3)
+        with open(os.path.join(sky, "radiometry.json")) as f:
+            self.assertEqual(json.load(f)["cfa"], "RGGB", "the simulator records its mosaic")
+        r = run(*base)  # without --cfa: the radiometric model's
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            self.assertEqual(json.load(f)["errors_vs_truth"]["S_rms"], e["S_rms"])
+        r = run(*base, "--cfa", "RGBG")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("RGBG", r.stderr)
+
     def test_sun_is_compared_with_spa(self):
         # Asuka, Nara at 10:00 JST on the solstice: the simulator puts the sun where SPA says, the
         # luminance command measures it and reports the angle to SPA's direction.

@@ -482,6 +482,7 @@ TEST(Model, JsonRoundTripIsExact) {
   m.nd_transmittance = 1e-5 / 3;
   m.read_noise_dn = 2.5e-7;
   m.gain_e_per_dn = 0.7;
+  m.cfa = "GBRG";
   const std::string path = temp_path("roundtrip.json");
   m.save(path);
   const RadiometricModel b = RadiometricModel::load(path);
@@ -496,6 +497,7 @@ TEST(Model, JsonRoundTripIsExact) {
   EXPECT_EQ(b.nd_transmittance, m.nd_transmittance);
   EXPECT_EQ(b.read_noise_dn, m.read_noise_dn);
   EXPECT_EQ(b.gain_e_per_dn, m.gain_e_per_dn);
+  EXPECT_EQ(b.cfa, m.cfa);
   std::filesystem::remove(path);
 }
 
@@ -508,6 +510,7 @@ TEST(Model, MinimalJsonTakesDefaults) {
   EXPECT_TRUE(m.inverse_response.empty());
   EXPECT_EQ(m.scale, 1);
   EXPECT_EQ(m.camera_to_rgb, Eigen::Matrix3d::Identity());
+  EXPECT_EQ(m.cfa, "none");
   std::filesystem::remove(path);
 }
 
@@ -529,6 +532,8 @@ TEST(Model, BadJsonFilesAreRefusedNamingTheFile) {
       {"bad_matrix", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "camera_to_rgb": [[1,0],[0,1]]})"},
       {"bad_centre", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "vignetting": {"centre_px": [1]}})"},
       {"invalid_value", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "nd_transmittance": 2})"},
+      {"bad_cfa", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "cfa": "RGBG"})"},
+      {"cfa_not_string", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "cfa": 3})"},
       {"not_increasing", R"({"format_version": 1, "black_level_dn": 0, "saturation_dn": 255, "inverse_response": [0, 2, 1]})"},
   };
   for (const auto& [name, text] : bad) {

@@ -3,6 +3,7 @@
 #include <Eigen/Geometry>
 #include <cmath>
 #include <functional>
+#include <string>
 
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
@@ -318,6 +319,103 @@ TEST(SkyTable, UpsideDownRegistrationFindsNoSunInTheGround) {
     EXPECT_GE(std::asin(m.sun.dir_enu.z()) / kDeg, -0.5) << "a sun below the horizon";
   }
   for (double S : m.S) EXPECT_TRUE(std::isfinite(S));
+}
+
+// Raw Bayer brackets (RGGB, as the simulator writes them) through a superpixel table against the
+// exact truth, next to the same scene rendered as RGB: S_i, the sun and the colour.
+TEST(SkyTable, BayerSuperpixelsMatchTheTruth) {
+  SkyScene scene;
+  scene.cie_type = 7;
+  scene.sun_dir_enu = Vector3d(-0.4, 0.55, 0.73).normalized();
+  scene.sky_rgb = Vector3d(0.8, 1.0, 1.3);  // bluish: the channels must not be mixed up
+  const Dome dome = Dome::geodesic(4);
+  const SkyTruth truth = sky_truth(scene, dome);
+  const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 3.2e-1};
+  auto run = [&](bool bayer) {
+    SimulatedCamera camera{all_sky_lens(768)};
+    camera.radiometry.black_level_dn = 64;
+    camera.radiometry.saturation_dn = 4095;
+    camera.radiometry.scale = 1;  // the disc (~1.5e9 cd/m^2) stays below saturation at 2 us
+    camera.bayer = bayer;
+    const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
+    SkyTableOptions options;
+    if (bayer) options.cfa = Cfa::RGGB;
+    const SkyTable table = SkyTable::build(camera.model, Eigen::Matrix3d::Identity(), dome, options);
+    if (bayer) {
+      EXPECT_EQ(table.width_px(), 384);
+    }
+    return measure_sky_bracket(table, frames, camera.radiometry);
+  };
+  const SkyMeasurement rgb = run(false), raw = run(true);
+  auto errors = [&](const SkyMeasurement& m, const char* what) {
+    double sum_sq = 0, worst = 0;
+    int n = 0;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+      for (int c = 0; c < 3; ++c) {
+        const double rel = m.S_rgb[i][c] / truth.S_rgb[i][c] - 1;
+        sum_sq += rel * rel, worst = std::max(worst, std::abs(rel)), ++n;
+      }
+    }
+    EXPECT_TRUE(m.sun.visible) << what;
+    // At 768 px over 200 deg the disc is 2 px wide, one superpixel: its centroid is good to a
+    // fraction of a superpixel only (0.52 deg). At 2048 px the Bayer path is within 0.01 deg
+    // (tests/cli_contract_test.py).
+    const double max_deg = std::string(what) == "Bayer" ? 0.2 : 0.05;
+    EXPECT_LT(std::acos(std::clamp(m.sun.dir_enu.dot(truth.sun_dir_enu), -1.0, 1.0)) / kDeg, max_deg) << what;
+    EXPECT_NEAR(m.sun.illuminance_lux / truth.sun_illuminance_lux, 1.0, 0.02) << what;
+    return std::pair{std::sqrt(sum_sq / n), worst};
+  };
+  const auto [rgb_rms, rgb_worst] = errors(rgb, "RGB");
+  const auto [raw_rms, raw_worst] = errors(raw, "Bayer");
+  EXPECT_LT(raw_rms, 2e-3) << "per-channel S_i RMS, Bayer superpixels (RGB: " << rgb_rms << ")";
+  EXPECT_LT(raw_worst, 1e-2) << "worst channel of a cell, Bayer (RGB: " << rgb_worst << ")";
+  // The sun's centroid is reported in imager pixels in both.
+  EXPECT_LT((raw.sun.centroid_px - rgb.sun.centroid_px).norm(), 1.0);
+}
+
+TEST(SkyTable, BayerRefusals) {
+  EXPECT_EQ(cfa_from_string("GRBG"), Cfa::GRBG);
+  EXPECT_THROW(cfa_from_string("RGBG"), InvalidArgument);
+  BracketFrame rgb;
+  rgb.image = Image16(8, 8, 3);
+  rgb.exposure_s = 1e-3;
+  EXPECT_THROW(bin_bayer({rgb}, Cfa::RGGB), InvalidArgument) << "a 3-channel frame is not a mosaic";
+  BracketFrame raw;
+  raw.image = Image16(8, 6, 1);
+  raw.exposure_s = 1e-3;
+  EXPECT_THROW(bin_bayer({raw}, Cfa::None), InvalidArgument);
+  EXPECT_THROW(bin_bayer({raw}, Cfa::RGGB, 0, 0, 5, 3), InvalidArgument) << "outside the 4x3 superpixels";
+  // Binning: R, mean G (rounded alternately), B of each quad, for each pattern.
+  for (int k = 0; k < 48; ++k) raw.image.data[static_cast<std::size_t>(k)] = static_cast<std::uint16_t>(100 + k);
+  // Row k holds 100 + 8k .. 107 + 8k: a linear ramp, so every channel at an interior quad's
+  // centre is the ramp there, 100 + (x + 0.5) + 8 (y + 0.5).
+  for (Cfa cfa : {Cfa::RGGB, Cfa::GRBG, Cfa::GBRG, Cfa::BGGR}) {
+    const std::vector<BracketFrame> bq = bin_bayer({raw}, cfa);
+    ASSERT_EQ(bq[0].image.width, 4);
+    ASSERT_EQ(bq[0].image.height, 3);
+    const std::uint16_t* q = bq[0].image.pixel(1, 1);  // quad at (2, 2): centre 122.5
+    EXPECT_NEAR(q[0], 122.5, 0.5) << to_string(cfa);
+    EXPECT_EQ(q[1], 122) << to_string(cfa);  // (119 + 126) / 2, rounded down on an even superpixel
+    EXPECT_NEAR(q[2], 122.5, 0.5) << to_string(cfa);
+  }
+  EXPECT_EQ(bin_bayer({raw}, Cfa::RGGB)[0].image.pixel(0, 1)[1], 121) << "rounded up on an odd superpixel";
+  // A clipped neighbour makes the value clipped.
+  BracketFrame hot = raw;
+  hot.image.data[2 * 8 + 4] = 4095;  // R at (4, 2)
+  EXPECT_EQ(bin_bayer({hot}, Cfa::RGGB, 0, 0, 0, 0, 4095)[0].image.pixel(1, 1)[0], 4095);
+  // A Bayer table takes raw frames only.
+  const auto model = all_sky_lens(64);
+  SkyTableOptions options;
+  options.cfa = Cfa::RGGB;
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), Dome::geodesic(2), options);
+  BracketFrame wrong;
+  wrong.image = Image16(64, 64, 3, 1000);
+  wrong.exposure_s = 1e-3;
+  RadiometricModel radiometry;
+  radiometry.saturation_dn = 4095;
+  EXPECT_THROW(measure_sky_bracket(table, {wrong}, radiometry), InvalidArgument);
+  EXPECT_THROW(measure_sky(table, ImageF(64, 64, 3)), InvalidArgument) << "merged frames must be binned";
 }
 
 TEST(SkyTable, TiltedCameraAndSkylineMask) {

@@ -766,6 +766,8 @@ void RadiometricModel::validate() const {
   if (!(scale > 0)) bad_field("scale", scale, "must be > 0");
   finite("nd_transmittance", nd_transmittance);
   if (!(nd_transmittance > 0) || nd_transmittance > 1) bad_field("nd_transmittance", nd_transmittance, "must be in (0, 1]");
+  if (cfa != "none" && cfa != "RGGB" && cfa != "GRBG" && cfa != "GBRG" && cfa != "BGGR")
+    throw InvalidArgument("radiometric model: cfa '" + cfa + "' is not one of none, RGGB, GRBG, GBRG, BGGR");
   finite("read_noise_dn", read_noise_dn);
   if (read_noise_dn < 0) bad_field("read_noise_dn", read_noise_dn, "is negative");
   finite("gain_e_per_dn", gain_e_per_dn);
@@ -790,7 +792,7 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   if (!j.is_object()) r.fail("not a JSON object");
   r.only_keys(j, "the radiometric model",
               {"format_version", "black_level_dn", "saturation_dn", "inverse_response", "vignetting", "camera_to_rgb",
-               "scale", "nd_transmittance", "read_noise_dn", "gain_e_per_dn"});
+               "scale", "nd_transmittance", "read_noise_dn", "gain_e_per_dn", "cfa"});
   if (!j.contains("format_version")) r.fail("missing field 'format_version'");
   const auto& version = j["format_version"];
   if (!version.is_number_integer() || version.get<long long>() != kFormatVersion)
@@ -826,6 +828,10 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   if (j.contains("nd_transmittance")) m.nd_transmittance = r.number(j["nd_transmittance"], "nd_transmittance");
   if (j.contains("read_noise_dn")) m.read_noise_dn = r.number(j["read_noise_dn"], "read_noise_dn");
   if (j.contains("gain_e_per_dn")) m.gain_e_per_dn = r.number(j["gain_e_per_dn"], "gain_e_per_dn");
+  if (j.contains("cfa")) {
+    if (!j["cfa"].is_string()) r.fail("field 'cfa' must be a string (none, RGGB, GRBG, GBRG, BGGR)");
+    m.cfa = j["cfa"].get<std::string>();
+  }
   try {
     m.validate();
   } catch (const InvalidArgument& e) {
@@ -849,6 +855,7 @@ void RadiometricModel::save(const std::string& path) const {
   j["camera_to_rgb"] = M;
   j["scale"] = scale;
   j["nd_transmittance"] = nd_transmittance;
+  j["cfa"] = cfa;
   j["read_noise_dn"] = read_noise_dn;
   j["gain_e_per_dn"] = gain_e_per_dn;
   std::ofstream out(path, std::ios::binary | std::ios::trunc);

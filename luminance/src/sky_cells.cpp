@@ -97,6 +97,95 @@ class RayGrid {
 
 using detail::RayGrid;
 
+namespace {
+constexpr std::pair<Cfa, const char*> kCfaNames[] = {
+    {Cfa::None, "none"}, {Cfa::RGGB, "RGGB"}, {Cfa::GRBG, "GRBG"}, {Cfa::GBRG, "GBRG"}, {Cfa::BGGR, "BGGR"}};
+
+// Offsets (dx + 2 dy) within a quad of R, G1, G2, B.
+std::array<int, 4> cfa_offsets(Cfa cfa) {
+  switch (cfa) {
+    case Cfa::RGGB: return {0, 1, 2, 3};
+    case Cfa::GRBG: return {1, 0, 3, 2};
+    case Cfa::GBRG: return {2, 0, 3, 1};
+    case Cfa::BGGR: return {3, 1, 2, 0};
+    case Cfa::None: break;
+  }
+  throw InvalidArgument("no colour filter array given (Cfa::None)");
+}
+
+// One superpixel of a raw frame (W x H) at quad (qx, qy), into rgb[3], every channel at the quad's
+// centre: G is the mean of the quad's two (diagonal, so centred) G; R and B, a quarter pixel
+// diagonal from the centre, are bilinear over the four nearest of their colour (9:3:3:1), so a
+// gradient does not shift them by half a pixel against G. A value that mixes in a clipped pixel
+// (>= clip_dn) is returned as that clipped value, so the merge sees it clipped.
+inline std::uint16_t bayer_corner(const std::uint16_t* raw, int W, int H, int x, int y, unsigned clip_dn) {
+  const int dx = (x & 1) == 0 ? 2 : -2, dy = (y & 1) == 0 ? 2 : -2;  // towards the quad centre
+  const int x2 = (x + dx >= 0 && x + dx < W) ? x + dx : x, y2 = (y + dy >= 0 && y + dy < H) ? y + dy : y;
+  auto at = [&](int u, int v) -> unsigned { return raw[static_cast<std::size_t>(v) * W + u]; };
+  const unsigned a = at(x, y), b = at(x2, y), c = at(x, y2), d = at(x2, y2);
+  const unsigned hi = std::max(std::max(a, b), std::max(c, d));
+  if (hi >= clip_dn) return static_cast<std::uint16_t>(hi);
+  return static_cast<std::uint16_t>((9 * a + 3 * b + 3 * c + d + 8) >> 4);
+}
+
+inline void superpixel(const std::uint16_t* raw, int W, int H, int qx, int qy, const std::array<int, 4>& off,
+                       unsigned clip_dn, std::uint16_t* rgb) {
+  const int X = 2 * qx, Y = 2 * qy;
+  auto at = [&](int o) -> unsigned { return raw[static_cast<std::size_t>(Y + (o >> 1)) * W + X + (o & 1)]; };
+  const unsigned g1 = at(off[1]), g2 = at(off[2]);
+  rgb[0] = bayer_corner(raw, W, H, X + (off[0] & 1), Y + (off[0] >> 1), clip_dn);
+  rgb[1] = static_cast<std::uint16_t>(std::max(g1, g2) >= clip_dn ? std::max(g1, g2)
+                                                                  : (g1 + g2 + static_cast<unsigned>((qx + qy) & 1)) >> 1);
+  rgb[2] = bayer_corner(raw, W, H, X + (off[3] & 1), Y + (off[3] >> 1), clip_dn);
+}
+}  // namespace
+
+Cfa cfa_from_string(const std::string& text) {
+  for (const auto& [c, name] : kCfaNames)
+    if (text == name) return c;
+  throw InvalidArgument("unknown colour filter array '" + text + "' (none, RGGB, GRBG, GBRG, BGGR)");
+}
+
+const char* to_string(Cfa cfa) {
+  for (const auto& [c, name] : kCfaNames)
+    if (c == cfa) return name;
+  return "?";
+}
+
+std::vector<BracketFrame> bin_bayer(const std::vector<BracketFrame>& raw, Cfa cfa, int x0, int y0, int x1, int y1,
+                                    double clip_dn) {
+  const std::array<int, 4> off = cfa_offsets(cfa);
+  const unsigned clip = static_cast<unsigned>(std::clamp(std::ceil(clip_dn), 0.0, 65536.0));
+  std::vector<BracketFrame> out;
+  out.reserve(raw.size());
+  for (const BracketFrame& f : raw) {
+    if (f.image.channels != 1)
+      throw InvalidArgument("Bayer frame '" + f.path + "' has " + std::to_string(f.image.channels) +
+                            " channels (a raw mosaic has 1)");
+    const int qw = f.image.width / 2, qh = f.image.height / 2;
+    const int ex = x1 > 0 ? x1 : qw, ey = y1 > 0 ? y1 : qh;
+    if (x0 < 0 || y0 < 0 || ex > qw || ey > qh || x0 >= ex || y0 >= ey)
+      throw InvalidArgument("Bayer binning region [" + std::to_string(x0) + ", " + std::to_string(ex) + ") x [" +
+                            std::to_string(y0) + ", " + std::to_string(ey) + ") is outside " + std::to_string(qw) +
+                            "x" + std::to_string(qh) + " superpixels of '" + f.path + "'");
+    BracketFrame b;
+    b.exposure_s = f.exposure_s, b.gain = f.gain, b.path = f.path;
+    b.image = Image16(ex - x0, ey - y0, 3);
+    for (int y = y0; y < ey; ++y)
+      for (int x = x0; x < ex; ++x)
+        superpixel(f.image.data.data(), f.image.width, f.image.height, x, y, off, clip, b.image.pixel(x - x0, y - y0));
+    out.push_back(std::move(b));
+  }
+  return out;
+}
+
+RadiometricModel binned_radiometry(const RadiometricModel& radiometry) {
+  RadiometricModel b = radiometry;
+  b.vignetting.centre_px = (radiometry.vignetting.centre_px - Eigen::Vector2d::Constant(0.5)) / 2;
+  b.vignetting.radius_px = radiometry.vignetting.radius_px / 2;
+  return b;
+}
+
 void SkyTableOptions::validate() const {
   if (stride_px < 1 || stride_px > 16) throw InvalidArgument("sky table: stride_px out of [1, 16]: " + std::to_string(stride_px));
   if (boundary_subsamples < 1 || boundary_subsamples > 64)
@@ -110,7 +199,7 @@ void SkyTableOptions::validate() const {
       throw InvalidArgument("sky table: skyline elevation out of [-90, 90]: " + format_value(e));
 }
 
-Vector3d SkyTable::ray_enu(double x, double y) const { return rays_->at(x, y); }
+Vector3d SkyTable::ray_enu(double x, double y) const { return rays_->at(scale_ * x + offset_, scale_ * y + offset_); }
 
 double SkyTable::above_sky_mask_rad(const Vector3d& d) const {
   const double limit = std::max(options_.min_elevation_deg * kDeg, skyline_deg(options_.horizon_elevation_deg, d) * kDeg);
@@ -121,20 +210,20 @@ double SkyTable::coverage(std::size_t cell) const { return seen_sr_[cell] / dome
 
 bool SkyTable::is_sample(int x, int y) const {
   const int s = options_.stride_px;
-  return x >= 0 && y >= 0 && x < model_.width_px() && y < model_.height_px() && x % s == s / 2 && y % s == s / 2;
+  return x >= 0 && y >= 0 && x < width_ && y < height_ && x % s == s / 2 && y % s == s / 2;
 }
 
 void SkyTable::sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const {
   out->clear();
   if (!is_sample(x, y)) return;
   const int s = options_.stride_px;
-  const int lw = (model_.width_px() - s / 2 + s - 1) / s;
+  const int lw = (width_ - s / 2 + s - 1) / s;
   const std::size_t k = static_cast<std::size_t>(y / s) * lw + x / s;
   const std::int32_t cell = sample_cell_[k];
   if (cell >= 0) {
     out->emplace_back(cell, sample_weight_[k]);
   } else if (cell == -2) {
-    const std::uint32_t pixel = static_cast<std::uint32_t>(y) * model_.width_px() + x;
+    const std::uint32_t pixel = static_cast<std::uint32_t>(y) * width_ + x;
     auto it = std::lower_bound(splits_.begin(), splits_.end(), pixel,
                                [](const Split& a, std::uint32_t p) { return a.pixel < p; });
     for (; it != splits_.end() && it->pixel == pixel; ++it) out->emplace_back(it->cell, it->weight_sr);
@@ -148,11 +237,16 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   if (!R_enu_cam.allFinite() || (R_enu_cam.transpose() * R_enu_cam - Eigen::Matrix3d::Identity()).norm() > 1e-6 ||
       R_enu_cam.determinant() < 0)
     throw InvalidArgument("R_enu_cam is not a rotation (orthonormal, det +1)");
-  const int W = model.width_px(), H = model.height_px(), s = options.stride_px;
+  const bool binned = options.cfa != Cfa::None;
+  const int W = binned ? model.width_px() / 2 : model.width_px(), H = binned ? model.height_px() / 2 : model.height_px();
+  const int s = options.stride_px;
   if (static_cast<double>(W) * H >= 4e9) throw InvalidArgument("sky table: imager too large");
+  if (W < 1 || H < 1) throw InvalidArgument("sky table: imager too small for 2x2 superpixels");
   SkyTable t(model, dome);
   t.R_enu_cam_ = R_enu_cam;
   t.options_ = options;
+  t.width_ = W, t.height_ = H;
+  t.scale_ = binned ? 2 : 1, t.offset_ = binned ? 0.5 : 0;
   const std::size_t n = dome.size();
   t.seen_sr_.assign(n, 0);
   t.sh_integrals_.assign(n, {});
@@ -163,7 +257,8 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   {
     double max_pixel_angle = 0;
     for (const auto& [x, y] : {std::pair{0.5, 0.5}, {0.5, 0.25}, {0.25, 0.5}, {0.75, 0.5}, {0.5, 0.75}}) {
-      const double q[4] = {x * W, y * H, x * W + 1, y * H};
+      const double MW = model.width_px(), MH = model.height_px();
+      const double q[4] = {x * MW, y * MH, x * MW + 1, y * MH};
       double v[6];
       calib::PointStatus st[2];
       model.unproject(q, 2, v, st);
@@ -174,11 +269,16 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
       spacing = std::clamp(static_cast<int>(std::floor(0.3 * kDeg / max_pixel_angle)), 1, options.unproject_grid_px);
       // Boundary pieces go to the cell of their centre: keep pieces within 0.025 deg, so that
       // coarse lenses are split as finely as fine ones (error ~ piece size / cell size).
-      m = std::clamp(static_cast<int>(std::ceil(s * max_pixel_angle / (0.025 * kDeg))), options.boundary_subsamples, 32);
+      m = std::clamp(static_cast<int>(std::ceil(s * t.scale_ * max_pixel_angle / (0.025 * kDeg))),
+                     options.boundary_subsamples, 32);
     }
   }
   t.rays_ = std::make_shared<const RayGrid>(model, R_enu_cam, spacing);
-  const RayGrid& grid = *t.rays_;
+  // Rays at table pixel positions (superpixel coordinates for a Bayer table).
+  struct TableRays {
+    const SkyTable& t;
+    Vector3d at(double u, double v) const { return t.ray_enu(u, v); }
+  } const grid{t};
   auto above_mask = [&t](const Vector3d& d) { return t.above_sky_mask_rad(d); };
   auto add_integrals = [&](int cell, const Vector3d& d, double w) {
     t.seen_sr_[cell] += w;
@@ -288,10 +388,11 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
 
 void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak,
                           std::vector<double>* horizontal) const {
-  if (radiance.width != model_.width_px() || radiance.height != model_.height_px() || radiance.channels != 3)
+  if (radiance.width != width_ || radiance.height != height_ || radiance.channels != 3)
     throw InvalidArgument("sky radiance is " + std::to_string(radiance.width) + "x" + std::to_string(radiance.height) +
-                          "x" + std::to_string(radiance.channels) + ", the sky table wants " +
-                          std::to_string(model_.width_px()) + "x" + std::to_string(model_.height_px()) + "x3");
+                          "x" + std::to_string(radiance.channels) + ", the sky table wants " + std::to_string(width_) +
+                          "x" + std::to_string(height_) + "x3" +
+                          (options_.cfa != Cfa::None ? " (Bayer superpixels: bin_bayer, then merge)" : ""));
   S->assign(dome_.size(), Vector3d::Zero());
   std::vector<double> H_local;
   std::vector<double>& H = horizontal ? *horizontal : H_local;
@@ -343,8 +444,8 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
     for (std::uint32_t i = 0; i < run.count; ++i)
       if (image[3 * (run.pixel + i * options_.stride_px) + 1] == best) pixel = run.pixel + i * options_.stride_px;
   }
-  peak->x = static_cast<int>(pixel % model_.width_px());
-  peak->y = static_cast<int>(pixel / model_.width_px());
+  peak->x = static_cast<int>(pixel % static_cast<std::uint32_t>(width_));
+  peak->y = static_cast<int>(pixel / static_cast<std::uint32_t>(width_));
 }
 
 namespace {
@@ -360,13 +461,15 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   BracketWorkspace local;
   BracketWorkspace& ws = workspace ? *workspace : local;
   if (frames.empty()) throw InvalidArgument("empty bracket");
+  const bool bayer = options_.cfa != Cfa::None;
   for (const auto& f : frames)
     if (f.image.width != model_.width_px() || f.image.height != model_.height_px() ||
-        (f.image.channels != 1 && f.image.channels != 3))
+        (bayer ? f.image.channels != 1 : (f.image.channels != 1 && f.image.channels != 3)))
       throw InvalidArgument("bracket frame '" + f.path + "' is " + std::to_string(f.image.width) + "x" +
                             std::to_string(f.image.height) + "x" + std::to_string(f.image.channels) +
                             ", the sky table wants " + std::to_string(model_.width_px()) + "x" +
-                            std::to_string(model_.height_px()) + " with 1 or 3 channels");
+                            std::to_string(model_.height_px()) +
+                            (bayer ? std::string(" raw ") + to_string(options_.cfa) + " (1 channel)" : " with 1 or 3 channels"));
   // The sample pixels in table order: runs, then the split samples (each once).
   std::vector<std::uint32_t>& pixels = ws.pixels;
   pixels.clear();
@@ -382,6 +485,10 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   // is applied afterwards, at the samples' own positions.
   RadiometricModel flat = radiometry;
   flat.vignetting.coefficients.clear();
+  // Vignetting at the samples' positions in the table's image (superpixels for a Bayer table).
+  const Vignetting vignetting_at_samples = bayer ? binned_radiometry(radiometry).vignetting : radiometry.vignetting;
+  const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{};
+  const unsigned clip_dn = static_cast<unsigned>(std::clamp(std::ceil(radiometry.saturation_dn), 0.0, 65536.0));
   const int T = std::clamp(threads, 1, 8);
   ws.merged.resize(T);
   ws.compact.resize(T);
@@ -394,14 +501,21 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
       std::vector<BracketFrame>& compact = ws.compact[t];
       compact.resize(frames.size());
       for (std::size_t k = 0; k < frames.size(); ++k) {
-        const int c = frames[k].image.channels;
+        const int c = bayer ? 3 : frames[k].image.channels;
         compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
         const int width = static_cast<int>(std::max<std::size_t>(p1 - p0, 1));
         if (compact[k].image.width != width || compact[k].image.channels != c) compact[k].image = Image16(width, 1, c);
         const std::uint16_t* src = frames[k].image.data.data();
         std::uint16_t* dst = compact[k].image.data.data();
-        for (std::size_t i = p0; i < p1; ++i)
-          for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
+        if (bayer) {  // each sample is a quad of the mosaic: gather and bin it in one step
+          const int raw_w = frames[k].image.width, raw_h = frames[k].image.height;
+          for (std::size_t i = p0; i < p1; ++i)
+            superpixel(src, raw_w, raw_h, static_cast<int>(pixels[i] % static_cast<std::uint32_t>(width_)),
+                       static_cast<int>(pixels[i] / static_cast<std::uint32_t>(width_)), quad, clip_dn, dst + 3 * (i - p0));
+        } else {
+          for (std::size_t i = p0; i < p1; ++i)
+            for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
+        }
       }
       merge_bracket(compact, flat, merge, merged[t]);
     } catch (const std::exception& e) {
@@ -432,7 +546,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     }
   };
   const bool vignetting = !radiometry.vignetting.coefficients.empty();
-  const int W = model_.width_px();
+  const int W = width_;
   S_out->assign(dome_.size(), Vector3d::Zero());
   H.assign(dome_.size(), 0.0);
   Peak best;
@@ -453,7 +567,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
       const float* L = cursor.at(i);
       double f = w[k], fz = wz[k];
       if (vignetting) {
-        const double v = radiometry.vignetting.at(pixels[i] % W, pixels[i] / W);
+        const double v = vignetting_at_samples.at(pixels[i] % W, pixels[i] / W);
         f /= v, fz /= v;
       }
       sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
@@ -469,7 +583,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     const float* L = cursor.at(j);
     double f = splits_[k].weight_sr, fz = splits_[k].weight_z;
     if (vignetting) {
-      const double v = radiometry.vignetting.at(splits_[k].pixel % W, splits_[k].pixel / W);
+      const double v = vignetting_at_samples.at(splits_[k].pixel % W, splits_[k].pixel / W);
       f /= v, fz /= v;
     }
     (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
@@ -641,6 +755,7 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
       }
     }
     sun.visible = true;
+    sun.centroid_px = table.imager_px(sun.centroid_px.x(), sun.centroid_px.y());  // reported in imager pixels
     sun.exclusion_radius_deg = r_excl / kDeg;
     sun.illuminance_lux = std::max(0.0, energy);
     if (sun.clipped) {
@@ -740,28 +855,28 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
   if (sun_detected(peak, mean_sky, options.sun)) {
     // Merge a window around the sun in full (every pixel, every exposure), then measure there.
-    const calib::CameraModel& model = table.model();
-    const double q[4] = {peak.x - 0.5, double(peak.y), peak.x + 0.5, double(peak.y)};
-    double v[6];
-    calib::PointStatus st[2];
-    model.unproject(q, 2, v, st);
+    const Vector3d a = table.ray_enu(peak.x - 0.5, peak.y), b = table.ray_enu(peak.x + 0.5, peak.y);
     double pixel_angle = 0.1 * kDeg;
-    if (calib::has_value(st[0]) && calib::has_value(st[1]))
-      pixel_angle = std::max(1e-6, std::acos(std::clamp(v[0] * v[3] + v[1] * v[4] + v[2] * v[5], -1.0, 1.0)));
+    if (a.allFinite() && b.allFinite()) pixel_angle = std::max(1e-6, std::acos(std::clamp(a.dot(b), -1.0, 1.0)));
     const int half = std::clamp(static_cast<int>(std::ceil(options.sun_window_deg * kDeg / pixel_angle)), 16, 2048);
     const int x0 = std::max(0, peak.x - half), y0 = std::max(0, peak.y - half);
-    const int x1 = std::min(model.width_px(), peak.x + half + 1), y1 = std::min(model.height_px(), peak.y + half + 1);
+    const int x1 = std::min(table.width_px(), peak.x + half + 1), y1 = std::min(table.height_px(), peak.y + half + 1);
+    const bool bayer = table.options().cfa != Cfa::None;
     std::vector<BracketFrame> crops;
-    for (const auto& f : frames) {
-      BracketFrame c;
-      c.exposure_s = f.exposure_s, c.gain = f.gain, c.path = f.path;
-      c.image = Image16(x1 - x0, y1 - y0, f.image.channels);
-      for (int y = y0; y < y1; ++y)
-        std::copy(f.image.pixel(x0, y), f.image.pixel(x0, y) + static_cast<std::size_t>(x1 - x0) * f.image.channels,
-                  c.image.pixel(0, y - y0));
-      crops.push_back(std::move(c));
+    if (bayer) {
+      crops = bin_bayer(frames, table.options().cfa, x0, y0, x1, y1, radiometry.saturation_dn);
+    } else {
+      for (const auto& f : frames) {
+        BracketFrame c;
+        c.exposure_s = f.exposure_s, c.gain = f.gain, c.path = f.path;
+        c.image = Image16(x1 - x0, y1 - y0, f.image.channels);
+        for (int y = y0; y < y1; ++y)
+          std::copy(f.image.pixel(x0, y), f.image.pixel(x0, y) + static_cast<std::size_t>(x1 - x0) * f.image.channels,
+                    c.image.pixel(0, y - y0));
+        crops.push_back(std::move(c));
+      }
     }
-    RadiometricModel shifted = radiometry;
+    RadiometricModel shifted = bayer ? binned_radiometry(radiometry) : radiometry;
     shifted.vignetting.centre_px -= Eigen::Vector2d(x0, y0);
     const MergeResult window = merge_bracket(crops, shifted, options.merge);
     measure_sun(table, RadianceWindow{&window.radiance, x0, y0, &window.clipped}, peak, mean_sky, options.sun, &S, &H,

@@ -46,6 +46,9 @@ struct RadiometricModel {
   Eigen::Matrix3d camera_to_rgb = Eigen::Matrix3d::Identity();  // camera RGB -> linear Rec. 709
   double scale = 1;              // cd/m^2 per (linear unit / (s * gain))
   double nd_transmittance = 1;   // of a neutral-density filter, (0, 1]
+  // Colour filter array of the raw frames: "none" (RGB or mono frames), "RGGB", "GRBG", "GBRG"
+  // or "BGGR" (1-channel mosaics; luminance/ reads them as 2x2 superpixels).
+  std::string cfa = "none";
   // Noise model for merge weights, in linear units (= DN above black for a linear camera):
   // variance = read_noise_dn^2 + linear * gain / gain_e_per_dn + quantisation (linear'(x)^2 / 12).
   double read_noise_dn = 2;

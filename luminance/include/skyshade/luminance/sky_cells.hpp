@@ -13,6 +13,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -24,7 +25,17 @@
 
 namespace skyshade::luminance {
 
+// Colour filter array of raw sensor frames. None: frames are RGB (or mono) already.
+enum class Cfa { None, RGGB, GRBG, GBRG, BGGR };
+// "none", "RGGB", "GRBG", "GBRG", "BGGR"; throws InvalidArgument naming the text.
+Cfa cfa_from_string(const std::string& text);
+const char* to_string(Cfa cfa);
+
 struct SkyTableOptions {
+  // Raw Bayer frames: the table works on 2x2 superpixels (R, mean of the two G, B), one RGB
+  // sample per quad, without demosaicing; its image is (W/2) x (H/2) and its pixel (x, y) is the
+  // imager's quad centred at (2x + 0.5, 2y + 0.5). A stride then counts superpixels.
+  Cfa cfa = Cfa::None;
   int stride_px = 1;             // sample one pixel per stride x stride block (1 = every pixel)
   int boundary_subsamples = 8;   // per axis, for footprints straddling a cell edge or the horizon
   int unproject_grid_px = 4;     // exact mrcal unprojection every this many px, bilinear between
@@ -54,6 +65,11 @@ class SkyTable {
 
   const Dome& dome() const { return dome_; }
   const calib::CameraModel& model() const { return model_; }
+  // The images the table reads: the imager's size, or its superpixels' for a Bayer table.
+  int width_px() const { return width_; }
+  int height_px() const { return height_; }
+  // Table pixel -> imager pixel (the superpixel's centre for a Bayer table).
+  Eigen::Vector2d imager_px(double x, double y) const { return {scale_ * x + offset_, scale_ * y + offset_}; }
   const Eigen::Matrix3d& R_enu_cam() const { return R_enu_cam_; }
   const SkyTableOptions& options() const { return options_; }
   const SkyTableStats& stats() const { return stats_; }
@@ -92,6 +108,8 @@ class SkyTable {
  private:
   SkyTable(const calib::CameraModel& model, const Dome& dome) : model_(model), dome_(dome) {}
   calib::CameraModel model_;
+  int width_ = 0, height_ = 0;       // of the table's image
+  double scale_ = 1, offset_ = 0;    // imager px = scale * table px + offset
   Dome dome_;
   Eigen::Matrix3d R_enu_cam_;
   SkyTableOptions options_;
@@ -182,6 +200,18 @@ struct BracketMeasureOptions {
 SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<BracketFrame>& frames,
                                    const RadiometricModel& radiometry, const BracketMeasureOptions& options = {},
                                    BracketWorkspace* workspace = nullptr);
+
+// 2x2 superpixels of raw Bayer frames (1 channel, the imager's size), every channel at the quad's
+// centre, in DN with the black level kept, for superpixels [x0, x1) x [y0, y1) (x1, y1 <= 0: to
+// the end). G is the mean of the quad's two G (rounded down on even and up on odd superpixels,
+// unbiased over any area); R and B are bilinear over their four nearest (9:3:3:1), so that a
+// gradient does not shift them half a pixel against G. A value that mixes in a pixel at or above
+// clip_dn is that pixel's value (the merge then sees it clipped). Throws InvalidArgument (not 1
+// channel, region outside, Cfa::None).
+std::vector<BracketFrame> bin_bayer(const std::vector<BracketFrame>& raw, Cfa cfa, int x0 = 0, int y0 = 0,
+                                    int x1 = 0, int y1 = 0, double clip_dn = 65535);
+// The radiometric model in superpixel coordinates (the vignetting's centre and radius).
+RadiometricModel binned_radiometry(const RadiometricModel& radiometry);
 
 // Clear-sky direct normal illuminance (lux) at a sun elevation, for a sun clipped in every
 // exposure: Meinel's transmittance with Kasten & Young's air mass, 93 lm/W. A flagged estimate.
