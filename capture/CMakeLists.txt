@@ -5,10 +5,14 @@ set(CAPTURE_SOURCES
   src/frame.cpp
   # @anchor capture-sources-record (recorder, replay, v4l2)
   # @anchor capture-sources-aravis (aravis, bracket, auto exposure)
+  src/aravis_source.cpp src/bracket.cpp src/auto_exposure.cpp
 )
 set(CAPTURE_PRIVATE_DEPS)
 # @anchor capture-deps-record
 # @anchor capture-deps-aravis
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
+list(APPEND CAPTURE_PRIVATE_DEPS PkgConfig::ARAVIS)
 skyshade_module(capture
   SOURCES ${CAPTURE_SOURCES}
   PUBLIC_DEPS skyshade::calib

@@ -48,6 +48,20 @@ skyshade_test(test_detect skyshade::calib)
 skyshade_test(test_calibrate_vnl skyshade::calib)
 # @anchor tests-capture-record
 # @anchor tests-capture-aravis
+skyshade_test(test_bracket skyshade::capture)
+skyshade_test(test_auto_exposure skyshade::capture)
+# Aravis over loopback: the in-process fake camera and arv-fake-gv-camera-0.8. Two network fakes
+# on 127.0.0.1 mix their traffic, so every test of this binary holds one lock.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ARAVIS_TEST REQUIRED IMPORTED_TARGET aravis-0.8)
+find_program(SKYSHADE_ARV_FAKE_GV_CAMERA arv-fake-gv-camera-0.8)
+add_executable(test_aravis test_aravis.cpp)
+target_link_libraries(test_aravis PRIVATE skyshade::capture PkgConfig::ARAVIS_TEST
+                      GTest::gtest_main skyshade::compile_options)
+target_compile_definitions(test_aravis PRIVATE
+  SKYSHADE_ARV_FAKE_GV_CAMERA="${SKYSHADE_ARV_FAKE_GV_CAMERA}")
+gtest_discover_tests(test_aravis DISCOVERY_TIMEOUT 60
+  PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120)
 # @anchor tests-register
 skyshade_test(test_registration skyshade::calib)
 # @anchor tests-render

@@ -100,6 +100,7 @@ class BracketController {
   double current_exposure_s_ = 0;  // last exposure written (0 = never)
   std::int64_t change_host_ns_ = 0;
   int settle_left_ = 0;
+  int pending_triggers_ = 0;  // triggers sent whose frame has not arrived
   std::uint64_t next_bracket_id_ = 0;
   BracketStats stats_;
 };

@@ -1,0 +1,485 @@
+// Aravis on the real stack over loopback: the in-process fake GigE Vision camera sends images of
+// our own over real GVSP (arv_fake_camera_set_fill_pattern), and arv-fake-gv-camera-0.8 runs as
+// a subprocess for packet loss and for a camera killed mid-stream. Every test of this binary
+// holds the CTest resource lock aravis_loopback (two network fakes on 127.0.0.1 mix traffic).
+#include <gtest/gtest.h>
+#include <arv.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <thread>
+
+#include "skyshade/capture/aravis_source.hpp"
+#include "skyshade/capture/bracket.hpp"
+#include "skyshade/capture/clock.hpp"
+#include "skyshade/error.hpp"
+
+extern char** environ;
+
+namespace sc = skyshade::capture;
+using namespace std::chrono_literals;
+
+namespace {
+
+// --- Images of our own: a 16-byte header (frame counter, exposure in us, gain) and then bytes
+// from a counter-seeded generator, so a receiver can rebuild the exact image from its header.
+std::uint64_t mix(std::uint64_t x) {
+  x += 0x9e3779b97f4a7c15ull;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
+  return x ^ (x >> 31);
+}
+
+void make_image(std::uint8_t* d, std::size_t size, std::uint64_t counter, std::uint32_t exposure_us,
+                std::uint32_t gain) {
+  std::uint8_t header[16] = {};
+  std::memcpy(header, &counter, 8);
+  std::memcpy(header + 8, &exposure_us, 4);
+  std::memcpy(header + 12, &gain, 4);
+  const std::size_t h = std::min<std::size_t>(16, size);
+  std::memcpy(d, header, h);
+  for (std::size_t i = h; i < size; i += 8) {
+    const std::uint64_t r = mix(counter * 0x100000001b3ull + i);
+    std::memcpy(d + i, &r, std::min<std::size_t>(8, size - i));
+  }
+}
+
+struct Header {
+  std::uint64_t counter;
+  std::uint32_t exposure_us;
+  std::uint32_t gain;
+};
+Header header_of(const sc::Frame& f) {
+  Header h{};
+  std::memcpy(&h.counter, f.data.data(), 8);
+  std::memcpy(&h.exposure_us, f.data.data() + 8, 4);
+  std::memcpy(&h.gain, f.data.data() + 12, 4);
+  return h;
+}
+
+std::atomic<std::uint64_t> g_counter{0};
+
+// The fake sends width x height x bytes-per-pixel bytes of the buffer (it checked the buffer
+// holds them before calling us); arv_buffer_get_data's size is the received size, 0 here.
+void fill_pattern(ArvBuffer* buffer, void* /*data*/, guint32 exposure_us, guint32 gain,
+                  ArvPixelFormat format) {
+  auto* d = static_cast<std::uint8_t*>(const_cast<void*>(arv_buffer_get_data(buffer, nullptr)));
+  const auto size = static_cast<std::size_t>(arv_buffer_get_image_width(buffer)) *
+                    static_cast<std::size_t>(arv_buffer_get_image_height(buffer)) *
+                    (ARV_PIXEL_FORMAT_BIT_PER_PIXEL(format) / 8);
+  make_image(d, size, g_counter++, exposure_us, gain);
+}
+
+struct GObjectUnref {
+  void operator()(gpointer p) const {
+    if (p != nullptr) g_object_unref(p);
+  }
+};
+
+// The in-process fake: a real GVCP/GVSP server thread on 127.0.0.1 inside this test process.
+class InProcessFake : public ::testing::Test {
+ protected:
+  static constexpr const char* kSerial = "SKYTEST";
+  static constexpr const char* kId = "Aravis-Fake-SKYTEST";
+  void SetUp() override {
+    fake_.reset(arv_gv_fake_camera_new("127.0.0.1", kSerial));
+    ASSERT_TRUE(fake_ && arv_gv_fake_camera_is_running(fake_.get()))
+        << "cannot start the in-process fake GigE Vision camera on 127.0.0.1";
+    arv_fake_camera_set_fill_pattern(arv_gv_fake_camera_get_fake_camera(fake_.get()),
+                                     fill_pattern, nullptr);
+  }
+  void TearDown() override { fake_.reset(); }
+
+  static sc::AravisOptions options() {
+    sc::AravisOptions o;
+    o.device_id = kId;
+    o.width = 256;
+    o.height = 192;
+    o.frame_rate_hz = 100;
+    o.exposure_s = 0.002;
+    return o;
+  }
+
+  // Checks a Good frame against the image its header says the fake rendered, byte for byte.
+  static void expect_injected(const sc::Frame& f) {
+    ASSERT_EQ(f.status, sc::FrameStatus::Good);
+    ASSERT_GE(f.data.size(), 16u);
+    const Header h = header_of(f);
+    std::vector<std::uint8_t> want(f.data.size());
+    make_image(want.data(), want.size(), h.counter, h.exposure_us, h.gain);
+    EXPECT_EQ(std::memcmp(want.data(), f.data.data(), want.size()), 0)
+        << "frame " << f.sequence << " differs from the injected image " << h.counter;
+  }
+
+  std::unique_ptr<ArvGvFakeCamera, GObjectUnref> fake_;
+};
+
+// --- arv-fake-gv-camera-0.8 as a subprocess.
+class FakeProcess {
+ public:
+  FakeProcess(std::string serial, int lost_per_thousand = 0)
+      : serial_(std::move(serial)), lost_(lost_per_thousand) {}
+  ~FakeProcess() { stop(SIGINT); }
+  void start() {
+    std::vector<std::string> args = {SKYSHADE_ARV_FAKE_GV_CAMERA, "-i", "127.0.0.1", "-s", serial_};
+    if (lost_ > 0) {
+      args.push_back("-r");
+      args.push_back(std::to_string(lost_));
+    }
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    ASSERT_EQ(posix_spawn(&pid_, argv[0], nullptr, nullptr, argv.data(), environ), 0)
+        << "cannot run " << argv[0];
+  }
+  // SIGINT: the fake's clean shutdown; SIGKILL: a camera that vanishes.
+  void stop(int sig) {
+    if (pid_ <= 0) return;
+    kill(pid_, sig);
+    waitpid(pid_, nullptr, 0);
+    pid_ = -1;
+  }
+  std::string id() const { return "Aravis-Fake-" + serial_; }
+
+ private:
+  std::string serial_;
+  int lost_;
+  pid_t pid_ = -1;
+};
+
+bool have_fake_binary() { return std::strlen(SKYSHADE_ARV_FAKE_GV_CAMERA) > 0; }
+
+// Opens the source, retrying while the subprocess fake comes up.
+std::unique_ptr<sc::AravisSource> open_when_up(const sc::AravisOptions& o) {
+  const auto t0 = sc::monotonic_now_ns();
+  for (;;) {
+    try {
+      return std::make_unique<sc::AravisSource>(o);
+    } catch (const skyshade::IoError&) {
+      if (sc::monotonic_now_ns() - t0 > 8'000'000'000) throw;
+      std::this_thread::sleep_for(100ms);
+    }
+  }
+}
+
+}  // namespace
+
+TEST(AravisFormats, MappingCarriesEveryBit) {
+  auto m = sc::map_aravis_pixel_format(ARV_PIXEL_FORMAT_MONO_12);
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->format, sc::PixelFormat::Mono16);
+  EXPECT_EQ(m->bits_per_sample, 12);
+  m = sc::map_aravis_pixel_format(ARV_PIXEL_FORMAT_BAYER_GB_10);
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->format, sc::PixelFormat::BayerGB16);
+  EXPECT_EQ(m->bits_per_sample, 10);
+  m = sc::map_aravis_pixel_format(ARV_PIXEL_FORMAT_BAYER_BG_8);
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->format, sc::PixelFormat::BayerBG8);
+  m = sc::map_aravis_pixel_format(ARV_PIXEL_FORMAT_MONO_12_PACKED);
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->packing, sc::AravisFormatMapping::Packing::Mono12Packed);
+  // Formats we would have to convert lossily are refused, not guessed.
+  EXPECT_FALSE(sc::map_aravis_pixel_format(ARV_PIXEL_FORMAT_MONO_8_SIGNED));
+  EXPECT_FALSE(sc::map_aravis_pixel_format(0xdeadbeef));
+}
+
+TEST(AravisFormats, Unpack12BitBothPackings) {
+  const std::vector<std::uint16_t> px = {0xabc, 0x123, 0xfff, 0x000, 0x801};
+  // Pack by the definitions in the header, then unpack.
+  std::vector<std::uint8_t> gige, pfnc;
+  for (std::size_t i = 0; i < px.size(); i += 2) {
+    const std::uint16_t a = px[i], b = i + 1 < px.size() ? px[i + 1] : 0;
+    gige.insert(gige.end(), {static_cast<std::uint8_t>(a >> 4),
+                             static_cast<std::uint8_t>((a & 0xf) | ((b & 0xf) << 4)),
+                             static_cast<std::uint8_t>(b >> 4)});
+    pfnc.insert(pfnc.end(), {static_cast<std::uint8_t>(a & 0xff),
+                             static_cast<std::uint8_t>((a >> 8) | ((b & 0xf) << 4)),
+                             static_cast<std::uint8_t>(b >> 4)});
+  }
+  std::vector<std::uint16_t> out(px.size());
+  sc::unpack_mono12_packed(gige.data(), px.size(), out.data());
+  EXPECT_EQ(out, px);
+  sc::unpack_mono12p(pfnc.data(), px.size(), out.data());
+  EXPECT_EQ(out, px);
+}
+
+TEST(AravisOptionsTest, BadValuesAreRefused) {
+  auto bad = [](auto edit) {
+    sc::AravisOptions o;
+    o.device_id = "nowhere";
+    edit(o);
+    EXPECT_THROW(o.validate(), skyshade::InvalidArgument);
+  };
+  bad([](sc::AravisOptions& o) { o.exposure_s = -1; });
+  bad([](sc::AravisOptions& o) { o.exposure_s = std::nan(""); });
+  bad([](sc::AravisOptions& o) { o.n_buffers = 1; });
+  bad([](sc::AravisOptions& o) { o.packet_size = 70000; });
+  bad([](sc::AravisOptions& o) { o.width = 0; });
+  bad([](sc::AravisOptions& o) { o.gain = INFINITY; });
+  bad([](sc::AravisOptions& o) { o.reconnect_max_backoff = 1ms; });
+}
+
+TEST(AravisOpen, MissingCameraIsAnIoErrorNamingIt) {
+  sc::AravisOptions o;
+  o.device_id = "Aravis-Fake-NOSUCHCAMERA";
+  try {
+    sc::AravisSource s(o);
+    FAIL() << "opened a camera that does not exist";
+  } catch (const skyshade::IoError& e) {
+    EXPECT_NE(std::string(e.what()).find("NOSUCHCAMERA"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(InProcessFake, IsListed) {
+  bool found = false;
+  for (const auto& d : sc::list_aravis_devices())
+    if (d.camera_id == std::string("aravis:") + kId) {
+      found = true;
+      EXPECT_EQ(d.protocol, "GigEVision");
+      EXPECT_EQ(d.serial, kSerial);
+      EXPECT_EQ(d.address, "127.0.0.1");
+    }
+  EXPECT_TRUE(found);
+}
+
+TEST_F(InProcessFake, Mono8FramesAreBitIdenticalToTheInjectedImages) {
+  sc::AravisSource src(options());
+  EXPECT_EQ(src.info().camera_id, std::string("aravis:") + kId);
+  src.start();
+  std::uint64_t last_seq = 0, last_counter = 0;
+  std::int64_t last_device = 0;
+  for (int i = 0; i < 30; ++i) {
+    const auto before = sc::monotonic_now_ns();
+    auto f = src.next(2s);
+    ASSERT_TRUE(f) << "no frame " << i;
+    EXPECT_EQ(f->format, sc::PixelFormat::Mono8);
+    EXPECT_EQ(f->width, 256);
+    EXPECT_EQ(f->height, 192);
+    EXPECT_EQ(f->data.size(), 256u * 192u);
+    expect_injected(*f);
+    const Header h = header_of(*f);
+    EXPECT_EQ(h.exposure_us, 2000u);
+    EXPECT_DOUBLE_EQ(f->exposure_requested_s, 0.002);
+    EXPECT_DOUBLE_EQ(f->exposure_readback_s, 0.002);
+    EXPECT_LE(f->t.host_monotonic_ns, sc::monotonic_now_ns());
+    EXPECT_GT(f->t.host_monotonic_ns, before - 1'000'000'000);
+    EXPECT_NEAR(static_cast<double>(f->t.wall_ns), static_cast<double>(sc::wall_now_ns()), 2e9);
+    if (i > 0) {
+      EXPECT_EQ(f->sequence, last_seq + 1);  // across the 16-bit block id wrap too
+      EXPECT_EQ(h.counter, last_counter + 1);
+      EXPECT_GT(f->t.device_ns, last_device);
+    }
+    last_seq = f->sequence;
+    last_counter = h.counter;
+    last_device = f->t.device_ns;
+  }
+  const auto s = src.stats();
+  EXPECT_EQ(s.frames_good, 30u);
+  EXPECT_EQ(s.frames_incomplete + s.frames_timeout + s.frames_corrupt, 0u);
+  EXPECT_EQ(s.sequence_gaps, 0u);
+  EXPECT_EQ(s.packets_lost, 0u);
+  src.stop();
+}
+
+TEST_F(InProcessFake, Mono16AndBayerKeepTheirLayout) {
+  for (const char* fmt : {"Mono16", "BayerRG8", "BayerBG8"}) {
+    auto o = options();
+    o.pixel_format = fmt;
+    sc::AravisSource src(o);
+    src.start();
+    auto f = src.next(2s);
+    ASSERT_TRUE(f) << fmt;
+    EXPECT_STREQ(sc::to_string(f->format), fmt);
+    EXPECT_EQ(f->bits_per_sample, std::string(fmt) == "Mono16" ? 16 : 8);
+    EXPECT_EQ(f->data.size(), 256u * 192u * static_cast<std::size_t>(sc::bytes_per_pixel(f->format)));
+    expect_injected(*f);
+    src.stop();
+  }
+}
+
+TEST_F(InProcessFake, UnknownPixelFormatIsRefused) {
+  auto o = options();
+  o.pixel_format = "Mono12Packed";  // the fake has no such entry
+  EXPECT_THROW(sc::AravisSource{o}, skyshade::IoError);
+}
+
+TEST_F(InProcessFake, ExposureAndGainAreAppliedAndReadBack) {
+  sc::AravisSource src(options());
+  src.start();
+  ASSERT_TRUE(src.set_exposure_s(0.0123456));
+  EXPECT_NEAR(src.link_stats().exposure_readback_s, 0.012345, 1.5e-6);  // us steps
+  ASSERT_TRUE(src.set_gain_db(3));
+  // The fake renders with the register values: within a few frames the images say so.
+  bool seen = false;
+  for (int i = 0; i < 20 && !seen; ++i) {
+    auto f = src.next(2s);
+    ASSERT_TRUE(f);
+    const Header h = header_of(*f);
+    seen = h.exposure_us == 12345 && h.gain == 3;
+  }
+  EXPECT_TRUE(seen);
+  EXPECT_THROW(src.set_exposure_s(-1), skyshade::InvalidArgument);
+}
+
+TEST_F(InProcessFake, SoftwareTriggeredBracketNeverMixesExposures) {
+  sc::AravisSource src(options());
+  sc::BracketOptions bo;
+  bo.exposures_s = {0.001, 0.004, 0.016};
+  bo.settle_frames = 0;
+  sc::BracketController bc(src, bo);
+  ASSERT_TRUE(bc.uses_software_trigger());
+  src.start();
+  for (std::uint64_t b = 0; b < 4; ++b) {
+    const auto frames = bc.next_bracket();
+    ASSERT_EQ(frames.size(), 3u);
+    for (std::size_t k = 0; k < 3; ++k) {
+      expect_injected(frames[k]);
+      EXPECT_EQ(frames[k].bracket_index, static_cast<int>(k));
+      EXPECT_EQ(frames[k].bracket_id, b);
+      // What the fake actually rendered with, from inside the image:
+      EXPECT_EQ(header_of(frames[k]).exposure_us,
+                static_cast<std::uint32_t>(std::lround(bo.exposures_s[k] * 1e6)));
+    }
+  }
+  EXPECT_EQ(bc.stats().frames_accepted, 12u);
+  EXPECT_EQ(bc.stats().triggers, 12u);
+}
+
+TEST_F(InProcessFake, FreeRunningBracketNeverMixesExposures) {
+  auto o = options();
+  o.frame_rate_hz = 200;
+  sc::AravisSource src(o);
+  sc::BracketOptions bo;
+  bo.exposures_s = {0.0005, 0.002, 0.008};
+  bo.trigger = sc::BracketTrigger::FreeRunning;
+  bo.settle_frames = 1;  // a frame rendered before the write may still be on the wire
+  bo.frames_per_exposure = 2;
+  sc::BracketController bc(src, bo);
+  src.start();
+  for (std::uint64_t b = 0; b < 4; ++b) {
+    const auto frames = bc.next_bracket();
+    ASSERT_EQ(frames.size(), 6u);
+    for (std::size_t i = 0; i < frames.size(); ++i) {
+      expect_injected(frames[i]);
+      EXPECT_EQ(header_of(frames[i]).exposure_us,
+                static_cast<std::uint32_t>(std::lround(bo.exposures_s[i / 2] * 1e6)))
+          << "bracket " << b << " frame " << i;
+    }
+  }
+  EXPECT_GT(bc.stats().frames_discarded(), 0u);
+}
+
+TEST(AravisSubprocess, PacketLossIsCountedAndNeverPassedOnAsGood) {
+  if (!have_fake_binary()) GTEST_SKIP() << "arv-fake-gv-camera-0.8 not found at configure time";
+  FakeProcess fake("SKYLOSS", 30);  // 3% of GVSP packets dropped, never resent
+  fake.start();
+  sc::AravisOptions o;
+  o.device_id = fake.id();
+  o.width = 512;
+  o.height = 512;
+  o.frame_rate_hz = 50;
+  o.packet_resend = false;
+  o.packet_timeout = 5ms;
+  o.frame_retention = 50ms;
+  auto src = open_when_up(o);
+  src->start();
+  int good = 0, bad = 0;
+  for (int i = 0; i < 60; ++i) {
+    auto f = src->next(2s);
+    ASSERT_TRUE(f);
+    if (f->status == sc::FrameStatus::Good) {
+      ++good;
+      EXPECT_EQ(f->data.size(), 512u * 512u);
+    } else {
+      ++bad;
+      EXPECT_TRUE(f->data.empty()) << "a damaged frame carries no pixels";
+    }
+  }
+  const auto s = src->stats();
+  EXPECT_EQ(s.frames_good, static_cast<std::uint64_t>(good));
+  EXPECT_EQ(s.frames_incomplete + s.frames_timeout + s.frames_corrupt,
+            static_cast<std::uint64_t>(bad));
+  // 512x512 Mono8 is ~180 packets a frame: at 3% nearly every frame loses one.
+  EXPECT_GT(bad, 30);
+  EXPECT_GT(s.packets_lost, 60u);
+  src->stop();
+}
+
+TEST(AravisSubprocess, KilledCameraIsReportedReconnectedAndReconfigured) {
+  if (!have_fake_binary()) GTEST_SKIP() << "arv-fake-gv-camera-0.8 not found at configure time";
+  FakeProcess fake("SKYKILL");
+  fake.start();
+  std::mutex mu;
+  std::vector<std::pair<sc::AravisEvent, std::int64_t>> events;
+  sc::AravisOptions o;
+  o.device_id = fake.id();
+  o.width = 320;
+  o.height = 240;
+  o.frame_rate_hz = 50;
+  o.exposure_s = 0.0033;  // the restarted fake comes back at its default 10 ms
+  o.lost_after = 300ms;
+  o.give_up_after = 3s;
+  o.on_event = [&](sc::AravisEvent e, const std::string&) {
+    std::lock_guard<std::mutex> lock(mu);
+    events.emplace_back(e, sc::monotonic_now_ns());
+  };
+  auto src = open_when_up(o);
+  src->start();
+  for (int i = 0; i < 10; ++i) ASSERT_TRUE(src->next(2s));
+
+  fake.stop(SIGKILL);
+  const auto killed_ns = sc::monotonic_now_ns();
+  // Loss is reported from next() once lost_after passes without a frame.
+  while (src->link_stats().losses == 0) {
+    EXPECT_FALSE(src->next(50ms).has_value());
+    ASSERT_LT(sc::monotonic_now_ns() - killed_ns, 2'000'000'000) << "loss not reported";
+  }
+  const double detect_s = static_cast<double>(src->link_stats().last_loss_host_ns - killed_ns) * 1e-9;
+  EXPECT_LT(detect_s, 0.3 + 0.2);
+  EXPECT_FALSE(src->link_stats().connected);
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.front().first, sc::AravisEvent::Lost);
+
+  fake.start();
+  std::optional<sc::Frame> f;
+  const auto restarted_ns = sc::monotonic_now_ns();
+  while (!f) {
+    f = src->next(100ms);
+    ASSERT_LT(sc::monotonic_now_ns() - restarted_ns, 5'000'000'000) << "no reconnect";
+  }
+  EXPECT_EQ(src->stats().reconnects, 1u);
+  EXPECT_TRUE(src->link_stats().connected);
+  // Settings re-applied on the fresh camera: the read-back comes from the device.
+  EXPECT_NEAR(f->exposure_readback_s, 0.0033, 1e-6);
+  EXPECT_EQ(f->width, 320);
+  EXPECT_EQ(f->height, 240);
+  for (int i = 0; i < 5; ++i) {
+    auto g = src->next(2s);
+    ASSERT_TRUE(g);
+    EXPECT_GT(g->sequence, f->sequence);  // the sequence continues, never restarts
+    f = g;
+  }
+  std::printf("[ info ] loss reported %.3f s after SIGKILL; streaming %.3f s after restart\n",
+              detect_s, static_cast<double>(sc::monotonic_now_ns() - restarted_ns) * 1e-9);
+
+  // Gone for good: IoError once give_up_after has passed.
+  fake.stop(SIGKILL);
+  const auto gone_ns = sc::monotonic_now_ns();
+  EXPECT_THROW(
+      {
+        for (;;) {
+          src->next(100ms);
+          if (sc::monotonic_now_ns() - gone_ns > 10'000'000'000) break;
+        }
+      },
+      skyshade::IoError);
+  EXPECT_EQ(src->link_stats().losses, 2u);
+  EXPECT_GE(src->link_stats().reconnect_attempts, 2u);
+}
