@@ -12,7 +12,13 @@ skyshade_module(runtime
     src/basis_store.cpp
     src/recombine.cpp
     # @anchor runtime-sources-render
+    src/egl_context.cpp
+    src/compositor.cpp
     src/sky_input.cpp
     src/shading.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)
+# render (shading, compositor)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SKYSHADE_EGL REQUIRED IMPORTED_TARGET egl opengl)
+target_link_libraries(skyshade_runtime PRIVATE PkgConfig::SKYSHADE_EGL)

@@ -65,5 +65,6 @@ gtest_discover_tests(test_aravis DISCOVERY_TIMEOUT 60
 # @anchor tests-register
 skyshade_test(test_registration skyshade::calib)
 # @anchor tests-render
+skyshade_test(test_compositor skyshade::runtime)
 skyshade_test(test_shading skyshade::runtime)
 # @anchor tests-session

@@ -1,0 +1,527 @@
+#include "skyshade/runtime/compositor.hpp"
+
+#define GL_GLEXT_PROTOTYPES 1
+#include <GL/glcorearb.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <numbers>
+#include <string>
+
+#include <Eigen/Dense>
+
+#include "skyshade/error.hpp"
+#include "skyshade/runtime/egl_context.hpp"
+
+namespace skyshade::runtime {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
+
+void check_gl(const char* what) {
+  const GLenum e = glGetError();
+  if (e != GL_NO_ERROR) {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "OpenGL error 0x%04X after %s", e, what);
+    throw Error(buf);
+  }
+}
+
+GLuint compile(GLenum type, const char* src) {
+  const GLuint s = glCreateShader(type);
+  glShaderSource(s, 1, &src, nullptr);
+  glCompileShader(s);
+  GLint ok = 0;
+  glGetShaderiv(s, GL_COMPILE_STATUS, &ok);
+  if (!ok) {
+    char log[2048] = {0};
+    glGetShaderInfoLog(s, sizeof log, nullptr, log);
+    glDeleteShader(s);
+    throw Error(std::string("OpenGL: shader does not compile: ") + log);
+  }
+  return s;
+}
+
+GLuint link(const char* vs, const char* fs) {
+  const GLuint v = compile(GL_VERTEX_SHADER, vs);
+  GLuint f = 0;
+  try {
+    f = compile(GL_FRAGMENT_SHADER, fs);
+  } catch (...) {
+    glDeleteShader(v);
+    throw;
+  }
+  const GLuint p = glCreateProgram();
+  glAttachShader(p, v);
+  glAttachShader(p, f);
+  glLinkProgram(p);
+  glDeleteShader(v);
+  glDeleteShader(f);
+  GLint ok = 0;
+  glGetProgramiv(p, GL_LINK_STATUS, &ok);
+  if (!ok) {
+    char log[2048] = {0};
+    glGetProgramInfoLog(p, sizeof log, nullptr, log);
+    glDeleteProgram(p);
+    throw Error(std::string("OpenGL: program does not link: ") + log);
+  }
+  return p;
+}
+
+constexpr const char* kSceneVs = R"(#version 330 core
+layout(location = 0) in vec3 p_enu;
+layout(location = 1) in vec3 attr;
+uniform mat4 M;
+out vec3 v_attr;
+void main() { gl_Position = M * vec4(p_enu, 1.0); v_attr = attr; }
+)";
+constexpr const char* kPlaneFs = R"(#version 330 core
+in vec3 v_attr;
+uniform sampler2D alpha;
+out vec4 o;
+void main() { o = vec4(texture(alpha, v_attr.xy).rgb, 1.0); }
+)";
+constexpr const char* kModelFs = R"(#version 330 core
+in vec3 v_attr;
+out vec4 o;
+void main() { o = vec4(v_attr, 1.0); }
+)";
+constexpr const char* kWarpVs = R"(#version 330 core
+void main() {
+  vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(2.0 * p - 1.0, 0.0, 1.0);
+}
+)";
+constexpr const char* kWarpFs = R"(#version 330 core
+uniform sampler2D lut;
+uniform sampler2D background;
+uniform sampler2D planes;
+uniform sampler2D model;
+uniform int srgb;
+out vec4 o;
+vec3 to_linear(vec3 c) { return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c)); }
+vec3 to_srgb(vec3 c) { return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), c)); }
+void main() {
+  ivec2 px = ivec2(gl_FragCoord.xy);
+  vec3 b = texelFetch(background, px, 0).rgb;
+  vec2 st = texelFetch(lut, px, 0).rg;
+  if (st.x < 0.0) { o = vec4(b, 1.0); return; }
+  if (srgb == 1) b = to_linear(b);
+  vec3 a = clamp(texture(planes, st).rgb, 0.0, 1.0);
+  vec4 m = clamp(texture(model, st), 0.0, 1.0);
+  vec3 c = clamp(b * (1.0 - a) * (1.0 - m.a) + m.rgb, 0.0, 1.0);
+  if (srgb == 1) c = to_srgb(c);
+  o = vec4(c, 1.0);
+}
+)";
+
+void set_texture_params(GLenum filter) {
+  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, static_cast<GLint>(filter));
+  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, static_cast<GLint>(filter));
+  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE);
+}
+
+float clamp01(float v) { return std::isfinite(v) ? std::clamp(v, 0.0f, 1.0f) : 0.0f; }
+
+}  // namespace
+
+void CompositorOptions::validate() const {
+  if (!(supersample >= 0.25 && supersample <= 8))
+    throw InvalidArgument("compositor supersample must be in [0.25, 8], got " + format_value(supersample));
+  if (!(max_half_angle_deg > 1 && max_half_angle_deg < 89))
+    throw InvalidArgument("compositor max_half_angle_deg must be in (1, 89), got " + format_value(max_half_angle_deg));
+  if (max_pinhole_px < 16 || max_pinhole_px > 16384)
+    throw InvalidArgument("compositor max_pinhole_px must be in [16, 16384], got " + std::to_string(max_pinhole_px));
+  if (!(near_m > 0 && far_m > near_m && std::isfinite(far_m)))
+    throw InvalidArgument("compositor needs 0 < near_m < far_m, got " + format_value(near_m) + ", " + format_value(far_m));
+}
+
+struct Compositor::Impl {
+  EglContext egl;
+  CompositorOptions options;
+  int width = 0, height = 0;
+  PinholeCamera pin;
+  std::size_t outside = 0;
+  // GL objects, deleted in the destructor with the context current.
+  GLuint scene_program = 0, model_program = 0, warp_program = 0;
+  GLuint lut_tex = 0, background_tex = 0, planes_tex = 0, model_tex = 0, out_tex = 0;
+  GLuint pin_fbo = 0, pin_depth = 0, out_fbo = 0, empty_vao = 0;
+  GLuint model_vao = 0, model_pos_vbo = 0, model_col_vbo = 0;
+  GLsizei model_vertices = 0;
+  struct Plane {
+    ShadowPlane plane;
+    GLuint vao = 0, vbo = 0, tex = 0;
+  };
+  std::vector<Plane> planes;
+  double pending_upload_ms = 0;
+
+  explicit Impl(EglContext e) : egl(std::move(e)) {}
+  ~Impl() {
+    try {
+      egl.make_current();
+    } catch (...) {
+      return;  // the context is gone; so are its objects
+    }
+    for (auto& p : planes) {
+      glDeleteVertexArrays(1, &p.vao);
+      glDeleteBuffers(1, &p.vbo);
+      glDeleteTextures(1, &p.tex);
+    }
+    const GLuint textures[] = {lut_tex, background_tex, planes_tex, model_tex, out_tex};
+    glDeleteTextures(5, textures);
+    glDeleteFramebuffers(1, &pin_fbo);
+    glDeleteFramebuffers(1, &out_fbo);
+    glDeleteRenderbuffers(1, &pin_depth);
+    glDeleteVertexArrays(1, &empty_vao);
+    glDeleteVertexArrays(1, &model_vao);
+    glDeleteBuffers(1, &model_pos_vbo);
+    glDeleteBuffers(1, &model_col_vbo);
+    glDeleteProgram(scene_program);
+    glDeleteProgram(model_program);
+    glDeleteProgram(warp_program);
+  }
+
+  void build_lut(const calib::CameraModel& hmd);
+  void build_gl();
+};
+
+void Compositor::Impl::build_lut(const calib::CameraModel& hmd) {
+  const std::size_t n = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
+  std::vector<double> q(2 * n), v(3 * n);
+  std::vector<calib::PointStatus> status(n);
+  for (int y = 0; y < height; ++y)
+    for (int x = 0; x < width; ++x) {
+      const std::size_t k = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+      q[2 * k] = x, q[2 * k + 1] = y;
+    }
+  hmd.unproject(q.data(), n, v.data(), status.data());
+  // The lens's focal length at the image centre, from two neighbouring unprojections.
+  const double c[4] = {0.5 * (width - 1), 0.5 * (height - 1), 0.5 * (width - 1) + 1, 0.5 * (height - 1)};
+  double vc[6];
+  calib::PointStatus sc[2];
+  hmd.unproject(c, 2, vc, sc);
+  if (!calib::has_value(sc[0]) || !calib::has_value(sc[1]))
+    throw InvalidArgument("compositor: the HMD model cannot unproject its own image centre");
+  const double dot = vc[0] * vc[3] + vc[1] * vc[4] + vc[2] * vc[5];
+  const double f_centre = 1.0 / std::max(1e-12, std::acos(std::clamp(dot, -1.0, 1.0)));
+  const double max_tan = std::tan(options.max_half_angle_deg * std::numbers::pi / 180);
+  double tx0 = 1e300, tx1 = -1e300, ty0 = 1e300, ty1 = -1e300;
+  std::vector<bool> inside(n, false);
+  for (std::size_t k = 0; k < n; ++k) {
+    const double x = v[3 * k], y = v[3 * k + 1], z = v[3 * k + 2];
+    if (!calib::has_value(status[k]) || !(z > 0)) continue;
+    const double tx = x / z, ty = y / z;
+    if (std::hypot(tx, ty) > max_tan) continue;
+    inside[k] = true;
+    tx0 = std::min(tx0, tx), tx1 = std::max(tx1, tx), ty0 = std::min(ty0, ty), ty1 = std::max(ty1, ty);
+  }
+  if (tx0 > tx1) throw InvalidArgument("compositor: no pixel of the HMD model sees in front of the camera");
+  double f = options.supersample * f_centre;
+  const double span = std::max(tx1 - tx0, ty1 - ty0);
+  f = std::min(f, (options.max_pinhole_px - 2) / std::max(span, 1e-9));
+  pin.f_px = f;
+  pin.width_px = static_cast<int>(std::ceil(f * (tx1 - tx0))) + 2;
+  pin.height_px = static_cast<int>(std::ceil(f * (ty1 - ty0))) + 2;
+  pin.cx_px = 0.5 - f * tx0;
+  pin.cy_px = 0.5 - f * ty0;
+  std::vector<float> lut(2 * n, -1.0f);
+  outside = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    if (!inside[k]) {
+      ++outside;
+      continue;
+    }
+    const double u = f * v[3 * k] / v[3 * k + 2] + pin.cx_px, w = f * v[3 * k + 1] / v[3 * k + 2] + pin.cy_px;
+    lut[2 * k] = static_cast<float>((u + 0.5) / pin.width_px);
+    lut[2 * k + 1] = static_cast<float>((w + 0.5) / pin.height_px);
+  }
+  glGenTextures(1, &lut_tex);
+  glBindTexture(GL_TEXTURE_2D, lut_tex);
+  set_texture_params(GL_NEAREST);
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+  glTexImage2D(GL_TEXTURE_2D, 0, GL_RG32F, width, height, 0, GL_RG, GL_FLOAT, lut.data());
+  check_gl("the lookup upload");
+}
+
+void Compositor::Impl::build_gl() {
+  scene_program = link(kSceneVs, kPlaneFs);
+  model_program = link(kSceneVs, kModelFs);
+  warp_program = link(kWarpVs, kWarpFs);
+  const auto make_target = [](GLuint* tex, GLenum internal, int w, int h, GLenum filter) {
+    glGenTextures(1, tex);
+    glBindTexture(GL_TEXTURE_2D, *tex);
+    set_texture_params(filter);
+    glTexImage2D(GL_TEXTURE_2D, 0, static_cast<GLint>(internal), w, h, 0, GL_RGBA, GL_FLOAT, nullptr);
+  };
+  make_target(&planes_tex, GL_RGBA16F, pin.width_px, pin.height_px, GL_LINEAR);
+  make_target(&model_tex, GL_RGBA16F, pin.width_px, pin.height_px, GL_LINEAR);
+  make_target(&out_tex, GL_RGBA8, width, height, GL_NEAREST);
+  glGenTextures(1, &background_tex);
+  glBindTexture(GL_TEXTURE_2D, background_tex);
+  set_texture_params(GL_NEAREST);
+  glGenRenderbuffers(1, &pin_depth);
+  glBindRenderbuffer(GL_RENDERBUFFER, pin_depth);
+  glRenderbufferStorage(GL_RENDERBUFFER, GL_DEPTH_COMPONENT32F, pin.width_px, pin.height_px);
+  glGenFramebuffers(1, &pin_fbo);
+  glBindFramebuffer(GL_FRAMEBUFFER, pin_fbo);
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, planes_tex, 0);
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT1, GL_TEXTURE_2D, model_tex, 0);
+  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, pin_depth);
+  if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+    throw Error("OpenGL: the pinhole framebuffer is incomplete");
+  glGenFramebuffers(1, &out_fbo);
+  glBindFramebuffer(GL_FRAMEBUFFER, out_fbo);
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, out_tex, 0);
+  if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+    throw Error("OpenGL: the output framebuffer is incomplete");
+  glBindFramebuffer(GL_FRAMEBUFFER, 0);
+  glGenVertexArrays(1, &empty_vao);
+  glGenVertexArrays(1, &model_vao);
+  glGenBuffers(1, &model_pos_vbo);
+  glGenBuffers(1, &model_col_vbo);
+  glBindVertexArray(model_vao);
+  glBindBuffer(GL_ARRAY_BUFFER, model_pos_vbo);
+  glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 0, nullptr);
+  glEnableVertexAttribArray(0);
+  glBindBuffer(GL_ARRAY_BUFFER, model_col_vbo);
+  glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 0, nullptr);
+  glEnableVertexAttribArray(1);
+  glBindVertexArray(0);
+  check_gl("the compositor's setup");
+}
+
+Compositor::Compositor(const calib::CameraModel& hmd, const CompositorOptions& options) {
+  options.validate();
+  if (hmd.width_px() < 1 || hmd.height_px() < 1 || hmd.width_px() > 8192 || hmd.height_px() > 8192)
+    throw InvalidArgument("compositor: HMD imager " + std::to_string(hmd.width_px()) + "x" +
+                          std::to_string(hmd.height_px()) + " is outside 1..8192 px a side");
+  impl_ = std::make_unique<Impl>(EglContext::create());
+  impl_->options = options;
+  impl_->width = hmd.width_px();
+  impl_->height = hmd.height_px();
+  impl_->build_lut(hmd);
+  impl_->build_gl();
+}
+
+Compositor::~Compositor() = default;
+Compositor::Compositor(Compositor&&) noexcept = default;
+Compositor& Compositor::operator=(Compositor&&) noexcept = default;
+
+const PinholeCamera& Compositor::pinhole() const { return impl_->pin; }
+std::size_t Compositor::pixels_outside_pinhole() const { return impl_->outside; }
+std::string Compositor::gl_renderer() const { return impl_->egl.gl_renderer(); }
+
+void Compositor::set_model(const std::vector<Eigen::Vector3f>& positions) {
+  if (positions.size() % 3 != 0)
+    throw InvalidArgument("compositor model: " + std::to_string(positions.size()) + " corners is not 3 per triangle");
+  if (positions.size() > 3u * 50000000u) throw InvalidArgument("compositor model: too many triangles");
+  impl_->egl.make_current();
+  const auto t0 = Clock::now();
+  std::vector<Eigen::Vector3f> p(positions);
+  for (auto& v : p)
+    if (!v.allFinite()) v.setZero();  // a NaN corner degenerates its triangle, not the frame
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_pos_vbo);
+  glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(p.size() * sizeof(Eigen::Vector3f)), p.data(), GL_STATIC_DRAW);
+  std::vector<Eigen::Vector3f> zero(p.size(), Eigen::Vector3f::Zero());
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_col_vbo);
+  glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(zero.size() * sizeof(Eigen::Vector3f)), zero.data(),
+               GL_DYNAMIC_DRAW);
+  impl_->model_vertices = static_cast<GLsizei>(p.size());
+  check_gl("the model upload");
+  impl_->pending_upload_ms += ms_since(t0);
+}
+
+void Compositor::set_model_colours(const std::vector<Eigen::Vector3f>& colours) {
+  if (static_cast<GLsizei>(colours.size()) != impl_->model_vertices)
+    throw InvalidArgument("compositor model colours: " + std::to_string(colours.size()) + " for " +
+                          std::to_string(impl_->model_vertices) + " corners");
+  impl_->egl.make_current();
+  const auto t0 = Clock::now();
+  std::vector<Eigen::Vector3f> c(colours.size());
+  for (std::size_t k = 0; k < c.size(); ++k)
+    c[k] = {clamp01(colours[k].x()), clamp01(colours[k].y()), clamp01(colours[k].z())};
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_col_vbo);
+  glBufferSubData(GL_ARRAY_BUFFER, 0, static_cast<GLsizeiptr>(c.size() * sizeof(Eigen::Vector3f)), c.data());
+  check_gl("the model colours upload");
+  impl_->pending_upload_ms += ms_since(t0);
+}
+
+void Compositor::set_planes(const std::vector<ShadowPlane>& planes) {
+  for (const auto& p : planes) p.validate();
+  impl_->egl.make_current();
+  for (auto& p : impl_->planes) {
+    glDeleteVertexArrays(1, &p.vao);
+    glDeleteBuffers(1, &p.vbo);
+    glDeleteTextures(1, &p.tex);
+  }
+  impl_->planes.clear();
+  for (const auto& sp : planes) {
+    Impl::Plane p;
+    p.plane = sp;
+    // The quad spans whole texels (columns x texel), so texel (c, r) is where the bake put it.
+    const Eigen::Vector3d U = sp.u_axis * (sp.columns() * sp.texel_m), V = sp.v_axis * (sp.rows() * sp.texel_m);
+    const Eigen::Vector3d o = sp.origin_enu;
+    const Eigen::Vector3d corner[4] = {o, o + U, o + U + V, o + V};
+    const float st[4][2] = {{0, 0}, {1, 0}, {1, 1}, {0, 1}};
+    const int order[6] = {0, 1, 2, 0, 2, 3};
+    std::vector<float> data;
+    for (const int k : order) {
+      for (int c = 0; c < 3; ++c) data.push_back(static_cast<float>(corner[k][c]));
+      data.push_back(st[k][0]), data.push_back(st[k][1]), data.push_back(0);
+    }
+    glGenVertexArrays(1, &p.vao);
+    glGenBuffers(1, &p.vbo);
+    glBindVertexArray(p.vao);
+    glBindBuffer(GL_ARRAY_BUFFER, p.vbo);
+    glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(data.size() * sizeof(float)), data.data(), GL_STATIC_DRAW);
+    glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float), nullptr);
+    glEnableVertexAttribArray(0);
+    glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float),
+                          reinterpret_cast<const void*>(3 * sizeof(float)));  // NOLINT: GL's offset
+    glEnableVertexAttribArray(1);
+    glBindVertexArray(0);
+    glGenTextures(1, &p.tex);
+    glBindTexture(GL_TEXTURE_2D, p.tex);
+    set_texture_params(GL_LINEAR);
+    std::vector<float> zero(static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3, 0.0f);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB16F, sp.columns(), sp.rows(), 0, GL_RGB, GL_FLOAT, zero.data());
+    impl_->planes.push_back(p);
+  }
+  check_gl("the planes' setup");
+}
+
+void Compositor::set_plane_alpha(std::size_t j, const PlaneImage& alpha) {
+  if (j >= impl_->planes.size())
+    throw InvalidArgument("compositor: plane " + std::to_string(j) + " of " + std::to_string(impl_->planes.size()));
+  const ShadowPlane& sp = impl_->planes[j].plane;
+  if (alpha.columns != sp.columns() || alpha.rows != sp.rows() ||
+      alpha.alpha_rgb.size() != static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3)
+    throw InvalidArgument("compositor: alpha of plane '" + sp.name + "' is " + std::to_string(alpha.columns) + "x" +
+                          std::to_string(alpha.rows) + ", the plane has " + std::to_string(sp.columns()) + "x" +
+                          std::to_string(sp.rows()) + " texels");
+  impl_->egl.make_current();
+  const auto t0 = Clock::now();
+  std::vector<float> a(alpha.alpha_rgb.size());
+  for (std::size_t k = 0; k < a.size(); ++k) a[k] = clamp01(alpha.alpha_rgb[k]);
+  glBindTexture(GL_TEXTURE_2D, impl_->planes[j].tex);
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
+  glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, sp.columns(), sp.rows(), GL_RGB, GL_FLOAT, a.data());
+  check_gl("a plane's alpha upload");
+  impl_->pending_upload_ms += ms_since(t0);
+}
+
+RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg, CompositorTimings* timings) {
+  Impl& m = *impl_;
+  if (bg.width != m.width || bg.height != m.height ||
+      bg.rgb.size() != static_cast<std::size_t>(m.width) * static_cast<std::size_t>(m.height) * 3)
+    throw InvalidArgument("compositor: background is " + std::to_string(bg.width) + "x" + std::to_string(bg.height) +
+                          ", the HMD model's imager is " + std::to_string(m.width) + "x" + std::to_string(m.height));
+  if (!T_cam_enu.allFinite()) throw InvalidArgument("compositor: T_cam_enu is not finite");
+  const Eigen::Matrix3d R = T_cam_enu.topLeftCorner<3, 3>();
+  if ((R * R.transpose() - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 || R.determinant() < 0 ||
+      (T_cam_enu.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).cwiseAbs().maxCoeff() > 0)
+    throw InvalidArgument("compositor: T_cam_enu is not a rigid transform");
+  m.egl.make_current();
+  CompositorTimings t;
+  t.ms_upload = m.pending_upload_ms;
+  m.pending_upload_ms = 0;
+  auto t0 = Clock::now();
+  glBindTexture(GL_TEXTURE_2D, m.background_tex);
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+  glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB8, m.width, m.height, 0, GL_RGB, GL_UNSIGNED_BYTE, bg.rgb.data());
+  check_gl("the background upload");
+  t.ms_upload += ms_since(t0);
+
+  // Pinhole projection, camera frame (x right, y down, z forward) to clip space with window
+  // row = image row (no flip): ndc_x = 2 (u + 0.5) / W - 1 for u = f x / z + cx.
+  const PinholeCamera& p = m.pin;
+  const double n = m.options.near_m, f = m.options.far_m;
+  Eigen::Matrix4d P = Eigen::Matrix4d::Zero();
+  P(0, 0) = 2 * p.f_px / p.width_px;
+  P(0, 2) = 2 * (p.cx_px + 0.5) / p.width_px - 1;
+  P(1, 1) = 2 * p.f_px / p.height_px;
+  P(1, 2) = 2 * (p.cy_px + 0.5) / p.height_px - 1;
+  P(2, 2) = (f + n) / (f - n);
+  P(2, 3) = -2 * f * n / (f - n);
+  P(3, 2) = 1;
+  const Eigen::Matrix4f M = (P * T_cam_enu).cast<float>();
+
+  t0 = Clock::now();
+  glBindFramebuffer(GL_FRAMEBUFFER, m.pin_fbo);
+  glViewport(0, 0, p.width_px, p.height_px);
+  glDisable(GL_CULL_FACE);
+  glDisable(GL_BLEND);
+  glEnable(GL_DEPTH_TEST);
+  glDepthFunc(GL_LESS);
+  const GLfloat zero[4] = {0, 0, 0, 0};
+  // Planes into attachment 0 (their own depth), then the model into attachment 1.
+  GLenum buffer = GL_COLOR_ATTACHMENT0;
+  glDrawBuffers(1, &buffer);
+  glClearBufferfv(GL_COLOR, 0, zero);
+  glClear(GL_DEPTH_BUFFER_BIT);
+  glUseProgram(m.scene_program);
+  glUniformMatrix4fv(glGetUniformLocation(m.scene_program, "M"), 1, GL_FALSE, M.data());
+  glUniform1i(glGetUniformLocation(m.scene_program, "alpha"), 0);
+  glActiveTexture(GL_TEXTURE0);
+  for (const auto& pl : m.planes) {
+    glBindTexture(GL_TEXTURE_2D, pl.tex);
+    glBindVertexArray(pl.vao);
+    glDrawArrays(GL_TRIANGLES, 0, 6);
+  }
+  buffer = GL_COLOR_ATTACHMENT1;
+  glDrawBuffers(1, &buffer);
+  glClearBufferfv(GL_COLOR, 0, zero);
+  glClear(GL_DEPTH_BUFFER_BIT);
+  if (m.model_vertices > 0) {
+    glUseProgram(m.model_program);
+    glUniformMatrix4fv(glGetUniformLocation(m.model_program, "M"), 1, GL_FALSE, M.data());
+    glBindVertexArray(m.model_vao);
+    glDrawArrays(GL_TRIANGLES, 0, m.model_vertices);
+  }
+  glFinish();
+  check_gl("the pinhole draw");
+  t.ms_draw = ms_since(t0);
+
+  t0 = Clock::now();
+  glBindFramebuffer(GL_FRAMEBUFFER, m.out_fbo);
+  buffer = GL_COLOR_ATTACHMENT0;
+  glDrawBuffers(1, &buffer);
+  glViewport(0, 0, m.width, m.height);
+  glDisable(GL_DEPTH_TEST);
+  glUseProgram(m.warp_program);
+  const GLuint tex[4] = {m.lut_tex, m.background_tex, m.planes_tex, m.model_tex};
+  const char* names[4] = {"lut", "background", "planes", "model"};
+  for (int k = 0; k < 4; ++k) {
+    glActiveTexture(static_cast<GLenum>(GL_TEXTURE0 + k));
+    glBindTexture(GL_TEXTURE_2D, tex[k]);
+    glUniform1i(glGetUniformLocation(m.warp_program, names[k]), k);
+  }
+  glUniform1i(glGetUniformLocation(m.warp_program, "srgb"), m.options.srgb ? 1 : 0);
+  glBindVertexArray(m.empty_vao);
+  glDrawArrays(GL_TRIANGLES, 0, 3);
+  glFinish();
+  check_gl("the warp");
+  t.ms_warp = ms_since(t0);
+  glActiveTexture(GL_TEXTURE0);
+
+  t0 = Clock::now();
+  RgbImage out;
+  out.width = m.width, out.height = m.height;
+  out.rgb.resize(static_cast<std::size_t>(m.width) * static_cast<std::size_t>(m.height) * 3);
+  glPixelStorei(GL_PACK_ALIGNMENT, 1);
+  glReadPixels(0, 0, m.width, m.height, GL_RGB, GL_UNSIGNED_BYTE, out.rgb.data());
+  check_gl("the readback");
+  glBindFramebuffer(GL_FRAMEBUFFER, 0);
+  glBindVertexArray(0);
+  t.ms_readback = ms_since(t0);
+  if (timings) *timings = t;
+  return out;
+}
+
+}  // namespace skyshade::runtime
