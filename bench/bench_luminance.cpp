@@ -124,6 +124,7 @@ cv::Mat opencv_merge(const std::vector<BracketFrame>& frames, const SimulatedCam
 
 int main(int argc, char** argv) {
   const bool quick = bench::has_flag(argc, argv, "--quick"), json = bench::has_flag(argc, argv, "--json");
+  const bool speed_only = bench::has_flag(argc, argv, "--speed-only");  // skip the accuracy cases
   std::string model_path = "fixtures/camera-models/fisheye200-splined.cameramodel";
   for (int i = 1; i + 1 < argc; ++i)
     if (std::string(argv[i]) == "--model") model_path = argv[i + 1];
@@ -144,7 +145,8 @@ int main(int argc, char** argv) {
   std::fprintf(stderr, "sky table: %zu samples (%zu split) in %.2f s\n", table.stats().samples,
                table.stats().boundary_samples, table.stats().build_s);
 
-  const std::vector<int> types = quick ? std::vector<int>{1, 7, 12, 15} : std::vector<int>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
+  std::vector<int> types = quick ? std::vector<int>{1, 7, 12, 15} : std::vector<int>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
+  if (speed_only) types.clear();
   const std::vector<double> elevations = quick ? std::vector<double>{5, 30, 60, 85} : std::vector<double>{5, 15, 30, 45, 60, 85};
   if (!json) {
     std::printf("accuracy: %s, %s, 12-bit, 5 exposures 2 us..0.32 s, noise on, cells above 5 deg\n",
@@ -222,7 +224,7 @@ int main(int argc, char** argv) {
       std::fflush(stdout);
     }
   }
-  if (!json) {
+  if (!json && cases > 0) {
     std::printf("worst over %d cases: S rms %.3f%%, S worst %.3f%%, behind sun %.3f%%, sun %.4f deg, sun E %.2f%%, "
                 "horizontal %.3f%%; naive S rms up to %.2f%%; time ours/naive %.3f\n",
                 cases, 100 * worst_ours.S_rms, 100 * worst_ours.S_worst, 100 * worst_ours.behind_sun,
@@ -277,6 +279,49 @@ int main(int argc, char** argv) {
         }
         std::fflush(stdout);
       }
+    }
+  }
+
+  // Raw Bayer brackets (one channel per pixel) on 2x2 superpixels: a third of the bytes. The
+  // floor here is reading the raw bracket once.
+  SimulatedCamera bayer_camera = camera;
+  bayer_camera.bayer = true;
+  const std::vector<BracketFrame> raw = render_bracket(scene, bayer_camera, exposures);
+  const double raw_read_s = bench::best_time_s([&] {
+    unsigned s = 0;
+    for (const auto& f : raw)
+      for (std::uint16_t v : f.image.data) s += v;
+    bench::keep(static_cast<float>(s));
+  });
+  if (!json) {
+    std::printf("\nBayer RGGB: the raw 5-exposure bracket read once %.2f ms (%.1f MB)\n", raw_read_s * 1e3,
+                5.0 * static_cast<double>(raw[0].image.data.size()) * 2 / 1e6);
+    std::printf("%-12s %6s %7s | %14s %9s | %9s %9s %9s %9s\n", "dome", "stride", "threads", "bracket ms", "x read",
+                "S rms", "S worst", "sun deg", "sun E");
+  }
+  for (int stride : {1, 2}) {
+    SkyTableOptions options;
+    options.cfa = Cfa::RGGB;
+    options.stride_px = stride;
+    const SkyTable tb = SkyTable::build(camera.model, camera.R_enu_cam, dome, options);
+    for (int threads : {1, 2}) {
+      BracketMeasureOptions bo;
+      bo.threads = threads;
+      BracketWorkspace ws;
+      SkyMeasurement m;
+      const double s_bracket = bench::best_time_s([&] { m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws); });
+      const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
+      if (json) {
+        std::printf("{\"bayer\":true,\"dome\":\"%s\",\"stride\":%d,\"threads\":%d,\"bracket_ms\":%.2f,\"read_ms\":%.2f,"
+                    "\"S_rms\":%.3e,\"S_worst\":%.3e,\"sun_dir_deg\":%.4f,\"sun_E\":%.4f}\n",
+                    dome.spec().c_str(), stride, threads, s_bracket * 1e3, raw_read_s * 1e3, e.S_rms, e.S_worst,
+                    e.sun_dir_deg, e.sun_E);
+      } else {
+        std::printf("%-12s %6d %7d | %14.1f %9.2f | %8.3f%% %8.3f%% %9.4f %8.2f%%\n", dome.spec().c_str(), stride, threads,
+                    s_bracket * 1e3, s_bracket / raw_read_s, 100 * e.S_rms, 100 * e.S_worst, e.sun_dir_deg,
+                    100 * e.sun_E);
+      }
+      std::fflush(stdout);
     }
   }
   return 0;

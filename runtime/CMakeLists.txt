@@ -11,6 +11,7 @@ skyshade_module(runtime
     src/bake.cpp
     src/basis_store.cpp
     src/recombine.cpp
+    src/session.cpp
     # @anchor runtime-sources-render
     src/egl_context.cpp
     src/compositor.cpp

@@ -68,3 +68,4 @@ skyshade_test(test_registration skyshade::calib)
 skyshade_test(test_compositor skyshade::runtime)
 skyshade_test(test_shading skyshade::runtime)
 # @anchor tests-session
+skyshade_test(test_session skyshade::runtime)
