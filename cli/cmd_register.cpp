@@ -1,0 +1,334 @@
+// skyshade register: the site's registration (docs/REGISTRATION.md). The model placement from
+// the site file's control points, the sky camera's orientation from a sun track, the HMD pose
+// from one frame's tag detections; written to REGISTRATION.json with statuses, residuals and
+// covariances.
+#include <cmath>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "args.hpp"
+#include "commands.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/registration.hpp"
+#include "skyshade/calib/site_file.hpp"
+#include "skyshade/calib/time.hpp"
+#include "skyshade/error.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+using nlohmann::ordered_json;
+constexpr double kDeg = 3.14159265358979323846 / 180;
+
+ordered_json matrix_json(const Eigen::MatrixXd& m) {
+  ordered_json rows = ordered_json::array();
+  for (Eigen::Index r = 0; r < m.rows(); ++r) {
+    ordered_json row = ordered_json::array();
+    for (Eigen::Index c = 0; c < m.cols(); ++c) row.push_back(m(r, c));
+    rows.push_back(row);
+  }
+  return rows;
+}
+ordered_json vec_json(const Eigen::VectorXd& v) {
+  ordered_json a = ordered_json::array();
+  for (Eigen::Index i = 0; i < v.size(); ++i) a.push_back(v[i]);
+  return a;
+}
+// NaN is not JSON: null.
+ordered_json num(double v) { return std::isfinite(v) ? ordered_json(v) : ordered_json(nullptr); }
+
+std::string trim(const std::string& s) {
+  const auto a = s.find_first_not_of(" \t\r");
+  if (a == std::string::npos) return "";
+  return s.substr(a, s.find_last_not_of(" \t\r") - a + 1);
+}
+std::vector<std::string> split_csv(const std::string& line) {
+  std::vector<std::string> out;
+  std::stringstream ss(line);
+  std::string cell;
+  while (std::getline(ss, cell, ',')) out.push_back(trim(cell));
+  return out;
+}
+
+std::int64_t unix_ns_from_iso(const std::string& text) {
+  const calib::CivilTime t = calib::parse_iso8601(text);
+  const double whole = std::floor(t.second);
+  const std::int64_t s = calib::days_from_civil(t.year, t.month, t.day) * 86400 + t.hour * 3600 + t.minute * 60 +
+                         static_cast<std::int64_t>(whole) - static_cast<std::int64_t>(t.utc_offset_min) * 60;
+  return s * 1000000000LL + static_cast<std::int64_t>(std::llround((t.second - whole) * 1e9));
+}
+
+// TRACK.csv: a header, then one row per sky frame. Either
+//   wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg   (unit vectors towards the sun centroid), or
+//   wall_time_iso8601,u_px,v_px,sigma_px            (sun centroids, unprojected through the sky
+//                                                    camera's model; sigma_px -> angle locally)
+std::vector<calib::SunSighting> read_sun_track(const std::string& path, const calib::CameraModel* sky_model) {
+  std::ifstream in(path);
+  if (!in) throw IoError("cannot open sun track '" + path + "'");
+  std::string line;
+  std::vector<std::string> header;
+  std::vector<calib::SunSighting> out;
+  long line_number = 0;
+  bool pixels = false;
+  while (std::getline(in, line)) {
+    ++line_number;
+    const std::string t = trim(line);
+    if (t.empty() || t[0] == '#') continue;
+    const auto cells = split_csv(t);
+    const std::string where = path + ":" + std::to_string(line_number) + ": ";
+    if (header.empty()) {
+      header = cells;
+      const std::vector<std::string> vec = {"wall_time_iso8601", "x_cam", "y_cam", "z_cam", "sigma_deg"};
+      const std::vector<std::string> pix = {"wall_time_iso8601", "u_px", "v_px", "sigma_px"};
+      if (header == pix) pixels = true;
+      else if (header != vec)
+        throw ParseError(where + "expected the header 'wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg' or "
+                                 "'wall_time_iso8601,u_px,v_px,sigma_px', got '" + t + "'");
+      if (pixels && !sky_model)
+        throw InvalidArgument(where + "pixel sun centroids need the sky camera model (site file cameras.sky)");
+      continue;
+    }
+    if (cells.size() != header.size())
+      throw ParseError(where + "expected " + std::to_string(header.size()) + " columns, got " + std::to_string(cells.size()));
+    calib::SunSighting s;
+    try {
+      s.wall_ns = unix_ns_from_iso(cells[0]);
+    } catch (const Error& e) {
+      throw ParseError(where + "wall_time_iso8601: " + e.what());
+    }
+    std::vector<double> v;
+    for (std::size_t k = 1; k < cells.size(); ++k) {
+      // NaN is allowed through (a frame without a sun): registration flags it per sighting.
+      if (cells[k] == "nan" || cells[k] == "NaN") {
+        v.push_back(std::nan(""));
+        continue;
+      }
+      v.push_back(parse_number(cells[k], where + header[k]));
+    }
+    if (!pixels) {
+      s.dir_cam = {v[0], v[1], v[2]};
+      s.sigma_deg = v[3];
+    } else {
+      // The angle one pixel spans there, from two unprojections.
+      const std::vector<Eigen::Vector2d> q = {{v[0], v[1]}, {v[0] + 1, v[1]}};
+      std::vector<calib::PointStatus> st;
+      const auto d = sky_model->unproject(q, &st);
+      if (calib::has_value(st[0]) && calib::has_value(st[1])) {
+        s.dir_cam = d[0];
+        s.sigma_deg = v[2] * std::acos(std::min(1.0, d[0].dot(d[1]))) / kDeg;
+      } else {
+        s.dir_cam = Eigen::Vector3d::Constant(std::nan(""));  // flagged not_finite
+      }
+    }
+    out.push_back(s);
+  }
+  return out;
+}
+
+// TAGS.json: {"detections": [{"id": N, "corners": [[x, y] x 4]}, ...]} (skyshade detect --json),
+// pixels in the project's convention.
+std::vector<calib::TagObservation> read_tags(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw IoError("cannot open tag detections '" + path + "'");
+  nlohmann::json j;
+  try {
+    in >> j;
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(path + ": not valid JSON: " + e.what());
+  }
+  if (!j.is_object() || !j.contains("detections") || !j["detections"].is_array())
+    throw ParseError(path + ": expected {\"detections\": [...]}");
+  std::vector<calib::TagObservation> out;
+  for (std::size_t i = 0; i < j["detections"].size(); ++i) {
+    const auto& d = j["detections"][i];
+    const std::string where = path + ": detections[" + std::to_string(i) + "]";
+    if (!d.is_object() || !d.contains("id") || !d["id"].is_number_integer() || !d.contains("corners") ||
+        !d["corners"].is_array() || d["corners"].size() != 4)
+      throw ParseError(where + ": expected {\"id\": integer, \"corners\": [[x, y] x 4]}");
+    calib::TagObservation o;
+    o.tag_id = d["id"].get<int>();
+    for (std::size_t k = 0; k < 4; ++k) {
+      const auto& c = d["corners"][k];
+      if (!c.is_array() || c.size() != 2 || !c[0].is_number() || !c[1].is_number())
+        throw ParseError(where + ".corners[" + std::to_string(k) + "]: expected [x, y]");
+      o.corners_px[k] = {c[0].get<double>(), c[1].get<double>()};
+    }
+    out.push_back(o);
+  }
+  return out;
+}
+
+ordered_json placement_json(const calib::PlacementResult& r) {
+  ordered_json j;
+  j["status"] = std::string(calib::to_string(r.status));
+  j["message"] = r.message;
+  j["source"] = "control_points";
+  if (r.ok()) {
+    j["T_enu_model"] = matrix_json(r.T_enu_model.matrix());
+    j["scale"] = r.scale;
+    j["scale_sigma"] = r.scale_sigma;
+    j["covariance_w_rad_t_m"] = matrix_json(r.covariance);
+    j["rotation_sigma_deg"] = vec_json(r.rotation_sigma_deg);
+    j["translation_sigma_m"] = vec_json(r.translation_sigma_m);
+    j["rms_m"] = num(r.rms_m);
+    j["chi2_per_dof"] = num(r.chi2_per_dof);
+  }
+  ordered_json pts = ordered_json::array();
+  for (const auto& p : r.points) {
+    ordered_json e;
+    e["name"] = p.name;
+    e["status"] = std::string(calib::to_string(p.status));
+    e["residual_enu_m"] = p.residual_enu_m.allFinite() ? vec_json(p.residual_enu_m) : ordered_json(nullptr);
+    e["residual_sigma"] = num(p.residual_sigma);
+    pts.push_back(e);
+  }
+  j["points"] = pts;
+  return j;
+}
+
+ordered_json sky_json(const calib::SkyOrientationResult& r) {
+  ordered_json j;
+  j["status"] = std::string(calib::to_string(r.status));
+  j["message"] = r.message;
+  j["track_span_deg"] = r.track_span_deg;
+  j["duration_s"] = r.duration_s;
+  j["used"] = r.used;
+  if (r.ok() || r.status == calib::RegistrationStatus::kPoorlyConstrained) {
+    j["R_enu_skycam"] = matrix_json(r.R_enu_skycam);
+    j["heading_deg"] = num(r.heading_deg);
+    j["heading_sigma_deg"] = num(r.heading_sigma_deg);
+    j["tilt_deg"] = num(r.tilt_deg);
+    j["tilt_sigma_deg"] = num(r.tilt_sigma_deg);
+    j["rotation_sigma_deg_enu"] = vec_json(r.rotation_sigma_deg);
+    j["covariance_w_rad2"] = matrix_json(r.covariance);
+    j["rms_deg"] = num(r.rms_deg);
+    j["chi2_per_dof"] = num(r.chi2_per_dof);
+  }
+  ordered_json s = ordered_json::array();
+  for (const auto& x : r.sightings) {
+    ordered_json e;
+    e["status"] = std::string(calib::to_string(x.status));
+    e["sun_azimuth_deg"] = num(x.azimuth_deg);
+    e["sun_elevation_deg"] = num(x.elevation_deg);
+    e["residual_deg"] = num(x.residual_deg);
+    s.push_back(e);
+  }
+  j["sightings"] = s;
+  return j;
+}
+
+ordered_json hmd_json(const calib::HmdPoseResult& r) {
+  ordered_json j;
+  j["status"] = std::string(calib::to_string(r.status));
+  j["message"] = r.message;
+  j["used"] = r.used;
+  if (r.ok() || r.status == calib::RegistrationStatus::kPoorlyConstrained) {
+    j["T_enu_hmd"] = matrix_json(r.T_enu_hmd.matrix());
+    j["rms_px"] = num(r.rms_px);
+    j["rotation_sigma_deg_enu"] = vec_json(r.rotation_sigma_deg);
+    j["position_sigma_m"] = vec_json(r.position_sigma_m);
+    j["covariance_w_rad_c_m"] = matrix_json(r.covariance);
+  }
+  ordered_json c = ordered_json::array();
+  for (const auto& x : r.corners) {
+    ordered_json e;
+    e["tag_id"] = x.tag_id;
+    e["corner"] = x.corner;
+    e["status"] = std::string(calib::to_string(x.status));
+    e["residual_px"] = x.residual_px.allFinite() ? vec_json(x.residual_px) : ordered_json(nullptr);
+    c.push_back(e);
+  }
+  j["corners"] = c;
+  return j;
+}
+
+}  // namespace
+
+int run_register(const Argv& argv) {
+  const Args args(argv,
+                  {"site", "sun-track", "tags", "out", "corner-sigma-px", "max-heading-sigma-deg",
+                   "min-track-span-deg", "delta-t"},
+                  {"json"});
+  const std::string site_path = args.required("site");
+  const std::string out_path = args.required("out");
+  const calib::SiteFile site = calib::load_site_file(site_path);
+
+  ordered_json report;
+  report["format"] = "skyshade-registration";
+  report["version"] = 1;
+  report["site"] = site_path;
+  report["origin"] = {{"latitude_deg", site.origin.latitude_deg},
+                      {"longitude_deg", site.origin.longitude_deg},
+                      {"height_m", site.origin.height_m},
+                      {"height_datum", "ellipsoidal"}};
+  std::vector<std::string> refused;
+
+  // Model placement.
+  if (site.model_placement.from_control_points) {
+    calib::PlacementOptions po;
+    po.estimate_scale = site.model_placement.estimate_scale;
+    const auto anchors = calib::placement_correspondences(site);
+    if (anchors.empty()) {
+      report["model_placement"] = {{"status", "not_requested"},
+                                   {"message", "the site file has no model anchors; placement not solved"}};
+    } else {
+      const calib::PlacementResult r = calib::estimate_model_placement(anchors, po);
+      report["model_placement"] = placement_json(r);
+      if (!r.ok()) refused.push_back("model placement: " + r.message);
+      std::cerr << "model placement: " << calib::to_string(r.status) << ": " << r.message << "\n";
+    }
+  } else {
+    report["model_placement"] = {{"status", "ok"},
+                                 {"source", "site_file"},
+                                 {"T_enu_model", matrix_json(site.model_placement.T_enu_model.matrix())}};
+  }
+
+  // Sky camera orientation.
+  if (const auto track_path = args.value("sun-track")) {
+    std::optional<calib::CameraModel> sky_model;
+    if (!site.sky_camera_model.empty()) sky_model = calib::CameraModel::load(site.sky_camera_model);
+    const auto track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+    calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
+    so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
+    so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
+    if (args.value("delta-t")) so.sun.delta_t_s = args.number("delta-t");
+    const calib::SkyOrientationResult r = calib::estimate_sky_orientation(track, so);
+    report["sky_camera"] = sky_json(r);
+    report["sky_camera"]["sun_track"] = *track_path;
+    if (!r.ok()) refused.push_back("sky camera: " + r.message);
+    std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
+  }
+
+  // HMD pose from one frame's detections.
+  if (const auto tags_path = args.value("tags")) {
+    if (site.hmd_camera_model.empty())
+      throw InvalidArgument(site_path + ": cameras.hmd is needed to register the HMD from tags");
+    const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
+    calib::HmdPoseOptions ho;
+    ho.corner_sigma_px = args.number_or("corner-sigma-px", ho.corner_sigma_px);
+    const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, read_tags(*tags_path), calib::surveyed_corners(site), ho);
+    report["hmd"] = hmd_json(r);
+    report["hmd"]["tags"] = *tags_path;
+    if (!r.ok()) refused.push_back("hmd: " + r.message);
+    std::cerr << "hmd: " << calib::to_string(r.status) << ": " << r.message << "\n";
+  }
+
+  report["ok"] = refused.empty();
+  {
+    std::ofstream out(out_path);
+    if (!out) throw IoError("cannot write '" + out_path + "'");
+    out << report.dump(2) << "\n";
+    if (!out) throw IoError("cannot write '" + out_path + "'");
+  }
+  if (args.flag("json")) std::cout << report.dump() << "\n";
+  if (!refused.empty()) {
+    std::string all;
+    for (const auto& r : refused) all += (all.empty() ? "" : "; ") + r;
+    throw InvalidArgument("registration refused (" + out_path + " written with the details): " + all);
+  }
+  return 0;
+}
+
+}  // namespace skyshade::cli
