@@ -17,6 +17,9 @@ skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-capture-record
 # @anchor bench-capture-aravis
 # @anchor bench-register
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core calib3d)
+skyshade_bench(bench_registration skyshade::calib opencv_core opencv_calib3d)
+target_compile_definitions(bench_registration PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-render
 skyshade_bench(bench_shading skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json)
 # @anchor bench-session
