@@ -6,6 +6,7 @@ add_executable(skyshade
   # @anchor cli-capture-record
   # @anchor cli-capture-aravis
   # @anchor cli-register
+  cmd_register.cpp
   # @anchor cli-render
   # @anchor cli-session
 )

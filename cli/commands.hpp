@@ -32,6 +32,7 @@ int run_relight(const Argv& args);
 // @anchor decl-capture-record
 // @anchor decl-capture-aravis
 // @anchor decl-register
+int run_register(const Argv& args);
 // @anchor decl-render
 // @anchor decl-session
 

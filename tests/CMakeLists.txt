@@ -64,6 +64,11 @@ gtest_discover_tests(test_aravis DISCOVERY_TIMEOUT 60
   PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120)
 # @anchor tests-register
 skyshade_test(test_registration skyshade::calib)
+# skyshade register on the example site and its inputs with exact truth (fixtures/site).
+add_test(NAME register_cli
+  COMMAND $<TARGET_FILE:skyshade> register --site ${PROJECT_SOURCE_DIR}/fixtures/site/asuka-site.json
+          --sun-track ${PROJECT_SOURCE_DIR}/fixtures/site/sun-track.csv --tags ${PROJECT_SOURCE_DIR}/fixtures/site/tags.json
+          --out ${CMAKE_CURRENT_BINARY_DIR}/registration.json --json)
 # @anchor tests-render
 skyshade_test(test_compositor skyshade::runtime)
 skyshade_test(test_shading skyshade::runtime)
