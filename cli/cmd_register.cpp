@@ -2,14 +2,17 @@
 // the site file's control points, the sky camera's orientation from a sun track, the HMD pose
 // from one frame's tag detections; written to REGISTRATION.json with statuses, residuals and
 // covariances.
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 #include "args.hpp"
 #include "commands.hpp"
+#include "svg.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/registration.hpp"
 #include "skyshade/calib/site_file.hpp"
@@ -244,12 +247,68 @@ ordered_json hmd_json(const calib::HmdPoseResult& r) {
   return j;
 }
 
+// Residual plots: the sun sightings' angular residuals over time (top), the HMD corners' pixel
+// residuals (bottom); outliers red, other refused items grey.
+void write_svg(const std::string& path, const calib::SkyOrientationResult* sky,
+               const std::vector<calib::SunSighting>* track, const calib::HmdPoseResult* hmd) {
+  const double W = 720, H = 520, x0 = 60, x1 = W - 20;
+  Svg svg(W, H);
+  svg.rect(0, 0, W, H, "fill:white");
+  auto panel = [&](double top, double height, const std::string& title, const std::vector<double>& x,
+                   const std::vector<double>& y, const std::vector<calib::ItemStatus>& st, const std::string& unit) {
+    svg.rect(x0, top, x1 - x0, height, "fill:none;stroke:#888");
+    svg.text(x0, top - 6, title, "font-size:13px");
+    if (x.empty()) return;
+    double xmin = x.front(), xmax = x.front(), ymax = 0;
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      xmin = std::min(xmin, x[i]), xmax = std::max(xmax, x[i]);
+      if (std::isfinite(y[i]) && st[i] == calib::ItemStatus::kUsed) ymax = std::max(ymax, y[i]);
+    }
+    if (!(ymax > 0)) ymax = 1;
+    ymax *= 1.1;
+    if (xmax <= xmin) xmax = xmin + 1;
+    for (std::size_t i = 0; i < x.size(); ++i) {
+      if (!std::isfinite(y[i])) continue;
+      const double px = x0 + (x[i] - xmin) / (xmax - xmin) * (x1 - x0);
+      const double py = top + height - std::min(y[i], ymax) / ymax * height;
+      const char* colour = st[i] == calib::ItemStatus::kUsed ? "#1f77b4" : st[i] == calib::ItemStatus::kOutlier ? "#d62728" : "#999";
+      svg.circle(px, py, 2.5, std::string("fill:") + colour);
+    }
+    std::ostringstream label;
+    label.precision(3);
+    label << ymax << " " << unit;
+    svg.text(4, top + 12, label.str(), "font-size:11px");
+    svg.text(4, top + height, "0", "font-size:11px");
+  };
+  if (sky && track) {
+    std::vector<double> x, y;
+    std::vector<calib::ItemStatus> st;
+    for (std::size_t i = 0; i < track->size(); ++i) {
+      x.push_back(static_cast<double>((*track)[i].wall_ns - track->front().wall_ns) * 1e-9 / 60);
+      y.push_back(sky->sightings[i].residual_deg);
+      st.push_back(sky->sightings[i].status);
+    }
+    panel(30, 200, "sun sightings: angular residual (deg) vs minutes (blue used, red outlier)", x, y, st, "deg");
+  }
+  if (hmd) {
+    std::vector<double> x, y;
+    std::vector<calib::ItemStatus> st;
+    for (std::size_t i = 0; i < hmd->corners.size(); ++i) {
+      x.push_back(static_cast<double>(i));
+      y.push_back(hmd->corners[i].residual_px.norm());
+      st.push_back(hmd->corners[i].status);
+    }
+    panel(290, 200, "HMD tag corners: reprojection residual (px) per corner (blue used, red outlier)", x, y, st, "px");
+  }
+  svg.save(path);
+}
+
 }  // namespace
 
 int run_register(const Argv& argv) {
   const Args args(argv,
                   {"site", "sun-track", "tags", "out", "corner-sigma-px", "max-heading-sigma-deg",
-                   "min-track-span-deg", "delta-t"},
+                   "min-track-span-deg", "delta-t", "svg"},
                   {"json"});
   const std::string site_path = args.required("site");
   const std::string out_path = args.required("out");
@@ -264,6 +323,9 @@ int run_register(const Argv& argv) {
                       {"height_m", site.origin.height_m},
                       {"height_datum", "ellipsoidal"}};
   std::vector<std::string> refused;
+  std::optional<calib::SkyOrientationResult> sky_result;
+  std::optional<calib::HmdPoseResult> hmd_result;
+  std::vector<calib::SunSighting> track;
 
   // Model placement.
   if (site.model_placement.from_control_points) {
@@ -289,7 +351,7 @@ int run_register(const Argv& argv) {
   if (const auto track_path = args.value("sun-track")) {
     std::optional<calib::CameraModel> sky_model;
     if (!site.sky_camera_model.empty()) sky_model = calib::CameraModel::load(site.sky_camera_model);
-    const auto track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+    track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
     calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
     so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
     so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
@@ -297,6 +359,7 @@ int run_register(const Argv& argv) {
     const calib::SkyOrientationResult r = calib::estimate_sky_orientation(track, so);
     report["sky_camera"] = sky_json(r);
     report["sky_camera"]["sun_track"] = *track_path;
+    sky_result = r;
     if (!r.ok()) refused.push_back("sky camera: " + r.message);
     std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
   }
@@ -311,10 +374,15 @@ int run_register(const Argv& argv) {
     const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, read_tags(*tags_path), calib::surveyed_corners(site), ho);
     report["hmd"] = hmd_json(r);
     report["hmd"]["tags"] = *tags_path;
+    hmd_result = r;
     if (!r.ok()) refused.push_back("hmd: " + r.message);
     std::cerr << "hmd: " << calib::to_string(r.status) << ": " << r.message << "\n";
   }
 
+  if (const auto svg_path = args.value("svg")) {
+    write_svg(*svg_path, sky_result ? &*sky_result : nullptr, &track, hmd_result ? &*hmd_result : nullptr);
+    report["svg"] = *svg_path;
+  }
   report["ok"] = refused.empty();
   {
     std::ofstream out(out_path);
