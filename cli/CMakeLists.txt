@@ -5,6 +5,7 @@ add_executable(skyshade
   # @anchor cli-solve
   # @anchor cli-capture-record
   # @anchor cli-capture-aravis
+  cmd_cameras.cpp
   # @anchor cli-register
   cmd_register.cpp
   # @anchor cli-render

@@ -31,6 +31,7 @@ int run_relight(const Argv& args);
 // @anchor decl-solve
 // @anchor decl-capture-record
 // @anchor decl-capture-aravis
+int run_cameras(const Argv& args);
 // @anchor decl-register
 int run_register(const Argv& args);
 // @anchor decl-render

@@ -101,6 +101,11 @@ const std::vector<Command>& commands() {
       // @anchor commands-solve (calibrate)
       // @anchor commands-capture-record (capture, recording)
       // @anchor commands-capture-aravis (cameras)
+      {"cameras", "list reachable Aravis (GigE Vision, USB3 Vision) and V4L2 cameras",
+       "skyshade cameras [--json]\n"
+       "Aravis devices answer GigE Vision discovery or sit on USB; V4L2 devices are /dev/video*\n"
+       "capture nodes. Each line starts with the id 'skyshade capture --camera' takes.",
+       run_cameras},
       // @anchor commands-register (register)
       {"register", "site registration: model placement, sky camera heading from the sun, HMD pose from tags",
        "skyshade register --site SITE.json [--sun-track TRACK.csv] [--tags TAGS.json] --out REGISTRATION.json\n"
