@@ -1,0 +1,424 @@
+// The recorder: a bounded queue in front of one writer thread that makes every frame durable
+// before its index line exists (docs/CAPTURE.md, "Crash safety").
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <sys/statvfs.h>
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "recording_format.hpp"
+#include "skyshade/capture/clock.hpp"
+#include "skyshade/capture/crc32c.hpp"
+#include "skyshade/capture/recording.hpp"
+
+namespace skyshade::capture {
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string errno_text(int e) { return std::string(std::strerror(e)); }
+
+class Fd {
+ public:
+  Fd() = default;
+  explicit Fd(int fd) : fd_(fd) {}
+  Fd(Fd&& o) noexcept : fd_(o.fd_) { o.fd_ = -1; }
+  Fd& operator=(Fd&& o) noexcept {
+    if (this != &o) {
+      reset();
+      fd_ = o.fd_;
+      o.fd_ = -1;
+    }
+    return *this;
+  }
+  Fd(const Fd&) = delete;
+  Fd& operator=(const Fd&) = delete;
+  ~Fd() { reset(); }
+  int get() const { return fd_; }
+  void reset() {
+    if (fd_ >= 0) ::close(fd_);
+    fd_ = -1;
+  }
+
+ private:
+  int fd_ = -1;
+};
+
+Fd open_dir(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) throw IoError("cannot open directory " + path + ": " + errno_text(errno));
+  return Fd(fd);
+}
+
+}  // namespace
+
+void RecorderOptions::validate() const {
+  if (png_compression < 0 || png_compression > 9)
+    throw InvalidArgument("png_compression " + std::to_string(png_compression) + " not in 0..9");
+  if (queue_frames == 0) throw InvalidArgument("queue_frames must be at least 1");
+  if (queue_bytes == 0) throw InvalidArgument("queue_bytes must be positive");
+  if (push_wait.count() < 0) throw InvalidArgument("push_wait must not be negative");
+}
+
+struct Recorder::Camera {
+  std::string name;  // cam<k>
+  SourceInfo info;
+  std::map<std::string, std::string> settings;
+  std::string path;       // DIR/cam<k>
+  std::string data_path;  // DIR/cam<k>/data
+  Fd data_dir;
+  Fd index;
+  off_t index_size = 0;
+  std::uint64_t frames = 0;
+};
+
+Recorder::Recorder(const std::string& dir, RecorderOptions options)
+    : dir_(dir), options_(std::move(options)) {
+  options_.validate();
+  std::error_code ec;
+  fs::create_directories(dir_, ec);
+  if (ec) throw IoError("cannot create recording directory " + dir_ + ": " + ec.message());
+  if (fs::exists(fs::path(dir_) / "session.json"))
+    throw IoError(dir_ + " already holds a recording (session.json); choose a new directory");
+  start_monotonic_ns_ = monotonic_now_ns();
+  start_wall_ns_ = wall_now_ns();
+  write_session(false);
+  writer_ = std::thread([this] { writer_loop(); });
+}
+
+Recorder::~Recorder() {
+  try {
+    close();
+  } catch (...) {  // a destructor must not throw; close() reports through stats
+  }
+}
+
+void Recorder::write_session(bool closed) {
+  std::lock_guard session_lock(session_mutex_);
+  nlohmann::json j;
+  j["format"] = kRecordingFormat;
+  j["version"] = kRecordingVersion;
+  j["clocks"] = {{"start_monotonic_ns", start_monotonic_ns_},
+                 {"start_wall_ns", start_wall_ns_},
+                 {"host_monotonic", "CLOCK_MONOTONIC"},
+                 {"wall", "CLOCK_REALTIME, UTC, Unix epoch"},
+                 {"index_t_ns", "wall_ns (host_monotonic_ns when the frame has no wall time)"}};
+  char host[256] = {0};
+  if (gethostname(host, sizeof host - 1) == 0) j["host"] = host;
+  j["writer"] = {{"durability", options_.durability == Durability::Full ? "full" : "kernel"},
+                 {"png_compression", options_.png_compression}};
+  nlohmann::json cams = nlohmann::json::array();
+  {
+    std::lock_guard lock(mutex_);
+    for (const auto& c : cameras_) {
+      cams.push_back({{"dir", c->name},
+                      {"camera_id", c->info.camera_id},
+                      {"vendor", c->info.vendor},
+                      {"model", c->info.model},
+                      {"serial", c->info.serial},
+                      {"kind", c->info.kind},
+                      {"settings", c->settings}});
+    }
+    if (closed) {
+      j["closed"] = {{"wall_ns", wall_now_ns()},
+                     {"frames_written", stats_.frames_written},
+                     {"dropped_queue_full", stats_.dropped_queue_full},
+                     {"dropped_stopped", stats_.dropped_stopped}};
+      if (stats_.stopped) j["stop_reason"] = stats_.stop_reason;
+    }
+  }
+  j["cameras"] = cams;
+  const std::string text = j.dump(2) + "\n";
+  const std::string tmp = dir_ + "/.session.json.tmp";
+  const std::string final_path = dir_ + "/session.json";
+  Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+  if (fd.get() < 0) throw IoError("cannot write " + tmp + ": " + errno_text(errno));
+  // On any failure the old session.json stays as it was (the rename is atomic); no temp is left.
+  auto fail = [&](const std::string& what) {
+    const int e = errno;
+    fd.reset();
+    ::unlink(tmp.c_str());
+    throw IoError(what + " " + tmp + ": " + errno_text(e));
+  };
+  std::size_t done = 0;
+  while (done < text.size()) {
+    const ssize_t n = ::write(fd.get(), text.data() + done, text.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) fail("cannot write");
+    done += static_cast<std::size_t>(n);
+  }
+  if (options_.durability == Durability::Full && ::fsync(fd.get()) != 0) fail("fsync");
+  fd.reset();
+  if (::rename(tmp.c_str(), final_path.c_str()) != 0) fail("cannot rename");
+  if (options_.durability == Durability::Full) {
+    Fd d = open_dir(dir_);
+    ::fsync(d.get());
+  }
+}
+
+int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std::string>& settings) {
+  auto cam = std::make_unique<Camera>();
+  int index = 0;
+  {
+    std::lock_guard lock(mutex_);
+    if (closing_) throw InvalidArgument("add_camera after close()");
+    index = static_cast<int>(cameras_.size());
+  }
+  cam->name = "cam" + std::to_string(index);
+  cam->info = info;
+  cam->settings = settings;
+  cam->path = dir_ + "/" + cam->name;
+  cam->data_path = cam->path + "/data";
+  std::error_code ec;
+  fs::create_directories(cam->data_path, ec);
+  if (ec) throw IoError("cannot create " + cam->data_path + ": " + ec.message());
+  cam->data_dir = open_dir(cam->data_path);
+  const std::string index_path = cam->path + "/data.csv";
+  cam->index = Fd(::open(index_path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644));
+  if (cam->index.get() < 0) throw IoError("cannot create " + index_path + ": " + errno_text(errno));
+  const std::string header = std::string(detail::kIndexHeader) + "\n";
+  if (::write(cam->index.get(), header.data(), header.size()) != static_cast<ssize_t>(header.size()))
+    throw IoError("cannot write " + index_path + ": " + errno_text(errno));
+  cam->index_size = static_cast<off_t>(header.size());
+  if (options_.durability == Durability::Full) {
+    ::fsync(cam->index.get());
+    Fd d = open_dir(cam->path);
+    ::fsync(d.get());
+  }
+  {
+    std::lock_guard lock(mutex_);
+    cameras_.push_back(std::move(cam));
+  }
+  write_session(false);
+  return index;
+}
+
+PushResult Recorder::push(int camera, Frame frame) {
+  std::unique_lock lock(mutex_);
+  if (camera < 0 || static_cast<std::size_t>(camera) >= cameras_.size())
+    throw InvalidArgument("push: no camera " + std::to_string(camera) + " (add_camera first)");
+  if (stats_.stopped || closing_) {
+    ++stats_.dropped_stopped;
+    return PushResult::DroppedStopped;
+  }
+  const std::size_t bytes = frame.data.size();
+  auto has_room = [&] {
+    return queue_.size() < options_.queue_frames &&
+           (queue_.empty() || queue_bytes_ + bytes <= options_.queue_bytes);
+  };
+  if (!has_room() && options_.push_wait.count() > 0)
+    cv_space_.wait_for(lock, options_.push_wait,
+                       [&] { return has_room() || stats_.stopped || closing_; });
+  if (stats_.stopped || closing_) {
+    ++stats_.dropped_stopped;
+    return PushResult::DroppedStopped;
+  }
+  if (!has_room()) {
+    ++stats_.dropped_queue_full;
+    return PushResult::DroppedQueueFull;
+  }
+  queue_bytes_ += bytes;
+  queue_.push_back(Item{camera, std::move(frame)});
+  ++stats_.frames_queued;
+  stats_.queue_high_water = std::max(stats_.queue_high_water, queue_.size());
+  cv_items_.notify_one();
+  return PushResult::Queued;
+}
+
+void Recorder::stop_with(const std::string& reason) {
+  std::lock_guard lock(mutex_);
+  if (!stats_.stopped) {
+    stats_.stopped = true;
+    stats_.stop_reason = reason;
+  }
+  // What is still queued will never be written: count it as dropped, free the memory.
+  stats_.dropped_stopped += queue_.size();
+  queue_.clear();
+  queue_bytes_ = 0;
+  cv_space_.notify_all();
+}
+
+void Recorder::writer_loop() {
+  auto write_all = [this](int fd, const void* data, std::size_t size) -> int {
+    const auto* p = static_cast<const std::uint8_t*>(data);
+    while (size > 0) {
+      const long n = options_.write_fn ? options_.write_fn(fd, p, size) : ::write(fd, p, size);
+      if (n < 0 && errno == EINTR) continue;
+      if (n < 0) return errno;
+      if (n == 0) return EIO;
+      p += n;
+      size -= static_cast<std::size_t>(n);
+    }
+    return 0;
+  };
+  auto free_bytes = [this]() -> std::uint64_t {
+    if (options_.free_bytes_fn) return options_.free_bytes_fn(dir_);
+    struct statvfs s {};
+    if (::statvfs(dir_.c_str(), &s) != 0) return UINT64_MAX;  // unknown: let write() decide
+    return static_cast<std::uint64_t>(s.f_bavail) * s.f_frsize;
+  };
+  const bool full = options_.durability == Durability::Full;
+  constexpr std::size_t kMaxBatch = 16;
+
+  for (;;) {
+    std::vector<Item> batch;
+    {
+      std::unique_lock lock(mutex_);
+      cv_items_.wait(lock, [&] { return !queue_.empty() || closing_; });
+      if (queue_.empty()) return;  // closing and drained
+      while (!queue_.empty() && batch.size() < kMaxBatch) {
+        queue_bytes_ -= queue_.front().frame.data.size();
+        batch.push_back(std::move(queue_.front()));
+        queue_.pop_front();
+      }
+      cv_space_.notify_all();
+    }
+    struct Done {
+      Camera* cam;
+      std::string line;
+      std::uint64_t pixel_bytes;
+      std::uint64_t file_bytes;
+    };
+    std::vector<Done> done;
+    std::string failure;
+    for (auto& item : batch) {
+      Camera* cam = nullptr;
+      {
+        std::lock_guard lock(mutex_);
+        cam = cameras_[static_cast<std::size_t>(item.camera)].get();
+      }
+      const Frame& f = item.frame;
+      const std::uint32_t crc = crc32c(f.data.data(), f.data.size());
+      std::string name;
+      std::uint64_t file_bytes = 0;
+      if (!f.data.empty()) {
+        std::vector<std::uint8_t> file;
+        try {
+          file = detail::encode_frame_file(f, options_.png_compression);
+        } catch (const std::exception& e) {
+          failure = std::string("cannot encode frame ") + std::to_string(f.sequence) + ": " + e.what();
+          break;
+        }
+        const std::uint64_t avail = free_bytes();
+        if (avail < file.size() + options_.min_free_bytes) {
+          failure = "disk space guard: " + std::to_string(avail >> 20) + " MiB free on " + dir_ +
+                    ", a frame needs " + std::to_string(file.size()) + " bytes and " +
+                    std::to_string(options_.min_free_bytes >> 20) +
+                    " MiB are kept free; recording stopped, everything before is intact";
+          break;
+        }
+        const std::int64_t t_ns = f.t.wall_ns != 0 ? f.t.wall_ns : f.t.host_monotonic_ns;
+        const std::string ext = detail::frame_extension(f);
+        const std::string tmp = ".tmp-" + std::to_string(t_ns) + "." + ext;
+        Fd fd(::openat(cam->data_dir.get(), tmp.c_str(),
+                       O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+        int err = fd.get() < 0 ? errno : write_all(fd.get(), file.data(), file.size());
+        if (err == 0 && full && ::fsync(fd.get()) != 0) err = errno;
+        fd.reset();
+        if (err == 0) {
+          for (int k = 0;; ++k) {
+            name = std::to_string(t_ns) + (k == 0 ? "" : "_" + std::to_string(k)) + "." + ext;
+            if (::renameat2(cam->data_dir.get(), tmp.c_str(), cam->data_dir.get(), name.c_str(),
+                            RENAME_NOREPLACE) == 0)
+              break;
+            if (errno != EEXIST) {
+              err = errno;
+              break;
+            }
+          }
+        }
+        if (err != 0) {
+          ::unlinkat(cam->data_dir.get(), tmp.c_str(), 0);
+          failure = (err == ENOSPC ? "disk full writing " : "cannot write ") + cam->data_path +
+                    "/" + tmp + ": " + errno_text(err) +
+                    "; recording stopped, everything before is intact";
+          break;
+        }
+        file_bytes = file.size();
+      }
+      done.push_back({cam, detail::format_index_line(name, f, f.data.size(), crc), f.data.size(),
+                      file_bytes});
+    }
+    // The frames are durable once their directory entries are: then their index lines may exist.
+    if (full) {
+      std::vector<Camera*> synced;
+      for (const auto& d : done)
+        if (std::find(synced.begin(), synced.end(), d.cam) == synced.end()) {
+          ::fsync(d.cam->data_dir.get());
+          synced.push_back(d.cam);
+        }
+    }
+    std::vector<Camera*> touched;
+    std::uint64_t written = 0;
+    std::uint64_t bytes = 0;
+    std::uint64_t pixels = 0;
+    for (const auto& d : done) {
+      const int err = write_all(d.cam->index.get(), d.line.data(), d.line.size());
+      if (err != 0) {
+        // Leave no torn line behind when we can: cut the index back to its last whole line.
+        if (::ftruncate(d.cam->index.get(), d.cam->index_size) != 0) failure = "(index not cut back) ";
+        failure += (err == ENOSPC ? "disk full appending to " : "cannot append to ") + d.cam->path +
+                  "/data.csv: " + errno_text(err) + "; recording stopped, everything before is intact";
+        break;
+      }
+      d.cam->index_size += static_cast<off_t>(d.line.size());
+      ++d.cam->frames;
+      ++written;
+      bytes += d.file_bytes;
+      pixels += d.pixel_bytes;
+      if (std::find(touched.begin(), touched.end(), d.cam) == touched.end()) touched.push_back(d.cam);
+    }
+    if (full)
+      for (Camera* c : touched) ::fdatasync(c->index.get());
+    {
+      std::lock_guard lock(mutex_);
+      stats_.frames_written += written;
+      stats_.bytes_written += bytes;
+      stats_.pixel_bytes += pixels;
+      if (!failure.empty()) stats_.dropped_stopped += batch.size() - written;
+    }
+    if (!failure.empty()) stop_with(failure);
+  }
+}
+
+RecorderStats Recorder::close() {
+  {
+    std::lock_guard lock(mutex_);
+    if (closed_) return stats_;
+    closing_ = true;
+    cv_items_.notify_all();
+    cv_space_.notify_all();
+  }
+  if (writer_.joinable()) writer_.join();
+  {
+    std::lock_guard lock(mutex_);
+    for (auto& c : cameras_) {
+      c->index.reset();
+      c->data_dir.reset();
+    }
+    closed_ = true;
+  }
+  try {
+    write_session(true);
+  } catch (const Error& e) {  // e.g. the disk that stopped the recording is full: frames are fine
+    std::lock_guard lock(mutex_);
+    stats_.stop_reason += std::string(stats_.stop_reason.empty() ? "" : "; ") +
+                          "session.json not marked closed: " + e.what();
+  }
+  return stats();
+}
+
+RecorderStats Recorder::stats() const {
+  std::lock_guard lock(mutex_);
+  return stats_;
+}
+
+}  // namespace skyshade::capture

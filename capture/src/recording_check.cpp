@@ -1,0 +1,210 @@
+// Reading a recording's index and verifying its frames (docs/CAPTURE.md).
+#include <nlohmann/json.hpp>
+
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+
+#include "recording_format.hpp"
+#include "skyshade/capture/crc32c.hpp"
+#include "skyshade/capture/recording.hpp"
+
+namespace skyshade::capture {
+namespace fs = std::filesystem;
+
+const char* to_string(FrameLoad load) {
+  switch (load) {
+    case FrameLoad::Ok: return "ok";
+    case FrameLoad::Missing: return "missing";
+    case FrameLoad::Unreadable: return "unreadable";
+    case FrameLoad::ChecksumMismatch: return "checksum mismatch";
+  }
+  return "unknown";
+}
+
+namespace {
+
+std::string read_file(const std::string& path, bool& ok) {
+  std::ifstream in(path, std::ios::binary);
+  ok = static_cast<bool>(in);
+  if (!ok) return {};
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+void read_camera_index(const std::string& dir, CameraIndex& cam) {
+  bool ok = false;
+  const std::string path = dir + "/" + cam.dir + "/data.csv";
+  const std::string text = read_file(path, ok);
+  if (!ok) return;  // cut before the camera's first frame: no frames
+  std::size_t pos = 0;
+  std::size_t line_no = 0;
+  while (pos < text.size()) {
+    ++line_no;
+    const std::size_t nl = text.find('\n', pos);
+    const bool complete = nl != std::string::npos;
+    const std::string line = text.substr(pos, complete ? nl - pos : std::string::npos);
+    pos = complete ? nl + 1 : text.size();
+    const bool last = pos >= text.size();
+    if (line.empty() && complete) continue;
+    if (line[0] == '#') continue;  // the header
+    std::string why;
+    auto entry = complete ? detail::parse_index_line(line, why) : std::nullopt;
+    if (!complete) why = "no newline (cut mid-append)";
+    if (entry) {
+      entry->line = line_no;
+      entry->meta.camera_id = cam.info.camera_id;
+      cam.entries.push_back(std::move(*entry));
+    } else if (last) {
+      cam.torn_tail = true;
+      cam.torn_tail_text = "data.csv:" + std::to_string(line_no) + ": " + why;
+    } else {
+      cam.bad_lines.push_back("data.csv:" + std::to_string(line_no) + ": " + why);
+    }
+  }
+}
+
+}  // namespace
+
+RecordingIndex read_recording_index(const std::string& dir) {
+  const std::string session_path = dir + "/session.json";
+  bool ok = false;
+  const std::string text = read_file(session_path, ok);
+  if (!ok) throw IoError("not a recording: cannot read " + session_path);
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(session_path + ": " + e.what());
+  }
+  RecordingIndex r;
+  r.dir = dir;
+  try {
+    if (j.value("format", std::string()) != kRecordingFormat)
+      throw ParseError(session_path + ": format is not '" + std::string(kRecordingFormat) + "'");
+    r.version = j.at("version").get<int>();
+    if (r.version < 1 || r.version > kRecordingVersion)
+      throw ParseError(session_path + ": version " + std::to_string(r.version) +
+                       " (this build reads 1.." + std::to_string(kRecordingVersion) + ")");
+    r.closed = j.contains("closed");
+    r.stop_reason = j.value("stop_reason", std::string());
+    r.start_monotonic_ns = j.at("clocks").at("start_monotonic_ns").get<std::int64_t>();
+    r.start_wall_ns = j.at("clocks").at("start_wall_ns").get<std::int64_t>();
+    for (const auto& c : j.at("cameras")) {
+      CameraIndex cam;
+      cam.dir = c.at("dir").get<std::string>();
+      if (cam.dir.empty() || cam.dir.find('/') != std::string::npos || cam.dir[0] == '.')
+        throw ParseError(session_path + ": camera dir '" + cam.dir + "'");
+      cam.info.camera_id = c.value("camera_id", std::string());
+      cam.info.vendor = c.value("vendor", std::string());
+      cam.info.model = c.value("model", std::string());
+      cam.info.serial = c.value("serial", std::string());
+      cam.info.kind = c.value("kind", std::string());
+      if (c.contains("settings"))
+        cam.settings = c.at("settings").get<std::map<std::string, std::string>>();
+      r.cameras.push_back(std::move(cam));
+    }
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(session_path + ": " + e.what());
+  }
+  for (auto& cam : r.cameras) read_camera_index(dir, cam);
+  return r;
+}
+
+FrameLoad load_frame(const std::string& camera_dir, const IndexEntry& entry, Frame& frame,
+                     std::string* why) {
+  frame = entry.meta;
+  frame.data.clear();
+  auto fail = [&](FrameLoad l, const std::string& text) {
+    if (why) *why = text;
+    return l;
+  };
+  if (entry.file.empty()) {
+    if (entry.bytes != 0)
+      return fail(FrameLoad::Missing, "index names no file for " + std::to_string(entry.bytes) + " bytes");
+    return FrameLoad::Ok;
+  }
+  const std::string path = camera_dir + "/data/" + entry.file;
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return fail(FrameLoad::Missing, path + " missing");
+  std::vector<std::uint8_t> file((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string ext = fs::path(entry.file).extension().string();
+  std::string decode_why;
+  if (!detail::decode_frame_file(file, ext.empty() ? "" : ext.substr(1), entry.meta, frame.data,
+                                 decode_why))
+    return fail(FrameLoad::Unreadable, path + ": " + decode_why);
+  if (frame.data.size() != entry.bytes)
+    return fail(FrameLoad::Unreadable, path + ": " + std::to_string(frame.data.size()) +
+                                           " bytes, index says " + std::to_string(entry.bytes));
+  const std::uint32_t crc = crc32c(frame.data.data(), frame.data.size());
+  if (crc != entry.crc32c) {
+    char buf[64];
+    std::snprintf(buf, sizeof buf, ": CRC-32C %08x, index says %08x", crc, entry.crc32c);
+    return fail(FrameLoad::ChecksumMismatch, path + buf);
+  }
+  return FrameLoad::Ok;
+}
+
+CheckReport check_recording(const std::string& dir,
+                            const std::function<void(std::uint64_t, std::uint64_t)>& progress) {
+  const RecordingIndex index = read_recording_index(dir);
+  CheckReport r;
+  r.dir = dir;
+  r.version = index.version;
+  r.closed = index.closed;
+  r.stop_reason = index.stop_reason;
+  std::uint64_t total = 0;
+  for (const auto& c : index.cameras) total += c.entries.size();
+  std::uint64_t checked = 0;
+  for (const auto& cam : index.cameras) {
+    CameraCheck cc;
+    cc.dir = cam.dir;
+    cc.camera_id = cam.info.camera_id;
+    cc.torn_tail = cam.torn_tail;
+    cc.bad_lines = cam.bad_lines;
+    const std::string cam_dir = dir + "/" + cam.dir;
+    std::set<std::string> named;
+    bool have_prev = false;
+    std::uint64_t prev_seq = 0;
+    std::int64_t prev_t = 0;
+    Frame frame;
+    for (const auto& e : cam.entries) {
+      ++cc.frames;
+      ++cc.by_status[to_string(e.meta.status)];
+      if (!e.file.empty()) named.insert(e.file);
+      if (have_prev) {
+        if (e.meta.sequence > prev_seq + 1) {
+          cc.sequence_gaps += e.meta.sequence - prev_seq - 1;
+          ++cc.gap_events;
+        }
+        if (e.meta.t.host_monotonic_ns < prev_t) ++cc.reorders;
+      }
+      have_prev = true;
+      prev_seq = e.meta.sequence;
+      prev_t = e.meta.t.host_monotonic_ns;
+      std::string why;
+      const FrameLoad load = load_frame(cam_dir, e, frame, &why);
+      if (load != FrameLoad::Ok) {
+        ++cc.damaged;
+        r.damage.push_back({cam.dir, e.line, e.file, std::string(to_string(load)) + ": " + why});
+      } else if (e.meta.status == FrameStatus::Good) {
+        ++cc.good_frames;
+      }
+      ++checked;
+      if (progress && (checked % 64 == 0 || checked == total)) progress(checked, total);
+    }
+    std::error_code ec;
+    for (fs::directory_iterator it(cam_dir + "/data", ec), end; !ec && it != end; it.increment(ec))
+      if (named.count(it->path().filename().string()) == 0) ++cc.orphan_files;
+    for (const auto& b : cam.bad_lines) r.damage.push_back({cam.dir, 0, "", "index " + b});
+    r.frames += cc.frames;
+    r.good_frames += cc.good_frames;
+    r.damaged += cc.damaged + cc.bad_lines.size();
+    r.cameras.push_back(std::move(cc));
+  }
+  return r;
+}
+
+}  // namespace skyshade::capture

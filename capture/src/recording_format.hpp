@@ -1,0 +1,33 @@
+#pragma once
+// Private: the index line and frame file encodings of the recording format (docs/CAPTURE.md).
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "skyshade/capture/recording.hpp"
+
+namespace skyshade::capture::detail {
+
+// The header line of data.csv (without its newline).
+extern const char* const kIndexHeader;
+inline constexpr std::size_t kIndexFields = 19;
+
+// One index line, with its trailing line checksum and newline.
+std::string format_index_line(const std::string& file, const Frame& meta, std::uint64_t bytes,
+                              std::uint32_t crc);
+// Parses a line (without newline). nullopt + why when malformed or failing its checksum.
+std::optional<IndexEntry> parse_index_line(const std::string& line, std::string& why);
+
+// The file extension a frame is stored under: "png", "jpg" or "bin".
+std::string frame_extension(const Frame& frame);
+// Encodes a frame's bytes for its file. Throws InvalidArgument for impossible inputs.
+std::vector<std::uint8_t> encode_frame_file(const Frame& frame, int png_compression);
+// Decodes a frame file into pixel bytes for `meta`. false + why when it cannot.
+bool decode_frame_file(const std::vector<std::uint8_t>& file, const std::string& extension,
+                       const Frame& meta, std::vector<std::uint8_t>& data, std::string& why);
+
+// Expected uncompressed size (0 for MJPEG).
+std::size_t expected_bytes(const Frame& frame);
+
+}  // namespace skyshade::capture::detail
