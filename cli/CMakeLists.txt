@@ -9,6 +9,7 @@ add_executable(skyshade
   # @anchor cli-register
   cmd_register.cpp
   # @anchor cli-render
+  cmd_render.cpp
   # @anchor cli-session
 )
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)

@@ -35,6 +35,7 @@ int run_cameras(const Argv& args);
 // @anchor decl-register
 int run_register(const Argv& args);
 // @anchor decl-render
+int run_render(const Argv& args);
 // @anchor decl-session
 
 }  // namespace skyshade::cli

@@ -117,6 +117,16 @@ const std::vector<Command>& commands() {
        "Exit 1 when a requested part is refused (the file is still written, with the reasons).",
        run_register},
       // @anchor commands-render (render)
+      {"render", "scene + basis + sky + HMD pose + frame -> the model shaded and its shadows composited (PNG)",
+       "skyshade render --scene SCENE.json --basis BASIS --sky SKY.json --camera HMD.cameramodel\n"
+       "                (--T-cam-enu 16,NUMBERS|FILE | --T-enu-hmd FILE | --pose POSE.json)\n"
+       "                --background FRAME.png --out OUT.png [--shading sun+sh9|sh9|six-lsq|six-naive]\n"
+       "                [--albedo A (0.6)] [--white-lux E] [--no-shadows] [--no-sun] [--supersample S]\n"
+       "                [--threads N] [--json]\n"
+       "--hmd-model is --camera. POSE.json: {\"T_cam_enu\": [16]} | {\"T_enu_cam\": [16]} | {\"rt_cam_enu\": [6]}.\n"
+       "The model's colour is albedo * irradiance / white (default: the horizontal illuminance), sRGB.\n"
+       "Needs EGL (surfaceless Mesa or a GPU driver); --json prints timings_ms per stage.",
+       run_render},
       // @anchor commands-session (replay, live)
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
