@@ -116,15 +116,6 @@ const std::vector<Command>& commands() {
        "TAGS.json: {\"detections\": [{\"id\": N, \"corners\": [[x, y] x 4]}]}. docs/REGISTRATION.md.\n"
        "Exit 1 when a requested part is refused (the file is still written, with the reasons).",
        run_register},
-      {"register", "site registration: model placement, sky camera heading from the sun, HMD pose from tags",
-       "skyshade register --site SITE.json [--sun-track TRACK.csv] [--tags TAGS.json] --out REGISTRATION.json\n"
-       "                  [--json] [--corner-sigma-px S] [--max-heading-sigma-deg D] [--min-track-span-deg D]\n"
-       "                  [--delta-t S]\n"
-       "TRACK.csv: 'wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg' (sun directions in the sky camera)\n"
-       "or 'wall_time_iso8601,u_px,v_px,sigma_px' (sun centroids, through the site's sky model).\n"
-       "TAGS.json: {\"detections\": [{\"id\": N, \"corners\": [[x, y] x 4]}]}. docs/REGISTRATION.md.\n"
-       "Exit 1 when a requested part is refused (the file is still written, with the reasons).",
-       run_register},
       // @anchor commands-render (render)
       {"render", "scene + basis + sky + HMD pose + frame -> the model shaded and its shadows composited (PNG)",
        "skyshade render --scene SCENE.json --basis BASIS --sky SKY.json --camera HMD.cameramodel\n"
