@@ -47,6 +47,9 @@ skyshade_test(test_detect skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 # @anchor tests-capture-record
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
+skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)
+skyshade_test(test_v4l2 skyshade::capture opencv_core opencv_imgcodecs)
 # @anchor tests-capture-aravis
 skyshade_test(test_bracket skyshade::capture)
 skyshade_test(test_auto_exposure skyshade::capture)
