@@ -13,6 +13,8 @@ skyshade_bench(bench_luminance skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-detect
+skyshade_bench(bench_detect skyshade::calib)
+target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-solve
 # @anchor bench-capture-record
 # @anchor bench-capture-aravis

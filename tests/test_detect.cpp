@@ -151,5 +151,184 @@ TEST(Detect, FisheyeAprilGridEdgeFitReachesTheGoal) {
   EXPECT_LT(fit.quantile(0.5), raw.quantile(0.5));
 }
 
+
+CameraModel pinhole() {
+  return CameraModel::from_parameters("LENSMODEL_PINHOLE", {600, 600, 399.5, 299.5}, 800, 600);
+}
+
+GridObservation detect_with(const GrayImage& im, const BoardDefinition& b, CornerRefine r) {
+  DetectOptions o;
+  o.refine = r;
+  return detect_board(im, b, o);
+}
+
+TEST(Detect, CharucoAndChessboardSaddles) {
+  const CameraModel fisheye = CameraModel::load(test::fixtures_dir() + "/camera-models/fisheye200-splined.cameramodel");
+  const CameraModel pin = pinhole();
+  BoardDefinition ch;
+  ch.layout = BoardLayout::kCharuco;
+  ch.cols = 7;
+  ch.rows = 5;
+  ch.square_size_m = 0.04;
+  ch.tag_size_m = 0.03;
+  ch = finalize_board(ch);
+  BoardDefinition cb;
+  cb.layout = BoardLayout::kChessboard;
+  cb.cols = 8;
+  cb.rows = 5;
+  cb.square_size_m = 0.04;
+  cb = finalize_board(cb);
+  for (const BoardDefinition* b : {&ch, &cb}) {
+    Errors pin_err, fish_err;
+    int seed = 0;
+    for (double tilt : {0.0, 30.0}) {
+      RenderOptions ro;
+      ro.seed = static_cast<unsigned>(++seed);
+      const RenderedView v = render_board_view(*b, pin, test::board_pose(*b, 8, 30, 0.6, tilt, 5), ro);
+      accumulate(detect_with(v.image, *b, CornerRefine::kEdgeFit), v, pin_err);
+      const RenderedView f = render_board_view(*b, fisheye, test::board_pose(*b, 50, 30 + tilt, 0.4, tilt, 5), ro);
+      accumulate(detect_with(f.image, *b, CornerRefine::kEdgeFit), f, fish_err);
+    }
+    std::printf("%s: pinhole %zu/%d median %.4f p99 %.4f | fisheye %zu/%d median %.4f p99 %.4f\n", to_string(b->layout),
+                pin_err.e.size(), pin_err.truth, pin_err.quantile(0.5), pin_err.quantile(0.99), fish_err.e.size(),
+                fish_err.truth, fish_err.quantile(0.5), fish_err.quantile(0.99));
+    EXPECT_GT(pin_err.e.size(), 0.9 * pin_err.truth);
+    EXPECT_LE(pin_err.quantile(0.5), 0.08);
+    EXPECT_LE(pin_err.quantile(0.99), 0.25);
+    EXPECT_GT(fish_err.e.size(), 0.5 * fish_err.truth);
+    EXPECT_LE(fish_err.quantile(0.5), 0.1);
+    EXPECT_LE(fish_err.quantile(0.99), 0.4);
+  }
+}
+
+TEST(Detect, StressUnreadableImages) {
+  const std::string dir = tmp_dir();
+  EXPECT_THROW(load_gray_image(dir + "/missing.png"), IoError);
+  EXPECT_THROW(load_gray_image(dir), IoError);  // a directory
+  std::ofstream(dir + "/empty.png").close();
+  EXPECT_THROW(load_gray_image(dir + "/empty.png"), ParseError);
+  std::ofstream(dir + "/corrupt.png") << "\x89PNG\r\n\x1a\n this is not the rest of a png";
+  EXPECT_THROW(load_gray_image(dir + "/corrupt.png"), ParseError);
+  std::ofstream(dir + "/text.jpg") << "hello";
+  EXPECT_THROW(load_gray_image(dir + "/text.jpg"), ParseError);
+  // Through detect_board_images: the bad file is named.
+  const BoardDefinition b = small_grid();
+  try {
+    detect_board_images({dir + "/corrupt.png"}, b, {});
+    FAIL();
+  } catch (const ParseError& e) {
+    EXPECT_NE(std::string(e.what()).find("corrupt.png"), std::string::npos);
+  }
+  EXPECT_THROW(detect_board(GrayImage{}, b, {}), InvalidArgument);
+  EXPECT_THROW(detect_tags(GrayImage{3, 3, {1, 2}}, "tag36h11", {}), InvalidArgument);
+  EXPECT_THROW(detect_tags(GrayImage{3, 3, std::vector<std::uint8_t>(9)}, "tag99", {}), InvalidArgument);
+  DetectOptions bad;
+  bad.quad_decimate = std::nan("");
+  EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
+TEST(Detect, BlackAndFlatImagesGiveNoPoints) {
+  const BoardDefinition b = small_grid();
+  for (std::uint8_t v : {std::uint8_t{0}, std::uint8_t{128}, std::uint8_t{255}}) {
+    GrayImage im{640, 480, std::vector<std::uint8_t>(640 * 480, v)};
+    const GridObservation g = detect_board(im, b, {});
+    EXPECT_EQ(g.points.size(), static_cast<std::size_t>(b.width_n * b.height_n));
+    EXPECT_EQ(g.npoints(), 0);
+    EXPECT_TRUE(detect_tags(im, "tag36h11", {}).empty());
+  }
+}
+
+TEST(Detect, TagsCutByTheImageEdgeGiveNoBadPoints) {
+  const BoardDefinition b = small_grid();
+  const CameraModel pin = pinhole();
+  // The board centre well to the right: its right tags leave the image.
+  const RenderedView v = render_board_view(b, pin, test::board_pose(b, 18, 0, 0.5, 15, 3), {});
+  int outside = 0;
+  for (const auto& t : v.truth_px) outside += t.z() < 0;
+  ASSERT_GT(outside, 4) << "the pose must cut the board";
+  Errors err;
+  accumulate(detect_with(v.image, b, CornerRefine::kEdgeFit), v, err);
+  ASSERT_GT(err.e.size(), 20u);
+  EXPECT_LE(err.quantile(1.0), 0.4);  // near the edge, but never a wrong point
+}
+
+TEST(Detect, MirroredBoardIsNeverAWrongLattice) {
+  const BoardDefinition b = small_grid();
+  const RenderedView v = render_board_view(b, pinhole(), test::board_pose(b, 0, 0, 0.6, 10, 0), {});
+  GrayImage m = v.image;
+  for (int y = 0; y < m.height; ++y)
+    std::reverse(m.pixels.begin() + static_cast<long>(y) * m.width, m.pixels.begin() + static_cast<long>(y + 1) * m.width);
+  ASSERT_EQ(detect_with(v.image, b, CornerRefine::kEdgeFit).npoints(), b.width_n * b.height_n);
+  const GridObservation g = detect_with(m, b, CornerRefine::kEdgeFit);
+  EXPECT_TRUE(g.npoints() == 0 || g.mirrored) << g.npoints() << " points from a mirrored board";
+  // A plain chessboard is its own mirror image (8 x 5 mirrored = turned half round), so a mirrored
+  // view can only give a lattice a real board could give: right-handed, point 0 at the black
+  // top-left square's corner.
+  BoardDefinition cb;
+  cb.layout = BoardLayout::kChessboard;
+  cb.cols = 8;
+  cb.rows = 5;
+  cb.square_size_m = 0.04;
+  const RenderedView c = render_board_view(cb, pinhole(), test::board_pose(cb, 0, 0, 0.6, 10, 0), {});
+  GrayImage cm = c.image;
+  for (int y = 0; y < cm.height; ++y)
+    std::reverse(cm.pixels.begin() + static_cast<long>(y) * cm.width, cm.pixels.begin() + static_cast<long>(y + 1) * cm.width);
+  EXPECT_GT(detect_with(c.image, cb, CornerRefine::kEdgeFit).npoints(), 0);
+  const GridObservation gc = detect_with(cm, cb, CornerRefine::kEdgeFit);
+  if (gc.npoints() > 0) {
+    const int w = 7;
+    const Eigen::Vector2d ux = gc.points[1].head<2>() - gc.points[0].head<2>();
+    const Eigen::Vector2d uy = gc.points[w].head<2>() - gc.points[0].head<2>();
+    EXPECT_GT(ux.x() * uy.y() - ux.y() * uy.x(), 0);
+  }
+}
+
+TEST(Detect, DuplicatedIdsAreRefused) {
+  const BoardDefinition b = small_grid();
+  const RenderedView v = render_board_view(b, pinhole(), test::board_pose(b, 0, 0, 0.9, 0, 0), {});
+  // Two copies of the board side by side: every id twice.
+  GrayImage two{2 * v.image.width, v.image.height, {}};
+  for (int y = 0; y < v.image.height; ++y)
+    for (int k = 0; k < 2; ++k)
+      two.pixels.insert(two.pixels.end(), v.image.pixels.begin() + static_cast<long>(y) * v.image.width,
+                        v.image.pixels.begin() + static_cast<long>(y + 1) * v.image.width);
+  const GridObservation g = detect_with(two, b, CornerRefine::kEdgeFit);
+  EXPECT_EQ(g.npoints(), 0);
+  EXPECT_EQ(g.tags_rejected, 2 * b.cols * b.rows);
+  ASSERT_FALSE(g.notes.empty());
+  EXPECT_NE(g.notes[0].find("duplicated"), std::string::npos);
+}
+
+TEST(Detect, ParallelOverImagesMatchesOneByOne) {
+  const BoardDefinition b = small_grid();
+  const std::string dir = tmp_dir();
+  std::vector<std::string> paths;
+  for (int i = 0; i < 4; ++i) {
+    RenderOptions ro;
+    ro.seed = static_cast<unsigned>(i + 1);
+    const RenderedView v = render_board_view(b, pinhole(), test::board_pose(b, 5.0 * i, 40.0 * i, 0.6, 20, 0), ro);
+    paths.push_back(dir + "/view" + std::to_string(i) + ".png");
+    save_gray_image(v.image, paths.back());
+  }
+  DetectOptions o;
+  o.threads = 3;
+  std::size_t calls = 0, last = 0;
+  const auto all = detect_board_images(paths, b, o, [&](std::size_t done, std::size_t total) {
+    ++calls;
+    last = done;
+    EXPECT_EQ(total, paths.size());
+  });
+  EXPECT_EQ(calls, paths.size());
+  EXPECT_EQ(last, paths.size());
+  ASSERT_EQ(all.size(), paths.size());
+  for (std::size_t i = 0; i < paths.size(); ++i) {
+    EXPECT_EQ(all[i].image, paths[i]);
+    const GridObservation one = detect_board(load_gray_image(paths[i]), b, o);
+    ASSERT_EQ(one.points.size(), all[i].points.size());
+    for (std::size_t k = 0; k < one.points.size(); ++k) EXPECT_EQ(one.points[k], all[i].points[k]);
+    EXPECT_EQ(all[i].npoints(), b.width_n * b.height_n);
+  }
+}
+
 }  // namespace
 }  // namespace skyshade::calib

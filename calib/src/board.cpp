@@ -461,6 +461,7 @@ BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
   b.rows = static_cast<int>(rows);
   b.tag_size_m = number("tagSize");
   const double spacing = number("tagSpacing");
+  const std::string spacing_text = get("tagSpacing");
   b.gap_m = spacing * b.tag_size_m;
   b.ids_from_bottom = true;  // Kalibr: tag 0 at the bottom-left, ids row by row upwards
   b.margin_m = std::max(b.tag_size_m / 4, 0.0);
@@ -468,7 +469,7 @@ BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
   try {
     return finalize_board(b);
   } catch (const InvalidArgument& e) {
-    throw InvalidArgument(yaml_path + ": tagSpacing " + format_value(spacing) + ": " + e.what());
+    throw InvalidArgument(yaml_path + ": tagSpacing " + spacing_text + ": " + e.what());
   }
 }
 
@@ -493,10 +494,12 @@ BoardRaster board_raster(const BoardDefinition& board, double px_per_m) {
   if (!std::isfinite(px_per_m)) throw InvalidArgument("board raster: bad px_per_m");
   BoardRaster r;
   r.px_per_m = px_per_m;
-  r.origin_x_m = p.page_x0_m();
-  r.origin_y_m = p.page_y0_m();
-  const double w = (p.page_x1_m() - p.page_x0_m()) * px_per_m;
-  const double h = (p.page_y1_m() - p.page_y0_m()) * px_per_m;
+  // Whole pixels from the lattice origin to the page's edges, so lattice points (and, at the
+  // default resolution, every bit edge) fall on pixel boundaries.
+  r.origin_x_m = std::floor(p.page_x0_m() * px_per_m + 1e-6) / px_per_m;
+  r.origin_y_m = std::floor(p.page_y0_m() * px_per_m + 1e-6) / px_per_m;
+  const double w = (p.page_x1_m() - r.origin_x_m) * px_per_m;
+  const double h = (p.page_y1_m() - r.origin_y_m) * px_per_m;
   if (w * h > 4e8) throw InvalidArgument("board raster of " + format_value(w) + " x " + format_value(h) + " px is too big");
   r.width = static_cast<int>(std::ceil(w - 1e-6));
   r.height = static_cast<int>(std::ceil(h - 1e-6));

@@ -10,6 +10,7 @@
 #include <atomic>
 #include <cmath>
 #include <exception>
+#include <filesystem>
 #include <fstream>
 #include <map>
 #include <memory>
@@ -347,6 +348,8 @@ int GridObservation::npoints() const {
 
 GrayImage load_gray_image(const std::string& path) {
   {
+    std::error_code ec;
+    if (std::filesystem::is_directory(path, ec)) throw IoError("image '" + path + "' is a directory");
     std::ifstream f(path, std::ios::binary);
     if (!f) throw IoError("cannot open image '" + path + "'");
     char c;

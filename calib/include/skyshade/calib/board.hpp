@@ -61,8 +61,9 @@ std::string board_to_json(const BoardDefinition& board);
 BoardDefinition board_from_json(const std::string& text, const std::string& source_name);
 
 // Kalibr's aprilgrid.yaml (target_type 'aprilgrid', tagCols, tagRows, tagSize, tagSpacing).
-// tagSpacing = gap / tag size. 1.0 maps to the default lattice; any other ratio is refused with
-// the reason (its tag corners are not one regular lattice). Kalibr numbers ids from the
+// tagSpacing = gap / tag size. 1.0 maps to the default lattice; m/k with k <= 4 (0.5, 0.25, ...)
+// to a finer lattice whose points between tags are always missing; anything else (Kalibr's
+// default 0.3) is refused with the reason (its tag corners are not one regular lattice). Kalibr numbers ids from the
 // bottom-left: ids_from_bottom is set. Throws IoError / ParseError / InvalidArgument.
 BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path);
 
@@ -74,9 +75,9 @@ std::vector<Eigen::Vector3d> board_points_m(const BoardDefinition& board);
 std::array<int, 4> aprilgrid_corner_indices(const BoardDefinition& board, int id);
 int board_tag_count(const BoardDefinition& board);  // tags/markers on the board
 
-// A raster of the printed pattern, 1 = white, 0 = black; pixel (c, r) covers board
-// [x0 + c/ppm, x0 + (c+1)/ppm) etc., where x0 = y0 = -(margin + the pattern's offset of the
-// lattice origin). Chosen so that every lattice point lies on a pixel boundary.
+// A raster of the printed page, 255 = white, 0 = black; pixel (c, r) covers board
+// [origin_x + c/ppm, origin_x + (c+1)/ppm) x [origin_y + r/ppm, ...). The origin is a whole
+// number of pixels from the lattice origin, so every lattice point lies on a pixel boundary.
 struct BoardRaster {
   int width = 0;
   int height = 0;
