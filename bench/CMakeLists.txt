@@ -17,6 +17,8 @@ skyshade_bench(bench_detect skyshade::calib)
 target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-solve
 # @anchor bench-capture-record
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
+skyshade_bench(bench_capture_record skyshade::capture opencv_core opencv_imgcodecs)
 # @anchor bench-capture-aravis
 # @anchor bench-register
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core calib3d)
