@@ -16,6 +16,7 @@ skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 skyshade_bench(bench_detect skyshade::calib)
 target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-solve
+skyshade_bench(bench_calibrate skyshade::calib)
 # @anchor bench-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_bench(bench_capture_record skyshade::capture opencv_core opencv_imgcodecs)

@@ -11,6 +11,9 @@ set(CALIB_SOURCES
   src/board.cpp src/detect.cpp src/tag_refine.cpp src/board_render.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
+  src/calibrate.cpp
+  src/uncertainty.cpp
+  src/calib_report.cpp
   # @anchor calib-sources-register
   src/site_file.cpp
   src/registration.cpp
@@ -23,6 +26,7 @@ find_package(Threads REQUIRED)
 list(APPEND CALIB_PRIVATE_DEPS apriltag::apriltag opencv_core opencv_imgproc opencv_imgcodecs opencv_calib3d
   opencv_aruco nlohmann_json::nlohmann_json Threads::Threads)
 # @anchor calib-deps-solve
+list(APPEND CALIB_PRIVATE_DEPS cholmod nlohmann_json::nlohmann_json)  # Jacobian from mrcal_optimizer_callback; report JSON
 # @anchor calib-deps-register
 find_package(Ceres 2.1 REQUIRED)
 list(APPEND CALIB_PRIVATE_DEPS Ceres::ceres nlohmann_json::nlohmann_json)

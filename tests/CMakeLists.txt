@@ -46,6 +46,7 @@ skyshade_test(test_board skyshade::calib)
 skyshade_test(test_detect skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
+skyshade_test(test_calibrate skyshade::calib)
 # @anchor tests-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)

@@ -1,0 +1,35 @@
+#pragma once
+// Private: one mrcal 2.2 board-calibration problem (one camera at the reference frame), shared by
+// calibrate.cpp (the solve) and uncertainty.cpp (the covariance from the solver's Jacobian).
+#include <string>
+#include <vector>
+
+extern "C" {
+#include <mrcal/mrcal.h>
+}
+
+namespace skyshade::calib::detail {
+
+struct MrcalProblem {
+  mrcal_lensmodel_t lensmodel{};
+  std::vector<double> intrinsics;
+  std::vector<mrcal_pose_t> frames;  // rt_cam_board per observation (frames_toref)
+  std::vector<mrcal_observation_board_t> observations;
+  std::vector<mrcal_point3_t> pool;  // Nobservations * height_n * width_n, .z = weight (< 0 off)
+  mrcal_calobject_warp_t warp{};
+  int imagersize[2] = {0, 0};
+  int width_n = 0;
+  int height_n = 0;
+  double spacing_m = 0;
+  mrcal_problem_selections_t selections{};
+  mrcal_problem_constants_t constants{};
+
+  int nframes() const { return static_cast<int>(frames.size()); }
+  int nstate() const;
+  int nmeasurements() const;
+};
+
+mrcal_lensmodel_t parse_lensmodel(const std::string& name);  // throws InvalidArgument
+std::string lensmodel_name(const mrcal_lensmodel_t& lensmodel);
+
+}  // namespace skyshade::calib::detail

@@ -1,0 +1,225 @@
+#include "skyshade/calib/uncertainty.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <memory>
+
+#include <Eigen/Dense>
+#include <Eigen/Sparse>
+#include <Eigen/SparseCholesky>
+
+extern "C" {
+#include <suitesparse/cholmod.h>
+}
+
+#include "calibrate_problem.hpp"
+
+// Not in mrcal.h's public part; exported for mrcal's Python wrapper (mrcal-internal.h).
+extern "C" int _mrcal_num_j_nonzero(int Nobservations_board, int Nobservations_point,
+                                    int calibration_object_width_n, int calibration_object_height_n,
+                                    int Ncameras_intrinsics, int Ncameras_extrinsics, int Nframes,
+                                    int Npoints, int Npoints_fixed,
+                                    const mrcal_observation_board_t* observations_board,
+                                    const mrcal_observation_point_t* observations_point,
+                                    mrcal_problem_selections_t problem_selections,
+                                    const mrcal_lensmodel_t* lensmodel);
+
+namespace skyshade::calib::detail {
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+// RAII over CHOLMOD's common block and one sparse matrix.
+struct Cholmod {
+  cholmod_common common{};
+  cholmod_sparse* Jt = nullptr;
+  Cholmod() { cholmod_start(&common); }
+  ~Cholmod() {
+    if (Jt) cholmod_free_sparse(&Jt, &common);
+    cholmod_finish(&common);
+  }
+  Cholmod(const Cholmod&) = delete;
+  Cholmod& operator=(const Cholmod&) = delete;
+};
+
+Eigen::Matrix3d R_from_r(const Eigen::Vector3d& r) {
+  const double angle = r.norm();
+  if (angle < 1e-14) return Eigen::Matrix3d::Identity();
+  return Eigen::AngleAxisd(angle, r / angle).toRotationMatrix();
+}
+
+}  // namespace
+
+UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& model, int grid_nx,
+                                      double range_m, double sigma_px) {
+  const auto t0 = std::chrono::steady_clock::now();
+  UncertaintyMap map;
+  map.range_m = range_m;
+  map.observed_pixel_uncertainty_px = sigma_px;
+  const int W = p.imagersize[0], H = p.imagersize[1];
+  map.nx = grid_nx;
+  map.ny = std::max(2, static_cast<int>(std::lround(grid_nx * static_cast<double>(H) / W)));
+  for (int i = 0; i < map.nx; ++i) map.u_px.push_back(-0.5 + (i + 0.5) * W / map.nx);
+  for (int j = 0; j < map.ny; ++j) map.v_px.push_back(-0.5 + (j + 0.5) * H / map.ny);
+  map.sigma_px.assign(static_cast<std::size_t>(map.nx) * map.ny, kNaN);
+  auto finish = [&](const std::string& failure) {
+    map.failure = failure;
+    map.ok = failure.empty();
+    map.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return map;
+  };
+
+  const int nobs = static_cast<int>(p.observations.size());
+  const int nstate = p.nstate();
+  const int nmeas = p.nmeasurements();
+  const int nmeas_boards = mrcal_num_measurements_boards(nobs, p.width_n, p.height_n);
+  const int nnz = _mrcal_num_j_nonzero(nobs, 0, p.width_n, p.height_n, 1, 0, p.nframes(), 0, 0,
+                                       p.observations.data(), nullptr, p.selections, &p.lensmodel);
+  Cholmod cm;
+  cm.Jt = cholmod_allocate_sparse(static_cast<std::size_t>(nstate), static_cast<std::size_t>(nmeas),
+                                  static_cast<std::size_t>(nnz), 1, 1, 0, CHOLMOD_REAL, &cm.common);
+  if (!cm.Jt) return finish("could not allocate the Jacobian (" + std::to_string(nnz) + " nonzeros)");
+  std::vector<double> b(static_cast<std::size_t>(nstate)), x(static_cast<std::size_t>(nmeas));
+  mrcal_pose_t dummy{};
+  if (!mrcal_optimizer_callback(b.data(), nstate * static_cast<int>(sizeof(double)), x.data(),
+                                nmeas * static_cast<int>(sizeof(double)), cm.Jt, p.intrinsics.data(), &dummy,
+                                p.frames.data(), nullptr,
+                                p.selections.do_optimize_calobject_warp ? &p.warp : nullptr, 1, 0,
+                                p.nframes(), 0, 0, p.observations.data(), nullptr, nobs, 0,
+                                p.pool.data(), &p.lensmodel, p.imagersize, p.selections,
+                                &p.constants, p.spacing_m, p.width_n, p.height_n, false))
+    return finish("mrcal_optimizer_callback failed");
+
+  // J^T as CHOLMOD gives it: nstate x nmeas, compressed columns (one column per measurement).
+  const auto* colp = static_cast<const int*>(cm.Jt->p);
+  const auto* rowi = static_cast<const int*>(cm.Jt->i);
+  const auto* val = static_cast<const double*>(cm.Jt->x);
+  const Eigen::Map<const Eigen::SparseMatrix<double, Eigen::ColMajor, int>> Jt(
+      nstate, nmeas, colp[nmeas], colp, rowi, val);
+  const Eigen::SparseMatrix<double> JtJ = (Jt * Jt.transpose()).pruned();
+  const Eigen::SparseMatrix<double> Jt_obs = Jt.leftCols(nmeas_boards);
+  const Eigen::SparseMatrix<double> JobsTJobs = (Jt_obs * Jt_obs.transpose()).pruned();
+  Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(JtJ);
+  if (ldlt.info() != Eigen::Success)
+    return finish("the factorisation of J^T J failed (the problem is singular: too little data "
+                  "for this lens model)");
+  {
+    const Eigen::VectorXd d = ldlt.vectorD();
+    bool positive = d.size() > 0;
+    for (Eigen::Index i = 0; i < d.size(); ++i)
+      if (!(d[i] > 0) || !std::isfinite(d[i])) positive = false;
+    if (!positive)
+      return finish("J^T J is not positive definite (some parameters are unobservable)");
+  }
+
+  // Packed state = unpacked / scale; the scale of each state variable:
+  std::vector<double> scale(static_cast<std::size_t>(nstate), 1.0);
+  mrcal_unpack_solver_state_vector(scale.data(), 1, 0, p.nframes(), 0, 0, p.selections, &p.lensmodel);
+
+  const int nintr = static_cast<int>(p.intrinsics.size());
+  const int i_intr = mrcal_state_index_intrinsics(0, 1, 0, p.nframes(), 0, 0, nobs, p.selections, &p.lensmodel);
+  const bool opt_core = p.selections.do_optimize_intrinsics_core;
+  const bool opt_dist = p.selections.do_optimize_intrinsics_distortions;
+  const int i_frame0 = mrcal_state_index_frames(0, 1, 0, p.nframes(), 0, 0, nobs, p.selections, &p.lensmodel);
+
+  // Grid pixels -> camera-frame rays through the solved model.
+  std::vector<Eigen::Vector2d> q;
+  for (int j = 0; j < map.ny; ++j)
+    for (int i = 0; i < map.nx; ++i) q.emplace_back(map.u_px[i], map.v_px[j]);
+  std::vector<PointStatus> status;
+  const std::vector<Eigen::Vector3d> v = model.unproject(q, &status);
+
+  std::vector<Eigen::Matrix3d> R(static_cast<std::size_t>(p.nframes()));
+  std::vector<Eigen::Vector3d> t(static_cast<std::size_t>(p.nframes()));
+  for (int f = 0; f < p.nframes(); ++f) {
+    R[f] = R_from_r(Eigen::Vector3d(p.frames[f].r.xyz));
+    t[f] = Eigen::Vector3d(p.frames[f].t.xyz);
+  }
+  const bool at_infinity = !(range_m > 0);
+  const double nf = p.nframes();
+  std::vector<int> valid;
+  Eigen::MatrixXd At(nstate, 2 * static_cast<Eigen::Index>(q.size()));
+  At.setZero();
+  std::vector<double> dq_dintr(static_cast<std::size_t>(2 * nintr));
+  for (std::size_t k = 0; k < q.size(); ++k) {
+    if (status[k] != PointStatus::kOk) continue;
+    const Eigen::Vector3d pc = at_infinity ? v[k] : Eigen::Vector3d(v[k] * range_m);
+    // The point is fixed relative to the boards: p_frame_f = T_frame_f_cam p_cam; the perturbed
+    // camera sees the mean over the frames of T_cam_frame_f' p_frame_f.
+    mrcal_point3_t pm{};
+    for (int c = 0; c < 3; ++c) pm.xyz[c] = pc[c];
+    mrcal_point2_t qq{};
+    mrcal_point3_t dq_dp[2];
+    if (!mrcal_project(&qq, dq_dp, dq_dintr.data(), &pm, 1, &p.lensmodel, p.intrinsics.data())) continue;
+    Eigen::Matrix<double, 2, 3> Dp;
+    for (int r = 0; r < 2; ++r) Dp.row(r) << dq_dp[r].x, dq_dp[r].y, dq_dp[r].z;
+    const Eigen::Index col = 2 * static_cast<Eigen::Index>(k);
+    if (i_intr >= 0) {
+      int s = i_intr;
+      for (int a = 0; a < nintr; ++a) {
+        const bool core = a < 4;
+        if ((core && !opt_core) || (!core && !opt_dist)) continue;
+        for (int r = 0; r < 2; ++r) At(s, col + r) = dq_dintr[static_cast<std::size_t>(r * nintr + a)] * scale[s];
+        ++s;
+      }
+    }
+    if (i_frame0 >= 0) {
+      for (int f = 0; f < p.nframes(); ++f) {
+        // d(R_f p_f + t_f)/d r_f with p_f = R_f^T (p - t_f): -[R_f p_f]x dR; for a Rodrigues
+        // vector perturbation near the solution use mrcal's own Jacobian.
+        const Eigen::Vector3d pf = at_infinity ? Eigen::Vector3d(R[f].transpose() * pc)
+                                               : Eigen::Vector3d(R[f].transpose() * (pc - t[f]));
+        double rt[6];
+        for (int c = 0; c < 3; ++c) {
+          rt[c] = p.frames[f].r.xyz[c];
+          rt[3 + c] = p.frames[f].t.xyz[c];
+        }
+        mrcal_point3_t xin{}, xout{};
+        for (int c = 0; c < 3; ++c) xin.xyz[c] = pf[c];
+        double J_rt[18];
+        mrcal_transform_point_rt(xout.xyz, J_rt, nullptr, rt, xin.xyz);
+        Eigen::Map<const Eigen::Matrix<double, 3, 6, Eigen::RowMajor>> Jrt(J_rt);
+        Eigen::Matrix<double, 2, 6> D = Dp * Jrt / nf;
+        if (at_infinity) D.rightCols<3>().setZero();
+        const int s = i_frame0 + 6 * f;
+        for (int c = 0; c < 6; ++c)
+          for (int r = 0; r < 2; ++r) At(s + c, col + r) = D(r, c) * scale[static_cast<std::size_t>(s + c)];
+      }
+    }
+    valid.push_back(static_cast<int>(k));
+  }
+  // Var(q) = s^2 A (JtJ)^-1 (Jobs^T Jobs) (JtJ)^-1 A^T.
+  const Eigen::MatrixXd Y = ldlt.solve(At);
+  if (ldlt.info() != Eigen::Success || !Y.allFinite())
+    return finish("solving with the factorisation of J^T J failed");
+  const Eigen::MatrixXd Z = JobsTJobs * Y;
+  const double s2 = sigma_px * sigma_px;
+  double worst = 0;
+  for (int k : valid) {
+    const Eigen::Index col = 2 * static_cast<Eigen::Index>(k);
+    const Eigen::Matrix2d V = s2 * Y.middleCols(col, 2).transpose() * Z.middleCols(col, 2);
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> es(0.5 * (V + V.transpose()));
+    const double lmax = es.eigenvalues().maxCoeff();
+    const double sd = std::sqrt(std::max(0.0, lmax));
+    map.sigma_px[static_cast<std::size_t>(k)] = sd;
+    worst = std::max(worst, sd);
+  }
+  map.worst_px = worst;
+  const int ci = map.nx / 2, cj = map.ny / 2;
+  map.centre_px = map.sigma_px[static_cast<std::size_t>(cj * map.nx + ci)];
+  double sum = 0;
+  int n = 0;
+  for (int k : {0, map.nx - 1, (map.ny - 1) * map.nx, map.ny * map.nx - 1}) {
+    const double s = map.sigma_px[static_cast<std::size_t>(k)];
+    if (std::isfinite(s)) {
+      sum += s;
+      ++n;
+    }
+  }
+  map.corners_px = n ? sum / n : kNaN;
+  if (valid.empty()) return finish("no grid pixel could be unprojected through the model");
+  return finish("");
+}
+
+}  // namespace skyshade::calib::detail

@@ -1,0 +1,272 @@
+// The calibration solve against synthetic truth, and every degenerate input it must refuse or
+// diagnose (never a silently bad model).
+#include <cmath>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include "skyshade/calib/calibrate.hpp"
+#include "skyshade/error.hpp"
+#include "test_calibrate_synthetic.hpp"
+
+namespace skyshade::calib {
+namespace {
+
+const std::string kFixtures = SKYSHADE_FIXTURES_DIR;
+
+// A lean truth: a stereographic-like lens with mild distortion (OPENCV4 over 100 deg), 800x600.
+CameraModel lean_truth() {
+  return CameraModel::from_parameters("LENSMODEL_OPENCV4", {420.0, 421.5, 401.25, 297.5, -0.08, 0.012, 0.0004, -0.0003},
+                                      800, 600);
+}
+
+CalibrateOptions options_for(const CameraModel& truth, const synthetic::SceneOptions& so,
+                             const std::string& lensmodel) {
+  CalibrateOptions o;
+  o.lensmodel = lensmodel;
+  o.imager_width_px = truth.width_px();
+  o.imager_height_px = truth.height_px();
+  o.object_width_n = so.width_n;
+  o.object_height_n = so.height_n;
+  o.object_spacing_m = so.spacing_m;
+  o.focal_px = truth.intrinsics()[0];
+  o.uncertainty_grid_nx = 12;
+  return o;
+}
+
+synthetic::SceneOptions lean_scene() {
+  synthetic::SceneOptions so;
+  so.nviews = 100;
+  so.width_n = 10;
+  so.height_n = 8;
+  so.spacing_m = 0.04;
+  so.max_off_axis_deg = 40;
+  so.max_tilt_deg = 60;
+  so.range_min_m = 0.25;
+  so.range_max_m = 0.8;
+  return so;
+}
+
+TEST(Calibrate, RecoversALeanModelWithinATenthOfAPixel) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  const auto scene = synthetic::make_scene(truth, so);
+  ASSERT_EQ(scene.views.size(), 100u);
+  const auto r = calibrate(scene.views, options_for(truth, so, "LENSMODEL_OPENCV4"));
+  EXPECT_TRUE(r.ok) << (r.problems.empty() ? "" : r.problems[0]);
+  // 0.3 px per coordinate, less the fitted degrees of freedom.
+  EXPECT_NEAR(r.rms_px, 0.3, 0.02);
+  const auto d = synthetic::model_difference(truth, *r.model, scene.views, 30, true);
+  EXPECT_LE(d.median_px, 0.1) << "p95 " << d.p95_px;
+  EXPECT_LE(d.p95_px, 0.25) << "median " << d.median_px;
+  EXPECT_GT(d.npoints, 100);
+  // The residuals are the projections' minus the observations' (the solve's own measure).
+  ASSERT_FALSE(r.residuals.empty());
+  EXPECT_EQ(r.nobservations, static_cast<int>(r.residuals.size()));
+  EXPECT_TRUE(r.uncertainty.ok) << r.uncertainty.failure;
+  EXPECT_GT(r.uncertainty.centre_px, 0.0);
+  EXPECT_LT(r.uncertainty.centre_px, 0.1);
+  // The predicted uncertainty is of the size of the actual error.
+  EXPECT_GT(r.uncertainty.worst_px, 0.5 * d.median_px);
+}
+
+TEST(Calibrate, RecoversTheSplinedFisheyeWithinATenthOfAPixel) {
+  const CameraModel truth = CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
+  synthetic::SceneOptions so;
+  so.nviews = 200;
+  so.max_off_axis_deg = 95;
+  so.range_min_m = 0.3;
+  so.range_max_m = 0.9;
+  so.max_tilt_deg = 60;
+  const auto scene = synthetic::make_scene(truth, so);
+  ASSERT_EQ(scene.views.size(), 200u);
+  auto o = options_for(truth, so, truth.lensmodel_name());
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  EXPECT_TRUE(r.ok) << (r.problems.empty() ? "" : r.problems[0]);
+  const auto d = synthetic::model_difference(truth, *r.model, scene.views, 40, true);
+  EXPECT_LE(d.median_px, 0.1) << "p95 " << d.p95_px;
+  EXPECT_LE(d.p95_px, 0.35) << "median " << d.median_px;
+  EXPECT_NEAR(r.rms_px, 0.3, 0.02);
+}
+
+// ---- Stress: each a refusal naming the problem, or a diagnosis.
+
+void expect_refusal(const std::vector<ViewCorners>& views, const CalibrateOptions& o, const std::string& words) {
+  try {
+    calibrate(views, o);
+    FAIL() << "accepted; expected a refusal mentioning '" << words << "'";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find(words), std::string::npos) << e.what();
+  }
+}
+
+TEST(CalibrateStress, TooFewViewsAndASingleViewAreRefused) {
+  const CameraModel truth = lean_truth();
+  auto so = lean_scene();
+  so.nviews = 3;
+  const auto scene = synthetic::make_scene(truth, so);
+  const auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  expect_refusal(scene.views, o, "usable views");
+  expect_refusal({scene.views[0]}, o, "usable views");
+  expect_refusal({}, o, "usable views");
+}
+
+TEST(CalibrateStress, AllFrontalViewsAreDiagnosed) {
+  const CameraModel truth = lean_truth();
+  auto so = lean_scene();
+  so.max_tilt_deg = 2;
+  so.max_off_axis_deg = 3;
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  bool found = false;
+  for (const auto& n : r.notes) found |= n.find("frontal") != std::string::npos;
+  EXPECT_TRUE(found);
+}
+
+TEST(CalibrateStress, OneDistanceOnlyIsDiagnosed) {
+  const CameraModel truth = lean_truth();
+  auto so = lean_scene();
+  so.range_min_m = so.range_max_m = 0.7;
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  bool found = false;
+  for (const auto& n : r.notes) found |= n.find("same distance") != std::string::npos;
+  EXPECT_TRUE(found);
+}
+
+TEST(CalibrateStress, WrongSpacingScalesTheDistancesOnlyAndIsReported) {
+  // One camera cannot observe the board's scale: intrinsics are the same, distances scale, and
+  // the report states the distances the spacing implies.
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto good = calibrate(scene.views, o);
+  o.object_spacing_m *= 3;
+  const auto wrong = calibrate(scene.views, o);
+  for (int i = 0; i < 4; ++i) EXPECT_NEAR(good.model->intrinsics()[i], wrong.model->intrinsics()[i], 0.05);
+  EXPECT_NEAR(wrong.views[0].range_m / good.views[0].range_m, 3.0, 1e-3);
+  bool found = false;
+  for (const auto& n : wrong.notes) found |= n.find("spacing") != std::string::npos;
+  EXPECT_TRUE(found);
+}
+
+TEST(CalibrateStress, SwappedWidthAndHeightAreRefused) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();  // 9 x 7
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  std::swap(o.object_width_n, o.object_height_n);
+  expect_refusal(scene.views, o, "swapped");
+}
+
+TEST(CalibrateStress, MirroredViewsAreDroppedWithAReason) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  auto scene = synthetic::make_scene(truth, so);
+  // Mirror two views: reverse each row's point order (what a mirrored image gives).
+  for (int v : {3, 7}) {
+    auto& pts = scene.views[v].points;
+    for (int row = 0; row < so.height_n; ++row)
+      std::reverse(pts.begin() + row * so.width_n, pts.begin() + (row + 1) * so.width_n);
+  }
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  EXPECT_FALSE(r.views[3].used);
+  EXPECT_FALSE(r.views[7].used);
+  EXPECT_NE(r.views[3].reason.find("behind"), std::string::npos) << r.views[3].reason;
+  EXPECT_TRUE(r.views[4].used);
+  EXPECT_TRUE(r.ok);
+  // All views mirrored: nothing usable is left.
+  for (auto& v : scene.views)
+    for (int row = 0; row < so.height_n; ++row)
+      std::reverse(v.points.begin() + row * so.width_n, v.points.begin() + (row + 1) * so.width_n);
+  for (int v : {3, 7}) {
+    auto& pts = scene.views[v].points;
+    for (int row = 0; row < so.height_n; ++row)
+      std::reverse(pts.begin() + row * so.width_n, pts.begin() + (row + 1) * so.width_n);
+  }
+  expect_refusal(scene.views, o, "usable views");
+}
+
+TEST(CalibrateStress, DuplicatedImagesAreDropped) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  auto scene = synthetic::make_scene(truth, so);
+  scene.views.push_back(scene.views[2]);                   // same name, same corners
+  scene.views.push_back(scene.views[5]);
+  scene.views.back().image = "copy-of-5.png";              // other name, same corners
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  EXPECT_FALSE(r.views[100].used);
+  EXPECT_FALSE(r.views[101].used);
+  EXPECT_NE(r.views[101].reason.find("duplicate"), std::string::npos);
+  EXPECT_EQ(r.nviews_used, 100);
+}
+
+TEST(CalibrateStress, NonFiniteOrOutOfImageCornersAreRefusedByName) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  auto scene = synthetic::make_scene(truth, so);
+  const auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  auto bad = scene.views;
+  bad[4].points[10] = Eigen::Vector3d(NAN, 3, 1);
+  expect_refusal(bad, o, "not finite");
+  bad = scene.views;
+  bad[4].points[10] = Eigen::Vector3d(5000, 3, 1);
+  expect_refusal(bad, o, "outside the 800x600 imager");
+  bad = scene.views;
+  bad[4].points[10] = Eigen::Vector3d(1, 3, INFINITY);
+  expect_refusal(bad, o, "non-finite weight");
+  bad = scene.views;
+  bad[4].points.pop_back();
+  expect_refusal(bad, o, "points");
+}
+
+TEST(CalibrateStress, ASolveThatCannotFitIsMarkedNotOk) {
+  // Corners scrambled within each view: no lens fits; the result says so (never ok).
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  auto scene = synthetic::make_scene(truth, so);
+  std::mt19937 rng(3);
+  for (auto& v : scene.views)
+    for (auto& p : v.points)
+      if (p.z() > 0) p.head<2>() += Eigen::Vector2d(std::uniform_real_distribution<double>(-15, 15)(rng),
+                                                    std::uniform_real_distribution<double>(-15, 15)(rng));
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  try {
+    const auto r = calibrate(scene.views, o);
+    EXPECT_FALSE(r.ok);
+    EXPECT_FALSE(r.problems.empty());
+  } catch (const InvalidArgument& e) {
+    SUCCEED() << e.what();
+  }
+}
+
+TEST(CalibrateStress, BadOptionsAreRefused) {
+  CalibrateOptions o;
+  EXPECT_THROW(o.validate(), InvalidArgument);
+  o.lensmodel = "LENSMODEL_CAHVORE_linearity=0.00";
+  o.imager_width_px = o.imager_height_px = 100;
+  o.object_width_n = 5;
+  o.object_spacing_m = 0.1;
+  EXPECT_THROW(o.validate(), InvalidArgument);
+  o.lensmodel = "LENSMODEL_NOPE";
+  EXPECT_THROW(o.validate(), InvalidArgument);
+  o.lensmodel = "LENSMODEL_OPENCV4";
+  o.validate();
+  o.object_spacing_m = NAN;
+  EXPECT_THROW(o.validate(), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace skyshade::calib
