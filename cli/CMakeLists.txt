@@ -4,6 +4,7 @@ add_executable(skyshade
   # @anchor cli-detect
   # @anchor cli-solve
   # @anchor cli-capture-record
+  cmd_capture.cpp cmd_recording.cpp
   # @anchor cli-capture-aravis
   cmd_cameras.cpp
   # @anchor cli-register

@@ -30,6 +30,8 @@ int run_relight(const Argv& args);
 // @anchor decl-detect
 // @anchor decl-solve
 // @anchor decl-capture-record
+int run_capture(const Argv& args);
+int run_recording(const Argv& args);
 // @anchor decl-capture-aravis
 int run_cameras(const Argv& args);
 // @anchor decl-register

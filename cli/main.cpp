@@ -100,6 +100,18 @@ const std::vector<Command>& commands() {
       // @anchor commands-detect (boards, detect)
       // @anchor commands-solve (calibrate)
       // @anchor commands-capture-record (capture, recording)
+      {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",
+       "skyshade capture --camera aravis:ID|v4l2:/dev/videoN|replay:DIR --out DIR [--frames N] [--duration S]\n"
+       "                 [--exposures-us A,B,C] [--pixel-format F] [--width W --height H] [--exposure-us E]\n"
+       "                 [--realtime] [--speed X] [--durability full|kernel] [--min-free-mb N]\n"
+       "                 [--png-compression 0..9] [--queue-frames N] [--json] [--quiet]\n"
+       "Progress (fps, drops, saturation %) on stderr; Ctrl-C ends the recording cleanly.\n"
+       "v4l2-fake:[WxH] is an in-memory UVC device for tests. Format: docs/CAPTURE.md.",
+       run_capture},
+      {"recording", "verify a recording: every indexed frame present and matching its checksum",
+       "skyshade recording check DIR [--json] [--quiet]\n"
+       "Counts per camera and status, sequence gaps, timestamp reversals; exit 1 on damage.",
+       run_recording},
       // @anchor commands-capture-aravis (cameras)
       {"cameras", "list reachable Aravis (GigE Vision, USB3 Vision) and V4L2 cameras",
        "skyshade cameras [--json]\n"

@@ -51,6 +51,8 @@ skyshade_test(test_calibrate skyshade::calib)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)
 skyshade_test(test_v4l2 skyshade::capture opencv_core opencv_imgcodecs)
+add_test(NAME capture_cli
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/capture_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-capture-aravis
 skyshade_test(test_bracket skyshade::capture)
 skyshade_test(test_auto_exposure skyshade::capture)

@@ -1,0 +1,167 @@
+#!/usr/bin/python3
+"""CLI contract of `skyshade capture` and `skyshade recording check` (issue 4), from outside.
+
+Records from the in-memory UVC device (v4l2-fake:, test-only) through the real V4L2 loop and
+from a replay, checks with `recording check --json`, damages frames, interrupts with SIGINT.
+
+usage: capture_cli_test.py SKYSHADE
+"""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import unittest
+
+SKYSHADE = None
+
+
+def run(*args, timeout=120):
+    return subprocess.run([SKYSHADE, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def last_json(r):
+    lines = [l for l in r.stdout.splitlines() if l.strip()]
+    return json.loads(lines[-1])
+
+
+def index_rows(rec, cam="cam0"):
+    with open(os.path.join(rec, cam, "data.csv")) as f:
+        return [row for row in csv.reader(f) if row and not row[0].startswith("#")]
+
+
+class Capture(unittest.TestCase):
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory(prefix="skyshade-capture-cli-")
+        self.dir = self.tmp.name
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def capture(self, *args):
+        return run("capture", "--min-free-mb", "1", *args)
+
+    def test_record_check_replay_damage(self):
+        rec = os.path.join(self.dir, "rec")
+        r = self.capture("--camera", "v4l2-fake:64x48", "--pixel-format", "Mono16", "--frames", "20",
+                         "--out", rec, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = last_json(r)
+        self.assertEqual(j["frames_written"], 20)
+        self.assertEqual(j["stopped_by"], "frames")
+        self.assertIn("fps", r.stderr)  # progress line
+        self.assertIn("saturation", r.stderr)
+
+        r = run("recording", "check", rec, "--json")
+        self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
+        c = last_json(r)
+        self.assertEqual(c["frames"], 20)
+        self.assertEqual(c["good_frames"], 20)
+        self.assertEqual(c["damaged"], 0)
+        self.assertEqual(len(c["cameras"]), 1)
+        self.assertEqual(c["cameras"][0]["camera_id"], "v4l2:/dev/video-fake0")
+
+        # Replay into a second recording: the same pixel checksums, in the same order.
+        rec2 = os.path.join(self.dir, "rec2")
+        r = self.capture("--camera", "replay:" + rec, "--out", rec2, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertEqual(last_json(r)["stopped_by"], "end of stream")
+        self.assertEqual(last_json(r)["frames_written"], 20)
+        a = [(row[2], row[16], row[17]) for row in index_rows(rec)]
+        b = [(row[2], row[16], row[17]) for row in index_rows(rec2)]
+        self.assertEqual(a, b)
+
+        # Damage one frame (truncate its PNG) and delete another: exit 1, both named.
+        rows = index_rows(rec2)
+        bad1 = os.path.join(rec2, "cam0", "data", rows[4][1])
+        with open(bad1, "r+b") as f:
+            f.truncate(100)
+        os.remove(os.path.join(rec2, "cam0", "data", rows[9][1]))
+        r = run("recording", "check", rec2, "--json")
+        self.assertEqual(r.returncode, 1, r.stdout)
+        c = last_json(r)
+        self.assertEqual(c["damaged"], 2)
+        self.assertEqual(c["good_frames"], 18)
+        self.assertEqual(c["frames"], 20)
+        self.assertEqual(sorted(d["file"] for d in c["damage"]), sorted([rows[4][1], rows[9][1]]))
+        self.assertIn("DAMAGED", r.stdout)
+
+        # Replaying the damaged recording records the damage as Corrupt, never as good.
+        rec3 = os.path.join(self.dir, "rec3")
+        r = self.capture("--camera", "replay:" + rec2, "--out", rec3, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = last_json(r)
+        self.assertEqual(j["frames_seen"], 20)
+        self.assertEqual(j["frames_not_good"], 2)
+        statuses = [row[15] for row in index_rows(rec3)]
+        self.assertEqual(statuses.count("corrupt"), 2)
+        r = run("recording", "check", rec3, "--json")
+        self.assertEqual(r.returncode, 0)
+        self.assertEqual(last_json(r)["good_frames"], 18)
+
+    def test_mjpeg_keeps_the_camera_bytes(self):
+        rec = os.path.join(self.dir, "mjpeg")
+        r = self.capture("--camera", "v4l2-fake:64x48", "--pixel-format", "MJPEG", "--frames", "5",
+                         "--out", rec, "--json", "--durability", "kernel")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        rows = index_rows(rec)
+        self.assertEqual(len(rows), 5)
+        for row in rows:
+            self.assertTrue(row[1].endswith(".jpg"))
+            with open(os.path.join(rec, "cam0", "data", row[1]), "rb") as f:
+                data = f.read()
+            self.assertEqual(data[:2], b"\xff\xd8")
+            self.assertEqual(len(data), int(row[16]))
+        self.assertIn("saturation n/a", r.stderr)
+
+    def test_sigint_ends_cleanly(self):
+        rec = os.path.join(self.dir, "sigint")
+        p = subprocess.Popen([SKYSHADE, "capture", "--camera", "v4l2-fake:32x16", "--pixel-format", "Mono8",
+                              "--out", rec, "--json", "--min-free-mb", "1", "--durability", "kernel"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        index = os.path.join(rec, "cam0", "data.csv")
+        for _ in range(400):
+            if os.path.exists(index) and len(index_rows(rec)) >= 10:
+                break
+            time.sleep(0.02)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+        self.assertEqual(p.returncode, 0, err)
+        j = json.loads(out.strip().splitlines()[-1])
+        self.assertEqual(j["stopped_by"], "interrupt")
+        self.assertGreaterEqual(j["frames_written"], 10)
+        self.assertEqual(j["frames_written"] + j["dropped_queue_full"], j["frames_seen"])
+        r = run("recording", "check", rec, "--json")
+        self.assertEqual(r.returncode, 0)
+        c = last_json(r)
+        self.assertEqual(c["frames"], j["frames_written"])
+        self.assertTrue(c["closed"])
+
+    def test_errors(self):
+        r = self.capture("--camera", "v4l2-fake:32x16")
+        self.assertEqual(r.returncode, 2, "missing --out is a usage error")
+        r = self.capture("--camera", "usb:1", "--out", os.path.join(self.dir, "x"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("usb:1", r.stderr)
+        r = self.capture("--camera", "v4l2-fake:32x16", "--pixel-format", "Bogus", "--out", os.path.join(self.dir, "y"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("Bogus", r.stderr)
+        r = run("recording", "check", os.path.join(self.dir, "nothing"), "--json")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("session.json", r.stderr)
+        self.assertEqual(run("recording").returncode, 2)
+        self.assertEqual(run("recording", "fix", self.dir).returncode, 2)
+        # An existing recording is never overwritten.
+        rec = os.path.join(self.dir, "once")
+        self.assertEqual(self.capture("--camera", "v4l2-fake:32x16", "--frames", "2", "--out", rec).returncode, 0)
+        r = self.capture("--camera", "v4l2-fake:32x16", "--frames", "2", "--out", rec)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("already holds a recording", r.stderr)
+
+
+if __name__ == "__main__":
+    SKYSHADE = sys.argv.pop(1)
+    unittest.main()
