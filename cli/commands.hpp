@@ -39,5 +39,7 @@ int run_register(const Argv& args);
 // @anchor decl-render
 int run_render(const Argv& args);
 // @anchor decl-session
+int run_replay(const Argv& args);
+int run_sky_record(const Argv& args);  // skyshade sky record (cmd_sky_record.cpp)
 
 }  // namespace skyshade::cli

@@ -75,7 +75,11 @@ const std::vector<Command>& commands() {
        "             [--sun-azimuth-deg A --sun-elevation-deg E | --lat --lon --time ISO8601] [--exposures-us A,B,C]\n"
        "             [--scale CD_M2_PER_DN_S] [--zenith-luminance L] [--sun-illuminance E] [--horizon-deg E1,...]\n"
        "             [--bit-depth N] [--no-noise] [--seed N] [--bayer] [--dome geodesic:F]\n"
-       "             --out DIR   (writes frames, bracket.csv, radiometry.json, truth.json)",
+       "             --out DIR   (writes frames, bracket.csv, radiometry.json, truth.json)\n"
+       "       skyshade sky record --model SKY.cameramodel --lat DEG --lon DEG --time ISO8601 [--interval-s S]\n"
+       "             [--brackets N] [--cie-types 12,7,1] [--repeat-every N] [--exposures-us A,B,C] [--scale S]\n"
+       "             [--R-enu-cam ...] [--dome geodesic:F] [--seed N] --out DIR\n"
+       "             (a time-lapse of raw RGGB brackets as a capture recording, truth.jsonl beside it)",
        run_sky},
       {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
@@ -140,6 +144,13 @@ const std::vector<Command>& commands() {
        "Needs EGL (surfaceless Mesa or a GPU driver); --json prints timings_ms per stage.",
        run_render},
       // @anchor commands-session (replay, live)
+      {"replay", "a recorded session through the sky loop: brackets -> S_i and the sun -> alpha, with a report",
+       "skyshade replay DIR (--sky-model SKY.cameramodel | --site SITE.json) --basis BASIS --out OUT\n"
+       "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
+       "                [--stride N] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
+       "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
+       "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md.",
+       run_replay},
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

@@ -80,3 +80,7 @@ skyshade_test(test_compositor skyshade::runtime)
 skyshade_test(test_shading skyshade::runtime)
 # @anchor tests-session
 skyshade_test(test_session skyshade::runtime)
+# The session's sky loop end to end through the CLI: sky record -> bake -> replay.
+add_test(NAME session_cli
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/session_cli_test.py $<TARGET_FILE:skyshade>
+          ${PROJECT_SOURCE_DIR})

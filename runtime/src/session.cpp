@@ -14,25 +14,29 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
-// Largest change of any S_i (and of the sun's normal illuminance) against the largest value,
-// and the sun's angular move (deg; 180 when it appeared or vanished).
-std::pair<double, double> sky_change(const SkyFrame& a, const SkyFrame& b) {
+struct SkyChange {
+  double S_relative = 0;    // largest |dS_i| over the largest S_i
+  double sun_relative = 0;  // |dE_sun| over the larger E_sun (1 when it appeared or vanished)
+  double sun_deg = 0;       // the sun's move (180 when it appeared or vanished)
+};
+
+SkyChange sky_change(const SkyFrame& a, const SkyFrame& b) {
+  SkyChange c;
   double largest = 0, change = 0;
   for (std::size_t i = 0; i < a.S_rgb.size(); ++i)
-    for (int c = 0; c < 3; ++c) {
-      largest = std::max({largest, a.S_rgb[i][c], b.S_rgb[i][c]});
-      change = std::max(change, std::abs(a.S_rgb[i][c] - b.S_rgb[i][c]));
+    for (int k = 0; k < 3; ++k) {
+      largest = std::max({largest, a.S_rgb[i][k], b.S_rgb[i][k]});
+      change = std::max(change, std::abs(a.S_rgb[i][k] - b.S_rgb[i][k]));
     }
-  double sun_deg = 0;
+  c.S_relative = largest > 0 ? change / largest : (change > 0 ? 1.0 : 0.0);
   if (a.sun_visible != b.sun_visible) {
-    sun_deg = 180;
-    change = std::max(change, std::max(a.sun_illuminance_lux, b.sun_illuminance_lux));
+    c.sun_deg = 180, c.sun_relative = 1;
   } else if (a.sun_visible) {
-    sun_deg = std::acos(std::clamp(a.sun_dir_enu.dot(b.sun_dir_enu), -1.0, 1.0)) * 180 / M_PI;
-    change = std::max(change, std::abs(a.sun_illuminance_lux - b.sun_illuminance_lux));
-    largest = std::max({largest, a.sun_illuminance_lux, b.sun_illuminance_lux});
+    c.sun_deg = std::acos(std::clamp(a.sun_dir_enu.dot(b.sun_dir_enu), -1.0, 1.0)) * 180 / M_PI;
+    const double E = std::max(a.sun_illuminance_lux, b.sun_illuminance_lux);
+    c.sun_relative = E > 0 ? std::abs(a.sun_illuminance_lux - b.sun_illuminance_lux) / E : 0.0;
   }
-  return {largest > 0 ? change / largest : (change > 0 ? 1.0 : 0.0), sun_deg};
+  return c;
 }
 
 }  // namespace
@@ -57,6 +61,7 @@ void SessionOptions::validate() const {
                             format_value(lo) + ", " + format_value(hi) + "]");
   };
   in_range("sky_unchanged_relative", sky_unchanged_relative, 0, 1);
+  in_range("sun_unchanged_relative", sun_unchanged_relative, 0, 1);
   in_range("sun_unchanged_deg", sun_unchanged_deg, 0, 180);
   in_range("max_sky_age_s", max_sky_age_s, 0, 1e9);
 }
@@ -158,9 +163,12 @@ SessionFrame SessionEngine::process(const SkyBracket& bracket) {
   last_good_t_ns_ = bracket.t_ns;
 
   if (has_alpha_) {
-    const auto [relative, sun_deg] = sky_change(sky, sky_);
-    out.sky_change_relative = relative;
-    if (relative < options_.sky_unchanged_relative && sun_deg < options_.sun_unchanged_deg) {
+    const SkyChange c = sky_change(sky, sky_);
+    out.sky_change_relative = c.S_relative;
+    out.sun_change_relative = c.sun_relative;
+    out.sun_change_deg = c.sun_deg;
+    if (c.S_relative < options_.sky_unchanged_relative && c.sun_relative < options_.sun_unchanged_relative &&
+        c.sun_deg < options_.sun_unchanged_deg) {
       out.state = SkyState::Unchanged;
       ++summary_.unchanged;
       measurement_ = std::move(m);  // the sky is kept as the one alpha was made from

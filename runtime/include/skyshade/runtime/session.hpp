@@ -30,9 +30,12 @@ struct SessionOptions {
   luminance::SkyTableOptions sky_table;           // stride, CFA, sky mask
   luminance::BracketMeasureOptions measure;       // merge, sun detection, threads
   RecombineOptions recombine;                     // skips of negligible cells, planes in view
-  // Skip recombination when every S_i and the sun's term changed by less than this fraction of
-  // the largest (and the sun moved less than sun_unchanged_deg).
-  double sky_unchanged_relative = 0.005;
+  // Skip recombination when every S_i changed by less than sky_unchanged_relative of the largest
+  // S_i, the sun's illuminance by less than sun_unchanged_relative of itself, and its direction
+  // by less than sun_unchanged_deg. The defaults sit above the measurement's own frame-to-frame
+  // noise (S_i 0.1-0.5 %, a 2 px sun's illuminance 2 %) and bound what a skip can cost.
+  double sky_unchanged_relative = 0.01;
+  double sun_unchanged_relative = 0.03;
   double sun_unchanged_deg = 0.05;
   double max_sky_age_s = 120;  // a held sky older than this is flagged stale
   void validate() const;       // InvalidArgument naming the field
@@ -58,7 +61,9 @@ struct SessionFrame {
   Eigen::Vector3d sun_dir_enu = Eigen::Vector3d::UnitZ();
   double sun_illuminance_lux = 0;
   double horizontal_illuminance_lux = 0;
-  double sky_change_relative = 0;  // against the last measured sky (0 for the first)
+  double sky_change_relative = 0;  // largest S_i change against the sky alpha was made from
+  double sun_change_relative = 0;  // the sun's illuminance change, relative (1 when it appeared)
+  double sun_change_deg = 0;       // the sun's move (180 when it appeared or vanished)
   double ms_sky = 0, ms_recombine = 0;
   RecombineStats recombine;        // of this frame's recombination (zeros when skipped)
 };

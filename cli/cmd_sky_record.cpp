@@ -1,0 +1,173 @@
+// skyshade sky record: a simulated sky time-lapse written as a capture recording (the format
+// `skyshade capture` writes and `skyshade replay` reads), raw RGGB frames as a sky camera gives
+// them, with the exact truth of every bracket beside it. The sun follows SPA over the site.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <set>
+
+#include "args.hpp"
+#include "commands.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/sun.hpp"
+#include "skyshade/calib/time.hpp"
+#include "skyshade/capture/recording.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/luminance/dome.hpp"
+#include "skyshade/luminance/sky_simulator.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+nlohmann::ordered_json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+void write_text(const std::string& path, const std::string& text) {
+  std::ofstream out(path);
+  if (!out) throw IoError("cannot write '" + path + "'");
+  out << text;
+  if (!out) throw IoError("error writing '" + path + "'");
+}
+
+}  // namespace
+
+int run_sky_record(const Argv& argv) {
+  const Args args(argv,
+                  {"model", "R-enu-cam", "lat", "lon", "height", "time", "interval-s", "brackets", "cie-types",
+                   "exposures-us", "scale", "zenith-luminance", "sun-illuminance", "seed", "dome", "out",
+                   "repeat-every"},
+                  {"no-noise"});
+  const std::string out_dir = args.required("out");
+  luminance::SimulatedCamera camera{calib::CameraModel::load(args.required("model"))};
+  camera.bayer = true;  // a sky camera's raw mosaic
+  camera.bit_depth = 12;
+  camera.shot_noise = camera.read_noise = !args.flag("no-noise");
+  if (const auto r = args.value("R-enu-cam")) {
+    const std::vector<double> v = parse_number_list(*r, "--R-enu-cam");
+    if (v.size() != 9) throw UsageError("--R-enu-cam: expected 9 numbers (row-major)");
+    for (int k = 0; k < 9; ++k) camera.R_enu_cam(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
+  }
+  calib::SunOptions site;
+  site.latitude_deg = args.number("lat");
+  site.longitude_deg = args.number("lon");
+  site.height_m = args.number_or("height", 0);
+  const calib::CivilTime start = calib::parse_iso8601(args.required("time"));
+  const double interval_s = args.number_or("interval-s", 60);
+  const double brackets_d = args.number_or("brackets", 4);
+  if (!(interval_s > 0)) throw UsageError("--interval-s must be > 0");
+  if (!(brackets_d >= 1 && brackets_d <= 100000 && brackets_d == std::floor(brackets_d)))
+    throw UsageError("--brackets must be an integer in [1, 100000]");
+  const int brackets = static_cast<int>(brackets_d);
+  // Repeat a bracket's sky (new noise, same time) every N brackets: an unchanged sky to skip.
+  const int repeat_every = static_cast<int>(args.number_or("repeat-every", 0));
+  std::vector<int> types;
+  for (double t : parse_number_list(args.value("cie-types").value_or("12"), "--cie-types")) {
+    if (t != std::floor(t) || t < 1 || t > 15) throw UsageError("--cie-types: CIE types are 1..15");
+    types.push_back(static_cast<int>(t));
+  }
+  std::vector<double> exposures_s;
+  for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"), "--exposures-us")) {
+    if (!(us > 0)) throw UsageError("--exposures-us: exposures must be > 0");
+    exposures_s.push_back(us * 1e-6);
+  }
+  luminance::RadiometricModel& rm = camera.radiometry;
+  rm.black_level_dn = 64;
+  rm.saturation_dn = 4095;
+  rm.read_noise_dn = 2;
+  rm.gain_e_per_dn = 2.5;
+  rm.scale = args.number_or("scale", 1);  // 1 cd/m^2 per DN/s keeps the disc unclipped at 2 us
+  rm.cfa = "RGGB";
+  if (!(rm.scale > 0)) throw UsageError("--scale must be > 0");
+  if (const auto s = args.value("seed")) camera.seed = static_cast<std::uint64_t>(parse_number(*s, "--seed"));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:8"));
+
+  capture::RecorderOptions recorder_options;
+  recorder_options.push_wait = std::chrono::seconds(60);  // wait for the writer: lose nothing
+  capture::Recorder recorder(out_dir, recorder_options);
+  capture::SourceInfo info;
+  info.camera_id = "sim:sky";
+  info.vendor = "skyshade";
+  info.model = "sky simulator";
+  info.serial = std::to_string(camera.seed);
+  info.kind = "simulated";
+  std::string exposure_list;
+  for (double t : exposures_s) exposure_list += (exposure_list.empty() ? "" : ",") + format_value(t);
+  const int cam = recorder.add_camera(info, {{"pixel_format", "BayerRG16"},
+                                            {"bits_per_sample", "12"},
+                                            {"exposures_s", exposure_list},
+                                            {"camera_model", args.required("model")}});
+  const std::int64_t t0_wall_ns = static_cast<std::int64_t>(std::llround((calib::julian_day_ut(start) - 2440587.5) * 86400.0 * 1e9));
+  std::string truth_lines;
+  std::uint64_t sequence = 0;
+  for (int k = 0; k < brackets; ++k) {
+    const int sky_index = (repeat_every > 0 && k % repeat_every == repeat_every - 1) ? k - 1 : k;
+    const double t_s = sky_index * interval_s;
+    const calib::SunPosition sun = calib::sun_position(calib::julian_day_ut(start) + t_s / 86400.0, site);
+    luminance::SkyScene scene;
+    scene.cie_type = types[std::min(types.size() - 1, static_cast<std::size_t>(sky_index) * types.size() / static_cast<std::size_t>(brackets))];
+    scene.sun_dir_enu = sun.dir_enu;
+    scene.sun_visible = scene.cie_type >= 7 && sun.elevation_deg > 0;  // overcast types: no disc
+    scene.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000);
+    scene.sun_illuminance_lux = args.number_or("sun-illuminance", 80000);
+    if (sun.elevation_deg < 0)
+      throw InvalidArgument("the sun is below the horizon at bracket " + std::to_string(k) + " (elevation " +
+                            format_value(sun.elevation_deg) + " deg)");
+    camera.seed += 1;  // new noise every bracket
+    const std::vector<luminance::BracketFrame> frames = luminance::render_bracket(scene, camera, exposures_s);
+    const std::int64_t bracket_t_ns = static_cast<std::int64_t>(std::llround(k * interval_s * 1e9));
+    std::int64_t offset_ns = 0;
+    for (std::size_t i = 0; i < frames.size(); ++i) {
+      capture::Frame f;
+      f.camera_id = info.camera_id;
+      f.sequence = sequence++;
+      f.format = capture::PixelFormat::BayerRG16;
+      f.width = frames[i].image.width;
+      f.height = frames[i].image.height;
+      f.bits_per_sample = 12;
+      f.data.resize(frames[i].image.data.size() * 2);
+      for (std::size_t p = 0; p < frames[i].image.data.size(); ++p) {
+        f.data[2 * p] = static_cast<std::uint8_t>(frames[i].image.data[p] & 0xff);
+        f.data[2 * p + 1] = static_cast<std::uint8_t>(frames[i].image.data[p] >> 8);
+      }
+      f.exposure_requested_s = f.exposure_readback_s = exposures_s[i];
+      f.bracket_index = static_cast<int>(i);
+      f.bracket_id = static_cast<std::uint64_t>(k);
+      f.t.host_monotonic_ns = bracket_t_ns + offset_ns;
+      f.t.wall_ns = t0_wall_ns + bracket_t_ns + offset_ns;
+      f.t.device_ns = f.t.host_monotonic_ns;
+      offset_ns += static_cast<std::int64_t>(std::llround(exposures_s[i] * 1e9)) + 20'000'000;  // + 20 ms readout
+      if (recorder.push(cam, std::move(f)) != capture::PushResult::Queued) {
+        // The queue is bounded: wait for the writer rather than lose a simulated frame.
+        throw IoError("recorder dropped a frame of bracket " + std::to_string(k) + ": " + recorder.stats().stop_reason);
+      }
+    }
+    const luminance::SkyTruth truth = luminance::sky_truth(scene, dome);
+    nlohmann::ordered_json line;
+    line["bracket_id"] = k;
+    line["wall_ns"] = t0_wall_ns + bracket_t_ns;
+    line["cie_type"] = scene.cie_type;
+    line["dome"] = dome.spec();
+    line["S"] = truth.S;
+    line["sun"] = {{"visible", truth.sun_visible}, {"dir_enu", vec3(truth.sun_dir_enu)},
+                   {"illuminance", truth.sun_illuminance_lux}, {"azimuth_deg", sun.azimuth_deg},
+                   {"elevation_deg", sun.elevation_deg}};
+    line["horizontal_illuminance_lux"] = truth.horizontal_illuminance_lux;
+    truth_lines += line.dump() + "\n";
+    std::fprintf(stderr, "\rsky record: bracket %d/%d", k + 1, brackets);
+  }
+  std::fprintf(stderr, "\n");
+  const capture::RecorderStats stats = recorder.close();
+  if (stats.stopped) throw IoError("recording stopped early: " + stats.stop_reason);
+  rm.save(out_dir + "/radiometry.json");
+  write_text(out_dir + "/truth.jsonl", truth_lines);
+  std::printf("recorded          %d brackets x %zu exposures (%llu frames, %.1f MB) to %s\n", brackets,
+              exposures_s.size(), static_cast<unsigned long long>(stats.frames_written),
+              static_cast<double>(stats.bytes_written) / 1e6, out_dir.c_str());
+  std::printf("beside it         radiometry.json, truth.jsonl (exact S per bracket, %s)\n", dome.spec().c_str());
+  return 0;
+}
+
+}  // namespace skyshade::cli
