@@ -28,6 +28,8 @@ int run_luminance(const Argv& args);
 int run_bake(const Argv& args);
 int run_relight(const Argv& args);
 // @anchor decl-detect
+int run_board(const Argv& args);
+int run_detect(const Argv& args);
 // @anchor decl-solve
 // @anchor decl-capture-record
 int run_capture(const Argv& args);

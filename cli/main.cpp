@@ -102,6 +102,21 @@ const std::vector<Command>& commands() {
        "rows along v, columns along u. The sky must be on the basis's dome.",
        run_relight},
       // @anchor commands-detect (boards, detect)
+      {"board", "a calibration board: print-ready SVG (exact mm scale), PNG, definition JSON",
+       "skyshade board [--layout aprilgrid|charuco|chessboard] [--cols N --rows N] --out DIR [--json]\n"
+       "               aprilgrid: [--tag-size-mm S (30)] [--gap-mm G (= S)] [--family tag36h11] [--first-id N]\n"
+       "               charuco/chessboard: [--square-mm Q (40)] [--marker-mm M (30)] (charuco rows odd)\n"
+       "               [--margin-mm M (10)] [--dpi D (300)]\n"
+       "skyshade board --kalibr aprilgrid.yaml --out DIR     import a Kalibr AprilGrid (tagSpacing 1)\n"
+       "Board file, lattice order and pixel convention: docs/DETECTION.md.",
+       run_board},
+      {"detect", "AprilTags in an image, or a board in many images -> mrcal corners.vnl",
+       "skyshade detect --tags tag36h11 IMAGE [--json] [--refine edgefit|none|cornersubpix|apriltag-edges]\n"
+       "skyshade detect --board BOARD.json --images 'GLOB' --out corners.vnl [--threads N] [--refine R]\n"
+       "                [--json] [--quiet]\n"
+       "Corners: (0,0) = centre of the top-left pixel; AprilTag's corner order. corners.vnl has the\n"
+       "'# filename x y weight' legend (mrcal-calibrate-cameras --corners-cache-has-weights).",
+       run_detect},
       // @anchor commands-solve (calibrate)
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",
