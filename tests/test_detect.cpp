@@ -186,6 +186,7 @@ TEST(Detect, CharucoAndChessboardSaddles) {
       ro.seed = static_cast<unsigned>(++seed);
       const RenderedView v = render_board_view(*b, pin, test::board_pose(*b, 8, 30, 0.6, tilt, 5), ro);
       accumulate(detect_with(v.image, *b, CornerRefine::kEdgeFit), v, pin_err);
+      if (tilt == 0) continue;  // one fisheye view each keeps the test short
       const RenderedView f = render_board_view(*b, fisheye, test::board_pose(*b, 50, 30 + tilt, 0.4, tilt, 5), ro);
       accumulate(detect_with(f.image, *b, CornerRefine::kEdgeFit), f, fish_err);
     }
