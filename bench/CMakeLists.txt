@@ -21,6 +21,7 @@ skyshade_bench(bench_calibrate skyshade::calib)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_bench(bench_capture_record skyshade::capture opencv_core opencv_imgcodecs)
 # @anchor bench-capture-aravis
+skyshade_bench(bench_capture_aravis skyshade::capture)
 # @anchor bench-register
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core calib3d)
 skyshade_bench(bench_registration skyshade::calib opencv_core opencv_calib3d)

@@ -437,8 +437,18 @@ struct AravisSource::Impl {
   }
 
   std::uint64_t next_sequence(std::uint64_t raw) {
-    if (have_raw && raw < last_raw && last_raw - raw > 32768 && last_raw <= 0xffff)
-      raw_epoch += 0xffff;  // 16-bit block id wrapped (0 is never used)
+    // Block id 0 is invalid in GigE Vision: a damaged buffer whose leader never came. It gets
+    // the next number but moves nothing, so it cannot fake a wrap or a gap.
+    if (raw == 0) return have_seq ? last_seq + 1 : 0;
+    if (have_raw && raw < last_raw) {
+      if (last_raw - raw > 32768 && last_raw <= 0xffff) {
+        raw_epoch += 0xffff;  // 16-bit block id wrapped (0 is never used)
+      } else {
+        return raw + raw_epoch + seq_offset;  // a late (reordered) buffer: no gap, no state
+      }
+    } else if (have_raw && raw - last_raw > 32768 && raw_epoch >= 0xffff) {
+      return raw + raw_epoch - 0xffff + seq_offset;  // late buffer from before the last wrap
+    }
     std::uint64_t unwrapped = raw + raw_epoch;
     if (!have_raw) {
       raw_epoch = 0;
