@@ -4,6 +4,7 @@ add_executable(skyshade
   # @anchor cli-detect
   cmd_board.cpp cmd_detect.cpp
   # @anchor cli-solve
+  cmd_calibrate.cpp
   # @anchor cli-capture-record
   cmd_capture.cpp cmd_recording.cpp
   # @anchor cli-capture-aravis

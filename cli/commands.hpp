@@ -31,6 +31,7 @@ int run_relight(const Argv& args);
 int run_board(const Argv& args);
 int run_detect(const Argv& args);
 // @anchor decl-solve
+int run_calibrate(const Argv& args);
 // @anchor decl-capture-record
 int run_capture(const Argv& args);
 int run_recording(const Argv& args);

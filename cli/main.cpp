@@ -118,6 +118,16 @@ const std::vector<Command>& commands() {
        "'# filename x y weight' legend (mrcal-calibrate-cameras --corners-cache-has-weights).",
        run_detect},
       // @anchor commands-solve (calibrate)
+      {"calibrate", "mrcal intrinsic calibration from corners.vnl or images + board; report and verdict",
+       "skyshade calibrate --corners FILE.vnl --imagersize W H --object-spacing M --object-width-n N\n"
+       "             [--object-height-n M] [--corners-cache-has-weights] --lensmodel LENSMODEL_...\n"
+       "             [--focal PX | --fov DEG] --out MODEL.cameramodel [--report DIR] [--json]\n"
+       "       skyshade calibrate --images 'GLOB' --board BOARD.json --lensmodel LENSMODEL_... --out MODEL\n"
+       "             [--threads N] [--report DIR] [--json]\n"
+       "Options: --max-rms PX (quality gate, default 2), --no-outlier-rejection, --no-warp, --no-uncertainty,\n"
+       "--uncertainty-range M (0 = infinity), --observed-pixel-uncertainty PX, --accept-bad (write a model\n"
+       "that failed the gate), --quiet, --verbose-solver. Exit 1 when the model fails the quality gate.",
+       run_calibrate},
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",
        "skyshade capture --camera aravis:ID|v4l2:/dev/videoN|replay:DIR --out DIR [--frames N] [--duration S]\n"

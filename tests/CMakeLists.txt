@@ -47,6 +47,10 @@ skyshade_test(test_detect skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)
+# skyshade calibrate through the CLI on mrcal-made synthetic corners; mrcal's Python reads the model.
+add_test(NAME calibrate_crosscheck
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/calibrate_crosscheck.py $<TARGET_FILE:skyshade>
+          ${CMAKE_CURRENT_BINARY_DIR}/calibrate_crosscheck)
 # @anchor tests-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)
