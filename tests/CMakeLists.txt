@@ -82,6 +82,8 @@ add_test(NAME register_cli
 # @anchor tests-render
 skyshade_test(test_compositor skyshade::runtime)
 skyshade_test(test_shading skyshade::runtime)
+add_test(NAME runtime_cli
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-session
 skyshade_test(test_session skyshade::runtime)
 # The session's sky loop end to end through the CLI: sky record -> bake -> replay.

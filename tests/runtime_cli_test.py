@@ -1,0 +1,139 @@
+#!/usr/bin/python3
+"""CLI contracts of the runtime: bake -> relight -> render, checked from outside.
+
+usage: runtime_cli_test.py SKYSHADE
+"""
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import unittest
+import zlib
+
+SKYSHADE = None
+
+
+def run(*args):
+    return subprocess.run([SKYSHADE, *args], capture_output=True, text=True, timeout=300)
+
+
+def write_png(path, w, h, pixel):
+    raw = b"".join(b"\x00" + b"".join(bytes(pixel(x, y)) for x in range(w)) for y in range(h))
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+                + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def png_size(path):
+    with open(path, "rb") as f:
+        head = f.read(24)
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", head[16:24])
+
+
+class RuntimeCli(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        d = cls.dir = cls.tmp.name
+        with open(os.path.join(d, "scene.json"), "w") as f:
+            json.dump({"format": "skyshade-scene", "format_version": 1, "model": "procedural:pagoda",
+                       "T_enu_model": {"rotation_rt": [0, 0, 0.2], "translation_m": [0, 20, 0], "scale": 0.4},
+                       "planes": [{"name": "ground", "origin_enu": [-8, 12, 0], "u_axis": [1, 0, 0],
+                                   "v_axis": [0, 1, 0], "size_m": [16, 16], "texel_m": 0.25}]}, f)
+        r = run("dome", "geodesic:2", "--json")
+        assert r.returncode == 0, r.stderr
+        n = json.loads(r.stdout.splitlines()[-1])["n_cells"]
+        el, az = math.radians(40), math.radians(200)
+        sun = [math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)]
+        with open(os.path.join(d, "sky.json"), "w") as f:
+            json.dump({"format": "skyshade-sky", "format_version": 1, "dome": "geodesic:2",
+                       "S_rgb": [[300.0, 350.0, 420.0]] * n, "S": [350.0] * n,
+                       "sun": {"visible": True, "dir_enu": sun, "illuminance": 80000, "clipped": False}}, f)
+        with open(os.path.join(d, "hmd.cameramodel"), "w") as f:
+            f.write("{'lensmodel': 'LENSMODEL_OPENCV8', 'intrinsics': [200, 205, 161.1, 118.4, -0.2, 0.05, 0, 0, 0,"
+                    " 0, 0, 0], 'imagersize': [320, 240], 'extrinsics': [0, 0, 0, 0, 0, 0]}\n")
+        write_png(os.path.join(d, "bg.png"), 320, 240, lambda x, y: (180, 160, 140) if y < 100 else (90, 100, 110))
+        a = math.radians(8)
+        R = [[1, 0, 0], [0, -math.sin(a), -math.cos(a)], [0, math.cos(a), -math.sin(a)]]
+        C = [0, 2, 1.7]
+        t = [-sum(R[i][k] * C[k] for k in range(3)) for i in range(3)]
+        cls.T = [R[0] + [t[0]], R[1] + [t[1]], R[2] + [t[2]], [0, 0, 0, 1]]
+        with open(os.path.join(d, "pose.json"), "w") as f:
+            json.dump({"T_cam_enu": sum(cls.T, [])}, f)
+        r = run("bake", "--scene", os.path.join(d, "scene.json"), "--dome", "geodesic:2", "--out",
+                os.path.join(d, "basis.skb"), "--samples", "2", "--quiet", "--json")
+        assert r.returncode == 0, r.stderr
+        cls.bake = json.loads(r.stdout.splitlines()[-1])
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def p(self, name):
+        return os.path.join(self.dir, name)
+
+    def render(self, *extra):
+        return run("render", "--scene", self.p("scene.json"), "--basis", self.p("basis.skb"), "--sky", self.p("sky.json"),
+                   "--camera", self.p("hmd.cameramodel"), "--background", self.p("bg.png"), *extra)
+
+    def test_bake_reports_the_basis(self):
+        self.assertEqual(self.bake["planes"], 1)
+        self.assertEqual(self.bake["dome"], "geodesic:2")
+
+    def test_relight_writes_one_exr_per_plane_with_timings(self):
+        out = self.p("relit")
+        r = run("relight", "--basis", self.p("basis.skb"), "--sky", self.p("sky.json"), "--out", out, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.splitlines()[-1])
+        self.assertTrue(os.path.exists(os.path.join(out, "ground.exr")))
+        self.assertIn("recombine", j["timings_ms"])
+
+    def test_render_writes_the_frame_with_stage_timings(self):
+        out = self.p("frame.png")
+        r = self.render("--pose", self.p("pose.json"), "--out", out, "--json")
+        if r.returncode == 1 and "EGL" in r.stderr:
+            self.skipTest("EGL unavailable: " + r.stderr.strip())
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.splitlines()[-1])
+        for k in ("recombine", "shade", "upload", "draw", "warp", "readback", "total"):
+            self.assertIn(k, j["timings_ms"])
+            self.assertGreaterEqual(j["timings_ms"][k], 0)
+        self.assertEqual(j["image"], [320, 240])
+        self.assertEqual(png_size(out), (320, 240))
+        self.assertGreater(j["shading"]["sun_rays"], 0)
+        # The same pose as 16 numbers on the command line, and as its inverse in a file.
+        flat = ",".join(repr(v) for v in sum(self.T, []))
+        r2 = self.render("--T-cam-enu", flat, "--out", self.p("frame2.png"))
+        self.assertEqual(r2.returncode, 0, r2.stderr)
+        with open(out, "rb") as a, open(self.p("frame2.png"), "rb") as b:
+            self.assertEqual(a.read(), b.read())
+
+    def test_render_errors(self):
+        r = self.render("--out", self.p("x.png"))
+        self.assertEqual(r.returncode, 2, "no pose is a usage error")
+        r = self.render("--pose", self.p("pose.json"), "--T-cam-enu", "1,2", "--out", self.p("x.png"))
+        self.assertEqual(r.returncode, 2, "two poses")
+        r = self.render("--T-cam-enu", "1,2,3", "--out", self.p("x.png"))
+        self.assertEqual(r.returncode, 2)
+        r = self.render("--pose", self.p("missing.json"), "--out", self.p("x.png"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("missing.json", r.stderr)
+        r = run("render", "--scene", self.p("scene.json"), "--basis", self.p("basis.skb"), "--sky", self.p("sky.json"),
+                "--camera", self.p("hmd.cameramodel"), "--background", self.p("nothere.png"), "--pose",
+                self.p("pose.json"), "--out", self.p("x.png"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("nothere.png", r.stderr)
+        r = self.render("--pose", self.p("pose.json"), "--out", self.p("x.png"), "--shading", "bogus")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("bogus", r.stderr)
+
+
+if __name__ == "__main__":
+    SKYSHADE = sys.argv.pop(1)
+    unittest.main()
