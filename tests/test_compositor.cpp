@@ -24,7 +24,10 @@ struct IgnoreLlvmpipeLeaks {
   ~IgnoreLlvmpipeLeaks() { __lsan_enable(); }
 };
 #else
-struct IgnoreLlvmpipeLeaks {};
+struct IgnoreLlvmpipeLeaks {
+  IgnoreLlvmpipeLeaks() {}  // user-provided: a guard variable, not unused
+  ~IgnoreLlvmpipeLeaks() {}
+};
 #endif
 
 namespace skyshade::runtime {
