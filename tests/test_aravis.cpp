@@ -436,11 +436,14 @@ TEST(AravisSubprocess, KilledCameraIsReportedReconnectedAndReconfigured) {
 
   fake.stop(SIGKILL);
   const auto killed_ns = sc::monotonic_now_ns();
-  // Loss is reported from next() once lost_after passes without a frame.
+  // Loss is reported from next() once lost_after passes without a frame. Frames the host had
+  // already received (socket buffer, stream queue) may still come out first: a few at 50 fps.
+  int late_frames = 0;
   while (src->link_stats().losses == 0) {
-    EXPECT_FALSE(src->next(50ms).has_value());
+    if (src->next(50ms).has_value()) ++late_frames;
     ASSERT_LT(sc::monotonic_now_ns() - killed_ns, 2'000'000'000) << "loss not reported";
   }
+  EXPECT_LE(late_frames, 5) << "frames delivered after the camera was killed";
   const double detect_s = static_cast<double>(src->link_stats().last_loss_host_ns - killed_ns) * 1e-9;
   EXPECT_LT(detect_s, 0.3 + 0.2);
   EXPECT_FALSE(src->link_stats().connected);

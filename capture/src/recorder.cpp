@@ -286,6 +286,7 @@ void Recorder::writer_loop() {
       std::string line;
       std::uint64_t pixel_bytes;
       std::uint64_t file_bytes;
+      std::string name;  // the frame file ("" for a frame without data)
     };
     std::vector<Done> done;
     std::string failure;
@@ -345,7 +346,7 @@ void Recorder::writer_loop() {
         file_bytes = file.size();
       }
       done.push_back({cam, detail::format_index_line(name, f, f.data.size(), crc), f.data.size(),
-                      file_bytes});
+                      file_bytes, name});
     }
     // The frames are durable once their directory entries are: then their index lines may exist.
     if (full) {
@@ -360,13 +361,18 @@ void Recorder::writer_loop() {
     std::uint64_t written = 0;
     std::uint64_t bytes = 0;
     std::uint64_t pixels = 0;
-    for (const auto& d : done) {
+    for (std::size_t k = 0; k < done.size(); ++k) {
+      const Done& d = done[k];
       const int err = write_all(d.cam->index.get(), d.line.data(), d.line.size());
       if (err != 0) {
         // Leave no torn line behind when we can: cut the index back to its last whole line.
         if (::ftruncate(d.cam->index.get(), d.cam->index_size) != 0) failure = "(index not cut back) ";
         failure += (err == ENOSPC ? "disk full appending to " : "cannot append to ") + d.cam->path +
                   "/data.csv: " + errno_text(err) + "; recording stopped, everything before is intact";
+        // This frame and the rest of the batch will never be indexed: remove their files, so a
+        // full disk leaves no frames that no index line names (and frees the space).
+        for (std::size_t r = k; r < done.size(); ++r)
+          if (!done[r].name.empty()) ::unlinkat(done[r].cam->data_dir.get(), done[r].name.c_str(), 0);
         break;
       }
       d.cam->index_size += static_cast<off_t>(d.line.size());
