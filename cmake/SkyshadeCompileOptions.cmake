@@ -11,11 +11,8 @@ if(SKYSHADE_WERROR)
     $<$<AND:$<CXX_COMPILER_ID:GNU>,$<VERSION_LESS:$<CXX_COMPILER_VERSION>,13>>:-Wno-error=restrict>)
 endif()
 if(SKYSHADE_SANITIZE)
-  # GCC's manual: -fsanitize=address makes -Wmaybe-uninitialized report false positives; GCC 12
-  # does so inside libstdc++'s <regex> (std::function in _State). Visible, not fatal, there only.
   target_compile_options(skyshade_compile_options INTERFACE
-    -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
-    $<$<CXX_COMPILER_ID:GNU>:-Wno-error=maybe-uninitialized>)
+    -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   target_link_options(skyshade_compile_options INTERFACE -fsanitize=address,undefined)
 endif()
 
