@@ -43,6 +43,11 @@ skyshade_test(test_runtime_recombine skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
 skyshade_test(test_board skyshade::calib)
+# GCC's manual: -fsanitize=address makes -Wmaybe-uninitialized report false positives; GCC 12
+# does so inside libstdc++'s <regex>, which only this test includes. Visible, not fatal.
+if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
+endif()
 skyshade_test(test_detect skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
