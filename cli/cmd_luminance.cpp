@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "dome_plot.hpp"
 #include "skyshade/calib/camera_model.hpp"
@@ -24,14 +25,6 @@ namespace {
 
 double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
-
-Eigen::Matrix3d parse_rotation(const std::string& text) {
-  const std::vector<double> r = parse_number_list(text, "--R-enu-cam");
-  if (r.size() != 9) throw UsageError("--R-enu-cam needs 9 numbers (row-major), got " + std::to_string(r.size()));
-  Eigen::Matrix3d R;
-  for (int i = 0; i < 9; ++i) R(i / 3, i % 3) = r[i];
-  return R;
 }
 
 nlohmann::ordered_json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }

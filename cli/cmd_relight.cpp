@@ -5,11 +5,9 @@
 #include <filesystem>
 #include <iostream>
 #include <nlohmann/json.hpp>
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/basis_store.hpp"
@@ -56,24 +54,12 @@ int run_relight(const Argv& argv) {
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
-  // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
-  ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
   const auto t_write = std::chrono::steady_clock::now();
   std::vector<std::string> written;
   for (std::size_t j = 0; j < images.size(); ++j) {
     if (!o.plane_visible.empty() && !o.plane_visible[j]) continue;
-    const runtime::PlaneImage& im = images[j];
-    const cv::Mat rgb(im.rows, im.columns, CV_32FC3, const_cast<float*>(im.alpha_rgb.data()));
-    cv::Mat bgr;
-    cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
     const std::string path = (out / (store.plane(j).plane.name + ".exr")).string();
-    bool ok = false;
-    try {
-      ok = cv::imwrite(path, bgr, {cv::IMWRITE_EXR_TYPE, cv::IMWRITE_EXR_TYPE_FLOAT});
-    } catch (const cv::Exception& e) {
-      throw IoError("cannot write '" + path + "': " + e.what());
-    }
-    if (!ok) throw IoError("cannot write '" + path + "' (OpenCV imwrite failed)");
+    write_alpha_exr(path, images[j]);
     written.push_back(path);
   }
   const double ms_write = ms_since(t_write);

@@ -1,10 +1,6 @@
 // skyshade replay: a recorded session through the per-frame sky loop. Frames of the sky camera
 // are grouped into brackets by bracket_id, each bracket -> S_i and the sun -> alpha per plane
 // (runtime::SessionEngine), with the skips and faults said per bracket, and a report.
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -18,6 +14,7 @@
 #include <sstream>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "dome_plot.hpp"
 #include "skyshade/calib/camera_model.hpp"
@@ -35,14 +32,6 @@ namespace {
 using nlohmann::ordered_json;
 
 ordered_json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
-
-Eigen::Matrix3d rotation_arg(const std::string& text) {
-  const std::vector<double> v = parse_number_list(text, "--R-enu-cam");
-  if (v.size() != 9) throw UsageError("--R-enu-cam: expected 9 numbers (row-major), got " + std::to_string(v.size()));
-  Eigen::Matrix3d R;
-  for (int k = 0; k < 9; ++k) R(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
-  return R;
-}
 
 // The colour filter array a raw pixel format implies ("none" for mono and RGB).
 std::string cfa_of(capture::PixelFormat f) {
@@ -112,20 +101,6 @@ std::map<std::uint64_t, TruthLine> read_truth(const std::string& path) {
   return out;
 }
 
-void write_exr(const std::string& path, const runtime::PlaneImage& im) {
-  ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
-  const cv::Mat rgb(im.rows, im.columns, CV_32FC3, const_cast<float*>(im.alpha_rgb.data()));
-  cv::Mat bgr;
-  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, bgr, {cv::IMWRITE_EXR_TYPE, cv::IMWRITE_EXR_TYPE_FLOAT});
-  } catch (const cv::Exception& e) {
-    throw IoError("cannot write '" + path + "': " + e.what());
-  }
-  if (!ok) throw IoError("cannot write '" + path + "' (OpenCV imwrite failed)");
-}
-
 // Per-bracket time of the two stages (and the states as coloured ticks), as an SVG chart.
 void write_timing_svg(const std::string& path, const std::vector<runtime::SessionFrame>& frames) {
   const double W = 720, H = 300, left = 60, right = 20, top = 30, bottom = 40;
@@ -184,7 +159,7 @@ int run_replay(const Argv& argv) {
   }
   const calib::CameraModel model = calib::CameraModel::load(model_path);
   // The sky camera's orientation (from `skyshade register`); default: looking straight up.
-  const Eigen::Matrix3d R_enu_cam = args.value("R-enu-cam") ? rotation_arg(*args.value("R-enu-cam")) : Eigen::Matrix3d::Identity();
+  const Eigen::Matrix3d R_enu_cam = args.value("R-enu-cam") ? parse_rotation(*args.value("R-enu-cam")) : Eigen::Matrix3d::Identity();
   const std::string radiometry_path = args.value("radiometry").value_or(dir + "/radiometry.json");
   luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
   const runtime::BasisStore basis = runtime::BasisStore::open(args.required("basis"));
@@ -321,7 +296,7 @@ int run_replay(const Argv& argv) {
   if (engine->has_alpha())
     for (std::size_t j = 0; j < engine->alpha().size(); ++j) {
       const std::string path = (out / (basis.plane(j).plane.name + ".exr")).string();
-      write_exr(path, engine->alpha()[j]);
+      write_alpha_exr(path, engine->alpha()[j]);
       written.push_back(path);
     }
   const luminance::Dome& dome = engine->table().dome();

@@ -12,6 +12,7 @@
 #include <set>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun.hpp"
@@ -86,11 +87,7 @@ int run_sky(const Argv& argv) {
 
   // Camera: default looking straight up (camera x = east, y = north, z = up: the identity).
   luminance::SimulatedCamera camera{calib::CameraModel::load(model_path)};
-  if (const auto r = args.value("R-enu-cam")) {
-    const std::vector<double> v = parse_number_list(*r, "--R-enu-cam");
-    if (v.size() != 9) throw UsageError("--R-enu-cam: expected 9 numbers (row-major), got " + std::to_string(v.size()));
-    for (int k = 0; k < 9; ++k) camera.R_enu_cam(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
-  }
+  if (const auto r = args.value("R-enu-cam")) camera.R_enu_cam = parse_rotation(*r);
   if (const auto b = args.value("bit-depth")) camera.bit_depth = parse_int(*b, "--bit-depth", 8, 16);
   if (const auto s = args.value("seed")) {
     const double v = parse_number(*s, "--seed");

@@ -11,6 +11,7 @@
 #include <set>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun.hpp"
@@ -45,11 +46,7 @@ int run_sky_record(const Argv& argv) {
   camera.bayer = true;  // a sky camera's raw mosaic
   camera.bit_depth = 12;
   camera.shot_noise = camera.read_noise = !args.flag("no-noise");
-  if (const auto r = args.value("R-enu-cam")) {
-    const std::vector<double> v = parse_number_list(*r, "--R-enu-cam");
-    if (v.size() != 9) throw UsageError("--R-enu-cam: expected 9 numbers (row-major)");
-    for (int k = 0; k < 9; ++k) camera.R_enu_cam(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
-  }
+  if (const auto r = args.value("R-enu-cam")) camera.R_enu_cam = parse_rotation(*r);
   calib::SunOptions site;
   site.latitude_deg = args.number("lat");
   site.longitude_deg = args.number("lon");

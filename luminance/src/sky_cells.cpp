@@ -179,10 +179,16 @@ std::vector<BracketFrame> bin_bayer(const std::vector<BracketFrame>& raw, Cfa cf
   return out;
 }
 
+Vignetting binned_vignetting(const Vignetting& vignetting) {
+  Vignetting b = vignetting;
+  b.centre_px = (vignetting.centre_px - Eigen::Vector2d::Constant(0.5)) / 2;
+  b.radius_px = vignetting.radius_px / 2;
+  return b;
+}
+
 RadiometricModel binned_radiometry(const RadiometricModel& radiometry) {
   RadiometricModel b = radiometry;
-  b.vignetting.centre_px = (radiometry.vignetting.centre_px - Eigen::Vector2d::Constant(0.5)) / 2;
-  b.vignetting.radius_px = radiometry.vignetting.radius_px / 2;
+  b.vignetting = binned_vignetting(radiometry.vignetting);
   return b;
 }
 
@@ -486,7 +492,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   RadiometricModel flat = radiometry;
   flat.vignetting.coefficients.clear();
   // Vignetting at the samples' positions in the table's image (superpixels for a Bayer table).
-  const Vignetting vignetting_at_samples = bayer ? binned_radiometry(radiometry).vignetting : radiometry.vignetting;
+  const Vignetting vignetting_at_samples = bayer ? binned_vignetting(radiometry.vignetting) : radiometry.vignetting;
   const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{};
   const unsigned clip_dn = static_cast<unsigned>(std::clamp(std::ceil(radiometry.saturation_dn), 0.0, 65536.0));
   const int T = std::clamp(threads, 1, 8);

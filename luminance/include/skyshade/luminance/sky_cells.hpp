@@ -210,7 +210,8 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
 // channel, region outside, Cfa::None).
 std::vector<BracketFrame> bin_bayer(const std::vector<BracketFrame>& raw, Cfa cfa, int x0 = 0, int y0 = 0,
                                     int x1 = 0, int y1 = 0, double clip_dn = 65535);
-// The radiometric model in superpixel coordinates (the vignetting's centre and radius).
+// The vignetting, and the whole radiometric model, in superpixel coordinates (centre, radius).
+Vignetting binned_vignetting(const Vignetting& vignetting);
 RadiometricModel binned_radiometry(const RadiometricModel& radiometry);
 
 // Clear-sky direct normal illuminance (lux) at a sun elevation, for a sun clipped in every

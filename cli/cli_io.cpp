@@ -1,0 +1,37 @@
+#include "cli_io.hpp"
+
+#include <cstdlib>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <vector>
+
+#include "args.hpp"
+#include "skyshade/error.hpp"
+
+namespace skyshade::cli {
+
+Eigen::Matrix3d parse_rotation(const std::string& text, const std::string& option) {
+  const std::vector<double> v = parse_number_list(text, option);
+  if (v.size() != 9) throw UsageError(option + ": expected 9 numbers (row-major), got " + std::to_string(v.size()));
+  Eigen::Matrix3d R;
+  for (int k = 0; k < 9; ++k) R(k / 3, k % 3) = v[static_cast<std::size_t>(k)];
+  return R;
+}
+
+void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image) {
+  // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
+  ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
+  const cv::Mat rgb(image.rows, image.columns, CV_32FC3, const_cast<float*>(image.alpha_rgb.data()));
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  bool ok = false;
+  try {
+    ok = cv::imwrite(path, bgr, {cv::IMWRITE_EXR_TYPE, cv::IMWRITE_EXR_TYPE_FLOAT});
+  } catch (const cv::Exception& e) {
+    throw IoError("cannot write '" + path + "': " + e.what());
+  }
+  if (!ok) throw IoError("cannot write '" + path + "' (OpenCV imwrite failed)");
+}
+
+}  // namespace skyshade::cli
