@@ -156,11 +156,16 @@ class FakeProcess {
 bool have_fake_binary() { return std::strlen(SKYSHADE_ARV_FAKE_GV_CAMERA) > 0; }
 
 // Opens the source, retrying while the subprocess fake comes up.
+// Opens and starts the fake once it answers and lets us take control: a lost client of the
+// previous test (Aravis releases it on a background thread, ~10 s) can still hold the control
+// privilege of the 127.0.0.1 camera for a moment ("Controller privilege required").
 std::unique_ptr<sc::AravisSource> open_when_up(const sc::AravisOptions& o) {
   const auto t0 = sc::monotonic_now_ns();
   for (;;) {
     try {
-      return std::make_unique<sc::AravisSource>(o);
+      auto src = std::make_unique<sc::AravisSource>(o);
+      src->start();
+      return src;
     } catch (const skyshade::IoError&) {
       if (sc::monotonic_now_ns() - t0 > 8'000'000'000) throw;
       std::this_thread::sleep_for(100ms);
@@ -388,8 +393,7 @@ TEST(AravisSubprocess, PacketLossIsCountedAndNeverPassedOnAsGood) {
   o.packet_resend = false;
   o.packet_timeout = 5ms;
   o.frame_retention = 50ms;
-  auto src = open_when_up(o);
-  src->start();
+  auto src = open_when_up(o);  // started
   int good = 0, bad = 0;
   for (int i = 0; i < 60; ++i) {
     auto f = src->next(2s);
@@ -430,8 +434,7 @@ TEST(AravisSubprocess, KilledCameraIsReportedReconnectedAndReconfigured) {
     std::lock_guard<std::mutex> lock(mu);
     events.emplace_back(e, sc::monotonic_now_ns());
   };
-  auto src = open_when_up(o);
-  src->start();
+  auto src = open_when_up(o);  // started
   for (int i = 0; i < 10; ++i) ASSERT_TRUE(src->next(2s));
 
   fake.stop(SIGKILL);
