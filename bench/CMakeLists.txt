@@ -28,4 +28,8 @@ skyshade_bench(bench_registration skyshade::calib opencv_core opencv_calib3d)
 target_compile_definitions(bench_registration PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-render
 skyshade_bench(bench_shading skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json)
+# @anchor bench-shadows
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
+skyshade_bench(bench_shadows skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json opencv_core opencv_imgproc
+               opencv_imgcodecs)
 # @anchor bench-session
