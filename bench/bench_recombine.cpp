@@ -137,6 +137,7 @@ int main(int argc, char** argv) {
   one.planes = {scene.planes[0]};
   BakeOptions bo;
   bo.samples_per_cell = samples;
+  bo.tile_size = int_arg(argc, argv, "--tile", bo.tile_size);
   bo.threads = 1;
   const BakeStats packets = bake(one, dome, bo).stats;
   bo.packets = false;
@@ -153,6 +154,30 @@ int main(int argc, char** argv) {
   SkyFrame sky2 = sky;  // the same light, scaled: alpha is unchanged but the reuse skip is defeated
   for (auto& s : sky2.S_rgb)
     for (auto& v : s) v *= 1.000001;
+
+  // --profile N: only the u8 store, N frames on 1 and on all threads (for perf; no table).
+  if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0) {
+    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
+    for (const auto& [th, kernel] : std::vector<std::pair<int, RecombineKernel>>{
+             {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}}) {
+      if (bench::has_flag(argc, argv, "--automatic-only") && kernel != RecombineKernel::automatic) continue;
+      RecombineOptions o;
+      o.sun = false;
+      o.threads = th;
+      o.kernel = kernel;
+      Recombiner rec(store, o);
+      std::vector<double> ms;
+      for (int k = 0; k < profile; ++k) {
+        const auto t0 = std::chrono::steady_clock::now();
+        rec.run((k & 1) ? sky2 : sky);
+        ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      }
+      std::sort(ms.begin(), ms.end());
+      std::printf("u8, %s, %d thread(s): min %.2f ms, median %.2f ms over %d frames; %.1f MB streamed\n",
+                  rec.stats().kernel.c_str(), th, ms.front(), ms[ms.size() / 2], profile, double(rec.stats().bytes_read) / 1e6);
+    }
+    return 0;
+  }
 
   // fp64 reference without the sun (the sun term is the same ray cast in every variant).
   std::vector<std::vector<double>> ref(basis.planes.size());
@@ -228,21 +253,40 @@ int main(int argc, char** argv) {
   std::size_t store_bytes_u8 = 0;
   RecombineStats u8_stats;
   double sun_ms = 0;
-  std::uint64_t sun_rays = 0;
-  for (const auto& [q, th] : std::vector<std::pair<Quantisation, int>>{
-           {Quantisation::u8, 1}, {Quantisation::u16, 1}, {Quantisation::fp16, 1}, {Quantisation::f32, 1}, {Quantisation::u8, threads}}) {
+  std::uint64_t sun_rays = 0, sun_edge_texels = 0;
+  struct Case {
+    Quantisation q;
+    int threads;
+    RecombineKernel kernel;
+  };
+  std::vector<Case> cases = {{Quantisation::u8, 1, RecombineKernel::scalar}};
+  for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
+    RecombineOptions probe;
+    probe.kernel = k;
+    try {
+      probe.validate();
+      cases.push_back({Quantisation::u8, 1, k});
+    } catch (const std::exception&) {  // this CPU lacks it
+    }
+  }
+  for (const Quantisation q : {Quantisation::u16, Quantisation::fp16, Quantisation::f32})
+    cases.push_back({q, 1, RecombineKernel::automatic});
+  cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic});
+  for (const auto& [q, th, kernel] : cases) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
     RecombineOptions o;
     o.sun = false;
     o.threads = th;
+    o.kernel = kernel;
     Recombiner rec(store, o);
-    Row r{"tiles " + to_string(q) + ", skips, " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
+    rec.run(sky2);  // warm-up; the timed runs alternate sky, sky2 so that none is skipped as unchanged
+    Row r{"tiles " + to_string(q) + ", " + rec.stats().kernel + ", " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
     int flip = 0;
     r.ms = 1e3 * bench::best_time_s([&] { rec.run((flip++ & 1) ? sky2 : sky); }, 5);
     const RecombineStats stats = rec.stats();  // before the next run, which reuses the result
     r.bytes = double(stats.bytes_read);
     errors(ref, rec.run(sky), r);
-    if (q == Quantisation::u8 && th == 1) {
+    if (q == Quantisation::u8 && th == 1 && kernel == RecombineKernel::scalar) {
       store_bytes_u8 = store.size_bytes();
       u8_stats = stats;
       RecombineOptions os = o;
@@ -251,14 +295,39 @@ int main(int argc, char** argv) {
       with_sun.run(sky);
       sun_ms = with_sun.stats().ms_sun;
       sun_rays = with_sun.stats().sun_rays;
+      sun_edge_texels = with_sun.stats().sun_edge_texels;
     }
     rows.push_back(r);
   }
 
-  // memcpy bandwidth (one thread), the wall the sums run into.
+  // memcpy bandwidth (one thread), and the read floor: the u8 run's streamed bytes read once
+  // (64-bit adds, vectorised) on 1 and on all threads, from a buffer 8x the last-level cache.
   std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
   const double memcpy_s = bench::best_time_s([&] { std::memcpy(dst.data(), src.data(), src.size()); bench::keep(dst); }, 3);
   const double memcpy_gbs = double(src.size()) / memcpy_s / 1e9;
+  const std::size_t floor_bytes = std::min<std::size_t>(src.size(), u8_stats.bytes_read) & ~std::size_t(63);
+  double read_floor_ms[2] = {0, 0};
+  for (const int k : {0, 1}) {
+    const int nth = k == 0 ? 1 : threads;
+    read_floor_ms[k] = 1e3 * bench::best_time_s([&] {
+      std::vector<std::thread> pool;
+      std::vector<std::uint64_t> sums(static_cast<std::size_t>(nth), 0);
+      const std::size_t words = floor_bytes / 8, per = words / static_cast<std::size_t>(nth);
+      for (int t = 0; t < nth; ++t)
+        pool.emplace_back([&, t] {
+          std::uint64_t acc = 0;
+          const std::uint8_t* base = src.data() + static_cast<std::size_t>(t) * per * 8;
+          for (std::size_t w = 0; w < per; ++w) {
+            std::uint64_t v;
+            std::memcpy(&v, base + 8 * w, 8);
+            acc += v;
+          }
+          sums[static_cast<std::size_t>(t)] = acc;
+        });
+      for (auto& p : pool) p.join();
+      bench::keep(sums);
+    }, 5);
+  }
 
   const double dense_ms = rows[0].ms;
   if (json_out) {
@@ -272,10 +341,12 @@ int main(int argc, char** argv) {
                  {"one_plane_rays_per_cpu_s_packets", packets.rays_per_cpu_s}, {"one_plane_rays_per_cpu_s_single", single.rays_per_cpu_s}};
     j["store_bytes_u8"] = store_bytes_u8;
     j["memcpy_gb_per_s"] = memcpy_gbs;
-    j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}};
+    j["read_floor_ms"] = {{"bytes", floor_bytes}, {"one_thread", read_floor_ms[0]}, {"all_threads", read_floor_ms[1]}};
+    j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
-                     {"tiles_empty", u8_stats.tiles_empty}};
+                     {"tiles_empty", u8_stats.tiles_empty}, {"strips_streamed", u8_stats.strips_streamed},
+                     {"strips_constant", u8_stats.strips_constant}, {"strips_zero", u8_stats.strips_zero}};
     for (const Row& r : rows)
       j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
                                {"bytes", r.bytes}, {"gb_per_s", r.bytes / (r.ms * 1e-3) / 1e9}, {"speedup", dense_ms / r.ms}});
@@ -291,11 +362,17 @@ int main(int argc, char** argv) {
               static_cast<unsigned long long>(bs.pairs), static_cast<unsigned long long>(bs.pairs_below_horizon),
               static_cast<unsigned long long>(bs.pairs_culled), static_cast<unsigned long long>(bs.pairs_traced_empty),
               static_cast<unsigned long long>(bs.tiles_stored));
-  std::printf("store u8 %.1f MB; memcpy %.1f GB/s; sun shadow %.2f ms (%llu rays); u8 skips: %llu cells used, %llu "
-              "negligible, %llu below horizon, %llu empty tiles\n\n",
+  std::printf("store u8 %.1f MB; memcpy %.1f GB/s; sun shadow %.2f ms when cast (%llu rays, %llu edge texels resampled); u8 skips: %llu cells used, %llu "
+              "negligible, %llu below horizon, %llu empty tiles\n"
+              "      strips of 256 texels: %llu streamed, %llu constant (added once), %llu zero (skipped)\n\n",
               double(store_bytes_u8) / 1e6, memcpy_gbs, sun_ms, static_cast<unsigned long long>(sun_rays),
+              static_cast<unsigned long long>(sun_edge_texels),
               static_cast<unsigned long long>(u8_stats.cells_used), static_cast<unsigned long long>(u8_stats.cells_skipped_negligible),
-              static_cast<unsigned long long>(u8_stats.cells_below_horizon), static_cast<unsigned long long>(u8_stats.tiles_empty));
+              static_cast<unsigned long long>(u8_stats.cells_below_horizon), static_cast<unsigned long long>(u8_stats.tiles_empty),
+              static_cast<unsigned long long>(u8_stats.strips_streamed), static_cast<unsigned long long>(u8_stats.strips_constant),
+              static_cast<unsigned long long>(u8_stats.strips_zero));
+  std::printf("read floor: the u8 run's %.1f MB read once takes %.2f ms on 1 thread, %.2f ms on %d\n\n",
+              double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads);
   std::printf("%-34s %10s %8s %10s %10s %9s %8s %8s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
               "rms err", "MB read", "GB/s", "/memcpy");
   for (const Row& r : rows) {

@@ -611,6 +611,7 @@ struct Variant {
   bool paper = false;  // one direction per cell (the light's), texel centres; else skyshade's bake
   int F = 8, samples = 16;
   bool exact_sun = true;  // false: the sun folded into the S of its cell
+  int sun_edge_samples = RecombineOptions{}.sun_edge_samples;  // 1: one ray per texel centre (hard edge)
 };
 
 struct Result {
@@ -792,13 +793,15 @@ int main(int argc, char** argv) {
 
   // Variants.
   std::vector<Variant> variants;
-  const auto add = [&](std::string name, std::string label, bool paper, int F, int n, bool exact, bool in_quick) {
+  const auto add = [&](std::string name, std::string label, bool paper, int F, int n, bool exact, bool in_quick,
+                       int edge_samples = RecombineOptions{}.sun_edge_samples) {
     if (quick && !in_quick) return;
-    variants.push_back({std::move(name), std::move(label), paper, F, n, exact});
+    variants.push_back({std::move(name), std::move(label), paper, F, n, exact, edge_samples});
   };
   add("skyshade geodesic:4, 16 samples", "skyshade F4", false, 4, 16, true, false);
   add("skyshade geodesic:8, 4 samples", "skyshade F8 N4", false, 8, 4, true, true);
   add("skyshade geodesic:8, 16 samples (default)", "skyshade", false, 8, 16, true, true);
+  add("skyshade default, hard sun edge (1 ray)", "skyshade, hard sun edge", false, 8, 16, true, true, 1);
   add("skyshade geodesic:8, 16 samples, sun in cell", "skyshade, sun in cell", false, 8, 16, false, true);
   add("skyshade geodesic:12, 16 samples", "skyshade F12", false, 12, 16, true, false);
   add("skyshade geodesic:8, samples_per_cell 1", "skyshade N1", false, 8, 1, true, true);
@@ -841,6 +844,8 @@ int main(int argc, char** argv) {
     RecombineOptions o;
     o.sun = v.exact_sun;
     o.threads = threads;
+    o.sun_edge_samples = v.sun_edge_samples;
+    o.sun_reuse_texels = 0;  // every timed frame casts the sun's mask (live, it is kept while the sun stands still)
     Recombiner rec(*store, o);
     for (int k = 0; k < 2; ++k) {
       const SkyFrame f = make_frame(dome, skies[static_cast<std::size_t>(k)], !v.exact_sun, threads);
@@ -958,7 +963,7 @@ int main(int argc, char** argv) {
                   {"horizontal_vs_simulator_clear", horiz_check[0]}, {"horizontal_vs_simulator_overcast", horiz_check[1]}};
     for (const auto& r : results) {
       nlohmann::ordered_json v = {{"name", r->v.name}, {"method", r->v.paper ? "paper" : "skyshade"}, {"dome", "geodesic:" + std::to_string(r->v.F)},
-                                  {"samples_per_cell", r->v.samples}, {"exact_sun", r->v.exact_sun}, {"bake_s", r->bake_s},
+                                  {"samples_per_cell", r->v.samples}, {"exact_sun", r->v.exact_sun}, {"sun_edge_samples", r->v.sun_edge_samples}, {"bake_s", r->bake_s},
                                   {"bake_rays", r->bake_rays}, {"store_bytes_u8", r->store_bytes}};
       for (int k = 0; k < 2; ++k) {
         const Errors& e = r->err[k];

@@ -16,7 +16,8 @@
 namespace skyshade::cli {
 
 int run_relight(const Argv& argv) {
-  const Args args(argv, {"basis", "sky", "out", "threads", "negligible", "planes"}, {"json", "no-sun"});
+  const Args args(argv, {"basis", "sky", "out", "threads", "negligible", "planes", "kernel", "sun-edge-samples"},
+                  {"json", "no-sun"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const auto t0 = std::chrono::steady_clock::now();
   const auto ms_since = [](std::chrono::steady_clock::time_point t) {
@@ -32,6 +33,8 @@ int run_relight(const Argv& argv) {
   o.threads = static_cast<int>(args.number_or("threads", 0));
   o.negligible_relative = args.number_or("negligible", o.negligible_relative);
   o.sun = !args.flag("no-sun");
+  if (const auto k = args.value("kernel")) o.kernel = runtime::parse_recombine_kernel(*k);
+  o.sun_edge_samples = static_cast<int>(args.number_or("sun-edge-samples", o.sun_edge_samples));
   if (const auto names = args.value("planes")) {  // the planes in view; the rest are skipped
     o.plane_visible.assign(store.planes(), false);
     std::size_t start = 0;
@@ -71,7 +74,10 @@ int run_relight(const Argv& argv) {
     j["quantisation"] = runtime::to_string(store.quantisation());
     j["max_quantisation_error"] = store.max_error();
     j["planes"] = written;
-    j["sun"] = {{"visible", sky.sun_visible}, {"used", o.sun && sky.sun_visible}, {"rays", s.sun_rays}};
+    j["sun"] = {{"visible", sky.sun_visible}, {"used", o.sun && sky.sun_visible}, {"rays", s.sun_rays},
+                {"edge_texels", s.sun_edge_texels}};
+    j["kernel"] = s.kernel;
+    j["strips"] = {{"streamed", s.strips_streamed}, {"constant", s.strips_constant}, {"zero", s.strips_zero}};
     j["skips"] = {{"cells_used", s.cells_used},
                   {"cells_skipped_negligible", s.cells_skipped_negligible},
                   {"cells_below_horizon", s.cells_below_horizon},
@@ -87,9 +93,9 @@ int run_relight(const Argv& argv) {
     std::cout << j.dump() << "\n";
     return 0;
   }
-  std::printf("relit %zu planes (%s, %s): recombine %.2f ms (sum %.2f, sun %.2f), %.1f MB read\n", images.size(),
-              store.dome_spec().c_str(), runtime::to_string(store.quantisation()).c_str(), s.ms_total, s.ms_sum, s.ms_sun,
-              static_cast<double>(s.bytes_read) / 1e6);
+  std::printf("relit %zu planes (%s, %s, %s kernel): recombine %.2f ms (sum %.2f, sun %.2f), %.1f MB read\n",
+              images.size(), store.dome_spec().c_str(), runtime::to_string(store.quantisation()).c_str(), s.kernel.c_str(),
+              s.ms_total, s.ms_sum, s.ms_sun, static_cast<double>(s.bytes_read) / 1e6);
   std::printf("cells used %llu, negligible %llu, below horizon %llu; tiles empty %llu; sun rays %llu\n",
               static_cast<unsigned long long>(s.cells_used), static_cast<unsigned long long>(s.cells_skipped_negligible),
               static_cast<unsigned long long>(s.cells_below_horizon), static_cast<unsigned long long>(s.tiles_empty),

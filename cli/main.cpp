@@ -97,6 +97,7 @@ const std::vector<Command>& commands() {
        run_bake},
       {"relight", "basis store + sky (luminance JSON) -> alpha per shadowing plane (EXR)",
        "skyshade relight --basis BASIS --sky SKY.json --out DIR [--threads N] [--negligible REL]\n"
+       "                 [--kernel automatic|scalar|avx2|avx512] [--sun-edge-samples N]\n"
        "                 [--no-sun] [--planes NAME,NAME] [--json]\n"
        "Writes DIR/<plane>.exr: float RGB alpha (fraction of sky + sun light the model removes),\n"
        "rows along v, columns along u. The sky must be on the basis's dome.",

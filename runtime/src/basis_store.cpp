@@ -375,8 +375,10 @@ struct BasisStore::Impl {
       tile_size = meta.at("tile_size").get<int>();
       samples = meta.at("samples_per_cell").get<int>();
       q = parse_quantisation(meta.at("quantisation").get<std::string>());
-      if (tile_size < 4 || tile_size > 1024 || cells == 0 || cells > 1u << 20)
-        throw ParseError(at + "META tile_size or cells out of range");
+      // The recombiner reads tiles in strips of 16 values: a tile side must be a multiple of 4.
+      if (tile_size < 4 || tile_size > 1024 || tile_size % 4 != 0 || cells == 0 || cells > 1u << 20)
+        throw ParseError(at + "META tile_size " + std::to_string(tile_size) + " or cells " + std::to_string(cells) +
+                         " out of range (tile_size a multiple of 4 in [4, 1024], cells in [1, 2^20])");
       const auto& pj = meta.at("planes");
       for (std::size_t j = 0; j < pj.size(); ++j) {
         const json& p = pj[j];

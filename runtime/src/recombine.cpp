@@ -8,7 +8,11 @@
 #include <fstream>
 #include <functional>
 #include <sstream>
+#include <type_traits>
 
+#include <immintrin.h>
+
+#include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 
 #include "parallel.hpp"
@@ -78,12 +82,41 @@ SkyFrame read_sky(const std::string& path) {
   return parse_sky(ss.str(), path);
 }
 
+namespace {
+bool cpu_has_avx2();
+bool cpu_has_avx512();
+}
+
+std::string to_string(RecombineKernel k) {
+  switch (k) {
+    case RecombineKernel::automatic: return "automatic";
+    case RecombineKernel::scalar: return "scalar";
+    case RecombineKernel::avx2: return "avx2";
+    case RecombineKernel::avx512: return "avx512";
+  }
+  return "?";
+}
+
+RecombineKernel parse_recombine_kernel(const std::string& name) {
+  for (const RecombineKernel k : {RecombineKernel::automatic, RecombineKernel::scalar, RecombineKernel::avx2, RecombineKernel::avx512})
+    if (name == to_string(k)) return k;
+  throw InvalidArgument("unknown kernel '" + name + "' (automatic, scalar, avx2, avx512)");
+}
+
 void RecombineOptions::validate() const {
   if (!(negligible_relative >= 0 && negligible_relative < 1))
     throw InvalidArgument("negligible_relative must be in [0, 1), got " + format_value(negligible_relative));
   if (!(unchanged_relative >= 0 && unchanged_relative < 1))
     throw InvalidArgument("unchanged_relative must be in [0, 1), got " + format_value(unchanged_relative));
   if (threads < 0 || threads > 1024) throw InvalidArgument("threads must be in [0, 1024]");
+  if (sun_edge_samples < 1 || sun_edge_samples > 1024)
+    throw InvalidArgument("sun_edge_samples must be in [1, 1024], got " + std::to_string(sun_edge_samples));
+  if (!(sun_reuse_texels >= 0 && sun_reuse_texels <= 10))
+    throw InvalidArgument("sun_reuse_texels must be in [0, 10], got " + format_value(sun_reuse_texels));
+  if (kernel == RecombineKernel::avx2 && !cpu_has_avx2())
+    throw InvalidArgument("kernel avx2 was asked for but this CPU lacks AVX2, FMA or F16C (use automatic or scalar)");
+  if (kernel == RecombineKernel::avx512 && !cpu_has_avx512())
+    throw InvalidArgument("kernel avx512 was asked for but this CPU lacks AVX-512F (use automatic or scalar)");
 }
 
 // ---- Kernels -------------------------------------------------------------------------------
@@ -99,16 +132,13 @@ const float* half_table() {
   return table.data();
 }
 
-// acc_c[t] += k_c * value[t] over one strip of a tile. The strip length is a compile-time
-// constant and the accumulators are three small planar arrays that stay in L1 while every
-// entry of the tile streams through them; GCC vectorises the widening conversion and the
-// multiply-adds, and target_clones adds an AVX2 version picked at load time.
-// Four entries at once: one read-modify-write of the accumulators per four inputs, so the
+// The portable ("scalar") kernels, for CPUs without AVX2 + FMA: acc_c[t] += k_c * value[t]
+// over one strip of a tile, the strip length a compile-time constant so that GCC vectorises
+// them for the baseline ISA. Four entries at once: one read-modify-write of the accumulators per four inputs, so the
 // loads and stores of the accumulators stop bounding the loop.
 template <typename Q, std::size_t S>
-__attribute__((target_clones("avx2", "default"))) void accumulate4(const std::uint8_t* const* raw, const float* k,
-                                                                  float* __restrict a0, float* __restrict a1,
-                                                                  float* __restrict a2) {
+void accumulate4(const std::uint8_t* const* raw, const float* k, float* __restrict a0, float* __restrict a1,
+                 float* __restrict a2) {
   const Q* __restrict q0 = reinterpret_cast<const Q*>(raw[0]);
   const Q* __restrict q1 = reinterpret_cast<const Q*>(raw[1]);
   const Q* __restrict q2 = reinterpret_cast<const Q*>(raw[2]);
@@ -123,9 +153,8 @@ __attribute__((target_clones("avx2", "default"))) void accumulate4(const std::ui
 }
 
 template <typename Q, std::size_t S>
-__attribute__((target_clones("avx2", "default"))) void accumulate(const std::uint8_t* raw, const float* k,
-                                                                 float* __restrict a0, float* __restrict a1,
-                                                                 float* __restrict a2) {
+void accumulate(const std::uint8_t* raw, const float* k, float* __restrict a0, float* __restrict a1,
+                float* __restrict a2) {
   const Q* q = reinterpret_cast<const Q*>(raw);
   const float k0 = k[0], k1 = k[1], k2 = k[2];
   for (std::size_t t = 0; t < S; ++t) {
@@ -158,48 +187,329 @@ void accumulate_any(Quantisation q, const std::uint8_t* raw, const float* k, flo
   }
 }
 
+// AVX2 + FMA (+ F16C for fp16): 32 texels in 12 accumulators at a time over every entry of
+// the strip, so each stored value is loaded once and each accumulator is written once per
+// strip, not once per entry; the scalar kernels above stay the fallback for other CPUs.
+template <typename Q>
+__attribute__((target("avx2,fma,f16c"))) inline __m256 load8(const Q* p) {
+  if constexpr (std::is_same_v<Q, std::uint8_t>) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))));
+  } else if constexpr (std::is_same_v<Q, std::uint16_t>) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p))));
+  } else {
+    return _mm256_loadu_ps(p);
+  }
+}
+__attribute__((target("avx2,fma,f16c"))) inline __m256 load8_half(const std::uint16_t* p) {
+  return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)));
+}
+
+// acc[c * S + t] = sum_m k[3m + c] * value_m[t] for the `count` entries at data[m].
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* const* data, const float* k,
+                                                         std::size_t count, float* acc) {
+  static_assert(S % 32 == 0);
+  for (std::size_t t0 = 0; t0 < S; t0 += 32) {
+    __m256 a0[4], a1[4], a2[4];
+    for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm256_setzero_ps();
+    for (std::size_t m = 0; m < count; ++m) {
+      const Q* q = reinterpret_cast<const Q*>(data[m]) + t0;
+      // Dozens of entries are read side by side, more streams than the hardware prefetcher
+      // follows: ask for the line 256 bytes on (the next strip's, for u8) while this one sums.
+      _mm_prefetch(reinterpret_cast<const char*>(q) + 256, _MM_HINT_T0);
+      const __m256 k0 = _mm256_broadcast_ss(k + 3 * m), k1 = _mm256_broadcast_ss(k + 3 * m + 1),
+                   k2 = _mm256_broadcast_ss(k + 3 * m + 2);
+      for (int b = 0; b < 4; ++b) {
+        __m256 v;
+        if constexpr (kHalf)
+          v = load8_half(reinterpret_cast<const std::uint16_t*>(q) + 8 * b);
+        else
+          v = load8<Q>(q + 8 * b);
+        a0[b] = _mm256_fmadd_ps(k0, v, a0[b]);
+        a1[b] = _mm256_fmadd_ps(k1, v, a1[b]);
+        a2[b] = _mm256_fmadd_ps(k2, v, a2[b]);
+      }
+    }
+    for (int b = 0; b < 4; ++b) {
+      float* p0 = acc + t0 + 8 * static_cast<std::size_t>(b);
+      _mm256_storeu_ps(p0, a0[b]);
+      _mm256_storeu_ps(p0 + S, a1[b]);
+      _mm256_storeu_ps(p0 + 2 * S, a2[b]);
+    }
+  }
+}
+
+// The same with AVX-512: 64 texels in 12 accumulators of 16 lanes, half the instructions.
+// GCC 12's avx512fintrin.h seeds masked conversions with _mm512_undefined_*, which
+// -Wuninitialized reports inside the header (a false positive): silenced for this kernel only.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::uint8_t* const* data, const float* k,
+                                                                   std::size_t count, float* acc) {
+  static_assert(S % 64 == 0);
+  for (std::size_t t0 = 0; t0 < S; t0 += 64) {
+    __m512 a0[4], a1[4], a2[4];
+    for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm512_setzero_ps();
+    for (std::size_t m = 0; m < count; ++m) {
+      const Q* q = reinterpret_cast<const Q*>(data[m]) + t0;
+      _mm_prefetch(reinterpret_cast<const char*>(q) + 256, _MM_HINT_T0);
+      if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + 320, _MM_HINT_T0);
+      const __m512 k0 = _mm512_set1_ps(k[3 * m]), k1 = _mm512_set1_ps(k[3 * m + 1]), k2 = _mm512_set1_ps(k[3 * m + 2]);
+      for (int b = 0; b < 4; ++b) {
+        __m512 v;
+        if constexpr (kHalf)
+          v = _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(reinterpret_cast<const std::uint16_t*>(q) + 16 * b)));
+        else if constexpr (std::is_same_v<Q, std::uint8_t>)
+          v = _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(q + 16 * b))));
+        else if constexpr (std::is_same_v<Q, std::uint16_t>)
+          v = _mm512_cvtepi32_ps(_mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(q + 16 * b))));
+        else
+          v = _mm512_loadu_ps(q + 16 * b);
+        a0[b] = _mm512_fmadd_ps(k0, v, a0[b]);
+        a1[b] = _mm512_fmadd_ps(k1, v, a1[b]);
+        a2[b] = _mm512_fmadd_ps(k2, v, a2[b]);
+      }
+    }
+    for (int b = 0; b < 4; ++b) {
+      float* p0 = acc + t0 + 16 * static_cast<std::size_t>(b);
+      _mm512_storeu_ps(p0, a0[b]);
+      _mm512_storeu_ps(p0 + S, a1[b]);
+      _mm512_storeu_ps(p0 + 2 * S, a2[b]);
+    }
+  }
+}
+
+#pragma GCC diagnostic pop
+
+template <std::size_t S>
+void stream_any_avx512(Quantisation q, const std::uint8_t* const* data, const float* k, std::size_t count, float* acc) {
+  switch (q) {
+    case Quantisation::u8: stream_avx512<std::uint8_t, false, S>(data, k, count, acc); break;
+    case Quantisation::u16: stream_avx512<std::uint16_t, false, S>(data, k, count, acc); break;
+    case Quantisation::fp16: stream_avx512<std::uint16_t, true, S>(data, k, count, acc); break;
+    case Quantisation::f32: stream_avx512<float, false, S>(data, k, count, acc); break;
+  }
+}
+
+bool cpu_has_avx512() {
+  static const bool has = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx2") &&
+                          __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  return has;
+}
+
+template <std::size_t S>
+void stream_any_avx2(Quantisation q, const std::uint8_t* const* data, const float* k, std::size_t count, float* acc) {
+  switch (q) {
+    case Quantisation::u8: stream_avx2<std::uint8_t, false, S>(data, k, count, acc); break;
+    case Quantisation::u16: stream_avx2<std::uint16_t, false, S>(data, k, count, acc); break;
+    case Quantisation::fp16: stream_avx2<std::uint16_t, true, S>(data, k, count, acc); break;
+    case Quantisation::f32: stream_avx2<float, false, S>(data, k, count, acc); break;
+  }
+}
+
+bool cpu_has_avx2() {
+  static const bool has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  return has;
+}
+
+// alpha of one strip from its planar sums, one channel:
+//   alpha = (num + num_c + sun * shadow) / (den + den_c + sun * lit), clamped to [0, 1],
+// 0 where the denominator is below floor_den (or NaN). num, den, lit and shadow may be null:
+// then they are 0 (num, shadow, den) or lit_c (lit) over the whole strip.
+struct StripTerms {
+  const float* num = nullptr;
+  const float* den = nullptr;
+  const float* lit = nullptr;
+  const float* shadow = nullptr;
+  float num_c = 0, den_c = 0, lit_c = 0, sun = 0, floor_den = 0;
+};
+
+void alpha_strip_scalar(const StripTerms& t, float* out, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) {
+    const float lit = t.lit ? t.lit[i] : t.lit_c;
+    const float nn = (t.num ? t.num[i] : 0.f) + t.num_c + t.sun * (t.shadow ? t.shadow[i] : 0.f);
+    const float dd = (t.den ? t.den[i] : 0.f) + t.den_c + t.sun * lit;
+    const float a = dd > t.floor_den ? nn / dd : 0.f;
+    out[i] = a > 0.f ? (a < 1.f ? a : 1.f) : 0.f;  // also maps a NaN to 0
+  }
+}
+
+__attribute__((target("avx2,fma"))) void alpha_strip_avx2(const StripTerms& t, float* out, std::size_t n) {
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.f), sun = _mm256_set1_ps(t.sun),
+               num_c = _mm256_set1_ps(t.num_c), den_c = _mm256_set1_ps(t.den_c), lit_c = _mm256_set1_ps(t.lit_c),
+               floor_den = _mm256_set1_ps(t.floor_den);
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const __m256 lit = t.lit ? _mm256_loadu_ps(t.lit + i) : lit_c;
+    const __m256 shadow = t.shadow ? _mm256_loadu_ps(t.shadow + i) : zero;
+    const __m256 nn = _mm256_fmadd_ps(sun, shadow, t.num ? _mm256_add_ps(_mm256_loadu_ps(t.num + i), num_c) : num_c);
+    const __m256 dd = _mm256_fmadd_ps(sun, lit, t.den ? _mm256_add_ps(_mm256_loadu_ps(t.den + i), den_c) : den_c);
+    const __m256 ok = _mm256_cmp_ps(dd, floor_den, _CMP_GT_OQ);  // false for NaN
+    const __m256 a = _mm256_div_ps(nn, _mm256_blendv_ps(one, dd, ok));
+    // max(a, 0) returns its second operand for a NaN: NaN -> 0.
+    _mm256_storeu_ps(out + i, _mm256_and_ps(ok, _mm256_min_ps(_mm256_max_ps(a, zero), one)));
+  }
+  if (i < n) {
+    StripTerms rest = t;
+    for (const float** p : {&rest.num, &rest.den, &rest.lit, &rest.shadow})
+      if (*p) *p += i;
+    alpha_strip_scalar(rest, out + i, n - i);
+  }
+}
+
+// out[3t + c] = planar[c * stride + t] for t < n: planar alpha into the image's RGB triplets.
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(const float* __restrict planar,
+                                                                          std::size_t stride, float* __restrict out,
+                                                                          std::size_t n) {
+  const float* __restrict p0 = planar;
+  const float* __restrict p1 = planar + stride;
+  const float* __restrict p2 = planar + 2 * stride;
+  for (std::size_t t = 0; t < n; ++t) {
+    out[3 * t] = p0[t];
+    out[3 * t + 1] = p1[t];
+    out[3 * t + 2] = p2[t];
+  }
+}
+
+// What one strip (S texels) of a stored entry holds, found once when the Recombiner is built:
+// all zero (skip it), one constant value (add k * value once, not S times), or anything else
+// (stream it through the multiply-adds). Inside a shadow's core every sample is blocked and
+// outside it none is, so most strips of a stored tile are constant; only penumbrae stream.
+constexpr float kGeneralStrip = -1.f;
+
 struct UsedEntry {
   const std::uint8_t* data;
+  const float* strip_value;  // strip s at [s * stride]: kGeneralStrip, or the decoded constant (0: zero)
   float k[3];
   std::uint8_t layer;
 };
 
-// One tile, strip by strip: num/den for S texels at a time over all of the tile's entries.
-template <std::size_t S>
+struct StripTally {
+  std::uint64_t general = 0, constant = 0, zero = 0;
+};
+
+// One tile, strip by strip: the sums for S texels at a time over all of the tile's entries.
+// emit(s0, num, den, num_c, den_c) turns them into alpha: num and den are planar [3][S] sums
+// of the streamed strips, or null where no strip streamed (then 0); num_c and den_c are the
+// per-channel constants (constant strips, and den0).
+template <std::size_t S, typename Emit>
 void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector<UsedEntry>& entries,
-              const float den0[3], bool proxy, const std::function<void(std::size_t, const float*, const float*)>& emit) {
+              std::size_t stride, const float den0[3], bool proxy, RecombineKernel kernel, StripTally& tally,
+              Emit&& emit) {
   alignas(64) float acc[6][S];
-  for (std::size_t s0 = 0; s0 < T2; s0 += S) {
-    for (int c = 0; c < 3; ++c) {
-      std::fill_n(acc[c], S, 0.f);
-      std::fill_n(acc[3 + c], S, den0[c]);
-    }
-    std::size_t first = 0;
-    if (q == Quantisation::u8 || q == Quantisation::u16) {  // groups of four layer-0 entries
-      for (; first + 4 <= entries.size() && entries[first + 3].layer == 0; first += 4) {
-        const std::uint8_t* raw[4];
-        float k[12];
-        for (std::size_t m = 0; m < 4; ++m) {
-          raw[m] = entries[first + m].data + s0 * bpv;
-          for (std::size_t c = 0; c < 3; ++c) k[3 * m + c] = entries[first + m].k[c];
-        }
-        if (q == Quantisation::u8)
-          accumulate4<std::uint8_t, S>(raw, k, acc[0], acc[1], acc[2]);
-        else
-          accumulate4<std::uint16_t, S>(raw, k, acc[0], acc[1], acc[2]);
-      }
-    }
-    for (std::size_t m = first; m < entries.size(); ++m) {
-      const UsedEntry& e = entries[m];
-      if (e.layer == 0) {
-        accumulate_any<S>(q, e.data + s0 * bpv, e.k, acc[0], acc[1], acc[2]);
-      } else if (proxy) {  // the proxy's share leaves the denominator: that light never arrived
-        const float neg[3] = {-e.k[0], -e.k[1], -e.k[2]};
-        accumulate_any<S>(q, e.data + s0 * bpv, neg, acc[3], acc[4], acc[5]);
-      }
-    }
-    emit(s0, &acc[0][0], &acc[3][0]);
+  // Per strip, the streamed entries of each layer: their data and k (negated for the proxy,
+  // whose share leaves the denominator: that light never arrived).
+  thread_local std::vector<const std::uint8_t*> ptr[2];
+  thread_local std::vector<float> k[2];
+  for (int layer = 0; layer < 2; ++layer) {
+    ptr[layer].resize(entries.size());
+    k[layer].resize(3 * entries.size());
   }
+  const std::uint8_t** ptrs[2] = {ptr[0].data(), ptr[1].data()};  // not thread_local lookups in the loop
+  float* ks[2] = {k[0].data(), k[1].data()};
+  std::uint64_t zero = 0, constant_strips = 0;
+  for (std::size_t s0 = 0, strip = 0; s0 < T2; s0 += S, ++strip) {
+    float constant[2][3] = {{0, 0, 0}, {0, 0, 0}};
+    std::size_t n[2] = {0, 0};
+    for (const UsedEntry& e : entries) {
+      const int layer = e.layer == 0 ? 0 : 1;
+      if (layer == 1 && !proxy) continue;
+      const float v = e.strip_value[strip * stride];
+      if (v == 0.f) {
+        ++zero;
+      } else if (v > 0.f) {
+        ++constant_strips;
+        for (int c = 0; c < 3; ++c) constant[layer][c] += e.k[c] * v;
+      } else {
+        const float sign = layer == 0 ? 1.f : -1.f;
+        const std::size_t m = n[layer]++;
+        ptrs[layer][m] = e.data + s0 * bpv;
+        for (std::size_t c = 0; c < 3; ++c) ks[layer][3 * m + c] = sign * e.k[c];
+      }
+    }
+    tally.general += n[0] + n[1];
+    const float num_c[3] = {constant[0][0], constant[0][1], constant[0][2]};
+    const float den_c[3] = {den0[0] - constant[1][0], den0[1] - constant[1][1], den0[2] - constant[1][2]};
+    for (int layer = 0; layer < 2; ++layer) {
+      if (n[layer] == 0) continue;
+      float* to = &acc[3 * layer][0];
+      if constexpr (S % 64 == 0) {
+        if (kernel == RecombineKernel::avx512) {
+          stream_any_avx512<S>(q, ptrs[layer], ks[layer], n[layer], to);
+          continue;
+        }
+        if (kernel == RecombineKernel::avx2) {
+          stream_any_avx2<S>(q, ptrs[layer], ks[layer], n[layer], to);
+          continue;
+        }
+      }
+      std::fill_n(to, 3 * S, 0.f);
+      std::size_t first = 0;
+      if (q == Quantisation::u8 || q == Quantisation::u16) {  // groups of four entries
+        for (; first + 4 <= n[layer]; first += 4) {
+          if (q == Quantisation::u8)
+            accumulate4<std::uint8_t, S>(ptrs[layer] + first, ks[layer] + 3 * first, to, to + S, to + 2 * S);
+          else
+            accumulate4<std::uint16_t, S>(ptrs[layer] + first, ks[layer] + 3 * first, to, to + S, to + 2 * S);
+        }
+      }
+      for (std::size_t m = first; m < n[layer]; ++m)
+        accumulate_any<S>(q, ptrs[layer][m], ks[layer] + 3 * m, to, to + S, to + 2 * S);
+    }
+    emit(s0, n[0] ? &acc[0][0] : nullptr, n[1] ? &acc[3][0] : nullptr, num_c, den_c);
+  }
+  tally.zero += zero;
+  tally.constant += constant_strips;
+}
+
+// Strip length for a tile of T x T texels: 256 (4 rows of a 64-texel tile) when it divides.
+std::size_t strip_length(std::size_t T2) { return T2 % 256 == 0 ? 256 : 16; }
+
+float raw_value(Quantisation q, const std::uint8_t* p) {
+  switch (q) {
+    case Quantisation::u8: return static_cast<float>(*p);
+    case Quantisation::u16: {
+      std::uint16_t v;
+      std::memcpy(&v, p, 2);
+      return static_cast<float>(v);
+    }
+    case Quantisation::fp16: {
+      std::uint16_t v;
+      std::memcpy(&v, p, 2);
+      return half_to_float(v);
+    }
+    case Quantisation::f32: {
+      float v;
+      std::memcpy(&v, p, 4);
+      return v;
+    }
+  }
+  return 0.f;
+}
+
+// Classifies every strip of every stored entry of a plane (see kGeneralStrip). Layout: a tile's
+// entries [b, e) own [b * strips, e * strips), strip s of entry k at b * strips + s * (e - b) + k - b,
+// so that one strip of a tile reads one contiguous run.
+std::vector<float> classify_strips(const BasisStore& store, const PlaneView& pv) {
+  const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
+  const std::size_t S = strip_length(T2), strips = T2 / S, bpv = bytes_per_value(store.quantisation());
+  std::vector<float> out(pv.entries.size() * strips);
+  for (std::size_t t = 0; t + 1 < pv.tile_begin.size(); ++t) {
+    const std::size_t b = pv.tile_begin[t], e = pv.tile_begin[t + 1];
+    for (std::size_t k = b; k < e; ++k) {
+      const TileEntry& en = pv.entries[k];
+      for (std::size_t s = 0; s < strips; ++s) {
+        const std::uint8_t* p = pv.data + en.offset + s * S * bpv;
+        // All S values equal iff the strip equals itself shifted by one value.
+        const bool constant = std::memcmp(p, p + bpv, (S - 1) * bpv) == 0;
+        const float v = raw_value(store.quantisation(), p);  // k carries the entry's scale
+        out[b * strips + s * (e - b) + (k - b)] = constant && std::isfinite(v) && v >= 0.f ? v : kGeneralStrip;
+      }
+    }
+  }
+  return out;
 }
 
 // Texel-space bounds of the model's sun shadow on a plane: the box's part in front of the
@@ -248,8 +558,25 @@ struct PlaneFrame {
   float sun[3] = {0, 0, 0};             // normalised E_c * cos
   bool sun_on = false, sun_box = false, proxy_sun = false;
   Eigen::Vector2d box_lo = Eigen::Vector2d::Zero(), box_hi = Eigen::Vector2d::Zero();
-  std::vector<std::uint8_t> sun_model, sun_proxy;  // per texel: shadowed by the model / the proxy
+  double reach_m = 0;                 // farthest a caster lies from the plane along the sun's ray
+  bool sun_cast = false;              // the mask is ray-cast this frame (else reused or none)
+  const struct SunMask* mask = nullptr;  // the sun's mask for this frame, null: none needed
 };
+
+// The sun's share per texel: lit = fraction of the texel-and-disc rays the proxy leaves
+// through, shadow = fraction the model then blocks. One ray per texel centre first; where a
+// texel's coarse result differs from a neighbour's (a shadow edge), sun_edge_samples rays spread
+// over the texel and over the sun's disc replace it, so edges carry the penumbra's partial share.
+struct SunMask {
+  bool valid = false;
+  Eigen::Vector3d dir = Eigen::Vector3d::Zero();
+  bool box = false, proxy = false;
+  std::vector<float> lit, shadow;
+  std::vector<std::uint8_t> code;      // coarse pass: bit 0 the model, bit 1 the proxy
+  std::vector<std::uint8_t> resample;  // near a coarse edge: resampled over texel and disc
+};
+
+constexpr double kSunRadiusRad = 0.2666 * M_PI / 180;  // mean apparent radius (FACTS)
 
 }  // namespace
 
@@ -260,7 +587,11 @@ struct Recombiner::Impl {
   std::vector<PlaneFrame> frames;
   bool have_previous = false;
   SkyFrame previous;
-  Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {}
+  std::vector<std::vector<float>> strip_values;  // per plane, per entry and strip
+  std::vector<SunMask> sun_masks;                // per plane, kept for reuse
+  Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {
+    for (std::size_t j = 0; j < s.planes(); ++j) strip_values.push_back(classify_strips(s, s.plane(j)));
+  }
 };
 
 Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
@@ -277,6 +608,7 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
     impl_->images.push_back(std::move(im));
   }
   impl_->frames.resize(store.planes());
+  impl_->sun_masks.resize(store.planes());
 }
 Recombiner::~Recombiner() = default;
 Recombiner::Recombiner(Recombiner&&) noexcept = default;
@@ -380,6 +712,15 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       for (int c = 0; c < 3; ++c) f.sun[c] = static_cast<float>(e_sun / norm);
       f.sun_box = sun_shadow_bounds(store.model_enu(), pv.plane, sky.sun_dir_enu, f.box_lo, f.box_hi);
       f.proxy_sun = !impl_->proxy.empty();
+      if (f.sun_box) {
+        Eigen::Vector3d lo, hi;
+        store.model_enu().bounds(lo, hi);
+        const double ns = std::max(1e-9, n.dot(sky.sun_dir_enu));
+        for (int k = 0; k < 8; ++k) {
+          const Eigen::Vector3d corner((k & 1) ? hi.x() : lo.x(), (k & 2) ? hi.y() : lo.y(), (k & 4) ? hi.z() : lo.z());
+          f.reach_m = std::max(f.reach_m, n.dot(corner - pv.plane.origin_enu) / ns);
+        }
+      }
     }
   }
 
@@ -392,59 +733,199 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       for (std::size_t t = 0; t + 1 < store.plane(j).tile_begin.size(); ++t) items.push_back({j, t});
   const int threads = resolve_threads(options_.threads);
 
-  // Pass 1: the sun's shadow, one ray per texel centre toward the sun's true direction.
+  // Pass 1: the sun's shadow at its true direction (see SunMask), reused while the sun has
+  // moved its shadows by less than sun_reuse_texels.
   const auto t_sun = clock::now();
-  std::atomic<std::uint64_t> sun_rays{0};
+  std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0};
   for (std::size_t j = 0; j < store.planes(); ++j) {
     PlaneFrame& f = impl_->frames[j];
+    SunMask& m = impl_->sun_masks[j];
     if (!f.sun_on || (!f.sun_box && !f.proxy_sun)) continue;
-    const std::size_t texels = impl_->images[j].alpha_rgb.size() / 3;
-    f.sun_model.assign(texels, 0);
-    f.sun_proxy.assign(texels, 0);
+    const ShadowPlane& pl = store.plane(j).plane;
+    const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
+    const double moved_rad = m.valid ? std::acos(std::clamp(m.dir.dot(sky.sun_dir_enu), -1.0, 1.0)) : 1e300;
+    // A caster reach_m up the ray moves its shadow by about reach_m * angle / cos on the plane.
+    const double reach_m = f.proxy_sun ? 1e300 : f.reach_m;
+    if (options_.sun_reuse_texels > 0 && m.valid && m.box == f.sun_box && m.proxy == f.proxy_sun &&
+        reach_m * moved_rad / ns <= options_.sun_reuse_texels * pl.texel_m) {
+      ++stats_.sun_masks_reused;
+    } else {
+      const std::size_t texels = impl_->images[j].alpha_rgb.size() / 3;
+      m.valid = true;
+      m.dir = sky.sun_dir_enu;
+      m.box = f.sun_box;
+      m.proxy = f.proxy_sun;
+      m.lit.assign(texels, 1.f);
+      m.shadow.assign(texels, 0.f);
+      m.code.assign(texels, 0);
+      f.sun_cast = true;
+    }
+    f.mask = &m;
   }
+  const auto in_sun_box = [](const PlaneFrame& f, int c, int r) {
+    return f.proxy_sun || (f.sun_box && c + 0.5 >= f.box_lo.x() && c + 0.5 <= f.box_hi.x() && r + 0.5 >= f.box_lo.y() &&
+                           r + 0.5 <= f.box_hi.y());
+  };
+  const double ray_offset = std::max(impl_->model.ray_offset_m(), impl_->proxy.ray_offset_m());
+  // Casts rays from origins o toward directions d; counts, per group of `per` rays, those the
+  // proxy lets through (lit) and those the model then blocks (shadow).
+  struct RayBatch {
+    std::vector<float> ox, oy, oz, dx, dy, dz;
+    std::vector<std::uint8_t> model_hit, proxy_hit;
+    void clear() {
+      for (auto* v : {&ox, &oy, &oz, &dx, &dy, &dz}) v->clear();
+    }
+    void add(const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+      ox.push_back(static_cast<float>(o.x())), oy.push_back(static_cast<float>(o.y())), oz.push_back(static_cast<float>(o.z()));
+      dx.push_back(static_cast<float>(d.x())), dy.push_back(static_cast<float>(d.y())), dz.push_back(static_cast<float>(d.z()));
+    }
+    std::size_t cast(const RayCaster& model, const RayCaster& proxy, bool with_proxy) {
+      const std::size_t n = ox.size();
+      model_hit.assign(n, 0);
+      proxy_hit.assign(n, 0);
+      if (n == 0) return 0;
+      model.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, model_hit.data());
+      if (with_proxy) proxy.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, proxy_hit.data());
+      return n * (with_proxy ? 2 : 1);
+    }
+  };
+  // Coarse: one ray per texel centre.
   parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
     set_flush_denormals();
     const auto [j, tile] = items[item];
-    PlaneFrame& f = impl_->frames[j];
-    if (!f.sun_on || (!f.sun_box && !f.proxy_sun)) return;
+    const PlaneFrame& f = impl_->frames[j];
+    if (!f.sun_cast) return;
+    SunMask& m = impl_->sun_masks[j];
     const PlaneView& pv = store.plane(j);
     const ShadowPlane& pl = pv.plane;
     const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
     const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, pl.columns()), r1 = std::min(r0 + T, pl.rows());
-    const Eigen::Vector3d n = pl.normal();
-    const Eigen::Vector3f d = sky.sun_dir_enu.cast<float>();
-    const double offset = std::max(impl_->model.ray_offset_m(), impl_->proxy.ray_offset_m());
-    std::vector<float> ox, oy, oz, dx, dy, dz;
-    std::vector<std::size_t> texel;
+    const Eigen::Vector3d lift = ray_offset * pl.normal();
+    thread_local RayBatch batch;
+    thread_local std::vector<std::size_t> texel;
+    batch.clear();
+    texel.clear();
     for (int r = r0; r < r1; ++r)
       for (int c = c0; c < c1; ++c) {
-        const bool in_box = f.sun_box && c + 0.5 >= f.box_lo.x() && c + 0.5 <= f.box_hi.x() && r + 0.5 >= f.box_lo.y() &&
-                            r + 0.5 <= f.box_hi.y();
-        if (!in_box && !f.proxy_sun) continue;
-        const Eigen::Vector3f o = (pl.texel_centre_enu(c, r) + offset * n).cast<float>();
-        ox.push_back(o.x()), oy.push_back(o.y()), oz.push_back(o.z());
-        dx.push_back(d.x()), dy.push_back(d.y()), dz.push_back(d.z());
+        if (!in_sun_box(f, c, r)) continue;
+        batch.add(pl.texel_centre_enu(c, r) + lift, sky.sun_dir_enu);
         texel.push_back(static_cast<std::size_t>(r) * static_cast<std::size_t>(pl.columns()) + static_cast<std::size_t>(c));
       }
-    if (texel.empty()) return;
-    std::vector<std::uint8_t> hit(texel.size());
-    impl_->model.occluded_batch(texel.size(), ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0,
-                                hit.data());
-    for (std::size_t k = 0; k < texel.size(); ++k) f.sun_model[texel[k]] = hit[k];
-    if (f.proxy_sun) {
-      impl_->proxy.occluded_batch(texel.size(), ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0,
-                                  hit.data());
-      for (std::size_t k = 0; k < texel.size(); ++k) f.sun_proxy[texel[k]] = hit[k];
+    sun_rays.fetch_add(batch.cast(impl_->model, impl_->proxy, f.proxy_sun), std::memory_order_relaxed);
+    for (std::size_t k = 0; k < texel.size(); ++k) {
+      const bool proxy_hit = batch.proxy_hit[k] != 0, model_hit = batch.model_hit[k] != 0;
+      m.code[texel[k]] = static_cast<std::uint8_t>((model_hit ? 1 : 0) | (proxy_hit ? 2 : 0));
+      m.lit[texel[k]] = proxy_hit ? 0.f : 1.f;
+      m.shadow[texel[k]] = model_hit && !proxy_hit ? 1.f : 0.f;
     }
-    sun_rays.fetch_add(texel.size() * (f.proxy_sun ? 2 : 1), std::memory_order_relaxed);
   });
+  // Edges: where the coarse code changes between neighbours, every texel within the widest
+  // penumbra (a caster reach_m up the ray spreads the disc's radius over reach_m * radius / cos)
+  // is marked, then resampled over its area and the sun's disc.
+  const int edge_samples = options_.sun_edge_samples;
+  if (edge_samples > 1) {
+    std::vector<int> radius(store.planes(), 1);
+    for (std::size_t j = 0; j < store.planes(); ++j) {
+      PlaneFrame& f = impl_->frames[j];
+      if (!f.sun_cast) continue;
+      const ShadowPlane& pl = store.plane(j).plane;
+      const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
+      const double reach_m = f.proxy_sun ? std::max(f.reach_m, 50.0) : f.reach_m;  // a proxy's extent: 50 m assumed
+      radius[j] = std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
+      impl_->sun_masks[j].resample.assign(impl_->sun_masks[j].code.size(), 0);
+    }
+    parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+      const auto [j, tile] = items[item];
+      if (!impl_->frames[j].sun_cast) return;
+      SunMask& m = impl_->sun_masks[j];
+      const PlaneView& pv = store.plane(j);
+      const int C = pv.plane.columns(), R = pv.plane.rows(), rad = radius[j];
+      const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
+      const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, C), r1 = std::min(r0 + T, R);
+      const auto mark = [&](int c, int r) {  // tiles mark across their borders: relaxed atomics
+        for (int rr = std::max(0, r - rad); rr <= std::min(R - 1, r + rad); ++rr)
+          for (int cc = std::max(0, c - rad); cc <= std::min(C - 1, c + rad); ++cc)
+            std::atomic_ref<std::uint8_t>(m.resample[static_cast<std::size_t>(rr) * static_cast<std::size_t>(C) + static_cast<std::size_t>(cc)])
+                .store(1, std::memory_order_relaxed);
+      };
+      for (int r = r0; r < r1; ++r)
+        for (int c = c0; c < c1; ++c) {
+          const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
+          if ((c + 1 < C && m.code[g + 1] != m.code[g]) || (r + 1 < R && m.code[g + static_cast<std::size_t>(C)] != m.code[g]))
+            mark(c, r);
+        }
+    });
+    std::vector<Eigen::Vector2d> texel_offset(static_cast<std::size_t>(edge_samples)), disc(texel_offset.size());
+    for (int i = 0; i < edge_samples; ++i) {
+      // R2 low-discrepancy points over the texel; a Vogel spiral over the disc, paired by a
+      // coprime stride so that position and direction do not correlate.
+      const double fi = i;
+      texel_offset[static_cast<std::size_t>(i)] = {std::fmod(0.5 + fi * 0.7548776662, 1.0) - 0.5, std::fmod(0.5 + fi * 0.5698402910, 1.0) - 0.5};
+      const int k = (i * 7 + 3) % edge_samples;
+      const double rho = kSunRadiusRad * std::sqrt((k + 0.5) / edge_samples), phi = k * 2.399963229728653;
+      disc[static_cast<std::size_t>(i)] = {rho * std::cos(phi), rho * std::sin(phi)};
+    }
+    const Eigen::Vector3d e1 = sky.sun_dir_enu.unitOrthogonal(), e2 = sky.sun_dir_enu.cross(e1);
+    parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+      set_flush_denormals();
+      const auto [j, tile] = items[item];
+      const PlaneFrame& f = impl_->frames[j];
+      if (!f.sun_cast) return;
+      SunMask& m = impl_->sun_masks[j];
+      const PlaneView& pv = store.plane(j);
+      const ShadowPlane& pl = pv.plane;
+      const int C = pl.columns(), R = pl.rows();
+      const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
+      const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, C), r1 = std::min(r0 + T, R);
+      const Eigen::Vector3d lift = ray_offset * pl.normal();
+      thread_local RayBatch batch;
+      thread_local std::vector<std::size_t> texel;
+      batch.clear();
+      texel.clear();
+      for (int r = r0; r < r1; ++r)
+        for (int c = c0; c < c1; ++c) {
+          const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
+          if (!m.resample[g]) continue;
+          const Eigen::Vector3d centre = pl.texel_centre_enu(c, r) + lift;
+          for (int i = 0; i < edge_samples; ++i) {
+            const Eigen::Vector2d& t = texel_offset[static_cast<std::size_t>(i)];
+            const Eigen::Vector2d& q = disc[static_cast<std::size_t>(i)];
+            batch.add(centre + pl.texel_m * (t.x() * pl.u_axis + t.y() * pl.v_axis),
+                      (sky.sun_dir_enu + q.x() * e1 + q.y() * e2).normalized());
+          }
+          texel.push_back(g);
+        }
+      sun_rays.fetch_add(batch.cast(impl_->model, impl_->proxy, f.proxy_sun), std::memory_order_relaxed);
+      sun_edges.fetch_add(texel.size(), std::memory_order_relaxed);
+      const std::size_t N = static_cast<std::size_t>(edge_samples);
+      for (std::size_t k = 0; k < texel.size(); ++k) {
+        std::size_t lit = 0, shadow = 0;
+        for (std::size_t i = k * N; i < (k + 1) * N; ++i)
+          if (!batch.proxy_hit[i]) {
+            ++lit;
+            if (batch.model_hit[i]) ++shadow;
+          }
+        m.lit[texel[k]] = static_cast<float>(lit) / static_cast<float>(N);
+        m.shadow[texel[k]] = static_cast<float>(shadow) / static_cast<float>(N);
+      }
+    });
+  }
   stats_.sun_rays = sun_rays.load();
+  stats_.sun_edge_texels = sun_edges.load();
   stats_.ms_sun = std::chrono::duration<double, std::milli>(clock::now() - t_sun).count();
 
   // Pass 2: the sums over stored tiles, then alpha.
   const auto t_sum = clock::now();
-  std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0};
-  const std::size_t tile_bytes = T2 * bytes_per_value(store.quantisation());
+  std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0}, strips_general{0}, strips_constant{0},
+      strips_zero{0};
+  const std::size_t bpv = bytes_per_value(store.quantisation());
+  const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
+  RecombineKernel kernel = options_.kernel;
+  if (kernel == RecombineKernel::automatic)
+    kernel = cpu_has_avx512() ? RecombineKernel::avx512 : cpu_has_avx2() ? RecombineKernel::avx2 : RecombineKernel::scalar;
+  if (strip != 256) kernel = RecombineKernel::scalar;
+  const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
+  stats_.kernel = to_string(kernel);
   parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
     const auto [j, tile] = items[item];
     const PlaneView& pv = store.plane(j);
@@ -452,7 +933,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     PlaneImage& im = impl_->images[j];
     const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
     const int c0 = tx * T, r0 = ty * T, cw = std::min(T, im.columns - c0), rh = std::min(T, im.rows - r0);
-    const bool sun_here = !f.sun_model.empty();
+    const bool sun_here = f.mask != nullptr;
     std::uint64_t my_used = 0, my_skipped = 0;
     const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];
     for (std::uint32_t k = b; k < e; ++k) (f.use[pv.entries[k].cell] ? my_used : my_skipped)++;
@@ -466,42 +947,84 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     }
     thread_local std::vector<UsedEntry> list;
     list.clear();
-    std::uint64_t my_bytes = 0;
+    const float* values = impl_->strip_values[j].data();
     for (std::uint32_t k = b; k < e; ++k) {
       const TileEntry& en = pv.entries[k];
       if (!f.use[en.cell]) continue;
-      list.push_back({pv.data + en.offset,
+      list.push_back({pv.data + en.offset, values + std::size_t(b) * strips_per_tile + (k - b),
                       {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
                       en.layer});
-      my_bytes += tile_bytes;
     }
     const float floor_den = 1e-6f * (f.den[0] + f.den[1] + f.den[2] + f.sun[0] + f.sun[1] + f.sun[2]) / 3;
-    const std::size_t strip = T2 % 256 == 0 ? 256 : 16;
-    const auto emit = [&](std::size_t s0, const float* num, const float* den) {
-      for (std::size_t i = 0; i < strip; ++i) {
-        const std::size_t t = s0 + i;
-        const int r = static_cast<int>(t / static_cast<std::size_t>(T)), c = static_cast<int>(t % static_cast<std::size_t>(T));
-        if (r >= rh || c >= cw) continue;
-        const std::size_t g = static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c);
-        const float lit = sun_here ? (f.sun_proxy[g] ? 0.f : 1.f) : (f.sun_on && !f.proxy_sun ? 1.f : 0.f);
-        const float shadow = sun_here ? static_cast<float>(f.sun_model[g]) * lit : 0.f;
-        float* out = im.alpha_rgb.data() + 3 * g;
-        for (std::size_t ch = 0; ch < 3; ++ch) {
-          const float nn = num[ch * strip + i] + f.sun[ch] * shadow;
-          const float dd = den[ch * strip + i] + f.sun[ch] * lit;
-          const float a = dd > floor_den ? nn / dd : 0.f;
-          out[ch] = a > 0.f ? (a < 1.f ? a : 1.f) : 0.f;  // also maps a NaN to 0
+    const float lit_default = f.sun_on && !f.proxy_sun ? 1.f : 0.f;
+    // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
+    // the image row by row (the strip may overhang the plane's last tile).
+    const auto emit = [&](std::size_t s0, const float* num, const float* den, const float* num_c, const float* den_c) {
+      thread_local std::vector<float> lit, shadow, alpha;
+      alpha.resize(3 * strip);
+      if (sun_here) {
+        lit.assign(strip, 0.f);
+        shadow.assign(strip, 0.f);
+        int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
+        for (std::size_t i = 0; i < strip; ++i, ++c) {
+          if (c == T) c = 0, ++r;
+          if (r >= rh || c >= cw) continue;
+          const std::size_t g = static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c);
+          lit[i] = f.mask->lit[g];
+          shadow[i] = f.mask->shadow[g];
         }
       }
+      for (std::size_t ch = 0; ch < 3; ++ch) {
+        StripTerms terms;
+        terms.num = num ? num + ch * strip : nullptr;
+        terms.den = den ? den + ch * strip : nullptr;
+        terms.lit = sun_here ? lit.data() : nullptr;
+        terms.shadow = sun_here ? shadow.data() : nullptr;
+        terms.num_c = num_c[ch];
+        terms.den_c = den_c[ch];
+        terms.lit_c = lit_default;
+        terms.sun = f.sun[ch];
+        terms.floor_den = floor_den;
+        if (simd)
+          alpha_strip_avx2(terms, alpha.data() + ch * strip, strip);
+        else
+          alpha_strip_scalar(terms, alpha.data() + ch * strip, strip);
+      }
+      if (strip % static_cast<std::size_t>(T) == 0) {  // whole rows: interleave row by row
+        const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T)), rows = static_cast<int>(strip) / T;
+        for (int r = row0; r < std::min(row0 + rows, rh); ++r)
+          interleave3(alpha.data() + static_cast<std::size_t>((r - row0) * T), strip,
+                      im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
+                      static_cast<std::size_t>(cw));
+        return;
+      }
+      int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
+      for (std::size_t i = 0; i < strip; ++i, ++c) {
+        if (c == T) c = 0, ++r;
+        if (r >= rh) break;
+        if (c >= cw) continue;
+        float* out = im.alpha_rgb.data() +
+                     3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c));
+        out[0] = alpha[i];
+        out[1] = alpha[strip + i];
+        out[2] = alpha[2 * strip + i];
+      }
     };
+    StripTally tally;
     if (strip == 256)
-      sum_tile<256>(store.quantisation(), bytes_per_value(store.quantisation()), T2, list, f.den, pv.has_proxy_layer, emit);
+      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, emit);
     else
-      sum_tile<16>(store.quantisation(), bytes_per_value(store.quantisation()), T2, list, f.den, pv.has_proxy_layer, emit);
+      sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, emit);
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
-    bytes.fetch_add(my_bytes, std::memory_order_relaxed);
+    bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
+    strips_general.fetch_add(tally.general, std::memory_order_relaxed);
+    strips_constant.fetch_add(tally.constant, std::memory_order_relaxed);
+    strips_zero.fetch_add(tally.zero, std::memory_order_relaxed);
   });
+  stats_.strips_streamed = strips_general.load();
+  stats_.strips_constant = strips_constant.load();
+  stats_.strips_zero = strips_zero.load();
   stats_.entries_used = used.load();
   stats_.entries_skipped = skipped.load();
   stats_.tiles_empty = empty.load();

@@ -28,13 +28,26 @@ struct SkyFrame {
 SkyFrame read_sky(const std::string& path);
 SkyFrame parse_sky(const std::string& json_text, const std::string& name);
 
+// The sums' kernel: automatic picks AVX-512, else AVX2 + FMA, by what the CPU has (checked at
+// run time), else the portable scalar code; asking for one the CPU lacks is an InvalidArgument.
+enum class RecombineKernel : std::uint8_t { automatic, scalar, avx2, avx512 };
+std::string to_string(RecombineKernel k);
+RecombineKernel parse_recombine_kernel(const std::string& name);  // InvalidArgument
+
 struct RecombineOptions {
   double negligible_relative = 1e-4;  // skip cell i when max_c S_ic C_ij < this * sum over cells
   double unchanged_relative = 0;      // reuse the last result when every S and the sun moved less
                                       // than this times the largest S (0: only when identical)
-  bool sun = true;                    // the sun's exact term (ray cast per frame)
+  bool sun = true;                    // the sun's exact term (ray cast at its true direction)
+  // Rays per texel near the sun's shadow edges, spread over the texel and the sun's disc so that
+  // edge texels get the penumbra's partial share (1: one ray per texel centre, a hard edge).
+  int sun_edge_samples = 16;
+  // Keep the sun's mask while the sun's move shifts its shadows by at most this many texels
+  // (estimated from the model's reach up the ray); 0: cast every frame.
+  double sun_reuse_texels = 0.05;
   std::vector<bool> plane_visible;    // empty: all; else one flag per plane (the view's planes)
   int threads = 0;                    // 0: hardware concurrency
+  RecombineKernel kernel = RecombineKernel::automatic;
   void validate() const;
 };
 
@@ -44,11 +57,17 @@ struct RecombineStats {
   std::uint64_t tiles_empty = 0;                        // tiles with nothing stored: alpha filled
   std::uint64_t planes_skipped_view = 0;
   std::uint64_t sun_rays = 0;
-  std::uint64_t bytes_read = 0;  // tile data only
+  std::uint64_t sun_edge_texels = 0;    // resampled over texel and disc
+  std::uint64_t sun_masks_reused = 0;   // planes whose sun mask was kept from the last cast
+  std::uint64_t bytes_read = 0;  // tile data only: the strips streamed
+  // Strips (256 texels of a 64 x 64 tile) of the entries used: streamed through the sums, one
+  // constant value added once, or all zero and skipped (classified when the Recombiner is built).
+  std::uint64_t strips_streamed = 0, strips_constant = 0, strips_zero = 0;
   double skipped_weight_fraction = 0;  // largest over planes: bound on the alpha error the skip adds
   bool reused = false;                 // the sky had not changed: previous images returned
   std::uint64_t frames_reused = 0;     // over the Recombiner's life
   double ms_sum = 0, ms_sun = 0, ms_total = 0;
+  std::string kernel;  // "avx512", "avx2" or "scalar": what the sums ran on
 };
 
 struct PlaneImage {
