@@ -6,7 +6,7 @@
 //   skyshade = own merge, precomputed split table, the sun as its own light.
 // Then the speed of the per-frame work against the memory floor, and time vs error over
 // stride and dome size.
-//   bench_luminance [--quick] [--json] [--model FILE]
+//   bench_luminance [--quick] [--json] [--model FILE] [--stride N] [--no-naive] [--speed-only]
 #include <Eigen/Geometry>
 #include <chrono>
 #include <functional>
@@ -125,6 +125,7 @@ cv::Mat opencv_merge(const std::vector<BracketFrame>& frames, const SimulatedCam
 int main(int argc, char** argv) {
   const bool quick = bench::has_flag(argc, argv, "--quick"), json = bench::has_flag(argc, argv, "--json");
   const bool speed_only = bench::has_flag(argc, argv, "--speed-only");  // skip the accuracy cases
+  const bool no_naive = bench::has_flag(argc, argv, "--no-naive");      // skip the OpenCV baseline columns
   std::string model_path = "fixtures/camera-models/fisheye200-splined.cameramodel";
   for (int i = 1; i + 1 < argc; ++i)
     if (std::string(argv[i]) == "--model") model_path = argv[i + 1];
@@ -141,7 +142,12 @@ int main(int argc, char** argv) {
   camera.seed = 7;
   const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 0.32};
   const Dome dome = Dome::geodesic(8);
-  const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome);
+  // --stride N: the accuracy cases on a table that samples one pixel per N x N block (the
+  // speed table below shows what each stride costs and saves).
+  SkyTableOptions accuracy_options;
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--stride") accuracy_options.stride_px = std::stoi(argv[i + 1]);
+  const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, accuracy_options);
   std::fprintf(stderr, "sky table: %zu samples (%zu split) in %.2f s\n", table.stats().samples,
                table.stats().boundary_samples, table.stats().build_s);
 
@@ -149,8 +155,8 @@ int main(int argc, char** argv) {
   if (speed_only) types.clear();
   const std::vector<double> elevations = quick ? std::vector<double>{5, 30, 60, 85} : std::vector<double>{5, 15, 30, 45, 60, 85};
   if (!json) {
-    std::printf("accuracy: %s, %s, 12-bit, 5 exposures 2 us..0.32 s, noise on, cells above 5 deg\n",
-                camera.model.lensmodel_name().c_str(), dome.spec().c_str());
+    std::printf("accuracy: %s, %s, stride %d px, 12-bit, 5 exposures 2 us..0.32 s, noise on, cells above 5 deg\n",
+                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), accuracy_options.stride_px);
     std::printf("ours: own merge + split table + sun as its own light; naive: OpenCV MergeDebevec (8-bit) + per-frame\n"
                 "unprojection + centre binning + no sun handling; binning: centre binning alone on our merge (cells within 1 deg of the sun left out)\n");
     std::printf("%4s %5s | %9s %9s %9s %9s %9s %8s %8s | %9s %9s %9s %8s %8s | %8s %8s\n", "CIE", "el", "S rms",
@@ -177,7 +183,7 @@ int main(int argc, char** argv) {
       const MergeResult merged = merge_bracket(frames, camera.radiometry);  // for the binning column
       const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
       // Naive on a subset (it unprojects 4 M pixels per frame): types 1, 7, 12, 15.
-      const bool run_naive = type == 1 || type == 7 || type == 12 || type == 15;
+      const bool run_naive = !no_naive && (type == 1 || type == 7 || type == 12 || type == 15);
       Naive naive, binning;
       Errors en, eb;
       if (run_naive) {
@@ -226,10 +232,12 @@ int main(int argc, char** argv) {
   }
   if (!json && cases > 0) {
     std::printf("worst over %d cases: S rms %.3f%%, S worst %.3f%%, behind sun %.3f%%, sun %.4f deg, sun E %.2f%%, "
-                "horizontal %.3f%%; naive S rms up to %.2f%%; time ours/naive %.3f\n",
+                "horizontal %.3f%%",
                 cases, 100 * worst_ours.S_rms, 100 * worst_ours.S_worst, 100 * worst_ours.behind_sun,
-                worst_ours.sun_dir_deg, 100 * worst_ours.sun_E, 100 * worst_ours.horizontal, 100 * worst_naive_rms,
-                sum_ours_ms / sum_naive_ms);
+                worst_ours.sun_dir_deg, 100 * worst_ours.sun_E, 100 * worst_ours.horizontal);
+    if (sum_naive_ms > 0)
+      std::printf("; naive S rms up to %.2f%%; time ours/naive %.3f", 100 * worst_naive_rms, sum_ours_ms / sum_naive_ms);
+    std::printf("\n");
   }
 
   // Speed: the per-frame reduction against reading the frame once (the memory floor).
@@ -238,10 +246,15 @@ int main(int argc, char** argv) {
   const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
   const MergeResult merged = merge_bracket(frames, camera.radiometry);
   float sink = 0;
+  // Eight independent sums so that the read vectorises: the memory floor, not an add chain.
   const double read_s = bench::best_time_s([&] {
-    float s = 0;
-    for (float v : merged.radiance.data) s += v;
-    sink += s;
+    float lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    const std::vector<float>& data = merged.radiance.data;
+    std::size_t i = 0;
+    for (; i + 8 <= data.size(); i += 8)
+      for (std::size_t k = 0; k < 8; ++k) lane[k] += data[i + k];
+    for (; i < data.size(); ++i) lane[0] += data[i];
+    for (const float v : lane) sink += v;
   });
   bench::keep(sink);
   const double merge_s = bench::best_time_s([&] { bench::keep(merge_bracket(frames, camera.radiometry)); }, 3);

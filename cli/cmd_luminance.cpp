@@ -63,10 +63,13 @@ int run_luminance(const Argv& argv) {
 
 
   luminance::SkyTableOptions options;
-  options.stride_px = static_cast<int>(args.number_or("stride", 1));
   // The colour filter array: --cfa, else the radiometric model's (a mosaic read as mono would
   // mix the channels without a word).
   options.cfa = luminance::cfa_from_string(args.value("cfa").value_or(radiometry.cfa));
+  // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
+  const std::string stride = args.value("stride").value_or("auto");
+  options.stride_px = stride == "auto" ? luminance::auto_stride_px(model, options.cfa)
+                                       : static_cast<int>(args.number_or("stride", 1));
   options.min_elevation_deg = args.number_or("min-elevation-deg", 0);
   if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
   if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());

@@ -168,7 +168,10 @@ int run_replay(const Argv& argv) {
   ro.camera = args.value("camera").value_or("cam0");
   capture::ReplaySource source(dir, ro);
   runtime::SessionOptions so;
-  so.sky_table.stride_px = static_cast<int>(args.number_or("stride", 1));
+  // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
+  so.sky_table.stride_px = args.value("stride").value_or("auto") == "auto"
+                               ? -1
+                               : static_cast<int>(args.number_or("stride", 1));
   so.measure.threads = static_cast<int>(args.number_or("threads", 1));
   so.sky_unchanged_relative = args.number_or("unchanged", so.sky_unchanged_relative);
   so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s);
@@ -224,6 +227,7 @@ int run_replay(const Argv& argv) {
       } else {
         so.sky_table.cfa = luminance::cfa_from_string(radiometry.cfa);
       }
+      if (so.sky_table.stride_px < 0) so.sky_table.stride_px = luminance::auto_stride_px(model, so.sky_table.cfa);
       if (!args.flag("quiet")) std::fprintf(stderr, "replay: building the sky table (%s) ...\n", basis.dome_spec().c_str());
       engine.emplace(model, R_enu_cam, radiometry, basis, so);
     }

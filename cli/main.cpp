@@ -84,7 +84,7 @@ const std::vector<Command>& commands() {
       {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
        "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
-       "             --dome geodesic:F --json OUT.json [--svg S.svg] [--truth TRUTH.json] [--stride N]\n"
+       "             --dome geodesic:F --json OUT.json [--svg S.svg] [--truth TRUTH.json] [--stride N|auto]\n"
        "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]\n"
        "             [--lat DEG --lon DEG [--height M] --time ISO8601]   (adds sun.spa: SPA's direction and\n"
        "             its angle to the measured sun) [--cfa none|RGGB|GRBG|GBRG|BGGR] (raw mosaics; default:\n"
@@ -173,7 +173,7 @@ const std::vector<Command>& commands() {
       {"replay", "a recorded session through the sky loop: brackets -> S_i and the sun -> alpha, with a report",
        "skyshade replay DIR (--sky-model SKY.cameramodel | --site SITE.json) --basis BASIS --out OUT\n"
        "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
-       "                [--stride N] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
+       "                [--stride N|auto] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
        "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
        "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md.",
        run_replay},

@@ -527,3 +527,24 @@ TEST(SkyTable, RefusesBadInput) {
 
 }  // namespace
 }  // namespace skyshade::luminance
+
+namespace skyshade::luminance {
+namespace {
+
+// auto_stride_px keeps samples <= 0.6 deg apart at the image centre: 4 on the 2048-px 200-deg
+// fisheye (0.13 deg/px), where bench_luminance measured stride 4 inside every accuracy goal;
+// a coarser imager gets less; a CFA's superpixels count twice.
+TEST(SkyTable, AutoStrideFollowsThePixelSpacing) {
+  const calib::CameraModel fine = calib::CameraModel::load(std::string(SKYSHADE_FIXTURES_DIR) + "/camera-models/fisheye200-splined.cameramodel");
+  EXPECT_EQ(auto_stride_px(fine), 4);
+  EXPECT_EQ(auto_stride_px(fine, Cfa::RGGB), 2);
+  const calib::CameraModel coarse = calib::CameraModel::load(std::string(SKYSHADE_FIXTURES_DIR) + "/camera-models/allsky768-stereographic.cameramodel");
+  EXPECT_LT(auto_stride_px(coarse), 4);
+  EXPECT_GE(auto_stride_px(coarse), 1);
+  EXPECT_EQ(auto_stride_px(fine, Cfa::None, 10.0), 4);
+  EXPECT_EQ(auto_stride_px(fine, Cfa::None, 0.01), 1);
+  EXPECT_THROW(auto_stride_px(fine, Cfa::None, 0.0), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace skyshade::luminance

@@ -140,6 +140,24 @@ inline void superpixel(const std::uint16_t* raw, int W, int H, int qx, int qy, c
 }
 }  // namespace
 
+int auto_stride_px(const calib::CameraModel& model, Cfa cfa, double max_spacing_deg) {
+  if (!(max_spacing_deg > 0 && max_spacing_deg < 90))
+    throw InvalidArgument("max_spacing_deg must be in (0, 90), got " + std::to_string(max_spacing_deg));
+  const double cx = 0.5 * (model.width_px() - 1), cy = 0.5 * (model.height_px() - 1);
+  const std::vector<Eigen::Vector3d> v = model.unproject({{cx, cy}, {cx + 1, cy}, {cx, cy + 1}});
+  double spacing_deg = 0;
+  for (int k = 1; k <= 2; ++k) {
+    const double c = v[0].normalized().dot(v[static_cast<std::size_t>(k)].normalized());
+    spacing_deg = std::max(spacing_deg, std::acos(std::clamp(c, -1.0, 1.0)) * 180 / std::numbers::pi);
+  }
+  if (!(spacing_deg > 0)) return 1;  // the model failed at its centre: no subsampling
+  const double px = cfa == Cfa::None ? 1 : 2;
+  int stride = 1;
+  for (const int s : {2, 4})
+    if (s * px * spacing_deg <= max_spacing_deg) stride = s;
+  return stride;
+}
+
 Cfa cfa_from_string(const std::string& text) {
   for (const auto& [c, name] : kCfaNames)
     if (text == name) return c;

@@ -45,6 +45,13 @@ struct SkyTableOptions {
   void validate() const;  // throws InvalidArgument
 };
 
+// The largest stride in {1, 2, 4} whose sample spacing at the image centre stays within
+// max_spacing_deg (a 2x2 superpixel counts as 2 px with a CFA). bench_luminance: stride 4 on the
+// 2048-px, 200-deg fisheye (0.53 deg spacing) keeps S_i within 0.089 % RMS / 0.47 % worst over
+// all 15 CIE skies x 6 sun elevations, at a quarter of stride 2's time; the sun window is
+// measured at full resolution whatever the stride.
+int auto_stride_px(const calib::CameraModel& model, Cfa cfa = Cfa::None, double max_spacing_deg = 0.6);
+
 struct BracketWorkspace;
 namespace detail {
 class RayGrid;
