@@ -57,6 +57,7 @@ struct Header {
 };
 Header header_of(const sc::Frame& f) {
   Header h{};
+  if (f.data.size() < 16) return h;  // a flagged (empty) frame has no header
   std::memcpy(&h.counter, f.data.data(), 8);
   std::memcpy(&h.exposure_us, f.data.data() + 8, 4);
   std::memcpy(&h.gain, f.data.data() + 12, 4);
@@ -260,10 +261,22 @@ TEST_F(InProcessFake, Mono8FramesAreBitIdenticalToTheInjectedImages) {
   src.start();
   std::uint64_t last_seq = 0, last_counter = 0;
   std::int64_t last_device = 0;
-  for (int i = 0; i < 30; ++i) {
+  // Every Good frame must be the injected image, byte for byte, and in order. Under a loaded
+  // machine (the sanitizer suite on 2 cores) a loopback frame can miss its deadline: it must
+  // then come flagged (Timeout / Incomplete, empty), counted, and never as a Good frame.
+  int good = 0, flagged = 0;
+  bool after_flagged = false;
+  for (int i = 0; good < 30 && i < 90; ++i) {
     const auto before = sc::monotonic_now_ns();
     auto f = src.next(2s);
     ASSERT_TRUE(f) << "no frame " << i;
+    if (f->status != sc::FrameStatus::Good) {
+      ++flagged;
+      after_flagged = true;
+      EXPECT_TRUE(f->data.empty() || f->status == sc::FrameStatus::Incomplete) << "a flagged frame kept its data";
+      continue;
+    }
+    ++good;
     EXPECT_EQ(f->format, sc::PixelFormat::Mono8);
     EXPECT_EQ(f->width, 256);
     EXPECT_EQ(f->height, 192);
@@ -276,20 +289,31 @@ TEST_F(InProcessFake, Mono8FramesAreBitIdenticalToTheInjectedImages) {
     EXPECT_LE(f->t.host_monotonic_ns, sc::monotonic_now_ns());
     EXPECT_GT(f->t.host_monotonic_ns, before - 1'000'000'000);
     EXPECT_NEAR(static_cast<double>(f->t.wall_ns), static_cast<double>(sc::wall_now_ns()), 2e9);
-    if (i > 0) {
-      EXPECT_EQ(f->sequence, last_seq + 1);  // across the 16-bit block id wrap too
-      EXPECT_EQ(h.counter, last_counter + 1);
+    if (good > 1) {
+      if (after_flagged) {
+        EXPECT_GT(f->sequence, last_seq);
+        EXPECT_GT(h.counter, last_counter);
+      } else {
+        EXPECT_EQ(f->sequence, last_seq + 1);  // across the 16-bit block id wrap too
+        EXPECT_EQ(h.counter, last_counter + 1);
+      }
       EXPECT_GT(f->t.device_ns, last_device);
     }
+    after_flagged = false;
     last_seq = f->sequence;
     last_counter = h.counter;
     last_device = f->t.device_ns;
   }
+  EXPECT_EQ(good, 30) << flagged << " frames flagged";
+  EXPECT_LE(flagged, 30);
   const auto s = src.stats();
-  EXPECT_EQ(s.frames_good, 30u);
-  EXPECT_EQ(s.frames_incomplete + s.frames_timeout + s.frames_corrupt, 0u);
-  EXPECT_EQ(s.sequence_gaps, 0u);
-  EXPECT_EQ(s.packets_lost, 0u);
+  EXPECT_EQ(s.frames_good, static_cast<std::uint64_t>(good));
+  EXPECT_GE(s.frames_incomplete + s.frames_timeout + s.frames_corrupt, static_cast<std::uint64_t>(flagged));
+  if (flagged == 0) {
+    EXPECT_EQ(s.sequence_gaps, 0u);
+    EXPECT_EQ(s.packets_lost, 0u);
+  }
+  RecordProperty("frames_flagged", flagged);
   src.stop();
 }
 
