@@ -2,7 +2,8 @@
 // Per-frame recombination (docs/RUNTIME.md): per plane j, texel and channel c
 //   alpha = (sum_i S_ic C_ij f_ij + E_c cos * shadow) / (sum_i S_ic C_ij (1 - d_ij) + E_c cos * (1 - shadow_proxy))
 // the fraction of the plane's sky + sun irradiance the virtual model removes (0 where the
-// denominator is 0), in [0, 1]. The sun's shadow is ray-cast each frame at its true direction.
+// denominator is 0), in [0, 1]. The sun's shadow is ray-cast at its true direction, its edge
+// texels resampled over texel and disc (the penumbra), and kept while the sun stands still.
 #include <array>
 #include <cstdint>
 #include <memory>
