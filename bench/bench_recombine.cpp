@@ -161,6 +161,7 @@ int main(int argc, char** argv) {
     for (const auto& [th, kernel] : std::vector<std::pair<int, RecombineKernel>>{
              {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}}) {
       if (bench::has_flag(argc, argv, "--automatic-only") && kernel != RecombineKernel::automatic) continue;
+      if (!kernel_supported(kernel)) continue;
       RecombineOptions o;
       o.sun = false;
       o.threads = th;
@@ -260,15 +261,8 @@ int main(int argc, char** argv) {
     RecombineKernel kernel;
   };
   std::vector<Case> cases = {{Quantisation::u8, 1, RecombineKernel::scalar}};
-  for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
-    RecombineOptions probe;
-    probe.kernel = k;
-    try {
-      probe.validate();
-      cases.push_back({Quantisation::u8, 1, k});
-    } catch (const std::exception&) {  // this CPU lacks it
-    }
-  }
+  for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512})
+    if (kernel_supported(k)) cases.push_back({Quantisation::u8, 1, k});
   for (const Quantisation q : {Quantisation::u16, Quantisation::fp16, Quantisation::f32})
     cases.push_back({q, 1, RecombineKernel::automatic});
   cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic});

@@ -302,16 +302,9 @@ std::vector<double> direct_alpha(const BasisStore& store, const SkyFrame& sky, s
 }
 
 std::vector<RecombineKernel> kernels_this_cpu_runs() {
-  std::vector<RecombineKernel> out = {RecombineKernel::scalar};
-  for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
-    RecombineOptions o;
-    o.kernel = k;
-    try {
-      o.validate();
-      out.push_back(k);
-    } catch (const InvalidArgument&) {  // this CPU lacks it: the others still must agree
-    }
-  }
+  std::vector<RecombineKernel> out;
+  for (const RecombineKernel k : {RecombineKernel::scalar, RecombineKernel::avx2, RecombineKernel::avx512})
+    if (kernel_supported(k)) out.push_back(k);  // one this CPU lacks: the others still must agree
   return out;
 }
 
@@ -356,6 +349,17 @@ TEST(Recombine, KernelNamesParseAndUnknownIsRefused) {
   for (const RecombineKernel k : {RecombineKernel::automatic, RecombineKernel::scalar, RecombineKernel::avx2, RecombineKernel::avx512})
     EXPECT_EQ(parse_recombine_kernel(to_string(k)), k);
   EXPECT_THROW(parse_recombine_kernel("avx9"), InvalidArgument);
+  // Asking for a kernel the CPU lacks is refused by validate(); the portable ones always run.
+  EXPECT_TRUE(kernel_supported(RecombineKernel::scalar));
+  EXPECT_TRUE(kernel_supported(RecombineKernel::automatic));
+  for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
+    RecombineOptions o;
+    o.kernel = k;
+    if (kernel_supported(k))
+      EXPECT_NO_THROW(o.validate());
+    else
+      EXPECT_THROW(o.validate(), InvalidArgument);
+  }
 }
 
 }  // namespace

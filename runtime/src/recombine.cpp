@@ -82,9 +82,18 @@ SkyFrame read_sky(const std::string& path) {
   return parse_sky(ss.str(), path);
 }
 
-namespace {
-bool cpu_has_avx2();
-bool cpu_has_avx512();
+bool kernel_supported(RecombineKernel k) {
+  // AVX2 + FMA + F16C for the avx2 kernels (fp16 converts with F16C); AVX-512F on top for avx512.
+  static const bool avx2 =
+      __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  static const bool avx512 = avx2 && __builtin_cpu_supports("avx512f");
+  switch (k) {
+    case RecombineKernel::automatic:
+    case RecombineKernel::scalar: return true;
+    case RecombineKernel::avx2: return avx2;
+    case RecombineKernel::avx512: return avx512;
+  }
+  return false;
 }
 
 std::string to_string(RecombineKernel k) {
@@ -113,10 +122,9 @@ void RecombineOptions::validate() const {
     throw InvalidArgument("sun_edge_samples must be in [1, 1024], got " + std::to_string(sun_edge_samples));
   if (!(sun_reuse_texels >= 0 && sun_reuse_texels <= 10))
     throw InvalidArgument("sun_reuse_texels must be in [0, 10], got " + format_value(sun_reuse_texels));
-  if (kernel == RecombineKernel::avx2 && !cpu_has_avx2())
-    throw InvalidArgument("kernel avx2 was asked for but this CPU lacks AVX2, FMA or F16C (use automatic or scalar)");
-  if (kernel == RecombineKernel::avx512 && !cpu_has_avx512())
-    throw InvalidArgument("kernel avx512 was asked for but this CPU lacks AVX-512F (use automatic or scalar)");
+  if (!kernel_supported(kernel))
+    throw InvalidArgument("kernel " + to_string(kernel) +
+                          " was asked for but this CPU lacks it (AVX2 + FMA + F16C; AVX-512F for avx512): use automatic or scalar");
 }
 
 // ---- Kernels -------------------------------------------------------------------------------
@@ -283,35 +291,25 @@ __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::u
 
 #pragma GCC diagnostic pop
 
+// The streamed sums of one strip, on the SIMD kernel asked for (avx2 or avx512).
 template <std::size_t S>
-void stream_any_avx512(Quantisation q, const std::uint8_t* const* data, const float* k, std::size_t count, float* acc) {
+void stream_simd(RecombineKernel kernel, Quantisation q, const std::uint8_t* const* data, const float* k,
+                 std::size_t count, float* acc) {
+  const bool wide = kernel == RecombineKernel::avx512;
   switch (q) {
-    case Quantisation::u8: stream_avx512<std::uint8_t, false, S>(data, k, count, acc); break;
-    case Quantisation::u16: stream_avx512<std::uint16_t, false, S>(data, k, count, acc); break;
-    case Quantisation::fp16: stream_avx512<std::uint16_t, true, S>(data, k, count, acc); break;
-    case Quantisation::f32: stream_avx512<float, false, S>(data, k, count, acc); break;
+    case Quantisation::u8:
+      wide ? stream_avx512<std::uint8_t, false, S>(data, k, count, acc) : stream_avx2<std::uint8_t, false, S>(data, k, count, acc);
+      break;
+    case Quantisation::u16:
+      wide ? stream_avx512<std::uint16_t, false, S>(data, k, count, acc) : stream_avx2<std::uint16_t, false, S>(data, k, count, acc);
+      break;
+    case Quantisation::fp16:
+      wide ? stream_avx512<std::uint16_t, true, S>(data, k, count, acc) : stream_avx2<std::uint16_t, true, S>(data, k, count, acc);
+      break;
+    case Quantisation::f32:
+      wide ? stream_avx512<float, false, S>(data, k, count, acc) : stream_avx2<float, false, S>(data, k, count, acc);
+      break;
   }
-}
-
-bool cpu_has_avx512() {
-  static const bool has = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx2") &&
-                          __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
-  return has;
-}
-
-template <std::size_t S>
-void stream_any_avx2(Quantisation q, const std::uint8_t* const* data, const float* k, std::size_t count, float* acc) {
-  switch (q) {
-    case Quantisation::u8: stream_avx2<std::uint8_t, false, S>(data, k, count, acc); break;
-    case Quantisation::u16: stream_avx2<std::uint16_t, false, S>(data, k, count, acc); break;
-    case Quantisation::fp16: stream_avx2<std::uint16_t, true, S>(data, k, count, acc); break;
-    case Quantisation::f32: stream_avx2<float, false, S>(data, k, count, acc); break;
-  }
-}
-
-bool cpu_has_avx2() {
-  static const bool has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
-  return has;
 }
 
 // alpha of one strip from its planar sums, one channel:
@@ -436,12 +434,8 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
       if (n[layer] == 0) continue;
       float* to = &acc[3 * layer][0];
       if constexpr (S % 64 == 0) {
-        if (kernel == RecombineKernel::avx512) {
-          stream_any_avx512<S>(q, ptrs[layer], ks[layer], n[layer], to);
-          continue;
-        }
-        if (kernel == RecombineKernel::avx2) {
-          stream_any_avx2<S>(q, ptrs[layer], ks[layer], n[layer], to);
+        if (kernel != RecombineKernel::scalar) {
+          stream_simd<S>(kernel, q, ptrs[layer], ks[layer], n[layer], to);
           continue;
         }
       }
@@ -512,13 +506,13 @@ std::vector<float> classify_strips(const BasisStore& store, const PlaneView& pv)
   return out;
 }
 
-// Texel-space bounds of the model's sun shadow on a plane: the box's part in front of the
-// plane, projected along the sun. Returns false when nothing can land on the plane.
-bool sun_shadow_bounds(const Mesh& m, const ShadowPlane& p, const Eigen::Vector3d& s, Eigen::Vector2d& lo,
-                       Eigen::Vector2d& hi) {
-  if (m.empty()) return false;
-  Eigen::Vector3d bmin, bmax;
-  m.bounds(bmin, bmax);
+// Texel-space bounds of the sun shadow of the model's box [bmin, bmax] on a plane: the box's
+// part in front of the plane, projected along the sun; and reach_m, the farthest the box lies
+// from the plane along the sun's ray. Returns false when nothing can land on the plane.
+bool sun_shadow_bounds(const Eigen::Vector3d& bmin, const Eigen::Vector3d& bmax, const ShadowPlane& p,
+                       const Eigen::Vector3d& s, Eigen::Vector2d& lo, Eigen::Vector2d& hi, double& reach_m) {
+  reach_m = 0;
+  if (!(bmin.array() <= bmax.array()).all()) return false;  // an empty model
   const Eigen::Vector3d n = p.normal();
   const double ns = n.dot(s);
   if (ns <= 0) return false;
@@ -547,7 +541,18 @@ bool sun_shadow_bounds(const Mesh& m, const ShadowPlane& p, const Eigen::Vector3
   }
   lo -= Eigen::Vector2d::Ones();  // one texel of slack for float rounding in the rays
   hi += Eigen::Vector2d::Ones();
+  for (const double hk : h) reach_m = std::max(reach_m, hk / ns);
   return true;
+}
+
+// The texels [c0, c1) x [r0, r1) of tile `tile` of a plane (the last row and column of tiles
+// may overhang the plane).
+struct TileRect {
+  int c0, r0, c1, r1;
+};
+TileRect tile_rect(const PlaneView& pv, std::size_t tile, int T) {
+  const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
+  return {tx * T, ty * T, std::min((tx + 1) * T, pv.plane.columns()), std::min((ty + 1) * T, pv.plane.rows())};
 }
 
 struct PlaneFrame {
@@ -589,7 +594,9 @@ struct Recombiner::Impl {
   SkyFrame previous;
   std::vector<std::vector<float>> strip_values;  // per plane, per entry and strip
   std::vector<SunMask> sun_masks;                // per plane, kept for reuse
+  Eigen::Vector3d model_min, model_max;          // the model's box (empty model: min > max)
   Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {
+    s.model_enu().bounds(model_min, model_max);
     for (std::size_t j = 0; j < s.planes(); ++j) strip_values.push_back(classify_strips(s, s.plane(j)));
   }
 };
@@ -710,17 +717,9 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     if (e_sun > 0 && norm > 0) {
       f.sun_on = true;
       for (int c = 0; c < 3; ++c) f.sun[c] = static_cast<float>(e_sun / norm);
-      f.sun_box = sun_shadow_bounds(store.model_enu(), pv.plane, sky.sun_dir_enu, f.box_lo, f.box_hi);
+      f.sun_box = sun_shadow_bounds(impl_->model_min, impl_->model_max, pv.plane, sky.sun_dir_enu, f.box_lo,
+                                    f.box_hi, f.reach_m);
       f.proxy_sun = !impl_->proxy.empty();
-      if (f.sun_box) {
-        Eigen::Vector3d lo, hi;
-        store.model_enu().bounds(lo, hi);
-        const double ns = std::max(1e-9, n.dot(sky.sun_dir_enu));
-        for (int k = 0; k < 8; ++k) {
-          const Eigen::Vector3d corner((k & 1) ? hi.x() : lo.x(), (k & 2) ? hi.y() : lo.y(), (k & 4) ? hi.z() : lo.z());
-          f.reach_m = std::max(f.reach_m, n.dot(corner - pv.plane.origin_enu) / ns);
-        }
-      }
     }
   }
 
@@ -798,8 +797,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     SunMask& m = impl_->sun_masks[j];
     const PlaneView& pv = store.plane(j);
     const ShadowPlane& pl = pv.plane;
-    const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
-    const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, pl.columns()), r1 = std::min(r0 + T, pl.rows());
+    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
     const Eigen::Vector3d lift = ray_offset * pl.normal();
     thread_local RayBatch batch;
     thread_local std::vector<std::size_t> texel;
@@ -840,8 +838,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       SunMask& m = impl_->sun_masks[j];
       const PlaneView& pv = store.plane(j);
       const int C = pv.plane.columns(), R = pv.plane.rows(), rad = radius[j];
-      const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
-      const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, C), r1 = std::min(r0 + T, R);
+      const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
       const auto mark = [&](int c, int r) {  // tiles mark across their borders: relaxed atomics
         for (int rr = std::max(0, r - rad); rr <= std::min(R - 1, r + rad); ++rr)
           for (int cc = std::max(0, c - rad); cc <= std::min(C - 1, c + rad); ++cc)
@@ -874,9 +871,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       SunMask& m = impl_->sun_masks[j];
       const PlaneView& pv = store.plane(j);
       const ShadowPlane& pl = pv.plane;
-      const int C = pl.columns(), R = pl.rows();
-      const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
-      const int c0 = tx * T, r0 = ty * T, c1 = std::min(c0 + T, C), r1 = std::min(r0 + T, R);
+      const int C = pl.columns();
+      const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
       const Eigen::Vector3d lift = ray_offset * pl.normal();
       thread_local RayBatch batch;
       thread_local std::vector<std::size_t> texel;
@@ -922,7 +918,9 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
   RecombineKernel kernel = options_.kernel;
   if (kernel == RecombineKernel::automatic)
-    kernel = cpu_has_avx512() ? RecombineKernel::avx512 : cpu_has_avx2() ? RecombineKernel::avx2 : RecombineKernel::scalar;
+    kernel = kernel_supported(RecombineKernel::avx512) ? RecombineKernel::avx512
+             : kernel_supported(RecombineKernel::avx2)   ? RecombineKernel::avx2
+                                                         : RecombineKernel::scalar;
   if (strip != 256) kernel = RecombineKernel::scalar;
   const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
   stats_.kernel = to_string(kernel);
@@ -931,8 +929,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     const PlaneView& pv = store.plane(j);
     const PlaneFrame& f = impl_->frames[j];
     PlaneImage& im = impl_->images[j];
-    const int tx = static_cast<int>(tile) % pv.tiles_x, ty = static_cast<int>(tile) / pv.tiles_x;
-    const int c0 = tx * T, r0 = ty * T, cw = std::min(T, im.columns - c0), rh = std::min(T, im.rows - r0);
+    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+    const int cw = c1 - c0, rh = r1 - r0;
     const bool sun_here = f.mask != nullptr;
     std::uint64_t my_used = 0, my_skipped = 0;
     const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];

@@ -34,6 +34,7 @@ SkyFrame parse_sky(const std::string& json_text, const std::string& name);
 enum class RecombineKernel : std::uint8_t { automatic, scalar, avx2, avx512 };
 std::string to_string(RecombineKernel k);
 RecombineKernel parse_recombine_kernel(const std::string& name);  // InvalidArgument
+bool kernel_supported(RecombineKernel k);  // this CPU runs it (automatic and scalar: always)
 
 struct RecombineOptions {
   double negligible_relative = 1e-4;  // skip cell i when max_c S_ic C_ij < this * sum over cells
