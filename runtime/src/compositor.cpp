@@ -6,7 +6,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <thread>
 #include <cstdio>
+#include <cstring>
 #include <numbers>
 #include <string>
 
@@ -106,16 +108,16 @@ out vec4 o;
 vec3 to_linear(vec3 c) { return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c)); }
 vec3 to_srgb(vec3 c) { return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), c)); }
 void main() {
+  // No branches: llvmpipe runs every lane of a SIMD block through both sides anyway.
   ivec2 px = ivec2(gl_FragCoord.xy);
   vec3 b = texelFetch(background, px, 0).rgb;
   vec2 st = texelFetch(lut, px, 0).rg;
-  if (st.x < 0.0) { o = vec4(b, 1.0); return; }
-  if (srgb == 1) b = to_linear(b);
-  vec3 a = clamp(texture(planes, st).rgb, 0.0, 1.0);
-  vec4 m = clamp(texture(model, st), 0.0, 1.0);
-  vec3 c = clamp(b * (1.0 - a) * (1.0 - m.a) + m.rgb, 0.0, 1.0);
-  if (srgb == 1) c = to_srgb(c);
-  o = vec4(c, 1.0);
+  float inside = step(0.0, st.x);
+  vec3 a = clamp(texture(planes, st).rgb, 0.0, 1.0) * inside;
+  vec4 m = clamp(texture(model, st), 0.0, 1.0) * inside;
+  vec3 bl = srgb == 1 ? to_linear(b) : b;
+  vec3 c = clamp(bl * (1.0 - a) * (1.0 - m.a) + m.rgb, 0.0, 1.0);
+  o = vec4(srgb == 1 ? to_srgb(c) : c, 1.0);
 }
 )";
 
@@ -159,6 +161,15 @@ struct Compositor::Impl {
   };
   std::vector<Plane> planes;
   double pending_upload_ms = 0;
+  // The CPU warp: per output pixel the pinhole texel left of and above its sample point (-1:
+  // outside the pinhole) and the bilinear fractions; the two pinhole images read back.
+  bool cpu_warp = false;
+  std::vector<std::int32_t> tap;
+  std::vector<float> frac_x, frac_y;
+  std::vector<std::uint8_t> pin_planes, pin_model;
+  std::array<float, 256> srgb_to_linear{};
+  std::vector<std::uint8_t> linear_to_srgb;  // 4097 entries over [0, 1]
+  void warp_on_cpu(const RgbImage& bg, RgbImage& out) const;
 
   explicit Impl(EglContext e) : egl(std::move(e)) {}
   ~Impl() {
@@ -240,6 +251,30 @@ void Compositor::Impl::build_lut(const calib::CameraModel& hmd) {
     lut[2 * k] = static_cast<float>((u + 0.5) / pin.width_px);
     lut[2 * k + 1] = static_cast<float>((w + 0.5) / pin.height_px);
   }
+  // The same sample points for the CPU warp, as GL's bilinear filter with edge clamping takes
+  // them: texel i's centre is pinhole pixel i.
+  tap.assign(n, -1);
+  frac_x.assign(n, 0.f);
+  frac_y.assign(n, 0.f);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (!inside[k]) continue;
+    const double u = f * v[3 * k] / v[3 * k + 2] + pin.cx_px, w = f * v[3 * k + 1] / v[3 * k + 2] + pin.cy_px;
+    const double uc = std::clamp(u, 0.0, pin.width_px - 1.0), wc = std::clamp(w, 0.0, pin.height_px - 1.0);
+    const int x0 = std::min(static_cast<int>(uc), pin.width_px - 2), y0 = std::min(static_cast<int>(wc), pin.height_px - 2);
+    tap[k] = y0 * pin.width_px + x0;
+    frac_x[k] = static_cast<float>(uc - x0);
+    frac_y[k] = static_cast<float>(wc - y0);
+  }
+  for (int i = 0; i < 256; ++i) {
+    const double e = i / 255.0;
+    srgb_to_linear[static_cast<std::size_t>(i)] = static_cast<float>(e <= 0.04045 ? e / 12.92 : std::pow((e + 0.055) / 1.055, 2.4));
+  }
+  linear_to_srgb.resize(4097);
+  for (int i = 0; i <= 4096; ++i) {
+    const double l = i / 4096.0;
+    const double enc = l <= 0.0031308 ? 12.92 * l : 1.055 * std::pow(l, 1 / 2.4) - 0.055;
+    linear_to_srgb[static_cast<std::size_t>(i)] = static_cast<std::uint8_t>(std::lround(std::clamp(enc, 0.0, 1.0) * 255));
+  }
   glGenTextures(1, &lut_tex);
   glBindTexture(GL_TEXTURE_2D, lut_tex);
   set_texture_params(GL_NEAREST);
@@ -258,12 +293,16 @@ void Compositor::Impl::build_gl() {
     set_texture_params(filter);
     glTexImage2D(GL_TEXTURE_2D, 0, static_cast<GLint>(internal), w, h, 0, GL_RGBA, GL_FLOAT, nullptr);
   };
-  make_target(&planes_tex, GL_RGBA16F, pin.width_px, pin.height_px, GL_LINEAR);
-  make_target(&model_tex, GL_RGBA16F, pin.width_px, pin.height_px, GL_LINEAR);
+  // 8-bit targets: alpha is linear (steps of 1/255, the recombination's own bound); the model's
+  // colour is stored sRGB-encoded (GL_FRAMEBUFFER_SRGB on its pass) so dark shading does not band.
+  make_target(&planes_tex, GL_RGBA8, pin.width_px, pin.height_px, GL_LINEAR);
+  make_target(&model_tex, GL_SRGB8_ALPHA8, pin.width_px, pin.height_px, GL_LINEAR);
   make_target(&out_tex, GL_RGBA8, width, height, GL_NEAREST);
   glGenTextures(1, &background_tex);
   glBindTexture(GL_TEXTURE_2D, background_tex);
   set_texture_params(GL_NEAREST);
+  // Allocated once; each frame replaces its texels (a new allocation per frame costs more).
+  glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, width, height, 0, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
   glGenRenderbuffers(1, &pin_depth);
   glBindRenderbuffer(GL_RENDERBUFFER, pin_depth);
   glRenderbufferStorage(GL_RENDERBUFFER, GL_DEPTH_COMPONENT32F, pin.width_px, pin.height_px);
@@ -306,6 +345,64 @@ Compositor::Compositor(const calib::CameraModel& hmd, const CompositorOptions& o
   impl_->height = hmd.height_px();
   impl_->build_lut(hmd);
   impl_->build_gl();
+  const std::string r = impl_->egl.gl_renderer();
+  const bool software = r.find("llvmpipe") != std::string::npos || r.find("softpipe") != std::string::npos ||
+                        r.find("swrast") != std::string::npos;
+  impl_->cpu_warp = options.warp == WarpOn::kCpu || (options.warp == WarpOn::kAutomatic && software);
+  if (impl_->cpu_warp) {
+    impl_->pin_planes.resize(static_cast<std::size_t>(impl_->pin.width_px) * static_cast<std::size_t>(impl_->pin.height_px) * 4);
+    impl_->pin_model.resize(impl_->pin_planes.size());
+  }
+}
+
+bool Compositor::warps_on_cpu() const { return impl_->cpu_warp; }
+
+void Compositor::Impl::warp_on_cpu(const RgbImage& bg, RgbImage& out) const {
+  const std::size_t pw = static_cast<std::size_t>(pin.width_px);
+  const float* dec = srgb_to_linear.data();
+  const bool encoded = options.srgb;
+  auto rows = [&](int y0, int y1) {
+    for (int y = y0; y < y1; ++y) {
+      const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(width);
+      for (std::size_t k = row; k < row + static_cast<std::size_t>(width); ++k) {
+        const std::uint8_t* b = &bg.rgb[3 * k];
+        std::uint8_t* o = &out.rgb[3 * k];
+        const std::int32_t t = tap[k];
+        if (t < 0) {
+          o[0] = b[0], o[1] = b[1], o[2] = b[2];
+          continue;
+        }
+        const std::size_t i00 = static_cast<std::size_t>(t) * 4, i01 = i00 + 4, i10 = i00 + 4 * pw, i11 = i10 + 4;
+        const std::uint8_t* P = pin_planes.data();
+        const std::uint8_t* M = pin_model.data();
+        // Nothing there (no shadow: alpha RGB 0; no model: all 0): the background as it is.
+        std::uint32_t p4[4], m4[4];
+        std::memcpy(&p4[0], P + i00, 8), std::memcpy(&p4[2], P + i10, 8);
+        std::memcpy(&m4[0], M + i00, 8), std::memcpy(&m4[2], M + i10, 8);
+        const std::uint32_t rgb_mask = 0x00ffffffu;  // R, G, B of little-endian RGBA
+        if ((((p4[0] | p4[1] | p4[2] | p4[3]) & rgb_mask) | m4[0] | m4[1] | m4[2] | m4[3]) == 0) {
+          o[0] = b[0], o[1] = b[1], o[2] = b[2];
+          continue;
+        }
+        const float fx = frac_x[k], fy = frac_y[k];
+        const float w00 = (1 - fx) * (1 - fy), w01 = fx * (1 - fy), w10 = (1 - fx) * fy, w11 = fx * fy;
+        const float cover = (w00 * M[i00 + 3] + w01 * M[i01 + 3] + w10 * M[i10 + 3] + w11 * M[i11 + 3]) * (1.f / 255);
+        for (std::size_t c = 0; c < 3; ++c) {
+          const float a = (w00 * P[i00 + c] + w01 * P[i01 + c] + w10 * P[i10 + c] + w11 * P[i11 + c]) * (1.f / 255);
+          const float m = w00 * dec[M[i00 + c]] + w01 * dec[M[i01 + c]] + w10 * dec[M[i10 + c]] + w11 * dec[M[i11 + c]];
+          const float bl = encoded ? dec[b[c]] : b[c] * (1.f / 255);
+          const float v = std::clamp(bl * (1 - a) * (1 - cover) + m, 0.f, 1.f);
+          o[c] = encoded ? linear_to_srgb[static_cast<std::size_t>(v * 4096 + 0.5f)]
+                         : static_cast<std::uint8_t>(v * 255 + 0.5f);
+        }
+      }
+    }
+  };
+  // Two halves: this thread and one more (the machine the project is built for has 2 cores).
+  const int mid = height / 2;
+  std::thread other(rows, mid, height);
+  rows(0, mid);
+  other.join();
 }
 
 Compositor::~Compositor() = default;
@@ -432,10 +529,12 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   t.ms_upload = m.pending_upload_ms;
   m.pending_upload_ms = 0;
   auto t0 = Clock::now();
-  glBindTexture(GL_TEXTURE_2D, m.background_tex);
-  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
-  glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB8, m.width, m.height, 0, GL_RGB, GL_UNSIGNED_BYTE, bg.rgb.data());
-  check_gl("the background upload");
+  if (!m.cpu_warp) {
+    glBindTexture(GL_TEXTURE_2D, m.background_tex);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+    glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, m.width, m.height, GL_RGB, GL_UNSIGNED_BYTE, bg.rgb.data());
+    check_gl("the background upload");
+  }
   t.ms_upload += ms_since(t0);
 
   // Pinhole projection, camera frame (x right, y down, z forward) to clip space with window
@@ -478,6 +577,7 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   glDrawBuffers(1, &buffer);
   glClearBufferfv(GL_COLOR, 0, zero);
   glClear(GL_DEPTH_BUFFER_BIT);
+  glEnable(GL_FRAMEBUFFER_SRGB);
   if (m.model_vertices > 0) {
     glUseProgram(m.model_program);
     glUniformMatrix4fv(glGetUniformLocation(m.model_program, "M"), 1, GL_FALSE, M.data());
@@ -485,8 +585,30 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
     glDrawArrays(GL_TRIANGLES, 0, m.model_vertices);
   }
   glFinish();
+  glDisable(GL_FRAMEBUFFER_SRGB);
   check_gl("the pinhole draw");
   t.ms_draw = ms_since(t0);
+
+  if (m.cpu_warp) {
+    t0 = Clock::now();
+    glPixelStorei(GL_PACK_ALIGNMENT, 4);
+    glReadBuffer(GL_COLOR_ATTACHMENT0);
+    glReadPixels(0, 0, p.width_px, p.height_px, GL_RGBA, GL_UNSIGNED_BYTE, m.pin_planes.data());
+    glReadBuffer(GL_COLOR_ATTACHMENT1);
+    glReadPixels(0, 0, p.width_px, p.height_px, GL_RGBA, GL_UNSIGNED_BYTE, m.pin_model.data());
+    check_gl("the pinhole readback");
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    glBindVertexArray(0);
+    t.ms_readback = ms_since(t0);
+    t0 = Clock::now();
+    RgbImage out;
+    out.width = m.width, out.height = m.height;
+    out.rgb.resize(bg.rgb.size());
+    m.warp_on_cpu(bg, out);
+    t.ms_warp = ms_since(t0);
+    if (timings) *timings = t;
+    return out;
+  }
 
   t0 = Clock::now();
   glBindFramebuffer(GL_FRAMEBUFFER, m.out_fbo);

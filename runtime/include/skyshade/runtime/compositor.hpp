@@ -34,7 +34,13 @@ struct RgbImage {
   }
 };
 
+// Where the distortion warp (step 2) runs. On a software rasteriser (Mesa llvmpipe) the GPU
+// pass costs ~20 ns a pixel whatever it does; the CPU warp reads the two pinhole images back and
+// resamples only the pixels a shadow or the model touches (the rest are copied).
+enum class WarpOn : std::uint8_t { kAutomatic, kGpu, kCpu };
+
 struct CompositorOptions {
+  WarpOn warp = WarpOn::kAutomatic;   // automatic: the CPU under a software renderer
   double supersample = 1.5;           // pinhole focal = this x the lens's focal at its centre
   double max_half_angle_deg = 75;     // the pinhole covers rays up to this far off its axis
   int max_pinhole_px = 4096;          // a side; the focal shrinks to fit
@@ -67,6 +73,7 @@ class Compositor {
   const PinholeCamera& pinhole() const;
   std::size_t pixels_outside_pinhole() const;  // output pixels that show only the background
   std::string gl_renderer() const;
+  bool warps_on_cpu() const;
 
   // The model: 3 ENU corners per triangle (static), colours per corner (linear, premultiplied
   // display values in [0, 1]; clamped; non-finite -> 0). InvalidArgument on a size mismatch.
