@@ -112,7 +112,32 @@ SessionEngine::SessionEngine(SessionEngine&&) noexcept = default;
 
 const std::vector<PlaneImage>& SessionEngine::alpha() const { return impl_->alpha; }
 const luminance::SkyTable& SessionEngine::table() const { return impl_->table; }
-void SessionEngine::set_plane_visible(std::vector<bool> visible) { impl_->recombiner.set_plane_visible(std::move(visible)); }
+void SessionEngine::set_plane_visible(std::vector<bool> visible) {
+  impl_->recombiner.set_plane_visible(visible);
+  visible_ = std::move(visible);
+}
+
+double SessionEngine::refresh_planes(const std::vector<bool>& visible) {
+  if (!has_alpha_) return 0;
+  if (!visible.empty() && visible.size() != fresh_.size())
+    throw InvalidArgument("refresh_planes: " + std::to_string(visible.size()) + " flags for " + std::to_string(fresh_.size()) + " planes");
+  std::vector<bool> needed(fresh_.size(), false);
+  bool any = false;
+  for (std::size_t j = 0; j < fresh_.size(); ++j) {
+    needed[j] = (visible.empty() || visible[j]) && !fresh_[j];
+    any = any || needed[j];
+  }
+  if (!any) return 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  impl_->recombiner.set_plane_visible(needed);
+  impl_->alpha = impl_->recombiner.run(sky_);
+  impl_->recombiner.set_plane_visible(visible_);
+  for (std::size_t j = 0; j < fresh_.size(); ++j)
+    if (needed[j]) fresh_[j] = true, ++plane_version_[j];
+  const double ms = ms_since(t0);
+  summary_.ms_recombine_total += ms;
+  return ms;
+}
 
 SessionFrame SessionEngine::process(const SkyBracket& bracket) {
   SessionFrame out;
@@ -182,6 +207,11 @@ SessionFrame SessionEngine::process(const SkyBracket& bracket) {
   out.recombine = impl_->recombiner.stats();
   out.state = SkyState::Measured;
   ++summary_.measured;
+  fresh_.assign(impl_->alpha.size(), false);
+  plane_version_.resize(impl_->alpha.size(), 0);
+  for (std::size_t j = 0; j < fresh_.size(); ++j)
+    if (visible_.empty() || visible_[j]) fresh_[j] = true, ++plane_version_[j];
+  ++sky_version_;
   sky_ = std::move(sky);
   measurement_ = std::move(m);
   has_sky_ = has_alpha_ = true;

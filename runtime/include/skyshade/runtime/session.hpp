@@ -97,7 +97,16 @@ class SessionEngine {
   const luminance::SkyMeasurement& measurement() const { return measurement_; }
   const SessionSummary& summary() const { return summary_; }
   const luminance::SkyTable& table() const;
+  // Planes the view shows (empty: all). Later recombinations skip the others; their alpha is
+  // then stale, and refresh_planes makes it current when they come into view.
   void set_plane_visible(std::vector<bool> visible);
+  // Recombines the planes that are visible but whose alpha was not made from sky() (they were
+  // out of view when it was measured). Returns the ms spent (0 when none was needed).
+  double refresh_planes(const std::vector<bool>& visible);
+  // Bumped each time plane j's alpha changes (to upload only what changed).
+  std::uint64_t plane_version(std::size_t plane) const { return plane < plane_version_.size() ? plane_version_[plane] : 0; }
+  // Bumped each time sky() changes (a measured, recombined bracket).
+  std::uint64_t sky_version() const { return sky_version_; }
 
  private:
   struct Impl;
@@ -110,6 +119,10 @@ class SessionEngine {
   bool has_sky_ = false, has_alpha_ = false;
   std::int64_t last_good_t_ns_ = 0, last_t_ns_ = 0;
   bool have_last_t_ = false;
+  std::vector<bool> visible_;         // set_plane_visible's flags (empty: all)
+  std::vector<bool> fresh_;           // per plane: alpha made from sky_
+  std::vector<std::uint64_t> plane_version_;
+  std::uint64_t sky_version_ = 0;
 };
 
 // The luminance module's measurement as the runtime's sky frame (S_rgb, the sun).
