@@ -23,7 +23,13 @@
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 #include "skyshade/runtime/basis_store.hpp"
+#include "skyshade/runtime/hmd_view.hpp"
+#include "skyshade/runtime/scene.hpp"
 #include "skyshade/runtime/session.hpp"
+#include "skyshade/runtime/site_sim.hpp"
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include "svg.hpp"
 
 namespace skyshade::cli {
@@ -136,13 +142,151 @@ void write_timing_svg(const std::string& path, const std::vector<runtime::Sessio
   svg.save(path);
 }
 
+
+// A recorded HMD frame as RGB: MJPEG decoded, RGB8 as is, Mono8 repeated. InvalidArgument for
+// what cannot be a view (wrong size for the lens model, an undecodable JPEG, other formats).
+runtime::RgbImage rgb_of(const capture::Frame& f, int width, int height) {
+  runtime::RgbImage out;
+  const std::string what = f.camera_id + "#" + std::to_string(f.sequence);
+  cv::Mat rgb;
+  if (f.format == capture::PixelFormat::Mjpeg) {
+    cv::Mat bgr;
+    try {
+      bgr = cv::imdecode(cv::Mat(1, static_cast<int>(f.data.size()), CV_8UC1, const_cast<std::uint8_t*>(f.data.data())),
+                         cv::IMREAD_COLOR);
+    } catch (const cv::Exception& e) {
+      throw InvalidArgument("frame " + what + ": JPEG not decodable: " + e.what());
+    }
+    if (bgr.empty()) throw InvalidArgument("frame " + what + ": JPEG not decodable");
+    cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  } else if (f.format == capture::PixelFormat::Rgb8 || f.format == capture::PixelFormat::Mono8) {
+    const int channels = f.format == capture::PixelFormat::Rgb8 ? 3 : 1;
+    if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * static_cast<std::size_t>(channels))
+      throw InvalidArgument("frame " + what + ": " + std::to_string(f.data.size()) + " bytes for its size");
+    const cv::Mat m(f.height, f.width, channels == 3 ? CV_8UC3 : CV_8UC1, const_cast<std::uint8_t*>(f.data.data()));
+    if (channels == 3) rgb = m.clone();
+    else cv::cvtColor(m, rgb, cv::COLOR_GRAY2RGB);
+  } else {
+    throw InvalidArgument("frame " + what + ": " + capture::to_string(f.format) + " is not an HMD view format (MJPEG, RGB8, Mono8)");
+  }
+  if (rgb.cols != width || rgb.rows != height)
+    throw InvalidArgument("frame " + what + " is " + std::to_string(rgb.cols) + "x" + std::to_string(rgb.rows) +
+                          ", the HMD model's imager " + std::to_string(width) + "x" + std::to_string(height));
+  out.width = rgb.cols, out.height = rgb.rows;
+  out.rgb.assign(rgb.data, rgb.data + rgb.total() * 3);
+  return out;
+}
+
+void write_png(const std::string& path, const runtime::RgbImage& im) {
+  const cv::Mat rgb(im.height, im.width, CV_8UC3, const_cast<std::uint8_t*>(im.rgb.data()));
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  bool ok = false;
+  try {
+    ok = cv::imwrite(path, bgr, {cv::IMWRITE_PNG_COMPRESSION, 1});
+  } catch (const cv::Exception& e) {
+    throw IoError("cannot write '" + path + "': " + e.what());
+  }
+  if (!ok) throw IoError("cannot write '" + path + "'");
+}
+
+struct HmdTruth {
+  Eigen::Isometry3d T_enu_hmd = Eigen::Isometry3d::Identity();
+};
+
+std::map<std::uint64_t, HmdTruth> read_hmd_truth(const std::string& path) {
+  std::map<std::uint64_t, HmdTruth> out;
+  std::ifstream in(path);
+  if (!in) return out;
+  std::string line;
+  std::size_t number = 0;
+  while (std::getline(in, line)) {
+    ++number;
+    if (line.empty()) continue;
+    try {
+      const nlohmann::json j = nlohmann::json::parse(line);
+      HmdTruth t;
+      const auto& m = j.at("T_enu_hmd");
+      Eigen::Matrix4d T;
+      for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = m.at(static_cast<std::size_t>(k)).get<double>();
+      t.T_enu_hmd.matrix() = T;
+      out[j.at("sequence").get<std::uint64_t>()] = t;
+    } catch (const nlohmann::json::exception& e) {
+      throw ParseError(path + ":" + std::to_string(number) + ": " + e.what());
+    }
+  }
+  return out;
+}
+
+// Per HMD frame: the work the frame needed, stacked (ms), and the pose's residual.
+struct HmdFrameRecord {
+  std::uint64_t sequence = 0;
+  bool composited = false, pose_ok = false;
+  double ms_sky = 0, ms_recombine = 0, ms_shade = 0, ms_composite = 0, ms_locate = 0;
+  double pose_rms_px = 0;
+};
+
+void write_hmd_timing_svg(const std::string& path, const std::vector<HmdFrameRecord>& frames, double budget_ms) {
+  const double W = 720, H = 320, left = 60, right = 20, top = 30, bottom = 40;
+  double tmax = budget_ms * 1.2;
+  for (const auto& f : frames) tmax = std::max(tmax, f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite);
+  Svg svg(W, H);
+  svg.text(left, 18, "per HMD frame, ms: S_i+sun (blue), recombination (orange), shading (green), composite (grey)",
+           "font-size:12px");
+  svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
+  const double bw = (W - left - right) / static_cast<double>(std::max<std::size_t>(frames.size(), 1));
+  auto y = [&](double ms) { return top + (H - top - bottom) * (1 - ms / tmax); };
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const HmdFrameRecord& f = frames[k];
+    double base = 0;
+    const std::pair<double, const char*> parts[] = {
+        {f.ms_sky, "#36c"}, {f.ms_recombine, "#e80"}, {f.ms_shade, "#2a2"}, {f.ms_composite, "#888"}};
+    for (const auto& [ms, colour] : parts) {
+      if (ms > 0) svg.rect(left + bw * static_cast<double>(k) + 1, y(base + ms), std::max(bw - 2, 1.0), y(base) - y(base + ms),
+                           std::string("fill:") + colour);
+      base += ms;
+    }
+    if (!f.pose_ok) svg.rect(left + bw * static_cast<double>(k) + 1, H - bottom + 4, std::max(bw - 2, 1.0), 8, "fill:#d22");
+  }
+  svg.polyline({{left, y(budget_ms)}, {W - right, y(budget_ms)}}, "fill:none;stroke:#d22;stroke-dasharray:4 3");
+  char label[64];
+  std::snprintf(label, sizeof label, "%.0f ms", tmax);
+  svg.text(4, top + 10, label);
+  std::snprintf(label, sizeof label, "%.0f ms budget", budget_ms);
+  svg.text(W - right - 110, y(budget_ms) - 4, label, "font-size:11px;fill:#d22");
+  svg.text(4, H - bottom, "0");
+  svg.text(left, H - 6, "red ticks: no pose (no surveyed tag in view)", "font-size:11px");
+  svg.save(path);
+}
+
+void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& frames) {
+  const double W = 720, H = 220, left = 60, right = 20, top = 30, bottom = 30;
+  double vmax = 0.5;
+  for (const auto& f : frames) if (f.pose_ok) vmax = std::max(vmax, f.pose_rms_px * 1.2);
+  Svg svg(W, H);
+  svg.text(left, 18, "HMD pose from surveyed tags: corner reprojection RMS per frame (px)", "font-size:12px");
+  svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
+  const std::size_t n = std::max<std::size_t>(frames.size(), 2);
+  std::vector<std::pair<double, double>> pts;
+  for (std::size_t k = 0; k < frames.size(); ++k)
+    if (frames[k].pose_ok)
+      pts.emplace_back(left + (W - left - right) * static_cast<double>(k) / static_cast<double>(n - 1),
+                       top + (H - top - bottom) * (1 - frames[k].pose_rms_px / vmax));
+  svg.polyline(pts, "fill:none;stroke:#36c;stroke-width:2");
+  char label[64];
+  std::snprintf(label, sizeof label, "%.2f px", vmax);
+  svg.text(4, top + 10, label);
+  svg.text(4, H - bottom, "0");
+  svg.save(path);
+}
+
 }  // namespace
 
 int run_replay(const Argv& argv) {
   const Args args(argv,
                   {"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "camera", "stride", "threads",
-                   "unchanged", "max-sky-age-s", "truth"},
-                  {"json", "quiet"});
+                   "unchanged", "max-sky-age-s", "truth", "scene", "hmd-model", "hmd-camera", "albedo", "budget-ms", "supersample"},
+                  {"json", "quiet", "no-skip", "no-frames"});
   if (args.positionals().size() != 1) throw UsageError("replay: expected one recording directory");
   const std::string dir = args.positionals()[0];
   const std::filesystem::path out = args.required("out");
@@ -164,8 +308,39 @@ int run_replay(const Argv& argv) {
   luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
   const runtime::BasisStore basis = runtime::BasisStore::open(args.required("basis"));
 
+  // The cameras' roles: the sky camera (--camera, else the one whose settings say role=sky,
+  // else cam0) and, with --scene, the HMD camera (--hmd-camera, else role=hmd).
+  const capture::RecordingIndex index = capture::read_recording_index(dir);
+  auto find_camera = [&](const std::string& name_or_role, bool by_role) -> const capture::CameraIndex* {
+    for (const auto& c : index.cameras) {
+      if (by_role) {
+        const auto r = c.settings.find("role");
+        if (r != c.settings.end() && r->second == name_or_role) return &c;
+      } else if (c.dir == name_or_role || c.info.camera_id == name_or_role) {
+        return &c;
+      }
+    }
+    return nullptr;
+  };
+  const capture::CameraIndex* sky_cam = args.value("camera") ? find_camera(*args.value("camera"), false) : find_camera("sky", true);
+  if (!sky_cam && !args.value("camera")) sky_cam = find_camera("cam0", false);
+  if (!sky_cam) throw InvalidArgument("recording '" + dir + "' has no sky camera '" + args.value("camera").value_or("cam0") + "'");
+  const bool hmd_half = args.value("scene").has_value();
+  const capture::CameraIndex* hmd_cam = nullptr;
+  if (hmd_half) {
+    hmd_cam = args.value("hmd-camera") ? find_camera(*args.value("hmd-camera"), false) : find_camera("hmd", true);
+    if (!hmd_cam)
+      throw InvalidArgument("recording '" + dir + "' has no HMD camera (" +
+                            (args.value("hmd-camera") ? "'" + *args.value("hmd-camera") + "'" : std::string("no role=hmd")) +
+                            "); give --hmd-camera camN");
+  }
+  const std::string sky_id = sky_cam->info.camera_id, hmd_id = hmd_cam ? hmd_cam->info.camera_id : std::string();
+  std::size_t bracket_size = 0;  // exposures per bracket, from the recorded settings when said
+  if (const auto e = sky_cam->settings.find("exposures_s"); e != sky_cam->settings.end())
+    bracket_size = static_cast<std::size_t>(std::count(e->second.begin(), e->second.end(), ',')) + 1;
+
   capture::ReplayOptions ro;
-  ro.camera = args.value("camera").value_or("cam0");
+  ro.camera = hmd_half ? std::string() : sky_cam->dir;
   capture::ReplaySource source(dir, ro);
   runtime::SessionOptions so;
   // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
@@ -175,6 +350,8 @@ int run_replay(const Argv& argv) {
   so.measure.threads = static_cast<int>(args.number_or("threads", 1));
   so.sky_unchanged_relative = args.number_or("unchanged", so.sky_unchanged_relative);
   so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s);
+  const bool no_skip = args.flag("no-skip");  // the naive loop: every bracket recombined, every plane
+  if (no_skip) so.sky_unchanged_relative = so.sun_unchanged_relative = so.sun_unchanged_deg = 0;
   const auto truth = read_truth(args.value("truth").value_or(dir + "/truth.jsonl"));
 
   std::error_code ec;
@@ -182,6 +359,44 @@ int run_replay(const Argv& argv) {
   if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
   std::ofstream frames_out(out / "frames.jsonl");
   if (!frames_out) throw IoError("cannot write '" + (out / "frames.jsonl").string() + "'");
+
+  // The HMD half: scene, site survey, lens, compositor.
+  std::optional<runtime::HmdView> view;
+  std::optional<runtime::Scene> scene;
+  std::map<std::uint64_t, HmdTruth> hmd_truth;
+  std::ofstream hmd_out;
+  const std::filesystem::path frames_dir = out / "frames";
+  const bool write_frames = !args.flag("no-frames");
+  const double budget_ms = args.number_or("budget-ms", 33);
+  if (hmd_half) {
+    if (!args.value("site")) throw UsageError("--scene needs --site SITE.json (the surveyed tags)");
+    const calib::SiteFile site = calib::load_site_file(*args.value("site"));
+    std::string hmd_model_path = args.value("hmd-model").value_or(site.hmd_camera_model);
+    if (hmd_model_path.empty()) throw InvalidArgument(*args.value("site") + ": the site file names no HMD camera model; give --hmd-model");
+    const calib::CameraModel hmd_model = calib::CameraModel::load(hmd_model_path);
+    scene.emplace(runtime::read_scene(*args.value("scene")));
+    std::vector<runtime::ShadowPlane> planes;
+    for (std::size_t j = 0; j < basis.planes(); ++j) planes.push_back(basis.plane(j).plane);
+    runtime::HmdViewOptions vo;
+    vo.albedo = args.number_or("albedo", vo.albedo);
+    vo.compositor.supersample = args.number_or("supersample", vo.compositor.supersample);
+    view.emplace(hmd_model, *scene, planes, calib::surveyed_corners(site), vo);
+    hmd_truth = read_hmd_truth(dir + "/hmd_truth.jsonl");
+    hmd_out.open(out / "hmd.jsonl");
+    if (!hmd_out) throw IoError("cannot write '" + (out / "hmd.jsonl").string() + "'");
+    if (write_frames) {
+      std::filesystem::create_directories(frames_dir, ec);
+      if (ec) throw IoError("cannot create '" + frames_dir.string() + "': " + ec.message());
+    }
+  }
+  std::vector<HmdFrameRecord> hmd_frames;
+  std::uint64_t hmd_pose_lost = 0, hmd_no_sky = 0, hmd_refused = 0, hmd_planes_skipped = 0, hmd_planes_total = 0;
+  std::uint64_t hmd_shaded = 0;
+  double pending_ms_sky = 0, pending_ms_recombine = 0;  // sky work since the last HMD frame
+  double worst_pose_m = 0, worst_pose_deg = 0;
+  std::optional<Eigen::Isometry3d> last_pose;
+  std::uint64_t shaded_sky_version = 0;
+  std::vector<std::uint64_t> uploaded_version;
 
   std::optional<runtime::SessionEngine> engine;
   std::vector<runtime::SessionFrame> frames;
@@ -232,6 +447,8 @@ int run_replay(const Argv& argv) {
       engine.emplace(model, R_enu_cam, radiometry, basis, so);
     }
     runtime::SessionFrame f = engine->process(b);
+    pending_ms_sky += f.ms_sky;
+    pending_ms_recombine += f.ms_recombine;
     ordered_json j;
     j["bracket_id"] = id;
     j["wall_ns"] = f.t_ns;
@@ -277,6 +494,118 @@ int run_replay(const Argv& argv) {
     frames.push_back(std::move(f));
     pending.clear();
   };
+  // One HMD frame: pose from tags -> planes in view (refresh stale ones) -> shading when the sky
+  // changed -> composite. The frame's work counts the sky work done since the previous frame.
+  auto hmd_step = [&](const capture::Frame& frame) {
+    HmdFrameRecord rec;
+    rec.sequence = frame.sequence;
+    ordered_json j;
+    j["sequence"] = frame.sequence;
+    j["wall_ns"] = frame.t.wall_ns;
+    std::string note;
+    std::optional<runtime::RgbImage> rgb;
+    if (frame.status != capture::FrameStatus::Good) {
+      note = std::string("frame ") + capture::to_string(frame.status);
+    } else {
+      try {
+        rgb = rgb_of(frame, view->camera().width_px(), view->camera().height_px());
+      } catch (const Error& e) {
+        note = e.what();
+      }
+    }
+    if (!rgb) {
+      ++hmd_refused;
+      j["state"] = "refused";
+      j["note"] = note;
+      hmd_out << j.dump() << "\n";
+      hmd_out.flush();
+      hmd_frames.push_back(rec);
+      return;
+    }
+    const auto t_locate = std::chrono::steady_clock::now();
+    const runtime::HmdPose pose = view->locate(*rgb, last_pose);
+    rec.ms_locate = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_locate).count();
+    rec.pose_ok = pose.ok();
+    j["pose"] = {{"status", std::string(calib::to_string(pose.result.status))}, {"message", pose.result.message},
+                 {"tags", pose.tags_surveyed}, {"corners_used", pose.result.used},
+                 {"rms_px", pose.ok() ? ordered_json(pose.result.rms_px) : ordered_json(nullptr)},
+                 {"ms_detect", pose.ms_detect}, {"ms_pose", pose.ms_pose}};
+    runtime::RgbImage composite = *rgb;
+    std::string state;
+    if (!pose.ok()) {
+      ++hmd_pose_lost;
+      last_pose.reset();
+      state = "pose_lost";  // the frame passes through unaltered: no pose, no overlay
+    } else {
+      last_pose = pose.result.T_enu_hmd;
+      rec.pose_rms_px = pose.result.rms_px;
+      if (const auto t = hmd_truth.find(frame.sequence); t != hmd_truth.end()) {
+        const double dp = (pose.result.T_enu_hmd.translation() - t->second.T_enu_hmd.translation()).norm();
+        const double dr = Eigen::AngleAxisd(pose.result.T_enu_hmd.rotation().transpose() * t->second.T_enu_hmd.rotation()).angle() * 180 / M_PI;
+        worst_pose_m = std::max(worst_pose_m, dp), worst_pose_deg = std::max(worst_pose_deg, dr);
+        j["pose_error_vs_truth"] = {{"position_m", dp}, {"rotation_deg", dr}};
+      }
+      if (!engine || !engine->has_alpha()) {
+        ++hmd_no_sky;
+        state = "no_sky";
+      } else {
+        std::vector<bool> visible = view->planes_in_view(pose.result.T_enu_hmd);
+        if (no_skip) visible.assign(visible.size(), true);
+        std::size_t shown = 0;
+        for (bool v : visible) shown += v ? 1 : 0;
+        hmd_planes_total += visible.size();
+        hmd_planes_skipped += visible.size() - shown;
+        engine->set_plane_visible(visible);
+        rec.ms_recombine += engine->refresh_planes(visible);
+        if (engine->sky_version() != shaded_sky_version || no_skip) {
+          const luminance::SkyMeasurement& m = engine->measurement();
+          runtime::SkyLighting light;
+          light.sh9_sky = m.sh9;
+          light.sun_visible = engine->sky().sun_visible && engine->sky().sun_illuminance_lux > 0;
+          light.sun_dir_enu = engine->sky().sun_dir_enu;
+          if (light.sun_visible) light.sun_rgb_lux = Eigen::Vector3d::Constant(engine->sky().sun_illuminance_lux);
+          rec.ms_shade = view->set_light(light, m.horizontal_illuminance_lux);
+          shaded_sky_version = engine->sky_version();
+          ++hmd_shaded;
+        }
+        uploaded_version.resize(engine->alpha().size(), 0);
+        const auto t_comp = std::chrono::steady_clock::now();
+        for (std::size_t p = 0; p < engine->alpha().size(); ++p)
+          if (engine->plane_version(p) != uploaded_version[p] || no_skip) {
+            view->set_plane_alpha(p, engine->alpha()[p]);
+            uploaded_version[p] = engine->plane_version(p);
+          }
+        runtime::CompositorTimings ct;
+        composite = view->render(*rgb, pose.result.T_enu_hmd, &ct);
+        rec.ms_composite = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_comp).count();
+        rec.composited = true;
+        state = "composited";
+        j["composite_ms"] = {{"upload", ct.ms_upload}, {"draw", ct.ms_draw}, {"warp", ct.ms_warp}, {"readback", ct.ms_readback}};
+        ordered_json planes = ordered_json::array();
+        for (std::size_t p = 0; p < visible.size(); ++p) planes.push_back(visible[p]);
+        j["planes_in_view"] = planes;
+      }
+    }
+    rec.ms_sky = pending_ms_sky;
+    rec.ms_recombine += pending_ms_recombine;
+    pending_ms_sky = pending_ms_recombine = 0;
+    j["state"] = state;
+    j["ms"] = {{"sky", rec.ms_sky}, {"recombine", rec.ms_recombine}, {"shade", rec.ms_shade},
+               {"composite", rec.ms_composite}, {"work", rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite},
+               {"locate", rec.ms_locate}};
+    if (write_frames) {
+      char name[64];
+      std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(frame.sequence));
+      write_png((frames_dir / name).string(), composite);
+      j["out"] = std::string("frames/") + name;
+    }
+    hmd_out << j.dump() << "\n";
+    hmd_out.flush();
+    if (!args.flag("quiet"))
+      std::fprintf(stderr, "\rreplay: HMD frame %zu %-10s work %5.1f ms", hmd_frames.size() + 1, state.c_str(),
+                   rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
+    hmd_frames.push_back(rec);
+  };
   source.start();
   while (true) {
     std::optional<capture::Frame> f;
@@ -286,6 +615,13 @@ int run_replay(const Argv& argv) {
       break;
     }
     if (!f) continue;
+    if (hmd_half && f->camera_id == hmd_id) {
+      // A bracket whose exposures are all in is complete: measure it before this view.
+      if (!pending.empty() && bracket_size > 0 && pending.size() >= bracket_size) flush();
+      hmd_step(*f);
+      continue;
+    }
+    if (f->camera_id != sky_id) continue;
     if (f->bracket_index < 0) continue;  // not part of a bracket: not sky data for S_i
     if (!pending.empty() && f->bracket_id != pending.front().bracket_id) flush();
     pending.push_back(std::move(*f));
@@ -324,7 +660,56 @@ int run_replay(const Argv& argv) {
      << rr.sequence_gaps << " missing by sequence, " << rr.reorders << " reordered.\n\n"
      << "Time: S_i + sun " << s.ms_sky_total << " ms, recombination " << s.ms_recombine_total << " ms in all.\n\n";
   if (compared) md << "Against the recording's truth: worst S_i RMS over " << compared << " brackets " << 100 * worst_S_rms << " %.\n\n";
-  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky and the sun](sky.svg)\n\n## Events\n\n";
+  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky and the sun](sky.svg)\n\n";
+  // The HMD half: what each frame cost, what it skipped, how well its pose was found.
+  struct StageStats {
+    double mean = 0, p95 = 0, max = 0;
+  };
+  auto stage = [&](auto get) {
+    std::vector<double> v;
+    for (const auto& f : hmd_frames)
+      if (f.composited) v.push_back(get(f));
+    StageStats st;
+    if (v.empty()) return st;
+    for (double x : v) st.mean += x / static_cast<double>(v.size());
+    std::sort(v.begin(), v.end());
+    st.p95 = v[std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(0.95 * static_cast<double>(v.size()))) - 1)];
+    st.max = v.back();
+    return st;
+  };
+  const StageStats st_sky = stage([](const HmdFrameRecord& f) { return f.ms_sky; });
+  const StageStats st_rec = stage([](const HmdFrameRecord& f) { return f.ms_recombine; });
+  const StageStats st_shade = stage([](const HmdFrameRecord& f) { return f.ms_shade; });
+  const StageStats st_comp = stage([](const HmdFrameRecord& f) { return f.ms_composite; });
+  const StageStats st_work = stage([](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; });
+  const StageStats st_locate = stage([](const HmdFrameRecord& f) { return f.ms_locate; });
+  std::uint64_t composited = 0;
+  for (const auto& f : hmd_frames) composited += f.composited ? 1 : 0;
+  if (hmd_half) {
+    write_hmd_timing_svg((out / "hmd_timing.svg").string(), hmd_frames, budget_ms);
+    write_pose_svg((out / "hmd_pose.svg").string(), hmd_frames);
+    char row[512];
+    md << "## HMD frames\n\n"
+       << "| frames | composited | pose lost (no surveyed tag) | before the first sky | refused | planes skipped (out of view) | model re-shaded |\n"
+       << "| --- | --- | --- | --- | --- | --- | --- |\n"
+       << "| " << hmd_frames.size() << " | " << composited << " | " << hmd_pose_lost << " | " << hmd_no_sky << " | "
+       << hmd_refused << " | " << hmd_planes_skipped << " of " << hmd_planes_total << " | " << hmd_shaded << " |\n\n"
+       << "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n"
+       << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
+    const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", st_sky},     {"recombination", st_rec},
+                                                       {"shading", st_shade},     {"composite", st_comp},
+                                                       {"**work**", st_work},     {"pose (tags, not in the work)", st_locate}};
+    for (const auto& [name, v] : rows) {
+      std::snprintf(row, sizeof row, "| %s | %.2f | %.2f | %.2f |\n", name, v.mean, v.p95, v.max);
+      md << row;
+    }
+    md << "\nBudget " << budget_ms << " ms per frame.";
+    if (!hmd_truth.empty())
+      md << " Pose against the recording's truth: worst position " << worst_pose_m * 1000 << " mm, worst rotation "
+         << worst_pose_deg << " deg.";
+    md << "\n\n![per HMD frame time](hmd_timing.svg)\n\n![pose residuals](hmd_pose.svg)\n\n";
+  }
+  md << "## Events\n\n";
   for (const auto& e : rr.events) md << "- " << e.camera << " line " << e.line << ": " << e.what << "\n";
   for (std::size_t k = 0; k < frames.size(); ++k)
     if (!frames[k].note.empty()) md << "- bracket " << k << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
@@ -347,6 +732,17 @@ int run_replay(const Argv& argv) {
     j["worst_S_rms"] = compared ? ordered_json(worst_S_rms) : ordered_json(nullptr);
     j["timings_ms"] = {{"sky_total", s.ms_sky_total}, {"recombine_total", s.ms_recombine_total}, {"wall", wall_s * 1e3}};
     j["written"] = written;
+    if (hmd_half) {
+      auto js = [](const StageStats& v) { return ordered_json{{"mean", v.mean}, {"p95", v.p95}, {"max", v.max}}; };
+      j["hmd"] = {{"frames", hmd_frames.size()}, {"composited", composited}, {"pose_lost", hmd_pose_lost},
+                  {"no_sky", hmd_no_sky}, {"refused", hmd_refused}, {"planes_skipped", hmd_planes_skipped},
+                  {"planes_total", hmd_planes_total}, {"reshaded", hmd_shaded},
+                  {"ms", {{"sky", js(st_sky)}, {"recombine", js(st_rec)}, {"shade", js(st_shade)},
+                          {"composite", js(st_comp)}, {"work", js(st_work)}, {"locate", js(st_locate)}}},
+                  {"worst_pose_error", hmd_truth.empty() ? ordered_json(nullptr)
+                                                         : ordered_json{{"position_m", worst_pose_m}, {"rotation_deg", worst_pose_deg}}},
+                  {"renderer", view->gl_renderer()}};
+    }
     std::cout << j.dump() << "\n";
   } else {
     std::printf("brackets          %llu: %llu measured, %llu unchanged (skipped), %llu held, %llu stale, %llu none\n",
@@ -354,8 +750,12 @@ int run_replay(const Argv& argv) {
                 static_cast<unsigned long long>(s.unchanged), static_cast<unsigned long long>(s.held),
                 static_cast<unsigned long long>(s.stale), static_cast<unsigned long long>(s.none));
     if (compared) std::printf("vs truth          worst S RMS %.3f %% over %zu brackets\n", 100 * worst_S_rms, compared);
-    std::printf("wrote             %s (report.md, frames.jsonl, timing.svg, sky.svg, %zu planes)\n", out.string().c_str(),
-                written.size());
+    if (hmd_half)
+      std::printf("HMD frames        %zu: %llu composited, %llu pose lost, %llu before the first sky; work mean %.1f ms, p95 %.1f ms\n",
+                  hmd_frames.size(), static_cast<unsigned long long>(composited), static_cast<unsigned long long>(hmd_pose_lost),
+                  static_cast<unsigned long long>(hmd_no_sky), st_work.mean, st_work.p95);
+    std::printf("wrote             %s (report.md, frames.jsonl, timing.svg, sky.svg, %zu planes%s)\n", out.string().c_str(),
+                written.size(), hmd_half ? ", hmd.jsonl, frames/" : "");
   }
   return 0;
 }

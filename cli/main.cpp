@@ -177,6 +177,15 @@ const std::vector<Command>& commands() {
        "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
        "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md.",
        run_replay},
+      {"session", "simulate a whole site session with exact truth (the demo's recording)",
+       "skyshade session simulate --model SKY.cameramodel --hmd-model HMD.cameramodel --lat DEG --lon DEG\n"
+       "                 --time ISO8601 [--height M] [--interval-s S] [--brackets N] [--cie-types A,B,..]\n"
+       "                 [--repeat-every N] [--exposures-us A,B,..] [--dome geodesic:F] [--no-noise]\n"
+       "                 [--hmd-frames N (per bracket, 3)] [--jpeg-quality Q (92)] [--hmd-supersample S (3)]\n"
+       "                 --out DIR [--json]\n"
+       "Writes DIR/site.json, scene.json, wall.obj, sky.cameramodel, hmd.cameramodel and DIR/recording\n"
+       "(cam0: raw sky brackets; cam1: the HMD's MJPEG frames) with truth.jsonl and hmd_truth.jsonl.",
+       run_session},
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

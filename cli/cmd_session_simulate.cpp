@@ -1,0 +1,262 @@
+// skyshade session simulate: a whole site session made by the project's own simulators, with
+// exact truth (docs/SESSION.md "The demo session"): the site file (WGS84 origin at Asuka, the
+// ground tags' surveyed corners, the pagoda's anchors), the scene (the procedural pagoda, a
+// ground and a wall shadowing plane, the real wall as proxy geometry), and a recording of two
+// cameras: the sky camera's raw brackets over a clear-to-overcast time-lapse and the HMD
+// camera's MJPEG frames of the real scene (no pagoda) walking past the tags.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <set>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "args.hpp"
+#include "cli_io.hpp"
+#include "commands.hpp"
+#include "sky_timelapse.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/capture/recording.hpp"
+#include "skyshade/error.hpp"
+#include "skyshade/runtime/mesh.hpp"
+#include "skyshade/runtime/site_sim.hpp"
+
+namespace skyshade::cli {
+namespace {
+
+using nlohmann::ordered_json;
+namespace fs = std::filesystem;
+
+void write_file(const fs::path& path, const std::string& text) {
+  std::ofstream out(path);
+  if (!out || !(out << text)) throw IoError("cannot write '" + path.string() + "'");
+}
+
+ordered_json v3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+ordered_json matrix_json(const Eigen::Matrix4d& T) {
+  ordered_json a = ordered_json::array();
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) a.push_back(T(r, c));
+  return a;
+}
+
+// The demo site's real things, in ENU (the site origin at the pagoda's centre on the ground).
+struct DemoSite {
+  Eigen::Matrix4d T_enu_model = Eigen::Matrix4d::Identity();
+  runtime::SiteLook look;
+  runtime::ShadowPlane ground, wall_face;
+  Eigen::Vector3d wall_min{-16.5, -12, 0}, wall_max{-16, 14, 8};
+};
+
+DemoSite demo_site() {
+  DemoSite s;
+  const double yaw = 15 * M_PI / 180;  // the pagoda turned 15 deg anticlockwise from the axes
+  s.T_enu_model.block<3, 3>(0, 0) << std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0, 0, 0, 1;
+  // Ground: 32 m east-west from the wall's face, 50 m north-south, 0.25 m texels.
+  s.ground.name = "ground";
+  s.ground.origin_enu = {-16, -30, 0};
+  s.ground.u_axis = Eigen::Vector3d::UnitX();
+  s.ground.v_axis = Eigen::Vector3d::UnitY();
+  s.ground.size_m = {36, 50};
+  s.ground.texel_m = 0.25;
+  // The wall's east face (normal +E: u north, v up), where the morning shadow reaches.
+  s.wall_face.name = "wall";
+  s.wall_face.origin_enu = {-16, -12, 0};
+  s.wall_face.u_axis = Eigen::Vector3d::UnitY();
+  s.wall_face.v_axis = Eigen::Vector3d::UnitZ();
+  s.wall_face.size_m = {26, 8};
+  s.wall_face.texel_m = 0.25;
+  s.look.walls.push_back({s.wall_face, {0.55, 0.52, 0.48}});
+  // Tags on stands along the walk (0.6 m, centres 0.55-0.75 m up, facing the walker), 6 m ahead
+  // of the path, and two lying on the ground nearer: surveyed corners for the HMD's pose.
+  int id = 0;
+  for (double x = -16; x <= 20.01; x += 4, ++id)
+    s.look.tags.push_back({id, {x, -28.0 + ((id % 2) ? 0.7 : 0.0), 0.55 + 0.1 * (id % 3)}, 0.6, (id % 3 - 1) * 10.0, true});
+  for (double x : {-2.0, 8.0}) s.look.tags.push_back({id++, {x, -30.0, 0}, 0.9, 0, false});
+  return s;
+}
+
+// An OBJ of an axis-aligned box (the wall as proxy geometry, ENU).
+std::string box_obj(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
+  std::string s = "# the demo's real wall (skyshade session simulate), ENU metres\n";
+  for (int k = 0; k < 8; ++k) {
+    char line[96];
+    std::snprintf(line, sizeof line, "v %.3f %.3f %.3f\n", (k & 1) ? b.x() : a.x(), (k & 2) ? b.y() : a.y(),
+                  (k & 4) ? b.z() : a.z());
+    s += line;
+  }
+  // Faces with outward normals (1-based): -x, +x, -y, +y, -z, +z.
+  s += "f 1 5 7 3\nf 2 4 8 6\nf 1 2 6 5\nf 3 7 8 4\nf 1 3 4 2\nf 5 6 8 7\n";
+  return s;
+}
+
+ordered_json plane_json(const runtime::ShadowPlane& p) {
+  return {{"name", p.name}, {"origin_enu", v3(p.origin_enu)}, {"u_axis", v3(p.u_axis)}, {"v_axis", v3(p.v_axis)},
+          {"size_m", {p.size_m.x(), p.size_m.y()}}, {"texel_m", p.texel_m}};
+}
+
+}  // namespace
+
+int run_session_simulate(const Argv& argv) {
+  std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
+  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
+  const Args args(argv, options, {"no-noise", "json"});
+  const fs::path out = args.required("out");
+  if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
+  std::error_code ec;
+  fs::create_directories(out, ec);
+  if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
+  const SkyTimelapse tl = sky_timelapse_from_args(args);
+  const std::string hmd_path = args.required("hmd-model");
+  const calib::CameraModel hmd = calib::CameraModel::load(hmd_path);
+  const int per_bracket = static_cast<int>(args.number_or("hmd-frames", 3));
+  if (per_bracket < 0 || per_bracket > 1000) throw UsageError("--hmd-frames (per bracket) must be in 0..1000");
+  const int quality = static_cast<int>(args.number_or("jpeg-quality", 92));
+  if (quality < 50 || quality > 100) throw UsageError("--jpeg-quality must be in 50..100");
+  const int supersample = static_cast<int>(args.number_or("hmd-supersample", 3));
+  const DemoSite site = demo_site();
+
+  // Cameras beside the session, so the site file is self-contained.
+  fs::copy_file(tl.camera_model_path, out / "sky.cameramodel", fs::copy_options::overwrite_existing);
+  fs::copy_file(hmd_path, out / "hmd.cameramodel", fs::copy_options::overwrite_existing);
+  write_file(out / "wall.obj", box_obj(site.wall_min, site.wall_max));
+
+  // The scene and the site file.
+  ordered_json scene;
+  scene["format"] = "skyshade-scene";
+  scene["format_version"] = 1;
+  scene["comment"] = "skyshade session simulate: the procedural pagoda at the site origin, turned 15 deg";
+  scene["model"] = "procedural:pagoda";
+  scene["T_enu_model"] = matrix_json(site.T_enu_model);
+  scene["planes"] = {plane_json(site.ground), plane_json(site.wall_face)};
+  scene["proxy"] = "wall.obj";
+  write_file(out / "scene.json", scene.dump(2) + "\n");
+
+  ordered_json s;
+  s["format"] = "skyshade-site";
+  s["version"] = 1;
+  s["name"] = "asuka-demo";
+  s["comment"] = "made by skyshade session simulate; tag corners surveyed by total station (2 mm)";
+  s["origin"] = {{"latitude_deg", tl.site.latitude_deg}, {"longitude_deg", tl.site.longitude_deg},
+                 {"height_m", tl.site.height_m}, {"height_datum", "ellipsoidal"}};
+  ordered_json cps = ordered_json::array();
+  for (const runtime::GroundTag& t : site.look.tags) {
+    const auto corners = runtime::ground_tag_corners_enu(t);
+    for (int c = 0; c < 4; ++c)
+      cps.push_back({{"name", "tag" + std::to_string(t.id) + "-c" + std::to_string(c)},
+                     {"enu_m", v3(corners[static_cast<std::size_t>(c)])},
+                     {"sigma_m", 0.002},
+                     {"marks", {{"tag", {{"id", t.id}, {"corner", c}}}}}});
+  }
+  // The pagoda's footprint corners as surveyed anchors (its placement from control points).
+  for (int k = 0; k < 4; ++k) {
+    const Eigen::Vector4d pm((k & 1) ? 6.0 : -6.0, (k & 2) ? 6.0 : -6.0, 0, 1);
+    const Eigen::Vector3d pe = (site.T_enu_model * pm).head<3>();
+    cps.push_back({{"name", "pagoda-" + std::to_string(k)}, {"enu_m", v3(pe)}, {"sigma_m", 0.005},
+                   {"marks", {{"model_anchor", {pm.x(), pm.y(), pm.z()}}}}});
+  }
+  s["control_points"] = cps;
+  s["cameras"] = {{"sky", "sky.cameramodel"}, {"hmd", "hmd.cameramodel"}};
+  s["sky_camera"] = {{"gravity_prior", {{"up_cam", {0, 0, 1}}, {"sigma_deg", 0.2}}}, {"heading_only", false},
+                     {"heading_guess_deg", 0}};
+  s["model_placement"] = {{"T_enu_model", matrix_json(site.T_enu_model)}};
+  write_file(out / "site.json", s.dump(2) + "\n");
+
+  // The recording: the sky first (its writer thread runs while the HMD frames render).
+  capture::RecorderOptions ro;
+  ro.push_wait = std::chrono::seconds(60);
+  capture::Recorder recorder((out / "recording").string(), ro);
+  std::string truth_lines;
+  const std::vector<TimelapseBracket> brackets = record_sky_timelapse(recorder, tl, &truth_lines);
+
+  capture::SourceInfo info;
+  info.camera_id = "sim:hmd";
+  info.vendor = "skyshade";
+  info.model = "site simulator";
+  info.kind = "simulated";
+  const int cam = recorder.add_camera(info, {{"pixel_format", "MJPEG"}, {"role", "hmd"}, {"camera_model", hmd_path},
+                                             {"jpeg_quality", std::to_string(quality)}});
+  const runtime::SiteRenderer renderer(hmd, supersample);
+  std::string hmd_truth;
+  const int total = per_bracket * static_cast<int>(brackets.size());
+  int done = 0;
+  std::uint64_t sequence = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (std::size_t k = 0; k < brackets.size(); ++k) {
+    const luminance::SkyEvaluator sky(brackets[k].scene);
+    const double white = runtime::sky_irradiance(sky, Eigen::Vector3d::UnitZ(), 4096).mean();
+    for (int j = 0; j < per_bracket; ++j, ++done) {
+      // A walk from the south-east to the south-west past the tags, looking at the pagoda.
+      const double u = total > 1 ? static_cast<double>(done) / (total - 1) : 0.5;
+      const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
+      const Eigen::Vector3d target(-4 - 4 * u, 0, 5.5);
+      const Eigen::Isometry3d T_enu_hmd = runtime::look_at(eye, target);
+      const runtime::RgbImage view = renderer.render(T_enu_hmd, site.look, sky, white);
+      cv::Mat rgb(view.height, view.width, CV_8UC3, const_cast<std::uint8_t*>(view.rgb.data())), bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      std::vector<std::uint8_t> jpeg;
+      if (!cv::imencode(".jpg", bgr, jpeg, {cv::IMWRITE_JPEG_QUALITY, quality})) throw IoError("JPEG encoding failed");
+      capture::Frame f;
+      f.camera_id = info.camera_id;
+      f.sequence = sequence++;
+      f.format = capture::PixelFormat::Mjpeg;
+      f.width = view.width, f.height = view.height;
+      f.bits_per_sample = 8;
+      f.data = std::move(jpeg);
+      f.exposure_requested_s = f.exposure_readback_s = 0.002;
+      // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
+      const std::int64_t dt_ns = brackets[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
+      f.t.wall_ns = brackets[k].wall_ns + dt_ns;
+      f.t.host_monotonic_ns = f.t.device_ns = f.t.wall_ns - brackets.front().wall_ns;
+      ordered_json line;
+      line["sequence"] = f.sequence;
+      line["wall_ns"] = f.t.wall_ns;
+      line["bracket_id"] = k;
+      line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
+      const luminance::SkyScene& sc = brackets[k].scene;
+      line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
+                     {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
+                     {"white_lux", white}};
+      hmd_truth += line.dump() + "\n";
+      if (recorder.push(cam, std::move(f)) != capture::PushResult::Queued)
+        throw IoError("recorder dropped HMD frame " + std::to_string(done) + ": " + recorder.stats().stop_reason);
+      const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      std::fprintf(stderr, "\rsession simulate: HMD frame %d/%d (%.1f s/frame)", done + 1, total, el / (done + 1));
+    }
+  }
+  if (total) std::fprintf(stderr, "\n");
+  const capture::RecorderStats stats = recorder.close();
+  if (stats.stopped) throw IoError("recording stopped early: " + stats.stop_reason);
+  tl.camera.radiometry.save((out / "recording" / "radiometry.json").string());
+  write_file(out / "recording" / "truth.jsonl", truth_lines);
+  write_file(out / "recording" / "hmd_truth.jsonl", hmd_truth);
+  if (args.flag("json")) {
+    ordered_json j;
+    j["out"] = out.string();
+    j["brackets"] = brackets.size();
+    j["hmd_frames"] = total;
+    j["frames_written"] = stats.frames_written;
+    j["bytes_written"] = stats.bytes_written;
+    std::printf("%s\n", j.dump().c_str());
+  } else {
+    std::printf("session           %zu sky brackets, %d HMD frames (%.1f MB) in %s\n", brackets.size(), total,
+                static_cast<double>(stats.bytes_written) / 1e6, out.string().c_str());
+    std::printf("beside it         site.json, scene.json, wall.obj, sky/hmd.cameramodel; recording/truth.jsonl, hmd_truth.jsonl\n");
+  }
+  return 0;
+}
+
+}  // namespace skyshade::cli
+
+namespace skyshade::cli {
+int run_session(const Argv& argv) {
+  if (!argv.empty() && argv[0] == "simulate") return run_session_simulate(Argv(argv.begin() + 1, argv.end()));
+  throw UsageError(argv.empty() ? "session: missing the action (simulate)" : "session: unknown action '" + argv[0] + "'");
+}
+}  // namespace skyshade::cli
