@@ -33,3 +33,5 @@ find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
 skyshade_bench(bench_shadows skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json opencv_core opencv_imgproc
                opencv_imgcodecs)
 # @anchor bench-session
+skyshade_bench(bench_session skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
+               opencv_imgcodecs)

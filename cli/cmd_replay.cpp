@@ -285,7 +285,7 @@ void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& 
 int run_replay(const Argv& argv) {
   const Args args(argv,
                   {"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "camera", "stride", "threads",
-                   "unchanged", "max-sky-age-s", "truth", "scene", "hmd-model", "hmd-camera", "albedo", "budget-ms", "supersample"},
+                   "unchanged", "max-sky-age-s", "truth", "scene", "hmd-model", "hmd-camera", "albedo", "budget-ms", "supersample", "poses"},
                   {"json", "quiet", "no-skip", "no-frames"});
   if (args.positionals().size() != 1) throw UsageError("replay: expected one recording directory");
   const std::string dir = args.positionals()[0];
@@ -363,7 +363,7 @@ int run_replay(const Argv& argv) {
   // The HMD half: scene, site survey, lens, compositor.
   std::optional<runtime::HmdView> view;
   std::optional<runtime::Scene> scene;
-  std::map<std::uint64_t, HmdTruth> hmd_truth;
+  std::map<std::uint64_t, HmdTruth> hmd_truth, pose_stream;
   std::ofstream hmd_out;
   const std::filesystem::path frames_dir = out / "frames";
   const bool write_frames = !args.flag("no-frames");
@@ -382,6 +382,12 @@ int run_replay(const Argv& argv) {
     vo.compositor.supersample = args.number_or("supersample", vo.compositor.supersample);
     view.emplace(hmd_model, *scene, planes, calib::surveyed_corners(site), vo);
     hmd_truth = read_hmd_truth(dir + "/hmd_truth.jsonl");
+    if (const auto p = args.value("poses")) {
+      // An external pose stream (tracker, motion capture): T_enu_hmd per HMD frame sequence.
+      if (!std::filesystem::exists(*p)) throw IoError("cannot open pose stream '" + *p + "'");
+      pose_stream = read_hmd_truth(*p);
+      if (pose_stream.empty()) throw InvalidArgument("pose stream '" + *p + "' holds no poses");
+    }
     hmd_out.open(out / "hmd.jsonl");
     if (!hmd_out) throw IoError("cannot write '" + (out / "hmd.jsonl").string() + "'");
     if (write_frames) {
@@ -523,7 +529,18 @@ int run_replay(const Argv& argv) {
       return;
     }
     const auto t_locate = std::chrono::steady_clock::now();
-    const runtime::HmdPose pose = view->locate(*rgb, last_pose);
+    runtime::HmdPose pose;
+    if (pose_stream.empty()) {
+      pose = view->locate(*rgb, last_pose);
+    } else if (const auto ps = pose_stream.find(frame.sequence); ps != pose_stream.end()) {
+      pose.result.status = calib::RegistrationStatus::kOk;
+      pose.result.T_enu_hmd = ps->second.T_enu_hmd;
+      pose.result.rms_px = 0;
+      pose.result.message = "from the pose stream";
+    } else {
+      pose.result.status = calib::RegistrationStatus::kTooFewInputs;
+      pose.result.message = "no pose in the stream for this frame";
+    }
     rec.ms_locate = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_locate).count();
     rec.pose_ok = pose.ok();
     j["pose"] = {{"status", std::string(calib::to_string(pose.result.status))}, {"message", pose.result.message},

@@ -79,6 +79,10 @@ DemoSite demo_site() {
   for (double x = -16; x <= 20.01; x += 4, ++id)
     s.look.tags.push_back({id, {x, -28.0 + ((id % 2) ? 0.7 : 0.0), 0.55 + 0.1 * (id % 3)}, 0.6, (id % 3 - 1) * 10.0, true});
   for (double x : {-2.0, 8.0}) s.look.tags.push_back({id++, {x, -30.0, 0}, 0.9, 0, false});
+  // Three larger ones near the building (1 m, 20 m from the walk): the long baseline that holds
+  // the pose's rotation where the shadows are, 30 m away (6 m of tags alone leave ~0.2 deg).
+  for (const Eigen::Vector3d& c : {Eigen::Vector3d(-14, -13, 0.9), Eigen::Vector3d(11, -14, 0.9), Eigen::Vector3d(19, -5, 0.9)})
+    s.look.tags.push_back({id++, c, 1.0, 0, true});
   return s;
 }
 

@@ -4,10 +4,9 @@
 #   2. a sky bracket simulated with exact truth for 10:00 that day (CIE type 12, the SPA sun);
 #   3. skyshade luminance on that bracket: S_i per dome cell, the sun as its own light, SH9,
 #      checked against the truth;
-#   4. a session: a sky time-lapse (clear to overcast, raw RGGB brackets) recorded in the capture
-#      format, the procedural pagoda's shadow basis baked for a ground plane, and the recording
-#      replayed through the sky loop (S_i and the sun per bracket -> the pagoda's shadow on the
-#      ground), with repeated skies skipped and a report.
+#   4. the demo session under fixtures/demo-session replayed end to end: sky brackets -> S_i and
+#      the sun -> the procedural pagoda's shadow on a ground and a wall plane; HMD frames -> pose
+#      from surveyed tags -> shading -> composited frames; a report with plots.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash cmake/install-deps.sh
@@ -27,20 +26,17 @@ echo "== 3. S_i, the sun and SH9 from the bracket"
 $sky luminance --model "$lens" --R-enu-cam 1,0,0,0,1,0,0,0,1 --bracket "$out/sky/bracket.csv" \
   --radiometry "$out/sky/radiometry.json" --dome geodesic:8 --json "$out/sky.json" \
   --svg "$out/sky_S.svg" --truth "$out/sky/truth.json"
-echo "== 4. a recorded sky time-lapse replayed through the session loop over the pagoda"
+echo "== 4. the demo session (fixtures/demo-session): sky brackets + HMD frames replayed through the loop"
+# A recorded session at Asuka (docs/SESSION.md "The demo session"): the sky camera's raw brackets
+# over a clear-to-overcast time-lapse and the HMD camera's MJPEG frames walking past surveyed
+# tags. Per HMD frame: pose from the tags -> S_i and the sun -> the pagoda's shadow on the ground
+# and the wall -> shading -> composite. Deterministic: the same frames every run.
+demo=fixtures/demo-session
 session="$out/session"
-rm -rf "$session/recording"
+rm -rf "$session"
 mkdir -p "$session"
-$sky sky record --model "$lens" --lat 34.47 --lon 135.81 --height 140 --time 2026-06-21T09:00:00+09:00 \
-  --interval-s 900 --brackets 6 --repeat-every 3 --cie-types 12,12,12,7,1,1 --dome geodesic:6 \
-  --out "$session/recording"
-cat > "$session/scene.json" <<'SCENE'
-{ "format": "skyshade-scene", "format_version": 1, "model": "procedural:pagoda",
-  "planes": [{"name": "ground", "origin_enu": [-24, -24, 0], "u_axis": [1, 0, 0], "v_axis": [0, 1, 0],
-              "size_m": [48, 48], "texel_m": 0.25}] }
-SCENE
-$sky bake --scene "$session/scene.json" --dome geodesic:6 --samples 4 --out "$session/pagoda.basis"
-$sky replay "$session/recording" --sky-model "$lens" --basis "$session/pagoda.basis" --out "$session" \
-  --max-sky-age-s 3600
+$sky bake --scene "$demo/scene.json" --dome geodesic:8 --samples 4 --out "$session/pagoda.basis"
+$sky replay "$demo/recording" --site "$demo/site.json" --scene "$demo/scene.json" --basis "$session/pagoda.basis" \
+  --max-sky-age-s 3600 --out "$session"
 echo "demo: open $out/sky_camera.svg, $out/dome.svg, $out/sky_S.svg and $session/report.md;"
-echo "      data in $out/sun_track.json, $out/sky.json, $session/frames.jsonl and $session/ground.exr"
+echo "      composited HMD frames in $session/frames/, per-frame records in $session/hmd.jsonl"

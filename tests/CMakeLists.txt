@@ -95,3 +95,7 @@ skyshade_test(test_session skyshade::runtime)
 add_test(NAME session_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/session_cli_test.py $<TARGET_FILE:skyshade>
           ${PROJECT_SOURCE_DIR})
+# The whole loop on the committed demo recording: HMD poses, composites, faults, determinism.
+add_test(NAME session_demo
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/session_demo_test.py $<TARGET_FILE:skyshade>
+          ${PROJECT_SOURCE_DIR})

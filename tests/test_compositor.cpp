@@ -229,6 +229,49 @@ TEST(Compositor, PlanePixelsAreRealTimesOneMinusAlpha) {
   }
 }
 
+// The warp on the CPU (what a software renderer uses) and in the shader (a GPU's) resample the
+// same two pinhole images: the composites agree within rounding everywhere.
+TEST(Compositor, CpuWarpEqualsTheShaderWarp) {
+  const IgnoreLlvmpipeLeaks ignore;
+  std::vector<RgbImage> outs;
+  for (const WarpOn w : {WarpOn::kGpu, WarpOn::kCpu}) {
+    CompositorOptions o;
+    o.warp = w;
+    std::string why;
+    auto c = make(o, &why);
+    if (!c) GTEST_SKIP() << "EGL/OpenGL unavailable: " << why;
+    EXPECT_EQ(c->warps_on_cpu(), w == WarpOn::kCpu);
+    const ShadowPlane g = ground();
+    c->set_planes({g});
+    PlaneImage a;
+    a.columns = g.columns(), a.rows = g.rows();
+    for (int r = 0; r < a.rows; ++r)
+      for (int q = 0; q < a.columns; ++q)
+        for (int ch = 0; ch < 3; ++ch)
+          a.alpha_rgb.push_back(static_cast<float>((q / 7 + r / 5 + ch) % 3) * 0.45f);  // blocks: edges everywhere
+    c->set_plane_alpha(0, a);
+    const Mesh box = box_mesh({-1, 2, 0}, {1, 4, 2});
+    const auto pos = corners(box);
+    c->set_model(pos);
+    std::vector<Eigen::Vector3f> col;
+    for (std::size_t k = 0; k < pos.size(); ++k) col.emplace_back(0.02f * static_cast<float>(k % 40), 0.5f, 0.9f);
+    c->set_model_colours(col);
+    RgbImage bg = constant(640, 480, 0);
+    for (std::size_t k = 0; k < bg.rgb.size(); ++k) bg.rgb[k] = static_cast<std::uint8_t>(30 + (k * 7) % 220);
+    outs.push_back(c->render(pose(), bg));
+  }
+  ASSERT_EQ(outs[0].rgb.size(), outs[1].rgb.size());
+  int worst = 0;
+  double sum = 0;
+  for (std::size_t k = 0; k < outs[0].rgb.size(); ++k) {
+    const int d = std::abs(int(outs[0].rgb[k]) - int(outs[1].rgb[k]));
+    worst = std::max(worst, d);
+    sum += d;
+  }
+  EXPECT_LE(worst, 3) << "the two warps differ by more than filtering rounding";
+  EXPECT_LT(sum / static_cast<double>(outs[0].rgb.size()), 0.05);
+}
+
 TEST(Compositor, BadInputsAreRefused) {
   const IgnoreLlvmpipeLeaks ignore;
   std::string why;

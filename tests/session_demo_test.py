@@ -1,0 +1,146 @@
+"""The whole session loop on the committed demo recording (fixtures/demo-session): the sky
+camera's brackets -> S_i and the sun -> recombination; the HMD camera's MJPEG frames -> pose from
+the surveyed tags -> shading -> composite. Checks what the README's main command promises: every
+HMD frame accounted for, composited frames written, the pose within a few cm of the simulator's
+truth, a frame without enough tags passed through and said, the output identical across runs; and
+the faults: a corrupt HMD frame, a recording cut short mid-line.
+
+usage: session_demo_test.py SKYSHADE ROOT
+"""
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import unittest
+
+SKYSHADE = ROOT = None
+
+
+def run(*args):
+    return subprocess.run([SKYSHADE, *args], capture_output=True, text=True, timeout=900)
+
+
+def last_json(p):
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def read_text(path):
+    with open(path) as f:
+        return f.read()
+
+
+def read_jsonl(path):
+    return [json.loads(l) for l in read_text(path).splitlines() if l]
+
+
+def digest(d):
+    h = hashlib.sha256()
+    for name in sorted(os.listdir(d)):
+        with open(os.path.join(d, name), "rb") as f:
+            h.update(name.encode() + f.read())
+    return h.hexdigest()
+
+
+class DemoSession(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.session = os.path.join(cls.tmp.name, "session")
+        shutil.copytree(os.path.join(ROOT, "fixtures", "demo-session"), cls.session)
+        cls.basis = os.path.join(cls.tmp.name, "pagoda.basis")
+        b = run("bake", "--scene", os.path.join(cls.session, "scene.json"), "--dome", "geodesic:8", "--samples", "4",
+                "--out", cls.basis)
+        assert b.returncode == 0, b.stderr
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def replay(self, recording, out, *extra):
+        s = self.session
+        return run("replay", recording, "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"),
+                   "--basis", self.basis, "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out, *extra)
+
+    def test_replay_composites_every_frame_it_can_and_says_why_not(self):
+        out = os.path.join(self.tmp.name, "out1")
+        p = self.replay(os.path.join(self.session, "recording"), out)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        j = last_json(p)
+        h = j["hmd"]
+        self.assertEqual(h["frames"], 21)
+        self.assertEqual(h["composited"] + h["pose_lost"] + h["no_sky"] + h["refused"], 21)
+        self.assertGreaterEqual(h["composited"], 19)
+        self.assertEqual(h["no_sky"], 0)
+        self.assertEqual(h["refused"], 0)
+        # The simulator's truth: the pose from 0.6 m tags 6 m away, corners at ~0.3 px.
+        self.assertLess(h["worst_pose_error"]["position_m"], 0.05)
+        self.assertLess(h["worst_pose_error"]["rotation_deg"], 0.4)
+        # The sky half: 7 brackets, two repeats skipped, S_i against the truth.
+        self.assertEqual(j["brackets"], 7)
+        self.assertEqual(j["unchanged"], 2)
+        self.assertLess(j["worst_S_rms"], 0.01)
+        lines = read_jsonl(os.path.join(out, "hmd.jsonl"))
+        self.assertEqual(len(lines), 21)
+        for l in lines:
+            self.assertIn(l["state"], ("composited", "pose_lost"))
+            self.assertTrue(os.path.exists(os.path.join(out, l["out"])), l)
+            if l["state"] == "pose_lost":  # said why, and the frame passes through
+                self.assertTrue(l["pose"]["message"])
+        # The shadow is in the composite: some frame darkens the planes where the pagoda's shadow falls.
+        self.assertTrue(any(l.get("planes_in_view") == [True, True] for l in lines))
+        for f in ("report.md", "hmd_timing.svg", "hmd_pose.svg", "sky.svg", "timing.svg", "ground.exr", "wall.exr"):
+            self.assertTrue(os.path.exists(os.path.join(out, f)), f)
+        report = read_text(os.path.join(out, "report.md"))
+        self.assertIn("## HMD frames", report)
+        # Deterministic: a second run writes the same frames, byte for byte.
+        out2 = os.path.join(self.tmp.name, "out2")
+        p2 = self.replay(os.path.join(self.session, "recording"), out2)
+        self.assertEqual(p2.returncode, 0, p2.stderr)
+        self.assertEqual(digest(os.path.join(out, "frames")), digest(os.path.join(out2, "frames")))
+
+    def test_a_corrupt_hmd_frame_is_refused_and_a_cut_recording_replays_up_to_the_cut(self):
+        rec = os.path.join(self.tmp.name, "damaged")
+        shutil.copytree(os.path.join(self.session, "recording"), rec)
+        data = os.path.join(rec, "cam1", "data")
+        frames = sorted(os.listdir(data))
+        with open(os.path.join(data, frames[4]), "r+b") as f:  # bytes changed: its checksum fails
+            f.seek(2000)
+            f.write(b"\x00" * 500)
+        index = os.path.join(rec, "cam1", "data.csv")
+        text = read_text(index)
+        cut = text.rstrip("\n").rfind("\n", 0, len(text) - 200)  # the last lines torn off mid-line
+        with open(index, "w") as f:
+            f.write(text[: cut + 40])
+        c = run("recording", "check", rec, "--json")
+        self.assertNotEqual(c.returncode, 0)
+        self.assertGreaterEqual(last_json(c)["damaged"], 1)
+        out = os.path.join(self.tmp.name, "out-damaged")
+        p = self.replay(rec, out)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        h = last_json(p)["hmd"]
+        self.assertLess(h["frames"], 21)          # cut short
+        self.assertGreaterEqual(h["frames"], 18)  # up to its last complete line
+        self.assertEqual(h["refused"], 1)         # the corrupt frame, counted, never composited
+        self.assertGreaterEqual(h["composited"], h["frames"] - 3)
+        lines = read_jsonl(os.path.join(out, "hmd.jsonl"))
+        refused = [l for l in lines if l["state"] == "refused"]
+        self.assertEqual(len(refused), 1)
+        self.assertTrue(refused[0]["note"])
+
+    def test_bad_inputs_get_a_clear_message(self):
+        out = os.path.join(self.tmp.name, "bad")
+        p = run("replay", os.path.join(self.session, "recording"), "--scene", os.path.join(self.session, "scene.json"),
+                "--basis", self.basis, "--sky-model", os.path.join(self.session, "sky.cameramodel"), "--out", out)
+        self.assertEqual(p.returncode, 2, p.stderr)  # --scene needs the site's surveyed tags
+        self.assertIn("--site", p.stderr)
+        p = self.replay(os.path.join(self.session, "recording"), out, "--hmd-camera", "cam7")
+        self.assertEqual(p.returncode, 1)
+        self.assertIn("cam7", p.stderr)
+
+
+if __name__ == "__main__":
+    SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
+    unittest.main(argv=[sys.argv[0]], verbosity=2)
