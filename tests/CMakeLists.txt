@@ -40,6 +40,7 @@ skyshade_test(test_runtime_mesh skyshade::runtime)
 skyshade_test(test_runtime_bake skyshade::runtime)
 skyshade_test(test_runtime_store skyshade::runtime)
 skyshade_test(test_runtime_recombine skyshade::runtime)
+skyshade_test(test_site_sim skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
 skyshade_test(test_board skyshade::calib)
