@@ -16,6 +16,7 @@
 #include "args.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
+#include "session_loop.hpp"
 #include "dome_plot.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/site_file.hpp"
@@ -282,13 +283,20 @@ void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& 
 
 }  // namespace
 
-int run_replay(const Argv& argv) {
-  const Args args(argv,
-                  {"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "camera", "stride", "threads",
-                   "unchanged", "max-sky-age-s", "truth", "scene", "hmd-model", "hmd-camera", "albedo", "budget-ms", "supersample", "poses"},
-                  {"json", "quiet", "no-skip", "no-frames"});
-  if (args.positionals().size() != 1) throw UsageError("replay: expected one recording directory");
-  const std::string dir = args.positionals()[0];
+std::set<std::string> session_value_options(std::initializer_list<const char*> extra) {
+  std::set<std::string> o{"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "stride", "threads", "unchanged",
+                          "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses"};
+  for (const char* e : extra) o.insert(e);
+  return o;
+}
+std::set<std::string> session_flags(std::initializer_list<const char*> extra) {
+  std::set<std::string> o{"json", "quiet", "no-skip", "no-frames"};
+  for (const char* e : extra) o.insert(e);
+  return o;
+}
+
+int run_session_loop(const Args& args, SessionFeed& feed) {
+  const std::string dir = feed.data_dir;
   const std::filesystem::path out = args.required("out");
   const auto t_total = std::chrono::steady_clock::now();
 
@@ -304,44 +312,13 @@ int run_replay(const Argv& argv) {
   const calib::CameraModel model = calib::CameraModel::load(model_path);
   // The sky camera's orientation (from `skyshade register`); default: looking straight up.
   const Eigen::Matrix3d R_enu_cam = args.value("R-enu-cam") ? parse_rotation(*args.value("R-enu-cam")) : Eigen::Matrix3d::Identity();
+  if (!args.value("radiometry") && dir.empty()) throw UsageError("give the sky camera's radiometric model: --radiometry FILE");
   const std::string radiometry_path = args.value("radiometry").value_or(dir + "/radiometry.json");
   luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
   const runtime::BasisStore basis = runtime::BasisStore::open(args.required("basis"));
 
-  // The cameras' roles: the sky camera (--camera, else the one whose settings say role=sky,
-  // else cam0) and, with --scene, the HMD camera (--hmd-camera, else role=hmd).
-  const capture::RecordingIndex index = capture::read_recording_index(dir);
-  auto find_camera = [&](const std::string& name_or_role, bool by_role) -> const capture::CameraIndex* {
-    for (const auto& c : index.cameras) {
-      if (by_role) {
-        const auto r = c.settings.find("role");
-        if (r != c.settings.end() && r->second == name_or_role) return &c;
-      } else if (c.dir == name_or_role || c.info.camera_id == name_or_role) {
-        return &c;
-      }
-    }
-    return nullptr;
-  };
-  const capture::CameraIndex* sky_cam = args.value("camera") ? find_camera(*args.value("camera"), false) : find_camera("sky", true);
-  if (!sky_cam && !args.value("camera")) sky_cam = find_camera("cam0", false);
-  if (!sky_cam) throw InvalidArgument("recording '" + dir + "' has no sky camera '" + args.value("camera").value_or("cam0") + "'");
-  const bool hmd_half = args.value("scene").has_value();
-  const capture::CameraIndex* hmd_cam = nullptr;
-  if (hmd_half) {
-    hmd_cam = args.value("hmd-camera") ? find_camera(*args.value("hmd-camera"), false) : find_camera("hmd", true);
-    if (!hmd_cam)
-      throw InvalidArgument("recording '" + dir + "' has no HMD camera (" +
-                            (args.value("hmd-camera") ? "'" + *args.value("hmd-camera") + "'" : std::string("no role=hmd")) +
-                            "); give --hmd-camera camN");
-  }
-  const std::string sky_id = sky_cam->info.camera_id, hmd_id = hmd_cam ? hmd_cam->info.camera_id : std::string();
-  std::size_t bracket_size = 0;  // exposures per bracket, from the recorded settings when said
-  if (const auto e = sky_cam->settings.find("exposures_s"); e != sky_cam->settings.end())
-    bracket_size = static_cast<std::size_t>(std::count(e->second.begin(), e->second.end(), ',')) + 1;
-
-  capture::ReplayOptions ro;
-  ro.camera = hmd_half ? std::string() : sky_cam->dir;
-  capture::ReplaySource source(dir, ro);
+  const bool hmd_half = feed.hmd_half;
+  const std::size_t bracket_size = feed.bracket_size;
   runtime::SessionOptions so;
   // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
   so.sky_table.stride_px = args.value("stride").value_or("auto") == "auto"
@@ -352,7 +329,7 @@ int run_replay(const Argv& argv) {
   so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s);
   const bool no_skip = args.flag("no-skip");  // the naive loop: every bracket recombined, every plane
   if (no_skip) so.sky_unchanged_relative = so.sun_unchanged_relative = so.sun_unchanged_deg = 0;
-  const auto truth = read_truth(args.value("truth").value_or(dir + "/truth.jsonl"));
+  const auto truth = read_truth(args.value("truth").value_or(dir.empty() ? std::string() : dir + "/truth.jsonl"));
 
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
@@ -381,7 +358,7 @@ int run_replay(const Argv& argv) {
     vo.albedo = args.number_or("albedo", vo.albedo);
     vo.compositor.supersample = args.number_or("supersample", vo.compositor.supersample);
     view.emplace(hmd_model, *scene, planes, calib::surveyed_corners(site), vo);
-    hmd_truth = read_hmd_truth(dir + "/hmd_truth.jsonl");
+    if (!dir.empty()) hmd_truth = read_hmd_truth(dir + "/hmd_truth.jsonl");
     if (const auto p = args.value("poses")) {
       // An external pose stream (tracker, motion capture): T_enu_hmd per HMD frame sequence.
       if (!std::filesystem::exists(*p)) throw IoError("cannot open pose stream '" + *p + "'");
@@ -623,30 +600,23 @@ int run_replay(const Argv& argv) {
                    rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
     hmd_frames.push_back(rec);
   };
-  source.start();
   while (true) {
-    std::optional<capture::Frame> f;
-    try {
-      f = source.next(std::chrono::seconds(1));
-    } catch (const capture::EndOfStream&) {
-      break;
-    }
-    if (!f) continue;
-    if (hmd_half && f->camera_id == hmd_id) {
+    std::optional<FeedFrame> f = feed.next();
+    if (!f) break;
+    if (f->hmd) {
+      if (!hmd_half) continue;
       // A bracket whose exposures are all in is complete: measure it before this view.
       if (!pending.empty() && bracket_size > 0 && pending.size() >= bracket_size) flush();
-      hmd_step(*f);
+      hmd_step(f->frame);
       continue;
     }
-    if (f->camera_id != sky_id) continue;
-    if (f->bracket_index < 0) continue;  // not part of a bracket: not sky data for S_i
-    if (!pending.empty() && f->bracket_id != pending.front().bracket_id) flush();
-    pending.push_back(std::move(*f));
+    if (f->frame.bracket_index < 0) continue;  // not part of a bracket: not sky data for S_i
+    if (!pending.empty() && f->frame.bracket_id != pending.front().bracket_id) flush();
+    pending.push_back(std::move(f->frame));
   }
   flush();
-  source.stop();
   if (!args.flag("quiet")) std::fprintf(stderr, "\n");
-  if (!engine) throw InvalidArgument("recording '" + dir + "' holds no bracketed sky frames");
+  if (!engine) throw InvalidArgument(feed.title + ": no bracketed sky frames came");
 
   // The last good sky's planes, its dome plot with the sun's track, the timing chart, the report.
   std::vector<std::string> written;
@@ -666,15 +636,14 @@ int run_replay(const Argv& argv) {
   write_timing_svg((out / "timing.svg").string(), frames);
 
   const runtime::SessionSummary& s = engine->summary();
-  const capture::ReplayReport& rr = source.report();
+  const SourceSummary rr = feed.summary();
   std::ostringstream md;
-  md << "# Replay of " << dir << "\n\n"
+  md << "# " << feed.title << "\n\n"
      << "| brackets | measured | unchanged (recombination skipped) | held | stale | none | refused | time went back |\n"
      << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
      << "| " << s.brackets << " | " << s.measured << " | " << s.unchanged << " | " << s.held << " | " << s.stale << " | "
      << s.none << " | " << s.refused << " | " << s.time_went_backwards << " |\n\n"
-     << "Recording: " << rr.indexed << " frames indexed, " << rr.good << " good, " << rr.damaged << " damaged, "
-     << rr.sequence_gaps << " missing by sequence, " << rr.reorders << " reordered.\n\n"
+     << rr.line << "\n\n"
      << "Time: S_i + sun " << s.ms_sky_total << " ms, recombination " << s.ms_recombine_total << " ms in all.\n\n";
   if (compared) md << "Against the recording's truth: worst S_i RMS over " << compared << " brackets " << 100 * worst_S_rms << " %.\n\n";
   md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky and the sun](sky.svg)\n\n";
@@ -727,7 +696,7 @@ int run_replay(const Argv& argv) {
     md << "\n\n![per HMD frame time](hmd_timing.svg)\n\n![pose residuals](hmd_pose.svg)\n\n";
   }
   md << "## Events\n\n";
-  for (const auto& e : rr.events) md << "- " << e.camera << " line " << e.line << ": " << e.what << "\n";
+  for (const auto& e : rr.events) md << "- " << e << "\n";
   for (std::size_t k = 0; k < frames.size(); ++k)
     if (!frames[k].note.empty()) md << "- bracket " << k << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
   {
@@ -775,6 +744,78 @@ int run_replay(const Argv& argv) {
                 written.size(), hmd_half ? ", hmd.jsonl, frames/" : "");
   }
   return 0;
+}
+
+int run_replay(const Argv& argv) {
+  const Args args(argv, session_value_options({"camera", "hmd-camera", "truth"}), session_flags());
+  if (args.positionals().size() != 1) throw UsageError("replay: expected one recording directory");
+  const std::string dir = args.positionals()[0];
+  // The cameras' roles: the sky camera (--camera, else the one whose settings say role=sky,
+  // else cam0) and, with --scene, the HMD camera (--hmd-camera, else role=hmd).
+  const capture::RecordingIndex index = capture::read_recording_index(dir);
+  auto find_camera = [&](const std::string& name_or_role, bool by_role) -> const capture::CameraIndex* {
+    for (const auto& c : index.cameras) {
+      if (by_role) {
+        const auto r = c.settings.find("role");
+        if (r != c.settings.end() && r->second == name_or_role) return &c;
+      } else if (c.dir == name_or_role || c.info.camera_id == name_or_role) {
+        return &c;
+      }
+    }
+    return nullptr;
+  };
+  const capture::CameraIndex* sky_cam = args.value("camera") ? find_camera(*args.value("camera"), false) : find_camera("sky", true);
+  if (!sky_cam && !args.value("camera")) sky_cam = find_camera("cam0", false);
+  if (!sky_cam) throw InvalidArgument("recording '" + dir + "' has no sky camera '" + args.value("camera").value_or("cam0") + "'");
+  const bool hmd_half = args.value("scene").has_value();
+  const capture::CameraIndex* hmd_cam = nullptr;
+  if (hmd_half) {
+    hmd_cam = args.value("hmd-camera") ? find_camera(*args.value("hmd-camera"), false) : find_camera("hmd", true);
+    if (!hmd_cam)
+      throw InvalidArgument("recording '" + dir + "' has no HMD camera (" +
+                            (args.value("hmd-camera") ? "'" + *args.value("hmd-camera") + "'" : std::string("no role=hmd")) +
+                            "); give --hmd-camera camN");
+  }
+  const std::string sky_id = sky_cam->info.camera_id, hmd_id = hmd_cam ? hmd_cam->info.camera_id : std::string();
+  std::size_t bracket_size = 0;  // exposures per bracket, from the recorded settings when said
+  if (const auto e = sky_cam->settings.find("exposures_s"); e != sky_cam->settings.end())
+    bracket_size = static_cast<std::size_t>(std::count(e->second.begin(), e->second.end(), ',')) + 1;
+
+  capture::ReplayOptions ro;
+  ro.camera = hmd_half ? std::string() : sky_cam->dir;
+  capture::ReplaySource source(dir, ro);
+  SessionFeed feed;
+  feed.title = "Replay of " + dir;
+  feed.data_dir = dir;
+  feed.hmd_half = hmd_half;
+  feed.bracket_size = bracket_size;
+  source.start();
+  feed.next = [&]() -> std::optional<FeedFrame> {
+    while (true) {
+      std::optional<capture::Frame> f;
+      try {
+        f = source.next(std::chrono::seconds(1));
+      } catch (const capture::EndOfStream&) {
+        return std::nullopt;
+      }
+      if (!f) continue;
+      if (hmd_half && f->camera_id == hmd_id) return FeedFrame{true, std::move(*f)};
+      if (f->camera_id == sky_id) return FeedFrame{false, std::move(*f)};
+    }
+  };
+  feed.summary = [&]() {
+    const capture::ReplayReport& r = source.report();
+    SourceSummary out;
+    out.line = "Recording: " + std::to_string(r.indexed) + " frames indexed, " + std::to_string(r.good) + " good, " +
+               std::to_string(r.damaged) + " damaged, " + std::to_string(r.sequence_gaps) + " missing by sequence, " +
+               std::to_string(r.reorders) + " reordered.";
+    out.damaged = r.damaged;
+    for (const auto& e : r.events) out.events.push_back(e.camera + " line " + std::to_string(e.line) + ": " + e.what);
+    return out;
+  };
+  const int rc = run_session_loop(args, feed);
+  source.stop();
+  return rc;
 }
 
 }  // namespace skyshade::cli

@@ -1,0 +1,47 @@
+#pragma once
+// The session loop shared by `skyshade replay` (a recording) and `skyshade live` (cameras):
+// sky frames grouped into brackets -> S_i and the sun -> recombination; HMD frames -> pose ->
+// planes in view -> shading -> composite; per-frame records, the report and its plots.
+// docs/SESSION.md.
+#include <cstddef>
+#include <functional>
+#include <initializer_list>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "args.hpp"
+#include "skyshade/capture/frame.hpp"
+
+namespace skyshade::cli {
+
+struct FeedFrame {
+  bool hmd = false;      // false: a sky frame (bracket_id / bracket_index set)
+  capture::Frame frame;
+};
+
+// What the sources said, for the report.
+struct SourceSummary {
+  std::string line;                  // one sentence ("Recording: N frames indexed, ...")
+  std::uint64_t damaged = 0;
+  std::vector<std::string> events;   // gaps, reorders, drops, reconnects
+};
+
+struct SessionFeed {
+  std::string title;                 // the report's heading
+  std::string data_dir;              // a recording: defaults for radiometry.json, truth files
+  bool hmd_half = false;             // HMD frames come (with --scene and --site)
+  std::size_t bracket_size = 0;      // exposures per bracket when known (0: by bracket_id only)
+  std::function<std::optional<FeedFrame>()> next;  // nullopt: the end
+  std::function<SourceSummary()> summary;
+};
+
+// The loop; options as `skyshade replay`'s (docs/SESSION.md). Returns the exit code.
+int run_session_loop(const Args& args, SessionFeed& feed);
+
+// The value options and flags every session command takes, plus `extra`.
+std::set<std::string> session_value_options(std::initializer_list<const char*> extra);
+std::set<std::string> session_flags(std::initializer_list<const char*> extra = {});
+
+}  // namespace skyshade::cli
