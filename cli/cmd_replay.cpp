@@ -378,6 +378,8 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
   double pending_ms_sky = 0, pending_ms_recombine = 0;  // sky work since the last HMD frame
   double worst_pose_m = 0, worst_pose_deg = 0;
   std::optional<Eigen::Isometry3d> last_pose;
+  std::int64_t last_sky_wall_ns = 0;  // the last bracket measured (held skies keep the older one)
+  std::uint64_t hmd_sky_stale = 0;
   std::uint64_t shaded_sky_version = 0;
   std::vector<std::uint64_t> uploaded_version;
 
@@ -430,6 +432,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       engine.emplace(model, R_enu_cam, radiometry, basis, so);
     }
     runtime::SessionFrame f = engine->process(b);
+    if (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged) last_sky_wall_ns = b.t_ns;
     pending_ms_sky += f.ms_sky;
     pending_ms_recombine += f.ms_recombine;
     ordered_json j;
@@ -543,6 +546,13 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
         ++hmd_no_sky;
         state = "no_sky";
       } else {
+        // The sky's age at this frame: a lost sky camera leaves the last sky in use, flagged.
+        const double sky_age_s = static_cast<double>(frame.t.wall_ns - last_sky_wall_ns) * 1e-9;
+        j["sky_age_s"] = sky_age_s;
+        if (sky_age_s > so.max_sky_age_s) {
+          j["sky_stale"] = true;
+          ++hmd_sky_stale;
+        }
         std::vector<bool> visible = view->planes_in_view(pose.result.T_enu_hmd);
         if (no_skip) visible.assign(visible.size(), true);
         std::size_t shown = 0;
@@ -676,10 +686,11 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     write_pose_svg((out / "hmd_pose.svg").string(), hmd_frames);
     char row[512];
     md << "## HMD frames\n\n"
-       << "| frames | composited | pose lost (no surveyed tag) | before the first sky | refused | planes skipped (out of view) | model re-shaded |\n"
-       << "| --- | --- | --- | --- | --- | --- | --- |\n"
+       << "| frames | composited | pose lost (no surveyed tag) | before the first sky | refused | planes skipped (out of view) | model re-shaded | on a stale sky |\n"
+       << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
        << "| " << hmd_frames.size() << " | " << composited << " | " << hmd_pose_lost << " | " << hmd_no_sky << " | "
-       << hmd_refused << " | " << hmd_planes_skipped << " of " << hmd_planes_total << " | " << hmd_shaded << " |\n\n"
+       << hmd_refused << " | " << hmd_planes_skipped << " of " << hmd_planes_total << " | " << hmd_shaded << " | "
+       << hmd_sky_stale << " |\n\n"
        << "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n"
        << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
     const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", st_sky},     {"recombination", st_rec},
@@ -715,6 +726,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     j["refused"] = s.refused;
     j["time_went_backwards"] = s.time_went_backwards;
     j["frames_damaged"] = rr.damaged;
+    j["frames_dropped"] = rr.dropped;
     j["worst_S_rms"] = compared ? ordered_json(worst_S_rms) : ordered_json(nullptr);
     j["timings_ms"] = {{"sky_total", s.ms_sky_total}, {"recombine_total", s.ms_recombine_total}, {"wall", wall_s * 1e3}};
     j["written"] = written;
@@ -722,7 +734,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       auto js = [](const StageStats& v) { return ordered_json{{"mean", v.mean}, {"p95", v.p95}, {"max", v.max}}; };
       j["hmd"] = {{"frames", hmd_frames.size()}, {"composited", composited}, {"pose_lost", hmd_pose_lost},
                   {"no_sky", hmd_no_sky}, {"refused", hmd_refused}, {"planes_skipped", hmd_planes_skipped},
-                  {"planes_total", hmd_planes_total}, {"reshaded", hmd_shaded},
+                  {"planes_total", hmd_planes_total}, {"reshaded", hmd_shaded}, {"sky_stale", hmd_sky_stale},
                   {"ms", {{"sky", js(st_sky)}, {"recombine", js(st_rec)}, {"shade", js(st_shade)},
                           {"composite", js(st_comp)}, {"work", js(st_work)}, {"locate", js(st_locate)}}},
                   {"worst_pose_error", hmd_truth.empty() ? ordered_json(nullptr)

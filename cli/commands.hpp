@@ -43,6 +43,7 @@ int run_register(const Argv& args);
 int run_render(const Argv& args);
 // @anchor decl-session
 int run_replay(const Argv& args);
+int run_live(const Argv& args);
 int run_sky_record(const Argv& args);  // skyshade sky record (cmd_sky_record.cpp)
 int run_session(const Argv& args);
 int run_session_simulate(const Argv& args);  // skyshade session simulate

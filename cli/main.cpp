@@ -172,10 +172,14 @@ const std::vector<Command>& commands() {
       // @anchor commands-session (replay, live)
       {"replay", "a recorded session through the sky loop: brackets -> S_i and the sun -> alpha, with a report",
        "skyshade replay DIR (--sky-model SKY.cameramodel | --site SITE.json) --basis BASIS --out OUT\n"
+       "                [--scene SCENE.json --site SITE.json [--hmd-camera camN] [--hmd-model FILE] [--poses FILE]\n"
+       "                 [--albedo A] [--supersample S (1)] [--budget-ms MS (33)] [--no-frames]] [--no-skip]\n"
        "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
        "                [--stride N|auto] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
        "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
-       "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md.",
+       "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md; with --scene, per HMD\n"
+       "frame (pose from the site's surveyed tags -> shading -> composite) OUT/frames/NNNNNN.png, hmd.jsonl,\n"
+       "hmd_timing.svg and hmd_pose.svg.",
        run_replay},
       {"session", "simulate a whole site session with exact truth (the demo's recording)",
        "skyshade session simulate --model SKY.cameramodel --hmd-model HMD.cameramodel --lat DEG --lon DEG\n"
@@ -186,6 +190,14 @@ const std::vector<Command>& commands() {
        "Writes DIR/site.json, scene.json, wall.obj, sky.cameramodel, hmd.cameramodel and DIR/recording\n"
        "(cam0: raw sky brackets; cam1: the HMD's MJPEG frames) with truth.jsonl and hmd_truth.jsonl.",
        run_session},
+      {"live", "the session loop on live cameras: sky brackets + HMD frames -> composited frames and a report",
+       "skyshade live --sky aravis:ID|replay:DIR --hmd v4l2:/dev/videoN|replay:DIR --site SITE.json --scene SCENE.json\n"
+       "              --basis BASIS --radiometry SKY-RADIOMETRY.json --out OUT [--exposures-us A,B,.. (2,40,800,16000,320000)]\n"
+       "              [--settle-frames N] [--duration S] [--replay-speed X] [replay's loop options] [--json]\n"
+       "Two capture threads (the sky's bracket controller, the HMD camera) feed the replay loop; the newest HMD\n"
+       "frame is kept when processing falls behind (drops counted); a lost camera is reopened with backoff,\n"
+       "the last sky held and flagged. Ctrl-C ends it cleanly. Writes what replay writes.",
+       run_live},
       {"demo", "the main job on bundled data: sun track over the dome, seen by the sky camera",
        "skyshade demo [--model FILE] [--date YYYY-MM-DD] [--lat DEG --lon DEG --height M]\n"
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",

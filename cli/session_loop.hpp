@@ -25,6 +25,7 @@ struct FeedFrame {
 struct SourceSummary {
   std::string line;                  // one sentence ("Recording: N frames indexed, ...")
   std::uint64_t damaged = 0;
+  std::uint64_t dropped = 0;         // frames the session let go (live: processing fell behind)
   std::vector<std::string> events;   // gaps, reorders, drops, reconnects
 };
 

@@ -130,6 +130,29 @@ class DemoSession(unittest.TestCase):
         self.assertEqual(len(refused), 1)
         self.assertTrue(refused[0]["note"])
 
+    def test_live_runs_the_same_loop_from_two_capture_threads(self):
+        # Both cameras from the recording (its role=sky and role=hmd streams), paced in real
+        # time 300x faster: the capture threads, the queue and its drop policy run as on site.
+        out = os.path.join(self.tmp.name, "live")
+        s = self.session
+        p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--hmd", "replay:" + os.path.join(s, "recording"),
+                "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
+                "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--replay-speed", "300",
+                "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        j = last_json(p)
+        self.assertEqual(j["brackets"], 7)
+        h = j["hmd"]
+        # Every HMD frame is either processed or counted as dropped (processing fell behind).
+        self.assertEqual(h["frames"] + j["frames_dropped"], 21)
+        self.assertGreaterEqual(h["composited"], 7)  # at least one per bracket, even under a sanitizer
+        self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
+        # Without the radiometry a live session cannot start: said, exit 2.
+        p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--sky-model", os.path.join(s, "sky.cameramodel"),
+                "--basis", self.basis, "--out", out, "--duration", "1")
+        self.assertEqual(p.returncode, 2, p.stderr)
+        self.assertIn("--radiometry", p.stderr)
+
     def test_bad_inputs_get_a_clear_message(self):
         out = os.path.join(self.tmp.name, "bad")
         p = run("replay", os.path.join(self.session, "recording"), "--scene", os.path.join(self.session, "scene.json"),
