@@ -12,6 +12,10 @@
 
 #include "args.hpp"
 #include "commands.hpp"
+#include "session_loop.hpp"
+#include "skyshade/capture/recording.hpp"
+#include "skyshade/capture/replay.hpp"
+#include "skyshade/luminance/sky_cells.hpp"
 #include "svg.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/registration.hpp"
@@ -303,12 +307,88 @@ void write_svg(const std::string& path, const calib::SkyOrientationResult* sky,
   svg.save(path);
 }
 
+// The sun's track from a recording's sky brackets: each complete bracket measured with the
+// camera frame standing in for ENU (R = identity), so the sun's measured direction is dir_cam;
+// its wall time is the bracket's first frame's. A bracket without a visible disc gives a NaN
+// sighting, which the registration reports as such. `brackets` gets one line per bracket.
+std::vector<calib::SunSighting> sun_track_from_recording(const std::string& dir, const calib::CameraModel& sky_model,
+                                                         const std::string& radiometry_path, double sigma_deg,
+                                                         ordered_json* brackets) {
+  const capture::RecordingIndex index = capture::read_recording_index(dir);
+  std::string cam;
+  for (const auto& c : index.cameras)
+    if (const auto r = c.settings.find("role"); r != c.settings.end() && r->second == "sky") cam = c.dir;
+  if (cam.empty()) cam = "cam0";
+  luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
+  capture::ReplayOptions ro;
+  ro.camera = cam;
+  capture::ReplaySource source(dir, ro);
+  std::optional<luminance::SkyTable> table;
+  luminance::BracketWorkspace workspace;
+  std::vector<calib::SunSighting> out;
+  std::vector<capture::Frame> pending;
+  auto flush = [&]() {
+    if (pending.empty()) return;
+    ordered_json line;
+    line["bracket_id"] = pending.front().bracket_id;
+    line["wall_ns"] = pending.front().t.wall_ns;
+    calib::SunSighting s;
+    s.wall_ns = pending.front().t.wall_ns;
+    s.sigma_deg = sigma_deg;
+    s.dir_cam = Eigen::Vector3d::Constant(std::nan(""));
+    try {
+      std::vector<luminance::BracketFrame> frames;
+      for (const capture::Frame& f : pending) {
+        if (f.status != capture::FrameStatus::Good) throw InvalidArgument(std::string("a frame ") + capture::to_string(f.status));
+        frames.push_back(bracket_frame_of(f));
+      }
+      if (!table) {
+        luminance::SkyTableOptions to;
+        const std::string cfa = cfa_of(pending.front().format);
+        if (cfa != "none") radiometry.cfa = cfa;
+        to.cfa = luminance::cfa_from_string(radiometry.cfa);
+        to.stride_px = luminance::auto_stride_px(sky_model, to.cfa);
+        table.emplace(luminance::SkyTable::build(sky_model, Eigen::Matrix3d::Identity(), luminance::Dome::from_spec("geodesic:2"), to));
+      }
+      const luminance::SkyMeasurement m = luminance::measure_sky_bracket(*table, frames, radiometry, {}, &workspace);
+      if (m.sun.visible) {
+        s.dir_cam = m.sun.dir_enu;  // R = identity: the camera frame
+        line["centroid_px"] = {m.sun.centroid_px.x(), m.sun.centroid_px.y()};
+        line["dir_cam"] = {s.dir_cam.x(), s.dir_cam.y(), s.dir_cam.z()};
+      }
+      line["sun"] = m.sun.visible;
+    } catch (const Error& e) {
+      line["sun"] = false;
+      line["note"] = e.what();
+    }
+    if (brackets) brackets->push_back(line);
+    out.push_back(s);
+    pending.clear();
+  };
+  source.start();
+  while (true) {
+    std::optional<capture::Frame> f;
+    try {
+      f = source.next(std::chrono::seconds(1));
+    } catch (const capture::EndOfStream&) {
+      break;
+    }
+    if (!f || f->bracket_index < 0) continue;
+    if (!pending.empty() && f->bracket_id != pending.front().bracket_id) flush();
+    pending.push_back(std::move(*f));
+  }
+  flush();
+  source.stop();
+  if (out.empty()) throw InvalidArgument("recording '" + dir + "' holds no sky brackets (camera " + cam + ")");
+  return out;
+}
+
 }  // namespace
 
 int run_register(const Argv& argv) {
   const Args args(argv,
                   {"site", "sun-track", "tags", "out", "corner-sigma-px", "max-heading-sigma-deg",
-                   "min-track-span-deg", "delta-t", "svg"},
+                   "min-track-span-deg", "delta-t", "svg", "recording", "radiometry", "sun-sigma-deg"},
                   {"json"});
   const std::string site_path = args.required("site");
   const std::string out_path = args.required("out");
@@ -348,17 +428,34 @@ int run_register(const Argv& argv) {
   }
 
   // Sky camera orientation.
-  if (const auto track_path = args.value("sun-track")) {
+  if (args.value("sun-track") && args.value("recording"))
+    throw UsageError("give the sun's track once: --sun-track FILE or --recording DIR");
+  if (args.value("sun-track") || args.value("recording")) {
     std::optional<calib::CameraModel> sky_model;
     if (!site.sky_camera_model.empty()) sky_model = calib::CameraModel::load(site.sky_camera_model);
-    track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+    std::string track_source;
+    ordered_json brackets = ordered_json::array();
+    if (const auto track_path = args.value("sun-track")) {
+      track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+      track_source = *track_path;
+    } else {
+      const std::string dir = *args.value("recording");
+      if (!sky_model) throw InvalidArgument(site_path + ": cameras.sky is needed to find the sun in a recording");
+      const double sigma = args.number_or("sun-sigma-deg", 0.03);
+      if (!(sigma > 0)) throw UsageError("--sun-sigma-deg must be > 0");
+      std::cerr << "sky camera: finding the sun in the brackets of " << dir << " ...\n";
+      track = sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma,
+                                       &brackets);
+      track_source = dir;
+    }
     calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
     so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
     so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
     if (args.value("delta-t")) so.sun.delta_t_s = args.number("delta-t");
     const calib::SkyOrientationResult r = calib::estimate_sky_orientation(track, so);
     report["sky_camera"] = sky_json(r);
-    report["sky_camera"]["sun_track"] = *track_path;
+    report["sky_camera"]["sun_track"] = track_source;
+    if (!brackets.empty()) report["sky_camera"]["brackets"] = brackets;
     sky_result = r;
     if (!r.ok()) refused.push_back("sky camera: " + r.message);
     std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";

@@ -34,11 +34,6 @@
 #include "svg.hpp"
 
 namespace skyshade::cli {
-namespace {
-
-using nlohmann::ordered_json;
-
-ordered_json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
 // The colour filter array a raw pixel format implies ("none" for mono and RGB).
 std::string cfa_of(capture::PixelFormat f) {
@@ -75,6 +70,46 @@ luminance::BracketFrame bracket_frame_of(const capture::Frame& f) {
   }
   return b;
 }
+
+// A recorded HMD frame as RGB: MJPEG decoded, RGB8 as is, Mono8 repeated. InvalidArgument for
+// what cannot be a view (wrong size for the lens model, an undecodable JPEG, other formats).
+runtime::RgbImage rgb_of(const capture::Frame& f, int width, int height) {
+  runtime::RgbImage out;
+  const std::string what = f.camera_id + "#" + std::to_string(f.sequence);
+  cv::Mat rgb;
+  if (f.format == capture::PixelFormat::Mjpeg) {
+    cv::Mat bgr;
+    try {
+      bgr = cv::imdecode(cv::Mat(1, static_cast<int>(f.data.size()), CV_8UC1, const_cast<std::uint8_t*>(f.data.data())),
+                         cv::IMREAD_COLOR);
+    } catch (const cv::Exception& e) {
+      throw InvalidArgument("frame " + what + ": JPEG not decodable: " + e.what());
+    }
+    if (bgr.empty()) throw InvalidArgument("frame " + what + ": JPEG not decodable");
+    cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  } else if (f.format == capture::PixelFormat::Rgb8 || f.format == capture::PixelFormat::Mono8) {
+    const int channels = f.format == capture::PixelFormat::Rgb8 ? 3 : 1;
+    if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * static_cast<std::size_t>(channels))
+      throw InvalidArgument("frame " + what + ": " + std::to_string(f.data.size()) + " bytes for its size");
+    const cv::Mat m(f.height, f.width, channels == 3 ? CV_8UC3 : CV_8UC1, const_cast<std::uint8_t*>(f.data.data()));
+    if (channels == 3) rgb = m.clone();
+    else cv::cvtColor(m, rgb, cv::COLOR_GRAY2RGB);
+  } else {
+    throw InvalidArgument("frame " + what + ": " + capture::to_string(f.format) + " is not an HMD view format (MJPEG, RGB8, Mono8)");
+  }
+  if (rgb.cols != width || rgb.rows != height)
+    throw InvalidArgument("frame " + what + " is " + std::to_string(rgb.cols) + "x" + std::to_string(rgb.rows) +
+                          ", the HMD model's imager " + std::to_string(width) + "x" + std::to_string(height));
+  out.width = rgb.cols, out.height = rgb.rows;
+  out.rgb.assign(rgb.data, rgb.data + rgb.total() * 3);
+  return out;
+}
+
+namespace {
+
+using nlohmann::ordered_json;
+
+ordered_json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
 struct TruthLine {
   std::vector<double> S;
@@ -143,40 +178,6 @@ void write_timing_svg(const std::string& path, const std::vector<runtime::Sessio
   svg.save(path);
 }
 
-
-// A recorded HMD frame as RGB: MJPEG decoded, RGB8 as is, Mono8 repeated. InvalidArgument for
-// what cannot be a view (wrong size for the lens model, an undecodable JPEG, other formats).
-runtime::RgbImage rgb_of(const capture::Frame& f, int width, int height) {
-  runtime::RgbImage out;
-  const std::string what = f.camera_id + "#" + std::to_string(f.sequence);
-  cv::Mat rgb;
-  if (f.format == capture::PixelFormat::Mjpeg) {
-    cv::Mat bgr;
-    try {
-      bgr = cv::imdecode(cv::Mat(1, static_cast<int>(f.data.size()), CV_8UC1, const_cast<std::uint8_t*>(f.data.data())),
-                         cv::IMREAD_COLOR);
-    } catch (const cv::Exception& e) {
-      throw InvalidArgument("frame " + what + ": JPEG not decodable: " + e.what());
-    }
-    if (bgr.empty()) throw InvalidArgument("frame " + what + ": JPEG not decodable");
-    cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-  } else if (f.format == capture::PixelFormat::Rgb8 || f.format == capture::PixelFormat::Mono8) {
-    const int channels = f.format == capture::PixelFormat::Rgb8 ? 3 : 1;
-    if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * static_cast<std::size_t>(channels))
-      throw InvalidArgument("frame " + what + ": " + std::to_string(f.data.size()) + " bytes for its size");
-    const cv::Mat m(f.height, f.width, channels == 3 ? CV_8UC3 : CV_8UC1, const_cast<std::uint8_t*>(f.data.data()));
-    if (channels == 3) rgb = m.clone();
-    else cv::cvtColor(m, rgb, cv::COLOR_GRAY2RGB);
-  } else {
-    throw InvalidArgument("frame " + what + ": " + capture::to_string(f.format) + " is not an HMD view format (MJPEG, RGB8, Mono8)");
-  }
-  if (rgb.cols != width || rgb.rows != height)
-    throw InvalidArgument("frame " + what + " is " + std::to_string(rgb.cols) + "x" + std::to_string(rgb.rows) +
-                          ", the HMD model's imager " + std::to_string(width) + "x" + std::to_string(height));
-  out.width = rgb.cols, out.height = rgb.rows;
-  out.rgb.assign(rgb.data, rgb.data + rgb.total() * 3);
-  return out;
-}
 
 void write_png(const std::string& path, const runtime::RgbImage& im) {
   const cv::Mat rgb(im.height, im.width, CV_8UC3, const_cast<std::uint8_t*>(im.rgb.data()));

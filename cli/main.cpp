@@ -150,11 +150,13 @@ const std::vector<Command>& commands() {
        run_cameras},
       // @anchor commands-register (register)
       {"register", "site registration: model placement, sky camera heading from the sun, HMD pose from tags",
-       "skyshade register --site SITE.json [--sun-track TRACK.csv] [--tags TAGS.json] --out REGISTRATION.json\n"
+       "skyshade register --site SITE.json [--sun-track TRACK.csv | --recording DIR [--radiometry FILE]\n"
+       "                  [--sun-sigma-deg S (0.03)]] [--tags TAGS.json] --out REGISTRATION.json\n"
        "                  [--json] [--corner-sigma-px S] [--max-heading-sigma-deg D] [--min-track-span-deg D]\n"
        "                  [--delta-t S] [--svg RESIDUALS.svg]\n"
        "TRACK.csv: 'wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg' (sun directions in the sky camera)\n"
        "or 'wall_time_iso8601,u_px,v_px,sigma_px' (sun centroids, through the site's sky model).\n"
+       "--recording: the sun found in each of the recording's sky brackets (role=sky or cam0) instead.\n"
        "TAGS.json: {\"detections\": [{\"id\": N, \"corners\": [[x, y] x 4]}]}. docs/REGISTRATION.md.\n"
        "Exit 1 when a requested part is refused (the file is still written, with the reasons).",
        run_register},

@@ -13,6 +13,8 @@
 
 #include "args.hpp"
 #include "skyshade/capture/frame.hpp"
+#include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/runtime/compositor.hpp"
 
 namespace skyshade::cli {
 
@@ -40,6 +42,11 @@ struct SessionFeed {
 
 // The loop; options as `skyshade replay`'s (docs/SESSION.md). Returns the exit code.
 int run_session_loop(const Args& args, SessionFeed& feed);
+
+// Recorded frames as the loop's inputs. InvalidArgument for what they cannot be.
+std::string cfa_of(capture::PixelFormat format);                 // "RGGB", ..., "none"
+luminance::BracketFrame bracket_frame_of(const capture::Frame& frame);  // raw mono / Bayer / RGB
+runtime::RgbImage rgb_of(const capture::Frame& frame, int width, int height);  // MJPEG, RGB8, Mono8
 
 // The value options and flags every session command takes, plus `extra`.
 std::set<std::string> session_value_options(std::initializer_list<const char*> extra);

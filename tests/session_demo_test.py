@@ -153,6 +153,40 @@ class DemoSession(unittest.TestCase):
         self.assertEqual(p.returncode, 2, p.stderr)
         self.assertIn("--radiometry", p.stderr)
 
+    def test_register_finds_the_sky_cameras_heading_from_a_recorded_sun_track(self):
+        # 30 minutes of clear sky, one 3-exposure bracket a minute, the camera turned to heading
+        # 37.25 deg (its image's top edge): the sun found in every bracket, against our SPA.
+        import math
+        H = math.radians(37.25)
+        top = (math.sin(H), math.cos(H), 0.0)
+        y = (-top[0], -top[1], 0.0)
+        x = (y[1], -y[0], 0.0)  # y x up
+        R = ",".join("%.15f" % v for v in (x[0], y[0], 0, x[1], y[1], 0, 0, 0, 1))
+        rec = os.path.join(self.tmp.name, "track")
+        p = run("sky", "record", "--model", os.path.join(self.session, "sky.cameramodel"), "--R-enu-cam", R,
+                "--lat", "34.47", "--lon", "135.81", "--height", "140", "--time", "2026-06-21T09:00:00+09:00",
+                "--interval-s", "60", "--brackets", "31", "--exposures-us", "2,40,800", "--dome", "geodesic:2",
+                "--out", rec)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        out = os.path.join(self.tmp.name, "reg.json")
+        # 768 px across 200 deg: a sun centroid to ~0.09 deg, a 7-deg track: the heading to ~0.2 deg
+        # (1 sigma, what the solver reports); its actual error is far smaller.
+        p = run("register", "--site", os.path.join(self.session, "site.json"), "--recording", rec, "--sun-sigma-deg", "0.09",
+                "--max-heading-sigma-deg", "0.3", "--out", out, "--json")
+        self.assertEqual(p.returncode, 0, p.stderr)
+        sky = last_json(p)["sky_camera"]
+        self.assertEqual(sky["status"], "ok")
+        self.assertLess(abs(sky["heading_deg"] - 37.25), 0.05)
+        self.assertEqual(len(sky["brackets"]), 31)
+        self.assertTrue(all(b["sun"] for b in sky["brackets"]))
+        # The demo's own sky: the disc in 4 brackets over 15 minutes: refused, the file says why.
+        p = run("register", "--site", os.path.join(self.session, "site.json"), "--recording",
+                os.path.join(self.session, "recording"), "--out", out, "--json")
+        self.assertEqual(p.returncode, 1, p.stderr)
+        j = json.loads(read_text(out))
+        self.assertNotEqual(j["sky_camera"]["status"], "ok")
+        self.assertTrue(j["sky_camera"]["message"])
+
     def test_bad_inputs_get_a_clear_message(self):
         out = os.path.join(self.tmp.name, "bad")
         p = run("replay", os.path.join(self.session, "recording"), "--scene", os.path.join(self.session, "scene.json"),
