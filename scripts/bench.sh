@@ -9,3 +9,6 @@ for b in bench_sun bench_camera_model bench_dome; do
   echo "== $b"
   build/release/bench/$b "$@"
 done
+# The end-to-end benchmark replays the demo session through the CLI (docs/BENCHMARKS.md "Session").
+echo "== bench_session"
+build/release/bench/bench_session build/release/cli/skyshade fixtures/demo-session
