@@ -21,6 +21,8 @@
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "session_loop.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/site_file.hpp"
 #include "skyshade/capture/bracket.hpp"
 #include "skyshade/capture/open_source.hpp"
 #include "skyshade/capture/recording.hpp"
@@ -32,23 +34,23 @@ namespace {
 std::atomic<bool> g_interrupted{false};
 extern "C" void on_live_sigint(int) { g_interrupted.store(true); }
 
-// The frames between the capture threads and the loop. HMD frames beyond `max_hmd` waiting are
-// dropped oldest first (counted); sky frames are never dropped (a bracket is small and rare).
+// The frames between the capture threads and the loop: the sky's in order, never dropped (a
+// bracket is small and rare); of the HMD's only the newest waits (a late frame is worth nothing
+// to a wearer), the one it replaces counted as dropped. Every operation is O(1) under the lock,
+// so a camera delivering faster than the loop can take cannot starve it.
 class FrameQueue {
  public:
-  explicit FrameQueue(std::size_t max_hmd) : max_hmd_(max_hmd) {}
   void push(FeedFrame f) {
-    std::lock_guard lock(m_);
-    if (f.hmd) {
-      std::size_t waiting = 0;
-      for (const auto& q : q_) waiting += q.hmd ? 1 : 0;
-      if (waiting >= max_hmd_) {
-        const auto it = std::find_if(q_.begin(), q_.end(), [](const FeedFrame& q) { return q.hmd; });
-        q_.erase(it);
-        ++hmd_dropped_;
+    std::optional<FeedFrame> replaced;  // freed after the lock is let go (a frame is megabytes)
+    {
+      std::lock_guard lock(m_);
+      if (f.hmd) {
+        if (hmd_) ++hmd_dropped_, replaced = std::move(hmd_);
+        hmd_ = std::move(f);
+      } else {
+        sky_.push_back(std::move(f));
       }
     }
-    q_.push_back(std::move(f));
     cv_.notify_one();
   }
   void producer_done() {
@@ -56,14 +58,25 @@ class FrameQueue {
     ++done_;
     cv_.notify_one();
   }
-  // Blocks until a frame, or every producer done and nothing left (nullopt), or interrupted.
+  // The older of the next sky frame and the waiting HMD frame; nullopt once every producer is
+  // done and nothing is left (or on Ctrl-C with nothing left).
   std::optional<FeedFrame> pop(int producers) {
     std::unique_lock lock(m_);
-    while (q_.empty() && done_ < producers && !g_interrupted.load()) cv_.wait_for(lock, std::chrono::milliseconds(100));
-    if (q_.empty()) return std::nullopt;
-    FeedFrame f = std::move(q_.front());
-    q_.pop_front();
-    return f;
+    while (sky_.empty() && !hmd_ && done_ < producers && !g_interrupted.load())
+      cv_.wait_for(lock, std::chrono::milliseconds(100));
+    const bool sky_first =
+        !sky_.empty() && (!hmd_ || sky_.front().frame.t.host_monotonic_ns <= hmd_->frame.t.host_monotonic_ns);
+    if (sky_first) {
+      FeedFrame f = std::move(sky_.front());
+      sky_.pop_front();
+      return f;
+    }
+    if (hmd_) {
+      std::optional<FeedFrame> f = std::move(hmd_);
+      hmd_.reset();
+      return f;
+    }
+    return std::nullopt;
   }
   std::uint64_t hmd_dropped() const {
     std::lock_guard lock(m_);
@@ -73,8 +86,8 @@ class FrameQueue {
  private:
   mutable std::mutex m_;
   std::condition_variable cv_;
-  std::deque<FeedFrame> q_;
-  std::size_t max_hmd_;
+  std::deque<FeedFrame> sky_;
+  std::optional<FeedFrame> hmd_;
   std::uint64_t hmd_dropped_ = 0;
   int done_ = 0;
 };
@@ -90,8 +103,9 @@ struct Events {
 };
 
 // A replay:DIR spec gets the recording's stream of that role (else its first camera).
-capture::OpenOptions open_options_for(const std::string& spec, const std::string& role, double speed) {
-  capture::OpenOptions o;
+capture::OpenOptions open_options_for(const std::string& spec, const std::string& role, double speed,
+                                      const capture::OpenOptions& base) {
+  capture::OpenOptions o = base;
   if (spec.rfind("replay:", 0) == 0) {
     const capture::RecordingIndex index = capture::read_recording_index(spec.substr(7));
     for (const auto& c : index.cameras)
@@ -106,7 +120,8 @@ capture::OpenOptions open_options_for(const std::string& spec, const std::string
 }  // namespace
 
 int run_live(const Argv& argv) {
-  const Args args(argv, session_value_options({"sky", "hmd", "exposures-us", "duration", "replay-speed", "settle-frames"}),
+  const Args args(argv, session_value_options({"sky", "hmd", "exposures-us", "duration", "replay-speed", "settle-frames",
+                                               "hmd-format"}),
                   session_flags());
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const std::string sky_spec = args.required("sky");
@@ -130,20 +145,31 @@ int run_live(const Argv& argv) {
 
   g_interrupted.store(false);
   const auto previous = std::signal(SIGINT, on_live_sigint);
-  FrameQueue queue(4);
+  FrameQueue queue;
   Events events;
   std::atomic<bool> stop{false};
-  const auto t_start = std::chrono::steady_clock::now();
+  auto t_start = std::chrono::steady_clock::now();
   auto time_up = [&]() {
     return g_interrupted.load() || stop.load() ||
            (duration_s > 0 && std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > duration_s);
   };
   // Opens a camera, reopening with backoff (0.5 s doubling to 8 s) while it cannot be.
+  // The HMD camera is asked for its lens model's imager size (and --hmd-format, e.g. MJPEG).
+  capture::OpenOptions hmd_open;
+  if (hmd_spec) {
+    if (const auto f = args.value("hmd-format")) hmd_open.pixel_format = capture::pixel_format_from_string(*f);
+    std::string hmd_model_path = args.value("hmd-model").value_or("");
+    if (hmd_model_path.empty() && args.value("site")) hmd_model_path = calib::load_site_file(*args.value("site")).hmd_camera_model;
+    if (!hmd_model_path.empty()) {
+      const calib::CameraModel m = calib::CameraModel::load(hmd_model_path);
+      hmd_open.width = m.width_px(), hmd_open.height = m.height_px();
+    }
+  }
   auto open_with_backoff = [&](const std::string& spec, const std::string& role) -> std::unique_ptr<capture::FrameSource> {
     double wait_s = 0.5;
     while (!time_up()) {
       try {
-        return capture::open_source(spec, open_options_for(spec, role, speed));
+        return capture::open_source(spec, open_options_for(spec, role, speed, role == "hmd" ? hmd_open : capture::OpenOptions{}));
       } catch (const Error& e) {
         events.add(role + " camera " + spec + " cannot be opened: " + e.what() + "; retrying in " + format_value(wait_s) + " s", quiet);
         std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));
@@ -153,7 +179,7 @@ int run_live(const Argv& argv) {
     return nullptr;
   };
 
-  std::thread sky_thread([&]() {
+  auto sky_loop = [&]() {
     while (!time_up()) {
       std::unique_ptr<capture::FrameSource> src = open_with_backoff(sky_spec, "sky");
       if (!src) break;
@@ -181,8 +207,8 @@ int run_live(const Argv& argv) {
       }
     }
     queue.producer_done();
-  });
-  std::thread hmd_thread([&]() {
+  };
+  auto hmd_loop = [&]() {
     while (hmd_spec && !time_up()) {
       std::unique_ptr<capture::FrameSource> src = open_with_backoff(*hmd_spec, "hmd");
       if (!src) break;
@@ -201,13 +227,26 @@ int run_live(const Argv& argv) {
       }
     }
     queue.producer_done();
-  });
+  };
+  std::thread sky_thread, hmd_thread;
 
   SessionFeed feed;
   feed.title = "Live session: sky " + sky_spec + (hmd_spec ? ", HMD " + *hmd_spec : std::string());
   feed.hmd_half = hmd_spec.has_value();
   feed.bracket_size = exposures_s.size();
-  feed.next = [&]() { return queue.pop(2); };
+  feed.live = !hmd_spec || hmd_spec->rfind("replay:", 0) != 0;
+  // Capture starts when the loop asks for its first frame: its set-up (sky table, EGL, the
+  // compositor's first frame) is then over, and --duration counts capture time.
+  bool started = false;
+  feed.next = [&]() {
+    if (!started) {
+      started = true;
+      t_start = std::chrono::steady_clock::now();
+      sky_thread = std::thread(sky_loop);
+      hmd_thread = std::thread(hmd_loop);
+    }
+    return queue.pop(2);
+  };
   feed.summary = [&]() {
     SourceSummary s;
     s.line = "Live: " + std::to_string(queue.hmd_dropped()) + " HMD frame(s) dropped because processing fell behind" +
@@ -222,14 +261,14 @@ int run_live(const Argv& argv) {
     rc = run_session_loop(args, feed);
   } catch (...) {
     stop.store(true);
-    sky_thread.join();
-    hmd_thread.join();
+    if (sky_thread.joinable()) sky_thread.join();
+    if (hmd_thread.joinable()) hmd_thread.join();
     std::signal(SIGINT, previous);
     throw;
   }
   stop.store(true);
-  sky_thread.join();
-  hmd_thread.join();
+  if (sky_thread.joinable()) sky_thread.join();
+  if (hmd_thread.joinable()) hmd_thread.join();
   std::signal(SIGINT, previous);
   return rc;
 }

@@ -18,6 +18,8 @@
 #include "skyshade/luminance/sky_cells.hpp"
 #include "svg.hpp"
 #include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/detect.hpp"
+#include "skyshade/runtime/hmd_view.hpp"
 #include "skyshade/calib/registration.hpp"
 #include "skyshade/calib/site_file.hpp"
 #include "skyshade/calib/time.hpp"
@@ -459,6 +461,72 @@ int run_register(const Argv& argv) {
     sky_result = r;
     if (!r.ok()) refused.push_back("sky camera: " + r.message);
     std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
+  }
+
+  // The HMD's pose in every frame of the recording's HMD camera (role=hmd), from the tags in view.
+  if (const auto dir = args.value("recording"); dir && !site.hmd_camera_model.empty()) {
+    const capture::RecordingIndex index = capture::read_recording_index(*dir);
+    std::string cam;
+    for (const auto& c : index.cameras)
+      if (const auto r = c.settings.find("role"); r != c.settings.end() && r->second == "hmd") cam = c.dir;
+    if (!cam.empty()) {
+      const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
+      const std::vector<calib::SurveyedCorner> survey = calib::surveyed_corners(site);
+      calib::HmdPoseOptions po;
+      po.corner_sigma_px = args.number_or("corner-sigma-px", po.corner_sigma_px);
+      capture::ReplayOptions ro;
+      ro.camera = cam;
+      capture::ReplaySource source(*dir, ro);
+      ordered_json poses = ordered_json::array();
+      std::optional<Eigen::Isometry3d> seed;
+      std::size_t ok = 0, n = 0;
+      source.start();
+      while (true) {
+        std::optional<capture::Frame> f;
+        try {
+          f = source.next(std::chrono::seconds(1));
+        } catch (const capture::EndOfStream&) {
+          break;
+        }
+        if (!f) continue;
+        ++n;
+        ordered_json line;
+        line["sequence"] = f->sequence;
+        line["wall_ns"] = f->t.wall_ns;
+        try {
+          if (f->status != capture::FrameStatus::Good) throw InvalidArgument(std::string("frame ") + capture::to_string(f->status));
+          const runtime::RgbImage rgb = rgb_of(*f, hmd.width_px(), hmd.height_px());
+          const calib::GrayImage g = runtime::to_gray(rgb);
+          std::vector<calib::TagObservation> tags;
+          for (const calib::TagDetection& d : calib::detect_tags(g, "tag36h11"))
+            if (site.tag_corner(d.id, 0)) tags.push_back({d.id, d.corners_px});
+          const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, tags, survey, po, seed);
+          line["status"] = std::string(calib::to_string(r.status));
+          line["message"] = r.message;
+          line["tags"] = tags.size();
+          if (r.ok()) {
+            ++ok;
+            seed = r.T_enu_hmd;
+            line["T_enu_hmd"] = matrix_json(r.T_enu_hmd.matrix());
+            line["rms_px"] = r.rms_px;
+            line["position_sigma_m"] = {r.position_sigma_m.x(), r.position_sigma_m.y(), r.position_sigma_m.z()};
+            line["rotation_sigma_deg"] = {r.rotation_sigma_deg.x(), r.rotation_sigma_deg.y(), r.rotation_sigma_deg.z()};
+          } else {
+            seed.reset();
+          }
+        } catch (const Error& e) {
+          line["status"] = "refused";
+          line["message"] = e.what();
+          seed.reset();
+        }
+        poses.push_back(line);
+        std::fprintf(stderr, "\rhmd: frame %zu, %zu posed", n, ok);
+      }
+      source.stop();
+      std::fprintf(stderr, "\n");
+      report["hmd_poses"] = {{"camera", cam}, {"frames", n}, {"posed", ok}, {"poses", poses}};
+      std::cerr << "hmd: " << ok << " of " << n << " frames posed from the surveyed tags\n";
+    }
   }
 
   // HMD pose from one frame's detections.

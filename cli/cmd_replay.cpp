@@ -20,6 +20,7 @@
 #include "dome_plot.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/site_file.hpp"
+#include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/replay.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
@@ -87,6 +88,20 @@ runtime::RgbImage rgb_of(const capture::Frame& f, int width, int height) {
     }
     if (bgr.empty()) throw InvalidArgument("frame " + what + ": JPEG not decodable");
     cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  } else if (f.format == capture::PixelFormat::Yuyv) {
+    if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * 2)
+      throw InvalidArgument("frame " + what + ": " + std::to_string(f.data.size()) + " bytes for its size");
+    const cv::Mat m(f.height, f.width, CV_8UC2, const_cast<std::uint8_t*>(f.data.data()));
+    cv::cvtColor(m, rgb, cv::COLOR_YUV2RGB_YUY2);
+  } else if (f.format == capture::PixelFormat::Mono16) {
+    // The sensor's value in the low bits_per_sample bits: its top 8 bits as the grey view.
+    if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * 2)
+      throw InvalidArgument("frame " + what + ": " + std::to_string(f.data.size()) + " bytes for its size");
+    const int shift = std::clamp(f.bits_per_sample > 0 ? f.bits_per_sample - 8 : 8, 0, 8);
+    cv::Mat g(f.height, f.width, CV_8UC1);
+    for (std::size_t p = 0; p < g.total(); ++p)
+      g.data[p] = static_cast<std::uint8_t>(std::min(255, (f.data[2 * p] | (f.data[2 * p + 1] << 8)) >> shift));
+    cv::cvtColor(g, rgb, cv::COLOR_GRAY2RGB);
   } else if (f.format == capture::PixelFormat::Rgb8 || f.format == capture::PixelFormat::Mono8) {
     const int channels = f.format == capture::PixelFormat::Rgb8 ? 3 : 1;
     if (f.data.size() != static_cast<std::size_t>(f.width) * static_cast<std::size_t>(f.height) * static_cast<std::size_t>(channels))
@@ -95,7 +110,7 @@ runtime::RgbImage rgb_of(const capture::Frame& f, int width, int height) {
     if (channels == 3) rgb = m.clone();
     else cv::cvtColor(m, rgb, cv::COLOR_GRAY2RGB);
   } else {
-    throw InvalidArgument("frame " + what + ": " + capture::to_string(f.format) + " is not an HMD view format (MJPEG, RGB8, Mono8)");
+    throw InvalidArgument("frame " + what + ": " + capture::to_string(f.format) + " is not an HMD view format (MJPEG, YUYV, RGB8, Mono8, Mono16)");
   }
   if (rgb.cols != width || rgb.rows != height)
     throw InvalidArgument("frame " + what + " is " + std::to_string(rgb.cols) + "x" + std::to_string(rgb.rows) +
@@ -226,6 +241,7 @@ struct HmdFrameRecord {
   bool composited = false, pose_ok = false;
   double ms_sky = 0, ms_recombine = 0, ms_shade = 0, ms_composite = 0, ms_locate = 0;
   double pose_rms_px = 0;
+  double latency_ms = -1;  // live only
 };
 
 void write_hmd_timing_svg(const std::string& path, const std::vector<HmdFrameRecord>& frames, double budget_ms) {
@@ -591,6 +607,12 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
         j["planes_in_view"] = planes;
       }
     }
+    if (feed.live) {
+      // Capture to composite: the frame's host clock stamp to now (both CLOCK_MONOTONIC).
+      const double latency_ms = static_cast<double>(capture::monotonic_now_ns() - frame.t.host_monotonic_ns) * 1e-6;
+      j["latency_ms"] = latency_ms;
+      rec.latency_ms = latency_ms;
+    }
     rec.ms_sky = pending_ms_sky;
     rec.ms_recombine += pending_ms_recombine;
     pending_ms_sky = pending_ms_recombine = 0;
@@ -639,7 +661,8 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     }
   const luminance::Dome& dome = engine->table().dome();
   DomePlot plot;
-  plot.title = "S_i of the last measured sky, " + dome.spec();
+  plot.title = "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track";
+  plot.track_enu = sun_track;
   plot.values = &engine->measurement().S;
   plot.value_unit = "lux";
   if (!sun_track.empty()) plot.marker_enu = sun_track.back();
@@ -657,7 +680,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
      << rr.line << "\n\n"
      << "Time: S_i + sun " << s.ms_sky_total << " ms, recombination " << s.ms_recombine_total << " ms in all.\n\n";
   if (compared) md << "Against the recording's truth: worst S_i RMS over " << compared << " brackets " << 100 * worst_S_rms << " %.\n\n";
-  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky and the sun](sky.svg)\n\n";
+  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky, the sun's track](sky.svg)\n\n";
   // The HMD half: what each frame cost, what it skipped, how well its pose was found.
   struct StageStats {
     double mean = 0, p95 = 0, max = 0;
@@ -680,6 +703,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
   const StageStats st_comp = stage([](const HmdFrameRecord& f) { return f.ms_composite; });
   const StageStats st_work = stage([](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; });
   const StageStats st_locate = stage([](const HmdFrameRecord& f) { return f.ms_locate; });
+  const StageStats st_latency = stage([](const HmdFrameRecord& f) { return f.latency_ms; });
   std::uint64_t composited = 0;
   for (const auto& f : hmd_frames) composited += f.composited ? 1 : 0;
   if (hmd_half) {
@@ -696,8 +720,10 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
        << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
     const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", st_sky},     {"recombination", st_rec},
                                                        {"shading", st_shade},     {"composite", st_comp},
-                                                       {"**work**", st_work},     {"pose (tags, not in the work)", st_locate}};
+                                                       {"**work**", st_work},     {"pose (tags, not in the work)", st_locate},
+                                                       {"latency, capture to composite (live)", st_latency}};
     for (const auto& [name, v] : rows) {
+      if (&v == &rows[6].second && !feed.live) continue;  // latency: only from live cameras
       std::snprintf(row, sizeof row, "| %s | %.2f | %.2f | %.2f |\n", name, v.mean, v.p95, v.max);
       md << row;
     }
@@ -737,7 +763,8 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
                   {"no_sky", hmd_no_sky}, {"refused", hmd_refused}, {"planes_skipped", hmd_planes_skipped},
                   {"planes_total", hmd_planes_total}, {"reshaded", hmd_shaded}, {"sky_stale", hmd_sky_stale},
                   {"ms", {{"sky", js(st_sky)}, {"recombine", js(st_rec)}, {"shade", js(st_shade)},
-                          {"composite", js(st_comp)}, {"work", js(st_work)}, {"locate", js(st_locate)}}},
+                          {"composite", js(st_comp)}, {"work", js(st_work)}, {"locate", js(st_locate)},
+                          {"latency", feed.live ? js(st_latency) : ordered_json(nullptr)}}},
                   {"worst_pose_error", hmd_truth.empty() ? ordered_json(nullptr)
                                                          : ordered_json{{"position_m", worst_pose_m}, {"rotation_deg", worst_pose_deg}}},
                   {"renderer", view->gl_renderer()}};

@@ -199,7 +199,10 @@ int run_session_simulate(const Argv& argv) {
       // A walk from the south-east to the south-west past the tags, looking at the pagoda.
       const double u = total > 1 ? static_cast<double>(done) / (total - 1) : 0.5;
       const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
-      const Eigen::Vector3d target(-4 - 4 * u, 0, 5.5);
+      // After the fourth bracket the walker looks east for a while: the wall leaves the view
+      // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
+      const bool look_east = brackets.size() >= 6 && k == 4;
+      const Eigen::Vector3d target = look_east ? Eigen::Vector3d(30, -22, 1.5) : Eigen::Vector3d(-4 - 4 * u, 0, 5.5);
       const Eigen::Isometry3d T_enu_hmd = runtime::look_at(eye, target);
       const runtime::RgbImage view = renderer.render(T_enu_hmd, site.look, sky, white);
       cv::Mat rgb(view.height, view.width, CV_8UC3, const_cast<std::uint8_t*>(view.rgb.data())), bgr;

@@ -62,6 +62,13 @@ void write_dome_svg(const luminance::Dome& dome, const std::string& path, const 
     const auto [x, y] = map(c.dir_enu);
     svg.circle(x, y, 1.2, plot.values ? "fill:#999" : "fill:black");
   }
+  if (!plot.track_enu.empty()) {
+    std::vector<std::pair<double, double>> line;
+    for (const Eigen::Vector3d& d : plot.track_enu)
+      if (d.z() >= 0) line.push_back(map(d));
+    svg.polyline(line, "fill:none;stroke:#c06000;stroke-width:1.5");
+    for (const auto& [x, y] : line) svg.circle(x, y, 2.2, "fill:#c06000");
+  }
   if (plot.marker_enu && plot.marker_enu->z() >= 0) {
     const auto [x, y] = map(*plot.marker_enu);
     svg.circle(x, y, 7, "fill:#ffcc00;stroke:#c06000;stroke-width:2");

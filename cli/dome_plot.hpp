@@ -16,6 +16,7 @@ struct DomePlot {
   const std::vector<double>* values = nullptr;  // per cell; null = shade by solid angle
   std::string value_unit;
   std::optional<Eigen::Vector3d> marker_enu;    // drawn as a sun symbol
+  std::vector<Eigen::Vector3d> track_enu;       // drawn as a line with dots (the sun's track)
 };
 
 // Azimuth (deg from north, clockwise, [0, 360)) and elevation (deg) of an ENU direction.

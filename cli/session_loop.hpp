@@ -36,6 +36,7 @@ struct SessionFeed {
   std::string data_dir;              // a recording: defaults for radiometry.json, truth files
   bool hmd_half = false;             // HMD frames come (with --scene and --site)
   std::size_t bracket_size = 0;      // exposures per bracket when known (0: by bracket_id only)
+  bool live = false;                 // frames' host_monotonic_ns are this machine's: latency is meaningful
   std::function<std::optional<FeedFrame>()> next;  // nullopt: the end
   std::function<SourceSummary()> summary;
 };

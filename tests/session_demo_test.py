@@ -147,6 +147,22 @@ class DemoSession(unittest.TestCase):
         self.assertEqual(h["frames"] + j["frames_dropped"], 21)
         self.assertGreaterEqual(h["composited"], 7)  # at least one per bracket, even under a sanitizer
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
+        # The HMD through the real V4L2 capture loop (the in-memory UVC device, YUYV at the lens
+        # model's 1280 x 720, as fast as it can): no tags in its test pattern, so every frame is
+        # passed through with the pose lost; the loop keeps the newest frame and counts the rest.
+        out2 = os.path.join(self.tmp.name, "live-v4l2")
+        p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--hmd", "v4l2-fake:", "--hmd-format", "YUYV",
+                "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
+                "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--replay-speed", "300",
+                "--max-sky-age-s", "3600", "--duration", "3", "--quiet", "--json", "--out", out2)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        h = last_json(p)["hmd"]
+        self.assertGreaterEqual(h["frames"], 2)
+        self.assertEqual(h["pose_lost"], h["frames"])
+        self.assertGreater(last_json(p)["frames_dropped"], 0)
+        for l in read_jsonl(os.path.join(out2, "hmd.jsonl")):
+            self.assertEqual(l["pose"]["message"], "no tag in view")
+            self.assertGreaterEqual(l["latency_ms"], 0)  # capture to composite, on this machine's clock
         # Without the radiometry a live session cannot start: said, exit 2.
         p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--sky-model", os.path.join(s, "sky.cameramodel"),
                 "--basis", self.basis, "--out", out, "--duration", "1")
@@ -186,6 +202,14 @@ class DemoSession(unittest.TestCase):
         j = json.loads(read_text(out))
         self.assertNotEqual(j["sky_camera"]["status"], "ok")
         self.assertTrue(j["sky_camera"]["message"])
+        # ... while the HMD's pose is found in every frame of its camera, each with its sigmas.
+        h = j["hmd_poses"]
+        self.assertEqual(h["frames"], 21)
+        self.assertEqual(h["posed"], 21)
+        for pose in h["poses"]:
+            self.assertEqual(pose["status"], "ok")
+            self.assertLess(pose["rms_px"], 1.0)
+            self.assertLess(max(pose["position_sigma_m"]), 0.05)
 
     def test_bad_inputs_get_a_clear_message(self):
         out = os.path.join(self.tmp.name, "bad")

@@ -520,6 +520,19 @@ TEST(HmdPose, NoisyCornersWithinThreeSigma) {
   EXPECT_LT(sum / trials, 6 * 1.8);
 }
 
+// The previous frame's pose as the seed, after the wearer turned 150 degrees: the seeded solve
+// sees every tag behind the camera; the pose still comes from the tags alone.
+TEST(HmdPose, AFarSeedAfterATurnStillFindsThePose) {
+  const TagScene s = make_tag_scene(hmd_opencv8(), 0.1, 3);
+  Eigen::Isometry3d far = s.T_enu_cam;
+  far.linear() = Eigen::AngleAxisd(150 * M_PI / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix() * far.linear();
+  far.translation() += Eigen::Vector3d(3, -2, 0);
+  const HmdPoseResult r = estimate_hmd_pose(hmd_opencv8(), s.tags, s.survey, {}, far);
+  ASSERT_TRUE(r.ok()) << r.message;
+  EXPECT_LT((r.T_enu_hmd.translation() - s.T_enu_cam.translation()).norm(), 0.02);
+  EXPECT_LT(angle_deg(r.T_enu_hmd.linear() * s.T_enu_cam.linear().transpose()), 0.2);
+}
+
 TEST(HmdPose, PlanarSingleTagNearbySolvesFromItsFourCorners) {
   const TagScene all = make_tag_scene(hmd_opencv8(), 0, 1);
   std::vector<TagObservation> one = {all.tags[0]};

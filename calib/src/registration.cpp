@@ -830,9 +830,29 @@ std::vector<SurveyedCorner> surveyed_corners(const SiteFile& site) {
   return out;
 }
 
+namespace {
+HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector<TagObservation>& tags,
+                                     const std::vector<SurveyedCorner>& survey, const HmdPoseOptions& options,
+                                     const std::optional<Eigen::Isometry3d>& seed);
+}  // namespace
+
 HmdPoseResult estimate_hmd_pose(const CameraModel& model, const std::vector<TagObservation>& tags,
                                 const std::vector<SurveyedCorner>& survey, const HmdPoseOptions& options,
                                 const std::optional<Eigen::Isometry3d>& seed) {
+  HmdPoseResult r = estimate_hmd_pose_from(model, tags, survey, options, seed);
+  // A given seed (the previous frame's pose) is a poor start after a fast turn: tags behind it
+  // leave the solver's residuals undefined. The closed-form seed from these tags alone, then.
+  if (!r.ok() && seed) {
+    HmdPoseResult unseeded = estimate_hmd_pose_from(model, tags, survey, options, std::nullopt);
+    if (unseeded.ok() || r.status == RegistrationStatus::kSolverFailed) return unseeded;
+  }
+  return r;
+}
+
+namespace {
+HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector<TagObservation>& tags,
+                                     const std::vector<SurveyedCorner>& survey, const HmdPoseOptions& options,
+                                     const std::optional<Eigen::Isometry3d>& seed) {
   options.validate();
   HmdPoseResult res;
   std::map<std::pair<int, int>, Eigen::Vector3d> where;
@@ -986,5 +1006,6 @@ HmdPoseResult estimate_hmd_pose(const CameraModel& model, const std::vector<TagO
   res.message = summary;
   return res;
 }
+}  // namespace
 
 }  // namespace skyshade::calib

@@ -166,7 +166,8 @@ struct Compositor::Impl {
   bool cpu_warp = false;
   std::vector<std::int32_t> tap;
   std::vector<float> frac_x, frac_y;
-  std::vector<std::uint8_t> pin_planes, pin_model;
+  std::vector<std::uint32_t> pin_planes;  // RGB10_A2: R in bits 0-9, G 10-19, B 20-29
+  std::vector<std::uint8_t> pin_model;     // RGBA8, RGB sRGB-encoded
   std::array<float, 256> srgb_to_linear{};
   std::vector<std::uint8_t> linear_to_srgb;  // 4097 entries over [0, 1]
   void warp_on_cpu(const RgbImage& bg, RgbImage& out) const;
@@ -293,9 +294,10 @@ void Compositor::Impl::build_gl() {
     set_texture_params(filter);
     glTexImage2D(GL_TEXTURE_2D, 0, static_cast<GLint>(internal), w, h, 0, GL_RGBA, GL_FLOAT, nullptr);
   };
-  // 8-bit targets: alpha is linear (steps of 1/255, the recombination's own bound); the model's
-  // colour is stored sRGB-encoded (GL_FRAMEBUFFER_SRGB on its pass) so dark shading does not band.
-  make_target(&planes_tex, GL_RGBA8, pin.width_px, pin.height_px, GL_LINEAR);
+  // 32-bit texels: alpha in 10 bits a channel (steps of 1/1023, a quarter of the 8-bit output's
+  // step); the model's colour 8-bit sRGB-encoded (GL_FRAMEBUFFER_SRGB on its pass) so dark
+  // shading does not band. Half-float targets cost llvmpipe twice the time to sample and read.
+  make_target(&planes_tex, GL_RGB10_A2, pin.width_px, pin.height_px, GL_LINEAR);
   make_target(&model_tex, GL_SRGB8_ALPHA8, pin.width_px, pin.height_px, GL_LINEAR);
   make_target(&out_tex, GL_RGBA8, width, height, GL_NEAREST);
   glGenTextures(1, &background_tex);
@@ -350,8 +352,8 @@ Compositor::Compositor(const calib::CameraModel& hmd, const CompositorOptions& o
                         r.find("swrast") != std::string::npos;
   impl_->cpu_warp = options.warp == WarpOn::kCpu || (options.warp == WarpOn::kAutomatic && software);
   if (impl_->cpu_warp) {
-    impl_->pin_planes.resize(static_cast<std::size_t>(impl_->pin.width_px) * static_cast<std::size_t>(impl_->pin.height_px) * 4);
-    impl_->pin_model.resize(impl_->pin_planes.size());
+    impl_->pin_planes.resize(static_cast<std::size_t>(impl_->pin.width_px) * static_cast<std::size_t>(impl_->pin.height_px));
+    impl_->pin_model.resize(impl_->pin_planes.size() * 4);
   }
 }
 
@@ -372,23 +374,38 @@ void Compositor::Impl::warp_on_cpu(const RgbImage& bg, RgbImage& out) const {
           o[0] = b[0], o[1] = b[1], o[2] = b[2];
           continue;
         }
-        const std::size_t i00 = static_cast<std::size_t>(t) * 4, i01 = i00 + 4, i10 = i00 + 4 * pw, i11 = i10 + 4;
-        const std::uint8_t* P = pin_planes.data();
+        const std::size_t j00 = static_cast<std::size_t>(t), j01 = j00 + 1, j10 = j00 + pw, j11 = j10 + 1;
+        const std::size_t i00 = 4 * j00, i01 = 4 * j01, i10 = 4 * j10, i11 = 4 * j11;
+        const std::uint32_t* P = pin_planes.data();
         const std::uint8_t* M = pin_model.data();
         // Nothing there (no shadow: alpha RGB 0; no model: all 0): the background as it is.
-        std::uint32_t p4[4], m4[4];
-        std::memcpy(&p4[0], P + i00, 8), std::memcpy(&p4[2], P + i10, 8);
+        std::uint32_t m4[4];
         std::memcpy(&m4[0], M + i00, 8), std::memcpy(&m4[2], M + i10, 8);
-        const std::uint32_t rgb_mask = 0x00ffffffu;  // R, G, B of little-endian RGBA
-        if ((((p4[0] | p4[1] | p4[2] | p4[3]) & rgb_mask) | m4[0] | m4[1] | m4[2] | m4[3]) == 0) {
+        const std::uint32_t rgb10 = 0x3fffffffu;
+        if ((((P[j00] | P[j01] | P[j10] | P[j11]) & rgb10) | m4[0] | m4[1] | m4[2] | m4[3]) == 0) {
           o[0] = b[0], o[1] = b[1], o[2] = b[2];
           continue;
         }
         const float fx = frac_x[k], fy = frac_y[k];
         const float w00 = (1 - fx) * (1 - fy), w01 = fx * (1 - fy), w10 = (1 - fx) * fy, w11 = fx * fy;
+        if ((m4[0] | m4[1] | m4[2] | m4[3]) == 0) {
+          // Shadow only (most of an overcast sky's pixels): no model terms.
+          for (std::size_t c = 0; c < 3; ++c) {
+            const unsigned shift = static_cast<unsigned>(10 * c);
+            const float a = (w00 * static_cast<float>((P[j00] >> shift) & 0x3ffu) + w01 * static_cast<float>((P[j01] >> shift) & 0x3ffu) +
+                             w10 * static_cast<float>((P[j10] >> shift) & 0x3ffu) + w11 * static_cast<float>((P[j11] >> shift) & 0x3ffu)) *
+                            (1.f / 1023);
+            const float v = std::clamp((encoded ? dec[b[c]] : b[c] * (1.f / 255)) * (1 - a), 0.f, 1.f);
+            o[c] = encoded ? linear_to_srgb[static_cast<std::size_t>(v * 4096 + 0.5f)] : static_cast<std::uint8_t>(v * 255 + 0.5f);
+          }
+          continue;
+        }
         const float cover = (w00 * M[i00 + 3] + w01 * M[i01 + 3] + w10 * M[i10 + 3] + w11 * M[i11 + 3]) * (1.f / 255);
         for (std::size_t c = 0; c < 3; ++c) {
-          const float a = (w00 * P[i00 + c] + w01 * P[i01 + c] + w10 * P[i10 + c] + w11 * P[i11 + c]) * (1.f / 255);
+          const unsigned shift = static_cast<unsigned>(10 * c);
+          const float a = (w00 * static_cast<float>((P[j00] >> shift) & 0x3ffu) + w01 * static_cast<float>((P[j01] >> shift) & 0x3ffu) +
+                           w10 * static_cast<float>((P[j10] >> shift) & 0x3ffu) + w11 * static_cast<float>((P[j11] >> shift) & 0x3ffu)) *
+                          (1.f / 1023);
           const float m = w00 * dec[M[i00 + c]] + w01 * dec[M[i01 + c]] + w10 * dec[M[i10 + c]] + w11 * dec[M[i11 + c]];
           const float bl = encoded ? dec[b[c]] : b[c] * (1.f / 255);
           const float v = std::clamp(bl * (1 - a) * (1 - cover) + m, 0.f, 1.f);
@@ -593,7 +610,7 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
     t0 = Clock::now();
     glPixelStorei(GL_PACK_ALIGNMENT, 4);
     glReadBuffer(GL_COLOR_ATTACHMENT0);
-    glReadPixels(0, 0, p.width_px, p.height_px, GL_RGBA, GL_UNSIGNED_BYTE, m.pin_planes.data());
+    glReadPixels(0, 0, p.width_px, p.height_px, GL_RGBA, GL_UNSIGNED_INT_2_10_10_10_REV, m.pin_planes.data());
     glReadBuffer(GL_COLOR_ATTACHMENT1);
     glReadPixels(0, 0, p.width_px, p.height_px, GL_RGBA, GL_UNSIGNED_BYTE, m.pin_model.data());
     check_gl("the pinhole readback");
