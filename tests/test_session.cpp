@@ -132,6 +132,29 @@ TEST(Session, SkipsWhatIsUnchangedAndHoldsThroughFaults) {
   EXPECT_EQ(s.time_went_backwards, 1u);
 }
 
+// A plane out of view when its sky came is not recombined; when it comes into view it is, for
+// that sky, and ends equal to what recombining it at once gave.
+TEST(Session, APlaneOutOfViewIsRecombinedWhenItComesIntoView) {
+  Fixture fx;
+  SessionEngine all(fx.camera.model, Eigen::Matrix3d::Identity(), fx.camera.radiometry, fx.store);
+  SessionEngine view(fx.camera.model, Eigen::Matrix3d::Identity(), fx.camera.radiometry, fx.store);
+  const SkyBracket b = fx.bracket(fx.scene(12, 40), 1 * kSecond);
+  ASSERT_EQ(all.process(b).state, SkyState::Measured);
+  view.set_plane_visible({false});
+  const SessionFrame f = view.process(b);
+  ASSERT_EQ(f.state, SkyState::Measured);
+  EXPECT_EQ(f.recombine.planes_skipped_view, 1u);
+  EXPECT_EQ(view.plane_version(0), 0u);  // never made
+  EXPECT_EQ(view.refresh_planes({false}), 0.0);  // still out of view: nothing to do
+  EXPECT_GT(view.refresh_planes({true}), 0.0);
+  EXPECT_EQ(view.plane_version(0), 1u);
+  EXPECT_EQ(view.refresh_planes({true}), 0.0);  // current now
+  ASSERT_EQ(view.alpha()[0].alpha_rgb.size(), all.alpha()[0].alpha_rgb.size());
+  for (std::size_t k = 0; k < all.alpha()[0].alpha_rgb.size(); ++k)
+    ASSERT_EQ(view.alpha()[0].alpha_rgb[k], all.alpha()[0].alpha_rgb[k]) << k;
+  EXPECT_THROW(view.refresh_planes({true, true}), InvalidArgument);
+}
+
 TEST(Session, RefusesBadOptionsAndNonFiniteSkies) {
   Fixture fx;
   SessionOptions bad;
