@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iostream>
 #include <optional>
 #include <map>
@@ -133,28 +134,35 @@ struct TruthLine {
   double sun_lux = 0;
 };
 
-std::map<std::uint64_t, TruthLine> read_truth(const std::string& path) {
-  std::map<std::uint64_t, TruthLine> out;
+// Each non-empty line of a JSONL file to `fn`; a missing file is no lines. ParseError names the
+// file and line of a bad one.
+void for_each_json_line(const std::string& path, const std::function<void(const nlohmann::json&)>& fn) {
   std::ifstream in(path);
-  if (!in) return out;
+  if (!in) return;
   std::string line;
   std::size_t number = 0;
   while (std::getline(in, line)) {
     ++number;
     if (line.empty()) continue;
     try {
-      const nlohmann::json j = nlohmann::json::parse(line);
-      TruthLine t;
-      t.S = j.at("S").get<std::vector<double>>();
-      t.sun_visible = j.at("sun").at("visible").get<bool>();
-      const auto& d = j.at("sun").at("dir_enu");
-      t.sun_dir = {d.at(0).get<double>(), d.at(1).get<double>(), d.at(2).get<double>()};
-      t.sun_lux = j.at("sun").at("illuminance").get<double>();
-      out[j.at("bracket_id").get<std::uint64_t>()] = t;
+      fn(nlohmann::json::parse(line));
     } catch (const nlohmann::json::exception& e) {
       throw ParseError(path + ":" + std::to_string(number) + ": " + e.what());
     }
   }
+}
+
+std::map<std::uint64_t, TruthLine> read_truth(const std::string& path) {
+  std::map<std::uint64_t, TruthLine> out;
+  for_each_json_line(path, [&](const nlohmann::json& j) {
+    TruthLine t;
+    t.S = j.at("S").get<std::vector<double>>();
+    t.sun_visible = j.at("sun").at("visible").get<bool>();
+    const auto& d = j.at("sun").at("dir_enu");
+    t.sun_dir = {d.at(0).get<double>(), d.at(1).get<double>(), d.at(2).get<double>()};
+    t.sun_lux = j.at("sun").at("illuminance").get<double>();
+    out[j.at("bracket_id").get<std::uint64_t>()] = t;
+  });
   return out;
 }
 
@@ -213,25 +221,14 @@ struct HmdTruth {
 
 std::map<std::uint64_t, HmdTruth> read_hmd_truth(const std::string& path) {
   std::map<std::uint64_t, HmdTruth> out;
-  std::ifstream in(path);
-  if (!in) return out;
-  std::string line;
-  std::size_t number = 0;
-  while (std::getline(in, line)) {
-    ++number;
-    if (line.empty()) continue;
-    try {
-      const nlohmann::json j = nlohmann::json::parse(line);
-      HmdTruth t;
-      const auto& m = j.at("T_enu_hmd");
-      Eigen::Matrix4d T;
-      for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = m.at(static_cast<std::size_t>(k)).get<double>();
-      t.T_enu_hmd.matrix() = T;
-      out[j.at("sequence").get<std::uint64_t>()] = t;
-    } catch (const nlohmann::json::exception& e) {
-      throw ParseError(path + ":" + std::to_string(number) + ": " + e.what());
-    }
-  }
+  for_each_json_line(path, [&](const nlohmann::json& j) {
+    HmdTruth t;
+    const auto& m = j.at("T_enu_hmd");
+    Eigen::Matrix4d T;
+    for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = m.at(static_cast<std::size_t>(k)).get<double>();
+    t.T_enu_hmd.matrix() = T;
+    out[j.at("sequence").get<std::uint64_t>()] = t;
+  });
   return out;
 }
 

@@ -14,21 +14,7 @@
 #include "skyshade/runtime/egl_context.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
-#if defined(__SANITIZE_ADDRESS__)
-#include <sanitizer/lsan_interface.h>
-// llvmpipe's JIT-compiled shader code keeps 8 x 56 bytes it never frees (frames in "<unknown
-// module>", not in skyshade): LeakSanitizer is told to ignore what llvmpipe allocates while the
-// GL tests run. Everything else (ASan, UBSan) stays on.
-struct IgnoreLlvmpipeLeaks {
-  IgnoreLlvmpipeLeaks() { __lsan_disable(); }
-  ~IgnoreLlvmpipeLeaks() { __lsan_enable(); }
-};
-#else
-struct IgnoreLlvmpipeLeaks {
-  IgnoreLlvmpipeLeaks() {}  // user-provided: a guard variable, not unused
-  ~IgnoreLlvmpipeLeaks() {}
-};
-#endif
+#include "gl_test_support.hpp"
 
 namespace skyshade::runtime {
 namespace {

@@ -13,19 +13,7 @@
 #include "skyshade/runtime/mesh.hpp"
 #include "skyshade/runtime/site_sim.hpp"
 
-#if defined(__SANITIZE_ADDRESS__)
-#include <sanitizer/lsan_interface.h>
-// llvmpipe's JIT keeps a few bytes it never frees (see test_compositor.cpp).
-struct IgnoreLlvmpipeLeaks {
-  IgnoreLlvmpipeLeaks() { __lsan_disable(); }
-  ~IgnoreLlvmpipeLeaks() { __lsan_enable(); }
-};
-#else
-struct IgnoreLlvmpipeLeaks {
-  IgnoreLlvmpipeLeaks() {}
-  ~IgnoreLlvmpipeLeaks() {}
-};
-#endif
+#include "gl_test_support.hpp"
 
 namespace skyshade::runtime {
 namespace {

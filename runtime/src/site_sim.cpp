@@ -45,6 +45,14 @@ TagFrame tag_frame(const GroundTag& tag, const std::string& family) {
   return f;
 }
 
+// The printed value at board coordinates (x, y) m: 1 white, 0 black, -1 off the page.
+int tag_value(const TagFrame& tf, double bx, double by) {
+  const int c = static_cast<int>(std::floor((bx - tf.raster.origin_x_m) * tf.raster.px_per_m));
+  const int r = static_cast<int>(std::floor((by - tf.raster.origin_y_m) * tf.raster.px_per_m));
+  if (c < 0 || r < 0 || c >= tf.raster.width || r >= tf.raster.height) return -1;
+  return tf.raster.pixels[static_cast<std::size_t>(r) * static_cast<std::size_t>(tf.raster.width) + static_cast<std::size_t>(c)] != 0;
+}
+
 std::uint64_t splitmix(std::uint64_t& s) {
   std::uint64_t z = (s += 0x9e3779b97f4a7c15ULL);
   z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
@@ -118,10 +126,13 @@ SiteRenderer::SiteRenderer(const calib::CameraModel& hmd, int supersample)
     : width_(hmd.width_px()), height_(hmd.height_px()), supersample_(supersample) {
   if (supersample < 1 || supersample > 8) throw InvalidArgument("supersample " + std::to_string(supersample) + " not in 1..8");
   const int S = supersample;
-  const std::size_t n = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_) * static_cast<std::size_t>(S * S);
-  std::vector<double> q(2 * n), v(3 * n);
-  std::size_t k = 0;
-  for (int y = 0; y < height_; ++y)
+  const std::size_t per_row = static_cast<std::size_t>(width_) * static_cast<std::size_t>(S * S);
+  rays_cam_.assign(per_row * static_cast<std::size_t>(height_), Eigen::Vector3f::Constant(std::numeric_limits<float>::quiet_NaN()));
+  // Row by row: the temporaries stay a row's size (a 1280 x 720 view at 3 x 3 is 8 M rays).
+  std::vector<double> q(2 * per_row), v(3 * per_row);
+  std::vector<calib::PointStatus> status(per_row);
+  for (int y = 0; y < height_; ++y) {
+    std::size_t k = 0;
     for (int x = 0; x < width_; ++x)
       for (int sy = 0; sy < S; ++sy)
         for (int sx = 0; sx < S; ++sx, ++k) {
@@ -129,13 +140,12 @@ SiteRenderer::SiteRenderer(const calib::CameraModel& hmd, int supersample)
           q[2 * k] = x - 0.5 + (sx + 0.5) / S;
           q[2 * k + 1] = y - 0.5 + (sy + 0.5) / S;
         }
-  std::vector<calib::PointStatus> status(n);
-  hmd.unproject(q.data(), n, v.data(), status.data());
-  rays_cam_.resize(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    const Eigen::Vector3d d(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
-    rays_cam_[i] = Eigen::Vector3f::Constant(std::numeric_limits<float>::quiet_NaN());
-    if (status[i] == calib::PointStatus::kOk && d.allFinite()) rays_cam_[i] = d.normalized().cast<float>();
+    hmd.unproject(q.data(), per_row, v.data(), status.data());
+    for (std::size_t i = 0; i < per_row; ++i) {
+      const Eigen::Vector3d d(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
+      if (status[i] == calib::PointStatus::kOk && d.allFinite())
+        rays_cam_[static_cast<std::size_t>(y) * per_row + i] = d.normalized().cast<float>();
+    }
   }
 }
 
@@ -190,12 +200,9 @@ RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook
           const double t = (tf.origin - eye).dot(n) / den;
           if (!(t > 0 && t < best_t)) continue;
           const Eigen::Vector3d q = eye + t * d - tf.origin;
-          const double bx = q.dot(tf.right), by = q.dot(tf.down_page);
-          const int c = static_cast<int>(std::floor((bx - tf.raster.origin_x_m) * tf.raster.px_per_m));
-          const int r = static_cast<int>(std::floor((by - tf.raster.origin_y_m) * tf.raster.px_per_m));
-          if (c < 0 || r < 0 || c >= tf.raster.width || r >= tf.raster.height) continue;
-          const bool white = tf.raster.pixels[static_cast<std::size_t>(r) * static_cast<std::size_t>(tf.raster.width) +
-                                              static_cast<std::size_t>(c)] != 0;
+          const int printed = tag_value(tf, q.dot(tf.right), q.dot(tf.down_page));
+          if (printed < 0) continue;
+          const bool white = printed == 1;
           // Paper facing n, lit as a vertical wall would be (the ground's display scaled).
           best_t = t, value = ground_display * ((white ? 0.85 : 0.04) / look.ground_albedo.mean()), hit = true;
         }
@@ -212,13 +219,10 @@ RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook
             for (const TagFrame& tf : tags) {
               if (tf.down_page.z() < -0.5) continue;  // upright: a card, above
               const Eigen::Vector3d q = p - tf.origin;
-              const double bx = q.dot(tf.right), by = q.dot(tf.down_page);
-              const int c = static_cast<int>(std::floor((bx - tf.raster.origin_x_m) * tf.raster.px_per_m));
-              const int r = static_cast<int>(std::floor((by - tf.raster.origin_y_m) * tf.raster.px_per_m));
-              if (c < 0 || r < 0 || c >= tf.raster.width || r >= tf.raster.height) continue;
+              const int printed = tag_value(tf, q.dot(tf.right), q.dot(tf.down_page));
+              if (printed < 0) continue;
               // Printed paper: white 0.85, black 0.04 (matte), on the ground's light.
-              const bool white = tf.raster.pixels[static_cast<std::size_t>(r) * static_cast<std::size_t>(tf.raster.width) +
-                                                  static_cast<std::size_t>(c)] != 0;
+              const bool white = printed == 1;
               shade = (white ? 0.85 : 0.04) / look.ground_albedo.mean();
               break;
             }
