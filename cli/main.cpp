@@ -1,8 +1,11 @@
 // skyshade: one executable, git-style subcommands. The only place that picks exit codes.
 #include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <iostream>
 #include <string>
+
+#include <glog/logging.h>
 
 #include "args.hpp"
 #include "commands.hpp"
@@ -212,6 +215,10 @@ const std::vector<Command>& commands() {
 
 int main(int argc, char** argv) {
   using namespace skyshade::cli;
+  // Ceres logs a failed solve through glog at ERROR level whatever its options say; every solve's
+  // outcome is reported by skyshade itself (a status and a message), so glog stays quiet unless
+  // asked for (GLOG_minloglevel=0 in the environment).
+  if (!std::getenv("GLOG_minloglevel")) FLAGS_minloglevel = google::GLOG_FATAL;
   const std::string command = argc > 1 ? argv[1] : "help";
   Argv rest(argv + (argc > 1 ? 2 : 1), argv + argc);
   const Command* found = nullptr;
