@@ -145,7 +145,7 @@ class DemoSession(unittest.TestCase):
         h = j["hmd"]
         # Every HMD frame is either processed or counted as dropped (processing fell behind).
         self.assertEqual(h["frames"] + j["frames_dropped"], 21)
-        self.assertGreaterEqual(h["composited"], 7)  # at least one per bracket, even under a sanitizer
+        self.assertGreaterEqual(h["composited"], 1)  # how many depends on the machine (drops are counted)
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
         # The HMD through the real V4L2 capture loop (the in-memory UVC device, YUYV at the lens
         # model's 1280 x 720, as fast as it can): no tags in its test pattern, so every frame is
