@@ -162,7 +162,9 @@ class DemoSession(unittest.TestCase):
         self.assertGreater(last_json(p)["frames_dropped"], 0)
         for l in read_jsonl(os.path.join(out2, "hmd.jsonl")):
             self.assertEqual(l["pose"]["message"], "no tag in view")
-            self.assertGreaterEqual(l["latency_ms"], 0)  # capture to composite, on this machine's clock
+            # Capture to composite on this machine's clock: after the capture, within the 3 s run.
+            self.assertGreaterEqual(l["latency_ms"], 0)
+            self.assertLess(l["latency_ms"], 3000 + 60000)
         # Without the radiometry a live session cannot start: said, exit 2.
         p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--sky-model", os.path.join(s, "sky.cameramodel"),
                 "--basis", self.basis, "--out", out, "--duration", "1")

@@ -119,7 +119,9 @@ TEST(SiteSim, TheHmdPoseComesBackFromTheTagsAndNoTagsIsSaid) {
   zero.alpha_rgb.assign(static_cast<std::size_t>(zero.columns * zero.rows * 3), 0.f);
   v->set_plane_alpha(0, zero);
   SkyLighting light;
-  EXPECT_GE(v->set_light(light, 1000), 0);
+  EXPECT_FALSE(v->has_light());
+  v->set_light(light, 1000);
+  EXPECT_TRUE(v->has_light());
   const RgbImage out = v->render(view, away);
   EXPECT_EQ(out.rgb, view.rgb);
 }
