@@ -159,13 +159,15 @@ int main(int argc, char** argv) {
   if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     for (const auto& [th, kernel] : std::vector<std::pair<int, RecombineKernel>>{
-             {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}}) {
+             {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}})
+     for (const bool packed : {false, true}) {
       if (bench::has_flag(argc, argv, "--automatic-only") && kernel != RecombineKernel::automatic) continue;
-      if (!kernel_supported(kernel)) continue;
+      if (!kernel_supported(kernel) || (packed && kernel == RecombineKernel::scalar)) continue;
       RecombineOptions o;
       o.sun = false;
       o.threads = th;
       o.kernel = kernel;
+      o.packed_layout = packed;
       Recombiner rec(store, o);
       std::vector<double> ms;
       for (int k = 0; k < profile; ++k) {
@@ -174,8 +176,9 @@ int main(int argc, char** argv) {
         ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       }
       std::sort(ms.begin(), ms.end());
-      std::printf("u8, %s, %d thread(s): min %.2f ms, median %.2f ms over %d frames; %.1f MB streamed\n",
-                  rec.stats().kernel.c_str(), th, ms.front(), ms[ms.size() / 2], profile, double(rec.stats().bytes_read) / 1e6);
+      std::printf("u8, %s, %s, %d thread(s): min %.2f ms, median %.2f ms over %d frames; %.1f MB streamed\n",
+                  rec.stats().kernel.c_str(), rec.stats().packed_layout ? "packed" : "contiguous", th, ms.front(),
+                  ms[ms.size() / 2], profile, double(rec.stats().bytes_read) / 1e6);
     }
     return 0;
   }

@@ -462,3 +462,42 @@ TEST(Recombine, SunMaskIsKeptWhileTheSunStandsStill) {
 
 }  // namespace
 }  // namespace skyshade::runtime
+
+namespace skyshade::runtime {
+namespace {
+
+// The packed layout (the streamed strips copied in the order the SIMD sums read them) gives the
+// same floats as the contiguous one, on every SIMD kernel and quantisation, model and proxy.
+TEST(Recombine, PackedLayoutIsBitIdenticalToContiguous) {
+  const Dome dome = Dome::geodesic(4);
+  Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 0.125);
+  scene.proxy_enu = box_mesh({2.2, -3, 0}, {2.6, 3, 1.5});
+  const SkyFrame sky = fixture().sky_of(radiance);
+  BakeOptions bo;
+  bo.samples_per_cell = 4;
+  bo.tile_size = 16;
+  const Basis basis = bake(scene, dome, bo);
+  for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16, Quantisation::f32}) {
+    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
+    for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
+      if (!kernel_supported(k)) continue;
+      RecombineOptions o;
+      o.sun = false;
+      o.kernel = k;
+      o.packed_layout = false;
+      Recombiner contiguous(store, o);
+      o.packed_layout = true;
+      Recombiner packed(store, o);
+      const std::vector<PlaneImage> a = contiguous.run(sky);
+      const std::vector<PlaneImage>& b = packed.run(sky);
+      EXPECT_FALSE(contiguous.stats().packed_layout);
+      EXPECT_TRUE(packed.stats().packed_layout);
+      EXPECT_GT(packed.stats().strips_streamed, 0u);
+      ASSERT_EQ(a.size(), b.size());
+      for (std::size_t j = 0; j < a.size(); ++j) EXPECT_EQ(a[j].alpha_rgb, b[j].alpha_rgb) << to_string(q) << " " << to_string(k) << " plane " << j;
+    }
+  }
+}
+
+}  // namespace
+}  // namespace skyshade::runtime

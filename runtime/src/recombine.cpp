@@ -213,18 +213,23 @@ __attribute__((target("avx2,fma,f16c"))) inline __m256 load8_half(const std::uin
 }
 
 // acc[c * S + t] = sum_m k[3m + c] * value_m[t] for the `count` entries at data[m].
+// Entry m's texels [64g, 64g + 64) start at data[m] + g * chunk_stride bytes: 64 * sizeof(Q)
+// where an entry's strip is contiguous, larger in the packed layout (see PackedStrips);
+// `ahead` bytes on from each chunk is prefetched while it sums.
 template <typename Q, bool kHalf, std::size_t S>
 __attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* const* data, const float* k,
-                                                         std::size_t count, float* acc) {
-  static_assert(S % 32 == 0);
+                                                         std::size_t count, float* acc, std::size_t chunk_stride,
+                                                         std::size_t ahead) {
+  static_assert(S % 64 == 0);
   for (std::size_t t0 = 0; t0 < S; t0 += 32) {
     __m256 a0[4], a1[4], a2[4];
     for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm256_setzero_ps();
+    const std::size_t at = (t0 / 64) * chunk_stride + (t0 % 64) * sizeof(Q);
     for (std::size_t m = 0; m < count; ++m) {
-      const Q* q = reinterpret_cast<const Q*>(data[m]) + t0;
+      const Q* q = reinterpret_cast<const Q*>(data[m] + at);
       // Dozens of entries are read side by side, more streams than the hardware prefetcher
-      // follows: ask for the line 256 bytes on (the next strip's, for u8) while this one sums.
-      _mm_prefetch(reinterpret_cast<const char*>(q) + 256, _MM_HINT_T0);
+      // follows: ask for a line ahead (the next strip's, for u8 tiles) while this one sums.
+      _mm_prefetch(reinterpret_cast<const char*>(q) + ahead, _MM_HINT_T0);
       const __m256 k0 = _mm256_broadcast_ss(k + 3 * m), k1 = _mm256_broadcast_ss(k + 3 * m + 1),
                    k2 = _mm256_broadcast_ss(k + 3 * m + 2);
       for (int b = 0; b < 4; ++b) {
@@ -255,15 +260,17 @@ __attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* co
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 template <typename Q, bool kHalf, std::size_t S>
 __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::uint8_t* const* data, const float* k,
-                                                                   std::size_t count, float* acc) {
+                                                                   std::size_t count, float* acc,
+                                                                   std::size_t chunk_stride, std::size_t ahead) {
   static_assert(S % 64 == 0);
   for (std::size_t t0 = 0; t0 < S; t0 += 64) {
     __m512 a0[4], a1[4], a2[4];
     for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm512_setzero_ps();
+    const std::size_t at = (t0 / 64) * chunk_stride;
     for (std::size_t m = 0; m < count; ++m) {
-      const Q* q = reinterpret_cast<const Q*>(data[m]) + t0;
-      _mm_prefetch(reinterpret_cast<const char*>(q) + 256, _MM_HINT_T0);
-      if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + 320, _MM_HINT_T0);
+      const Q* q = reinterpret_cast<const Q*>(data[m] + at);
+      _mm_prefetch(reinterpret_cast<const char*>(q) + ahead, _MM_HINT_T0);
+      if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + ahead + 64, _MM_HINT_T0);
       const __m512 k0 = _mm512_set1_ps(k[3 * m]), k1 = _mm512_set1_ps(k[3 * m + 1]), k2 = _mm512_set1_ps(k[3 * m + 2]);
       for (int b = 0; b < 4; ++b) {
         __m512 v;
@@ -292,24 +299,26 @@ __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::u
 #pragma GCC diagnostic pop
 
 // The streamed sums of one strip, on the SIMD kernel asked for (avx2 or avx512).
+// chunk_stride 0: each entry's strip is contiguous (64 * bytes per value between chunks).
 template <std::size_t S>
 void stream_simd(RecombineKernel kernel, Quantisation q, const std::uint8_t* const* data, const float* k,
-                 std::size_t count, float* acc) {
+                 std::size_t count, float* acc, std::size_t chunk_stride) {
   const bool wide = kernel == RecombineKernel::avx512;
+  const std::size_t bpv = bytes_per_value(q);
+  // Contiguous strips: prefetch the same texels of the entry's next strip (S * bpv on, as the
+  // tile's strips follow each other); packed: the entry's next chunk, one sweep of the strip ahead.
+  const std::size_t ahead = chunk_stride == 0 ? 256 : chunk_stride;
+  if (chunk_stride == 0) chunk_stride = 64 * bpv;
+#define SKYSHADE_STREAM(Q, HALF)                                                   \
+  wide ? stream_avx512<Q, HALF, S>(data, k, count, acc, chunk_stride, ahead)      \
+       : stream_avx2<Q, HALF, S>(data, k, count, acc, chunk_stride, ahead)
   switch (q) {
-    case Quantisation::u8:
-      wide ? stream_avx512<std::uint8_t, false, S>(data, k, count, acc) : stream_avx2<std::uint8_t, false, S>(data, k, count, acc);
-      break;
-    case Quantisation::u16:
-      wide ? stream_avx512<std::uint16_t, false, S>(data, k, count, acc) : stream_avx2<std::uint16_t, false, S>(data, k, count, acc);
-      break;
-    case Quantisation::fp16:
-      wide ? stream_avx512<std::uint16_t, true, S>(data, k, count, acc) : stream_avx2<std::uint16_t, true, S>(data, k, count, acc);
-      break;
-    case Quantisation::f32:
-      wide ? stream_avx512<float, false, S>(data, k, count, acc) : stream_avx2<float, false, S>(data, k, count, acc);
-      break;
+    case Quantisation::u8: SKYSHADE_STREAM(std::uint8_t, false); break;
+    case Quantisation::u16: SKYSHADE_STREAM(std::uint16_t, false); break;
+    case Quantisation::fp16: SKYSHADE_STREAM(std::uint16_t, true); break;
+    case Quantisation::f32: SKYSHADE_STREAM(float, false); break;
   }
+#undef SKYSHADE_STREAM
 }
 
 // alpha of one strip from its planar sums, one channel:
@@ -380,8 +389,21 @@ constexpr float kGeneralStrip = -1.f;
 struct UsedEntry {
   const std::uint8_t* data;
   const float* strip_value;  // strip s at [s * stride]: kGeneralStrip, or the decoded constant (0: zero)
+  const std::uint64_t* packed_offset;  // null, or strip s's first chunk in the packed copy at [s * stride]
   float k[3];
   std::uint8_t layer;
+};
+
+// The packed layout: every streamed strip of a plane's entries copied once, when the Recombiner
+// is built, in the order the SIMD sums read it. Per (tile, strip, layer): chunk 0 (64 texels) of
+// each streamed entry, then chunk 1 of each, ... so a strip's sums are one forward run through
+// memory instead of one stream per entry (dozens side by side, more than the hardware
+// prefetcher follows: the load-bound part of the contiguous layout, docs/BENCHMARKS.md).
+struct PackedStrips {
+  std::vector<std::uint8_t> bytes;     // 64 bytes of slack to align `base` to a cache line
+  const std::uint8_t* base = nullptr;
+  std::vector<std::uint64_t> offset;   // as the strip values: [b * strips + s * (e - b) + k - b]
+  std::vector<std::uint32_t> stride;   // [(tile * strips + s) * 2 + layer]: bytes between chunks
 };
 
 struct StripTally {
@@ -395,7 +417,7 @@ struct StripTally {
 template <std::size_t S, typename Emit>
 void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector<UsedEntry>& entries,
               std::size_t stride, const float den0[3], bool proxy, RecombineKernel kernel, StripTally& tally,
-              Emit&& emit) {
+              const PackedStrips* packed, const std::uint32_t* packed_stride, Emit&& emit) {
   alignas(64) float acc[6][S];
   // Per strip, the streamed entries of each layer: their data and k (negated for the proxy,
   // whose share leaves the denominator: that light never arrived).
@@ -423,7 +445,7 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
       } else {
         const float sign = layer == 0 ? 1.f : -1.f;
         const std::size_t m = n[layer]++;
-        ptrs[layer][m] = e.data + s0 * bpv;
+        ptrs[layer][m] = packed ? packed->base + e.packed_offset[strip * stride] : e.data + s0 * bpv;
         for (std::size_t c = 0; c < 3; ++c) ks[layer][3 * m + c] = sign * e.k[c];
       }
     }
@@ -435,7 +457,8 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
       float* to = &acc[3 * layer][0];
       if constexpr (S % 64 == 0) {
         if (kernel != RecombineKernel::scalar) {
-          stream_simd<S>(kernel, q, ptrs[layer], ks[layer], n[layer], to);
+          stream_simd<S>(kernel, q, ptrs[layer], ks[layer], n[layer], to,
+                         packed ? packed_stride[2 * strip + static_cast<std::size_t>(layer)] : 0);
           continue;
         }
       }
@@ -502,6 +525,56 @@ std::vector<float> classify_strips(const BasisStore& store, const PlaneView& pv)
         out[b * strips + s * (e - b) + (k - b)] = constant && std::isfinite(v) && v >= 0.f ? v : kGeneralStrip;
       }
     }
+  }
+  return out;
+}
+
+// The kernel the sums run on: the one asked for, or the widest this CPU has; the SIMD kernels
+// need 256-texel strips (tiles whose size is a multiple of 16).
+RecombineKernel resolve_kernel(RecombineKernel asked, std::size_t strip) {
+  RecombineKernel kernel = asked;
+  if (kernel == RecombineKernel::automatic)
+    kernel = kernel_supported(RecombineKernel::avx512) ? RecombineKernel::avx512
+             : kernel_supported(RecombineKernel::avx2)   ? RecombineKernel::avx2
+                                                         : RecombineKernel::scalar;
+  return strip == 256 ? kernel : RecombineKernel::scalar;
+}
+
+// The packed copy of a plane's streamed strips (see PackedStrips), from its strip classes.
+PackedStrips pack_strips(const BasisStore& store, const PlaneView& pv, const std::vector<float>& strip_value) {
+  const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
+  const std::size_t S = strip_length(T2), strips = T2 / S, bpv = bytes_per_value(store.quantisation());
+  const std::size_t chunk = 64 * bpv, chunks = S / 64;
+  PackedStrips out;
+  const std::size_t tiles = pv.tile_begin.size() - 1;
+  std::size_t total = 0;
+  for (float v : strip_value) total += v == kGeneralStrip ? S * bpv : 0;
+  out.bytes.resize(total + 64);
+  out.base = out.bytes.data() + (64 - reinterpret_cast<std::uintptr_t>(out.bytes.data()) % 64) % 64;
+  out.offset.assign(strip_value.size(), 0);
+  out.stride.assign(tiles * strips * 2, 0);
+  std::uint8_t* to = const_cast<std::uint8_t*>(out.base);
+  std::size_t at = 0;
+  std::vector<std::size_t> streamed;
+  for (std::size_t t = 0; t < tiles; ++t) {
+    const std::size_t b = pv.tile_begin[t], e = pv.tile_begin[t + 1];
+    for (std::size_t s = 0; s < strips; ++s)
+      for (std::uint8_t layer = 0; layer < 2; ++layer) {
+        streamed.clear();
+        for (std::size_t k = b; k < e; ++k) {
+          const std::size_t idx = b * strips + s * (e - b) + (k - b);
+          if ((pv.entries[k].layer == 0) == (layer == 0) && strip_value[idx] == kGeneralStrip) streamed.push_back(k);
+        }
+        const std::size_t n = streamed.size();
+        out.stride[(t * strips + s) * 2 + layer] = static_cast<std::uint32_t>(n * chunk);
+        for (std::size_t m = 0; m < n; ++m) {
+          const std::size_t k = streamed[m];
+          out.offset[b * strips + s * (e - b) + (k - b)] = at + m * chunk;
+          const std::uint8_t* from = pv.data + pv.entries[k].offset + s * S * bpv;
+          for (std::size_t g = 0; g < chunks; ++g) std::memcpy(to + at + (g * n + m) * chunk, from + g * chunk, chunk);
+        }
+        at += n * S * bpv;
+      }
   }
   return out;
 }
@@ -593,6 +666,7 @@ struct Recombiner::Impl {
   bool have_previous = false;
   SkyFrame previous;
   std::vector<std::vector<float>> strip_values;  // per plane, per entry and strip
+  std::vector<PackedStrips> packed;              // per plane, when the packed layout is used
   std::vector<SunMask> sun_masks;                // per plane, kept for reuse
   Eigen::Vector3d model_min, model_max;          // the model's box (empty model: min > max)
   Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {
@@ -616,6 +690,10 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
   }
   impl_->frames.resize(store.planes());
   impl_->sun_masks.resize(store.planes());
+  const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
+  if (options_.packed_layout && resolve_kernel(options_.kernel, strip_length(T2)) != RecombineKernel::scalar)
+    for (std::size_t j = 0; j < store.planes(); ++j)
+      impl_->packed.push_back(pack_strips(store, store.plane(j), impl_->strip_values[j]));
 }
 Recombiner::~Recombiner() = default;
 Recombiner::Recombiner(Recombiner&&) noexcept = default;
@@ -916,14 +994,11 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       strips_zero{0};
   const std::size_t bpv = bytes_per_value(store.quantisation());
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
-  RecombineKernel kernel = options_.kernel;
-  if (kernel == RecombineKernel::automatic)
-    kernel = kernel_supported(RecombineKernel::avx512) ? RecombineKernel::avx512
-             : kernel_supported(RecombineKernel::avx2)   ? RecombineKernel::avx2
-                                                         : RecombineKernel::scalar;
-  if (strip != 256) kernel = RecombineKernel::scalar;
+  const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
   const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
+  const bool packed = !impl_->packed.empty();
   stats_.kernel = to_string(kernel);
+  stats_.packed_layout = packed;
   parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
     const auto [j, tile] = items[item];
     const PlaneView& pv = store.plane(j);
@@ -949,7 +1024,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     for (std::uint32_t k = b; k < e; ++k) {
       const TileEntry& en = pv.entries[k];
       if (!f.use[en.cell]) continue;
-      list.push_back({pv.data + en.offset, values + std::size_t(b) * strips_per_tile + (k - b),
+      const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
+      list.push_back({pv.data + en.offset, values + first, packed ? impl_->packed[j].offset.data() + first : nullptr,
                       {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
                       en.layer});
     }
@@ -1009,10 +1085,12 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       }
     };
     StripTally tally;
+    const PackedStrips* pk = packed ? &impl_->packed[j] : nullptr;
+    const std::uint32_t* pk_stride = packed ? pk->stride.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
     if (strip == 256)
-      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, emit);
+      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_stride, emit);
     else
-      sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, emit);
+      sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
     bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);

@@ -50,6 +50,10 @@ struct RecombineOptions {
   std::vector<bool> plane_visible;    // empty: all; else one flag per plane (the view's planes)
   int threads = 0;                    // 0: hardware concurrency
   RecombineKernel kernel = RecombineKernel::automatic;
+  // SIMD kernels: copy the streamed strips once, at construction, in the order the sums read
+  // them (one forward run per strip instead of one stream per entry; costs a copy of the
+  // streamed bytes in memory). Results are bit-identical either way.
+  bool packed_layout = true;
   void validate() const;
 };
 
@@ -70,6 +74,7 @@ struct RecombineStats {
   std::uint64_t frames_reused = 0;     // over the Recombiner's life
   double ms_sum = 0, ms_sun = 0, ms_total = 0;
   std::string kernel;  // "avx512", "avx2" or "scalar": what the sums ran on
+  bool packed_layout = false;  // the sums read the packed copy (RecombineOptions::packed_layout)
 };
 
 struct PlaneImage {
