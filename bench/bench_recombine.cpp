@@ -104,6 +104,7 @@ __attribute__((target_clones("avx2", "default"))) void dense_sum(const float* __
 struct Row {
   std::string name;
   double ms = 0, max_err = 0, rms_err = 0, bytes = 0;
+  int threads = 1;
 };
 
 void errors(const std::vector<std::vector<double>>& ref, const std::vector<PlaneImage>& ims, Row& r) {
@@ -262,22 +263,30 @@ int main(int argc, char** argv) {
     Quantisation q;
     int threads;
     RecombineKernel kernel;
+    bool packed = true;
   };
   std::vector<Case> cases = {{Quantisation::u8, 1, RecombineKernel::scalar}};
   for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512})
-    if (kernel_supported(k)) cases.push_back({Quantisation::u8, 1, k});
+    if (kernel_supported(k)) {
+      cases.push_back({Quantisation::u8, 1, k, false});
+      cases.push_back({Quantisation::u8, 1, k, true});
+    }
   for (const Quantisation q : {Quantisation::u16, Quantisation::fp16, Quantisation::f32})
     cases.push_back({q, 1, RecombineKernel::automatic});
-  cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic});
-  for (const auto& [q, th, kernel] : cases) {
+  cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, false});
+  cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, true});
+  for (const auto& [q, th, kernel, packed] : cases) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
     RecombineOptions o;
     o.sun = false;
     o.threads = th;
     o.kernel = kernel;
+    o.packed_layout = packed;
     Recombiner rec(store, o);
     rec.run(sky2);  // warm-up; the timed runs alternate sky, sky2 so that none is skipped as unchanged
-    Row r{"tiles " + to_string(q) + ", " + rec.stats().kernel + ", " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
+    const std::string layout = rec.stats().kernel == "scalar" ? "" : rec.stats().packed_layout ? ", packed" : ", contiguous";
+    Row r{"tiles " + to_string(q) + ", " + rec.stats().kernel + layout + ", " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
+    r.threads = th;
     int flip = 0;
     r.ms = 1e3 * bench::best_time_s([&] { rec.run((flip++ & 1) ? sky2 : sky); }, 5);
     const RecombineStats stats = rec.stats();  // before the next run, which reuses the result
@@ -345,7 +354,7 @@ int main(int argc, char** argv) {
                      {"tiles_empty", u8_stats.tiles_empty}, {"strips_streamed", u8_stats.strips_streamed},
                      {"strips_constant", u8_stats.strips_constant}, {"strips_zero", u8_stats.strips_zero}};
     for (const Row& r : rows)
-      j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
+      j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"threads", r.threads}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
                                {"bytes", r.bytes}, {"gb_per_s", r.bytes / (r.ms * 1e-3) / 1e9}, {"speedup", dense_ms / r.ms}});
     std::cout << j.dump(1) << "\n";
     return 0;
@@ -370,12 +379,15 @@ int main(int argc, char** argv) {
               static_cast<unsigned long long>(u8_stats.strips_zero));
   std::printf("read floor: the u8 run's %.1f MB read once takes %.2f ms on 1 thread, %.2f ms on %d\n\n",
               double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads);
-  std::printf("%-34s %10s %8s %10s %10s %9s %8s %8s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
-              "rms err", "MB read", "GB/s", "/memcpy");
+  // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
+  // threads) over the frame's time: 1 would be bound by the bytes alone.
+  std::printf("%-40s %10s %8s %10s %10s %9s %8s %8s %8s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
+              "rms err", "MB read", "GB/s", "/memcpy", "of floor");
   for (const Row& r : rows) {
     const double gbs = r.bytes / (r.ms * 1e-3) / 1e9;
-    std::printf("%-34s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
-                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs);
+    const double floor_ms = read_floor_ms[r.threads > 1 ? 1 : 0] * r.bytes / double(std::max<std::size_t>(1, floor_bytes));
+    std::printf("%-40s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f %8.2f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
+                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs, floor_ms / r.ms);
   }
   return 0;
 }

@@ -9,6 +9,8 @@
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/recombine.hpp"
 #include "test_runtime_common.hpp"
+// The Recombiner's private worker pool, tested on its own.
+#include "../runtime/src/parallel.hpp"
 
 namespace skyshade::runtime {
 namespace {
@@ -477,25 +479,73 @@ TEST(Recombine, PackedLayoutIsBitIdenticalToContiguous) {
   bo.samples_per_cell = 4;
   bo.tile_size = 16;
   const Basis basis = bake(scene, dome, bo);
-  for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16, Quantisation::f32}) {
-    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
-    for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
-      if (!kernel_supported(k)) continue;
-      RecombineOptions o;
-      o.sun = false;
-      o.kernel = k;
-      o.packed_layout = false;
-      Recombiner contiguous(store, o);
-      o.packed_layout = true;
-      Recombiner packed(store, o);
-      const std::vector<PlaneImage> a = contiguous.run(sky);
-      const std::vector<PlaneImage>& b = packed.run(sky);
-      EXPECT_FALSE(contiguous.stats().packed_layout);
-      EXPECT_TRUE(packed.stats().packed_layout);
-      EXPECT_GT(packed.stats().strips_streamed, 0u);
-      ASSERT_EQ(a.size(), b.size());
-      for (std::size_t j = 0; j < a.size(); ++j) EXPECT_EQ(a[j].alpha_rgb, b[j].alpha_rgb) << to_string(q) << " " << to_string(k) << " plane " << j;
+  // A sky whose western half is negligible: tiles with skipped cells take the per-strip
+  // classification, the others their plan; with every cell used, all take the plan.
+  SkyFrame half = sky;  // (sky is const)
+  for (std::size_t i = 0; i < half.S_rgb.size(); ++i)
+    if (dome.cell(i).dir_enu.x() < -0.2)
+      for (auto& v : half.S_rgb[i]) v *= 1e-9;
+  for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16, Quantisation::f32})
+    for (const SkyFrame* s : {&sky, static_cast<const SkyFrame*>(&half)}) {
+      const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
+      for (const RecombineKernel k : {RecombineKernel::avx2, RecombineKernel::avx512}) {
+        if (!kernel_supported(k)) continue;
+        RecombineOptions o;
+        o.sun = false;
+        o.kernel = k;
+        o.negligible_relative = s == &sky ? 0 : 1e-4;
+        o.packed_layout = false;
+        Recombiner contiguous(store, o);
+        o.packed_layout = true;
+        Recombiner packed(store, o);
+        const std::vector<PlaneImage> a = contiguous.run(*s);
+        const std::vector<PlaneImage>& b = packed.run(*s);
+        const RecombineStats& st = packed.stats();
+        EXPECT_FALSE(contiguous.stats().packed_layout);
+        EXPECT_TRUE(st.packed_layout);
+        EXPECT_GT(st.strips_streamed, 0u);
+        EXPECT_GT(st.tiles_planned, 0u);
+        if (s == &half) {
+          EXPECT_GT(st.cells_skipped_negligible, 0u);
+          EXPECT_LT(st.tiles_planned + st.tiles_empty, std::uint64_t(basis.planes[0].tiles_x * basis.planes[0].tiles_y));
+        }
+        // the same work counted either way
+        EXPECT_EQ(st.strips_streamed, contiguous.stats().strips_streamed);
+        EXPECT_EQ(st.strips_constant, contiguous.stats().strips_constant);
+        EXPECT_EQ(st.strips_zero, contiguous.stats().strips_zero);
+        EXPECT_EQ(st.bytes_read, contiguous.stats().bytes_read);
+        ASSERT_EQ(a.size(), b.size());
+        for (std::size_t j = 0; j < a.size(); ++j)
+          EXPECT_EQ(a[j].alpha_rgb, b[j].alpha_rgb) << to_string(q) << " " << to_string(k) << " plane " << j;
+      }
     }
+}
+
+}  // namespace
+}  // namespace skyshade::runtime
+
+
+namespace skyshade::runtime {
+namespace {
+
+// The Recombiner's pool: every item exactly once per run, run after run on the same threads;
+// the first exception reaches the caller and the pool still works after it.
+TEST(WorkerPool, EveryItemOnceRunAfterRunAndExceptionsReachTheCaller) {
+  for (const int threads : {1, 2, 3}) {
+    WorkerPool pool(threads);
+    EXPECT_EQ(pool.threads(), threads);
+    for (int run = 0; run < 50; ++run) {
+      const std::size_t n = static_cast<std::size_t>(run % 7);  // 0 and 1 items too
+      std::vector<std::atomic<int>> hits(n);
+      pool.run(n, [&](std::size_t k) { hits[k].fetch_add(1); });
+      for (std::size_t k = 0; k < n; ++k) EXPECT_EQ(hits[k].load(), 1) << threads << " threads, run " << run;
+    }
+    EXPECT_THROW(pool.run(100, [](std::size_t k) {
+      if (k == 37) throw InvalidArgument("item 37");
+    }), InvalidArgument);
+    std::atomic<std::size_t> sum{0};
+    pool.run(100, [&](std::size_t k) { sum.fetch_add(k); });
+    EXPECT_EQ(sum.load(), 4950u);
   }
 }
 

@@ -4,11 +4,14 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <cstddef>
+#include <cstdint>
 #include <exception>
 #include <functional>
 #include <mutex>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 namespace skyshade::runtime {
@@ -56,5 +59,92 @@ void parallel_for(std::size_t n, int threads, const std::function<void(double)>&
   }
   if (error) std::rethrow_exception(error);
 }
+
+// Threads kept between calls, for work repeated every frame: parallel_for would start threads
+// each time and lose their thread_local scratch (reallocated, page-faulted again) with them.
+// run(n, fn) runs fn(item) for item in [0, n) on the workers and the calling thread, items
+// taken from an atomic counter; the first exception thrown by fn is rethrown. Not reentrant:
+// one run at a time.
+class WorkerPool {
+ public:
+  explicit WorkerPool(int threads) {  // threads in all, the caller included
+    for (int k = 1; k < std::max(1, threads); ++k) workers_.emplace_back([this] { work(); });
+  }
+  ~WorkerPool() {
+    {
+      const std::lock_guard lock(mutex_);
+      stop_ = true;
+    }
+    wake_.notify_all();
+    for (auto& t : workers_) t.join();
+  }
+  WorkerPool(const WorkerPool&) = delete;
+  WorkerPool& operator=(const WorkerPool&) = delete;
+  int threads() const { return static_cast<int>(workers_.size()) + 1; }
+
+  template <typename Fn>
+  void run(std::size_t n, Fn&& fn) {
+    if (n == 0) return;
+    job_ = [](void* f, std::size_t k) { (*static_cast<std::remove_reference_t<Fn>*>(f))(k); };
+    fn_ = const_cast<void*>(static_cast<const void*>(&fn));
+    n_ = n;
+    next_.store(0);
+    error_ = nullptr;
+    const std::size_t helpers = std::min(workers_.size(), n - 1);
+    {
+      const std::lock_guard lock(mutex_);
+      busy_ = helpers;
+      wanted_ = helpers;
+      ++generation_;
+    }
+    if (helpers > 0) wake_.notify_all();
+    take_items();
+    std::unique_lock lock(mutex_);
+    done_.wait(lock, [&] { return busy_ == 0; });
+    if (error_) std::rethrow_exception(error_);
+  }
+
+ private:
+  void take_items() {
+    for (std::size_t k; (k = next_.fetch_add(1)) < n_;) {
+      try {
+        job_(fn_, k);
+      } catch (...) {
+        const std::lock_guard lock(error_mutex_);
+        if (!error_) error_ = std::current_exception();
+        next_.store(n_);
+      }
+    }
+  }
+  void work() {
+    std::uint64_t seen = 0;
+    for (;;) {
+      {
+        std::unique_lock lock(mutex_);
+        wake_.wait(lock, [&] { return stop_ || (generation_ != seen && wanted_ > 0); });
+        if (stop_) return;
+        seen = generation_;
+        --wanted_;
+      }
+      take_items();
+      {
+        const std::lock_guard lock(mutex_);
+        if (--busy_ == 0) done_.notify_one();
+      }
+    }
+  }
+
+  std::vector<std::thread> workers_;
+  std::mutex mutex_, error_mutex_;
+  std::condition_variable wake_, done_;
+  std::uint64_t generation_ = 0;
+  std::size_t busy_ = 0, wanted_ = 0;
+  bool stop_ = false;
+  void (*job_)(void*, std::size_t) = nullptr;
+  void* fn_ = nullptr;
+  std::size_t n_ = 0;
+  std::atomic<std::size_t> next_{0};
+  std::exception_ptr error_;
+};
 
 }  // namespace skyshade::runtime

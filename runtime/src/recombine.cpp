@@ -348,6 +348,17 @@ __attribute__((target("avx2,fma"))) void alpha_strip_avx2(const StripTerms& t, f
                num_c = _mm256_set1_ps(t.num_c), den_c = _mm256_set1_ps(t.den_c), lit_c = _mm256_set1_ps(t.lit_c),
                floor_den = _mm256_set1_ps(t.floor_den);
   std::size_t i = 0;
+  if (!t.den && !t.lit) {
+    // One denominator for the whole strip (no proxy streamed, no sun mask here: the common
+    // case): one division, not one per texel.
+    const float dd = t.den_c + t.sun * t.lit_c;
+    const __m256 inv = _mm256_set1_ps(dd > t.floor_den ? 1.f / dd : 0.f);  // false for NaN: alpha 0
+    for (; i + 8 <= n; i += 8) {
+      const __m256 shadow = t.shadow ? _mm256_loadu_ps(t.shadow + i) : zero;
+      const __m256 nn = _mm256_fmadd_ps(sun, shadow, t.num ? _mm256_add_ps(_mm256_loadu_ps(t.num + i), num_c) : num_c);
+      _mm256_storeu_ps(out + i, _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(nn, inv), zero), one));
+    }
+  }
   for (; i + 8 <= n; i += 8) {
     const __m256 lit = t.lit ? _mm256_loadu_ps(t.lit + i) : lit_c;
     const __m256 shadow = t.shadow ? _mm256_loadu_ps(t.shadow + i) : zero;
@@ -399,11 +410,25 @@ struct UsedEntry {
 // each streamed entry, then chunk 1 of each, ... so a strip's sums are one forward run through
 // memory instead of one stream per entry (dozens side by side, more than the hardware
 // prefetcher follows: the load-bound part of the contiguous layout, docs/BENCHMARKS.md).
+// Also the plan of every (tile, strip, layer), so that a tile whose cells are all used this
+// frame (the common case) needs no per-entry classification per strip: only its constant
+// strips are visited (zero strips not at all) and the streamed ones are one contiguous run.
 struct PackedStrips {
   std::vector<std::uint8_t> bytes;     // 64 bytes of slack to align `base` to a cache line
   const std::uint8_t* base = nullptr;
   std::vector<std::uint64_t> offset;   // as the strip values: [b * strips + s * (e - b) + k - b]
   std::vector<std::uint32_t> stride;   // [(tile * strips + s) * 2 + layer]: bytes between chunks
+  struct Constant {
+    std::uint32_t local;  // the entry's index within its tile
+    float value;          // its strip's one value (decoded, before the entry's scale)
+  };
+  struct Plan {
+    std::uint64_t region = 0;  // the streamed run's first byte, from base
+    std::uint32_t streamed = 0, member_begin = 0, constant_begin = 0, constant_end = 0, zero = 0;
+  };
+  std::vector<Plan> plan;              // [(tile * strips + s) * 2 + layer]
+  std::vector<std::uint32_t> member;   // the streamed entries' local indices, run order
+  std::vector<Constant> constants;
 };
 
 struct StripTally {
@@ -481,6 +506,46 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
   tally.constant += constant_strips;
 }
 
+// sum_tile for a tile of the packed layout whose entries are all used: k_local holds the
+// entries' weights (3 per entry, in tile order), emit as for sum_tile.
+template <std::size_t S, typename Emit>
+void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const PackedStrips& pk, std::size_t tile,
+                      const float* k_local, const float den0[3], RecombineKernel kernel, StripTally& tally,
+                      Emit&& emit) {
+  alignas(64) float acc[6][S];
+  thread_local std::vector<const std::uint8_t*> ptr;
+  thread_local std::vector<float> k;
+  const std::size_t chunk = 64 * bpv;
+  for (std::size_t strip = 0; strip < strips; ++strip) {
+    float constant[2][3] = {{0, 0, 0}, {0, 0, 0}};
+    bool streamed[2] = {false, false};
+    for (std::size_t layer = 0; layer < 2; ++layer) {
+      const PackedStrips::Plan& plan = pk.plan[(tile * strips + strip) * 2 + layer];
+      for (std::uint32_t i = plan.constant_begin; i < plan.constant_end; ++i) {
+        const PackedStrips::Constant& c = pk.constants[i];
+        for (std::size_t ch = 0; ch < 3; ++ch) constant[layer][ch] += k_local[3 * std::size_t(c.local) + ch] * c.value;
+      }
+      tally.constant += plan.constant_end - plan.constant_begin;
+      tally.zero += plan.zero;
+      const std::size_t n = plan.streamed;
+      if (n == 0) continue;
+      tally.general += n;
+      streamed[layer] = true;
+      if (ptr.size() < n) ptr.resize(n), k.resize(3 * n);
+      const float sign = layer == 0 ? 1.f : -1.f;  // the proxy's share leaves the denominator
+      const std::uint32_t* member = pk.member.data() + plan.member_begin;
+      for (std::size_t m = 0; m < n; ++m) {
+        ptr[m] = pk.base + plan.region + m * chunk;
+        for (std::size_t ch = 0; ch < 3; ++ch) k[3 * m + ch] = sign * k_local[3 * std::size_t(member[m]) + ch];
+      }
+      stream_simd<S>(kernel, q, ptr.data(), k.data(), n, &acc[3 * layer][0], n * chunk);
+    }
+    const float num_c[3] = {constant[0][0], constant[0][1], constant[0][2]};
+    const float den_c[3] = {den0[0] - constant[1][0], den0[1] - constant[1][1], den0[2] - constant[1][2]};
+    emit(strip * S, streamed[0] ? &acc[0][0] : nullptr, streamed[1] ? &acc[3][0] : nullptr, num_c, den_c);
+  }
+}
+
 // Strip length for a tile of T x T texels: 256 (4 rows of a 64-texel tile) when it divides.
 std::size_t strip_length(std::size_t T2) { return T2 % 256 == 0 ? 256 : 16; }
 
@@ -553,6 +618,7 @@ PackedStrips pack_strips(const BasisStore& store, const PlaneView& pv, const std
   out.base = out.bytes.data() + (64 - reinterpret_cast<std::uintptr_t>(out.bytes.data()) % 64) % 64;
   out.offset.assign(strip_value.size(), 0);
   out.stride.assign(tiles * strips * 2, 0);
+  out.plan.assign(tiles * strips * 2, {});
   std::uint8_t* to = const_cast<std::uint8_t*>(out.base);
   std::size_t at = 0;
   std::vector<std::size_t> streamed;
@@ -561,11 +627,24 @@ PackedStrips pack_strips(const BasisStore& store, const PlaneView& pv, const std
     for (std::size_t s = 0; s < strips; ++s)
       for (std::uint8_t layer = 0; layer < 2; ++layer) {
         streamed.clear();
+        PackedStrips::Plan& plan = out.plan[(t * strips + s) * 2 + layer];
+        plan.constant_begin = static_cast<std::uint32_t>(out.constants.size());
         for (std::size_t k = b; k < e; ++k) {
           const std::size_t idx = b * strips + s * (e - b) + (k - b);
-          if ((pv.entries[k].layer == 0) == (layer == 0) && strip_value[idx] == kGeneralStrip) streamed.push_back(k);
+          if ((pv.entries[k].layer == 0) != (layer == 0)) continue;
+          if (strip_value[idx] == kGeneralStrip)
+            streamed.push_back(k);
+          else if (strip_value[idx] > 0.f)
+            out.constants.push_back({static_cast<std::uint32_t>(k - b), strip_value[idx]});
+          else
+            ++plan.zero;
         }
         const std::size_t n = streamed.size();
+        plan.constant_end = static_cast<std::uint32_t>(out.constants.size());
+        plan.region = at;
+        plan.streamed = static_cast<std::uint32_t>(n);
+        plan.member_begin = static_cast<std::uint32_t>(out.member.size());
+        for (const std::size_t k : streamed) out.member.push_back(static_cast<std::uint32_t>(k - b));
         out.stride[(t * strips + s) * 2 + layer] = static_cast<std::uint32_t>(n * chunk);
         for (std::size_t m = 0; m < n; ++m) {
           const std::size_t k = streamed[m];
@@ -667,6 +746,7 @@ struct Recombiner::Impl {
   SkyFrame previous;
   std::vector<std::vector<float>> strip_values;  // per plane, per entry and strip
   std::vector<PackedStrips> packed;              // per plane, when the packed layout is used
+  std::unique_ptr<WorkerPool> pool;              // kept from frame to frame
   std::vector<SunMask> sun_masks;                // per plane, kept for reuse
   Eigen::Vector3d model_min, model_max;          // the model's box (empty model: min > max)
   Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {
@@ -690,6 +770,7 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
   }
   impl_->frames.resize(store.planes());
   impl_->sun_masks.resize(store.planes());
+  impl_->pool = std::make_unique<WorkerPool>(resolve_threads(options_.threads));
   const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
   if (options_.packed_layout && resolve_kernel(options_.kernel, strip_length(T2)) != RecombineKernel::scalar)
     for (std::size_t j = 0; j < store.planes(); ++j)
@@ -808,7 +889,6 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   for (std::size_t j = 0; j < store.planes(); ++j)
     if (impl_->frames[j].visible)
       for (std::size_t t = 0; t + 1 < store.plane(j).tile_begin.size(); ++t) items.push_back({j, t});
-  const int threads = resolve_threads(options_.threads);
 
   // Pass 1: the sun's shadow at its true direction (see SunMask), reused while the sun has
   // moved its shadows by less than sun_reuse_texels.
@@ -867,7 +947,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     }
   };
   // Coarse: one ray per texel centre.
-  parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+  impl_->pool->run(items.size(), [&](std::size_t item) {
     set_flush_denormals();
     const auto [j, tile] = items[item];
     const PlaneFrame& f = impl_->frames[j];
@@ -910,7 +990,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       radius[j] = std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
       impl_->sun_masks[j].resample.assign(impl_->sun_masks[j].code.size(), 0);
     }
-    parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+    impl_->pool->run(items.size(), [&](std::size_t item) {
       const auto [j, tile] = items[item];
       if (!impl_->frames[j].sun_cast) return;
       SunMask& m = impl_->sun_masks[j];
@@ -941,7 +1021,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       disc[static_cast<std::size_t>(i)] = {rho * std::cos(phi), rho * std::sin(phi)};
     }
     const Eigen::Vector3d e1 = sky.sun_dir_enu.unitOrthogonal(), e2 = sky.sun_dir_enu.cross(e1);
-    parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+    impl_->pool->run(items.size(), [&](std::size_t item) {
       set_flush_denormals();
       const auto [j, tile] = items[item];
       const PlaneFrame& f = impl_->frames[j];
@@ -991,7 +1071,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   // Pass 2: the sums over stored tiles, then alpha.
   const auto t_sum = clock::now();
   std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0}, strips_general{0}, strips_constant{0},
-      strips_zero{0};
+      strips_zero{0}, planned{0};
   const std::size_t bpv = bytes_per_value(store.quantisation());
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
   const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
@@ -999,7 +1079,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   const bool packed = !impl_->packed.empty();
   stats_.kernel = to_string(kernel);
   stats_.packed_layout = packed;
-  parallel_for(items.size(), threads, nullptr, [&](std::size_t item) {
+  impl_->pool->run(items.size(), [&](std::size_t item) {
     const auto [j, tile] = items[item];
     const PlaneView& pv = store.plane(j);
     const PlaneFrame& f = impl_->frames[j];
@@ -1087,7 +1167,14 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     StripTally tally;
     const PackedStrips* pk = packed ? &impl_->packed[j] : nullptr;
     const std::uint32_t* pk_stride = packed ? pk->stride.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
-    if (strip == 256)
+    if (packed && strip == 256 && my_skipped == 0) {
+      thread_local std::vector<float> k_local;
+      k_local.resize(3 * list.size());
+      for (std::size_t m = 0; m < list.size(); ++m)
+        for (std::size_t c = 0; c < 3; ++c) k_local[3 * m + c] = list[m].k[c];
+      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), f.den, kernel, tally, emit);
+      planned.fetch_add(1, std::memory_order_relaxed);
+    } else if (strip == 256)
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_stride, emit);
     else
       sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
@@ -1105,6 +1192,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   stats_.entries_skipped = skipped.load();
   stats_.tiles_empty = empty.load();
   stats_.bytes_read = bytes.load();
+  stats_.tiles_planned = planned.load();
   stats_.ms_sum = std::chrono::duration<double, std::milli>(clock::now() - t_sum).count();
   stats_.ms_total = std::chrono::duration<double, std::milli>(clock::now() - t0).count();
   impl_->previous = sky;

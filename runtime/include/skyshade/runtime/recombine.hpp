@@ -75,6 +75,7 @@ struct RecombineStats {
   double ms_sum = 0, ms_sun = 0, ms_total = 0;
   std::string kernel;  // "avx512", "avx2" or "scalar": what the sums ran on
   bool packed_layout = false;  // the sums read the packed copy (RecombineOptions::packed_layout)
+  std::uint64_t tiles_planned = 0;  // packed tiles with every cell used: summed from their plan
 };
 
 struct PlaneImage {
