@@ -105,6 +105,7 @@ struct Row {
   std::string name;
   double ms = 0, max_err = 0, rms_err = 0, bytes = 0;
   int threads = 1;
+  double build_ms = 0;  // the Recombiner's construction (strip classes; the packed copy)
 };
 
 void errors(const std::vector<std::vector<double>>& ref, const std::vector<PlaneImage>& ims, Row& r) {
@@ -282,11 +283,14 @@ int main(int argc, char** argv) {
     o.threads = th;
     o.kernel = kernel;
     o.packed_layout = packed;
+    const auto t_build = std::chrono::steady_clock::now();
     Recombiner rec(store, o);
+    const double build_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_build).count();
     rec.run(sky2);  // warm-up; the timed runs alternate sky, sky2 so that none is skipped as unchanged
     const std::string layout = rec.stats().kernel == "scalar" ? "" : rec.stats().packed_layout ? ", packed" : ", contiguous";
     Row r{"tiles " + to_string(q) + ", " + rec.stats().kernel + layout + ", " + std::to_string(th) + " thread" + (th > 1 ? "s" : "")};
     r.threads = th;
+    r.build_ms = build_ms;
     int flip = 0;
     r.ms = 1e3 * bench::best_time_s([&] { rec.run((flip++ & 1) ? sky2 : sky); }, 5);
     const RecombineStats stats = rec.stats();  // before the next run, which reuses the result
@@ -354,7 +358,7 @@ int main(int argc, char** argv) {
                      {"tiles_empty", u8_stats.tiles_empty}, {"strips_streamed", u8_stats.strips_streamed},
                      {"strips_constant", u8_stats.strips_constant}, {"strips_zero", u8_stats.strips_zero}};
     for (const Row& r : rows)
-      j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"threads", r.threads}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
+      j["variants"].push_back({{"name", r.name}, {"ms", r.ms}, {"threads", r.threads}, {"build_ms", r.build_ms}, {"max_err", r.max_err}, {"rms_err", r.rms_err},
                                {"bytes", r.bytes}, {"gb_per_s", r.bytes / (r.ms * 1e-3) / 1e9}, {"speedup", dense_ms / r.ms}});
     std::cout << j.dump(1) << "\n";
     return 0;
@@ -381,13 +385,13 @@ int main(int argc, char** argv) {
               double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads);
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
   // threads) over the frame's time: 1 would be bound by the bytes alone.
-  std::printf("%-40s %10s %8s %10s %10s %9s %8s %8s %8s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
-              "rms err", "MB read", "GB/s", "/memcpy", "of floor");
+  std::printf("%-40s %10s %8s %10s %10s %9s %8s %8s %8s %9s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
+              "rms err", "MB read", "GB/s", "/memcpy", "of floor", "build ms");
   for (const Row& r : rows) {
     const double gbs = r.bytes / (r.ms * 1e-3) / 1e9;
     const double floor_ms = read_floor_ms[r.threads > 1 ? 1 : 0] * r.bytes / double(std::max<std::size_t>(1, floor_bytes));
-    std::printf("%-40s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f %8.2f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
-                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs, floor_ms / r.ms);
+    std::printf("%-40s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f %8.2f %9.1f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
+                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs, floor_ms / r.ms, r.build_ms);
   }
   return 0;
 }
