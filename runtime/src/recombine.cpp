@@ -306,8 +306,9 @@ void stream_simd(RecombineKernel kernel, Quantisation q, const std::uint8_t* con
   const bool wide = kernel == RecombineKernel::avx512;
   const std::size_t bpv = bytes_per_value(q);
   // Contiguous strips: prefetch the same texels of the entry's next strip (S * bpv on, as the
-  // tile's strips follow each other); packed: the entry's next chunk, one sweep of the strip ahead.
-  const std::size_t ahead = chunk_stride == 0 ? 256 : chunk_stride;
+  // tile's strips follow each other); packed: one forward run, prefetched 8 KB ahead (measured
+  // on bench_recombine --profile, 2 threads: 1-2 KB 4.3-4.5 ms, 4 KB 4.0, 8 KB 3.9, 16 KB 4.0).
+  const std::size_t ahead = chunk_stride == 0 ? 256 : std::max<std::size_t>(chunk_stride, 8192);
   if (chunk_stride == 0) chunk_stride = 64 * bpv;
 #define SKYSHADE_STREAM(Q, HALF)                                                   \
   wide ? stream_avx512<Q, HALF, S>(data, k, count, acc, chunk_stride, ahead)      \
