@@ -276,6 +276,8 @@ int main(int argc, char** argv) {
     cases.push_back({q, 1, RecombineKernel::automatic});
   cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, false});
   cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, true});
+  for (const Quantisation q : {Quantisation::u16, Quantisation::fp16})
+    cases.push_back({q, threads, RecombineKernel::automatic, true});
   for (const auto& [q, th, kernel, packed] : cases) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, q));
     RecombineOptions o;
