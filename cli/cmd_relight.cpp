@@ -35,6 +35,8 @@ int run_relight(const Argv& argv) {
   o.sun = !args.flag("no-sun");
   if (const auto k = args.value("kernel")) o.kernel = runtime::parse_recombine_kernel(*k);
   o.sun_edge_samples = static_cast<int>(args.number_or("sun-edge-samples", o.sun_edge_samples));
+  // One frame: the packed copy (tens of ms to build) pays off only over many frames (replay, live).
+  o.packed_layout = false;
   if (const auto names = args.value("planes")) {  // the planes in view; the rest are skipped
     o.plane_visible.assign(store.planes(), false);
     std::size_t start = 0;
@@ -77,6 +79,7 @@ int run_relight(const Argv& argv) {
     j["sun"] = {{"visible", sky.sun_visible}, {"used", o.sun && sky.sun_visible}, {"rays", s.sun_rays},
                 {"edge_texels", s.sun_edge_texels}};
     j["kernel"] = s.kernel;
+    j["packed_layout"] = s.packed_layout;
     j["strips"] = {{"streamed", s.strips_streamed}, {"constant", s.strips_constant}, {"zero", s.strips_zero}};
     j["skips"] = {{"cells_used", s.cells_used},
                   {"cells_skipped_negligible", s.cells_skipped_negligible},

@@ -130,6 +130,7 @@ int run_render(const Argv& argv) {
   runtime::RecombineOptions ro;
   ro.threads = static_cast<int>(args.number_or("threads", 0));
   ro.sun = !args.flag("no-sun");
+  ro.packed_layout = false;  // one frame: the packed copy pays off only over many
   runtime::Recombiner rec(store, ro);
   const std::vector<runtime::PlaneImage>& alpha = rec.run(sky.frame);
   const double ms_recombine = rec.stats().ms_total;

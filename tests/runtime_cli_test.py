@@ -98,6 +98,9 @@ class RuntimeCli(unittest.TestCase):
         j = json.loads(r.stdout.splitlines()[-1])
         self.assertTrue(os.path.exists(os.path.join(out, "ground.exr")))
         self.assertIn("recombine", j["timings_ms"])
+        # one frame: the contiguous layout (the packed copy pays off over many frames)
+        self.assertIs(j["packed_layout"], False)
+        self.assertGreater(j["strips"]["streamed"], 0)
 
     def test_render_writes_the_frame_with_stage_timings(self):
         out = self.p("frame.png")
