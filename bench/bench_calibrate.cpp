@@ -103,8 +103,8 @@ void synthetic_table(const std::string& fixtures) {
   const auto scene = synthetic::make_scene(truth, so);
   std::printf("\nsynthetic: truth %s (2048x2048, 200 deg), %zu views of a 10x10 board, noise 0.3 px\n",
               truth.lensmodel_name().c_str(), scene.views.size());
-  std::printf("%-62s %8s %8s %10s %10s %9s\n", "solved lens model", "wall s", "RMS px", "err med", "err p95",
-              "outliers");
+  std::printf("%-62s %8s %8s %10s %10s %9s  %s\n", "solved lens model", "wall s", "RMS px", "err med", "err p95",
+              "outliers", "quality gate");
   for (const char* model : {"LENSMODEL_STEREOGRAPHIC", "LENSMODEL_OPENCV8",
                             "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=10_Ny=10_fov_x_deg=200",
                             "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=16_Ny=16_fov_x_deg=200",
@@ -120,8 +120,8 @@ void synthetic_table(const std::string& fixtures) {
     try {
       const CalibrationResult r = calibrate(scene.views, o);
       const auto d = synthetic::model_difference(truth, *r.model, scene.views, 40, true);
-      std::printf("%-62s %8.2f %8.3f %10.3f %10.3f %9d\n", model, r.wall_s, r.rms_px, d.median_px, d.p95_px,
-                  r.noutliers);
+      std::printf("%-62s %8.2f %8.3f %10.3f %10.3f %9d  %s\n", model, r.wall_s, r.rms_px, d.median_px, d.p95_px,
+                  r.noutliers, r.ok ? "ok" : ("refused: " + (r.problems.empty() ? std::string("?") : r.problems.front())).c_str());
     } catch (const std::exception& e) {
       std::printf("%-62s refused: %s\n", model, e.what());
     }

@@ -252,6 +252,33 @@ TEST(CalibrateStress, ASolveThatCannotFitIsMarkedNotOk) {
   }
 }
 
+// A lens model too lean for a 200-degree fisheye fits the centre and rejects the edge: the RMS
+// over the inliers looks fine (0.47 px) while the model is 5 px off at the median, 21 px at p95.
+// The gate sees the outliers piling up at the edge and refuses it, naming the cure; the splined
+// model on the same views passes.
+TEST(CalibrateStress, ALeanModelThatRejectsTheEdgeIsMarkedNotOk) {
+  const CameraModel truth = CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
+  synthetic::SceneOptions so;
+  so.nviews = 60;
+  so.max_off_axis_deg = 95;
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_STEREOGRAPHIC");
+  o.compute_uncertainty = false;
+  o.focal_px = 0;
+  o.seed_fov_deg = 200;
+  const auto lean = calibrate(scene.views, o);
+  EXPECT_LT(lean.rms_px, o.max_rms_px);  // what the RMS alone would have let through
+  EXPECT_FALSE(lean.ok);
+  ASSERT_FALSE(lean.problems.empty());
+  EXPECT_NE(lean.problems.back().find("cannot fit the edge"), std::string::npos) << lean.problems.back();
+  EXPECT_NE(lean.problems.back().find("LENSMODEL_SPLINED_STEREOGRAPHIC"), std::string::npos);
+  const auto d = synthetic::model_difference(truth, *lean.model, scene.views, 40, true);
+  EXPECT_GT(d.p95_px, 5);  // it was indeed a bad model
+  o.lensmodel = truth.lensmodel_name();
+  const auto splined = calibrate(scene.views, o);
+  EXPECT_TRUE(splined.ok) << (splined.problems.empty() ? "" : splined.problems[0]);
+}
+
 TEST(CalibrateStress, BadOptionsAreRefused) {
   CalibrateOptions o;
   EXPECT_THROW(o.validate(), InvalidArgument);
@@ -264,6 +291,11 @@ TEST(CalibrateStress, BadOptionsAreRefused) {
   EXPECT_THROW(o.validate(), InvalidArgument);
   o.lensmodel = "LENSMODEL_OPENCV4";
   o.validate();
+  for (const double f : {0.0, -0.1, 1.5, double(NAN)}) {
+    CalibrateOptions bad = o;
+    bad.max_edge_outlier_fraction = f;
+    EXPECT_THROW(bad.validate(), InvalidArgument) << f;
+  }
   o.object_spacing_m = NAN;
   EXPECT_THROW(o.validate(), InvalidArgument);
 }

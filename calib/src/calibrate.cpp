@@ -316,6 +316,8 @@ void CalibrateOptions::validate() const {
   if (min_views < 1) throw InvalidArgument("calibrate: min_views must be >= 1");
   if (min_points_per_view < 4) throw InvalidArgument("calibrate: min_points_per_view must be >= 4");
   if (!(max_rms_px > 0)) throw InvalidArgument("calibrate: max_rms_px must be > 0");
+  if (!(max_edge_outlier_fraction > 0 && max_edge_outlier_fraction <= 1))
+    throw InvalidArgument("calibrate: max_edge_outlier_fraction must be in (0, 1], got " + fmt(max_edge_outlier_fraction));
   if (!(max_outlier_fraction > 0 && max_outlier_fraction <= 1))
     throw InvalidArgument("calibrate: max_outlier_fraction must be in (0, 1]");
   if (uncertainty_grid_nx < 2 || uncertainty_grid_nx > 400)
@@ -614,6 +616,45 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
   if (outlier_fraction > options.max_outlier_fraction)
     result.problems.push_back(fmt(100 * outlier_fraction) + " % of the points were rejected as "
                               "outliers (more than " + fmt(100 * options.max_outlier_fraction) + " %)");
+  {
+    // A lens model too lean for the lens fits the centre and "rejects" the edge: a low RMS over
+    // the inliers with the misfit hidden in the outliers. Outliers of noise or bad corners fall
+    // anywhere; these pile up far from the centre.
+    const double cx = (options.imager_width_px - 1) / 2.0, cy = (options.imager_height_px - 1) / 2.0;
+    std::vector<std::pair<double, const PointResidual*>> by_radius;
+    for (const auto& pr : result.residuals) by_radius.push_back({std::hypot(pr.x_px - cx, pr.y_px - cy), &pr});
+    std::sort(by_radius.begin(), by_radius.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    // The outermost 10 % of the points against the inner half: rejection rate and inlier RMS.
+    const std::size_t n = by_radius.size(), outer_begin = n - n / 10, inner_end = n / 2;
+    const auto band = [&](std::size_t b, std::size_t e, int& rejected, double& rms) {
+      double sum = 0;
+      int inliers = 0;
+      rejected = 0;
+      for (std::size_t k = b; k < e; ++k) {
+        const PointResidual& pr = *by_radius[k].second;
+        if (pr.outlier) {
+          ++rejected;
+        } else {
+          sum += pr.dx_px * pr.dx_px + pr.dy_px * pr.dy_px;
+          ++inliers;
+        }
+      }
+      rms = inliers ? std::sqrt(sum / (2.0 * inliers)) : 0;
+    };
+    int outer_out = 0, inner_out = 0;
+    double outer_rms = 0, inner_rms = 0;
+    band(outer_begin, n, outer_out, outer_rms);
+    band(0, inner_end, inner_out, inner_rms);
+    const std::size_t outer = n - outer_begin, inner = inner_end;
+    const double f_outer = outer ? double(outer_out) / double(outer) : 0, f_inner = inner ? double(inner_out) / double(inner) : 0;
+    if (outer >= 50 && f_outer >= options.max_edge_outlier_fraction && f_outer >= 5 * f_inner)
+      result.problems.push_back(
+          std::to_string(outer_out) + " of the outermost " + std::to_string(outer) + " points (" + fmt(100 * f_outer) +
+          " %) were rejected as outliers against " + fmt(100 * f_inner) + " % of the inner half: " +
+          detail::lensmodel_name(p.lensmodel) +
+          " cannot fit the edge of this lens (the misfit is hidden in the outliers); use a richer model, "
+          "e.g. LENSMODEL_SPLINED_STEREOGRAPHIC for a fisheye");
+  }
   {
     double tilt_max = 0, rmin = std::numeric_limits<double>::infinity(), rmax = 0;
     for (const auto& vr : result.views) {

@@ -40,6 +40,10 @@ struct CalibrateOptions {
   // this or more than max_outlier_fraction of the points were rejected.
   double max_rms_px = 2.0;
   double max_outlier_fraction = 0.2;
+  // ... or when at least this fraction of the outermost 10 % of the points was rejected, 5x the
+  // rate of the inner half: a lens model that cannot fit the edge (the real figueroa set's good
+  // splined solve: 6.1 %; STEREOGRAPHIC on a 200-degree lens: 25 %).
+  double max_edge_outlier_fraction = 0.15;
   // Projection uncertainty over the image (docs/CALIBRATION.md): computed when true.
   bool compute_uncertainty = true;
   int uncertainty_grid_nx = 24;    // grid points across the image (ny from the aspect)
