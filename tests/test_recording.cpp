@@ -404,8 +404,13 @@ TEST(Recording, EnospcThroughTheWriteSeam) {
   o.min_free_bytes = 0;
   o.png_compression = 0;
   o.push_wait = std::chrono::seconds(5);
+  // The disk fills on a frame file while 8 KB remain, so the index lines of the frames already
+  // written still fit. (Were a batch's lines not to fit, the recorder rightly drops the whole
+  // batch, files and all: how many frames survive would then depend on how the writer happened
+  // to batch them, 1 to 16 at a time, and the count below would be a race.)
   o.write_fn = [&](int fd, const void* p, std::size_t n) -> long {
-    if (budget.load() < n) {
+    const std::size_t reserve = n > 4096 ? 8192 : 0;
+    if (budget.load() < n + reserve) {
       errno = ENOSPC;
       return -1;
     }
