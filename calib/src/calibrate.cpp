@@ -14,6 +14,7 @@
 #include "calibrate_problem.hpp"
 #include "skyshade/calib/uncertainty.hpp"
 #include "skyshade/error.hpp"
+#include "skyshade/ignore_leaks.hpp"
 
 namespace skyshade::calib {
 namespace detail {
@@ -183,6 +184,11 @@ mrcal_stats_t optimize(MrcalProblem& p, std::vector<double>* x_out, bool verbose
   std::vector<double> x;
   if (x_out) x.resize(static_cast<std::size_t>(p.nmeasurements()));
   mrcal_pose_t dummy_extrinsics{};
+  // mrcal 2.2 leaks libdogleg's solver context (and its CHOLMOD factorisation) when its outlier
+  // rejection goes round again: 13 MB in 4 contexts for a lean model on a 200-degree lens
+  // (tests/test_calibrate.cpp, ALeanModelThatRejectsTheEdge...). Not ours to free: ignored
+  // under LeakSanitizer so the suite can check everything else.
+  const IgnoreLeaksInScope ignore_mrcal_leaks;
   const mrcal_stats_t stats = mrcal_optimize(
       nullptr, 0, x_out ? x.data() : nullptr,
       x_out ? static_cast<int>(x.size() * sizeof(double)) : 0,

@@ -15,28 +15,15 @@
 #include <Eigen/Dense>
 
 #include "skyshade/error.hpp"
+#include "skyshade/ignore_leaks.hpp"
 #include "skyshade/runtime/egl_context.hpp"
-
-#if defined(__SANITIZE_ADDRESS__)
-#include <sanitizer/lsan_interface.h>
-#endif
 
 namespace {
 // Mesa llvmpipe's JIT keeps a few bytes per compiled shader variant that it never frees (frames
 // in "<unknown module>", not skyshade's): under LeakSanitizer, what the GL driver allocates in
 // the compositor's calls is not reported, so every program that composites (the CLI included)
-// can run under the sanitizer. Everything else is still checked. A no-op in other builds.
-struct IgnoreDriverLeaks {
-#if defined(__SANITIZE_ADDRESS__)
-  IgnoreDriverLeaks() { __lsan_disable(); }
-  ~IgnoreDriverLeaks() { __lsan_enable(); }
-#else
-  IgnoreDriverLeaks() {}  // user-provided: a guard variable, not unused
-  ~IgnoreDriverLeaks() {}
-#endif
-  IgnoreDriverLeaks(const IgnoreDriverLeaks&) = delete;
-  IgnoreDriverLeaks& operator=(const IgnoreDriverLeaks&) = delete;
-};
+// can run under the sanitizer. Everything else is still checked.
+using IgnoreDriverLeaks = skyshade::IgnoreLeaksInScope;
 }  // namespace
 
 namespace skyshade::runtime {
