@@ -418,7 +418,6 @@ struct PackedStrips {
   std::vector<std::uint8_t> bytes;     // 64 bytes of slack to align `base` to a cache line
   const std::uint8_t* base = nullptr;
   std::vector<std::uint64_t> offset;   // as the strip values: [b * strips + s * (e - b) + k - b]
-  std::vector<std::uint32_t> stride;   // [(tile * strips + s) * 2 + layer]: bytes between chunks
   struct Constant {
     std::uint32_t local;  // the entry's index within its tile
     float value;          // its strip's one value (decoded, before the entry's scale)
@@ -443,7 +442,7 @@ struct StripTally {
 template <std::size_t S, typename Emit>
 void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector<UsedEntry>& entries,
               std::size_t stride, const float den0[3], bool proxy, RecombineKernel kernel, StripTally& tally,
-              const PackedStrips* packed, const std::uint32_t* packed_stride, Emit&& emit) {
+              const PackedStrips* packed, const PackedStrips::Plan* packed_plan, Emit&& emit) {
   alignas(64) float acc[6][S];
   // Per strip, the streamed entries of each layer: their data and k (negated for the proxy,
   // whose share leaves the denominator: that light never arrived).
@@ -484,7 +483,7 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
       if constexpr (S % 64 == 0) {
         if (kernel != RecombineKernel::scalar) {
           stream_simd<S>(kernel, q, ptrs[layer], ks[layer], n[layer], to,
-                         packed ? packed_stride[2 * strip + static_cast<std::size_t>(layer)] : 0);
+                         packed ? packed_plan[2 * strip + static_cast<std::size_t>(layer)].streamed * 64 * bpv : 0);
           continue;
         }
       }
@@ -618,7 +617,6 @@ PackedStrips pack_strips(const BasisStore& store, const PlaneView& pv, const std
   out.bytes.resize(total + 64);
   out.base = out.bytes.data() + (64 - reinterpret_cast<std::uintptr_t>(out.bytes.data()) % 64) % 64;
   out.offset.assign(strip_value.size(), 0);
-  out.stride.assign(tiles * strips * 2, 0);
   out.plan.assign(tiles * strips * 2, {});
   std::uint8_t* to = const_cast<std::uint8_t*>(out.base);
   std::size_t at = 0;
@@ -646,7 +644,6 @@ PackedStrips pack_strips(const BasisStore& store, const PlaneView& pv, const std
         plan.streamed = static_cast<std::uint32_t>(n);
         plan.member_begin = static_cast<std::uint32_t>(out.member.size());
         for (const std::size_t k : streamed) out.member.push_back(static_cast<std::uint32_t>(k - b));
-        out.stride[(t * strips + s) * 2 + layer] = static_cast<std::uint32_t>(n * chunk);
         for (std::size_t m = 0; m < n; ++m) {
           const std::size_t k = streamed[m];
           out.offset[b * strips + s * (e - b) + (k - b)] = at + m * chunk;
@@ -1167,7 +1164,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     };
     StripTally tally;
     const PackedStrips* pk = packed ? &impl_->packed[j] : nullptr;
-    const std::uint32_t* pk_stride = packed ? pk->stride.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
+    const PackedStrips::Plan* pk_plan = packed ? pk->plan.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
     if (packed && strip == 256 && my_skipped == 0) {
       thread_local std::vector<float> k_local;
       k_local.resize(3 * list.size());
@@ -1176,7 +1173,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), f.den, kernel, tally, emit);
       planned.fetch_add(1, std::memory_order_relaxed);
     } else if (strip == 256)
-      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_stride, emit);
+      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
     else
       sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
     used.fetch_add(my_used, std::memory_order_relaxed);
