@@ -240,6 +240,7 @@ int run_capture(const Argv& argv) {
     j["frames_not_good"] = not_good;
     j["dropped_queue_full"] = rs.dropped_queue_full;
     j["dropped_stopped"] = rs.dropped_stopped;
+    j["unindexed_removed"] = rs.unindexed_removed;
     j["sequence_gaps"] = ss.sequence_gaps;
     j["bytes_written"] = rs.bytes_written;
     j["elapsed_s"] = elapsed;

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/mount.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -393,8 +394,79 @@ TEST(Recording, KernelEnospcOnARealSmallTmpfsWithoutGuard) {
   EXPECT_TRUE(r.ok());
   EXPECT_EQ(r.frames, st.frames_written);
   EXPECT_EQ(r.cameras[0].orphan_files, 0U);  // the failed temp file was removed
+  EXPECT_EQ(st.unindexed_removed, 0U);       // every frame written got its line (the reserve)
   ::umount(mnt.c_str());
   fs::remove_all(mnt);
+}
+
+// The index reserve (RecorderOptions::index_reserve_bytes) on a disk that is already full: index
+// lines still go into the space allocated past the index's end, so no frame that was written is
+// ever lost for want of its line; when the reserve cannot be renewed the recorder stops before
+// writing a frame it could not index. Frames without pixels make the index grow on its own.
+TEST(Recording, AFullDiskStillIndexesWhatTheReserveHolds) {
+  for (const bool reserve : {true, false}) {
+    SCOPED_TRACE(reserve ? "with the reserve" : "without");
+    const std::string mnt = temp_dir(reserve ? "tmpfs-reserve" : "tmpfs-noreserve");
+    if (!mount_tmpfs(mnt, 1 << 20)) GTEST_SKIP() << "cannot mount tmpfs here: " << std::strerror(errno);
+    RecorderStats st;
+    {
+      RecorderOptions o;
+      o.min_free_bytes = 0;
+      o.free_bytes_fn = [](const std::string&) { return UINT64_MAX; };
+      o.push_wait = std::chrono::seconds(5);
+      if (!reserve) o.index_reserve_bytes = 0;
+      Recorder rec(mnt + "/rec", o);
+      const int cam = rec.add_camera(info("test:reserve"));
+      {  // fill the disk to the last page
+        std::ofstream filler(mnt + "/filler", std::ios::binary);
+        const std::vector<char> page(4096, 'x');
+        while (filler.write(page.data(), static_cast<std::streamsize>(page.size())) && filler.flush()) {
+        }
+      }
+      for (std::uint64_t s = 0; s < 400; ++s) {
+        Frame f = make_frame(PixelFormat::Mono8, 16, 16, s);
+        f.status = FrameStatus::Incomplete;
+        f.data.clear();
+        rec.push(cam, std::move(f));
+      }
+      st = rec.close();
+    }
+    EXPECT_TRUE(st.stopped);
+    EXPECT_EQ(st.frames_written + st.dropped_stopped, 400U);
+    EXPECT_EQ(st.unindexed_removed, 0U);
+    if (reserve) {
+      // 64 KiB of ~200-byte lines; it stops once fewer than a batch's worth of bytes is left.
+      EXPECT_NE(st.stop_reason.find("no room left to index"), std::string::npos) << st.stop_reason;
+      EXPECT_GT(st.frames_written, 250U);
+    } else {
+      // Only the index's first page (allocated with its header) holds lines.
+      EXPECT_NE(st.stop_reason.find("disk full appending"), std::string::npos) << st.stop_reason;
+      EXPECT_LT(st.frames_written, 25U);
+    }
+    const CheckReport r = check_recording(mnt + "/rec");
+    EXPECT_TRUE(r.ok());
+    EXPECT_EQ(r.frames, st.frames_written);
+    EXPECT_FALSE(r.cameras[0].torn_tail);
+    // close() gave the unused reserve back.
+    struct stat sb {};
+    ASSERT_EQ(::stat((mnt + "/rec/cam0/data.csv").c_str(), &sb), 0);
+    EXPECT_LE(static_cast<std::uint64_t>(sb.st_blocks) * 512, static_cast<std::uint64_t>(sb.st_size) + 4096);
+    ::umount(mnt.c_str());
+    fs::remove_all(mnt);
+  }
+}
+
+TEST(RecorderOptions, AnIndexReserveSmallerThanTwoBatchesIsRefused) {
+  RecorderOptions o;
+  o.index_reserve_bytes = 1000;
+  try {
+    o.validate();
+    FAIL() << "accepted";
+  } catch (const skyshade::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("index_reserve_bytes 1000"), std::string::npos) << e.what();
+  }
+  o.index_reserve_bytes = 0;
+  EXPECT_NO_THROW(o.validate());
 }
 
 TEST(Recording, EnospcThroughTheWriteSeam) {

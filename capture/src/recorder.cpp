@@ -26,6 +26,12 @@ namespace {
 
 std::string errno_text(int e) { return std::string(std::strerror(e)); }
 
+// The writer's group commit: at most this many frames per batch, and a bound on one index
+// line (about 200 bytes in practice), so that one batch's lines need at most kBatchLineBytes.
+constexpr std::size_t kMaxBatch = 16;
+constexpr std::uint64_t kBatchLineBytes = kMaxBatch * 512;
+constexpr std::uint64_t kMinIndexReserve = 4 * kBatchLineBytes;
+
 class Fd {
  public:
   Fd() = default;
@@ -66,6 +72,9 @@ void RecorderOptions::validate() const {
   if (queue_frames == 0) throw InvalidArgument("queue_frames must be at least 1");
   if (queue_bytes == 0) throw InvalidArgument("queue_bytes must be positive");
   if (push_wait.count() < 0) throw InvalidArgument("push_wait must not be negative");
+  if (index_reserve_bytes != 0 && index_reserve_bytes < kMinIndexReserve)
+    throw InvalidArgument("index_reserve_bytes " + std::to_string(index_reserve_bytes) + " below " +
+                          std::to_string(kMinIndexReserve) + " (two batches of index lines), or 0 for none");
 }
 
 struct Recorder::Camera {
@@ -77,6 +86,8 @@ struct Recorder::Camera {
   Fd data_dir;
   Fd index;
   off_t index_size = 0;
+  off_t reserved_end = 0;       // index bytes allocated up to here (>= index_size) by fallocate
+  bool reserve_active = false;  // false: no reserve asked for, or fallocate unsupported here
   std::uint64_t frames = 0;
 };
 
@@ -188,6 +199,17 @@ int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std
   if (::write(cam->index.get(), header.data(), header.size()) != static_cast<ssize_t>(header.size()))
     throw IoError("cannot write " + index_path + ": " + errno_text(errno));
   cam->index_size = static_cast<off_t>(header.size());
+  cam->reserved_end = cam->index_size;
+  if (options_.index_reserve_bytes > 0) {
+    const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
+    if (::fallocate(cam->index.get(), FALLOC_FL_KEEP_SIZE, cam->index_size, want) == 0) {
+      cam->reserve_active = true;
+      cam->reserved_end = cam->index_size + want;
+    } else if (errno != EOPNOTSUPP && errno != ENOSYS) {
+      throw IoError("cannot reserve " + std::to_string(want) + " bytes for " + index_path + ": " +
+                    errno_text(errno) + " (is the disk full?)");
+    }
+  }
   if (options_.durability == Durability::Full) {
     ::fsync(cam->index.get());
     Fd d = open_dir(cam->path);
@@ -266,7 +288,24 @@ void Recorder::writer_loop() {
     return static_cast<std::uint64_t>(s.f_bavail) * s.f_frsize;
   };
   const bool full = options_.durability == Durability::Full;
-  constexpr std::size_t kMaxBatch = 16;
+  // Before a camera's frame files are written: room for their index lines, allocated already.
+  // Renews the reserve when half is used; when the disk cannot give more and what is left
+  // might not hold a batch's lines, returns the reason to stop (before any frame is written
+  // that could not be indexed).
+  auto ensure_index_room = [this](Camera& cam) -> std::string {
+    if (!cam.reserve_active) return {};
+    const off_t left = cam.reserved_end - cam.index_size;
+    const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
+    if (left >= want / 2) return {};
+    if (::fallocate(cam.index.get(), FALLOC_FL_KEEP_SIZE, cam.index_size, want) == 0) {
+      cam.reserved_end = cam.index_size + want;
+      return {};
+    }
+    const int err = errno;
+    if (left >= static_cast<off_t>(kBatchLineBytes)) return {};  // this batch's lines still fit
+    return (err == ENOSPC ? "disk full: no room left to index further frames in " : "cannot extend ") +
+           cam.path + "/data.csv (" + errno_text(err) + "); recording stopped, everything before is intact";
+  };
 
   for (;;) {
     std::vector<Item> batch;
@@ -295,6 +334,10 @@ void Recorder::writer_loop() {
       {
         std::lock_guard lock(mutex_);
         cam = cameras_[static_cast<std::size_t>(item.camera)].get();
+      }
+      if (std::string no_room = ensure_index_room(*cam); !no_room.empty()) {
+        failure = std::move(no_room);
+        break;
       }
       const Frame& f = item.frame;
       const std::uint32_t crc = crc32c(f.data.data(), f.data.size());
@@ -358,6 +401,7 @@ void Recorder::writer_loop() {
         }
     }
     std::vector<Camera*> touched;
+    std::uint64_t unindexed_removed = 0;
     std::uint64_t written = 0;
     std::uint64_t bytes = 0;
     std::uint64_t pixels = 0;
@@ -372,7 +416,10 @@ void Recorder::writer_loop() {
         // This frame and the rest of the batch will never be indexed: remove their files, so a
         // full disk leaves no frames that no index line names (and frees the space).
         for (std::size_t r = k; r < done.size(); ++r)
-          if (!done[r].name.empty()) ::unlinkat(done[r].cam->data_dir.get(), done[r].name.c_str(), 0);
+          if (!done[r].name.empty()) {
+            ::unlinkat(done[r].cam->data_dir.get(), done[r].name.c_str(), 0);
+            ++unindexed_removed;
+          }
         break;
       }
       d.cam->index_size += static_cast<off_t>(d.line.size());
@@ -389,6 +436,7 @@ void Recorder::writer_loop() {
       stats_.frames_written += written;
       stats_.bytes_written += bytes;
       stats_.pixel_bytes += pixels;
+      stats_.unindexed_removed += unindexed_removed;
       if (!failure.empty()) stats_.dropped_stopped += batch.size() - written;
     }
     if (!failure.empty()) stop_with(failure);
@@ -407,6 +455,11 @@ RecorderStats Recorder::close() {
   {
     std::lock_guard lock(mutex_);
     for (auto& c : cameras_) {
+      // Give the unused reserve back (it would otherwise stay allocated past the end of file);
+      // 64 KiB more, as a block the reserve's end only partly covers is kept by a shorter hole.
+      if (c->reserve_active && c->reserved_end > c->index_size)
+        ::fallocate(c->index.get(), FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, c->index_size,
+                    c->reserved_end - c->index_size + 65536);
       c->index.reset();
       c->data_dir.reset();
     }

@@ -44,6 +44,11 @@ struct RecorderOptions {
   std::chrono::nanoseconds push_wait{0};
   // Stop cleanly when writing a frame would leave less than this free on the file system.
   std::uint64_t min_free_bytes = std::uint64_t{256} << 20;  // 256 MiB
+  // Space kept allocated past the end of each camera's index (fallocate, KEEP_SIZE), so that a
+  // disk that fills up on frame files can still index every frame already written; renewed when
+  // half is used; released at close(). 0: none (then a batch whose lines no longer fit loses
+  // its frames). File systems without fallocate behave as 0.
+  std::uint64_t index_reserve_bytes = std::uint64_t{64} << 10;  // 64 KiB: ~500 index lines
   // Seam for tests: replaces ::write for frame and index files (e.g. to inject ENOSPC). Must
   // behave like write(2): bytes written or -1 with errno set.
   std::function<long(int fd, const void* data, std::size_t size)> write_fn;
@@ -62,6 +67,9 @@ struct RecorderStats {
   std::uint64_t pixel_bytes = 0;        // Frame::data bytes of the written frames
   std::uint64_t dropped_queue_full = 0;
   std::uint64_t dropped_stopped = 0;    // pushed after the recorder stopped (disk full, error)
+  // Written frame files removed again because their index lines could not be appended (only
+  // without an index reserve, or on a file system without fallocate).
+  std::uint64_t unindexed_removed = 0;
   std::size_t queue_high_water = 0;     // most frames ever waiting
   bool stopped = false;                 // the writer stopped before close() (disk space, I/O)
   std::string stop_reason;              // why, with the path and numbers; empty when not stopped
