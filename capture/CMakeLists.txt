@@ -7,7 +7,7 @@ set(CAPTURE_SOURCES
   src/crc32c.cpp src/recording_format.cpp src/recorder.cpp src/recording_check.cpp
   src/replay_source.cpp src/v4l2_source.cpp src/v4l2_fake_device.cpp src/open_source.cpp
   # @anchor capture-sources-aravis (aravis, bracket, auto exposure)
-  src/aravis_source.cpp src/bracket.cpp src/auto_exposure.cpp
+  src/aravis_source.cpp src/bracket.cpp src/exposure_lag.cpp src/auto_exposure.cpp
 )
 set(CAPTURE_PRIVATE_DEPS)
 # @anchor capture-deps-record

@@ -8,6 +8,8 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <optional>
 #include <iostream>
 #include <memory>
 
@@ -67,7 +69,7 @@ int run_capture(const Argv& argv) {
   const Args args(argv,
                   {"camera", "frames", "duration", "exposures-us", "pixel-format", "out", "width",
                    "height", "exposure-us", "speed", "durability", "min-free-mb", "png-compression",
-                   "queue-frames"},
+                   "queue-frames", "settle-frames", "lag-probe-us"},
                   {"json", "quiet", "realtime"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const std::string spec = args.required("camera");
@@ -108,13 +110,58 @@ int run_capture(const Argv& argv) {
 #endif
   }
 
+  // --settle-frames N | auto: frames discarded after each exposure change; auto measures the
+  // camera's lag from its images first (measure_exposure_lag), at --lag-probe-us.
+  const std::optional<std::string> settle_arg = args.value("settle-frames");
+  const bool settle_auto = settle_arg && *settle_arg == "auto";
+  if ((settle_arg || args.value("lag-probe-us")) && exposures_s.empty())
+    throw UsageError("--settle-frames and --lag-probe-us need --exposures-us");
+  if (args.value("lag-probe-us") && !settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
+  int settle_frames = -1;
+  if (settle_arg && !settle_auto) {
+    char* end = nullptr;
+    const long v = std::strtol(settle_arg->c_str(), &end, 10);
+    if (settle_arg->empty() || *end != '\0' || v < 0 || v > 64)
+      throw UsageError("--settle-frames must be auto or a whole number 0..64, not '" + *settle_arg + "'");
+    settle_frames = static_cast<int>(v);
+  }
+
   std::unique_ptr<capture::FrameSource> source = capture::open_source(spec, oo);
+  bool started = false;
+  nlohmann::ordered_json lag_json;
 #ifdef SKYSHADE_CAPTURE_BRACKETS
   std::unique_ptr<capture::BracketController> bracket;
   if (!exposures_s.empty()) {
     capture::BracketOptions bo;
     bo.exposures_s = exposures_s;
     bracket = std::make_unique<capture::BracketController>(*source, bo);
+    if (settle_frames >= 0) bracket->set_settle_frames(settle_frames);
+    if (settle_auto) {
+      // Before the recording exists, so a scene the probe refuses leaves no empty recording.
+      capture::ExposureLagOptions lo;
+      double log_sum = 0;
+      for (double e : exposures_s) log_sum += std::log(e);
+      lo.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+                                                      : std::exp(log_sum / static_cast<double>(exposures_s.size()));
+      source->start();
+      started = true;
+      if (!args.flag("quiet"))
+        std::cerr << "capture: measuring the exposure lag at " << lo.base_exposure_s * 1e6 << " and "
+                  << lo.base_exposure_s * lo.ratio * 1e6 << " us (hold the camera still)\n";
+      const capture::ExposureLagResult lag = capture::measure_exposure_lag(*source, lo);
+      bracket->set_settle_frames(lag.settle_frames);
+      std::string steps;
+      for (int l : lag.step_lags) steps += (steps.empty() ? "" : " ") + std::to_string(l);
+      if (!args.flag("quiet"))
+        std::cerr << "capture: exposure lag " << lag.lag_frames << " frame(s) (steps: " << steps << "; levels "
+                  << lag.low_level * 100 << " % / " << lag.high_level * 100 << " %, "
+                  << (lag.software_trigger ? "software trigger" : "free-running") << "): settle "
+                  << lag.settle_frames << " frame(s)\n";
+      lag_json = {{"lag_frames", lag.lag_frames}, {"step_lags", lag.step_lags},
+                  {"low_level", lag.low_level}, {"high_level", lag.high_level},
+                  {"software_trigger", lag.software_trigger}, {"frames", lag.frames},
+                  {"base_exposure_s", lo.base_exposure_s}};
+    }
   }
 #endif
   capture::Recorder recorder(out, ro);
@@ -127,6 +174,11 @@ int run_capture(const Argv& argv) {
     std::string list;
     for (double s : exposures_s) list += (list.empty() ? "" : ",") + std::to_string(s);
     settings["bracket_exposures_s"] = list;
+#ifdef SKYSHADE_CAPTURE_BRACKETS
+    settings["bracket_settle_frames"] = std::to_string(bracket->settle_frames());
+    settings["bracket_trigger"] = bracket->uses_software_trigger() ? "software" : "free-running";
+    if (!lag_json.is_null()) settings["exposure_lag_frames"] = std::to_string(lag_json["lag_frames"].get<int>());
+#endif
   }
   const int cam = recorder.add_camera(source->info(), settings);
 
@@ -139,7 +191,7 @@ int run_capture(const Argv& argv) {
   sigaction(SIGTERM, &sa, &old_term);
   g_interrupted = 0;
 
-  source->start();
+  if (!started) source->start();
   const bool quiet = args.flag("quiet");
   const bool tty = isatty(STDERR_FILENO) != 0;
   capture::Stopwatch clock;
@@ -248,6 +300,10 @@ int run_capture(const Argv& argv) {
     j["recorder_stopped"] = rs.stopped;
     j["stop_reason"] = rs.stop_reason;
     j["source_error"] = error_text;
+#ifdef SKYSHADE_CAPTURE_BRACKETS
+    if (bracket) j["settle_frames"] = bracket->settle_frames();
+#endif
+    if (!lag_json.is_null()) j["exposure_lag"] = lag_json;
     std::cout << j.dump() << "\n";
   } else {
     std::cout << "recorded " << rs.frames_written << " of " << seen << " frames to " << out << " ("

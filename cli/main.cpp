@@ -135,11 +135,14 @@ const std::vector<Command>& commands() {
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",
        "skyshade capture --camera aravis:ID|v4l2:/dev/videoN|replay:DIR --out DIR [--frames N] [--duration S]\n"
-       "                 [--exposures-us A,B,C] [--pixel-format F] [--width W --height H] [--exposure-us E]\n"
+       "                 [--exposures-us A,B,C [--settle-frames N|auto [--lag-probe-us E]]]\n"
+       "                 [--pixel-format F] [--width W --height H] [--exposure-us E]\n"
        "                 [--realtime] [--speed X] [--durability full|kernel] [--min-free-mb N]\n"
        "                 [--png-compression 0..9] [--queue-frames N] [--json] [--quiet]\n"
        "Progress (fps, drops, saturation %) on stderr; Ctrl-C ends the recording cleanly.\n"
-       "v4l2-fake:[WxH] is an in-memory UVC device for tests. Format: docs/CAPTURE.md.",
+       "--settle-frames auto measures the camera's exposure lag from its images first (at E and 4E\n"
+       "us, default the brackets' geometric mean; hold the camera still on a lit scene).\n"
+       "v4l2-fake:[WxH[:lag=N]] is an in-memory UVC device for tests. Format: docs/CAPTURE.md.",
        run_capture},
       {"recording", "verify a recording: every indexed frame present and matching its checksum",
        "skyshade recording check DIR [--json] [--quiet]\n"

@@ -140,6 +140,52 @@ class Capture(unittest.TestCase):
         self.assertEqual(c["frames"], j["frames_written"])
         self.assertTrue(c["closed"])
 
+    def test_settle_frames_auto_measures_the_lag_first(self):
+        # The fake sensor applies an exposure 2 frames late; its driver queue holds 4 more.
+        rec = os.path.join(self.dir, "lag")
+        r = self.capture("--camera", "v4l2-fake:32x16:lag=2", "--pixel-format", "Mono8", "--exposures-us",
+                         "1000,4000,8000", "--settle-frames", "auto", "--lag-probe-us", "2000", "--frames", "9",
+                         "--out", rec, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = last_json(r)
+        lag = j["exposure_lag"]
+        self.assertGreaterEqual(lag["lag_frames"], 2)
+        self.assertEqual(lag["step_lags"], [lag["lag_frames"]] * 4)
+        self.assertEqual(j["settle_frames"], lag["lag_frames"] + 1)  # free-running: one more
+        self.assertAlmostEqual(lag["low_level"], 32 / 255)
+        self.assertIn("exposure lag", r.stderr)
+        with open(os.path.join(rec, "session.json")) as f:
+            settings = json.load(f)["cameras"][0]["settings"]
+        self.assertEqual(settings["bracket_settle_frames"], str(j["settle_frames"]))
+        self.assertEqual(settings["exposure_lag_frames"], str(lag["lag_frames"]))
+        c = last_json(run("recording", "check", rec, "--json"))
+        self.assertTrue(c["ok"])
+        self.assertEqual(c["good_frames"], 9)
+        # A scene that does not follow the exposure (the cycled test images) is refused before
+        # any recording exists.
+        bad = os.path.join(self.dir, "nolag")
+        r = self.capture("--camera", "v4l2-fake:32x16", "--pixel-format", "Mono8", "--exposures-us", "1000,4000",
+                         "--settle-frames", "auto", "--frames", "4", "--out", bad)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("does not follow the exposure", r.stderr)
+        self.assertFalse(os.path.exists(bad))
+        # A fixed count is taken as given.
+        fixed = os.path.join(self.dir, "fixed")
+        r = self.capture("--camera", "v4l2-fake:32x16:lag=0", "--pixel-format", "Mono8", "--exposures-us", "1000,4000",
+                         "--settle-frames", "3", "--frames", "4", "--out", fixed, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertEqual(last_json(r)["settle_frames"], 3)
+        self.assertNotIn("exposure_lag", last_json(r))
+        # Usage errors.
+        for args in (["--settle-frames", "2"], ["--exposures-us", "1000", "--settle-frames", "x"],
+                     ["--exposures-us", "1000", "--settle-frames", "-1"],
+                     ["--exposures-us", "1000", "--lag-probe-us", "500"]):
+            r = self.capture("--camera", "v4l2-fake:32x16", "--frames", "1", "--out", os.path.join(self.dir, "u"), *args)
+            self.assertEqual(r.returncode, 2, (args, r.stderr))
+        r = self.capture("--camera", "v4l2-fake:32x16:lag=x", "--frames", "1", "--out", os.path.join(self.dir, "v"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("lag=N", r.stderr)
+
     def test_errors(self):
         r = self.capture("--camera", "v4l2-fake:32x16")
         self.assertEqual(r.returncode, 2, "missing --out is a usage error")

@@ -36,6 +36,9 @@ std::uint64_t mix(std::uint64_t x) {
   return x ^ (x >> 31);
 }
 
+// Set by a test before it starts a source: images of one level instead of random bytes.
+std::atomic<bool> g_level_images{false};
+
 void make_image(std::uint8_t* d, std::size_t size, std::uint64_t counter, std::uint32_t exposure_us,
                 std::uint32_t gain) {
   std::uint8_t header[16] = {};
@@ -44,6 +47,10 @@ void make_image(std::uint8_t* d, std::size_t size, std::uint64_t counter, std::u
   std::memcpy(header + 12, &gain, 4);
   const std::size_t h = std::min<std::size_t>(16, size);
   std::memcpy(d, header, h);
+  if (g_level_images) {  // a still scene whose level follows the exposure: 1 ms -> 15 of 255
+    std::memset(d + h, static_cast<int>(std::min<std::uint32_t>(255, exposure_us / 64)), size - h);
+    return;
+  }
   for (std::size_t i = h; i < size; i += 8) {
     const std::uint64_t r = mix(counter * 0x100000001b3ull + i);
     std::memcpy(d + i, &r, std::min<std::size_t>(8, size - i));
@@ -403,6 +410,53 @@ TEST_F(InProcessFake, FreeRunningBracketNeverMixesExposures) {
     }
   }
   EXPECT_GT(bc.stats().frames_discarded(), 0u);
+}
+
+// The exposure lag of the fake, measured from its images over real GVSP: none under a software
+// trigger (it renders at the trigger); free-running, a frame rendered before the write may still
+// be on the wire. Brackets settled by the measurement carry the exposure they asked for.
+TEST_F(InProcessFake, ExposureLagIsMeasuredAndSettlesTheBrackets) {
+  g_level_images = true;
+  for (const bool triggered : {true, false}) {
+    SCOPED_TRACE(triggered ? "software trigger" : "free-running");
+    auto o = options();
+    o.frame_rate_hz = 200;
+    sc::AravisSource src(o);
+    sc::BracketOptions bo;
+    bo.exposures_s = {0.001, 0.004, 0.016};
+    bo.trigger = triggered ? sc::BracketTrigger::Software : sc::BracketTrigger::FreeRunning;
+    sc::BracketController bc(src, bo);
+    src.start();
+    sc::ExposureLagOptions lo;
+    lo.base_exposure_s = 0.001;
+    const sc::ExposureLagResult r = sc::measure_exposure_lag(src, lo);
+    EXPECT_EQ(r.software_trigger, triggered);
+    EXPECT_NEAR(r.low_level, 15.0 / 255, 1e-6);
+    EXPECT_NEAR(r.high_level, 62.0 / 255, 1e-6);
+    if (triggered) {
+      EXPECT_EQ(r.lag_frames, 0);
+      EXPECT_EQ(r.settle_frames, 0);
+    }
+    EXPECT_LE(r.lag_frames, 2);
+    EXPECT_EQ(r.settle_frames, r.lag_frames + (triggered ? 0 : 1));
+    std::string steps;
+    for (int l : r.step_lags) steps += " " + std::to_string(l);
+    std::printf("fake, %s: lag %d frames (steps:%s), settle %d, %llu frames taken\n",
+                triggered ? "software trigger" : "free-running", r.lag_frames, steps.c_str(), r.settle_frames,
+                static_cast<unsigned long long>(r.frames));
+    bc.set_settle_frames(r.settle_frames);
+    for (std::uint64_t b = 0; b < 3; ++b) {
+      const auto frames = bc.next_bracket();
+      ASSERT_EQ(frames.size(), 3u);
+      for (std::size_t k = 0; k < 3; ++k) {
+        expect_injected(frames[k]);
+        EXPECT_EQ(header_of(frames[k]).exposure_us, static_cast<std::uint32_t>(std::lround(bo.exposures_s[k] * 1e6)))
+            << "bracket " << b << " frame " << k << ", settle " << r.settle_frames;
+      }
+    }
+    src.stop();
+  }
+  g_level_images = false;
 }
 
 TEST(AravisSubprocess, PacketLossIsCountedAndNeverPassedOnAsGood) {

@@ -319,3 +319,138 @@ TEST(Bracket, OptionsAreValidated) {
   bad([](sc::BracketOptions& o) { o.max_timeouts_per_slot = 0; });
   bad([](sc::BracketOptions& o) { o.trigger = sc::BracketTrigger::Software; });  // no trigger
 }
+
+// --- The exposure lag, measured from the images (measure_exposure_lag).
+
+sc::ExposureLagOptions lag_options() {
+  sc::ExposureLagOptions o;
+  o.base_exposure_s = 0.004;  // level 6 % of full scale here (pixel value = exposure in us)
+  o.frame_timeout = std::chrono::milliseconds(1);
+  return o;
+}
+
+// The lag each camera model really has is found, and a controller settled by it never mixes
+// exposures (with the register read-back, the case where only the settle count guards).
+TEST(ExposureLag, MeasuredLagIsTheCamerasAndMakesBracketsPure) {
+  for (const bool triggered : {false, true})
+    for (const int depth : {0, 2})
+      for (const int lag : {0, 1, 2, 3}) {
+        if (triggered && depth > 0) continue;  // a triggered camera has nothing in flight
+        SCOPED_TRACE("lag " + std::to_string(lag) + (triggered ? ", triggered" : ", free-running, queue " + std::to_string(depth)));
+        Script s;
+        s.lag = lag;
+        s.queue_depth = depth;
+        std::unique_ptr<ScriptedSource> src = triggered ? std::make_unique<TriggeredSource>(s)
+                                                        : std::make_unique<ScriptedSource>(s);
+        if (triggered) dynamic_cast<TriggeredSource&>(*src).set_software_trigger_mode(true);
+        const sc::ExposureLagResult r = sc::measure_exposure_lag(*src, lag_options());
+        EXPECT_EQ(r.lag_frames, lag);
+        EXPECT_EQ(r.step_lags, std::vector<int>(4, lag));
+        EXPECT_EQ(r.software_trigger, triggered);
+        EXPECT_NEAR(r.low_level, 4000.0 / 65535, 1e-9);
+        EXPECT_NEAR(r.high_level, 16000.0 / 65535, 1e-9);
+        EXPECT_EQ(r.settle_frames, lag + (triggered ? 0 : 1));
+        sc::BracketController bc(*src, options(1));
+        bc.set_settle_frames(r.lag_frames);  // the exact lag suffices for this deterministic camera
+        for (std::uint64_t b = 0; b < 3; ++b) expect_pure(bc.next_bracket(), b, 1);
+      }
+}
+
+// Damaged frames around a change cannot be classified but count as frames: a step whose
+// boundary they hide reads high (a frame of settle more than needed), never low.
+TEST(ExposureLag, DamagedFramesMakeAStepReadHighNeverLow) {
+  Script s;
+  s.lag = 3;
+  s.incomplete = {3, 19, 20};  // the first step starts at frame 17: 17-19 old, 20 on new
+  ScriptedSource src(s);
+  const sc::ExposureLagResult r = sc::measure_exposure_lag(src, lag_options());
+  ASSERT_EQ(r.step_lags.size(), 4U);
+  EXPECT_EQ(r.step_lags[0], 4);  // 17-19 old, 19 and 20 unknown: the first good new frame is 21
+  for (int l : r.step_lags) {
+    EXPECT_GE(l, 3);
+    EXPECT_LE(l, 5);
+  }
+  EXPECT_GE(r.lag_frames, 3);
+  sc::BracketController bc(src, options(1));
+  bc.set_settle_frames(r.lag_frames);
+  for (std::uint64_t b = 0; b < 3; ++b) expect_pure(bc.next_bracket(), b, 1);
+}
+
+TEST(ExposureLag, ScenesItCannotMeasureAreRefusedWithTheLevels) {
+  auto refused = [](Script s, sc::ExposureLagOptions o, const std::string& words) {
+    ScriptedSource src(s);
+    try {
+      sc::measure_exposure_lag(src, o);
+      ADD_FAILURE() << "measured; expected a refusal with '" << words << "'";
+    } catch (const skyshade::IoError& e) {
+      EXPECT_NE(std::string(e.what()).find(words), std::string::npos) << e.what();
+    }
+  };
+  Script s;
+  auto o = lag_options();
+  o.base_exposure_s = 0.0005;  // 0.8 % of full scale
+  refused(s, o, "too dark");
+  o = lag_options();
+  o.max_level = 0.2;           // the higher exposure's 24 % counts as clipping
+  refused(s, o, "clips");
+  Script frozen;
+  frozen.applies_exposure = false;  // the level never moves from the initial 1000 us (1.5 %)
+  o = lag_options();
+  o.min_level = 0.01;
+  refused(frozen, o, "does not follow the exposure");
+  Script slow;
+  slow.lag = 14;  // more than frames_per_step - 3 old frames
+  refused(slow, lag_options(), "raise frames_per_step");
+  Script starved;
+  starved.starve = true;
+  refused(starved, lag_options(), "no frame from");
+  Script fixed;
+  fixed.can_set_exposure = false;
+  refused(fixed, lag_options(), "cannot set its exposure");
+}
+
+// A level that jumps back after the change is a moving scene, not a lag: refused.
+TEST(ExposureLag, AFlickeringSceneIsRefused) {
+  class Flicker : public ScriptedSource {
+   public:
+    using ScriptedSource::ScriptedSource;
+    std::optional<sc::Frame> next(std::chrono::nanoseconds t) override {
+      auto f = ScriptedSource::next(t);
+      if (f && ++count_ == 20) {  // the fourth frame after the first step: back to 4000 us
+        f->data = {0xa0, 0x0f, 0xa0, 0x0f};
+      }
+      return f;
+    }
+    int count_ = 0;
+  };
+  Flicker src(Script{});
+  try {
+    sc::measure_exposure_lag(src, lag_options());
+    ADD_FAILURE() << "measured";
+  } catch (const skyshade::IoError& e) {
+    EXPECT_NE(std::string(e.what()).find("flickers"), std::string::npos) << e.what();
+  }
+}
+
+TEST(ExposureLag, OptionsAreValidated) {
+  auto bad = [](auto edit) {
+    auto o = lag_options();
+    edit(o);
+    EXPECT_THROW(o.validate(), skyshade::InvalidArgument);
+  };
+  bad([](sc::ExposureLagOptions& o) { o.base_exposure_s = 0; });
+  bad([](sc::ExposureLagOptions& o) { o.base_exposure_s = std::numeric_limits<double>::quiet_NaN(); });
+  bad([](sc::ExposureLagOptions& o) { o.ratio = 1.2; });
+  bad([](sc::ExposureLagOptions& o) { o.steps = 0; });
+  bad([](sc::ExposureLagOptions& o) { o.frames_per_step = 3; });
+  bad([](sc::ExposureLagOptions& o) { o.stride = 0; });
+  bad([](sc::ExposureLagOptions& o) { o.min_level = 0.96; });
+  bad([](sc::ExposureLagOptions& o) { o.max_timeouts = 0; });
+  Script s;
+  ScriptedSource src(s);
+  sc::BracketController bc(src, options(1));
+  EXPECT_THROW(bc.set_settle_frames(-1), skyshade::InvalidArgument);
+  EXPECT_THROW(bc.set_settle_frames(1000), skyshade::InvalidArgument);  // above max_discards_per_slot
+  bc.set_settle_frames(2);
+  EXPECT_EQ(bc.settle_frames(), 2);
+}

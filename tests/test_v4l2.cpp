@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <thread>
 
+#include "skyshade/capture/bracket.hpp"
 #include "skyshade/capture/open_source.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/capture/replay.hpp"
@@ -169,6 +170,50 @@ TEST(V4l2, UnplugIsReportedAtOnceAndReconnectsWithSettings) {
   EXPECT_DOUBLE_EQ(dev->exposure_s(), 0.004);  // re-applied
   EXPECT_DOUBLE_EQ(f.exposure_requested_s, 0.004);
   EXPECT_GE(dev->opens(), 2);
+}
+
+// The exposure lag through the real V4L2 loop: a sensor 2 frames late, and the buffers already
+// filled when the exposure is written (stamped when dequeued, so they count too). Brackets
+// settled by the measurement carry their exposure in every pixel; one frame less mixes them.
+TEST(V4l2, ExposureLagIsMeasuredThroughTheQueueAndSettlesBrackets) {
+  FakeUvcConfig c;
+  c.width = 32;
+  c.height = 16;
+  c.exposure_lag_frames = 2;
+  auto dev = std::make_shared<FakeUvcDevice>(c);
+  V4l2Options o;
+  o.pixel_format = PixelFormat::Mono8;
+  V4l2Source src("/dev/video-fake0", o, dev);
+  src.start();
+  ExposureLagOptions lo;
+  lo.base_exposure_s = 0.002;  // 12.5 % and 50 % of full scale
+  lo.frame_timeout = milliseconds(200);
+  const ExposureLagResult r = measure_exposure_lag(src, lo);
+  EXPECT_FALSE(r.software_trigger);
+  EXPECT_NEAR(r.low_level, 32.0 / 255, 1e-9);
+  EXPECT_NEAR(r.high_level, 128.0 / 255, 1e-9);
+  EXPECT_GE(r.lag_frames, 2);  // the sensor's 2, plus what waits in the queue
+  EXPECT_EQ(r.step_lags, std::vector<int>(4, r.lag_frames));  // deterministic device
+  EXPECT_EQ(r.settle_frames, r.lag_frames + 1);
+  const std::vector<double> exposures = {0.001, 0.004, 0.008};
+  auto wrong_frames = [&](int settle) {
+    BracketOptions bo;
+    bo.exposures_s = exposures;
+    bo.settle_frames = settle;
+    bo.frame_timeout = milliseconds(200);
+    BracketController bc(src, bo);
+    int wrong = 0;
+    for (int b = 0; b < 3; ++b) {
+      const auto frames = bc.next_bracket();
+      for (std::size_t k = 0; k < frames.size(); ++k)
+        wrong += frames[k].data.at(0) != static_cast<std::uint8_t>(std::lround(exposures[k] / 0.016 * 255));
+    }
+    return wrong;
+  };
+  EXPECT_EQ(wrong_frames(r.settle_frames), 0);
+  EXPECT_EQ(wrong_frames(r.lag_frames), 0);
+  EXPECT_GT(wrong_frames(r.lag_frames - 1), 0);
+  std::printf("v4l2 fake, sensor lag 2: measured %d frames, settle %d\n", r.lag_frames, r.settle_frames);
 }
 
 TEST(V4l2, GoneForGoodThrowsAfterTheAttempts) {

@@ -55,6 +55,13 @@ BracketController::BracketController(FrameSource& source, BracketOptions options
   }
 }
 
+void BracketController::set_settle_frames(int frames) {
+  BracketOptions o = options_;
+  o.settle_frames = frames;
+  o.validate();
+  options_ = std::move(o);
+}
+
 std::vector<Frame> BracketController::next_bracket() {
   std::vector<Frame> out;
   out.reserve(options_.exposures_s.size() * static_cast<std::size_t>(options_.frames_per_exposure));

@@ -47,9 +47,13 @@ std::unique_ptr<FrameSource> open_source(const std::string& spec, const OpenOpti
     if (!size.empty()) {
       int w = 0;
       int h = 0;
+      int lag = -1;
       char tail = 0;
-      if (std::sscanf(size.c_str(), "%dx%d%c", &w, &h, &tail) != 2 || w <= 0 || h <= 0)
-        throw InvalidArgument("camera spec '" + spec + "': expected v4l2-fake:WIDTHxHEIGHT");
+      const int n = std::sscanf(size.c_str(), "%dx%d:lag=%d%c", &w, &h, &lag, &tail);
+      if ((n != 2 && n != 3) || w <= 0 || h <= 0 || (n == 3 && (lag < 0 || lag > 32)) ||
+          (n == 2 && size.find(':') != std::string::npos))
+        throw InvalidArgument("camera spec '" + spec + "': expected v4l2-fake:WIDTHxHEIGHT[:lag=N], N in 0..32");
+      c.exposure_lag_frames = lag;
       c.width = w;
       c.height = h;
     }

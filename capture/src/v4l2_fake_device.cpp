@@ -10,6 +10,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <cerrno>
 #include <cstring>
 
@@ -154,6 +155,29 @@ bool FakeUvcDevice::fill_one_locked() {
       std::memcpy(b.mem.data() + static_cast<std::size_t>(y) * bytesperline_,
                   img.data() + static_cast<std::size_t>(y) * row, row);
     b.bytesused = sizeimage_;
+  }
+  if (config_.exposure_lag_frames >= 0 && bpp != 0) {
+    exposure_history_.push_back(exposure_s_);
+    const auto lag = static_cast<std::size_t>(config_.exposure_lag_frames);
+    const double applied = exposure_history_.size() > lag ? exposure_history_[exposure_history_.size() - 1 - lag] : 0.0;
+    if (exposure_history_.size() > 64) exposure_history_.erase(exposure_history_.begin());
+    const double level = std::clamp(applied / 0.016, 0.0, 1.0);
+    const auto v8 = static_cast<std::uint8_t>(std::lround(level * 255));
+    const auto v16 = static_cast<std::uint16_t>(std::lround(level * 65535));
+    for (int y = 0; y < config_.height; ++y) {
+      std::uint8_t* row = b.mem.data() + static_cast<std::size_t>(y) * bytesperline_;
+      for (int x = 0; x < config_.width; ++x) {
+        if (fourcc_ == V4L2_PIX_FMT_GREY) {
+          row[x] = v8;
+        } else if (fourcc_ == V4L2_PIX_FMT_Y16) {
+          row[2 * x] = static_cast<std::uint8_t>(v16 & 0xff);
+          row[2 * x + 1] = static_cast<std::uint8_t>(v16 >> 8);
+        } else {  // YUYV: the level in Y, neutral chroma
+          row[2 * x] = v8;
+          row[2 * x + 1] = 128;
+        }
+      }
+    }
   }
   b.flags = 0;
   if (fail_next_ > 0) {

@@ -90,6 +90,9 @@ class BracketController {
   BracketStats stats() const { return stats_; }
   // True when brackets are taken one software trigger per frame.
   bool uses_software_trigger() const { return trigger_ != nullptr; }
+  // Replaces options.settle_frames (e.g. with measure_exposure_lag's result); validated.
+  void set_settle_frames(int frames);
+  int settle_frames() const { return options_.settle_frames; }
 
  private:
   Frame take_slot_frame(std::size_t slot, double exposure_s, bool exposure_changed);
@@ -104,5 +107,48 @@ class BracketController {
   std::uint64_t next_bracket_id_ = 0;
   BracketStats stats_;
 };
+
+// How many frames a camera delivers with the old exposure after a new one was written: what
+// BracketOptions::settle_frames must be at least when the read-back is a register value.
+// Measured from the images: the exposure is stepped by `ratio` (up, down, up, ...) and each
+// frame's median level (fraction of full scale, every `stride`-th pixel) is classified as old or
+// new by whichever level it is nearer to on a log scale. The scene must be still and respond to
+// exposure (a uniform target, or the sky without the sun moving through clouds): a flickering
+// level, a level that does not follow the exposure, or too dark/too bright a scene is refused
+// with IoError naming the levels. Free-running, or one software trigger per frame when the
+// source is in software trigger mode (as the bracket controller puts it). Frames received
+// before the write returned are not counted (the controller ignores them too).
+struct ExposureLagOptions {
+  double base_exposure_s = 0;  // the lower exposure; required, > 0
+  double ratio = 4;            // the step, > 1.5
+  int steps = 4;               // exposure changes measured, >= 1
+  // Frames looked at after each change, >= 4 (lag <= this - 3). The lag includes the frames
+  // already waiting in the driver's queue when the write returns (V4L2 stamps frames when they
+  // are dequeued), which the bracket controller has to discard too.
+  int frames_per_step = 16;
+  int stride = 4;              // pixel subsampling for the level
+  double min_level = 0.02;     // lower exposure's level must be above (fraction of full scale)
+  double max_level = 0.95;     // higher exposure's level must be below
+  std::chrono::nanoseconds frame_timeout{std::chrono::seconds(2)};
+  int max_timeouts = 3;        // consecutive timeouts before IoError
+
+  void validate() const;  // throws InvalidArgument naming the bad value
+};
+
+struct ExposureLagResult {
+  int lag_frames = 0;           // the largest over the steps
+  // What to give BracketOptions::settle_frames: lag_frames under a software trigger, one more
+  // free-running, where the write lands at another point of the frame period each time and a
+  // few steps may not have seen the worst.
+  int settle_frames = 0;
+  std::vector<int> step_lags;   // per step, in order
+  double low_level = 0;         // median level at base_exposure_s (fraction of full scale)
+  double high_level = 0;        // at base_exposure_s * ratio
+  bool software_trigger = false;
+  std::uint64_t frames = 0;     // frames taken in all (stale and not-good ones included)
+};
+
+// Leaves the source at base_exposure_s. The source must be started.
+ExposureLagResult measure_exposure_lag(FrameSource& source, const ExposureLagOptions& options);
 
 }  // namespace skyshade::capture

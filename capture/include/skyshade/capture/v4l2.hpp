@@ -131,6 +131,10 @@ struct FakeUvcConfig {
   // camera, for benchmarks); false: only produce_frame() produces one (tests).
   bool auto_fill = true;
   std::string card = "skyshade fake UVC camera";
+  // >= 0: GREY, Y16 and YUYV frames are one still level that follows the exposure (full scale
+  // at 16 ms, linear), applied this many frames after it was set (a sensor's lag); -1: the
+  // cycled test images. For the exposure-lag probe and brackets end to end.
+  int exposure_lag_frames = -1;
 };
 
 // Speaks the V4L2 ioctl protocol a UVC driver speaks (QUERYCAP, ENUM_FMT, G/S_FMT, REQBUFS,
@@ -190,6 +194,7 @@ class FakeUvcDevice : public V4l2Io {
   std::vector<std::size_t> done_order_;  // filled, waiting for DQBUF
   std::uint64_t sequence_ = 0;
   std::uint64_t produced_ = 0;
+  std::vector<double> exposure_history_;  // per filled frame (exposure_lag_frames >= 0)
   int fail_next_ = 0;
   int short_next_ = 0;
   int opens_ = 0;
