@@ -14,6 +14,8 @@
 #include <thread>
 #include <vector>
 
+#include <immintrin.h>
+
 #include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 
@@ -157,13 +159,15 @@ int main(int argc, char** argv) {
   for (auto& s : sky2.S_rgb)
     for (auto& v : s) v *= 1.000001;
 
-  // --profile N: only the u8 store, N frames on 1 and on all threads (for perf; no table).
+  // --profile N: only the u8 store, N frames on 1 and on all threads (for perf; no table);
+  // --automatic-only: only the automatic kernel on all threads; --packed-only: only the packed layout.
   if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     for (const auto& [th, kernel] : std::vector<std::pair<int, RecombineKernel>>{
              {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}})
      for (const bool packed : {false, true}) {
       if (bench::has_flag(argc, argv, "--automatic-only") && kernel != RecombineKernel::automatic) continue;
+      if (bench::has_flag(argc, argv, "--packed-only") && !packed) continue;
       if (!kernel_supported(kernel) || (packed && kernel == RecombineKernel::scalar)) continue;
       RecombineOptions o;
       o.sun = false;
@@ -171,12 +175,17 @@ int main(int argc, char** argv) {
       o.kernel = kernel;
       o.packed_layout = packed;
       Recombiner rec(store, o);
-      std::vector<double> ms;
+      std::vector<double> ms, sum_ms;
       for (int k = 0; k < profile; ++k) {
         const auto t0 = std::chrono::steady_clock::now();
         rec.run((k & 1) ? sky2 : sky);
         ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+        sum_ms.push_back(rec.stats().ms_sum);
       }
+      std::sort(sum_ms.begin(), sum_ms.end());
+      std::printf("  sum pass median %.2f ms, %llu tiles planned, %llu empty\n", sum_ms[sum_ms.size() / 2],
+                  static_cast<unsigned long long>(rec.stats().tiles_planned),
+                  static_cast<unsigned long long>(rec.stats().tiles_empty));
       std::sort(ms.begin(), ms.end());
       std::printf("u8, %s, %s, %d thread(s): min %.2f ms, median %.2f ms over %d frames; %.1f MB streamed\n",
                   rec.stats().kernel.c_str(), rec.stats().packed_layout ? "packed" : "contiguous", th, ms.front(),
@@ -318,28 +327,45 @@ int main(int argc, char** argv) {
   const double memcpy_s = bench::best_time_s([&] { std::memcpy(dst.data(), src.data(), src.size()); bench::keep(dst); }, 3);
   const double memcpy_gbs = double(src.size()) / memcpy_s / 1e9;
   const std::size_t floor_bytes = std::min<std::size_t>(src.size(), u8_stats.bytes_read) & ~std::size_t(63);
-  double read_floor_ms[2] = {0, 0};
-  for (const int k : {0, 1}) {
-    const int nth = k == 0 ? 1 : threads;
-    read_floor_ms[k] = 1e3 * bench::best_time_s([&] {
-      std::vector<std::thread> pool;
-      std::vector<std::uint64_t> sums(static_cast<std::size_t>(nth), 0);
-      const std::size_t words = floor_bytes / 8, per = words / static_cast<std::size_t>(nth);
-      for (int t = 0; t < nth; ++t)
-        pool.emplace_back([&, t] {
-          std::uint64_t acc = 0;
-          const std::uint8_t* base = src.data() + static_cast<std::size_t>(t) * per * 8;
-          for (std::size_t w = 0; w < per; ++w) {
-            std::uint64_t v;
-            std::memcpy(&v, base + 8 * w, 8);
-            acc += v;
-          }
-          sums[static_cast<std::size_t>(t)] = acc;
-        });
-      for (auto& p : pool) p.join();
-      bench::keep(sums);
-    }, 5);
-  }
+  // The read + write floor: the same reads, and the frame's alpha images (8 x 512 x 512 texels
+  // x 3 floats, 25 MB, which every variant writes) written once with non-temporal stores.
+  const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(float);
+  double read_floor_ms[2] = {0, 0}, rw_floor_ms[2] = {0, 0};
+  for (const int k : {0, 1})
+    for (const bool write : {false, true}) {
+      const int nth = k == 0 ? 1 : threads;
+      (write ? rw_floor_ms : read_floor_ms)[k] = 1e3 * bench::best_time_s([&] {
+        std::vector<std::thread> pool;
+        std::vector<std::uint64_t> sums(static_cast<std::size_t>(nth), 0);
+        const std::size_t words = floor_bytes / 8, per = words / static_cast<std::size_t>(nth);
+        const std::size_t out_per = write ? out_bytes / 16 / static_cast<std::size_t>(nth) : 0;
+        for (int t = 0; t < nth; ++t)
+          pool.emplace_back([&, t] {
+            std::uint64_t acc = 0;
+            const std::uint8_t* base = src.data() + static_cast<std::size_t>(t) * per * 8;
+            auto* out = reinterpret_cast<__m128i*>(dst.data()) + static_cast<std::size_t>(t) * out_per;
+            const std::size_t every = out_per > 0 ? per / out_per : 0;  // interleave the writes with the reads
+            std::size_t w = 0;
+            for (std::size_t o = 0; o < out_per; ++o) {  // `every` reads, then one 16-byte write
+              for (const std::size_t end = w + every; w < end; ++w) {
+                std::uint64_t v;
+                std::memcpy(&v, base + 8 * w, 8);
+                acc += v;
+              }
+              _mm_stream_si128(out + o, _mm_set1_epi64x(static_cast<long long>(acc)));
+            }
+            for (; w < per; ++w) {
+              std::uint64_t v;
+              std::memcpy(&v, base + 8 * w, 8);
+              acc += v;
+            }
+            _mm_sfence();
+            sums[static_cast<std::size_t>(t)] = acc;
+          });
+        for (auto& p : pool) p.join();
+        bench::keep(sums);
+      }, 5);
+    }
 
   const double dense_ms = rows[0].ms;
   if (json_out) {
@@ -354,6 +380,8 @@ int main(int argc, char** argv) {
     j["store_bytes_u8"] = store_bytes_u8;
     j["memcpy_gb_per_s"] = memcpy_gbs;
     j["read_floor_ms"] = {{"bytes", floor_bytes}, {"one_thread", read_floor_ms[0]}, {"all_threads", read_floor_ms[1]}};
+    j["read_write_floor_ms"] = {{"bytes_read", floor_bytes}, {"bytes_written", out_bytes},
+                                {"one_thread", rw_floor_ms[0]}, {"all_threads", rw_floor_ms[1]}};
     j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
@@ -383,17 +411,23 @@ int main(int argc, char** argv) {
               static_cast<unsigned long long>(u8_stats.cells_below_horizon), static_cast<unsigned long long>(u8_stats.tiles_empty),
               static_cast<unsigned long long>(u8_stats.strips_streamed), static_cast<unsigned long long>(u8_stats.strips_constant),
               static_cast<unsigned long long>(u8_stats.strips_zero));
-  std::printf("read floor: the u8 run's %.1f MB read once takes %.2f ms on 1 thread, %.2f ms on %d\n\n",
-              double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads);
+  std::printf("read floor: the u8 run's %.1f MB read once takes %.2f ms on 1 thread, %.2f ms on %d;\n"
+              "  with the %.1f MB of alpha images written (non-temporal) as well: %.2f ms, %.2f ms\n\n",
+              double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads, double(out_bytes) / 1e6,
+              rw_floor_ms[0], rw_floor_ms[1]);
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
-  // threads) over the frame's time: 1 would be bound by the bytes alone.
-  std::printf("%-40s %10s %8s %10s %10s %9s %8s %8s %8s %9s\n", "variant (8 planes, sky only)", "ms/frame", "speedup", "max err",
-              "rms err", "MB read", "GB/s", "/memcpy", "of floor", "build ms");
+  // threads) over the frame's time: 1 would be bound by the bytes alone. "of r+w": the same with
+  // the alpha images' writes in the floor (the read part scaled, the write part as measured).
+  std::printf("%-40s %10s %8s %10s %10s %9s %8s %8s %8s %8s %9s\n", "variant (8 planes, sky only)", "ms/frame", "speedup",
+              "max err", "rms err", "MB read", "GB/s", "/memcpy", "of floor", "of r+w", "build ms");
   for (const Row& r : rows) {
     const double gbs = r.bytes / (r.ms * 1e-3) / 1e9;
-    const double floor_ms = read_floor_ms[r.threads > 1 ? 1 : 0] * r.bytes / double(std::max<std::size_t>(1, floor_bytes));
-    std::printf("%-40s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f %8.2f %9.1f\n", r.name.c_str(), r.ms, dense_ms / r.ms, r.max_err,
-                r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs, floor_ms / r.ms, r.build_ms);
+    const int k = r.threads > 1 ? 1 : 0;
+    const double scale = r.bytes / double(std::max<std::size_t>(1, floor_bytes));
+    const double floor_ms = read_floor_ms[k] * scale;
+    const double rw_ms = floor_ms + (rw_floor_ms[k] - read_floor_ms[k]);
+    std::printf("%-40s %10.2f %8.1f %10.2e %10.2e %9.1f %8.2f %8.2f %8.2f %8.2f %9.1f\n", r.name.c_str(), r.ms, dense_ms / r.ms,
+                r.max_err, r.rms_err, r.bytes / 1e6, gbs, gbs / memcpy_gbs, floor_ms / r.ms, rw_ms / r.ms, r.build_ms);
   }
   return 0;
 }

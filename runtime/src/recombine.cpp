@@ -296,7 +296,61 @@ __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::u
   }
 }
 
+// The packed layout's planned run with AVX-512: entry m's chunk g at region + (g * count + m) *
+// chunk, its weights at k[3 * member[m]] (the tile's entries in tile order, pre-signed for the
+// layer): no per-strip pointer and weight lists to build.
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx512f,avx2,fma,f16c"))) void stream_planned_avx512(const std::uint8_t* region, std::size_t chunk,
+                                                                           const std::uint32_t* member, const float* k,
+                                                                           std::size_t count, float* acc) {
+  static_assert(S % 64 == 0);
+  const std::size_t chunk_stride = count * chunk;
+  for (std::size_t t0 = 0; t0 < S; t0 += 64) {
+    __m512 a0[4], a1[4], a2[4];
+    for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm512_setzero_ps();
+    const std::uint8_t* run = region + (t0 / 64) * chunk_stride;
+    for (std::size_t m = 0; m < count; ++m) {
+      const Q* q = reinterpret_cast<const Q*>(run + m * chunk);
+      _mm_prefetch(reinterpret_cast<const char*>(q) + 8192, _MM_HINT_T0);
+      if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + 8192 + 64, _MM_HINT_T0);
+      const float* km = k + 3 * static_cast<std::size_t>(member[m]);
+      const __m512 k0 = _mm512_set1_ps(km[0]), k1 = _mm512_set1_ps(km[1]), k2 = _mm512_set1_ps(km[2]);
+      for (int b = 0; b < 4; ++b) {
+        __m512 v;
+        if constexpr (kHalf)
+          v = _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(reinterpret_cast<const std::uint16_t*>(q) + 16 * b)));
+        else if constexpr (std::is_same_v<Q, std::uint8_t>)
+          v = _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(q + 16 * b))));
+        else if constexpr (std::is_same_v<Q, std::uint16_t>)
+          v = _mm512_cvtepi32_ps(_mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(q + 16 * b))));
+        else
+          v = _mm512_loadu_ps(q + 16 * b);
+        a0[b] = _mm512_fmadd_ps(k0, v, a0[b]);
+        a1[b] = _mm512_fmadd_ps(k1, v, a1[b]);
+        a2[b] = _mm512_fmadd_ps(k2, v, a2[b]);
+      }
+    }
+    for (int b = 0; b < 4; ++b) {
+      float* p0 = acc + t0 + 16 * static_cast<std::size_t>(b);
+      _mm512_storeu_ps(p0, a0[b]);
+      _mm512_storeu_ps(p0 + S, a1[b]);
+      _mm512_storeu_ps(p0 + 2 * S, a2[b]);
+    }
+  }
+}
+
 #pragma GCC diagnostic pop
+
+template <std::size_t S>
+void stream_planned_simd(Quantisation q, const std::uint8_t* region, std::size_t chunk, const std::uint32_t* member,
+                         const float* k, std::size_t count, float* acc) {
+  switch (q) {
+    case Quantisation::u8: stream_planned_avx512<std::uint8_t, false, S>(region, chunk, member, k, count, acc); break;
+    case Quantisation::u16: stream_planned_avx512<std::uint16_t, false, S>(region, chunk, member, k, count, acc); break;
+    case Quantisation::fp16: stream_planned_avx512<std::uint16_t, true, S>(region, chunk, member, k, count, acc); break;
+    case Quantisation::f32: stream_planned_avx512<float, false, S>(region, chunk, member, k, count, acc); break;
+  }
+}
 
 // The streamed sums of one strip, on the SIMD kernel asked for (avx2 or avx512).
 // chunk_stride 0: each entry's strip is contiguous (64 * bytes per value between chunks).
@@ -391,6 +445,88 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(con
     out[3 * t + 2] = p2[t];
   }
 }
+
+// (GCC 12's -Wmaybe-uninitialized false positive inside avx512fintrin.h, as for stream_avx512.)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+// out[3t + c] for the 16 texels of r, g, b: two permutes per 16 outputs (r with g, then b).
+__attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m512 r, __m512 g, __m512 b, float* out) {
+  alignas(64) static constexpr std::int32_t idx_rg[3][16] = {
+      {0, 16, 0, 1, 17, 1, 2, 18, 2, 3, 19, 3, 4, 20, 4, 5},
+      {21, 5, 6, 22, 6, 7, 23, 7, 8, 24, 8, 9, 25, 9, 10, 26},
+      {10, 11, 27, 11, 12, 28, 12, 13, 29, 13, 14, 30, 14, 15, 31, 15}};
+  alignas(64) static constexpr std::int32_t idx_b[3][16] = {
+      {0, 1, 16, 3, 4, 17, 6, 7, 18, 9, 10, 19, 12, 13, 20, 15},
+      {0, 21, 2, 3, 22, 5, 6, 23, 8, 9, 24, 11, 12, 25, 14, 15},
+      {26, 1, 2, 27, 4, 5, 28, 7, 8, 29, 10, 11, 30, 13, 14, 31}};
+  for (int j = 0; j < 3; ++j) {
+    const __m512 rg = _mm512_permutex2var_ps(r, _mm512_load_si512(idx_rg[j]), g);
+    _mm512_storeu_ps(out + 16 * j, _mm512_permutex2var_ps(rg, _mm512_load_si512(idx_b[j]), b));
+  }
+}
+
+// n floats from tmp to out, whole cache lines of out with non-temporal stores, the partial
+// lines at either end with ordinary ones.
+__attribute__((target("avx512f,avx2,fma"))) inline void copy_stream_avx512(const float* tmp, float* out, std::size_t n) {
+  std::size_t i = 0;
+  const std::size_t misaligned = (reinterpret_cast<std::uintptr_t>(out) / sizeof(float)) % 16;
+  if (misaligned != 0)
+    for (; i < std::min(n, 16 - misaligned); ++i) out[i] = tmp[i];
+  for (; i + 16 <= n; i += 16) _mm512_stream_ps(out + i, _mm512_loadu_ps(tmp + i));
+  for (; i < n; ++i) out[i] = tmp[i];
+}
+
+// The same into memory the caller will not read back soon (the frame's alpha images, tens of MB,
+// far beyond the caches): interleaved in registers, then written with non-temporal stores, so
+// the cache lines are not first read for ownership (measured: the image writes were ~40 % of a
+// frame with ordinary stores). Partial lines at either end get ordinary stores. The caller must
+// _mm_sfence() before another thread may read what was written.
+__attribute__((target("avx512f,avx2,fma"))) void interleave3_stream_avx512(const float* __restrict planar,
+                                                                         std::size_t stride,
+                                                                         float* __restrict out, std::size_t n) {
+  if (n > 256) {
+    interleave3(planar, stride, out, n);
+    return;
+  }
+  alignas(64) float tmp[3 * 256];
+  std::size_t t = 0;
+  for (; t + 16 <= n; t += 16)
+    interleave16_avx512(_mm512_loadu_ps(planar + t), _mm512_loadu_ps(planar + stride + t),
+                        _mm512_loadu_ps(planar + 2 * stride + t), tmp + 3 * t);
+  for (; t < n; ++t)
+    for (std::size_t c = 0; c < 3; ++c) tmp[3 * t + c] = planar[c * stride + t];
+  copy_stream_avx512(tmp, out, 3 * n);
+}
+
+// Fused alpha and interleave for the common strip (AVX-512, no sun mask on the tile, one
+// denominator per channel: no proxy streamed): per 16 texels the three channels' alpha, the
+// same operations as alpha_strip_avx2's one-division branch (so bit-identical results), then
+// interleaved in registers and streamed out row by row. num: planar [3][S] sums or null (0).
+// The strip is `rows` rows of T texels; cw of each row are inside the plane.
+__attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
+    const float* num, std::size_t S, const float num_c[3], const float inv[3], const float sun[3], std::size_t T,
+    int rows, std::size_t cw, float* out, std::size_t out_row_floats) {
+  alignas(64) float tmp[3 * 256];
+  const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.f);
+  const __m512 sun_v[3] = {_mm512_set1_ps(sun[0]), _mm512_set1_ps(sun[1]), _mm512_set1_ps(sun[2])};
+  const __m512 nc[3] = {_mm512_set1_ps(num_c[0]), _mm512_set1_ps(num_c[1]), _mm512_set1_ps(num_c[2])};
+  const __m512 iv[3] = {_mm512_set1_ps(inv[0]), _mm512_set1_ps(inv[1]), _mm512_set1_ps(inv[2])};
+  for (int r = 0; r < rows; ++r) {
+    const std::size_t base = static_cast<std::size_t>(r) * T;
+    for (std::size_t t = 0; t < cw; t += 16) {
+      __m512 a[3];
+      for (std::size_t c = 0; c < 3; ++c) {
+        const __m512 sum = num ? _mm512_add_ps(_mm512_loadu_ps(num + c * S + base + t), nc[c]) : nc[c];
+        const __m512 nn = _mm512_fmadd_ps(sun_v[c], zero, sum);  // as alpha_strip_avx2 (a NaN sun stays NaN -> 0)
+        a[c] = _mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(nn, iv[c]), zero), one);
+      }
+      interleave16_avx512(a[0], a[1], a[2], tmp + 3 * t);
+    }
+    copy_stream_avx512(tmp, out + static_cast<std::size_t>(r) * out_row_floats, 3 * cw);
+  }
+}
+#pragma GCC diagnostic pop
 
 // What one strip (S texels) of a stored entry holds, found once when the Recombiner is built:
 // all zero (skip it), one constant value (add k * value once, not S times), or anything else
@@ -516,6 +652,10 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
   thread_local std::vector<const std::uint8_t*> ptr;
   thread_local std::vector<float> k;
   const std::size_t chunk = 64 * bpv;
+  // AVX-512 reads the weights through the plan's member list; the proxy layer's negated once.
+  const bool by_member = kernel == RecombineKernel::avx512;
+  thread_local std::vector<float> k_negated;
+  bool negated_ready = false;
   for (std::size_t strip = 0; strip < strips; ++strip) {
     float constant[2][3] = {{0, 0, 0}, {0, 0, 0}};
     bool streamed[2] = {false, false};
@@ -531,9 +671,28 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
       if (n == 0) continue;
       tally.general += n;
       streamed[layer] = true;
+      const std::uint32_t* member = pk.member.data() + plan.member_begin;
+      if (by_member) {
+        const float* kk = k_local;
+        if (layer == 1) {  // the proxy's share leaves the denominator
+          if (!negated_ready) {
+            std::size_t entries = 0;
+            for (std::size_t s2 = 0; s2 < strips * 2; ++s2) {
+              const PackedStrips::Plan& p2 = pk.plan[tile * strips * 2 + s2];
+              for (std::uint32_t i = 0; i < p2.streamed; ++i)
+                entries = std::max<std::size_t>(entries, pk.member[p2.member_begin + i] + 1);
+            }
+            k_negated.resize(3 * entries);
+            for (std::size_t i = 0; i < k_negated.size(); ++i) k_negated[i] = -k_local[i];
+            negated_ready = true;
+          }
+          kk = k_negated.data();
+        }
+        stream_planned_simd<S>(q, pk.base + plan.region, chunk, member, kk, n, &acc[3 * layer][0]);
+        continue;
+      }
       if (ptr.size() < n) ptr.resize(n), k.resize(3 * n);
       const float sign = layer == 0 ? 1.f : -1.f;  // the proxy's share leaves the denominator
-      const std::uint32_t* member = pk.member.data() + plan.member_begin;
       for (std::size_t m = 0; m < n; ++m) {
         ptr[m] = pk.base + plan.region + m * chunk;
         for (std::size_t ch = 0; ch < 3; ++ch) k[3 * m + ch] = sign * k_local[3 * std::size_t(member[m]) + ch];
@@ -1074,6 +1233,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
   const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
   const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
+  // AVX-512: the alpha images are written with non-temporal stores (see copy_stream_avx512).
+  const bool stream_out = kernel == RecombineKernel::avx512;
   const bool packed = !impl_->packed.empty();
   stats_.kernel = to_string(kernel);
   stats_.packed_layout = packed;
@@ -1112,6 +1273,21 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
     // the image row by row (the strip may overhang the plane's last tile).
     const auto emit = [&](std::size_t s0, const float* num, const float* den, const float* num_c, const float* den_c) {
+      if (stream_out && !sun_here && !den && strip % static_cast<std::size_t>(T) == 0 && T % 16 == 0) {
+        float inv[3];
+        for (std::size_t ch = 0; ch < 3; ++ch) {
+          const float dd = den_c[ch] + f.sun[ch] * lit_default;  // as alpha_strip_avx2's one-division branch
+          inv[ch] = dd > floor_den ? 1.f / dd : 0.f;
+        }
+        const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T));
+        const int rows = std::min(static_cast<int>(strip) / T, rh - row0);
+        if (rows > 0)
+          alpha_rows_stream_avx512(num, strip, num_c, inv, f.sun, static_cast<std::size_t>(T), rows,
+                                   static_cast<std::size_t>(cw),
+                                   im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + row0) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
+                                   3 * static_cast<std::size_t>(im.columns));
+        return;
+      }
       thread_local std::vector<float> lit, shadow, alpha;
       alpha.resize(3 * strip);
       if (sun_here) {
@@ -1144,10 +1320,14 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       }
       if (strip % static_cast<std::size_t>(T) == 0) {  // whole rows: interleave row by row
         const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T)), rows = static_cast<int>(strip) / T;
-        for (int r = row0; r < std::min(row0 + rows, rh); ++r)
-          interleave3(alpha.data() + static_cast<std::size_t>((r - row0) * T), strip,
-                      im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
-                      static_cast<std::size_t>(cw));
+        for (int r = row0; r < std::min(row0 + rows, rh); ++r) {
+          const float* from = alpha.data() + static_cast<std::size_t>((r - row0) * T);
+          float* to = im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
+          if (stream_out)
+            interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
+          else
+            interleave3(from, strip, to, static_cast<std::size_t>(cw));
+        }
         return;
       }
       int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
@@ -1176,6 +1356,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
     else
       sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
+    if (stream_out) _mm_sfence();  // the non-temporal image writes, before the pool's handover
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
     bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
