@@ -456,6 +456,31 @@ TEST(Recording, AFullDiskStillIndexesWhatTheReserveHolds) {
   }
 }
 
+// A camera added on a disk too full for its index (and its reserve) is refused with the path.
+TEST(Recording, AddingACameraOnAFullDiskIsRefused) {
+  const std::string mnt = temp_dir("tmpfs-full");
+  if (!mount_tmpfs(mnt, 1 << 20)) GTEST_SKIP() << "cannot mount tmpfs here: " << std::strerror(errno);
+  {
+    RecorderOptions o;
+    o.min_free_bytes = 0;
+    Recorder rec(mnt + "/rec", o);
+    {
+      std::ofstream filler(mnt + "/filler", std::ios::binary);
+      const std::vector<char> page(4096, 'x');
+      while (filler.write(page.data(), static_cast<std::streamsize>(page.size())) && filler.flush()) {
+      }
+    }
+    try {
+      rec.add_camera(info("test:full"));
+      ADD_FAILURE() << "a camera was added on a full disk";
+    } catch (const skyshade::IoError& e) {
+      EXPECT_NE(std::string(e.what()).find("cam0"), std::string::npos) << e.what();
+    }
+  }
+  ::umount(mnt.c_str());
+  fs::remove_all(mnt);
+}
+
 TEST(RecorderOptions, AnIndexReserveSmallerThanTwoBatchesIsRefused) {
   RecorderOptions o;
   o.index_reserve_bytes = 1000;

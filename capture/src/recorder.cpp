@@ -205,10 +205,10 @@ int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std
     if (::fallocate(cam->index.get(), FALLOC_FL_KEEP_SIZE, cam->index_size, want) == 0) {
       cam->reserve_active = true;
       cam->reserved_end = cam->index_size + want;
-    } else if (errno != EOPNOTSUPP && errno != ENOSYS) {
+    } else if (errno == ENOSPC || errno == EDQUOT) {
       throw IoError("cannot reserve " + std::to_string(want) + " bytes for " + index_path + ": " +
-                    errno_text(errno) + " (is the disk full?)");
-    }
+                    errno_text(errno) + " (the disk is full)");
+    }  // any other error (no fallocate here: EOPNOTSUPP, ENOSYS, EINVAL): record without a reserve
   }
   if (options_.durability == Durability::Full) {
     ::fsync(cam->index.get());
