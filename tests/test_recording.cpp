@@ -341,6 +341,14 @@ bool mount_tmpfs(const std::string& dir, std::size_t bytes) {
   const std::string opts = "size=" + std::to_string(bytes);
   return ::mount("tmpfs", dir.c_str(), "tmpfs", 0, opts.c_str()) == 0;
 }
+
+// Fills the file system at dir to its last page (a file of pages until a write fails).
+void fill_disk(const std::string& dir) {
+  std::ofstream filler(dir + "/filler", std::ios::binary);
+  const std::vector<char> page(4096, 'x');
+  while (filler.write(page.data(), static_cast<std::streamsize>(page.size())) && filler.flush()) {
+  }
+}
 }  // namespace
 
 TEST(Recording, DiskSpaceGuardOnARealSmallTmpfs) {
@@ -417,12 +425,7 @@ TEST(Recording, AFullDiskStillIndexesWhatTheReserveHolds) {
       if (!reserve) o.index_reserve_bytes = 0;
       Recorder rec(mnt + "/rec", o);
       const int cam = rec.add_camera(info("test:reserve"));
-      {  // fill the disk to the last page
-        std::ofstream filler(mnt + "/filler", std::ios::binary);
-        const std::vector<char> page(4096, 'x');
-        while (filler.write(page.data(), static_cast<std::streamsize>(page.size())) && filler.flush()) {
-        }
-      }
+      fill_disk(mnt);
       for (std::uint64_t s = 0; s < 400; ++s) {
         Frame f = make_frame(PixelFormat::Mono8, 16, 16, s);
         f.status = FrameStatus::Incomplete;
@@ -464,12 +467,7 @@ TEST(Recording, AddingACameraOnAFullDiskIsRefused) {
     RecorderOptions o;
     o.min_free_bytes = 0;
     Recorder rec(mnt + "/rec", o);
-    {
-      std::ofstream filler(mnt + "/filler", std::ios::binary);
-      const std::vector<char> page(4096, 'x');
-      while (filler.write(page.data(), static_cast<std::streamsize>(page.size())) && filler.flush()) {
-      }
-    }
+    fill_disk(mnt);
     try {
       rec.add_camera(info("test:full"));
       ADD_FAILURE() << "a camera was added on a full disk";

@@ -9,6 +9,7 @@
 #include <functional>
 #include <sstream>
 #include <type_traits>
+#include <utility>
 
 #include <immintrin.h>
 
@@ -252,26 +253,28 @@ __attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* co
   }
 }
 
-// The same with AVX-512: 64 texels in 12 accumulators of 16 lanes, half the instructions.
-// GCC 12's avx512fintrin.h seeds masked conversions with _mm512_undefined_*, which
-// -Wuninitialized reports inside the header (a false positive): silenced for this kernel only.
+// The same with AVX-512 (half the instructions). GCC 12's avx512fintrin.h seeds masked
+// conversions with _mm512_undefined_*, which -Wuninitialized reports inside the header (a false
+// positive): silenced for these kernels only.
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-template <typename Q, bool kHalf, std::size_t S>
-__attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::uint8_t* const* data, const float* k,
-                                                                   std::size_t count, float* acc,
-                                                                   std::size_t chunk_stride, std::size_t ahead) {
+// The sums of `count` entries over S texels, 64 at a time in 12 accumulators of 16 lanes:
+// entry(t0, m) gives entry m's chunk of texels [t0, t0 + 64) and its three weights. `ahead`
+// bytes on from each chunk are prefetched while it sums.
+template <typename Q, bool kHalf, std::size_t S, typename Entry>
+__attribute__((target("avx512f,avx2,fma,f16c"))) inline void stream_chunks_avx512(std::size_t count, float* acc,
+                                                                                std::size_t ahead, Entry&& entry) {
   static_assert(S % 64 == 0);
   for (std::size_t t0 = 0; t0 < S; t0 += 64) {
     __m512 a0[4], a1[4], a2[4];
     for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm512_setzero_ps();
-    const std::size_t at = (t0 / 64) * chunk_stride;
     for (std::size_t m = 0; m < count; ++m) {
-      const Q* q = reinterpret_cast<const Q*>(data[m] + at);
+      const auto [bytes, km] = entry(t0, m);
+      const Q* q = reinterpret_cast<const Q*>(bytes);
       _mm_prefetch(reinterpret_cast<const char*>(q) + ahead, _MM_HINT_T0);
       if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + ahead + 64, _MM_HINT_T0);
-      const __m512 k0 = _mm512_set1_ps(k[3 * m]), k1 = _mm512_set1_ps(k[3 * m + 1]), k2 = _mm512_set1_ps(k[3 * m + 2]);
+      const __m512 k0 = _mm512_set1_ps(km[0]), k1 = _mm512_set1_ps(km[1]), k2 = _mm512_set1_ps(km[2]);
       for (int b = 0; b < 4; ++b) {
         __m512 v;
         if constexpr (kHalf)
@@ -296,47 +299,28 @@ __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::u
   }
 }
 
-// The packed layout's planned run with AVX-512: entry m's chunk g at region + (g * count + m) *
-// chunk, its weights at k[3 * member[m]] (the tile's entries in tile order, pre-signed for the
-// layer): no per-strip pointer and weight lists to build.
+// The entries at data[m], weights k[3m..3m+2] (as stream_avx2).
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx512f,avx2,fma,f16c"))) void stream_avx512(const std::uint8_t* const* data, const float* k,
+                                                                   std::size_t count, float* acc,
+                                                                   std::size_t chunk_stride, std::size_t ahead) {
+  stream_chunks_avx512<Q, kHalf, S>(count, acc, ahead, [&](std::size_t t0, std::size_t m) {
+    return std::pair<const std::uint8_t*, const float*>(data[m] + (t0 / 64) * chunk_stride, k + 3 * m);
+  });
+}
+
+// The packed layout's planned run: entry m's chunk g at region + (g * count + m) * chunk, its
+// weights at k[3 * member[m]] (the tile's entries in tile order, pre-signed for the layer): no
+// per-strip pointer and weight lists to build.
 template <typename Q, bool kHalf, std::size_t S>
 __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_planned_avx512(const std::uint8_t* region, std::size_t chunk,
                                                                            const std::uint32_t* member, const float* k,
                                                                            std::size_t count, float* acc) {
-  static_assert(S % 64 == 0);
   const std::size_t chunk_stride = count * chunk;
-  for (std::size_t t0 = 0; t0 < S; t0 += 64) {
-    __m512 a0[4], a1[4], a2[4];
-    for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm512_setzero_ps();
-    const std::uint8_t* run = region + (t0 / 64) * chunk_stride;
-    for (std::size_t m = 0; m < count; ++m) {
-      const Q* q = reinterpret_cast<const Q*>(run + m * chunk);
-      _mm_prefetch(reinterpret_cast<const char*>(q) + 8192, _MM_HINT_T0);
-      if constexpr (sizeof(Q) > 1) _mm_prefetch(reinterpret_cast<const char*>(q) + 8192 + 64, _MM_HINT_T0);
-      const float* km = k + 3 * static_cast<std::size_t>(member[m]);
-      const __m512 k0 = _mm512_set1_ps(km[0]), k1 = _mm512_set1_ps(km[1]), k2 = _mm512_set1_ps(km[2]);
-      for (int b = 0; b < 4; ++b) {
-        __m512 v;
-        if constexpr (kHalf)
-          v = _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(reinterpret_cast<const std::uint16_t*>(q) + 16 * b)));
-        else if constexpr (std::is_same_v<Q, std::uint8_t>)
-          v = _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(q + 16 * b))));
-        else if constexpr (std::is_same_v<Q, std::uint16_t>)
-          v = _mm512_cvtepi32_ps(_mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(q + 16 * b))));
-        else
-          v = _mm512_loadu_ps(q + 16 * b);
-        a0[b] = _mm512_fmadd_ps(k0, v, a0[b]);
-        a1[b] = _mm512_fmadd_ps(k1, v, a1[b]);
-        a2[b] = _mm512_fmadd_ps(k2, v, a2[b]);
-      }
-    }
-    for (int b = 0; b < 4; ++b) {
-      float* p0 = acc + t0 + 16 * static_cast<std::size_t>(b);
-      _mm512_storeu_ps(p0, a0[b]);
-      _mm512_storeu_ps(p0 + S, a1[b]);
-      _mm512_storeu_ps(p0 + 2 * S, a2[b]);
-    }
-  }
+  stream_chunks_avx512<Q, kHalf, S>(count, acc, 8192, [&](std::size_t t0, std::size_t m) {
+    return std::pair<const std::uint8_t*, const float*>(region + (t0 / 64) * chunk_stride + m * chunk,
+                                                        k + 3 * static_cast<std::size_t>(member[m]));
+  });
 }
 
 #pragma GCC diagnostic pop
