@@ -479,7 +479,7 @@ TEST(Recording, AddingACameraOnAFullDiskIsRefused) {
   fs::remove_all(mnt);
 }
 
-TEST(RecorderOptions, AnIndexReserveSmallerThanTwoBatchesIsRefused) {
+TEST(RecorderOptions, AnIndexReserveSmallerThanFourBatchesIsRefused) {
   RecorderOptions o;
   o.index_reserve_bytes = 1000;
   try {

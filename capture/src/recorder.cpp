@@ -30,6 +30,7 @@ std::string errno_text(int e) { return std::string(std::strerror(e)); }
 // line (about 200 bytes in practice), so that one batch's lines need at most kBatchLineBytes.
 constexpr std::size_t kMaxBatch = 16;
 constexpr std::uint64_t kBatchLineBytes = kMaxBatch * 512;
+// A reserve is renewed when half is used, and that half must still hold two batches' lines.
 constexpr std::uint64_t kMinIndexReserve = 4 * kBatchLineBytes;
 
 class Fd {
@@ -74,7 +75,7 @@ void RecorderOptions::validate() const {
   if (push_wait.count() < 0) throw InvalidArgument("push_wait must not be negative");
   if (index_reserve_bytes != 0 && index_reserve_bytes < kMinIndexReserve)
     throw InvalidArgument("index_reserve_bytes " + std::to_string(index_reserve_bytes) + " below " +
-                          std::to_string(kMinIndexReserve) + " (two batches of index lines), or 0 for none");
+                          std::to_string(kMinIndexReserve) + " (four batches of index lines), or 0 for none");
 }
 
 struct Recorder::Camera {
@@ -303,7 +304,7 @@ void Recorder::writer_loop() {
     }
     const int err = errno;
     if (left >= static_cast<off_t>(kBatchLineBytes)) return {};  // this batch's lines still fit
-    return (err == ENOSPC ? "disk full: no room left to index further frames in " : "cannot extend ") +
+    return (err == ENOSPC || err == EDQUOT ? "disk full: no room left to index further frames in " : "cannot extend ") +
            cam.path + "/data.csv (" + errno_text(err) + "); recording stopped, everything before is intact";
   };
 
