@@ -90,6 +90,13 @@ struct Recorder::Camera {
   off_t reserved_end = 0;       // index bytes allocated up to here (>= index_size) by fallocate
   bool reserve_active = false;  // false: no reserve asked for, or fallocate unsupported here
   std::uint64_t frames = 0;
+
+  // Allocates `bytes` past the index's end (its size unchanged); 0, or the errno.
+  int reserve_index(off_t bytes) {
+    if (::fallocate(index.get(), FALLOC_FL_KEEP_SIZE, index_size, bytes) != 0) return errno;
+    reserved_end = index_size + bytes;
+    return 0;
+  }
 };
 
 Recorder::Recorder(const std::string& dir, RecorderOptions options)
@@ -203,13 +210,12 @@ int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std
   cam->reserved_end = cam->index_size;
   if (options_.index_reserve_bytes > 0) {
     const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
-    if (::fallocate(cam->index.get(), FALLOC_FL_KEEP_SIZE, cam->index_size, want) == 0) {
-      cam->reserve_active = true;
-      cam->reserved_end = cam->index_size + want;
-    } else if (errno == ENOSPC || errno == EDQUOT) {
+    const int err = cam->reserve_index(want);
+    cam->reserve_active = err == 0;
+    if (err == ENOSPC || err == EDQUOT)
       throw IoError("cannot reserve " + std::to_string(want) + " bytes for " + index_path + ": " +
-                    errno_text(errno) + " (the disk is full)");
-    }  // any other error (no fallocate here: EOPNOTSUPP, ENOSYS, EINVAL): record without a reserve
+                    errno_text(err) + " (the disk is full)");
+    // any other error (no fallocate here: EOPNOTSUPP, ENOSYS, EINVAL): record without a reserve
   }
   if (options_.durability == Durability::Full) {
     ::fsync(cam->index.get());
@@ -298,11 +304,8 @@ void Recorder::writer_loop() {
     const off_t left = cam.reserved_end - cam.index_size;
     const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
     if (left >= want / 2) return {};
-    if (::fallocate(cam.index.get(), FALLOC_FL_KEEP_SIZE, cam.index_size, want) == 0) {
-      cam.reserved_end = cam.index_size + want;
-      return {};
-    }
-    const int err = errno;
+    const int err = cam.reserve_index(want);
+    if (err == 0) return {};
     if (left >= static_cast<off_t>(kBatchLineBytes)) return {};  // this batch's lines still fit
     return (err == ENOSPC || err == EDQUOT ? "disk full: no room left to index further frames in " : "cannot extend ") +
            cam.path + "/data.csv (" + errno_text(err) + "); recording stopped, everything before is intact";

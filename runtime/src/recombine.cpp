@@ -627,11 +627,11 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
 }
 
 // sum_tile for a tile of the packed layout whose entries are all used: k_local holds the
-// entries' weights (3 per entry, in tile order), emit as for sum_tile.
+// `entries` entries' weights (3 per entry, in tile order), emit as for sum_tile.
 template <std::size_t S, typename Emit>
 void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const PackedStrips& pk, std::size_t tile,
-                      const float* k_local, const float den0[3], RecombineKernel kernel, StripTally& tally,
-                      Emit&& emit) {
+                      const float* k_local, std::size_t entries, const float den0[3], RecombineKernel kernel,
+                      StripTally& tally, Emit&& emit) {
   alignas(64) float acc[6][S];
   thread_local std::vector<const std::uint8_t*> ptr;
   thread_local std::vector<float> k;
@@ -660,12 +660,6 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
         const float* kk = k_local;
         if (layer == 1) {  // the proxy's share leaves the denominator
           if (!negated_ready) {
-            std::size_t entries = 0;
-            for (std::size_t s2 = 0; s2 < strips * 2; ++s2) {
-              const PackedStrips::Plan& p2 = pk.plan[tile * strips * 2 + s2];
-              for (std::uint32_t i = 0; i < p2.streamed; ++i)
-                entries = std::max<std::size_t>(entries, pk.member[p2.member_begin + i] + 1);
-            }
             k_negated.resize(3 * entries);
             for (std::size_t i = 0; i < k_negated.size(); ++i) k_negated[i] = -k_local[i];
             negated_ready = true;
@@ -1334,7 +1328,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       k_local.resize(3 * list.size());
       for (std::size_t m = 0; m < list.size(); ++m)
         for (std::size_t c = 0; c < 3; ++c) k_local[3 * m + c] = list[m].k[c];
-      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), f.den, kernel, tally, emit);
+      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), list.size(), f.den,
+                            kernel, tally, emit);
       planned.fetch_add(1, std::memory_order_relaxed);
     } else if (strip == 256)
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
