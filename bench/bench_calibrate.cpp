@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <string>
@@ -42,7 +43,8 @@ void print_diff(const char* what, const synthetic::ModelDifference& d) {
 const char* kFigueroaModel = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170";
 
 int figueroa(const std::string& ext, bool with_peer) {
-  const std::string vnl = ext + "/mrcal-figueroa/cam0-corners.vnl";
+  // Absolute: the peer runs in its own directory.
+  const std::string vnl = std::filesystem::absolute(ext + "/mrcal-figueroa/cam0-corners.vnl").string();
   const CornersVnl corners = read_corners_vnl(vnl);
   CalibrateOptions o;
   o.lensmodel = kFigueroaModel;
@@ -51,18 +53,29 @@ int figueroa(const std::string& ext, bool with_peer) {
   o.object_width_n = 10;
   o.object_spacing_m = 0.077;  // the figueroa set's optimization_inputs
   o.focal_px = 1641;
-  const CalibrationResult r = calibrate(corners.views, o);
   std::printf("figueroa cam0: %zu views x %d corners, %s\n", corners.views.size(), corners.points_per_view,
               kFigueroaModel);
-  std::printf("  skyshade: RMS %.4f px, worst %.2f px, %d of %d points rejected (%.1f %%), wall %.2f s "
-              "(uncertainty %.2f s), ok=%d\n",
-              r.rms_px, r.worst_px, r.noutliers, r.nobservations, 100.0 * r.noutliers / r.nobservations,
-              r.wall_s, r.uncertainty.wall_s, r.ok ? 1 : 0);
-  for (const auto& s : r.stages)
-    std::printf("    stage %-28s RMS %8.4f px  outliers %5d  %6.2f s\n", s.name.substr(0, 28).c_str(), s.rms_px,
-                s.noutliers, s.wall_s);
-  std::printf("  projection uncertainty at infinity: centre %.3f px, corners %.3f px, worst %.3f px\n",
-              r.uncertainty.centre_px, r.uncertainty.corners_px, r.uncertainty.worst_px);
+  auto run = [&](CalibrateSolver solver, const char* label) {
+    o.solver = solver;
+    const CalibrationResult r = calibrate(corners.views, o);
+    std::printf("  %s: RMS %.4f px (mrcal's statistic %.4f), worst %.2f px, %d of %d points rejected (%.1f %%), "
+                "wall %.2f s (uncertainty %.2f s), ok=%d\n",
+                label, r.rms_px, r.stages.back().rms_px, r.worst_px, r.noutliers, r.nobservations,
+                100.0 * r.noutliers / r.nobservations, r.wall_s, r.uncertainty.wall_s, r.ok ? 1 : 0);
+    for (const auto& s : r.stages)
+      std::printf("    stage %-28s %-8s RMS %8.4f px  outliers %5d  %6.2f s%s\n", s.name.substr(0, 28).c_str(),
+                  s.solver.c_str(), s.rms_px, s.noutliers, s.wall_s,
+                  s.iterations >= 0 ? (" (" + std::to_string(s.iterations) + " steps, " + std::to_string(s.passes) +
+                                       " passes)").c_str()
+                                    : "");
+    std::printf("  projection uncertainty at infinity: centre %.3f px, corners %.3f px, worst %.3f px\n",
+                r.uncertainty.centre_px, r.uncertainty.corners_px, r.uncertainty.worst_px);
+    return r;
+  };
+  const CalibrationResult r = run(CalibrateSolver::kSkyshade, "skyshade (own LM, the default)");
+  const CalibrationResult rm = run(CalibrateSolver::kMrcal, "skyshade staging, final stage by mrcal_optimize");
+  std::printf("  time ratio own LM / mrcal_optimize: %.3f\n", r.wall_s / rm.wall_s);
+  print_diff("own LM vs mrcal_optimize (same staging):", diff_models(*rm.model, *r.model, corners.views));
   const CameraModel published = CameraModel::load(ext + "/mrcal-figueroa/splined-0.cameramodel");
   print_diff("vs mrcal's published splined-0.cameramodel:", diff_models(published, *r.model, corners.views));
   if (with_peer) {
@@ -82,8 +95,15 @@ int figueroa(const std::string& ext, bool with_peer) {
                 r.wall_s / peer_s);
     std::string line;
     while (std::getline(ss, line))
-      if (line.find("RMS") != std::string::npos || line.find("Noutliers") != std::string::npos)
+      if (line.find("Noutliers") != std::string::npos || line.find("Worst") != std::string::npos)
         std::printf("    peer: %s\n", line.c_str());
+    // Its full-precision statistic goes to stderr ("## RMS error: ..."), the last one is the final.
+    std::ifstream err(dir + "/err.txt");
+    std::string last_rms;
+    while (std::getline(err, line))
+      if (line.rfind("## RMS error:", 0) == 0) last_rms = line.substr(13);
+    std::printf("    peer: final RMS (mrcal's statistic) %s px, against skyshade's %.4f px\n", last_rms.c_str(),
+                r.stages.back().rms_px);
     try {
       const CameraModel peer = CameraModel::load(dir + "/camera-0.cameramodel");
       print_diff("peer vs skyshade:", diff_models(peer, *r.model, corners.views));

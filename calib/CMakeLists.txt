@@ -12,6 +12,7 @@ set(CALIB_SOURCES
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
   src/calibrate.cpp
+  src/lm_solve.cpp
   src/uncertainty.cpp
   src/calib_report.cpp
   # @anchor calib-sources-register

@@ -62,7 +62,7 @@ int run_calibrate(const Argv& raw) {
   const Args args(fold_imagersize(raw),
                   {"corners", "images", "board", "lensmodel", "imagersize", "object-spacing",
                    "object-width-n", "object-height-n", "focal", "fov", "out", "report",
-                   "max-rms", "uncertainty-range", "observed-pixel-uncertainty", "threads"},
+                   "max-rms", "uncertainty-range", "observed-pixel-uncertainty", "threads", "solver"},
                   {"json", "corners-cache-has-weights", "no-outlier-rejection", "no-warp",
                    "no-uncertainty", "accept-bad", "quiet", "verbose-solver"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
@@ -128,6 +128,15 @@ int run_calibrate(const Argv& raw) {
   o.optimize_warp = !args.flag("no-warp");
   o.compute_uncertainty = !args.flag("no-uncertainty");
   o.verbose_solver = args.flag("verbose-solver");
+  if (const auto solver_arg = args.value("solver")) {
+    const std::string& solver = *solver_arg;
+    if (solver == "skyshade")
+      o.solver = calib::CalibrateSolver::kSkyshade;
+    else if (solver == "mrcal")
+      o.solver = calib::CalibrateSolver::kMrcal;
+    else
+      throw UsageError("--solver must be skyshade or mrcal, got '" + solver + "'");
+  }
 
   const auto result = calib::calibrate(views, o, [&](const std::string& stage, double f) {
     if (!quiet) std::fprintf(stderr, "[%3.0f%%] %s\n", 100 * f, stage.c_str());

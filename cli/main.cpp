@@ -130,7 +130,8 @@ const std::vector<Command>& commands() {
        "             [--threads N] [--report DIR] [--json]\n"
        "Options: --max-rms PX (quality gate, default 2), --no-outlier-rejection, --no-warp, --no-uncertainty,\n"
        "--uncertainty-range M (0 = infinity), --observed-pixel-uncertainty PX, --accept-bad (write a model\n"
-       "that failed the gate), --quiet, --verbose-solver. Exit 1 when the model fails the quality gate.",
+       "that failed the gate), --quiet, --verbose-solver, --solver skyshade|mrcal (who solves the final stage:\n"
+       "skyshade's own LM over mrcal's cost, the default, or mrcal_optimize). Exit 1 when the model fails the gate.",
        run_calibrate},
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",

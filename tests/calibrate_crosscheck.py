@@ -83,3 +83,23 @@ med = float(np.median(err))
 print(f"calibrate crosscheck: RMS {summary['rms_px']:.4f} px, projection error vs truth median {med:.4f} px, "
       f"p95 {np.percentile(err, 95):.4f} px over {len(seen)} observed corners")
 assert med < 0.1, med
+
+# The same solve with mrcal_optimize doing the final stage (--solver mrcal): the default own solver
+# must land on the same model, and an unknown solver is a usage error naming it.
+out_ref = os.path.join(work, "solved-mrcal.cameramodel")
+res = subprocess.run(cmd[:cmd.index("--out") + 1] + [out_ref, "--json", "--quiet", "--no-uncertainty",
+                                                     "--solver", "mrcal"], capture_output=True, text=True)
+if res.returncode != 0:
+    sys.exit(f"calibrate --solver mrcal failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
+ref = json.loads(res.stdout.strip().splitlines()[-1])
+assert ref["stages"][-1]["solver"] == "mrcal", ref["stages"][-1]
+assert summary["stages"][-1]["solver"] == "skyshade", summary["stages"][-1]
+assert abs(ref["rms_px"] - summary["rms_px"]) < 1e-4, (ref["rms_px"], summary["rms_px"])
+assert ref["noutliers"] == summary["noutliers"], (ref["noutliers"], summary["noutliers"])
+ref_model = mrcal.cameramodel(out_ref)
+d = np.linalg.norm(mrcal.project(v_solved, *solved.intrinsics()) - mrcal.project(v_solved, *ref_model.intrinsics()),
+                   axis=-1)
+print(f"calibrate crosscheck: own solver vs mrcal_optimize: max projection difference {d.max():.2e} px")
+assert d.max() < 1e-3, d.max()
+bad = subprocess.run(cmd + ["--solver", "banana"], capture_output=True, text=True)
+assert bad.returncode == 2 and "banana" in bad.stderr, (bad.returncode, bad.stderr)

@@ -1,11 +1,13 @@
 // The calibration solve against synthetic truth, and every degenerate input it must refuse or
 // diagnose (never a silently bad model).
 #include <cmath>
+#include <random>
 #include <string>
 
 #include <gtest/gtest.h>
 
 #include "skyshade/calib/calibrate.hpp"
+#include "skyshade/calib/corners_vnl.hpp"
 #include "skyshade/error.hpp"
 #include "test_calibrate_synthetic.hpp"
 
@@ -88,6 +90,80 @@ TEST(Calibrate, RecoversTheSplinedFisheyeWithinATenthOfAPixel) {
   EXPECT_LE(d.median_px, 0.1) << "p95 " << d.p95_px;
   EXPECT_LE(d.p95_px, 0.35) << "median " << d.median_px;
   EXPECT_NEAR(r.rms_px, 0.3, 0.02);
+}
+
+// skyshade's own LM (the default final solver) against mrcal_optimize on the same staged problem:
+// the same minimum, the same outliers. Gross errors on a few points make the outlier passes run.
+TEST(Calibrate, OwnSolverReachesMrcalOptimizesMinimumAndOutliers) {
+  const CameraModel truth = CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
+  synthetic::SceneOptions so;
+  so.nviews = 80;
+  so.max_off_axis_deg = 95;
+  so.range_min_m = 0.3;
+  so.range_max_m = 0.9;
+  so.max_tilt_deg = 60;
+  auto scene = synthetic::make_scene(truth, so);
+  std::mt19937 rng(11);
+  int corrupted = 0;
+  for (std::size_t v = 0; v < scene.views.size(); v += 7)
+    for (std::size_t i = 3; i < scene.views[v].points.size(); i += 37)
+      if (scene.views[v].points[i].z() > 0) {
+        scene.views[v].points[i].x() += std::uniform_real_distribution<double>(4, 8)(rng);
+        ++corrupted;
+      }
+  ASSERT_GT(corrupted, 10);
+  auto o = options_for(truth, so, truth.lensmodel_name());
+  o.compute_uncertainty = false;
+  o.solver = CalibrateSolver::kMrcal;
+  const auto ref = calibrate(scene.views, o);
+  o.solver = CalibrateSolver::kSkyshade;
+  const auto own = calibrate(scene.views, o);
+  ASSERT_TRUE(ref.ok) << (ref.problems.empty() ? "" : ref.problems[0]);
+  ASSERT_TRUE(own.ok) << (own.problems.empty() ? "" : own.problems[0]);
+  EXPECT_EQ(ref.stages.back().solver, "mrcal");
+  EXPECT_EQ(own.stages.back().solver, "skyshade");
+  EXPECT_GT(own.stages.back().iterations, 0);
+  EXPECT_GE(own.stages.back().passes, 2);  // the corrupted points were rejected, then re-solved
+  // Every corrupted point rejected by both; the sets agree but for points at the threshold.
+  EXPECT_GE(own.noutliers, corrupted);
+  EXPECT_NEAR(own.noutliers, ref.noutliers, 2);
+  EXPECT_NEAR(own.rms_px, ref.rms_px, 2e-3);
+  EXPECT_NEAR(own.stages.back().rms_px, ref.stages.back().rms_px, 2e-3);
+  // The two models project alike far below the noise (0.3 px) and the error to the truth.
+  const auto between = synthetic::model_difference(ref.model.value(), own.model.value(), scene.views, 40, true);
+  EXPECT_LE(between.median_px, 0.005) << "p95 " << between.p95_px;
+  EXPECT_LE(between.p95_px, 0.02) << "median " << between.median_px;
+  // ... and both are the model 80 views allow (200 views reach 0.1 px: the test above).
+  const auto to_truth = synthetic::model_difference(truth, own.model.value(), scene.views, 40, true);
+  EXPECT_LE(to_truth.median_px, 0.3) << "p95 " << to_truth.p95_px;
+}
+
+// The real fisheye set (186 views, mrcal's own data) solved end to end with the default solver:
+// no worse than mrcal-calibrate-cameras on the same file (0.37646 px by mrcal's statistic, 308
+// points rejected, run here: docs/BENCHMARKS.md "Calibration solve"), with a similar share of
+// rejected points.
+TEST(Calibrate, RealFigueroaSetIsNoWorseThanThePeer) {
+  const CornersVnl corners =
+      read_corners_vnl(std::string(SKYSHADE_EXTERNAL_DIR) + "/mrcal-figueroa/cam0-corners.vnl");
+  CalibrateOptions o;
+  o.lensmodel = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170";
+  o.imager_width_px = 6016;
+  o.imager_height_px = 4016;
+  o.object_width_n = 10;
+  o.object_spacing_m = 0.077;
+  o.focal_px = 1641;
+  o.compute_uncertainty = false;
+  const auto r = calibrate(corners.views, o);
+  EXPECT_TRUE(r.ok) << (r.problems.empty() ? "" : r.problems[0]);
+  EXPECT_EQ(r.stages.back().solver, "skyshade");
+  EXPECT_LE(r.stages.back().rms_px, 0.37646);
+  EXPECT_GT(r.noutliers, 0.01 * r.nobservations);
+  EXPECT_LT(r.noutliers, 0.025 * r.nobservations);
+  const CameraModel published = CameraModel::load(kFixtures + "/camera-models/figueroa-splined.cameramodel");
+  const auto d = synthetic::model_difference(published, r.model.value(), corners.views, 60, true);
+  // mrcal's published model of this set came from another run (its RMS 0.367 px, FACTS.md): the
+  // peer run here is 0.46 px from it at the median, skyshade 0.55 px (bench_calibrate).
+  EXPECT_LT(d.median_px, 0.75) << "p95 " << d.p95_px;
 }
 
 // ---- Stress: each a refusal naming the problem, or a diagnosis.

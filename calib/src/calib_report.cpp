@@ -280,8 +280,9 @@ std::string calibration_json(const CalibrationResult& r, const ReportOptions& o)
   if (r.model) j["intrinsics"] = r.model->intrinsics();
   json stages = json::array();
   for (const auto& s : r.stages)
-    stages.push_back({{"name", s.name}, {"lensmodel", s.lensmodel}, {"rms_px", num(s.rms_px)},
-                      {"noutliers", s.noutliers}, {"wall_s", s.wall_s}});
+    stages.push_back({{"name", s.name}, {"lensmodel", s.lensmodel}, {"solver", s.solver},
+                      {"rms_px", num(s.rms_px)}, {"noutliers", s.noutliers}, {"iterations", s.iterations},
+                      {"passes", s.passes}, {"wall_s", s.wall_s}});
   j["stages"] = stages;
   json views = json::array();
   for (const auto& vr : r.views)
@@ -338,10 +339,11 @@ void write_calibration_report(const CalibrationResult& r, const std::string& dir
   md << "| board warp | " << fmt(r.calobject_warp_m[0] * 1000) << ", " << fmt(r.calobject_warp_m[1] * 1000)
      << " mm |\n";
   md << "| wall time | " << fmt(r.wall_s) << " s |\n\n";
-  md << "| stage | lens model | RMS px | outliers | s |\n| --- | --- | --- | --- | --- |\n";
+  md << "| stage | lens model | solver | RMS px | outliers | s |\n| --- | --- | --- | --- | --- | --- |\n";
   for (const auto& s : r.stages)
-    md << "| " << s.name << " | `" << s.lensmodel << "` | " << fmt(s.rms_px, 4) << " | " << s.noutliers << " | "
-       << fmt(s.wall_s) << " |\n";
+    md << "| " << s.name << " | `" << s.lensmodel << "` | " << s.solver
+       << (s.iterations >= 0 ? " (" + std::to_string(s.iterations) + " steps, " + std::to_string(s.passes) + " passes)" : "")
+       << " | " << fmt(s.rms_px, 4) << " | " << s.noutliers << " | " << fmt(s.wall_s) << " |\n";
   md << "\n## Plots\n\n![residual vectors](residuals.svg)\n\n![residual magnitudes](residual_magnitudes.svg)\n\n"
         "![coverage](coverage.svg)\n\n![per-view RMS](view_rms.svg)\n\n";
   if (r.uncertainty.ok) md << "![projection uncertainty](uncertainty.svg)\n\n";

@@ -12,6 +12,7 @@
 #include <Eigen/Geometry>
 
 #include "calibrate_problem.hpp"
+#include "lm_solve.hpp"
 #include "skyshade/calib/uncertainty.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/ignore_leaks.hpp"
@@ -43,6 +44,15 @@ int MrcalProblem::nstate() const {
 int MrcalProblem::nmeasurements() const {
   return mrcal_num_measurements(static_cast<int>(observations.size()), 0, width_n, height_n, 1, 0,
                                 nframes(), 0, 0, selections, &lensmodel);
+}
+
+int MrcalProblem::nmeasurements_boards() const {
+  return mrcal_num_measurements_boards(static_cast<int>(observations.size()), width_n, height_n);
+}
+
+int MrcalProblem::jacobian_nonzeros() const {
+  return _mrcal_num_j_nonzero(static_cast<int>(observations.size()), 0, width_n, height_n, 1, 0,
+                              nframes(), 0, 0, observations.data(), nullptr, selections, &lensmodel);
 }
 
 }  // namespace detail
@@ -549,13 +559,37 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       run_stage(chain[c], selections(true, has_distortions, true, false, reg, false), 0.3);
     }
   }
-  // Final: everything, with the board warp and outlier rejection.
+  // Final: everything, with the board warp and outlier rejection. A splined model's core is held
+  // at the lean solve's (as mrcal-calibrate-cameras does): the knots can express what it would,
+  // and freeing both leaves a nearly flat direction that only slows the solve.
   {
     const bool has_distortions = mrcal_lensmodel_num_params(&p.lensmodel) > 4;
-    run_stage("final " + final_name,
-              selections(true, has_distortions, true, options.optimize_warp, reg,
-                         options.outlier_rejection),
-              0.5);
+    const bool core = p.lensmodel.type != MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC;
+    const std::string name = "final " + final_name;
+    if (options.solver == CalibrateSolver::kMrcal) {
+      run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
+                0.5);
+      result.stages.back().solver = "mrcal";
+    } else {
+      report(name, 0.5);
+      const auto t0 = Clock::now();
+      p.selections = selections(core, has_distortions, true, options.optimize_warp, reg, false);
+      detail::LmOptions lo;
+      lo.outlier_rejection = options.outlier_rejection;
+      lo.verbose = options.verbose_solver;
+      const detail::LmStats ls = detail::solve_lm(p, lo);
+      StageResult s;
+      s.name = name;
+      s.lensmodel = detail::lensmodel_name(p.lensmodel);
+      s.solver = "skyshade";
+      s.rms_px = ls.rms_px;
+      s.noutliers = ls.noutliers;
+      s.iterations = ls.iterations;
+      s.passes = ls.passes;
+      s.wall_s = seconds_since(t0);
+      result.stages.push_back(s);
+      if (!ls.ok) result.problems.push_back("the final solve failed: " + ls.failure);
+    }
   }
 
   // ---- Results.

@@ -6,6 +6,15 @@
 
 extern "C" {
 #include <mrcal/mrcal.h>
+
+// Not in mrcal.h's public part; exported for mrcal's Python wrapper (mrcal-internal.h).
+int _mrcal_num_j_nonzero(int Nobservations_board, int Nobservations_point,
+                         int calibration_object_width_n, int calibration_object_height_n,
+                         int Ncameras_intrinsics, int Ncameras_extrinsics, int Nframes, int Npoints,
+                         int Npoints_fixed, const mrcal_observation_board_t* observations_board,
+                         const mrcal_observation_point_t* observations_point,
+                         mrcal_problem_selections_t problem_selections,
+                         const mrcal_lensmodel_t* lensmodel);
 }
 
 namespace skyshade::calib::detail {
@@ -27,6 +36,8 @@ struct MrcalProblem {
   int nframes() const { return static_cast<int>(frames.size()); }
   int nstate() const;
   int nmeasurements() const;
+  int nmeasurements_boards() const;
+  int jacobian_nonzeros() const;
 };
 
 mrcal_lensmodel_t parse_lensmodel(const std::string& name);  // throws InvalidArgument

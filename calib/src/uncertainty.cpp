@@ -15,16 +15,6 @@ extern "C" {
 
 #include "calibrate_problem.hpp"
 
-// Not in mrcal.h's public part; exported for mrcal's Python wrapper (mrcal-internal.h).
-extern "C" int _mrcal_num_j_nonzero(int Nobservations_board, int Nobservations_point,
-                                    int calibration_object_width_n, int calibration_object_height_n,
-                                    int Ncameras_intrinsics, int Ncameras_extrinsics, int Nframes,
-                                    int Npoints, int Npoints_fixed,
-                                    const mrcal_observation_board_t* observations_board,
-                                    const mrcal_observation_point_t* observations_point,
-                                    mrcal_problem_selections_t problem_selections,
-                                    const mrcal_lensmodel_t* lensmodel);
-
 namespace skyshade::calib::detail {
 namespace {
 
@@ -73,9 +63,8 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
   const int nobs = static_cast<int>(p.observations.size());
   const int nstate = p.nstate();
   const int nmeas = p.nmeasurements();
-  const int nmeas_boards = mrcal_num_measurements_boards(nobs, p.width_n, p.height_n);
-  const int nnz = _mrcal_num_j_nonzero(nobs, 0, p.width_n, p.height_n, 1, 0, p.nframes(), 0, 0,
-                                       p.observations.data(), nullptr, p.selections, &p.lensmodel);
+  const int nmeas_boards = p.nmeasurements_boards();
+  const int nnz = p.jacobian_nonzeros();
   Cholmod cm;
   cm.Jt = cholmod_allocate_sparse(static_cast<std::size_t>(nstate), static_cast<std::size_t>(nmeas),
                                   static_cast<std::size_t>(nnz), 1, 1, 0, CHOLMOD_REAL, &cm.common);

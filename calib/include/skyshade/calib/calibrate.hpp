@@ -17,6 +17,12 @@
 
 namespace skyshade::calib {
 
+// Who solves the final (full) stage; the lean stages before it always go through mrcal_optimize.
+enum class CalibrateSolver {
+  kSkyshade,  // own Levenberg-Marquardt over mrcal's cost (board poses eliminated, dense Cholesky)
+  kMrcal,     // mrcal_optimize (libdogleg): the reference, ~20x slower on the figueroa splined solve
+};
+
 struct CalibrateOptions {
   // Final lens model, a full mrcal name, e.g.
   // "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170" or "LENSMODEL_OPENCV8".
@@ -50,7 +56,8 @@ struct CalibrateOptions {
   double uncertainty_range_m = 0;  // range of the projected points; 0 = infinity
   // Noise of an observation with weight 1, px per coordinate; 0 = estimated from the residuals.
   double observed_pixel_uncertainty_px = 0;
-  bool verbose_solver = false;     // mrcal's own solver trace on stderr
+  CalibrateSolver solver = CalibrateSolver::kSkyshade;
+  bool verbose_solver = false;     // the solvers' traces on stderr
   void validate() const;           // throws InvalidArgument
   int height_n() const { return object_height_n > 0 ? object_height_n : object_width_n; }
 };
@@ -84,8 +91,13 @@ struct PointResidual {
 struct StageResult {
   std::string name;
   std::string lensmodel;
+  std::string solver = "mrcal";   // "mrcal" (mrcal_optimize) or "skyshade" (own LM)
+  // mrcal_optimize's statistic: sqrt(|x|^2 / Nmeasurements), regularization and outliers counted
+  // (so a little below CalibrationResult::rms_px).
   double rms_px = 0;
   int noutliers = 0;
+  int iterations = -1;            // the own solver's steps (-1: mrcal's, not reported)
+  int passes = -1;                // solves, 1 + re-solves after outlier rejection (-1: mrcal's)
   double wall_s = 0;
 };
 
@@ -115,7 +127,9 @@ struct CalibrationResult {
   std::vector<PointResidual> residuals;
   std::vector<StageResult> stages;
   std::array<double, 2> calobject_warp_m{};
-  // mrcal's statistic, per coordinate over the inliers: sqrt(sum (w |r|)^2 / (2 Ninliers)).
+  // Per coordinate over the inliers: sqrt(sum (w |r|)^2 / (2 Ninliers)). mrcal's own statistic
+  // (StageResult::rms_px, what mrcal-calibrate-cameras prints) divides by every measurement,
+  // outliers and regularization terms included: ~2 % lower on the figueroa set.
   double rms_px = 0;
   double worst_px = 0;               // largest inlier |residual|
   int noutliers = 0;
