@@ -57,6 +57,10 @@ skyshade_test(test_calibrate skyshade::calib)
 add_test(NAME calibrate_crosscheck
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/calibrate_crosscheck.py $<TARGET_FILE:skyshade>
           ${CMAKE_CURRENT_BINARY_DIR}/calibrate_crosscheck)
+# board -> rendered views -> detect --tags / --board (corners.vnl read by mrcal) -> calibrate --images.
+add_test(NAME board_calibrate_cli
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/board_calibrate_cli_test.py $<TARGET_FILE:skyshade>
+          ${CMAKE_CURRENT_BINARY_DIR}/board_calibrate_cli)
 # @anchor tests-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)

@@ -72,14 +72,24 @@ TEST(Calibrate, RecoversALeanModelWithinATenthOfAPixel) {
   EXPECT_GT(r.uncertainty.worst_px, 0.5 * d.median_px);
 }
 
-TEST(Calibrate, RecoversTheSplinedFisheyeWithinATenthOfAPixel) {
-  const CameraModel truth = CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
+CameraModel fisheye_truth() {
+  return CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
+}
+
+// Views of a 10x10 board all over the 200-degree fisheye, 0.3-0.9 m, tilted up to 60 degrees.
+synthetic::SceneOptions fisheye_scene(int nviews) {
   synthetic::SceneOptions so;
-  so.nviews = 200;
+  so.nviews = nviews;
   so.max_off_axis_deg = 95;
   so.range_min_m = 0.3;
   so.range_max_m = 0.9;
   so.max_tilt_deg = 60;
+  return so;
+}
+
+TEST(Calibrate, RecoversTheSplinedFisheyeWithinATenthOfAPixel) {
+  const CameraModel truth = fisheye_truth();
+  const auto so = fisheye_scene(200);
   const auto scene = synthetic::make_scene(truth, so);
   ASSERT_EQ(scene.views.size(), 200u);
   auto o = options_for(truth, so, truth.lensmodel_name());
@@ -95,13 +105,8 @@ TEST(Calibrate, RecoversTheSplinedFisheyeWithinATenthOfAPixel) {
 // skyshade's own LM (the default final solver) against mrcal_optimize on the same staged problem:
 // the same minimum, the same outliers. Gross errors on a few points make the outlier passes run.
 TEST(Calibrate, OwnSolverReachesMrcalOptimizesMinimumAndOutliers) {
-  const CameraModel truth = CameraModel::load(kFixtures + "/camera-models/fisheye200-splined.cameramodel");
-  synthetic::SceneOptions so;
-  so.nviews = 80;
-  so.max_off_axis_deg = 95;
-  so.range_min_m = 0.3;
-  so.range_max_m = 0.9;
-  so.max_tilt_deg = 60;
+  const CameraModel truth = fisheye_truth();
+  const auto so = fisheye_scene(80);
   auto scene = synthetic::make_scene(truth, so);
   std::mt19937 rng(11);
   int corrupted = 0;
@@ -355,6 +360,26 @@ TEST(CalibrateStress, ALeanModelThatRejectsTheEdgeIsMarkedNotOk) {
   EXPECT_TRUE(splined.ok) << (splined.problems.empty() ? "" : splined.problems[0]);
 }
 
+// A solve cut short (here by a cap of 2 steps a pass) is never passed off as a result: the gate
+// says it did not converge, the model is still returned for inspection.
+TEST(CalibrateStress, ASolveThatDoesNotConvergeIsMarkedNotOk) {
+  const CameraModel truth = fisheye_truth();
+  const auto so = fisheye_scene(60);
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, truth.lensmodel_name());
+  o.compute_uncertainty = false;
+  o.max_solver_iterations = 2;
+  const auto cut = calibrate(scene.views, o);
+  EXPECT_FALSE(cut.ok);
+  ASSERT_FALSE(cut.problems.empty());
+  EXPECT_NE(cut.problems.back().find("did not converge in 2 steps"), std::string::npos) << cut.problems.back();
+  EXPECT_TRUE(cut.model.has_value());
+  o.max_solver_iterations = 100;
+  const auto full = calibrate(scene.views, o);
+  EXPECT_TRUE(full.ok) << (full.problems.empty() ? "" : full.problems[0]);
+  EXPECT_LE(full.stages.back().iterations, 100 * full.stages.back().passes);
+}
+
 TEST(CalibrateStress, BadOptionsAreRefused) {
   CalibrateOptions o;
   EXPECT_THROW(o.validate(), InvalidArgument);
@@ -371,6 +396,11 @@ TEST(CalibrateStress, BadOptionsAreRefused) {
     CalibrateOptions bad = o;
     bad.max_edge_outlier_fraction = f;
     EXPECT_THROW(bad.validate(), InvalidArgument) << f;
+  }
+  {
+    CalibrateOptions bad = o;
+    bad.max_solver_iterations = 0;
+    EXPECT_THROW(bad.validate(), InvalidArgument);
   }
   o.object_spacing_m = NAN;
   EXPECT_THROW(o.validate(), InvalidArgument);

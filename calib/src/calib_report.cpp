@@ -266,6 +266,8 @@ std::string calibration_json(const CalibrationResult& r, const ReportOptions& o)
   j["ok"] = r.ok;
   j["lensmodel"] = r.model ? r.model->lensmodel_name() : r.options.lensmodel;
   j["rms_px"] = num(r.rms_px);
+  // mrcal's own statistic (all measurements, outliers and regularization counted): a peer's figure.
+  if (!r.stages.empty()) j["rms_mrcal_px"] = num(r.stages.back().rms_px);
   j["worst_px"] = num(r.worst_px);
   j["noutliers"] = r.noutliers;
   j["nobservations"] = r.nobservations;
@@ -332,7 +334,10 @@ void write_calibration_report(const CalibrationResult& r, const std::string& dir
   md << "| board | " << r.options.object_width_n << " x " << r.options.height_n() << ", spacing "
      << r.options.object_spacing_m << " m |\n";
   md << "| views used | " << r.nviews_used << " of " << r.views.size() << " |\n";
-  md << "| RMS (per coordinate, mrcal's statistic) | " << fmt(r.rms_px, 4) << " px |\n";
+  md << "| RMS (per coordinate, over the inliers) | " << fmt(r.rms_px, 4) << " px |\n";
+  if (!r.stages.empty())
+    md << "| RMS, mrcal's statistic (all measurements, as mrcal-calibrate-cameras prints) | " << fmt(r.stages.back().rms_px, 4)
+       << " px |\n";
   md << "| worst inlier residual | " << fmt(r.worst_px) << " px |\n";
   md << "| outliers | " << r.noutliers << " of " << r.nobservations << " ("
      << fmt(r.nobservations ? 100.0 * r.noutliers / r.nobservations : 0.0) << " %) |\n";

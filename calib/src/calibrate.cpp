@@ -334,6 +334,8 @@ void CalibrateOptions::validate() const {
   if (!(max_rms_px > 0)) throw InvalidArgument("calibrate: max_rms_px must be > 0");
   if (!(max_edge_outlier_fraction > 0 && max_edge_outlier_fraction <= 1))
     throw InvalidArgument("calibrate: max_edge_outlier_fraction must be in (0, 1], got " + fmt(max_edge_outlier_fraction));
+  if (max_solver_iterations < 1)
+    throw InvalidArgument("calibrate: max_solver_iterations must be >= 1, got " + std::to_string(max_solver_iterations));
   if (!(max_outlier_fraction > 0 && max_outlier_fraction <= 1))
     throw InvalidArgument("calibrate: max_outlier_fraction must be in (0, 1]");
   if (uncertainty_grid_nx < 2 || uncertainty_grid_nx > 400)
@@ -577,6 +579,7 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       detail::LmOptions lo;
       lo.outlier_rejection = options.outlier_rejection;
       lo.verbose = options.verbose_solver;
+      lo.max_iterations = options.max_solver_iterations;
       const detail::LmStats ls = detail::solve_lm(p, lo);
       StageResult s;
       s.name = name;
@@ -588,7 +591,12 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       s.passes = ls.passes;
       s.wall_s = seconds_since(t0);
       result.stages.push_back(s);
-      if (!ls.ok) result.problems.push_back("the final solve failed: " + ls.failure);
+      if (!ls.ok)
+        result.problems.push_back("the final solve failed: " + ls.failure);
+      else if (!ls.converged)
+        result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
+                                  " steps per pass (" + std::to_string(ls.passes) +
+                                  " passes): the model is the last state reached; check the views and the lens model");
     }
   }
 

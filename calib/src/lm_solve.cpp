@@ -328,6 +328,7 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
   MrcalProblem next = p;
   std::vector<double> delta;
 
+  bool stopped = false;  // a pass ended by a tolerance (not by the iteration cap)
   for (st.passes = 1; st.passes <= options.max_outlier_passes; ++st.passes) {
     next.pool = p.pool;  // the outliers marked by the last pass
     if (!evaluate(p, cur)) {
@@ -343,6 +344,7 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
     // it runs to the coarse tolerance, and on to the fine one only when no point is rejected there.
     bool fine = !options.outlier_rejection;
     bool rejected = false, checked = false;
+    stopped = false;
     while (pass_iterations < options.max_iterations) {
       ++pass_iterations;
       ++st.iterations;
@@ -399,24 +401,34 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
           if (options.outlier_rejection) {
             checked = true;
             if (mark_outliers(p, cur.x) > 0) {
-              rejected = true;
+              rejected = stopped = true;
               break;
             }
           }
-          if (fine) break;
+          if (fine) {
+            stopped = true;
+            break;
+          }
           fine = true;
         }
       } else {
         lambda *= nu;
         nu *= 2;
         // No step the quadratic model trusts lowers the cost: at the minimum to round-off.
-        if (predicted <= 1e-15 * cur.cost || lambda > 1e16) break;
+        if (predicted <= 1e-15 * cur.cost || lambda > 1e16) {
+          stopped = true;
+          break;
+        }
       }
     }
     if (!st.failure.empty()) break;
     if (rejected) continue;
     if (!options.outlier_rejection || checked || mark_outliers(p, cur.x) == 0) break;
   }
+  // Out of passes with outliers still being marked: the last set was never solved.
+  const bool out_of_passes = st.passes > options.max_outlier_passes;
+  st.passes = std::min(st.passes, options.max_outlier_passes);
+  st.converged = stopped && !out_of_passes && st.failure.empty();
   st.noutliers = count_outliers(p);
   st.cost = cur.cost;
   // mrcal's statistic: sqrt(|x|^2 / Nmeasurements), regularization and outliers (x = 0) counted.

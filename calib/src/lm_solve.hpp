@@ -29,6 +29,9 @@ struct LmOptions {
 struct LmStats {
   bool ok = false;
   std::string failure;            // why not ok (a factorisation that failed, a callback error)
+  // false: a pass ran out of max_iterations, or rejection out of max_outlier_passes, before the
+  // tolerance was met (the state is the last accepted one).
+  bool converged = false;
   int iterations = 0;             // accepted and rejected steps, all passes
   int passes = 0;                 // solves (1 + re-solves after outlier rejection)
   int noutliers = 0;              // points with weight < 0 in the pool at the end

@@ -57,6 +57,9 @@ struct CalibrateOptions {
   // Noise of an observation with weight 1, px per coordinate; 0 = estimated from the residuals.
   double observed_pixel_uncertainty_px = 0;
   CalibrateSolver solver = CalibrateSolver::kSkyshade;
+  // The own solver's steps per outlier pass; a pass that needs more marks the result !ok (the
+  // figueroa splined solve takes 50 over 4 passes).
+  int max_solver_iterations = 100;
   bool verbose_solver = false;     // the solvers' traces on stderr
   void validate() const;           // throws InvalidArgument
   int height_n() const { return object_height_n > 0 ? object_height_n : object_width_n; }
