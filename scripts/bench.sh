@@ -1,14 +1,27 @@
 #!/usr/bin/env bash
-# Builds Release and runs every benchmark; the tables in docs/BENCHMARKS.md come from this.
+# Builds Release and runs the benchmarks, each with the arguments its docs/BENCHMARKS.md section
+# was made with, from the repository root. usage: bash scripts/bench.sh [NAME...]
+# (no names: every benchmark, ~30-40 min on 2 cores; e.g. `bash scripts/bench.sh bench_calibrate`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash cmake/install-deps.sh >/dev/null
 cmake -S . -B build/release -G Ninja -DCMAKE_BUILD_TYPE=Release -DSKYSHADE_BUILD_TESTS=OFF >/dev/null
 cmake --build build/release >/dev/null
-for b in bench_sun bench_camera_model bench_dome; do
+external=../shared/external
+all=(bench_sun bench_camera_model bench_dome bench_detect bench_calibrate bench_registration bench_hdr
+     bench_luminance bench_shadows bench_shading bench_recombine bench_capture_record bench_capture_aravis
+     bench_session)
+names=("$@")
+[ ${#names[@]} -eq 0 ] && names=("${all[@]}")
+for b in "${names[@]}"; do
   echo "== $b"
-  build/release/bench/$b "$@"
+  case "$b" in
+    bench_calibrate) build/release/bench/bench_calibrate --with-peer "$external" ;;
+    # The end-to-end benchmark replays the demo session through the CLI (BENCHMARKS "Session").
+    bench_session) build/release/bench/bench_session build/release/cli/skyshade fixtures/demo-session ;;
+    bench_shadows) build/release/bench/bench_shadows --out out/shadows ;;
+    bench_*) [ -x "build/release/bench/$b" ] || { echo "no benchmark '$b' (have: ${all[*]})" >&2; exit 2; }
+             "build/release/bench/$b" ;;
+    *) echo "no benchmark '$b' (have: ${all[*]})" >&2; exit 2 ;;
+  esac
 done
-# The end-to-end benchmark replays the demo session through the CLI (docs/BENCHMARKS.md "Session").
-echo "== bench_session"
-build/release/bench/bench_session build/release/cli/skyshade fixtures/demo-session

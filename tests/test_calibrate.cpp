@@ -128,7 +128,12 @@ TEST(Calibrate, OwnSolverReachesMrcalOptimizesMinimumAndOutliers) {
   EXPECT_EQ(ref.stages.back().solver, "mrcal");
   EXPECT_EQ(own.stages.back().solver, "skyshade");
   EXPECT_GT(own.stages.back().iterations, 0);
-  EXPECT_GE(own.stages.back().passes, 2);  // the corrupted points were rejected, then re-solved
+  // Splined: the core held first (where the corrupted points are rejected, then re-solved), then
+  // freed.
+  ASSERT_GE(own.stages.size(), 2u);
+  const StageResult& held = own.stages[own.stages.size() - 2];
+  EXPECT_NE(held.name.find("(core held)"), std::string::npos) << held.name;
+  EXPECT_GE(held.passes, 2);
   // Every corrupted point rejected by both; the sets agree but for points at the threshold.
   EXPECT_GE(own.noutliers, corrupted);
   EXPECT_NEAR(own.noutliers, ref.noutliers, 2);

@@ -561,19 +561,28 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       run_stage(chain[c], selections(true, has_distortions, true, false, reg, false), 0.3);
     }
   }
-  // Final: everything, with the board warp and outlier rejection. A splined model's core is held
-  // at the lean solve's (as mrcal-calibrate-cameras does): the knots can express what it would,
-  // and freeing both leaves a nearly flat direction that only slows the solve.
+  // Final: everything, with the board warp and outlier rejection. A splined model is solved twice:
+  // first with its core held at the lean solve's (as mrcal-calibrate-cameras does; the knots
+  // then carry the lens, and the outlier passes converge fast), then with the core free from
+  // there. The second is a superset model: on the same inliers it fits at least as well, and on
+  // sparse views it is far closer to the truth (bench_calibrate's table: 0.39 against 1.0-1.6 px
+  // median with the core held, whose error the regularized knots cannot take up).
   {
     const bool has_distortions = mrcal_lensmodel_num_params(&p.lensmodel) > 4;
-    const bool core = p.lensmodel.type != MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC;
-    const std::string name = "final " + final_name;
-    if (options.solver == CalibrateSolver::kMrcal) {
-      run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
-                0.5);
-      result.stages.back().solver = "mrcal";
-    } else {
-      report(name, 0.5);
+    const bool splined = p.lensmodel.type == MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC;
+    std::vector<std::pair<std::string, bool>> finals;  // name, core free
+    if (splined) finals.emplace_back("final " + final_name + " (core held)", false);
+    finals.emplace_back("final " + final_name, true);
+    for (std::size_t k = 0; k < finals.size(); ++k) {
+      const auto& [name, core] = finals[k];
+      const double fraction = 0.5 + 0.2 * static_cast<double>(k);
+      if (options.solver == CalibrateSolver::kMrcal) {
+        run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
+                  fraction);
+        result.stages.back().solver = "mrcal";
+        continue;
+      }
+      report(name, fraction);
       const auto t0 = Clock::now();
       p.selections = selections(core, has_distortions, true, options.optimize_warp, reg, false);
       detail::LmOptions lo;
@@ -591,12 +600,16 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       s.passes = ls.passes;
       s.wall_s = seconds_since(t0);
       result.stages.push_back(s);
-      if (!ls.ok)
+      if (!ls.ok) {
         result.problems.push_back("the final solve failed: " + ls.failure);
-      else if (!ls.converged)
+        break;
+      }
+      if (!ls.converged) {
         result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
                                   " steps per pass (" + std::to_string(ls.passes) +
                                   " passes): the model is the last state reached; check the views and the lens model");
+        break;
+      }
     }
   }
 

@@ -174,12 +174,19 @@ class NormalEquations {
     diag_.assign(static_cast<std::size_t>(n_), 0.0);
     U_.setZero();
     for (auto& s : support_) s.clear();
-    // The global states each board touches (the W_f's rows).
+    // The global states each board touches (the W_f's rows). A board's measurements are
+    // contiguous, so marking a state with the last board that listed it keeps the lists short;
+    // sort + unique below makes them exact either way.
+    mark_.assign(static_cast<std::size_t>(ng_), -1);
     for (int j = 0; j < nmeas; ++j) {
       const int f = column_frame(cp, ri, j);
       if (f < 0) continue;
-      for (int k = cp[j]; k < cp[j + 1]; ++k)
-        if (global_of_[static_cast<std::size_t>(ri[k])] >= 0) support_[static_cast<std::size_t>(f)].push_back(global_of_[static_cast<std::size_t>(ri[k])]);
+      for (int k = cp[j]; k < cp[j + 1]; ++k) {
+        const int gi = global_of_[static_cast<std::size_t>(ri[k])];
+        if (gi < 0 || mark_[static_cast<std::size_t>(gi)] == f) continue;
+        mark_[static_cast<std::size_t>(gi)] = f;
+        support_[static_cast<std::size_t>(f)].push_back(gi);
+      }
     }
     for (int f = 0; f < nf_; ++f) {
       auto& s = support_[static_cast<std::size_t>(f)];
@@ -296,7 +303,7 @@ class NormalEquations {
   }
 
   int n_ = 0, ng_ = 0, i_f0_ = 0, nf_ = 0;
-  std::vector<int> global_of_, global_state_;
+  std::vector<int> global_of_, global_state_, mark_;
   Eigen::MatrixXd U_;
   std::vector<Eigen::Matrix<double, 6, 6>> V_, Vinv_;
   std::vector<Eigen::MatrixXd> W_;
@@ -337,7 +344,7 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
     }
     const int ninliers = static_cast<int>(p.pool.size()) - count_outliers(p);
     const double dof = std::max(1, 2 * ninliers - nstate);
-    double lambda = 1e-4, nu = 2;
+    double lambda = options.initial_lambda, nu = 2;
     bool accumulated = false;
     int pass_iterations = 0;
     // A pass that outlier rejection will redo needs only residuals good enough to judge 4-5 sigma:

@@ -23,6 +23,7 @@ struct LmOptions {
   double coarse_decrease_sigma2 = 0.05;
   bool outlier_rejection = true;  // mrcal's rule: re-solve when a point is > 5 sigma, drop > 4
   int max_outlier_passes = 50;
+  double initial_lambda = 1e-4;  // Marquardt damping at the start of each pass (Jacobi-scaled)
   bool verbose = false;           // one line per iteration on stderr
 };
 
