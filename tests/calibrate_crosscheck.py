@@ -68,6 +68,12 @@ for key in ("rms_px", "worst_px", "noutliers", "nobservations", "wall_s"):
 assert abs(summary["rms_px"] - 0.3) < 0.03, summary["rms_px"]
 for f in ("report.md", "report.json", "residuals.svg", "coverage.svg", "view_rms.svg", "uncertainty.svg"):
     assert os.path.exists(os.path.join(work, "report", f)), f
+# Both RMS statistics, each named (mrcal's is what a peer prints; it counts every measurement).
+assert 0 < summary["rms_mrcal_px"] <= summary["rms_px"] * 1.001, (summary["rms_mrcal_px"], summary["rms_px"])
+with open(os.path.join(work, "report", "report.md")) as f:
+    md = f.read()
+assert "RMS (per coordinate, over the inliers)" in md and "RMS, mrcal's statistic" in md, md[:2000]
+assert "## Verdict" in md or "verdict" in md.lower(), md[:2000]
 
 solved = mrcal.cameramodel(out)  # mrcal's own reader must take our file
 assert solved.intrinsics()[0] == "LENSMODEL_OPENCV4"

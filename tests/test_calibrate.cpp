@@ -1,11 +1,13 @@
 // The calibration solve against synthetic truth, and every degenerate input it must refuse or
 // diagnose (never a silently bad model).
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <string>
 
 #include <gtest/gtest.h>
 
+#include "skyshade/calib/calib_report.hpp"
 #include "skyshade/calib/calibrate.hpp"
 #include "skyshade/calib/corners_vnl.hpp"
 #include "skyshade/error.hpp"
@@ -174,6 +176,65 @@ TEST(Calibrate, RealFigueroaSetIsNoWorseThanThePeer) {
   // mrcal's published model of this set came from another run (its RMS 0.367 px, FACTS.md): the
   // peer run here is 0.46 px from it at the median, skyshade 0.55 px (bench_calibrate).
   EXPECT_LT(d.median_px, 0.75) << "p95 " << d.p95_px;
+}
+
+// ---- The technician's verdict, on results made by hand (each finding on its own).
+
+CalibrationResult result_with_points(const std::vector<Eigen::Vector2d>& points) {
+  CalibrationResult r;
+  r.ok = true;
+  r.rms_px = 0.3;
+  r.options.imager_width_px = 1000;
+  r.options.imager_height_px = 800;
+  r.options.compute_uncertainty = false;
+  r.views.resize(2);
+  for (int v = 0; v < 2; ++v) {
+    r.views[static_cast<std::size_t>(v)].used = true;
+    r.views[static_cast<std::size_t>(v)].image = v == 0 ? "a.png" : "b.png";
+    r.views[static_cast<std::size_t>(v)].rms_px = 0.3;
+  }
+  for (const auto& q : points) {
+    PointResidual pr;
+    pr.x_px = q.x();
+    pr.y_px = q.y();
+    r.residuals.push_back(pr);
+  }
+  return r;
+}
+
+bool has(const std::vector<std::string>& lines, const std::string& words) {
+  return std::any_of(lines.begin(), lines.end(), [&](const std::string& l) { return l.find(words) != std::string::npos; });
+}
+
+TEST(CalibrateReport, VerdictNamesMissingEdgesOutlierViewsAndAFailedUncertainty) {
+  // Corners only in the middle: no edge seen, not a model to trust.
+  const auto centre = result_with_points({{500, 400}, {400, 300}, {600, 500}});
+  const Verdict v = calibration_verdict(centre);
+  EXPECT_FALSE(v.good);
+  EXPECT_TRUE(has(v.findings, "no observations within 15 % of the image edge")) << v.findings.front();
+  EXPECT_TRUE(has(v.next_steps, "capture views with the board near the edges"));
+  // Everything but the left edge: named, the model still usable.
+  auto right_only = result_with_points({{500, 400}, {990, 400}, {500, 10}, {500, 790}});
+  const Verdict vl = calibration_verdict(right_only);
+  EXPECT_TRUE(vl.good);
+  EXPECT_TRUE(has(vl.findings, "no observations within 15 % of the left edge"));
+  EXPECT_TRUE(has(vl.next_steps, "capture views near the left edge"));
+  // A view 10x worse than the whole: named by index and image.
+  right_only.views[1].rms_px = 3.0;
+  EXPECT_TRUE(has(calibration_verdict(right_only).findings, "view 1 ('b.png') is an outlier"));
+  // A failed factorisation is reported, never silent, and the model stays.
+  right_only.options.compute_uncertainty = true;
+  right_only.uncertainty.ok = false;
+  right_only.uncertainty.failure = "the factorisation of J^T J failed";
+  EXPECT_TRUE(has(calibration_verdict(right_only).findings,
+                  "projection uncertainty not computed: the factorisation of J^T J failed"));
+  // A result the gate refused: its problems lead, and the next step says not to use it.
+  right_only.ok = false;
+  right_only.problems.push_back("the final solve did not converge in 2 steps per pass");
+  const Verdict vbad = calibration_verdict(right_only);
+  EXPECT_FALSE(vbad.good);
+  EXPECT_EQ(vbad.findings.front(), right_only.problems.front());
+  EXPECT_TRUE(has(vbad.next_steps, "do not use this model"));
 }
 
 // ---- Stress: each a refusal naming the problem, or a diagnosis.
