@@ -55,6 +55,35 @@ int MrcalProblem::jacobian_nonzeros() const {
                               nframes(), 0, 0, observations.data(), nullptr, selections, &lensmodel);
 }
 
+bool MrcalProblem::evaluate(std::vector<double>& b, std::vector<double>& x, cholmod_sparse* Jt) const {
+  const int ns = nstate(), nm = nmeasurements();
+  b.resize(static_cast<std::size_t>(ns));
+  x.resize(static_cast<std::size_t>(nm));
+  mrcal_pose_t no_extrinsics{};
+  return mrcal_optimizer_callback(b.data(), ns * static_cast<int>(sizeof(double)), x.data(),
+                                  nm * static_cast<int>(sizeof(double)), Jt, intrinsics.data(), &no_extrinsics,
+                                  frames.data(), nullptr, selections.do_optimize_calobject_warp ? &warp : nullptr,
+                                  1, 0, nframes(), 0, 0, observations.data(), nullptr,
+                                  static_cast<int>(observations.size()), 0, pool.data(), &lensmodel, imagersize,
+                                  selections, &constants, spacing_m, width_n, height_n, false);
+}
+
+CholmodCommon::CholmodCommon() {
+  cholmod_start(&common_);
+  common_.print = 0;  // failures are reported by the callers
+}
+
+CholmodCommon::~CholmodCommon() { cholmod_finish(&common_); }
+
+CholmodJt::CholmodJt(const MrcalProblem& p, CholmodCommon& common) : common_(common.get()) {
+  m_ = cholmod_allocate_sparse(static_cast<std::size_t>(p.nstate()), static_cast<std::size_t>(p.nmeasurements()),
+                               static_cast<std::size_t>(p.jacobian_nonzeros()), 1, 1, 0, CHOLMOD_REAL, common_);
+}
+
+CholmodJt::~CholmodJt() {
+  if (m_) cholmod_free_sparse(&m_, common_);
+}
+
 }  // namespace detail
 
 namespace {
@@ -527,18 +556,47 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
                           " given); need at least " + std::to_string(options.min_views) +
                           ". Capture more views at several distances and tilts.");
 
-  auto run_stage = [&](const std::string& name, mrcal_problem_selections_t sel, double fraction) {
+  // One stage: mrcal_optimize, or (own_solver) skyshade's LM with sel's outlier rejection done by
+  // it. False when the own solver failed or did not converge (the problem is recorded).
+  auto run_stage = [&](const std::string& name, mrcal_problem_selections_t sel, double fraction,
+                       bool own_solver = false) {
     report(name, fraction);
     const auto t0 = Clock::now();
-    p.selections = sel;
-    const mrcal_stats_t stats = optimize(p, nullptr, options.verbose_solver);
     StageResult s;
     s.name = name;
+    bool ok = true;
+    if (!own_solver) {
+      p.selections = sel;
+      const mrcal_stats_t stats = optimize(p, nullptr, options.verbose_solver);
+      s.rms_px = stats.rms_reproj_error__pixels;
+      s.noutliers = stats.Noutliers;
+    } else {
+      detail::LmOptions lo;
+      lo.outlier_rejection = sel.do_apply_outlier_rejection;
+      lo.verbose = options.verbose_solver;
+      lo.max_iterations = options.max_solver_iterations;
+      sel.do_apply_outlier_rejection = false;  // LM marks the outliers in the pool itself
+      p.selections = sel;
+      const detail::LmStats ls = detail::solve_lm(p, lo);
+      s.solver = "skyshade";
+      s.rms_px = ls.rms_px;
+      s.noutliers = ls.noutliers;
+      s.iterations = ls.iterations;
+      s.passes = ls.passes;
+      if (!ls.ok) {
+        result.problems.push_back("the final solve failed: " + ls.failure);
+        ok = false;
+      } else if (!ls.converged) {
+        result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
+                                  " steps per pass (" + std::to_string(ls.passes) +
+                                  " passes): the model is the last state reached; check the views and the lens model");
+        ok = false;
+      }
+    }
     s.lensmodel = detail::lensmodel_name(p.lensmodel);
-    s.rms_px = stats.rms_reproj_error__pixels;
-    s.noutliers = stats.Noutliers;
     s.wall_s = seconds_since(t0);
     result.stages.push_back(s);
+    return ok;
   };
   const bool reg = options.regularization;
   // Geometry first (frames only), then the stereographic core with them.
@@ -575,41 +633,9 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
     finals.emplace_back("final " + final_name, true);
     for (std::size_t k = 0; k < finals.size(); ++k) {
       const auto& [name, core] = finals[k];
-      const double fraction = 0.5 + 0.2 * static_cast<double>(k);
-      if (options.solver == CalibrateSolver::kMrcal) {
-        run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
-                  fraction);
-        result.stages.back().solver = "mrcal";
-        continue;
-      }
-      report(name, fraction);
-      const auto t0 = Clock::now();
-      p.selections = selections(core, has_distortions, true, options.optimize_warp, reg, false);
-      detail::LmOptions lo;
-      lo.outlier_rejection = options.outlier_rejection;
-      lo.verbose = options.verbose_solver;
-      lo.max_iterations = options.max_solver_iterations;
-      const detail::LmStats ls = detail::solve_lm(p, lo);
-      StageResult s;
-      s.name = name;
-      s.lensmodel = detail::lensmodel_name(p.lensmodel);
-      s.solver = "skyshade";
-      s.rms_px = ls.rms_px;
-      s.noutliers = ls.noutliers;
-      s.iterations = ls.iterations;
-      s.passes = ls.passes;
-      s.wall_s = seconds_since(t0);
-      result.stages.push_back(s);
-      if (!ls.ok) {
-        result.problems.push_back("the final solve failed: " + ls.failure);
+      if (!run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
+                     0.5 + 0.2 * static_cast<double>(k), options.solver == CalibrateSolver::kSkyshade))
         break;
-      }
-      if (!ls.converged) {
-        result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
-                                  " steps per pass (" + std::to_string(ls.passes) +
-                                  " passes): the model is the last state reached; check the views and the lens model");
-        break;
-      }
     }
   }
 

@@ -6,6 +6,7 @@
 
 extern "C" {
 #include <mrcal/mrcal.h>
+#include <suitesparse/cholmod.h>
 
 // Not in mrcal.h's public part; exported for mrcal's Python wrapper (mrcal-internal.h).
 int _mrcal_num_j_nonzero(int Nobservations_board, int Nobservations_point,
@@ -38,6 +39,35 @@ struct MrcalProblem {
   int nmeasurements() const;
   int nmeasurements_boards() const;
   int jacobian_nonzeros() const;
+  // mrcal_optimizer_callback at the current state: the packed state b (nstate), the measurements
+  // x (nmeasurements) and J^T into Jt (allocated with jacobian_nonzeros()). False when mrcal fails.
+  bool evaluate(std::vector<double>& b, std::vector<double>& x, cholmod_sparse* Jt) const;
+};
+
+// RAII over CHOLMOD's workspace, and over one J^T made with it (nstate x nmeasurements).
+class CholmodCommon {
+ public:
+  CholmodCommon();
+  ~CholmodCommon();
+  CholmodCommon(const CholmodCommon&) = delete;
+  CholmodCommon& operator=(const CholmodCommon&) = delete;
+  cholmod_common* get() { return &common_; }
+
+ private:
+  cholmod_common common_{};
+};
+
+class CholmodJt {
+ public:
+  CholmodJt(const MrcalProblem& p, CholmodCommon& common);  // m() is null when allocation failed
+  ~CholmodJt();
+  CholmodJt(const CholmodJt&) = delete;
+  CholmodJt& operator=(const CholmodJt&) = delete;
+  cholmod_sparse* m() const { return m_; }
+
+ private:
+  cholmod_sparse* m_ = nullptr;
+  cholmod_common* common_ = nullptr;
 };
 
 mrcal_lensmodel_t parse_lensmodel(const std::string& name);  // throws InvalidArgument

@@ -12,63 +12,20 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Dense>
 
-extern "C" {
-#include <suitesparse/cholmod.h>
-}
-
 namespace skyshade::calib::detail {
 namespace {
 
-// RAII over CHOLMOD's workspace (mrcal_optimizer_callback fills a cholmod_sparse J^T).
-class Cholmod {
- public:
-  Cholmod() {
-    cholmod_start(&common_);
-    common_.print = 0;  // failures are reported by the caller
-  }
-  ~Cholmod() { cholmod_finish(&common_); }
-  Cholmod(const Cholmod&) = delete;
-  Cholmod& operator=(const Cholmod&) = delete;
-  cholmod_common* common() { return &common_; }
-
- private:
-  cholmod_common common_{};
-};
-
-struct Sparse {
-  cholmod_sparse* m = nullptr;
-  cholmod_common* c = nullptr;
-  Sparse(std::size_t rows, std::size_t cols, std::size_t nnz, cholmod_common* common) : c(common) {
-    m = cholmod_allocate_sparse(rows, cols, nnz, 1, 1, 0, CHOLMOD_REAL, c);
-  }
-  ~Sparse() {
-    if (m) cholmod_free_sparse(&m, c);
-  }
-  Sparse(const Sparse&) = delete;
-  Sparse& operator=(const Sparse&) = delete;
-};
+constexpr double kInitialLambda = 1e-4;  // Marquardt damping at the start of a pass (Jacobi-scaled)
 
 // One evaluation of mrcal's cost at a state: packed state, measurements, J^T (nstate x nmeas).
 struct Point {
   std::vector<double> b, x;
-  std::unique_ptr<Sparse> Jt;
+  std::unique_ptr<CholmodJt> Jt;
   double cost = std::numeric_limits<double>::infinity();
 };
 
 bool evaluate(const MrcalProblem& p, Point& e) {
-  const int nstate = p.nstate(), nmeas = p.nmeasurements();
-  e.b.resize(static_cast<std::size_t>(nstate));
-  e.x.resize(static_cast<std::size_t>(nmeas));
-  mrcal_pose_t dummy{};
-  if (!mrcal_optimizer_callback(e.b.data(), nstate * static_cast<int>(sizeof(double)), e.x.data(),
-                                nmeas * static_cast<int>(sizeof(double)), e.Jt->m, p.intrinsics.data(),
-                                &dummy, p.frames.data(), nullptr,
-                                p.selections.do_optimize_calobject_warp ? &p.warp : nullptr, 1, 0,
-                                p.nframes(), 0, 0, p.observations.data(), nullptr,
-                                static_cast<int>(p.observations.size()), 0, p.pool.data(), &p.lensmodel,
-                                p.imagersize, p.selections, &p.constants, p.spacing_m, p.width_n,
-                                p.height_n, false))
-    return false;
+  if (!p.evaluate(e.b, e.x, e.Jt->m())) return false;
   double cost = 0;
   for (double v : e.x) cost += v * v;
   e.cost = cost;
@@ -315,18 +272,16 @@ class NormalEquations {
 
 LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
   LmStats st;
-  Cholmod cm;
-  cholmod_common* c = cm.common();
+  CholmodCommon common;
   const int nstate = p.nstate(), nmeas = p.nmeasurements();
-  const std::size_t nnz = static_cast<std::size_t>(p.jacobian_nonzeros());
   auto make_point = [&] {
     Point e;
-    e.Jt = std::make_unique<Sparse>(static_cast<std::size_t>(nstate), static_cast<std::size_t>(nmeas), nnz, c);
+    e.Jt = std::make_unique<CholmodJt>(p, common);
     return e;
   };
   Point cur = make_point(), trial = make_point();
-  if (!cur.Jt->m || !trial.Jt->m) {
-    st.failure = "could not allocate the Jacobian (" + std::to_string(nnz) + " nonzeros)";
+  if (!cur.Jt->m() || !trial.Jt->m()) {
+    st.failure = "could not allocate the Jacobian (" + std::to_string(p.jacobian_nonzeros()) + " nonzeros)";
     return st;
   }
   const int nobs = static_cast<int>(p.observations.size());
@@ -344,7 +299,7 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
     }
     const int ninliers = static_cast<int>(p.pool.size()) - count_outliers(p);
     const double dof = std::max(1, 2 * ninliers - nstate);
-    double lambda = options.initial_lambda, nu = 2;
+    double lambda = kInitialLambda, nu = 2;
     bool accumulated = false;
     int pass_iterations = 0;
     // A pass that outlier rejection will redo needs only residuals good enough to judge 4-5 sigma:
@@ -356,7 +311,7 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
       ++pass_iterations;
       ++st.iterations;
       if (!accumulated) {
-        normal.accumulate(cur.Jt->m, cur.x);
+        normal.accumulate(cur.Jt->m(), cur.x);
         accumulated = true;
       }
       if (!normal.solve(lambda, delta)) {
@@ -437,7 +392,6 @@ LmStats solve_lm(MrcalProblem& p, const LmOptions& options) {
   st.passes = std::min(st.passes, options.max_outlier_passes);
   st.converged = stopped && !out_of_passes && st.failure.empty();
   st.noutliers = count_outliers(p);
-  st.cost = cur.cost;
   // mrcal's statistic: sqrt(|x|^2 / Nmeasurements), regularization and outliers (x = 0) counted.
   st.rms_px = std::sqrt(cur.cost / std::max(1, nmeas));
   st.ok = st.failure.empty();

@@ -23,7 +23,6 @@ struct LmOptions {
   double coarse_decrease_sigma2 = 0.05;
   bool outlier_rejection = true;  // mrcal's rule: re-solve when a point is > 5 sigma, drop > 4
   int max_outlier_passes = 50;
-  double initial_lambda = 1e-4;  // Marquardt damping at the start of each pass (Jacobi-scaled)
   bool verbose = false;           // one line per iteration on stderr
 };
 
@@ -36,7 +35,6 @@ struct LmStats {
   int iterations = 0;             // accepted and rejected steps, all passes
   int passes = 0;                 // solves (1 + re-solves after outlier rejection)
   int noutliers = 0;              // points with weight < 0 in the pool at the end
-  double cost = 0;                // sum of squared measurements (boards + regularization)
   double rms_px = 0;              // as mrcal_optimize's rms_reproj_error__pixels
 };
 

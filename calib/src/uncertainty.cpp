@@ -19,19 +19,6 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-// RAII over CHOLMOD's common block and one sparse matrix.
-struct Cholmod {
-  cholmod_common common{};
-  cholmod_sparse* Jt = nullptr;
-  Cholmod() { cholmod_start(&common); }
-  ~Cholmod() {
-    if (Jt) cholmod_free_sparse(&Jt, &common);
-    cholmod_finish(&common);
-  }
-  Cholmod(const Cholmod&) = delete;
-  Cholmod& operator=(const Cholmod&) = delete;
-};
-
 Eigen::Matrix3d R_from_r(const Eigen::Vector3d& r) {
   const double angle = r.norm();
   if (angle < 1e-14) return Eigen::Matrix3d::Identity();
@@ -63,33 +50,25 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
   const int nstate = p.nstate();
   const int nmeas = p.nmeasurements();
   const int nmeas_boards = p.nmeasurements_boards();
-  const int nnz = p.jacobian_nonzeros();
-  Cholmod cm;
-  cm.Jt = cholmod_allocate_sparse(static_cast<std::size_t>(nstate), static_cast<std::size_t>(nmeas),
-                                  static_cast<std::size_t>(nnz), 1, 1, 0, CHOLMOD_REAL, &cm.common);
-  if (!cm.Jt) return finish("could not allocate the Jacobian (" + std::to_string(nnz) + " nonzeros)");
-  std::vector<double> b(static_cast<std::size_t>(nstate)), x(static_cast<std::size_t>(nmeas));
-  mrcal_pose_t dummy{};
-  if (!mrcal_optimizer_callback(b.data(), nstate * static_cast<int>(sizeof(double)), x.data(),
-                                nmeas * static_cast<int>(sizeof(double)), cm.Jt, p.intrinsics.data(), &dummy,
-                                p.frames.data(), nullptr,
-                                p.selections.do_optimize_calobject_warp ? &p.warp : nullptr, 1, 0,
-                                p.nframes(), 0, 0, p.observations.data(), nullptr, nobs, 0,
-                                p.pool.data(), &p.lensmodel, p.imagersize, p.selections,
-                                &p.constants, p.spacing_m, p.width_n, p.height_n, false))
+  CholmodCommon common;
+  const CholmodJt Jt_holder(p, common);
+  if (!Jt_holder.m())
+    return finish("could not allocate the Jacobian (" + std::to_string(p.jacobian_nonzeros()) + " nonzeros)");
+  std::vector<double> b, x;
+  if (!p.evaluate(b, x, Jt_holder.m()))
     return finish("mrcal_optimizer_callback failed");
 
   // J^T as CHOLMOD gives it: nstate x nmeas, compressed columns (one column per measurement).
-  const auto* colp = static_cast<const int*>(cm.Jt->p);
-  const auto* rowi = static_cast<const int*>(cm.Jt->i);
-  const auto* val = static_cast<const double*>(cm.Jt->x);
+  const auto* colp = static_cast<const int*>(Jt_holder.m()->p);
+  const auto* rowi = static_cast<const int*>(Jt_holder.m()->i);
+  const auto* val = static_cast<const double*>(Jt_holder.m()->x);
   const Eigen::Map<const Eigen::SparseMatrix<double, Eigen::ColMajor, int>> Jt(
       nstate, nmeas, colp[nmeas], colp, rowi, val);
   const Eigen::SparseMatrix<double> JtJ = (Jt * Jt.transpose()).pruned();
   const Eigen::SparseMatrix<double> Jt_obs = Jt.leftCols(nmeas_boards);
   const Eigen::SparseMatrix<double> JobsTJobs = (Jt_obs * Jt_obs.transpose()).pruned();
   // Dense: a splined model's intrinsics block fills in completely, and Eigen's blocked dense
-  // Cholesky is ~10x faster on it than a simplicial sparse one (2.0 s -> 0.2 s on figueroa).
+  // Cholesky beats a simplicial sparse one on it (the whole uncertainty: 2.0 -> 1.6 s on figueroa).
   const Eigen::LLT<Eigen::MatrixXd> llt{Eigen::MatrixXd(JtJ)};
   if (llt.info() != Eigen::Success)
     return finish("the factorisation of J^T J failed: it is not positive definite (some parameters are "
