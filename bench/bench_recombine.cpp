@@ -5,6 +5,7 @@
 // Also: bake rays/s with Embree packets vs one rtcOccluded1 per ray.
 //   bench_recombine [--samples N] [--threads N] [--json]
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -110,12 +111,60 @@ struct Row {
   double build_ms = 0;  // the Recombiner's construction (strip classes; the packed copy)
 };
 
+// The memory floor of a frame's traffic: `bytes` of src read once (SSE2 loads summed in four
+// independent lanes, so the loads and not a chain of adds bound it) and, spread evenly through
+// the reads as the kernel spreads them, `out_bytes` written to dst with non-temporal stores; on
+// `threads` threads, each on its own slice. One loop for both, so that the two floors differ by
+// the writes alone; the threads are started before the clock (best of 5 passes), in ms.
+double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
+                        int threads) {
+  const std::size_t nth = static_cast<std::size_t>(threads);
+  const std::size_t lines = bytes / 64 / nth, out_lines = out_bytes / 64 / nth;
+  double best = 1e300;
+  for (int pass = 0; pass < 5; ++pass) {
+    std::atomic<std::size_t> ready{0};
+    std::atomic<bool> go{false};
+    std::vector<std::uint64_t> sums(nth, 0);
+    std::vector<std::thread> pool;
+    for (std::size_t t = 0; t < nth; ++t)
+      pool.emplace_back([&, t] {
+        const auto* in = reinterpret_cast<const __m128i*>(src + t * lines * 64);
+        auto* out = reinterpret_cast<__m128i*>(dst + t * out_lines * 64);
+        __m128i a[4] = {_mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128()};
+        ready.fetch_add(1);
+        while (!go.load(std::memory_order_acquire)) {
+        }
+        std::size_t o = 0;
+        for (std::size_t l = 0; l < lines; ++l) {
+          for (int q = 0; q < 4; ++q) a[q] = _mm_add_epi64(a[q], _mm_loadu_si128(in + 4 * l + static_cast<std::size_t>(q)));
+          if (o < out_lines && l * out_lines >= o * lines) {  // one output line per lines / out_lines read
+            for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
+            ++o;
+          }
+        }
+        for (; o < out_lines; ++o)
+          for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
+        _mm_sfence();
+        const __m128i s = _mm_add_epi64(_mm_add_epi64(a[0], a[1]), _mm_add_epi64(a[2], a[3]));
+        sums[t] = static_cast<std::uint64_t>(_mm_cvtsi128_si64(s));
+      });
+    while (ready.load() < nth) {
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    go.store(true, std::memory_order_release);
+    for (auto& p : pool) p.join();
+    best = std::min(best, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    bench::keep(sums);
+  }
+  return best;
+}
+
 void errors(const std::vector<std::vector<double>>& ref, const std::vector<PlaneImage>& ims, Row& r) {
   double sq = 0, mx = 0;
   std::size_t n = 0;
   for (std::size_t j = 0; j < ref.size(); ++j)
     for (std::size_t k = 0; k < ref[j].size(); ++k) {
-      const double e = double(ims[j].alpha_rgb[k]) - ref[j][k];
+      const double e = double(ims[j].value(k)) - ref[j][k];
       sq += e * e;
       mx = std::max(mx, std::abs(e));
       ++n;
@@ -254,11 +303,11 @@ int main(int argc, char** argv) {
       r.bytes += double(dense.size() * sizeof(float));
       ims[j].columns = C;
       ims[j].rows = R;
-      ims[j].alpha_rgb.resize(3 * texels);
+      ims[j].alpha_unorm16.resize(3 * texels);  // the same output format as the Recombiner's
       for (std::size_t t = 0; t < texels; ++t)
         for (int c = 0; c < 3; ++c)
-          ims[j].alpha_rgb[3 * t + static_cast<std::size_t>(c)] =
-              den[c] > 0 ? std::clamp(static_cast<float>(double(acc[static_cast<std::size_t>(c) * texels + t]) / den[c]), 0.f, 1.f) : 0.f;
+          ims[j].alpha_unorm16[3 * t + static_cast<std::size_t>(c)] =
+              to_unorm16(den[c] > 0 ? static_cast<float>(double(acc[static_cast<std::size_t>(c) * texels + t]) / den[c]) : 0.f);
     }
     errors(ref, ims, r);
     rows.push_back(r);
@@ -322,50 +371,19 @@ int main(int argc, char** argv) {
   }
 
   // memcpy bandwidth (one thread), and the read floor: the u8 run's streamed bytes read once
-  // (64-bit adds, vectorised) on 1 and on all threads, from a buffer 8x the last-level cache.
+  // (traffic_floor_ms) on 1 and on all threads, from a buffer 8x the last-level cache.
   std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
   const double memcpy_s = bench::best_time_s([&] { std::memcpy(dst.data(), src.data(), src.size()); bench::keep(dst); }, 3);
   const double memcpy_gbs = double(src.size()) / memcpy_s / 1e9;
   const std::size_t floor_bytes = std::min<std::size_t>(src.size(), u8_stats.bytes_read) & ~std::size_t(63);
   // The read + write floor: the same reads, and the frame's alpha images (8 x 512 x 512 texels
-  // x 3 floats, 25 MB, which every variant writes) written once with non-temporal stores.
-  const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(float);
+  // x 3 unorm16 values, 12.6 MB, which every variant writes) written once with non-temporal stores.
+  const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
   double read_floor_ms[2] = {0, 0}, rw_floor_ms[2] = {0, 0};
   for (const int k : {0, 1})
-    for (const bool write : {false, true}) {
-      const int nth = k == 0 ? 1 : threads;
-      (write ? rw_floor_ms : read_floor_ms)[k] = 1e3 * bench::best_time_s([&] {
-        std::vector<std::thread> pool;
-        std::vector<std::uint64_t> sums(static_cast<std::size_t>(nth), 0);
-        const std::size_t words = floor_bytes / 8, per = words / static_cast<std::size_t>(nth);
-        const std::size_t out_per = write ? out_bytes / 16 / static_cast<std::size_t>(nth) : 0;
-        for (int t = 0; t < nth; ++t)
-          pool.emplace_back([&, t] {
-            std::uint64_t acc = 0;
-            const std::uint8_t* base = src.data() + static_cast<std::size_t>(t) * per * 8;
-            auto* out = reinterpret_cast<__m128i*>(dst.data()) + static_cast<std::size_t>(t) * out_per;
-            const std::size_t every = out_per > 0 ? per / out_per : 0;  // interleave the writes with the reads
-            std::size_t w = 0;
-            for (std::size_t o = 0; o < out_per; ++o) {  // `every` reads, then one 16-byte write
-              for (const std::size_t end = w + every; w < end; ++w) {
-                std::uint64_t v;
-                std::memcpy(&v, base + 8 * w, 8);
-                acc += v;
-              }
-              _mm_stream_si128(out + o, _mm_set1_epi64x(static_cast<long long>(acc)));
-            }
-            for (; w < per; ++w) {
-              std::uint64_t v;
-              std::memcpy(&v, base + 8 * w, 8);
-              acc += v;
-            }
-            _mm_sfence();
-            sums[static_cast<std::size_t>(t)] = acc;
-          });
-        for (auto& p : pool) p.join();
-        bench::keep(sums);
-      }, 5);
-    }
+    for (const bool write : {false, true})
+      (write ? rw_floor_ms : read_floor_ms)[k] =
+          traffic_floor_ms(src.data(), floor_bytes, dst.data(), write ? out_bytes : 0, k == 0 ? 1 : threads);
 
   const double dense_ms = rows[0].ms;
   if (json_out) {

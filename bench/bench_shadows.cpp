@@ -553,7 +553,7 @@ Errors measure(const std::vector<PlaneTruth>& truth, const std::vector<PlaneImag
       const bool edge = k == 0 && t.sun_cos > 0 && t.sun_box[g] > 1e-3 && t.sun_box[g] < 1 - 1e-3;
       double sq = 0, sq_c = 0;
       for (int c = 0; c < 3; ++c) {
-        const double a = t.alpha(k, g, c), v = double(ims[j].alpha_rgb[3 * g + static_cast<std::size_t>(c)]);
+        const double a = t.alpha(k, g, c), v = double(ims[j].value(3 * g + static_cast<std::size_t>(c)));
         const double d = v - a, dc = v - t.alpha(k, g, c, true);
         sq += d * d;
         sq_c += dc * dc;
@@ -584,7 +584,7 @@ Errors measure(const std::vector<PlaneTruth>& truth, const std::vector<PlaneImag
   for (const Probe& p : probes) {
     const PlaneTruth& t = truth[p.plane];
     const Line L{t.C, t.R, p.along_rows, p.line};
-    const auto v = [&](int q) { return double(ims[p.plane].alpha_rgb[3 * L.at(q) + kChannel]); };
+    const auto v = [&](int q) { return double(ims[p.plane].value(3 * L.at(q) + kChannel)); };
     const double x = nearest_crossing(v, std::max(0, p.k - kWindow), std::min(L.size() - 1, p.k + kWindow), p.level, p.pos_true);
     ++e.probes;
     if (std::isnan(x)) continue;
@@ -700,10 +700,10 @@ void write_montage(const std::string& path, const std::vector<PlaneTruth>& truth
       const PlaneImage& im = cols[m]->images[k][j];
       const std::string& nm = cols[m]->v.label;
       panel(1 + static_cast<int>(m), nm, [&](std::size_t g) {
-        return static_cast<int>(std::lround(255 * (1 - double(im.alpha_rgb[3 * g + kChannel]))));
+        return static_cast<int>(std::lround(255 * (1 - double(im.value(3 * g + kChannel)))));
       });
       panel(1 + static_cast<int>(cols.size() + m), nm + " err x10", [&](std::size_t g) {
-        return static_cast<int>(std::lround(128 - 2550 * (double(im.alpha_rgb[3 * g + kChannel]) - t.alpha(k, g, kChannel))));
+        return static_cast<int>(std::lround(128 - 2550 * (double(im.value(3 * g + kChannel)) - t.alpha(k, g, kChannel))));
       });
     }
   }
@@ -899,8 +899,8 @@ int main(int argc, char** argv) {
           for (std::size_t i = 0; i < dome.size(); ++i)
             if (pv.cos_weight[i] > 0) den += f.S_rgb[i][c] * pv.cos_weight[i];
           for (std::size_t t = 0; t < sb[j].size(); ++t) {
-            float& a = w->images[0][j].alpha_rgb[3 * t + c];
-            a = static_cast<float>(std::clamp((double(a) * den + e * sb[j][t]) / (den + e), 0.0, 1.0));
+            std::uint16_t& a = w->images[0][j].alpha_unorm16[3 * t + c];
+            a = to_unorm16(static_cast<float>((double(w->images[0][j].value(3 * t + c)) * den + e * sb[j][t]) / (den + e)));
           }
         }
       }

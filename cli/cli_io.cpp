@@ -22,8 +22,9 @@ Eigen::Matrix3d parse_rotation(const std::string& text, const std::string& optio
 void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image) {
   // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
   ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
-  const cv::Mat rgb(image.rows, image.columns, CV_32FC3, const_cast<float*>(image.alpha_rgb.data()));
-  cv::Mat bgr;
+  const cv::Mat unorm(image.rows, image.columns, CV_16UC3, const_cast<std::uint16_t*>(image.alpha_unorm16.data()));
+  cv::Mat rgb, bgr;
+  unorm.convertTo(rgb, CV_32F, 1.0 / double(runtime::PlaneImage::kUnorm));  // the file keeps float alpha
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   bool ok = false;
   try {

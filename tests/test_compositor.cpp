@@ -153,9 +153,9 @@ TEST(Compositor, PlanePixelsAreRealTimesOneMinusAlpha) {
     a.columns = g.columns(), a.rows = g.rows();
     for (int r = 0; r < a.rows; ++r)
       for (int q = 0; q < a.columns; ++q) {
-        a.alpha_rgb.push_back(static_cast<float>(q) / static_cast<float>(a.columns));  // R ramps along u (columns)
-        a.alpha_rgb.push_back(static_cast<float>(r) / static_cast<float>(a.rows));     // G along v (rows)
-        a.alpha_rgb.push_back(0.5f);
+        a.alpha_unorm16.push_back(to_unorm16(static_cast<float>(q) / static_cast<float>(a.columns)));  // R ramps along u (columns)
+        a.alpha_unorm16.push_back(to_unorm16(static_cast<float>(r) / static_cast<float>(a.rows)));     // G along v (rows)
+        a.alpha_unorm16.push_back(to_unorm16(0.5f));
       }
     c->set_plane_alpha(0, a);
     const Mesh box = box_mesh({-1, 2, 0}, {1, 4, 2});
@@ -234,7 +234,7 @@ TEST(Compositor, CpuWarpEqualsTheShaderWarp) {
     for (int r = 0; r < a.rows; ++r)
       for (int q = 0; q < a.columns; ++q)
         for (int ch = 0; ch < 3; ++ch)
-          a.alpha_rgb.push_back(static_cast<float>((q / 7 + r / 5 + ch) % 3) * 0.45f);  // blocks: edges everywhere
+          a.alpha_unorm16.push_back(to_unorm16(static_cast<float>((q / 7 + r / 5 + ch) % 3) * 0.45f));  // blocks: edges everywhere
     c->set_plane_alpha(0, a);
     const Mesh box = box_mesh({-1, 2, 0}, {1, 4, 2});
     const auto pos = corners(box);
@@ -276,12 +276,13 @@ TEST(Compositor, BadInputsAreRefused) {
   c->set_planes({ground()});
   PlaneImage a;
   a.columns = 3, a.rows = 3;
-  a.alpha_rgb.assign(27, 0.5f);
+  a.alpha_unorm16.assign(27, to_unorm16(0.5f));
   EXPECT_THROW(c->set_plane_alpha(0, a), InvalidArgument);
   EXPECT_THROW(c->set_plane_alpha(1, a), InvalidArgument);
-  // NaN alpha and NaN colours are taken as 0: the frame is the background.
+  // NaN colours are taken as 0, and alpha 0 removes no light: the frame is the background.
+  // (alpha is unorm16: no NaN can reach the compositor; a NaN the recombiner met is 0.)
   a.columns = 64, a.rows = 64;
-  a.alpha_rgb.assign(64 * 64 * 3, std::numeric_limits<float>::quiet_NaN());
+  a.alpha_unorm16.assign(64 * 64 * 3, to_unorm16(std::numeric_limits<float>::quiet_NaN()));
   c->set_plane_alpha(0, a);
   c->set_model_colours(std::vector<Eigen::Vector3f>(3, Eigen::Vector3f::Constant(std::nanf(""))));
   const RgbImage bg = constant(640, 480, 77);

@@ -160,7 +160,7 @@ TEST(Bake, EmptyModelGivesNoTilesAndZeroAlpha) {
   sky.sun_visible = true;
   sky.sun_dir_enu = Eigen::Vector3d(1, 0, 1).normalized();
   sky.sun_illuminance_lux = 1e5;
-  for (const float v : rec.run(sky)[0].alpha_rgb) ASSERT_EQ(v, 0.f);
+  for (const std::uint16_t v : rec.run(sky)[0].alpha_unorm16) ASSERT_EQ(v, 0);
 }
 
 TEST(Bake, RefusesBadOptions) {

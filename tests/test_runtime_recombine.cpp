@@ -17,6 +17,9 @@ namespace {
 
 using luminance::Dome;
 
+// One unorm16 output step's worst rounding (PlaneImage).
+constexpr double kUnormStep = 0.5 / 65535;
+
 // A smooth sky: brighter toward the horizon in the south-east and a broad glow; radiance per
 // channel (arbitrary units).
 Eigen::Vector3d radiance(const Eigen::Vector3d& d) {
@@ -115,14 +118,14 @@ TEST(Recombine, QuantisedAlphaWithinTheStatedBound) {
   RecombineOptions o;
   o.negligible_relative = 0;
   Recombiner ref(exact, o);
-  const std::vector<float> a = ref.run(sky)[0].alpha_rgb;
+  const std::vector<float> a = ref.run(sky)[0].alpha_float();
   for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16}) {
     const BasisStore st = BasisStore::from_bytes(serialise_basis(fx.basis, q));
     Recombiner rec(st, o);
-    const std::vector<float> b = rec.run(sky)[0].alpha_rgb;
+    const std::vector<float> b = rec.run(sky)[0].alpha_float();
     double worst = 0;
     for (std::size_t k = 0; k < a.size(); ++k) worst = std::max(worst, std::abs(double(a[k]) - double(b[k])));
-    EXPECT_LE(worst, max_quantisation_error(q) + 2e-6) << to_string(q);  // + float summation
+    EXPECT_LE(worst, max_quantisation_error(q) + 2e-6 + kUnormStep) << to_string(q);  // + float sums, output rounding
   }
 }
 
@@ -158,28 +161,30 @@ TEST(Recombine, SunShadowEdgeWithinOneTexel) {
 TEST(Recombine, DegenerateSkiesGiveDefinedAlphaInZeroOne) {
   const Fixture& fx = fixture();
   Recombiner rec(fx.store);
-  const auto check = [](const std::vector<PlaneImage>& ims) {
-    for (const auto& im : ims)
-      for (const float v : im.alpha_rgb) ASSERT_TRUE(v >= 0.f && v <= 1.f && !std::isnan(v));
-  };
+  // (alpha is unorm16, so in [0, 1] and never NaN by its type: what is checked is the value.)
   SkyFrame dark = test::dark_sky(fx.dome);
-  check(rec.run(dark));
-  for (const float v : rec.run(dark)[0].alpha_rgb) ASSERT_EQ(v, 0.f) << "all S_i zero -> alpha 0";
+  for (const float v : rec.run(dark)[0].alpha_float()) ASSERT_EQ(v, 0.f) << "all S_i zero -> alpha 0";
   const SkyFrame sky = fx.sky_of(radiance);
-  const std::vector<float> unit = rec.run(sky)[0].alpha_rgb;
+  const std::vector<float> unit = rec.run(sky)[0].alpha_float();
+  ASSERT_GT(*std::max_element(unit.begin(), unit.end()), 0.5f) << "the fixture's model shadows the plane";
   SkyFrame huge = sky;
   for (auto& s : huge.S_rgb)
     for (auto& v : s) v *= 1e9;
-  check(rec.run(huge));
-  const std::vector<float> big = rec.run(huge)[0].alpha_rgb;
-  for (std::size_t k = 0; k < unit.size(); ++k) ASSERT_NEAR(big[k], unit[k], 1e-5) << "alpha is scale-free";
+  const std::vector<float> big = rec.run(huge)[0].alpha_float();
+  for (std::size_t k = 0; k < unit.size(); ++k) ASSERT_NEAR(big[k], unit[k], 1e-5 + 2 * kUnormStep) << "alpha is scale-free";
+  // Night after day: every tile is empty now, and those that held shadow must be cleared (tiles
+  // still 0 from before are not rewritten: the skip must not keep yesterday's shadow).
+  for (const float v : rec.run(dark)[0].alpha_float()) ASSERT_EQ(v, 0.f) << "night after day -> alpha 0";
+  EXPECT_GT(rec.stats().tiles_empty, rec.stats().tiles_empty_kept) << "the shadowed tiles were rewritten";
   // One bright cell among dark ones; a sun parallel to the plane (grazing): no sun term.
   SkyFrame one = dark;
   one.S_rgb[3] = {1e9, 0, 5};
   one.sun_visible = true;
   one.sun_dir_enu = {1, 0, 0};
   one.sun_illuminance_lux = 1e5;
-  check(rec.run(one));
+  const PlaneImage& lone = rec.run(one)[0];
+  for (int r = 0; r < lone.rows; ++r)
+    for (int c = 0; c < lone.columns; ++c) ASSERT_EQ(lone.at(c, r, 1), 0.f) << "no green light: no green shadow";
   EXPECT_EQ(rec.stats().sun_rays, 0u) << "a sun in the plane lights nothing";
   SkyFrame bad = sky;
   bad.S_rgb[0][1] = std::nan("");
@@ -212,7 +217,7 @@ TEST(Recombine, SkipsAreCountedAndBounded) {
   Recombiner rec(fx.store, o);
   SkyFrame sky = fx.sky_of(radiance);
   for (std::size_t i = 0; i < sky.S_rgb.size(); i += 2) sky.S_rgb[i] = {1e-9, 1e-9, 1e-9};
-  const std::vector<float> a = rec.run(sky)[0].alpha_rgb;
+  const std::vector<float> a = rec.run(sky)[0].alpha_float();
   EXPECT_GT(rec.stats().cells_skipped_negligible, fx.dome.size() / 3);
   EXPECT_GT(rec.stats().entries_skipped, 0u);
   EXPECT_LT(rec.stats().skipped_weight_fraction, 1e-3);
@@ -223,10 +228,10 @@ TEST(Recombine, SkipsAreCountedAndBounded) {
   RecombineOptions exact;
   exact.negligible_relative = 0;
   Recombiner all(fx.store, exact);
-  const std::vector<float> b = all.run(sky)[0].alpha_rgb;
+  const std::vector<float> b = all.run(sky)[0].alpha_float();
   double worst = 0;
   for (std::size_t k = 0; k < a.size(); ++k) worst = std::max(worst, double(std::abs(a[k] - b[k])));
-  EXPECT_LE(worst, 1e-3 * double(fx.dome.size()) / 2 + 1e-5) << "skipped cells change alpha by at most their weight";
+  EXPECT_LE(worst, 1e-3 * double(fx.dome.size()) / 2 + 1e-5 + 2 * kUnormStep) << "skipped cells change alpha by at most their weight";
   // Planes outside the view are skipped.
   Recombiner hidden(fx.store);
   hidden.set_plane_visible({false});
@@ -250,7 +255,7 @@ TEST(Recombine, ProxyThatCoversEverythingGivesZero) {
   sky.sun_visible = true;
   sky.sun_dir_enu = Eigen::Vector3d(0, 1, 2).normalized();
   sky.sun_illuminance_lux = 1e5;
-  for (const float v : rec.run(sky)[0].alpha_rgb) ASSERT_EQ(v, 0.f);
+  for (const std::uint16_t v : rec.run(sky)[0].alpha_unorm16) ASSERT_EQ(v, 0);
 }
 
 }  // namespace
@@ -270,7 +275,7 @@ TEST(Recombine, SameImagesWhateverTheThreadCount) {
   Recombiner one(fx.store, o);
   o.threads = 4;
   Recombiner four(fx.store, o);
-  EXPECT_EQ(one.run(sky)[0].alpha_rgb, four.run(sky)[0].alpha_rgb);
+  EXPECT_EQ(one.run(sky)[0].alpha_unorm16, four.run(sky)[0].alpha_unorm16);
   EXPECT_GT(one.stats().sun_rays, 0u);
 }
 
@@ -333,11 +338,11 @@ TEST(Recombine, EveryKernelEqualsTheDirectSum) {
         o.sun = false;
         o.kernel = k;
         Recombiner rec(store, o);
-        const std::vector<float>& a = rec.run(sky)[0].alpha_rgb;
+        const std::vector<float> a = rec.run(sky)[0].alpha_float();
         ASSERT_EQ(a.size(), ref.size());
         double worst = 0;
         for (std::size_t t = 0; t < a.size(); ++t) worst = std::max(worst, std::abs(double(a[t]) - ref[t]));
-        EXPECT_LT(worst, 2e-6) << "tile " << tile << " " << to_string(q) << " " << to_string(k);
+        EXPECT_LT(worst, 2e-6 + kUnormStep) << "tile " << tile << " " << to_string(q) << " " << to_string(k);
         EXPECT_GT(rec.stats().strips_constant, 0u);
         EXPECT_GT(rec.stats().strips_zero + rec.stats().strips_constant, 0u);
         EXPECT_GT(rec.stats().strips_streamed, 0u);
@@ -395,7 +400,7 @@ TEST(Recombine, SunEdgeTexelsCarryThePenumbra) {
     RecombineOptions o;
     o.sun_edge_samples = samples;
     Recombiner rec(store, o);
-    (samples == 16 ? soft : hard) = rec.run(sky)[0].alpha_rgb;
+    (samples == 16 ? soft : hard) = rec.run(sky)[0].alpha_float();
     if (samples == 16) {
       EXPECT_GT(rec.stats().sun_edge_texels, 0u);
     }
@@ -442,13 +447,13 @@ TEST(Recombine, SunMaskIsKeptWhileTheSunStandsStill) {
   EXPECT_EQ(rec.stats().sun_masks_reused, 0u);
   SkyFrame cloudier = sky;
   for (auto& s : cloudier.S_rgb) s[0] *= 1.3;  // the cells change, the sun does not
-  const std::vector<float> kept = rec.run(cloudier)[0].alpha_rgb;
+  const std::vector<std::uint16_t> kept = rec.run(cloudier)[0].alpha_unorm16;
   EXPECT_EQ(rec.stats().sun_rays, 0u);
   EXPECT_EQ(rec.stats().sun_masks_reused, 1u);
   RecombineOptions fresh_options;
   fresh_options.sun_reuse_texels = 0;
   Recombiner fresh(fx.store, fresh_options);
-  EXPECT_EQ(kept, fresh.run(cloudier)[0].alpha_rgb);
+  EXPECT_EQ(kept, fresh.run(cloudier)[0].alpha_unorm16);
   SkyFrame later = cloudier;  // 0.5 degree on: about 2 cm of shadow at 2.5 m, > 0.05 texel
   later.sun_dir_enu = (Eigen::AngleAxisd(0.5 * M_PI / 180, Eigen::Vector3d::UnitZ()) * sky.sun_dir_enu).normalized();
   rec.run(later);
@@ -516,7 +521,7 @@ TEST(Recombine, PackedLayoutIsBitIdenticalToContiguous) {
         EXPECT_EQ(st.bytes_read, contiguous.stats().bytes_read);
         ASSERT_EQ(a.size(), b.size());
         for (std::size_t j = 0; j < a.size(); ++j)
-          EXPECT_EQ(a[j].alpha_rgb, b[j].alpha_rgb) << to_string(q) << " " << to_string(k) << " plane " << j;
+          EXPECT_EQ(a[j].alpha_unorm16, b[j].alpha_unorm16) << to_string(q) << " " << to_string(k) << " plane " << j;
       }
     }
 }
@@ -557,7 +562,7 @@ TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
           const std::vector<PlaneImage>& b = wide.run(*s);
           EXPECT_EQ(wide.stats().kernel, "avx512");
           EXPECT_GT(wide.stats().strips_streamed, 0u);
-          EXPECT_EQ(a[0].alpha_rgb, b[0].alpha_rgb) << "tile " << tile << " " << to_string(q) << (o.sun ? " sun" : "")
+          EXPECT_EQ(a[0].alpha_unorm16, b[0].alpha_unorm16) << "tile " << tile << " " << to_string(q) << (o.sun ? " sun" : "")
                                                     << (packed ? " packed" : " contiguous") << (proxy ? " proxy" : "");
         }
   }

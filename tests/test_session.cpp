@@ -89,7 +89,6 @@ TEST(Session, SkipsWhatIsUnchangedAndHoldsThroughFaults) {
   const int row = static_cast<int>((6 + away.y() / std::hypot(away.x(), away.y()) * d) / 0.25);
   EXPECT_GT(ground.at(col, row, 1), 0.5) << "texel (" << col << ", " << row << ") should be in the sun's shadow";
   EXPECT_LT(ground.at(0, 0, 1), 0.05) << "a far corner sees the whole sky";
-  for (float a : ground.alpha_rgb) ASSERT_TRUE(a >= 0 && a <= 1);
 
   // 3. The same sky again (new noise): unchanged, recombination skipped.
   SkyBracket again = fx.bracket(clear, 2 * kSecond);
@@ -149,9 +148,9 @@ TEST(Session, APlaneOutOfViewIsRecombinedWhenItComesIntoView) {
   EXPECT_GT(view.refresh_planes({true}), 0.0);
   EXPECT_EQ(view.plane_version(0), 1u);
   EXPECT_EQ(view.refresh_planes({true}), 0.0);  // current now
-  ASSERT_EQ(view.alpha()[0].alpha_rgb.size(), all.alpha()[0].alpha_rgb.size());
-  for (std::size_t k = 0; k < all.alpha()[0].alpha_rgb.size(); ++k)
-    ASSERT_EQ(view.alpha()[0].alpha_rgb[k], all.alpha()[0].alpha_rgb[k]) << k;
+  ASSERT_EQ(view.alpha()[0].alpha_unorm16.size(), all.alpha()[0].alpha_unorm16.size());
+  for (std::size_t k = 0; k < all.alpha()[0].alpha_unorm16.size(); ++k)
+    ASSERT_EQ(view.alpha()[0].alpha_unorm16[k], all.alpha()[0].alpha_unorm16[k]) << k;
   EXPECT_THROW(view.refresh_planes({true, true}), InvalidArgument);
 }
 

@@ -116,7 +116,7 @@ TEST(SiteSim, TheHmdPoseComesBackFromTheTagsAndNoTagsIsSaid) {
   // Nothing to draw (alpha 0, the model out of view): the composite is the frame, byte for byte.
   PlaneImage zero;
   zero.columns = g.columns(), zero.rows = g.rows();
-  zero.alpha_rgb.assign(static_cast<std::size_t>(zero.columns * zero.rows * 3), 0.f);
+  zero.alpha_unorm16.assign(static_cast<std::size_t>(zero.columns * zero.rows * 3), 0);
   v->set_plane_alpha(0, zero);
   SkyLighting light;
   EXPECT_FALSE(v->has_light());

@@ -515,9 +515,10 @@ void Compositor::set_planes(const std::vector<ShadowPlane>& planes) {
     glGenTextures(1, &p.tex);
     glBindTexture(GL_TEXTURE_2D, p.tex);
     set_texture_params(GL_LINEAR);
-    std::vector<float> zero(static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3, 0.0f);
-    glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
-    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB16F, sp.columns(), sp.rows(), 0, GL_RGB, GL_FLOAT, zero.data());
+    // alpha as the recombiner makes it (unorm16, PlaneImage): uploaded as is, no conversion.
+    std::vector<std::uint16_t> zero(static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3, 0);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB16, sp.columns(), sp.rows(), 0, GL_RGB, GL_UNSIGNED_SHORT, zero.data());
     impl_->planes.push_back(p);
   }
   check_gl("the planes' setup");
@@ -529,17 +530,15 @@ void Compositor::set_plane_alpha(std::size_t j, const PlaneImage& alpha) {
     throw InvalidArgument("compositor: plane " + std::to_string(j) + " of " + std::to_string(impl_->planes.size()));
   const ShadowPlane& sp = impl_->planes[j].plane;
   if (alpha.columns != sp.columns() || alpha.rows != sp.rows() ||
-      alpha.alpha_rgb.size() != static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3)
+      alpha.alpha_unorm16.size() != static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3)
     throw InvalidArgument("compositor: alpha of plane '" + sp.name + "' is " + std::to_string(alpha.columns) + "x" +
                           std::to_string(alpha.rows) + ", the plane has " + std::to_string(sp.columns()) + "x" +
                           std::to_string(sp.rows()) + " texels");
   impl_->egl.make_current();
   const auto t0 = Clock::now();
-  std::vector<float> a(alpha.alpha_rgb.size());
-  for (std::size_t k = 0; k < a.size(); ++k) a[k] = clamp01(alpha.alpha_rgb[k]);
   glBindTexture(GL_TEXTURE_2D, impl_->planes[j].tex);
-  glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
-  glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, sp.columns(), sp.rows(), GL_RGB, GL_FLOAT, a.data());
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
+  glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, sp.columns(), sp.rows(), GL_RGB, GL_UNSIGNED_SHORT, alpha.alpha_unorm16.data());
   check_gl("a plane's alpha upload");
   impl_->pending_upload_ms += ms_since(t0);
 }

@@ -128,6 +128,18 @@ void RecombineOptions::validate() const {
                           " was asked for but this CPU lacks it (AVX2 + FMA + F16C; AVX-512F for avx512): use automatic or scalar");
 }
 
+std::uint16_t to_unorm16(float alpha) {
+  const float a = alpha > 0.f ? (alpha < 1.f ? alpha : 1.f) : 0.f;  // also maps a NaN to 0
+  // cvtss2si rounds by MXCSR (nearest even), as _mm512_cvtps_epi32 and nearbyint do.
+  return static_cast<std::uint16_t>(_mm_cvtss_si32(_mm_set_ss(a * PlaneImage::kUnorm)));
+}
+
+std::vector<float> PlaneImage::alpha_float() const {
+  std::vector<float> out(alpha_unorm16.size());
+  for (std::size_t k = 0; k < out.size(); ++k) out[k] = value(k);
+  return out;
+}
+
 // ---- Kernels -------------------------------------------------------------------------------
 
 namespace {
@@ -416,17 +428,19 @@ __attribute__((target("avx2,fma"))) void alpha_strip_avx2(const StripTerms& t, f
   }
 }
 
-// out[3t + c] = planar[c * stride + t] for t < n: planar alpha into the image's RGB triplets.
+// out[3t + c] = unorm16(planar[c * stride + t]) for t < n: planar alpha (in [0, 1]) into the
+// image's RGB triplets, rounded as to_unorm16 (nearbyint: nearest even, as cvtss2si).
 __attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(const float* __restrict planar,
-                                                                          std::size_t stride, float* __restrict out,
-                                                                          std::size_t n) {
+                                                                          std::size_t stride,
+                                                                          std::uint16_t* __restrict out, std::size_t n) {
   const float* __restrict p0 = planar;
   const float* __restrict p1 = planar + stride;
   const float* __restrict p2 = planar + 2 * stride;
+  const auto q = [](float a) { return static_cast<std::uint16_t>(static_cast<int>(std::nearbyint(a * PlaneImage::kUnorm))); };
   for (std::size_t t = 0; t < n; ++t) {
-    out[3 * t] = p0[t];
-    out[3 * t + 1] = p1[t];
-    out[3 * t + 2] = p2[t];
+    out[3 * t] = q(p0[t]);
+    out[3 * t + 1] = q(p1[t]);
+    out[3 * t + 2] = q(p2[t]);
   }
 }
 
@@ -434,8 +448,15 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(con
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-// out[3t + c] for the 16 texels of r, g, b: two permutes per 16 outputs (r with g, then b).
-__attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m512 r, __m512 g, __m512 b, float* out) {
+// 16 alpha values in [0, 1] to unorm16 in int32 lanes, rounded as to_unorm16.
+__attribute__((target("avx512f,avx2,fma"))) inline __m512i unorm16_lanes(__m512 alpha) {
+  return _mm512_cvtps_epi32(_mm512_mul_ps(alpha, _mm512_set1_ps(PlaneImage::kUnorm)));
+}
+
+// out[3t + c] for the 16 texels of r, g, b (unorm16 in int32 lanes): two permutes per 16
+// outputs (r with g, then b), then narrowed to 16 bits.
+__attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m512i r, __m512i g, __m512i b,
+                                                                          std::uint16_t* out) {
   alignas(64) static constexpr std::int32_t idx_rg[3][16] = {
       {0, 16, 0, 1, 17, 1, 2, 18, 2, 3, 19, 3, 4, 20, 4, 5},
       {21, 5, 6, 22, 6, 7, 23, 7, 8, 24, 8, 9, 25, 9, 10, 26},
@@ -445,20 +466,24 @@ __attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m5
       {0, 21, 2, 3, 22, 5, 6, 23, 8, 9, 24, 11, 12, 25, 14, 15},
       {26, 1, 2, 27, 4, 5, 28, 7, 8, 29, 10, 11, 30, 13, 14, 31}};
   for (int j = 0; j < 3; ++j) {
-    const __m512 rg = _mm512_permutex2var_ps(r, _mm512_load_si512(idx_rg[j]), g);
-    _mm512_storeu_ps(out + 16 * j, _mm512_permutex2var_ps(rg, _mm512_load_si512(idx_b[j]), b));
+    const __m512i rg = _mm512_permutex2var_epi32(r, _mm512_load_si512(idx_rg[j]), g);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + 16 * j),
+                        _mm512_cvtepi32_epi16(_mm512_permutex2var_epi32(rg, _mm512_load_si512(idx_b[j]), b)));
   }
 }
 
-// n floats from tmp to out, whole cache lines of out with non-temporal stores, the partial
+// n values from tmp to out, whole cache lines of out with non-temporal stores, the partial
 // lines at either end with ordinary ones.
-__attribute__((target("avx512f,avx2,fma"))) inline void copy_stream_avx512(const float* tmp, float* out, std::size_t n) {
-  std::size_t i = 0;
-  const std::size_t misaligned = (reinterpret_cast<std::uintptr_t>(out) / sizeof(float)) % 16;
-  if (misaligned != 0)
-    for (; i < std::min(n, 16 - misaligned); ++i) out[i] = tmp[i];
-  for (; i + 16 <= n; i += 16) _mm512_stream_ps(out + i, _mm512_loadu_ps(tmp + i));
-  for (; i < n; ++i) out[i] = tmp[i];
+__attribute__((target("avx512f,avx2,fma"))) inline void copy_stream_avx512(const std::uint16_t* tmp, std::uint16_t* out,
+                                                                         std::size_t n) {
+  const auto* from = reinterpret_cast<const std::uint8_t*>(tmp);
+  auto* to = reinterpret_cast<std::uint8_t*>(out);
+  const std::size_t bytes = n * sizeof(std::uint16_t);
+  std::size_t i = std::min(bytes, (64 - reinterpret_cast<std::uintptr_t>(to) % 64) % 64);
+  std::memcpy(to, from, i);
+  for (; i + 64 <= bytes; i += 64)
+    _mm512_stream_si512(reinterpret_cast<__m512i*>(to + i), _mm512_loadu_si512(from + i));
+  std::memcpy(to + i, from + i, bytes - i);
 }
 
 // The same into memory the caller will not read back soon (the frame's alpha images, tens of MB,
@@ -468,18 +493,18 @@ __attribute__((target("avx512f,avx2,fma"))) inline void copy_stream_avx512(const
 // _mm_sfence() before another thread may read what was written.
 __attribute__((target("avx512f,avx2,fma"))) void interleave3_stream_avx512(const float* __restrict planar,
                                                                          std::size_t stride,
-                                                                         float* __restrict out, std::size_t n) {
+                                                                         std::uint16_t* __restrict out, std::size_t n) {
   if (n > 256) {
     interleave3(planar, stride, out, n);
     return;
   }
-  alignas(64) float tmp[3 * 256];
+  alignas(64) std::uint16_t tmp[3 * 256];
   std::size_t t = 0;
   for (; t + 16 <= n; t += 16)
-    interleave16_avx512(_mm512_loadu_ps(planar + t), _mm512_loadu_ps(planar + stride + t),
-                        _mm512_loadu_ps(planar + 2 * stride + t), tmp + 3 * t);
+    interleave16_avx512(unorm16_lanes(_mm512_loadu_ps(planar + t)), unorm16_lanes(_mm512_loadu_ps(planar + stride + t)),
+                        unorm16_lanes(_mm512_loadu_ps(planar + 2 * stride + t)), tmp + 3 * t);
   for (; t < n; ++t)
-    for (std::size_t c = 0; c < 3; ++c) tmp[3 * t + c] = planar[c * stride + t];
+    for (std::size_t c = 0; c < 3; ++c) tmp[3 * t + c] = to_unorm16(planar[c * stride + t]);
   copy_stream_avx512(tmp, out, 3 * n);
 }
 
@@ -490,8 +515,8 @@ __attribute__((target("avx512f,avx2,fma"))) void interleave3_stream_avx512(const
 // The strip is `rows` rows of T texels; cw of each row are inside the plane.
 __attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
     const float* num, std::size_t S, const float num_c[3], const float inv[3], const float sun[3], std::size_t T,
-    int rows, std::size_t cw, float* out, std::size_t out_row_floats) {
-  alignas(64) float tmp[3 * 256];
+    int rows, std::size_t cw, std::uint16_t* out, std::size_t out_row_values) {
+  alignas(64) std::uint16_t tmp[3 * 256];
   const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.f);
   const __m512 sun_v[3] = {_mm512_set1_ps(sun[0]), _mm512_set1_ps(sun[1]), _mm512_set1_ps(sun[2])};
   const __m512 nc[3] = {_mm512_set1_ps(num_c[0]), _mm512_set1_ps(num_c[1]), _mm512_set1_ps(num_c[2])};
@@ -499,15 +524,15 @@ __attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
   for (int r = 0; r < rows; ++r) {
     const std::size_t base = static_cast<std::size_t>(r) * T;
     for (std::size_t t = 0; t < cw; t += 16) {
-      __m512 a[3];
+      __m512i a[3];
       for (std::size_t c = 0; c < 3; ++c) {
         const __m512 sum = num ? _mm512_add_ps(_mm512_loadu_ps(num + c * S + base + t), nc[c]) : nc[c];
         const __m512 nn = _mm512_fmadd_ps(sun_v[c], zero, sum);  // as alpha_strip_avx2 (a NaN sun stays NaN -> 0)
-        a[c] = _mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(nn, iv[c]), zero), one);
+        a[c] = unorm16_lanes(_mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(nn, iv[c]), zero), one));
       }
       interleave16_avx512(a[0], a[1], a[2], tmp + 3 * t);
     }
-    copy_stream_avx512(tmp, out + static_cast<std::size_t>(r) * out_row_floats, 3 * cw);
+    copy_stream_avx512(tmp, out + static_cast<std::size_t>(r) * out_row_values, 3 * cw);
   }
 }
 #pragma GCC diagnostic pop
@@ -883,10 +908,14 @@ struct Recombiner::Impl {
   std::vector<PackedStrips> packed;              // per plane, when the packed layout is used
   std::unique_ptr<WorkerPool> pool;              // kept from frame to frame
   std::vector<SunMask> sun_masks;                // per plane, kept for reuse
+  std::vector<std::vector<std::uint8_t>> tile_zero;  // per plane and tile: its alpha is all 0 now
   Eigen::Vector3d model_min, model_max;          // the model's box (empty model: min > max)
   Impl(const BasisStore& s) : store(&s), model(s.model_enu()), proxy(s.proxy_enu()) {
     s.model_enu().bounds(model_min, model_max);
-    for (std::size_t j = 0; j < s.planes(); ++j) strip_values.push_back(classify_strips(s, s.plane(j)));
+    for (std::size_t j = 0; j < s.planes(); ++j) {
+      strip_values.push_back(classify_strips(s, s.plane(j)));
+      tile_zero.emplace_back(s.plane(j).tile_begin.size() - 1, std::uint8_t{1});  // the images start at 0
+    }
   }
 };
 
@@ -900,7 +929,7 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
     PlaneImage im;
     im.columns = store.plane(j).plane.columns();
     im.rows = store.plane(j).plane.rows();
-    im.alpha_rgb.assign(static_cast<std::size_t>(im.columns) * static_cast<std::size_t>(im.rows) * 3, 0.f);
+    im.alpha_unorm16.assign(static_cast<std::size_t>(im.columns) * static_cast<std::size_t>(im.rows) * 3, 0);
     impl_->images.push_back(std::move(im));
   }
   impl_->frames.resize(store.planes());
@@ -1042,7 +1071,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
         reach_m * moved_rad / ns <= options_.sun_reuse_texels * pl.texel_m) {
       ++stats_.sun_masks_reused;
     } else {
-      const std::size_t texels = impl_->images[j].alpha_rgb.size() / 3;
+      const std::size_t texels = impl_->images[j].alpha_unorm16.size() / 3;
       m.valid = true;
       m.dir = sky.sun_dir_enu;
       m.box = f.sun_box;
@@ -1206,7 +1235,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   // Pass 2: the sums over stored tiles, then alpha.
   const auto t_sum = clock::now();
   std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0}, strips_general{0}, strips_constant{0},
-      strips_zero{0}, planned{0};
+      strips_zero{0}, planned{0}, empty_kept{0};
   const std::size_t bpv = bytes_per_value(store.quantisation());
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
   const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
@@ -1227,14 +1256,21 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     std::uint64_t my_used = 0, my_skipped = 0;
     const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];
     for (std::uint32_t k = b; k < e; ++k) (f.use[pv.entries[k].cell] ? my_used : my_skipped)++;
+    std::uint8_t& zero_now = impl_->tile_zero[j][tile];
     if (my_used == 0 && !sun_here) {  // nothing the model removes here: alpha = 0
-      for (int r = 0; r < rh; ++r)
-        std::fill_n(im.alpha_rgb.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)) * 3),
-                    cw * 3, 0.f);
       empty.fetch_add(1, std::memory_order_relaxed);
       skipped.fetch_add(my_skipped, std::memory_order_relaxed);
+      if (zero_now) {  // still 0 from an earlier frame: not written again
+        empty_kept.fetch_add(1, std::memory_order_relaxed);
+        return;
+      }
+      zero_now = 1;
+      for (int r = 0; r < rh; ++r)
+        std::fill_n(im.alpha_unorm16.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)) * 3),
+                    cw * 3, std::uint16_t{0});
       return;
     }
+    zero_now = 0;
     thread_local std::vector<UsedEntry> list;
     list.clear();
     const float* values = impl_->strip_values[j].data();
@@ -1262,7 +1298,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
         if (rows > 0)
           alpha_rows_stream_avx512(num, strip, num_c, inv, f.sun, static_cast<std::size_t>(T), rows,
                                    static_cast<std::size_t>(cw),
-                                   im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + row0) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
+                                   im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + row0) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
                                    3 * static_cast<std::size_t>(im.columns));
         return;
       }
@@ -1300,7 +1336,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
         const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T)), rows = static_cast<int>(strip) / T;
         for (int r = row0; r < std::min(row0 + rows, rh); ++r) {
           const float* from = alpha.data() + static_cast<std::size_t>((r - row0) * T);
-          float* to = im.alpha_rgb.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
+          std::uint16_t* to = im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
           if (stream_out)
             interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
           else
@@ -1313,11 +1349,11 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
         if (c == T) c = 0, ++r;
         if (r >= rh) break;
         if (c >= cw) continue;
-        float* out = im.alpha_rgb.data() +
+        std::uint16_t* out = im.alpha_unorm16.data() +
                      3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c));
-        out[0] = alpha[i];
-        out[1] = alpha[strip + i];
-        out[2] = alpha[2 * strip + i];
+        out[0] = to_unorm16(alpha[i]);
+        out[1] = to_unorm16(alpha[strip + i]);
+        out[2] = to_unorm16(alpha[2 * strip + i]);
       }
     };
     StripTally tally;
@@ -1349,6 +1385,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   stats_.entries_used = used.load();
   stats_.entries_skipped = skipped.load();
   stats_.tiles_empty = empty.load();
+  stats_.tiles_empty_kept = empty_kept.load();
   stats_.bytes_read = bytes.load();
   stats_.tiles_planned = planned.load();
   stats_.ms_sum = std::chrono::duration<double, std::milli>(clock::now() - t_sum).count();

@@ -60,7 +60,8 @@ struct RecombineOptions {
 struct RecombineStats {
   std::uint64_t cells_used = 0, cells_skipped_negligible = 0, cells_below_horizon = 0;  // summed over planes
   std::uint64_t entries_used = 0, entries_skipped = 0;  // stored tiles read / skipped with their cell
-  std::uint64_t tiles_empty = 0;                        // tiles with nothing stored: alpha filled
+  std::uint64_t tiles_empty = 0;                        // tiles with nothing stored: alpha 0
+  std::uint64_t tiles_empty_kept = 0;  // of those, already 0 from an earlier frame: not rewritten
   std::uint64_t planes_skipped_view = 0;
   std::uint64_t sun_rays = 0;
   std::uint64_t sun_edge_texels = 0;    // resampled over texel and disc
@@ -78,14 +79,24 @@ struct RecombineStats {
   std::uint64_t tiles_planned = 0;  // packed tiles with every cell used: summed from their plan
 };
 
+// alpha of one plane, stored as unorm16 (value / 65535): half the bytes of float, which the
+// frame writes every time (8 planes of 512 x 512: 12.6 MB instead of 25.2), and the texture
+// format the compositor samples directly. Rounding to nearest costs at most 0.5 / 65535 =
+// 7.6e-6, 1/256 of the 0.5/255 budget; every kernel rounds the same float to the same value.
 struct PlaneImage {
+  static constexpr float kUnorm = 65535.f;
   int columns = 0, rows = 0;
-  std::vector<float> alpha_rgb;  // rows x columns x 3, row-major (row = v), interleaved R, G, B
+  std::vector<std::uint16_t> alpha_unorm16;  // rows x columns x 3, row-major (row = v), interleaved R, G, B
+  float value(std::size_t k) const { return static_cast<float>(alpha_unorm16[k]) / kUnorm; }
   float at(int column, int row, int c) const {
-    return alpha_rgb[(static_cast<std::size_t>(row) * static_cast<std::size_t>(columns) + static_cast<std::size_t>(column)) * 3 +
-                     static_cast<std::size_t>(c)];
+    return value((static_cast<std::size_t>(row) * static_cast<std::size_t>(columns) + static_cast<std::size_t>(column)) * 3 +
+                 static_cast<std::size_t>(c));
   }
+  std::vector<float> alpha_float() const;  // decoded, same layout
 };
+
+// alpha in [0, 1] (NaN: 0) to unorm16, rounded to nearest (even), as the SIMD kernels round.
+std::uint16_t to_unorm16(float alpha);
 
 class Recombiner {
  public:
