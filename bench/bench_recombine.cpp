@@ -213,7 +213,8 @@ int main(int argc, char** argv) {
   if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     for (const auto& [th, kernel] : std::vector<std::pair<int, RecombineKernel>>{
-             {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512}, {threads, RecombineKernel::automatic}})
+             {1, RecombineKernel::scalar}, {1, RecombineKernel::avx2}, {1, RecombineKernel::avx512},
+             {threads, RecombineKernel::avx2}, {threads, RecombineKernel::automatic}})
      for (const bool packed : {false, true}) {
       if (bench::has_flag(argc, argv, "--automatic-only") && kernel != RecombineKernel::automatic) continue;
       if (bench::has_flag(argc, argv, "--packed-only") && !packed) continue;
@@ -333,6 +334,9 @@ int main(int argc, char** argv) {
   for (const Quantisation q : {Quantisation::u16, Quantisation::fp16, Quantisation::f32})
     cases.push_back({q, 1, RecombineKernel::automatic});
   cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, false});
+  // The kernel of a CPU without AVX-512 (most laptops), on all threads.
+  if (kernel_supported(RecombineKernel::avx512) && kernel_supported(RecombineKernel::avx2))
+    cases.push_back({Quantisation::u8, threads, RecombineKernel::avx2, true});
   cases.push_back({Quantisation::u8, threads, RecombineKernel::automatic, true});
   for (const Quantisation q : {Quantisation::u16, Quantisation::fp16})
     cases.push_back({q, threads, RecombineKernel::automatic, true});

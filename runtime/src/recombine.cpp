@@ -225,26 +225,23 @@ __attribute__((target("avx2,fma,f16c"))) inline __m256 load8_half(const std::uin
   return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)));
 }
 
-// acc[c * S + t] = sum_m k[3m + c] * value_m[t] for the `count` entries at data[m].
-// Entry m's texels [64g, 64g + 64) start at data[m] + g * chunk_stride bytes: 64 * sizeof(Q)
-// where an entry's strip is contiguous, larger in the packed layout (see PackedStrips);
-// `ahead` bytes on from each chunk is prefetched while it sums.
-template <typename Q, bool kHalf, std::size_t S>
-__attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* const* data, const float* k,
-                                                         std::size_t count, float* acc, std::size_t chunk_stride,
-                                                         std::size_t ahead) {
+// acc[c * S + t] = sum_m k_m[c] * value_m[t] over `count` entries, 32 texels at a time in 12
+// accumulators: entry(t0, m) gives entry m's chunk of texels [64 (t0 / 64), + 64) and its three
+// weights; `ahead` bytes on from each chunk are prefetched while it sums.
+template <typename Q, bool kHalf, std::size_t S, typename Entry>
+__attribute__((target("avx2,fma,f16c"))) inline void stream_chunks_avx2(std::size_t count, float* acc,
+                                                                       std::size_t ahead, Entry&& entry) {
   static_assert(S % 64 == 0);
   for (std::size_t t0 = 0; t0 < S; t0 += 32) {
     __m256 a0[4], a1[4], a2[4];
     for (int b = 0; b < 4; ++b) a0[b] = a1[b] = a2[b] = _mm256_setzero_ps();
-    const std::size_t at = (t0 / 64) * chunk_stride + (t0 % 64) * sizeof(Q);
     for (std::size_t m = 0; m < count; ++m) {
-      const Q* q = reinterpret_cast<const Q*>(data[m] + at);
+      const auto [bytes, km] = entry(t0, m);
+      const Q* q = reinterpret_cast<const Q*>(bytes + (t0 % 64) * sizeof(Q));
       // Dozens of entries are read side by side, more streams than the hardware prefetcher
       // follows: ask for a line ahead (the next strip's, for u8 tiles) while this one sums.
       _mm_prefetch(reinterpret_cast<const char*>(q) + ahead, _MM_HINT_T0);
-      const __m256 k0 = _mm256_broadcast_ss(k + 3 * m), k1 = _mm256_broadcast_ss(k + 3 * m + 1),
-                   k2 = _mm256_broadcast_ss(k + 3 * m + 2);
+      const __m256 k0 = _mm256_broadcast_ss(km), k1 = _mm256_broadcast_ss(km + 1), k2 = _mm256_broadcast_ss(km + 2);
       for (int b = 0; b < 4; ++b) {
         __m256 v;
         if constexpr (kHalf)
@@ -263,6 +260,30 @@ __attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* co
       _mm256_storeu_ps(p0 + 2 * S, a2[b]);
     }
   }
+}
+
+// The entries at data[m], weights k[3m..3m+2]. Entry m's texels [64g, 64g + 64) start at
+// data[m] + g * chunk_stride bytes: 64 * sizeof(Q) where an entry's strip is contiguous, larger
+// in the packed layout (see PackedStrips).
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx2,fma,f16c"))) void stream_avx2(const std::uint8_t* const* data, const float* k,
+                                                         std::size_t count, float* acc, std::size_t chunk_stride,
+                                                         std::size_t ahead) {
+  stream_chunks_avx2<Q, kHalf, S>(count, acc, ahead, [&](std::size_t t0, std::size_t m) {
+    return std::pair<const std::uint8_t*, const float*>(data[m] + (t0 / 64) * chunk_stride, k + 3 * m);
+  });
+}
+
+// The packed layout's planned run (as stream_planned_avx512 below).
+template <typename Q, bool kHalf, std::size_t S>
+__attribute__((target("avx2,fma,f16c"))) void stream_planned_avx2(const std::uint8_t* region, std::size_t chunk,
+                                                                 const std::uint32_t* member, const float* k,
+                                                                 std::size_t count, float* acc) {
+  const std::size_t chunk_stride = count * chunk;
+  stream_chunks_avx2<Q, kHalf, S>(count, acc, 8192, [&](std::size_t t0, std::size_t m) {
+    return std::pair<const std::uint8_t*, const float*>(region + (t0 / 64) * chunk_stride + m * chunk,
+                                                        k + 3 * static_cast<std::size_t>(member[m]));
+  });
 }
 
 // The same with AVX-512 (half the instructions). GCC 12's avx512fintrin.h seeds masked
@@ -338,14 +359,19 @@ __attribute__((target("avx512f,avx2,fma,f16c"))) void stream_planned_avx512(cons
 #pragma GCC diagnostic pop
 
 template <std::size_t S>
-void stream_planned_simd(Quantisation q, const std::uint8_t* region, std::size_t chunk, const std::uint32_t* member,
-                         const float* k, std::size_t count, float* acc) {
+void stream_planned_simd(RecombineKernel kernel, Quantisation q, const std::uint8_t* region, std::size_t chunk,
+                         const std::uint32_t* member, const float* k, std::size_t count, float* acc) {
+  const bool wide = kernel == RecombineKernel::avx512;
+#define SKYSHADE_PLANNED(Q, HALF)                                                        \
+  wide ? stream_planned_avx512<Q, HALF, S>(region, chunk, member, k, count, acc)        \
+       : stream_planned_avx2<Q, HALF, S>(region, chunk, member, k, count, acc)
   switch (q) {
-    case Quantisation::u8: stream_planned_avx512<std::uint8_t, false, S>(region, chunk, member, k, count, acc); break;
-    case Quantisation::u16: stream_planned_avx512<std::uint16_t, false, S>(region, chunk, member, k, count, acc); break;
-    case Quantisation::fp16: stream_planned_avx512<std::uint16_t, true, S>(region, chunk, member, k, count, acc); break;
-    case Quantisation::f32: stream_planned_avx512<float, false, S>(region, chunk, member, k, count, acc); break;
+    case Quantisation::u8: SKYSHADE_PLANNED(std::uint8_t, false); break;
+    case Quantisation::u16: SKYSHADE_PLANNED(std::uint16_t, false); break;
+    case Quantisation::fp16: SKYSHADE_PLANNED(std::uint16_t, true); break;
+    case Quantisation::f32: SKYSHADE_PLANNED(float, false); break;
   }
+#undef SKYSHADE_PLANNED
 }
 
 // The streamed sums of one strip, on the SIMD kernel asked for (avx2 or avx512).
@@ -442,6 +468,30 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(con
     out[3 * t + 1] = q(p1[t]);
     out[3 * t + 2] = q(p2[t]);
   }
+}
+
+// The same for the AVX2 kernel: interleaved into a buffer in L1, then copied with
+// non-temporal stores (whole cache lines; partial ones at either end with ordinary stores), so
+// the image's lines are not read for ownership. The caller must _mm_sfence() as above.
+__attribute__((target("avx2,fma"))) void interleave3_stream_avx2(const float* __restrict planar, std::size_t stride,
+                                                               std::uint16_t* __restrict out, std::size_t n) {
+  if (n > 256) {
+    interleave3(planar, stride, out, n);
+    return;
+  }
+  alignas(64) std::uint16_t tmp[3 * 256];
+  interleave3(planar, stride, tmp, n);
+  const auto* from = reinterpret_cast<const std::uint8_t*>(tmp);
+  auto* to = reinterpret_cast<std::uint8_t*>(out);
+  const std::size_t bytes = 3 * n * sizeof(std::uint16_t);
+  std::size_t i = std::min(bytes, (64 - reinterpret_cast<std::uintptr_t>(to) % 64) % 64);
+  std::memcpy(to, from, i);
+  for (; i + 64 <= bytes; i += 64) {
+    _mm256_stream_si256(reinterpret_cast<__m256i*>(to + i), _mm256_loadu_si256(reinterpret_cast<const __m256i*>(from + i)));
+    _mm256_stream_si256(reinterpret_cast<__m256i*>(to + i + 32),
+                        _mm256_loadu_si256(reinterpret_cast<const __m256i*>(from + i + 32)));
+  }
+  std::memcpy(to + i, from + i, bytes - i);
 }
 
 // (GCC 12's -Wmaybe-uninitialized false positive inside avx512fintrin.h, as for stream_avx512.)
@@ -658,11 +708,8 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
                       const float* k_local, std::size_t entries, const float den0[3], RecombineKernel kernel,
                       StripTally& tally, Emit&& emit) {
   alignas(64) float acc[6][S];
-  thread_local std::vector<const std::uint8_t*> ptr;
-  thread_local std::vector<float> k;
   const std::size_t chunk = 64 * bpv;
-  // AVX-512 reads the weights through the plan's member list; the proxy layer's negated once.
-  const bool by_member = kernel == RecombineKernel::avx512;
+  // The weights are read through the plan's member list; the proxy layer's negated once.
   thread_local std::vector<float> k_negated;
   bool negated_ready = false;
   for (std::size_t strip = 0; strip < strips; ++strip) {
@@ -680,27 +727,17 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
       if (n == 0) continue;
       tally.general += n;
       streamed[layer] = true;
-      const std::uint32_t* member = pk.member.data() + plan.member_begin;
-      if (by_member) {
-        const float* kk = k_local;
-        if (layer == 1) {  // the proxy's share leaves the denominator
-          if (!negated_ready) {
-            k_negated.resize(3 * entries);
-            for (std::size_t i = 0; i < k_negated.size(); ++i) k_negated[i] = -k_local[i];
-            negated_ready = true;
-          }
-          kk = k_negated.data();
+      const float* kk = k_local;
+      if (layer == 1) {  // the proxy's share leaves the denominator
+        if (!negated_ready) {
+          k_negated.resize(3 * entries);
+          for (std::size_t i = 0; i < k_negated.size(); ++i) k_negated[i] = -k_local[i];
+          negated_ready = true;
         }
-        stream_planned_simd<S>(q, pk.base + plan.region, chunk, member, kk, n, &acc[3 * layer][0]);
-        continue;
+        kk = k_negated.data();
       }
-      if (ptr.size() < n) ptr.resize(n), k.resize(3 * n);
-      const float sign = layer == 0 ? 1.f : -1.f;  // the proxy's share leaves the denominator
-      for (std::size_t m = 0; m < n; ++m) {
-        ptr[m] = pk.base + plan.region + m * chunk;
-        for (std::size_t ch = 0; ch < 3; ++ch) k[3 * m + ch] = sign * k_local[3 * std::size_t(member[m]) + ch];
-      }
-      stream_simd<S>(kernel, q, ptr.data(), k.data(), n, &acc[3 * layer][0], n * chunk);
+      stream_planned_simd<S>(kernel, q, pk.base + plan.region, chunk, pk.member.data() + plan.member_begin, kk, n,
+                             &acc[3 * layer][0]);
     }
     const float num_c[3] = {constant[0][0], constant[0][1], constant[0][2]};
     const float den_c[3] = {den0[0] - constant[1][0], den0[1] - constant[1][1], den0[2] - constant[1][2]};
@@ -1242,6 +1279,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
   // AVX-512: the alpha images are written with non-temporal stores (see copy_stream_avx512).
   const bool stream_out = kernel == RecombineKernel::avx512;
+  const bool stream_out_avx2 = kernel == RecombineKernel::avx2;  // non-temporal through a buffer
   const bool packed = !impl_->packed.empty();
   stats_.kernel = to_string(kernel);
   stats_.packed_layout = packed;
@@ -1339,6 +1377,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
           std::uint16_t* to = im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
           if (stream_out)
             interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
+          else if (stream_out_avx2)
+            interleave3_stream_avx2(from, strip, to, static_cast<std::size_t>(cw));
           else
             interleave3(from, strip, to, static_cast<std::size_t>(cw));
         }
@@ -1371,7 +1411,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
     else
       sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
-    if (stream_out) _mm_sfence();  // the non-temporal image writes, before the pool's handover
+    if (stream_out || stream_out_avx2) _mm_sfence();  // the non-temporal image writes, before the pool's handover
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
     bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
