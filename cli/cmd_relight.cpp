@@ -87,6 +87,7 @@ int run_relight(const Argv& argv) {
                   {"entries_used", s.entries_used},
                   {"entries_skipped", s.entries_skipped},
                   {"tiles_empty", s.tiles_empty},
+                  {"tiles_empty_kept", s.tiles_empty_kept},
                   {"planes_skipped_view", s.planes_skipped_view},
                   {"reused", s.reused},
                   {"skipped_weight_fraction", s.skipped_weight_fraction}};

@@ -461,6 +461,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     j["skipped"] = {{"cells_negligible", f.recombine.cells_skipped_negligible},
                     {"cells_below_horizon", f.recombine.cells_below_horizon},
                     {"tiles_empty", f.recombine.tiles_empty},
+                    {"tiles_empty_kept", f.recombine.tiles_empty_kept},
                     {"planes_out_of_view", f.recombine.planes_skipped_view}};
     const auto t = truth.find(id);
     if (t != truth.end() && (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged)) {
