@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <limits>
 
 #include <Eigen/Geometry>
 
@@ -192,6 +193,23 @@ TEST(Recombine, DegenerateSkiesGiveDefinedAlphaInZeroOne) {
   bad = sky;
   bad.S_rgb[0][1] = -1;
   EXPECT_THROW(rec.run(bad), InvalidArgument);
+}
+
+TEST(Recombine, Unorm16OutputRoundsToNearestAndClamps) {
+  EXPECT_EQ(to_unorm16(0.f), 0);
+  EXPECT_EQ(to_unorm16(1.f), 65535);
+  EXPECT_EQ(to_unorm16(0.5f), 32768) << "32767.5 rounds to the even neighbour";
+  EXPECT_EQ(to_unorm16(1.5f / 65535.f), 2) << "1.5 steps round to the even neighbour";
+  EXPECT_EQ(to_unorm16(-0.25f), 0);
+  EXPECT_EQ(to_unorm16(7.f), 65535);
+  EXPECT_EQ(to_unorm16(std::numeric_limits<float>::quiet_NaN()), 0);
+  EXPECT_EQ(to_unorm16(std::numeric_limits<float>::infinity()), 65535);
+  PlaneImage im;
+  im.columns = 1, im.rows = 1;
+  for (const float a : {0.f, 0.123456f, 0.999f, 1.f}) {
+    im.alpha_unorm16 = {to_unorm16(a), 0, 0};
+    EXPECT_LE(std::abs(double(im.at(0, 0, 0)) - double(a)), kUnormStep + 1e-9) << a;
+  }
 }
 
 TEST(Recombine, RefusesAnotherDome) {
