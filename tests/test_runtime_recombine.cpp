@@ -19,7 +19,7 @@ namespace {
 using luminance::Dome;
 
 // One unorm16 output step's worst rounding (PlaneImage).
-constexpr double kUnormStep = 0.5 / 65535;
+constexpr double kUnormStep = 0.5 / double(PlaneImage::kUnorm);
 
 // A smooth sky: brighter toward the horizon in the south-east and a broad glow; radiance per
 // channel (arbitrary units).

@@ -470,20 +470,15 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void interleave3(con
   }
 }
 
-// The same for the AVX2 kernel: interleaved into a buffer in L1, then copied with
-// non-temporal stores (whole cache lines; partial ones at either end with ordinary stores), so
-// the image's lines are not read for ownership. The caller must _mm_sfence() as above.
-__attribute__((target("avx2,fma"))) void interleave3_stream_avx2(const float* __restrict planar, std::size_t stride,
-                                                               std::uint16_t* __restrict out, std::size_t n) {
-  if (n > 256) {
-    interleave3(planar, stride, out, n);
-    return;
-  }
-  alignas(64) std::uint16_t tmp[3 * 256];
-  interleave3(planar, stride, tmp, n);
+// n values from tmp to out, whole cache lines of out with non-temporal stores (two of 32 bytes
+// each), the partial lines at either end with ordinary ones: the frame's alpha images (tens of
+// MB, far beyond the caches) are then not read for ownership first (measured: the image writes
+// were ~40 % of a frame with ordinary stores). The caller must _mm_sfence() before another
+// thread may read what was written. Serves the AVX2 and the AVX-512 kernels.
+__attribute__((target("avx2"))) inline void copy_stream(const std::uint16_t* tmp, std::uint16_t* out, std::size_t n) {
   const auto* from = reinterpret_cast<const std::uint8_t*>(tmp);
   auto* to = reinterpret_cast<std::uint8_t*>(out);
-  const std::size_t bytes = 3 * n * sizeof(std::uint16_t);
+  const std::size_t bytes = n * sizeof(std::uint16_t);
   std::size_t i = std::min(bytes, (64 - reinterpret_cast<std::uintptr_t>(to) % 64) % 64);
   std::memcpy(to, from, i);
   for (; i + 64 <= bytes; i += 64) {
@@ -492,6 +487,18 @@ __attribute__((target("avx2,fma"))) void interleave3_stream_avx2(const float* __
                         _mm256_loadu_si256(reinterpret_cast<const __m256i*>(from + i + 32)));
   }
   std::memcpy(to + i, from + i, bytes - i);
+}
+
+// interleave3 for the AVX2 kernel: into a buffer in L1, then out with copy_stream.
+__attribute__((target("avx2,fma"))) void interleave3_stream_avx2(const float* __restrict planar, std::size_t stride,
+                                                               std::uint16_t* __restrict out, std::size_t n) {
+  if (n > 256) {
+    interleave3(planar, stride, out, n);
+    return;
+  }
+  alignas(64) std::uint16_t tmp[3 * 256];
+  interleave3(planar, stride, tmp, n);
+  copy_stream(tmp, out, 3 * n);
 }
 
 // (GCC 12's -Wmaybe-uninitialized false positive inside avx512fintrin.h, as for stream_avx512.)
@@ -522,25 +529,8 @@ __attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m5
   }
 }
 
-// n values from tmp to out, whole cache lines of out with non-temporal stores, the partial
-// lines at either end with ordinary ones.
-__attribute__((target("avx512f,avx2,fma"))) inline void copy_stream_avx512(const std::uint16_t* tmp, std::uint16_t* out,
-                                                                         std::size_t n) {
-  const auto* from = reinterpret_cast<const std::uint8_t*>(tmp);
-  auto* to = reinterpret_cast<std::uint8_t*>(out);
-  const std::size_t bytes = n * sizeof(std::uint16_t);
-  std::size_t i = std::min(bytes, (64 - reinterpret_cast<std::uintptr_t>(to) % 64) % 64);
-  std::memcpy(to, from, i);
-  for (; i + 64 <= bytes; i += 64)
-    _mm512_stream_si512(reinterpret_cast<__m512i*>(to + i), _mm512_loadu_si512(from + i));
-  std::memcpy(to + i, from + i, bytes - i);
-}
-
-// The same into memory the caller will not read back soon (the frame's alpha images, tens of MB,
-// far beyond the caches): interleaved in registers, then written with non-temporal stores, so
-// the cache lines are not first read for ownership (measured: the image writes were ~40 % of a
-// frame with ordinary stores). Partial lines at either end get ordinary stores. The caller must
-// _mm_sfence() before another thread may read what was written.
+// interleave3 for the AVX-512 kernel: interleaved and rounded in registers, then out with
+// copy_stream (the caller must _mm_sfence() as there).
 __attribute__((target("avx512f,avx2,fma"))) void interleave3_stream_avx512(const float* __restrict planar,
                                                                          std::size_t stride,
                                                                          std::uint16_t* __restrict out, std::size_t n) {
@@ -555,7 +545,7 @@ __attribute__((target("avx512f,avx2,fma"))) void interleave3_stream_avx512(const
                         unorm16_lanes(_mm512_loadu_ps(planar + 2 * stride + t)), tmp + 3 * t);
   for (; t < n; ++t)
     for (std::size_t c = 0; c < 3; ++c) tmp[3 * t + c] = to_unorm16(planar[c * stride + t]);
-  copy_stream_avx512(tmp, out, 3 * n);
+  copy_stream(tmp, out, 3 * n);
 }
 
 // Fused alpha and interleave for the common strip (AVX-512, no sun mask on the tile, one
@@ -582,7 +572,7 @@ __attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
       }
       interleave16_avx512(a[0], a[1], a[2], tmp + 3 * t);
     }
-    copy_stream_avx512(tmp, out + static_cast<std::size_t>(r) * out_row_values, 3 * cw);
+    copy_stream(tmp, out + static_cast<std::size_t>(r) * out_row_values, 3 * cw);
   }
 }
 #pragma GCC diagnostic pop
@@ -1276,10 +1266,10 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   const std::size_t bpv = bytes_per_value(store.quantisation());
   const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
   const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
-  const bool simd = kernel != RecombineKernel::scalar;  // the AVX2 alpha pass serves both
-  // AVX-512: the alpha images are written with non-temporal stores (see copy_stream_avx512).
-  const bool stream_out = kernel == RecombineKernel::avx512;
-  const bool stream_out_avx2 = kernel == RecombineKernel::avx2;  // non-temporal through a buffer
+  // The AVX2 alpha pass serves both SIMD kernels; both write the alpha images with
+  // non-temporal stores (see copy_stream), AVX-512 fused with alpha where it can.
+  const bool simd = kernel != RecombineKernel::scalar;
+  const bool avx512 = kernel == RecombineKernel::avx512;
   const bool packed = !impl_->packed.empty();
   stats_.kernel = to_string(kernel);
   stats_.packed_layout = packed;
@@ -1325,7 +1315,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
     // the image row by row (the strip may overhang the plane's last tile).
     const auto emit = [&](std::size_t s0, const float* num, const float* den, const float* num_c, const float* den_c) {
-      if (stream_out && !sun_here && !den && strip % static_cast<std::size_t>(T) == 0 && T % 16 == 0) {
+      if (avx512 && !sun_here && !den && strip % static_cast<std::size_t>(T) == 0 && T % 16 == 0) {
         float inv[3];
         for (std::size_t ch = 0; ch < 3; ++ch) {
           const float dd = den_c[ch] + f.sun[ch] * lit_default;  // as alpha_strip_avx2's one-division branch
@@ -1375,9 +1365,9 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
         for (int r = row0; r < std::min(row0 + rows, rh); ++r) {
           const float* from = alpha.data() + static_cast<std::size_t>((r - row0) * T);
           std::uint16_t* to = im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
-          if (stream_out)
+          if (avx512)
             interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
-          else if (stream_out_avx2)
+          else if (simd)
             interleave3_stream_avx2(from, strip, to, static_cast<std::size_t>(cw));
           else
             interleave3(from, strip, to, static_cast<std::size_t>(cw));
@@ -1411,7 +1401,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
     else
       sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
-    if (stream_out || stream_out_avx2) _mm_sfence();  // the non-temporal image writes, before the pool's handover
+    if (simd) _mm_sfence();  // the non-temporal image writes, before the pool's handover
     used.fetch_add(my_used, std::memory_order_relaxed);
     skipped.fetch_add(my_skipped, std::memory_order_relaxed);
     bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
