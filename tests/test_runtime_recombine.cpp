@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <limits>
+#include <thread>
 
 #include <Eigen/Geometry>
 
@@ -611,6 +612,32 @@ TEST(WorkerPool, EveryItemOnceRunAfterRunAndExceptionsReachTheCaller) {
     std::atomic<std::size_t> sum{0};
     pool.run(100, [&](std::size_t k) { sum.fetch_add(k); });
     EXPECT_EQ(sum.load(), 4950u);
+  }
+}
+
+// prewake() in every position: before a run, twice, with no run after it (the workers' spin
+// times out and they sleep again), and right before the pool is destroyed (no hang).
+TEST(WorkerPool, PrewakeBeforeRunsWithoutRunsAndBeforeDestruction) {
+  for (const int threads : {1, 2, 4}) {
+    {
+      WorkerPool pool(threads);
+      for (int run = 0; run < 40; ++run) {
+        if (run % 3 != 2) pool.prewake();
+        if (run % 5 == 0) pool.prewake();
+        if (run % 7 == 3) std::this_thread::sleep_for(WorkerPool::kPrewake + std::chrono::milliseconds(1));
+        const std::size_t n = static_cast<std::size_t>(1 + run % 9);
+        std::vector<std::atomic<int>> hits(n);
+        pool.run(n, [&](std::size_t k) { hits[k].fetch_add(1); });
+        for (std::size_t k = 0; k < n; ++k) EXPECT_EQ(hits[k].load(), 1) << threads << " threads, run " << run;
+      }
+      pool.prewake();  // left spinning when the pool goes
+    }
+    WorkerPool idle(threads);
+    idle.prewake();
+    std::this_thread::sleep_for(WorkerPool::kPrewake + std::chrono::milliseconds(2));  // asleep again
+    std::atomic<std::size_t> sum{0};
+    idle.run(10, [&](std::size_t k) { sum.fetch_add(k); });
+    EXPECT_EQ(sum.load(), 45u);
   }
 }
 

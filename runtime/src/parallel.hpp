@@ -65,8 +65,17 @@ void parallel_for(std::size_t n, int threads, const std::function<void(double)>&
 // run(n, fn) runs fn(item) for item in [0, n) on the workers and the calling thread, items
 // taken from an atomic counter; the first exception thrown by fn is rethrown. Not reentrant:
 // one run at a time.
+//
+// Waking a sleeping thread costs tens of microseconds (measured ~55 us per run on this 2-vCPU
+// VM: a run of 156 us of work took 143 us on 2 threads instead of ~80), a few per cent of a 2 ms
+// frame per run. So the waits spin first, briefly: the caller for the workers' last items
+// (they hold at most one item each), the workers for a next run that follows within kAfterRun
+// (the passes of one frame); and prewake() lets a caller wake them ahead of a run (at the
+// start of a frame's serial part), after which they spin up to kPrewake for it.
 class WorkerPool {
  public:
+  static constexpr std::chrono::microseconds kAfterRun{100}, kPrewake{2000}, kCallerWait{2000};
+
   explicit WorkerPool(int threads) {  // threads in all, the caller included
     for (int k = 1; k < std::max(1, threads); ++k) workers_.emplace_back([this] { work(); });
   }
@@ -75,12 +84,23 @@ class WorkerPool {
       const std::lock_guard lock(mutex_);
       stop_ = true;
     }
+    stopping_.store(true);
     wake_.notify_all();
     for (auto& t : workers_) t.join();
   }
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
   int threads() const { return static_cast<int>(workers_.size()) + 1; }
+
+  // Wakes sleeping workers now so that the next run() finds them awake (see above).
+  void prewake() {
+    if (workers_.empty()) return;
+    {
+      const std::lock_guard lock(mutex_);
+      ++prewake_;
+    }
+    wake_.notify_all();
+  }
 
   template <typename Fn>
   void run(std::size_t n, Fn&& fn) {
@@ -94,17 +114,33 @@ class WorkerPool {
     {
       const std::lock_guard lock(mutex_);
       busy_ = helpers;
+      busy_now_.store(helpers);
       wanted_ = helpers;
       ++generation_;
+      generation_now_.store(generation_, std::memory_order_release);
     }
-    if (helpers > 0) wake_.notify_all();
+    if (helpers > 0) wake_.notify_all();  // no system call when every worker is spinning
     take_items();
+    spin_until([&] { return busy_now_.load(std::memory_order_acquire) == 0; }, kCallerWait);
     std::unique_lock lock(mutex_);
     done_.wait(lock, [&] { return busy_ == 0; });
     if (error_) std::rethrow_exception(error_);
   }
 
  private:
+  // Spins (with pause) until done() or `limit` has passed; true if done().
+  template <typename Done>
+  static bool spin_until(Done&& done, std::chrono::microseconds limit) {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (unsigned i = 0;; ++i) {
+      if (done()) return true;
+      if (i % 64 == 0 && std::chrono::steady_clock::now() - t0 > limit) return false;
+#if defined(__x86_64__) || defined(__i386__)
+      __builtin_ia32_pause();
+#endif
+    }
+  }
+
   void take_items() {
     for (std::size_t k; (k = next_.fetch_add(1)) < n_;) {
       try {
@@ -116,30 +152,45 @@ class WorkerPool {
       }
     }
   }
+
   void work() {
-    std::uint64_t seen = 0;
+    std::uint64_t seen = 0, prewake_seen = 0;
+    const auto next_run = [&] {
+      return stopping_.load(std::memory_order_relaxed) || generation_now_.load(std::memory_order_acquire) != seen;
+    };
     for (;;) {
-      {
-        std::unique_lock lock(mutex_);
-        wake_.wait(lock, [&] { return stop_ || (generation_ != seen && wanted_ > 0); });
-        if (stop_) return;
-        seen = generation_;
-        --wanted_;
+      std::unique_lock lock(mutex_);
+      wake_.wait(lock, [&] { return stop_ || (generation_ != seen && wanted_ > 0) || prewake_ != prewake_seen; });
+      if (stop_) return;
+      if (!(generation_ != seen && wanted_ > 0)) {  // woken ahead of a run: spin for it, then look again
+        prewake_seen = prewake_;
+        lock.unlock();
+        spin_until(next_run, kPrewake);
+        continue;
       }
+      seen = generation_;
+      --wanted_;
+      lock.unlock();
       take_items();
       {
-        const std::lock_guard lock(mutex_);
+        const std::lock_guard done_lock(mutex_);
+        busy_now_.fetch_sub(1, std::memory_order_release);
         if (--busy_ == 0) done_.notify_one();
       }
+      spin_until(next_run, kAfterRun);
     }
   }
 
   std::vector<std::thread> workers_;
   std::mutex mutex_, error_mutex_;
   std::condition_variable wake_, done_;
-  std::uint64_t generation_ = 0;
+  std::uint64_t generation_ = 0, prewake_ = 0;  // under mutex_
   std::size_t busy_ = 0, wanted_ = 0;
   bool stop_ = false;
+  // Lock-free copies that the spins watch.
+  std::atomic<std::uint64_t> generation_now_{0};
+  std::atomic<std::size_t> busy_now_{0};
+  std::atomic<bool> stopping_{false};
   void (*job_)(void*, std::size_t) = nullptr;
   void* fn_ = nullptr;
   std::size_t n_ = 0;

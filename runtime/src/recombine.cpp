@@ -1012,6 +1012,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     stats_.ms_total = std::chrono::duration<double, std::milli>(clock::now() - t0).count();
     return impl_->images;
   }
+  // The workers wake (tens of us here) while this thread does the serial part below.
+  impl_->pool->prewake();
   stats_ = RecombineStats{};
   stats_.frames_reused = reused_before;
   const bool sun_on = options_.sun && sky.sun_visible && sky.sun_illuminance_lux > 0;
