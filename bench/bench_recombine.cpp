@@ -115,13 +115,13 @@ struct Row {
 // independent lanes, so the loads and not a chain of adds bound it) and, spread evenly through
 // the reads as the kernel spreads them, `out_bytes` written to dst with non-temporal stores; on
 // `threads` threads, each on its own slice. One loop for both, so that the two floors differ by
-// the writes alone; the threads are started before the clock (best of 5 passes), in ms.
+// the writes alone; the threads are started before the clock (best of `passes`), in ms.
 double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
-                        int threads) {
+                        int threads, int passes = 5) {
   const std::size_t nth = static_cast<std::size_t>(threads);
   const std::size_t lines = bytes / 64 / nth, out_lines = out_bytes / 64 / nth;
   double best = 1e300;
-  for (int pass = 0; pass < 5; ++pass) {
+  for (int pass = 0; pass < passes; ++pass) {
     std::atomic<std::size_t> ready{0};
     std::atomic<bool> go{false};
     std::vector<std::uint64_t> sums(nth, 0);
@@ -389,6 +389,30 @@ int main(int argc, char** argv) {
       (write ? rw_floor_ms : read_floor_ms)[k] =
           traffic_floor_ms(src.data(), floor_bytes, dst.data(), write ? out_bytes : 0, k == 0 ? 1 : threads);
 
+  // The bandwidth goal, paired: one read-floor pass, then one frame of the default (u8,
+  // automatic kernel, packed, all threads), round after round, so that both see the same load on
+  // the host. Apart, best of 5 each, they were taken up to a minute apart, and this VM's speed
+  // drifts by +-30 % over minutes: the table's "of floor" moved 0.48-0.75 between runs.
+  constexpr int kPairedRounds = 31;
+  std::vector<double> paired;  // floor / frame, per round
+  {
+    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
+    RecombineOptions o;
+    o.sun = false;
+    o.threads = threads;
+    Recombiner rec(store, o);
+    rec.run(sky2);
+    for (int round = 0; round < kPairedRounds; ++round) {
+      const double floor_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), 0, threads, 1);
+      const auto t0 = std::chrono::steady_clock::now();
+      rec.run((round & 1) ? sky2 : sky);
+      paired.push_back(floor_ms / std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::sort(paired.begin(), paired.end());
+  }
+  const double paired_median = paired[paired.size() / 2], paired_q1 = paired[paired.size() / 4],
+               paired_q3 = paired[3 * paired.size() / 4];
+
   const double dense_ms = rows[0].ms;
   if (json_out) {
     nlohmann::ordered_json j;
@@ -404,6 +428,8 @@ int main(int argc, char** argv) {
     j["read_floor_ms"] = {{"bytes", floor_bytes}, {"one_thread", read_floor_ms[0]}, {"all_threads", read_floor_ms[1]}};
     j["read_write_floor_ms"] = {{"bytes_read", floor_bytes}, {"bytes_written", out_bytes},
                                 {"one_thread", rw_floor_ms[0]}, {"all_threads", rw_floor_ms[1]}};
+    j["paired_of_read_floor"] = {{"threads", threads}, {"rounds", kPairedRounds}, {"median", paired_median},
+                                 {"q1", paired_q1}, {"q3", paired_q3}};
     j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
@@ -437,6 +463,9 @@ int main(int argc, char** argv) {
               "  with the %.1f MB of alpha images written (non-temporal) as well: %.2f ms, %.2f ms\n\n",
               double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads, double(out_bytes) / 1e6,
               rw_floor_ms[0], rw_floor_ms[1]);
+  std::printf("paired (a read-floor pass, then a frame of the default on %d threads, %d rounds): of floor median %.2f,\n"
+              "  quartiles %.2f-%.2f (the goal: >= 0.70)\n\n",
+              threads, kPairedRounds, paired_median, paired_q1, paired_q3);
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
   // threads) over the frame's time: 1 would be bound by the bytes alone. "of r+w": the same with
   // the alpha images' writes in the floor (the read part scaled, the write part as measured).
