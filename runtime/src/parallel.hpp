@@ -82,9 +82,8 @@ class WorkerPool {
   ~WorkerPool() {
     {
       const std::lock_guard lock(mutex_);
-      stop_ = true;
+      stop_.store(true);
     }
-    stopping_.store(true);
     wake_.notify_all();
     for (auto& t : workers_) t.join();
   }
@@ -113,17 +112,15 @@ class WorkerPool {
     const std::size_t helpers = std::min(workers_.size(), n - 1);
     {
       const std::lock_guard lock(mutex_);
-      busy_ = helpers;
-      busy_now_.store(helpers);
+      busy_.store(helpers);
       wanted_ = helpers;
-      ++generation_;
-      generation_now_.store(generation_, std::memory_order_release);
+      generation_.fetch_add(1, std::memory_order_release);
     }
     if (helpers > 0) wake_.notify_all();  // no system call when every worker is spinning
     take_items();
-    spin_until([&] { return busy_now_.load(std::memory_order_acquire) == 0; }, kCallerWait);
+    spin_until([&] { return busy_.load(std::memory_order_acquire) == 0; }, kCallerWait);
     std::unique_lock lock(mutex_);
-    done_.wait(lock, [&] { return busy_ == 0; });
+    done_.wait(lock, [&] { return busy_.load() == 0; });
     if (error_) std::rethrow_exception(error_);
   }
 
@@ -156,26 +153,26 @@ class WorkerPool {
   void work() {
     std::uint64_t seen = 0, prewake_seen = 0;
     const auto next_run = [&] {
-      return stopping_.load(std::memory_order_relaxed) || generation_now_.load(std::memory_order_acquire) != seen;
+      return stop_.load(std::memory_order_relaxed) || generation_.load(std::memory_order_acquire) != seen;
     };
     for (;;) {
       std::unique_lock lock(mutex_);
-      wake_.wait(lock, [&] { return stop_ || (generation_ != seen && wanted_ > 0) || prewake_ != prewake_seen; });
-      if (stop_) return;
-      if (!(generation_ != seen && wanted_ > 0)) {  // woken ahead of a run: spin for it, then look again
+      const auto run_waiting = [&] { return generation_.load() != seen && wanted_ > 0; };
+      wake_.wait(lock, [&] { return stop_.load() || run_waiting() || prewake_ != prewake_seen; });
+      if (stop_.load()) return;
+      if (!run_waiting()) {  // woken ahead of a run: spin for it, then look again
         prewake_seen = prewake_;
         lock.unlock();
         spin_until(next_run, kPrewake);
         continue;
       }
-      seen = generation_;
+      seen = generation_.load();
       --wanted_;
       lock.unlock();
       take_items();
       {
         const std::lock_guard done_lock(mutex_);
-        busy_now_.fetch_sub(1, std::memory_order_release);
-        if (--busy_ == 0) done_.notify_one();
+        if (busy_.fetch_sub(1, std::memory_order_release) == 1) done_.notify_one();
       }
       spin_until(next_run, kAfterRun);
     }
@@ -184,13 +181,13 @@ class WorkerPool {
   std::vector<std::thread> workers_;
   std::mutex mutex_, error_mutex_;
   std::condition_variable wake_, done_;
-  std::uint64_t generation_ = 0, prewake_ = 0;  // under mutex_
-  std::size_t busy_ = 0, wanted_ = 0;
-  bool stop_ = false;
-  // Lock-free copies that the spins watch.
-  std::atomic<std::uint64_t> generation_now_{0};
-  std::atomic<std::size_t> busy_now_{0};
-  std::atomic<bool> stopping_{false};
+  // Changed under mutex_ (the condition variables' protocol); atomic so that the spins can
+  // watch them without it.
+  std::atomic<std::uint64_t> generation_{0};
+  std::atomic<std::size_t> busy_{0};
+  std::atomic<bool> stop_{false};
+  std::uint64_t prewake_ = 0;  // under mutex_
+  std::size_t wanted_ = 0;     // under mutex_
   void (*job_)(void*, std::size_t) = nullptr;
   void* fn_ = nullptr;
   std::size_t n_ = 0;
