@@ -37,6 +37,12 @@ int int_arg(int argc, char** argv, const char* name, int fallback) {
   return fallback;
 }
 
+const char* str_arg(int argc, char** argv, const char* name) {
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == name) return argv[i + 1];
+  return nullptr;
+}
+
 Scene reference_scene() {
   Scene s;
   s.model = procedural_pagoda();
@@ -208,6 +214,29 @@ int main(int argc, char** argv) {
   for (auto& s : sky2.S_rgb)
     for (auto& v : s) v *= 1.000001;
 
+  // --dump-tiles FILE: the baked tiles, unquantised, for bench/lowrank_tiles.py (per entry:
+  // u32 plane, tile, cell, layer; f32 cos weight; f32 values[tile_size^2]), then exit.
+  if (const char* dump = str_arg(argc, argv, "--dump-tiles")) {
+    FILE* fp = std::fopen(dump, "wb");
+    if (!fp) {
+      std::fprintf(stderr, "bench_recombine: cannot write %s\n", dump);
+      return 1;
+    }
+    bool ok = true;
+    for (std::size_t j = 0; j < basis.planes.size(); ++j)
+      for (const BakedTile& t : basis.planes[j].tiles) {
+        const std::uint32_t head[4] = {static_cast<std::uint32_t>(j), t.tile, t.cell, t.layer};
+        const float w = static_cast<float>(basis.planes[j].cos_weight[t.cell]);
+        ok = ok && std::fwrite(head, sizeof head, 1, fp) == 1 && std::fwrite(&w, sizeof w, 1, fp) == 1 &&
+             std::fwrite(t.values.data(), sizeof(float), t.values.size(), fp) == t.values.size();
+      }
+    if (std::fclose(fp) != 0 || !ok) {
+      std::fprintf(stderr, "bench_recombine: writing %s failed\n", dump);
+      return 1;
+    }
+    std::fprintf(stderr, "tiles written to %s (tile size %d)\n", dump, basis.tile_size);
+    return 0;
+  }
   // --profile N: only the u8 store, N frames on 1 and on all threads (for perf; no table);
   // --automatic-only: only the automatic kernel on all threads; --packed-only: only the packed layout.
   if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0) {
@@ -225,15 +254,18 @@ int main(int argc, char** argv) {
       o.kernel = kernel;
       o.packed_layout = packed;
       Recombiner rec(store, o);
-      std::vector<double> ms, sum_ms;
+      std::vector<double> ms, sum_ms, before_ms;
       for (int k = 0; k < profile; ++k) {
         const auto t0 = std::chrono::steady_clock::now();
         rec.run((k & 1) ? sky2 : sky);
         ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
         sum_ms.push_back(rec.stats().ms_sum);
+        before_ms.push_back(rec.stats().ms_total - rec.stats().ms_sum);
       }
       std::sort(sum_ms.begin(), sum_ms.end());
-      std::printf("  sum pass median %.2f ms, %llu tiles planned, %llu empty\n", sum_ms[sum_ms.size() / 2],
+      std::sort(before_ms.begin(), before_ms.end());
+      std::printf("  sum pass median %.2f ms (before it %.3f ms), %llu tiles planned, %llu empty\n", sum_ms[sum_ms.size() / 2],
+                  before_ms[before_ms.size() / 2],
                   static_cast<unsigned long long>(rec.stats().tiles_planned),
                   static_cast<unsigned long long>(rec.stats().tiles_empty));
       std::sort(ms.begin(), ms.end());

@@ -2,6 +2,8 @@
 
 #include <cmath>
 #include <limits>
+#include <map>
+#include <mutex>
 #include <thread>
 
 #include <Eigen/Geometry>
@@ -612,6 +614,43 @@ TEST(WorkerPool, EveryItemOnceRunAfterRunAndExceptionsReachTheCaller) {
     std::atomic<std::size_t> sum{0};
     pool.run(100, [&](std::size_t k) { sum.fetch_add(k); });
     EXPECT_EQ(sum.load(), 4950u);
+  }
+}
+
+// The items are split into contiguous blocks, and a thread takes any block's items in ascending
+// order, its own and those it helps with (which thread ends up with which is timing); every item
+// once, for more threads than items too; an exception in a helper's block reaches the caller.
+TEST(WorkerPool, ContiguousBlocksPerThreadInOrder) {
+  for (const int threads : {2, 3, 5}) {
+    WorkerPool pool(threads);
+    for (const std::size_t n : {std::size_t{2}, std::size_t{3}, std::size_t{4}, std::size_t{1000}}) {
+      const std::size_t parts = std::min<std::size_t>(static_cast<std::size_t>(threads), n);
+      std::vector<std::atomic<int>> hits(n);
+      std::mutex m;
+      std::map<std::thread::id, std::vector<std::size_t>> taken;
+      pool.run(n, [&](std::size_t k) {
+        hits[k].fetch_add(1);
+        const std::lock_guard lock(m);
+        taken[std::this_thread::get_id()].push_back(k);
+      });
+      for (std::size_t k = 0; k < n; ++k) ASSERT_EQ(hits[k].load(), 1) << threads << " threads, n " << n;
+      for (const auto& [id, ks] : taken) {
+        std::vector<std::size_t> last(parts, 0);
+        std::vector<bool> seen(parts, false);
+        for (const std::size_t k : ks) {
+          std::size_t block = 0;  // the block holding k: [b n / parts, (b + 1) n / parts)
+          while ((block + 1) * n / parts <= k) ++block;
+          if (seen[block]) {
+            EXPECT_GT(k, last[block]) << threads << " threads, n " << n;
+          }
+          seen[block] = true;
+          last[block] = k;
+        }
+      }
+    }
+    EXPECT_THROW(pool.run(100, [](std::size_t k) {
+      if (k == 99) throw InvalidArgument("item 99");
+    }), InvalidArgument);
   }
 }
 

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <exception>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <thread>
 #include <type_traits>
@@ -62,9 +63,15 @@ void parallel_for(std::size_t n, int threads, const std::function<void(double)>&
 
 // Threads kept between calls, for work repeated every frame: parallel_for would start threads
 // each time and lose their thread_local scratch (reallocated, page-faulted again) with them.
-// run(n, fn) runs fn(item) for item in [0, n) on the workers and the calling thread, items
-// taken from an atomic counter; the first exception thrown by fn is rethrown. Not reentrant:
-// one run at a time.
+// run(n, fn) runs fn(item) for item in [0, n) on the workers and the calling thread; the first
+// exception thrown by fn is rethrown. Not reentrant: one run at a time.
+//
+// Items are split into one contiguous block per thread, each taken in order from its own
+// cursor; a thread that finishes its block helps with the others' (their cursors, in turn). So
+// each thread reads its own forward run through memory: with one shared counter the two
+// threads took alternate tiles of the recombination, two interleaved streams with gaps, and a
+// frame took ~20 % longer (bench_recombine --profile 60, the default on 2 threads, old and new
+// binary alternating, 8 pairs: medians 2.99 vs 2.43 ms, 6 of 8 pairs faster).
 //
 // Waking a sleeping thread costs tens of microseconds (measured ~55 us per run on this 2-vCPU
 // VM: a run of 156 us of work took 143 us on 2 threads instead of ~80), a few per cent of a 2 ms
@@ -76,7 +83,8 @@ class WorkerPool {
  public:
   static constexpr std::chrono::microseconds kAfterRun{100}, kPrewake{2000}, kCallerWait{2000};
 
-  explicit WorkerPool(int threads) {  // threads in all, the caller included
+  explicit WorkerPool(int threads)  // threads in all, the caller included
+      : blocks_(std::make_unique<Block[]>(static_cast<std::size_t>(std::max(1, threads)))) {
     for (int k = 1; k < std::max(1, threads); ++k) workers_.emplace_back([this] { work(); });
   }
   ~WorkerPool() {
@@ -106,10 +114,13 @@ class WorkerPool {
     if (n == 0) return;
     job_ = [](void* f, std::size_t k) { (*static_cast<std::remove_reference_t<Fn>*>(f))(k); };
     fn_ = const_cast<void*>(static_cast<const void*>(&fn));
-    n_ = n;
-    next_.store(0);
     error_ = nullptr;
     const std::size_t helpers = std::min(workers_.size(), n - 1);
+    parts_ = helpers + 1;
+    for (std::size_t b = 0; b < parts_; ++b) {
+      blocks_[b].next.store(b * n / parts_, std::memory_order_relaxed);
+      blocks_[b].end = (b + 1) * n / parts_;
+    }
     {
       const std::lock_guard lock(mutex_);
       busy_.store(helpers);
@@ -117,7 +128,7 @@ class WorkerPool {
       generation_.fetch_add(1, std::memory_order_release);
     }
     if (helpers > 0) wake_.notify_all();  // no system call when every worker is spinning
-    take_items();
+    take_items(0);
     spin_until([&] { return busy_.load(std::memory_order_acquire) == 0; }, kCallerWait);
     std::unique_lock lock(mutex_);
     done_.wait(lock, [&] { return busy_.load() == 0; });
@@ -138,14 +149,18 @@ class WorkerPool {
     }
   }
 
-  void take_items() {
-    for (std::size_t k; (k = next_.fetch_add(1)) < n_;) {
-      try {
-        job_(fn_, k);
-      } catch (...) {
-        const std::lock_guard lock(error_mutex_);
-        if (!error_) error_ = std::current_exception();
-        next_.store(n_);
+  // Thread `me`'s block first, then the others' in turn.
+  void take_items(std::size_t me) {
+    for (std::size_t step = 0; step < parts_; ++step) {
+      Block& block = blocks_[(me + step) % parts_];
+      for (std::size_t k; (k = block.next.fetch_add(1)) < block.end;) {
+        try {
+          job_(fn_, k);
+        } catch (...) {
+          const std::lock_guard lock(error_mutex_);
+          if (!error_) error_ = std::current_exception();
+          for (std::size_t b = 0; b < parts_; ++b) blocks_[b].next.store(blocks_[b].end);
+        }
       }
     }
   }
@@ -167,9 +182,9 @@ class WorkerPool {
         continue;
       }
       seen = generation_.load();
-      --wanted_;
+      const std::size_t me = wanted_--;  // helpers take blocks parts_ - 1 down to 1
       lock.unlock();
-      take_items();
+      take_items(me);
       {
         const std::lock_guard done_lock(mutex_);
         if (busy_.fetch_sub(1, std::memory_order_release) == 1) done_.notify_one();
@@ -190,8 +205,12 @@ class WorkerPool {
   std::size_t wanted_ = 0;     // under mutex_
   void (*job_)(void*, std::size_t) = nullptr;
   void* fn_ = nullptr;
-  std::size_t n_ = 0;
-  std::atomic<std::size_t> next_{0};
+  struct alignas(64) Block {  // one cache line each: the threads' cursors do not share one
+    std::atomic<std::size_t> next{0};
+    std::size_t end = 0;
+  };
+  std::unique_ptr<Block[]> blocks_;  // one per thread; the first parts_ used in a run
+  std::size_t parts_ = 1;
   std::exception_ptr error_;
 };
 

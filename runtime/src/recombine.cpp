@@ -1087,6 +1087,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   // moved its shadows by less than sun_reuse_texels.
   const auto t_sun = clock::now();
   std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0};
+  bool casting = false;  // any plane's mask cast this frame (else its passes are not run at all)
   for (std::size_t j = 0; j < store.planes(); ++j) {
     PlaneFrame& f = impl_->frames[j];
     SunMask& m = impl_->sun_masks[j];
@@ -1109,6 +1110,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       m.shadow.assign(texels, 0.f);
       m.code.assign(texels, 0);
       f.sun_cast = true;
+      casting = true;
     }
     f.mask = &m;
   }
@@ -1140,7 +1142,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     }
   };
   // Coarse: one ray per texel centre.
-  impl_->pool->run(items.size(), [&](std::size_t item) {
+  if (casting) impl_->pool->run(items.size(), [&](std::size_t item) {
     set_flush_denormals();
     const auto [j, tile] = items[item];
     const PlaneFrame& f = impl_->frames[j];
@@ -1172,7 +1174,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   // penumbra (a caster reach_m up the ray spreads the disc's radius over reach_m * radius / cos)
   // is marked, then resampled over its area and the sun's disc.
   const int edge_samples = options_.sun_edge_samples;
-  if (edge_samples > 1) {
+  if (casting && edge_samples > 1) {
     std::vector<int> radius(store.planes(), 1);
     for (std::size_t j = 0; j < store.planes(); ++j) {
       PlaneFrame& f = impl_->frames[j];
