@@ -1287,6 +1287,15 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     const bool sun_here = f.mask != nullptr;
     std::uint64_t my_used = 0, my_skipped = 0;
     const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];
+    // The next item's directory entries (the stream evicts them between frames) are fetched
+    // while this tile streams: this thread most likely takes that item next (WorkerPool).
+    if (item + 1 < items.size()) {
+      const PlaneView& next_pv = store.plane(items[item + 1].plane);
+      const std::size_t next_tile = items[item + 1].tile;
+      const auto* from = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile]);
+      const auto* to = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile + 1]);
+      for (const char* p = from; p < to; p += 64) _mm_prefetch(p, _MM_HINT_T0);
+    }
     for (std::uint32_t k = b; k < e; ++k) (f.use[pv.entries[k].cell] ? my_used : my_skipped)++;
     std::uint8_t& zero_now = impl_->tile_zero[j][tile];
     if (my_used == 0 && !sun_here) {  // nothing the model removes here: alpha = 0
@@ -1303,10 +1312,20 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
       return;
     }
     zero_now = 0;
+    // Every cell used, on the packed layout: the tile's plan needs only the entries' weights.
+    const bool planned_tile = packed && strip == 256 && my_skipped == 0;
+    thread_local std::vector<float> k_local;
+    if (planned_tile) {
+      k_local.resize(3 * std::size_t(e - b));
+      for (std::uint32_t k = b; k < e; ++k) {
+        const TileEntry& en = pv.entries[k];
+        for (std::size_t c = 0; c < 3; ++c) k_local[3 * std::size_t(k - b) + c] = f.k[en.cell][c] * en.scale;
+      }
+    }
     thread_local std::vector<UsedEntry> list;
     list.clear();
     const float* values = impl_->strip_values[j].data();
-    for (std::uint32_t k = b; k < e; ++k) {
+    for (std::uint32_t k = b; k < e && !planned_tile; ++k) {
       const TileEntry& en = pv.entries[k];
       if (!f.use[en.cell]) continue;
       const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
@@ -1393,12 +1412,8 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     StripTally tally;
     const PackedStrips* pk = packed ? &impl_->packed[j] : nullptr;
     const PackedStrips::Plan* pk_plan = packed ? pk->plan.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
-    if (packed && strip == 256 && my_skipped == 0) {
-      thread_local std::vector<float> k_local;
-      k_local.resize(3 * list.size());
-      for (std::size_t m = 0; m < list.size(); ++m)
-        for (std::size_t c = 0; c < 3; ++c) k_local[3 * m + c] = list[m].k[c];
-      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), list.size(), f.den,
+    if (planned_tile) {
+      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), e - b, f.den,
                             kernel, tally, emit);
       planned.fetch_add(1, std::memory_order_relaxed);
     } else if (strip == 256)
