@@ -32,15 +32,8 @@ using namespace skyshade::runtime;
 namespace {
 
 int int_arg(int argc, char** argv, const char* name, int fallback) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return std::stoi(argv[i + 1]);
-  return fallback;
-}
-
-const char* str_arg(int argc, char** argv, const char* name) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return argv[i + 1];
-  return nullptr;
+  const char* v = bench::option(argc, argv, name);
+  return v ? std::stoi(v) : fallback;
 }
 
 Scene reference_scene() {
@@ -214,15 +207,17 @@ int main(int argc, char** argv) {
   for (auto& s : sky2.S_rgb)
     for (auto& v : s) v *= 1.000001;
 
-  // --dump-tiles FILE: the baked tiles, unquantised, for bench/lowrank_tiles.py (per entry:
-  // u32 plane, tile, cell, layer; f32 cos weight; f32 values[tile_size^2]), then exit.
-  if (const char* dump = str_arg(argc, argv, "--dump-tiles")) {
+  // --dump-tiles FILE: the baked tiles, unquantised, for bench/lowrank_tiles.py (u32 tile
+  // size, then per entry: u32 plane, tile, cell, layer; f32 cos weight; f32
+  // values[tile_size^2]), then exit.
+  if (const char* dump = bench::option(argc, argv, "--dump-tiles")) {
     FILE* fp = std::fopen(dump, "wb");
     if (!fp) {
       std::fprintf(stderr, "bench_recombine: cannot write %s\n", dump);
       return 1;
     }
-    bool ok = true;
+    const std::uint32_t tile_size = static_cast<std::uint32_t>(basis.tile_size);
+    bool ok = std::fwrite(&tile_size, sizeof tile_size, 1, fp) == 1;
     for (std::size_t j = 0; j < basis.planes.size(); ++j)
       for (const BakedTile& t : basis.planes[j].tiles) {
         const std::uint32_t head[4] = {static_cast<std::uint32_t>(j), t.tile, t.cell, t.layer};

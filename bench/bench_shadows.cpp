@@ -65,19 +65,16 @@ constexpr double kSunLux = 80000;
 constexpr int kChannel = 1;  // G: the channel of the edge measurement and the images
 
 int int_arg(int argc, char** argv, const char* name, int fallback) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return std::stoi(argv[i + 1]);
-  return fallback;
+  const char* v = bench::option(argc, argv, name);
+  return v ? std::stoi(v) : fallback;
 }
 double double_arg(int argc, char** argv, const char* name, double fallback) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return std::stod(argv[i + 1]);
-  return fallback;
+  const char* v = bench::option(argc, argv, name);
+  return v ? std::stod(v) : fallback;
 }
 std::string str_arg(int argc, char** argv, const char* name) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return argv[i + 1];
-  return {};
+  const char* v = bench::option(argc, argv, name);
+  return v ? v : std::string();
 }
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {

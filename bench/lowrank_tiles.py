@@ -28,17 +28,14 @@ def main(argv):
         return 2
     path, as_json = argv[1], "--json" in argv[2:]
     raw = np.fromfile(path, dtype=np.uint8)
-    # tile size from the first record: 20 bytes of header, then T*T floats
-    best = None
-    for t in (16, 32, 64, 128, 256):
-        rec = 20 + 4 * t * t
-        if raw.size % rec == 0:
-            best = t
-    if best is None or raw.size == 0:
-        print(f"lowrank_tiles: {path} is not a --dump-tiles file ({raw.size} bytes)", file=sys.stderr)
+    tile = int(raw[:4].view(np.uint32)[0]) if raw.size >= 4 else 0
+    rec = 20 + 4 * tile * tile
+    if tile <= 0 or raw.size <= 4 or (raw.size - 4) % rec != 0:
+        print(f"lowrank_tiles: {path} is not a --dump-tiles file ({raw.size} bytes, tile size {tile})",
+              file=sys.stderr)
         return 1
-    T2 = best * best
-    rec = 20 + 4 * T2
+    raw = raw[4:]
+    T2 = tile * tile
     n = raw.size // rec
     rows = raw.reshape(n, rec)
     head = rows[:, :16].copy().view(np.uint32).reshape(n, 4)

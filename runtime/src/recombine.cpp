@@ -1325,7 +1325,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     thread_local std::vector<UsedEntry> list;
     list.clear();
     const float* values = impl_->strip_values[j].data();
-    for (std::uint32_t k = b; k < e && !planned_tile; ++k) {
+    for (std::uint32_t k = b; k < e && !planned_tile; ++k) {  // the other tiles' entry lists
       const TileEntry& en = pv.entries[k];
       if (!f.use[en.cell]) continue;
       const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
