@@ -114,45 +114,56 @@ struct Row {
 // independent lanes, so the loads and not a chain of adds bound it) and, spread evenly through
 // the reads as the kernel spreads them, `out_bytes` written to dst with non-temporal stores; on
 // `threads` threads, each on its own slice. One loop for both, so that the two floors differ by
-// the writes alone; the threads are started before the clock (best of `passes`), in ms.
+// the writes alone. The calling thread reads slice 0 itself and spins for the others, as the
+// Recombiner's caller does: a third thread waiting in join() on 2 vCPUs took a core from a
+// reader at the start and a wake-up at the end (measured in one process, 8 rounds: single
+// passes ~10 % slower in the median, up to 44 %; best of 5 ~15 % slower).
+// Best of `passes`, in ms.
 double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
                         int threads, int passes = 5) {
   const std::size_t nth = static_cast<std::size_t>(threads);
   const std::size_t lines = bytes / 64 / nth, out_lines = out_bytes / 64 / nth;
+  std::vector<std::uint64_t> sums(nth, 0);
+  const auto slice = [&](std::size_t t) {
+    const auto* in = reinterpret_cast<const __m128i*>(src + t * lines * 64);
+    auto* out = reinterpret_cast<__m128i*>(dst + t * out_lines * 64);
+    __m128i a[4] = {_mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128()};
+    std::size_t o = 0;
+    for (std::size_t l = 0; l < lines; ++l) {
+      for (int q = 0; q < 4; ++q) a[q] = _mm_add_epi64(a[q], _mm_loadu_si128(in + 4 * l + static_cast<std::size_t>(q)));
+      if (o < out_lines && l * out_lines >= o * lines) {  // one output line per lines / out_lines read
+        for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
+        ++o;
+      }
+    }
+    for (; o < out_lines; ++o)
+      for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
+    _mm_sfence();
+    const __m128i s = _mm_add_epi64(_mm_add_epi64(a[0], a[1]), _mm_add_epi64(a[2], a[3]));
+    sums[t] = static_cast<std::uint64_t>(_mm_cvtsi128_si64(s));
+  };
   double best = 1e300;
   for (int pass = 0; pass < passes; ++pass) {
-    std::atomic<std::size_t> ready{0};
+    std::atomic<std::size_t> ready{0}, done{0};
     std::atomic<bool> go{false};
-    std::vector<std::uint64_t> sums(nth, 0);
-    std::vector<std::thread> pool;
-    for (std::size_t t = 0; t < nth; ++t)
-      pool.emplace_back([&, t] {
-        const auto* in = reinterpret_cast<const __m128i*>(src + t * lines * 64);
-        auto* out = reinterpret_cast<__m128i*>(dst + t * out_lines * 64);
-        __m128i a[4] = {_mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128()};
+    std::vector<std::thread> helpers;
+    for (std::size_t t = 1; t < nth; ++t)
+      helpers.emplace_back([&, t] {
         ready.fetch_add(1);
         while (!go.load(std::memory_order_acquire)) {
         }
-        std::size_t o = 0;
-        for (std::size_t l = 0; l < lines; ++l) {
-          for (int q = 0; q < 4; ++q) a[q] = _mm_add_epi64(a[q], _mm_loadu_si128(in + 4 * l + static_cast<std::size_t>(q)));
-          if (o < out_lines && l * out_lines >= o * lines) {  // one output line per lines / out_lines read
-            for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
-            ++o;
-          }
-        }
-        for (; o < out_lines; ++o)
-          for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
-        _mm_sfence();
-        const __m128i s = _mm_add_epi64(_mm_add_epi64(a[0], a[1]), _mm_add_epi64(a[2], a[3]));
-        sums[t] = static_cast<std::uint64_t>(_mm_cvtsi128_si64(s));
+        slice(t);
+        done.fetch_add(1, std::memory_order_release);
       });
-    while (ready.load() < nth) {
+    while (ready.load() + 1 < nth) {
     }
     const auto t0 = std::chrono::steady_clock::now();
     go.store(true, std::memory_order_release);
-    for (auto& p : pool) p.join();
+    slice(0);
+    while (done.load(std::memory_order_acquire) + 1 < nth) {
+    }
     best = std::min(best, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    for (auto& h : helpers) h.join();
     bench::keep(sums);
   }
   return best;
@@ -421,7 +432,10 @@ int main(int argc, char** argv) {
   // the host. Apart, best of 5 each, they were taken up to a minute apart, and this VM's speed
   // drifts by +-30 % over minutes: the table's "of floor" moved 0.48-0.75 between runs.
   constexpr int kPairedRounds = 31;
-  std::vector<double> paired;  // floor / frame, per round
+  // Each round also times the read + write floor: the frame must write its alpha images too, so
+  // read floor / (read + write floor) is the most of the read floor that any frame can reach.
+  std::vector<double> paired, paired_rw, paired_cap;  // floor / frame, r+w floor / frame, floor / r+w floor
+  std::vector<double> paired_frame_ms, paired_floor_ms, paired_rw_ms;
   {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     RecombineOptions o;
@@ -431,14 +445,23 @@ int main(int argc, char** argv) {
     rec.run(sky2);
     for (int round = 0; round < kPairedRounds; ++round) {
       const double floor_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), 0, threads, 1);
+      const double rw_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), out_bytes, threads, 1);
       const auto t0 = std::chrono::steady_clock::now();
       rec.run((round & 1) ? sky2 : sky);
-      paired.push_back(floor_ms / std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      const double frame_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+      paired.push_back(floor_ms / frame_ms);
+      paired_rw.push_back(rw_ms / frame_ms);
+      paired_cap.push_back(floor_ms / rw_ms);
+      paired_frame_ms.push_back(frame_ms);
+      paired_floor_ms.push_back(floor_ms);
+      paired_rw_ms.push_back(rw_ms);
     }
-    std::sort(paired.begin(), paired.end());
+    for (auto* v : {&paired, &paired_rw, &paired_cap, &paired_frame_ms, &paired_floor_ms, &paired_rw_ms})
+      std::sort(v->begin(), v->end());
   }
   const double paired_median = paired[paired.size() / 2], paired_q1 = paired[paired.size() / 4],
                paired_q3 = paired[3 * paired.size() / 4];
+  const double paired_rw_median = paired_rw[paired_rw.size() / 2], paired_cap_median = paired_cap[paired_cap.size() / 2];
 
   const double dense_ms = rows[0].ms;
   if (json_out) {
@@ -457,6 +480,13 @@ int main(int argc, char** argv) {
                                 {"one_thread", rw_floor_ms[0]}, {"all_threads", rw_floor_ms[1]}};
     j["paired_of_read_floor"] = {{"threads", threads}, {"rounds", kPairedRounds}, {"median", paired_median},
                                  {"q1", paired_q1}, {"q3", paired_q3}};
+    j["paired_of_read_write_floor"] = {{"median", paired_rw_median}, {"q1", paired_rw[paired_rw.size() / 4]},
+                                       {"q3", paired_rw[3 * paired_rw.size() / 4]}};
+    j["paired_medians_ms"] = {{"read_floor", paired_floor_ms[paired_floor_ms.size() / 2]},
+                              {"read_write_floor", paired_rw_ms[paired_rw_ms.size() / 2]},
+                              {"frame", paired_frame_ms[paired_frame_ms.size() / 2]}};
+    j["paired_read_over_read_write_floor"] = {{"median", paired_cap_median}, {"q1", paired_cap[paired_cap.size() / 4]},
+                                              {"q3", paired_cap[3 * paired_cap.size() / 4]}};
     j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
@@ -490,9 +520,17 @@ int main(int argc, char** argv) {
               "  with the %.1f MB of alpha images written (non-temporal) as well: %.2f ms, %.2f ms\n\n",
               double(floor_bytes) / 1e6, read_floor_ms[0], read_floor_ms[1], threads, double(out_bytes) / 1e6,
               rw_floor_ms[0], rw_floor_ms[1]);
-  std::printf("paired (a read-floor pass, then a frame of the default on %d threads, %d rounds): of floor median %.2f,\n"
-              "  quartiles %.2f-%.2f (the goal: >= 0.70)\n\n",
-              threads, kPairedRounds, paired_median, paired_q1, paired_q3);
+  std::printf("paired (a read-floor pass, a read+write-floor pass, then a frame of the default on %d threads, %d rounds):\n"
+              "  of read floor median %.2f, quartiles %.2f-%.2f (the goal: >= 0.70)\n"
+              "  of read+write floor median %.2f, quartiles %.2f-%.2f\n"
+              "  read floor / read+write floor (the most of the read floor a frame that writes its images can reach)"
+              " median %.2f, quartiles %.2f-%.2f\n"
+              "  (medians: read floor %.2f ms, read+write floor %.2f ms, frame %.2f ms)\n\n",
+              threads, kPairedRounds, paired_median, paired_q1, paired_q3, paired_rw_median,
+              paired_rw[paired_rw.size() / 4], paired_rw[3 * paired_rw.size() / 4], paired_cap_median,
+              paired_cap[paired_cap.size() / 4], paired_cap[3 * paired_cap.size() / 4],
+              paired_floor_ms[paired_floor_ms.size() / 2], paired_rw_ms[paired_rw_ms.size() / 2],
+              paired_frame_ms[paired_frame_ms.size() / 2]);
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
   // threads) over the frame's time: 1 would be bound by the bytes alone. "of r+w": the same with
   // the alpha images' writes in the floor (the read part scaled, the write part as measured).
