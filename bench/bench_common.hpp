@@ -28,6 +28,16 @@ inline void keep(const T& value) {
   asm volatile("" : : "g"(&value) : "memory");
 }
 
+// The quartiles of a sample (the values at 1/4, 1/2 and 3/4 of it sorted; zeros when empty).
+struct Quartiles {
+  double q1 = 0, median = 0, q3 = 0;
+};
+inline Quartiles quartiles(std::vector<double> v) {
+  if (v.empty()) return {};
+  std::sort(v.begin(), v.end());
+  return {v[v.size() / 4], v[v.size() / 2], v[3 * v.size() / 4]};
+}
+
 // The word after `name` on the command line, or null when it is absent.
 inline const char* option(int argc, char** argv, const char* name) {
   for (int i = 1; i + 1 < argc; ++i)

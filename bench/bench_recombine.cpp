@@ -268,16 +268,13 @@ int main(int argc, char** argv) {
         sum_ms.push_back(rec.stats().ms_sum);
         before_ms.push_back(rec.stats().ms_total - rec.stats().ms_sum);
       }
-      std::sort(sum_ms.begin(), sum_ms.end());
-      std::sort(before_ms.begin(), before_ms.end());
-      std::printf("  sum pass median %.2f ms (before it %.3f ms), %llu tiles planned, %llu empty\n", sum_ms[sum_ms.size() / 2],
-                  before_ms[before_ms.size() / 2],
+      std::printf("  sum pass median %.2f ms (before it %.3f ms), %llu tiles planned, %llu empty\n",
+                  bench::quartiles(sum_ms).median, bench::quartiles(before_ms).median,
                   static_cast<unsigned long long>(rec.stats().tiles_planned),
                   static_cast<unsigned long long>(rec.stats().tiles_empty));
-      std::sort(ms.begin(), ms.end());
       std::printf("u8, %s, %s, %d thread(s): min %.2f ms, median %.2f ms over %d frames; %.1f MB streamed\n",
-                  rec.stats().kernel.c_str(), rec.stats().packed_layout ? "packed" : "contiguous", th, ms.front(),
-                  ms[ms.size() / 2], profile, double(rec.stats().bytes_read) / 1e6);
+                  rec.stats().kernel.c_str(), rec.stats().packed_layout ? "packed" : "contiguous", th,
+                  *std::min_element(ms.begin(), ms.end()), bench::quartiles(ms).median, profile, double(rec.stats().bytes_read) / 1e6);
     }
     return 0;
   }
@@ -427,15 +424,17 @@ int main(int argc, char** argv) {
       (write ? rw_floor_ms : read_floor_ms)[k] =
           traffic_floor_ms(src.data(), floor_bytes, dst.data(), write ? out_bytes : 0, k == 0 ? 1 : threads);
 
-  // The bandwidth goal, paired: one read-floor pass, then one frame of the default (u8,
-  // automatic kernel, packed, all threads), round after round, so that both see the same load on
-  // the host. Apart, best of 5 each, they were taken up to a minute apart, and this VM's speed
-  // drifts by +-30 % over minutes: the table's "of floor" moved 0.48-0.75 between runs.
+  // The bandwidth goal, paired: one read-floor pass, one read+write-floor pass, then one frame of
+  // the default (u8, automatic kernel, packed, all threads), round after round, so that all see
+  // the same load on the host. Apart, best of 5 each, they were taken up to a minute apart, and
+  // this VM's speed drifts by +-30 % over minutes: the table's "of floor" moved 0.48-0.75
+  // between runs. The frame must write its alpha images too, so read floor / read+write floor
+  // is the most of the read floor that any frame can reach.
   constexpr int kPairedRounds = 31;
-  // Each round also times the read + write floor: the frame must write its alpha images too, so
-  // read floor / (read + write floor) is the most of the read floor that any frame can reach.
-  std::vector<double> paired, paired_rw, paired_cap;  // floor / frame, r+w floor / frame, floor / r+w floor
-  std::vector<double> paired_frame_ms, paired_floor_ms, paired_rw_ms;
+  struct PairedRound {
+    double floor_ms, rw_ms, frame_ms;
+  };
+  std::vector<PairedRound> rounds;
   {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     RecombineOptions o;
@@ -448,20 +447,23 @@ int main(int argc, char** argv) {
       const double rw_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), out_bytes, threads, 1);
       const auto t0 = std::chrono::steady_clock::now();
       rec.run((round & 1) ? sky2 : sky);
-      const double frame_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-      paired.push_back(floor_ms / frame_ms);
-      paired_rw.push_back(rw_ms / frame_ms);
-      paired_cap.push_back(floor_ms / rw_ms);
-      paired_frame_ms.push_back(frame_ms);
-      paired_floor_ms.push_back(floor_ms);
-      paired_rw_ms.push_back(rw_ms);
+      rounds.push_back({floor_ms, rw_ms, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count()});
     }
-    for (auto* v : {&paired, &paired_rw, &paired_cap, &paired_frame_ms, &paired_floor_ms, &paired_rw_ms})
-      std::sort(v->begin(), v->end());
   }
-  const double paired_median = paired[paired.size() / 2], paired_q1 = paired[paired.size() / 4],
-               paired_q3 = paired[3 * paired.size() / 4];
-  const double paired_rw_median = paired_rw[paired_rw.size() / 2], paired_cap_median = paired_cap[paired_cap.size() / 2];
+  const auto over_rounds = [&](double (*of)(const PairedRound&)) {
+    std::vector<double> v;
+    for (const PairedRound& r : rounds) v.push_back(of(r));
+    return bench::quartiles(std::move(v));
+  };
+  const bench::Quartiles of_read = over_rounds([](const PairedRound& r) { return r.floor_ms / r.frame_ms; }),
+                         of_rw = over_rounds([](const PairedRound& r) { return r.rw_ms / r.frame_ms; }),
+                         read_over_rw = over_rounds([](const PairedRound& r) { return r.floor_ms / r.rw_ms; }),
+                         paired_floor_ms = over_rounds([](const PairedRound& r) { return r.floor_ms; }),
+                         paired_rw_ms = over_rounds([](const PairedRound& r) { return r.rw_ms; }),
+                         paired_frame_ms = over_rounds([](const PairedRound& r) { return r.frame_ms; });
+  const auto quartiles_json = [](const bench::Quartiles& q) {
+    return nlohmann::ordered_json{{"median", q.median}, {"q1", q.q1}, {"q3", q.q3}};
+  };
 
   const double dense_ms = rows[0].ms;
   if (json_out) {
@@ -478,15 +480,11 @@ int main(int argc, char** argv) {
     j["read_floor_ms"] = {{"bytes", floor_bytes}, {"one_thread", read_floor_ms[0]}, {"all_threads", read_floor_ms[1]}};
     j["read_write_floor_ms"] = {{"bytes_read", floor_bytes}, {"bytes_written", out_bytes},
                                 {"one_thread", rw_floor_ms[0]}, {"all_threads", rw_floor_ms[1]}};
-    j["paired_of_read_floor"] = {{"threads", threads}, {"rounds", kPairedRounds}, {"median", paired_median},
-                                 {"q1", paired_q1}, {"q3", paired_q3}};
-    j["paired_of_read_write_floor"] = {{"median", paired_rw_median}, {"q1", paired_rw[paired_rw.size() / 4]},
-                                       {"q3", paired_rw[3 * paired_rw.size() / 4]}};
-    j["paired_medians_ms"] = {{"read_floor", paired_floor_ms[paired_floor_ms.size() / 2]},
-                              {"read_write_floor", paired_rw_ms[paired_rw_ms.size() / 2]},
-                              {"frame", paired_frame_ms[paired_frame_ms.size() / 2]}};
-    j["paired_read_over_read_write_floor"] = {{"median", paired_cap_median}, {"q1", paired_cap[paired_cap.size() / 4]},
-                                              {"q3", paired_cap[3 * paired_cap.size() / 4]}};
+    j["paired_of_read_floor"] = {{"threads", threads}, {"rounds", kPairedRounds}, {"median", of_read.median},
+                                 {"q1", of_read.q1}, {"q3", of_read.q3}};
+    j["paired_of_read_write_floor"] = quartiles_json(of_rw);
+    j["paired_medians_ms"] = {{"read_floor", paired_floor_ms.median}, {"read_write_floor", paired_rw_ms.median}, {"frame", paired_frame_ms.median}};
+    j["paired_read_over_read_write_floor"] = quartiles_json(read_over_rw);
     j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
@@ -526,11 +524,9 @@ int main(int argc, char** argv) {
               "  read floor / read+write floor (the most of the read floor a frame that writes its images can reach)"
               " median %.2f, quartiles %.2f-%.2f\n"
               "  (medians: read floor %.2f ms, read+write floor %.2f ms, frame %.2f ms)\n\n",
-              threads, kPairedRounds, paired_median, paired_q1, paired_q3, paired_rw_median,
-              paired_rw[paired_rw.size() / 4], paired_rw[3 * paired_rw.size() / 4], paired_cap_median,
-              paired_cap[paired_cap.size() / 4], paired_cap[3 * paired_cap.size() / 4],
-              paired_floor_ms[paired_floor_ms.size() / 2], paired_rw_ms[paired_rw_ms.size() / 2],
-              paired_frame_ms[paired_frame_ms.size() / 2]);
+              threads, kPairedRounds, of_read.median, of_read.q1, of_read.q3, of_rw.median, of_rw.q1, of_rw.q3,
+              read_over_rw.median, read_over_rw.q1, read_over_rw.q3, paired_floor_ms.median, paired_rw_ms.median,
+              paired_frame_ms.median);
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
   // threads) over the frame's time: 1 would be bound by the bytes alone. "of r+w": the same with
   // the alpha images' writes in the floor (the read part scaled, the write part as measured).

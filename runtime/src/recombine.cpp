@@ -1325,14 +1325,15 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     thread_local std::vector<UsedEntry> list;
     list.clear();
     const float* values = impl_->strip_values[j].data();
-    for (std::uint32_t k = b; k < e && !planned_tile; ++k) {  // the other tiles' entry lists
-      const TileEntry& en = pv.entries[k];
-      if (!f.use[en.cell]) continue;
-      const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
-      list.push_back({pv.data + en.offset, values + first, packed ? impl_->packed[j].offset.data() + first : nullptr,
-                      {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
-                      en.layer});
-    }
+    if (!planned_tile)  // the other tiles sum from per-entry lists
+      for (std::uint32_t k = b; k < e; ++k) {
+        const TileEntry& en = pv.entries[k];
+        if (!f.use[en.cell]) continue;
+        const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
+        list.push_back({pv.data + en.offset, values + first, packed ? impl_->packed[j].offset.data() + first : nullptr,
+                        {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
+                        en.layer});
+      }
     const float floor_den = 1e-6f * (f.den[0] + f.den[1] + f.den[2] + f.sun[0] + f.sun[1] + f.sun[2]) / 3;
     const float lit_default = f.sun_on && !f.proxy_sun ? 1.f : 0.f;
     // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
