@@ -4,6 +4,7 @@
 // Errors are against an fp64 sum over the unquantised bake; bandwidth against memcpy.
 // Also: bake rays/s with Embree packets vs one rtcOccluded1 per ray.
 //   bench_recombine [--samples N] [--threads N] [--json]
+//   bench_recombine --decompose N [--json]: where the default frame's time goes (N rounds of blocks)
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -276,6 +277,83 @@ int main(int argc, char** argv) {
                   rec.stats().kernel.c_str(), rec.stats().packed_layout ? "packed" : "contiguous", th,
                   *std::min_element(ms.begin(), ms.end()), bench::quartiles(ms).median, profile, double(rec.stats().bytes_read) / 1e6);
     }
+    return 0;
+  }
+
+  // --decompose N: where the default frame's time goes. N rounds; in each, a block of frames of
+  // the default (u8, automatic kernel, packed, all threads), then a block of each RecombineProbe
+  // (parts of the work left out), then blocks of read-floor, read+write-floor and write-floor
+  // passes. Blocks, not single frames in turn: interleaved, each probe found its tile
+  // directories and plans evicted by the others' traffic and waited on them (the per-tile work
+  // alone took 2.3 ms so, 0.18 ms back to back), while the full frame hides those misses behind
+  // its stream. Medians over all rounds, in ms, of each block's frames after two unrecorded.
+  if (const int decompose = int_arg(argc, argv, "--decompose", 0); decompose > 0) {
+    const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
+    const RecombineProbe probes[] = {RecombineProbe::full, RecombineProbe::loads_only_sums, RecombineProbe::no_loads,
+                                     RecombineProbe::loads_only, RecombineProbe::bookkeeping_only};
+    std::vector<std::unique_ptr<Recombiner>> recs;
+    for (const RecombineProbe p : probes) {
+      RecombineOptions o;
+      o.sun = false;
+      o.threads = threads;
+      o.probe = p;
+      recs.push_back(std::make_unique<Recombiner>(store, o));
+      recs.back()->run(sky2);
+    }
+    const std::size_t read_bytes = recs[0]->stats().bytes_read & ~std::size_t(63);
+    const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
+    std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
+    constexpr std::size_t kParts = std::size(probes), kFloors = 3;
+    constexpr int kBlock = 10, kUnrecorded = 2;
+    std::vector<std::vector<double>> ms(kParts + kFloors);
+    for (int round = 0; round < decompose; ++round) {
+      std::fprintf(stderr, "\rdecompose: round %d of %d", round + 1, decompose);
+      for (std::size_t p = 0; p < kParts + kFloors; ++p)
+        for (int f = 0; f < kBlock; ++f) {
+          double t_ms;
+          if (p < kParts) {
+            const auto t0 = std::chrono::steady_clock::now();
+            recs[p]->run((f & 1) ? sky2 : sky);
+            t_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+          } else {
+            t_ms = traffic_floor_ms(src.data(), p == kParts + 2 ? 0 : read_bytes, dst.data(),
+                                    p == kParts ? 0 : out_bytes, threads, 1);
+          }
+          if (f >= kUnrecorded) ms[p].push_back(t_ms);
+        }
+    }
+    std::vector<double> med;
+    for (const auto& v : ms) med.push_back(bench::quartiles(v).median);
+    const double full = med[0], no_sums = med[1], no_loads = med[2], loads_only = med[3], books = med[4];
+    if (json_out) {
+      nlohmann::ordered_json j;
+      j["threads"] = threads;
+      j["rounds"] = decompose;
+      j["bytes_read"] = read_bytes;
+      j["bytes_written"] = out_bytes;
+      nlohmann::ordered_json m;
+      for (std::size_t p = 0; p < kParts; ++p) m[to_string(probes[p])] = med[p];
+      m["read_floor"] = med[kParts];
+      m["read_write_floor"] = med[kParts + 1];
+      m["write_floor"] = med[kParts + 2];
+      j["median_ms"] = m;
+      std::printf("%s\n", j.dump(2).c_str());
+      return 0;
+    }
+    std::printf("where the default frame's time goes (u8, %s, packed, %d threads; %d rounds of %d-frame blocks, medians in ms):\n",
+                recs[0]->stats().kernel.c_str(), threads, decompose, kBlock - kUnrecorded);
+    std::printf("  full frame                                          %6.2f\n", full);
+    std::printf("  loads only in the sums (no multiply-adds)           %6.2f   the arithmetic beyond them: %5.2f\n",
+                no_sums, full - no_sums);
+    std::printf("  no loads (constants, alpha, image writes)           %6.2f   the loads beyond them:      %5.2f\n",
+                no_loads, full - no_loads);
+    std::printf("  loads only (no alpha, no image writes)              %6.2f   alpha and writes beyond:    %5.2f\n",
+                loads_only, no_sums - loads_only);
+    std::printf("  neither (per-tile and per-strip work)               %6.2f\n", books);
+    std::printf("  floors: read %.1f MB %.2f, read + write (%.1f MB written) %.2f, write alone %.2f\n", double(read_bytes) / 1e6,
+                med[kParts], double(out_bytes) / 1e6, med[kParts + 1], med[kParts + 2]);
+    std::printf("  so: loads alone over the read floor %.2f; alpha and writes alone %.2f (the write floor %.2f)\n",
+                loads_only - books - med[kParts], no_loads - books, med[kParts + 2]);
     return 0;
   }
 

@@ -589,6 +589,62 @@ TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
   }
 }
 
+// The benchmark's probes (RecombineProbe, bench_recombine --decompose) leave out what they name
+// and nothing else: they visit the same plans (the same strips counted); without alpha the
+// images stay as they were built (0); with the streamed sums taken as 0, alpha is what the
+// constant strips alone give, never more than the full frame's. They need the packed layout.
+TEST(Recombine, ProbesLeaveOutWhatTheyNameOnly) {
+  if (!kernel_supported(RecombineKernel::avx2)) GTEST_SKIP() << "the probes act on the SIMD kernels' packed layout";
+  const Dome dome = Dome::geodesic(4);
+  const Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 0.125);
+  BakeOptions bo;
+  bo.samples_per_cell = 4;
+  bo.tile_size = 16;
+  const Basis basis = bake(scene, dome, bo);
+  const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
+  const SkyFrame sky = fixture().sky_of(radiance);
+  std::uint64_t tiles = 0;
+  for (const BakedPlane& p : basis.planes) tiles += std::uint64_t(p.tiles_x) * std::uint64_t(p.tiles_y);
+  RecombineOptions o;
+  o.sun = false;
+  o.negligible_relative = 0;  // every cell used: every stored tile takes its plan
+  Recombiner full(store, o);
+  const std::vector<PlaneImage> want = full.run(sky);
+  const RecombineStats fs = full.stats();
+  ASSERT_GT(fs.tiles_planned, 0u);
+  ASSERT_EQ(fs.tiles_planned + fs.tiles_empty, tiles);
+  for (const RecombineProbe p : {RecombineProbe::loads_only_sums, RecombineProbe::no_loads, RecombineProbe::loads_only,
+                                 RecombineProbe::bookkeeping_only}) {
+    o.probe = p;
+    Recombiner rec(store, o);
+    const std::vector<PlaneImage>& got = rec.run(sky);
+    const RecombineStats& st = rec.stats();
+    EXPECT_EQ(st.tiles_planned, fs.tiles_planned) << to_string(p);
+    EXPECT_EQ(st.strips_streamed, fs.strips_streamed) << to_string(p);
+    EXPECT_EQ(st.strips_constant, fs.strips_constant) << to_string(p);
+    EXPECT_EQ(st.strips_zero, fs.strips_zero) << to_string(p);
+    EXPECT_EQ(st.bytes_read, fs.bytes_read) << to_string(p);
+    ASSERT_EQ(got.size(), want.size());
+    const bool alpha = p == RecombineProbe::loads_only_sums || p == RecombineProbe::no_loads;
+    std::uint64_t less = 0;
+    for (std::size_t j = 0; j < got.size(); ++j)
+      for (std::size_t k = 0; k < got[j].alpha_unorm16.size(); ++k) {
+        if (!alpha) {
+          ASSERT_EQ(got[j].alpha_unorm16[k], 0u) << to_string(p) << " plane " << j << " value " << k;
+          continue;
+        }
+        ASSERT_LE(got[j].alpha_unorm16[k], want[j].alpha_unorm16[k]) << to_string(p) << " plane " << j << " value " << k;
+        less += got[j].alpha_unorm16[k] < want[j].alpha_unorm16[k];
+      }
+    if (alpha) {
+      EXPECT_GT(less, 0u) << to_string(p) << ": the streamed strips' share is missing somewhere";
+    }
+  }
+  o.probe = RecombineProbe::no_loads;
+  o.packed_layout = false;
+  EXPECT_THROW(o.validate(), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace skyshade::runtime
 

@@ -107,6 +107,17 @@ std::string to_string(RecombineKernel k) {
   return "?";
 }
 
+std::string to_string(RecombineProbe p) {
+  switch (p) {
+    case RecombineProbe::full: return "full";
+    case RecombineProbe::loads_only_sums: return "loads_only_sums";
+    case RecombineProbe::no_loads: return "no_loads";
+    case RecombineProbe::loads_only: return "loads_only";
+    case RecombineProbe::bookkeeping_only: return "bookkeeping_only";
+  }
+  return "?";
+}
+
 RecombineKernel parse_recombine_kernel(const std::string& name) {
   for (const RecombineKernel k : {RecombineKernel::automatic, RecombineKernel::scalar, RecombineKernel::avx2, RecombineKernel::avx512})
     if (name == to_string(k)) return k;
@@ -123,6 +134,9 @@ void RecombineOptions::validate() const {
     throw InvalidArgument("sun_edge_samples must be in [1, 1024], got " + std::to_string(sun_edge_samples));
   if (!(sun_reuse_texels >= 0 && sun_reuse_texels <= 10))
     throw InvalidArgument("sun_reuse_texels must be in [0, 10], got " + format_value(sun_reuse_texels));
+  if (probe != RecombineProbe::full && (!packed_layout || kernel == RecombineKernel::scalar))
+    throw InvalidArgument("probe " + to_string(probe) +
+                          " acts on the SIMD kernels' packed layout: set packed_layout and a kernel other than scalar");
   if (!kernel_supported(kernel))
     throw InvalidArgument("kernel " + to_string(kernel) +
                           " was asked for but this CPU lacks it (AVX2 + FMA + F16C; AVX-512F for avx512): use automatic or scalar");
@@ -691,14 +705,30 @@ void sum_tile(Quantisation q, std::size_t bpv, std::size_t T2, const std::vector
   tally.constant += constant_strips;
 }
 
+// RecombineProbe's stand-in for a streamed run's sums: its bytes read once, 64 at a time, into
+// two independent xors (so that the loads, not a chain, bound it), left in sink[0..7].
+__attribute__((target("avx2"))) void read_run_once(const std::uint8_t* run, std::size_t bytes, float* sink) {
+  __m256i a = _mm256_setzero_si256(), b = a;
+  for (std::size_t i = 0; i + 64 <= bytes; i += 64) {
+    a = _mm256_xor_si256(a, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(run + i)));
+    b = _mm256_xor_si256(b, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(run + i + 32)));
+  }
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(sink), _mm256_xor_si256(a, b));
+}
+
 // sum_tile for a tile of the packed layout whose entries are all used: k_local holds the
 // `entries` entries' weights (3 per entry, in tile order), emit as for sum_tile.
 template <std::size_t S, typename Emit>
 void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const PackedStrips& pk, std::size_t tile,
                       const float* k_local, std::size_t entries, const float den0[3], RecombineKernel kernel,
-                      StripTally& tally, Emit&& emit) {
+                      RecombineProbe probe, StripTally& tally, Emit&& emit) {
   alignas(64) float acc[6][S];
   const std::size_t chunk = 64 * bpv;
+  const bool load_runs = probe != RecombineProbe::no_loads && probe != RecombineProbe::bookkeeping_only;
+  const bool sums = probe == RecombineProbe::full;
+  const bool alpha = probe != RecombineProbe::loads_only && probe != RecombineProbe::bookkeeping_only;
+  if (!sums) std::fill_n(&acc[0][0], 6 * S, 0.f);  // the probes' alpha pass reads defined sums
+  alignas(32) float sink[8] = {};
   // The weights are read through the plan's member list; the proxy layer's negated once.
   thread_local std::vector<float> k_negated;
   bool negated_ready = false;
@@ -717,6 +747,11 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
       if (n == 0) continue;
       tally.general += n;
       streamed[layer] = true;
+      if (!sums) {
+        if (load_runs) read_run_once(pk.base + plan.region, n * S * bpv, sink);
+        __asm__ volatile("" : : "r"(sink) : "memory");
+        continue;
+      }
       const float* kk = k_local;
       if (layer == 1) {  // the proxy's share leaves the denominator
         if (!negated_ready) {
@@ -731,6 +766,11 @@ void sum_tile_planned(Quantisation q, std::size_t bpv, std::size_t strips, const
     }
     const float num_c[3] = {constant[0][0], constant[0][1], constant[0][2]};
     const float den_c[3] = {den0[0] - constant[1][0], den0[1] - constant[1][1], den0[2] - constant[1][2]};
+    if (!alpha) {  // (the constants kept live)
+      sink[0] += num_c[0] + num_c[1] + num_c[2] + den_c[0] + den_c[1] + den_c[2];
+      __asm__ volatile("" : : "r"(sink) : "memory");
+      continue;
+    }
     emit(strip * S, streamed[0] ? &acc[0][0] : nullptr, streamed[1] ? &acc[3][0] : nullptr, num_c, den_c);
   }
 }
@@ -1415,7 +1455,7 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
     const PackedStrips::Plan* pk_plan = packed ? pk->plan.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
     if (planned_tile) {
       sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), e - b, f.den,
-                            kernel, tally, emit);
+                            kernel, options_.probe, tally, emit);
       planned.fetch_add(1, std::memory_order_relaxed);
     } else if (strip == 256)
       sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
