@@ -468,7 +468,7 @@ TEST(Recombine, SunMaskIsKeptWhileTheSunStandsStill) {
   EXPECT_EQ(rec.stats().sun_masks_reused, 0u);
   SkyFrame cloudier = sky;
   for (auto& s : cloudier.S_rgb) s[0] *= 1.3;  // the cells change, the sun does not
-  const std::vector<std::uint16_t> kept = rec.run(cloudier)[0].alpha_unorm16;
+  const auto kept = rec.run(cloudier)[0].alpha_unorm16;
   EXPECT_EQ(rec.stats().sun_rays, 0u);
   EXPECT_EQ(rec.stats().sun_masks_reused, 1u);
   RecombineOptions fresh_options;
@@ -549,8 +549,9 @@ TEST(Recombine, PackedLayoutIsBitIdenticalToContiguous) {
 
 // The AVX-512 path (weights through the plan's member list, alpha fused with the interleave,
 // non-temporal image writes) gives the floats the AVX2 path does, on tiles that overhang the
-// plane (46 texels: 16 + 16 + 14, and one 64-tile 46 wide), with a proxy, with the sun and
-// without (the sun-masked tiles take the unfused path), on every quantisation.
+// plane (46 texels: 16 + 16 + 14, and one 64-tile 46 wide) and on rows of whole cache lines,
+// which it writes from the registers (96 texels: 64-tiles 64 and 32 wide), with a proxy, with
+// the sun and without (the sun-masked tiles take the unfused path), on every quantisation.
 TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
   if (!kernel_supported(RecombineKernel::avx512)) GTEST_SKIP() << "this CPU has no AVX-512";
   const Dome dome = Dome::geodesic(4);
@@ -560,14 +561,14 @@ TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
   sunny.sun_dir_enu = Eigen::Vector3d(-0.5, 0.3, 0.8).normalized();
   sunny.sun_illuminance_lux = 50;
   for (const bool proxy : {false, true})
-  for (const int tile : {16, 64}) {
-    Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 6.0 / 46);
+  for (const auto& [tile, columns] : {std::pair{16, 46}, std::pair{64, 46}, std::pair{64, 96}}) {
+    Scene scene = test::box_scene({-1, -1, 0}, {1, 1, 2.5}, 3, 6.0 / columns);
     if (proxy) scene.proxy_enu = box_mesh({2.2, -3, 0}, {2.6, 3, 1.5});  // streamed denominators
     BakeOptions bo;
     bo.samples_per_cell = 2;
     bo.tile_size = tile;
     const Basis basis = bake(scene, dome, bo);
-    ASSERT_EQ(basis.planes[0].plane.columns(), 46);
+    ASSERT_EQ(basis.planes[0].plane.columns(), columns);
     for (const Quantisation q : {Quantisation::u8, Quantisation::u16, Quantisation::fp16, Quantisation::f32})
       for (const SkyFrame* s : {static_cast<const SkyFrame*>(&sky), static_cast<const SkyFrame*>(&sunny)})
         for (const bool packed : {true, false}) {
@@ -583,7 +584,7 @@ TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
           const std::vector<PlaneImage>& b = wide.run(*s);
           EXPECT_EQ(wide.stats().kernel, "avx512");
           EXPECT_GT(wide.stats().strips_streamed, 0u);
-          EXPECT_EQ(a[0].alpha_unorm16, b[0].alpha_unorm16) << "tile " << tile << " " << to_string(q) << (o.sun ? " sun" : "")
+          EXPECT_EQ(a[0].alpha_unorm16, b[0].alpha_unorm16) << "tile " << tile << ", " << columns << " columns " << to_string(q) << (o.sun ? " sun" : "")
                                                     << (packed ? " packed" : " contiguous") << (proxy ? " proxy" : "");
         }
   }

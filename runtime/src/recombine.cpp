@@ -525,7 +525,9 @@ __attribute__((target("avx512f,avx2,fma"))) inline __m512i unorm16_lanes(__m512 
 }
 
 // out[3t + c] for the 16 texels of r, g, b (unorm16 in int32 lanes): two permutes per 16
-// outputs (r with g, then b), then narrowed to 16 bits.
+// outputs (r with g, then b), then narrowed to 16 bits. kStream: written with non-temporal
+// stores (out then 32-byte aligned; the caller must _mm_sfence() as for copy_stream).
+template <bool kStream = false>
 __attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m512i r, __m512i g, __m512i b,
                                                                           std::uint16_t* out) {
   alignas(64) static constexpr std::int32_t idx_rg[3][16] = {
@@ -538,8 +540,11 @@ __attribute__((target("avx512f,avx2,fma"))) inline void interleave16_avx512(__m5
       {26, 1, 2, 27, 4, 5, 28, 7, 8, 29, 10, 11, 30, 13, 14, 31}};
   for (int j = 0; j < 3; ++j) {
     const __m512i rg = _mm512_permutex2var_epi32(r, _mm512_load_si512(idx_rg[j]), g);
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + 16 * j),
-                        _mm512_cvtepi32_epi16(_mm512_permutex2var_epi32(rg, _mm512_load_si512(idx_b[j]), b)));
+    const __m256i rgb = _mm512_cvtepi32_epi16(_mm512_permutex2var_epi32(rg, _mm512_load_si512(idx_b[j]), b));
+    if constexpr (kStream)
+      _mm256_stream_si256(reinterpret_cast<__m256i*>(out + 16 * j), rgb);
+    else
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + 16 * j), rgb);
   }
 }
 
@@ -575,8 +580,13 @@ __attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
   const __m512 sun_v[3] = {_mm512_set1_ps(sun[0]), _mm512_set1_ps(sun[1]), _mm512_set1_ps(sun[2])};
   const __m512 nc[3] = {_mm512_set1_ps(num_c[0]), _mm512_set1_ps(num_c[1]), _mm512_set1_ps(num_c[2])};
   const __m512 iv[3] = {_mm512_set1_ps(inv[0]), _mm512_set1_ps(inv[1]), _mm512_set1_ps(inv[2])};
+  // Rows of whole cache lines (32 texels are 3 lines; the images are CacheLineAllocator-aligned)
+  // are written from the registers; others through tmp and copy_stream.
+  const bool direct = reinterpret_cast<std::uintptr_t>(out) % 64 == 0 && out_row_values * sizeof(std::uint16_t) % 64 == 0 &&
+                      cw % 32 == 0;
   for (int r = 0; r < rows; ++r) {
     const std::size_t base = static_cast<std::size_t>(r) * T;
+    std::uint16_t* row = out + static_cast<std::size_t>(r) * out_row_values;
     for (std::size_t t = 0; t < cw; t += 16) {
       __m512i a[3];
       for (std::size_t c = 0; c < 3; ++c) {
@@ -584,9 +594,12 @@ __attribute__((target("avx512f,avx2,fma"))) void alpha_rows_stream_avx512(
         const __m512 nn = _mm512_fmadd_ps(sun_v[c], zero, sum);  // as alpha_strip_avx2 (a NaN sun stays NaN -> 0)
         a[c] = unorm16_lanes(_mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(nn, iv[c]), zero), one));
       }
-      interleave16_avx512(a[0], a[1], a[2], tmp + 3 * t);
+      if (direct)
+        interleave16_avx512<true>(a[0], a[1], a[2], row + 3 * t);
+      else
+        interleave16_avx512(a[0], a[1], a[2], tmp + 3 * t);
     }
-    copy_stream(tmp, out + static_cast<std::size_t>(r) * out_row_values, 3 * cw);
+    if (!direct) copy_stream(tmp, row, 3 * cw);
   }
 }
 #pragma GCC diagnostic pop

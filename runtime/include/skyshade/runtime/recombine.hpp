@@ -6,7 +6,9 @@
 // texels resampled over texel and disc (the penumbra), and kept while the sun stands still.
 #include <array>
 #include <cstdint>
+#include <cstddef>
 #include <memory>
+#include <new>
 #include <string>
 #include <vector>
 
@@ -92,6 +94,23 @@ struct RecombineStats {
   std::uint64_t tiles_planned = 0;  // packed tiles with every cell used: summed from their plan
 };
 
+// Storage aligned to a cache line (64 bytes), for the alpha images: each 64-texel row of a tile
+// (384 bytes) then covers whole lines, so the non-temporal writes need no ordinary stores at
+// its ends (a misaligned row left a partial line at each, read for ownership and shared with
+// the neighbouring tile's row).
+template <typename T>
+struct CacheLineAllocator {
+  using value_type = T;
+  static constexpr std::align_val_t kAlignment{64};
+  CacheLineAllocator() = default;
+  template <typename U>
+  CacheLineAllocator(const CacheLineAllocator<U>&) noexcept {}
+  T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), kAlignment)); }
+  void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, kAlignment); }
+  template <typename U>
+  bool operator==(const CacheLineAllocator<U>&) const noexcept { return true; }
+};
+
 // alpha of one plane, stored as unorm16 (value / 65535): half the bytes of float, which the
 // frame writes every time (8 planes of 512 x 512: 12.6 MB instead of 25.2), and the texture
 // format the compositor samples directly. Rounding to nearest costs at most 0.5 / 65535 =
@@ -99,7 +118,7 @@ struct RecombineStats {
 struct PlaneImage {
   static constexpr float kUnorm = 65535.f;
   int columns = 0, rows = 0;
-  std::vector<std::uint16_t> alpha_unorm16;  // rows x columns x 3, row-major (row = v), interleaved R, G, B
+  std::vector<std::uint16_t, CacheLineAllocator<std::uint16_t>> alpha_unorm16;  // rows x columns x 3, row-major (row = v), interleaved R, G, B
   float value(std::size_t k) const { return static_cast<float>(alpha_unorm16[k]) / kUnorm; }
   float at(int column, int row, int c) const {
     return value((static_cast<std::size_t>(row) * static_cast<std::size_t>(columns) + static_cast<std::size_t>(column)) * 3 +
