@@ -193,6 +193,9 @@ int main(int argc, char** argv) {
   const int threads = int_arg(argc, argv, "--threads", hw);
   const luminance::Dome dome = luminance::Dome::geodesic(8);
   const Scene scene = reference_scene();
+  // The frame's alpha images (8 x 512 x 512 texels x 3 unorm16 values, 12.6 MB, which every
+  // variant writes): the write part of the floors.
+  const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
   std::fprintf(stderr, "pagoda %zu triangles, %zu planes of 512x512, %s (%zu cells), %d samples/cell, %d threads\n",
                scene.model.triangles.size(), scene.planes.size(), dome.spec().c_str(), dome.size(), samples, threads);
 
@@ -301,7 +304,6 @@ int main(int argc, char** argv) {
       recs.back()->run(sky2);
     }
     const std::size_t read_bytes = recs[0]->stats().bytes_read & ~std::size_t(63);
-    const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
     std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
     constexpr std::size_t kParts = std::size(probes), kFloors = 3;
     constexpr int kBlock = 10, kUnrecorded = 2;
@@ -493,9 +495,8 @@ int main(int argc, char** argv) {
   const double memcpy_s = bench::best_time_s([&] { std::memcpy(dst.data(), src.data(), src.size()); bench::keep(dst); }, 3);
   const double memcpy_gbs = double(src.size()) / memcpy_s / 1e9;
   const std::size_t floor_bytes = std::min<std::size_t>(src.size(), u8_stats.bytes_read) & ~std::size_t(63);
-  // The read + write floor: the same reads, and the frame's alpha images (8 x 512 x 512 texels
-  // x 3 unorm16 values, 12.6 MB, which every variant writes) written once with non-temporal stores.
-  const std::size_t out_bytes = scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
+  // The read + write floor: the same reads, and the alpha images (out_bytes) written once with
+  // non-temporal stores.
   double read_floor_ms[2] = {0, 0}, rw_floor_ms[2] = {0, 0};
   for (const int k : {0, 1})
     for (const bool write : {false, true})

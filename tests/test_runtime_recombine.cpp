@@ -594,6 +594,8 @@ TEST(Recombine, Avx512PathIsBitIdenticalToAvx2OnOverhangingTiles) {
 // and nothing else: they visit the same plans (the same strips counted); without alpha the
 // images stay as they were built (0); with the streamed sums taken as 0, alpha is what the
 // constant strips alone give, never more than the full frame's. They need the packed layout.
+// Skipped without AVX2: there no SIMD kernel, hence no packed layout, exists for them to act on
+// (the Recombiner refuses them, as the end of this test checks where it can).
 TEST(Recombine, ProbesLeaveOutWhatTheyNameOnly) {
   if (!kernel_supported(RecombineKernel::avx2)) GTEST_SKIP() << "the probes act on the SIMD kernels' packed layout";
   const Dome dome = Dome::geodesic(4);
@@ -641,9 +643,15 @@ TEST(Recombine, ProbesLeaveOutWhatTheyNameOnly) {
       EXPECT_GT(less, 0u) << to_string(p) << ": the streamed strips' share is missing somewhere";
     }
   }
+  // Where the packed layout is not used, a probe would act on nothing: refused, by validate()
+  // for the options alone, by the Recombiner for tiles that take the portable strips (12 x 12).
   o.probe = RecombineProbe::no_loads;
   o.packed_layout = false;
   EXPECT_THROW(o.validate(), InvalidArgument);
+  o.packed_layout = true;
+  bo.tile_size = 12;
+  const BasisStore portable = BasisStore::from_bytes(serialise_basis(bake(scene, dome, bo), Quantisation::u8));
+  EXPECT_THROW(Recombiner(portable, o), InvalidArgument);
 }
 
 }  // namespace

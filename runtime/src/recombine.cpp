@@ -1016,7 +1016,13 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
   impl_->sun_masks.resize(store.planes());
   impl_->pool = std::make_unique<WorkerPool>(resolve_threads(options_.threads));
   const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
-  if (options_.packed_layout && resolve_kernel(options_.kernel, strip_length(T2)) != RecombineKernel::scalar)
+  const bool pack = options_.packed_layout && resolve_kernel(options_.kernel, strip_length(T2)) != RecombineKernel::scalar;
+  // validate() refuses a probe with the scalar kernel asked for; here also where automatic
+  // found no SIMD kernel or the tiles need the portable strips: the probe would act on nothing.
+  if (options_.probe != RecombineProbe::full && !pack)
+    throw InvalidArgument("probe " + to_string(options_.probe) + " acts on the SIMD kernels' packed layout, which tile size " +
+                          std::to_string(store.tile_size()) + " on this CPU does not use (it needs AVX2 and tiles a multiple of 16)");
+  if (pack)
     for (std::size_t j = 0; j < store.planes(); ++j)
       impl_->packed.push_back(pack_strips(store, store.plane(j), impl_->strip_values[j]));
 }
