@@ -119,9 +119,13 @@ struct Row {
 // Recombiner's caller does: a third thread waiting in join() on 2 vCPUs took a core from a
 // reader at the start and a wake-up at the end (measured in one process, 8 rounds: single
 // passes ~10 % slower in the median, up to 44 %; best of 5 ~15 % slower).
+// Each line read also prefetches the one prefetch_ahead bytes on: the hardware prefetcher alone
+// leaves this machine's reads 15-30 % slower (2 threads, same 66.6 MB: ~1.0-1.2 ms plain against
+// ~0.8-0.9 with 16 KB ahead; 2-4 KB gain less, 32 KB as 16), and the floor is the fastest read
+// we can make, not the easiest (before 2026-12-14 it had no prefetch). 0: none.
 // Best of `passes`, in ms.
 double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
-                        int threads, int passes = 5) {
+                        int threads, int passes = 5, std::size_t prefetch_ahead = 16384) {
   const std::size_t nth = static_cast<std::size_t>(threads);
   const std::size_t lines = bytes / 64 / nth, out_lines = out_bytes / 64 / nth;
   std::vector<std::uint64_t> sums(nth, 0);
@@ -131,6 +135,7 @@ double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t
     __m128i a[4] = {_mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128()};
     std::size_t o = 0;
     for (std::size_t l = 0; l < lines; ++l) {
+      if (prefetch_ahead) _mm_prefetch(reinterpret_cast<const char*>(in + 4 * l) + prefetch_ahead, _MM_HINT_T0);
       for (int q = 0; q < 4; ++q) a[q] = _mm_add_epi64(a[q], _mm_loadu_si128(in + 4 * l + static_cast<std::size_t>(q)));
       if (o < out_lines && l * out_lines >= o * lines) {  // one output line per lines / out_lines read
         for (int q = 0; q < 4; ++q) _mm_stream_si128(out + 4 * o + static_cast<std::size_t>(q), a[q]);
@@ -305,7 +310,7 @@ int main(int argc, char** argv) {
     }
     const std::size_t read_bytes = recs[0]->stats().bytes_read & ~std::size_t(63);
     std::vector<std::uint8_t> src(512u << 20, 1), dst(512u << 20);
-    constexpr std::size_t kParts = std::size(probes), kFloors = 3;
+    constexpr std::size_t kParts = std::size(probes), kFloors = 4;
     constexpr int kBlock = 10, kUnrecorded = 2;
     std::vector<std::vector<double>> ms(kParts + kFloors);
     for (int round = 0; round < decompose; ++round) {
@@ -318,8 +323,9 @@ int main(int argc, char** argv) {
             recs[p]->run((f & 1) ? sky2 : sky);
             t_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
           } else {
-            t_ms = traffic_floor_ms(src.data(), p == kParts + 2 ? 0 : read_bytes, dst.data(),
-                                    p == kParts ? 0 : out_bytes, threads, 1);
+            t_ms = p == kParts + 3 ? traffic_floor_ms(src.data(), read_bytes, dst.data(), 0, threads, 1, 0)
+                                   : traffic_floor_ms(src.data(), p == kParts + 2 ? 0 : read_bytes, dst.data(),
+                                                      p == kParts ? 0 : out_bytes, threads, 1);
           }
           if (f >= kUnrecorded) ms[p].push_back(t_ms);
         }
@@ -338,6 +344,7 @@ int main(int argc, char** argv) {
       m["read_floor"] = med[kParts];
       m["read_write_floor"] = med[kParts + 1];
       m["write_floor"] = med[kParts + 2];
+      m["read_floor_no_prefetch"] = med[kParts + 3];
       j["median_ms"] = m;
       std::printf("%s\n", j.dump(2).c_str());
       return 0;
@@ -354,6 +361,7 @@ int main(int argc, char** argv) {
     std::printf("  neither (per-tile and per-strip work)               %6.2f\n", books);
     std::printf("  floors: read %.1f MB %.2f, read + write (%.1f MB written) %.2f, write alone %.2f\n", double(read_bytes) / 1e6,
                 med[kParts], double(out_bytes) / 1e6, med[kParts + 1], med[kParts + 2]);
+    std::printf("  (the read floor without its software prefetch, as before 2026-12-14: %.2f)\n", med[kParts + 3]);
     std::printf("  so: loads alone over the read floor %.2f; alpha and writes alone %.2f (the write floor %.2f)\n",
                 loads_only - books - med[kParts], no_loads - books, med[kParts + 2]);
     return 0;
