@@ -35,3 +35,7 @@ skyshade_bench(bench_shadows skyshade::runtime skyshade::luminance nlohmann_json
 # @anchor bench-session
 skyshade_bench(bench_session skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
                opencv_imgcodecs)
+# @anchor probe-overlap
+# Not a stage's benchmark: how much work this machine hides under a memory stream (the
+# recombination's bandwidth goal), docs/BENCHMARKS.md.
+skyshade_bench(probe_overlap)

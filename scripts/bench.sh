@@ -20,6 +20,8 @@ for b in "${names[@]}"; do
     # The end-to-end benchmark replays the demo session through the CLI (BENCHMARKS "Session").
     bench_session) build/release/bench/bench_session build/release/cli/skyshade fixtures/demo-session ;;
     bench_shadows) build/release/bench/bench_shadows --out out/shadows ;;
+    # Not a stage's benchmark (so not in `all`): how much work hides under a memory stream here.
+    probe_overlap) build/release/bench/probe_overlap ;;
     bench_*) [ -x "build/release/bench/$b" ] || { echo "no benchmark '$b' (have: ${all[*]})" >&2; exit 2; }
              "build/release/bench/$b" ;;
     *) echo "no benchmark '$b' (have: ${all[*]})" >&2; exit 2 ;;
