@@ -120,9 +120,9 @@ struct Row {
 // reader at the start and a wake-up at the end (measured in one process, 8 rounds: single
 // passes ~10 % slower in the median, up to 44 %; best of 5 ~15 % slower).
 // Each line read also prefetches the one prefetch_ahead bytes on: the hardware prefetcher alone
-// leaves this machine's reads 15-30 % slower (2 threads, same 66.6 MB: ~1.0-1.2 ms plain against
-// ~0.8-0.9 with 16 KB ahead; 2-4 KB gain less, 32 KB as 16), and the floor is the fastest read
-// we can make, not the easiest (before 2026-12-14 it had no prefetch). 0: none.
+// leaves this machine's reads 0-30 % slower (2 threads, same 66.6 MB: 1.05-1.15 ms plain against
+// 0.85-1.10 with 16 KB ahead; in a probe 2-4 KB gained less, 32 KB as 16), and the floor is the
+// fastest read we can make, not the easiest (before 2026-12-14 it had no prefetch). 0: none.
 // Best of `passes`, in ms.
 double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
                         int threads, int passes = 5, std::size_t prefetch_ahead = 16384) {
@@ -291,7 +291,7 @@ int main(int argc, char** argv) {
   // --decompose N: where the default frame's time goes. N rounds; in each, a block of frames of
   // the default (u8, automatic kernel, packed, all threads), then a block of each RecombineProbe
   // (parts of the work left out), then blocks of read-floor, read+write-floor and write-floor
-  // passes. Blocks, not single frames in turn: interleaved, each probe found its tile
+  // passes, and of the read floor without its software prefetch (the floor before 2026-12-14). Blocks, not single frames in turn: interleaved, each probe found its tile
   // directories and plans evicted by the others' traffic and waited on them (the per-tile work
   // alone took 2.3 ms so, 0.18 ms back to back), while the full frame hides those misses behind
   // its stream. Medians over all rounds, in ms, of each block's frames after two unrecorded.
