@@ -124,8 +124,9 @@ struct Row {
 // 0.85-1.10 with 16 KB ahead; in a probe 2-4 KB gained less, 32 KB as 16), and the floor is the
 // fastest read we can make, not the easiest (before 2026-12-14 it had no prefetch). 0: none.
 // Best of `passes`, in ms.
+constexpr std::size_t kFloorPrefetchBytes = 16384;
 double traffic_floor_ms(const std::uint8_t* src, std::size_t bytes, std::uint8_t* dst, std::size_t out_bytes,
-                        int threads, int passes = 5, std::size_t prefetch_ahead = 16384) {
+                        int threads, int passes = 5, std::size_t prefetch_ahead = kFloorPrefetchBytes) {
   const std::size_t nth = static_cast<std::size_t>(threads);
   const std::size_t lines = bytes / 64 / nth, out_lines = out_bytes / 64 / nth;
   std::vector<std::uint64_t> sums(nth, 0);
@@ -291,10 +292,10 @@ int main(int argc, char** argv) {
   // --decompose N: where the default frame's time goes. N rounds; in each, a block of frames of
   // the default (u8, automatic kernel, packed, all threads), then a block of each RecombineProbe
   // (parts of the work left out), then blocks of read-floor, read+write-floor and write-floor
-  // passes, and of the read floor without its software prefetch (the floor before 2026-12-14). Blocks, not single frames in turn: interleaved, each probe found its tile
-  // directories and plans evicted by the others' traffic and waited on them (the per-tile work
-  // alone took 2.3 ms so, 0.18 ms back to back), while the full frame hides those misses behind
-  // its stream. Medians over all rounds, in ms, of each block's frames after two unrecorded.
+  // passes, and of the read floor without its software prefetch (the floor before 2026-12-14).
+  // Blocks, not single frames in turn: interleaved, each probe found its tile directories and
+  // plans evicted by the others' traffic and waited on them (the per-tile work alone took
+  // 2.3 ms so, 0.18 ms back to back), while the full frame hides those misses behind its stream. Medians over all rounds, in ms, of each block's frames after two unrecorded.
   if (const int decompose = int_arg(argc, argv, "--decompose", 0); decompose > 0) {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     const RecombineProbe probes[] = {RecombineProbe::full, RecombineProbe::loads_only_sums, RecombineProbe::no_loads,
@@ -323,9 +324,11 @@ int main(int argc, char** argv) {
             recs[p]->run((f & 1) ? sky2 : sky);
             t_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
           } else {
-            t_ms = p == kParts + 3 ? traffic_floor_ms(src.data(), read_bytes, dst.data(), 0, threads, 1, 0)
-                                   : traffic_floor_ms(src.data(), p == kParts + 2 ? 0 : read_bytes, dst.data(),
-                                                      p == kParts ? 0 : out_bytes, threads, 1);
+            // floors in turn: read, read + write, write alone, read without prefetch
+            const std::size_t floor = p - kParts;
+            t_ms = traffic_floor_ms(src.data(), floor == 2 ? 0 : read_bytes, dst.data(),
+                                    floor == 1 || floor == 2 ? out_bytes : 0, threads, 1,
+                                    floor == 3 ? 0 : kFloorPrefetchBytes);
           }
           if (f >= kUnrecorded) ms[p].push_back(t_ms);
         }

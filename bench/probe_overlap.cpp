@@ -12,7 +12,8 @@
 //   +NT out, +out "both" that also writes 1792 bytes per chunk (the frame's 12.6 MB of alpha
 //                 images per 66.6 MB read), non-temporal or plain stores
 // overlap = (read + compute - both) / min(read, compute): 1 hides all of the smaller, 0 none.
-// Medians in ms of 12 passes per round, timed by each thread from a common start.
+// Medians in ms of 12 passes per mode and W, each pass timed by both threads from a common
+// start (the slower counts).
 //   probe_overlap [W ...]   (default: 20 40 100 400)
 #include <immintrin.h>
 
@@ -25,6 +26,8 @@
 #include <memory>
 #include <thread>
 #include <vector>
+
+#include "bench_common.hpp"
 
 namespace {
 
@@ -124,7 +127,7 @@ double pass_ms(const unsigned char* buf, unsigned char* out, Mode mode, int W) {
   go.store(true, std::memory_order_release);
   half(0);
   helper.join();
-  if (keep[0] == 1234.5f && keep[1] == 1234.5f) std::puts("");
+  skyshade::bench::keep(keep);
   return std::max(ms[0], ms[1]);
 }
 
@@ -158,8 +161,7 @@ int main(int argc, char** argv) {
     for (std::size_t k = 0; k < 7; ++k) {
       std::vector<double> v;
       for (int r = 0; r < 12; ++r) v.push_back(pass_ms(buf.data(), out, modes[k], W));
-      std::sort(v.begin(), v.end());
-      med[k] = v[v.size() / 2];
+      med[k] = skyshade::bench::quartiles(v).median;
     }
     const auto overlap = [&](double t) { return (med[0] + med[1] - t) / std::min(med[0], med[1]); };
     std::printf("%6d %8.2f %8.2f %8.2f %11.2f %8.2f   %13.2f %10.2f %7.2f   %8.2f %8.2f\n", W, med[0], med[1], med[2], med[3], med[4],
