@@ -525,6 +525,26 @@ int main(int argc, char** argv) {
     double floor_ms, rw_ms, frame_ms;
   };
   std::vector<PairedRound> rounds;
+  // The same rounds for the 16-bit stores, each against the floor for its own bytes (twice the
+  // u8 run's): how near the floor the kernel is when the reads, not the per-texel work, dominate.
+  struct PairedVariant {
+    Quantisation q;
+    std::unique_ptr<BasisStore> store;
+    std::unique_ptr<Recombiner> rec;
+    std::size_t bytes = 0;
+    std::vector<PairedRound> rounds;
+  };
+  std::vector<PairedVariant> wide;
+  for (const Quantisation q : {Quantisation::u16, Quantisation::fp16}) {
+    PairedVariant v{q, std::make_unique<BasisStore>(BasisStore::from_bytes(serialise_basis(basis, q))), nullptr, 0, {}};
+    RecombineOptions o;
+    o.sun = false;
+    o.threads = threads;
+    v.rec = std::make_unique<Recombiner>(*v.store, o);
+    v.rec->run(sky2);
+    v.bytes = std::min<std::size_t>(src.size(), v.rec->stats().bytes_read) & ~std::size_t(63);
+    wide.push_back(std::move(v));
+  }
   {
     const BasisStore store = BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8));
     RecombineOptions o;
@@ -532,19 +552,24 @@ int main(int argc, char** argv) {
     o.threads = threads;
     Recombiner rec(store, o);
     rec.run(sky2);
-    for (int round = 0; round < kPairedRounds; ++round) {
-      const double floor_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), 0, threads, 1);
-      const double rw_ms = traffic_floor_ms(src.data(), floor_bytes, dst.data(), out_bytes, threads, 1);
+    const auto paired = [&](Recombiner& r, std::size_t bytes, int round) {
+      const double floor_ms = traffic_floor_ms(src.data(), bytes, dst.data(), 0, threads, 1);
+      const double rw_ms = traffic_floor_ms(src.data(), bytes, dst.data(), out_bytes, threads, 1);
       const auto t0 = std::chrono::steady_clock::now();
-      rec.run((round & 1) ? sky2 : sky);
-      rounds.push_back({floor_ms, rw_ms, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count()});
+      r.run((round & 1) ? sky2 : sky);
+      return PairedRound{floor_ms, rw_ms, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count()};
+    };
+    for (int round = 0; round < kPairedRounds; ++round) {
+      rounds.push_back(paired(rec, floor_bytes, round));
+      for (PairedVariant& v : wide) v.rounds.push_back(paired(*v.rec, v.bytes, round));
     }
   }
-  const auto over_rounds = [&](double (*of)(const PairedRound&)) {
+  const auto over = [](const std::vector<PairedRound>& rs, double (*of)(const PairedRound&)) {
     std::vector<double> v;
-    for (const PairedRound& r : rounds) v.push_back(of(r));
+    for (const PairedRound& r : rs) v.push_back(of(r));
     return bench::quartiles(std::move(v));
   };
+  const auto over_rounds = [&](double (*of)(const PairedRound&)) { return over(rounds, of); };
   const bench::Quartiles of_read = over_rounds([](const PairedRound& r) { return r.floor_ms / r.frame_ms; }),
                          of_rw = over_rounds([](const PairedRound& r) { return r.rw_ms / r.frame_ms; }),
                          read_over_rw = over_rounds([](const PairedRound& r) { return r.floor_ms / r.rw_ms; }),
@@ -575,6 +600,14 @@ int main(int argc, char** argv) {
     j["paired_of_read_write_floor"] = quartiles_json(of_rw);
     j["paired_medians_ms"] = {{"read_floor", paired_floor_ms.median}, {"read_write_floor", paired_rw_ms.median}, {"frame", paired_frame_ms.median}};
     j["paired_read_over_read_write_floor"] = quartiles_json(read_over_rw);
+    for (const PairedVariant& v : wide)
+      j["paired_" + to_string(v.q)] = {
+          {"bytes_read", v.bytes},
+          {"of_read_floor", quartiles_json(over(v.rounds, [](const PairedRound& r) { return r.floor_ms / r.frame_ms; }))},
+          {"of_read_write_floor", quartiles_json(over(v.rounds, [](const PairedRound& r) { return r.rw_ms / r.frame_ms; }))},
+          {"medians_ms", {{"read_floor", over(v.rounds, [](const PairedRound& r) { return r.floor_ms; }).median},
+                          {"read_write_floor", over(v.rounds, [](const PairedRound& r) { return r.rw_ms; }).median},
+                          {"frame", over(v.rounds, [](const PairedRound& r) { return r.frame_ms; }).median}}}};
     j["sun"] = {{"ms", sun_ms}, {"rays", sun_rays}, {"edge_texels", sun_edge_texels}};
     j["skips_u8"] = {{"cells_used", u8_stats.cells_used}, {"cells_skipped_negligible", u8_stats.cells_skipped_negligible},
                      {"cells_below_horizon", u8_stats.cells_below_horizon}, {"entries_used", u8_stats.entries_used},
@@ -613,10 +646,20 @@ int main(int argc, char** argv) {
               "  of read+write floor median %.2f, quartiles %.2f-%.2f\n"
               "  read floor / read+write floor (the most of the read floor a frame that writes its images can reach)"
               " median %.2f, quartiles %.2f-%.2f\n"
-              "  (medians: read floor %.2f ms, read+write floor %.2f ms, frame %.2f ms)\n\n",
+              "  (medians: read floor %.2f ms, read+write floor %.2f ms, frame %.2f ms)\n",
               threads, kPairedRounds, of_read.median, of_read.q1, of_read.q3, of_rw.median, of_rw.q1, of_rw.q3,
               read_over_rw.median, read_over_rw.q1, read_over_rw.q3, paired_floor_ms.median, paired_rw_ms.median,
               paired_frame_ms.median);
+  for (const PairedVariant& v : wide) {
+    const bench::Quartiles a = over(v.rounds, [](const PairedRound& r) { return r.floor_ms / r.frame_ms; }),
+                           b = over(v.rounds, [](const PairedRound& r) { return r.rw_ms / r.frame_ms; });
+    std::printf("  the same rounds, %s store (%.1f MB read, against its own floor): of read floor median %.2f, quartiles %.2f-%.2f;"
+                " of read+write floor %.2f (%.2f-%.2f); medians: read floor %.2f ms, frame %.2f ms\n",
+                to_string(v.q).c_str(), double(v.bytes) / 1e6, a.median, a.q1, a.q3, b.median, b.q1, b.q3,
+                over(v.rounds, [](const PairedRound& r) { return r.floor_ms; }).median,
+                over(v.rounds, [](const PairedRound& r) { return r.frame_ms; }).median);
+  }
+  std::printf("\n");
   // "of floor": the time to read these bytes once (the read floor, scaled to them, on as many
   // threads) over the frame's time: 1 would be bound by the bytes alone. "of r+w": the same with
   // the alpha images' writes in the floor (the read part scaled, the write part as measured).
