@@ -149,7 +149,7 @@ class Capture(unittest.TestCase):
         self.assertEqual(r.returncode, 0, r.stderr)
         j = last_json(r)
         lag = j["exposure_lag"]
-        self.assertGreaterEqual(lag["lag_frames"], 2)
+        self.assertEqual(lag["lag_frames"], 2)  # the sensor's: the queued frames are stamped at capture
         self.assertEqual(lag["step_lags"], [lag["lag_frames"]] * 4)
         self.assertEqual(j["settle_frames"], lag["lag_frames"] + 1)  # free-running: one more
         self.assertAlmostEqual(lag["low_level"], 32 / 255)

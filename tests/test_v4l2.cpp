@@ -10,6 +10,7 @@
 #include <thread>
 
 #include "skyshade/capture/bracket.hpp"
+#include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/open_source.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/capture/replay.hpp"
@@ -109,6 +110,56 @@ TEST(V4l2, DefaultFormatIsTheDeepestOffered) {
   EXPECT_THROW(V4l2Source("/dev/nothing", {}, dev).start(), skyshade::IoError);
 }
 
+// A frame waits in the driver's queue between its capture and the dequeue; the host times are
+// the capture when the driver stamps on CLOCK_MONOTONIC, the dequeue otherwise.
+TEST(V4l2, HostTimesAreTheDriversMonotonicStampElseTheDequeue) {
+  struct Case {
+    const char* what;
+    std::uint32_t flag;
+    std::int64_t offset_ns;
+    bool capture_time;
+  };
+  const Case cases[] = {{"monotonic stamp", V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC, 0, true},
+                        {"unknown clock", V4L2_BUF_FLAG_TIMESTAMP_UNKNOWN, 0, false},
+                        {"copied stamp", V4L2_BUF_FLAG_TIMESTAMP_COPY, 0, false},
+                        {"stamp from the future", V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC, 1'000'000'000LL, false},
+                        {"stamp over 10 s old", V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC, -20'000'000'000LL, false}};
+  constexpr std::int64_t kWait_ns = 80'000'000;
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.what);
+    FakeUvcConfig cfg;
+    cfg.width = 32;
+    cfg.height = 16;
+    cfg.auto_fill = false;
+    cfg.timestamp_flag = c.flag;
+    cfg.timestamp_offset_ns = c.offset_ns;
+    auto dev = std::make_shared<FakeUvcDevice>(cfg);
+    V4l2Options o;
+    o.pixel_format = PixelFormat::Mono8;
+    V4l2Source src("/dev/video-fake0", o, dev);
+    src.start();
+    const std::int64_t before_ns = monotonic_now_ns();
+    ASSERT_TRUE(dev->produce_frame());
+    const std::int64_t filled_ns = monotonic_now_ns();
+    std::this_thread::sleep_for(std::chrono::nanoseconds(kWait_ns));  // the frame waits in the queue
+    const Frame f = must_next(src);
+    const std::int64_t after_mono_ns = monotonic_now_ns(), after_wall_ns = wall_now_ns();
+    EXPECT_EQ(f.status, FrameStatus::Good);
+    EXPECT_GE(f.t.device_ns, before_ns + c.offset_ns);  // the driver's stamp, whatever its clock
+    EXPECT_LE(f.t.device_ns, filled_ns + c.offset_ns);
+    if (c.capture_time) {
+      EXPECT_EQ(f.t.host_monotonic_ns, f.t.device_ns);
+      EXPECT_LE(f.t.host_monotonic_ns, filled_ns);
+    } else {
+      EXPECT_GE(f.t.host_monotonic_ns, filled_ns + kWait_ns);
+    }
+    // wall_ns is the same instant on the other clock.
+    const std::int64_t skew_ns = (after_wall_ns - f.t.wall_ns) - (after_mono_ns - f.t.host_monotonic_ns);
+    EXPECT_LT(std::abs(skew_ns), 5'000'000) << skew_ns;
+    src.stop();
+  }
+}
+
 TEST(V4l2, ErrorFlagsShortBuffersAndDropsAreNeverGood) {
   auto dev = device(32, 16, false);
   V4l2Options o;
@@ -173,7 +224,7 @@ TEST(V4l2, UnplugIsReportedAtOnceAndReconnectsWithSettings) {
 }
 
 // The exposure lag through the real V4L2 loop: a sensor 2 frames late, and the buffers already
-// filled when the exposure is written (stamped when dequeued, so they count too). Brackets
+// filled when the exposure is written (their capture stamps say so, so they do not count). Brackets
 // settled by the measurement carry their exposure in every pixel; one frame less mixes them.
 TEST(V4l2, ExposureLagIsMeasuredThroughTheQueueAndSettlesBrackets) {
   FakeUvcConfig c;
@@ -192,7 +243,9 @@ TEST(V4l2, ExposureLagIsMeasuredThroughTheQueueAndSettlesBrackets) {
   EXPECT_FALSE(r.software_trigger);
   EXPECT_NEAR(r.low_level, 32.0 / 255, 1e-9);
   EXPECT_NEAR(r.high_level, 128.0 / 255, 1e-9);
-  EXPECT_GE(r.lag_frames, 2);  // the sensor's 2, plus what waits in the queue
+  // The sensor's 2 exactly: the frames waiting in the queue at the write carry their capture
+  // stamps, so the probe knows them as in flight (before 2026-12-14, stamped at dequeue, it read 6).
+  EXPECT_EQ(r.lag_frames, 2);
   EXPECT_EQ(r.step_lags, std::vector<int>(4, r.lag_frames));  // deterministic device
   EXPECT_EQ(r.settle_frames, r.lag_frames + 1);
   const std::vector<double> exposures = {0.001, 0.004, 0.008};

@@ -189,7 +189,7 @@ bool FakeUvcDevice::fill_one_locked() {
     b.bytesused /= 2;
   }
   b.sequence = static_cast<std::uint32_t>(sequence_);
-  b.timestamp_ns = monotonic_now_ns();
+  b.timestamp_ns = monotonic_now_ns() + config_.timestamp_offset_ns;
   b.queued = false;
   b.filled = true;
   ++sequence_;
@@ -312,7 +312,7 @@ int FakeUvcDevice::ioctl(int fd, unsigned long request, void* arg) {
       buf.filled = false;
       b->index = static_cast<std::uint32_t>(i);
       b->bytesused = buf.bytesused;
-      b->flags = V4L2_BUF_FLAG_MAPPED | V4L2_BUF_FLAG_DONE | V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC | buf.flags;
+      b->flags = V4L2_BUF_FLAG_MAPPED | V4L2_BUF_FLAG_DONE | (config_.timestamp_flag & V4L2_BUF_FLAG_TIMESTAMP_MASK) | buf.flags;
       b->field = V4L2_FIELD_NONE;
       b->sequence = buf.sequence;
       b->length = static_cast<std::uint32_t>(buf.mem.size());

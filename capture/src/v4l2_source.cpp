@@ -330,8 +330,20 @@ std::optional<Frame> V4l2Source::next(std::chrono::nanoseconds timeout) {
   f.exposure_requested_s = exposure_s_;
   f.t.device_ns = static_cast<std::int64_t>(b.timestamp.tv_sec) * 1'000'000'000LL +
                   static_cast<std::int64_t>(b.timestamp.tv_usec) * 1000LL;
-  f.t.host_monotonic_ns = host_ns;
-  f.t.wall_ns = wall_ns;
+  // A driver stamp on CLOCK_MONOTONIC (uvcvideo: the start of exposure) is when the frame was
+  // captured, which can be several frames before this dequeue (the buffers wait in the queue):
+  // the host times are that instant, so that a frame exposed before an exposure write is known as
+  // such. Another clock, or a stamp from the future or over 10 s old (a driver's bug), falls back
+  // to the dequeue.
+  const std::int64_t age_ns = host_ns - f.t.device_ns;
+  if ((b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) == V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC && f.t.device_ns > 0 &&
+      age_ns >= 0 && age_ns <= 10'000'000'000LL) {
+    f.t.host_monotonic_ns = f.t.device_ns;
+    f.t.wall_ns = wall_ns - age_ns;
+  } else {
+    f.t.host_monotonic_ns = host_ns;
+    f.t.wall_ns = wall_ns;
+  }
   // 64-bit sequence: the driver's 32-bit count, unwrapped, continued over reconnects.
   if (have_seq_ && b.sequence < last_raw_seq_) seq_base_ += std::uint64_t{1} << 32;
   f.sequence = seq_base_ + b.sequence;

@@ -122,9 +122,10 @@ struct ExposureLagOptions {
   double base_exposure_s = 0;  // the lower exposure; required, > 0
   double ratio = 4;            // the step, > 1.5
   int steps = 4;               // exposure changes measured, >= 1
-  // Frames looked at after each change, >= 4 (lag <= this - 3). The lag includes the frames
-  // already waiting in the driver's queue when the write returns (V4L2 stamps frames when they
-  // are dequeued), which the bracket controller has to discard too.
+  // Frames looked at after each change, >= 4 (lag <= this - 3). Frames captured before the
+  // write (by their host stamp: Aravis' first packet, a V4L2 driver's monotonic stamp) are not
+  // counted, as the bracket controller discards them too; where a V4L2 driver stamps on another
+  // clock they are stamped at dequeue, and the frames waiting in its queue count in the lag.
   int frames_per_step = 16;
   int stride = 4;              // pixel subsampling for the level
   double min_level = 0.02;     // lower exposure's level must be above (fraction of full scale)

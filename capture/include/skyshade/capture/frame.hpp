@@ -55,8 +55,10 @@ const char* to_string(FrameStatus status);
 FrameStatus frame_status_from_string(const std::string& text);
 
 // The three clocks a frame carries (int64 ns). device_ns is the camera's own clock (0 when the
-// device gives none); host_monotonic_ns is CLOCK_MONOTONIC when the host received the frame;
-// wall_ns is CLOCK_REALTIME (UTC, Unix epoch) at the same instant.
+// device gives none); host_monotonic_ns is CLOCK_MONOTONIC when the frame was captured, as near
+// as the transport says (Aravis: its first packet; V4L2: the driver's stamp where it is on
+// CLOCK_MONOTONIC, uvcvideo's start of exposure; else when the host received it); wall_ns is
+// CLOCK_REALTIME (UTC, Unix epoch) at the same instant.
 struct FrameTimestamps {
   std::int64_t device_ns = 0;
   std::int64_t host_monotonic_ns = 0;

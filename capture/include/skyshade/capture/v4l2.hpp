@@ -135,6 +135,11 @@ struct FakeUvcConfig {
   // at 16 ms, linear), applied this many frames after it was set (a sensor's lag); -1: the
   // cycled test images. For the exposure-lag probe and brackets end to end.
   int exposure_lag_frames = -1;
+  // The buffers' timestamp clock: V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC (stamped when the frame is
+  // filled, as uvcvideo stamps the start of exposure) or, for the fallback, _UNKNOWN or _COPY.
+  std::uint32_t timestamp_flag = 0x2000;  // V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC
+  // Added to the stamp (a driver whose clock runs ahead or behind; 0: none).
+  std::int64_t timestamp_offset_ns = 0;
 };
 
 // Speaks the V4L2 ioctl protocol a UVC driver speaks (QUERYCAP, ENUM_FMT, G/S_FMT, REQBUFS,
