@@ -489,9 +489,15 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     frames_out << j.dump() << "\n";
     frames_out.flush();
     if (f.sun_visible) sun_track.push_back(f.sun_dir_enu);
-    if (!args.flag("quiet"))
+    if (!args.flag("quiet")) {
+      // Why a bracket gave no new sky, on its own line whenever the state changes to it: the
+      // progress line alone would only say "none" or "held" over and over.
+      const bool fresh = f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged;
+      if (!fresh && !f.note.empty() && (frames.empty() || frames.back().state != f.state))
+        std::fprintf(stderr, "\rreplay: bracket %zu %s: %s\n", frames.size() + 1, runtime::to_string(f.state), f.note.c_str());
       std::fprintf(stderr, "\rreplay: bracket %zu %-9s %6.1f ms", frames.size() + 1, runtime::to_string(f.state),
                    f.ms_sky + f.ms_recombine);
+    }
     frames.push_back(std::move(f));
     pending.clear();
   };
@@ -659,9 +665,12 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     }
   const luminance::Dome& dome = engine->table().dome();
   DomePlot plot;
-  plot.title = "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track";
+  const std::vector<double>& last_S = engine->measurement().S;
+  const bool any_sky = last_S.size() == dome.size();  // else no bracket was ever measured
+  plot.title = any_sky ? "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track"
+                       : "No sky was measured in this session; " + dome.spec() + ", cells by solid angle";
   plot.track_enu = sun_track;
-  plot.values = &engine->measurement().S;
+  plot.values = any_sky ? &last_S : nullptr;
   plot.value_unit = "lux";
   if (!sun_track.empty()) plot.marker_enu = sun_track.back();
   write_dome_svg(dome, (out / "sky.svg").string(), plot);
@@ -733,8 +742,25 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
   }
   md << "## Events\n\n";
   for (const auto& e : rr.events) md << "- " << e << "\n";
-  for (std::size_t k = 0; k < frames.size(); ++k)
-    if (!frames[k].note.empty()) md << "- bracket " << k << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
+  // Each run of brackets with the same state and note is one line, and at most kNoteLines of
+  // them (a camera that fails every bracket of a long session would fill the report);
+  // frames.jsonl has every bracket's.
+  constexpr std::size_t kNoteLines = 200;
+  std::size_t note_lines = 0, notes_left_out = 0;
+  for (std::size_t k = 0; k < frames.size();) {
+    std::size_t end = k + 1;
+    while (end < frames.size() && frames[end].state == frames[k].state && frames[end].note == frames[k].note) ++end;
+    if (!frames[k].note.empty()) {
+      if (note_lines++ < kNoteLines) {
+        md << "- bracket" << (end - k > 1 ? "s " + std::to_string(k) + "-" + std::to_string(end - 1) : " " + std::to_string(k))
+           << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
+      } else {
+        notes_left_out += end - k;
+      }
+    }
+    k = end;
+  }
+  if (notes_left_out > 0) md << "- ... and the notes of " << notes_left_out << " more brackets, in frames.jsonl\n";
   {
     std::ofstream r(out / "report.md");
     if (!(r << md.str())) throw IoError("cannot write '" + (out / "report.md").string() + "'");
@@ -780,6 +806,15 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
                   static_cast<unsigned long long>(hmd_no_sky), st_work.mean, st_work.p95);
     std::printf("wrote             %s (report.md, frames.jsonl, timing.svg, sky.svg, %zu planes%s)\n", out.string().c_str(),
                 written.size(), hmd_half ? ", hmd.jsonl, frames/" : "");
+  }
+  // Brackets came, but none gave a sky: the session failed, though its report says why.
+  if (!any_sky) {
+    std::string last_note;
+    for (auto f = frames.rbegin(); f != frames.rend() && last_note.empty(); ++f) last_note = f->note;
+    std::fprintf(stderr, "%s: no bracket gave a sky (%llu brackets, %llu none, %llu refused); the last one's note: %s\n",
+                 feed.title.c_str(), static_cast<unsigned long long>(s.brackets), static_cast<unsigned long long>(s.none),
+                 static_cast<unsigned long long>(s.refused), last_note.empty() ? "(none)" : last_note.c_str());
+    return 1;
   }
   return 0;
 }

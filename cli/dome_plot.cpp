@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <numbers>
 
+#include "skyshade/error.hpp"
 #include "svg.hpp"
 
 namespace skyshade::cli {
@@ -36,6 +37,9 @@ void write_dome_svg(const luminance::Dome& dome, const std::string& path, const 
     const double r = (90 - elevation_deg(d)) / 90 * radius, a = azimuth_deg(d) / kDeg;
     return std::make_pair(centre + r * std::sin(a), centre - r * std::cos(a));
   };
+  if (plot.values && plot.values->size() != dome.size())
+    throw InvalidArgument("dome plot '" + path + "': " + std::to_string(plot.values->size()) + " values for the " +
+                          std::to_string(dome.size()) + " cells of " + dome.spec());
   std::vector<double> v(dome.size());
   for (std::size_t i = 0; i < dome.size(); ++i)
     v[i] = plot.values ? (*plot.values)[i] : dome.cell(i).solid_angle_sr;

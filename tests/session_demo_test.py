@@ -171,6 +171,31 @@ class DemoSession(unittest.TestCase):
         self.assertEqual(p.returncode, 2, p.stderr)
         self.assertIn("--radiometry", p.stderr)
 
+    def test_live_with_a_sky_camera_that_never_gives_a_sky_fails_with_the_reason(self):
+        # A sky camera whose frames do not fit the sky model (the in-memory UVC device's 32 x 16
+        # against the model's 768 x 768 raw RGGB), as fast as it can: every bracket is refused.
+        # The session ends with exit 1 and the reason, and its report and dome plot are written
+        # (it crashed writing the plot before 2026-12-14), with the notes capped.
+        out = os.path.join(self.tmp.name, "live-no-sky")
+        s = self.session
+        p = run("live", "--sky", "v4l2-fake:32x16", "--exposures-us", "1000,4000,8000",
+                "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
+                "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--duration", "2", "--json", "--out", out)
+        self.assertEqual(p.returncode, 1, p.stderr[-2000:])
+        self.assertIn("no bracket gave a sky", p.stderr)
+        self.assertIn("the sky table wants 768x768", p.stderr)
+        # Said once when it starts, not only at the end.
+        self.assertIn("replay: bracket 1 none: bracket refused", p.stderr)
+        j = last_json(p)
+        self.assertGreater(j["brackets"], 0)
+        self.assertEqual(j["measured"], 0)
+        self.assertEqual(j["none"], j["brackets"])
+        with open(os.path.join(out, "report.md")) as f:
+            notes = [l for l in f if l.startswith("- bracket")]
+        self.assertGreater(len(notes), 0)
+        self.assertLessEqual(len(notes), 200)
+        self.assertTrue(os.path.getsize(os.path.join(out, "sky.svg")) > 0)
+
     def test_register_finds_the_sky_cameras_heading_from_a_recorded_sun_track(self):
         # 30 minutes of clear sky, one 3-exposure bracket a minute, the camera turned to heading
         # 37.25 deg (its image's top edge): the sun found in every bracket, against our SPA.
