@@ -71,6 +71,11 @@ int run_model(const Argv& argv) {
   const Args args(argv, {}, {"json", "status"});
   const std::string action = args.positional(0, "action (info, project, unproject, copy)");
   const std::string path = args.positional(1, "camera model FILE");
+  // project and unproject read their points from stdin: points given as arguments would be ignored.
+  const std::size_t positionals = action == "copy" ? 3 : 2;
+  if (args.positionals().size() > positionals)
+    throw UsageError("model " + action + ": unexpected argument '" + args.positionals()[positionals] + "'" +
+                     (action == "project" || action == "unproject" ? " (the points come on stdin, one per line)" : ""));
   const CameraModel model = CameraModel::load(path);
   if (action == "info") {
     nlohmann::ordered_json j;
