@@ -1,4 +1,5 @@
 // skyshade: one executable, git-style subcommands. The only place that picks exit codes.
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
@@ -236,6 +237,12 @@ int main(int argc, char** argv) {
   if (!found) {
     std::cerr << "skyshade: unknown command '" << command << "' (try 'skyshade help')\n";
     return 2;
+  }
+  // `skyshade COMMAND --help` (or -h) anywhere among its arguments: its usage, as `skyshade help COMMAND`.
+  if (found != &commands()[0] && std::find_if(rest.begin(), rest.end(), [](const std::string& a) {
+        return a == "--help" || a == "-h";
+      }) != rest.end()) {
+    return commands()[0].run({found->name});
   }
   try {
     return found->run(rest);

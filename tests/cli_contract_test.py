@@ -40,6 +40,13 @@ class Help(unittest.TestCase):
         self.assertEqual(r.returncode, 2)
         self.assertIn("--bogus", r.stderr)
 
+    def test_help_after_a_command_prints_its_usage(self):
+        for args in (("board", "--help"), ("sun", "--lat", "1", "-h"), ("live", "--help")):
+            r = run(*args)
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertTrue(r.stdout.startswith("usage: skyshade " + args[0]), r.stdout)
+            self.assertEqual(r.stdout, run("help", args[0]).stdout)
+
 
 class Model(unittest.TestCase):
     def test_info_json(self):
@@ -80,6 +87,11 @@ class Model(unittest.TestCase):
         r = run("model", "unproject", model("figueroa-opencv8.cameramodel"), stdin="1 two\n")
         self.assertEqual(r.returncode, 1)
         self.assertIn("two", r.stderr)
+        # Points as arguments would be ignored while it waits on stdin: refused, naming them.
+        r = run("model", "project", model("figueroa-opencv8.cameramodel"), "0", "0", "1")
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("unexpected argument '0'", r.stderr)
+        self.assertIn("stdin", r.stderr)
 
     def test_bad_files(self):
         with tempfile.TemporaryDirectory() as d:

@@ -21,6 +21,10 @@ SkyInput parse_sky_input(const std::string& text, const std::string& name) {
   try {
     if (j.contains("cells")) {
       for (const json& c : j["cells"]) {
+        if (!c.is_object() || !c.contains("dir_enu"))
+          throw ParseError(at + "cell " + std::to_string(in.cell_dir_enu.size()) +
+                           " must be an object with \"dir_enu\": [e, n, u] (the luminance output's form), got " +
+                           c.dump().substr(0, 60));
         const json& d = c.at("dir_enu");
         const Eigen::Vector3d v(d.at(0).get<double>(), d.at(1).get<double>(), d.at(2).get<double>());
         if (!v.allFinite() || std::abs(v.norm() - 1) > 1e-6)
