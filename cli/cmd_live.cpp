@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <csignal>
 #include <cstdio>
@@ -121,7 +122,7 @@ capture::OpenOptions open_options_for(const std::string& spec, const std::string
 
 int run_live(const Argv& argv) {
   const Args args(argv, session_value_options({"sky", "hmd", "exposures-us", "duration", "replay-speed", "settle-frames",
-                                               "hmd-format"}),
+                                               "lag-probe-us", "hmd-format"}),
                   session_flags());
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const std::string sky_spec = args.required("sky");
@@ -139,9 +140,24 @@ int run_live(const Argv& argv) {
   }
   capture::BracketOptions bo;
   bo.exposures_s = exposures_s;
-  bo.settle_frames = static_cast<int>(args.number_or("settle-frames", bo.settle_frames));
+  // --settle-frames N | auto: auto measures the sky camera's exposure lag from its images
+  // (measure_exposure_lag, at --lag-probe-us or the brackets' geometric mean) each time it is
+  // opened, before its first bracket, as `skyshade capture` does.
+  const std::optional<std::string> settle_arg = args.value("settle-frames");
+  const bool settle_auto = settle_arg && *settle_arg == "auto";
+  if (args.value("lag-probe-us") && !settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
+  if (settle_arg && !settle_auto) bo.settle_frames = static_cast<int>(args.number_or("settle-frames", bo.settle_frames));
   bo.validate();
+  capture::ExposureLagOptions lag_options;
+  if (settle_auto) {
+    double log_sum = 0;
+    for (double e : exposures_s) log_sum += std::log(e);
+    lag_options.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+                                                             : std::exp(log_sum / static_cast<double>(exposures_s.size()));
+    lag_options.validate();
+  }
   const bool sky_is_replay = sky_spec.rfind("replay:", 0) == 0;
+  if (settle_auto && sky_is_replay) throw UsageError("--settle-frames auto needs a live sky camera, not " + sky_spec);
 
   g_interrupted.store(false);
   const auto previous = std::signal(SIGINT, on_live_sigint);
@@ -194,6 +210,23 @@ int run_live(const Argv& argv) {
         } else {
           capture::BracketController brackets(*src, bo);
           src->start();
+          if (settle_auto) {
+            // A probe the scene refuses (moving, too dark, clipping) is said, and the brackets
+            // keep the settle they had: a live session goes on.
+            try {
+              const capture::ExposureLagResult lag = capture::measure_exposure_lag(*src, lag_options);
+              brackets.set_settle_frames(lag.settle_frames);
+              events.add("sky camera exposure lag " + std::to_string(lag.lag_frames) + " frame(s) at " +
+                             format_value(lag_options.base_exposure_s * 1e6) + " us (" +
+                             (lag.software_trigger ? "software trigger" : "free-running") + "): settle " +
+                             std::to_string(lag.settle_frames) + " frame(s)",
+                         quiet);
+            } catch (const Error& e) {  // (a camera lost meanwhile fails its first bracket next, and is reopened)
+              events.add(std::string("sky camera exposure lag not measured: ") + e.what() + "; settle stays " +
+                             std::to_string(bo.settle_frames) + " frame(s)",
+                         quiet);
+            }
+          }
           while (!time_up())
             for (capture::Frame& f : brackets.next_bracket()) queue.push({false, std::move(f)});
         }

@@ -203,7 +203,7 @@ const std::vector<Command>& commands() {
       {"live", "the session loop on live cameras: sky brackets + HMD frames -> composited frames and a report",
        "skyshade live --sky aravis:ID|replay:DIR --hmd v4l2:/dev/videoN|replay:DIR --site SITE.json --scene SCENE.json\n"
        "              --basis BASIS --radiometry SKY-RADIOMETRY.json --out OUT [--exposures-us A,B,.. (2,40,800,16000,320000)]\n"
-       "              [--settle-frames N] [--duration S] [--replay-speed X] [replay's loop options] [--json]\n"
+       "              [--settle-frames N|auto [--lag-probe-us E]] [--duration S] [--replay-speed X] [replay's loop options] [--json]\n"
        "Two capture threads (the sky's bracket controller, the HMD camera) feed the replay loop; the newest HMD\n"
        "frame is kept when processing falls behind (drops counted); a lost camera is reopened with backoff,\n"
        "the last sky held and flagged. Ctrl-C ends it cleanly. Writes what replay writes.",

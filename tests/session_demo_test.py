@@ -175,10 +175,12 @@ class DemoSession(unittest.TestCase):
         # A sky camera whose frames do not fit the sky model (the in-memory UVC device's 32 x 16
         # against the model's 768 x 768 raw RGGB), as fast as it can: every bracket is refused.
         # The session ends with exit 1 and the reason, and its report and dome plot are written
-        # (it crashed writing the plot before 2026-12-14), with the notes capped.
+        # (it crashed writing the plot before 2026-12-14), with the notes capped. The camera's
+        # sensor lags 2 frames and --settle-frames auto measures it before the first bracket.
         out = os.path.join(self.tmp.name, "live-no-sky")
         s = self.session
-        p = run("live", "--sky", "v4l2-fake:32x16", "--exposures-us", "1000,4000,8000",
+        p = run("live", "--sky", "v4l2-fake:32x16:lag=2", "--exposures-us", "1000,4000,8000",
+                "--settle-frames", "auto", "--lag-probe-us", "2000",
                 "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
                 "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--duration", "2", "--json", "--out", out)
         self.assertEqual(p.returncode, 1, p.stderr[-2000:])
@@ -195,6 +197,18 @@ class DemoSession(unittest.TestCase):
         self.assertGreater(len(notes), 0)
         self.assertLessEqual(len(notes), 200)
         self.assertTrue(os.path.getsize(os.path.join(out, "sky.svg")) > 0)
+        lag = "sky camera exposure lag 2 frame(s) at 2000 us (free-running): settle 3 frame(s)"
+        self.assertIn(lag, p.stderr)
+        with open(os.path.join(out, "report.md")) as f:
+            self.assertIn(lag, f.read())
+        # auto needs a camera whose exposure it can set; the probe's exposure needs auto.
+        p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--settle-frames", "auto", "--basis", self.basis,
+                "--out", out)
+        self.assertEqual(p.returncode, 2)
+        self.assertIn("needs a live sky camera", p.stderr)
+        p = run("live", "--sky", "v4l2-fake:32x16", "--lag-probe-us", "2000", "--basis", self.basis, "--out", out)
+        self.assertEqual(p.returncode, 2)
+        self.assertIn("--lag-probe-us needs --settle-frames auto", p.stderr)
 
     def test_register_finds_the_sky_cameras_heading_from_a_recorded_sun_track(self):
         # 30 minutes of clear sky, one 3-exposure bracket a minute, the camera turned to heading
