@@ -139,10 +139,8 @@ int run_capture(const Argv& argv) {
     if (settle_auto) {
       // Before the recording exists, so a scene the probe refuses leaves no empty recording.
       capture::ExposureLagOptions lo;
-      double log_sum = 0;
-      for (double e : exposures_s) log_sum += std::log(e);
       lo.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
-                                                      : std::exp(log_sum / static_cast<double>(exposures_s.size()));
+                                                      : capture::lag_probe_exposure_s(exposures_s);
       source->start();
       started = true;
       if (!args.flag("quiet"))

@@ -10,7 +10,6 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
-#include <cmath>
 #include <condition_variable>
 #include <csignal>
 #include <cstdio>
@@ -150,10 +149,8 @@ int run_live(const Argv& argv) {
   bo.validate();
   capture::ExposureLagOptions lag_options;
   if (settle_auto) {
-    double log_sum = 0;
-    for (double e : exposures_s) log_sum += std::log(e);
     lag_options.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
-                                                             : std::exp(log_sum / static_cast<double>(exposures_s.size()));
+                                                             : capture::lag_probe_exposure_s(exposures_s);
     lag_options.validate();
   }
   const bool sky_is_replay = sky_spec.rfind("replay:", 0) == 0;

@@ -665,12 +665,11 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     }
   const luminance::Dome& dome = engine->table().dome();
   DomePlot plot;
-  const std::vector<double>& last_S = engine->measurement().S;
-  const bool any_sky = last_S.size() == dome.size();  // else no bracket was ever measured
+  const bool any_sky = engine->summary().measured > 0;  // else the measurement is empty
   plot.title = any_sky ? "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track"
                        : "No sky was measured in this session; " + dome.spec() + ", cells by solid angle";
   plot.track_enu = sun_track;
-  plot.values = any_sky ? &last_S : nullptr;
+  plot.values = any_sky ? &engine->measurement().S : nullptr;
   plot.value_unit = "lux";
   if (!sun_track.empty()) plot.marker_enu = sun_track.back();
   write_dome_svg(dome, (out / "sky.svg").string(), plot);

@@ -432,6 +432,15 @@ TEST(ExposureLag, AFlickeringSceneIsRefused) {
   }
 }
 
+// Without --lag-probe-us the CLIs probe at the bracket's geometric mean.
+TEST(ExposureLag, ProbeExposureIsTheBracketsGeometricMean) {
+  EXPECT_NEAR(sc::lag_probe_exposure_s({0.001, 0.004, 0.016}), 0.004, 1e-15);
+  EXPECT_DOUBLE_EQ(sc::lag_probe_exposure_s({0.002}), 0.002);
+  EXPECT_THROW(sc::lag_probe_exposure_s({}), skyshade::InvalidArgument);
+  EXPECT_THROW(sc::lag_probe_exposure_s({0.001, 0}), skyshade::InvalidArgument);
+  EXPECT_THROW(sc::lag_probe_exposure_s({0.001, std::numeric_limits<double>::quiet_NaN()}), skyshade::InvalidArgument);
+}
+
 TEST(ExposureLag, OptionsAreValidated) {
   auto bad = [](auto edit) {
     auto o = lag_options();

@@ -41,6 +41,16 @@ std::string level_text(double v) { return std::to_string(100 * v).substr(0, 6) +
 
 }  // namespace
 
+double lag_probe_exposure_s(const std::vector<double>& bracket_exposures_s) {
+  if (bracket_exposures_s.empty()) throw InvalidArgument("exposure lag: no bracket exposures to probe between");
+  double log_sum = 0;
+  for (double e : bracket_exposures_s) {
+    if (!(e > 0)) throw InvalidArgument("exposure lag: a bracket exposure of " + std::to_string(e) + " s (must be > 0)");
+    log_sum += std::log(e);
+  }
+  return std::exp(log_sum / static_cast<double>(bracket_exposures_s.size()));
+}
+
 ExposureLagResult measure_exposure_lag(FrameSource& source, const ExposureLagOptions& options) {
   options.validate();
   auto* trig = dynamic_cast<SoftwareTrigger*>(&source);

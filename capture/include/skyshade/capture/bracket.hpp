@@ -152,4 +152,8 @@ struct ExposureLagResult {
 // Leaves the source at base_exposure_s. The source must be started.
 ExposureLagResult measure_exposure_lag(FrameSource& source, const ExposureLagOptions& options);
 
+// The probe's exposure for a bracket of these exposures when none is given: their geometric
+// mean (the middle of the bracket on a log scale). InvalidArgument if empty or not all > 0.
+double lag_probe_exposure_s(const std::vector<double>& bracket_exposures_s);
+
 }  // namespace skyshade::capture
