@@ -261,6 +261,7 @@ int run_live(const Argv& argv) {
   std::thread sky_thread, hmd_thread;
 
   SessionFeed feed;
+  feed.command = "live";
   feed.title = "Live session: sky " + sky_spec + (hmd_spec ? ", HMD " + *hmd_spec : std::string());
   feed.hmd_half = hmd_spec.has_value();
   feed.bracket_size = exposures_s.size();

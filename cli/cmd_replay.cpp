@@ -166,30 +166,60 @@ std::map<std::uint64_t, TruthLine> read_truth(const std::string& path) {
   return out;
 }
 
-// Per-bracket time of the two stages (and the states as coloured ticks), as an SVG chart.
+// How bad a bracket's sky state is, for a plot bin's tick: the worst of the bin's brackets shows.
+int severity(runtime::SkyState s) {
+  switch (s) {
+    case runtime::SkyState::Measured: return 0;
+    case runtime::SkyState::Unchanged: return 1;
+    case runtime::SkyState::Held: return 2;
+    case runtime::SkyState::Stale: return 3;
+    case runtime::SkyState::None: return 4;
+  }
+  return 4;
+}
+
+// The caption's note when the plot bins its samples.
+std::string binned_note(std::size_t samples, std::size_t bins, const char* what) {
+  if (bins >= samples) return "";
+  char s[160];
+  std::snprintf(s, sizeof s, " (%zu %s in %zu bins: each the slowest of its bin)", samples, what, bins);
+  return s;
+}
+
+// Per-bracket time of the two stages (and the states as coloured ticks), as an SVG chart. A long
+// session is drawn in plot_bins: per bin its slowest bracket, and the worst state among its ticks.
 void write_timing_svg(const std::string& path, const std::vector<runtime::SessionFrame>& frames) {
   const double W = 720, H = 300, left = 60, right = 20, top = 30, bottom = 40;
   double tmax = 1;
   for (const auto& f : frames) tmax = std::max(tmax, f.ms_sky + f.ms_recombine);
+  const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
-  svg.text(left, 18, "per bracket: S_i + sun (blue), recombination (orange), ms; ticks: state", "font-size:13px");
+  svg.text(left, 18, "per bracket: S_i + sun (blue), recombination (orange), ms; ticks: state" +
+                         binned_note(frames.size(), bins.size(), "brackets"),
+           "font-size:13px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
-  const std::size_t n = std::max<std::size_t>(frames.size(), 2);
+  const std::size_t n = std::max<std::size_t>(bins.size(), 2);
   auto x = [&](std::size_t k) { return left + (W - left - right) * static_cast<double>(k) / static_cast<double>(n - 1); };
   auto y = [&](double ms) { return top + (H - top - bottom) * (1 - ms / tmax); };
+  const double tick_w = std::clamp((W - left - right) / static_cast<double>(n) - 1, 1.0, 4.0);
   std::vector<std::pair<double, double>> sky, total;
-  for (std::size_t k = 0; k < frames.size(); ++k) {
-    sky.emplace_back(x(k), y(frames[k].ms_sky));
-    total.emplace_back(x(k), y(frames[k].ms_sky + frames[k].ms_recombine));
+  for (std::size_t k = 0; k < bins.size(); ++k) {
+    std::size_t slowest = bins[k].first, worst = bins[k].first;
+    for (std::size_t i = bins[k].first; i < bins[k].second; ++i) {
+      if (frames[i].ms_sky + frames[i].ms_recombine > frames[slowest].ms_sky + frames[slowest].ms_recombine) slowest = i;
+      if (severity(frames[i].state) > severity(frames[worst].state)) worst = i;
+    }
+    sky.emplace_back(x(k), y(frames[slowest].ms_sky));
+    total.emplace_back(x(k), y(frames[slowest].ms_sky + frames[slowest].ms_recombine));
     const char* colour = "#2a2";
-    switch (frames[k].state) {
+    switch (frames[worst].state) {
       case runtime::SkyState::Measured: colour = "#2a2"; break;
       case runtime::SkyState::Unchanged: colour = "#88f"; break;
       case runtime::SkyState::Held: colour = "#e90"; break;
       case runtime::SkyState::Stale: colour = "#d22"; break;
       case runtime::SkyState::None: colour = "#555"; break;
     }
-    svg.rect(x(k) - 2, H - bottom + 4, 4, 10, std::string("fill:") + colour);
+    svg.rect(x(k) - tick_w / 2, H - bottom + 4, tick_w, 10, std::string("fill:") + colour);
   }
   svg.polyline(sky, "fill:none;stroke:#36c;stroke-width:2");
   svg.polyline(total, "fill:none;stroke:#e80;stroke-width:2");
@@ -241,27 +271,39 @@ struct HmdFrameRecord {
   double latency_ms = -1;  // live only
 };
 
+// A long session is drawn in plot_bins: per bin its slowest frame's stack, and the red tick
+// where any of the bin's frames had no pose; the pose plot, per bin its largest RMS.
 void write_hmd_timing_svg(const std::string& path, const std::vector<HmdFrameRecord>& frames, double budget_ms) {
   const double W = 720, H = 320, left = 60, right = 20, top = 30, bottom = 40;
+  const auto work = [](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; };
   double tmax = budget_ms * 1.2;
-  for (const auto& f : frames) tmax = std::max(tmax, f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite);
+  for (const auto& f : frames) tmax = std::max(tmax, work(f));
+  const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
   svg.text(left, 18, "per HMD frame, ms: S_i+sun (blue), recombination (orange), shading (green), composite (grey)",
            "font-size:12px");
+  if (bins.size() < frames.size()) svg.text(left, H - 20, binned_note(frames.size(), bins.size(), "frames").substr(1), "font-size:11px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
-  const double bw = (W - left - right) / static_cast<double>(std::max<std::size_t>(frames.size(), 1));
+  const double bw = (W - left - right) / static_cast<double>(std::max<std::size_t>(bins.size(), 1));
+  const double gap = bw > 3 ? 1 : 0;
   auto y = [&](double ms) { return top + (H - top - bottom) * (1 - ms / tmax); };
-  for (std::size_t k = 0; k < frames.size(); ++k) {
-    const HmdFrameRecord& f = frames[k];
+  for (std::size_t k = 0; k < bins.size(); ++k) {
+    std::size_t slowest = bins[k].first;
+    bool pose_lost = false;
+    for (std::size_t i = bins[k].first; i < bins[k].second; ++i) {
+      if (work(frames[i]) > work(frames[slowest])) slowest = i;
+      pose_lost = pose_lost || !frames[i].pose_ok;
+    }
+    const HmdFrameRecord& f = frames[slowest];
     double base = 0;
     const std::pair<double, const char*> parts[] = {
         {f.ms_sky, "#36c"}, {f.ms_recombine, "#e80"}, {f.ms_shade, "#2a2"}, {f.ms_composite, "#888"}};
+    const double x0 = left + bw * static_cast<double>(k) + gap, w = std::max(bw - 2 * gap, 0.5);
     for (const auto& [ms, colour] : parts) {
-      if (ms > 0) svg.rect(left + bw * static_cast<double>(k) + 1, y(base + ms), std::max(bw - 2, 1.0), y(base) - y(base + ms),
-                           std::string("fill:") + colour);
+      if (ms > 0) svg.rect(x0, y(base + ms), w, y(base) - y(base + ms), std::string("fill:") + colour);
       base += ms;
     }
-    if (!f.pose_ok) svg.rect(left + bw * static_cast<double>(k) + 1, H - bottom + 4, std::max(bw - 2, 1.0), 8, "fill:#d22");
+    if (pose_lost) svg.rect(x0, H - bottom + 4, w, 8, "fill:#d22");
   }
   svg.polyline({{left, y(budget_ms)}, {W - right, y(budget_ms)}}, "fill:none;stroke:#d22;stroke-dasharray:4 3");
   char label[64];
@@ -278,15 +320,22 @@ void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& 
   const double W = 720, H = 220, left = 60, right = 20, top = 30, bottom = 30;
   double vmax = 0.5;
   for (const auto& f : frames) if (f.pose_ok) vmax = std::max(vmax, f.pose_rms_px * 1.2);
+  const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
-  svg.text(left, 18, "HMD pose from surveyed tags: corner reprojection RMS per frame (px)", "font-size:12px");
+  svg.text(left, 18, "HMD pose from surveyed tags: corner reprojection RMS per frame (px)" +
+                         binned_note(frames.size(), bins.size(), "frames"),
+           "font-size:12px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
-  const std::size_t n = std::max<std::size_t>(frames.size(), 2);
+  const std::size_t n = std::max<std::size_t>(bins.size(), 2);
   std::vector<std::pair<double, double>> pts;
-  for (std::size_t k = 0; k < frames.size(); ++k)
-    if (frames[k].pose_ok)
+  for (std::size_t k = 0; k < bins.size(); ++k) {
+    double worst = -1;
+    for (std::size_t i = bins[k].first; i < bins[k].second; ++i)
+      if (frames[i].pose_ok) worst = std::max(worst, frames[i].pose_rms_px);
+    if (worst >= 0)
       pts.emplace_back(left + (W - left - right) * static_cast<double>(k) / static_cast<double>(n - 1),
-                       top + (H - top - bottom) * (1 - frames[k].pose_rms_px / vmax));
+                       top + (H - top - bottom) * (1 - worst / vmax));
+  }
   svg.polyline(pts, "fill:none;stroke:#36c;stroke-width:2");
   char label[64];
   std::snprintf(label, sizeof label, "%.2f px", vmax);
@@ -442,7 +491,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
         so.sky_table.cfa = luminance::cfa_from_string(radiometry.cfa);
       }
       if (so.sky_table.stride_px < 0) so.sky_table.stride_px = luminance::auto_stride_px(model, so.sky_table.cfa);
-      if (!args.flag("quiet")) std::fprintf(stderr, "replay: building the sky table (%s) ...\n", basis.dome_spec().c_str());
+      if (!args.flag("quiet")) std::fprintf(stderr, "%s: building the sky table (%s) ...\n", feed.command.c_str(), basis.dome_spec().c_str());
       engine.emplace(model, R_enu_cam, radiometry, basis, so);
     }
     runtime::SessionFrame f = engine->process(b);
@@ -494,8 +543,9 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       // progress line alone would only say "none" or "held" over and over.
       const bool fresh = f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged;
       if (!fresh && !f.note.empty() && (frames.empty() || frames.back().state != f.state))
-        std::fprintf(stderr, "\rreplay: bracket %zu %s: %s\n", frames.size() + 1, runtime::to_string(f.state), f.note.c_str());
-      std::fprintf(stderr, "\rreplay: bracket %zu %-9s %6.1f ms", frames.size() + 1, runtime::to_string(f.state),
+        std::fprintf(stderr, "\r%s: bracket %zu %s: %s\n", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
+                     f.note.c_str());
+      std::fprintf(stderr, "\r%s: bracket %zu %-9s %6.1f ms", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
                    f.ms_sky + f.ms_recombine);
     }
     frames.push_back(std::move(f));
@@ -633,7 +683,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     hmd_out << j.dump() << "\n";
     hmd_out.flush();
     if (!args.flag("quiet"))
-      std::fprintf(stderr, "\rreplay: HMD frame %zu %-10s work %5.1f ms", hmd_frames.size() + 1, state.c_str(),
+      std::fprintf(stderr, "\r%s: HMD frame %zu %-10s work %5.1f ms", feed.command.c_str(), hmd_frames.size() + 1, state.c_str(),
                    rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
     hmd_frames.push_back(rec);
   };

@@ -33,6 +33,7 @@ struct SourceSummary {
 
 struct SessionFeed {
   std::string title;                 // the report's heading
+  std::string command = "replay";    // the progress lines' prefix on stderr ("live" for cameras)
   std::string data_dir;              // a recording: defaults for radiometry.json, truth files
   bool hmd_half = false;             // HMD frames come (with --scene and --site)
   std::size_t bracket_size = 0;      // exposures per bracket when known (0: by bracket_id only)

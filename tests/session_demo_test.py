@@ -187,7 +187,7 @@ class DemoSession(unittest.TestCase):
         self.assertIn("no bracket gave a sky", p.stderr)
         self.assertIn("the sky table wants 768x768", p.stderr)
         # Said once when it starts, not only at the end.
-        self.assertIn("replay: bracket 1 none: bracket refused", p.stderr)
+        self.assertIn("live: bracket 1 none: bracket refused", p.stderr)
         j = last_json(p)
         self.assertGreater(j["brackets"], 0)
         self.assertEqual(j["measured"], 0)
@@ -197,6 +197,13 @@ class DemoSession(unittest.TestCase):
         self.assertGreater(len(notes), 0)
         self.assertLessEqual(len(notes), 200)
         self.assertTrue(os.path.getsize(os.path.join(out, "sky.svg")) > 0)
+        # The camera fails as fast as it can: the per-bracket plot is binned to at most 640
+        # ticks however many brackets came (one rect per bracket before 2026-12-14).
+        with open(os.path.join(out, "timing.svg")) as f:
+            svg = f.read()
+        self.assertLessEqual(svg.count("<rect"), 640 + 2, j["brackets"])  # + background and frame
+        if j["brackets"] > 640:
+            self.assertIn("%d brackets in 640 bins" % j["brackets"], svg)
         lag = "sky camera exposure lag 2 frame(s) at 2000 us (free-running): settle 3 frame(s)"
         self.assertIn(lag, p.stderr)
         with open(os.path.join(out, "report.md")) as f:
