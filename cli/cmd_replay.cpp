@@ -2,6 +2,7 @@
 // are grouped into brackets by bracket_id, each bracket -> S_i and the sun -> alpha per plane
 // (runtime::SessionEngine), with the skips and faults said per bracket, and a report.
 #include <algorithm>
+#include <cstdarg>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -164,6 +165,20 @@ std::map<std::uint64_t, TruthLine> read_truth(const std::string& path) {
     out[j.at("bracket_id").get<std::uint64_t>()] = t;
   });
   return out;
+}
+
+// A progress line on stderr written over the one before it (\r), padded to the widest line so
+// far so that no tail of a longer earlier line shows; `newline` keeps it (a note) and starts the next.
+__attribute__((format(printf, 2, 3))) void progress_line(bool newline, const char* format, ...) {
+  static int widest = 0;
+  char text[512];
+  va_list args;
+  va_start(args, format);
+  const int n = std::vsnprintf(text, sizeof text, format, args);
+  va_end(args);
+  const int width = std::min(n < 0 ? 0 : n, static_cast<int>(sizeof text) - 1);
+  std::fprintf(stderr, "\r%-*s%s", std::max(widest, width), text, newline ? "\n" : "");
+  widest = newline ? 0 : std::max(widest, width);
 }
 
 // How bad a bracket's sky state is, for a plot bin's tick: the worst of the bin's brackets shows.
@@ -543,10 +558,10 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       // progress line alone would only say "none" or "held" over and over.
       const bool fresh = f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged;
       if (!fresh && !f.note.empty() && (frames.empty() || frames.back().state != f.state))
-        std::fprintf(stderr, "\r%s: bracket %zu %s: %s\n", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
-                     f.note.c_str());
-      std::fprintf(stderr, "\r%s: bracket %zu %-9s %6.1f ms", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
-                   f.ms_sky + f.ms_recombine);
+        progress_line(true, "%s: bracket %zu %s: %s", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
+                      f.note.c_str());
+      progress_line(false, "%s: bracket %zu %-9s %6.1f ms", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
+                    f.ms_sky + f.ms_recombine);
     }
     frames.push_back(std::move(f));
     pending.clear();
@@ -683,8 +698,8 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     hmd_out << j.dump() << "\n";
     hmd_out.flush();
     if (!args.flag("quiet"))
-      std::fprintf(stderr, "\r%s: HMD frame %zu %-10s work %5.1f ms", feed.command.c_str(), hmd_frames.size() + 1, state.c_str(),
-                   rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
+      progress_line(false, "%s: HMD frame %zu %-10s work %5.1f ms", feed.command.c_str(), hmd_frames.size() + 1, state.c_str(),
+                    rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
     hmd_frames.push_back(rec);
   };
   while (true) {
