@@ -2,9 +2,9 @@
 // are grouped into brackets by bracket_id, each bracket -> S_i and the sun -> alpha per plane
 // (runtime::SessionEngine), with the skips and faults said per bracket, and a report.
 #include <algorithm>
-#include <cstdarg>
 #include <chrono>
 #include <cmath>
+#include <cstdarg>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -193,11 +193,11 @@ int severity(runtime::SkyState s) {
   return 4;
 }
 
-// The caption's note when the plot bins its samples.
-std::string binned_note(std::size_t samples, std::size_t bins, const char* what) {
+// The caption's line when the plot bins its samples ("" when it does not).
+std::string binned_note(std::size_t samples, std::size_t bins, const char* what, const char* each) {
   if (bins >= samples) return "";
   char s[160];
-  std::snprintf(s, sizeof s, " (%zu %s in %zu bins: each the slowest of its bin)", samples, what, bins);
+  std::snprintf(s, sizeof s, "%zu %s in %zu bins: each %s", samples, what, bins, each);
   return s;
 }
 
@@ -209,9 +209,9 @@ void write_timing_svg(const std::string& path, const std::vector<runtime::Sessio
   for (const auto& f : frames) tmax = std::max(tmax, f.ms_sky + f.ms_recombine);
   const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
-  svg.text(left, 18, "per bracket: S_i + sun (blue), recombination (orange), ms; ticks: state" +
-                         binned_note(frames.size(), bins.size(), "brackets"),
-           "font-size:13px");
+  svg.text(left, 18, "per bracket: S_i + sun (blue), recombination (orange), ms; ticks: state", "font-size:13px");
+  if (bins.size() < frames.size())
+    svg.text(left, H - 20, binned_note(frames.size(), bins.size(), "brackets", "its slowest, and its worst state"), "font-size:11px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
   const std::size_t n = std::max<std::size_t>(bins.size(), 2);
   auto x = [&](std::size_t k) { return left + (W - left - right) * static_cast<double>(k) / static_cast<double>(n - 1); };
@@ -297,7 +297,9 @@ void write_hmd_timing_svg(const std::string& path, const std::vector<HmdFrameRec
   Svg svg(W, H);
   svg.text(left, 18, "per HMD frame, ms: S_i+sun (blue), recombination (orange), shading (green), composite (grey)",
            "font-size:12px");
-  if (bins.size() < frames.size()) svg.text(left, H - 20, binned_note(frames.size(), bins.size(), "frames").substr(1), "font-size:11px");
+  if (bins.size() < frames.size())
+    svg.text(left, H - 20, binned_note(frames.size(), bins.size(), "frames", "its slowest; red if any lost the pose"),
+             "font-size:11px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
   const double bw = (W - left - right) / static_cast<double>(std::max<std::size_t>(bins.size(), 1));
   const double gap = bw > 3 ? 1 : 0;
@@ -337,9 +339,9 @@ void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& 
   for (const auto& f : frames) if (f.pose_ok) vmax = std::max(vmax, f.pose_rms_px * 1.2);
   const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
-  svg.text(left, 18, "HMD pose from surveyed tags: corner reprojection RMS per frame (px)" +
-                         binned_note(frames.size(), bins.size(), "frames"),
-           "font-size:12px");
+  svg.text(left, 18, "HMD pose from surveyed tags: corner reprojection RMS per frame (px)", "font-size:12px");
+  if (bins.size() < frames.size())
+    svg.text(left, H - 8, binned_note(frames.size(), bins.size(), "frames", "its largest RMS"), "font-size:11px");
   svg.rect(left, top, W - left - right, H - top - bottom, "fill:none;stroke:#888");
   const std::size_t n = std::max<std::size_t>(bins.size(), 2);
   std::vector<std::pair<double, double>> pts;
