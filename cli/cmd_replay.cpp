@@ -181,16 +181,21 @@ __attribute__((format(printf, 2, 3))) void progress_line(bool newline, const cha
   widest = newline ? 0 : std::max(widest, width);
 }
 
-// How bad a bracket's sky state is, for a plot bin's tick: the worst of the bin's brackets shows.
-int severity(runtime::SkyState s) {
+// A sky state's tick in the timing plot: its colour, and how bad it is (a plot bin shows the
+// worst of its brackets).
+struct StateTick {
+  int severity;
+  const char* colour;
+};
+StateTick state_tick(runtime::SkyState s) {
   switch (s) {
-    case runtime::SkyState::Measured: return 0;
-    case runtime::SkyState::Unchanged: return 1;
-    case runtime::SkyState::Held: return 2;
-    case runtime::SkyState::Stale: return 3;
-    case runtime::SkyState::None: return 4;
+    case runtime::SkyState::Measured: return {0, "#2a2"};
+    case runtime::SkyState::Unchanged: return {1, "#88f"};
+    case runtime::SkyState::Held: return {2, "#e90"};
+    case runtime::SkyState::Stale: return {3, "#d22"};
+    case runtime::SkyState::None: break;
   }
-  return 4;
+  return {4, "#555"};
 }
 
 // The caption's line when the plot bins its samples ("" when it does not).
@@ -205,8 +210,9 @@ std::string binned_note(std::size_t samples, std::size_t bins, const char* what,
 // session is drawn in plot_bins: per bin its slowest bracket, and the worst state among its ticks.
 void write_timing_svg(const std::string& path, const std::vector<runtime::SessionFrame>& frames) {
   const double W = 720, H = 300, left = 60, right = 20, top = 30, bottom = 40;
+  const auto work = [](const runtime::SessionFrame& f) { return f.ms_sky + f.ms_recombine; };
   double tmax = 1;
-  for (const auto& f : frames) tmax = std::max(tmax, f.ms_sky + f.ms_recombine);
+  for (const auto& f : frames) tmax = std::max(tmax, work(f));
   const auto bins = plot_bins(frames.size(), kPlotMaxBins);
   Svg svg(W, H);
   svg.text(left, 18, "per bracket: S_i + sun (blue), recombination (orange), ms; ticks: state", "font-size:13px");
@@ -221,20 +227,12 @@ void write_timing_svg(const std::string& path, const std::vector<runtime::Sessio
   for (std::size_t k = 0; k < bins.size(); ++k) {
     std::size_t slowest = bins[k].first, worst = bins[k].first;
     for (std::size_t i = bins[k].first; i < bins[k].second; ++i) {
-      if (frames[i].ms_sky + frames[i].ms_recombine > frames[slowest].ms_sky + frames[slowest].ms_recombine) slowest = i;
-      if (severity(frames[i].state) > severity(frames[worst].state)) worst = i;
+      if (work(frames[i]) > work(frames[slowest])) slowest = i;
+      if (state_tick(frames[i].state).severity > state_tick(frames[worst].state).severity) worst = i;
     }
     sky.emplace_back(x(k), y(frames[slowest].ms_sky));
-    total.emplace_back(x(k), y(frames[slowest].ms_sky + frames[slowest].ms_recombine));
-    const char* colour = "#2a2";
-    switch (frames[worst].state) {
-      case runtime::SkyState::Measured: colour = "#2a2"; break;
-      case runtime::SkyState::Unchanged: colour = "#88f"; break;
-      case runtime::SkyState::Held: colour = "#e90"; break;
-      case runtime::SkyState::Stale: colour = "#d22"; break;
-      case runtime::SkyState::None: colour = "#555"; break;
-    }
-    svg.rect(x(k) - tick_w / 2, H - bottom + 4, tick_w, 10, std::string("fill:") + colour);
+    total.emplace_back(x(k), y(work(frames[slowest])));
+    svg.rect(x(k) - tick_w / 2, H - bottom + 4, tick_w, 10, std::string("fill:") + state_tick(frames[worst].state).colour);
   }
   svg.polyline(sky, "fill:none;stroke:#36c;stroke-width:2");
   svg.polyline(total, "fill:none;stroke:#e80;stroke-width:2");
