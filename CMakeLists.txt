@@ -1,7 +1,8 @@
 cmake_minimum_required(VERSION 3.25)
 project(skyshade VERSION 0.1.0 LANGUAGES C CXX)
 
-# Layering (docs/ARCHITECTURE.md): calib <- luminance <- runtime; capture -> calib; cli on top.
+# Layering (docs/ARCHITECTURE.md): base <- calib <- luminance <- runtime; base <- capture; cli on top.
+# tests/layering_test.py checks every module's includes and links against that table.
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
@@ -23,10 +24,12 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(GeographicLib REQUIRED)
 find_package(Mrcal REQUIRED)
 
+add_subdirectory(base)
 add_subdirectory(calib)
 add_subdirectory(luminance)
 add_subdirectory(runtime)
 add_subdirectory(capture)
+add_subdirectory(sim)
 add_subdirectory(cli)
 
 if(SKYSHADE_BUILD_TESTS)

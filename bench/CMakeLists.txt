@@ -8,18 +8,18 @@ skyshade_bench(bench_sun skyshade::calib)
 skyshade_bench(bench_dome skyshade::luminance)
 skyshade_bench(bench_camera_model skyshade::calib Mrcal::mrcal)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core photo)
-skyshade_bench(bench_luminance skyshade::luminance opencv_core opencv_photo)
+skyshade_bench(bench_luminance skyshade::sim skyshade::luminance opencv_core opencv_photo)
 # OpenCV's own HDR merges (photo) are the comparison in bench_hdr.
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-detect
-skyshade_bench(bench_detect skyshade::calib)
+skyshade_bench(bench_detect skyshade::sim skyshade::calib)
 target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-solve
 skyshade_bench(bench_calibrate skyshade::calib)
 # @anchor bench-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
-skyshade_bench(bench_capture_record skyshade::capture opencv_core opencv_imgcodecs)
+skyshade_bench(bench_capture_record skyshade::sim skyshade::capture opencv_core opencv_imgcodecs)
 # @anchor bench-capture-aravis
 skyshade_bench(bench_capture_aravis skyshade::capture)
 # @anchor bench-register
@@ -27,13 +27,13 @@ find_package(OpenCV 4.6 REQUIRED COMPONENTS core calib3d)
 skyshade_bench(bench_registration skyshade::calib opencv_core opencv_calib3d)
 target_compile_definitions(bench_registration PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
 # @anchor bench-render
-skyshade_bench(bench_shading skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json)
+skyshade_bench(bench_shading skyshade::sim skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json)
 # @anchor bench-shadows
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
-skyshade_bench(bench_shadows skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json opencv_core opencv_imgproc
+skyshade_bench(bench_shadows skyshade::sim skyshade::runtime skyshade::luminance nlohmann_json::nlohmann_json opencv_core opencv_imgproc
                opencv_imgcodecs)
 # @anchor bench-session
-skyshade_bench(bench_session skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
+skyshade_bench(bench_session skyshade::sim skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
                opencv_imgcodecs)
 # @anchor probe-overlap
 # Not a stage's benchmark: how much work this machine hides under a memory stream (the

@@ -34,9 +34,11 @@
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/capture/replay.hpp"
 #include "skyshade/capture/v4l2.hpp"
+#include "skyshade/sim/fake_uvc_device.hpp"
 
 namespace fs = std::filesystem;
 using namespace skyshade::capture;
+using namespace skyshade::sim;
 
 namespace {
 

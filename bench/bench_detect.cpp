@@ -13,12 +13,13 @@
 #include "../tests/detect_views.hpp"
 #include "bench_common.hpp"
 #include "skyshade/calib/board.hpp"
-#include "skyshade/calib/board_render.hpp"
+#include "skyshade/sim/board_render.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/detect.hpp"
 
 using namespace skyshade;
 using namespace skyshade::calib;
+using namespace skyshade::sim;
 
 namespace {
 

@@ -20,10 +20,11 @@
 #include "bench_common.hpp"
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 
 using namespace skyshade;
 using namespace skyshade::luminance;
+using namespace skyshade::sim;
 using Eigen::Vector3d;
 
 namespace {

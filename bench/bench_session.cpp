@@ -4,7 +4,7 @@
 // truth, and its per-frame work, side by side with the loop without skips (every bracket
 // recombined and re-shaded, every plane every frame) in the same run.
 //   Truth per sample pixel (a grid every --grid px): the true camera pose's ray hits a shadowing
-//   plane at p; alpha_true = runtime::true_attenuation(p) over the true sky of that frame (CIE
+//   plane at p; alpha_true = sim::true_attenuation(p) over the true sky of that frame (CIE
 //   sky + sun disc, >= 1024 stratified directions + 64 disc rays, the wall as real proxy
 //   geometry, the pagoda as the model). Measured: alpha = 1 - out / background (linear, the
 //   mean over R, G, B) from the composited PNG and the recorded frame. Left out: samples on
@@ -33,10 +33,10 @@
 
 #include "bench_common.hpp"
 #include "skyshade/calib/camera_model.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/scene.hpp"
-#include "skyshade/runtime/site_sim.hpp"
+#include "skyshade/sim/site_sim.hpp"
 
 namespace fs = std::filesystem;
 using Eigen::Vector3d;
@@ -63,7 +63,7 @@ json last_json_line(const std::string& command) {
   return json::parse(out.substr(start == std::string::npos ? 0 : start + 1, end - (start == std::string::npos ? 0 : start + 1) + 1));
 }
 
-double srgb_lin(int v) { return skyshade::runtime::srgb_decode(v / 255.0); }
+double srgb_lin(int v) { return skyshade::sim::srgb_decode(v / 255.0); }
 
 struct Errors {
   std::vector<double> all, shadowed;
@@ -164,14 +164,14 @@ int main(int argc, char** argv) {
       const json& t = truth.at(seq);
       Eigen::Matrix4d T;
       for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = t["T_enu_hmd"][static_cast<std::size_t>(k)].get<double>();
-      skyshade::luminance::SkyScene sky;
+      skyshade::sim::SkyScene sky;
       sky.cie_type = t["sky"]["cie_type"].get<int>();
       const auto& sd = t["sky"]["sun_dir_enu"];
       sky.sun_dir_enu = Vector3d(sd[0].get<double>(), sd[1].get<double>(), sd[2].get<double>()).normalized();
       sky.sun_visible = t["sky"]["sun_visible"].get<bool>();
       sky.sun_illuminance_lux = t["sky"]["sun_illuminance_lux"].get<double>();
       sky.zenith_luminance_cd_m2 = t["sky"]["zenith_luminance_cd_m2"].get<double>();
-      const skyshade::luminance::SkyEvaluator eval(sky);
+      const skyshade::sim::SkyEvaluator eval(sky);
       const cv::Mat bg = cv::imread(background.at(seq), cv::IMREAD_COLOR);
       std::vector<cv::Mat> outs;
       for (std::size_t r = 0; r < runs.size(); ++r)
@@ -213,7 +213,7 @@ int main(int argc, char** argv) {
           if (blin < 0.02) continue;
           // The truth over the pixel's area (what the camera's pixel integrates): sub x sub points
           // of the pixel, each ray to its own point of the plane.
-          skyshade::runtime::AttenuationTruthOptions to;
+          skyshade::sim::AttenuationTruthOptions to;
           to.directions = directions;
           double a_true = 0;
           int used = 0;
@@ -227,7 +227,7 @@ int main(int argc, char** argv) {
               const double den = d1.dot(normal);
               if (!(den < 0)) continue;
               const Vector3d p1 = eye + ((hit - eye).dot(normal) / den) * d1;
-              a_true += skyshade::runtime::true_attenuation(p1, normal, model_caster, proxy_caster, eval, to,
+              a_true += skyshade::sim::true_attenuation(p1, normal, model_caster, proxy_caster, eval, to,
                                                             seq * 1000003ULL + static_cast<std::uint64_t>((y * 4096 + x) * 16 + sy * 4 + sx))
                             .mean();
               ++used;

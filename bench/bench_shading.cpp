@@ -19,20 +19,21 @@
 
 #include "bench_common.hpp"
 #include "skyshade/luminance/dome.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/mesh.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/shading.hpp"
 
 using namespace skyshade;
 using namespace skyshade::runtime;
+using namespace skyshade::sim;
 
 namespace {
 constexpr double kPi = std::numbers::pi;
 
 struct Case {
   std::string name;
-  luminance::SkyScene scene;
+  sim::SkyScene scene;
 };
 
 struct Truth {
@@ -41,8 +42,8 @@ struct Truth {
   std::vector<double> L_w;  // radiance (G) times solid angle per quadrature direction
 };
 
-Truth integrate(const luminance::SkyScene& scene, const luminance::Dome& dome) {
-  const luminance::SkyEvaluator sky(scene);
+Truth integrate(const sim::SkyScene& scene, const luminance::Dome& dome) {
+  const sim::SkyEvaluator sky(scene);
   const int nt = 384, np = 1536;
   Truth t;
   const double dt = 0.5 * kPi / nt, dp = 2 * kPi / np;
@@ -58,7 +59,7 @@ Truth integrate(const luminance::SkyScene& scene, const luminance::Dome& dome) {
       for (std::size_t c = 0; c < 9; ++c) t.light.sh9_sky[c] += Eigen::Vector3d::Constant(lw * y[c]);
     }
   }
-  const luminance::SkyTruth st = luminance::sky_truth(scene, dome);
+  const sim::SkyTruth st = sim::sky_truth(scene, dome);
   for (std::size_t i = 0; i < dome.size(); ++i) {
     t.light.cell_dir_enu.push_back(dome.cell(i).dir_enu);
     t.light.cell_S_rgb.push_back(Eigen::Vector3d::Constant(st.S[i]));

@@ -9,7 +9,7 @@
 // ray casting against the model, V_sun the fraction of the limb-darkened sun disc (radius
 // 0.2665 deg) that is visible, >= 256 rays per texel. Skies: CIE 12 (clear) with an 80 klx sun,
 // CIE 1 (overcast, no sun), from the project's sky simulator; S_i per cell is that sky's exact
-// cell integral (luminance::sky_truth, the luminance module's ideal output). Below the horizon
+// cell integral (sim::sky_truth, the luminance module's ideal output). Below the horizon
 // the radiance is 0 (the dome has no lower half; a facade sees a black ground in both).
 // Scene: the pagoda (22.6 m tall), the ground north-west of it (32 x 24 m) and the south face of
 // a building 14 m north (32 x 12 m), both at 0.125 m texels (256x192 + 256x96; --quick: 0.25 m
@@ -46,7 +46,7 @@
 
 #include "bench_common.hpp"
 #include "skyshade/luminance/dome.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/bake.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
@@ -54,6 +54,7 @@
 
 using namespace skyshade;
 using namespace skyshade::runtime;
+using namespace skyshade::sim;
 using Eigen::Vector3d;
 using Eigen::Vector3f;
 
@@ -152,7 +153,7 @@ Scene make_scene(double texel) {
 
 struct Sky {
   std::string name;
-  luminance::SkyScene scene;
+  sim::SkyScene scene;
   bool sun = false;
 };
 
@@ -176,9 +177,9 @@ std::vector<Sky> make_skies(const Vector3d& sun) {
 
 // The luminance module's ideal output for a sky on a dome: exact S per cell, the sun apart.
 SkyFrame make_frame(const luminance::Dome& dome, const Sky& sky, bool fold_sun, int threads) {
-  luminance::SkyTruthOptions o;
+  sim::SkyTruthOptions o;
   o.threads = threads;
-  const luminance::SkyTruth t = luminance::sky_truth(sky.scene, dome, o);
+  const sim::SkyTruth t = sim::sky_truth(sky.scene, dome, o);
   SkyFrame f;
   f.dome_spec = dome.spec();
   for (const auto& s : t.S_rgb) f.S_rgb.push_back({s.x(), s.y(), s.z()});
@@ -255,7 +256,7 @@ Vector3d lobe_dir(double u1, double u2, const Vector3d& t1, const Vector3d& t2, 
 }
 
 PlaneTruth compute_truth(const ShadowPlane& pl, const RayCaster& rc, const Box& box,
-                         const std::vector<luminance::SkyEvaluator>& ev, const Vector3d& sun, int grid, int sun_grid,
+                         const std::vector<sim::SkyEvaluator>& ev, const Vector3d& sun, int grid, int sun_grid,
                          int threads, std::uint64_t plane_index) {
   const std::uint64_t seed0 = 10 * plane_index;  // streams: seed0 + 1 sky, + 2 its check, + 3 sun
   PlaneTruth t;
@@ -724,7 +725,7 @@ int main(int argc, char** argv) {
   Scene scene = make_scene(texel);
   scene.validate();
   const std::vector<Sky> skies = make_skies(sun);
-  std::vector<luminance::SkyEvaluator> ev;
+  std::vector<sim::SkyEvaluator> ev;
   for (const Sky& s : skies) ev.emplace_back(s.scene);
 
   // Truth.
@@ -773,9 +774,9 @@ int main(int argc, char** argv) {
   // the simulator's own horizontal illuminance (adaptive quadrature over the dome's cells).
   double horiz_check[2] = {0, 0};
   for (int k = 0; k < 2; ++k) {
-    luminance::SkyTruthOptions so;
+    sim::SkyTruthOptions so;
     so.threads = threads;
-    const double ref = luminance::sky_truth(skies[static_cast<std::size_t>(k)].scene, luminance::Dome::geodesic(4), so)
+    const double ref = sim::sky_truth(skies[static_cast<std::size_t>(k)].scene, luminance::Dome::geodesic(4), so)
                            .horizontal_illuminance_sky_lux;
     const auto& tt = truth[0].total[k];
     horiz_check[k] = (0.2126 * tt[0] + 0.7152 * tt[1] + 0.0722 * tt[2]) / ref - 1;

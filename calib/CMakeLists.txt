@@ -1,14 +1,12 @@
-# calib: the bottom layer. Camera models (mrcal), the sun (own SPA), time, the site frame
-# (GeographicLib), and the error types every module shares; boards, tag detection, the mrcal
-# solve and its report; site registration (Ceres).
+# calib: camera models (mrcal), the sun (own SPA), time, the site frame (GeographicLib); boards,
+# tag detection, the mrcal solve and its report; site registration (Ceres).
 set(CALIB_SOURCES
-  src/error.cpp
   src/camera_model.cpp
   src/time.cpp
   src/sun.cpp
   src/site_frame.cpp
   # @anchor calib-sources-detect
-  src/board.cpp src/detect.cpp src/tag_refine.cpp src/board_render.cpp
+  src/board.cpp src/detect.cpp src/tag_refine.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
   src/calibrate.cpp
@@ -33,5 +31,5 @@ find_package(Ceres 2.1 REQUIRED)
 list(APPEND CALIB_PRIVATE_DEPS Ceres::ceres nlohmann_json::nlohmann_json)
 skyshade_module(calib
   SOURCES ${CALIB_SOURCES}
-  PUBLIC_DEPS Eigen3::Eigen
+  PUBLIC_DEPS skyshade::base Eigen3::Eigen
   PRIVATE_DEPS ${CALIB_PRIVATE_DEPS})

@@ -5,7 +5,7 @@ set(CAPTURE_SOURCES
   src/frame.cpp
   # @anchor capture-sources-record (recorder, replay, v4l2)
   src/crc32c.cpp src/recording_format.cpp src/recorder.cpp src/recording_check.cpp
-  src/replay_source.cpp src/v4l2_source.cpp src/v4l2_fake_device.cpp src/open_source.cpp
+  src/replay_source.cpp src/v4l2_source.cpp src/v4l2_devices.cpp src/open_source.cpp
   # @anchor capture-sources-aravis (aravis, bracket, auto exposure)
   src/aravis_source.cpp src/bracket.cpp src/exposure_lag.cpp src/auto_exposure.cpp
 )
@@ -23,5 +23,5 @@ pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
 list(APPEND CAPTURE_PRIVATE_DEPS PkgConfig::ARAVIS)
 skyshade_module(capture
   SOURCES ${CAPTURE_SOURCES}
-  PUBLIC_DEPS skyshade::calib
+  PUBLIC_DEPS skyshade::base
   PRIVATE_DEPS ${CAPTURE_PRIVATE_DEPS})

@@ -18,5 +18,5 @@ add_executable(skyshade
 )
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
 target_link_libraries(skyshade PRIVATE
-  skyshade::calib skyshade::luminance skyshade::runtime skyshade::capture
+  skyshade::calib skyshade::luminance skyshade::runtime skyshade::capture skyshade::sim
   nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_imgcodecs skyshade::compile_options)

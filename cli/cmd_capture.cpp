@@ -17,6 +17,7 @@
 #include "commands.hpp"
 #include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/open_source.hpp"
+#include "skyshade/sim/fake_uvc_device.hpp"
 #include "skyshade/capture/recording.hpp"
 #if __has_include("skyshade/capture/bracket.hpp")
 #include "skyshade/capture/bracket.hpp"
@@ -126,7 +127,7 @@ int run_capture(const Argv& argv) {
     settle_frames = static_cast<int>(v);
   }
 
-  std::unique_ptr<capture::FrameSource> source = capture::open_source(spec, oo);
+  std::unique_ptr<capture::FrameSource> source = sim::open_source(spec, oo);
   bool started = false;
   nlohmann::ordered_json lag_json;
 #ifdef SKYSHADE_CAPTURE_BRACKETS

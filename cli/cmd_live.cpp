@@ -25,6 +25,7 @@
 #include "skyshade/calib/site_file.hpp"
 #include "skyshade/capture/bracket.hpp"
 #include "skyshade/capture/open_source.hpp"
+#include "skyshade/sim/fake_uvc_device.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/error.hpp"
 
@@ -182,7 +183,7 @@ int run_live(const Argv& argv) {
     double wait_s = 0.5;
     while (!time_up()) {
       try {
-        return capture::open_source(spec, open_options_for(spec, role, speed, role == "hmd" ? hmd_open : capture::OpenOptions{}));
+        return sim::open_source(spec, open_options_for(spec, role, speed, role == "hmd" ? hmd_open : capture::OpenOptions{}));
       } catch (const Error& e) {
         events.add(role + " camera " + spec + " cannot be opened: " + e.what() + "; retrying in " + format_value(wait_s) + " s", quiet);
         std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));

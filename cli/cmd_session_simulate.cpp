@@ -24,7 +24,7 @@
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/mesh.hpp"
-#include "skyshade/runtime/site_sim.hpp"
+#include "skyshade/sim/site_sim.hpp"
 
 namespace skyshade::cli {
 namespace {
@@ -49,7 +49,7 @@ ordered_json matrix_json(const Eigen::Matrix4d& T) {
 // The demo site's real things, in ENU (the site origin at the pagoda's centre on the ground).
 struct DemoSite {
   Eigen::Matrix4d T_enu_model = Eigen::Matrix4d::Identity();
-  runtime::SiteLook look;
+  sim::SiteLook look;
   runtime::ShadowPlane ground, wall_face;
   Eigen::Vector3d wall_min{-16.5, -12, 0}, wall_max{-16, 14, 8};
 };
@@ -150,8 +150,8 @@ int run_session_simulate(const Argv& argv) {
   s["origin"] = {{"latitude_deg", tl.site.latitude_deg}, {"longitude_deg", tl.site.longitude_deg},
                  {"height_m", tl.site.height_m}, {"height_datum", "ellipsoidal"}};
   ordered_json cps = ordered_json::array();
-  for (const runtime::GroundTag& t : site.look.tags) {
-    const auto corners = runtime::ground_tag_corners_enu(t);
+  for (const sim::GroundTag& t : site.look.tags) {
+    const auto corners = sim::ground_tag_corners_enu(t);
     for (int c = 0; c < 4; ++c)
       cps.push_back({{"name", "tag" + std::to_string(t.id) + "-c" + std::to_string(c)},
                      {"enu_m", v3(corners[static_cast<std::size_t>(c)])},
@@ -177,7 +177,7 @@ int run_session_simulate(const Argv& argv) {
   ro.push_wait = std::chrono::seconds(60);
   capture::Recorder recorder((out / "recording").string(), ro);
   std::string truth_lines;
-  const std::vector<TimelapseBracket> brackets = record_sky_timelapse(recorder, tl, &truth_lines);
+  const std::vector<TimelapseBracket> brackets = sim::record_sky_timelapse(recorder, tl, &truth_lines, print_sky_record_progress);
 
   capture::SourceInfo info;
   info.camera_id = "sim:hmd";
@@ -186,15 +186,15 @@ int run_session_simulate(const Argv& argv) {
   info.kind = "simulated";
   const int cam = recorder.add_camera(info, {{"pixel_format", "MJPEG"}, {"role", "hmd"}, {"camera_model", hmd_path},
                                              {"jpeg_quality", std::to_string(quality)}});
-  const runtime::SiteRenderer renderer(hmd, supersample);
+  const sim::SiteRenderer renderer(hmd, supersample);
   std::string hmd_truth;
   const int total = per_bracket * static_cast<int>(brackets.size());
   int done = 0;
   std::uint64_t sequence = 0;
   const auto t0 = std::chrono::steady_clock::now();
   for (std::size_t k = 0; k < brackets.size(); ++k) {
-    const luminance::SkyEvaluator sky(brackets[k].scene);
-    const double white = runtime::sky_irradiance(sky, Eigen::Vector3d::UnitZ(), 4096).mean();
+    const sim::SkyEvaluator sky(brackets[k].scene);
+    const double white = sim::sky_irradiance(sky, Eigen::Vector3d::UnitZ(), 4096).mean();
     for (int j = 0; j < per_bracket; ++j, ++done) {
       // A walk from the south-east to the south-west past the tags, looking at the pagoda.
       const double u = total > 1 ? static_cast<double>(done) / (total - 1) : 0.5;
@@ -203,7 +203,7 @@ int run_session_simulate(const Argv& argv) {
       // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
       const bool look_east = brackets.size() >= 6 && k == 4;
       const Eigen::Vector3d target = look_east ? Eigen::Vector3d(30, -22, 1.5) : Eigen::Vector3d(-4 - 4 * u, 0, 5.5);
-      const Eigen::Isometry3d T_enu_hmd = runtime::look_at(eye, target);
+      const Eigen::Isometry3d T_enu_hmd = sim::look_at(eye, target);
       const runtime::RgbImage view = renderer.render(T_enu_hmd, site.look, sky, white);
       cv::Mat rgb(view.height, view.width, CV_8UC3, const_cast<std::uint8_t*>(view.rgb.data())), bgr;
       cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -226,7 +226,7 @@ int run_session_simulate(const Argv& argv) {
       line["wall_ns"] = f.t.wall_ns;
       line["bracket_id"] = k;
       line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
-      const luminance::SkyScene& sc = brackets[k].scene;
+      const sim::SkyScene& sc = brackets[k].scene;
       line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
                      {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
                      {"white_lux", white}};

@@ -20,7 +20,7 @@
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/dome.hpp"
 #include "skyshade/luminance/image.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 
 namespace skyshade::cli {
 namespace {
@@ -86,7 +86,7 @@ int run_sky(const Argv& argv) {
   const std::string out_dir = args.required("out");
 
   // Camera: default looking straight up (camera x = east, y = north, z = up: the identity).
-  luminance::SimulatedCamera camera{calib::CameraModel::load(model_path)};
+  sim::SimulatedCamera camera{calib::CameraModel::load(model_path)};
   if (const auto r = args.value("R-enu-cam")) camera.R_enu_cam = parse_rotation(*r);
   if (const auto b = args.value("bit-depth")) camera.bit_depth = parse_int(*b, "--bit-depth", 8, 16);
   if (const auto s = args.value("seed")) {
@@ -99,7 +99,7 @@ int run_sky(const Argv& argv) {
   camera.bayer = args.flag("bayer");
 
   // Scene.
-  luminance::SkyScene scene;
+  sim::SkyScene scene;
   if (const auto t = args.value("cie-type")) scene.cie_type = parse_int(*t, "--cie-type", 1, 15);
   scene.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000);
   scene.sun_illuminance_lux = args.number_or("sun-illuminance", 80000);
@@ -171,9 +171,9 @@ int run_sky(const Argv& argv) {
   const auto t0 = std::chrono::steady_clock::now();
   Progress progress("rendering");
   const std::vector<luminance::BracketFrame> frames =
-      luminance::render_bracket(scene, camera, exposures_s, [&](double f) { progress(f); });
+      sim::render_bracket(scene, camera, exposures_s, [&](double f) { progress(f); });
   const auto t1 = std::chrono::steady_clock::now();
-  const luminance::SkyTruth truth = luminance::sky_truth(scene, dome);
+  const sim::SkyTruth truth = sim::sky_truth(scene, dome);
   const auto t2 = std::chrono::steady_clock::now();
 
   std::filesystem::create_directories(out_dir);

@@ -1,46 +1,27 @@
 #pragma once
-// The simulated sky time-lapse behind `skyshade sky record` and `skyshade session simulate`:
-// raw RGGB brackets of the project's sky simulator pushed into a capture recording, the sun
-// following SPA over the site, with the exact truth of every bracket.
+// The command-line options of the simulated sky time-lapse (sim/ records it) behind
+// `skyshade sky record` and `skyshade session simulate`.
 #include <cstdint>
+#include <cstdio>
 #include <string>
 #include <vector>
 
 #include "args.hpp"
-#include "skyshade/calib/sun.hpp"
-#include "skyshade/calib/time.hpp"
-#include "skyshade/capture/recording.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_timelapse.hpp"
 
 namespace skyshade::cli {
 
-struct SkyTimelapse {
-  luminance::SimulatedCamera camera;     // model, pose, radiometry, noise
-  std::string camera_model_path;         // stored in the recording's settings
-  calib::SunOptions site;
-  calib::CivilTime start;
-  double interval_s = 60;
-  int brackets = 4;
-  int repeat_every = 0;                  // every N-th bracket repeats the previous sky (0: never)
-  std::vector<int> cie_types{12};        // spread over the brackets in order
-  std::vector<double> exposures_s;
-  double zenith_luminance_cd_m2 = 5000;
-  double sun_illuminance_lux = 80000;
-  std::string dome_spec = "geodesic:8";  // of the truth's S
-};
+using sim::SkyTimelapse;
+using sim::TimelapseBracket;
 
-struct TimelapseBracket {
-  luminance::SkyScene scene;   // the sky the bracket was rendered from
-  std::int64_t wall_ns = 0;    // its first frame
-  std::int64_t duration_ns = 0;
-};
-
-// Adds camera "sim:sky" (settings role=sky) to the recorder and pushes every bracket; appends
-// one truth line per bracket (bracket_id, wall_ns, cie_type, dome, S, sun) to *truth_jsonl.
-std::vector<TimelapseBracket> record_sky_timelapse(capture::Recorder& recorder, const SkyTimelapse& timelapse,
-                                                   std::string* truth_jsonl);
 // From the options sky_timelapse_options() names (and --no-noise).
 SkyTimelapse sky_timelapse_from_args(const Args& args);
 const std::vector<std::string>& sky_timelapse_options();
+
+// record_sky_timelapse's progress on stderr: "sky record: bracket k/n", one line redrawn.
+inline void print_sky_record_progress(int done, int total) {
+  std::fprintf(stderr, "\rsky record: bracket %d/%d", done, total);
+  if (done == total) std::fprintf(stderr, "\n");
+}
 
 }  // namespace skyshade::cli

@@ -17,7 +17,6 @@ skyshade_module(runtime
     src/compositor.cpp
     src/sky_input.cpp
     src/shading.cpp
-    src/site_sim.cpp
     src/hmd_view.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)

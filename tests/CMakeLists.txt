@@ -29,18 +29,21 @@ add_test(NAME mrcal_python_crosscheck
           ${PROJECT_SOURCE_DIR}/fixtures/camera-models/figueroa-splined.cameramodel
           ${PROJECT_SOURCE_DIR}/fixtures/camera-models/figueroa-opencv8.cameramodel
           ${PROJECT_SOURCE_DIR}/fixtures/camera-models/fisheye200-splined.cameramodel)
+# The module layering of docs/ARCHITECTURE.md: includes, links and third-party owners per module.
+add_test(NAME layering
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 add_test(NAME cli_contract
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
           ${PROJECT_SOURCE_DIR})
 skyshade_test(test_radiometry skyshade::luminance)
-skyshade_test(test_sky_simulator skyshade::luminance)
-skyshade_test(test_sky_cells skyshade::luminance)
+skyshade_test(test_sky_simulator skyshade::sim skyshade::luminance)
+skyshade_test(test_sky_cells skyshade::sim skyshade::luminance)
 skyshade_test(test_runtime_mesh skyshade::runtime)
 skyshade_test(test_runtime_bake skyshade::runtime)
 skyshade_test(test_runtime_store skyshade::runtime)
 skyshade_test(test_runtime_recombine skyshade::runtime)
-skyshade_test(test_site_sim skyshade::runtime)
+skyshade_test(test_site_sim skyshade::sim skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
 skyshade_test(test_board skyshade::calib)
@@ -49,7 +52,7 @@ skyshade_test(test_board skyshade::calib)
 if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
 endif()
-skyshade_test(test_detect skyshade::calib)
+skyshade_test(test_detect skyshade::sim skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)
@@ -64,7 +67,7 @@ add_test(NAME board_calibrate_cli
 # @anchor tests-capture-record
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
 skyshade_test(test_recording skyshade::capture opencv_core opencv_imgcodecs)
-skyshade_test(test_v4l2 skyshade::capture opencv_core opencv_imgcodecs)
+skyshade_test(test_v4l2 skyshade::sim skyshade::capture opencv_core opencv_imgcodecs)
 add_test(NAME capture_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/capture_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-capture-aravis
@@ -91,11 +94,11 @@ add_test(NAME register_cli
           --out ${CMAKE_CURRENT_BINARY_DIR}/registration.json --json)
 # @anchor tests-render
 skyshade_test(test_compositor skyshade::runtime)
-skyshade_test(test_shading skyshade::runtime)
+skyshade_test(test_shading skyshade::sim skyshade::runtime)
 add_test(NAME runtime_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-session
-skyshade_test(test_session skyshade::runtime)
+skyshade_test(test_session skyshade::sim skyshade::runtime)
 # The CLI's header-only plot helpers (the CLI itself is tested through its commands, below).
 skyshade_test(test_cli_plot)
 target_include_directories(test_cli_plot PRIVATE ${PROJECT_SOURCE_DIR}/cli)

@@ -12,13 +12,14 @@
 
 #include "detect_views.hpp"
 #include "skyshade/calib/board.hpp"
-#include "skyshade/calib/board_render.hpp"
+#include "skyshade/sim/board_render.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/detect.hpp"
 #include "skyshade/error.hpp"
 #include "test_paths.hpp"
 
 namespace skyshade::calib {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 [[maybe_unused]] std::string tmp_dir() {

@@ -14,7 +14,7 @@
 #include "skyshade/runtime/recombine.hpp"
 #include "test_runtime_common.hpp"
 // The Recombiner's private worker pool, tested on its own.
-#include "../runtime/src/parallel.hpp"
+#include "skyshade/base/parallel.hpp"
 
 namespace skyshade::runtime {
 namespace {

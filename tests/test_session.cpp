@@ -7,11 +7,12 @@
 
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/error.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/session.hpp"
 #include "test_runtime_common.hpp"
 
 namespace skyshade::runtime {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 using Eigen::Vector3d;
@@ -27,7 +28,7 @@ calib::CameraModel all_sky_lens(int size_px) {
 struct Fixture {
   luminance::Dome dome = luminance::Dome::geodesic(3);
   BasisStore store;
-  luminance::SimulatedCamera camera{all_sky_lens(256)};
+  sim::SimulatedCamera camera{all_sky_lens(256)};
   std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 3.2e-1};
   Fixture() : store(make_store()) {
     camera.radiometry.black_level_dn = 64;
@@ -41,17 +42,17 @@ struct Fixture {
     o.threads = 2;
     return BasisStore::from_bytes(serialise_basis(bake(scene, dome, o), Quantisation::u16));
   }
-  luminance::SkyScene scene(int cie, double elevation_deg) const {
-    luminance::SkyScene s;
+  sim::SkyScene scene(int cie, double elevation_deg) const {
+    sim::SkyScene s;
     s.cie_type = cie;
     s.sun_dir_enu = calib::enu_from_azimuth_elevation(200, elevation_deg);
     s.sun_visible = cie >= 7;  // overcast skies have no disc
     return s;
   }
-  SkyBracket bracket(const luminance::SkyScene& s, std::int64_t t_ns) const {
+  SkyBracket bracket(const sim::SkyScene& s, std::int64_t t_ns) const {
     SkyBracket b;
     b.t_ns = t_ns;
-    b.frames = luminance::render_bracket(s, camera, exposures);
+    b.frames = sim::render_bracket(s, camera, exposures);
     return b;
   }
 };
@@ -74,7 +75,7 @@ TEST(Session, SkipsWhatIsUnchangedAndHoldsThroughFaults) {
   EXPECT_FALSE(engine.has_alpha());
 
   // 2. Clear sky with the sun: measured and recombined.
-  const luminance::SkyScene clear = fx.scene(12, 40);
+  const sim::SkyScene clear = fx.scene(12, 40);
   const SkyBracket first = fx.bracket(clear, 1 * kSecond);
   f = engine.process(first);
   ASSERT_EQ(f.state, SkyState::Measured) << f.note;

@@ -9,13 +9,14 @@
 
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/dome.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/mesh.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/shading.hpp"
 #include "skyshade/runtime/sky_input.hpp"
 
 namespace skyshade::runtime {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -50,10 +51,10 @@ struct KnownSky {
   double mean = 0;
 };
 KnownSky known_sky(int cie_type, int n_normals) {
-  luminance::SkyScene scene;
+  sim::SkyScene scene;
   scene.cie_type = cie_type;
   scene.sun_visible = false;
-  const luminance::SkyEvaluator sky(scene);
+  const sim::SkyEvaluator sky(scene);
   const Quadrature q = hemisphere(192, 768);
   KnownSky k;
   std::vector<double> L(q.dir.size());
@@ -63,7 +64,7 @@ KnownSky known_sky(int cie_type, int n_normals) {
     for (std::size_t c = 0; c < 9; ++c) k.light.sh9_sky[c] += Eigen::Vector3d::Constant(L[s] * y[c] * q.w[s]);
   }
   const luminance::Dome dome = luminance::Dome::geodesic(8);
-  const luminance::SkyTruth t = luminance::sky_truth(scene, dome);
+  const sim::SkyTruth t = sim::sky_truth(scene, dome);
   for (std::size_t i = 0; i < dome.size(); ++i) {
     k.light.cell_dir_enu.push_back(dome.cell(i).dir_enu);
     k.light.cell_S_rgb.push_back(Eigen::Vector3d::Constant(t.S[i]));

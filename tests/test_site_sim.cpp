@@ -11,11 +11,12 @@
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/hmd_view.hpp"
 #include "skyshade/runtime/mesh.hpp"
-#include "skyshade/runtime/site_sim.hpp"
+#include "skyshade/sim/site_sim.hpp"
 
 #include "gl_test_support.hpp"
 
 namespace skyshade::runtime {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 calib::CameraModel hmd() {
@@ -30,8 +31,8 @@ SiteLook look() {
   return l;
 }
 
-luminance::SkyScene clear_sky() {
-  luminance::SkyScene s;
+sim::SkyScene clear_sky() {
+  sim::SkyScene s;
   s.cie_type = 12;
   s.sun_dir_enu = Eigen::Vector3d(0.5, -0.3, 0.8).normalized();
   return s;
@@ -51,7 +52,7 @@ const Eigen::Isometry3d kTruePose = look_at({0.3, -1.0, 1.6}, {0.5, 6, 0.5});
 TEST(SiteSim, RenderedTagsAreWhereTheirSurveyedCornersProject) {
   const SiteLook l = look();
   const SiteRenderer renderer(hmd(), 3);
-  const luminance::SkyEvaluator sky(clear_sky());
+  const sim::SkyEvaluator sky(clear_sky());
   const RgbImage view = renderer.render(kTruePose, l, sky, sky_irradiance(sky, Eigen::Vector3d::UnitZ()).mean());
   const auto found = calib::detect_tags(to_gray(view), "tag36h11");
   ASSERT_EQ(found.size(), l.tags.size());
@@ -88,7 +89,7 @@ TEST(SiteSim, TheHmdPoseComesBackFromTheTagsAndNoTagsIsSaid) {
   } catch (const IoError& e) {
     GTEST_SKIP() << "EGL/OpenGL unavailable: " << e.what();
   }
-  const luminance::SkyEvaluator sky(clear_sky());
+  const sim::SkyEvaluator sky(clear_sky());
   const SiteRenderer renderer(hmd(), 3);
   const RgbImage view = renderer.render(kTruePose, l, sky, sky_irradiance(sky, Eigen::Vector3d::UnitZ()).mean());
   const HmdPose p = v->locate(view);
@@ -127,7 +128,7 @@ TEST(SiteSim, TheHmdPoseComesBackFromTheTagsAndNoTagsIsSaid) {
 }
 
 TEST(SiteSim, TrueAttenuationIsZeroInTheOpenAndOneInsideABox) {
-  const luminance::SkyEvaluator sky(clear_sky());
+  const sim::SkyEvaluator sky(clear_sky());
   const RayCaster model(box_mesh({-1, -1, -1}, {1, 1, 3})), none(Mesh{});
   AttenuationTruthOptions o;
   o.directions = 256;
@@ -150,7 +151,7 @@ TEST(SiteSim, BadInputsAreRefused) {
   SiteLook l = look();
   l.tags[0].size_m = -1;
   const SiteRenderer r(hmd(), 1);
-  const luminance::SkyEvaluator sky(clear_sky());
+  const sim::SkyEvaluator sky(clear_sky());
   EXPECT_THROW(r.render(kTruePose, l, sky, 1000), InvalidArgument);
   EXPECT_THROW(r.render(kTruePose, look(), sky, std::nan("")), InvalidArgument);
   EXPECT_THROW(look_at({0, 0, 0}, {0, 0, 5}), InvalidArgument);

@@ -8,9 +8,10 @@
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 
 namespace skyshade::luminance {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 using Eigen::Vector3d;
@@ -529,6 +530,7 @@ TEST(SkyTable, RefusesBadInput) {
 }  // namespace skyshade::luminance
 
 namespace skyshade::luminance {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 // auto_stride_px keeps samples <= 0.6 deg apart at the image centre: 4 on the 2048-px 200-deg

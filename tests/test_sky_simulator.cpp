@@ -12,10 +12,11 @@
 
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/error.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "test_paths.hpp"
 
 namespace skyshade::luminance {
+using namespace sim;  // the simulators with exact truth the tests check against
 namespace {
 
 using Eigen::Vector3d;

@@ -12,11 +12,13 @@
 #include "skyshade/capture/bracket.hpp"
 #include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/open_source.hpp"
+#include "skyshade/sim/fake_uvc_device.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/capture/replay.hpp"
 #include "skyshade/capture/v4l2.hpp"
 
 using namespace skyshade::capture;
+using namespace skyshade::sim;
 namespace fs = std::filesystem;
 using std::chrono::milliseconds;
 
@@ -316,7 +318,7 @@ TEST(V4l2, RecordedFromTheFakeDeviceAndReplayedBitForBit) {
     fs::remove_all(dir);
     OpenOptions oo;
     oo.pixel_format = pf;
-    auto src = open_source("v4l2-fake:64x32", oo);
+    auto src = skyshade::sim::open_source("v4l2-fake:64x32", oo);
     src->start();
     std::vector<Frame> sent;
     {
@@ -342,8 +344,8 @@ TEST(V4l2, RecordedFromTheFakeDeviceAndReplayedBitForBit) {
     }
     EXPECT_THROW(rep.next(milliseconds(1)), EndOfStream);
   }
-  EXPECT_THROW(open_source("aravis:nothing", {}), skyshade::Error);  // not built, or no such camera
-  EXPECT_THROW(open_source("usb:3", {}), skyshade::InvalidArgument);
-  EXPECT_THROW(open_source("v4l2-fake:12", {}), skyshade::InvalidArgument);
+  EXPECT_THROW(skyshade::sim::open_source("aravis:nothing", {}), skyshade::Error);  // not built, or no such camera
+  EXPECT_THROW(skyshade::sim::open_source("usb:3", {}), skyshade::InvalidArgument);
+  EXPECT_THROW(skyshade::sim::open_source("v4l2-fake:12", {}), skyshade::InvalidArgument);
   fs::remove_all(dir);
 }

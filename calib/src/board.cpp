@@ -17,15 +17,11 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
-#include "board_pattern.hpp"
+#include "skyshade/calib/board_pattern.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::calib {
 namespace {
-
-using detail::AprilGridSteps;
-using detail::BoardPattern;
-using detail::TagBits;
 
 struct FamilyDeleter {
   void (*destroy)(apriltag_family_t*);
@@ -62,8 +58,6 @@ void check_positive(double v, const char* name) {
 }
 
 }  // namespace
-
-namespace detail {
 
 AprilGridSteps aprilgrid_steps(const BoardDefinition& board) {
   const double r = board.gap_m / board.tag_size_m;
@@ -189,8 +183,6 @@ int BoardPattern::value(double x, double y) const {
   return t.bits[static_cast<std::size_t>(iy) * t.n + ix];
 }
 
-}  // namespace detail
-
 const char* to_string(BoardLayout layout) {
   switch (layout) {
     case BoardLayout::kAprilGrid: return "aprilgrid";
@@ -218,8 +210,8 @@ void BoardDefinition::validate() const {
     case BoardLayout::kAprilGrid: {
       check_positive(tag_size_m, "tag_size_m");
       check_positive(gap_m, "gap_m");
-      (void)detail::aprilgrid_steps(*this);
-      const int n = detail::family_code_count(family);
+      (void)aprilgrid_steps(*this);
+      const int n = family_code_count(family);
       if (first_id + cols * rows > n)
         throw InvalidArgument("aprilgrid needs ids " + std::to_string(first_id) + ".." +
                               std::to_string(first_id + cols * rows - 1) + " but " + family +
@@ -242,7 +234,7 @@ void BoardDefinition::validate() const {
         throw InvalidArgument("ChArUco rows = " + std::to_string(rows) +
                               ": use an odd row count (OpenCV 4.6 changed the layout of boards "
                               "with even rows; odd rows print and detect the same everywhere)");
-      (void)detail::aruco_bits(family, first_id + (cols * rows) / 2 - 1);
+      (void)aruco_bits(family, first_id + (cols * rows) / 2 - 1);
       break;
     }
     case BoardLayout::kChessboard:
@@ -259,7 +251,7 @@ void BoardDefinition::validate() const {
 BoardDefinition finalize_board(BoardDefinition b) {
   b.validate();
   if (b.layout == BoardLayout::kAprilGrid) {
-    const AprilGridSteps s = detail::aprilgrid_steps(b);
+    const AprilGridSteps s = aprilgrid_steps(b);
     b.spacing_m = b.tag_size_m / s.k;
     b.width_n = (b.cols - 1) * (s.k + s.m) + s.k + 1;
     b.height_n = (b.rows - 1) * (s.k + s.m) + s.k + 1;
@@ -294,7 +286,7 @@ std::array<int, 4> aprilgrid_corner_indices(const BoardDefinition& board, int id
     throw InvalidArgument("aprilgrid_corner_indices: the board is " + std::string(to_string(board.layout)));
   const int i = id - board.first_id;
   if (i < 0 || i >= board.cols * board.rows) return {-1, -1, -1, -1};
-  const AprilGridSteps s = detail::aprilgrid_steps(board);
+  const AprilGridSteps s = aprilgrid_steps(board);
   const int width_n = (board.cols - 1) * (s.k + s.m) + s.k + 1;
   const int tc = i % board.cols;
   const int tr = board.ids_from_bottom ? board.rows - 1 - i / board.cols : i / board.cols;

@@ -22,7 +22,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "board_pattern.hpp"
+#include "skyshade/calib/board_pattern.hpp"
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 #include "tag_refine.hpp"
 
@@ -409,32 +410,24 @@ std::vector<GridObservation> detect_board_images(const std::vector<std::string>&
   const BoardDefinition b = finalize_board(board);
   std::vector<GridObservation> out(paths.size());
   std::vector<std::exception_ptr> errors(paths.size());
-  std::atomic<std::size_t> next{0};
   std::atomic<bool> failed{false};
   std::size_t done = 0;
   std::mutex mutex;
-  unsigned n = o.threads > 0 ? static_cast<unsigned>(o.threads) : std::max(1u, std::thread::hardware_concurrency());
-  n = static_cast<unsigned>(std::min<std::size_t>(n, std::max<std::size_t>(1, paths.size())));
-  auto worker = [&] {
-    for (;;) {
-      const std::size_t i = next++;
-      if (i >= paths.size() || failed) return;
-      try {
-        out[i] = detect_board(load_gray_image(paths[i]), b, o);
-        out[i].image = paths[i];
-      } catch (...) {
-        errors[i] = std::current_exception();
-        failed = true;
-      }
-      std::lock_guard<std::mutex> lock(mutex);
-      ++done;
-      if (progress) progress(done, paths.size());
+  // Each image's error is kept at its index, so the one reported is the first failing image's
+  // whatever the threads' timing; after a failure the images not yet started are skipped.
+  parallel_for(paths.size(), resolve_threads(o.threads), [&](std::size_t i) {
+    if (failed) return;
+    try {
+      out[i] = detect_board(load_gray_image(paths[i]), b, o);
+      out[i].image = paths[i];
+    } catch (...) {
+      errors[i] = std::current_exception();
+      failed = true;
     }
-  };
-  std::vector<std::thread> pool;
-  for (unsigned t = 1; t < n; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
+    const std::lock_guard<std::mutex> lock(mutex);
+    ++done;
+    if (progress) progress(done, paths.size());
+  });
   for (auto& e : errors)
     if (e) std::rethrow_exception(e);
   return out;

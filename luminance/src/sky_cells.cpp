@@ -9,6 +9,7 @@
 #include <numbers>
 #include <thread>
 
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 
@@ -54,9 +55,8 @@ double skyline_deg(const std::vector<double>& profile, const Vector3d& d) {
 
 }  // namespace
 
-namespace detail {
 // Bilinear interpolation of exactly unprojected rays on a grid of pixel positions.
-class RayGrid {
+class SkyTable::RayGrid {
  public:
   RayGrid(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam, int spacing_px)
       : spacing_(spacing_px) {
@@ -92,10 +92,6 @@ class RayGrid {
   int spacing_, nx_ = 0, ny_ = 0;
   std::vector<Vector3d> rays_;
 };
-
-}  // namespace detail
-
-using detail::RayGrid;
 
 namespace {
 constexpr std::pair<Cfa, const char*> kCfaNames[] = {
@@ -546,13 +542,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
       errors[t] = e.what();
     }
   };
-  if (T == 1) {
-    work(0);
-  } else {
-    std::vector<std::thread> pool;
-    for (int t = 0; t < T; ++t) pool.emplace_back(work, t);
-    for (auto& th : pool) th.join();
-  }
+  parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) { work(static_cast<int>(t)); });
   for (const auto& e : errors)
     if (!e.empty()) throw InvalidArgument(e);
   // A cursor over the parts, for samples visited in increasing order.

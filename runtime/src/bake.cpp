@@ -12,7 +12,7 @@
 
 #include <Eigen/Geometry>
 
-#include "parallel.hpp"
+#include "skyshade/base/parallel.hpp"
 #include "rng.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
@@ -271,7 +271,7 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
   std::atomic<std::uint64_t> rays{0}, below{0}, culled{0}, empty{0};
   const int threads = resolve_threads(options.threads);
 
-  parallel_for(items.size(), threads, options.progress, [&](std::size_t item) {
+  parallel_for(items.size(), threads, [&](std::size_t item) {
     set_flush_denormals();
     const Item it = items[item];
     const BakedPlane& bp = basis.planes[it.plane];
@@ -388,7 +388,7 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
     cpu_ns.fetch_add(cpu.elapsed_ns(), std::memory_order_relaxed);
     for (auto& t : out_proxy) out_model.push_back(std::move(t));
     results[item] = std::move(out_model);
-  });
+  }, options.progress);
 
   for (std::size_t k = 0; k < items.size(); ++k)
     for (auto& t : results[k]) basis.planes[items[k].plane].tiles.push_back(std::move(t));

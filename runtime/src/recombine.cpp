@@ -16,7 +16,7 @@
 #include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 
-#include "parallel.hpp"
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 

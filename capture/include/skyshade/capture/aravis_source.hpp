@@ -15,17 +15,6 @@
 
 namespace skyshade::capture {
 
-// A camera the system can see, for `skyshade cameras`.
-struct DeviceInfo {
-  std::string camera_id;  // what --camera takes, e.g. "aravis:Aravis-Fake-GV01"
-  std::string kind;       // "aravis" or "v4l2"
-  std::string protocol;   // "GigEVision", "USB3Vision", "V4L2"
-  std::string vendor;
-  std::string model;
-  std::string serial;
-  std::string address;    // IP address or /dev node
-};
-
 // Every Aravis device reachable now (GigE discovery and USB3). Never throws for "none".
 std::vector<DeviceInfo> list_aravis_devices();
 

@@ -17,6 +17,17 @@ class EndOfStream : public Error {
   using Error::Error;
 };
 
+// A camera the system can see, for `skyshade cameras`.
+struct DeviceInfo {
+  std::string camera_id;  // what --camera takes, e.g. "aravis:Aravis-Fake-GV01"
+  std::string kind;       // "aravis" or "v4l2"
+  std::string protocol;   // "GigEVision", "USB3Vision", "V4L2"
+  std::string vendor;
+  std::string model;
+  std::string serial;
+  std::string address;    // IP address or /dev node
+};
+
 // Pixel layouts we carry without loss. 16-bit formats hold little-endian uint16 per sample with
 // the sensor's value in the low bits (Mono12 in 16-bit containers is Mono16 with bits_per_sample
 // 12). MJPEG keeps the camera's original bytes; decode happens downstream.

@@ -3,8 +3,8 @@
 //   v4l2:/dev/videoN   a V4L2 (UVC) camera
 //   replay:DIR         a recording (docs/CAPTURE.md)
 //   aravis:ID          a GigE Vision / USB3 Vision camera (Aravis)
-//   v4l2-fake:[WxH]    FOR TESTS AND BENCHMARKS ONLY: the in-memory UVC device (FakeUvcDevice)
-//                      through the real V4L2 capture loop; formats MJPEG, YUYV, GREY, Y16
+// The simulated cameras (v4l2-fake:) are opened by sim::open_source (sim/), which falls back to
+// this one.
 #include <chrono>
 #include <memory>
 #include <optional>

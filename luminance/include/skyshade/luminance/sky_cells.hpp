@@ -53,9 +53,6 @@ struct SkyTableOptions {
 int auto_stride_px(const calib::CameraModel& model, Cfa cfa = Cfa::None, double max_spacing_deg = 0.6);
 
 struct BracketWorkspace;
-namespace detail {
-class RayGrid;
-}
 
 struct SkyTableStats {
   std::size_t samples = 0;           // sample pixels that see sky
@@ -141,7 +138,8 @@ class SkyTable {
   std::vector<float> sample_weight_;       // per sample pixel: sr (interior samples)
   std::vector<double> seen_sr_;
   std::vector<std::array<double, 9>> sh_integrals_;
-  std::shared_ptr<const detail::RayGrid> rays_;  // shared: tables are copied by value
+  class RayGrid;                         // sky_cells.cpp
+  std::shared_ptr<const RayGrid> rays_;  // shared: tables are copied by value
 };
 
 struct SunMeasureOptions {

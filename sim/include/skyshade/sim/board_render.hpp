@@ -12,7 +12,7 @@
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/detect.hpp"
 
-namespace skyshade::calib {
+namespace skyshade::sim {
 
 struct RenderOptions {
   int supersample = 4;          // samples per pixel along each axis
@@ -27,15 +27,15 @@ struct RenderOptions {
 };
 
 struct RenderedView {
-  GrayImage image;
+  calib::GrayImage image;
   // Exact projections of the lattice points (row-major); weight 1 where the point is in front of
   // the board's visible side and inside the imager, -1 otherwise.
   std::vector<Eigen::Vector3d> truth_px;
 };
 
 // rt_cam_board: mrcal rt (Rodrigues r, then t) mapping board-frame points into the camera.
-RenderedView render_board_view(const BoardDefinition& board, const CameraModel& model,
+RenderedView render_board_view(const calib::BoardDefinition& board, const calib::CameraModel& model,
                                const std::array<double, 6>& rt_cam_board,
                                const RenderOptions& options = {});
 
-}  // namespace skyshade::calib
+}  // namespace skyshade::sim

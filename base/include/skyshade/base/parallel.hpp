@@ -1,6 +1,7 @@
 #pragma once
-// A minimal parallel-for over std::thread: items taken from an atomic counter, so the order
-// of completion varies but each item's output goes to its own slot (deterministic results).
+// The one parallel-for and the one persistent worker pool of skyshade (docs/ARCHITECTURE.md,
+// base/). Items are handed out from atomic counters, so the order of completion varies, but
+// each item writes its own slot: results are the same for any thread count.
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -15,50 +16,48 @@
 #include <type_traits>
 #include <vector>
 
-namespace skyshade::runtime {
+namespace skyshade {
 
+// Reported from the calling thread: the fraction of items done, in [0, 1].
+using ProgressFn = std::function<void(double)>;
+
+// Threads to use for `requested`: itself (at most 256) when positive, else the hardware's
+// (1..64): 0 and negatives mean "automatic". Callers validate their options before this.
 inline int resolve_threads(int requested) {
-  if (requested > 0) return requested;
-  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  if (requested > 0) return std::min(requested, 256);
+  return static_cast<int>(std::clamp(std::thread::hardware_concurrency(), 1u, 64u));
 }
 
-// Runs fn(item) for item in [0, n) on `threads` threads; the calling thread reports progress
-// (if given) every 100 ms. The first exception thrown by fn is rethrown here.
+// Runs fn(item) for item in [0, n) on `threads` threads, the calling thread included. Items are
+// taken one at a time, so uneven items balance. After the first exception no new item starts,
+// and that exception is rethrown here once every thread has stopped. progress (optional) is
+// called on the calling thread after each item it finished, and with 1.0 at the end.
 template <typename Fn>
-void parallel_for(std::size_t n, int threads, const std::function<void(double)>& progress, Fn&& fn) {
+void parallel_for(std::size_t n, int threads, Fn&& fn, const ProgressFn& progress = {}) {
   std::atomic<std::size_t> next{0}, done{0};
   std::exception_ptr error;
   std::mutex error_mutex;
-  std::atomic<bool> failed{false};
-  const auto worker = [&] {
+  const auto worker = [&](bool caller) {
     for (std::size_t k; (k = next.fetch_add(1)) < n;) {
       try {
         fn(k);
       } catch (...) {
         const std::lock_guard lock(error_mutex);
         if (!error) error = std::current_exception();
-        failed.store(true);
         next.store(n);
+        return;
       }
-      done.fetch_add(1);
+      const std::size_t finished = done.fetch_add(1) + 1;
+      if (caller && progress) progress(static_cast<double>(finished) / static_cast<double>(n));
     }
   };
   const std::size_t t = std::min<std::size_t>(static_cast<std::size_t>(std::max(1, threads)), std::max<std::size_t>(n, 1));
-  if (t <= 1 && !progress) {
-    worker();
-  } else {
-    std::vector<std::thread> pool;
-    for (std::size_t k = 0; k < t; ++k) pool.emplace_back(worker);
-    if (progress) {
-      while (done.load() < n && !failed.load()) {
-        progress(static_cast<double>(done.load()) / static_cast<double>(std::max<std::size_t>(n, 1)));
-        std::this_thread::sleep_for(std::chrono::milliseconds(100));
-      }
-    }
-    for (auto& th : pool) th.join();
-    if (progress) progress(1.0);
-  }
+  std::vector<std::thread> pool;
+  for (std::size_t k = 1; k < t; ++k) pool.emplace_back(worker, false);
+  worker(true);
+  for (auto& th : pool) th.join();
   if (error) std::rethrow_exception(error);
+  if (progress) progress(1.0);
 }
 
 // Threads kept between calls, for work repeated every frame: parallel_for would start threads
@@ -214,4 +213,4 @@ class WorkerPool {
   std::exception_ptr error_;
 };
 
-}  // namespace skyshade::runtime
+}  // namespace skyshade

@@ -1,4 +1,4 @@
-#include "skyshade/runtime/site_sim.hpp"
+#include "skyshade/sim/site_sim.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -7,7 +7,10 @@
 #include "skyshade/calib/board.hpp"
 #include "skyshade/error.hpp"
 
-namespace skyshade::runtime {
+namespace skyshade::sim {
+
+using namespace runtime;  // the site is drawn with the runtime's planes, images and ray caster
+
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
@@ -150,7 +153,7 @@ SiteRenderer::SiteRenderer(const calib::CameraModel& hmd, int supersample)
 }
 
 RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook& look,
-                              const luminance::SkyEvaluator& sky, double white_lux) const {
+                              const SkyEvaluator& sky, double white_lux) const {
   look.validate();
   if (!(white_lux > 0) || !std::isfinite(white_lux)) throw InvalidArgument("white_lux must be > 0, got " + format_value(white_lux));
   std::vector<TagFrame> tags;
@@ -239,7 +242,7 @@ RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook
   return out;
 }
 
-Eigen::Vector3d sky_irradiance(const luminance::SkyEvaluator& sky, const Eigen::Vector3d& n, int directions) {
+Eigen::Vector3d sky_irradiance(const SkyEvaluator& sky, const Eigen::Vector3d& n, int directions) {
   const int m = std::max(1, static_cast<int>(std::lround(std::sqrt(static_cast<double>(directions)))));
   Eigen::Vector3d t1, t2;
   tangent_frame(n, t1, t2);
@@ -251,7 +254,7 @@ Eigen::Vector3d sky_irradiance(const luminance::SkyEvaluator& sky, const Eigen::
       sum += sky.sky_radiance((dxy.x() * t1 + dxy.y() * t2 + dz * n).normalized());
     }
   Eigen::Vector3d e = kPi * sum / (m * m);
-  const luminance::SkyScene& sc = sky.scene();
+  const SkyScene& sc = sky.scene();
   if (sc.sun_visible && sky.sun_dir().z() > 0) e += sc.sun_illuminance_lux * std::max(0.0, n.dot(sky.sun_dir())) * sky.sun_rgb_unit();
   return e;
 }
@@ -263,7 +266,7 @@ void AttenuationTruthOptions::validate() const {
 }
 
 Eigen::Vector3d true_attenuation(const Eigen::Vector3d& p, const Eigen::Vector3d& n, const RayCaster& model,
-                                 const RayCaster& proxy, const luminance::SkyEvaluator& sky,
+                                 const RayCaster& proxy, const SkyEvaluator& sky,
                                  const AttenuationTruthOptions& options, std::uint64_t seed) {
   options.validate();
   const int m = static_cast<int>(std::lround(std::sqrt(static_cast<double>(options.directions))));
@@ -289,7 +292,7 @@ Eigen::Vector3d true_attenuation(const Eigen::Vector3d& p, const Eigen::Vector3d
       const Eigen::Vector3d d = (dxy.x() * t1 + dxy.y() * t2 + z * n).normalized();
       add(d, sky.sky_radiance(d) * (kPi / (m * m)));
     }
-  const luminance::SkyScene& sc = sky.scene();
+  const SkyScene& sc = sky.scene();
   if (sc.sun_visible && sky.sun_dir().z() > 0) {
     Eigen::Vector3d s1, s2;
     tangent_frame(sky.sun_dir(), s1, s2);
@@ -334,4 +337,4 @@ Eigen::Isometry3d look_at(const Eigen::Vector3d& eye, const Eigen::Vector3d& tar
   return T;
 }
 
-}  // namespace skyshade::runtime
+}  // namespace skyshade::sim

@@ -17,7 +17,7 @@
 #include "skyshade/luminance/image.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 
-namespace skyshade::luminance {
+namespace skyshade::sim {
 
 // (a, b, c, d, e) of ISO 15469's gradation and indicatrix functions.
 struct CieSkyParameters {
@@ -122,12 +122,12 @@ struct SkyTruth {
   std::vector<double> relative_error_estimate;  // per cell
   std::size_t triangles = 0;
 };
-SkyTruth sky_truth(const SkyScene& scene, const Dome& dome, const SkyTruthOptions& options = {});
+SkyTruth sky_truth(const SkyScene& scene, const luminance::Dome& dome, const SkyTruthOptions& options = {});
 
 struct SimulatedCamera {
   calib::CameraModel model;
   Eigen::Matrix3d R_enu_cam = Eigen::Matrix3d::Identity();  // camera-frame vectors -> ENU
-  RadiometricModel radiometry{};      // its chain is applied forwards (inverse_response inverted)
+  luminance::RadiometricModel radiometry{};      // its chain is applied forwards (inverse_response inverted)
   double gain = 1;                    // analogue gain of every frame (> 0)
   int bit_depth = 12;                 // DN in [0, 2^bit_depth - 1], 1..16
   bool shot_noise = true;             // Poisson-like (Gaussian, variance = signal in electrons)
@@ -172,7 +172,7 @@ class PixelRays {
   // Solid angle (sr) of pixel (x, y): the spherical quad of its corner rays; 0 where a corner
   // has no valid ray.
   double pixel_solid_angle_sr(int x, int y) const;
-  ImageF solid_angle_image() const;  // 1 channel
+  luminance::ImageF solid_angle_image() const;  // 1 channel
   // Whether pixel (x, y)'s four corners all have valid rays.
   bool pixel_valid(int x, int y) const;
 
@@ -211,7 +211,7 @@ class PixelRays {
 // region) are 0; pixels on the rim of that region average their valid samples. 2048^2 at
 // supersample 2 takes ~0.7 s of CPU (split over the threads).
 // progress (optional) gets the fraction done, from the calling thread.
-ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& camera,
+luminance::ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& camera,
                        const std::function<void(double)>& progress = {});
 // A bracket: one frame per exposure, through the full radiometric chain, clipped and quantised,
 // per pixel and channel (radiometry.hpp's chain run forwards):
@@ -225,11 +225,11 @@ ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& camera,
 // channel only, 1-channel frames. Frames carry exposure_s and camera.gain; path is empty.
 // Deterministic for camera.seed (one mt19937_64 per frame and row, own Box-Muller), whatever the
 // thread count. Vignetting and the table are evaluated here from RadiometricModel's fields.
-std::vector<BracketFrame> render_bracket(const SkyScene& scene, const SimulatedCamera& camera,
+std::vector<luminance::BracketFrame> render_bracket(const SkyScene& scene, const SimulatedCamera& camera,
                                          const std::vector<double>& exposures_s,
                                          const std::function<void(double)>& progress = {});
 // The same chain applied to an already rendered radiance image (RGB, the model's imager size).
-std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const SimulatedCamera& camera,
+std::vector<luminance::BracketFrame> expose_bracket(const luminance::ImageF& radiance, const SimulatedCamera& camera,
                                          const std::vector<double>& exposures_s);
 
-}  // namespace skyshade::luminance
+}  // namespace skyshade::sim

@@ -1,12 +1,12 @@
 #pragma once
-// Private: the printed pattern of a board as a function of board-frame position, shared by the
-// raster/SVG writers and the synthetic renderer.
+// The printed pattern of a board as a function of board-frame position: what the raster/SVG
+// writers print, what detection expects and what the board renderer (sim/) draws.
 #include <map>
 #include <vector>
 
 #include "skyshade/calib/board.hpp"
 
-namespace skyshade::calib::detail {
+namespace skyshade::calib {
 
 // Points per tag edge (k) and per gap (m) of an aprilgrid lattice: spacing = tag / k,
 // gap = m * spacing. Throws InvalidArgument when gap / tag is not m / k with k <= 4.
@@ -52,4 +52,4 @@ class BoardPattern {
   std::vector<std::pair<int, int>> markers_;
 };
 
-}  // namespace skyshade::calib::detail
+}  // namespace skyshade::calib

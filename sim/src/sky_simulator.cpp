@@ -1,4 +1,4 @@
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 
 #include <Eigen/Geometry>
 #include <Eigen/LU>
@@ -14,9 +14,13 @@
 #include <thread>
 #include <utility>
 
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 
-namespace skyshade::luminance {
+namespace skyshade::sim {
+
+using namespace luminance;  // the simulator speaks the luminance module's types throughout
+
 namespace {
 
 using Eigen::Vector3d;
@@ -52,44 +56,6 @@ double azimuth_deg(const Vector3d& d) {
   return a < 0 ? a + 360 : a;
 }
 double wrap180(double a) { return a - 360 * std::floor((a + 180) / 360); }
-
-int thread_count(int requested) {
-  if (requested > 0) return std::min(requested, 256);
-  const unsigned hw = std::thread::hardware_concurrency();
-  return static_cast<int>(std::clamp(hw, 1u, 64u));
-}
-
-// Runs fn(i) for i in [0, n) on `threads` threads (the caller's included), handing out indices
-// one at a time so uneven items balance. Every item's result depends only on i, so the output
-// is the same for any thread count. progress (optional) is called from the calling thread.
-template <typename Fn>
-void parallel_for(std::size_t n, int threads, Fn&& fn, const std::function<void(double)>& progress = {}) {
-  std::atomic<std::size_t> next{0}, done{0};
-  std::exception_ptr error;
-  std::mutex error_mutex;
-  auto worker = [&](bool caller) {
-    try {
-      for (;;) {
-        const std::size_t i = next.fetch_add(1);
-        if (i >= n) break;
-        fn(i);
-        const std::size_t d = done.fetch_add(1) + 1;
-        if (caller && progress) progress(static_cast<double>(d) / static_cast<double>(n));
-      }
-    } catch (...) {
-      const std::lock_guard<std::mutex> lock(error_mutex);
-      if (!error) error = std::current_exception();
-      next = n;
-    }
-  };
-  const std::size_t t = std::min<std::size_t>(static_cast<std::size_t>(std::max(threads, 1)), std::max<std::size_t>(n, 1));
-  std::vector<std::thread> pool;
-  for (std::size_t k = 1; k < t; ++k) pool.emplace_back(worker, false);
-  worker(true);
-  for (auto& th : pool) th.join();
-  if (error) std::rethrow_exception(error);
-  if (progress) progress(1.0);
-}
 
 // Gauss-Legendre nodes and weights on [-1, 1] (Newton on P_n; exact to rounding for n <= 100).
 struct GaussLegendre {
@@ -671,7 +637,7 @@ SkyTruth sky_truth(const SkyScene& scene, const Dome& dome, const SkyTruthOption
   const SkyEvaluator ev(scene);
   const CellIntegrator integrator(ev, options);
   std::vector<CellIntegrator::Result> cells(dome.size());
-  parallel_for(dome.size(), thread_count(options.threads),
+  parallel_for(dome.size(), resolve_threads(options.threads),
                [&](std::size_t i) { cells[i] = integrator.integrate(dome.cell(i)); });
   SkyTruth t;
   t.sun_dir_enu = ev.sun_dir();
@@ -1143,7 +1109,7 @@ ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& camera, con
   const SkyEvaluator ev(scene);
   const PixelRays rays(camera.model, camera.R_enu_cam, camera.ray_grid_stride_px);
   const SkyImageRenderer renderer(ev, rays, camera.supersample);
-  return renderer.render(thread_count(camera.threads), progress);
+  return renderer.render(resolve_threads(camera.threads), progress);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1275,7 +1241,7 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
   const double read_var = camera.read_noise ? rm.read_noise_dn * rm.read_noise_dn : 0.0;
   const int channels = camera.bayer ? 1 : 3;
   std::vector<BracketFrame> frames(exposures_s.size());
-  const int threads = thread_count(camera.threads);
+  const int threads = resolve_threads(camera.threads);
   for (std::size_t f = 0; f < exposures_s.size(); ++f) {
     BracketFrame& frame = frames[f];
     frame.exposure_s = exposures_s[f];
@@ -1323,4 +1289,4 @@ std::vector<BracketFrame> render_bracket(const SkyScene& scene, const SimulatedC
   return expose_bracket(render_radiance(scene, camera, progress), camera, exposures_s);
 }
 
-}  // namespace skyshade::luminance
+}  // namespace skyshade::sim

@@ -18,12 +18,12 @@
 #include <Eigen/Geometry>
 
 #include "skyshade/calib/camera_model.hpp"
-#include "skyshade/luminance/sky_simulator.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/runtime/compositor.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/shadow_plane.hpp"
 
-namespace skyshade::runtime {
+namespace skyshade::sim {
 
 // A printed AprilTag at a surveyed place. Flat: lying on the ground (facing up), read upright by
 // someone standing south of it looking north when yaw_deg = 0; yaw turns its top edge clockwise
@@ -40,7 +40,7 @@ struct GroundTag {
 std::array<Eigen::Vector3d, 4> ground_tag_corners_enu(const GroundTag& tag);
 
 struct SiteWall {
-  ShadowPlane rect;  // the wall's face; its normal (u x v) points to the side that is seen
+  runtime::ShadowPlane rect;  // the wall's face; its normal (u x v) points to the side that is seen
   Eigen::Vector3d albedo{0.55, 0.52, 0.48};
 };
 
@@ -63,7 +63,7 @@ class SiteRenderer {
   int height() const { return height_; }
   // The view from T_enu_hmd (camera -> ENU). white_lux: the irradiance that shows as display 1
   // (an auto-exposed camera: the horizontal illuminance).
-  RgbImage render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook& look, const luminance::SkyEvaluator& sky,
+  runtime::RgbImage render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook& look, const SkyEvaluator& sky,
                   double white_lux) const;
 
  private:
@@ -74,7 +74,7 @@ class SiteRenderer {
 // Unshadowed irradiance (lux per channel) on a surface of unit normal n under the sky and sun
 // (the sky integrated over `directions` stratified cosine-weighted directions; below the
 // horizon black, as the dome).
-Eigen::Vector3d sky_irradiance(const luminance::SkyEvaluator& sky, const Eigen::Vector3d& n, int directions = 4096);
+Eigen::Vector3d sky_irradiance(const SkyEvaluator& sky, const Eigen::Vector3d& n, int directions = 4096);
 
 struct AttenuationTruthOptions {
   int directions = 4096;  // stratified cosine-weighted sky directions (a square number)
@@ -85,8 +85,8 @@ struct AttenuationTruthOptions {
 // alpha = 1 - E(model and proxy blocking) / E(proxy blocking), per channel, at point p (ENU) of
 // a surface with unit normal n; 0 where the point receives nothing even without the model.
 // `seed` decorrelates the strata's jitter between points.
-Eigen::Vector3d true_attenuation(const Eigen::Vector3d& p, const Eigen::Vector3d& n, const RayCaster& model,
-                                 const RayCaster& proxy, const luminance::SkyEvaluator& sky,
+Eigen::Vector3d true_attenuation(const Eigen::Vector3d& p, const Eigen::Vector3d& n, const runtime::RayCaster& model,
+                                 const runtime::RayCaster& proxy, const SkyEvaluator& sky,
                                  const AttenuationTruthOptions& options, std::uint64_t seed);
 
 // A camera at `eye` looking at `target` with the image's up towards +U (camera x right,
@@ -97,4 +97,4 @@ Eigen::Isometry3d look_at(const Eigen::Vector3d& eye, const Eigen::Vector3d& tar
 double srgb_encode(double linear);
 double srgb_decode(double encoded);
 
-}  // namespace skyshade::runtime
+}  // namespace skyshade::sim

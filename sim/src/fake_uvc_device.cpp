@@ -12,12 +12,16 @@
 #include <algorithm>
 #include <cmath>
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
 
 #include "skyshade/capture/clock.hpp"
-#include "skyshade/capture/v4l2.hpp"
+#include "skyshade/sim/fake_uvc_device.hpp"
 
-namespace skyshade::capture {
+namespace skyshade::sim {
+
+using namespace capture;  // the device answers capture's V4L2 seam
+
 namespace {
 constexpr std::size_t kPage = 4096;
 std::size_t round_page(std::size_t n) { return (n + kPage - 1) / kPage * kPage; }
@@ -437,4 +441,54 @@ double FakeUvcDevice::exposure_s() const {
   return exposure_s_;
 }
 
-}  // namespace skyshade::capture
+namespace {
+
+// Keeps the fake device alive as long as the source that uses it.
+class FakeV4l2Source : public V4l2Source {
+ public:
+  FakeV4l2Source(const std::shared_ptr<FakeUvcDevice>& dev, const std::string& path, V4l2Options o)
+      : V4l2Source(path, std::move(o), dev), dev_(dev) {}
+
+ private:
+  std::shared_ptr<FakeUvcDevice> dev_;
+};
+
+// A simulated camera has no sensor to bound it: the largest real UVC sensors are ~8K wide.
+constexpr int kMaxFakeSide = 8192;
+
+}  // namespace
+
+std::unique_ptr<FrameSource> open_source(const std::string& spec, const OpenOptions& options) {
+  if (spec.rfind("v4l2-fake:", 0) != 0) return capture::open_source(spec, options);
+  FakeUvcConfig c;
+  const std::string size = spec.substr(10);
+  if (!size.empty()) {
+    int w = 0;
+    int h = 0;
+    int lag = -1;
+    char tail = 0;
+    const int n = std::sscanf(size.c_str(), "%dx%d:lag=%d%c", &w, &h, &lag, &tail);
+    if ((n != 2 && n != 3) || w <= 0 || h <= 0 || (n == 3 && (lag < 0 || lag > 32)) ||
+        (n == 2 && size.find(':') != std::string::npos))
+      throw InvalidArgument("camera spec '" + spec + "': expected v4l2-fake:WIDTHxHEIGHT[:lag=N], N in 0..32");
+    c.exposure_lag_frames = lag;
+    c.width = w;
+    c.height = h;
+  }
+  if (options.width > 0) c.width = options.width;
+  if (options.height > 0) c.height = options.height;
+  if (c.width > kMaxFakeSide || c.height > kMaxFakeSide)
+    throw InvalidArgument("camera spec '" + spec + "': a fake camera of " + std::to_string(c.width) + "x" +
+                          std::to_string(c.height) + " is over " + std::to_string(kMaxFakeSide) + " px a side");
+  c.path = "/dev/video-fake0";
+  V4l2Options v;
+  v.width = options.width;
+  v.height = options.height;
+  v.pixel_format = options.pixel_format;
+  auto dev = std::make_shared<FakeUvcDevice>(c);
+  auto s = std::make_unique<FakeV4l2Source>(dev, c.path, v);
+  if (options.exposure_s > 0) s->set_exposure_s(options.exposure_s);
+  return s;
+}
+
+}  // namespace skyshade::sim

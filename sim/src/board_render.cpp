@@ -1,5 +1,5 @@
 // Synthetic board views with exact truth (docs/DETECTION.md, "Synthetic views").
-#include "skyshade/calib/board_render.hpp"
+#include "skyshade/sim/board_render.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -8,10 +8,13 @@
 #include <Eigen/Geometry>
 #include <opencv2/imgproc.hpp>
 
-#include "board_pattern.hpp"
+#include "skyshade/calib/board_pattern.hpp"
 #include "skyshade/error.hpp"
 
-namespace skyshade::calib {
+namespace skyshade::sim {
+
+using namespace calib;  // boards, their pattern and camera models
+
 
 void RenderOptions::validate() const {
   if (supersample < 1 || supersample > 16)
@@ -33,7 +36,7 @@ RenderedView render_board_view(const BoardDefinition& board_in, const CameraMode
   o.validate();
   for (double v : rt)
     if (!std::isfinite(v)) throw InvalidArgument("render rt_cam_board has a non-finite value " + format_value(v));
-  const detail::BoardPattern pattern(board_in);
+  const BoardPattern pattern(board_in);
   const BoardDefinition& board = pattern.board();
   const Eigen::Vector3d r(rt[0], rt[1], rt[2]);
   const Eigen::Matrix3d R =
@@ -154,4 +157,4 @@ RenderedView render_board_view(const BoardDefinition& board_in, const CameraMode
   return view;
 }
 
-}  // namespace skyshade::calib
+}  // namespace skyshade::sim

@@ -1,0 +1,8 @@
+# base: the layer under every module. Error types, the one parallel-for and worker pool, RAII for
+# C handles, LeakSanitizer scopes. Links nothing of skyshade's and no third-party library
+# (docs/ARCHITECTURE.md).
+find_package(Threads REQUIRED)
+skyshade_module(base
+  SOURCES src/error.cpp
+  PUBLIC_DEPS Threads::Threads
+  PRIVATE_DEPS)
