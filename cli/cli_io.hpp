@@ -3,6 +3,7 @@
 #include <string>
 
 #include <Eigen/Core>
+#include <nlohmann/json.hpp>
 
 #include "skyshade/runtime/recombine.hpp"
 
@@ -10,6 +11,13 @@ namespace skyshade::cli {
 
 // A rotation given as 9 numbers, row-major (e.g. --R-enu-cam). Throws UsageError naming option.
 Eigen::Matrix3d parse_rotation(const std::string& text, const std::string& option = "--R-enu-cam");
+
+// JSON text for output. File names are bytes, not necessarily UTF-8: invalid sequences become
+// U+FFFD instead of nlohmann's type_error 316 (an uncaught exception, exit 70).
+template <typename Json>
+std::string json_text(const Json& j, int indent = -1) {
+  return j.dump(indent, ' ', false, nlohmann::json::error_handler_t::replace);
+}
 
 // A plane's alpha as a float RGB EXR (rows along v). Throws IoError naming the path.
 void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image);

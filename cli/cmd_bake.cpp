@@ -5,6 +5,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/luminance/dome.hpp"
 #include "skyshade/runtime/bake.hpp"
@@ -69,7 +70,7 @@ int run_bake(const Argv& argv) {
     j["pairs_culled"] = s.pairs_culled;
     j["pairs_traced_empty"] = s.pairs_traced_empty;
     j["tiles_stored"] = s.tiles_stored;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("baked %zu planes x %zu cells (%s), %zu triangles (%zu degenerate dropped)\n", scene.planes.size(),

@@ -5,6 +5,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/board.hpp"
 
@@ -54,7 +55,7 @@ int run_board(const Argv& argv) {
     nlohmann::ordered_json j = nlohmann::ordered_json::parse(calib::board_to_json(fb));
     j["files"] = {{"svg", f.svg}, {"png", f.png}, {"json", f.json}};
     j["page_mm"] = {page.x() * 1000, page.y() * 1000};
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("layout            %s (%s) %d x %d\n", calib::to_string(fb.layout), fb.family.c_str(), fb.cols, fb.rows);

@@ -10,6 +10,7 @@
 #include <string>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/board.hpp"
 #include "skyshade/calib/calib_report.hpp"
@@ -165,7 +166,7 @@ int run_calibrate(const Argv& raw) {
     j["model_written"] = write_model;
     j["model"] = out;
     j.erase("views");
-    std::printf("%s\n", j.dump().c_str());
+    std::printf("%s\n", json_text(j).c_str());
   }
   return write_model ? (result.ok ? 0 : 1) : 1;
 }

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/capture/aravis_source.hpp"
 
@@ -127,7 +128,7 @@ int run_cameras(const Argv& argv) {
     j["cameras"] = cams;
     j["aravis"] = aravis.size();
     j["v4l2"] = v4l2.size();
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   if (aravis.empty() && v4l2.empty()) {

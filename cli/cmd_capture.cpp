@@ -14,6 +14,7 @@
 #include <memory>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/open_source.hpp"
@@ -302,7 +303,7 @@ int run_capture(const Argv& argv) {
     if (bracket) j["settle_frames"] = bracket->settle_frames();
 #endif
     if (!lag_json.is_null()) j["exposure_lag"] = lag_json;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
   } else {
     std::cout << "recorded " << rs.frames_written << " of " << seen << " frames to " << out << " ("
               << stopped_by << ")\n";

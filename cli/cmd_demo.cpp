@@ -10,6 +10,7 @@
 #include <numbers>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/site_frame.hpp"
@@ -179,7 +180,7 @@ int run_demo(const Argv& argv) {
   j["wall_s"] = elapsed_s;
   j["sun_track"] = track_json;
   const std::string json_path = out_dir + "/sun_track.json";
-  std::ofstream(json_path) << j.dump(1) << "\n";
+  std::ofstream(json_path) << json_text(j, 1) << "\n";
 
   std::fprintf(stderr, "demo: %zu samples in %.1f ms\n", samples.size(), elapsed_s * 1e3);
   std::printf("site              %.4f N %.4f E, %.1f m (WGS84)\n", sun_options.latitude_deg,
@@ -194,7 +195,7 @@ int run_demo(const Argv& argv) {
   if (args.flag("json")) {
     nlohmann::ordered_json summary = j;
     summary.erase("sun_track");
-    std::cout << summary.dump() << "\n";
+    std::cout << json_text(summary) << "\n";
   }
   return 0;
 }

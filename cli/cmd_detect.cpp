@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/board.hpp"
 #include "skyshade/calib/corners_vnl.hpp"
@@ -61,7 +62,7 @@ int detect_tags_cmd(const Args& args) {
       d.push_back({{"id", t.id}, {"corners", c}, {"decision_margin", t.decision_margin}, {"hamming", t.hamming}});
     }
     j["detections"] = d;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("%zu tags (%s) in %s; corners in AprilTag's order, (0,0) = centre of the top-left pixel\n",
@@ -114,7 +115,7 @@ int detect_board_cmd(const Args& args) {
     j["grid"] = {board.width_n, board.height_n};
     j["refine"] = calib::to_string(o.refine);
     j["per_image"] = per;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("images            %zu (board seen in %zu)\npoints            %zu of %zu x %d\nwrote             %s\n",

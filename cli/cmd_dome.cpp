@@ -7,6 +7,7 @@
 #include <numbers>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/luminance/dome.hpp"
 #include "dome_plot.hpp"
@@ -53,7 +54,7 @@ int run_dome(const Argv& argv) {
       cells.push_back(cj);
     }
     j["cells"] = cells;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("dome              %s\ncells             %zu\n", dome.spec().c_str(), dome.size());

@@ -180,7 +180,7 @@ int run_luminance(const Argv& argv) {
   }
   std::ofstream out(out_path);
   if (!out) throw IoError("cannot write '" + out_path + "'");
-  out << j.dump(1) << "\n";
+  out << json_text(j, 1) << "\n";
   if (!out) throw IoError("error writing '" + out_path + "'");
   if (auto svg = args.value("svg")) {
     DomePlot plot;

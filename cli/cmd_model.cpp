@@ -5,6 +5,7 @@
 #include <string>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/error.hpp"
@@ -89,7 +90,7 @@ int run_model(const Argv& argv) {
     j["rt_cam_ref"] = model.rt_cam_ref();
     j["rays_behind_camera"] = model.supports_rays_behind();
     if (args.flag("json")) {
-      std::cout << j.dump() << "\n";
+      std::cout << json_text(j) << "\n";
     } else {
       std::printf("file              %s\nlens model        %s\nimager size       %d x %d px\n"
                   "intrinsics        %zu\nfx fy cx cy       %.6f %.6f %.6f %.6f\n"

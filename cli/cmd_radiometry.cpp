@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/image.hpp"
@@ -119,7 +120,7 @@ int calibrate(const Args& args) {
       j["merged_luminance_unscaled"] = merged_luminance;
     }
     j["nd_transmittance"] = m.nd_transmittance;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("bracket            %zu frames, %dx%dx%d\n", frames.size(), frames[0].image.width, frames[0].image.height,
@@ -183,7 +184,7 @@ int merge(const Args& args) {
     j["luminance_max"] = y_max;
     j["luminance_mean"] = y_mean;
     j["wall_s"] = wall_s;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("merged             %zu frames, %dx%d, in %.1f ms\n", frames.size(), r.radiance.width, r.radiance.height,

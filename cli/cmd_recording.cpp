@@ -5,6 +5,7 @@
 #include <iostream>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/capture/recording.hpp"
 
@@ -66,7 +67,7 @@ int run_recording(const Argv& argv) {
     nlohmann::ordered_json dmg = nlohmann::ordered_json::array();
     for (const auto& d : r.damage) dmg.push_back({{"camera", d.camera}, {"line", d.line}, {"file", d.file}, {"why", d.why}});
     j["damage"] = dmg;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
   }
   return r.ok() ? 0 : 1;
 }

@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "session_loop.hpp"
 #include "skyshade/capture/recording.hpp"
@@ -552,10 +553,10 @@ int run_register(const Argv& argv) {
   {
     std::ofstream out(out_path);
     if (!out) throw IoError("cannot write '" + out_path + "'");
-    out << report.dump(2) << "\n";
+    out << json_text(report, 2) << "\n";
     if (!out) throw IoError("cannot write '" + out_path + "'");
   }
-  if (args.flag("json")) std::cout << report.dump() << "\n";
+  if (args.flag("json")) std::cout << json_text(report) << "\n";
   if (!refused.empty()) {
     std::string all;
     for (const auto& r : refused) all += (all.empty() ? "" : "; ") + r;

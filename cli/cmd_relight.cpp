@@ -94,7 +94,7 @@ int run_relight(const Argv& argv) {
     j["bytes_read"] = s.bytes_read;
     j["timings_ms"] = {{"open", ms_open}, {"sky", ms_sky}, {"setup", ms_setup}, {"sun", s.ms_sun},
                        {"sum", s.ms_sum},   {"recombine", s.ms_total}, {"write", ms_write}, {"total", ms_since(t0)}};
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("relit %zu planes (%s, %s, %s kernel): recombine %.2f ms (sum %.2f, sun %.2f), %.1f MB read\n",

@@ -14,6 +14,7 @@
 #include <Eigen/Geometry>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/error.hpp"
@@ -200,7 +201,7 @@ int run_render(const Argv& argv) {
                        {"setup", ms_setup},         {"upload", ct.ms_upload},    {"draw", ct.ms_draw},
                        {"warp", ct.ms_warp},        {"readback", ct.ms_readback}, {"write", ms_write},
                        {"total", ms_since(t_start)}};
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("rendered %dx%d on %s: recombine %.2f ms, shade %.2f ms, upload %.2f, draw %.2f, warp %.2f, readback %.2f\n",

@@ -550,7 +550,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       e["sun_expected"] = t->second.sun_visible;
       j["errors_vs_truth"] = e;
     }
-    frames_out << j.dump() << "\n";
+    frames_out << json_text(j) << "\n";
     frames_out.flush();
     if (f.sun_visible) sun_track.push_back(f.sun_dir_enu);
     if (!args.flag("quiet")) {
@@ -589,7 +589,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       ++hmd_refused;
       j["state"] = "refused";
       j["note"] = note;
-      hmd_out << j.dump() << "\n";
+      hmd_out << json_text(j) << "\n";
       hmd_out.flush();
       hmd_frames.push_back(rec);
       return;
@@ -695,7 +695,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
       write_png((frames_dir / name).string(), composite);
       j["out"] = std::string("frames/") + name;
     }
-    hmd_out << j.dump() << "\n";
+    hmd_out << json_text(j) << "\n";
     hmd_out.flush();
     if (!args.flag("quiet"))
       progress_line(false, "%s: HMD frame %zu %-10s work %5.1f ms", feed.command.c_str(), hmd_frames.size() + 1, state.c_str(),
@@ -857,7 +857,7 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
                                                          : ordered_json{{"position_m", worst_pose_m}, {"rotation_deg", worst_pose_deg}}},
                   {"renderer", view->gl_renderer()}};
     }
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
   } else {
     std::printf("brackets          %llu: %llu measured, %llu unchanged (skipped), %llu held, %llu stale, %llu none\n",
                 static_cast<unsigned long long>(s.brackets), static_cast<unsigned long long>(s.measured),

@@ -140,7 +140,7 @@ int run_session_simulate(const Argv& argv) {
   scene["T_enu_model"] = matrix_json(site.T_enu_model);
   scene["planes"] = {plane_json(site.ground), plane_json(site.wall_face)};
   scene["proxy"] = "wall.obj";
-  write_file(out / "scene.json", scene.dump(2) + "\n");
+  write_file(out / "scene.json", json_text(scene, 2) + "\n");
 
   ordered_json s;
   s["format"] = "skyshade-site";
@@ -170,7 +170,7 @@ int run_session_simulate(const Argv& argv) {
   s["sky_camera"] = {{"gravity_prior", {{"up_cam", {0, 0, 1}}, {"sigma_deg", 0.2}}}, {"heading_only", false},
                      {"heading_guess_deg", 0}};
   s["model_placement"] = {{"T_enu_model", matrix_json(site.T_enu_model)}};
-  write_file(out / "site.json", s.dump(2) + "\n");
+  write_file(out / "site.json", json_text(s, 2) + "\n");
 
   // The recording: the sky first (its writer thread runs while the HMD frames render).
   capture::RecorderOptions ro;
@@ -230,7 +230,7 @@ int run_session_simulate(const Argv& argv) {
       line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
                      {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
                      {"white_lux", white}};
-      hmd_truth += line.dump() + "\n";
+      hmd_truth += json_text(line) + "\n";
       if (recorder.push(cam, std::move(f)) != capture::PushResult::Queued)
         throw IoError("recorder dropped HMD frame " + std::to_string(done) + ": " + recorder.stats().stop_reason);
       const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -250,7 +250,7 @@ int run_session_simulate(const Argv& argv) {
     j["hmd_frames"] = total;
     j["frames_written"] = stats.frames_written;
     j["bytes_written"] = stats.bytes_written;
-    std::printf("%s\n", j.dump().c_str());
+    std::printf("%s\n", json_text(j).c_str());
   } else {
     std::printf("session           %zu sky brackets, %d HMD frames (%.1f MB) in %s\n", brackets.size(), total,
                 static_cast<double>(stats.bytes_written) / 1e6, out.string().c_str());

@@ -4,6 +4,7 @@
 #include <sstream>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/site_frame.hpp"
 #include "skyshade/error.hpp"
@@ -48,7 +49,7 @@ int run_site(const Argv& argv) {
     j["origin"] = o;
     j["height_datum"] = args.flag("orthometric") ? "orthometric" : "ellipsoidal";
     j[action == "to-enu" ? "enu_m" : "geodetic"] = points;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
   }
   return 0;
 }

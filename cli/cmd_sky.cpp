@@ -40,7 +40,7 @@ int parse_int(const std::string& text, const std::string& what, int lo, int hi) 
 void write_json(const std::string& path, const nlohmann::ordered_json& j) {
   std::ofstream out(path);
   if (!out) throw IoError("cannot write '" + path + "'");
-  out << j.dump(1) << "\n";
+  out << json_text(j, 1) << "\n";
   if (!out) throw IoError("error writing '" + path + "'");
 }
 

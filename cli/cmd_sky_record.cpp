@@ -112,7 +112,7 @@ std::vector<TimelapseBracket> record_sky_timelapse(capture::Recorder& recorder, 
                    {"illuminance", truth.sun_illuminance_lux}, {"azimuth_deg", sun.azimuth_deg},
                    {"elevation_deg", sun.elevation_deg}};
     line["horizontal_illuminance_lux"] = truth.horizontal_illuminance_lux;
-    if (truth_jsonl) *truth_jsonl += line.dump() + "\n";
+    if (truth_jsonl) *truth_jsonl += json_text(line) + "\n";
     out.push_back({scene, t0_wall_ns + bracket_t_ns, offset_ns});
     std::fprintf(stderr, "\rsky record: bracket %d/%d", k + 1, brackets);
   }

@@ -4,6 +4,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/calib/time.hpp"
@@ -57,7 +58,7 @@ int run_sun(const Argv& argv) {
     j["true_obliquity_deg"] = s.true_obliquity_deg;
     j["right_ascension_deg"] = s.right_ascension_deg;
     j["declination_deg"] = s.declination_deg;
-    std::cout << j.dump() << "\n";
+    std::cout << json_text(j) << "\n";
     return 0;
   }
   std::printf("time              %s  (JD %.6f UT)\n", calib::format_iso8601(time).c_str(), s.julian_day);

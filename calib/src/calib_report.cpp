@@ -298,7 +298,8 @@ std::string calibration_json(const CalibrationResult& r, const ReportOptions& o)
                       {"observed_pixel_uncertainty_px", num(u.observed_pixel_uncertainty_px)},
                       {"centre_px", num(u.centre_px)}, {"corners_px", num(u.corners_px)},
                       {"worst_px", num(u.worst_px)}, {"wall_s", u.wall_s}};
-  return j.dump();
+  // Image names are bytes: invalid UTF-8 becomes U+FFFD rather than a type_error.
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
 void write_calibration_report(const CalibrationResult& r, const std::string& dir, const ReportOptions& o) {

@@ -155,7 +155,8 @@ void Recorder::write_session(bool closed) {
     }
   }
   j["cameras"] = cams;
-  const std::string text = j.dump(2) + "\n";
+  // Camera ids come from devices: invalid UTF-8 becomes U+FFFD rather than a type_error.
+  const std::string text = j.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
   const std::string tmp = dir_ + "/.session.json.tmp";
   const std::string final_path = dir_ + "/session.json";
   Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
