@@ -71,6 +71,7 @@ int run_calibrate(const Argv& raw) {
   const bool quiet = args.flag("quiet");
   calib::CalibrateOptions o;
   o.lensmodel = args.required("lensmodel");
+  calib::validate_lensmodel_name(o.lensmodel);  // before minutes of detection; mrcal aborts outside its domain
   const std::string out = args.required("out");
 
   std::vector<calib::ViewCorners> views;

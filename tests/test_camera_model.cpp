@@ -1,4 +1,5 @@
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
 #include <cmath>
 #include <cstdio>
@@ -298,6 +299,65 @@ TEST_F(BadModelFile, WrongIntrinsicsCountOrSize) {
   EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {1, 1, 0, 0}, 0, 10), ParseError);
   EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {-1, 1, 0, 0}, 10, 10), ParseError);
   EXPECT_THROW(CameraModel::from_parameters("LENSMODEL_PINHOLE", {1, INFINITY, 0, 0}, 10, 10), ParseError);
+}
+
+// Issue 28: mrcal 2.2 aborts (assert) on splines outside its domain; each is refused first.
+TEST_F(BadModelFile, SplinesOutsideMrcalsDomain) {
+  for (const std::string config : {"order=0_Nx=10_Ny=10_fov_x_deg=100", "order=1_Nx=10_Ny=10_fov_x_deg=100",
+                                   "order=4_Nx=10_Ny=10_fov_x_deg=100", "order=3_Nx=3_Ny=10_fov_x_deg=100",
+                                   "order=2_Nx=10_Ny=2_fov_x_deg=100", "order=3_Nx=10_Ny=10_fov_x_deg=0",
+                                   "order=3_Nx=10_Ny=10_fov_x_deg=360", "order=3_Nx=1001_Ny=10_fov_x_deg=100"}) {
+    const std::string name = "LENSMODEL_SPLINED_STEREOGRAPHIC_" + config;
+    SCOPED_TRACE(name);
+    EXPECT_THROW(validate_lensmodel_name(name), InvalidArgument);
+    // The Nx x Ny x 2 + 4 intrinsics mrcal's reader expects, so that only the domain is wrong.
+    const int nx = std::stoi(config.substr(config.find("Nx=") + 3)), ny = std::stoi(config.substr(config.find("Ny=") + 3));
+    std::string text = "{ 'lensmodel': '" + name + "', 'intrinsics': [100, 100, 50, 50";
+    for (int k = 0; k < 2 * nx * ny; ++k) text += ", 0";
+    text += "], 'imagersize': [100, 100], 'extrinsics': [0, 0, 0, 0, 0, 0] }\n";
+    expect_parse_error(write("domain.cameramodel", text), "lens model");
+  }
+  EXPECT_NO_THROW(validate_lensmodel_name("LENSMODEL_SPLINED_STEREOGRAPHIC_order=2_Nx=3_Ny=3_fov_x_deg=100"));
+  EXPECT_NO_THROW(validate_lensmodel_name("LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170"));
+}
+
+TEST_F(BadModelFile, HugeNumberIsRefusedBeforeMrcal) {
+  // mrcal 2.2's parser crashed (SIGSEGV) on a number 16 million digits long.
+  std::string text = good_;
+  text.replace(text.find("320"), 3, std::string(16'000'000, '3'));
+  expect_parse_error(write("huge-number.cameramodel", text), "token longer than");
+  text = good_;
+  text.replace(text.find("320"), 3, std::string(1000, '3'));  // long, but under the cap: mrcal's call
+  EXPECT_THROW(CameraModel::load(write("long-number.cameramodel", text)), ParseError);
+}
+
+TEST_F(BadModelFile, OnlyBoundedRegularFilesAreRead) {
+  const std::string dir = testing::TempDir() + "/model-dir.cameramodel";
+  std::filesystem::create_directories(dir);
+  EXPECT_THROW(CameraModel::load(dir), IoError);
+  EXPECT_THROW(CameraModel::load("/dev/zero"), IoError);  // grew without bound before
+  const std::string fifo = testing::TempDir() + "/model.fifo";
+  std::filesystem::remove(fifo);
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+  EXPECT_THROW(CameraModel::load(fifo), IoError);  // blocked forever before
+  // A sparse file over the cap: refused from its size, without reading it.
+  const std::string big = testing::TempDir() + "/big.cameramodel";
+  { std::ofstream(big) << good_; }
+  std::filesystem::resize_file(big, kMaxCameraModelBytes + 1);
+  try {
+    CameraModel::load(big);
+    ADD_FAILURE() << "read a file over the cap";
+  } catch (const IoError& e) {
+    EXPECT_NE(std::string(e.what()).find("too large"), std::string::npos) << e.what();
+  }
+  std::filesystem::remove(big);
+  // save() must not replace a FIFO (or a device) with a regular file.
+  const CameraModel good = CameraModel::parse(good_);
+  EXPECT_THROW(good.save(fifo), IoError);
+  struct stat st {};
+  ASSERT_EQ(::stat(fifo.c_str(), &st), 0);
+  EXPECT_TRUE(S_ISFIFO(st.st_mode));
+  std::filesystem::remove(fifo);
 }
 
 }  // namespace

@@ -21,6 +21,7 @@ namespace skyshade::calib {
 namespace detail {
 
 mrcal_lensmodel_t parse_lensmodel(const std::string& name) {
+  validate_lensmodel_name(name);  // mrcal aborts on splines outside its domain
   mrcal_lensmodel_t lensmodel{};
   if (!mrcal_lensmodel_from_name(&lensmodel, name.c_str()) ||
       !mrcal_lensmodel_type_is_valid(lensmodel.type))
@@ -92,6 +93,8 @@ using detail::MrcalProblem;
 using Clock = std::chrono::steady_clock;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kPi = 3.14159265358979323846;
+// 2500 knots = 5004 intrinsics: the dense intrinsics block of the normal equations is 200 MB.
+constexpr long kMaxCalibrationKnots = 2500;
 
 double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
@@ -339,6 +342,17 @@ std::vector<Eigen::Vector3d> calibration_object_points(int width_n, int height_n
 void CalibrateOptions::validate() const {
   if (lensmodel.empty()) throw InvalidArgument("calibrate: no lens model given");
   const mrcal_lensmodel_t m = detail::parse_lensmodel(lensmodel);
+  if (m.type == MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC) {
+    // A resource limit: the solver's normal equations are dense in the intrinsics (2 per knot),
+    // so 400 x 300 knots would ask for terabytes (std::bad_alloc) long after the start.
+    const auto& c = m.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
+    const long knots = long{c.Nx} * long{c.Ny};
+    if (knots > kMaxCalibrationKnots)
+      throw InvalidArgument("calibrate: " + lensmodel + " has " + std::to_string(c.Nx) + " x " +
+                            std::to_string(c.Ny) + " = " + std::to_string(knots) + " knots; at most " +
+                            std::to_string(kMaxCalibrationKnots) +
+                            " can be solved (mrcal recommends about 30 x 20)");
+  }
   if (m.type == MRCAL_LENSMODEL_CAHVORE)
     throw InvalidArgument("calibrate: " + lensmodel +
                           " cannot be solved by mrcal 2.2 (no CAHVORE gradients); use "

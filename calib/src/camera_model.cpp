@@ -14,12 +14,17 @@ extern "C" {
 }
 
 #include "skyshade/error.hpp"
+#include "skyshade/read_file.hpp"
 
 namespace skyshade::calib {
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr std::size_t kParserPadding = 256;
+constexpr int kMaxKnotsPerAxis = 1000;
+// mrcal 2.2's parser crashes (SIGSEGV) on a number 16 million digits long. No number, key or
+// keyword in a camera model comes near this; strings (base64 optimization_inputs) are exempt.
+constexpr std::size_t kMaxBareTokenChars = 1024;
 
 // RAII over mrcal's malloc()ed cameramodel (flexible array member), as the reader returns it.
 struct MrcalModelDeleter {
@@ -36,12 +41,34 @@ std::string supported_names() {
   return out;
 }
 
+// mrcal 2.2 assert()s (aborts the process) on splines outside this domain, in the first call
+// that precomputes the spline (knots, project). Returns why `lensmodel` is outside, or "".
+std::string lensmodel_domain_error(const mrcal_lensmodel_t& lensmodel) {
+  if (lensmodel.type != MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC) return "";
+  const auto& c = lensmodel.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
+  if (c.order != 2 && c.order != 3)
+    return "spline order " + std::to_string(c.order) + " is not supported (mrcal 2.2: 2 or 3)";
+  const int min_knots = c.order + 1;  // mrcal: quadratic needs 3 knots an axis, cubic 4
+  if (c.Nx < min_knots || c.Ny < min_knots)
+    return "Nx=" + std::to_string(c.Nx) + " Ny=" + std::to_string(c.Ny) + " knots; order " +
+           std::to_string(c.order) + " needs at least " + std::to_string(min_knots) + " an axis";
+  if (c.Nx > kMaxKnotsPerAxis || c.Ny > kMaxKnotsPerAxis)
+    return "Nx=" + std::to_string(c.Nx) + " Ny=" + std::to_string(c.Ny) + " knots; at most " +
+           std::to_string(kMaxKnotsPerAxis) + " an axis";
+  if (c.fov_x_deg <= 0 || c.fov_x_deg >= 360)
+    return "fov_x_deg=" + std::to_string(c.fov_x_deg) + " is outside (0, 360)";
+  return "";
+}
+
 mrcal_lensmodel_t lensmodel_from_name(const std::string& name) {
   mrcal_lensmodel_t lensmodel{};
-  if (!mrcal_lensmodel_from_name(&lensmodel, name.c_str())) {
+  if (!mrcal_lensmodel_from_name(&lensmodel, name.c_str()) ||
+      !mrcal_lensmodel_type_is_valid(lensmodel.type)) {
     throw ParseError("unknown or badly configured lens model '" + name +
                      "'; mrcal 2.2 supports: " + supported_names());
   }
+  if (const std::string why = lensmodel_domain_error(lensmodel); !why.empty())
+    throw ParseError("lens model '" + name + "': " + why);
   return lensmodel;
 }
 
@@ -66,9 +93,15 @@ bool all_finite(const double* values, std::size_t n) {
 void check_lexically_complete(std::string_view text, const std::string& source) {
   std::vector<char> open;
   std::size_t line = 1;
+  std::size_t token_chars = 0;  // length of the bare token (number, keyword) being scanned
   for (std::size_t i = 0; i < text.size(); ++i) {
     const char c = text[i];
     if (c == '\n') ++line;
+    const bool bare = std::strchr(" \t\r\n#'\"{}[](),:", c) == nullptr;
+    token_chars = bare ? token_chars + 1 : 0;
+    if (token_chars > kMaxBareTokenChars)
+      throw ParseError(source + ": garbled camera model: a token longer than " +
+                       std::to_string(kMaxBareTokenChars) + " characters on line " + std::to_string(line));
     if (c == '#') {
       while (i < text.size() && text[i] != '\n') ++i;
       if (i < text.size()) ++line;
@@ -97,6 +130,14 @@ void check_lexically_complete(std::string_view text, const std::string& source) 
 }
 
 }  // namespace
+
+void validate_lensmodel_name(const std::string& name) {
+  try {
+    lensmodel_from_name(name);
+  } catch (const ParseError& e) {
+    throw InvalidArgument(e.what());  // a name the caller gave, not file content
+  }
+}
 
 std::string_view to_string(PointStatus status) {
   switch (status) {
@@ -161,11 +202,12 @@ struct CameraModel::Impl {
       throw ParseError(source + ": bad imagersize " + std::to_string(width_px) + " x " +
                        std::to_string(height_px));
     }
+    if (const std::string why = lensmodel_domain_error(lensmodel); !why.empty())
+      throw ParseError(source + ": lens model " + name + ": " + why);
     if (splined()) {
       const auto& config = lensmodel.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
       std::vector<double> ux(config.Nx), uy(config.Ny);
-      if (config.Nx < 4 || config.Ny < 4 ||
-          !mrcal_knots_for_splined_models(ux.data(), uy.data(), &lensmodel)) {
+      if (!mrcal_knots_for_splined_models(ux.data(), uy.data(), &lensmodel)) {
         throw ParseError(source + ": mrcal could not place the knots of " + name);
       }
       // mrcal's own domain (mrcal.utils._splined_stereographic_domain): cubic splines leave
@@ -295,21 +337,16 @@ CameraModel& CameraModel::operator=(const CameraModel& other) {
 CameraModel::~CameraModel() = default;
 
 CameraModel CameraModel::load(const std::string& path) {
-  std::ifstream file(path, std::ios::binary);
-  if (!file) throw IoError("cannot open camera model '" + path + "': " + std::strerror(errno));
-  std::ostringstream content;
-  content << file.rdbuf();
-  if (file.bad()) throw IoError("cannot read camera model '" + path + "'");
-  return parse(content.str(), path);
+  return parse(read_regular_file(path, kMaxCameraModelBytes, "camera model"), path);
 }
 
 CameraModel CameraModel::parse(std::string_view text, const std::string& source_name) {
   if (text.find_first_not_of(" \t\r\n") == std::string_view::npos) {
     throw ParseError(source_name + ": empty camera model");
   }
-  if (text.size() > static_cast<std::size_t>(std::numeric_limits<int>::max())) {
+  if (text.size() > kMaxCameraModelBytes) {
     throw ParseError(source_name + ": camera model too large (" + std::to_string(text.size()) +
-                     " bytes)");
+                     " bytes, at most " + std::to_string(kMaxCameraModelBytes) + ")");
   }
   if (text.find('\0') != std::string_view::npos) {
     throw ParseError(source_name + ": camera model contains NUL bytes (binary file?)");
@@ -377,6 +414,11 @@ void CameraModel::save(const std::string& path) const {
   }
   text += " ],\n    'imagersize': [ " + std::to_string(impl_->width_px) + ", " +
           std::to_string(impl_->height_px) + " ],\n}\n";
+  // The rename below would replace whatever `path` is: a device (/dev/full), a FIFO or a socket
+  // would silently become a regular file. Only a regular file (or nothing) may be replaced.
+  if (struct stat st {}; ::stat(path.c_str(), &st) == 0 && !S_ISREG(st.st_mode))
+    throw IoError("refusing to write camera model '" + path + "': it exists and is " +
+                  detail::file_kind(st.st_mode) + ", not a regular file");
   const std::string temporary = path + ".tmp";
   {
     std::ofstream out(temporary, std::ios::binary | std::ios::trunc);

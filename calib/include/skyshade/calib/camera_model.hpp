@@ -33,10 +33,19 @@ inline bool has_value(PointStatus status) {
   return status == PointStatus::kOk || status == PointStatus::kOutsideImager;
 }
 
+// Throws InvalidArgument unless `name` is a lens model mrcal 2.2 knows, configured inside the
+// domain mrcal accepts without aborting (splines: order 2 or 3, Nx and Ny at least order + 1 and
+// at most 1000, fov_x_deg in (0, 360)).
+void validate_lensmodel_name(const std::string& name);
+
+// Bounds on what CameraModel::load reads (issue 28: untrusted files).
+inline constexpr std::uint64_t kMaxCameraModelBytes = 256u << 20;
+
 class CameraModel {
  public:
   // Loads a .cameramodel file (including mrcal Python's big files with optimization_inputs,
-  // which are parsed and ignored). Throws IoError / ParseError / InvalidArgument.
+  // which are parsed and ignored). Only a regular file of at most kMaxCameraModelBytes.
+  // Throws IoError / ParseError / InvalidArgument.
   static CameraModel load(const std::string& path);
   // Parses .cameramodel text; source_name is only used in error messages.
   static CameraModel parse(std::string_view text, const std::string& source_name = "<string>");
