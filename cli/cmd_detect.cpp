@@ -39,6 +39,10 @@ calib::DetectOptions options(const Args& args) {
   if (t != std::floor(t)) throw UsageError("--threads must be an integer");
   o.threads = static_cast<int>(t);
   o.quad_decimate = args.number_or("decimate", 1);
+  const double max_pixels = args.number_or("max-image-pixels", static_cast<double>(o.max_image_pixels));
+  if (!(max_pixels >= 64 && max_pixels <= 1e12) || max_pixels != std::floor(max_pixels))
+    throw UsageError("--max-image-pixels must be a whole number in [64, 1e12], got " + *args.value("max-image-pixels"));
+  o.max_image_pixels = static_cast<std::uint64_t>(max_pixels);
   o.validate();
   return o;
 }
@@ -46,8 +50,9 @@ calib::DetectOptions options(const Args& args) {
 int detect_tags_cmd(const Args& args) {
   const std::string family = args.required("tags");
   const std::string path = args.positional(0, "IMAGE");
-  const calib::GrayImage im = calib::load_gray_image(path);
-  const auto tags = calib::detect_tags(im, family, options(args));
+  const calib::DetectOptions o = options(args);
+  const calib::GrayImage im = calib::load_gray_image(path, o.max_image_pixels);
+  const auto tags = calib::detect_tags(im, family, o);
   if (args.flag("json")) {
     nlohmann::ordered_json j;
     j["image"] = path;
@@ -126,7 +131,7 @@ int detect_board_cmd(const Args& args) {
 }  // namespace
 
 int run_detect(const Argv& argv) {
-  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate"}, {"json", "quiet"});
+  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate", "max-image-pixels"}, {"json", "quiet"});
   if (args.value("tags") && args.value("board")) throw UsageError("--tags and --board exclude each other");
   if (args.value("tags")) return detect_tags_cmd(args);
   if (args.value("board")) return detect_board_cmd(args);

@@ -119,6 +119,7 @@ const std::vector<Command>& commands() {
        "skyshade detect --tags tag36h11 IMAGE [--json] [--refine edgefit|none|cornersubpix|apriltag-edges]\n"
        "skyshade detect --board BOARD.json --images 'GLOB' --out corners.vnl [--threads N] [--refine R]\n"
        "                [--json] [--quiet]\n"
+       "Both: [--max-image-pixels N] refuses larger images before decoding (default 100000000).\n"
        "Corners: (0,0) = centre of the top-left pixel; AprilTag's corner order. corners.vnl has the\n"
        "'# filename x y weight' legend (mrcal-calibrate-cameras --corners-cache-has-weights).",
        run_detect},

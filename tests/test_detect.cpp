@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <sstream>
 
@@ -199,6 +200,69 @@ TEST(Detect, CharucoAndChessboardSaddles) {
     EXPECT_GT(fish_err.e.size(), 0.5 * fish_err.truth);
     EXPECT_LE(fish_err.quantile(0.5), 0.1);
     EXPECT_LE(fish_err.quantile(0.99), 0.4);
+  }
+}
+
+// A PNG whose header says w x h but holds no pixel data: decoding it would fail, so a refusal
+// naming the size proves the size was read from the header first.
+void write_png_header(const std::string& path, std::uint32_t w, std::uint32_t h) {
+  std::string b = "\x89PNG\r\n\x1a\n";
+  b += std::string("\0\0\0\x0dIHDR", 8);
+  for (const std::uint32_t v : {w, h})
+    for (int k = 3; k >= 0; --k) b += static_cast<char>((v >> (8 * k)) & 0xFF);
+  b += std::string("\x08\0\0\0\0\0\0\0\0", 9);
+  std::ofstream(path, std::ios::binary) << b;
+}
+
+std::string error_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const std::exception& e) {
+    return e.what();
+  }
+  return "no error";
+}
+
+TEST(Detect, RefusesHugeImagesFromTheirHeader) {
+  const std::string dir = tmp_dir();
+  write_png_header(dir + "/huge.png", 30000, 30000);
+  std::string m = error_of([&] { load_gray_image(dir + "/huge.png"); });
+  EXPECT_NE(m.find("30000 x 30000 px"), std::string::npos) << m;
+  EXPECT_NE(m.find("--max-image-pixels"), std::string::npos) << m;
+  // A JPEG header (SOI, an APP0 segment, SOF0 of 40000 x 20000) without a scan.
+  const std::string jpeg("\xff\xd8\xff\xe0\x00\x04" "ab" "\xff\xc0\x00\x0b\x08\x4e\x20\x9c\x40\x01\x01\x11\x00", 21);
+  std::ofstream(dir + "/huge.jpg", std::ios::binary) << jpeg;
+  m = error_of([&] { load_gray_image(dir + "/huge.jpg"); });
+  EXPECT_NE(m.find("40000 x 20000 px"), std::string::npos) << m;
+  // Real small images in each probed format load, and a lower cap refuses them.
+  GrayImage im;
+  im.width = 40, im.height = 30;
+  im.pixels.assign(1200, 128);
+  for (const std::string ext : {"png", "jpg", "bmp", "tif", "pgm"}) {
+    const std::string path = dir + "/small." + ext;
+    save_gray_image(im, path);
+    const GrayImage back = load_gray_image(path);
+    EXPECT_EQ(back.width, 40) << ext;
+    EXPECT_EQ(back.height, 30) << ext;
+    m = error_of([&] { load_gray_image(path, 1000); });
+    EXPECT_NE(m.find("40 x 30 px"), std::string::npos) << ext << ": " << m;
+  }
+}
+
+TEST(Detect, RefusesImagesTooSmallForATag) {
+  // libapriltag 3.3 crashed (SIGSEGV) on images 1 or 2 pixels tall, in --tags and --board modes.
+  const std::string dir = tmp_dir();
+  for (const auto& [w, h] : {std::pair{1, 1}, std::pair{100, 2}, std::pair{2, 100}, std::pair{7, 100}}) {
+    GrayImage im;
+    im.width = w, im.height = h;
+    im.pixels.assign(static_cast<std::size_t>(w) * h, 200);
+    EXPECT_THROW(detect_tags(im, "tag36h11"), InvalidArgument) << w << "x" << h;
+    EXPECT_THROW(detect_board(im, small_grid()), InvalidArgument) << w << "x" << h;
+    const std::string path = dir + "/tiny.png";
+    save_gray_image(im, path);
+    const std::string m = error_of([&] { detect_board_images({path}, small_grid()); });
+    EXPECT_NE(m.find(path), std::string::npos) << m;
+    EXPECT_NE(m.find("too small"), std::string::npos) << m;
   }
 }
 

@@ -8,13 +8,16 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cctype>
 #include <cmath>
+#include <cstdlib>
 #include <exception>
 #include <filesystem>
 #include <fstream>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <thread>
 
 #include <opencv2/aruco/charuco.hpp>
@@ -24,6 +27,7 @@
 
 #include "board_pattern.hpp"
 #include "skyshade/error.hpp"
+#include "skyshade/read_file.hpp"
 #include "tag_refine.hpp"
 
 namespace skyshade::calib {
@@ -92,11 +96,137 @@ cv::Mat as_mat(const GrayImage& image) {
   return cv::Mat(image.height, image.width, CV_8UC1, const_cast<std::uint8_t*>(image.pixels.data()));
 }
 
+std::string size_text(std::uint64_t width, std::uint64_t height) {
+  return std::to_string(width) + " x " + std::to_string(height) + " px";
+}
+
+void check_detectable_size(std::uint64_t width, std::uint64_t height, const std::string& what) {
+  if (width < kMinDetectImageSide_px || height < kMinDetectImageSide_px)
+    throw InvalidArgument(what + " is " + size_text(width, height) + ": too small to hold a tag (at least " +
+                          size_text(kMinDetectImageSide_px, kMinDetectImageSide_px) + ")");
+}
+
 void check_image(const GrayImage& image) {
   if (image.width <= 0 || image.height <= 0 ||
       image.pixels.size() != static_cast<std::size_t>(image.width) * image.height)
     throw InvalidArgument("image " + std::to_string(image.width) + " x " + std::to_string(image.height) +
                           " with " + std::to_string(image.pixels.size()) + " bytes is empty or inconsistent");
+}
+
+// What detection needs beyond a consistent image: room for a tag.
+void check_detectable(const GrayImage& image) {
+  check_image(image);
+  check_detectable_size(static_cast<std::uint64_t>(image.width), static_cast<std::uint64_t>(image.height), "image");
+}
+
+// ---- Image size from the file header, before anything is decoded ----
+struct HeaderSize {
+  std::uint64_t width = 0, height = 0;
+};
+
+std::uint64_t big_endian(const unsigned char* p, int n) {
+  std::uint64_t v = 0;
+  for (int k = 0; k < n; ++k) v = (v << 8) | p[k];
+  return v;
+}
+std::uint64_t little_endian(const unsigned char* p, int n) {
+  std::uint64_t v = 0;
+  for (int k = n - 1; k >= 0; --k) v = (v << 8) | p[k];
+  return v;
+}
+
+// Reads n bytes at offset; false past the end.
+bool read_at(std::ifstream& f, std::uint64_t offset, unsigned char* out, std::size_t n) {
+  f.clear();
+  f.seekg(static_cast<std::streamoff>(offset));
+  return static_cast<bool>(f.read(reinterpret_cast<char*>(out), static_cast<std::streamsize>(n)));
+}
+
+std::optional<HeaderSize> jpeg_size(std::ifstream& f) {
+  unsigned char m[9];
+  std::uint64_t at = 2;
+  for (int segment = 0; segment < 4096 && read_at(f, at, m, 4); ++segment) {
+    if (m[0] != 0xFF) return std::nullopt;
+    const int marker = m[1];
+    if (marker == 0xFF) { ++at; continue; }  // fill byte
+    // SOF0..SOF15 except DHT (C4), JPG (C8), DAC (CC) hold the frame size.
+    if (marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC) {
+      if (!read_at(f, at, m, 9)) return std::nullopt;
+      return HeaderSize{big_endian(m + 7, 2), big_endian(m + 5, 2)};
+    }
+    if (marker == 0xD9 || marker == 0xDA) return std::nullopt;  // end, or scan data before a frame
+    at += 2 + big_endian(m + 2, 2);
+  }
+  return std::nullopt;
+}
+
+std::optional<HeaderSize> tiff_size(std::ifstream& f, bool little) {
+  const auto get = [&](const unsigned char* p, int n) { return little ? little_endian(p, n) : big_endian(p, n); };
+  unsigned char b[12];
+  if (!read_at(f, 4, b, 4)) return std::nullopt;
+  const std::uint64_t ifd = get(b, 4);
+  if (!read_at(f, ifd, b, 2)) return std::nullopt;
+  const std::uint64_t entries = get(b, 2);
+  HeaderSize s;
+  for (std::uint64_t e = 0; e < entries; ++e) {
+    if (!read_at(f, ifd + 2 + 12 * e, b, 12)) return std::nullopt;
+    const std::uint64_t tag = get(b, 2), type = get(b + 2, 2);
+    const std::uint64_t value = type == 3 ? get(b + 8, 2) : get(b + 8, 4);  // SHORT or LONG
+    if (tag == 256) s.width = value;
+    if (tag == 257) s.height = value;
+  }
+  if (s.width == 0 && s.height == 0) return std::nullopt;
+  return s;
+}
+
+std::optional<HeaderSize> pnm_size(std::ifstream& f) {
+  f.clear();
+  f.seekg(2);
+  std::uint64_t v[2] = {0, 0};
+  for (auto& x : v) {
+    for (int c = f.get(); c != EOF; c = f.get()) {
+      if (c == '#') {
+        while (c != EOF && c != '\n') c = f.get();
+      } else if (!std::isspace(c)) {
+        f.unget();
+        break;
+      }
+    }
+    if (!(f >> x)) return std::nullopt;
+  }
+  return HeaderSize{v[0], v[1]};
+}
+
+// The image's size as its header states it, for the formats detection images come in;
+// nullopt for other formats (OpenCV's own limit of 2^30 pixels then applies).
+std::optional<HeaderSize> header_size(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  unsigned char h[26] = {};
+  if (!f.read(reinterpret_cast<char*>(h), sizeof h)) f.clear();
+  static constexpr unsigned char kPng[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1A, '\n'};
+  if (std::equal(kPng, kPng + 8, h) && std::equal(h + 12, h + 16, "IHDR"))
+    return HeaderSize{big_endian(h + 16, 4), big_endian(h + 20, 4)};
+  if (h[0] == 0xFF && h[1] == 0xD8) return jpeg_size(f);
+  if (h[0] == 'I' && h[1] == 'I' && h[2] == 42 && h[3] == 0) return tiff_size(f, true);
+  if (h[0] == 'M' && h[1] == 'M' && h[2] == 0 && h[3] == 42) return tiff_size(f, false);
+  if (h[0] == 'B' && h[1] == 'M') {
+    const auto height = static_cast<std::int32_t>(little_endian(h + 22, 4));  // negative: top-down
+    return HeaderSize{little_endian(h + 18, 4), static_cast<std::uint64_t>(std::abs(std::int64_t{height}))};
+  }
+  if (h[0] == 'P' && h[1] >= '1' && h[1] <= '6') return pnm_size(f);
+  return std::nullopt;
+}
+
+// Refuses, before decoding, an image too large for the pixel cap or too small for a tag.
+void check_header_size(const std::string& path, std::uint64_t max_pixels) {
+  const std::optional<HeaderSize> s = header_size(path);
+  if (!s) return;
+  const std::string what = "image '" + path + "'";
+  // Both sides first: a product of two huge sides would overflow.
+  if (s->width > max_pixels || s->height > max_pixels || s->width * s->height > max_pixels)
+    throw InvalidArgument(what + " is " + size_text(s->width, s->height) + ", more than the limit of " +
+                          std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+  check_detectable_size(s->width, s->height, what);
 }
 
 std::vector<TagDetection> run_apriltag(const GrayImage& image, const AprilTagDetector& det,
@@ -338,6 +468,10 @@ void DetectOptions::validate() const {
   if (max_hamming < 0 || max_hamming > 2) throw InvalidArgument("max_hamming must be 0..2, got " + std::to_string(max_hamming));
   if (!std::isfinite(min_decision_margin)) throw InvalidArgument("min_decision_margin must be finite");
   if (edge_degree < 1 || edge_degree > 4) throw InvalidArgument("edge_degree must be 1..4, got " + std::to_string(edge_degree));
+  if (max_image_pixels < std::uint64_t{kMinDetectImageSide_px} * kMinDetectImageSide_px)
+    throw InvalidArgument("max_image_pixels must be at least " +
+                          std::to_string(kMinDetectImageSide_px * kMinDetectImageSide_px) + ", got " +
+                          std::to_string(max_image_pixels));
   if (saddle_half_window_px < 0 || saddle_half_window_px > 50)
     throw InvalidArgument("saddle_half_window_px must be 0..50, got " + std::to_string(saddle_half_window_px));
 }
@@ -346,15 +480,15 @@ int GridObservation::npoints() const {
   return static_cast<int>(std::count_if(points.begin(), points.end(), [](const Eigen::Vector3d& p) { return p.z() >= 0; }));
 }
 
-GrayImage load_gray_image(const std::string& path) {
+GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels) {
   {
-    std::error_code ec;
-    if (std::filesystem::is_directory(path, ec)) throw IoError("image '" + path + "' is a directory");
+    require_regular_file(path, "image");  // not a directory, FIFO or device
     std::ifstream f(path, std::ios::binary);
     if (!f) throw IoError("cannot open image '" + path + "'");
     char c;
     if (!f.get(c)) throw ParseError("image '" + path + "' is empty");
   }
+  check_header_size(path, max_pixels);
   cv::Mat m;
   try {
     m = cv::imread(path, cv::IMREAD_GRAYSCALE);
@@ -362,6 +496,11 @@ GrayImage load_gray_image(const std::string& path) {
     throw ParseError("image '" + path + "' cannot be decoded: " + e.what());
   }
   if (m.empty()) throw ParseError("image '" + path + "' is not an image OpenCV can decode (corrupt or unknown format)");
+  // Again after decoding: formats without a header probe, and headers that lied.
+  if (static_cast<std::uint64_t>(m.cols) * static_cast<std::uint64_t>(m.rows) > max_pixels)
+    throw InvalidArgument("image '" + path + "' is " + size_text(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows)) +
+                          ", more than the limit of " + std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+  check_detectable_size(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows), "image '" + path + "'");
   GrayImage g;
   g.width = m.cols;
   g.height = m.rows;
@@ -383,7 +522,7 @@ void save_gray_image(const GrayImage& image, const std::string& path) {
 
 std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string& family, const DetectOptions& o) {
   o.validate();
-  check_image(image);
+  check_detectable(image);
   AprilTagDetector det(family, o);
   std::vector<TagDetection> tags = run_apriltag(image, det, o);
   refine(image, tags, det.border_cells(), o);
@@ -392,7 +531,7 @@ std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string&
 
 GridObservation detect_board(const GrayImage& image, const BoardDefinition& board, const DetectOptions& o) {
   o.validate();
-  check_image(image);
+  check_detectable(image);
   const BoardDefinition b = finalize_board(board);
   switch (b.layout) {
     case BoardLayout::kAprilGrid: return detect_aprilgrid(image, b, o);
@@ -420,7 +559,7 @@ std::vector<GridObservation> detect_board_images(const std::vector<std::string>&
       const std::size_t i = next++;
       if (i >= paths.size() || failed) return;
       try {
-        out[i] = detect_board(load_gray_image(paths[i]), b, o);
+        out[i] = detect_board(load_gray_image(paths[i], o.max_image_pixels), b, o);
         out[i].image = paths[i];
       } catch (...) {
         errors[i] = std::current_exception();

@@ -23,9 +23,16 @@ struct GrayImage {
   std::vector<std::uint8_t> pixels;
   std::uint8_t at(int x, int y) const { return pixels[static_cast<std::size_t>(y) * width + x]; }
 };
-// Any format OpenCV reads, converted to grey. Throws IoError (unreadable/missing), ParseError
-// (not an image / corrupt).
-GrayImage load_gray_image(const std::string& path);
+// Detection refuses images with a side below this: no tag fits, and libapriltag 3.3 crashes
+// (SIGSEGV) on images 1 or 2 pixels tall.
+inline constexpr int kMinDetectImageSide_px = 8;
+// load_gray_image's default pixel cap: OpenCV would decode a 30000 x 30000 PNG (6 GB) first.
+inline constexpr std::uint64_t kDefaultMaxImagePixels = 100'000'000;
+// Any format OpenCV reads, converted to grey. The size is read from the file's header (PNG,
+// JPEG, TIFF, BMP, PNM) before decoding, and images of more than max_pixels pixels or a side
+// under kMinDetectImageSide_px are refused (InvalidArgument naming the file and its size).
+// Throws IoError (unreadable/missing/not a regular file), ParseError (not an image / corrupt).
+GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels = kDefaultMaxImagePixels);
 void save_gray_image(const GrayImage& image, const std::string& path);  // PNG; throws IoError
 
 enum class CornerRefine {
@@ -50,6 +57,8 @@ struct DetectOptions {
   int edge_degree = 2;
   // ChArUco / chessboard saddle refinement: half window, px (0 = from the square size).
   int saddle_half_window_px = 0;
+  // detect_board_images: larger images are refused before decoding (load_gray_image).
+  std::uint64_t max_image_pixels = kDefaultMaxImagePixels;
   void validate() const;  // throws InvalidArgument
 };
 
