@@ -1,6 +1,8 @@
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
 #include <cmath>
+#include <functional>
 #include <filesystem>
 #include <fstream>
 
@@ -127,6 +129,44 @@ TEST(BasisStore, RefusesTruncatedCorruptAndWrongVersion) {
   bad = good;
   for (std::size_t k = 40; k < bad.size(); ++k) bad[k] = static_cast<std::uint8_t>(k * 131);
   EXPECT_NE(open_error(bad), "accepted");
+}
+
+// Issue 28: a basis's META is checked as a scene is at bake time. Each store below is
+// well-formed (checksums right), only its planes are hostile.
+std::string open_error_with_planes(const std::function<void(std::vector<BakedPlane>&)>& edit) {
+  Basis b = small_basis();
+  edit(b.planes);
+  return open_error(serialise_basis(b, Quantisation::u8));
+}
+
+TEST(BasisStore, RefusesPlaneNamesThatWouldWriteOutsideTheOutputFolder) {
+  for (const std::string name : {"../../escaped", "/tmp/absolute", "", ".", "..", "a\\b"}) {
+    const std::string m = open_error_with_planes([&](auto& planes) { planes[0].plane.name = name; });
+    EXPECT_NE(m.find("name"), std::string::npos) << name << ": " << m;
+  }
+  // A name that is not UTF-8 cannot even be stored (META is JSON): refused when serialising.
+  Basis b = small_basis();
+  b.planes[0].plane.name = "bad\xff";
+  EXPECT_THROW(serialise_basis(b, Quantisation::u8), InvalidArgument);
+  const std::string m = open_error_with_planes([](auto& planes) { planes.push_back(planes[0]); });
+  EXPECT_NE(m.find("duplicate plane name 'ground'"), std::string::npos) << m;
+}
+
+TEST(BasisStore, RefusesPlaneGeometryEmbreeOrOpenCvCannotTake) {
+  std::string m = open_error_with_planes([](auto& planes) { planes[0].plane.origin_enu.x() = 1e20; });
+  EXPECT_NE(m.find("origin_enu"), std::string::npos) << m;
+  m = open_error_with_planes([](auto& planes) { planes[0].plane.texel_m = 1e308; });
+  EXPECT_NE(m.find("texel_m"), std::string::npos) << m;
+  m = open_error_with_planes([](auto& planes) { planes[0].plane.origin_enu.x() = 5e4; });  // far from the model
+  EXPECT_NE(m.find("m from the model"), std::string::npos) << m;
+}
+
+TEST(BasisStore, RefusesAFifoWithoutBlocking) {
+  const std::string path = testing::TempDir() + "/basis.fifo";
+  std::filesystem::remove(path);
+  ASSERT_EQ(::mkfifo(path.c_str(), 0600), 0);
+  EXPECT_THROW(BasisStore::open(path), IoError);
+  std::filesystem::remove(path);
 }
 
 TEST(BasisStore, RefusesUnknownQuantisationName) { EXPECT_THROW(parse_quantisation("u4"), InvalidArgument); }

@@ -48,5 +48,39 @@ TEST(ShadowPlane, RefusesDegenerateGeometry) {
   EXPECT_THROW(p.validate(), InvalidArgument);
 }
 
+TEST(ShadowPlane, RefusesGeometryOutsideSaneBounds) {
+  ShadowPlane p = ground();
+  p.origin_enu.x() = 1e20;  // Embree aborted on rays from here (issue 28)
+  EXPECT_THROW(p.validate(), InvalidArgument);
+  p = ground();
+  p.texel_m = 1e308;  // no texels at all: OpenCV asserted on the empty image
+  EXPECT_THROW(p.validate(), InvalidArgument);
+  p = ground();
+  p.texel_m = 2e3;  // past kMaxTexel_m
+  EXPECT_THROW(p.validate(), InvalidArgument);
+  p = ground();
+  p.size_m = {1000, 1000};
+  p.texel_m = 0.1;  // 10000 x 10000 texels
+  EXPECT_THROW(p.validate(), InvalidArgument);
+}
+
+TEST(ShadowPlane, NamesMustBeUsableAsFileNames) {
+  EXPECT_NO_THROW(validate_plane_name("ground"));
+  EXPECT_NO_THROW(validate_plane_name("façade-east"));
+  for (const std::string& bad : std::vector<std::string>{"", ".", "..", "../x", "/abs", "a\\b", std::string("nul\0x", 5), std::string("\xc3("),
+                                std::string(200, 'a'), std::string("tab\tname")})
+    EXPECT_THROW(validate_plane_name(bad), InvalidArgument) << bad;
+}
+
+TEST(ShadowPlane, PlanesAreUniqueAndNearTheModel) {
+  const Eigen::AlignedBox3d model(Eigen::Vector3d(-1, -1, 0), Eigen::Vector3d(1, 1, 2));
+  EXPECT_NO_THROW(validate_planes({ground()}, model));
+  EXPECT_THROW(validate_planes({ground(), ground()}, model), InvalidArgument);
+  ShadowPlane far = ground();
+  far.origin_enu.x() = 5e4;
+  EXPECT_THROW(validate_planes({far}, model), InvalidArgument);
+  EXPECT_NO_THROW(validate_planes({far}, Eigen::AlignedBox3d()));  // no model: no distance check
+}
+
 }  // namespace
 }  // namespace skyshade::runtime

@@ -16,6 +16,8 @@
 #include <nlohmann/json.hpp>
 
 #include "skyshade/error.hpp"
+#include "skyshade/read_file.hpp"
+#include "skyshade/runtime/scene.hpp"
 
 namespace skyshade::runtime {
 
@@ -211,7 +213,12 @@ std::vector<std::uint8_t> serialise_basis(const Basis& basis, Quantisation q) {
   Blob geom{{'G', 'E', 'O', 'M'}, 0, {}};
   put_mesh(geom.bytes, basis.model_enu);
   put_mesh(geom.bytes, basis.proxy_enu);
-  const std::string mj = meta.dump();
+  std::string mj;
+  try {
+    mj = meta.dump();
+  } catch (const json::type_error& e) {  // a plane name that is not UTF-8 cannot go into META
+    throw InvalidArgument(std::string("basis META cannot be written: ") + e.what());
+  }
   Blob mb{{'M', 'E', 'T', 'A'}, 0, std::vector<std::uint8_t>(mj.begin(), mj.end())};
   blobs.insert(blobs.begin(), std::move(geom));
   blobs.insert(blobs.begin(), std::move(mb));
@@ -258,12 +265,17 @@ namespace {
 class MappedFile {
  public:
   explicit MappedFile(const std::string& path) {
-    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+    // O_NONBLOCK: a FIFO must not block open(); fstat() then refuses anything not regular.
+    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK);
     if (fd < 0) throw IoError("cannot open basis store '" + path + "': " + std::strerror(errno));
     struct stat st {};
     if (::fstat(fd, &st) != 0) {
       ::close(fd);
       throw IoError("cannot stat '" + path + "'");
+    }
+    if (!S_ISREG(st.st_mode)) {
+      ::close(fd);
+      throw IoError("basis store '" + path + "' is " + detail::file_kind(st.st_mode) + ", not a regular file");
     }
     size_ = static_cast<std::size_t>(st.st_size);
     if (size_ > 0) {
@@ -392,6 +404,8 @@ struct BasisStore::Impl {
         v.plane.size_m = {p.at("size_m").at(0).get<double>(), p.at("size_m").at(1).get<double>()};
         v.plane.texel_m = p.at("texel_m").get<double>();
         try {
+          // As at bake time: relight writes DIR/<name>.exr, and Embree aborts on wild geometry.
+          validate_plane_name(v.plane.name);
           v.plane.validate();
         } catch (const InvalidArgument& e) {
           throw ParseError(at + e.what());
@@ -441,6 +455,13 @@ struct BasisStore::Impl {
     const std::uint8_t* p = gp;
     model = read_mesh(p, gp + gs, at);
     proxy = read_mesh(p, gp + gs, at);
+    std::vector<ShadowPlane> shadow_planes;
+    for (const PlaneView& v : planes) shadow_planes.push_back(v.plane);
+    try {
+      validate_planes(shadow_planes, bounding_box(model));  // unique names, near the model
+    } catch (const InvalidArgument& e) {
+      throw ParseError(at + "META: " + e.what());
+    }
   }
 };
 

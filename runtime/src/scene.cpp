@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "skyshade/error.hpp"
+#include "skyshade/read_file.hpp"
 
 namespace skyshade::runtime {
 namespace {
@@ -48,19 +49,21 @@ Eigen::Matrix4d matrix_from_rt(const Eigen::Vector3d& r, const Eigen::Vector3d& 
   return T;
 }
 
+Eigen::AlignedBox3d bounding_box(const Mesh& mesh) {
+  Eigen::AlignedBox3d box;  // empty
+  if (mesh.empty()) return box;
+  Eigen::Vector3d min, max;
+  mesh.bounds(min, max);
+  if (min.allFinite() && max.allFinite() && (min.array() <= max.array()).all()) box.extend(min).extend(max);
+  return box;
+}
+
 void Scene::validate() const {
   if (planes.empty()) throw InvalidArgument("scene has no shadowing planes");
-  std::set<std::string> names;
-  for (const auto& p : planes) {
-    p.validate();
-    if (p.name.empty()) throw InvalidArgument("a shadowing plane has no name");
-    if (p.name.find_first_of("/\\") != std::string::npos || p.name == "." || p.name == "..")
-      throw InvalidArgument("plane name '" + p.name + "' is not usable as a file name");
-    if (!names.insert(p.name).second) throw InvalidArgument("duplicate plane name '" + p.name + "'");
-  }
   if (!T_enu_model.allFinite() || (T_enu_model.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).norm() > 1e-12 ||
       std::abs(T_enu_model.topLeftCorner<3, 3>().determinant()) < 1e-12)
     throw InvalidArgument("T_enu_model must be a finite invertible affine transform (last row 0 0 0 1)");
+  validate_planes(planes, bounding_box(model_enu()));
 }
 
 Scene parse_scene(const std::string& text, const std::string& base_dir, const std::string& name) {
@@ -123,11 +126,9 @@ Scene parse_scene(const std::string& text, const std::string& base_dir, const st
 }
 
 Scene read_scene(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw IoError("cannot open scene file '" + path + "'");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return parse_scene(ss.str(), std::filesystem::path(path).parent_path().string(), path);
+  constexpr std::uint64_t kMaxSceneBytes = 64u << 20;  // a scene is a page of JSON
+  const std::string text = read_regular_file(path, kMaxSceneBytes, "scene file");
+  return parse_scene(text, std::filesystem::path(path).parent_path().string(), path);
 }
 
 }  // namespace skyshade::runtime

@@ -24,6 +24,9 @@ struct Scene {
   void validate() const;
 };
 
+// The axis-aligned bounds of the mesh's triangles; empty for an empty mesh.
+Eigen::AlignedBox3d bounding_box(const Mesh& mesh);
+
 // Reads a scene file; relative paths in it are relative to the file's folder.
 // IoError (unreadable), ParseError (bad JSON, wrong format, a field of the wrong type),
 // InvalidArgument (values out of range).
