@@ -19,6 +19,21 @@ Eigen::Matrix3d parse_rotation(const std::string& text, const std::string& optio
   return R;
 }
 
+void refuse_out_inside_input(const std::filesystem::path& out, const std::filesystem::path& input,
+                             const std::string& option) {
+  namespace fs = std::filesystem;
+  std::error_code ec_out, ec_in;
+  const fs::path o = fs::weakly_canonical(fs::absolute(out), ec_out);
+  const fs::path i = fs::weakly_canonical(fs::absolute(input), ec_in);
+  if (ec_out || ec_in) return;  // unresolvable: the command's own open/create reports it
+  // Component-wise prefix: /data/rec2 is not inside /data/rec.
+  auto ie = i.begin(), oe = o.begin();
+  for (; ie != i.end() && !ie->empty(); ++ie, ++oe)
+    if (oe == o.end() || *oe != *ie) return;
+  throw UsageError(option + " '" + out.string() + "' is " + (o == i ? "" : "inside ") + "the input '" +
+                   input.string() + "': choose a directory outside it");
+}
+
 void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image) {
   // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
   ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);

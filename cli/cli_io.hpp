@@ -1,5 +1,6 @@
 #pragma once
 // Argument parsing and output writing more than one subcommand needs.
+#include <filesystem>
 #include <string>
 
 #include <Eigen/Core>
@@ -18,6 +19,11 @@ template <typename Json>
 std::string json_text(const Json& j, int indent = -1) {
   return j.dump(indent, ' ', false, nlohmann::json::error_handler_t::replace);
 }
+
+// Throws UsageError when `out` (the value of `option`) is the input directory `input` or lies
+// inside it (after resolving symlinks and '..'): outputs must never land in an input.
+void refuse_out_inside_input(const std::filesystem::path& out, const std::filesystem::path& input,
+                             const std::string& option = "--out");
 
 // A plane's alpha as a float RGB EXR (rows along v). Throws IoError naming the path.
 void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image);

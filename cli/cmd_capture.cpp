@@ -75,10 +75,15 @@ int run_capture(const Argv& argv) {
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const std::string spec = args.required("camera");
   const std::string out = args.required("out");
+  if (spec.rfind("replay:", 0) == 0) refuse_out_inside_input(out, spec.substr(7));  // recording into its source
   const double frames_d = args.number_or("frames", 0);
   const double duration_s = args.number_or("duration", 0);
-  if (frames_d < 0 || frames_d != std::floor(frames_d)) throw UsageError("--frames must be a whole number >= 0");
-  if (duration_s < 0) throw UsageError("--duration must be >= 0");
+  // 0 is refused, not taken as "no limit": leaving the option out means that (until Ctrl-C).
+  if (args.value("frames") && (frames_d < 1 || frames_d != std::floor(frames_d)))
+    throw UsageError("--frames must be a whole number >= 1 (leave it out to record until Ctrl-C), got " +
+                     *args.value("frames"));
+  if (args.value("duration") && !(duration_s > 0))
+    throw UsageError("--duration must be > 0 s (leave it out to record until Ctrl-C), got " + *args.value("duration"));
   const auto max_frames = static_cast<std::uint64_t>(frames_d);
 
   capture::OpenOptions oo;

@@ -887,6 +887,7 @@ int run_replay(const Argv& argv) {
   const Args args(argv, session_value_options({"camera", "hmd-camera", "truth"}), session_flags());
   if (args.positionals().size() != 1) throw UsageError("replay: expected one recording directory");
   const std::string dir = args.positionals()[0];
+  refuse_out_inside_input(args.required("out"), dir);  // it would write into the recording it reads
   // The cameras' roles: the sky camera (--camera, else the one whose settings say role=sky,
   // else cam0) and, with --scene, the HMD camera (--hmd-camera, else role=hmd).
   const capture::RecordingIndex index = capture::read_recording_index(dir);

@@ -645,6 +645,32 @@ TEST(Recording, CorruptAndMissingFramesAreDamagedNeverGood) {
   fs::remove_all(dir);
 }
 
+TEST(Recording, AFramePathThatIsADirectoryOrFifoIsDamagedNotAnException) {
+  // Issue 28: std::ifstream's read threw std::ios_base::failure on a directory (exit 70), and
+  // a FIFO would have blocked the check forever.
+  const std::string dir = temp_dir("frame-dir");
+  {
+    Recorder rec(dir);
+    const int cam = rec.add_camera(info("test:frame-dir"));
+    for (std::uint64_t s = 0; s < 3; ++s) rec.push(cam, make_frame(PixelFormat::Mono16, 64, 32, s, 12));
+    rec.close();
+  }
+  const RecordingIndex idx = read_recording_index(dir);
+  const auto& e = idx.cameras[0].entries;
+  const std::string as_dir = dir + "/cam0/data/" + e[1].file, as_fifo = dir + "/cam0/data/" + e[2].file;
+  fs::remove(as_dir);
+  fs::create_directory(as_dir);
+  fs::remove(as_fifo);
+  ASSERT_EQ(::mkfifo(as_fifo.c_str(), 0600), 0);
+  const CheckReport r = check_recording(dir);
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ(r.damaged, 2U);
+  ASSERT_EQ(r.damage.size(), 2U);
+  EXPECT_NE(r.damage[0].why.find("is a directory"), std::string::npos) << r.damage[0].why;
+  EXPECT_NE(r.damage[1].why.find("is a FIFO"), std::string::npos) << r.damage[1].why;
+  fs::remove_all(dir);
+}
+
 TEST(Recording, TruncatedAndDamagedIndex) {
   const std::string dir = temp_dir("truncate");
   {

@@ -1,6 +1,9 @@
 // Reading a recording's index and verifying its frames (docs/CAPTURE.md).
 #include <nlohmann/json.hpp>
 
+#include <sys/stat.h>
+
+#include <cerrno>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -9,6 +12,7 @@
 #include "recording_format.hpp"
 #include "skyshade/capture/crc32c.hpp"
 #include "skyshade/capture/recording.hpp"
+#include "skyshade/read_file.hpp"
 
 namespace skyshade::capture {
 namespace fs = std::filesystem;
@@ -25,13 +29,20 @@ const char* to_string(FrameLoad load) {
 
 namespace {
 
+// Index files and frames, each read whole; a recording is untrusted input.
+constexpr std::uint64_t kMaxIndexFileBytes = 1ull << 30;
+constexpr std::uint64_t kMaxFrameFileBytes = 1ull << 30;
+
+bool missing(const std::string& path) {
+  struct stat st {};
+  return ::stat(path.c_str(), &st) != 0 && errno == ENOENT;
+}
+
+// ok = false when the file does not exist; IoError when it is not a readable regular file.
 std::string read_file(const std::string& path, bool& ok) {
-  std::ifstream in(path, std::ios::binary);
-  ok = static_cast<bool>(in);
+  ok = !missing(path);
   if (!ok) return {};
-  std::ostringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
+  return read_regular_file(path, kMaxIndexFileBytes, "recording file");
 }
 
 void read_camera_index(const std::string& dir, CameraIndex& cam) {
@@ -127,9 +138,14 @@ FrameLoad load_frame(const std::string& camera_dir, const IndexEntry& entry, Fra
     return FrameLoad::Ok;
   }
   const std::string path = camera_dir + "/data/" + entry.file;
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return fail(FrameLoad::Missing, path + " missing");
-  std::vector<std::uint8_t> file((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  if (missing(path)) return fail(FrameLoad::Missing, path + " missing");
+  std::vector<std::uint8_t> file;
+  try {
+    // Not std::ifstream: on a directory its read throws std::ios_base::failure; a FIFO blocks.
+    file = read_regular_file<std::vector<std::uint8_t>>(path, kMaxFrameFileBytes, "frame file");
+  } catch (const IoError& e) {
+    return fail(FrameLoad::Unreadable, e.what());
+  }
   const std::string ext = fs::path(entry.file).extension().string();
   std::string decode_why;
   if (!detail::decode_frame_file(file, ext.empty() ? "" : ext.substr(1), entry.meta, frame.data,

@@ -24,9 +24,13 @@ std::size_t round_page(std::size_t n) { return (n + kPage - 1) / kPage * kPage; 
 }  // namespace
 
 FakeUvcDevice::FakeUvcDevice(FakeUvcConfig config) : config_(std::move(config)) {
-  if (config_.width <= 0 || config_.height <= 0 || config_.width % 2 != 0)
+  // Bounded: the fake renders eight frames up front (100000 x 100000 was a std::bad_alloc).
+  constexpr int kMaxSide = 8192;
+  if (config_.width <= 0 || config_.height <= 0 || config_.width % 2 != 0 || config_.width > kMaxSide ||
+      config_.height > kMaxSide)
     throw InvalidArgument("fake UVC size " + std::to_string(config_.width) + "x" +
-                          std::to_string(config_.height) + " (width must be even and > 0)");
+                          std::to_string(config_.height) + " (width must be even, both in 1.." +
+                          std::to_string(kMaxSide) + ")");
   if (config_.fourccs.empty())
     config_.fourccs = {V4L2_PIX_FMT_MJPEG, V4L2_PIX_FMT_YUYV, V4L2_PIX_FMT_GREY, V4L2_PIX_FMT_Y16};
   fourcc_ = config_.fourccs.front();
