@@ -207,6 +207,40 @@ class Capture(unittest.TestCase):
         self.assertEqual(r.returncode, 1)
         self.assertIn("already holds a recording", r.stderr)
 
+    def test_issue28_refusals(self):
+        # A fake device too large to render: a clear exit 1, not std::bad_alloc (exit 70).
+        r = self.capture("--camera", "v4l2-fake:100000x100000", "--frames", "1", "--out", os.path.join(self.dir, "big"))
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("100000x100000", r.stderr)
+        # --frames 0 / --duration 0 never stopped: refused; leaving them out means "until Ctrl-C".
+        for opt in ("--frames", "--duration"):
+            r = self.capture("--camera", "v4l2-fake:32x16", opt, "0", "--out", os.path.join(self.dir, "zero"))
+            self.assertEqual(r.returncode, 2, opt + ": " + r.stderr)
+            self.assertIn(opt, r.stderr)
+        rec = os.path.join(self.dir, "rec")
+        self.assertEqual(self.capture("--camera", "v4l2-fake:32x16", "--frames", "3", "--out", rec).returncode, 0)
+        # An output that is, or is inside, the recording read.
+        for out in (rec, os.path.join(rec, "cam0"), os.path.join(rec, "x", "..", "y")):
+            r = run("replay", rec, "--out", out)
+            self.assertEqual(r.returncode, 2, out + ": " + r.stderr)
+            self.assertIn("the input", r.stderr)
+            r = self.capture("--camera", "replay:" + rec, "--out", out)
+            self.assertEqual(r.returncode, 2, out + ": " + r.stderr)
+        self.assertFalse(os.path.exists(os.path.join(rec, "y")))
+        # A frame path that is a directory or a FIFO: damaged (exit 1), named, never an exception.
+        rows = index_rows(rec)
+        as_dir = os.path.join(rec, "cam0", "data", rows[0][1])
+        os.remove(as_dir)
+        os.mkdir(as_dir)
+        as_fifo = os.path.join(rec, "cam0", "data", rows[1][1])
+        os.remove(as_fifo)
+        os.mkfifo(as_fifo)
+        r = run("recording", "check", rec, "--json", timeout=30)
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("is a directory", r.stdout)
+        self.assertIn("is a FIFO", r.stdout)
+        self.assertEqual(last_json(r)["damaged"], 2)
+
 
 if __name__ == "__main__":
     SKYSHADE = sys.argv.pop(1)

@@ -110,6 +110,131 @@ class Model(unittest.TestCase):
             self.assertEqual(run("model", "info", truncated).returncode, 1)
 
 
+def write_png(path, w, h, value=128):
+    """An 8-bit grey PNG of w x h pixels, written without any library."""
+    import struct
+    import zlib
+
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+    z = zlib.compressobj(9)
+    row = b"\x00" + bytes([value]) * w
+    idat = b"".join(z.compress(row) for _ in range(h)) + z.flush()  # streamed: 30000 x 30000 is 900 MB raw
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+                + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+
+
+def splined_model_text(config, nx, ny):
+    intrinsics = ", ".join(["100", "100", "50", "50"] + ["0"] * (2 * nx * ny))
+    return ("{ 'lensmodel': 'LENSMODEL_SPLINED_STEREOGRAPHIC_%s', 'intrinsics': [%s],"
+            " 'imagersize': [100, 100], 'extrinsics': [0, 0, 0, 0, 0, 0] }\n" % (config, intrinsics))
+
+
+class UntrustedInputs(unittest.TestCase):
+    """Issue 28: hostile files and options end in exit 1 (or 2) with a message, never a signal,
+    an uncaught exception (70), a hang or a write where it must not."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.d = self.tmp.name
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def path(self, name):
+        return os.path.join(self.d, name)
+
+    def expect_refused(self, r, *fragments, code=1):
+        self.assertEqual(r.returncode, code, r.stderr)
+        for f in fragments:
+            self.assertIn(f, r.stderr)
+
+    def test_model_info_refuses_splines_outside_mrcals_domain(self):
+        for order in (0, 1, 4):
+            p = self.path(f"order{order}.cameramodel")
+            with open(p, "w") as f:
+                f.write(splined_model_text(f"order={order}_Nx=10_Ny=10_fov_x_deg=100", 10, 10))
+            self.expect_refused(run("model", "info", p), p, f"spline order {order}")
+
+    def test_model_info_refuses_a_huge_number(self):
+        p = self.path("huge.cameramodel")
+        with open(p, "w") as f:
+            f.write("{ 'lensmodel': 'LENSMODEL_PINHOLE', 'intrinsics': [500, 500, 320, " + "3" * 16_000_000 +
+                    "], 'imagersize': [640, 480], 'extrinsics': [0, 0, 0, 0, 0, 0] }\n")
+        self.expect_refused(run("model", "info", p), p, "token longer than")
+
+    def test_model_reader_takes_only_bounded_regular_files(self):
+        big = self.path("big.cameramodel")
+        with open(big, "w") as f:
+            f.truncate(2_500_000_000)  # sparse: refused from its size, not read
+        self.expect_refused(run("model", "info", big), big, "too large")
+        self.expect_refused(run("model", "info", "/dev/zero"), "/dev/zero", "character device")
+        fifo = self.path("model.fifo")
+        os.mkfifo(fifo)
+        self.expect_refused(subprocess.run([SKYSHADE, "model", "info", fifo], capture_output=True, text=True,
+                                           timeout=20), fifo, "FIFO")
+
+    def test_model_copy_never_replaces_a_device_or_fifo(self):
+        fifo = self.path("out.fifo")
+        os.mkfifo(fifo)
+        good = model("figueroa-opencv8.cameramodel")
+        for target in ("/dev/full", fifo):
+            self.expect_refused(run("model", "copy", good, target), target, "not a regular file")
+        self.assertTrue(os.path.exists("/dev/full") and not os.path.isfile("/dev/full"))
+        import stat
+        self.assertTrue(stat.S_ISFIFO(os.stat(fifo).st_mode))
+
+    def calibrate(self, lensmodel):
+        vnl = self.path("corners.vnl")
+        with open(vnl, "w") as f:
+            f.write("# filename x y weight\n")
+            for v in range(3):
+                for y in range(2):
+                    for x in range(2):
+                        f.write(f"view{v}.png {40 + 10 * x + v} {40 + 10 * y} 1\n")
+        return run("calibrate", "--corners", vnl, "--imagersize", "100", "100", "--object-spacing", "0.1",
+                   "--object-width-n", "2", "--object-height-n", "2", "--corners-cache-has-weights",
+                   "--lensmodel", lensmodel, "--out", self.path("out.cameramodel"))
+
+    def test_calibrate_refuses_splines_outside_the_domain_and_too_many_knots(self):
+        r = self.calibrate("LENSMODEL_SPLINED_STEREOGRAPHIC_order=4_Nx=30_Ny=20_fov_x_deg=170")
+        self.expect_refused(r, "spline order 4")
+        r = self.calibrate("LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=400_Ny=300_fov_x_deg=170")
+        self.expect_refused(r, "knots", "400")
+        self.assertFalse(os.path.exists(self.path("out.cameramodel")))
+
+    def test_detect_refuses_images_too_small_for_a_tag(self):
+        board = self.path("board")
+        self.assertEqual(run("board", "--cols", "2", "--rows", "2", "--out", board).returncode, 0)
+        board_json = [os.path.join(board, f) for f in os.listdir(board) if f.endswith(".json")][0]
+        for w, h in ((1, 1), (100, 2), (30000, 1)):
+            p = self.path(f"tiny-{w}x{h}.png")
+            write_png(p, w, h)
+            self.expect_refused(run("detect", "--tags", "tag36h11", p), p, f"{w} x {h} px", "too small")
+            r = run("detect", "--board", board_json, "--images", p, "--out", self.path("c.vnl"), "--quiet")
+            self.expect_refused(r, p, "too small")
+
+    def test_detect_refuses_a_huge_image_before_decoding(self):
+        p = self.path("huge.png")
+        write_png(p, 30000, 30000, 0)  # 900 megapixels, a small file
+        r = subprocess.run(["prlimit", "--as=2000000000", SKYSHADE, "detect", "--tags", "tag36h11", p],
+                           capture_output=True, text=True, timeout=60)
+        self.expect_refused(r, p, "30000 x 30000 px", "--max-image-pixels")
+        r = run("detect", "--tags", "tag36h11", p, "--max-image-pixels", "0")
+        self.expect_refused(r, "--max-image-pixels", code=2)
+
+    def test_detect_json_with_a_file_name_that_is_not_utf8(self):
+        name = os.path.join(os.fsencode(self.d), b"view-\xff\xfe.png")
+        write_png(name, 64, 64)
+        r = subprocess.run([os.fsencode(SKYSHADE), b"detect", b"--tags", b"tag36h11", name, b"--json"],
+                           capture_output=True, timeout=60)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.decode().strip().splitlines()[-1])
+        self.assertIn("\ufffd", j["image"])
+        self.assertEqual(j["detections"], [])
+
+
 SPA_ARGS = ["sun", "--lat", "39.742476", "--lon", "-105.1786", "--height", "1830.14", "--time",
             "2003-10-17T12:30:30-07:00", "--delta-t", "67", "--pressure", "820", "--temperature", "11"]
 

@@ -41,6 +41,47 @@ def png_size(path):
     return struct.unpack(">II", head[16:24])
 
 
+def fnv1a64(data):
+    h = 0xCBF29CE484222325
+    for b in data:
+        h = ((h ^ b) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def rewrite_basis_meta(src, dst, edit):
+    """Copies a basis store with its META JSON changed by edit(meta), every offset, size and
+    checksum recomputed: a well-formed store whose content is hostile. Planes edit() appends get
+    copies of plane 0's sections."""
+    with open(src, "rb") as f:
+        data = f.read()
+    count = struct.unpack_from("<I", data, 12)[0]
+    sections = []
+    for k in range(count):
+        tag, index, offset, size, checksum = struct.unpack_from("<4sIQQQ", data, 32 + 32 * k)
+        body = data[offset:offset + size]
+        if tag == b"META":
+            meta = json.loads(body)
+            planes_before = len(meta["planes"])
+            edit(meta)
+            body = json.dumps(meta).encode()
+            checksum = fnv1a64(body)
+        sections.append([tag, index, body, checksum])
+    for j in range(planes_before, len(meta["planes"])):
+        sections += [[tag, j, body, checksum] for tag, index, body, checksum in list(sections)
+                     if index == 0 and tag in (b"CWGT", b"TDIR", b"TDAT")]
+    count = len(sections)
+    pad = lambda n: (n + 63) // 64 * 64
+    offset = pad(32 + 32 * count)
+    table, blob = b"", b""
+    for tag, index, body, checksum in sections:
+        table += struct.pack("<4sIQQQ", tag, index, offset + len(blob), len(body), checksum)
+        blob += body + b"\0" * (pad(len(body)) - len(body))
+    header_and_table = b"SKYSHBAS" + struct.pack("<IIQQ", struct.unpack_from("<I", data, 8)[0], count,
+                                                  offset + len(blob), fnv1a64(table)) + table
+    with open(dst, "wb") as f:
+        f.write(header_and_table + b"\0" * (offset - len(header_and_table)) + blob)
+
+
 class RuntimeCli(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -121,6 +162,45 @@ class RuntimeCli(unittest.TestCase):
         self.assertEqual(r2.returncode, 0, r2.stderr)
         with open(out, "rb") as a, open(self.p("frame2.png"), "rb") as b:
             self.assertEqual(a.read(), b.read())
+
+    def test_issue28_bake_refuses_a_plane_far_from_the_model(self):
+        with open(self.p("scene.json")) as f:
+            scene = json.load(f)
+        for field, value, says in (("origin_enu", [1e20, 0, 0], "origin_enu"), ("origin_enu", [5e4, 0, 0], "from the model"),
+                                   ("texel_m", 1e308, "texel_m")):
+            bad = json.loads(json.dumps(scene))
+            bad["planes"][0][field] = value
+            with open(self.p("far.json"), "w") as f:
+                json.dump(bad, f)
+            r = run("bake", "--scene", self.p("far.json"), "--dome", "geodesic:1", "--out", self.p("far.skb"), "--quiet")
+            self.assertEqual(r.returncode, 1, r.stderr)
+            self.assertIn(says, r.stderr)
+            self.assertFalse(os.path.exists(self.p("far.skb")))
+
+    def test_issue28_relight_checks_the_basis_planes_as_bake_does(self):
+        def name(n):
+            return lambda m: m["planes"][0].update(name=n)
+
+        def field(k, v):
+            return lambda m: m["planes"][0].update({k: v})
+        outside = os.path.join(self.dir, "escaped.exr")
+        cases = [(name("../../escaped"), "plane name"), (name(os.path.join(self.dir, "escaped")), "plane name"),
+                 (name(""), "no name"), (lambda m: m["planes"].append(dict(m["planes"][0])), "duplicate plane name"),
+                 (field("origin_enu", [1e20, 0, 0]), "origin_enu"), (field("texel_m", 1e308), "texel_m")]
+        for k, (edit, says) in enumerate(cases):
+            basis = self.p(f"hostile{k}.skb")
+            rewrite_basis_meta(self.p("basis.skb"), basis, edit)
+            out = self.p(f"relit-hostile{k}")
+            r = run("relight", "--basis", basis, "--sky", self.p("sky.json"), "--out", os.path.join(out, "a", "b"))
+            self.assertEqual(r.returncode, 1, f"{says}: {r.stderr}")
+            self.assertIn(says, r.stderr)
+            self.assertIn(basis, r.stderr)
+            self.assertFalse(os.path.exists(outside))
+            self.assertFalse(os.path.exists(out + ".exr") or os.path.exists(os.path.join(out, "a", "b", ".exr")))
+        # The rewriter itself keeps a store valid: an unchanged copy relights.
+        rewrite_basis_meta(self.p("basis.skb"), self.p("copy.skb"), lambda m: None)
+        r = run("relight", "--basis", self.p("copy.skb"), "--sky", self.p("sky.json"), "--out", self.p("relit-copy"))
+        self.assertEqual(r.returncode, 0, r.stderr)
 
     def test_render_errors(self):
         r = self.render("--out", self.p("x.png"))
