@@ -8,5 +8,7 @@ skyshade_module(luminance
     src/radiometry.cpp
     src/sky_simulator.cpp
     src/sky_cells.cpp
+    src/sh9.cpp
+    src/sky_json.cpp
   PUBLIC_DEPS skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS opencv_core opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)

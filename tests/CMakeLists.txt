@@ -36,6 +36,7 @@ add_test(NAME cli_contract
 skyshade_test(test_radiometry skyshade::luminance)
 skyshade_test(test_sky_simulator skyshade::luminance)
 skyshade_test(test_sky_cells skyshade::luminance)
+skyshade_test(test_sky_json skyshade::luminance nlohmann_json::nlohmann_json)
 skyshade_test(test_runtime_mesh skyshade::runtime)
 skyshade_test(test_runtime_bake skyshade::runtime)
 skyshade_test(test_runtime_store skyshade::runtime)
