@@ -18,6 +18,7 @@
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/image.hpp"
 #include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/luminance/sky.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
 
 namespace skyshade::cli {
@@ -82,29 +83,10 @@ int run_luminance(const Argv& argv) {
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   const double measure_ms = ms_since(t);
 
-  nlohmann::ordered_json j;
-  j["format"] = "skyshade-sky";
-  j["format_version"] = 1;
-  j["dome"] = dome.spec();
-  j["unit"] = "S: integral of luminance over the cell, cd/m^2 * sr (= lux on a surface facing the cell)";
-  nlohmann::ordered_json cells = nlohmann::ordered_json::array();
-  for (std::size_t i = 0; i < dome.size(); ++i)
-    cells.push_back({{"dir_enu", vec(dome.cell(i).dir_enu)}, {"solid_angle_sr", dome.cell(i).solid_angle_sr}});
-  j["cells"] = cells;
-  j["S"] = m.S;
-  nlohmann::ordered_json S_rgb = nlohmann::ordered_json::array();
-  for (const auto& s : m.S_rgb) S_rgb.push_back(vec(s));
-  j["S_rgb"] = S_rgb;
-  j["coverage"] = m.coverage;
-  j["sun"] = {{"visible", m.sun.visible},
-              {"dir_enu", m.sun.visible ? vec(m.sun.dir_enu) : nlohmann::ordered_json(nullptr)},
-              {"illuminance", m.sun.illuminance_lux},
-              {"clipped", m.sun.clipped},
-              {"estimated", m.sun.estimated},
-              {"centroid_px", m.sun.visible ? nlohmann::ordered_json{m.sun.centroid_px.x(), m.sun.centroid_px.y()}
-                                            : nlohmann::ordered_json(nullptr)},
-              {"exclusion_radius_deg", m.sun.exclusion_radius_deg},
-              {"pixels", m.sun.pixels}};
+  // The sky as luminance's value, written by its writer; the members below are informational
+  // extras the format does not define (format_sky_json merges them in after its own).
+  const luminance::Sky sky = luminance::sky_of(m, dome);
+  nlohmann::ordered_json j = nlohmann::ordered_json::object();
   // The sun's direction by SPA at the frame's time, where the place and time are given: the
   // check that the camera's orientation (R_enu_cam) and the detection agree.
   std::optional<double> spa_angle_deg;
@@ -127,12 +109,6 @@ int run_luminance(const Argv& argv) {
     }
     j["sun"]["spa"] = s;
   }
-  nlohmann::ordered_json sh = nlohmann::ordered_json::array();
-  for (const auto& c : m.sh9) sh.push_back(vec(c));
-  j["sh9"] = sh;
-  j["sh9_convention"] = "real SH l<=2, order Y00 Y1-1 Y10 Y11 Y2-2 Y2-1 Y20 Y21 Y22, ENU, sky without the sun, RGB";
-  j["horizontal_illuminance_lux"] = m.horizontal_illuminance_lux;
-  j["horizontal_illuminance_sky_lux"] = m.horizontal_illuminance_sky_lux;
   j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
   j["table"] = {{"samples", table.stats().samples},
                 {"boundary_samples", table.stats().boundary_samples},
@@ -178,10 +154,7 @@ int run_luminance(const Argv& argv) {
       std::printf("                  sun %.4f deg off, illuminance %+.2f %%\n", errors["sun_direction_deg"].get<double>(),
                   100 * errors["sun_illuminance"].get<double>());
   }
-  std::ofstream out(out_path);
-  if (!out) throw IoError("cannot write '" + out_path + "'");
-  out << j.dump(1) << "\n";
-  if (!out) throw IoError("error writing '" + out_path + "'");
+  luminance::write_sky_json(out_path, sky, j.dump());
   if (auto svg = args.value("svg")) {
     DomePlot plot;
     plot.title = "S_i per cell (sun excluded), " + dome.spec();
@@ -200,7 +173,7 @@ int run_luminance(const Argv& argv) {
   } else {
     std::printf("sun               not visible\n");
   }
-  if (j["sun"].contains("spa")) {
+  if (j.contains("sun")) {
     std::printf("sun by SPA        az %.3f el %.3f deg%s", j["sun"]["spa"]["azimuth_deg"].get<double>(),
                 j["sun"]["spa"]["elevation_deg"].get<double>(), spa_angle_deg ? "" : "\n");
     if (spa_angle_deg) std::printf(", %.3f deg from the measured sun\n", *spa_angle_deg);

@@ -17,13 +17,13 @@
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/error.hpp"
+#include "skyshade/luminance/sky.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/compositor.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/recombine.hpp"
 #include "skyshade/runtime/scene.hpp"
 #include "skyshade/runtime/shading.hpp"
-#include "skyshade/runtime/sky_input.hpp"
 
 namespace skyshade::cli {
 
@@ -108,7 +108,7 @@ int run_render(const Argv& argv) {
   const auto t_open = Clock::now();
   const runtime::Scene scene = runtime::read_scene(args.required("scene"));
   const runtime::BasisStore store = runtime::BasisStore::open(args.required("basis"));
-  const runtime::SkyInput sky = runtime::read_sky_input(args.required("sky"));
+  const luminance::Sky sky = luminance::read_sky_json(args.required("sky"));
   const calib::CameraModel hmd = calib::CameraModel::load(camera_path);
   const std::string bg_path = args.required("background");
   const cv::Mat bgr = cv::imread(bg_path, cv::IMREAD_COLOR);
@@ -132,7 +132,7 @@ int run_render(const Argv& argv) {
   ro.sun = !args.flag("no-sun");
   ro.packed_layout = false;  // one frame: the packed copy pays off only over many
   runtime::Recombiner rec(store, ro);
-  const std::vector<runtime::PlaneImage>& alpha = rec.run(sky.frame);
+  const std::vector<runtime::PlaneImage>& alpha = rec.run(runtime::SkyFrame::of(sky));
   const double ms_recombine = rec.stats().ms_total;
 
   // Shading: irradiance per corner, then a display value albedo * E / white.
@@ -193,7 +193,7 @@ int run_render(const Argv& argv) {
     j["shading"] = {{"method", runtime::to_string(so.method)}, {"sun_shadows", so.sun_shadows},
                     {"triangles", model_enu.triangles.size()}, {"sun_rays", shaded.stats.sun_rays},
                     {"sun_shadowed", shaded.stats.sun_shadowed}, {"degenerate", shaded.stats.degenerate},
-                    {"white_lux", white}, {"albedo", albedo}, {"sh9_from_json", sky.sh9_from_json}};
+                    {"white_lux", white}, {"albedo", albedo}, {"sh9_from_json", !sky.sh9_projected}};
     j["planes"] = planes.size();
     j["sun"] = {{"visible", light.sun_visible}, {"rays_planes", rec.stats().sun_rays}};
     j["timings_ms"] = {{"open", ms_open},           {"recombine", ms_recombine}, {"shade", ms_shade},

@@ -648,13 +648,9 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
         engine->set_plane_visible(visible);
         rec.ms_recombine += engine->refresh_planes(visible);
         if (engine->sky_version() != shaded_sky_version || no_skip) {
-          const luminance::SkyMeasurement& m = engine->measurement();
-          runtime::SkyLighting light;
-          light.sh9_sky = m.sh9;
-          light.sun_visible = engine->sky().sun_visible && engine->sky().sun_illuminance_lux > 0;
-          light.sun_dir_enu = engine->sky().sun_dir_enu;
-          if (light.sun_visible) light.sun_rgb_lux = Eigen::Vector3d::Constant(engine->sky().sun_illuminance_lux);
-          rec.ms_shade = view->set_light(light, m.horizontal_illuminance_lux);
+          // Lit by the sky the shadows were made from (luminance's value: SH9, the sun, cells).
+          const luminance::Sky& sky = engine->measured_sky();
+          rec.ms_shade = view->set_light(runtime::SkyLighting::from(sky), sky.horizontal_illuminance_lux.value_or(0));
           shaded_sky_version = engine->sky_version();
           ++hmd_shaded;
         }

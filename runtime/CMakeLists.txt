@@ -15,7 +15,6 @@ skyshade_module(runtime
     # @anchor runtime-sources-render
     src/egl_context.cpp
     src/compositor.cpp
-    src/sky_input.cpp
     src/shading.cpp
     src/site_sim.cpp
     src/hmd_view.cpp

@@ -102,6 +102,23 @@ class RuntimeCli(unittest.TestCase):
         self.assertIs(j["packed_layout"], False)
         self.assertGreater(j["strips"]["streamed"], 0)
 
+    def test_relight_refuses_a_sky_it_cannot_read_naming_file_and_field(self):
+        with open(self.p("sky.json")) as f:
+            good = json.load(f)
+        cases = (("v99", lambda j: j.update(format_version=99), "format_version 99 is newer than this skyshade reads"),
+                 ("nosun", lambda j: j.pop("sun"), "sun is missing"),
+                 ("novisible", lambda j: j["sun"].pop("visible"), "sun.visible is missing"),
+                 ("short", lambda j: j["S"].pop(), "S has"))
+        for name, edit, words in cases:
+            j = json.loads(json.dumps(good))
+            edit(j)
+            path = self.p(name + ".json")
+            with open(path, "w") as f:
+                json.dump(j, f)
+            r = run("relight", "--basis", self.p("basis.skb"), "--sky", path, "--out", self.p("relit-" + name))
+            self.assertEqual(r.returncode, 1, name + ": " + r.stderr)
+            self.assertIn(path + ": " + words, r.stderr, name)
+
     def test_render_writes_the_frame_with_stage_timings(self):
         out = self.p("frame.png")
         r = self.render("--pose", self.p("pose.json"), "--out", out, "--json")

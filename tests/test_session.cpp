@@ -166,17 +166,18 @@ TEST(Session, RefusesBadOptionsAndNonFiniteSkies) {
                InvalidArgument);
   Eigen::Matrix3d not_rotation = Eigen::Matrix3d::Identity() * 2;
   EXPECT_THROW(SessionEngine(fx.camera.model, not_rotation, fx.camera.radiometry, fx.store), InvalidArgument);
-  // The measurement's S as the runtime's sky: negative noise clamped, the sun kept.
+  // The measurement's S as the runtime's sky (luminance::sky_of, then recombination's view):
+  // negative noise clamped, the sun kept.
   luminance::SkyMeasurement m;
   m.S_rgb.assign(fx.dome.size(), Vector3d(1, -1e-9, 2));
   m.sun.visible = true;
   m.sun.dir_enu = Vector3d(0, 0, 2);
   m.sun.illuminance_lux = 1000;
-  const SkyFrame sky = sky_frame_of(m, fx.dome.spec());
+  const SkyFrame sky = SkyFrame::of(luminance::sky_of(m, fx.dome));
   EXPECT_EQ(sky.S_rgb[0][1], 0);
   EXPECT_NEAR(sky.sun_dir_enu.norm(), 1, 1e-12);
   m.S_rgb[0] = Vector3d(std::nan(""), 0, 0);
-  EXPECT_THROW(sky_frame_of(m, fx.dome.spec()), InvalidArgument);
+  EXPECT_THROW(luminance::sky_of(m, fx.dome), InvalidArgument);
 }
 
 }  // namespace

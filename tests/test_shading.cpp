@@ -8,12 +8,15 @@
 #include <string>
 
 #include "skyshade/error.hpp"
+#include "skyshade/calib/camera_model.hpp"
 #include "skyshade/luminance/dome.hpp"
+#include "skyshade/luminance/sky.hpp"
+#include "skyshade/luminance/sky_cells.hpp"
 #include "skyshade/luminance/sky_simulator.hpp"
 #include "skyshade/runtime/mesh.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
+#include "skyshade/runtime/recombine.hpp"
 #include "skyshade/runtime/shading.hpp"
-#include "skyshade/runtime/sky_input.hpp"
 
 namespace skyshade::runtime {
 namespace {
@@ -264,8 +267,9 @@ TEST(Shading, NonFiniteOrNegativeLightIsRefused) {
   l.sun_dir_enu = {0, 0, 2};
   EXPECT_THROW(Shader{l}, InvalidArgument);
   // And through the JSON: luminance's validation refuses negative S.
-  const std::string bad = R"({"format":"skyshade-sky","dome":"geodesic:1","S_rgb":[[1,1,1],[1,-1,1],[1,1,1],[1,1,1],[1,1,1],[1,1,1]]})";
-  EXPECT_THROW(parse_sky_input(bad, "bad.json"), InvalidArgument);
+  const std::string bad = R"({"format":"skyshade-sky","format_version":1,"dome":"geodesic:1","sun":{"visible":false},
+    "S_rgb":[[1,1,1],[1,-1,1],[1,1,1],[1,1,1],[1,1,1],[1,1,1]]})";
+  EXPECT_THROW(luminance::parse_sky_json(bad, "bad.json"), InvalidArgument);
 }
 
 TEST(Shading, HugeSkyScalesLinearly) {
@@ -321,23 +325,78 @@ TEST(Shading, SkyJsonGivesCellsSunAndSh9) {
     "S_rgb":[[1,2,3],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0]],
     "sun":{"visible":true,"dir_enu":[0,0.6,0.8],"illuminance":5000,"clipped":true},
     "sh9":[[1,1,1],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[2,2,2]]})";
-  const SkyInput in = parse_sky_input(json, "sky.json");
-  EXPECT_TRUE(in.sh9_from_json);
-  EXPECT_TRUE(in.sun_clipped);
+  const luminance::Sky in = luminance::parse_sky_json(json, "sky.json");
+  EXPECT_FALSE(in.sh9_projected);
+  EXPECT_TRUE(in.sun.clipped);
   EXPECT_EQ(in.sh9[8], Eigen::Vector3d(2, 2, 2));
   ASSERT_EQ(in.cell_dir_enu.size(), 6u);  // from the dome spec (no "cells")
   const SkyLighting l = SkyLighting::from(in);
   EXPECT_EQ(l.sun_rgb_lux, Eigen::Vector3d::Constant(5000));
+  EXPECT_EQ(l.cell_S_rgb[0], Eigen::Vector3d(1, 2, 3));
+  const SkyFrame f = SkyFrame::of(in);  // recombination's view of the same sky
+  EXPECT_EQ(f.S_rgb[0][2], 3);
+  EXPECT_EQ(f.sun_illuminance_lux, 5000);
   // Without sh9: projected from the cells as point lights (cell 0 is the zenith).
-  json = R"({"dome":"geodesic:1","S_rgb":[[1,2,3],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0]]})";
-  const SkyInput p = parse_sky_input(json, "sky.json");
-  EXPECT_FALSE(p.sh9_from_json);
+  json = R"({"format":"skyshade-sky","format_version":1,"dome":"geodesic:1","sun":{"visible":false},
+    "S_rgb":[[1,2,3],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0]]})";
+  const luminance::Sky p = luminance::parse_sky_json(json, "sky.json");
+  EXPECT_TRUE(p.sh9_projected);
   const auto y = sh9_basis(p.cell_dir_enu[0]);
   EXPECT_NEAR(p.sh9[2].z(), 3 * y[2], 1e-12);
-  EXPECT_THROW(parse_sky_input(R"({"dome":"geodesic:1","S_rgb":[[1,2,3],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0]],"sh9":[[1,1]]})", "x"),
+  EXPECT_THROW(parse_sky(R"({"format":"skyshade-sky","format_version":1,"dome":"geodesic:1","sun":{"visible":false},
+    "S_rgb":[[1,2,3],[0,0,0],[0,0,0],[0,0,0],[0,0,0],[0,0,0]],"sh9":[[1,1]]})", "x"),
                ParseError);
-  EXPECT_THROW(parse_sky_input("{not json", "x"), ParseError);
-  EXPECT_THROW(read_sky_input("/nonexistent/sky.json"), IoError);
+  EXPECT_THROW(parse_sky("{not json", "x"), ParseError);
+  EXPECT_THROW(read_sky("/nonexistent/sky.json"), IoError);
+}
+
+// The one SH9 basis from both ends: luminance projects a known sky through its pixel->cell table
+// (measure_sky), runtime's shading evaluates that projection; both agree with the known
+// function's own SH9 irradiance (same basis, projected by quadrature), and shading's value is
+// luminance's sh9_irradiance of the measured coefficients.
+TEST(Shading, LuminanceProjectionThenShadingEvaluationOfAKnownSky) {
+  const int size = 256;
+  const double f = size / (4 * std::tan(200.0 * kPi / 180 / 4));
+  const calib::CameraModel lens = calib::CameraModel::from_parameters(
+      "LENSMODEL_STEREOGRAPHIC", {f, f, (size - 1) / 2.0, (size - 1) / 2.0}, size, size);
+  auto radiance = [](const Eigen::Vector3d& d) -> Eigen::Vector3d { return Eigen::Vector3d(1000, 800, 600) * (1 + 0.5 * d.z() + 0.3 * d.x()); };
+  luminance::ImageF image(size, size, 3);
+  std::vector<double> px, ray;
+  std::vector<calib::PointStatus> st;
+  for (int y = 0; y < size; ++y)
+    for (int x = 0; x < size; ++x) px.insert(px.end(), {double(x), double(y)});
+  ray.resize(px.size() / 2 * 3), st.resize(px.size() / 2);
+  lens.unproject(px.data(), st.size(), ray.data(), st.data());
+  for (std::size_t k = 0; k < st.size(); ++k) {
+    if (!calib::has_value(st[k])) continue;
+    const Eigen::Vector3d L = radiance(Eigen::Vector3d(ray[3 * k], ray[3 * k + 1], ray[3 * k + 2]).normalized());
+    for (int c = 0; c < 3; ++c)
+      image.pixel(static_cast<int>(k % size), static_cast<int>(k / size))[c] = static_cast<float>(L[c]);
+  }
+  // geodesic:8: the table takes each cell's mean radiance times the cell's integral of Y_k, a
+  // piecewise-constant sky good to ~(cell size)^2 (0.4 % of c_0 on geodesic:4's cells).
+  const luminance::Dome dome = luminance::Dome::geodesic(8);
+  const luminance::SkyTable table = luminance::SkyTable::build(lens, Eigen::Matrix3d::Identity(), dome);
+  const luminance::Sky sky = luminance::sky_of(luminance::measure_sky(table, image), dome);
+  ASSERT_FALSE(sky.sun.visible);
+  // The known sky's SH9 (upper hemisphere, the ground 0) by quadrature with the same basis.
+  const Quadrature q = hemisphere(192, 768);
+  luminance::Sh9Rgb truth = zero_sh9();
+  for (std::size_t s = 0; s < q.dir.size(); ++s) {
+    const std::array<double, 9> y = sh9_basis(q.dir[s]);
+    for (std::size_t k = 0; k < 9; ++k) truth[k] += y[k] * q.w[s] * radiance(q.dir[s]);
+  }
+  for (std::size_t k = 0; k < 9; ++k)
+    EXPECT_NEAR((sky.sh9[k] - truth[k]).norm(), 0, 2e-3 * truth[0].norm()) << "coefficient " << k;
+  ShadingOptions o;
+  o.method = ShadingMethod::kSH9;
+  o.clamp_negative = false;
+  const Shader shader(SkyLighting::from(sky), o);
+  for (const auto& n : fibonacci_sphere(200)) {
+    const Eigen::Vector3d e = shader.irradiance(n), expected = sh9_irradiance(truth, n);
+    EXPECT_NEAR((e - expected).norm(), 0, 3e-3 * sh9_irradiance(truth, {0, 0, 1}).norm()) << n.transpose();
+    EXPECT_NEAR((e - luminance::sh9_irradiance(sky.sh9, n)).norm(), 0, 1e-12 * e.norm() + 1e-9);
+  }
 }
 
 }  // namespace

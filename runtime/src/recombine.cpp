@@ -38,50 +38,25 @@ void SkyFrame::validate() const {
   }
 }
 
-SkyFrame parse_sky(const std::string& text, const std::string& name) {
-  using nlohmann::json;
-  const std::string at = name + ": ";
-  json j;
-  try {
-    j = json::parse(text);
-  } catch (const json::exception& e) {
-    throw ParseError(at + "not JSON: " + e.what());
+SkyFrame SkyFrame::of(const luminance::Sky& sky) {
+  SkyFrame f;
+  f.dome_spec = sky.dome_spec;
+  f.S_rgb.reserve(sky.cells());
+  for (const Eigen::Vector3d& s : sky.S_rgb) f.S_rgb.push_back({s.x(), s.y(), s.z()});
+  f.sun_visible = sky.sun.visible;
+  if (f.sun_visible) {
+    f.sun_dir_enu = sky.sun.dir_enu;
+    f.sun_illuminance_lux = sky.sun.illuminance_lux;
   }
-  try {
-    SkyFrame s;
-    if (j.contains("format") && j["format"] != "skyshade-sky") throw ParseError(at + "\"format\" is not skyshade-sky");
-    s.dome_spec = j.at("dome").get<std::string>();
-    const json& S = j.at("S_rgb");
-    if (!S.is_array()) throw ParseError(at + "S_rgb must be an array of [r, g, b]");
-    if (j.contains("cells") && j["cells"].size() != S.size())
-      throw ParseError(at + "\"cells\" and \"S_rgb\" differ in length");
-    for (const json& v : S) {
-      if (!v.is_array() || v.size() != 3) throw ParseError(at + "S_rgb entries must be [r, g, b]");
-      s.S_rgb.push_back({v[0].get<double>(), v[1].get<double>(), v[2].get<double>()});
-    }
-    if (j.contains("sun")) {
-      const json& sun = j["sun"];
-      s.sun_visible = sun.value("visible", false);
-      if (s.sun_visible) {
-        const json& d = sun.at("dir_enu");
-        s.sun_dir_enu = {d.at(0).get<double>(), d.at(1).get<double>(), d.at(2).get<double>()};
-        s.sun_illuminance_lux = sun.at("illuminance").get<double>();
-      }
-    }
-    s.validate();
-    return s;
-  } catch (const json::exception& e) {
-    throw ParseError(at + e.what());
-  }
+  f.validate();
+  return f;
 }
 
-SkyFrame read_sky(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw IoError("cannot open sky file '" + path + "'");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return parse_sky(ss.str(), path);
+SkyFrame parse_sky(const std::string& text, const std::string& name) {
+  return SkyFrame::of(luminance::parse_sky_json(text, name));
 }
+
+SkyFrame read_sky(const std::string& path) { return SkyFrame::of(luminance::read_sky_json(path)); }
 
 bool kernel_supported(RecombineKernel k) {
   // AVX2 + FMA + F16C for the avx2 kernels (fp16 converts with F16C); AVX-512F on top for avx512.

@@ -66,27 +66,6 @@ void SessionOptions::validate() const {
   in_range("max_sky_age_s", max_sky_age_s, 0, 1e9);
 }
 
-SkyFrame sky_frame_of(const luminance::SkyMeasurement& m, const std::string& dome_spec) {
-  SkyFrame f;
-  f.dome_spec = dome_spec;
-  f.S_rgb.reserve(m.S_rgb.size());
-  for (std::size_t i = 0; i < m.S_rgb.size(); ++i) {
-    const Eigen::Vector3d& s = m.S_rgb[i];
-    if (!s.allFinite())
-      throw InvalidArgument("sky measurement: S of cell " + std::to_string(i) + " is not finite (" +
-                            format_value(s.x()) + ", " + format_value(s.y()) + ", " + format_value(s.z()) + ")");
-    // Noise can leave a dark cell a hair below zero; the runtime's sky is non-negative.
-    f.S_rgb.push_back({std::max(0.0, s.x()), std::max(0.0, s.y()), std::max(0.0, s.z())});
-  }
-  f.sun_visible = m.sun.visible;
-  if (m.sun.visible) {
-    f.sun_dir_enu = m.sun.dir_enu.normalized();
-    f.sun_illuminance_lux = std::max(0.0, m.sun.illuminance_lux);
-  }
-  f.validate();
-  return f;
-}
-
 struct SessionEngine::Impl {
   luminance::SkyTable table;
   Recombiner recombiner;
@@ -171,10 +150,12 @@ SessionFrame SessionEngine::process(const SkyBracket& bracket) {
 
   auto t0 = std::chrono::steady_clock::now();
   luminance::SkyMeasurement m;
+  luminance::Sky measured;
   SkyFrame sky;
   try {
     m = luminance::measure_sky_bracket(impl_->table, bracket.frames, radiometry_, options_.measure, &impl_->workspace);
-    sky = sky_frame_of(m, impl_->table.dome().spec());
+    measured = luminance::sky_of(m, impl_->table.dome());
+    sky = SkyFrame::of(measured);
   } catch (const Error& e) {
     ++summary_.refused;
     out.ms_sky = ms_since(t0);
@@ -213,6 +194,7 @@ SessionFrame SessionEngine::process(const SkyBracket& bracket) {
     if (visible_.empty() || visible_[j]) fresh_[j] = true, ++plane_version_[j];
   ++sky_version_;
   sky_ = std::move(sky);
+  measured_sky_ = std::move(measured);
   measurement_ = std::move(m);
   has_sky_ = has_alpha_ = true;
   return out;

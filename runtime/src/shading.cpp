@@ -10,34 +10,14 @@
 
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
-#include "skyshade/runtime/sky_input.hpp"
 
 namespace skyshade::runtime {
 
 namespace {
 constexpr double kPi = std::numbers::pi;
-// Band of each coefficient and R&H's convolution constants A_l of the clamped cosine.
-constexpr std::array<int, 9> kBand = {0, 1, 1, 1, 2, 2, 2, 2, 2};
-constexpr std::array<double, 3> kA = {kPi, 2 * kPi / 3, kPi / 4};
-
 bool finite_nonneg(const Eigen::Vector3d& v) { return v.allFinite() && v.minCoeff() >= 0; }
 bool unit(const Eigen::Vector3d& v) { return v.allFinite() && std::abs(v.norm() - 1) <= 1e-6; }
 }  // namespace
-
-std::array<double, 9> sh9_basis(const Eigen::Vector3d& d) {
-  // Exact values of luminance's 0.282095, 0.488603, 1.092548, 0.315392, 0.546274.
-  const double c0 = 0.5 / std::sqrt(kPi), c1 = std::sqrt(3 / (4 * kPi)), c2 = 0.5 * std::sqrt(15 / kPi),
-               c3 = 0.25 * std::sqrt(5 / kPi), c4 = 0.25 * std::sqrt(15 / kPi);
-  const double x = d.x(), y = d.y(), z = d.z();
-  return {c0, c1 * y, c1 * z, c1 * x, c2 * x * y, c2 * y * z, c3 * (3 * z * z - 1), c2 * x * z, c4 * (x * x - y * y)};
-}
-
-Eigen::Vector3d sh9_irradiance(const std::array<Eigen::Vector3d, 9>& sh, const Eigen::Vector3d& n) {
-  const std::array<double, 9> y = sh9_basis(n);
-  Eigen::Vector3d e = Eigen::Vector3d::Zero();
-  for (std::size_t k = 0; k < 9; ++k) e += kA[static_cast<std::size_t>(kBand[k])] * y[k] * sh[k];
-  return e;
-}
 
 std::string_view to_string(ShadingMethod m) {
   switch (m) {
@@ -73,14 +53,14 @@ void SkyLighting::validate() const {
   }
 }
 
-SkyLighting SkyLighting::from(const SkyInput& sky) {
+SkyLighting SkyLighting::from(const luminance::Sky& sky) {
   SkyLighting l;
   l.sh9_sky = sky.sh9;
-  l.sun_visible = sky.frame.sun_visible && sky.frame.sun_illuminance_lux > 0;
-  l.sun_dir_enu = sky.frame.sun_dir_enu;
-  if (l.sun_visible) l.sun_rgb_lux = Eigen::Vector3d::Constant(sky.frame.sun_illuminance_lux);
+  l.sun_visible = sky.sun.visible && sky.sun.illuminance_lux > 0;
+  l.sun_dir_enu = sky.sun.dir_enu;
+  if (l.sun_visible) l.sun_rgb_lux = Eigen::Vector3d::Constant(sky.sun.illuminance_lux);
   l.cell_dir_enu = sky.cell_dir_enu;
-  for (const auto& s : sky.frame.S_rgb) l.cell_S_rgb.emplace_back(s[0], s[1], s[2]);
+  l.cell_S_rgb = sky.S_rgb;
   l.validate();
   return l;
 }

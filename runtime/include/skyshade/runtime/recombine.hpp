@@ -14,11 +14,13 @@
 
 #include <Eigen/Core>
 
+#include "skyshade/luminance/sky.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 
 namespace skyshade::runtime {
 
-// One frame of sky: the luminance module's output (docs/LUMINANCE.md).
+// One frame of sky as recombination reads it: a view of the luminance module's sky
+// (luminance::Sky, docs/LUMINANCE.md), its dome, S_rgb and sun.
 struct SkyFrame {
   std::string dome_spec;
   std::vector<std::array<double, 3>> S_rgb;  // per cell, lux per channel
@@ -26,8 +28,9 @@ struct SkyFrame {
   Eigen::Vector3d sun_dir_enu = Eigen::Vector3d::UnitZ();
   double sun_illuminance_lux = 0;  // direct normal; the same in R, G, B (the JSON has no sun colour)
   void validate() const;           // InvalidArgument: non-finite or negative S, non-unit sun dir
+  static SkyFrame of(const luminance::Sky& sky);  // validated
 };
-// Reads skyshade-sky JSON. IoError, ParseError (fields missing or of the wrong type).
+// Reads skyshade-sky JSON through luminance::read_sky_json / parse_sky_json (their errors).
 SkyFrame read_sky(const std::string& path);
 SkyFrame parse_sky(const std::string& json_text, const std::string& name);
 

@@ -20,6 +20,7 @@
 
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/luminance/sky.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/recombine.hpp"
@@ -92,6 +93,9 @@ class SessionEngine {
   bool has_alpha() const { return has_alpha_; }
   const std::vector<PlaneImage>& alpha() const;        // the planes' alpha, the last good sky's
   const SkyFrame& sky() const { return sky_; }         // the sky alpha was made from
+  // The same sky as the luminance module's value (cells, SH9, the sun, horizontal illuminance):
+  // what shading is lit by, so that the model and the shadows see one sky.
+  const luminance::Sky& measured_sky() const { return measured_sky_; }
   // The latest measured bracket in full (it may differ from sky() by less than the unchanged
   // threshold, or be older when held).
   const luminance::SkyMeasurement& measurement() const { return measurement_; }
@@ -115,6 +119,7 @@ class SessionEngine {
   SessionOptions options_;
   SessionSummary summary_;
   SkyFrame sky_;
+  luminance::Sky measured_sky_;
   luminance::SkyMeasurement measurement_;
   bool has_sky_ = false, has_alpha_ = false;
   std::int64_t last_good_t_ns_ = 0, last_t_ns_ = 0;
@@ -124,8 +129,5 @@ class SessionEngine {
   std::vector<std::uint64_t> plane_version_;
   std::uint64_t sky_version_ = 0;
 };
-
-// The luminance module's measurement as the runtime's sky frame (S_rgb, the sun).
-SkyFrame sky_frame_of(const luminance::SkyMeasurement& m, const std::string& dome_spec);
 
 }  // namespace skyshade::runtime

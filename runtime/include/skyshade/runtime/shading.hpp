@@ -8,8 +8,8 @@
 //   kSixLightsLsq / kSixLightsNaive: the paper's six directional lights along +-E, +-N, +-U,
 //     sun and sky folded in; intensities by non-negative least squares over the sphere of
 //     normals, or naively the irradiance on a surface facing each axis (no shadows).
-// SH convention = luminance's (docs/LUMINANCE.md): real SH l <= 2 in the order Y00, Y1-1,
-// Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22 of ENU (x, y, z), coefficients = integral of L * Y_k.
+// SH9 = luminance's one basis (luminance/sh9.hpp, docs/LUMINANCE.md): real SH l <= 2 in ENU, order
+// Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22 of (x, y, z), coefficients = integral of L * Y_k.
 #include <array>
 #include <cstddef>
 #include <cstdint>
@@ -19,26 +19,18 @@
 
 #include <Eigen/Core>
 
+#include "skyshade/luminance/sh9.hpp"
+#include "skyshade/luminance/sky.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
 namespace skyshade::runtime {
 
 class RayCaster;
-struct SkyInput;
 
-// Eigen's vectors start uninitialised, also inside std::array{}: these start at zero.
-inline std::array<Eigen::Vector3d, 9> zero_sh9() {
-  std::array<Eigen::Vector3d, 9> a;
-  for (auto& v : a) v.setZero();
-  return a;
-}
-
-// The 9 real SH basis functions at a unit direction (exact constants; luminance truncates them
-// to 6 digits, a relative difference below 2e-6).
-std::array<double, 9> sh9_basis(const Eigen::Vector3d& dir);
-// Irradiance from SH9 radiance coefficients: sum_k A_l(k) c_k Y_k(n), A = (pi, 2pi/3, pi/4).
-// Not clamped (a truncated SH can dip below 0 facing away from all light).
-Eigen::Vector3d sh9_irradiance(const std::array<Eigen::Vector3d, 9>& sh9, const Eigen::Vector3d& n);
+// The basis, its projection and its irradiance are luminance's (the one SH9 of the project).
+using luminance::sh9_basis;
+using luminance::sh9_irradiance;
+using luminance::zero_sh9;
 
 enum class ShadingMethod { kSunSH9, kSH9, kSixLightsLsq, kSixLightsNaive };
 std::string_view to_string(ShadingMethod method);
@@ -54,7 +46,8 @@ struct SkyLighting {
   std::vector<Eigen::Vector3d> cell_S_rgb;                // lux per channel
   // InvalidArgument: non-finite or negative values, non-unit directions, size mismatch.
   void validate() const;
-  static SkyLighting from(const SkyInput& sky);
+  // The luminance module's sky (SH9, the sun, the cells); validated.
+  static SkyLighting from(const luminance::Sky& sky);
   // Reference irradiance of the cells as point lights (+ the sun when with_sun), unshadowed.
   Eigen::Vector3d cells_irradiance(const Eigen::Vector3d& n, bool with_sun) const;
 };
