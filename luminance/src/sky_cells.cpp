@@ -11,6 +11,7 @@
 
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/luminance/sh9.hpp"
 
 namespace skyshade::luminance {
 namespace {
@@ -30,14 +31,6 @@ double triangle_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c) {
 }
 double quad_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c, const Vector3d& d) {
   return triangle_sr(a, b, c) + triangle_sr(a, c, d);
-}
-
-// Real spherical harmonics, l <= 2 (Ramamoorthi & Hanrahan's normalisation and order:
-// Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22).
-std::array<double, 9> sh_basis(const Vector3d& d) {
-  const double x = d.x(), y = d.y(), z = d.z();
-  return {0.282095, 0.488603 * y, 0.488603 * z, 0.488603 * x, 1.092548 * x * y, 1.092548 * y * z,
-          0.315392 * (3 * z * z - 1), 1.092548 * x * z, 0.546274 * (x * x - y * y)};
 }
 
 // Piecewise-linear periodic skyline (deg) at an azimuth (deg from north, clockwise).
@@ -306,7 +299,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   auto above_mask = [&t](const Vector3d& d) { return t.above_sky_mask_rad(d); };
   auto add_integrals = [&](int cell, const Vector3d& d, double w) {
     t.seen_sr_[cell] += w;
-    const auto y = sh_basis(d);
+    const auto y = sh9_basis(d);
     for (int k = 0; k < 9; ++k) t.sh_integrals_[cell][k] += w * y[k];
   };
 
