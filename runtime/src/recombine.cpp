@@ -975,6 +975,85 @@ struct SunMask {
 
 constexpr double kSunRadiusRad = 0.2666 * M_PI / 180;  // mean apparent radius (FACTS)
 
+
+// One tile of one visible plane: the unit of work of the parallel passes.
+struct TileItem {
+  std::size_t plane, tile;
+};
+
+// The texel (c, r) is where the sun's mask is cast: the proxy's whole plane, or the model's
+// shadow box.
+inline bool in_sun_box(const PlaneFrame& f, int c, int r) {
+  return f.proxy_sun || (f.sun_box && c + 0.5 >= f.box_lo.x() && c + 0.5 <= f.box_hi.x() && r + 0.5 >= f.box_lo.y() &&
+                         r + 0.5 <= f.box_hi.y());
+}
+
+// Casts rays from origins o toward directions d; counts, per group of `per` rays, those the
+// proxy lets through (lit) and those the model then blocks (shadow).
+struct RayBatch {
+  std::vector<float> ox, oy, oz, dx, dy, dz;
+  std::vector<std::uint8_t> model_hit, proxy_hit;
+  void clear() {
+    for (auto* v : {&ox, &oy, &oz, &dx, &dy, &dz}) v->clear();
+  }
+  void add(const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+    ox.push_back(static_cast<float>(o.x())), oy.push_back(static_cast<float>(o.y())), oz.push_back(static_cast<float>(o.z()));
+    dx.push_back(static_cast<float>(d.x())), dy.push_back(static_cast<float>(d.y())), dz.push_back(static_cast<float>(d.z()));
+  }
+  std::size_t cast(const RayCaster& model, const RayCaster& proxy, bool with_proxy) {
+    const std::size_t n = ox.size();
+    model_hit.assign(n, 0);
+    proxy_hit.assign(n, 0);
+    if (n == 0) return 0;
+    model.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, model_hit.data());
+    if (with_proxy) proxy.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, proxy_hit.data());
+    return n * (with_proxy ? 2 : 1);
+  }
+};
+
+// The edge resampling's pattern: per sample an offset over the texel (texels) and one over the
+// sun's disc (radians, in the plane across the sun's direction).
+struct EdgePattern {
+  std::vector<Eigen::Vector2d> texel_offset, disc;
+};
+EdgePattern edge_pattern(int edge_samples) {
+  EdgePattern p;
+  p.texel_offset.resize(static_cast<std::size_t>(edge_samples));
+  p.disc.resize(p.texel_offset.size());
+  for (int i = 0; i < edge_samples; ++i) {
+    // R2 low-discrepancy points over the texel; a Vogel spiral over the disc, paired by a
+    // coprime stride so that position and direction do not correlate.
+    const double fi = i;
+    p.texel_offset[static_cast<std::size_t>(i)] = {std::fmod(0.5 + fi * 0.7548776662, 1.0) - 0.5, std::fmod(0.5 + fi * 0.5698402910, 1.0) - 0.5};
+    const int k = (i * 7 + 3) % edge_samples;
+    const double rho = kSunRadiusRad * std::sqrt((k + 0.5) / edge_samples), phi = k * 2.399963229728653;
+    p.disc[static_cast<std::size_t>(i)] = {rho * std::cos(phi), rho * std::sin(phi)};
+  }
+  return p;
+}
+
+// Pass 2's per-frame constants and its counters (summed over the workers).
+struct SumPass {
+  int T = 0;
+  std::size_t T2 = 0, bpv = 0, strip = 0, strips_per_tile = 0;
+  RecombineKernel kernel = RecombineKernel::scalar;
+  bool simd = false, avx512 = false, packed = false;
+  RecombineProbe probe = RecombineProbe::full;
+  std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0}, strips_general{0}, strips_constant{0},
+      strips_zero{0}, planned{0}, empty_kept{0};
+};
+
+// The next item's directory entries (the stream evicts them between frames) are fetched
+// while this tile streams: this thread most likely takes that item next (WorkerPool).
+inline void prefetch_entries(const BasisStore& store, const std::vector<TileItem>& items, std::size_t item) {
+  if (item + 1 >= items.size()) return;
+  const PlaneView& next_pv = store.plane(items[item + 1].plane);
+  const std::size_t next_tile = items[item + 1].tile;
+  const auto* from = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile]);
+  const auto* to = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile + 1]);
+  for (const char* p = from; p < to; p += 64) _mm_prefetch(p, _MM_HINT_T0);
+}
+
 }  // namespace
 
 struct Recombiner::Impl {
@@ -997,6 +1076,21 @@ struct Recombiner::Impl {
       tile_zero.emplace_back(s.plane(j).tile_begin.size() - 1, std::uint8_t{1});  // the images start at 0
     }
   }
+
+  // run()'s per-frame phases, in order; each called once per frame (the tile ones once per tile).
+  void weigh_plane(std::size_t j, const SkyFrame& sky, const RecombineOptions& o, bool sun_on, RecombineStats& st);
+  std::vector<TileItem> tile_items() const;
+  void sun_pass(const SkyFrame& sky, const RecombineOptions& o, const std::vector<TileItem>& items, RecombineStats& st);
+  bool plan_sun_masks(const SkyFrame& sky, const RecombineOptions& o, RecombineStats& st);
+  void cast_coarse(const SkyFrame& sky, const std::vector<TileItem>& items, double ray_offset,
+                   std::atomic<std::uint64_t>& sun_rays);
+  void mark_edges(const SkyFrame& sky, const std::vector<TileItem>& items);
+  void resample_edges(const SkyFrame& sky, const std::vector<TileItem>& items, int edge_samples, double ray_offset,
+                      std::atomic<std::uint64_t>& sun_rays, std::atomic<std::uint64_t>& sun_edges);
+  void sum_pass(const RecombineOptions& o, const std::vector<TileItem>& items, RecombineStats& st);
+  void sum_tile_item(SumPass& p, const std::vector<TileItem>& items, std::size_t item);
+  void build_entry_lists(std::size_t j, const PlaneFrame& f, std::uint32_t b, std::uint32_t e, bool planned_tile,
+                         const SumPass& p, std::vector<float>& k_local, std::vector<UsedEntry>& list) const;
 };
 
 Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
@@ -1054,6 +1148,437 @@ bool same_sky(const SkyFrame& a, const SkyFrame& b, double rel) {
 }
 }  // namespace
 
+// Per plane: weights, normalised by the largest so that S of any size stays in float range.
+void Recombiner::Impl::weigh_plane(std::size_t j, const SkyFrame& sky, const RecombineOptions& o, bool sun_on,
+                                   RecombineStats& st) {
+  const PlaneView& pv = store->plane(j);
+  PlaneFrame& f = frames[j];
+  f = PlaneFrame{};
+  f.visible = o.plane_visible.empty() || o.plane_visible[j];
+  if (!f.visible) {
+    ++st.planes_skipped_view;
+    return;
+  }
+  const Eigen::Vector3d n = pv.plane.normal();
+  std::vector<std::array<double, 3>> w(store->cells());
+  double total_lum = 0, norm = 0;
+  for (std::size_t i = 0; i < store->cells(); ++i) {
+    for (int c = 0; c < 3; ++c) {
+      w[i][static_cast<std::size_t>(c)] = sky.S_rgb[i][static_cast<std::size_t>(c)] * pv.cos_weight[i];
+      norm = std::max(norm, w[i][static_cast<std::size_t>(c)]);
+    }
+    total_lum += std::max({w[i][0], w[i][1], w[i][2]});
+  }
+  const double cos_sun = sun_on ? std::max(0.0, n.dot(sky.sun_dir_enu)) : 0.0;
+  const double e_sun = sky.sun_illuminance_lux * cos_sun;
+  norm = std::max(norm, e_sun);
+  f.k.assign(store->cells(), {0.f, 0.f, 0.f});
+  f.use.assign(store->cells(), 0);
+  double skipped = 0;
+  double den[3] = {0, 0, 0};
+  for (std::size_t i = 0; i < store->cells(); ++i) {
+    if (pv.cos_weight[i] <= 0) {
+      ++st.cells_below_horizon;
+      continue;
+    }
+    for (int c = 0; c < 3; ++c) den[c] += norm > 0 ? w[i][static_cast<std::size_t>(c)] / norm : 0;
+    const double lum = std::max({w[i][0], w[i][1], w[i][2]});
+    if (norm <= 0 || lum <= o.negligible_relative * total_lum) {
+      ++st.cells_skipped_negligible;
+      skipped += lum;
+      continue;
+    }
+    ++st.cells_used;
+    f.use[i] = 1;
+    for (int c = 0; c < 3; ++c) f.k[i][static_cast<std::size_t>(c)] = static_cast<float>(w[i][static_cast<std::size_t>(c)] / norm);
+  }
+  for (int c = 0; c < 3; ++c) f.den[c] = static_cast<float>(den[c]);
+  const double all = total_lum + e_sun;
+  st.skipped_weight_fraction = std::max(st.skipped_weight_fraction, all > 0 ? skipped / all : 0.0);
+  if (e_sun > 0 && norm > 0) {
+    f.sun_on = true;
+    for (int c = 0; c < 3; ++c) f.sun[c] = static_cast<float>(e_sun / norm);
+    f.sun_box = sun_shadow_bounds(model_min, model_max, pv.plane, sky.sun_dir_enu, f.box_lo, f.box_hi, f.reach_m);
+    f.proxy_sun = !proxy.empty();
+  }
+}
+
+std::vector<TileItem> Recombiner::Impl::tile_items() const {
+  std::vector<TileItem> items;
+  for (std::size_t j = 0; j < store->planes(); ++j)
+    if (frames[j].visible)
+      for (std::size_t t = 0; t + 1 < store->plane(j).tile_begin.size(); ++t) items.push_back({j, t});
+  return items;
+}
+
+// Which planes' sun masks are cast this frame, which reused. True when any is cast (else the
+// casting passes are not run at all).
+bool Recombiner::Impl::plan_sun_masks(const SkyFrame& sky, const RecombineOptions& o, RecombineStats& st) {
+  bool casting = false;
+  for (std::size_t j = 0; j < store->planes(); ++j) {
+    PlaneFrame& f = frames[j];
+    SunMask& m = sun_masks[j];
+    if (!f.sun_on || (!f.sun_box && !f.proxy_sun)) continue;
+    const ShadowPlane& pl = store->plane(j).plane;
+    const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
+    const double moved_rad = m.valid ? std::acos(std::clamp(m.dir.dot(sky.sun_dir_enu), -1.0, 1.0)) : 1e300;
+    // A caster reach_m up the ray moves its shadow by about reach_m * angle / cos on the plane.
+    const double reach_m = f.proxy_sun ? 1e300 : f.reach_m;
+    if (o.sun_reuse_texels > 0 && m.valid && m.box == f.sun_box && m.proxy == f.proxy_sun &&
+        reach_m * moved_rad / ns <= o.sun_reuse_texels * pl.texel_m) {
+      ++st.sun_masks_reused;
+    } else {
+      const std::size_t texels = images[j].alpha_unorm16.size() / 3;
+      m.valid = true;
+      m.dir = sky.sun_dir_enu;
+      m.box = f.sun_box;
+      m.proxy = f.proxy_sun;
+      m.lit.assign(texels, 1.f);
+      m.shadow.assign(texels, 0.f);
+      m.code.assign(texels, 0);
+      f.sun_cast = true;
+      casting = true;
+    }
+    f.mask = &m;
+  }
+  return casting;
+}
+
+// Coarse: one ray per texel centre.
+void Recombiner::Impl::cast_coarse(const SkyFrame& sky, const std::vector<TileItem>& items, double ray_offset,
+                                   std::atomic<std::uint64_t>& sun_rays) {
+  const int T = store->tile_size();
+  pool->run(items.size(), [&](std::size_t item) {
+    set_flush_denormals();
+    const auto [j, tile] = items[item];
+    const PlaneFrame& f = frames[j];
+    if (!f.sun_cast) return;
+    SunMask& m = sun_masks[j];
+    const PlaneView& pv = store->plane(j);
+    const ShadowPlane& pl = pv.plane;
+    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+    const Eigen::Vector3d lift = ray_offset * pl.normal();
+    thread_local RayBatch batch;
+    thread_local std::vector<std::size_t> texel;
+    batch.clear();
+    texel.clear();
+    for (int r = r0; r < r1; ++r)
+      for (int c = c0; c < c1; ++c) {
+        if (!in_sun_box(f, c, r)) continue;
+        batch.add(pl.texel_centre_enu(c, r) + lift, sky.sun_dir_enu);
+        texel.push_back(static_cast<std::size_t>(r) * static_cast<std::size_t>(pl.columns()) + static_cast<std::size_t>(c));
+      }
+    sun_rays.fetch_add(batch.cast(model, proxy, f.proxy_sun), std::memory_order_relaxed);
+    for (std::size_t k = 0; k < texel.size(); ++k) {
+      const bool proxy_hit = batch.proxy_hit[k] != 0, model_hit = batch.model_hit[k] != 0;
+      m.code[texel[k]] = static_cast<std::uint8_t>((model_hit ? 1 : 0) | (proxy_hit ? 2 : 0));
+      m.lit[texel[k]] = proxy_hit ? 0.f : 1.f;
+      m.shadow[texel[k]] = model_hit && !proxy_hit ? 1.f : 0.f;
+    }
+  });
+}
+
+// Where the coarse code changes between neighbours, every texel within the widest penumbra (a
+// caster reach_m up the ray spreads the disc's radius over reach_m * radius / cos) is marked.
+void Recombiner::Impl::mark_edges(const SkyFrame& sky, const std::vector<TileItem>& items) {
+  const int T = store->tile_size();
+  std::vector<int> radius(store->planes(), 1);
+  for (std::size_t j = 0; j < store->planes(); ++j) {
+    PlaneFrame& f = frames[j];
+    if (!f.sun_cast) continue;
+    const ShadowPlane& pl = store->plane(j).plane;
+    const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
+    const double reach_m = f.proxy_sun ? std::max(f.reach_m, 50.0) : f.reach_m;  // a proxy's extent: 50 m assumed
+    radius[j] = std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
+    sun_masks[j].resample.assign(sun_masks[j].code.size(), 0);
+  }
+  pool->run(items.size(), [&](std::size_t item) {
+    const auto [j, tile] = items[item];
+    if (!frames[j].sun_cast) return;
+    SunMask& m = sun_masks[j];
+    const PlaneView& pv = store->plane(j);
+    const int C = pv.plane.columns(), R = pv.plane.rows(), rad = radius[j];
+    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+    const auto mark = [&](int c, int r) {  // tiles mark across their borders: relaxed atomics
+      for (int rr = std::max(0, r - rad); rr <= std::min(R - 1, r + rad); ++rr)
+        for (int cc = std::max(0, c - rad); cc <= std::min(C - 1, c + rad); ++cc)
+          std::atomic_ref<std::uint8_t>(m.resample[static_cast<std::size_t>(rr) * static_cast<std::size_t>(C) + static_cast<std::size_t>(cc)])
+              .store(1, std::memory_order_relaxed);
+    };
+    for (int r = r0; r < r1; ++r)
+      for (int c = c0; c < c1; ++c) {
+        const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
+        if ((c + 1 < C && m.code[g + 1] != m.code[g]) || (r + 1 < R && m.code[g + static_cast<std::size_t>(C)] != m.code[g]))
+          mark(c, r);
+      }
+  });
+}
+
+// The marked texels resampled over their area and the sun's disc.
+void Recombiner::Impl::resample_edges(const SkyFrame& sky, const std::vector<TileItem>& items, int edge_samples,
+                                      double ray_offset, std::atomic<std::uint64_t>& sun_rays,
+                                      std::atomic<std::uint64_t>& sun_edges) {
+  const int T = store->tile_size();
+  const EdgePattern pattern = edge_pattern(edge_samples);
+  const std::vector<Eigen::Vector2d>& texel_offset = pattern.texel_offset;
+  const std::vector<Eigen::Vector2d>& disc = pattern.disc;
+  const Eigen::Vector3d e1 = sky.sun_dir_enu.unitOrthogonal(), e2 = sky.sun_dir_enu.cross(e1);
+  pool->run(items.size(), [&](std::size_t item) {
+    set_flush_denormals();
+    const auto [j, tile] = items[item];
+    const PlaneFrame& f = frames[j];
+    if (!f.sun_cast) return;
+    SunMask& m = sun_masks[j];
+    const PlaneView& pv = store->plane(j);
+    const ShadowPlane& pl = pv.plane;
+    const int C = pl.columns();
+    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+    const Eigen::Vector3d lift = ray_offset * pl.normal();
+    thread_local RayBatch batch;
+    thread_local std::vector<std::size_t> texel;
+    batch.clear();
+    texel.clear();
+    for (int r = r0; r < r1; ++r)
+      for (int c = c0; c < c1; ++c) {
+        const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
+        if (!m.resample[g]) continue;
+        const Eigen::Vector3d centre = pl.texel_centre_enu(c, r) + lift;
+        for (int i = 0; i < edge_samples; ++i) {
+          const Eigen::Vector2d& t = texel_offset[static_cast<std::size_t>(i)];
+          const Eigen::Vector2d& q = disc[static_cast<std::size_t>(i)];
+          batch.add(centre + pl.texel_m * (t.x() * pl.u_axis + t.y() * pl.v_axis),
+                    (sky.sun_dir_enu + q.x() * e1 + q.y() * e2).normalized());
+        }
+        texel.push_back(g);
+      }
+    sun_rays.fetch_add(batch.cast(model, proxy, f.proxy_sun), std::memory_order_relaxed);
+    sun_edges.fetch_add(texel.size(), std::memory_order_relaxed);
+    const std::size_t N = static_cast<std::size_t>(edge_samples);
+    for (std::size_t k = 0; k < texel.size(); ++k) {
+      std::size_t lit = 0, shadow = 0;
+      for (std::size_t i = k * N; i < (k + 1) * N; ++i)
+        if (!batch.proxy_hit[i]) {
+          ++lit;
+          if (batch.model_hit[i]) ++shadow;
+        }
+      m.lit[texel[k]] = static_cast<float>(lit) / static_cast<float>(N);
+      m.shadow[texel[k]] = static_cast<float>(shadow) / static_cast<float>(N);
+    }
+  });
+}
+
+// Pass 1: the sun's shadow at its true direction (see SunMask), reused while the sun has
+// moved its shadows by less than sun_reuse_texels.
+void Recombiner::Impl::sun_pass(const SkyFrame& sky, const RecombineOptions& o, const std::vector<TileItem>& items,
+                                RecombineStats& st) {
+  using clock = std::chrono::steady_clock;
+  const auto t_sun = clock::now();
+  std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0};
+  const bool casting = plan_sun_masks(sky, o, st);
+  const double ray_offset = std::max(model.ray_offset_m(), proxy.ray_offset_m());
+  if (casting) cast_coarse(sky, items, ray_offset, sun_rays);
+  // Edges: marked near where the coarse result changes, then resampled over texel and disc.
+  const int edge_samples = o.sun_edge_samples;
+  if (casting && edge_samples > 1) {
+    mark_edges(sky, items);
+    resample_edges(sky, items, edge_samples, ray_offset, sun_rays, sun_edges);
+  }
+  st.sun_rays = sun_rays.load();
+  st.sun_edge_texels = sun_edges.load();
+  st.ms_sun = std::chrono::duration<double, std::milli>(clock::now() - t_sun).count();
+}
+
+// A tile's weights for the sum: k_local (every cell used, planned on the packed layout: the
+// entries' weights, 3 per entry) or list (the used entries, for the other tiles).
+void Recombiner::Impl::build_entry_lists(std::size_t j, const PlaneFrame& f, std::uint32_t b, std::uint32_t e,
+                                         bool planned_tile, const SumPass& p, std::vector<float>& k_local,
+                                         std::vector<UsedEntry>& list) const {
+  const PlaneView& pv = store->plane(j);
+  if (planned_tile) {
+    k_local.resize(3 * std::size_t(e - b));
+    for (std::uint32_t k = b; k < e; ++k) {
+      const TileEntry& en = pv.entries[k];
+      for (std::size_t c = 0; c < 3; ++c) k_local[3 * std::size_t(k - b) + c] = f.k[en.cell][c] * en.scale;
+    }
+  }
+  list.clear();
+  const float* values = strip_values[j].data();
+  if (!planned_tile)  // the other tiles sum from per-entry lists
+    for (std::uint32_t k = b; k < e; ++k) {
+      const TileEntry& en = pv.entries[k];
+      if (!f.use[en.cell]) continue;
+      const std::size_t first = std::size_t(b) * p.strips_per_tile + (k - b);
+      list.push_back({pv.data + en.offset, values + first, p.packed ? packed[j].offset.data() + first : nullptr,
+                      {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
+                      en.layer});
+    }
+}
+
+// Pass 2 for one tile: the sums over its stored entries, then alpha into the plane's image.
+void Recombiner::Impl::sum_tile_item(SumPass& p, const std::vector<TileItem>& items, std::size_t item) {
+  const int T = p.T;
+  const std::size_t T2 = p.T2, bpv = p.bpv, strip = p.strip, strips_per_tile = p.strips_per_tile;
+  const RecombineKernel kernel = p.kernel;
+  const bool simd = p.simd, avx512 = p.avx512, packed_layout = p.packed;
+  const auto [j, tile] = items[item];
+  const PlaneView& pv = store->plane(j);
+  const PlaneFrame& f = frames[j];
+  PlaneImage& im = images[j];
+  const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+  const int cw = c1 - c0, rh = r1 - r0;
+  const bool sun_here = f.mask != nullptr;
+  std::uint64_t my_used = 0, my_skipped = 0;
+  const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];
+  prefetch_entries(*store, items, item);
+  for (std::uint32_t k = b; k < e; ++k) (f.use[pv.entries[k].cell] ? my_used : my_skipped)++;
+  std::uint8_t& zero_now = tile_zero[j][tile];
+  if (my_used == 0 && !sun_here) {  // nothing the model removes here: alpha = 0
+    p.empty.fetch_add(1, std::memory_order_relaxed);
+    p.skipped.fetch_add(my_skipped, std::memory_order_relaxed);
+    if (zero_now) {  // still 0 from an earlier frame: not written again
+      p.empty_kept.fetch_add(1, std::memory_order_relaxed);
+      return;
+    }
+    zero_now = 1;
+    for (int r = 0; r < rh; ++r)
+      std::fill_n(im.alpha_unorm16.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)) * 3),
+                  cw * 3, std::uint16_t{0});
+    return;
+  }
+  zero_now = 0;
+  // Every cell used, on the packed layout: the tile's plan needs only the entries' weights.
+  const bool planned_tile = packed_layout && strip == 256 && my_skipped == 0;
+  thread_local std::vector<float> k_local;
+  thread_local std::vector<UsedEntry> list;
+  build_entry_lists(j, f, b, e, planned_tile, p, k_local, list);
+  const float floor_den = 1e-6f * (f.den[0] + f.den[1] + f.den[2] + f.sun[0] + f.sun[1] + f.sun[2]) / 3;
+  const float lit_default = f.sun_on && !f.proxy_sun ? 1.f : 0.f;
+  // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
+  // the image row by row (the strip may overhang the plane's last tile).
+  const auto emit = [&](std::size_t s0, const float* num, const float* den, const float* num_c, const float* den_c) {
+    if (avx512 && !sun_here && !den && strip % static_cast<std::size_t>(T) == 0 && T % 16 == 0) {
+      float inv[3];
+      for (std::size_t ch = 0; ch < 3; ++ch) {
+        const float dd = den_c[ch] + f.sun[ch] * lit_default;  // as alpha_strip_avx2's one-division branch
+        inv[ch] = dd > floor_den ? 1.f / dd : 0.f;
+      }
+      const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T));
+      const int rows = std::min(static_cast<int>(strip) / T, rh - row0);
+      if (rows > 0)
+        alpha_rows_stream_avx512(num, strip, num_c, inv, f.sun, static_cast<std::size_t>(T), rows,
+                                 static_cast<std::size_t>(cw),
+                                 im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + row0) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
+                                 3 * static_cast<std::size_t>(im.columns));
+      return;
+    }
+    thread_local std::vector<float> lit, shadow, alpha;
+    alpha.resize(3 * strip);
+    if (sun_here) {
+      lit.assign(strip, 0.f);
+      shadow.assign(strip, 0.f);
+      int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
+      for (std::size_t i = 0; i < strip; ++i, ++c) {
+        if (c == T) c = 0, ++r;
+        if (r >= rh || c >= cw) continue;
+        const std::size_t g = static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c);
+        lit[i] = f.mask->lit[g];
+        shadow[i] = f.mask->shadow[g];
+      }
+    }
+    for (std::size_t ch = 0; ch < 3; ++ch) {
+      StripTerms terms;
+      terms.num = num ? num + ch * strip : nullptr;
+      terms.den = den ? den + ch * strip : nullptr;
+      terms.lit = sun_here ? lit.data() : nullptr;
+      terms.shadow = sun_here ? shadow.data() : nullptr;
+      terms.num_c = num_c[ch];
+      terms.den_c = den_c[ch];
+      terms.lit_c = lit_default;
+      terms.sun = f.sun[ch];
+      terms.floor_den = floor_den;
+      if (simd)
+        alpha_strip_avx2(terms, alpha.data() + ch * strip, strip);
+      else
+        alpha_strip_scalar(terms, alpha.data() + ch * strip, strip);
+    }
+    if (strip % static_cast<std::size_t>(T) == 0) {  // whole rows: interleave row by row
+      const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T)), rows = static_cast<int>(strip) / T;
+      for (int r = row0; r < std::min(row0 + rows, rh); ++r) {
+        const float* from = alpha.data() + static_cast<std::size_t>((r - row0) * T);
+        std::uint16_t* to = im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
+        if (avx512)
+          interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
+        else if (simd)
+          interleave3_stream_avx2(from, strip, to, static_cast<std::size_t>(cw));
+        else
+          interleave3(from, strip, to, static_cast<std::size_t>(cw));
+      }
+      return;
+    }
+    int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
+    for (std::size_t i = 0; i < strip; ++i, ++c) {
+      if (c == T) c = 0, ++r;
+      if (r >= rh) break;
+      if (c >= cw) continue;
+      std::uint16_t* out = im.alpha_unorm16.data() +
+                   3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c));
+      out[0] = to_unorm16(alpha[i]);
+      out[1] = to_unorm16(alpha[strip + i]);
+      out[2] = to_unorm16(alpha[2 * strip + i]);
+    }
+  };
+  StripTally tally;
+  const PackedStrips* pk = packed_layout ? &packed[j] : nullptr;
+  const PackedStrips::Plan* pk_plan = packed_layout ? pk->plan.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
+  if (planned_tile) {
+    sum_tile_planned<256>(store->quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), e - b, f.den,
+                          kernel, p.probe, tally, emit);
+    p.planned.fetch_add(1, std::memory_order_relaxed);
+  } else if (strip == 256)
+    sum_tile<256>(store->quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
+  else
+    sum_tile<16>(store->quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
+  if (simd) _mm_sfence();  // the non-temporal image writes, before the pool's handover
+  p.used.fetch_add(my_used, std::memory_order_relaxed);
+  p.skipped.fetch_add(my_skipped, std::memory_order_relaxed);
+  p.bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
+  p.strips_general.fetch_add(tally.general, std::memory_order_relaxed);
+  p.strips_constant.fetch_add(tally.constant, std::memory_order_relaxed);
+  p.strips_zero.fetch_add(tally.zero, std::memory_order_relaxed);
+}
+
+// Pass 2: the sums over stored tiles, then alpha.
+void Recombiner::Impl::sum_pass(const RecombineOptions& o, const std::vector<TileItem>& items, RecombineStats& st) {
+  using clock = std::chrono::steady_clock;
+  const auto t_sum = clock::now();
+  SumPass p;
+  p.T = store->tile_size();
+  p.T2 = static_cast<std::size_t>(p.T) * static_cast<std::size_t>(p.T);
+  p.bpv = bytes_per_value(store->quantisation());
+  p.strip = strip_length(p.T2);
+  p.strips_per_tile = p.T2 / p.strip;
+  p.kernel = resolve_kernel(o.kernel, p.strip);
+  // The AVX2 alpha pass serves both SIMD kernels; both write the alpha images with
+  // non-temporal stores (see copy_stream), AVX-512 fused with alpha where it can.
+  p.simd = p.kernel != RecombineKernel::scalar;
+  p.avx512 = p.kernel == RecombineKernel::avx512;
+  p.packed = !packed.empty();
+  p.probe = o.probe;
+  st.kernel = to_string(p.kernel);
+  st.packed_layout = p.packed;
+  pool->run(items.size(), [&](std::size_t item) { sum_tile_item(p, items, item); });
+  st.strips_streamed = p.strips_general.load();
+  st.strips_constant = p.strips_constant.load();
+  st.strips_zero = p.strips_zero.load();
+  st.entries_used = p.used.load();
+  st.entries_skipped = p.skipped.load();
+  st.tiles_empty = p.empty.load();
+  st.tiles_empty_kept = p.empty_kept.load();
+  st.bytes_read = p.bytes.load();
+  st.tiles_planned = p.planned.load();
+  st.ms_sum = std::chrono::duration<double, std::milli>(clock::now() - t_sum).count();
+}
+
 const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   using clock = std::chrono::steady_clock;
   const auto t0 = clock::now();
@@ -1076,428 +1601,10 @@ const std::vector<PlaneImage>& Recombiner::run(const SkyFrame& sky) {
   stats_ = RecombineStats{};
   stats_.frames_reused = reused_before;
   const bool sun_on = options_.sun && sky.sun_visible && sky.sun_illuminance_lux > 0;
-  const int T = store.tile_size();
-  const std::size_t T2 = static_cast<std::size_t>(T) * static_cast<std::size_t>(T);
-
-  // Per plane: weights, normalised by the largest so that S of any size stays in float range.
-  for (std::size_t j = 0; j < store.planes(); ++j) {
-    const PlaneView& pv = store.plane(j);
-    PlaneFrame& f = impl_->frames[j];
-    f = PlaneFrame{};
-    f.visible = options_.plane_visible.empty() || options_.plane_visible[j];
-    if (!f.visible) {
-      ++stats_.planes_skipped_view;
-      continue;
-    }
-    const Eigen::Vector3d n = pv.plane.normal();
-    std::vector<std::array<double, 3>> w(store.cells());
-    double total_lum = 0, norm = 0;
-    for (std::size_t i = 0; i < store.cells(); ++i) {
-      for (int c = 0; c < 3; ++c) {
-        w[i][static_cast<std::size_t>(c)] = sky.S_rgb[i][static_cast<std::size_t>(c)] * pv.cos_weight[i];
-        norm = std::max(norm, w[i][static_cast<std::size_t>(c)]);
-      }
-      total_lum += std::max({w[i][0], w[i][1], w[i][2]});
-    }
-    const double cos_sun = sun_on ? std::max(0.0, n.dot(sky.sun_dir_enu)) : 0.0;
-    const double e_sun = sky.sun_illuminance_lux * cos_sun;
-    norm = std::max(norm, e_sun);
-    f.k.assign(store.cells(), {0.f, 0.f, 0.f});
-    f.use.assign(store.cells(), 0);
-    double skipped = 0;
-    double den[3] = {0, 0, 0};
-    for (std::size_t i = 0; i < store.cells(); ++i) {
-      if (pv.cos_weight[i] <= 0) {
-        ++stats_.cells_below_horizon;
-        continue;
-      }
-      for (int c = 0; c < 3; ++c) den[c] += norm > 0 ? w[i][static_cast<std::size_t>(c)] / norm : 0;
-      const double lum = std::max({w[i][0], w[i][1], w[i][2]});
-      if (norm <= 0 || lum <= options_.negligible_relative * total_lum) {
-        ++stats_.cells_skipped_negligible;
-        skipped += lum;
-        continue;
-      }
-      ++stats_.cells_used;
-      f.use[i] = 1;
-      for (int c = 0; c < 3; ++c) f.k[i][static_cast<std::size_t>(c)] = static_cast<float>(w[i][static_cast<std::size_t>(c)] / norm);
-    }
-    for (int c = 0; c < 3; ++c) f.den[c] = static_cast<float>(den[c]);
-    const double all = total_lum + e_sun;
-    stats_.skipped_weight_fraction = std::max(stats_.skipped_weight_fraction, all > 0 ? skipped / all : 0.0);
-    if (e_sun > 0 && norm > 0) {
-      f.sun_on = true;
-      for (int c = 0; c < 3; ++c) f.sun[c] = static_cast<float>(e_sun / norm);
-      f.sun_box = sun_shadow_bounds(impl_->model_min, impl_->model_max, pv.plane, sky.sun_dir_enu, f.box_lo,
-                                    f.box_hi, f.reach_m);
-      f.proxy_sun = !impl_->proxy.empty();
-    }
-  }
-
-  struct Item {
-    std::size_t plane, tile;
-  };
-  std::vector<Item> items;
-  for (std::size_t j = 0; j < store.planes(); ++j)
-    if (impl_->frames[j].visible)
-      for (std::size_t t = 0; t + 1 < store.plane(j).tile_begin.size(); ++t) items.push_back({j, t});
-
-  // Pass 1: the sun's shadow at its true direction (see SunMask), reused while the sun has
-  // moved its shadows by less than sun_reuse_texels.
-  const auto t_sun = clock::now();
-  std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0};
-  bool casting = false;  // any plane's mask cast this frame (else its passes are not run at all)
-  for (std::size_t j = 0; j < store.planes(); ++j) {
-    PlaneFrame& f = impl_->frames[j];
-    SunMask& m = impl_->sun_masks[j];
-    if (!f.sun_on || (!f.sun_box && !f.proxy_sun)) continue;
-    const ShadowPlane& pl = store.plane(j).plane;
-    const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
-    const double moved_rad = m.valid ? std::acos(std::clamp(m.dir.dot(sky.sun_dir_enu), -1.0, 1.0)) : 1e300;
-    // A caster reach_m up the ray moves its shadow by about reach_m * angle / cos on the plane.
-    const double reach_m = f.proxy_sun ? 1e300 : f.reach_m;
-    if (options_.sun_reuse_texels > 0 && m.valid && m.box == f.sun_box && m.proxy == f.proxy_sun &&
-        reach_m * moved_rad / ns <= options_.sun_reuse_texels * pl.texel_m) {
-      ++stats_.sun_masks_reused;
-    } else {
-      const std::size_t texels = impl_->images[j].alpha_unorm16.size() / 3;
-      m.valid = true;
-      m.dir = sky.sun_dir_enu;
-      m.box = f.sun_box;
-      m.proxy = f.proxy_sun;
-      m.lit.assign(texels, 1.f);
-      m.shadow.assign(texels, 0.f);
-      m.code.assign(texels, 0);
-      f.sun_cast = true;
-      casting = true;
-    }
-    f.mask = &m;
-  }
-  const auto in_sun_box = [](const PlaneFrame& f, int c, int r) {
-    return f.proxy_sun || (f.sun_box && c + 0.5 >= f.box_lo.x() && c + 0.5 <= f.box_hi.x() && r + 0.5 >= f.box_lo.y() &&
-                           r + 0.5 <= f.box_hi.y());
-  };
-  const double ray_offset = std::max(impl_->model.ray_offset_m(), impl_->proxy.ray_offset_m());
-  // Casts rays from origins o toward directions d; counts, per group of `per` rays, those the
-  // proxy lets through (lit) and those the model then blocks (shadow).
-  struct RayBatch {
-    std::vector<float> ox, oy, oz, dx, dy, dz;
-    std::vector<std::uint8_t> model_hit, proxy_hit;
-    void clear() {
-      for (auto* v : {&ox, &oy, &oz, &dx, &dy, &dz}) v->clear();
-    }
-    void add(const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
-      ox.push_back(static_cast<float>(o.x())), oy.push_back(static_cast<float>(o.y())), oz.push_back(static_cast<float>(o.z()));
-      dx.push_back(static_cast<float>(d.x())), dy.push_back(static_cast<float>(d.y())), dz.push_back(static_cast<float>(d.z()));
-    }
-    std::size_t cast(const RayCaster& model, const RayCaster& proxy, bool with_proxy) {
-      const std::size_t n = ox.size();
-      model_hit.assign(n, 0);
-      proxy_hit.assign(n, 0);
-      if (n == 0) return 0;
-      model.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, model_hit.data());
-      if (with_proxy) proxy.occluded_batch(n, ox.data(), oy.data(), oz.data(), dx.data(), dy.data(), dz.data(), 0, proxy_hit.data());
-      return n * (with_proxy ? 2 : 1);
-    }
-  };
-  // Coarse: one ray per texel centre.
-  if (casting) impl_->pool->run(items.size(), [&](std::size_t item) {
-    set_flush_denormals();
-    const auto [j, tile] = items[item];
-    const PlaneFrame& f = impl_->frames[j];
-    if (!f.sun_cast) return;
-    SunMask& m = impl_->sun_masks[j];
-    const PlaneView& pv = store.plane(j);
-    const ShadowPlane& pl = pv.plane;
-    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
-    const Eigen::Vector3d lift = ray_offset * pl.normal();
-    thread_local RayBatch batch;
-    thread_local std::vector<std::size_t> texel;
-    batch.clear();
-    texel.clear();
-    for (int r = r0; r < r1; ++r)
-      for (int c = c0; c < c1; ++c) {
-        if (!in_sun_box(f, c, r)) continue;
-        batch.add(pl.texel_centre_enu(c, r) + lift, sky.sun_dir_enu);
-        texel.push_back(static_cast<std::size_t>(r) * static_cast<std::size_t>(pl.columns()) + static_cast<std::size_t>(c));
-      }
-    sun_rays.fetch_add(batch.cast(impl_->model, impl_->proxy, f.proxy_sun), std::memory_order_relaxed);
-    for (std::size_t k = 0; k < texel.size(); ++k) {
-      const bool proxy_hit = batch.proxy_hit[k] != 0, model_hit = batch.model_hit[k] != 0;
-      m.code[texel[k]] = static_cast<std::uint8_t>((model_hit ? 1 : 0) | (proxy_hit ? 2 : 0));
-      m.lit[texel[k]] = proxy_hit ? 0.f : 1.f;
-      m.shadow[texel[k]] = model_hit && !proxy_hit ? 1.f : 0.f;
-    }
-  });
-  // Edges: where the coarse code changes between neighbours, every texel within the widest
-  // penumbra (a caster reach_m up the ray spreads the disc's radius over reach_m * radius / cos)
-  // is marked, then resampled over its area and the sun's disc.
-  const int edge_samples = options_.sun_edge_samples;
-  if (casting && edge_samples > 1) {
-    std::vector<int> radius(store.planes(), 1);
-    for (std::size_t j = 0; j < store.planes(); ++j) {
-      PlaneFrame& f = impl_->frames[j];
-      if (!f.sun_cast) continue;
-      const ShadowPlane& pl = store.plane(j).plane;
-      const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
-      const double reach_m = f.proxy_sun ? std::max(f.reach_m, 50.0) : f.reach_m;  // a proxy's extent: 50 m assumed
-      radius[j] = std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
-      impl_->sun_masks[j].resample.assign(impl_->sun_masks[j].code.size(), 0);
-    }
-    impl_->pool->run(items.size(), [&](std::size_t item) {
-      const auto [j, tile] = items[item];
-      if (!impl_->frames[j].sun_cast) return;
-      SunMask& m = impl_->sun_masks[j];
-      const PlaneView& pv = store.plane(j);
-      const int C = pv.plane.columns(), R = pv.plane.rows(), rad = radius[j];
-      const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
-      const auto mark = [&](int c, int r) {  // tiles mark across their borders: relaxed atomics
-        for (int rr = std::max(0, r - rad); rr <= std::min(R - 1, r + rad); ++rr)
-          for (int cc = std::max(0, c - rad); cc <= std::min(C - 1, c + rad); ++cc)
-            std::atomic_ref<std::uint8_t>(m.resample[static_cast<std::size_t>(rr) * static_cast<std::size_t>(C) + static_cast<std::size_t>(cc)])
-                .store(1, std::memory_order_relaxed);
-      };
-      for (int r = r0; r < r1; ++r)
-        for (int c = c0; c < c1; ++c) {
-          const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
-          if ((c + 1 < C && m.code[g + 1] != m.code[g]) || (r + 1 < R && m.code[g + static_cast<std::size_t>(C)] != m.code[g]))
-            mark(c, r);
-        }
-    });
-    std::vector<Eigen::Vector2d> texel_offset(static_cast<std::size_t>(edge_samples)), disc(texel_offset.size());
-    for (int i = 0; i < edge_samples; ++i) {
-      // R2 low-discrepancy points over the texel; a Vogel spiral over the disc, paired by a
-      // coprime stride so that position and direction do not correlate.
-      const double fi = i;
-      texel_offset[static_cast<std::size_t>(i)] = {std::fmod(0.5 + fi * 0.7548776662, 1.0) - 0.5, std::fmod(0.5 + fi * 0.5698402910, 1.0) - 0.5};
-      const int k = (i * 7 + 3) % edge_samples;
-      const double rho = kSunRadiusRad * std::sqrt((k + 0.5) / edge_samples), phi = k * 2.399963229728653;
-      disc[static_cast<std::size_t>(i)] = {rho * std::cos(phi), rho * std::sin(phi)};
-    }
-    const Eigen::Vector3d e1 = sky.sun_dir_enu.unitOrthogonal(), e2 = sky.sun_dir_enu.cross(e1);
-    impl_->pool->run(items.size(), [&](std::size_t item) {
-      set_flush_denormals();
-      const auto [j, tile] = items[item];
-      const PlaneFrame& f = impl_->frames[j];
-      if (!f.sun_cast) return;
-      SunMask& m = impl_->sun_masks[j];
-      const PlaneView& pv = store.plane(j);
-      const ShadowPlane& pl = pv.plane;
-      const int C = pl.columns();
-      const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
-      const Eigen::Vector3d lift = ray_offset * pl.normal();
-      thread_local RayBatch batch;
-      thread_local std::vector<std::size_t> texel;
-      batch.clear();
-      texel.clear();
-      for (int r = r0; r < r1; ++r)
-        for (int c = c0; c < c1; ++c) {
-          const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
-          if (!m.resample[g]) continue;
-          const Eigen::Vector3d centre = pl.texel_centre_enu(c, r) + lift;
-          for (int i = 0; i < edge_samples; ++i) {
-            const Eigen::Vector2d& t = texel_offset[static_cast<std::size_t>(i)];
-            const Eigen::Vector2d& q = disc[static_cast<std::size_t>(i)];
-            batch.add(centre + pl.texel_m * (t.x() * pl.u_axis + t.y() * pl.v_axis),
-                      (sky.sun_dir_enu + q.x() * e1 + q.y() * e2).normalized());
-          }
-          texel.push_back(g);
-        }
-      sun_rays.fetch_add(batch.cast(impl_->model, impl_->proxy, f.proxy_sun), std::memory_order_relaxed);
-      sun_edges.fetch_add(texel.size(), std::memory_order_relaxed);
-      const std::size_t N = static_cast<std::size_t>(edge_samples);
-      for (std::size_t k = 0; k < texel.size(); ++k) {
-        std::size_t lit = 0, shadow = 0;
-        for (std::size_t i = k * N; i < (k + 1) * N; ++i)
-          if (!batch.proxy_hit[i]) {
-            ++lit;
-            if (batch.model_hit[i]) ++shadow;
-          }
-        m.lit[texel[k]] = static_cast<float>(lit) / static_cast<float>(N);
-        m.shadow[texel[k]] = static_cast<float>(shadow) / static_cast<float>(N);
-      }
-    });
-  }
-  stats_.sun_rays = sun_rays.load();
-  stats_.sun_edge_texels = sun_edges.load();
-  stats_.ms_sun = std::chrono::duration<double, std::milli>(clock::now() - t_sun).count();
-
-  // Pass 2: the sums over stored tiles, then alpha.
-  const auto t_sum = clock::now();
-  std::atomic<std::uint64_t> used{0}, skipped{0}, empty{0}, bytes{0}, strips_general{0}, strips_constant{0},
-      strips_zero{0}, planned{0}, empty_kept{0};
-  const std::size_t bpv = bytes_per_value(store.quantisation());
-  const std::size_t strip = strip_length(T2), strips_per_tile = T2 / strip;
-  const RecombineKernel kernel = resolve_kernel(options_.kernel, strip);
-  // The AVX2 alpha pass serves both SIMD kernels; both write the alpha images with
-  // non-temporal stores (see copy_stream), AVX-512 fused with alpha where it can.
-  const bool simd = kernel != RecombineKernel::scalar;
-  const bool avx512 = kernel == RecombineKernel::avx512;
-  const bool packed = !impl_->packed.empty();
-  stats_.kernel = to_string(kernel);
-  stats_.packed_layout = packed;
-  impl_->pool->run(items.size(), [&](std::size_t item) {
-    const auto [j, tile] = items[item];
-    const PlaneView& pv = store.plane(j);
-    const PlaneFrame& f = impl_->frames[j];
-    PlaneImage& im = impl_->images[j];
-    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
-    const int cw = c1 - c0, rh = r1 - r0;
-    const bool sun_here = f.mask != nullptr;
-    std::uint64_t my_used = 0, my_skipped = 0;
-    const std::uint32_t b = pv.tile_begin[tile], e = pv.tile_begin[tile + 1];
-    // The next item's directory entries (the stream evicts them between frames) are fetched
-    // while this tile streams: this thread most likely takes that item next (WorkerPool).
-    if (item + 1 < items.size()) {
-      const PlaneView& next_pv = store.plane(items[item + 1].plane);
-      const std::size_t next_tile = items[item + 1].tile;
-      const auto* from = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile]);
-      const auto* to = reinterpret_cast<const char*>(next_pv.entries.data() + next_pv.tile_begin[next_tile + 1]);
-      for (const char* p = from; p < to; p += 64) _mm_prefetch(p, _MM_HINT_T0);
-    }
-    for (std::uint32_t k = b; k < e; ++k) (f.use[pv.entries[k].cell] ? my_used : my_skipped)++;
-    std::uint8_t& zero_now = impl_->tile_zero[j][tile];
-    if (my_used == 0 && !sun_here) {  // nothing the model removes here: alpha = 0
-      empty.fetch_add(1, std::memory_order_relaxed);
-      skipped.fetch_add(my_skipped, std::memory_order_relaxed);
-      if (zero_now) {  // still 0 from an earlier frame: not written again
-        empty_kept.fetch_add(1, std::memory_order_relaxed);
-        return;
-      }
-      zero_now = 1;
-      for (int r = 0; r < rh; ++r)
-        std::fill_n(im.alpha_unorm16.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)) * 3),
-                    cw * 3, std::uint16_t{0});
-      return;
-    }
-    zero_now = 0;
-    // Every cell used, on the packed layout: the tile's plan needs only the entries' weights.
-    const bool planned_tile = packed && strip == 256 && my_skipped == 0;
-    thread_local std::vector<float> k_local;
-    if (planned_tile) {
-      k_local.resize(3 * std::size_t(e - b));
-      for (std::uint32_t k = b; k < e; ++k) {
-        const TileEntry& en = pv.entries[k];
-        for (std::size_t c = 0; c < 3; ++c) k_local[3 * std::size_t(k - b) + c] = f.k[en.cell][c] * en.scale;
-      }
-    }
-    thread_local std::vector<UsedEntry> list;
-    list.clear();
-    const float* values = impl_->strip_values[j].data();
-    if (!planned_tile)  // the other tiles sum from per-entry lists
-      for (std::uint32_t k = b; k < e; ++k) {
-        const TileEntry& en = pv.entries[k];
-        if (!f.use[en.cell]) continue;
-        const std::size_t first = std::size_t(b) * strips_per_tile + (k - b);
-        list.push_back({pv.data + en.offset, values + first, packed ? impl_->packed[j].offset.data() + first : nullptr,
-                        {f.k[en.cell][0] * en.scale, f.k[en.cell][1] * en.scale, f.k[en.cell][2] * en.scale},
-                        en.layer});
-      }
-    const float floor_den = 1e-6f * (f.den[0] + f.den[1] + f.den[2] + f.sun[0] + f.sun[1] + f.sun[2]) / 3;
-    const float lit_default = f.sun_on && !f.proxy_sun ? 1.f : 0.f;
-    // alpha for one strip: planar and branch-free so that it vectorises, then interleaved into
-    // the image row by row (the strip may overhang the plane's last tile).
-    const auto emit = [&](std::size_t s0, const float* num, const float* den, const float* num_c, const float* den_c) {
-      if (avx512 && !sun_here && !den && strip % static_cast<std::size_t>(T) == 0 && T % 16 == 0) {
-        float inv[3];
-        for (std::size_t ch = 0; ch < 3; ++ch) {
-          const float dd = den_c[ch] + f.sun[ch] * lit_default;  // as alpha_strip_avx2's one-division branch
-          inv[ch] = dd > floor_den ? 1.f / dd : 0.f;
-        }
-        const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T));
-        const int rows = std::min(static_cast<int>(strip) / T, rh - row0);
-        if (rows > 0)
-          alpha_rows_stream_avx512(num, strip, num_c, inv, f.sun, static_cast<std::size_t>(T), rows,
-                                   static_cast<std::size_t>(cw),
-                                   im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + row0) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0)),
-                                   3 * static_cast<std::size_t>(im.columns));
-        return;
-      }
-      thread_local std::vector<float> lit, shadow, alpha;
-      alpha.resize(3 * strip);
-      if (sun_here) {
-        lit.assign(strip, 0.f);
-        shadow.assign(strip, 0.f);
-        int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
-        for (std::size_t i = 0; i < strip; ++i, ++c) {
-          if (c == T) c = 0, ++r;
-          if (r >= rh || c >= cw) continue;
-          const std::size_t g = static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c);
-          lit[i] = f.mask->lit[g];
-          shadow[i] = f.mask->shadow[g];
-        }
-      }
-      for (std::size_t ch = 0; ch < 3; ++ch) {
-        StripTerms terms;
-        terms.num = num ? num + ch * strip : nullptr;
-        terms.den = den ? den + ch * strip : nullptr;
-        terms.lit = sun_here ? lit.data() : nullptr;
-        terms.shadow = sun_here ? shadow.data() : nullptr;
-        terms.num_c = num_c[ch];
-        terms.den_c = den_c[ch];
-        terms.lit_c = lit_default;
-        terms.sun = f.sun[ch];
-        terms.floor_den = floor_den;
-        if (simd)
-          alpha_strip_avx2(terms, alpha.data() + ch * strip, strip);
-        else
-          alpha_strip_scalar(terms, alpha.data() + ch * strip, strip);
-      }
-      if (strip % static_cast<std::size_t>(T) == 0) {  // whole rows: interleave row by row
-        const int row0 = static_cast<int>(s0 / static_cast<std::size_t>(T)), rows = static_cast<int>(strip) / T;
-        for (int r = row0; r < std::min(row0 + rows, rh); ++r) {
-          const float* from = alpha.data() + static_cast<std::size_t>((r - row0) * T);
-          std::uint16_t* to = im.alpha_unorm16.data() + 3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0));
-          if (avx512)
-            interleave3_stream_avx512(from, strip, to, static_cast<std::size_t>(cw));
-          else if (simd)
-            interleave3_stream_avx2(from, strip, to, static_cast<std::size_t>(cw));
-          else
-            interleave3(from, strip, to, static_cast<std::size_t>(cw));
-        }
-        return;
-      }
-      int r = static_cast<int>(s0 / static_cast<std::size_t>(T)), c = static_cast<int>(s0 % static_cast<std::size_t>(T));
-      for (std::size_t i = 0; i < strip; ++i, ++c) {
-        if (c == T) c = 0, ++r;
-        if (r >= rh) break;
-        if (c >= cw) continue;
-        std::uint16_t* out = im.alpha_unorm16.data() +
-                     3 * (static_cast<std::size_t>(r0 + r) * static_cast<std::size_t>(im.columns) + static_cast<std::size_t>(c0 + c));
-        out[0] = to_unorm16(alpha[i]);
-        out[1] = to_unorm16(alpha[strip + i]);
-        out[2] = to_unorm16(alpha[2 * strip + i]);
-      }
-    };
-    StripTally tally;
-    const PackedStrips* pk = packed ? &impl_->packed[j] : nullptr;
-    const PackedStrips::Plan* pk_plan = packed ? pk->plan.data() + std::size_t(tile) * strips_per_tile * 2 : nullptr;
-    if (planned_tile) {
-      sum_tile_planned<256>(store.quantisation(), bpv, strips_per_tile, *pk, tile, k_local.data(), e - b, f.den,
-                            kernel, options_.probe, tally, emit);
-      planned.fetch_add(1, std::memory_order_relaxed);
-    } else if (strip == 256)
-      sum_tile<256>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, pk, pk_plan, emit);
-    else
-      sum_tile<16>(store.quantisation(), bpv, T2, list, e - b, f.den, pv.has_proxy_layer, kernel, tally, nullptr, nullptr, emit);
-    if (simd) _mm_sfence();  // the non-temporal image writes, before the pool's handover
-    used.fetch_add(my_used, std::memory_order_relaxed);
-    skipped.fetch_add(my_skipped, std::memory_order_relaxed);
-    bytes.fetch_add(tally.general * strip * bpv, std::memory_order_relaxed);
-    strips_general.fetch_add(tally.general, std::memory_order_relaxed);
-    strips_constant.fetch_add(tally.constant, std::memory_order_relaxed);
-    strips_zero.fetch_add(tally.zero, std::memory_order_relaxed);
-  });
-  stats_.strips_streamed = strips_general.load();
-  stats_.strips_constant = strips_constant.load();
-  stats_.strips_zero = strips_zero.load();
-  stats_.entries_used = used.load();
-  stats_.entries_skipped = skipped.load();
-  stats_.tiles_empty = empty.load();
-  stats_.tiles_empty_kept = empty_kept.load();
-  stats_.bytes_read = bytes.load();
-  stats_.tiles_planned = planned.load();
-  stats_.ms_sum = std::chrono::duration<double, std::milli>(clock::now() - t_sum).count();
+  for (std::size_t j = 0; j < store.planes(); ++j) impl_->weigh_plane(j, sky, options_, sun_on, stats_);
+  const std::vector<TileItem> items = impl_->tile_items();
+  impl_->sun_pass(sky, options_, items, stats_);
+  impl_->sum_pass(options_, items, stats_);
   stats_.ms_total = std::chrono::duration<double, std::milli>(clock::now() - t0).count();
   impl_->previous = sky;
   impl_->have_previous = true;
