@@ -16,6 +16,7 @@
 #include <nlohmann/json.hpp>
 
 #include "skyshade/error.hpp"
+#include "unique_fd.hpp"
 
 namespace skyshade::runtime {
 
@@ -258,23 +259,16 @@ namespace {
 class MappedFile {
  public:
   explicit MappedFile(const std::string& path) {
-    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-    if (fd < 0) throw IoError("cannot open basis store '" + path + "': " + std::strerror(errno));
+    const UniqueFd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));  // closed on return: the mapping keeps the file
+    if (!fd) throw IoError("cannot open basis store '" + path + "': " + std::strerror(errno));
     struct stat st {};
-    if (::fstat(fd, &st) != 0) {
-      ::close(fd);
-      throw IoError("cannot stat '" + path + "'");
-    }
+    if (::fstat(fd.get(), &st) != 0) throw IoError("cannot stat '" + path + "'");
     size_ = static_cast<std::size_t>(st.st_size);
     if (size_ > 0) {
-      void* p = ::mmap(nullptr, size_, PROT_READ, MAP_PRIVATE, fd, 0);
-      if (p == MAP_FAILED) {
-        ::close(fd);
-        throw IoError("cannot map '" + path + "': " + std::strerror(errno));
-      }
+      void* p = ::mmap(nullptr, size_, PROT_READ, MAP_PRIVATE, fd.get(), 0);
+      if (p == MAP_FAILED) throw IoError("cannot map '" + path + "': " + std::strerror(errno));
       data_ = static_cast<const std::uint8_t*>(p);
     }
-    ::close(fd);  // the mapping keeps the file
   }
   ~MappedFile() {
     if (data_) ::munmap(const_cast<std::uint8_t*>(data_), size_);
