@@ -203,6 +203,212 @@ struct RayBuffers {
   }
 };
 
+// One tile of one plane: the bake's unit of work.
+struct BakeItem {
+  std::size_t plane;
+  int tx, ty;
+};
+
+// Per cell, kSets Latin-hypercube sets of N directions (Arvo's map is the costly part of a
+// ray; drawing it per texel would cost more than the ray itself).
+std::vector<std::vector<Eigen::Vector3f>> direction_pools(const std::vector<CellSampler>& samplers, std::uint64_t seed,
+                                                          int N) {
+  std::vector<std::vector<Eigen::Vector3f>> pools(samplers.size());
+  for (std::size_t i = 0; i < samplers.size(); ++i) {
+    Rng rng(seed, ~std::uint64_t{0}, i, 0);
+    std::vector<int> perm(static_cast<std::size_t>(N));
+    pools[i].resize(static_cast<std::size_t>(kSets * N));
+    for (int set = 0; set < kSets; ++set) {
+      std::iota(perm.begin(), perm.end(), 0);
+      rng.shuffle(perm);
+      for (int k = 0; k < N; ++k) {
+        const double u1 = (k + rng.uniform()) / N, u2 = (perm[static_cast<std::size_t>(k)] + rng.uniform()) / N;
+        pools[i][static_cast<std::size_t>(set * N + k)] = samplers[i].sample(u1, u2).cast<float>();
+      }
+    }
+  }
+  return pools;
+}
+
+// Multipliers that make (a k + b) mod N a permutation.
+std::vector<int> coprimes_of(int N) {
+  std::vector<int> coprimes;
+  for (int a = 1; a <= std::max(1, N - 1); ++a)
+    if (std::gcd(a, N) == 1) coprimes.push_back(a);
+  return coprimes;
+}
+
+// Where a tile lies on its plane.
+struct TileFrame {
+  std::size_t plane = 0;
+  int c0 = 0, r0 = 0, cw = 0, rh = 0;
+  std::uint32_t tile = 0;
+  Eigen::Vector3d n, tile_centre, lifted_origin, du, dv;
+  double tile_radius = 0;
+};
+
+// A tile's buffers, reused over its cells.
+struct TileScratch {
+  explicit TileScratch(int T) : acc_w(static_cast<std::size_t>(T * T)), acc_m(acc_w.size()), acc_p(acc_w.size()) {}
+  RayBuffers rb;
+  std::vector<float> acc_w, acc_m, acc_p;
+  std::vector<Rng> texel_rng;
+  std::vector<std::array<int, 5>> texel_perm;  // set, a1, b1, a2, b2: position strata (a k + b) mod N
+};
+
+// What every tile of the bake reads, and the counters the tiles add to.
+struct TileBaker {
+  const luminance::Dome& dome;
+  const BakeOptions& options;
+  const RayCaster& model;
+  const RayCaster& proxy;
+  const std::vector<Sphere>& model_spheres;
+  const std::vector<Sphere>& proxy_spheres;
+  const std::vector<std::vector<Eigen::Vector3f>>& pools;
+  const std::vector<int>& coprimes;
+  double offset = 0;
+  int T = 0, N = 0;
+  std::atomic<std::uint64_t> cpu_ns{0}, rays{0}, below{0}, culled{0}, empty{0};
+
+  TileFrame frame_of(const BakedPlane& bp, const BakeItem& it) const {
+    const ShadowPlane& pl = bp.plane;
+    TileFrame tf;
+    tf.plane = it.plane;
+    tf.n = pl.normal();
+    tf.c0 = it.tx * T, tf.r0 = it.ty * T;
+    tf.cw = std::min(T, pl.columns() - tf.c0), tf.rh = std::min(T, pl.rows() - tf.r0);
+    tf.tile_centre = pl.origin_enu + (tf.c0 + 0.5 * tf.cw) * pl.texel_m * pl.u_axis +
+                     (tf.r0 + 0.5 * tf.rh) * pl.texel_m * pl.v_axis;
+    tf.tile_radius = 0.5 * pl.texel_m * std::hypot(tf.cw, tf.rh) * (1 + 1e-9) + offset;  // + the lift
+    tf.tile = static_cast<std::uint32_t>(it.ty * bp.tiles_x + it.tx);
+    tf.lifted_origin = pl.origin_enu + offset * tf.n, tf.du = pl.texel_m * pl.u_axis, tf.dv = pl.texel_m * pl.v_axis;
+    return tf;
+  }
+
+  // Rays ordered [sample][texel]: neighbouring rays leave neighbouring texels in nearby
+  // directions, so a packet of 16 stays coherent. Each texel draws one of kSets
+  // stratified direction sets of the cell and its own stratified, jittered positions.
+  void cell_rays(const TileFrame& tf, std::size_t i, TileScratch& s) const {
+    RayBuffers& rb = s.rb;
+    rb.clear();
+    const std::size_t nt = static_cast<std::size_t>(tf.cw * tf.rh);
+    s.texel_rng.clear();
+    s.texel_perm.clear();
+    for (int r = 0; r < tf.rh; ++r)
+      for (int c = 0; c < tf.cw; ++c) {
+        // One stream per (seed, plane, cell, texel): the same numbers whatever the threads.
+        Rng rng(options.seed, tf.plane, i, static_cast<std::uint64_t>(tf.r0 + r) << 32 | static_cast<std::uint64_t>(tf.c0 + c));
+        const auto pick = [&](std::size_t n_) { return static_cast<int>(rng.next() % n_); };
+        s.texel_perm.push_back({pick(kSets), coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N)),
+                                coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N))});
+        s.texel_rng.push_back(rng);
+      }
+    const std::vector<Eigen::Vector3f>& pool = pools[i];
+    const Eigen::Vector3f nf = tf.n.cast<float>();
+    for (int k = 0; k < N; ++k)
+      for (std::size_t tix = 0; tix < nt; ++tix) {
+        const auto& tp = s.texel_perm[tix];
+        const Eigen::Vector3f& d = pool[static_cast<std::size_t>(tp[0] * N + k)];
+        const float w = nf.dot(d);
+        if (w <= 0) continue;  // a cell straddling the horizon has samples below it
+        Rng& rng = s.texel_rng[tix];
+        const double px = ((tp[1] * k + tp[2]) % N + rng.uniform()) / N, py = ((tp[3] * k + tp[4]) % N + rng.uniform()) / N;
+        const int c = static_cast<int>(tix % static_cast<std::size_t>(tf.cw)), r = static_cast<int>(tix / static_cast<std::size_t>(tf.cw));
+        const Eigen::Vector3d o = tf.lifted_origin + (tf.c0 + c + px) * tf.du + (tf.r0 + r + py) * tf.dv;
+        rb.ox.push_back(static_cast<float>(o.x())), rb.oy.push_back(static_cast<float>(o.y())), rb.oz.push_back(static_cast<float>(o.z()));
+        rb.dx.push_back(d.x()), rb.dy.push_back(d.y()), rb.dz.push_back(d.z());
+        rb.w.push_back(w);
+        rb.texel.push_back(static_cast<std::uint32_t>(tix));
+      }
+  }
+
+  void trace(const RayCaster& rc, const RayBuffers& rb, std::vector<std::uint8_t>& hit, std::uint64_t& my_rays) const {
+    const std::size_t nr = rb.w.size();
+    if (options.packets) {
+      rc.occluded_batch(nr, rb.ox.data(), rb.oy.data(), rb.oz.data(), rb.dx.data(), rb.dy.data(), rb.dz.data(), 0,
+                        hit.data());
+    } else {
+      for (std::size_t s = 0; s < nr; ++s)
+        hit[s] = rc.occluded({rb.ox[s], rb.oy[s], rb.oz[s]}, {rb.dx[s], rb.dy[s], rb.dz[s]}) ? 1 : 0;
+    }
+    my_rays += nr;
+  }
+
+  // The tile of cell i for one layer: per texel the blocked share of its rays' weight.
+  BakedTile layer_tile(const TileFrame& tf, std::size_t i, const TileScratch& s, const std::vector<float>& acc,
+                       std::uint8_t layer) const {
+    BakedTile bt;
+    bt.cell = static_cast<std::uint32_t>(i);
+    bt.tile = tf.tile;
+    bt.layer = layer;
+    bt.values.assign(static_cast<std::size_t>(T * T), 0.f);
+    for (int r = 0; r < tf.rh; ++r)
+      for (int c = 0; c < tf.cw; ++c) {
+        const std::size_t tix = static_cast<std::size_t>(r * tf.cw + c);
+        if (s.acc_w[tix] > 0)
+          bt.values[static_cast<std::size_t>(r * T + c)] = std::min(1.f, acc[tix] / s.acc_w[tix]);
+      }
+    return bt;
+  }
+
+  // Cell i's traced rays summed per texel, into the model's and the proxy's tiles.
+  void accumulate(const TileFrame& tf, std::size_t i, TileScratch& s, std::vector<BakedTile>& out_model,
+                  std::vector<BakedTile>& out_proxy) {
+    const RayBuffers& rb = s.rb;
+    std::fill(s.acc_w.begin(), s.acc_w.end(), 0.f);
+    std::fill(s.acc_m.begin(), s.acc_m.end(), 0.f);
+    std::fill(s.acc_p.begin(), s.acc_p.end(), 0.f);
+    bool any_m = false, any_p = false;
+    for (std::size_t k = 0; k < rb.w.size(); ++k) {
+      const std::uint32_t t = rb.texel[k];
+      s.acc_w[t] += rb.w[k];
+      if (rb.hit_proxy[k]) {
+        s.acc_p[t] += rb.w[k];
+        any_p = true;
+      } else if (rb.hit_model[k]) {  // the proxy already darkens what it blocks
+        s.acc_m[t] += rb.w[k];
+        any_m = true;
+      }
+    }
+    if (any_m) out_model.push_back(layer_tile(tf, i, s, s.acc_m, 0));
+    if (any_p) out_proxy.push_back(layer_tile(tf, i, s, s.acc_p, 1));
+    if (!any_m && !any_p) empty.fetch_add(1, std::memory_order_relaxed);
+  }
+
+  // One tile over every cell: its stored tiles, the model's then the proxy's.
+  std::vector<BakedTile> bake_tile(const BakedPlane& bp, const BakeItem& it) {
+    const TileFrame tf = frame_of(bp, it);
+    TileScratch s(T);
+    std::vector<BakedTile> out_model, out_proxy;
+    std::uint64_t my_rays = 0;
+    const CpuTimer cpu;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (bp.cos_weight[i] <= 0) {
+        below.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
+      const auto& cell = dome.cell(i);
+      const bool m_maybe = any_reach(model_spheres, tf.tile_centre, tf.tile_radius, tf.n, cell.dir_enu, cell.radius_rad);
+      const bool p_maybe = any_reach(proxy_spheres, tf.tile_centre, tf.tile_radius, tf.n, cell.dir_enu, cell.radius_rad);
+      if (!m_maybe && !p_maybe) {
+        culled.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
+      cell_rays(tf, i, s);
+      const std::size_t nr = s.rb.w.size();
+      s.rb.hit_proxy.assign(nr, 0);
+      s.rb.hit_model.assign(nr, 0);
+      if (p_maybe) trace(proxy, s.rb, s.rb.hit_proxy, my_rays);
+      if (m_maybe) trace(model, s.rb, s.rb.hit_model, my_rays);
+      accumulate(tf, i, s, out_model, out_proxy);
+    }
+    rays.fetch_add(my_rays, std::memory_order_relaxed);
+    cpu_ns.fetch_add(cpu.elapsed_ns(), std::memory_order_relaxed);
+    for (auto& t : out_proxy) out_model.push_back(std::move(t));
+    return out_model;
+  }
+};
+
 }  // namespace
 
 // ---- The bake ------------------------------------------------------------------------------
@@ -228,11 +434,7 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
   for (std::size_t i = 0; i < dome.size(); ++i) samplers.emplace_back(dome.cell(i));
 
   const int T = options.tile_size, N = options.samples_per_cell;
-  struct Item {
-    std::size_t plane;
-    int tx, ty;
-  };
-  std::vector<Item> items;
+  std::vector<BakeItem> items;
   for (std::size_t j = 0; j < scene.planes.size(); ++j) {
     BakedPlane bp;
     bp.plane = scene.planes[j];
@@ -246,148 +448,17 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
     basis.planes.push_back(std::move(bp));
   }
 
-  // Per cell, kSets Latin-hypercube sets of N directions (Arvo's map is the costly part of a
-  // ray; drawing it per texel would cost more than the ray itself).
-  std::vector<std::vector<Eigen::Vector3f>> pools(dome.size());
-  for (std::size_t i = 0; i < dome.size(); ++i) {
-    Rng rng(options.seed, ~std::uint64_t{0}, i, 0);
-    std::vector<int> perm(static_cast<std::size_t>(N));
-    pools[i].resize(static_cast<std::size_t>(kSets * N));
-    for (int set = 0; set < kSets; ++set) {
-      std::iota(perm.begin(), perm.end(), 0);
-      rng.shuffle(perm);
-      for (int k = 0; k < N; ++k) {
-        const double u1 = (k + rng.uniform()) / N, u2 = (perm[static_cast<std::size_t>(k)] + rng.uniform()) / N;
-        pools[i][static_cast<std::size_t>(set * N + k)] = samplers[i].sample(u1, u2).cast<float>();
-      }
-    }
-  }
-  std::vector<int> coprimes;  // multipliers that make (a k + b) mod N a permutation
-  for (int a = 1; a <= std::max(1, N - 1); ++a)
-    if (std::gcd(a, N) == 1) coprimes.push_back(a);
+  const std::vector<std::vector<Eigen::Vector3f>> pools = direction_pools(samplers, options.seed, N);
+  const std::vector<int> coprimes = coprimes_of(N);
 
   std::vector<std::vector<BakedTile>> results(items.size());
-  std::atomic<std::uint64_t> cpu_ns{0};
-  std::atomic<std::uint64_t> rays{0}, below{0}, culled{0}, empty{0};
+  TileBaker baker{.dome = dome, .options = options, .model = model, .proxy = proxy, .model_spheres = model_spheres,
+                  .proxy_spheres = proxy_spheres, .pools = pools, .coprimes = coprimes, .offset = offset, .T = T, .N = N};
   const int threads = resolve_threads(options.threads);
 
   parallel_for(items.size(), threads, options.progress, [&](std::size_t item) {
     set_flush_denormals();
-    const Item it = items[item];
-    const BakedPlane& bp = basis.planes[it.plane];
-    const ShadowPlane& pl = bp.plane;
-    const Eigen::Vector3d n = pl.normal();
-    const int c0 = it.tx * T, r0 = it.ty * T;
-    const int cw = std::min(T, pl.columns() - c0), rh = std::min(T, pl.rows() - r0);
-    const Eigen::Vector3d tile_centre = pl.origin_enu + (c0 + 0.5 * cw) * pl.texel_m * pl.u_axis +
-                                        (r0 + 0.5 * rh) * pl.texel_m * pl.v_axis;
-    const double tile_radius = 0.5 * pl.texel_m * std::hypot(cw, rh) * (1 + 1e-9) + offset;  // + the lift
-    const std::uint32_t tile = static_cast<std::uint32_t>(it.ty * bp.tiles_x + it.tx);
-    RayBuffers rb;
-    std::vector<float> acc_w(static_cast<std::size_t>(T * T)), acc_m(acc_w.size()), acc_p(acc_w.size());
-    std::vector<BakedTile> out_model, out_proxy;
-    std::uint64_t my_rays = 0;
-    std::vector<Rng> texel_rng;
-    std::vector<std::array<int, 5>> texel_perm;  // set, a1, b1, a2, b2: position strata (a k + b) mod N
-    const Eigen::Vector3d lifted_origin = pl.origin_enu + offset * n, du = pl.texel_m * pl.u_axis, dv = pl.texel_m * pl.v_axis;
-    const CpuTimer cpu;
-    for (std::size_t i = 0; i < dome.size(); ++i) {
-      if (bp.cos_weight[i] <= 0) {
-        below.fetch_add(1, std::memory_order_relaxed);
-        continue;
-      }
-      const auto& cell = dome.cell(i);
-      const bool m_maybe = any_reach(model_spheres, tile_centre, tile_radius, n, cell.dir_enu, cell.radius_rad);
-      const bool p_maybe = any_reach(proxy_spheres, tile_centre, tile_radius, n, cell.dir_enu, cell.radius_rad);
-      if (!m_maybe && !p_maybe) {
-        culled.fetch_add(1, std::memory_order_relaxed);
-        continue;
-      }
-      // Rays ordered [sample][texel]: neighbouring rays leave neighbouring texels in nearby
-      // directions, so a packet of 16 stays coherent. Each texel draws one of kSets
-      // stratified direction sets of the cell and its own stratified, jittered positions.
-      rb.clear();
-      const std::size_t nt = static_cast<std::size_t>(cw * rh);
-      texel_rng.clear();
-      texel_perm.clear();
-      for (int r = 0; r < rh; ++r)
-        for (int c = 0; c < cw; ++c) {
-          // One stream per (seed, plane, cell, texel): the same numbers whatever the threads.
-          Rng rng(options.seed, it.plane, i, static_cast<std::uint64_t>(r0 + r) << 32 | static_cast<std::uint64_t>(c0 + c));
-          const auto pick = [&](std::size_t n_) { return static_cast<int>(rng.next() % n_); };
-          texel_perm.push_back({pick(kSets), coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N)),
-                                coprimes[static_cast<std::size_t>(pick(coprimes.size()))], pick(static_cast<std::size_t>(N))});
-          texel_rng.push_back(rng);
-        }
-      const std::vector<Eigen::Vector3f>& pool = pools[i];
-      const Eigen::Vector3f nf = n.cast<float>();
-      for (int k = 0; k < N; ++k)
-        for (std::size_t tix = 0; tix < nt; ++tix) {
-          const auto& tp = texel_perm[tix];
-          const Eigen::Vector3f& d = pool[static_cast<std::size_t>(tp[0] * N + k)];
-          const float w = nf.dot(d);
-          if (w <= 0) continue;  // a cell straddling the horizon has samples below it
-          Rng& rng = texel_rng[tix];
-          const double px = ((tp[1] * k + tp[2]) % N + rng.uniform()) / N, py = ((tp[3] * k + tp[4]) % N + rng.uniform()) / N;
-          const int c = static_cast<int>(tix % static_cast<std::size_t>(cw)), r = static_cast<int>(tix / static_cast<std::size_t>(cw));
-          const Eigen::Vector3d o = lifted_origin + (c0 + c + px) * du + (r0 + r + py) * dv;
-          rb.ox.push_back(static_cast<float>(o.x())), rb.oy.push_back(static_cast<float>(o.y())), rb.oz.push_back(static_cast<float>(o.z()));
-          rb.dx.push_back(d.x()), rb.dy.push_back(d.y()), rb.dz.push_back(d.z());
-          rb.w.push_back(w);
-          rb.texel.push_back(static_cast<std::uint32_t>(tix));
-        }
-      const std::size_t nr = rb.w.size();
-      rb.hit_proxy.assign(nr, 0);
-      rb.hit_model.assign(nr, 0);
-      const auto trace = [&](const RayCaster& rc, std::vector<std::uint8_t>& hit) {
-        if (options.packets) {
-          rc.occluded_batch(nr, rb.ox.data(), rb.oy.data(), rb.oz.data(), rb.dx.data(), rb.dy.data(), rb.dz.data(), 0,
-                            hit.data());
-        } else {
-          for (std::size_t s = 0; s < nr; ++s)
-            hit[s] = rc.occluded({rb.ox[s], rb.oy[s], rb.oz[s]}, {rb.dx[s], rb.dy[s], rb.dz[s]}) ? 1 : 0;
-        }
-        my_rays += nr;
-      };
-      if (p_maybe) trace(proxy, rb.hit_proxy);
-      if (m_maybe) trace(model, rb.hit_model);
-      std::fill(acc_w.begin(), acc_w.end(), 0.f);
-      std::fill(acc_m.begin(), acc_m.end(), 0.f);
-      std::fill(acc_p.begin(), acc_p.end(), 0.f);
-      bool any_m = false, any_p = false;
-      for (std::size_t s = 0; s < nr; ++s) {
-        const std::uint32_t t = rb.texel[s];
-        acc_w[t] += rb.w[s];
-        if (rb.hit_proxy[s]) {
-          acc_p[t] += rb.w[s];
-          any_p = true;
-        } else if (rb.hit_model[s]) {  // the proxy already darkens what it blocks
-          acc_m[t] += rb.w[s];
-          any_m = true;
-        }
-      }
-      const auto emit = [&](const std::vector<float>& acc, std::uint8_t layer, std::vector<BakedTile>& out) {
-        BakedTile bt;
-        bt.cell = static_cast<std::uint32_t>(i);
-        bt.tile = tile;
-        bt.layer = layer;
-        bt.values.assign(static_cast<std::size_t>(T * T), 0.f);
-        for (int r = 0; r < rh; ++r)
-          for (int c = 0; c < cw; ++c) {
-            const std::size_t tix = static_cast<std::size_t>(r * cw + c);
-            if (acc_w[tix] > 0)
-              bt.values[static_cast<std::size_t>(r * T + c)] = std::min(1.f, acc[tix] / acc_w[tix]);
-          }
-        out.push_back(std::move(bt));
-      };
-      if (any_m) emit(acc_m, 0, out_model);
-      if (any_p) emit(acc_p, 1, out_proxy);
-      if (!any_m && !any_p) empty.fetch_add(1, std::memory_order_relaxed);
-    }
-    rays.fetch_add(my_rays, std::memory_order_relaxed);
-    cpu_ns.fetch_add(cpu.elapsed_ns(), std::memory_order_relaxed);
-    for (auto& t : out_proxy) out_model.push_back(std::move(t));
-    results[item] = std::move(out_model);
+    results[item] = baker.bake_tile(basis.planes[items[item].plane], items[item]);
   });
 
   for (std::size_t k = 0; k < items.size(); ++k)
@@ -400,14 +471,14 @@ Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& o
   }
   BakeStats& st = basis.stats;
   st.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  st.rays = rays.load();
+  st.rays = baker.rays.load();
   st.rays_per_s = st.seconds > 0 ? static_cast<double>(st.rays) / st.seconds : 0;
-  st.cpu_seconds = static_cast<double>(cpu_ns.load()) * 1e-9;
+  st.cpu_seconds = static_cast<double>(baker.cpu_ns.load()) * 1e-9;
   st.rays_per_cpu_s = st.cpu_seconds > 0 ? static_cast<double>(st.rays) / st.cpu_seconds : 0;
   st.pairs = static_cast<std::uint64_t>(items.size()) * dome.size();
-  st.pairs_below_horizon = below.load();
-  st.pairs_culled = culled.load();
-  st.pairs_traced_empty = empty.load();
+  st.pairs_below_horizon = baker.below.load();
+  st.pairs_culled = baker.culled.load();
+  st.pairs_traced_empty = baker.empty.load();
   st.threads = threads;
   return basis;
 }
