@@ -17,6 +17,7 @@
 #include "skyshade/error.hpp"
 #include "skyshade/ignore_leaks.hpp"
 #include "skyshade/runtime/egl_context.hpp"
+#include "gl_handles.hpp"
 
 namespace {
 // Mesa llvmpipe's JIT keeps a few bytes per compiled shader variant that it never frees (frames
@@ -42,42 +43,36 @@ void check_gl(const char* what) {
   }
 }
 
-GLuint compile(GLenum type, const char* src) {
-  const GLuint s = glCreateShader(type);
-  glShaderSource(s, 1, &src, nullptr);
-  glCompileShader(s);
+gl::Shader compile(GLenum type, const char* src) {
+  gl::Shader s = gl::create_shader(type);
+  glShaderSource(s.get(), 1, &src, nullptr);
+  glCompileShader(s.get());
   GLint ok = 0;
-  glGetShaderiv(s, GL_COMPILE_STATUS, &ok);
+  glGetShaderiv(s.get(), GL_COMPILE_STATUS, &ok);
   if (!ok) {
     char log[2048] = {0};
-    glGetShaderInfoLog(s, sizeof log, nullptr, log);
-    glDeleteShader(s);
+    glGetShaderInfoLog(s.get(), sizeof log, nullptr, log);
     throw Error(std::string("OpenGL: shader does not compile: ") + log);
   }
   return s;
 }
 
-GLuint link(const char* vs, const char* fs) {
-  const GLuint v = compile(GL_VERTEX_SHADER, vs);
-  GLuint f = 0;
-  try {
-    f = compile(GL_FRAGMENT_SHADER, fs);
-  } catch (...) {
-    glDeleteShader(v);
-    throw;
+gl::Program link(const char* vs, const char* fs) {
+  gl::Program p;
+  {
+    // The shaders go once linked (the program keeps what it needs).
+    const gl::Shader v = compile(GL_VERTEX_SHADER, vs);
+    const gl::Shader f = compile(GL_FRAGMENT_SHADER, fs);
+    p = gl::create_program();
+    glAttachShader(p.get(), v.get());
+    glAttachShader(p.get(), f.get());
+    glLinkProgram(p.get());
   }
-  const GLuint p = glCreateProgram();
-  glAttachShader(p, v);
-  glAttachShader(p, f);
-  glLinkProgram(p);
-  glDeleteShader(v);
-  glDeleteShader(f);
   GLint ok = 0;
-  glGetProgramiv(p, GL_LINK_STATUS, &ok);
+  glGetProgramiv(p.get(), GL_LINK_STATUS, &ok);
   if (!ok) {
     char log[2048] = {0};
-    glGetProgramInfoLog(p, sizeof log, nullptr, log);
-    glDeleteProgram(p);
+    glGetProgramInfoLog(p.get(), sizeof log, nullptr, log);
     throw Error(std::string("OpenGL: program does not link: ") + log);
   }
   return p;
@@ -158,16 +153,23 @@ struct Compositor::Impl {
   int width = 0, height = 0;
   PinholeCamera pin;
   std::size_t outside = 0;
-  // GL objects, deleted in the destructor with the context current.
-  GLuint scene_program = 0, model_program = 0, warp_program = 0;
-  GLuint lut_tex = 0, background_tex = 0, planes_tex = 0, model_tex = 0, out_tex = 0;
-  GLuint pin_fbo = 0, pin_depth = 0, out_fbo = 0, empty_vao = 0;
-  GLuint model_vao = 0, model_pos_vbo = 0, model_col_vbo = 0;
-  GLsizei model_vertices = 0;
+  // GL objects, deleted by their handles with the context current (see ~Impl).
+  struct GlObjects {
+    gl::Program scene_program, model_program, warp_program;
+    gl::Texture lut_tex, background_tex, planes_tex, model_tex, out_tex;
+    gl::Framebuffer pin_fbo, out_fbo;
+    gl::Renderbuffer pin_depth;
+    gl::VertexArray empty_vao, model_vao;
+    gl::Buffer model_pos_vbo, model_col_vbo;
+  };
   struct Plane {
     ShadowPlane plane;
-    GLuint vao = 0, vbo = 0, tex = 0;
+    gl::VertexArray vao;
+    gl::Buffer vbo;
+    gl::Texture tex;
   };
+  GlObjects globj;
+  GLsizei model_vertices = 0;
   std::vector<Plane> planes;
   double pending_upload_ms = 0;
   // The CPU warp: per output pixel the pinhole texel left of and above its sample point (-1:
@@ -182,29 +184,32 @@ struct Compositor::Impl {
   void warp_on_cpu(const RgbImage& bg, RgbImage& out) const;
 
   explicit Impl(EglContext e) : egl(std::move(e)) {}
+  // The context current for the handles, which go after this body (and before egl).
   ~Impl() {
     try {
       egl.make_current();
     } catch (...) {
-      return;  // the context is gone; so are its objects
+      abandon_gl_objects();  // the context is gone; so are its objects
     }
+  }
+  Impl(const Impl&) = delete;
+  Impl& operator=(const Impl&) = delete;
+  void abandon_gl_objects() {
     for (auto& p : planes) {
-      glDeleteVertexArrays(1, &p.vao);
-      glDeleteBuffers(1, &p.vbo);
-      glDeleteTextures(1, &p.tex);
+      p.vao.release();
+      p.vbo.release();
+      p.tex.release();
     }
-    const GLuint textures[] = {lut_tex, background_tex, planes_tex, model_tex, out_tex};
-    glDeleteTextures(5, textures);
-    glDeleteFramebuffers(1, &pin_fbo);
-    glDeleteFramebuffers(1, &out_fbo);
-    glDeleteRenderbuffers(1, &pin_depth);
-    glDeleteVertexArrays(1, &empty_vao);
-    glDeleteVertexArrays(1, &model_vao);
-    glDeleteBuffers(1, &model_pos_vbo);
-    glDeleteBuffers(1, &model_col_vbo);
-    glDeleteProgram(scene_program);
-    glDeleteProgram(model_program);
-    glDeleteProgram(warp_program);
+    for (gl::Program* h : {&globj.scene_program, &globj.model_program, &globj.warp_program}) h->release();
+    for (gl::Texture* h : {&globj.lut_tex, &globj.background_tex, &globj.planes_tex, &globj.model_tex, &globj.out_tex})
+      h->release();
+    globj.pin_fbo.release();
+    globj.out_fbo.release();
+    globj.pin_depth.release();
+    globj.empty_vao.release();
+    globj.model_vao.release();
+    globj.model_pos_vbo.release();
+    globj.model_col_vbo.release();
   }
 
   void build_lut(const calib::CameraModel& hmd);
@@ -285,8 +290,8 @@ void Compositor::Impl::build_lut(const calib::CameraModel& hmd) {
     const double enc = l <= 0.0031308 ? 12.92 * l : 1.055 * std::pow(l, 1 / 2.4) - 0.055;
     linear_to_srgb[static_cast<std::size_t>(i)] = static_cast<std::uint8_t>(std::lround(std::clamp(enc, 0.0, 1.0) * 255));
   }
-  glGenTextures(1, &lut_tex);
-  glBindTexture(GL_TEXTURE_2D, lut_tex);
+  globj.lut_tex = gl::gen_texture();
+  glBindTexture(GL_TEXTURE_2D, globj.lut_tex.get());
   set_texture_params(GL_NEAREST);
   glPixelStorei(GL_UNPACK_ALIGNMENT, 4);
   glTexImage2D(GL_TEXTURE_2D, 0, GL_RG32F, width, height, 0, GL_RG, GL_FLOAT, lut.data());
@@ -294,51 +299,52 @@ void Compositor::Impl::build_lut(const calib::CameraModel& hmd) {
 }
 
 void Compositor::Impl::build_gl() {
-  scene_program = link(kSceneVs, kPlaneFs);
-  model_program = link(kSceneVs, kModelFs);
-  warp_program = link(kWarpVs, kWarpFs);
-  const auto make_target = [](GLuint* tex, GLenum internal, int w, int h, GLenum filter) {
-    glGenTextures(1, tex);
-    glBindTexture(GL_TEXTURE_2D, *tex);
+  GlObjects& g = globj;
+  g.scene_program = link(kSceneVs, kPlaneFs);
+  g.model_program = link(kSceneVs, kModelFs);
+  g.warp_program = link(kWarpVs, kWarpFs);
+  const auto make_target = [](gl::Texture& tex, GLenum internal, int w, int h, GLenum filter) {
+    tex = gl::gen_texture();
+    glBindTexture(GL_TEXTURE_2D, tex.get());
     set_texture_params(filter);
     glTexImage2D(GL_TEXTURE_2D, 0, static_cast<GLint>(internal), w, h, 0, GL_RGBA, GL_FLOAT, nullptr);
   };
   // 32-bit texels: alpha in 10 bits a channel (steps of 1/1023, a quarter of the 8-bit output's
   // step); the model's colour 8-bit sRGB-encoded (GL_FRAMEBUFFER_SRGB on its pass) so dark
   // shading does not band. Half-float targets cost llvmpipe twice the time to sample and read.
-  make_target(&planes_tex, GL_RGB10_A2, pin.width_px, pin.height_px, GL_LINEAR);
-  make_target(&model_tex, GL_SRGB8_ALPHA8, pin.width_px, pin.height_px, GL_LINEAR);
-  make_target(&out_tex, GL_RGBA8, width, height, GL_NEAREST);
-  glGenTextures(1, &background_tex);
-  glBindTexture(GL_TEXTURE_2D, background_tex);
+  make_target(g.planes_tex, GL_RGB10_A2, pin.width_px, pin.height_px, GL_LINEAR);
+  make_target(g.model_tex, GL_SRGB8_ALPHA8, pin.width_px, pin.height_px, GL_LINEAR);
+  make_target(g.out_tex, GL_RGBA8, width, height, GL_NEAREST);
+  g.background_tex = gl::gen_texture();
+  glBindTexture(GL_TEXTURE_2D, g.background_tex.get());
   set_texture_params(GL_NEAREST);
   // Allocated once; each frame replaces its texels (a new allocation per frame costs more).
   glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, width, height, 0, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
-  glGenRenderbuffers(1, &pin_depth);
-  glBindRenderbuffer(GL_RENDERBUFFER, pin_depth);
+  g.pin_depth = gl::gen_renderbuffer();
+  glBindRenderbuffer(GL_RENDERBUFFER, g.pin_depth.get());
   glRenderbufferStorage(GL_RENDERBUFFER, GL_DEPTH_COMPONENT32F, pin.width_px, pin.height_px);
-  glGenFramebuffers(1, &pin_fbo);
-  glBindFramebuffer(GL_FRAMEBUFFER, pin_fbo);
-  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, planes_tex, 0);
-  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT1, GL_TEXTURE_2D, model_tex, 0);
-  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, pin_depth);
+  g.pin_fbo = gl::gen_framebuffer();
+  glBindFramebuffer(GL_FRAMEBUFFER, g.pin_fbo.get());
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, g.planes_tex.get(), 0);
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT1, GL_TEXTURE_2D, g.model_tex.get(), 0);
+  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, g.pin_depth.get());
   if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
     throw Error("OpenGL: the pinhole framebuffer is incomplete");
-  glGenFramebuffers(1, &out_fbo);
-  glBindFramebuffer(GL_FRAMEBUFFER, out_fbo);
-  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, out_tex, 0);
+  g.out_fbo = gl::gen_framebuffer();
+  glBindFramebuffer(GL_FRAMEBUFFER, g.out_fbo.get());
+  glFramebufferTexture2D(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_TEXTURE_2D, g.out_tex.get(), 0);
   if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
     throw Error("OpenGL: the output framebuffer is incomplete");
   glBindFramebuffer(GL_FRAMEBUFFER, 0);
-  glGenVertexArrays(1, &empty_vao);
-  glGenVertexArrays(1, &model_vao);
-  glGenBuffers(1, &model_pos_vbo);
-  glGenBuffers(1, &model_col_vbo);
-  glBindVertexArray(model_vao);
-  glBindBuffer(GL_ARRAY_BUFFER, model_pos_vbo);
+  g.empty_vao = gl::gen_vertex_array();
+  g.model_vao = gl::gen_vertex_array();
+  g.model_pos_vbo = gl::gen_buffer();
+  g.model_col_vbo = gl::gen_buffer();
+  glBindVertexArray(g.model_vao.get());
+  glBindBuffer(GL_ARRAY_BUFFER, g.model_pos_vbo.get());
   glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 0, nullptr);
   glEnableVertexAttribArray(0);
-  glBindBuffer(GL_ARRAY_BUFFER, model_col_vbo);
+  glBindBuffer(GL_ARRAY_BUFFER, g.model_col_vbo.get());
   glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 0, nullptr);
   glEnableVertexAttribArray(1);
   glBindVertexArray(0);
@@ -450,10 +456,10 @@ void Compositor::set_model(const std::vector<Eigen::Vector3f>& positions) {
   std::vector<Eigen::Vector3f> p(positions);
   for (auto& v : p)
     if (!v.allFinite()) v.setZero();  // a NaN corner degenerates its triangle, not the frame
-  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_pos_vbo);
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->globj.model_pos_vbo.get());
   glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(p.size() * sizeof(Eigen::Vector3f)), p.data(), GL_STATIC_DRAW);
   std::vector<Eigen::Vector3f> zero(p.size(), Eigen::Vector3f::Zero());
-  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_col_vbo);
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->globj.model_col_vbo.get());
   glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(zero.size() * sizeof(Eigen::Vector3f)), zero.data(),
                GL_DYNAMIC_DRAW);
   impl_->model_vertices = static_cast<GLsizei>(p.size());
@@ -471,7 +477,7 @@ void Compositor::set_model_colours(const std::vector<Eigen::Vector3f>& colours) 
   std::vector<Eigen::Vector3f> c(colours.size());
   for (std::size_t k = 0; k < c.size(); ++k)
     c[k] = {clamp01(colours[k].x()), clamp01(colours[k].y()), clamp01(colours[k].z())};
-  glBindBuffer(GL_ARRAY_BUFFER, impl_->model_col_vbo);
+  glBindBuffer(GL_ARRAY_BUFFER, impl_->globj.model_col_vbo.get());
   glBufferSubData(GL_ARRAY_BUFFER, 0, static_cast<GLsizeiptr>(c.size() * sizeof(Eigen::Vector3f)), c.data());
   check_gl("the model colours upload");
   impl_->pending_upload_ms += ms_since(t0);
@@ -481,11 +487,6 @@ void Compositor::set_planes(const std::vector<ShadowPlane>& planes) {
   const IgnoreDriverLeaks ignore_driver_leaks;
   for (const auto& p : planes) p.validate();
   impl_->egl.make_current();
-  for (auto& p : impl_->planes) {
-    glDeleteVertexArrays(1, &p.vao);
-    glDeleteBuffers(1, &p.vbo);
-    glDeleteTextures(1, &p.tex);
-  }
   impl_->planes.clear();
   for (const auto& sp : planes) {
     Impl::Plane p;
@@ -501,10 +502,10 @@ void Compositor::set_planes(const std::vector<ShadowPlane>& planes) {
       for (int c = 0; c < 3; ++c) data.push_back(static_cast<float>(corner[k][c]));
       data.push_back(st[k][0]), data.push_back(st[k][1]), data.push_back(0);
     }
-    glGenVertexArrays(1, &p.vao);
-    glGenBuffers(1, &p.vbo);
-    glBindVertexArray(p.vao);
-    glBindBuffer(GL_ARRAY_BUFFER, p.vbo);
+    p.vao = gl::gen_vertex_array();
+    p.vbo = gl::gen_buffer();
+    glBindVertexArray(p.vao.get());
+    glBindBuffer(GL_ARRAY_BUFFER, p.vbo.get());
     glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(data.size() * sizeof(float)), data.data(), GL_STATIC_DRAW);
     glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float), nullptr);
     glEnableVertexAttribArray(0);
@@ -512,14 +513,14 @@ void Compositor::set_planes(const std::vector<ShadowPlane>& planes) {
                           reinterpret_cast<const void*>(3 * sizeof(float)));  // NOLINT: GL's offset
     glEnableVertexAttribArray(1);
     glBindVertexArray(0);
-    glGenTextures(1, &p.tex);
-    glBindTexture(GL_TEXTURE_2D, p.tex);
+    p.tex = gl::gen_texture();
+    glBindTexture(GL_TEXTURE_2D, p.tex.get());
     set_texture_params(GL_LINEAR);
     // alpha as the recombiner makes it (unorm16, PlaneImage): uploaded as is, no conversion.
     std::vector<std::uint16_t> zero(static_cast<std::size_t>(sp.columns()) * static_cast<std::size_t>(sp.rows()) * 3, 0);
     glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
     glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB16, sp.columns(), sp.rows(), 0, GL_RGB, GL_UNSIGNED_SHORT, zero.data());
-    impl_->planes.push_back(p);
+    impl_->planes.push_back(std::move(p));
   }
   check_gl("the planes' setup");
 }
@@ -536,7 +537,7 @@ void Compositor::set_plane_alpha(std::size_t j, const PlaneImage& alpha) {
                           std::to_string(sp.rows()) + " texels");
   impl_->egl.make_current();
   const auto t0 = Clock::now();
-  glBindTexture(GL_TEXTURE_2D, impl_->planes[j].tex);
+  glBindTexture(GL_TEXTURE_2D, impl_->planes[j].tex.get());
   glPixelStorei(GL_UNPACK_ALIGNMENT, 2);
   glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, sp.columns(), sp.rows(), GL_RGB, GL_UNSIGNED_SHORT, alpha.alpha_unorm16.data());
   check_gl("a plane's alpha upload");
@@ -561,7 +562,7 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   m.pending_upload_ms = 0;
   auto t0 = Clock::now();
   if (!m.cpu_warp) {
-    glBindTexture(GL_TEXTURE_2D, m.background_tex);
+    glBindTexture(GL_TEXTURE_2D, m.globj.background_tex.get());
     glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
     glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, m.width, m.height, GL_RGB, GL_UNSIGNED_BYTE, bg.rgb.data());
     check_gl("the background upload");
@@ -583,7 +584,7 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   const Eigen::Matrix4f M = (P * T_cam_enu).cast<float>();
 
   t0 = Clock::now();
-  glBindFramebuffer(GL_FRAMEBUFFER, m.pin_fbo);
+  glBindFramebuffer(GL_FRAMEBUFFER, m.globj.pin_fbo.get());
   glViewport(0, 0, p.width_px, p.height_px);
   glDisable(GL_CULL_FACE);
   glDisable(GL_BLEND);
@@ -595,13 +596,13 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   glDrawBuffers(1, &buffer);
   glClearBufferfv(GL_COLOR, 0, zero);
   glClear(GL_DEPTH_BUFFER_BIT);
-  glUseProgram(m.scene_program);
-  glUniformMatrix4fv(glGetUniformLocation(m.scene_program, "M"), 1, GL_FALSE, M.data());
-  glUniform1i(glGetUniformLocation(m.scene_program, "alpha"), 0);
+  glUseProgram(m.globj.scene_program.get());
+  glUniformMatrix4fv(glGetUniformLocation(m.globj.scene_program.get(), "M"), 1, GL_FALSE, M.data());
+  glUniform1i(glGetUniformLocation(m.globj.scene_program.get(), "alpha"), 0);
   glActiveTexture(GL_TEXTURE0);
   for (const auto& pl : m.planes) {
-    glBindTexture(GL_TEXTURE_2D, pl.tex);
-    glBindVertexArray(pl.vao);
+    glBindTexture(GL_TEXTURE_2D, pl.tex.get());
+    glBindVertexArray(pl.vao.get());
     glDrawArrays(GL_TRIANGLES, 0, 6);
   }
   buffer = GL_COLOR_ATTACHMENT1;
@@ -610,9 +611,9 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   glClear(GL_DEPTH_BUFFER_BIT);
   glEnable(GL_FRAMEBUFFER_SRGB);
   if (m.model_vertices > 0) {
-    glUseProgram(m.model_program);
-    glUniformMatrix4fv(glGetUniformLocation(m.model_program, "M"), 1, GL_FALSE, M.data());
-    glBindVertexArray(m.model_vao);
+    glUseProgram(m.globj.model_program.get());
+    glUniformMatrix4fv(glGetUniformLocation(m.globj.model_program.get(), "M"), 1, GL_FALSE, M.data());
+    glBindVertexArray(m.globj.model_vao.get());
     glDrawArrays(GL_TRIANGLES, 0, m.model_vertices);
   }
   glFinish();
@@ -642,21 +643,22 @@ RgbImage Compositor::render(const Eigen::Matrix4d& T_cam_enu, const RgbImage& bg
   }
 
   t0 = Clock::now();
-  glBindFramebuffer(GL_FRAMEBUFFER, m.out_fbo);
+  glBindFramebuffer(GL_FRAMEBUFFER, m.globj.out_fbo.get());
   buffer = GL_COLOR_ATTACHMENT0;
   glDrawBuffers(1, &buffer);
   glViewport(0, 0, m.width, m.height);
   glDisable(GL_DEPTH_TEST);
-  glUseProgram(m.warp_program);
-  const GLuint tex[4] = {m.lut_tex, m.background_tex, m.planes_tex, m.model_tex};
+  glUseProgram(m.globj.warp_program.get());
+  const GLuint tex[4] = {m.globj.lut_tex.get(), m.globj.background_tex.get(), m.globj.planes_tex.get(),
+                         m.globj.model_tex.get()};
   const char* names[4] = {"lut", "background", "planes", "model"};
   for (int k = 0; k < 4; ++k) {
     glActiveTexture(static_cast<GLenum>(GL_TEXTURE0 + k));
     glBindTexture(GL_TEXTURE_2D, tex[k]);
-    glUniform1i(glGetUniformLocation(m.warp_program, names[k]), k);
+    glUniform1i(glGetUniformLocation(m.globj.warp_program.get(), names[k]), k);
   }
-  glUniform1i(glGetUniformLocation(m.warp_program, "srgb"), m.options.srgb ? 1 : 0);
-  glBindVertexArray(m.empty_vao);
+  glUniform1i(glGetUniformLocation(m.globj.warp_program.get(), "srgb"), m.options.srgb ? 1 : 0);
+  glBindVertexArray(m.globj.empty_vao.get());
   glDrawArrays(GL_TRIANGLES, 0, 3);
   glFinish();
   check_gl("the warp");
