@@ -2,9 +2,6 @@
 #include "skyshade/calib/board.hpp"
 
 #include <apriltag.h>
-#include <tag16h5.h>
-#include <tag25h9.h>
-#include <tag36h11.h>
 
 #include <cmath>
 #include <cstdio>
@@ -17,6 +14,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
+#include "apriltag_family.hpp"
 #include "board_pattern.hpp"
 #include "skyshade/error.hpp"
 
@@ -27,20 +25,7 @@ using detail::AprilGridSteps;
 using detail::BoardPattern;
 using detail::TagBits;
 
-struct FamilyDeleter {
-  void (*destroy)(apriltag_family_t*);
-  void operator()(apriltag_family_t* f) const {
-    if (f) destroy(f);
-  }
-};
-using FamilyPtr = std::unique_ptr<apriltag_family_t, FamilyDeleter>;
-
-FamilyPtr make_family(const std::string& name) {
-  if (name == "tag36h11") return FamilyPtr(tag36h11_create(), FamilyDeleter{tag36h11_destroy});
-  if (name == "tag25h9") return FamilyPtr(tag25h9_create(), FamilyDeleter{tag25h9_destroy});
-  if (name == "tag16h5") return FamilyPtr(tag16h5_create(), FamilyDeleter{tag16h5_destroy});
-  throw InvalidArgument("unknown tag family '" + name + "' (known: tag36h11, tag25h9, tag16h5)");
-}
+using detail::AprilTagFamily;
 
 // apriltag_to_image's result: image_u8_destroy is not exported by Debian's 3.3 build, so free
 // the two allocations it made (struct and buffer) ourselves.
@@ -79,12 +64,12 @@ AprilGridSteps aprilgrid_steps(const BoardDefinition& board) {
 }
 
 int family_code_count(const std::string& family) {
-  FamilyPtr f = make_family(family);
+  const AprilTagFamily f(family);
   return static_cast<int>(f->ncodes);
 }
 
 TagBits apriltag_bits(const std::string& family, int id) {
-  FamilyPtr f = make_family(family);
+  const AprilTagFamily f(family);
   if (id < 0 || id >= static_cast<int>(f->ncodes))
     throw InvalidArgument("tag id " + std::to_string(id) + " is not in " + family + " (0.." +
                           std::to_string(f->ncodes - 1) + ")");

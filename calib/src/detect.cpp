@@ -2,9 +2,6 @@
 #include "skyshade/calib/detect.hpp"
 
 #include <apriltag.h>
-#include <tag16h5.h>
-#include <tag25h9.h>
-#include <tag36h11.h>
 
 #include <algorithm>
 #include <atomic>
@@ -22,6 +19,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "apriltag_family.hpp"
 #include "board_pattern.hpp"
 #include "skyshade/error.hpp"
 #include "tag_refine.hpp"
@@ -30,37 +28,13 @@ namespace skyshade::calib {
 namespace {
 
 // ---- RAII around libapriltag ----
-struct FamilyHandle {
-  apriltag_family_t* family = nullptr;
-  void (*destroy)(apriltag_family_t*) = nullptr;
-  explicit FamilyHandle(const std::string& name) {
-    if (name == "tag36h11") {
-      family = tag36h11_create();
-      destroy = tag36h11_destroy;
-    } else if (name == "tag25h9") {
-      family = tag25h9_create();
-      destroy = tag25h9_destroy;
-    } else if (name == "tag16h5") {
-      family = tag16h5_create();
-      destroy = tag16h5_destroy;
-    } else {
-      throw InvalidArgument("unknown tag family '" + name + "' (known: tag36h11, tag25h9, tag16h5)");
-    }
-  }
-  ~FamilyHandle() {
-    if (family) destroy(family);
-  }
-  FamilyHandle(const FamilyHandle&) = delete;
-  FamilyHandle& operator=(const FamilyHandle&) = delete;
-};
-
 class AprilTagDetector {
  public:
   AprilTagDetector(const std::string& family, const DetectOptions& o) : family_(family) {
     td_ = apriltag_detector_create();
     if (!td_) throw Error("apriltag_detector_create failed");
     // bits_corrected sizes AprilTag's decode table; 1 keeps it small (36h11 at 2 costs ~100 MB).
-    apriltag_detector_add_family_bits(td_, family_.family, std::max(0, std::min(o.max_hamming, 2)));
+    apriltag_detector_add_family_bits(td_, family_.get(), std::max(0, std::min(o.max_hamming, 2)));
     td_->quad_decimate = static_cast<float>(o.quad_decimate);
     td_->quad_sigma = static_cast<float>(o.quad_sigma);
     td_->nthreads = std::max(1, o.apriltag_threads);
@@ -75,10 +49,10 @@ class AprilTagDetector {
   AprilTagDetector& operator=(const AprilTagDetector&) = delete;
 
   apriltag_detector_t* get() const { return td_; }
-  int border_cells() const { return family_.family->width_at_border; }
+  int border_cells() const { return family_->width_at_border; }
 
  private:
-  FamilyHandle family_;
+  detail::AprilTagFamily family_;
   apriltag_detector_t* td_ = nullptr;
 };
 
