@@ -376,33 +376,33 @@ void CalibrateOptions::validate() const {
     throw InvalidArgument("calibrate: observed_pixel_uncertainty_px must be >= 0");
 }
 
-CalibrationResult calibrate(const std::vector<ViewCorners>& input, const CalibrateOptions& options_in,
-                            const CalibrateProgress& progress) {
-  const auto t_start = Clock::now();
-  options_in.validate();
-  CalibrationResult result;
-  result.options = options_in;
-  CalibrateOptions& options = result.options;
-  if (options.object_height_n == 0) options.object_height_n = options.object_width_n;
+namespace {
+
+void report(const CalibrateProgress& progress, const std::string& stage, double f) {
+  if (progress) progress(stage, f);
+}
+
+// The seed focal length when none was given: f = W / (4 tan(FOV/4)) for a stereographic lens.
+void seed_focal(CalibrateOptions& options, const mrcal_lensmodel_t& final_model) {
+  if (options.focal_px != 0) return;
+  double fov = options.seed_fov_deg;
+  if (fov == 0)
+    fov = is_splined(final_model) ? final_model.LENSMODEL_SPLINED_STEREOGRAPHIC__config.fov_x_deg
+                                  : 180.0;
+  options.focal_px = options.imager_width_px / (4.0 * std::tan(fov * kPi / 180.0 / 4.0));
+}
+
+// The stereographic seed camera: focal length and centre (pixels).
+struct SeedCamera {
+  double f = 0, cx = 0, cy = 0;
+};
+
+// Input checks: every present point finite and on the imager; grid sizes. Fills result.views
+// (image, npoints; reason for views without a board).
+void check_input(const std::vector<ViewCorners>& input, const CalibrateOptions& options,
+                 CalibrationResult& result) {
   const int W = options.object_width_n, H = options.object_height_n;
   const int per_view = W * H;
-  const mrcal_lensmodel_t final_model = detail::parse_lensmodel(options.lensmodel);
-  auto report = [&](const std::string& stage, double f) {
-    if (progress) progress(stage, f);
-  };
-
-  // Seed focal: f = W / (4 tan(FOV/4)) for a stereographic lens.
-  if (options.focal_px == 0) {
-    double fov = options.seed_fov_deg;
-    if (fov == 0)
-      fov = is_splined(final_model) ? final_model.LENSMODEL_SPLINED_STEREOGRAPHIC__config.fov_x_deg
-                                    : 180.0;
-    options.focal_px = options.imager_width_px / (4.0 * std::tan(fov * kPi / 180.0 / 4.0));
-  }
-  const double f0 = options.focal_px;
-  const double cx0 = (options.imager_width_px - 1) / 2.0, cy0 = (options.imager_height_px - 1) / 2.0;
-
-  // ---- Input checks: every present point finite and on the imager; grid sizes.
   result.views.resize(input.size());
   for (std::size_t v = 0; v < input.size(); ++v) {
     result.views[v].image = input[v].image;
@@ -433,9 +433,36 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
       if (p.z() > 0) ++result.views[v].npoints;
     }
   }
+}
 
-  // ---- Per-view seeds: rays through the stereographic seed, board pose by homography.
-  report("seed", 0.0);
+// The reason view v duplicates an earlier one (same image name, or identical corners under
+// another name), or "" when it does not. Duplicates would count the same evidence twice and
+// shrink the uncertainty falsely.
+std::string duplicate_reason(const std::vector<ViewCorners>& input, const CalibrationResult& result,
+                             std::size_t v, std::map<std::string, std::size_t>& seen_names) {
+  auto [it, inserted] = seen_names.emplace(input[v].image, v);
+  if (!inserted) return "duplicate of view " + std::to_string(it->second) + " (same image name)";
+  for (std::size_t u = 0; u < v; ++u) {
+    if (!result.views[u].reason.empty() || input[u].points != input[v].points) continue;
+    return "duplicate of view " + std::to_string(u) + " ('" + input[u].image + "': identical corners)";
+  }
+  return "";
+}
+
+double median_of_finite(std::vector<double> a) {
+  a.erase(std::remove_if(a.begin(), a.end(), [](double x) { return !std::isfinite(x); }), a.end());
+  if (a.empty()) return kNaN;
+  std::nth_element(a.begin(), a.begin() + static_cast<long>(a.size() / 2), a.end());
+  return a[a.size() / 2];
+}
+
+// Per-view seeds: rays through the stereographic seed, board pose by homography. Marks the views
+// that cannot be used (too few points, duplicates, degenerate, seen from behind) with a reason;
+// throws when the board fits much better with width and height swapped.
+std::vector<SeedPose> seed_views(const std::vector<ViewCorners>& input, const CalibrateOptions& options,
+                                 const SeedCamera& seed, CalibrationResult& result) {
+  const int W = options.object_width_n, H = options.object_height_n;
+  const int per_view = W * H;
   const auto board0 = calibration_object_points(W, H, options.object_spacing_m);
   std::vector<Eigen::Vector2d> board_xy(per_view);
   for (int i = 0; i < per_view; ++i) board_xy[i] = board0[i].head<2>();
@@ -456,27 +483,14 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
                   std::to_string(options.min_points_per_view) + ")";
       continue;
     }
-    // Duplicates: the same image twice, or the same corners under another name, would count the
-    // same evidence twice and shrink the uncertainty falsely.
-    auto [it, inserted] = seen_names.emplace(input[v].image, v);
-    if (!inserted) {
-      vr.reason = "duplicate of view " + std::to_string(it->second) + " (same image name)";
-      continue;
-    }
-    bool duplicate = false;
-    for (std::size_t u = 0; u < v && !duplicate; ++u) {
-      if (!result.views[u].reason.empty() || input[u].points != input[v].points) continue;
-      vr.reason = "duplicate of view " + std::to_string(u) + " ('" + input[u].image +
-                  "': identical corners)";
-      duplicate = true;
-    }
-    if (duplicate) continue;
+    vr.reason = duplicate_reason(input, result, v, seen_names);
+    if (!vr.reason.empty()) continue;
     std::vector<Eigen::Vector2d> obj, obj_sw;
     std::vector<Eigen::Vector3d> rays;
     for (int i = 0; i < per_view; ++i) {
       const auto& p = input[v].points[i];
       if (p.z() <= 0) continue;
-      rays.push_back(unproject_stereographic(p.head<2>(), f0, cx0, cy0));
+      rays.push_back(unproject_stereographic(p.head<2>(), seed.f, seed.cx, seed.cy));
       obj.push_back(board_xy[i]);
       obj_sw.push_back(board_xy_swapped[i]);
     }
@@ -496,13 +510,7 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
     }
   }
   if (!seed_res.empty()) {
-    auto median = [](std::vector<double> a) {
-      a.erase(std::remove_if(a.begin(), a.end(), [](double x) { return !std::isfinite(x); }), a.end());
-      if (a.empty()) return kNaN;
-      std::nth_element(a.begin(), a.begin() + static_cast<long>(a.size() / 2), a.end());
-      return a[a.size() / 2];
-    };
-    const double m = median(seed_res), ms = median(seed_res_swapped);
+    const double m = median_of_finite(seed_res), ms = median_of_finite(seed_res_swapped);
     if (std::isfinite(ms) && ms * 5 < m)
       throw InvalidArgument("calibrate: the board looks like " + std::to_string(H) + " x " +
                             std::to_string(W) + ", not " + std::to_string(W) + " x " +
@@ -510,18 +518,24 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
                             fmt(m * 180 / kPi) + " deg as given, " + fmt(ms * 180 / kPi) +
                             " deg swapped");
   }
+  return seeds;
+}
 
+// The stereographic problem over the usable views, seeded from their poses. frame_view[f] is the
+// view of frame f. Marks the used views, notes the dropped ones; throws with too few views.
+MrcalProblem build_problem(const std::vector<ViewCorners>& input, const CalibrateOptions& options,
+                           const SeedCamera& seed, const std::vector<SeedPose>& seeds,
+                           CalibrationResult& result, std::vector<int>& frame_view) {
   MrcalProblem p;
   p.lensmodel = detail::parse_lensmodel("LENSMODEL_STEREOGRAPHIC");
-  p.intrinsics = {f0, f0, cx0, cy0};
+  p.intrinsics = {seed.f, seed.f, seed.cx, seed.cy};
   p.imagersize[0] = options.imager_width_px;
   p.imagersize[1] = options.imager_height_px;
-  p.width_n = W;
-  p.height_n = H;
+  p.width_n = options.object_width_n;
+  p.height_n = options.object_height_n;
   p.spacing_m = options.object_spacing_m;
   p.constants.point_min_range = 1e-3;
   p.constants.point_max_range = 1e12;
-  std::vector<int> frame_view;
   for (std::size_t v = 0; v < input.size(); ++v) {
     if (!result.views[v].reason.empty()) continue;
     result.views[v].used = true;
@@ -555,53 +569,65 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
                           " usable views of the board (of " + std::to_string(input.size()) +
                           " given); need at least " + std::to_string(options.min_views) +
                           ". Capture more views at several distances and tilts.");
+  return p;
+}
 
-  // One stage: mrcal_optimize, or (own_solver) skyshade's LM with sel's outlier rejection done by
-  // it. False when the own solver failed or did not converge (the problem is recorded).
-  auto run_stage = [&](const std::string& name, mrcal_problem_selections_t sel, double fraction,
-                       bool own_solver = false) {
-    report(name, fraction);
-    const auto t0 = Clock::now();
-    StageResult s;
-    s.name = name;
-    bool ok = true;
-    if (!own_solver) {
-      p.selections = sel;
-      const mrcal_stats_t stats = optimize(p, nullptr, options.verbose_solver);
-      s.rms_px = stats.rms_reproj_error__pixels;
-      s.noutliers = stats.Noutliers;
-    } else {
-      detail::LmOptions lo;
-      lo.outlier_rejection = sel.do_apply_outlier_rejection;
-      lo.verbose = options.verbose_solver;
-      lo.max_iterations = options.max_solver_iterations;
-      sel.do_apply_outlier_rejection = false;  // LM marks the outliers in the pool itself
-      p.selections = sel;
-      const detail::LmStats ls = detail::solve_lm(p, lo);
-      s.solver = "skyshade";
-      s.rms_px = ls.rms_px;
-      s.noutliers = ls.noutliers;
-      s.iterations = ls.iterations;
-      s.passes = ls.passes;
-      if (!ls.ok) {
-        result.problems.push_back("the final solve failed: " + ls.failure);
-        ok = false;
-      } else if (!ls.converged) {
-        result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
-                                  " steps per pass (" + std::to_string(ls.passes) +
-                                  " passes): the model is the last state reached; check the views and the lens model");
-        ok = false;
-      }
+// One stage: mrcal_optimize, or (own_solver) skyshade's LM with sel's outlier rejection done by
+// it. Appends a StageResult; false when the own solver failed or did not converge (the problem is
+// recorded).
+bool run_stage(MrcalProblem& p, const CalibrateOptions& options, const CalibrateProgress& progress,
+               CalibrationResult& result, const std::string& name, mrcal_problem_selections_t sel,
+               double fraction, bool own_solver = false) {
+  report(progress, name, fraction);
+  const auto t0 = Clock::now();
+  StageResult s;
+  s.name = name;
+  bool ok = true;
+  if (!own_solver) {
+    p.selections = sel;
+    const mrcal_stats_t stats = optimize(p, nullptr, options.verbose_solver);
+    s.rms_px = stats.rms_reproj_error__pixels;
+    s.noutliers = stats.Noutliers;
+  } else {
+    detail::LmOptions lo;
+    lo.outlier_rejection = sel.do_apply_outlier_rejection;
+    lo.verbose = options.verbose_solver;
+    lo.max_iterations = options.max_solver_iterations;
+    sel.do_apply_outlier_rejection = false;  // LM marks the outliers in the pool itself
+    p.selections = sel;
+    const detail::LmStats ls = detail::solve_lm(p, lo);
+    s.solver = "skyshade";
+    s.rms_px = ls.rms_px;
+    s.noutliers = ls.noutliers;
+    s.iterations = ls.iterations;
+    s.passes = ls.passes;
+    if (!ls.ok) {
+      result.problems.push_back("the final solve failed: " + ls.failure);
+      ok = false;
+    } else if (!ls.converged) {
+      result.problems.push_back("the final solve did not converge in " + std::to_string(options.max_solver_iterations) +
+                                " steps per pass (" + std::to_string(ls.passes) +
+                                " passes): the model is the last state reached; check the views and the lens model");
+      ok = false;
     }
-    s.lensmodel = detail::lensmodel_name(p.lensmodel);
-    s.wall_s = seconds_since(t0);
-    result.stages.push_back(s);
-    return ok;
+  }
+  s.lensmodel = detail::lensmodel_name(p.lensmodel);
+  s.wall_s = seconds_since(t0);
+  result.stages.push_back(s);
+  return ok;
+}
+
+// The chain of solves: geometry, the stereographic core, a lean intermediate model, the final one.
+void solve(MrcalProblem& p, const CalibrateOptions& options, const mrcal_lensmodel_t& final_model,
+           const CalibrateProgress& progress, CalibrationResult& result) {
+  const auto stage = [&](const std::string& name, mrcal_problem_selections_t sel, double fraction,
+                         bool own_solver = false) {
+    return run_stage(p, options, progress, result, name, sel, fraction, own_solver);
   };
   const bool reg = options.regularization;
   // Geometry first (frames only), then the stereographic core with them.
-  run_stage("geometry", selections(false, false, true, false, false, false), 0.05);
-  run_stage("stereographic core", selections(true, false, true, false, reg, false), 0.15);
+  stage("geometry", selections(false, false, true, false, false, false), 0.05);
+  stage("stereographic core", selections(true, false, true, false, reg, false), 0.15);
 
   // The lean intermediate model, then the final one seeded from it.
   std::vector<std::string> chain;
@@ -616,7 +642,7 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
     const bool last = c + 1 == chain.size();
     const bool has_distortions = mrcal_lensmodel_num_params(&next) > 4;
     if (!last) {
-      run_stage(chain[c], selections(true, has_distortions, true, false, reg, false), 0.3);
+      stage(chain[c], selections(true, has_distortions, true, false, reg, false), 0.3);
     }
   }
   // Final: everything, with the board warp and outlier rejection. A splined model is solved twice:
@@ -625,22 +651,25 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
   // there. The second is a superset model: on the same inliers it fits at least as well, and on
   // sparse views it is far closer to the truth (bench_calibrate's table: 0.39 against 1.0-1.6 px
   // median with the core held, whose error the regularized knots cannot take up).
-  {
-    const bool has_distortions = mrcal_lensmodel_num_params(&p.lensmodel) > 4;
-    const bool splined = p.lensmodel.type == MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC;
-    std::vector<std::pair<std::string, bool>> finals;  // name, core free
-    if (splined) finals.emplace_back("final " + final_name + " (core held)", false);
-    finals.emplace_back("final " + final_name, true);
-    for (std::size_t k = 0; k < finals.size(); ++k) {
-      const auto& [name, core] = finals[k];
-      if (!run_stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
-                     0.5 + 0.2 * static_cast<double>(k), options.solver == CalibrateSolver::kSkyshade))
-        break;
-    }
+  const bool has_distortions = mrcal_lensmodel_num_params(&p.lensmodel) > 4;
+  const bool splined = p.lensmodel.type == MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC;
+  std::vector<std::pair<std::string, bool>> finals;  // name, core free
+  if (splined) finals.emplace_back("final " + final_name + " (core held)", false);
+  finals.emplace_back("final " + final_name, true);
+  for (std::size_t k = 0; k < finals.size(); ++k) {
+    const auto& [name, core] = finals[k];
+    if (!stage(name, selections(core, has_distortions, true, options.optimize_warp, reg, options.outlier_rejection),
+               0.5 + 0.2 * static_cast<double>(k), options.solver == CalibrateSolver::kSkyshade))
+      break;
   }
+}
 
-  // ---- Results.
-  report("results", 0.9);
+// Per-view poses, ranges, tilts and residuals of the solved problem, and the totals. False when
+// any intrinsic or residual is not finite.
+bool collect_results(const std::vector<ViewCorners>& input, const MrcalProblem& p,
+                     const std::vector<int>& frame_view, CalibrationResult& result) {
+  const int W = p.width_n, H = p.height_n;
+  const int per_view = W * H;
   const Reprojection rep = reproject(p);
   result.rms_px = weighted_rms(p, rep);
   result.calobject_warp_m = {p.warp.x2, p.warp.y2};
@@ -690,8 +719,93 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
     }
     vr.rms_px = n ? std::sqrt(sum / (2.0 * n)) : kNaN;
   }
+  return finite;
+}
 
-  // ---- Quality gate and diagnoses.
+// A lens model too lean for the lens fits the centre and "rejects" the edge: a low RMS over
+// the inliers with the misfit hidden in the outliers. Outliers of noise or bad corners fall
+// anywhere; these pile up far from the centre.
+void diagnose_edge_outliers(const CalibrateOptions& options, const MrcalProblem& p,
+                            CalibrationResult& result) {
+  const double cx = (options.imager_width_px - 1) / 2.0, cy = (options.imager_height_px - 1) / 2.0;
+  std::vector<std::pair<double, const PointResidual*>> by_radius;
+  for (const auto& pr : result.residuals) by_radius.push_back({std::hypot(pr.x_px - cx, pr.y_px - cy), &pr});
+  std::sort(by_radius.begin(), by_radius.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  // The outermost 10 % of the points against the inner half: rejection rate and inlier RMS.
+  const std::size_t n = by_radius.size(), outer_begin = n - n / 10, inner_end = n / 2;
+  const auto band = [&](std::size_t b, std::size_t e, int& rejected, double& rms) {
+    double sum = 0;
+    int inliers = 0;
+    rejected = 0;
+    for (std::size_t k = b; k < e; ++k) {
+      const PointResidual& pr = *by_radius[k].second;
+      if (pr.outlier) {
+        ++rejected;
+      } else {
+        sum += pr.dx_px * pr.dx_px + pr.dy_px * pr.dy_px;
+        ++inliers;
+      }
+    }
+    rms = inliers ? std::sqrt(sum / (2.0 * inliers)) : 0;
+  };
+  int outer_out = 0, inner_out = 0;
+  double outer_rms = 0, inner_rms = 0;
+  band(outer_begin, n, outer_out, outer_rms);
+  band(0, inner_end, inner_out, inner_rms);
+  const std::size_t outer = n - outer_begin, inner = inner_end;
+  const double f_outer = outer ? double(outer_out) / double(outer) : 0, f_inner = inner ? double(inner_out) / double(inner) : 0;
+  if (outer >= 50 && f_outer >= options.max_edge_outlier_fraction && f_outer >= 5 * f_inner)
+    result.problems.push_back(
+        std::to_string(outer_out) + " of the outermost " + std::to_string(outer) + " points (" + fmt(100 * f_outer) +
+        " %) were rejected as outliers against " + fmt(100 * f_inner) + " % of the inner half: " +
+        detail::lensmodel_name(p.lensmodel) +
+        " cannot fit the edge of this lens (the misfit is hidden in the outliers); use a richer model, "
+        "e.g. LENSMODEL_SPLINED_STEREOGRAPHIC for a fisheye");
+}
+
+// Notes on the views' geometry (all frontal, all at one distance) and on views much worse than
+// the rest.
+void diagnose_views(const MrcalProblem& p, CalibrationResult& result) {
+  double tilt_max = 0, rmin = std::numeric_limits<double>::infinity(), rmax = 0;
+  for (const auto& vr : result.views) {
+    if (!vr.used) continue;
+    tilt_max = std::max(tilt_max, vr.tilt_deg);
+    rmin = std::min(rmin, vr.range_m);
+    rmax = std::max(rmax, vr.range_m);
+  }
+  if (tilt_max < 15)
+    result.notes.push_back("all views are nearly frontal (largest tilt " + fmt(tilt_max) +
+                           " deg): focal length and distance are confounded; tilt the board "
+                           "30-45 deg in some views");
+  if (rmax < 1.2 * rmin)
+    result.notes.push_back("every view is at about the same distance (" + fmt(rmin) + " to " +
+                           fmt(rmax) + " m): capture some views nearer and farther");
+  result.notes.push_back("board distances " + fmt(rmin) + " to " + fmt(rmax) +
+                         " m follow from the given spacing " + fmt(p.spacing_m) +
+                         " m (one camera cannot check the spacing: if the board was not that far, "
+                         "the spacing is wrong)");
+  // Views much worse than the rest.
+  std::vector<double> rms;
+  for (const auto& vr : result.views)
+    if (vr.used && std::isfinite(vr.rms_px)) rms.push_back(vr.rms_px);
+  if (rms.empty()) return;
+  std::nth_element(rms.begin(), rms.begin() + static_cast<long>(rms.size() / 2), rms.end());
+  const double med = rms[rms.size() / 2];
+  for (std::size_t v = 0; v < result.views.size(); ++v) {
+    const auto& vr = result.views[v];
+    if (vr.used && (vr.rms_px > 3 * med && vr.rms_px > 0.5))
+      result.notes.push_back("view " + std::to_string(v) + " ('" + vr.image + "') is an outlier: RMS " +
+                             fmt(vr.rms_px) + " px against a median of " + fmt(med) + " px");
+    if (vr.used && vr.npoints > 0 && vr.noutliers * 2 > vr.npoints)
+      result.notes.push_back("view " + std::to_string(v) + " ('" + vr.image + "'): " +
+                             std::to_string(vr.noutliers) + " of " + std::to_string(vr.npoints) +
+                             " points rejected");
+  }
+}
+
+// Quality gate and diagnoses: problems (not finite, RMS, outliers, edge misfit) and notes.
+void diagnose(const CalibrateOptions& options, const MrcalProblem& p, bool finite,
+              CalibrationResult& result) {
   if (!finite) result.problems.push_back("the solve produced non-finite values (diverged)");
   if (!(result.rms_px <= options.max_rms_px))
     result.problems.push_back("RMS reprojection error " + fmt(result.rms_px) + " px exceeds " +
@@ -703,90 +817,42 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
   if (outlier_fraction > options.max_outlier_fraction)
     result.problems.push_back(fmt(100 * outlier_fraction) + " % of the points were rejected as "
                               "outliers (more than " + fmt(100 * options.max_outlier_fraction) + " %)");
-  {
-    // A lens model too lean for the lens fits the centre and "rejects" the edge: a low RMS over
-    // the inliers with the misfit hidden in the outliers. Outliers of noise or bad corners fall
-    // anywhere; these pile up far from the centre.
-    const double cx = (options.imager_width_px - 1) / 2.0, cy = (options.imager_height_px - 1) / 2.0;
-    std::vector<std::pair<double, const PointResidual*>> by_radius;
-    for (const auto& pr : result.residuals) by_radius.push_back({std::hypot(pr.x_px - cx, pr.y_px - cy), &pr});
-    std::sort(by_radius.begin(), by_radius.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
-    // The outermost 10 % of the points against the inner half: rejection rate and inlier RMS.
-    const std::size_t n = by_radius.size(), outer_begin = n - n / 10, inner_end = n / 2;
-    const auto band = [&](std::size_t b, std::size_t e, int& rejected, double& rms) {
-      double sum = 0;
-      int inliers = 0;
-      rejected = 0;
-      for (std::size_t k = b; k < e; ++k) {
-        const PointResidual& pr = *by_radius[k].second;
-        if (pr.outlier) {
-          ++rejected;
-        } else {
-          sum += pr.dx_px * pr.dx_px + pr.dy_px * pr.dy_px;
-          ++inliers;
-        }
-      }
-      rms = inliers ? std::sqrt(sum / (2.0 * inliers)) : 0;
-    };
-    int outer_out = 0, inner_out = 0;
-    double outer_rms = 0, inner_rms = 0;
-    band(outer_begin, n, outer_out, outer_rms);
-    band(0, inner_end, inner_out, inner_rms);
-    const std::size_t outer = n - outer_begin, inner = inner_end;
-    const double f_outer = outer ? double(outer_out) / double(outer) : 0, f_inner = inner ? double(inner_out) / double(inner) : 0;
-    if (outer >= 50 && f_outer >= options.max_edge_outlier_fraction && f_outer >= 5 * f_inner)
-      result.problems.push_back(
-          std::to_string(outer_out) + " of the outermost " + std::to_string(outer) + " points (" + fmt(100 * f_outer) +
-          " %) were rejected as outliers against " + fmt(100 * f_inner) + " % of the inner half: " +
-          detail::lensmodel_name(p.lensmodel) +
-          " cannot fit the edge of this lens (the misfit is hidden in the outliers); use a richer model, "
-          "e.g. LENSMODEL_SPLINED_STEREOGRAPHIC for a fisheye");
-  }
-  {
-    double tilt_max = 0, rmin = std::numeric_limits<double>::infinity(), rmax = 0;
-    for (const auto& vr : result.views) {
-      if (!vr.used) continue;
-      tilt_max = std::max(tilt_max, vr.tilt_deg);
-      rmin = std::min(rmin, vr.range_m);
-      rmax = std::max(rmax, vr.range_m);
-    }
-    if (tilt_max < 15)
-      result.notes.push_back("all views are nearly frontal (largest tilt " + fmt(tilt_max) +
-                             " deg): focal length and distance are confounded; tilt the board "
-                             "30-45 deg in some views");
-    if (rmax < 1.2 * rmin)
-      result.notes.push_back("every view is at about the same distance (" + fmt(rmin) + " to " +
-                             fmt(rmax) + " m): capture some views nearer and farther");
-    result.notes.push_back("board distances " + fmt(rmin) + " to " + fmt(rmax) +
-                           " m follow from the given spacing " + fmt(p.spacing_m) +
-                           " m (one camera cannot check the spacing: if the board was not that far, "
-                           "the spacing is wrong)");
-    // Views much worse than the rest.
-    std::vector<double> rms;
-    for (const auto& vr : result.views)
-      if (vr.used && std::isfinite(vr.rms_px)) rms.push_back(vr.rms_px);
-    if (!rms.empty()) {
-      std::nth_element(rms.begin(), rms.begin() + static_cast<long>(rms.size() / 2), rms.end());
-      const double med = rms[rms.size() / 2];
-      for (std::size_t v = 0; v < result.views.size(); ++v) {
-        const auto& vr = result.views[v];
-        if (vr.used && (vr.rms_px > 3 * med && vr.rms_px > 0.5))
-          result.notes.push_back("view " + std::to_string(v) + " ('" + vr.image + "') is an outlier: RMS " +
-                                 fmt(vr.rms_px) + " px against a median of " + fmt(med) + " px");
-        if (vr.used && vr.npoints > 0 && vr.noutliers * 2 > vr.npoints)
-          result.notes.push_back("view " + std::to_string(v) + " ('" + vr.image + "'): " +
-                                 std::to_string(vr.noutliers) + " of " + std::to_string(vr.npoints) +
-                                 " points rejected");
-      }
-    }
-  }
+  diagnose_edge_outliers(options, p, result);
+  diagnose_views(p, result);
+}
+
+}  // namespace
+
+CalibrationResult calibrate(const std::vector<ViewCorners>& input, const CalibrateOptions& options_in,
+                            const CalibrateProgress& progress) {
+  const auto t_start = Clock::now();
+  options_in.validate();
+  CalibrationResult result;
+  result.options = options_in;
+  CalibrateOptions& options = result.options;
+  if (options.object_height_n == 0) options.object_height_n = options.object_width_n;
+  const mrcal_lensmodel_t final_model = detail::parse_lensmodel(options.lensmodel);
+  seed_focal(options, final_model);
+  const SeedCamera seed{options.focal_px, (options.imager_width_px - 1) / 2.0,
+                        (options.imager_height_px - 1) / 2.0};
+
+  check_input(input, options, result);
+  report(progress, "seed", 0.0);
+  const std::vector<SeedPose> seeds = seed_views(input, options, seed, result);
+  std::vector<int> frame_view;
+  MrcalProblem p = build_problem(input, options, seed, seeds, result, frame_view);
+  solve(p, options, final_model, progress, result);
+
+  report(progress, "results", 0.9);
+  const bool finite = collect_results(input, p, frame_view, result);
+  diagnose(options, p, finite, result);
 
   result.model = CameraModel::from_parameters(detail::lensmodel_name(p.lensmodel), p.intrinsics,
                                               options.imager_width_px, options.imager_height_px);
   result.ok = result.problems.empty();
 
   if (options.compute_uncertainty && finite) {
-    report("uncertainty", 0.95);
+    report(progress, "uncertainty", 0.95);
     const double sigma = options.observed_pixel_uncertainty_px > 0
                              ? options.observed_pixel_uncertainty_px
                              : result.rms_px;  // per coordinate
@@ -795,7 +861,7 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
   } else {
     result.uncertainty.failure = finite ? "not requested" : "solve not finite";
   }
-  report("done", 1.0);
+  report(progress, "done", 1.0);
   result.wall_s = seconds_since(t_start);
   return result;
 }
