@@ -373,30 +373,26 @@ std::set<std::string> session_flags(std::initializer_list<const char*> extra) {
   return o;
 }
 
-int run_session_loop(const Args& args, SessionFeed& feed) {
-  const std::string dir = feed.data_dir;
-  const std::filesystem::path out = args.required("out");
-  const auto t_total = std::chrono::steady_clock::now();
+namespace {
 
-  std::string model_path;
-  if (auto m = args.value("sky-model")) {
-    model_path = *m;
-  } else if (auto site = args.value("site")) {
-    model_path = calib::load_site_file(*site).sky_camera_model;
-    if (model_path.empty()) throw InvalidArgument(*site + ": the site file names no sky camera model");
-  } else {
-    throw UsageError("give the sky camera's model: --sky-model FILE or --site SITE.json");
+// The sky camera's model path: --sky-model, else the site file's.
+std::string sky_model_path(const Args& args) {
+  if (auto m = args.value("sky-model")) return *m;
+  if (auto site = args.value("site")) {
+    std::string path = calib::load_site_file(*site).sky_camera_model;
+    if (path.empty()) throw InvalidArgument(*site + ": the site file names no sky camera model");
+    return path;
   }
-  const calib::CameraModel model = calib::CameraModel::load(model_path);
-  // The sky camera's orientation (from `skyshade register`); default: looking straight up.
-  const Eigen::Matrix3d R_enu_cam = args.value("R-enu-cam") ? parse_rotation(*args.value("R-enu-cam")) : Eigen::Matrix3d::Identity();
+  throw UsageError("give the sky camera's model: --sky-model FILE or --site SITE.json");
+}
+
+luminance::RadiometricModel load_radiometry(const Args& args, const std::string& dir) {
   if (!args.value("radiometry") && dir.empty()) throw UsageError("give the sky camera's radiometric model: --radiometry FILE");
   const std::string radiometry_path = args.value("radiometry").value_or(dir + "/radiometry.json");
-  luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
-  const runtime::BasisStore basis = runtime::BasisStore::open(args.required("basis"));
+  return luminance::RadiometricModel::load(radiometry_path);
+}
 
-  const bool hmd_half = feed.hmd_half;
-  const std::size_t bracket_size = feed.bracket_size;
+runtime::SessionOptions session_options(const Args& args) {
   runtime::SessionOptions so;
   // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
   so.sky_table.stride_px = args.value("stride").value_or("auto") == "auto"
@@ -405,410 +401,52 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
   so.measure.threads = static_cast<int>(args.number_or("threads", 1));
   so.sky_unchanged_relative = args.number_or("unchanged", so.sky_unchanged_relative);
   so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s);
-  const bool no_skip = args.flag("no-skip");  // the naive loop: every bracket recombined, every plane
-  if (no_skip) so.sky_unchanged_relative = so.sun_unchanged_relative = so.sun_unchanged_deg = 0;
-  const auto truth = read_truth(args.value("truth").value_or(dir.empty() ? std::string() : dir + "/truth.jsonl"));
+  if (args.flag("no-skip")) so.sky_unchanged_relative = so.sun_unchanged_relative = so.sun_unchanged_deg = 0;
+  return so;
+}
 
-  std::error_code ec;
-  std::filesystem::create_directories(out, ec);
-  if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
-  std::ofstream frames_out(out / "frames.jsonl");
-  if (!frames_out) throw IoError("cannot write '" + (out / "frames.jsonl").string() + "'");
+// Per HMD stage over the composited frames (ms).
+struct StageStats {
+  double mean = 0, p95 = 0, max = 0;
+};
 
-  // The HMD half: scene, site survey, lens, compositor.
-  std::optional<runtime::HmdView> view;
-  std::optional<runtime::Scene> scene;
-  std::map<std::uint64_t, HmdTruth> hmd_truth, pose_stream;
-  std::ofstream hmd_out;
-  const std::filesystem::path frames_dir = out / "frames";
-  const bool write_frames = !args.flag("no-frames");
-  const double budget_ms = args.number_or("budget-ms", 33);
-  if (hmd_half) {
-    if (!args.value("site")) throw UsageError("--scene needs --site SITE.json (the surveyed tags)");
-    const calib::SiteFile site = calib::load_site_file(*args.value("site"));
-    std::string hmd_model_path = args.value("hmd-model").value_or(site.hmd_camera_model);
-    if (hmd_model_path.empty()) throw InvalidArgument(*args.value("site") + ": the site file names no HMD camera model; give --hmd-model");
-    const calib::CameraModel hmd_model = calib::CameraModel::load(hmd_model_path);
-    scene.emplace(runtime::read_scene(*args.value("scene")));
-    std::vector<runtime::ShadowPlane> planes;
-    for (std::size_t j = 0; j < basis.planes(); ++j) planes.push_back(basis.plane(j).plane);
-    runtime::HmdViewOptions vo;
-    vo.albedo = args.number_or("albedo", vo.albedo);
-    vo.compositor.supersample = args.number_or("supersample", vo.compositor.supersample);
-    view.emplace(hmd_model, *scene, planes, calib::surveyed_corners(site), vo);
-    if (!dir.empty()) hmd_truth = read_hmd_truth(dir + "/hmd_truth.jsonl");
-    if (const auto p = args.value("poses")) {
-      // An external pose stream (tracker, motion capture): T_enu_hmd per HMD frame sequence.
-      if (!std::filesystem::exists(*p)) throw IoError("cannot open pose stream '" + *p + "'");
-      pose_stream = read_hmd_truth(*p);
-      if (pose_stream.empty()) throw InvalidArgument("pose stream '" + *p + "' holds no poses");
-    }
-    hmd_out.open(out / "hmd.jsonl");
-    if (!hmd_out) throw IoError("cannot write '" + (out / "hmd.jsonl").string() + "'");
-    if (write_frames) {
-      std::filesystem::create_directories(frames_dir, ec);
-      if (ec) throw IoError("cannot create '" + frames_dir.string() + "': " + ec.message());
-    }
-  }
-  std::vector<HmdFrameRecord> hmd_frames;
-  std::uint64_t hmd_pose_lost = 0, hmd_no_sky = 0, hmd_refused = 0, hmd_planes_skipped = 0, hmd_planes_total = 0;
-  std::uint64_t hmd_shaded = 0;
-  double pending_ms_sky = 0, pending_ms_recombine = 0;  // sky work since the last HMD frame
-  double worst_pose_m = 0, worst_pose_deg = 0;
-  std::optional<Eigen::Isometry3d> last_pose;
-  std::int64_t last_sky_wall_ns = 0;  // the last bracket measured (held skies keep the older one)
-  std::uint64_t hmd_sky_stale = 0;
-  std::uint64_t shaded_sky_version = 0;
-  std::vector<std::uint64_t> uploaded_version;
+template <class Get>
+StageStats stage_stats(const std::vector<HmdFrameRecord>& hmd_frames, Get get) {
+  std::vector<double> v;
+  for (const auto& f : hmd_frames)
+    if (f.composited) v.push_back(get(f));
+  StageStats st;
+  if (v.empty()) return st;
+  for (double x : v) st.mean += x / static_cast<double>(v.size());
+  std::sort(v.begin(), v.end());
+  st.p95 = v[std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(0.95 * static_cast<double>(v.size()))) - 1)];
+  st.max = v.back();
+  return st;
+}
 
-  std::optional<runtime::SessionEngine> engine;
-  std::vector<runtime::SessionFrame> frames;
-  std::vector<Eigen::Vector3d> sun_track;
-  double worst_S_rms = 0;
-  std::size_t compared = 0, expected_size = 0;
-
-  // Brackets: consecutive frames with one bracket_id.
-  std::vector<capture::Frame> pending;
-  auto flush = [&]() {
-    if (pending.empty()) return;
-    runtime::SkyBracket b;
-    b.t_ns = pending.front().t.wall_ns;
-    const std::uint64_t id = pending.front().bracket_id;
-    expected_size = std::max(expected_size, pending.size());
-    for (std::size_t i = 0; i < pending.size(); ++i) {
-      const capture::Frame& f = pending[i];
-      if (f.status != capture::FrameStatus::Good) {
-        b.complete = false;
-        b.problem += "frame " + std::to_string(f.sequence) + " " + capture::to_string(f.status) + "; ";
-        continue;
-      }
-      if (f.bracket_index != static_cast<int>(i)) {
-        b.complete = false;
-        b.problem += "exposure " + std::to_string(i) + " missing; ";
-      }
-      try {
-        b.frames.push_back(bracket_frame_of(f));
-      } catch (const Error& e) {
-        b.complete = false;
-        b.problem += std::string(e.what()) + "; ";
-      }
-    }
-    if (pending.size() < expected_size) {
-      b.complete = false;
-      b.problem += std::to_string(expected_size - pending.size()) + " exposure(s) missing; ";
-    }
-    if (!engine) {
-      const std::string cfa = cfa_of(pending.front().format);
-      if (cfa != "none") {
-        radiometry.cfa = cfa;
-        so.sky_table.cfa = luminance::cfa_from_string(cfa);
-      } else {
-        so.sky_table.cfa = luminance::cfa_from_string(radiometry.cfa);
-      }
-      if (so.sky_table.stride_px < 0) so.sky_table.stride_px = luminance::auto_stride_px(model, so.sky_table.cfa);
-      if (!args.flag("quiet")) std::fprintf(stderr, "%s: building the sky table (%s) ...\n", feed.command.c_str(), basis.dome_spec().c_str());
-      engine.emplace(model, R_enu_cam, radiometry, basis, so);
-    }
-    runtime::SessionFrame f = engine->process(b);
-    if (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged) last_sky_wall_ns = b.t_ns;
-    pending_ms_sky += f.ms_sky;
-    pending_ms_recombine += f.ms_recombine;
-    ordered_json j;
-    j["bracket_id"] = id;
-    j["wall_ns"] = f.t_ns;
-    j["state"] = runtime::to_string(f.state);
-    j["note"] = f.note;
-    j["sun"] = {{"visible", f.sun_visible}, {"dir_enu", vec3(f.sun_dir_enu)}, {"illuminance", f.sun_illuminance_lux}};
-    j["horizontal_illuminance_lux"] = f.horizontal_illuminance_lux;
-    j["change"] = {{"S_relative", f.sky_change_relative}, {"sun_relative", f.sun_change_relative}, {"sun_deg", f.sun_change_deg}};
-    j["ms"] = {{"sky", f.ms_sky}, {"recombine", f.ms_recombine}};
-    j["skipped"] = {{"cells_negligible", f.recombine.cells_skipped_negligible},
-                    {"cells_below_horizon", f.recombine.cells_below_horizon},
-                    {"tiles_empty", f.recombine.tiles_empty},
-                    {"tiles_empty_kept", f.recombine.tiles_empty_kept},
-                    {"planes_out_of_view", f.recombine.planes_skipped_view}};
-    const auto t = truth.find(id);
-    if (t != truth.end() && (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged)) {
-      const luminance::SkyMeasurement& m = engine->measurement();
-      const luminance::Dome& dome = engine->table().dome();
-      double sum = 0;
-      int n = 0;
-      for (std::size_t i = 0; i < dome.size() && i < t->second.S.size(); ++i) {
-        if (dome.cell(i).dir_enu.z() < std::sin(5 * M_PI / 180) || !(t->second.S[i] > 0)) continue;
-        const double rel = m.S[i] / t->second.S[i] - 1;
-        sum += rel * rel, ++n;
-      }
-      ordered_json e;
-      e["S_rms"] = n ? std::sqrt(sum / n) : 0.0;
-      worst_S_rms = std::max(worst_S_rms, e["S_rms"].get<double>());
-      ++compared;
-      if (m.sun.visible && t->second.sun_visible) {
-        e["sun_direction_deg"] = std::acos(std::clamp(m.sun.dir_enu.dot(t->second.sun_dir), -1.0, 1.0)) * 180 / M_PI;
-        e["sun_illuminance"] = m.sun.illuminance_lux / t->second.sun_lux - 1;
-      }
-      e["sun_found"] = m.sun.visible;
-      e["sun_expected"] = t->second.sun_visible;
-      j["errors_vs_truth"] = e;
-    }
-    frames_out << j.dump() << "\n";
-    frames_out.flush();
-    if (f.sun_visible) sun_track.push_back(f.sun_dir_enu);
-    if (!args.flag("quiet")) {
-      // Why a bracket gave no new sky, on its own line whenever the state changes to it: the
-      // progress line alone would only say "none" or "held" over and over.
-      const bool fresh = f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged;
-      if (!fresh && !f.note.empty() && (frames.empty() || frames.back().state != f.state))
-        progress_line(true, "%s: bracket %zu %s: %s", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
-                      f.note.c_str());
-      progress_line(false, "%s: bracket %zu %-9s %6.1f ms", feed.command.c_str(), frames.size() + 1, runtime::to_string(f.state),
-                    f.ms_sky + f.ms_recombine);
-    }
-    frames.push_back(std::move(f));
-    pending.clear();
-  };
-  // One HMD frame: pose from tags -> planes in view (refresh stale ones) -> shading when the sky
-  // changed -> composite. The frame's work counts the sky work done since the previous frame.
-  auto hmd_step = [&](const capture::Frame& frame) {
-    HmdFrameRecord rec;
-    rec.sequence = frame.sequence;
-    ordered_json j;
-    j["sequence"] = frame.sequence;
-    j["wall_ns"] = frame.t.wall_ns;
-    std::string note;
-    std::optional<runtime::RgbImage> rgb;
-    if (frame.status != capture::FrameStatus::Good) {
-      note = std::string("frame ") + capture::to_string(frame.status);
-    } else {
-      try {
-        rgb = rgb_of(frame, view->camera().width_px(), view->camera().height_px());
-      } catch (const Error& e) {
-        note = e.what();
-      }
-    }
-    if (!rgb) {
-      ++hmd_refused;
-      j["state"] = "refused";
-      j["note"] = note;
-      hmd_out << j.dump() << "\n";
-      hmd_out.flush();
-      hmd_frames.push_back(rec);
-      return;
-    }
-    const auto t_locate = std::chrono::steady_clock::now();
-    runtime::HmdPose pose;
-    if (pose_stream.empty()) {
-      pose = view->locate(*rgb, last_pose);
-    } else if (const auto ps = pose_stream.find(frame.sequence); ps != pose_stream.end()) {
-      pose.result.status = calib::RegistrationStatus::kOk;
-      pose.result.T_enu_hmd = ps->second.T_enu_hmd;
-      pose.result.rms_px = 0;
-      pose.result.message = "from the pose stream";
-    } else {
-      pose.result.status = calib::RegistrationStatus::kTooFewInputs;
-      pose.result.message = "no pose in the stream for this frame";
-    }
-    rec.ms_locate = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_locate).count();
-    rec.pose_ok = pose.ok();
-    j["pose"] = {{"status", std::string(calib::to_string(pose.result.status))}, {"message", pose.result.message},
-                 {"tags", pose.tags_surveyed}, {"corners_used", pose.result.used},
-                 {"rms_px", pose.ok() ? ordered_json(pose.result.rms_px) : ordered_json(nullptr)},
-                 {"ms_detect", pose.ms_detect}, {"ms_pose", pose.ms_pose}};
-    runtime::RgbImage composite = *rgb;
-    std::string state;
-    if (!pose.ok()) {
-      ++hmd_pose_lost;
-      last_pose.reset();
-      state = "pose_lost";  // the frame passes through unaltered: no pose, no overlay
-    } else {
-      last_pose = pose.result.T_enu_hmd;
-      rec.pose_rms_px = pose.result.rms_px;
-      if (const auto t = hmd_truth.find(frame.sequence); t != hmd_truth.end()) {
-        const double dp = (pose.result.T_enu_hmd.translation() - t->second.T_enu_hmd.translation()).norm();
-        const double dr = Eigen::AngleAxisd(pose.result.T_enu_hmd.rotation().transpose() * t->second.T_enu_hmd.rotation()).angle() * 180 / M_PI;
-        worst_pose_m = std::max(worst_pose_m, dp), worst_pose_deg = std::max(worst_pose_deg, dr);
-        j["pose_error_vs_truth"] = {{"position_m", dp}, {"rotation_deg", dr}};
-      }
-      if (!engine || !engine->has_alpha()) {
-        ++hmd_no_sky;
-        state = "no_sky";
-      } else {
-        // The sky's age at this frame: a lost sky camera leaves the last sky in use, flagged.
-        const double sky_age_s = static_cast<double>(frame.t.wall_ns - last_sky_wall_ns) * 1e-9;
-        j["sky_age_s"] = sky_age_s;
-        if (sky_age_s > so.max_sky_age_s) {
-          j["sky_stale"] = true;
-          ++hmd_sky_stale;
-        }
-        std::vector<bool> visible = view->planes_in_view(pose.result.T_enu_hmd);
-        if (no_skip) visible.assign(visible.size(), true);
-        std::size_t shown = 0;
-        for (bool v : visible) shown += v ? 1 : 0;
-        hmd_planes_total += visible.size();
-        hmd_planes_skipped += visible.size() - shown;
-        engine->set_plane_visible(visible);
-        rec.ms_recombine += engine->refresh_planes(visible);
-        if (engine->sky_version() != shaded_sky_version || no_skip) {
-          const luminance::SkyMeasurement& m = engine->measurement();
-          runtime::SkyLighting light;
-          light.sh9_sky = m.sh9;
-          light.sun_visible = engine->sky().sun_visible && engine->sky().sun_illuminance_lux > 0;
-          light.sun_dir_enu = engine->sky().sun_dir_enu;
-          if (light.sun_visible) light.sun_rgb_lux = Eigen::Vector3d::Constant(engine->sky().sun_illuminance_lux);
-          rec.ms_shade = view->set_light(light, m.horizontal_illuminance_lux);
-          shaded_sky_version = engine->sky_version();
-          ++hmd_shaded;
-        }
-        uploaded_version.resize(engine->alpha().size(), 0);
-        const auto t_comp = std::chrono::steady_clock::now();
-        for (std::size_t p = 0; p < engine->alpha().size(); ++p)
-          if (engine->plane_version(p) != uploaded_version[p] || no_skip) {
-            view->set_plane_alpha(p, engine->alpha()[p]);
-            uploaded_version[p] = engine->plane_version(p);
-          }
-        runtime::CompositorTimings ct;
-        composite = view->render(*rgb, pose.result.T_enu_hmd, &ct);
-        rec.ms_composite = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_comp).count();
-        rec.composited = true;
-        state = "composited";
-        j["composite_ms"] = {{"upload", ct.ms_upload}, {"draw", ct.ms_draw}, {"warp", ct.ms_warp}, {"readback", ct.ms_readback}};
-        ordered_json planes = ordered_json::array();
-        for (std::size_t p = 0; p < visible.size(); ++p) planes.push_back(visible[p]);
-        j["planes_in_view"] = planes;
-      }
-    }
-    if (feed.live) {
-      // Capture to composite: the frame's host clock stamp to now (both CLOCK_MONOTONIC).
-      const double latency_ms = static_cast<double>(capture::monotonic_now_ns() - frame.t.host_monotonic_ns) * 1e-6;
-      j["latency_ms"] = latency_ms;
-      rec.latency_ms = latency_ms;
-    }
-    rec.ms_sky = pending_ms_sky;
-    rec.ms_recombine += pending_ms_recombine;
-    pending_ms_sky = pending_ms_recombine = 0;
-    j["state"] = state;
-    j["ms"] = {{"sky", rec.ms_sky}, {"recombine", rec.ms_recombine}, {"shade", rec.ms_shade},
-               {"composite", rec.ms_composite}, {"work", rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite},
-               {"locate", rec.ms_locate}};
-    if (write_frames) {
-      char name[64];
-      std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(frame.sequence));
-      write_png((frames_dir / name).string(), composite);
-      j["out"] = std::string("frames/") + name;
-    }
-    hmd_out << j.dump() << "\n";
-    hmd_out.flush();
-    if (!args.flag("quiet"))
-      progress_line(false, "%s: HMD frame %zu %-10s work %5.1f ms", feed.command.c_str(), hmd_frames.size() + 1, state.c_str(),
-                    rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
-    hmd_frames.push_back(rec);
-  };
-  while (true) {
-    std::optional<FeedFrame> f = feed.next();
-    if (!f) break;
-    if (f->hmd) {
-      if (!hmd_half) continue;
-      // A bracket whose exposures are all in is complete: measure it before this view.
-      if (!pending.empty() && bracket_size > 0 && pending.size() >= bracket_size) flush();
-      hmd_step(f->frame);
-      continue;
-    }
-    if (f->frame.bracket_index < 0) continue;  // not part of a bracket: not sky data for S_i
-    if (!pending.empty() && f->frame.bracket_id != pending.front().bracket_id) flush();
-    pending.push_back(std::move(f->frame));
-  }
-  flush();
-  if (!args.flag("quiet")) std::fprintf(stderr, "\n");
-  if (!engine) throw InvalidArgument(feed.title + ": no bracketed sky frames came");
-
-  // The last good sky's planes, its dome plot with the sun's track, the timing chart, the report.
-  std::vector<std::string> written;
-  if (engine->has_alpha())
-    for (std::size_t j = 0; j < engine->alpha().size(); ++j) {
-      const std::string path = (out / (basis.plane(j).plane.name + ".exr")).string();
-      write_alpha_exr(path, engine->alpha()[j]);
-      written.push_back(path);
-    }
-  const luminance::Dome& dome = engine->table().dome();
-  DomePlot plot;
-  const bool any_sky = engine->summary().measured > 0;  // else the measurement is empty
-  plot.title = any_sky ? "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track"
-                       : "No sky was measured in this session; " + dome.spec() + ", cells by solid angle";
-  plot.track_enu = sun_track;
-  plot.values = any_sky ? &engine->measurement().S : nullptr;
-  plot.value_unit = "lux";
-  if (!sun_track.empty()) plot.marker_enu = sun_track.back();
-  write_dome_svg(dome, (out / "sky.svg").string(), plot);
-  write_timing_svg((out / "timing.svg").string(), frames);
-
-  const runtime::SessionSummary& s = engine->summary();
-  const SourceSummary rr = feed.summary();
-  std::ostringstream md;
-  md << "# " << feed.title << "\n\n"
-     << "| brackets | measured | unchanged (recombination skipped) | held | stale | none | refused | time went back |\n"
-     << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
-     << "| " << s.brackets << " | " << s.measured << " | " << s.unchanged << " | " << s.held << " | " << s.stale << " | "
-     << s.none << " | " << s.refused << " | " << s.time_went_backwards << " |\n\n"
-     << rr.line << "\n\n"
-     << "Time: S_i + sun " << s.ms_sky_total << " ms, recombination " << s.ms_recombine_total << " ms in all.\n\n";
-  if (compared) md << "Against the recording's truth: worst S_i RMS over " << compared << " brackets " << 100 * worst_S_rms << " %.\n\n";
-  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky, the sun's track](sky.svg)\n\n";
-  // The HMD half: what each frame cost, what it skipped, how well its pose was found.
-  struct StageStats {
-    double mean = 0, p95 = 0, max = 0;
-  };
-  auto stage = [&](auto get) {
-    std::vector<double> v;
-    for (const auto& f : hmd_frames)
-      if (f.composited) v.push_back(get(f));
-    StageStats st;
-    if (v.empty()) return st;
-    for (double x : v) st.mean += x / static_cast<double>(v.size());
-    std::sort(v.begin(), v.end());
-    st.p95 = v[std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(0.95 * static_cast<double>(v.size()))) - 1)];
-    st.max = v.back();
-    return st;
-  };
-  const StageStats st_sky = stage([](const HmdFrameRecord& f) { return f.ms_sky; });
-  const StageStats st_rec = stage([](const HmdFrameRecord& f) { return f.ms_recombine; });
-  const StageStats st_shade = stage([](const HmdFrameRecord& f) { return f.ms_shade; });
-  const StageStats st_comp = stage([](const HmdFrameRecord& f) { return f.ms_composite; });
-  const StageStats st_work = stage([](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; });
-  const StageStats st_locate = stage([](const HmdFrameRecord& f) { return f.ms_locate; });
-  const StageStats st_latency = stage([](const HmdFrameRecord& f) { return f.latency_ms; });
+// The HMD half's totals for the report.
+struct HmdStats {
+  StageStats sky, recombine, shade, composite, work, locate, latency;
   std::uint64_t composited = 0;
-  for (const auto& f : hmd_frames) composited += f.composited ? 1 : 0;
-  if (hmd_half) {
-    write_hmd_timing_svg((out / "hmd_timing.svg").string(), hmd_frames, budget_ms);
-    write_pose_svg((out / "hmd_pose.svg").string(), hmd_frames);
-    char row[512];
-    md << "## HMD frames\n\n"
-       << "| frames | composited | pose lost (no surveyed tag) | before the first sky | refused | planes skipped (out of view) | model re-shaded | on a stale sky |\n"
-       << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
-       << "| " << hmd_frames.size() << " | " << composited << " | " << hmd_pose_lost << " | " << hmd_no_sky << " | "
-       << hmd_refused << " | " << hmd_planes_skipped << " of " << hmd_planes_total << " | " << hmd_shaded << " | "
-       << hmd_sky_stale << " |\n\n"
-       << "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n"
-       << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
-    const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", st_sky},     {"recombination", st_rec},
-                                                       {"shading", st_shade},     {"composite", st_comp},
-                                                       {"**work**", st_work},     {"pose (tags, not in the work)", st_locate},
-                                                       {"latency, capture to composite (live)", st_latency}};
-    for (const auto& [name, v] : rows) {
-      if (&v == &rows[6].second && !feed.live) continue;  // latency: only from live cameras
-      std::snprintf(row, sizeof row, "| %s | %.2f | %.2f | %.2f |\n", name, v.mean, v.p95, v.max);
-      md << row;
-    }
-    md << "\nBudget " << budget_ms << " ms per frame.";
-    if (!hmd_truth.empty())
-      md << " Pose against the recording's truth: worst position " << worst_pose_m * 1000 << " mm, worst rotation "
-         << worst_pose_deg << " deg.";
-    md << "\n\n![per HMD frame time](hmd_timing.svg)\n\n![pose residuals](hmd_pose.svg)\n\n";
-  }
-  md << "## Events\n\n";
-  for (const auto& e : rr.events) md << "- " << e << "\n";
-  // Each run of brackets with the same state and note is one line, and at most kNoteLines of
-  // them (a camera that fails every bracket of a long session would fill the report);
-  // frames.jsonl has every bracket's.
+};
+
+HmdStats hmd_stats(const std::vector<HmdFrameRecord>& hmd_frames) {
+  HmdStats h;
+  h.sky = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_sky; });
+  h.recombine = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_recombine; });
+  h.shade = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_shade; });
+  h.composite = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_composite; });
+  h.work = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; });
+  h.locate = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_locate; });
+  h.latency = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.latency_ms; });
+  for (const auto& f : hmd_frames) h.composited += f.composited ? 1 : 0;
+  return h;
+}
+
+// Each run of brackets with the same state and note is one line, and at most kNoteLines of
+// them (a camera that fails every bracket of a long session would fill the report);
+// frames.jsonl has every bracket's.
+void write_bracket_notes(std::ostringstream& md, const std::vector<runtime::SessionFrame>& frames) {
   constexpr std::size_t kNoteLines = 200;
   std::size_t note_lines = 0, notes_left_out = 0;
   for (std::size_t k = 0; k < frames.size();) {
@@ -825,12 +463,488 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     k = end;
   }
   if (notes_left_out > 0) md << "- ... and the notes of " << notes_left_out << " more brackets, in frames.jsonl\n";
-  {
-    std::ofstream r(out / "report.md");
-    if (!(r << md.str())) throw IoError("cannot write '" + (out / "report.md").string() + "'");
+}
+
+// The session loop's state: the sky half (brackets -> engine) and the HMD half (frames -> pose
+// -> shading -> composite), their per-frame records and the totals for the report. Members in
+// the order the loop first set them up (and so tears them down).
+class SessionLoop {
+ public:
+  SessionLoop(const Args& args, SessionFeed& feed);
+  SessionLoop(const SessionLoop&) = delete;
+  SessionLoop& operator=(const SessionLoop&) = delete;
+  int run();
+
+ private:
+  void open_outputs();
+  void open_hmd_half();
+  // Brackets: consecutive frames with one bracket_id.
+  void flush_bracket();
+  runtime::SkyBracket assemble_bracket();
+  void start_engine();
+  void compare_with_truth(std::uint64_t bracket_id, const runtime::SessionFrame& f, ordered_json& j);
+  void bracket_progress(const runtime::SessionFrame& f) const;
+  // One HMD frame: pose from tags -> planes in view (refresh stale ones) -> shading when the sky
+  // changed -> composite. The frame's work counts the sky work done since the previous frame.
+  void hmd_step(const capture::Frame& frame);
+  runtime::HmdPose hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb);
+  void compare_pose_with_truth(const capture::Frame& frame, const runtime::HmdPose& pose, ordered_json& j);
+  runtime::RgbImage shade_and_composite(const capture::Frame& frame, const runtime::RgbImage& rgb,
+                                        const runtime::HmdPose& pose, HmdFrameRecord& rec, ordered_json& j);
+  // After the last frame.
+  std::vector<std::string> write_sky_outputs() const;
+  void write_report(const SourceSummary& rr, const HmdStats& h) const;
+  void print_summary(const SourceSummary& rr, const HmdStats& h, const std::vector<std::string>& written,
+                     double wall_s) const;
+  int failure_status() const;
+
+  const Args& args_;
+  SessionFeed& feed_;
+  const std::string dir_;
+  const std::filesystem::path out_;
+  const std::chrono::steady_clock::time_point t_total_;
+  const calib::CameraModel model_;
+  // The sky camera's orientation (from `skyshade register`); default: looking straight up.
+  const Eigen::Matrix3d R_enu_cam_;
+  luminance::RadiometricModel radiometry_;
+  const runtime::BasisStore basis_;
+  const bool hmd_half_;
+  const std::size_t bracket_size_;
+  runtime::SessionOptions so_;
+  const bool no_skip_;  // the naive loop: every bracket recombined, every plane
+  const std::map<std::uint64_t, TruthLine> truth_;
+  std::ofstream frames_out_;
+
+  // The HMD half: scene, site survey, lens, compositor.
+  std::optional<runtime::HmdView> view_;
+  std::optional<runtime::Scene> scene_;
+  std::map<std::uint64_t, HmdTruth> hmd_truth_, pose_stream_;
+  std::ofstream hmd_out_;
+  std::filesystem::path frames_dir_;
+  bool write_frames_ = true;
+  double budget_ms_ = 33;
+  std::vector<HmdFrameRecord> hmd_frames_;
+  std::uint64_t hmd_pose_lost_ = 0, hmd_no_sky_ = 0, hmd_refused_ = 0, hmd_planes_skipped_ = 0, hmd_planes_total_ = 0;
+  std::uint64_t hmd_shaded_ = 0;
+  double pending_ms_sky_ = 0, pending_ms_recombine_ = 0;  // sky work since the last HMD frame
+  double worst_pose_m_ = 0, worst_pose_deg_ = 0;
+  std::optional<Eigen::Isometry3d> last_pose_;
+  std::int64_t last_sky_wall_ns_ = 0;  // the last bracket measured (held skies keep the older one)
+  std::uint64_t hmd_sky_stale_ = 0;
+  std::uint64_t shaded_sky_version_ = 0;
+  std::vector<std::uint64_t> uploaded_version_;
+
+  std::optional<runtime::SessionEngine> engine_;
+  std::vector<runtime::SessionFrame> frames_;
+  std::vector<Eigen::Vector3d> sun_track_;
+  double worst_S_rms_ = 0;
+  std::size_t compared_ = 0, expected_size_ = 0;
+  std::vector<capture::Frame> pending_;
+};
+
+SessionLoop::SessionLoop(const Args& args, SessionFeed& feed)
+    : args_(args),
+      feed_(feed),
+      dir_(feed.data_dir),
+      out_(args.required("out")),
+      t_total_(std::chrono::steady_clock::now()),
+      model_(calib::CameraModel::load(sky_model_path(args))),
+      R_enu_cam_(args.value("R-enu-cam") ? parse_rotation(*args.value("R-enu-cam")) : Eigen::Matrix3d::Identity()),
+      radiometry_(load_radiometry(args, dir_)),
+      basis_(runtime::BasisStore::open(args.required("basis"))),
+      hmd_half_(feed.hmd_half),
+      bracket_size_(feed.bracket_size),
+      so_(session_options(args)),
+      no_skip_(args.flag("no-skip")),
+      truth_(read_truth(args.value("truth").value_or(dir_.empty() ? std::string() : dir_ + "/truth.jsonl"))) {
+  open_outputs();
+}
+
+void SessionLoop::open_outputs() {
+  std::error_code ec;
+  std::filesystem::create_directories(out_, ec);
+  if (ec) throw IoError("cannot create '" + out_.string() + "': " + ec.message());
+  frames_out_.open(out_ / "frames.jsonl");
+  if (!frames_out_) throw IoError("cannot write '" + (out_ / "frames.jsonl").string() + "'");
+  frames_dir_ = out_ / "frames";
+  write_frames_ = !args_.flag("no-frames");
+  budget_ms_ = args_.number_or("budget-ms", 33);
+  if (hmd_half_) open_hmd_half();
+}
+
+void SessionLoop::open_hmd_half() {
+  if (!args_.value("site")) throw UsageError("--scene needs --site SITE.json (the surveyed tags)");
+  const calib::SiteFile site = calib::load_site_file(*args_.value("site"));
+  std::string hmd_model_path = args_.value("hmd-model").value_or(site.hmd_camera_model);
+  if (hmd_model_path.empty()) throw InvalidArgument(*args_.value("site") + ": the site file names no HMD camera model; give --hmd-model");
+  const calib::CameraModel hmd_model = calib::CameraModel::load(hmd_model_path);
+  scene_.emplace(runtime::read_scene(*args_.value("scene")));
+  std::vector<runtime::ShadowPlane> planes;
+  for (std::size_t j = 0; j < basis_.planes(); ++j) planes.push_back(basis_.plane(j).plane);
+  runtime::HmdViewOptions vo;
+  vo.albedo = args_.number_or("albedo", vo.albedo);
+  vo.compositor.supersample = args_.number_or("supersample", vo.compositor.supersample);
+  view_.emplace(hmd_model, *scene_, planes, calib::surveyed_corners(site), vo);
+  if (!dir_.empty()) hmd_truth_ = read_hmd_truth(dir_ + "/hmd_truth.jsonl");
+  if (const auto p = args_.value("poses")) {
+    // An external pose stream (tracker, motion capture): T_enu_hmd per HMD frame sequence.
+    if (!std::filesystem::exists(*p)) throw IoError("cannot open pose stream '" + *p + "'");
+    pose_stream_ = read_hmd_truth(*p);
+    if (pose_stream_.empty()) throw InvalidArgument("pose stream '" + *p + "' holds no poses");
   }
-  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_total).count();
-  if (args.flag("json")) {
+  hmd_out_.open(out_ / "hmd.jsonl");
+  if (!hmd_out_) throw IoError("cannot write '" + (out_ / "hmd.jsonl").string() + "'");
+  if (write_frames_) {
+    std::error_code ec;
+    std::filesystem::create_directories(frames_dir_, ec);
+    if (ec) throw IoError("cannot create '" + frames_dir_.string() + "': " + ec.message());
+  }
+}
+
+// The pending frames as one bracket, with what is wrong with it said in its problem.
+runtime::SkyBracket SessionLoop::assemble_bracket() {
+  runtime::SkyBracket b;
+  b.t_ns = pending_.front().t.wall_ns;
+  expected_size_ = std::max(expected_size_, pending_.size());
+  for (std::size_t i = 0; i < pending_.size(); ++i) {
+    const capture::Frame& f = pending_[i];
+    if (f.status != capture::FrameStatus::Good) {
+      b.complete = false;
+      b.problem += "frame " + std::to_string(f.sequence) + " " + capture::to_string(f.status) + "; ";
+      continue;
+    }
+    if (f.bracket_index != static_cast<int>(i)) {
+      b.complete = false;
+      b.problem += "exposure " + std::to_string(i) + " missing; ";
+    }
+    try {
+      b.frames.push_back(bracket_frame_of(f));
+    } catch (const Error& e) {
+      b.complete = false;
+      b.problem += std::string(e.what()) + "; ";
+    }
+  }
+  if (pending_.size() < expected_size_) {
+    b.complete = false;
+    b.problem += std::to_string(expected_size_ - pending_.size()) + " exposure(s) missing; ";
+  }
+  return b;
+}
+
+// The engine, on the first bracket: its pixel format says the CFA.
+void SessionLoop::start_engine() {
+  const std::string cfa = cfa_of(pending_.front().format);
+  if (cfa != "none") {
+    radiometry_.cfa = cfa;
+    so_.sky_table.cfa = luminance::cfa_from_string(cfa);
+  } else {
+    so_.sky_table.cfa = luminance::cfa_from_string(radiometry_.cfa);
+  }
+  if (so_.sky_table.stride_px < 0) so_.sky_table.stride_px = luminance::auto_stride_px(model_, so_.sky_table.cfa);
+  if (!args_.flag("quiet")) std::fprintf(stderr, "%s: building the sky table (%s) ...\n", feed_.command.c_str(), basis_.dome_spec().c_str());
+  engine_.emplace(model_, R_enu_cam_, radiometry_, basis_, so_);
+}
+
+void SessionLoop::compare_with_truth(std::uint64_t bracket_id, const runtime::SessionFrame& f, ordered_json& j) {
+  const auto t = truth_.find(bracket_id);
+  if (t == truth_.end() || !(f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged)) return;
+  const luminance::SkyMeasurement& m = engine_->measurement();
+  const luminance::Dome& dome = engine_->table().dome();
+  double sum = 0;
+  int n = 0;
+  for (std::size_t i = 0; i < dome.size() && i < t->second.S.size(); ++i) {
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * M_PI / 180) || !(t->second.S[i] > 0)) continue;
+    const double rel = m.S[i] / t->second.S[i] - 1;
+    sum += rel * rel, ++n;
+  }
+  ordered_json e;
+  e["S_rms"] = n ? std::sqrt(sum / n) : 0.0;
+  worst_S_rms_ = std::max(worst_S_rms_, e["S_rms"].get<double>());
+  ++compared_;
+  if (m.sun.visible && t->second.sun_visible) {
+    e["sun_direction_deg"] = std::acos(std::clamp(m.sun.dir_enu.dot(t->second.sun_dir), -1.0, 1.0)) * 180 / M_PI;
+    e["sun_illuminance"] = m.sun.illuminance_lux / t->second.sun_lux - 1;
+  }
+  e["sun_found"] = m.sun.visible;
+  e["sun_expected"] = t->second.sun_visible;
+  j["errors_vs_truth"] = e;
+}
+
+void SessionLoop::bracket_progress(const runtime::SessionFrame& f) const {
+  if (args_.flag("quiet")) return;
+  // Why a bracket gave no new sky, on its own line whenever the state changes to it: the
+  // progress line alone would only say "none" or "held" over and over.
+  const bool fresh = f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged;
+  if (!fresh && !f.note.empty() && (frames_.empty() || frames_.back().state != f.state))
+    progress_line(true, "%s: bracket %zu %s: %s", feed_.command.c_str(), frames_.size() + 1, runtime::to_string(f.state),
+                  f.note.c_str());
+  progress_line(false, "%s: bracket %zu %-9s %6.1f ms", feed_.command.c_str(), frames_.size() + 1, runtime::to_string(f.state),
+                f.ms_sky + f.ms_recombine);
+}
+
+void SessionLoop::flush_bracket() {
+  if (pending_.empty()) return;
+  const runtime::SkyBracket b = assemble_bracket();
+  const std::uint64_t id = pending_.front().bracket_id;
+  if (!engine_) start_engine();
+  runtime::SessionFrame f = engine_->process(b);
+  if (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged) last_sky_wall_ns_ = b.t_ns;
+  pending_ms_sky_ += f.ms_sky;
+  pending_ms_recombine_ += f.ms_recombine;
+  ordered_json j;
+  j["bracket_id"] = id;
+  j["wall_ns"] = f.t_ns;
+  j["state"] = runtime::to_string(f.state);
+  j["note"] = f.note;
+  j["sun"] = {{"visible", f.sun_visible}, {"dir_enu", vec3(f.sun_dir_enu)}, {"illuminance", f.sun_illuminance_lux}};
+  j["horizontal_illuminance_lux"] = f.horizontal_illuminance_lux;
+  j["change"] = {{"S_relative", f.sky_change_relative}, {"sun_relative", f.sun_change_relative}, {"sun_deg", f.sun_change_deg}};
+  j["ms"] = {{"sky", f.ms_sky}, {"recombine", f.ms_recombine}};
+  j["skipped"] = {{"cells_negligible", f.recombine.cells_skipped_negligible},
+                  {"cells_below_horizon", f.recombine.cells_below_horizon},
+                  {"tiles_empty", f.recombine.tiles_empty},
+                  {"tiles_empty_kept", f.recombine.tiles_empty_kept},
+                  {"planes_out_of_view", f.recombine.planes_skipped_view}};
+  compare_with_truth(id, f, j);
+  frames_out_ << j.dump() << "\n";
+  frames_out_.flush();
+  if (f.sun_visible) sun_track_.push_back(f.sun_dir_enu);
+  bracket_progress(f);
+  frames_.push_back(std::move(f));
+  pending_.clear();
+}
+
+// The frame's pose: from its tags, or from the pose stream when one was given.
+runtime::HmdPose SessionLoop::hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb) {
+  runtime::HmdPose pose;
+  if (pose_stream_.empty()) {
+    pose = view_->locate(rgb, last_pose_);
+  } else if (const auto ps = pose_stream_.find(frame.sequence); ps != pose_stream_.end()) {
+    pose.result.status = calib::RegistrationStatus::kOk;
+    pose.result.T_enu_hmd = ps->second.T_enu_hmd;
+    pose.result.rms_px = 0;
+    pose.result.message = "from the pose stream";
+  } else {
+    pose.result.status = calib::RegistrationStatus::kTooFewInputs;
+    pose.result.message = "no pose in the stream for this frame";
+  }
+  return pose;
+}
+
+void SessionLoop::compare_pose_with_truth(const capture::Frame& frame, const runtime::HmdPose& pose, ordered_json& j) {
+  const auto t = hmd_truth_.find(frame.sequence);
+  if (t == hmd_truth_.end()) return;
+  const double dp = (pose.result.T_enu_hmd.translation() - t->second.T_enu_hmd.translation()).norm();
+  const double dr = Eigen::AngleAxisd(pose.result.T_enu_hmd.rotation().transpose() * t->second.T_enu_hmd.rotation()).angle() * 180 / M_PI;
+  worst_pose_m_ = std::max(worst_pose_m_, dp), worst_pose_deg_ = std::max(worst_pose_deg_, dr);
+  j["pose_error_vs_truth"] = {{"position_m", dp}, {"rotation_deg", dr}};
+}
+
+// A located frame on a sky: planes in view (refresh stale ones), shading when the sky changed,
+// the composite.
+runtime::RgbImage SessionLoop::shade_and_composite(const capture::Frame& frame, const runtime::RgbImage& rgb,
+                                                   const runtime::HmdPose& pose, HmdFrameRecord& rec,
+                                                   ordered_json& j) {
+  // The sky's age at this frame: a lost sky camera leaves the last sky in use, flagged.
+  const double sky_age_s = static_cast<double>(frame.t.wall_ns - last_sky_wall_ns_) * 1e-9;
+  j["sky_age_s"] = sky_age_s;
+  if (sky_age_s > so_.max_sky_age_s) {
+    j["sky_stale"] = true;
+    ++hmd_sky_stale_;
+  }
+  std::vector<bool> visible = view_->planes_in_view(pose.result.T_enu_hmd);
+  if (no_skip_) visible.assign(visible.size(), true);
+  std::size_t shown = 0;
+  for (bool v : visible) shown += v ? 1 : 0;
+  hmd_planes_total_ += visible.size();
+  hmd_planes_skipped_ += visible.size() - shown;
+  engine_->set_plane_visible(visible);
+  rec.ms_recombine += engine_->refresh_planes(visible);
+  if (engine_->sky_version() != shaded_sky_version_ || no_skip_) {
+    const luminance::SkyMeasurement& m = engine_->measurement();
+    runtime::SkyLighting light;
+    light.sh9_sky = m.sh9;
+    light.sun_visible = engine_->sky().sun_visible && engine_->sky().sun_illuminance_lux > 0;
+    light.sun_dir_enu = engine_->sky().sun_dir_enu;
+    if (light.sun_visible) light.sun_rgb_lux = Eigen::Vector3d::Constant(engine_->sky().sun_illuminance_lux);
+    rec.ms_shade = view_->set_light(light, m.horizontal_illuminance_lux);
+    shaded_sky_version_ = engine_->sky_version();
+    ++hmd_shaded_;
+  }
+  uploaded_version_.resize(engine_->alpha().size(), 0);
+  const auto t_comp = std::chrono::steady_clock::now();
+  for (std::size_t p = 0; p < engine_->alpha().size(); ++p)
+    if (engine_->plane_version(p) != uploaded_version_[p] || no_skip_) {
+      view_->set_plane_alpha(p, engine_->alpha()[p]);
+      uploaded_version_[p] = engine_->plane_version(p);
+    }
+  runtime::CompositorTimings ct;
+  runtime::RgbImage composite = view_->render(rgb, pose.result.T_enu_hmd, &ct);
+  rec.ms_composite = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_comp).count();
+  rec.composited = true;
+  j["composite_ms"] = {{"upload", ct.ms_upload}, {"draw", ct.ms_draw}, {"warp", ct.ms_warp}, {"readback", ct.ms_readback}};
+  ordered_json planes = ordered_json::array();
+  for (std::size_t p = 0; p < visible.size(); ++p) planes.push_back(visible[p]);
+  j["planes_in_view"] = planes;
+  return composite;
+}
+
+void SessionLoop::hmd_step(const capture::Frame& frame) {
+  HmdFrameRecord rec;
+  rec.sequence = frame.sequence;
+  ordered_json j;
+  j["sequence"] = frame.sequence;
+  j["wall_ns"] = frame.t.wall_ns;
+  std::string note;
+  std::optional<runtime::RgbImage> rgb;
+  if (frame.status != capture::FrameStatus::Good) {
+    note = std::string("frame ") + capture::to_string(frame.status);
+  } else {
+    try {
+      rgb = rgb_of(frame, view_->camera().width_px(), view_->camera().height_px());
+    } catch (const Error& e) {
+      note = e.what();
+    }
+  }
+  if (!rgb) {
+    ++hmd_refused_;
+    j["state"] = "refused";
+    j["note"] = note;
+    hmd_out_ << j.dump() << "\n";
+    hmd_out_.flush();
+    hmd_frames_.push_back(rec);
+    return;
+  }
+  const auto t_locate = std::chrono::steady_clock::now();
+  const runtime::HmdPose pose = hmd_pose(frame, *rgb);
+  rec.ms_locate = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_locate).count();
+  rec.pose_ok = pose.ok();
+  j["pose"] = {{"status", std::string(calib::to_string(pose.result.status))}, {"message", pose.result.message},
+               {"tags", pose.tags_surveyed}, {"corners_used", pose.result.used},
+               {"rms_px", pose.ok() ? ordered_json(pose.result.rms_px) : ordered_json(nullptr)},
+               {"ms_detect", pose.ms_detect}, {"ms_pose", pose.ms_pose}};
+  runtime::RgbImage composite = *rgb;
+  std::string state;
+  if (!pose.ok()) {
+    ++hmd_pose_lost_;
+    last_pose_.reset();
+    state = "pose_lost";  // the frame passes through unaltered: no pose, no overlay
+  } else {
+    last_pose_ = pose.result.T_enu_hmd;
+    rec.pose_rms_px = pose.result.rms_px;
+    compare_pose_with_truth(frame, pose, j);
+    if (!engine_ || !engine_->has_alpha()) {
+      ++hmd_no_sky_;
+      state = "no_sky";
+    } else {
+      composite = shade_and_composite(frame, *rgb, pose, rec, j);
+      state = "composited";
+    }
+  }
+  if (feed_.live) {
+    // Capture to composite: the frame's host clock stamp to now (both CLOCK_MONOTONIC).
+    const double latency_ms = static_cast<double>(capture::monotonic_now_ns() - frame.t.host_monotonic_ns) * 1e-6;
+    j["latency_ms"] = latency_ms;
+    rec.latency_ms = latency_ms;
+  }
+  rec.ms_sky = pending_ms_sky_;
+  rec.ms_recombine += pending_ms_recombine_;
+  pending_ms_sky_ = pending_ms_recombine_ = 0;
+  j["state"] = state;
+  j["ms"] = {{"sky", rec.ms_sky}, {"recombine", rec.ms_recombine}, {"shade", rec.ms_shade},
+             {"composite", rec.ms_composite}, {"work", rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite},
+             {"locate", rec.ms_locate}};
+  if (write_frames_) {
+    char name[64];
+    std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(frame.sequence));
+    write_png((frames_dir_ / name).string(), composite);
+    j["out"] = std::string("frames/") + name;
+  }
+  hmd_out_ << j.dump() << "\n";
+  hmd_out_.flush();
+  if (!args_.flag("quiet"))
+    progress_line(false, "%s: HMD frame %zu %-10s work %5.1f ms", feed_.command.c_str(), hmd_frames_.size() + 1, state.c_str(),
+                  rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite);
+  hmd_frames_.push_back(rec);
+}
+
+// The last good sky's planes, its dome plot with the sun's track, the timing chart. Returns the
+// planes' paths.
+std::vector<std::string> SessionLoop::write_sky_outputs() const {
+  std::vector<std::string> written;
+  if (engine_->has_alpha())
+    for (std::size_t j = 0; j < engine_->alpha().size(); ++j) {
+      const std::string path = (out_ / (basis_.plane(j).plane.name + ".exr")).string();
+      write_alpha_exr(path, engine_->alpha()[j]);
+      written.push_back(path);
+    }
+  const luminance::Dome& dome = engine_->table().dome();
+  DomePlot plot;
+  const bool any_sky = engine_->summary().measured > 0;  // else the measurement is empty
+  plot.title = any_sky ? "S_i of the last measured sky, " + dome.spec() + "; the sun's measured track"
+                       : "No sky was measured in this session; " + dome.spec() + ", cells by solid angle";
+  plot.track_enu = sun_track_;
+  plot.values = any_sky ? &engine_->measurement().S : nullptr;
+  plot.value_unit = "lux";
+  if (!sun_track_.empty()) plot.marker_enu = sun_track_.back();
+  write_dome_svg(dome, (out_ / "sky.svg").string(), plot);
+  write_timing_svg((out_ / "timing.svg").string(), frames_);
+  return written;
+}
+
+// report.md (and, with the HMD half, its two plots).
+void SessionLoop::write_report(const SourceSummary& rr, const HmdStats& h) const {
+  const runtime::SessionSummary& s = engine_->summary();
+  std::ostringstream md;
+  md << "# " << feed_.title << "\n\n"
+     << "| brackets | measured | unchanged (recombination skipped) | held | stale | none | refused | time went back |\n"
+     << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
+     << "| " << s.brackets << " | " << s.measured << " | " << s.unchanged << " | " << s.held << " | " << s.stale << " | "
+     << s.none << " | " << s.refused << " | " << s.time_went_backwards << " |\n\n"
+     << rr.line << "\n\n"
+     << "Time: S_i + sun " << s.ms_sky_total << " ms, recombination " << s.ms_recombine_total << " ms in all.\n\n";
+  if (compared_) md << "Against the recording's truth: worst S_i RMS over " << compared_ << " brackets " << 100 * worst_S_rms_ << " %.\n\n";
+  md << "![per-bracket time](timing.svg)\n\n![S_i of the last sky, the sun's track](sky.svg)\n\n";
+  // The HMD half: what each frame cost, what it skipped, how well its pose was found.
+  if (hmd_half_) {
+    write_hmd_timing_svg((out_ / "hmd_timing.svg").string(), hmd_frames_, budget_ms_);
+    write_pose_svg((out_ / "hmd_pose.svg").string(), hmd_frames_);
+    char row[512];
+    md << "## HMD frames\n\n"
+       << "| frames | composited | pose lost (no surveyed tag) | before the first sky | refused | planes skipped (out of view) | model re-shaded | on a stale sky |\n"
+       << "| --- | --- | --- | --- | --- | --- | --- | --- |\n"
+       << "| " << hmd_frames_.size() << " | " << h.composited << " | " << hmd_pose_lost_ << " | " << hmd_no_sky_ << " | "
+       << hmd_refused_ << " | " << hmd_planes_skipped_ << " of " << hmd_planes_total_ << " | " << hmd_shaded_ << " | "
+       << hmd_sky_stale_ << " |\n\n"
+       << "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n"
+       << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
+    const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", h.sky},     {"recombination", h.recombine},
+                                                       {"shading", h.shade},     {"composite", h.composite},
+                                                       {"**work**", h.work},     {"pose (tags, not in the work)", h.locate},
+                                                       {"latency, capture to composite (live)", h.latency}};
+    for (const auto& [name, v] : rows) {
+      if (&v == &rows[6].second && !feed_.live) continue;  // latency: only from live cameras
+      std::snprintf(row, sizeof row, "| %s | %.2f | %.2f | %.2f |\n", name, v.mean, v.p95, v.max);
+      md << row;
+    }
+    md << "\nBudget " << budget_ms_ << " ms per frame.";
+    if (!hmd_truth_.empty())
+      md << " Pose against the recording's truth: worst position " << worst_pose_m_ * 1000 << " mm, worst rotation "
+         << worst_pose_deg_ << " deg.";
+    md << "\n\n![per HMD frame time](hmd_timing.svg)\n\n![pose residuals](hmd_pose.svg)\n\n";
+  }
+  md << "## Events\n\n";
+  for (const auto& e : rr.events) md << "- " << e << "\n";
+  write_bracket_notes(md, frames_);
+  std::ofstream r(out_ / "report.md");
+  if (!(r << md.str())) throw IoError("cannot write '" + (out_ / "report.md").string() + "'");
+}
+
+// The summary on stdout: JSON with --json, else a few lines.
+void SessionLoop::print_summary(const SourceSummary& rr, const HmdStats& h, const std::vector<std::string>& written,
+                                double wall_s) const {
+  const runtime::SessionSummary& s = engine_->summary();
+  if (args_.flag("json")) {
     ordered_json j;
     j["brackets"] = s.brackets;
     j["measured"] = s.measured;
@@ -842,20 +956,20 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
     j["time_went_backwards"] = s.time_went_backwards;
     j["frames_damaged"] = rr.damaged;
     j["frames_dropped"] = rr.dropped;
-    j["worst_S_rms"] = compared ? ordered_json(worst_S_rms) : ordered_json(nullptr);
+    j["worst_S_rms"] = compared_ ? ordered_json(worst_S_rms_) : ordered_json(nullptr);
     j["timings_ms"] = {{"sky_total", s.ms_sky_total}, {"recombine_total", s.ms_recombine_total}, {"wall", wall_s * 1e3}};
     j["written"] = written;
-    if (hmd_half) {
+    if (hmd_half_) {
       auto js = [](const StageStats& v) { return ordered_json{{"mean", v.mean}, {"p95", v.p95}, {"max", v.max}}; };
-      j["hmd"] = {{"frames", hmd_frames.size()}, {"composited", composited}, {"pose_lost", hmd_pose_lost},
-                  {"no_sky", hmd_no_sky}, {"refused", hmd_refused}, {"planes_skipped", hmd_planes_skipped},
-                  {"planes_total", hmd_planes_total}, {"reshaded", hmd_shaded}, {"sky_stale", hmd_sky_stale},
-                  {"ms", {{"sky", js(st_sky)}, {"recombine", js(st_rec)}, {"shade", js(st_shade)},
-                          {"composite", js(st_comp)}, {"work", js(st_work)}, {"locate", js(st_locate)},
-                          {"latency", feed.live ? js(st_latency) : ordered_json(nullptr)}}},
-                  {"worst_pose_error", hmd_truth.empty() ? ordered_json(nullptr)
-                                                         : ordered_json{{"position_m", worst_pose_m}, {"rotation_deg", worst_pose_deg}}},
-                  {"renderer", view->gl_renderer()}};
+      j["hmd"] = {{"frames", hmd_frames_.size()}, {"composited", h.composited}, {"pose_lost", hmd_pose_lost_},
+                  {"no_sky", hmd_no_sky_}, {"refused", hmd_refused_}, {"planes_skipped", hmd_planes_skipped_},
+                  {"planes_total", hmd_planes_total_}, {"reshaded", hmd_shaded_}, {"sky_stale", hmd_sky_stale_},
+                  {"ms", {{"sky", js(h.sky)}, {"recombine", js(h.recombine)}, {"shade", js(h.shade)},
+                          {"composite", js(h.composite)}, {"work", js(h.work)}, {"locate", js(h.locate)},
+                          {"latency", feed_.live ? js(h.latency) : ordered_json(nullptr)}}},
+                  {"worst_pose_error", hmd_truth_.empty() ? ordered_json(nullptr)
+                                                          : ordered_json{{"position_m", worst_pose_m_}, {"rotation_deg", worst_pose_deg_}}},
+                  {"renderer", view_->gl_renderer()}};
     }
     std::cout << j.dump() << "\n";
   } else {
@@ -863,25 +977,59 @@ int run_session_loop(const Args& args, SessionFeed& feed) {
                 static_cast<unsigned long long>(s.brackets), static_cast<unsigned long long>(s.measured),
                 static_cast<unsigned long long>(s.unchanged), static_cast<unsigned long long>(s.held),
                 static_cast<unsigned long long>(s.stale), static_cast<unsigned long long>(s.none));
-    if (compared) std::printf("vs truth          worst S RMS %.3f %% over %zu brackets\n", 100 * worst_S_rms, compared);
-    if (hmd_half)
+    if (compared_) std::printf("vs truth          worst S RMS %.3f %% over %zu brackets\n", 100 * worst_S_rms_, compared_);
+    if (hmd_half_)
       std::printf("HMD frames        %zu: %llu composited, %llu pose lost, %llu before the first sky; work mean %.1f ms, p95 %.1f ms\n",
-                  hmd_frames.size(), static_cast<unsigned long long>(composited), static_cast<unsigned long long>(hmd_pose_lost),
-                  static_cast<unsigned long long>(hmd_no_sky), st_work.mean, st_work.p95);
-    std::printf("wrote             %s (report.md, frames.jsonl, timing.svg, sky.svg, %zu planes%s)\n", out.string().c_str(),
-                written.size(), hmd_half ? ", hmd.jsonl, frames/" : "");
+                  hmd_frames_.size(), static_cast<unsigned long long>(h.composited), static_cast<unsigned long long>(hmd_pose_lost_),
+                  static_cast<unsigned long long>(hmd_no_sky_), h.work.mean, h.work.p95);
+    std::printf("wrote             %s (report.md, frames.jsonl, timing.svg, sky.svg, %zu planes%s)\n", out_.string().c_str(),
+                written.size(), hmd_half_ ? ", hmd.jsonl, frames/" : "");
   }
-  // Brackets came, but none gave a sky: the session failed, though its report says why.
-  if (!any_sky) {
-    std::string last_note;
-    for (auto f = frames.rbegin(); f != frames.rend() && last_note.empty(); ++f) last_note = f->note;
-    std::fprintf(stderr, "%s: no bracket gave a sky (%llu brackets, %llu none, %llu refused); the last one's note: %s\n",
-                 feed.title.c_str(), static_cast<unsigned long long>(s.brackets), static_cast<unsigned long long>(s.none),
-                 static_cast<unsigned long long>(s.refused), last_note.empty() ? "(none)" : last_note.c_str());
-    return 1;
-  }
-  return 0;
 }
+
+// Brackets came, but none gave a sky: the session failed, though its report says why.
+int SessionLoop::failure_status() const {
+  const runtime::SessionSummary& s = engine_->summary();
+  if (s.measured > 0) return 0;
+  std::string last_note;
+  for (auto f = frames_.rbegin(); f != frames_.rend() && last_note.empty(); ++f) last_note = f->note;
+  std::fprintf(stderr, "%s: no bracket gave a sky (%llu brackets, %llu none, %llu refused); the last one's note: %s\n",
+               feed_.title.c_str(), static_cast<unsigned long long>(s.brackets), static_cast<unsigned long long>(s.none),
+               static_cast<unsigned long long>(s.refused), last_note.empty() ? "(none)" : last_note.c_str());
+  return 1;
+}
+
+int SessionLoop::run() {
+  while (true) {
+    std::optional<FeedFrame> f = feed_.next();
+    if (!f) break;
+    if (f->hmd) {
+      if (!hmd_half_) continue;
+      // A bracket whose exposures are all in is complete: measure it before this view.
+      if (!pending_.empty() && bracket_size_ > 0 && pending_.size() >= bracket_size_) flush_bracket();
+      hmd_step(f->frame);
+      continue;
+    }
+    if (f->frame.bracket_index < 0) continue;  // not part of a bracket: not sky data for S_i
+    if (!pending_.empty() && f->frame.bracket_id != pending_.front().bracket_id) flush_bracket();
+    pending_.push_back(std::move(f->frame));
+  }
+  flush_bracket();
+  if (!args_.flag("quiet")) std::fprintf(stderr, "\n");
+  if (!engine_) throw InvalidArgument(feed_.title + ": no bracketed sky frames came");
+
+  const std::vector<std::string> written = write_sky_outputs();
+  const SourceSummary rr = feed_.summary();
+  const HmdStats h = hmd_stats(hmd_frames_);
+  write_report(rr, h);
+  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_total_).count();
+  print_summary(rr, h, written, wall_s);
+  return failure_status();
+}
+
+}  // namespace
+
+int run_session_loop(const Args& args, SessionFeed& feed) { return SessionLoop(args, feed).run(); }
 
 int run_replay(const Argv& argv) {
   const Args args(argv, session_value_options({"camera", "hmd-camera", "truth"}), session_flags());
