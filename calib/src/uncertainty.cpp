@@ -25,72 +25,24 @@ Eigen::Matrix3d R_from_r(const Eigen::Vector3d& r) {
   return Eigen::AngleAxisd(angle, r / angle).toRotationMatrix();
 }
 
-}  // namespace
+// The projection's Jacobian A^T (nstate x 2 per grid point, in the packed state's units) at the
+// grid points' rays v, placed range_m from the camera (0: at infinity). valid: the grid points
+// it has (status ok and projectable).
+struct ProjectionJacobian {
+  Eigen::MatrixXd At;
+  std::vector<int> valid;
+};
 
-UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& model, int grid_nx,
-                                      double range_m, double sigma_px) {
-  const auto t0 = std::chrono::steady_clock::now();
-  UncertaintyMap map;
-  map.range_m = range_m;
-  map.observed_pixel_uncertainty_px = sigma_px;
-  const int W = p.imagersize[0], H = p.imagersize[1];
-  map.nx = grid_nx;
-  map.ny = std::max(2, static_cast<int>(std::lround(grid_nx * static_cast<double>(H) / W)));
-  for (int i = 0; i < map.nx; ++i) map.u_px.push_back(-0.5 + (i + 0.5) * W / map.nx);
-  for (int j = 0; j < map.ny; ++j) map.v_px.push_back(-0.5 + (j + 0.5) * H / map.ny);
-  map.sigma_px.assign(static_cast<std::size_t>(map.nx) * map.ny, kNaN);
-  auto finish = [&](const std::string& failure) {
-    map.failure = failure;
-    map.ok = failure.empty();
-    map.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    return map;
-  };
-
+ProjectionJacobian projection_jacobian(const MrcalProblem& p, const std::vector<Eigen::Vector2d>& q,
+                                       const std::vector<Eigen::Vector3d>& v, const std::vector<PointStatus>& status,
+                                       double range_m, const std::vector<double>& scale) {
   const int nobs = static_cast<int>(p.observations.size());
   const int nstate = p.nstate();
-  const int nmeas = p.nmeasurements();
-  const int nmeas_boards = p.nmeasurements_boards();
-  CholmodCommon common;
-  const CholmodJt Jt_holder(p, common);
-  if (!Jt_holder.m())
-    return finish("could not allocate the Jacobian (" + std::to_string(p.jacobian_nonzeros()) + " nonzeros)");
-  std::vector<double> b, x;
-  if (!p.evaluate(b, x, Jt_holder.m()))
-    return finish("mrcal_optimizer_callback failed");
-
-  // J^T as CHOLMOD gives it: nstate x nmeas, compressed columns (one column per measurement).
-  const auto* colp = static_cast<const int*>(Jt_holder.m()->p);
-  const auto* rowi = static_cast<const int*>(Jt_holder.m()->i);
-  const auto* val = static_cast<const double*>(Jt_holder.m()->x);
-  const Eigen::Map<const Eigen::SparseMatrix<double, Eigen::ColMajor, int>> Jt(
-      nstate, nmeas, colp[nmeas], colp, rowi, val);
-  const Eigen::SparseMatrix<double> JtJ = (Jt * Jt.transpose()).pruned();
-  const Eigen::SparseMatrix<double> Jt_obs = Jt.leftCols(nmeas_boards);
-  const Eigen::SparseMatrix<double> JobsTJobs = (Jt_obs * Jt_obs.transpose()).pruned();
-  // Dense: a splined model's intrinsics block fills in completely, and Eigen's blocked dense
-  // Cholesky beats a simplicial sparse one on it (the whole uncertainty: 2.0 -> 1.6 s on figueroa).
-  const Eigen::LLT<Eigen::MatrixXd> llt{Eigen::MatrixXd(JtJ)};
-  if (llt.info() != Eigen::Success)
-    return finish("the factorisation of J^T J failed: it is not positive definite (some parameters are "
-                  "unobservable: too little data for this lens model)");
-
-  // Packed state = unpacked / scale; the scale of each state variable:
-  std::vector<double> scale(static_cast<std::size_t>(nstate), 1.0);
-  mrcal_unpack_solver_state_vector(scale.data(), 1, 0, p.nframes(), 0, 0, p.selections, &p.lensmodel);
-
   const int nintr = static_cast<int>(p.intrinsics.size());
   const int i_intr = mrcal_state_index_intrinsics(0, 1, 0, p.nframes(), 0, 0, nobs, p.selections, &p.lensmodel);
   const bool opt_core = p.selections.do_optimize_intrinsics_core;
   const bool opt_dist = p.selections.do_optimize_intrinsics_distortions;
   const int i_frame0 = mrcal_state_index_frames(0, 1, 0, p.nframes(), 0, 0, nobs, p.selections, &p.lensmodel);
-
-  // Grid pixels -> camera-frame rays through the solved model.
-  std::vector<Eigen::Vector2d> q;
-  for (int j = 0; j < map.ny; ++j)
-    for (int i = 0; i < map.nx; ++i) q.emplace_back(map.u_px[i], map.v_px[j]);
-  std::vector<PointStatus> status;
-  const std::vector<Eigen::Vector3d> v = model.unproject(q, &status);
-
   std::vector<Eigen::Matrix3d> R(static_cast<std::size_t>(p.nframes()));
   std::vector<Eigen::Vector3d> t(static_cast<std::size_t>(p.nframes()));
   for (int f = 0; f < p.nframes(); ++f) {
@@ -99,8 +51,10 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
   }
   const bool at_infinity = !(range_m > 0);
   const double nf = p.nframes();
-  std::vector<int> valid;
-  Eigen::MatrixXd At(nstate, 2 * static_cast<Eigen::Index>(q.size()));
+  ProjectionJacobian out;
+  std::vector<int>& valid = out.valid;
+  Eigen::MatrixXd& At = out.At;
+  At.resize(nstate, 2 * static_cast<Eigen::Index>(q.size()));
   At.setZero();
   std::vector<double> dq_dintr(static_cast<std::size_t>(2 * nintr));
   for (std::size_t k = 0; k < q.size(); ++k) {
@@ -150,6 +104,71 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
     }
     valid.push_back(static_cast<int>(k));
   }
+  return out;
+}
+
+}  // namespace
+
+UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& model, int grid_nx,
+                                      double range_m, double sigma_px) {
+  const auto t0 = std::chrono::steady_clock::now();
+  UncertaintyMap map;
+  map.range_m = range_m;
+  map.observed_pixel_uncertainty_px = sigma_px;
+  const int W = p.imagersize[0], H = p.imagersize[1];
+  map.nx = grid_nx;
+  map.ny = std::max(2, static_cast<int>(std::lround(grid_nx * static_cast<double>(H) / W)));
+  for (int i = 0; i < map.nx; ++i) map.u_px.push_back(-0.5 + (i + 0.5) * W / map.nx);
+  for (int j = 0; j < map.ny; ++j) map.v_px.push_back(-0.5 + (j + 0.5) * H / map.ny);
+  map.sigma_px.assign(static_cast<std::size_t>(map.nx) * map.ny, kNaN);
+  auto finish = [&](const std::string& failure) {
+    map.failure = failure;
+    map.ok = failure.empty();
+    map.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return map;
+  };
+
+  const int nstate = p.nstate();
+  const int nmeas = p.nmeasurements();
+  const int nmeas_boards = p.nmeasurements_boards();
+  CholmodCommon common;
+  const CholmodJt Jt_holder(p, common);
+  if (!Jt_holder.m())
+    return finish("could not allocate the Jacobian (" + std::to_string(p.jacobian_nonzeros()) + " nonzeros)");
+  std::vector<double> b, x;
+  if (!p.evaluate(b, x, Jt_holder.m()))
+    return finish("mrcal_optimizer_callback failed");
+
+  // J^T as CHOLMOD gives it: nstate x nmeas, compressed columns (one column per measurement).
+  const auto* colp = static_cast<const int*>(Jt_holder.m()->p);
+  const auto* rowi = static_cast<const int*>(Jt_holder.m()->i);
+  const auto* val = static_cast<const double*>(Jt_holder.m()->x);
+  const Eigen::Map<const Eigen::SparseMatrix<double, Eigen::ColMajor, int>> Jt(
+      nstate, nmeas, colp[nmeas], colp, rowi, val);
+  const Eigen::SparseMatrix<double> JtJ = (Jt * Jt.transpose()).pruned();
+  const Eigen::SparseMatrix<double> Jt_obs = Jt.leftCols(nmeas_boards);
+  const Eigen::SparseMatrix<double> JobsTJobs = (Jt_obs * Jt_obs.transpose()).pruned();
+  // Dense: a splined model's intrinsics block fills in completely, and Eigen's blocked dense
+  // Cholesky beats a simplicial sparse one on it (the whole uncertainty: 2.0 -> 1.6 s on figueroa).
+  const Eigen::LLT<Eigen::MatrixXd> llt{Eigen::MatrixXd(JtJ)};
+  if (llt.info() != Eigen::Success)
+    return finish("the factorisation of J^T J failed: it is not positive definite (some parameters are "
+                  "unobservable: too little data for this lens model)");
+
+  // Packed state = unpacked / scale; the scale of each state variable:
+  std::vector<double> scale(static_cast<std::size_t>(nstate), 1.0);
+  mrcal_unpack_solver_state_vector(scale.data(), 1, 0, p.nframes(), 0, 0, p.selections, &p.lensmodel);
+
+  // Grid pixels -> camera-frame rays through the solved model.
+  std::vector<Eigen::Vector2d> q;
+  for (int j = 0; j < map.ny; ++j)
+    for (int i = 0; i < map.nx; ++i) q.emplace_back(map.u_px[i], map.v_px[j]);
+  std::vector<PointStatus> status;
+  const std::vector<Eigen::Vector3d> v = model.unproject(q, &status);
+
+  const ProjectionJacobian pj = projection_jacobian(p, q, v, status, range_m, scale);
+  const Eigen::MatrixXd& At = pj.At;
+  const std::vector<int>& valid = pj.valid;
   // Var(q) = s^2 A (JtJ)^-1 (Jobs^T Jobs) (JtJ)^-1 A^T.
   const Eigen::MatrixXd Y = llt.solve(At);
   if (llt.info() != Eigen::Success || !Y.allFinite())
