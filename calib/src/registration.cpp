@@ -418,13 +418,13 @@ SkyOrientationOptions sky_orientation_options(const SiteFile& site) {
   return o;
 }
 
-SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& input,
-                                              const SkyOrientationOptions& options) {
-  options.validate();
-  SkyOrientationResult res;
-  res.sightings.resize(input.size());
+namespace {
+
+// The sightings that can be used (finite, valid, a time SPA knows, the sun above
+// min_sun_elevation_deg), with their unit directions in v_cam; the others get their status.
+std::vector<std::size_t> usable_sightings(const std::vector<SunSighting>& input, const SkyOrientationOptions& options,
+                                          SkyOrientationResult& res, std::vector<Eigen::Vector3d>& v_cam) {
   std::vector<std::size_t> idx;
-  std::vector<Eigen::Vector3d> v_cam(input.size(), Eigen::Vector3d::Zero());
   for (std::size_t i = 0; i < input.size(); ++i) {
     auto& sr = res.sightings[i];
     const auto& s = input[i];
@@ -453,65 +453,61 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
     }
     idx.push_back(i);
   }
-  const bool prior = options.gravity_prior.has_value();
-  const std::size_t need = prior ? 1 : 2;
-  if (idx.size() < need) {
-    std::size_t night = 0;
-    for (const auto& s : res.sightings) night += s.status == ItemStatus::kSunBelowHorizon;
-    res.status = RegistrationStatus::kTooFewInputs;
-    res.message = "the sky camera's orientation needs at least " + std::to_string(need) + " sun sighting(s) " +
-                  (prior ? "(with the gravity prior)" : "(2 with the sun moved, or 1 with a gravity prior)") + "; " +
-                  std::to_string(idx.size()) + " usable of " + std::to_string(input.size()) +
-                  (night ? " (" + std::to_string(night) + " with the sun below " + fmt(options.min_sun_elevation_deg) +
-                               " deg elevation: night frames)"
-                         : "");
-    return res;
-  }
-  auto track_span = [&](const std::vector<std::size_t>& use) {
-    // Two sweeps: the farthest from the first, then the farthest from that (exact for an arc).
-    std::size_t far = use.front();
-    double best = 0;
-    for (int sweep = 0; sweep < 2; ++sweep) {
-      const Eigen::Vector3d ref = res.sightings[far].sun_enu;
-      best = 0;
-      for (auto i : use) {
-        const double a = angle_between_deg(ref, res.sightings[i].sun_enu);
-        if (a > best) best = a, far = i;
-      }
+  return idx;
+}
+
+// The angle the sun's track spans over the sightings `use`. Two sweeps: the farthest from the
+// first, then the farthest from that (exact for an arc).
+double track_span_deg(const SkyOrientationResult& res, const std::vector<std::size_t>& use) {
+  std::size_t far = use.front();
+  double best = 0;
+  for (int sweep = 0; sweep < 2; ++sweep) {
+    const Eigen::Vector3d ref = res.sightings[far].sun_enu;
+    best = 0;
+    for (auto i : use) {
+      const double a = angle_between_deg(ref, res.sightings[i].sun_enu);
+      if (a > best) best = a, far = i;
     }
-    return best;
-  };
-  auto check_geometry = [&](const std::vector<std::size_t>& use) -> bool {
-    res.track_span_deg = track_span(use);
-    std::int64_t t0 = input[use.front()].wall_ns, t1 = t0;
-    for (auto i : use) t0 = std::min(t0, input[i].wall_ns), t1 = std::max(t1, input[i].wall_ns);
-    res.duration_s = static_cast<double>(t1 - t0) * 1e-9;
-    if (!prior && res.track_span_deg < options.min_track_span_deg) {
+  }
+  return best;
+}
+
+// Whether the sightings `use` fix the orientation; when not, res says why (kDegenerate). Sets
+// the track's span and duration.
+bool check_sky_geometry(const std::vector<SunSighting>& input, const SkyOrientationOptions& options,
+                        const std::vector<std::size_t>& use, SkyOrientationResult& res) {
+  const bool prior = options.gravity_prior.has_value();
+  res.track_span_deg = track_span_deg(res, use);
+  std::int64_t t0 = input[use.front()].wall_ns, t1 = t0;
+  for (auto i : use) t0 = std::min(t0, input[i].wall_ns), t1 = std::max(t1, input[i].wall_ns);
+  res.duration_s = static_cast<double>(t1 - t0) * 1e-9;
+  if (!prior && res.track_span_deg < options.min_track_span_deg) {
+    res.status = RegistrationStatus::kDegenerate;
+    res.message = "the sun moved " + fmt(res.track_span_deg) + " deg over the track (" + fmt(res.duration_s) +
+                  " s) < min_track_span_deg " + fmt(options.min_track_span_deg) +
+                  ": with a single sun direction the rotation about that direction is unobservable; record "
+                  "a longer track (the sun moves about 0.25 deg a minute) or give a gravity prior";
+    return false;
+  }
+  if (prior) {
+    // The sun and gravity must not be parallel (the sun near the zenith).
+    double best = 0;
+    for (auto i : use) best = std::max(best, angle_between_deg(res.sightings[i].sun_enu, Eigen::Vector3d::UnitZ()));
+    if (best < 1 && res.track_span_deg < options.min_track_span_deg) {
       res.status = RegistrationStatus::kDegenerate;
-      res.message = "the sun moved " + fmt(res.track_span_deg) + " deg over the track (" + fmt(res.duration_s) +
-                    " s) < min_track_span_deg " + fmt(options.min_track_span_deg) +
-                    ": with a single sun direction the rotation about that direction is unobservable; record "
-                    "a longer track (the sun moves about 0.25 deg a minute) or give a gravity prior";
+      res.message = "the sun is within 1 deg of the zenith and hardly moved: it and gravity are parallel, "
+                    "the heading is unobservable";
       return false;
     }
-    if (prior) {
-      // The sun and gravity must not be parallel (the sun near the zenith).
-      double best = 0;
-      for (auto i : use) best = std::max(best, angle_between_deg(res.sightings[i].sun_enu, Eigen::Vector3d::UnitZ()));
-      if (best < 1 && res.track_span_deg < options.min_track_span_deg) {
-        res.status = RegistrationStatus::kDegenerate;
-        res.message = "the sun is within 1 deg of the zenith and hardly moved: it and gravity are parallel, "
-                      "the heading is unobservable";
-        return false;
-      }
-    }
-    return true;
-  };
-  if (!check_geometry(idx)) return res;
+  }
+  return true;
+}
 
+// Closed-form seed: 1-D Wahba about up (heading only), else Wahba via SVD.
+Eigen::Matrix3d seed_sky_rotation(const std::vector<SunSighting>& input, const SkyOrientationOptions& options,
+                                  const std::vector<std::size_t>& idx, const std::vector<Eigen::Vector3d>& v_cam,
+                                  const SkyOrientationResult& res) {
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
-  // Closed-form seed.
-  Eigen::Matrix3d R0;
   if (options.heading_only) {
     const Eigen::Matrix3d R_tilt =
         Eigen::Quaterniond::FromTwoVectors(options.gravity_prior->up_cam.normalized(), up).toRotationMatrix();
@@ -523,18 +519,26 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
       sn += w * (s.y() * u.x() - s.x() * u.y());
       cs += w * (s.x() * u.x() + s.y() * u.y());
     }
-    R0 = Eigen::AngleAxisd(std::atan2(sn, cs), up).toRotationMatrix() * R_tilt;
-  } else {
-    // Wahba via SVD of B = sum w s v^T (+ the gravity pair).
-    Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
-    for (auto i : idx)
-      B += (1 / (input[i].sigma_deg * input[i].sigma_deg)) * res.sightings[i].sun_enu * v_cam[i].transpose();
-    if (prior)
-      B += (1 / (options.gravity_prior->sigma_deg * options.gravity_prior->sigma_deg)) * up *
-           options.gravity_prior->up_cam.normalized().transpose();
-    R0 = nearest_rotation(B);
+    return Eigen::AngleAxisd(std::atan2(sn, cs), up).toRotationMatrix() * R_tilt;
   }
+  // Wahba via SVD of B = sum w s v^T (+ the gravity pair).
+  Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
+  for (auto i : idx)
+    B += (1 / (input[i].sigma_deg * input[i].sigma_deg)) * res.sightings[i].sun_enu * v_cam[i].transpose();
+  if (options.gravity_prior)
+    B += (1 / (options.gravity_prior->sigma_deg * options.gravity_prior->sigma_deg)) * up *
+         options.gravity_prior->up_cam.normalized().transpose();
+  return nearest_rotation(B);
+}
 
+// The solve, twice when the first pass found outliers: R_enu_skycam, the residuals, the
+// covariance. False when res already holds the failure.
+bool solve_sky_rotation(const std::vector<SunSighting>& input, const SkyOrientationOptions& options,
+                        const std::vector<std::size_t>& idx, const std::vector<Eigen::Vector3d>& v_cam,
+                        const Eigen::Matrix3d& R0, SkyOrientationResult& res) {
+  const bool prior = options.gravity_prior.has_value();
+  const std::size_t need = prior ? 1 : 2;
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
   std::vector<std::size_t> use = idx;
   double w[3] = {0, 0, 0};
   for (int pass = 0; pass < 2; ++pass) {
@@ -553,7 +557,7 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
     if (!summary.IsSolutionUsable()) {
       res.status = RegistrationStatus::kSolverFailed;
       res.message = "Ceres: " + summary.message;
-      return res;
+      return false;
     }
     const Eigen::Matrix3d R = exp_so3({w[0], w[1], w[2]}) * R0;
     std::vector<std::size_t> inliers;
@@ -578,14 +582,14 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
     res.chi2_per_dof = dof > 0 ? chi2 / dof : kNaN;
     if (inliers.size() != use.size() && pass == 0) {
       use = inliers;
-      if (use.size() < need || !check_geometry(use)) {
+      if (use.size() < need || !check_sky_geometry(input, options, use, res)) {
         if (use.size() < need) {
           res.status = RegistrationStatus::kTooFewInputs;
           res.message = "too few sun sightings left after dropping outliers";
         } else {
           res.message += " (after dropping outliers)";
         }
-        return res;
+        return false;
       }
       continue;
     }
@@ -594,11 +598,17 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
       res.status = RegistrationStatus::kDegenerate;
       res.message = "the orientation's covariance is rank-deficient: the sun's track does not fix the rotation "
                     "(with a single sun direction the rotation about it is unobservable)";
-      return res;
+      return false;
     }
     res.covariance = C;
     break;
   }
+  return true;
+}
+
+// Per-axis rotation sigmas, the heading and the tilt with theirs, from R_enu_skycam and its
+// covariance.
+void sky_orientation_sigmas(const SkyOrientationOptions& options, SkyOrientationResult& res) {
   const Eigen::Matrix3d& R = res.R_enu_skycam;
   const Eigen::Matrix3d& C = res.covariance;
   for (int k = 0; k < 3; ++k) res.rotation_sigma_deg[k] = std::sqrt(std::max(0.0, C(k, k))) / kDeg;
@@ -612,7 +622,7 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
   }
   // Tilt: angle of the optical axis c = R z from up; d tilt = (c_x w_y - c_y w_x) / sin(tilt).
   const Eigen::Vector3d c = R.col(2);
-  res.tilt_deg = angle_between_deg(c, up);
+  res.tilt_deg = angle_between_deg(c, Eigen::Vector3d::UnitZ());
   const double st = std::hypot(c.x(), c.y());
   if (st > 1e-3) {
     const Eigen::RowVector3d J(-c.y() / st, c.x() / st, 0);
@@ -621,6 +631,35 @@ SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& in
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> es(C.topLeftCorner<2, 2>());
     res.tilt_sigma_deg = std::sqrt(std::max(0.0, es.eigenvalues()[1])) / kDeg;
   }
+}
+
+}  // namespace
+
+SkyOrientationResult estimate_sky_orientation(const std::vector<SunSighting>& input,
+                                              const SkyOrientationOptions& options) {
+  options.validate();
+  SkyOrientationResult res;
+  res.sightings.resize(input.size());
+  std::vector<Eigen::Vector3d> v_cam(input.size(), Eigen::Vector3d::Zero());
+  const std::vector<std::size_t> idx = usable_sightings(input, options, res, v_cam);
+  const bool prior = options.gravity_prior.has_value();
+  const std::size_t need = prior ? 1 : 2;
+  if (idx.size() < need) {
+    std::size_t night = 0;
+    for (const auto& s : res.sightings) night += s.status == ItemStatus::kSunBelowHorizon;
+    res.status = RegistrationStatus::kTooFewInputs;
+    res.message = "the sky camera's orientation needs at least " + std::to_string(need) + " sun sighting(s) " +
+                  (prior ? "(with the gravity prior)" : "(2 with the sun moved, or 1 with a gravity prior)") + "; " +
+                  std::to_string(idx.size()) + " usable of " + std::to_string(input.size()) +
+                  (night ? " (" + std::to_string(night) + " with the sun below " + fmt(options.min_sun_elevation_deg) +
+                               " deg elevation: night frames)"
+                         : "");
+    return res;
+  }
+  if (!check_sky_geometry(input, options, idx, res)) return res;
+  const Eigen::Matrix3d R0 = seed_sky_rotation(input, options, idx, v_cam, res);
+  if (!solve_sky_rotation(input, options, idx, v_cam, R0, res)) return res;
+  sky_orientation_sigmas(options, res);
   int outliers = 0;
   for (const auto& s : res.sightings) outliers += s.status == ItemStatus::kOutlier;
   const std::string summary = std::to_string(res.used) + " sun sightings over " + fmt(res.duration_s) + " s (track " +
@@ -850,11 +889,16 @@ HmdPoseResult estimate_hmd_pose(const CameraModel& model, const std::vector<TagO
 }
 
 namespace {
-HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector<TagObservation>& tags,
-                                     const std::vector<SurveyedCorner>& survey, const HmdPoseOptions& options,
-                                     const std::optional<Eigen::Isometry3d>& seed) {
-  options.validate();
-  HmdPoseResult res;
+// The surveyed corners the detections see, unprojected in one batch: per usable corner its
+// index into res.corners, its bearing and its surveyed point. res.corners gets every detected
+// corner, with the status of those left out.
+struct HmdCorners {
+  std::vector<std::size_t> idx;  // into res.corners
+  std::vector<Eigen::Vector3d> bearings, points;
+};
+
+HmdCorners usable_corners(const CameraModel& model, const std::vector<TagObservation>& tags,
+                          const std::vector<SurveyedCorner>& survey, HmdPoseResult& res) {
   std::map<std::pair<int, int>, Eigen::Vector3d> where;
   for (const auto& c : survey)
     if (c.p_enu_m.allFinite()) where[{c.tag_id, c.corner}] = c.p_enu_m;
@@ -880,8 +924,10 @@ HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector
   }
   std::vector<PointStatus> st;
   const std::vector<Eigen::Vector3d> v = model.unproject(q, &st);
-  std::vector<std::size_t> idx;  // into res.corners
-  std::vector<Eigen::Vector3d> bearings, points;
+  HmdCorners out;
+  std::vector<std::size_t>& idx = out.idx;
+  std::vector<Eigen::Vector3d>& bearings = out.bearings;
+  std::vector<Eigen::Vector3d>& points = out.points;
   for (std::size_t j = 0; j < q.size(); ++j) {
     auto& cr = res.corners[q_index[j]];
     if (!has_value(st[j])) {
@@ -892,23 +938,38 @@ HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector
     bearings.push_back(v[j]);
     points.push_back(where[{cr.tag_id, cr.corner}]);
   }
-  auto check_geometry = [&](const std::vector<Eigen::Vector3d>& pts) -> bool {
-    if (static_cast<int>(pts.size()) < options.min_points) {
-      res.status = RegistrationStatus::kTooFewInputs;
-      res.message = "the HMD pose needs at least " + std::to_string(options.min_points) +
-                    " surveyed tag corners in view; " + std::to_string(pts.size()) + " usable of " +
-                    std::to_string(res.corners.size()) + " detected";
-      return false;
-    }
-    const Spread sp = spread_of(pts);
-    if (sp.from_line_m < options.min_spread_m) {
-      res.status = RegistrationStatus::kDegenerate;
-      res.message = "the tag corners in view are collinear (RMS distance from their line " + fmt(sp.from_line_m) +
-                    " m < min_spread_m " + fmt(options.min_spread_m) + " m)";
-      return false;
-    }
-    return true;
-  };
+  return out;
+}
+
+// Whether the corners pts fix the pose; when not, res says why.
+bool check_hmd_geometry(const HmdPoseOptions& options, const std::vector<Eigen::Vector3d>& pts, HmdPoseResult& res) {
+  if (static_cast<int>(pts.size()) < options.min_points) {
+    res.status = RegistrationStatus::kTooFewInputs;
+    res.message = "the HMD pose needs at least " + std::to_string(options.min_points) +
+                  " surveyed tag corners in view; " + std::to_string(pts.size()) + " usable of " +
+                  std::to_string(res.corners.size()) + " detected";
+    return false;
+  }
+  const Spread sp = spread_of(pts);
+  if (sp.from_line_m < options.min_spread_m) {
+    res.status = RegistrationStatus::kDegenerate;
+    res.message = "the tag corners in view are collinear (RMS distance from their line " + fmt(sp.from_line_m) +
+                  " m < min_spread_m " + fmt(options.min_spread_m) + " m)";
+    return false;
+  }
+  return true;
+}
+
+HmdPoseResult estimate_hmd_pose_from(const CameraModel& model, const std::vector<TagObservation>& tags,
+                                     const std::vector<SurveyedCorner>& survey, const HmdPoseOptions& options,
+                                     const std::optional<Eigen::Isometry3d>& seed) {
+  options.validate();
+  HmdPoseResult res;
+  const HmdCorners corners = usable_corners(model, tags, survey, res);
+  const std::vector<std::size_t>& idx = corners.idx;
+  const std::vector<Eigen::Vector3d>& bearings = corners.bearings;
+  const std::vector<Eigen::Vector3d>& points = corners.points;
+  const auto check_geometry = [&](const std::vector<Eigen::Vector3d>& pts) { return check_hmd_geometry(options, pts, res); };
   if (!check_geometry(points)) return res;
 
   // Seed: T_cam_enu from the bearings, unless given.
