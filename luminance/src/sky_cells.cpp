@@ -254,6 +254,38 @@ void SkyTable::sample_entries(int x, int y, std::vector<std::pair<int, float>>* 
   }
 }
 
+namespace {
+// The unprojection grid's spacing (px) and the boundary subsamples per side of a sample of
+// sample_px imager pixels, from the lens's largest angle per pixel.
+struct TableSampling {
+  int spacing, subsamples;
+};
+TableSampling table_sampling(const calib::CameraModel& model, const SkyTableOptions& options, double sample_px) {
+  // Bilinear ray interpolation errs in area by about (grid spacing in rad)^2: keep the exact
+  // grid within 0.3 deg (5e-5 relative at 2048 px / 200 deg, where 4 px = 0.4 deg).
+  int spacing = options.unproject_grid_px;
+  int m = options.boundary_subsamples;
+  double max_pixel_angle = 0;
+  for (const auto& [x, y] : {std::pair{0.5, 0.5}, {0.5, 0.25}, {0.25, 0.5}, {0.75, 0.5}, {0.5, 0.75}}) {
+    const double MW = model.width_px(), MH = model.height_px();
+    const double q[4] = {x * MW, y * MH, x * MW + 1, y * MH};
+    double v[6];
+    calib::PointStatus st[2];
+    model.unproject(q, 2, v, st);
+    if (calib::has_value(st[0]) && calib::has_value(st[1]))
+      max_pixel_angle = std::max(max_pixel_angle, std::acos(std::clamp(v[0] * v[3] + v[1] * v[4] + v[2] * v[5], -1.0, 1.0)));
+  }
+  if (max_pixel_angle > 0) {
+    spacing = std::clamp(static_cast<int>(std::floor(0.3 * kDeg / max_pixel_angle)), 1, options.unproject_grid_px);
+    // Boundary pieces go to the cell of their centre: keep pieces within 0.025 deg, so that
+    // coarse lenses are split as finely as fine ones (error ~ piece size / cell size).
+    m = std::clamp(static_cast<int>(std::ceil(sample_px * max_pixel_angle / (0.025 * kDeg))),
+                   options.boundary_subsamples, 32);
+  }
+  return {spacing, m};
+}
+}  // namespace
+
 SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam, const Dome& dome,
                          const SkyTableOptions& options) {
   const auto t0 = std::chrono::steady_clock::now();
@@ -274,29 +306,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   const std::size_t n = dome.size();
   t.seen_sr_.assign(n, 0);
   t.sh_integrals_.assign(n, {});
-  // Bilinear ray interpolation errs in area by about (grid spacing in rad)^2: keep the exact
-  // grid within 0.3 deg (5e-5 relative at 2048 px / 200 deg, where 4 px = 0.4 deg).
-  int spacing = options.unproject_grid_px;
-  int m = options.boundary_subsamples;
-  {
-    double max_pixel_angle = 0;
-    for (const auto& [x, y] : {std::pair{0.5, 0.5}, {0.5, 0.25}, {0.25, 0.5}, {0.75, 0.5}, {0.5, 0.75}}) {
-      const double MW = model.width_px(), MH = model.height_px();
-      const double q[4] = {x * MW, y * MH, x * MW + 1, y * MH};
-      double v[6];
-      calib::PointStatus st[2];
-      model.unproject(q, 2, v, st);
-      if (calib::has_value(st[0]) && calib::has_value(st[1]))
-        max_pixel_angle = std::max(max_pixel_angle, std::acos(std::clamp(v[0] * v[3] + v[1] * v[4] + v[2] * v[5], -1.0, 1.0)));
-    }
-    if (max_pixel_angle > 0) {
-      spacing = std::clamp(static_cast<int>(std::floor(0.3 * kDeg / max_pixel_angle)), 1, options.unproject_grid_px);
-      // Boundary pieces go to the cell of their centre: keep pieces within 0.025 deg, so that
-      // coarse lenses are split as finely as fine ones (error ~ piece size / cell size).
-      m = std::clamp(static_cast<int>(std::ceil(s * t.scale_ * max_pixel_angle / (0.025 * kDeg))),
-                     options.boundary_subsamples, 32);
-    }
-  }
+  const auto [spacing, m] = table_sampling(model, options, s * t.scale_);
   t.rays_ = std::make_shared<const RayGrid>(model, R_enu_cam, spacing);
   // Rays at table pixel positions (superpixel coordinates for a Bayer table).
   struct TableRays {
