@@ -99,6 +99,20 @@ struct Recorder::Camera {
   }
 };
 
+// writer_loop's record of a frame written, its index line still to append.
+struct Recorder::Written {
+  Camera* cam;
+  std::string line;
+  std::uint64_t pixel_bytes;
+  std::uint64_t file_bytes;
+  std::string name;  // the frame file ("" for a frame without data)
+};
+
+// What index_frames appended.
+struct Recorder::IndexTally {
+  std::uint64_t written = 0, bytes = 0, pixels = 0, unindexed_removed = 0;
+};
+
 Recorder::Recorder(const std::string& dir, RecorderOptions options)
     : dir_(dir), options_(std::move(options)) {
   options_.validate();
@@ -275,126 +289,163 @@ void Recorder::stop_with(const std::string& reason) {
   cv_space_.notify_all();
 }
 
-void Recorder::writer_loop() {
-  auto write_all = [this](int fd, const void* data, std::size_t size) -> int {
-    const auto* p = static_cast<const std::uint8_t*>(data);
-    while (size > 0) {
-      const long n = options_.write_fn ? options_.write_fn(fd, p, size) : ::write(fd, p, size);
-      if (n < 0 && errno == EINTR) continue;
-      if (n < 0) return errno;
-      if (n == 0) return EIO;
-      p += n;
-      size -= static_cast<std::size_t>(n);
-    }
-    return 0;
-  };
-  auto free_bytes = [this]() -> std::uint64_t {
-    if (options_.free_bytes_fn) return options_.free_bytes_fn(dir_);
-    struct statvfs s {};
-    if (::statvfs(dir_.c_str(), &s) != 0) return UINT64_MAX;  // unknown: let write() decide
-    return static_cast<std::uint64_t>(s.f_bavail) * s.f_frsize;
-  };
-  const bool full = options_.durability == Durability::Full;
-  // Before a camera's frame files are written: room for their index lines, allocated already.
-  // Renews the reserve when half is used; when the disk cannot give more and what is left
-  // might not hold a batch's lines, returns the reason to stop (before any frame is written
-  // that could not be indexed).
-  auto ensure_index_room = [this](Camera& cam) -> std::string {
-    if (!cam.reserve_active) return {};
-    const off_t left = cam.reserved_end - cam.index_size;
-    const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
-    if (left >= want / 2) return {};
-    const int err = cam.reserve_index(want);
-    if (err == 0) return {};
-    if (left >= static_cast<off_t>(kBatchLineBytes)) return {};  // this batch's lines still fit
-    return (err == ENOSPC || err == EDQUOT ? "disk full: no room left to index further frames in " : "cannot extend ") +
-           cam.path + "/data.csv (" + errno_text(err) + "); recording stopped, everything before is intact";
-  };
+// Writes all of data to fd (through options_.write_fn when set); 0, or the errno.
+int Recorder::write_all(int fd, const void* data, std::size_t size) const {
+  const auto* p = static_cast<const std::uint8_t*>(data);
+  while (size > 0) {
+    const long n = options_.write_fn ? options_.write_fn(fd, p, size) : ::write(fd, p, size);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) return errno;
+    if (n == 0) return EIO;
+    p += n;
+    size -= static_cast<std::size_t>(n);
+  }
+  return 0;
+}
 
-  for (;;) {
-    std::vector<Item> batch;
-    {
-      std::unique_lock lock(mutex_);
-      cv_items_.wait(lock, [&] { return !queue_.empty() || closing_; });
-      if (queue_.empty()) return;  // closing and drained
-      while (!queue_.empty() && batch.size() < kMaxBatch) {
-        queue_bytes_ -= queue_.front().frame.data.size();
-        batch.push_back(std::move(queue_.front()));
-        queue_.pop_front();
-      }
-      cv_space_.notify_all();
-    }
-    struct Done {
-      Camera* cam;
-      std::string line;
-      std::uint64_t pixel_bytes;
-      std::uint64_t file_bytes;
-      std::string name;  // the frame file ("" for a frame without data)
-    };
-    std::vector<Done> done;
-    std::string failure;
-    for (auto& item : batch) {
-      Camera* cam = nullptr;
-      {
-        std::lock_guard lock(mutex_);
-        cam = cameras_[static_cast<std::size_t>(item.camera)].get();
-      }
-      if (std::string no_room = ensure_index_room(*cam); !no_room.empty()) {
-        failure = std::move(no_room);
+std::uint64_t Recorder::free_bytes() const {
+  if (options_.free_bytes_fn) return options_.free_bytes_fn(dir_);
+  struct statvfs s {};
+  if (::statvfs(dir_.c_str(), &s) != 0) return UINT64_MAX;  // unknown: let write() decide
+  return static_cast<std::uint64_t>(s.f_bavail) * s.f_frsize;
+}
+
+// Before a camera's frame files are written: room for their index lines, allocated already.
+// Renews the reserve when half is used; when the disk cannot give more and what is left
+// might not hold a batch's lines, returns the reason to stop (before any frame is written
+// that could not be indexed).
+std::string Recorder::ensure_index_room(Camera& cam) {
+  if (!cam.reserve_active) return {};
+  const off_t left = cam.reserved_end - cam.index_size;
+  const off_t want = static_cast<off_t>(options_.index_reserve_bytes);
+  if (left >= want / 2) return {};
+  const int err = cam.reserve_index(want);
+  if (err == 0) return {};
+  if (left >= static_cast<off_t>(kBatchLineBytes)) return {};  // this batch's lines still fit
+  return (err == ENOSPC || err == EDQUOT ? "disk full: no room left to index further frames in " : "cannot extend ") +
+         cam.path + "/data.csv (" + errno_text(err) + "); recording stopped, everything before is intact";
+}
+
+// The next frames to write, at most kMaxBatch; waits for them. Empty: closing and drained.
+std::vector<Recorder::Item> Recorder::next_batch() {
+  std::vector<Item> batch;
+  std::unique_lock lock(mutex_);
+  cv_items_.wait(lock, [&] { return !queue_.empty() || closing_; });
+  if (queue_.empty()) return batch;  // closing and drained
+  while (!queue_.empty() && batch.size() < kMaxBatch) {
+    queue_bytes_ -= queue_.front().frame.data.size();
+    batch.push_back(std::move(queue_.front()));
+    queue_.pop_front();
+  }
+  cv_space_.notify_all();
+  return batch;
+}
+
+// One frame's file: encoded, written under a temporary name (fsynced with Durability::Full),
+// renamed to its final name (set in `name`). Returns the reason to stop, or "".
+std::string Recorder::write_frame_file(Camera& cam, const Frame& f, std::string& name, std::uint64_t& file_bytes) {
+  std::vector<std::uint8_t> file;
+  try {
+    file = detail::encode_frame_file(f, options_.png_compression);
+  } catch (const std::exception& e) {
+    return std::string("cannot encode frame ") + std::to_string(f.sequence) + ": " + e.what();
+  }
+  const std::uint64_t avail = free_bytes();
+  if (avail < file.size() + options_.min_free_bytes)
+    return "disk space guard: " + std::to_string(avail >> 20) + " MiB free on " + dir_ + ", a frame needs " +
+           std::to_string(file.size()) + " bytes and " + std::to_string(options_.min_free_bytes >> 20) +
+           " MiB are kept free; recording stopped, everything before is intact";
+  const bool full = options_.durability == Durability::Full;
+  const std::int64_t t_ns = f.t.wall_ns != 0 ? f.t.wall_ns : f.t.host_monotonic_ns;
+  const std::string ext = detail::frame_extension(f);
+  const std::string tmp = ".tmp-" + std::to_string(t_ns) + "." + ext;
+  Fd fd(::openat(cam.data_dir.get(), tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+  int err = fd.get() < 0 ? errno : write_all(fd.get(), file.data(), file.size());
+  if (err == 0 && full && ::fsync(fd.get()) != 0) err = errno;
+  fd.reset();
+  if (err == 0) {
+    for (int k = 0;; ++k) {
+      name = std::to_string(t_ns) + (k == 0 ? "" : "_" + std::to_string(k)) + "." + ext;
+      if (::renameat2(cam.data_dir.get(), tmp.c_str(), cam.data_dir.get(), name.c_str(), RENAME_NOREPLACE) == 0)
+        break;
+      if (errno != EEXIST) {
+        err = errno;
         break;
       }
-      const Frame& f = item.frame;
-      const std::uint32_t crc = crc32c(f.data.data(), f.data.size());
-      std::string name;
-      std::uint64_t file_bytes = 0;
-      if (!f.data.empty()) {
-        std::vector<std::uint8_t> file;
-        try {
-          file = detail::encode_frame_file(f, options_.png_compression);
-        } catch (const std::exception& e) {
-          failure = std::string("cannot encode frame ") + std::to_string(f.sequence) + ": " + e.what();
-          break;
-        }
-        const std::uint64_t avail = free_bytes();
-        if (avail < file.size() + options_.min_free_bytes) {
-          failure = "disk space guard: " + std::to_string(avail >> 20) + " MiB free on " + dir_ +
-                    ", a frame needs " + std::to_string(file.size()) + " bytes and " +
-                    std::to_string(options_.min_free_bytes >> 20) +
-                    " MiB are kept free; recording stopped, everything before is intact";
-          break;
-        }
-        const std::int64_t t_ns = f.t.wall_ns != 0 ? f.t.wall_ns : f.t.host_monotonic_ns;
-        const std::string ext = detail::frame_extension(f);
-        const std::string tmp = ".tmp-" + std::to_string(t_ns) + "." + ext;
-        Fd fd(::openat(cam->data_dir.get(), tmp.c_str(),
-                       O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
-        int err = fd.get() < 0 ? errno : write_all(fd.get(), file.data(), file.size());
-        if (err == 0 && full && ::fsync(fd.get()) != 0) err = errno;
-        fd.reset();
-        if (err == 0) {
-          for (int k = 0;; ++k) {
-            name = std::to_string(t_ns) + (k == 0 ? "" : "_" + std::to_string(k)) + "." + ext;
-            if (::renameat2(cam->data_dir.get(), tmp.c_str(), cam->data_dir.get(), name.c_str(),
-                            RENAME_NOREPLACE) == 0)
-              break;
-            if (errno != EEXIST) {
-              err = errno;
-              break;
-            }
-          }
-        }
-        if (err != 0) {
-          ::unlinkat(cam->data_dir.get(), tmp.c_str(), 0);
-          failure = (err == ENOSPC ? "disk full writing " : "cannot write ") + cam->data_path +
-                    "/" + tmp + ": " + errno_text(err) +
-                    "; recording stopped, everything before is intact";
-          break;
-        }
-        file_bytes = file.size();
-      }
-      done.push_back({cam, detail::format_index_line(name, f, f.data.size(), crc), f.data.size(),
-                      file_bytes, name});
     }
+  }
+  if (err != 0) {
+    ::unlinkat(cam.data_dir.get(), tmp.c_str(), 0);
+    return (err == ENOSPC ? "disk full writing " : "cannot write ") + cam.data_path + "/" + tmp + ": " +
+           errno_text(err) + "; recording stopped, everything before is intact";
+  }
+  file_bytes = file.size();
+  return {};
+}
+
+// The batch's frame files, in order, until one fails (the reason returned; "" when none did).
+// done: the frames written, with their index lines.
+std::string Recorder::write_frames(const std::vector<Item>& batch, std::vector<Written>& done) {
+  for (const auto& item : batch) {
+    Camera* cam = nullptr;
+    {
+      std::lock_guard lock(mutex_);
+      cam = cameras_[static_cast<std::size_t>(item.camera)].get();
+    }
+    if (std::string no_room = ensure_index_room(*cam); !no_room.empty()) return no_room;
+    const Frame& f = item.frame;
+    const std::uint32_t crc = crc32c(f.data.data(), f.data.size());
+    std::string name;
+    std::uint64_t file_bytes = 0;
+    if (!f.data.empty())
+      if (std::string failure = write_frame_file(*cam, f, name, file_bytes); !failure.empty()) return failure;
+    done.push_back({cam, detail::format_index_line(name, f, f.data.size(), crc), f.data.size(), file_bytes, name});
+  }
+  return {};
+}
+
+// The written frames' index lines, appended in order until one fails (failure says why); the
+// frames of the rest of the batch, which will never be indexed, removed.
+Recorder::IndexTally Recorder::index_frames(const std::vector<Written>& done, std::string& failure) {
+  IndexTally tally;
+  const bool full = options_.durability == Durability::Full;
+  std::vector<Camera*> touched;
+  for (std::size_t k = 0; k < done.size(); ++k) {
+    const Written& d = done[k];
+    const int err = write_all(d.cam->index.get(), d.line.data(), d.line.size());
+    if (err != 0) {
+      // Leave no torn line behind when we can: cut the index back to its last whole line.
+      if (::ftruncate(d.cam->index.get(), d.cam->index_size) != 0) failure = "(index not cut back) ";
+      failure += (err == ENOSPC ? "disk full appending to " : "cannot append to ") + d.cam->path +
+                 "/data.csv: " + errno_text(err) + "; recording stopped, everything before is intact";
+      // This frame and the rest of the batch will never be indexed: remove their files, so a
+      // full disk leaves no frames that no index line names (and frees the space).
+      for (std::size_t r = k; r < done.size(); ++r)
+        if (!done[r].name.empty()) {
+          ::unlinkat(done[r].cam->data_dir.get(), done[r].name.c_str(), 0);
+          ++tally.unindexed_removed;
+        }
+      break;
+    }
+    d.cam->index_size += static_cast<off_t>(d.line.size());
+    ++d.cam->frames;
+    ++tally.written;
+    tally.bytes += d.file_bytes;
+    tally.pixels += d.pixel_bytes;
+    if (std::find(touched.begin(), touched.end(), d.cam) == touched.end()) touched.push_back(d.cam);
+  }
+  if (full)
+    for (Camera* c : touched) ::fdatasync(c->index.get());
+  return tally;
+}
+
+void Recorder::writer_loop() {
+  const bool full = options_.durability == Durability::Full;
+  for (;;) {
+    const std::vector<Item> batch = next_batch();
+    if (batch.empty()) return;  // closing and drained
+    std::vector<Written> done;
+    std::string failure = write_frames(batch, done);
     // The frames are durable once their directory entries are: then their index lines may exist.
     if (full) {
       std::vector<Camera*> synced;
@@ -404,44 +455,14 @@ void Recorder::writer_loop() {
           synced.push_back(d.cam);
         }
     }
-    std::vector<Camera*> touched;
-    std::uint64_t unindexed_removed = 0;
-    std::uint64_t written = 0;
-    std::uint64_t bytes = 0;
-    std::uint64_t pixels = 0;
-    for (std::size_t k = 0; k < done.size(); ++k) {
-      const Done& d = done[k];
-      const int err = write_all(d.cam->index.get(), d.line.data(), d.line.size());
-      if (err != 0) {
-        // Leave no torn line behind when we can: cut the index back to its last whole line.
-        if (::ftruncate(d.cam->index.get(), d.cam->index_size) != 0) failure = "(index not cut back) ";
-        failure += (err == ENOSPC ? "disk full appending to " : "cannot append to ") + d.cam->path +
-                  "/data.csv: " + errno_text(err) + "; recording stopped, everything before is intact";
-        // This frame and the rest of the batch will never be indexed: remove their files, so a
-        // full disk leaves no frames that no index line names (and frees the space).
-        for (std::size_t r = k; r < done.size(); ++r)
-          if (!done[r].name.empty()) {
-            ::unlinkat(done[r].cam->data_dir.get(), done[r].name.c_str(), 0);
-            ++unindexed_removed;
-          }
-        break;
-      }
-      d.cam->index_size += static_cast<off_t>(d.line.size());
-      ++d.cam->frames;
-      ++written;
-      bytes += d.file_bytes;
-      pixels += d.pixel_bytes;
-      if (std::find(touched.begin(), touched.end(), d.cam) == touched.end()) touched.push_back(d.cam);
-    }
-    if (full)
-      for (Camera* c : touched) ::fdatasync(c->index.get());
+    const IndexTally tally = index_frames(done, failure);
     {
       std::lock_guard lock(mutex_);
-      stats_.frames_written += written;
-      stats_.bytes_written += bytes;
-      stats_.pixel_bytes += pixels;
-      stats_.unindexed_removed += unindexed_removed;
-      if (!failure.empty()) stats_.dropped_stopped += batch.size() - written;
+      stats_.frames_written += tally.written;
+      stats_.bytes_written += tally.bytes;
+      stats_.pixel_bytes += tally.pixels;
+      stats_.unindexed_removed += tally.unindexed_removed;
+      if (!failure.empty()) stats_.dropped_stopped += batch.size() - tally.written;
     }
     if (!failure.empty()) stop_with(failure);
   }

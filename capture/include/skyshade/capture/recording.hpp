@@ -101,7 +101,17 @@ class Recorder {
     Frame frame;
   };
   struct Camera;
+  struct Written;
+  struct IndexTally;
   void writer_loop();
+  // writer_loop's steps (recorder.cpp).
+  std::vector<Item> next_batch();
+  std::string write_frames(const std::vector<Item>& batch, std::vector<Written>& done);
+  std::string write_frame_file(Camera& cam, const Frame& f, std::string& name, std::uint64_t& file_bytes);
+  std::string ensure_index_room(Camera& cam);
+  IndexTally index_frames(const std::vector<Written>& done, std::string& failure);
+  int write_all(int fd, const void* data, std::size_t size) const;
+  std::uint64_t free_bytes() const;
   void write_session(bool closed);
   void stop_with(const std::string& reason);
 
