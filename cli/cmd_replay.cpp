@@ -30,7 +30,6 @@
 #include "skyshade/runtime/hmd_view.hpp"
 #include "skyshade/runtime/scene.hpp"
 #include "skyshade/runtime/session.hpp"
-#include "skyshade/runtime/site_sim.hpp"
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>

@@ -4,7 +4,7 @@
 set -euo pipefail
 
 packages=(
-  build-essential cmake ninja-build pkg-config git
+  build-essential cmake ninja-build pkg-config git ccache
   libeigen3-dev nlohmann-json3-dev
   libmrcal-dev mrcal python3-mrcal python3-numpy
   libopencv-dev

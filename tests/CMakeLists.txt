@@ -84,8 +84,10 @@ target_link_libraries(test_aravis PRIVATE skyshade::capture PkgConfig::ARAVIS_TE
                       GTest::gtest_main skyshade::compile_options)
 target_compile_definitions(test_aravis PRIVATE
   SKYSHADE_ARV_FAKE_GV_CAMERA="${SKYSHADE_ARV_FAKE_GV_CAMERA}")
+# RUN_SERIAL: their loss, reconnect and exposure-lag timings are real time over loopback; another
+# test loading both cores made AravisSubprocess.KilledCamera... miss its bounds (~20 s in all).
 gtest_discover_tests(test_aravis DISCOVERY_TIMEOUT 60
-  PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120)
+  PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120 RUN_SERIAL TRUE)
 # @anchor tests-register
 skyshade_test(test_registration skyshade::calib)
 # skyshade register on the example site and its inputs with exact truth (fixtures/site).

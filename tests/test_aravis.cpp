@@ -524,9 +524,12 @@ TEST(AravisSubprocess, KilledCameraIsReportedReconnectedAndReconfigured) {
     if (src->next(50ms).has_value()) ++late_frames;
     ASSERT_LT(sc::monotonic_now_ns() - killed_ns, 2'000'000'000) << "loss not reported";
   }
-  EXPECT_LE(late_frames, 5) << "frames delivered after the camera was killed";
+  // At most what the host had queued (the stream's buffers), however late this thread ran.
+  EXPECT_LE(late_frames, o.n_buffers) << "frames delivered after the camera was killed";
   const double detect_s = static_cast<double>(src->link_stats().last_loss_host_ns - killed_ns) * 1e-9;
-  EXPECT_LT(detect_s, 0.3 + 0.2);
+  // lost_after after the last frame, plus however long this loop took to call next() again:
+  // bounded generously, since a loaded machine delays this thread, not the detection's logic.
+  EXPECT_LT(detect_s, 0.3 + 1.0);
   EXPECT_FALSE(src->link_stats().connected);
   ASSERT_FALSE(events.empty());
   EXPECT_EQ(events.front().first, sc::AravisEvent::Lost);

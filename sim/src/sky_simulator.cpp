@@ -32,8 +32,17 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 double luminance3(const Vector3d& c) { return 0.2126 * c.x() + 0.7152 * c.y() + 0.0722 * c.z(); }
 
+// Appended piece by piece: GCC 12's -O3 warns (-Wrestrict, GCC bug 105329) on
+// "literal" + std::string&&, which inserts at the front.
 std::string vec_str(const Vector3d& v) {
-  return "(" + format_value(v.x()) + ", " + format_value(v.y()) + ", " + format_value(v.z()) + ")";
+  std::string s = "(";
+  s += format_value(v.x());
+  s += ", ";
+  s += format_value(v.y());
+  s += ", ";
+  s += format_value(v.z());
+  s += ")";
+  return s;
 }
 
 // Angle between unit vectors; the chord form keeps digits at small angles, where acos loses them.
@@ -95,7 +104,10 @@ void check_rotation(const Eigen::Matrix3d& R, const char* what) {
   const double orthogonality = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
   if (!R.allFinite() || !(orthogonality <= 1e-6) || !(std::abs(R.determinant() - 1) <= 1e-6)) {
     std::string m;
-    for (int k = 0; k < 9; ++k) m += (k ? "," : "") + format_value(R(k / 3, k % 3));
+    for (int k = 0; k < 9; ++k) {
+      if (k) m += ',';
+      m += format_value(R(k / 3, k % 3));
+    }
     throw InvalidArgument(std::string(what) + " is not a rotation: [" + m + "]");
   }
 }
