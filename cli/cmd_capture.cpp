@@ -65,28 +65,22 @@ std::vector<double> parse_exposures_us(const std::string& text) {
   return s;
 }
 
-}  // namespace
+// The command line, validated, in the order the options were always checked.
+struct CaptureOptions {
+  std::string spec;
+  std::string out;
+  std::uint64_t max_frames = 0;  // 0: no limit
+  double duration_s = 0;         // 0: no limit
+  capture::OpenOptions open;
+  capture::RecorderOptions recorder;
+  std::vector<double> exposures_s;  // empty: no bracket
+  bool settle_auto = false;
+  int settle_frames = -1;  // -1: the bracket controller's default
+  bool quiet = false;
+  bool json = false;
+};
 
-int run_capture(const Argv& argv) {
-  const Args args(argv,
-                  {"camera", "frames", "duration", "exposures-us", "pixel-format", "out", "width",
-                   "height", "exposure-us", "speed", "durability", "min-free-mb", "png-compression",
-                   "queue-frames", "settle-frames", "lag-probe-us"},
-                  {"json", "quiet", "realtime"});
-  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
-  const std::string spec = args.required("camera");
-  const std::string out = args.required("out");
-  if (spec.rfind("replay:", 0) == 0) refuse_out_inside_input(out, spec.substr(7));  // recording into its source
-  const double frames_d = args.number_or("frames", 0);
-  const double duration_s = args.number_or("duration", 0);
-  // 0 is refused, not taken as "no limit": leaving the option out means that (until Ctrl-C).
-  if (args.value("frames") && (frames_d < 1 || frames_d != std::floor(frames_d)))
-    throw UsageError("--frames must be a whole number >= 1 (leave it out to record until Ctrl-C), got " +
-                     *args.value("frames"));
-  if (args.value("duration") && !(duration_s > 0))
-    throw UsageError("--duration must be > 0 s (leave it out to record until Ctrl-C), got " + *args.value("duration"));
-  const auto max_frames = static_cast<std::uint64_t>(frames_d);
-
+capture::OpenOptions parse_open_options(const Args& args) {
   capture::OpenOptions oo;
   oo.width = static_cast<int>(args.number_or("width", 0));
   oo.height = static_cast<int>(args.number_or("height", 0));
@@ -95,7 +89,10 @@ int run_capture(const Argv& argv) {
   if (args.flag("realtime")) oo.replay.pacing = capture::ReplayPacing::RealTime;
   oo.replay.speed = args.number_or("speed", 1.0);
   if (args.value("speed")) oo.replay.pacing = capture::ReplayPacing::RealTime;
+  return oo;
+}
 
+capture::RecorderOptions parse_recorder_options(const Args& args) {
   capture::RecorderOptions ro;
   if (auto d = args.value("durability")) {
     if (*d == "full") ro.durability = capture::Durability::Full;
@@ -106,115 +103,199 @@ int run_capture(const Argv& argv) {
   ro.png_compression = static_cast<int>(args.number_or("png-compression", ro.png_compression));
   ro.queue_frames = static_cast<std::size_t>(args.number_or("queue-frames", static_cast<double>(ro.queue_frames)));
   ro.validate();
+  return ro;
+}
 
-  std::vector<double> exposures_s;
+// --settle-frames N | auto: frames discarded after each exposure change; auto measures the
+// camera's lag from its images first (measure_exposure_lag), at --lag-probe-us.
+void parse_settle_options(const Args& args, CaptureOptions& o) {
+  const std::optional<std::string> settle_arg = args.value("settle-frames");
+  o.settle_auto = settle_arg && *settle_arg == "auto";
+  if ((settle_arg || args.value("lag-probe-us")) && o.exposures_s.empty())
+    throw UsageError("--settle-frames and --lag-probe-us need --exposures-us");
+  if (args.value("lag-probe-us") && !o.settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
+  if (settle_arg && !o.settle_auto) {
+    char* end = nullptr;
+    const long v = std::strtol(settle_arg->c_str(), &end, 10);
+    if (settle_arg->empty() || *end != '\0' || v < 0 || v > 64)
+      throw UsageError("--settle-frames must be auto or a whole number 0..64, not '" + *settle_arg + "'");
+    o.settle_frames = static_cast<int>(v);
+  }
+}
+
+CaptureOptions parse_capture_options(const Args& args) {
+  CaptureOptions o;
+  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
+  o.spec = args.required("camera");
+  o.out = args.required("out");
+  if (o.spec.rfind("replay:", 0) == 0) refuse_out_inside_input(o.out, o.spec.substr(7));  // recording into its source
+  const double frames_d = args.number_or("frames", 0);
+  o.duration_s = args.number_or("duration", 0);
+  // 0 is refused, not taken as "no limit": leaving the option out means that (until Ctrl-C).
+  if (args.value("frames") && (frames_d < 1 || frames_d != std::floor(frames_d)))
+    throw UsageError("--frames must be a whole number >= 1 (leave it out to record until Ctrl-C), got " +
+                     *args.value("frames"));
+  if (args.value("duration") && !(o.duration_s > 0))
+    throw UsageError("--duration must be > 0 s (leave it out to record until Ctrl-C), got " + *args.value("duration"));
+  o.max_frames = static_cast<std::uint64_t>(frames_d);
+  o.open = parse_open_options(args);
+  o.recorder = parse_recorder_options(args);
   if (auto e = args.value("exposures-us")) {
 #ifdef SKYSHADE_CAPTURE_BRACKETS
-    exposures_s = parse_exposures_us(*e);
+    o.exposures_s = parse_exposures_us(*e);
 #else
     (void)parse_exposures_us;
     throw UsageError("--exposures-us needs the bracket controller, which this build does not have");
 #endif
   }
+  parse_settle_options(args, o);
+  o.quiet = args.flag("quiet");
+  o.json = args.flag("json");
+  return o;
+}
 
-  // --settle-frames N | auto: frames discarded after each exposure change; auto measures the
-  // camera's lag from its images first (measure_exposure_lag), at --lag-probe-us.
-  const std::optional<std::string> settle_arg = args.value("settle-frames");
-  const bool settle_auto = settle_arg && *settle_arg == "auto";
-  if ((settle_arg || args.value("lag-probe-us")) && exposures_s.empty())
-    throw UsageError("--settle-frames and --lag-probe-us need --exposures-us");
-  if (args.value("lag-probe-us") && !settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
-  int settle_frames = -1;
-  if (settle_arg && !settle_auto) {
-    char* end = nullptr;
-    const long v = std::strtol(settle_arg->c_str(), &end, 10);
-    if (settle_arg->empty() || *end != '\0' || v < 0 || v > 64)
-      throw UsageError("--settle-frames must be auto or a whole number 0..64, not '" + *settle_arg + "'");
-    settle_frames = static_cast<int>(v);
-  }
+#ifdef SKYSHADE_CAPTURE_BRACKETS
+// --settle-frames auto: starts the source and measures its exposure lag before the recording
+// exists, so a scene the probe refuses leaves no empty recording. Returns the lag as JSON.
+// --lag-probe-us is read here, after the source is open, as it always was.
+nlohmann::ordered_json measure_lag(const Args& args, const CaptureOptions& o, capture::FrameSource& source,
+                                   capture::BracketController& bracket) {
+  capture::ExposureLagOptions lo;
+  lo.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+                                                  : capture::lag_probe_exposure_s(o.exposures_s);
+  source.start();
+  if (!o.quiet)
+    std::cerr << "capture: measuring the exposure lag at " << lo.base_exposure_s * 1e6 << " and "
+              << lo.base_exposure_s * lo.ratio * 1e6 << " us (hold the camera still)\n";
+  const capture::ExposureLagResult lag = capture::measure_exposure_lag(source, lo);
+  bracket.set_settle_frames(lag.settle_frames);
+  std::string steps;
+  for (int l : lag.step_lags) steps += (steps.empty() ? "" : " ") + std::to_string(l);
+  if (!o.quiet)
+    std::cerr << "capture: exposure lag " << lag.lag_frames << " frame(s) (steps: " << steps << "; levels "
+              << lag.low_level * 100 << " % / " << lag.high_level * 100 << " %, "
+              << (lag.software_trigger ? "software trigger" : "free-running") << "): settle "
+              << lag.settle_frames << " frame(s)\n";
+  return {{"lag_frames", lag.lag_frames}, {"step_lags", lag.step_lags},
+          {"low_level", lag.low_level}, {"high_level", lag.high_level},
+          {"software_trigger", lag.software_trigger}, {"frames", lag.frames},
+          {"base_exposure_s", lo.base_exposure_s}};
+}
+#endif
 
-  std::unique_ptr<capture::FrameSource> source = sim::open_source(spec, oo);
-  bool started = false;
+// The open source and, with --exposures-us, its bracket controller (after any lag probe).
+struct CaptureSource {
+  std::unique_ptr<capture::FrameSource> source;
+  bool started = false;  // the lag probe started it
   nlohmann::ordered_json lag_json;
 #ifdef SKYSHADE_CAPTURE_BRACKETS
   std::unique_ptr<capture::BracketController> bracket;
-  if (!exposures_s.empty()) {
+#endif
+};
+
+CaptureSource open_capture_source([[maybe_unused]] const Args& args, const CaptureOptions& o) {
+  CaptureSource cs;
+  cs.source = sim::open_source(o.spec, o.open);
+#ifdef SKYSHADE_CAPTURE_BRACKETS
+  if (!o.exposures_s.empty()) {
     capture::BracketOptions bo;
-    bo.exposures_s = exposures_s;
-    bracket = std::make_unique<capture::BracketController>(*source, bo);
-    if (settle_frames >= 0) bracket->set_settle_frames(settle_frames);
-    if (settle_auto) {
-      // Before the recording exists, so a scene the probe refuses leaves no empty recording.
-      capture::ExposureLagOptions lo;
-      lo.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
-                                                      : capture::lag_probe_exposure_s(exposures_s);
-      source->start();
-      started = true;
-      if (!args.flag("quiet"))
-        std::cerr << "capture: measuring the exposure lag at " << lo.base_exposure_s * 1e6 << " and "
-                  << lo.base_exposure_s * lo.ratio * 1e6 << " us (hold the camera still)\n";
-      const capture::ExposureLagResult lag = capture::measure_exposure_lag(*source, lo);
-      bracket->set_settle_frames(lag.settle_frames);
-      std::string steps;
-      for (int l : lag.step_lags) steps += (steps.empty() ? "" : " ") + std::to_string(l);
-      if (!args.flag("quiet"))
-        std::cerr << "capture: exposure lag " << lag.lag_frames << " frame(s) (steps: " << steps << "; levels "
-                  << lag.low_level * 100 << " % / " << lag.high_level * 100 << " %, "
-                  << (lag.software_trigger ? "software trigger" : "free-running") << "): settle "
-                  << lag.settle_frames << " frame(s)\n";
-      lag_json = {{"lag_frames", lag.lag_frames}, {"step_lags", lag.step_lags},
-                  {"low_level", lag.low_level}, {"high_level", lag.high_level},
-                  {"software_trigger", lag.software_trigger}, {"frames", lag.frames},
-                  {"base_exposure_s", lo.base_exposure_s}};
+    bo.exposures_s = o.exposures_s;
+    cs.bracket = std::make_unique<capture::BracketController>(*cs.source, bo);
+    if (o.settle_frames >= 0) cs.bracket->set_settle_frames(o.settle_frames);
+    if (o.settle_auto) {
+      cs.started = true;  // measure_lag starts the source
+      cs.lag_json = measure_lag(args, o, *cs.source, *cs.bracket);
     }
   }
 #endif
-  capture::Recorder recorder(out, ro);
-  std::map<std::string, std::string> settings = {{"spec", spec}};
-  if (oo.pixel_format) settings["pixel_format"] = capture::to_string(*oo.pixel_format);
-  if (oo.width > 0) settings["width"] = std::to_string(oo.width);
-  if (oo.height > 0) settings["height"] = std::to_string(oo.height);
-  if (oo.exposure_s > 0) settings["exposure_s"] = std::to_string(oo.exposure_s);
-  if (!exposures_s.empty()) {
+  return cs;
+}
+
+// The camera's settings as the recording stores them.
+std::map<std::string, std::string> recording_settings(const CaptureOptions& o, const CaptureSource& cs) {
+  std::map<std::string, std::string> settings = {{"spec", o.spec}};
+  if (o.open.pixel_format) settings["pixel_format"] = capture::to_string(*o.open.pixel_format);
+  if (o.open.width > 0) settings["width"] = std::to_string(o.open.width);
+  if (o.open.height > 0) settings["height"] = std::to_string(o.open.height);
+  if (o.open.exposure_s > 0) settings["exposure_s"] = std::to_string(o.open.exposure_s);
+  if (!o.exposures_s.empty()) {
     std::string list;
-    for (double s : exposures_s) list += (list.empty() ? "" : ",") + std::to_string(s);
+    for (double s : o.exposures_s) list += (list.empty() ? "" : ",") + std::to_string(s);
     settings["bracket_exposures_s"] = list;
 #ifdef SKYSHADE_CAPTURE_BRACKETS
-    settings["bracket_settle_frames"] = std::to_string(bracket->settle_frames());
-    settings["bracket_trigger"] = bracket->uses_software_trigger() ? "software" : "free-running";
-    if (!lag_json.is_null()) settings["exposure_lag_frames"] = std::to_string(lag_json["lag_frames"].get<int>());
+    settings["bracket_settle_frames"] = std::to_string(cs.bracket->settle_frames());
+    settings["bracket_trigger"] = cs.bracket->uses_software_trigger() ? "software" : "free-running";
+    if (!cs.lag_json.is_null()) settings["exposure_lag_frames"] = std::to_string(cs.lag_json["lag_frames"].get<int>());
+#else
+    (void)cs;
 #endif
   }
-  const int cam = recorder.add_camera(source->info(), settings);
+  return settings;
+}
 
-  struct sigaction sa {};
-  sa.sa_handler = on_sigint;
-  sigemptyset(&sa.sa_mask);
-  struct sigaction old_int {};
-  struct sigaction old_term {};
-  sigaction(SIGINT, &sa, &old_int);
-  sigaction(SIGTERM, &sa, &old_term);
-  g_interrupted = 0;
+// Ctrl-C and SIGTERM set g_interrupted between install() and restore().
+class InterruptHandlers {
+ public:
+  void install() {
+    struct sigaction sa {};
+    sa.sa_handler = on_sigint;
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGINT, &sa, &old_int_);
+    sigaction(SIGTERM, &sa, &old_term_);
+    g_interrupted = 0;
+  }
+  void restore() {
+    sigaction(SIGINT, &old_int_, nullptr);
+    sigaction(SIGTERM, &old_term_, nullptr);
+  }
 
-  if (!started) source->start();
-  const bool quiet = args.flag("quiet");
-  const bool tty = isatty(STDERR_FILENO) != 0;
-  capture::Stopwatch clock;
-  std::uint64_t seen = 0;
-  std::uint64_t not_good = 0;
-  double last_saturation = -1;
-  std::int64_t last_report_ns = 0;
-  std::uint64_t last_report_frames = 0;
-  std::string stopped_by;
-  std::string error_text;
+ private:
+  struct sigaction old_int_ {};
+  struct sigaction old_term_ {};
+};
 
-  auto report = [&](bool final_line) {
-    const std::int64_t now = clock.elapsed_ns();
-    if (quiet || (!final_line && now - last_report_ns < (tty ? 500'000'000 : 2'000'000'000))) return;
-    const double dt = static_cast<double>(now - last_report_ns) * 1e-9;
-    const double fps = dt > 0 ? static_cast<double>(seen - last_report_frames) / dt : 0;
-    const capture::RecorderStats rs = recorder.stats();
-    const capture::SourceStats ss = source->stats();
+// Frames from the source (or its brackets) into the recorder until a limit, Ctrl-C, the end of
+// the stream, a source error or the recorder stopping; a progress line on stderr as it goes.
+class CaptureLoop {
+ public:
+  // Constructed once the source is started: the clock runs from here.
+  CaptureLoop(const CaptureOptions& o, CaptureSource& cs, capture::Recorder& recorder, int cam)
+      : o_(o), cs_(cs), recorder_(recorder), cam_(cam), tty_(isatty(STDERR_FILENO) != 0) {}
+
+  // Runs until a stop; sets stopped_by and, for a source error, error_text.
+  void run() {
+    try {
+      for (;;) {
+        if (const char* why = stop_reason()) {
+          stopped_by = why;
+          break;
+        }
+#ifdef SKYSHADE_CAPTURE_BRACKETS
+        if (cs_.bracket) {
+          for (auto& f : cs_.bracket->next_bracket()) take(std::move(f));
+          report(false);
+          continue;
+        }
+#endif
+        if (auto f = cs_.source->next(std::chrono::milliseconds(200))) take(std::move(*f));
+        report(false);
+      }
+    } catch (const capture::EndOfStream&) {
+      stopped_by = "end of stream";
+    } catch (const skyshade::Error& e) {
+      stopped_by = "source error";
+      error_text = e.what();
+    }
+  }
+
+  // The progress line: at most every 0.5 s on a terminal (2 s otherwise), always when final.
+  void report(bool final_line) {
+    const std::int64_t now = clock_.elapsed_ns();
+    if (o_.quiet || (!final_line && now - last_report_ns_ < (tty_ ? 500'000'000 : 2'000'000'000))) return;
+    const double dt = static_cast<double>(now - last_report_ns_) * 1e-9;
+    const double fps = dt > 0 ? static_cast<double>(seen - last_report_frames_) / dt : 0;
+    const capture::RecorderStats rs = recorder_.stats();
+    const capture::SourceStats ss = cs_.source->stats();
     char buf[256];
     std::snprintf(buf, sizeof buf,
                   "capture: %llu frames  %.1f fps  written %llu  drops %llu (queue %llu, sequence gaps %llu)  "
@@ -225,96 +306,111 @@ int run_capture(const Argv& argv) {
                   static_cast<unsigned long long>(rs.dropped_queue_full),
                   static_cast<unsigned long long>(ss.sequence_gaps),
                   static_cast<unsigned long long>(not_good),
-                  last_saturation < 0 ? "n/a" : (std::to_string(last_saturation * 100).substr(0, 5) + "%").c_str());
-    std::cerr << (tty ? "\r" : "") << buf << (tty && !final_line ? "" : "\n") << std::flush;
-    last_report_ns = now;
-    last_report_frames = seen;
-  };
+                  last_saturation_ < 0 ? "n/a" : (std::to_string(last_saturation_ * 100).substr(0, 5) + "%").c_str());
+    std::cerr << (tty_ ? "\r" : "") << buf << (tty_ && !final_line ? "" : "\n") << std::flush;
+    last_report_ns_ = now;
+    last_report_frames_ = seen;
+  }
 
-  auto take = [&](capture::Frame f) {
+  double elapsed_s() const { return clock_.elapsed_s(); }
+
+  std::uint64_t seen = 0;
+  std::uint64_t not_good = 0;
+  std::string stopped_by;
+  std::string error_text;
+
+ private:
+  // Checked in this order before each frame or bracket.
+  const char* stop_reason() const {
+    if (g_interrupted) return "interrupt";
+    if (o_.max_frames > 0 && seen >= o_.max_frames) return "frames";
+    if (o_.duration_s > 0 && clock_.elapsed_s() >= o_.duration_s) return "duration";
+    if (recorder_.stats().stopped) return "recorder";
+    return nullptr;
+  }
+
+  void take(capture::Frame f) {
     ++seen;
     if (f.status != capture::FrameStatus::Good) ++not_good;
-    last_saturation = saturation_fraction(f);
-    recorder.push(cam, std::move(f));
-  };
-
-  try {
-    for (;;) {
-      if (g_interrupted) {
-        stopped_by = "interrupt";
-        break;
-      }
-      if (max_frames > 0 && seen >= max_frames) {
-        stopped_by = "frames";
-        break;
-      }
-      if (duration_s > 0 && clock.elapsed_s() >= duration_s) {
-        stopped_by = "duration";
-        break;
-      }
-      if (recorder.stats().stopped) {
-        stopped_by = "recorder";
-        break;
-      }
-#ifdef SKYSHADE_CAPTURE_BRACKETS
-      if (bracket) {
-        for (auto& f : bracket->next_bracket()) take(std::move(f));
-        report(false);
-        continue;
-      }
-#endif
-      if (auto f = source->next(std::chrono::milliseconds(200))) take(std::move(*f));
-      report(false);
-    }
-  } catch (const capture::EndOfStream&) {
-    stopped_by = "end of stream";
-  } catch (const skyshade::Error& e) {
-    stopped_by = "source error";
-    error_text = e.what();
+    last_saturation_ = saturation_fraction(f);
+    recorder_.push(cam_, std::move(f));
   }
-  try {
-    source->stop();
-  } catch (const skyshade::Error& e) {
-    if (error_text.empty()) error_text = e.what();
-  }
-  sigaction(SIGINT, &old_int, nullptr);
-  sigaction(SIGTERM, &old_term, nullptr);
-  const capture::RecorderStats rs = recorder.close();
-  report(true);
-  const capture::SourceStats ss = source->stats();
-  const double elapsed = clock.elapsed_s();
-  if (rs.stopped) std::cerr << "capture: recording stopped early: " << rs.stop_reason << "\n";
-  if (!error_text.empty()) std::cerr << "capture: source failed: " << error_text << "\n";
 
-  if (args.flag("json")) {
+  const CaptureOptions& o_;
+  CaptureSource& cs_;
+  capture::Recorder& recorder_;
+  const int cam_;
+  const bool tty_;
+  capture::Stopwatch clock_;
+  double last_saturation_ = -1;
+  std::int64_t last_report_ns_ = 0;
+  std::uint64_t last_report_frames_ = 0;
+};
+
+void print_capture_result(const CaptureOptions& o, const CaptureSource& cs, const CaptureLoop& loop,
+                          const capture::RecorderStats& rs, const capture::SourceStats& ss, double elapsed) {
+  if (o.json) {
     nlohmann::ordered_json j;
-    j["out"] = out;
-    j["camera"] = spec;
-    j["camera_id"] = source->info().camera_id;
-    j["stopped_by"] = stopped_by;
-    j["frames_seen"] = seen;
+    j["out"] = o.out;
+    j["camera"] = o.spec;
+    j["camera_id"] = cs.source->info().camera_id;
+    j["stopped_by"] = loop.stopped_by;
+    j["frames_seen"] = loop.seen;
     j["frames_written"] = rs.frames_written;
-    j["frames_not_good"] = not_good;
+    j["frames_not_good"] = loop.not_good;
     j["dropped_queue_full"] = rs.dropped_queue_full;
     j["dropped_stopped"] = rs.dropped_stopped;
     j["unindexed_removed"] = rs.unindexed_removed;
     j["sequence_gaps"] = ss.sequence_gaps;
     j["bytes_written"] = rs.bytes_written;
     j["elapsed_s"] = elapsed;
-    j["fps"] = elapsed > 0 ? static_cast<double>(seen) / elapsed : 0.0;
+    j["fps"] = elapsed > 0 ? static_cast<double>(loop.seen) / elapsed : 0.0;
     j["recorder_stopped"] = rs.stopped;
     j["stop_reason"] = rs.stop_reason;
-    j["source_error"] = error_text;
+    j["source_error"] = loop.error_text;
 #ifdef SKYSHADE_CAPTURE_BRACKETS
-    if (bracket) j["settle_frames"] = bracket->settle_frames();
+    if (cs.bracket) j["settle_frames"] = cs.bracket->settle_frames();
 #endif
-    if (!lag_json.is_null()) j["exposure_lag"] = lag_json;
+    if (!cs.lag_json.is_null()) j["exposure_lag"] = cs.lag_json;
     std::cout << json_text(j) << "\n";
   } else {
-    std::cout << "recorded " << rs.frames_written << " of " << seen << " frames to " << out << " ("
-              << stopped_by << ")\n";
+    std::cout << "recorded " << rs.frames_written << " of " << loop.seen << " frames to " << o.out << " ("
+              << loop.stopped_by << ")\n";
   }
-  return (rs.stopped || !error_text.empty()) ? 1 : 0;
+}
+
+}  // namespace
+
+int run_capture(const Argv& argv) {
+  const Args args(argv,
+                  {"camera", "frames", "duration", "exposures-us", "pixel-format", "out", "width",
+                   "height", "exposure-us", "speed", "durability", "min-free-mb", "png-compression",
+                   "queue-frames", "settle-frames", "lag-probe-us"},
+                  {"json", "quiet", "realtime"});
+  const CaptureOptions o = parse_capture_options(args);
+  CaptureSource cs = open_capture_source(args, o);
+  capture::Recorder recorder(o.out, o.recorder);
+  const int cam = recorder.add_camera(cs.source->info(), recording_settings(o, cs));
+
+  InterruptHandlers interrupts;
+  interrupts.install();
+  if (!cs.started) cs.source->start();
+  CaptureLoop loop(o, cs, recorder, cam);
+  loop.run();
+  try {
+    cs.source->stop();
+  } catch (const skyshade::Error& e) {
+    if (loop.error_text.empty()) loop.error_text = e.what();
+  }
+  interrupts.restore();
+  const capture::RecorderStats rs = recorder.close();
+  loop.report(true);
+  const capture::SourceStats ss = cs.source->stats();
+  const double elapsed = loop.elapsed_s();
+  if (rs.stopped) std::cerr << "capture: recording stopped early: " << rs.stop_reason << "\n";
+  if (!loop.error_text.empty()) std::cerr << "capture: source failed: " << loop.error_text << "\n";
+  print_capture_result(o, cs, loop, rs, ss, elapsed);
+  return (rs.stopped || !loop.error_text.empty()) ? 1 : 0;
 }
 
 }  // namespace skyshade::cli
