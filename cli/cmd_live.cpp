@@ -118,59 +118,59 @@ capture::OpenOptions open_options_for(const std::string& spec, const std::string
   return o;
 }
 
-}  // namespace
-
-int run_live(const Argv& argv) {
-  const Args args(argv, session_value_options({"sky", "hmd", "exposures-us", "duration", "replay-speed", "settle-frames",
-                                               "lag-probe-us", "hmd-format"}),
-                  session_flags());
-  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
-  const std::string sky_spec = args.required("sky");
-  const std::optional<std::string> hmd_spec = args.value("hmd");
-  if (hmd_spec && !args.value("scene")) throw UsageError("--hmd needs --scene SCENE.json (and --site) to composite");
-  const double duration_s = args.number_or("duration", 0);  // 0: until Ctrl-C or the sources end
-  if (!(duration_s >= 0)) throw UsageError("--duration must be >= 0");
-  const double speed = args.number_or("replay-speed", 1);
-  if (!(speed > 0)) throw UsageError("--replay-speed must be > 0");
-  const bool quiet = args.flag("quiet");
+// The command line, validated in the order it always was.
+struct LiveOptions {
+  std::string sky_spec;
+  std::optional<std::string> hmd_spec;
+  double duration_s = 0;  // 0: until Ctrl-C or the sources end
+  double speed = 1;       // replay: specs, times real time
+  bool quiet = false;
   std::vector<double> exposures_s;
+  capture::BracketOptions bracket;
+  bool settle_auto = false;
+  capture::ExposureLagOptions lag;  // with settle_auto
+  bool sky_is_replay = false;
+};
+
+LiveOptions parse_live_options(const Args& args) {
+  LiveOptions o;
+  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
+  o.sky_spec = args.required("sky");
+  o.hmd_spec = args.value("hmd");
+  if (o.hmd_spec && !args.value("scene")) throw UsageError("--hmd needs --scene SCENE.json (and --site) to composite");
+  o.duration_s = args.number_or("duration", 0);
+  if (!(o.duration_s >= 0)) throw UsageError("--duration must be >= 0");
+  o.speed = args.number_or("replay-speed", 1);
+  if (!(o.speed > 0)) throw UsageError("--replay-speed must be > 0");
+  o.quiet = args.flag("quiet");
   for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"), "--exposures-us")) {
     if (!(us > 0)) throw UsageError("--exposures-us: exposures must be > 0");
-    exposures_s.push_back(us * 1e-6);
+    o.exposures_s.push_back(us * 1e-6);
   }
-  capture::BracketOptions bo;
-  bo.exposures_s = exposures_s;
+  capture::BracketOptions& bo = o.bracket;
+  bo.exposures_s = o.exposures_s;
   // --settle-frames N | auto: auto measures the sky camera's exposure lag from its images
   // (measure_exposure_lag, at --lag-probe-us or the brackets' geometric mean) each time it is
   // opened, before its first bracket, as `skyshade capture` does.
   const std::optional<std::string> settle_arg = args.value("settle-frames");
-  const bool settle_auto = settle_arg && *settle_arg == "auto";
-  if (args.value("lag-probe-us") && !settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
-  if (settle_arg && !settle_auto) bo.settle_frames = static_cast<int>(args.number_or("settle-frames", bo.settle_frames));
+  o.settle_auto = settle_arg && *settle_arg == "auto";
+  if (args.value("lag-probe-us") && !o.settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
+  if (settle_arg && !o.settle_auto) bo.settle_frames = static_cast<int>(args.number_or("settle-frames", bo.settle_frames));
   bo.validate();
-  capture::ExposureLagOptions lag_options;
-  if (settle_auto) {
-    lag_options.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
-                                                             : capture::lag_probe_exposure_s(exposures_s);
-    lag_options.validate();
+  if (o.settle_auto) {
+    o.lag.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+                                                       : capture::lag_probe_exposure_s(o.exposures_s);
+    o.lag.validate();
   }
-  const bool sky_is_replay = sky_spec.rfind("replay:", 0) == 0;
-  if (settle_auto && sky_is_replay) throw UsageError("--settle-frames auto needs a live sky camera, not " + sky_spec);
+  o.sky_is_replay = o.sky_spec.rfind("replay:", 0) == 0;
+  if (o.settle_auto && o.sky_is_replay) throw UsageError("--settle-frames auto needs a live sky camera, not " + o.sky_spec);
+  return o;
+}
 
-  g_interrupted.store(false);
-  const auto previous = std::signal(SIGINT, on_live_sigint);
-  FrameQueue queue;
-  Events events;
-  std::atomic<bool> stop{false};
-  auto t_start = std::chrono::steady_clock::now();
-  auto time_up = [&]() {
-    return g_interrupted.load() || stop.load() ||
-           (duration_s > 0 && std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > duration_s);
-  };
-  // Opens a camera, reopening with backoff (0.5 s doubling to 8 s) while it cannot be.
-  // The HMD camera is asked for its lens model's imager size (and --hmd-format, e.g. MJPEG).
+// The HMD camera is asked for its lens model's imager size (and --hmd-format, e.g. MJPEG).
+capture::OpenOptions hmd_open_options(const Args& args, const LiveOptions& o) {
   capture::OpenOptions hmd_open;
-  if (hmd_spec) {
+  if (o.hmd_spec) {
     if (const auto f = args.value("hmd-format")) hmd_open.pixel_format = capture::pixel_format_from_string(*f);
     std::string hmd_model_path = args.value("hmd-model").value_or("");
     if (hmd_model_path.empty() && args.value("site")) hmd_model_path = calib::load_site_file(*args.value("site")).hmd_camera_model;
@@ -179,128 +179,183 @@ int run_live(const Argv& argv) {
       hmd_open.width = m.width_px(), hmd_open.height = m.height_px();
     }
   }
-  auto open_with_backoff = [&](const std::string& spec, const std::string& role) -> std::unique_ptr<capture::FrameSource> {
+  return hmd_open;
+}
+
+// The two capture threads and the queue they fill. Capture starts at the first next(); stop()
+// ends and joins the threads (called on every way out of the session loop).
+class LiveCapture {
+ public:
+  LiveCapture(const LiveOptions& o, capture::OpenOptions hmd_open) : o_(o), hmd_open_(std::move(hmd_open)) {}
+
+  // The loop's next frame. Capture starts when the loop asks for its first frame: its set-up
+  // (sky table, EGL, the compositor's first frame) is then over, and --duration counts capture time.
+  std::optional<FeedFrame> next() {
+    if (!started_) {
+      started_ = true;
+      t_start_ = std::chrono::steady_clock::now();
+      sky_thread_ = std::thread([this] { sky_loop(); });
+      hmd_thread_ = std::thread([this] { hmd_loop(); });
+    }
+    return queue_.pop(2);
+  }
+
+  SourceSummary summary() {
+    SourceSummary s;
+    s.line = "Live: " + std::to_string(queue_.hmd_dropped()) + " HMD frame(s) dropped because processing fell behind" +
+             (g_interrupted.load() ? "; ended by Ctrl-C." : ".");
+    s.dropped = queue_.hmd_dropped();
+    std::lock_guard lock(events_.m);
+    s.events = events_.list;
+    return s;
+  }
+
+  void stop() {
+    stop_.store(true);
+    if (sky_thread_.joinable()) sky_thread_.join();
+    if (hmd_thread_.joinable()) hmd_thread_.join();
+  }
+
+ private:
+  bool time_up() const {
+    return g_interrupted.load() || stop_.load() ||
+           (o_.duration_s > 0 &&
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start_).count() > o_.duration_s);
+  }
+
+  // Opens a camera, reopening with backoff (0.5 s doubling to 8 s) while it cannot be.
+  std::unique_ptr<capture::FrameSource> open_with_backoff(const std::string& spec, const std::string& role) {
     double wait_s = 0.5;
     while (!time_up()) {
       try {
-        return sim::open_source(spec, open_options_for(spec, role, speed, role == "hmd" ? hmd_open : capture::OpenOptions{}));
+        return sim::open_source(spec, open_options_for(spec, role, o_.speed, role == "hmd" ? hmd_open_ : capture::OpenOptions{}));
       } catch (const Error& e) {
-        events.add(role + " camera " + spec + " cannot be opened: " + e.what() + "; retrying in " + format_value(wait_s) + " s", quiet);
+        events_.add(role + " camera " + spec + " cannot be opened: " + e.what() + "; retrying in " + format_value(wait_s) + " s", o_.quiet);
         std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));
         wait_s = std::min(8.0, 2 * wait_s);
       }
     }
     return nullptr;
-  };
+  }
 
-  auto sky_loop = [&]() {
+  // A probe the scene refuses (moving, too dark, clipping) is said, and the brackets keep the
+  // settle they had: a live session goes on.
+  void measure_sky_lag(capture::FrameSource& src, capture::BracketController& brackets) {
+    try {
+      const capture::ExposureLagResult lag = capture::measure_exposure_lag(src, o_.lag);
+      brackets.set_settle_frames(lag.settle_frames);
+      events_.add("sky camera exposure lag " + std::to_string(lag.lag_frames) + " frame(s) at " +
+                      format_value(o_.lag.base_exposure_s * 1e6) + " us (" +
+                      (lag.software_trigger ? "software trigger" : "free-running") + "): settle " +
+                      std::to_string(lag.settle_frames) + " frame(s)",
+                  o_.quiet);
+    } catch (const Error& e) {  // (a camera lost meanwhile fails its first bracket next, and is reopened)
+      events_.add(std::string("sky camera exposure lag not measured: ") + e.what() + "; settle stays " +
+                      std::to_string(o_.bracket.settle_frames) + " frame(s)",
+                  o_.quiet);
+    }
+  }
+
+  // One opened sky camera until time is up (or it fails).
+  void capture_sky(capture::FrameSource& src) {
+    if (o_.sky_is_replay) {
+      // A recording's brackets, as recorded (the bracket controller has nothing to set).
+      src.start();
+      while (!time_up()) {
+        std::optional<capture::Frame> f = src.next(std::chrono::milliseconds(200));
+        if (f) queue_.push({false, std::move(*f)});
+      }
+    } else {
+      capture::BracketController brackets(src, o_.bracket);
+      src.start();
+      if (o_.settle_auto) measure_sky_lag(src, brackets);
+      while (!time_up())
+        for (capture::Frame& f : brackets.next_bracket()) queue_.push({false, std::move(f)});
+    }
+    src.stop();
+  }
+
+  void sky_loop() {
     while (!time_up()) {
-      std::unique_ptr<capture::FrameSource> src = open_with_backoff(sky_spec, "sky");
+      std::unique_ptr<capture::FrameSource> src = open_with_backoff(o_.sky_spec, "sky");
       if (!src) break;
       try {
-        if (sky_is_replay) {
-          // A recording's brackets, as recorded (the bracket controller has nothing to set).
-          src->start();
-          while (!time_up()) {
-            std::optional<capture::Frame> f = src->next(std::chrono::milliseconds(200));
-            if (f) queue.push({false, std::move(*f)});
-          }
-        } else {
-          capture::BracketController brackets(*src, bo);
-          src->start();
-          if (settle_auto) {
-            // A probe the scene refuses (moving, too dark, clipping) is said, and the brackets
-            // keep the settle they had: a live session goes on.
-            try {
-              const capture::ExposureLagResult lag = capture::measure_exposure_lag(*src, lag_options);
-              brackets.set_settle_frames(lag.settle_frames);
-              events.add("sky camera exposure lag " + std::to_string(lag.lag_frames) + " frame(s) at " +
-                             format_value(lag_options.base_exposure_s * 1e6) + " us (" +
-                             (lag.software_trigger ? "software trigger" : "free-running") + "): settle " +
-                             std::to_string(lag.settle_frames) + " frame(s)",
-                         quiet);
-            } catch (const Error& e) {  // (a camera lost meanwhile fails its first bracket next, and is reopened)
-              events.add(std::string("sky camera exposure lag not measured: ") + e.what() + "; settle stays " +
-                             std::to_string(bo.settle_frames) + " frame(s)",
-                         quiet);
-            }
-          }
-          while (!time_up())
-            for (capture::Frame& f : brackets.next_bracket()) queue.push({false, std::move(f)});
-        }
-        src->stop();
+        capture_sky(*src);
       } catch (const capture::EndOfStream&) {
         break;  // a replay ran out
       } catch (const Error& e) {
         // A lost camera (cable pulled, stalled): said at once; the loop holds the last sky.
-        events.add(std::string("sky camera lost: ") + e.what() + "; reopening", quiet);
+        events_.add(std::string("sky camera lost: ") + e.what() + "; reopening", o_.quiet);
         std::this_thread::sleep_for(std::chrono::milliseconds(500));
       }
     }
-    queue.producer_done();
-  };
-  auto hmd_loop = [&]() {
-    while (hmd_spec && !time_up()) {
-      std::unique_ptr<capture::FrameSource> src = open_with_backoff(*hmd_spec, "hmd");
+    queue_.producer_done();
+  }
+
+  void hmd_loop() {
+    while (o_.hmd_spec && !time_up()) {
+      std::unique_ptr<capture::FrameSource> src = open_with_backoff(*o_.hmd_spec, "hmd");
       if (!src) break;
       try {
         src->start();
         while (!time_up()) {
           std::optional<capture::Frame> f = src->next(std::chrono::milliseconds(200));
-          if (f) queue.push({true, std::move(*f)});
+          if (f) queue_.push({true, std::move(*f)});
         }
         src->stop();
       } catch (const capture::EndOfStream&) {
         break;
       } catch (const Error& e) {
-        events.add(std::string("HMD camera lost: ") + e.what() + "; reopening", quiet);
+        events_.add(std::string("HMD camera lost: ") + e.what() + "; reopening", o_.quiet);
         std::this_thread::sleep_for(std::chrono::milliseconds(500));
       }
     }
-    queue.producer_done();
-  };
-  std::thread sky_thread, hmd_thread;
+    queue_.producer_done();
+  }
 
+  const LiveOptions& o_;
+  const capture::OpenOptions hmd_open_;
+  FrameQueue queue_;
+  Events events_;
+  std::atomic<bool> stop_{false};
+  std::chrono::steady_clock::time_point t_start_ = std::chrono::steady_clock::now();
+  bool started_ = false;
+  std::thread sky_thread_, hmd_thread_;
+};
+
+SessionFeed live_feed(const LiveOptions& o, LiveCapture& cameras) {
   SessionFeed feed;
   feed.command = "live";
-  feed.title = "Live session: sky " + sky_spec + (hmd_spec ? ", HMD " + *hmd_spec : std::string());
-  feed.hmd_half = hmd_spec.has_value();
-  feed.bracket_size = exposures_s.size();
-  feed.live = !hmd_spec || hmd_spec->rfind("replay:", 0) != 0;
-  // Capture starts when the loop asks for its first frame: its set-up (sky table, EGL, the
-  // compositor's first frame) is then over, and --duration counts capture time.
-  bool started = false;
-  feed.next = [&]() {
-    if (!started) {
-      started = true;
-      t_start = std::chrono::steady_clock::now();
-      sky_thread = std::thread(sky_loop);
-      hmd_thread = std::thread(hmd_loop);
-    }
-    return queue.pop(2);
-  };
-  feed.summary = [&]() {
-    SourceSummary s;
-    s.line = "Live: " + std::to_string(queue.hmd_dropped()) + " HMD frame(s) dropped because processing fell behind" +
-             (g_interrupted.load() ? "; ended by Ctrl-C." : ".");
-    s.dropped = queue.hmd_dropped();
-    std::lock_guard lock(events.m);
-    s.events = events.list;
-    return s;
-  };
+  feed.title = "Live session: sky " + o.sky_spec + (o.hmd_spec ? ", HMD " + *o.hmd_spec : std::string());
+  feed.hmd_half = o.hmd_spec.has_value();
+  feed.bracket_size = o.exposures_s.size();
+  feed.live = !o.hmd_spec || o.hmd_spec->rfind("replay:", 0) != 0;
+  feed.next = [&cameras]() { return cameras.next(); };
+  feed.summary = [&cameras]() { return cameras.summary(); };
+  return feed;
+}
+
+}  // namespace
+
+int run_live(const Argv& argv) {
+  const Args args(argv, session_value_options({"sky", "hmd", "exposures-us", "duration", "replay-speed", "settle-frames",
+                                               "lag-probe-us", "hmd-format"}),
+                  session_flags());
+  const LiveOptions o = parse_live_options(args);
+
+  g_interrupted.store(false);
+  const auto previous = std::signal(SIGINT, on_live_sigint);
+  LiveCapture cameras(o, hmd_open_options(args, o));
+  SessionFeed feed = live_feed(o, cameras);
   int rc = 1;
   try {
     rc = run_session_loop(args, feed);
   } catch (...) {
-    stop.store(true);
-    if (sky_thread.joinable()) sky_thread.join();
-    if (hmd_thread.joinable()) hmd_thread.join();
+    cameras.stop();
     std::signal(SIGINT, previous);
     throw;
   }
-  stop.store(true);
-  if (sky_thread.joinable()) sky_thread.join();
-  if (hmd_thread.joinable()) hmd_thread.join();
+  cameras.stop();
   std::signal(SIGINT, previous);
   return rc;
 }
