@@ -30,20 +30,7 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
 
 nlohmann::ordered_json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
-}  // namespace
-
-int run_luminance(const Argv& argv) {
-  const Args args(argv,
-                  {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
-                   "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
-                   "time", "cfa"},
-                  {"quiet"});
-  const auto t_total = std::chrono::steady_clock::now();
-  const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
-  const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
-  const luminance::Dome dome = luminance::Dome::from_spec(args.required("dome"));
-  const std::string out_path = args.required("json");
-
+luminance::RadiometricModel parse_radiometry(const Args& args) {
   luminance::RadiometricModel radiometry;
   if (auto file = args.value("radiometry")) {
     if (args.value("black-level") || args.value("saturation"))
@@ -54,15 +41,18 @@ int run_luminance(const Argv& argv) {
     radiometry.saturation_dn = args.number_or("saturation", 65535);
     radiometry.validate();
   }
-  auto t = std::chrono::steady_clock::now();
-  const std::vector<luminance::BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
-  const double read_ms = ms_since(t);
+  return radiometry;
+}
+
+void check_bracket_size(const std::vector<luminance::BracketFrame>& frames, const calib::CameraModel& model) {
   if (frames[0].image.width != model.width_px() || frames[0].image.height != model.height_px())
     throw InvalidArgument("bracket frames are " + std::to_string(frames[0].image.width) + "x" +
                           std::to_string(frames[0].image.height) + " but the camera model's imager is " +
                           std::to_string(model.width_px()) + "x" + std::to_string(model.height_px()));
+}
 
-
+luminance::SkyTableOptions parse_table_options(const Args& args, const calib::CameraModel& model,
+                                               const luminance::RadiometricModel& radiometry) {
   luminance::SkyTableOptions options;
   // The colour filter array: --cfa, else the radiometric model's (a mosaic read as mono would
   // mix the channels without a word).
@@ -73,96 +63,85 @@ int run_luminance(const Argv& argv) {
                                        : static_cast<int>(args.number_or("stride", 1));
   options.min_elevation_deg = args.number_or("min-elevation-deg", 0);
   if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
-  if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());
-  t = std::chrono::steady_clock::now();
-  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
-  const double table_ms = ms_since(t);
-  luminance::BracketMeasureOptions measure_options;
-  measure_options.threads = static_cast<int>(args.number_or("threads", 1));
-  t = std::chrono::steady_clock::now();
-  const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
-  const double measure_ms = ms_since(t);
+  return options;
+}
 
-  // The sky as luminance's value, written by its writer; the members below are informational
-  // extras the format does not define (format_sky_json merges them in after its own).
-  const luminance::Sky sky = luminance::sky_of(m, dome);
-  nlohmann::ordered_json j = nlohmann::ordered_json::object();
-  // The sun's direction by SPA at the frame's time, where the place and time are given: the
-  // check that the camera's orientation (R_enu_cam) and the detection agree.
-  std::optional<double> spa_angle_deg;
-  if (args.value("time") || args.value("lat") || args.value("lon")) {
-    calib::SunOptions o;
-    o.latitude_deg = args.number("lat");
-    o.longitude_deg = args.number("lon");
-    o.height_m = args.number_or("height", 0);
-    const calib::CivilTime when = calib::parse_iso8601(args.required("time"));
-    const calib::SunPosition spa = calib::sun_position(calib::julian_day_ut(when), o);
-    nlohmann::ordered_json s = {{"dir_enu", vec(spa.dir_enu)},
-                                {"azimuth_deg", spa.azimuth_deg},
-                                {"elevation_deg", spa.elevation_deg},
-                                {"time", calib::format_iso8601(when)}};
-    if (m.sun.visible) {
-      spa_angle_deg = std::acos(std::clamp(spa.dir_enu.dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
-      s["angle_to_measured_deg"] = *spa_angle_deg;
-    } else {
-      s["angle_to_measured_deg"] = nullptr;
-    }
-    j["sun"]["spa"] = s;
+// The sun's direction by SPA at the frame's time, where the place and time are given: the
+// check that the camera's orientation (R_enu_cam) and the detection agree. Null without them;
+// spa_angle_deg is set when the measured sun is visible.
+nlohmann::ordered_json spa_sun_json(const Args& args, const luminance::SkyMeasurement& m,
+                                    std::optional<double>& spa_angle_deg) {
+  if (!(args.value("time") || args.value("lat") || args.value("lon"))) return nullptr;
+  calib::SunOptions o;
+  o.latitude_deg = args.number("lat");
+  o.longitude_deg = args.number("lon");
+  o.height_m = args.number_or("height", 0);
+  const calib::CivilTime when = calib::parse_iso8601(args.required("time"));
+  const calib::SunPosition spa = calib::sun_position(calib::julian_day_ut(when), o);
+  nlohmann::ordered_json s = {{"dir_enu", vec(spa.dir_enu)},
+                              {"azimuth_deg", spa.azimuth_deg},
+                              {"elevation_deg", spa.elevation_deg},
+                              {"time", calib::format_iso8601(when)}};
+  if (m.sun.visible) {
+    spa_angle_deg = std::acos(std::clamp(spa.dir_enu.dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
+    s["angle_to_measured_deg"] = *spa_angle_deg;
+  } else {
+    s["angle_to_measured_deg"] = nullptr;
   }
-  j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
-  j["table"] = {{"samples", table.stats().samples},
-                {"boundary_samples", table.stats().boundary_samples},
-                {"stride_px", options.stride_px}};
-  // Per frame: merge_and_reduce (the fused pass over the sample pixels) + sun (window merge,
-  // detection, fill). The table is built once per camera pose.
-  j["timings_ms"] = {{"read", read_ms},           {"table", table_ms}, {"merge_and_reduce", m.reduce_ms},
-                     {"sun", m.sun_ms},            {"per_frame", measure_ms}, {"total", ms_since(t_total)}};
-  if (auto truth_path = args.value("truth")) {
-    // Errors against a simulator's truth.json (skyshade sky simulate): cells above 5 deg.
-    std::ifstream in(*truth_path);
-    if (!in) throw IoError("cannot open truth file '" + *truth_path + "'");
-    nlohmann::json truth;
-    try {
-      truth = nlohmann::json::parse(in);
-    } catch (const nlohmann::json::exception& e) {
-      throw ParseError(*truth_path + ": " + e.what());
-    }
-    if (truth.value("dome", std::string()) != dome.spec() || truth["S"].size() != dome.size())
-      throw InvalidArgument(*truth_path + ": truth is for dome " + truth.value("dome", std::string("?")) +
-                            ", not " + dome.spec());
-    double sum_sq = 0, worst = 0;
-    int n = 0;
-    for (std::size_t i = 0; i < dome.size(); ++i) {
-      if (dome.cell(i).dir_enu.z() < std::sin(5 * M_PI / 180)) continue;
-      const double rel = m.S[i] / truth["S"][i].get<double>() - 1;
-      sum_sq += rel * rel, worst = std::max(worst, std::abs(rel)), ++n;
-    }
-    nlohmann::ordered_json errors;
-    errors["S_rms"] = std::sqrt(sum_sq / std::max(n, 1));
-    errors["S_worst"] = worst;
-    const auto& ts = truth["sun"];
-    if (m.sun.visible && ts.value("visible", false)) {
-      const Eigen::Vector3d d(ts["dir_enu"][0].get<double>(), ts["dir_enu"][1].get<double>(), ts["dir_enu"][2].get<double>());
-      errors["sun_direction_deg"] = std::acos(std::clamp(d.normalized().dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
-      errors["sun_illuminance"] = m.sun.illuminance_lux / ts["illuminance"].get<double>() - 1;
-    }
-    errors["horizontal_illuminance"] = m.horizontal_illuminance_lux / truth["horizontal_illuminance_lux"].get<double>() - 1;
-    j["errors_vs_truth"] = errors;
-    std::printf("vs truth          S rms %.3f %%, worst %.3f %% (cells above 5 deg); horizontal %+.3f %%\n",
-                100 * errors["S_rms"].get<double>(), 100 * worst, 100 * errors["horizontal_illuminance"].get<double>());
-    if (errors.contains("sun_direction_deg"))
-      std::printf("                  sun %.4f deg off, illuminance %+.2f %%\n", errors["sun_direction_deg"].get<double>(),
-                  100 * errors["sun_illuminance"].get<double>());
+  return s;
+}
+
+// Errors against a simulator's truth.json (skyshade sky simulate): cells above 5 deg. Prints
+// them too.
+nlohmann::ordered_json errors_vs_truth(const std::string& truth_path, const luminance::Dome& dome,
+                                       const luminance::SkyMeasurement& m) {
+  std::ifstream in(truth_path);
+  if (!in) throw IoError("cannot open truth file '" + truth_path + "'");
+  nlohmann::json truth;
+  try {
+    truth = nlohmann::json::parse(in);
+  } catch (const nlohmann::json::exception& e) {
+    throw ParseError(truth_path + ": " + e.what());
   }
-  luminance::write_sky_json(out_path, sky, json_text(j));  // json_text: file names may not be UTF-8
-  if (auto svg = args.value("svg")) {
-    DomePlot plot;
-    plot.title = "S_i per cell (sun excluded), " + dome.spec();
-    plot.values = &m.S;
-    plot.value_unit = "lux";
-    if (m.sun.visible) plot.marker_enu = m.sun.dir_enu;
-    write_dome_svg(dome, *svg, plot);
+  if (truth.value("dome", std::string()) != dome.spec() || truth["S"].size() != dome.size())
+    throw InvalidArgument(truth_path + ": truth is for dome " + truth.value("dome", std::string("?")) +
+                          ", not " + dome.spec());
+  double sum_sq = 0, worst = 0;
+  int n = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * M_PI / 180)) continue;
+    const double rel = m.S[i] / truth["S"][i].get<double>() - 1;
+    sum_sq += rel * rel, worst = std::max(worst, std::abs(rel)), ++n;
   }
+  nlohmann::ordered_json errors;
+  errors["S_rms"] = std::sqrt(sum_sq / std::max(n, 1));
+  errors["S_worst"] = worst;
+  const auto& ts = truth["sun"];
+  if (m.sun.visible && ts.value("visible", false)) {
+    const Eigen::Vector3d d(ts["dir_enu"][0].get<double>(), ts["dir_enu"][1].get<double>(), ts["dir_enu"][2].get<double>());
+    errors["sun_direction_deg"] = std::acos(std::clamp(d.normalized().dot(m.sun.dir_enu), -1.0, 1.0)) * 180 / M_PI;
+    errors["sun_illuminance"] = m.sun.illuminance_lux / ts["illuminance"].get<double>() - 1;
+  }
+  errors["horizontal_illuminance"] = m.horizontal_illuminance_lux / truth["horizontal_illuminance_lux"].get<double>() - 1;
+  std::printf("vs truth          S rms %.3f %%, worst %.3f %% (cells above 5 deg); horizontal %+.3f %%\n",
+              100 * errors["S_rms"].get<double>(), 100 * worst, 100 * errors["horizontal_illuminance"].get<double>());
+  if (errors.contains("sun_direction_deg"))
+    std::printf("                  sun %.4f deg off, illuminance %+.2f %%\n", errors["sun_direction_deg"].get<double>(),
+                100 * errors["sun_illuminance"].get<double>());
+  return errors;
+}
+
+// Milliseconds of each stage.
+struct LuminanceTimes {
+  double read_ms = 0;
+  double table_ms = 0;
+  double measure_ms = 0;
+};
+
+void print_luminance_summary(const luminance::Dome& dome, const luminance::SkyTable& table,
+                             const luminance::SkyMeasurement& m, const nlohmann::ordered_json& j,
+                             const std::optional<double>& spa_angle_deg, const LuminanceTimes& times,
+                             const std::string& out_path) {
   std::printf("cells             %zu (%s), sky seen %.1f %% of the dome\n", dome.size(), dome.spec().c_str(),
               100.0 * [&] { double s = 0; for (double c : table.seen_solid_angle_sr()) s += c; return s / (2 * M_PI); }());
   if (m.sun.visible) {
@@ -180,8 +159,67 @@ int run_luminance(const Argv& argv) {
   }
   std::printf("horizontal        %.1f lux (sky %.1f)\n", m.horizontal_illuminance_lux, m.horizontal_illuminance_sky_lux);
   std::printf("time              per frame %.1f ms (merge+reduce %.1f, sun %.1f); table %.0f ms once per pose\n",
-              measure_ms, m.reduce_ms, m.sun_ms, table_ms);
+              times.measure_ms, m.reduce_ms, m.sun_ms, times.table_ms);
   std::printf("wrote             %s\n", out_path.c_str());
+}
+
+}  // namespace
+
+int run_luminance(const Argv& argv) {
+  const Args args(argv,
+                  {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
+                   "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
+                   "time", "cfa"},
+                  {"quiet"});
+  const auto t_total = std::chrono::steady_clock::now();
+  const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
+  const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.required("dome"));
+  const std::string out_path = args.required("json");
+  const luminance::RadiometricModel radiometry = parse_radiometry(args);
+
+  LuminanceTimes times;
+  auto t = std::chrono::steady_clock::now();
+  const std::vector<luminance::BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
+  times.read_ms = ms_since(t);
+  check_bracket_size(frames, model);
+
+  const luminance::SkyTableOptions options = parse_table_options(args, model, radiometry);
+  if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());
+  t = std::chrono::steady_clock::now();
+  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
+  times.table_ms = ms_since(t);
+  luminance::BracketMeasureOptions measure_options;
+  measure_options.threads = static_cast<int>(args.number_or("threads", 1));
+  t = std::chrono::steady_clock::now();
+  const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
+  times.measure_ms = ms_since(t);
+
+  // The sky as luminance's value, written by its writer; the members below are informational
+  // extras the format does not define (format_sky_json merges them in after its own).
+  const luminance::Sky sky = luminance::sky_of(m, dome);
+  nlohmann::ordered_json j = nlohmann::ordered_json::object();
+  std::optional<double> spa_angle_deg;
+  if (nlohmann::ordered_json spa = spa_sun_json(args, m, spa_angle_deg); !spa.is_null()) j["sun"]["spa"] = std::move(spa);
+  j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
+  j["table"] = {{"samples", table.stats().samples},
+                {"boundary_samples", table.stats().boundary_samples},
+                {"stride_px", options.stride_px}};
+  // Per frame: merge_and_reduce (the fused pass over the sample pixels) + sun (window merge,
+  // detection, fill). The table is built once per camera pose.
+  j["timings_ms"] = {{"read", times.read_ms},     {"table", times.table_ms}, {"merge_and_reduce", m.reduce_ms},
+                     {"sun", m.sun_ms},            {"per_frame", times.measure_ms}, {"total", ms_since(t_total)}};
+  if (auto truth_path = args.value("truth")) j["errors_vs_truth"] = errors_vs_truth(*truth_path, dome, m);
+  luminance::write_sky_json(out_path, sky, json_text(j));  // json_text: file names may not be UTF-8
+  if (auto svg = args.value("svg")) {
+    DomePlot plot;
+    plot.title = "S_i per cell (sun excluded), " + dome.spec();
+    plot.values = &m.S;
+    plot.value_unit = "lux";
+    if (m.sun.visible) plot.marker_enu = m.sun.dir_enu;
+    write_dome_svg(dome, *svg, plot);
+  }
+  print_luminance_summary(dome, table, m, j, spa_angle_deg, times, out_path);
   return 0;
 }
 
