@@ -386,6 +386,175 @@ std::vector<calib::SunSighting> sun_track_from_recording(const std::string& dir,
   return out;
 }
 
+// What the steps found: the report as it grows, the refusals, and what the plot needs.
+struct Registration {
+  ordered_json report;
+  std::vector<std::string> refused;
+  std::optional<calib::SkyOrientationResult> sky_result;
+  std::optional<calib::HmdPoseResult> hmd_result;
+  std::vector<calib::SunSighting> track;
+};
+
+// Model placement: from the site file's control points, or as the site file gives it.
+void register_placement(const calib::SiteFile& site, Registration& reg) {
+  ordered_json& report = reg.report;
+  if (site.model_placement.from_control_points) {
+    calib::PlacementOptions po;
+    po.estimate_scale = site.model_placement.estimate_scale;
+    const auto anchors = calib::placement_correspondences(site);
+    if (anchors.empty()) {
+      report["model_placement"] = {{"status", "not_requested"},
+                                   {"message", "the site file has no model anchors; placement not solved"}};
+    } else {
+      const calib::PlacementResult r = calib::estimate_model_placement(anchors, po);
+      report["model_placement"] = placement_json(r);
+      if (!r.ok()) reg.refused.push_back("model placement: " + r.message);
+      std::cerr << "model placement: " << calib::to_string(r.status) << ": " << r.message << "\n";
+    }
+  } else {
+    report["model_placement"] = {{"status", "ok"},
+                                 {"source", "site_file"},
+                                 {"T_enu_model", matrix_json(site.model_placement.T_enu_model.matrix())}};
+  }
+}
+
+// Sky camera orientation from the sun's track: a --sun-track file or the sun found in a
+// --recording's brackets.
+void register_sky_camera(const Args& args, const calib::SiteFile& site, const std::string& site_path,
+                         Registration& reg) {
+  if (args.value("sun-track") && args.value("recording"))
+    throw UsageError("give the sun's track once: --sun-track FILE or --recording DIR");
+  if (!(args.value("sun-track") || args.value("recording"))) return;
+  std::optional<calib::CameraModel> sky_model;
+  if (!site.sky_camera_model.empty()) sky_model = calib::CameraModel::load(site.sky_camera_model);
+  std::string track_source;
+  ordered_json brackets = ordered_json::array();
+  if (const auto track_path = args.value("sun-track")) {
+    reg.track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+    track_source = *track_path;
+  } else {
+    const std::string dir = *args.value("recording");
+    if (!sky_model) throw InvalidArgument(site_path + ": cameras.sky is needed to find the sun in a recording");
+    const double sigma = args.number_or("sun-sigma-deg", 0.03);
+    if (!(sigma > 0)) throw UsageError("--sun-sigma-deg must be > 0");
+    std::cerr << "sky camera: finding the sun in the brackets of " << dir << " ...\n";
+    reg.track = sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma,
+                                         &brackets);
+    track_source = dir;
+  }
+  calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
+  so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
+  so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
+  if (args.value("delta-t")) so.sun.delta_t_s = args.number("delta-t");
+  const calib::SkyOrientationResult r = calib::estimate_sky_orientation(reg.track, so);
+  reg.report["sky_camera"] = sky_json(r);
+  reg.report["sky_camera"]["sun_track"] = track_source;
+  if (!brackets.empty()) reg.report["sky_camera"]["brackets"] = brackets;
+  reg.sky_result = r;
+  if (!r.ok()) reg.refused.push_back("sky camera: " + r.message);
+  std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
+}
+
+// One HMD frame's pose from the surveyed tags in view, as its line of hmd_poses. `seed` is the
+// previous frame's pose (reset when this one is not posed); `ok` counts posed frames.
+ordered_json hmd_pose_line(const capture::Frame& f, const calib::SiteFile& site, const calib::CameraModel& hmd,
+                           const std::vector<calib::SurveyedCorner>& survey, const calib::HmdPoseOptions& po,
+                           std::optional<Eigen::Isometry3d>& seed, std::size_t& ok) {
+  ordered_json line;
+  line["sequence"] = f.sequence;
+  line["wall_ns"] = f.t.wall_ns;
+  try {
+    if (f.status != capture::FrameStatus::Good) throw InvalidArgument(std::string("frame ") + capture::to_string(f.status));
+    const runtime::RgbImage rgb = rgb_of(f, hmd.width_px(), hmd.height_px());
+    const calib::GrayImage g = runtime::to_gray(rgb);
+    std::vector<calib::TagObservation> tags;
+    for (const calib::TagDetection& d : calib::detect_tags(g, "tag36h11"))
+      if (site.tag_corner(d.id, 0)) tags.push_back({d.id, d.corners_px});
+    const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, tags, survey, po, seed);
+    line["status"] = std::string(calib::to_string(r.status));
+    line["message"] = r.message;
+    line["tags"] = tags.size();
+    if (r.ok()) {
+      ++ok;
+      seed = r.T_enu_hmd;
+      line["T_enu_hmd"] = matrix_json(r.T_enu_hmd.matrix());
+      line["rms_px"] = r.rms_px;
+      line["position_sigma_m"] = {r.position_sigma_m.x(), r.position_sigma_m.y(), r.position_sigma_m.z()};
+      line["rotation_sigma_deg"] = {r.rotation_sigma_deg.x(), r.rotation_sigma_deg.y(), r.rotation_sigma_deg.z()};
+    } else {
+      seed.reset();
+    }
+  } catch (const Error& e) {
+    line["status"] = "refused";
+    line["message"] = e.what();
+    seed.reset();
+  }
+  return line;
+}
+
+// The HMD's pose in every frame of the recording's HMD camera (role=hmd), from the tags in view.
+void register_hmd_poses(const Args& args, const calib::SiteFile& site, Registration& reg) {
+  const auto dir = args.value("recording");
+  if (!dir || site.hmd_camera_model.empty()) return;
+  const capture::RecordingIndex index = capture::read_recording_index(*dir);
+  std::string cam;
+  for (const auto& c : index.cameras)
+    if (const auto r = c.settings.find("role"); r != c.settings.end() && r->second == "hmd") cam = c.dir;
+  if (cam.empty()) return;
+  const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
+  const std::vector<calib::SurveyedCorner> survey = calib::surveyed_corners(site);
+  calib::HmdPoseOptions po;
+  po.corner_sigma_px = args.number_or("corner-sigma-px", po.corner_sigma_px);
+  capture::ReplayOptions ro;
+  ro.camera = cam;
+  capture::ReplaySource source(*dir, ro);
+  ordered_json poses = ordered_json::array();
+  std::optional<Eigen::Isometry3d> seed;
+  std::size_t ok = 0, n = 0;
+  source.start();
+  while (true) {
+    std::optional<capture::Frame> f;
+    try {
+      f = source.next(std::chrono::seconds(1));
+    } catch (const capture::EndOfStream&) {
+      break;
+    }
+    if (!f) continue;
+    ++n;
+    poses.push_back(hmd_pose_line(*f, site, hmd, survey, po, seed, ok));
+    std::fprintf(stderr, "\rhmd: frame %zu, %zu posed", n, ok);
+  }
+  source.stop();
+  std::fprintf(stderr, "\n");
+  reg.report["hmd_poses"] = {{"camera", cam}, {"frames", n}, {"posed", ok}, {"poses", poses}};
+  std::cerr << "hmd: " << ok << " of " << n << " frames posed from the surveyed tags\n";
+}
+
+// HMD pose from one frame's detections (--tags).
+void register_hmd_from_tags(const Args& args, const calib::SiteFile& site, const std::string& site_path,
+                            Registration& reg) {
+  const auto tags_path = args.value("tags");
+  if (!tags_path) return;
+  if (site.hmd_camera_model.empty())
+    throw InvalidArgument(site_path + ": cameras.hmd is needed to register the HMD from tags");
+  const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
+  calib::HmdPoseOptions ho;
+  ho.corner_sigma_px = args.number_or("corner-sigma-px", ho.corner_sigma_px);
+  const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, read_tags(*tags_path), calib::surveyed_corners(site), ho);
+  reg.report["hmd"] = hmd_json(r);
+  reg.report["hmd"]["tags"] = *tags_path;
+  reg.hmd_result = r;
+  if (!r.ok()) reg.refused.push_back("hmd: " + r.message);
+  std::cerr << "hmd: " << calib::to_string(r.status) << ": " << r.message << "\n";
+}
+
+void write_report(const std::string& out_path, const ordered_json& report) {
+  std::ofstream out(out_path);
+  if (!out) throw IoError("cannot write '" + out_path + "'");
+  out << json_text(report, 2) << "\n";
+  if (!out) throw IoError("cannot write '" + out_path + "'");
+}
+
 }  // namespace
 
 int run_register(const Argv& argv) {
@@ -397,7 +566,8 @@ int run_register(const Argv& argv) {
   const std::string out_path = args.required("out");
   const calib::SiteFile site = calib::load_site_file(site_path);
 
-  ordered_json report;
+  Registration reg;
+  ordered_json& report = reg.report;
   report["format"] = "skyshade-registration";
   report["version"] = 1;
   report["site"] = site_path;
@@ -405,161 +575,22 @@ int run_register(const Argv& argv) {
                       {"longitude_deg", site.origin.longitude_deg},
                       {"height_m", site.origin.height_m},
                       {"height_datum", "ellipsoidal"}};
-  std::vector<std::string> refused;
-  std::optional<calib::SkyOrientationResult> sky_result;
-  std::optional<calib::HmdPoseResult> hmd_result;
-  std::vector<calib::SunSighting> track;
-
-  // Model placement.
-  if (site.model_placement.from_control_points) {
-    calib::PlacementOptions po;
-    po.estimate_scale = site.model_placement.estimate_scale;
-    const auto anchors = calib::placement_correspondences(site);
-    if (anchors.empty()) {
-      report["model_placement"] = {{"status", "not_requested"},
-                                   {"message", "the site file has no model anchors; placement not solved"}};
-    } else {
-      const calib::PlacementResult r = calib::estimate_model_placement(anchors, po);
-      report["model_placement"] = placement_json(r);
-      if (!r.ok()) refused.push_back("model placement: " + r.message);
-      std::cerr << "model placement: " << calib::to_string(r.status) << ": " << r.message << "\n";
-    }
-  } else {
-    report["model_placement"] = {{"status", "ok"},
-                                 {"source", "site_file"},
-                                 {"T_enu_model", matrix_json(site.model_placement.T_enu_model.matrix())}};
-  }
-
-  // Sky camera orientation.
-  if (args.value("sun-track") && args.value("recording"))
-    throw UsageError("give the sun's track once: --sun-track FILE or --recording DIR");
-  if (args.value("sun-track") || args.value("recording")) {
-    std::optional<calib::CameraModel> sky_model;
-    if (!site.sky_camera_model.empty()) sky_model = calib::CameraModel::load(site.sky_camera_model);
-    std::string track_source;
-    ordered_json brackets = ordered_json::array();
-    if (const auto track_path = args.value("sun-track")) {
-      track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
-      track_source = *track_path;
-    } else {
-      const std::string dir = *args.value("recording");
-      if (!sky_model) throw InvalidArgument(site_path + ": cameras.sky is needed to find the sun in a recording");
-      const double sigma = args.number_or("sun-sigma-deg", 0.03);
-      if (!(sigma > 0)) throw UsageError("--sun-sigma-deg must be > 0");
-      std::cerr << "sky camera: finding the sun in the brackets of " << dir << " ...\n";
-      track = sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma,
-                                       &brackets);
-      track_source = dir;
-    }
-    calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
-    so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
-    so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
-    if (args.value("delta-t")) so.sun.delta_t_s = args.number("delta-t");
-    const calib::SkyOrientationResult r = calib::estimate_sky_orientation(track, so);
-    report["sky_camera"] = sky_json(r);
-    report["sky_camera"]["sun_track"] = track_source;
-    if (!brackets.empty()) report["sky_camera"]["brackets"] = brackets;
-    sky_result = r;
-    if (!r.ok()) refused.push_back("sky camera: " + r.message);
-    std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
-  }
-
-  // The HMD's pose in every frame of the recording's HMD camera (role=hmd), from the tags in view.
-  if (const auto dir = args.value("recording"); dir && !site.hmd_camera_model.empty()) {
-    const capture::RecordingIndex index = capture::read_recording_index(*dir);
-    std::string cam;
-    for (const auto& c : index.cameras)
-      if (const auto r = c.settings.find("role"); r != c.settings.end() && r->second == "hmd") cam = c.dir;
-    if (!cam.empty()) {
-      const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
-      const std::vector<calib::SurveyedCorner> survey = calib::surveyed_corners(site);
-      calib::HmdPoseOptions po;
-      po.corner_sigma_px = args.number_or("corner-sigma-px", po.corner_sigma_px);
-      capture::ReplayOptions ro;
-      ro.camera = cam;
-      capture::ReplaySource source(*dir, ro);
-      ordered_json poses = ordered_json::array();
-      std::optional<Eigen::Isometry3d> seed;
-      std::size_t ok = 0, n = 0;
-      source.start();
-      while (true) {
-        std::optional<capture::Frame> f;
-        try {
-          f = source.next(std::chrono::seconds(1));
-        } catch (const capture::EndOfStream&) {
-          break;
-        }
-        if (!f) continue;
-        ++n;
-        ordered_json line;
-        line["sequence"] = f->sequence;
-        line["wall_ns"] = f->t.wall_ns;
-        try {
-          if (f->status != capture::FrameStatus::Good) throw InvalidArgument(std::string("frame ") + capture::to_string(f->status));
-          const runtime::RgbImage rgb = rgb_of(*f, hmd.width_px(), hmd.height_px());
-          const calib::GrayImage g = runtime::to_gray(rgb);
-          std::vector<calib::TagObservation> tags;
-          for (const calib::TagDetection& d : calib::detect_tags(g, "tag36h11"))
-            if (site.tag_corner(d.id, 0)) tags.push_back({d.id, d.corners_px});
-          const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, tags, survey, po, seed);
-          line["status"] = std::string(calib::to_string(r.status));
-          line["message"] = r.message;
-          line["tags"] = tags.size();
-          if (r.ok()) {
-            ++ok;
-            seed = r.T_enu_hmd;
-            line["T_enu_hmd"] = matrix_json(r.T_enu_hmd.matrix());
-            line["rms_px"] = r.rms_px;
-            line["position_sigma_m"] = {r.position_sigma_m.x(), r.position_sigma_m.y(), r.position_sigma_m.z()};
-            line["rotation_sigma_deg"] = {r.rotation_sigma_deg.x(), r.rotation_sigma_deg.y(), r.rotation_sigma_deg.z()};
-          } else {
-            seed.reset();
-          }
-        } catch (const Error& e) {
-          line["status"] = "refused";
-          line["message"] = e.what();
-          seed.reset();
-        }
-        poses.push_back(line);
-        std::fprintf(stderr, "\rhmd: frame %zu, %zu posed", n, ok);
-      }
-      source.stop();
-      std::fprintf(stderr, "\n");
-      report["hmd_poses"] = {{"camera", cam}, {"frames", n}, {"posed", ok}, {"poses", poses}};
-      std::cerr << "hmd: " << ok << " of " << n << " frames posed from the surveyed tags\n";
-    }
-  }
-
-  // HMD pose from one frame's detections.
-  if (const auto tags_path = args.value("tags")) {
-    if (site.hmd_camera_model.empty())
-      throw InvalidArgument(site_path + ": cameras.hmd is needed to register the HMD from tags");
-    const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
-    calib::HmdPoseOptions ho;
-    ho.corner_sigma_px = args.number_or("corner-sigma-px", ho.corner_sigma_px);
-    const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, read_tags(*tags_path), calib::surveyed_corners(site), ho);
-    report["hmd"] = hmd_json(r);
-    report["hmd"]["tags"] = *tags_path;
-    hmd_result = r;
-    if (!r.ok()) refused.push_back("hmd: " + r.message);
-    std::cerr << "hmd: " << calib::to_string(r.status) << ": " << r.message << "\n";
-  }
+  register_placement(site, reg);
+  register_sky_camera(args, site, site_path, reg);
+  register_hmd_poses(args, site, reg);
+  register_hmd_from_tags(args, site, site_path, reg);
 
   if (const auto svg_path = args.value("svg")) {
-    write_svg(*svg_path, sky_result ? &*sky_result : nullptr, &track, hmd_result ? &*hmd_result : nullptr);
+    write_svg(*svg_path, reg.sky_result ? &*reg.sky_result : nullptr, &reg.track,
+              reg.hmd_result ? &*reg.hmd_result : nullptr);
     report["svg"] = *svg_path;
   }
-  report["ok"] = refused.empty();
-  {
-    std::ofstream out(out_path);
-    if (!out) throw IoError("cannot write '" + out_path + "'");
-    out << json_text(report, 2) << "\n";
-    if (!out) throw IoError("cannot write '" + out_path + "'");
-  }
+  report["ok"] = reg.refused.empty();
+  write_report(out_path, report);
   if (args.flag("json")) std::cout << json_text(report) << "\n";
-  if (!refused.empty()) {
+  if (!reg.refused.empty()) {
     std::string all;
-    for (const auto& r : refused) all += (all.empty() ? "" : "; ") + r;
+    for (const auto& r : reg.refused) all += (all.empty() ? "" : "; ") + r;
     throw InvalidArgument("registration refused (" + out_path + " written with the details): " + all);
   }
   return 0;
