@@ -105,33 +105,8 @@ ordered_json plane_json(const runtime::ShadowPlane& p) {
           {"size_m", {p.size_m.x(), p.size_m.y()}}, {"texel_m", p.texel_m}};
 }
 
-}  // namespace
-
-int run_session_simulate(const Argv& argv) {
-  std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
-  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
-  const Args args(argv, options, {"no-noise", "json"});
-  const fs::path out = args.required("out");
-  if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
-  std::error_code ec;
-  fs::create_directories(out, ec);
-  if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
-  const SkyTimelapse tl = sky_timelapse_from_args(args);
-  const std::string hmd_path = args.required("hmd-model");
-  const calib::CameraModel hmd = calib::CameraModel::load(hmd_path);
-  const int per_bracket = static_cast<int>(args.number_or("hmd-frames", 3));
-  if (per_bracket < 0 || per_bracket > 1000) throw UsageError("--hmd-frames (per bracket) must be in 0..1000");
-  const int quality = static_cast<int>(args.number_or("jpeg-quality", 92));
-  if (quality < 50 || quality > 100) throw UsageError("--jpeg-quality must be in 50..100");
-  const int supersample = static_cast<int>(args.number_or("hmd-supersample", 3));
-  const DemoSite site = demo_site();
-
-  // Cameras beside the session, so the site file is self-contained.
-  fs::copy_file(tl.camera_model_path, out / "sky.cameramodel", fs::copy_options::overwrite_existing);
-  fs::copy_file(hmd_path, out / "hmd.cameramodel", fs::copy_options::overwrite_existing);
-  write_file(out / "wall.obj", box_obj(site.wall_min, site.wall_max));
-
-  // The scene and the site file.
+// The scene file: the procedural pagoda, the ground and wall planes, the wall as proxy.
+ordered_json scene_json(const DemoSite& site) {
   ordered_json scene;
   scene["format"] = "skyshade-scene";
   scene["format_version"] = 1;
@@ -140,8 +115,11 @@ int run_session_simulate(const Argv& argv) {
   scene["T_enu_model"] = matrix_json(site.T_enu_model);
   scene["planes"] = {plane_json(site.ground), plane_json(site.wall_face)};
   scene["proxy"] = "wall.obj";
-  write_file(out / "scene.json", json_text(scene, 2) + "\n");
+  return scene;
+}
 
+// The site file: the origin, the tags' surveyed corners and the pagoda's anchors, the cameras.
+ordered_json site_json(const SkyTimelapse& tl, const DemoSite& site) {
   ordered_json s;
   s["format"] = "skyshade-site";
   s["version"] = 1;
@@ -170,7 +148,145 @@ int run_session_simulate(const Argv& argv) {
   s["sky_camera"] = {{"gravity_prior", {{"up_cam", {0, 0, 1}}, {"sigma_deg", 0.2}}}, {"heading_only", false},
                      {"heading_guess_deg", 0}};
   s["model_placement"] = {{"T_enu_model", matrix_json(site.T_enu_model)}};
-  write_file(out / "site.json", json_text(s, 2) + "\n");
+  return s;
+}
+
+// The HMD camera's part of the command line.
+struct HmdSimOptions {
+  std::string model_path;
+  int per_bracket = 3;  // frames after each sky bracket
+  int quality = 92;     // JPEG
+  int supersample = 3;
+};
+
+// The HMD's frames, rendered and pushed after the sky's brackets, each with its truth line.
+class HmdRecorder {
+ public:
+  HmdRecorder(capture::Recorder& recorder, const HmdSimOptions& o, const calib::CameraModel& hmd, const DemoSite& site,
+              const std::vector<TimelapseBracket>& brackets)
+      : recorder_(recorder), o_(o), site_(site), brackets_(brackets), info_(source_info()),
+        cam_(recorder_.add_camera(info_, {{"pixel_format", "MJPEG"}, {"role", "hmd"}, {"camera_model", o.model_path},
+                                          {"jpeg_quality", std::to_string(o.quality)}})),
+        renderer_(hmd, o.supersample), total_(o.per_bracket * static_cast<int>(brackets.size())) {}
+
+  // Every frame, in order; a progress line on stderr per frame.
+  void record() {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (std::size_t k = 0; k < brackets_.size(); ++k) {
+      const sim::SkyEvaluator sky(brackets_[k].scene);
+      const double white = sim::sky_irradiance(sky, Eigen::Vector3d::UnitZ(), 4096).mean();
+      for (int j = 0; j < o_.per_bracket; ++j, ++done_) {
+        record_frame(k, j, sky, white);
+        const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        std::fprintf(stderr, "\rsession simulate: HMD frame %d/%d (%.1f s/frame)", done_ + 1, total_, el / (done_ + 1));
+      }
+    }
+    if (total_) std::fprintf(stderr, "\n");
+  }
+
+  int total() const { return total_; }
+  const std::string& truth_jsonl() const { return truth_; }
+
+ private:
+  static capture::SourceInfo source_info() {
+    capture::SourceInfo info;
+    info.camera_id = "sim:hmd";
+    info.vendor = "skyshade";
+    info.model = "site simulator";
+    info.kind = "simulated";
+    return info;
+  }
+
+  // A walk from the south-east to the south-west past the tags, looking at the pagoda.
+  Eigen::Isometry3d pose(std::size_t k) const {
+    const double u = total_ > 1 ? static_cast<double>(done_) / (total_ - 1) : 0.5;
+    const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
+    // After the fourth bracket the walker looks east for a while: the wall leaves the view
+    // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
+    const bool look_east = brackets_.size() >= 6 && k == 4;
+    const Eigen::Vector3d target = look_east ? Eigen::Vector3d(30, -22, 1.5) : Eigen::Vector3d(-4 - 4 * u, 0, 5.5);
+    return sim::look_at(eye, target);
+  }
+
+  std::vector<std::uint8_t> jpeg_of(const runtime::RgbImage& view) const {
+    cv::Mat rgb(view.height, view.width, CV_8UC3, const_cast<std::uint8_t*>(view.rgb.data())), bgr;
+    cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+    std::vector<std::uint8_t> jpeg;
+    if (!cv::imencode(".jpg", bgr, jpeg, {cv::IMWRITE_JPEG_QUALITY, o_.quality})) throw IoError("JPEG encoding failed");
+    return jpeg;
+  }
+
+  // Frame j after bracket k: rendered, encoded, its truth line appended, pushed.
+  void record_frame(std::size_t k, int j, const sim::SkyEvaluator& sky, double white) {
+    const Eigen::Isometry3d T_enu_hmd = pose(k);
+    const runtime::RgbImage view = renderer_.render(T_enu_hmd, site_.look, sky, white);
+    capture::Frame f;
+    f.camera_id = info_.camera_id;
+    f.sequence = sequence_++;
+    f.format = capture::PixelFormat::Mjpeg;
+    f.width = view.width, f.height = view.height;
+    f.bits_per_sample = 8;
+    f.data = jpeg_of(view);
+    f.exposure_requested_s = f.exposure_readback_s = 0.002;
+    // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
+    const std::int64_t dt_ns = brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
+    f.t.wall_ns = brackets_[k].wall_ns + dt_ns;
+    f.t.host_monotonic_ns = f.t.device_ns = f.t.wall_ns - brackets_.front().wall_ns;
+    ordered_json line;
+    line["sequence"] = f.sequence;
+    line["wall_ns"] = f.t.wall_ns;
+    line["bracket_id"] = k;
+    line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
+    const sim::SkyScene& sc = brackets_[k].scene;
+    line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
+                   {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
+                   {"white_lux", white}};
+    truth_ += json_text(line) + "\n";
+    if (recorder_.push(cam_, std::move(f)) != capture::PushResult::Queued)
+      throw IoError("recorder dropped HMD frame " + std::to_string(done_) + ": " + recorder_.stats().stop_reason);
+  }
+
+  capture::Recorder& recorder_;
+  const HmdSimOptions& o_;
+  const DemoSite& site_;
+  const std::vector<TimelapseBracket>& brackets_;
+  const capture::SourceInfo info_;
+  const int cam_;  // added before the renderer is made, as it always was
+  const sim::SiteRenderer renderer_;
+  const int total_;
+  int done_ = 0;
+  std::uint64_t sequence_ = 0;
+  std::string truth_;
+};
+
+}  // namespace
+
+int run_session_simulate(const Argv& argv) {
+  std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
+  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
+  const Args args(argv, options, {"no-noise", "json"});
+  const fs::path out = args.required("out");
+  if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
+  std::error_code ec;
+  fs::create_directories(out, ec);
+  if (ec) throw IoError("cannot create '" + out.string() + "': " + ec.message());
+  const SkyTimelapse tl = sky_timelapse_from_args(args);
+  HmdSimOptions ho;
+  ho.model_path = args.required("hmd-model");
+  const calib::CameraModel hmd = calib::CameraModel::load(ho.model_path);
+  ho.per_bracket = static_cast<int>(args.number_or("hmd-frames", 3));
+  if (ho.per_bracket < 0 || ho.per_bracket > 1000) throw UsageError("--hmd-frames (per bracket) must be in 0..1000");
+  ho.quality = static_cast<int>(args.number_or("jpeg-quality", 92));
+  if (ho.quality < 50 || ho.quality > 100) throw UsageError("--jpeg-quality must be in 50..100");
+  ho.supersample = static_cast<int>(args.number_or("hmd-supersample", 3));
+  const DemoSite site = demo_site();
+
+  // Cameras beside the session, so the site file is self-contained.
+  fs::copy_file(tl.camera_model_path, out / "sky.cameramodel", fs::copy_options::overwrite_existing);
+  fs::copy_file(ho.model_path, out / "hmd.cameramodel", fs::copy_options::overwrite_existing);
+  write_file(out / "wall.obj", box_obj(site.wall_min, site.wall_max));
+  write_file(out / "scene.json", json_text(scene_json(site), 2) + "\n");
+  write_file(out / "site.json", json_text(site_json(tl, site), 2) + "\n");
 
   // The recording: the sky first (its writer thread runs while the HMD frames render).
   capture::RecorderOptions ro;
@@ -178,71 +294,14 @@ int run_session_simulate(const Argv& argv) {
   capture::Recorder recorder((out / "recording").string(), ro);
   std::string truth_lines;
   const std::vector<TimelapseBracket> brackets = sim::record_sky_timelapse(recorder, tl, &truth_lines, print_sky_record_progress);
-
-  capture::SourceInfo info;
-  info.camera_id = "sim:hmd";
-  info.vendor = "skyshade";
-  info.model = "site simulator";
-  info.kind = "simulated";
-  const int cam = recorder.add_camera(info, {{"pixel_format", "MJPEG"}, {"role", "hmd"}, {"camera_model", hmd_path},
-                                             {"jpeg_quality", std::to_string(quality)}});
-  const sim::SiteRenderer renderer(hmd, supersample);
-  std::string hmd_truth;
-  const int total = per_bracket * static_cast<int>(brackets.size());
-  int done = 0;
-  std::uint64_t sequence = 0;
-  const auto t0 = std::chrono::steady_clock::now();
-  for (std::size_t k = 0; k < brackets.size(); ++k) {
-    const sim::SkyEvaluator sky(brackets[k].scene);
-    const double white = sim::sky_irradiance(sky, Eigen::Vector3d::UnitZ(), 4096).mean();
-    for (int j = 0; j < per_bracket; ++j, ++done) {
-      // A walk from the south-east to the south-west past the tags, looking at the pagoda.
-      const double u = total > 1 ? static_cast<double>(done) / (total - 1) : 0.5;
-      const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
-      // After the fourth bracket the walker looks east for a while: the wall leaves the view
-      // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
-      const bool look_east = brackets.size() >= 6 && k == 4;
-      const Eigen::Vector3d target = look_east ? Eigen::Vector3d(30, -22, 1.5) : Eigen::Vector3d(-4 - 4 * u, 0, 5.5);
-      const Eigen::Isometry3d T_enu_hmd = sim::look_at(eye, target);
-      const runtime::RgbImage view = renderer.render(T_enu_hmd, site.look, sky, white);
-      cv::Mat rgb(view.height, view.width, CV_8UC3, const_cast<std::uint8_t*>(view.rgb.data())), bgr;
-      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-      std::vector<std::uint8_t> jpeg;
-      if (!cv::imencode(".jpg", bgr, jpeg, {cv::IMWRITE_JPEG_QUALITY, quality})) throw IoError("JPEG encoding failed");
-      capture::Frame f;
-      f.camera_id = info.camera_id;
-      f.sequence = sequence++;
-      f.format = capture::PixelFormat::Mjpeg;
-      f.width = view.width, f.height = view.height;
-      f.bits_per_sample = 8;
-      f.data = std::move(jpeg);
-      f.exposure_requested_s = f.exposure_readback_s = 0.002;
-      // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
-      const std::int64_t dt_ns = brackets[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
-      f.t.wall_ns = brackets[k].wall_ns + dt_ns;
-      f.t.host_monotonic_ns = f.t.device_ns = f.t.wall_ns - brackets.front().wall_ns;
-      ordered_json line;
-      line["sequence"] = f.sequence;
-      line["wall_ns"] = f.t.wall_ns;
-      line["bracket_id"] = k;
-      line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
-      const sim::SkyScene& sc = brackets[k].scene;
-      line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
-                     {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
-                     {"white_lux", white}};
-      hmd_truth += json_text(line) + "\n";
-      if (recorder.push(cam, std::move(f)) != capture::PushResult::Queued)
-        throw IoError("recorder dropped HMD frame " + std::to_string(done) + ": " + recorder.stats().stop_reason);
-      const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      std::fprintf(stderr, "\rsession simulate: HMD frame %d/%d (%.1f s/frame)", done + 1, total, el / (done + 1));
-    }
-  }
-  if (total) std::fprintf(stderr, "\n");
+  HmdRecorder hmd_frames(recorder, ho, hmd, site, brackets);
+  hmd_frames.record();
+  const int total = hmd_frames.total();
   const capture::RecorderStats stats = recorder.close();
   if (stats.stopped) throw IoError("recording stopped early: " + stats.stop_reason);
   tl.camera.radiometry.save((out / "recording" / "radiometry.json").string());
   write_file(out / "recording" / "truth.jsonl", truth_lines);
-  write_file(out / "recording" / "hmd_truth.jsonl", hmd_truth);
+  write_file(out / "recording" / "hmd_truth.jsonl", hmd_frames.truth_jsonl());
   if (args.flag("json")) {
     ordered_json j;
     j["out"] = out.string();
