@@ -25,6 +25,82 @@ using namespace capture;  // the device answers capture's V4L2 seam
 namespace {
 constexpr std::size_t kPage = 4096;
 std::size_t round_page(std::size_t n) { return (n + kPage - 1) / kPage * kPage; }
+
+int fail(int e) {
+  errno = e;
+  return -1;
+}
+
+// The ioctl request groups that need only the configuration and plain values; those on the
+// buffers (REQBUFS, QUERYBUF/QBUF, DQBUF, STREAMON/OFF) stay in FakeUvcDevice::ioctl, where
+// the private buffer state is.
+
+// VIDIOC_QUERYCAP: a uvcvideo capture device that streams.
+int query_capabilities(const FakeUvcConfig& config, v4l2_capability* c) {
+  std::memset(c, 0, sizeof *c);
+  std::snprintf(reinterpret_cast<char*>(c->driver), sizeof c->driver, "uvcvideo");
+  std::snprintf(reinterpret_cast<char*>(c->card), sizeof c->card, "%s", config.card.c_str());
+  std::snprintf(reinterpret_cast<char*>(c->bus_info), sizeof c->bus_info, "usb-fake-%s", config.path.c_str());
+  c->version = (6U << 16) | (1U << 8);
+  c->device_caps = V4L2_CAP_VIDEO_CAPTURE | V4L2_CAP_STREAMING;
+  c->capabilities = c->device_caps | V4L2_CAP_DEVICE_CAPS;
+  return 0;
+}
+
+// VIDIOC_ENUM_FMT: the configured formats in order.
+int enum_format(const FakeUvcConfig& config, v4l2_fmtdesc* d) {
+  if (d->type != V4L2_BUF_TYPE_VIDEO_CAPTURE || d->index >= config.fourccs.size()) return fail(EINVAL);
+  const std::uint32_t f = config.fourccs[d->index];
+  const std::uint32_t index = d->index;
+  std::memset(d, 0, sizeof *d);
+  d->index = index;
+  d->type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
+  d->pixelformat = f;
+  d->flags = f == V4L2_PIX_FMT_MJPEG ? V4L2_FMT_FLAG_COMPRESSED : 0;
+  std::snprintf(reinterpret_cast<char*>(d->description), sizeof d->description, "%s", fourcc_to_string(f).c_str());
+  return 0;
+}
+
+// VIDIOC_S_FMT's choice: like a driver, an unknown format becomes the first one offered.
+std::uint32_t negotiate_fourcc(const FakeUvcConfig& config, std::uint32_t want) {
+  return std::find(config.fourccs.begin(), config.fourccs.end(), want) != config.fourccs.end()
+             ? want
+             : config.fourccs.front();
+}
+
+// VIDIOC_G_FMT/S_FMT's answer for the current format (bpp 0: compressed).
+void describe_format(const FakeUvcConfig& config, std::uint32_t fourcc, std::uint32_t bytesperline,
+                     std::uint32_t sizeimage, v4l2_format* fmt) {
+  std::memset(&fmt->fmt.pix, 0, sizeof fmt->fmt.pix);
+  fmt->fmt.pix.width = static_cast<std::uint32_t>(config.width);  // one size only: drivers answer with the nearest they have
+  fmt->fmt.pix.height = static_cast<std::uint32_t>(config.height);
+  fmt->fmt.pix.pixelformat = fourcc;
+  fmt->fmt.pix.field = V4L2_FIELD_NONE;
+  fmt->fmt.pix.bytesperline = bytesperline;
+  fmt->fmt.pix.sizeimage = sizeimage;
+  fmt->fmt.pix.colorspace = V4L2_COLORSPACE_SRGB;
+}
+
+// VIDIOC_S_CTRL/G_CTRL: manual exposure only, V4L2_CID_EXPOSURE_ABSOLUTE in 100 us units.
+int exposure_control(unsigned long request, v4l2_control* c, double& exposure_s) {
+  if (c->id == V4L2_CID_EXPOSURE_AUTO) {
+    if (request == VIDIOC_G_CTRL) c->value = V4L2_EXPOSURE_MANUAL;
+    return 0;
+  }
+  if (c->id == V4L2_CID_EXPOSURE_ABSOLUTE) {
+    if (request == VIDIOC_S_CTRL) exposure_s = c->value * 1e-4;
+    else c->value = static_cast<std::int32_t>(exposure_s * 1e4 + 0.5);
+    return 0;
+  }
+  return fail(EINVAL);
+}
+
+// Reads the eventfd's counts until none is left (it is non-blocking).
+void drain_eventfd(int fd) {
+  std::uint64_t count = 0;
+  while (::read(fd, &count, sizeof count) == sizeof count) {
+  }
+}
 }  // namespace
 
 FakeUvcDevice::FakeUvcDevice(FakeUvcConfig config) : config_(std::move(config)) {
@@ -217,62 +293,25 @@ int FakeUvcDevice::ioctl(int fd, unsigned long request, void* arg) {
     errno = ENODEV;
     return -1;
   }
-  auto fail = [](int e) {
-    errno = e;
-    return -1;
-  };
   switch (request) {
-    case VIDIOC_QUERYCAP: {
-      auto* c = static_cast<v4l2_capability*>(arg);
-      std::memset(c, 0, sizeof *c);
-      std::snprintf(reinterpret_cast<char*>(c->driver), sizeof c->driver, "uvcvideo");
-      std::snprintf(reinterpret_cast<char*>(c->card), sizeof c->card, "%s", config_.card.c_str());
-      std::snprintf(reinterpret_cast<char*>(c->bus_info), sizeof c->bus_info, "usb-fake-%s",
-                    config_.path.c_str());
-      c->version = (6U << 16) | (1U << 8);
-      c->device_caps = V4L2_CAP_VIDEO_CAPTURE | V4L2_CAP_STREAMING;
-      c->capabilities = c->device_caps | V4L2_CAP_DEVICE_CAPS;
-      return 0;
-    }
-    case VIDIOC_ENUM_FMT: {
-      auto* d = static_cast<v4l2_fmtdesc*>(arg);
-      if (d->type != V4L2_BUF_TYPE_VIDEO_CAPTURE || d->index >= config_.fourccs.size()) return fail(EINVAL);
-      const std::uint32_t f = config_.fourccs[d->index];
-      const std::uint32_t index = d->index;
-      std::memset(d, 0, sizeof *d);
-      d->index = index;
-      d->type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
-      d->pixelformat = f;
-      d->flags = f == V4L2_PIX_FMT_MJPEG ? V4L2_FMT_FLAG_COMPRESSED : 0;
-      std::snprintf(reinterpret_cast<char*>(d->description), sizeof d->description, "%s",
-                    fourcc_to_string(f).c_str());
-      return 0;
-    }
+    case VIDIOC_QUERYCAP:
+      return query_capabilities(config_, static_cast<v4l2_capability*>(arg));
+    case VIDIOC_ENUM_FMT:
+      return enum_format(config_, static_cast<v4l2_fmtdesc*>(arg));
     case VIDIOC_G_FMT:
     case VIDIOC_S_FMT: {
       auto* fmt = static_cast<v4l2_format*>(arg);
       if (fmt->type != V4L2_BUF_TYPE_VIDEO_CAPTURE) return fail(EINVAL);
       if (request == VIDIOC_S_FMT) {
         if (streaming_ || !bufs_.empty()) return fail(EBUSY);
-        const std::uint32_t want = fmt->fmt.pix.pixelformat;
-        // Like a driver: an unknown format becomes the first one offered.
-        fourcc_ = std::find(config_.fourccs.begin(), config_.fourccs.end(), want) != config_.fourccs.end()
-                      ? want
-                      : config_.fourccs.front();
+        fourcc_ = negotiate_fourcc(config_, fmt->fmt.pix.pixelformat);
       }
       const std::uint32_t bpp = bpp_locked(fourcc_);
       const auto w = static_cast<std::uint32_t>(config_.width);
       const auto h = static_cast<std::uint32_t>(config_.height);
       bytesperline_ = bpp == 0 ? 0 : w * bpp + static_cast<std::uint32_t>(config_.row_padding_bytes);
       sizeimage_ = bpp == 0 ? w * h * 2 : bytesperline_ * h;
-      std::memset(&fmt->fmt.pix, 0, sizeof fmt->fmt.pix);
-      fmt->fmt.pix.width = w;  // one size only: drivers answer with the nearest they have
-      fmt->fmt.pix.height = h;
-      fmt->fmt.pix.pixelformat = fourcc_;
-      fmt->fmt.pix.field = V4L2_FIELD_NONE;
-      fmt->fmt.pix.bytesperline = bytesperline_;
-      fmt->fmt.pix.sizeimage = sizeimage_;
-      fmt->fmt.pix.colorspace = V4L2_COLORSPACE_SRGB;
+      describe_format(config_, fourcc_, bytesperline_, sizeimage_, fmt);
       return 0;
     }
     case VIDIOC_REQBUFS: {
@@ -340,28 +379,15 @@ int FakeUvcDevice::ioctl(int fd, unsigned long request, void* arg) {
         return 0;
       }
       streaming_ = false;
-      std::uint64_t count = 0;
-      while (::read(efd_, &count, sizeof count) == sizeof count) {
-      }
+      drain_eventfd(efd_);
       for (auto& b : bufs_) b.queued = b.filled = false;
       fill_order_.clear();
       done_order_.clear();
       return 0;
     }
     case VIDIOC_S_CTRL:
-    case VIDIOC_G_CTRL: {
-      auto* c = static_cast<v4l2_control*>(arg);
-      if (c->id == V4L2_CID_EXPOSURE_AUTO) {
-        if (request == VIDIOC_G_CTRL) c->value = V4L2_EXPOSURE_MANUAL;
-        return 0;
-      }
-      if (c->id == V4L2_CID_EXPOSURE_ABSOLUTE) {
-        if (request == VIDIOC_S_CTRL) exposure_s_ = c->value * 1e-4;
-        else c->value = static_cast<std::int32_t>(exposure_s_ * 1e4 + 0.5);
-        return 0;
-      }
-      return fail(EINVAL);
-    }
+    case VIDIOC_G_CTRL:
+      return exposure_control(request, static_cast<v4l2_control*>(arg), exposure_s_);
     default:
       return fail(ENOTTY);
   }
