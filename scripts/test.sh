@@ -32,14 +32,15 @@ phase() {  # name, command...
   timings+=("$(printf '%-28s %5d s' "$name" $((SECONDS - t0)))")
 }
 
-# The slowest compile and link steps of a build, from ninja's log.
+# The slowest compile and link steps of a build, from ninja's log. (awk, not head, takes the
+# first lines: head would close the pipe early, and pipefail turns sort's SIGPIPE into a failure.)
 slowest_steps() {
-  awk 'NR > 1 { printf "%8.1f s  %s\n", ($2 - $1) / 1000, $4 }' "$1/.ninja_log" | sort -rn | head -12
+  awk 'NR > 1 { printf "%8.1f s  %s\n", ($2 - $1) / 1000, $4 }' "$1/.ninja_log" | sort -rn | awk 'NR <= 12'
 }
 # The slowest tests of a ctest run, from its log.
 slowest_tests() {
-  sed -nE 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/p' "$1" | sort -rn | head -12 |
-    awk '{ printf "%8.1f s  %s\n", $1, $2 }'
+  sed -nE 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/p' "$1" | sort -rn |
+    awk 'NR <= 12 { printf "%8.1f s  %s\n", $1, $2 }'
 }
 
 run_suite() {  # name, extra cmake args...
@@ -65,7 +66,7 @@ if [ "$quick" = 0 ]; then
 fi
 echo "== where the time went"
 printf '%s\n' "${timings[@]}"
-if [ ${#launcher[@]} -gt 0 ]; then ccache --show-stats 2>/dev/null | grep -iE "hits|misses" | head -4 || true; fi
+if [ ${#launcher[@]} -gt 0 ]; then ccache --show-stats 2>/dev/null | grep -iE "hits|misses" || true; fi
 # Both suites in one closing line (each ctest log ends with its own "N tests failed out of M").
 passed=0 failed=0
 for log in build/test/ctest.log build/asan/ctest.log; do
