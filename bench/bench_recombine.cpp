@@ -26,6 +26,7 @@
 #include "skyshade/runtime/bake.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/recombine.hpp"
+#include "skyshade/runtime/recombine_probe.hpp"
 
 using namespace skyshade;
 using namespace skyshade::runtime;
@@ -305,8 +306,8 @@ int main(int argc, char** argv) {
       RecombineOptions o;
       o.sun = false;
       o.threads = threads;
-      o.probe = p;
       recs.push_back(std::make_unique<Recombiner>(store, o));
+      set_recombine_probe(*recs.back(), p);
       recs.back()->run(sky2);
     }
     const std::size_t read_bytes = recs[0]->stats().bytes_read & ~std::size_t(63);

@@ -12,6 +12,7 @@
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/recombine.hpp"
+#include "skyshade/runtime/recombine_probe.hpp"
 #include "test_runtime_common.hpp"
 // The Recombiner's private worker pool, tested on its own.
 #include "skyshade/base/parallel.hpp"
@@ -618,8 +619,8 @@ TEST(Recombine, ProbesLeaveOutWhatTheyNameOnly) {
   ASSERT_EQ(fs.tiles_planned + fs.tiles_empty, tiles);
   for (const RecombineProbe p : {RecombineProbe::loads_only_sums, RecombineProbe::no_loads, RecombineProbe::loads_only,
                                  RecombineProbe::bookkeeping_only}) {
-    o.probe = p;
     Recombiner rec(store, o);
+    set_recombine_probe(rec, p);
     const std::vector<PlaneImage>& got = rec.run(sky);
     const RecombineStats& st = rec.stats();
     EXPECT_EQ(st.tiles_planned, fs.tiles_planned) << to_string(p);
@@ -643,15 +644,21 @@ TEST(Recombine, ProbesLeaveOutWhatTheyNameOnly) {
       EXPECT_GT(less, 0u) << to_string(p) << ": the streamed strips' share is missing somewhere";
     }
   }
-  // Where the packed layout is not used, a probe would act on nothing: refused, by validate()
-  // for the options alone, by the Recombiner for tiles that take the portable strips (12 x 12).
-  o.probe = RecombineProbe::no_loads;
+  // Where the packed layout is not used, a probe would act on nothing: refused, with the packed
+  // layout off, with the scalar kernel, and for tiles that take the portable strips (12 x 12).
   o.packed_layout = false;
-  EXPECT_THROW(o.validate(), InvalidArgument);
+  Recombiner unpacked(store, o);
+  EXPECT_THROW(set_recombine_probe(unpacked, RecombineProbe::no_loads), InvalidArgument);
   o.packed_layout = true;
+  o.kernel = RecombineKernel::scalar;
+  Recombiner scalar(store, o);
+  EXPECT_THROW(set_recombine_probe(scalar, RecombineProbe::no_loads), InvalidArgument);
+  o.kernel = RecombineKernel::automatic;
   bo.tile_size = 12;
   const BasisStore portable = BasisStore::from_bytes(serialise_basis(bake(scene, dome, bo), Quantisation::u8));
-  EXPECT_THROW(Recombiner(portable, o), InvalidArgument);
+  Recombiner small_tiles(portable, o);
+  EXPECT_THROW(set_recombine_probe(small_tiles, RecombineProbe::no_loads), InvalidArgument);
+  EXPECT_NO_THROW(set_recombine_probe(small_tiles, RecombineProbe::full));
 }
 
 }  // namespace

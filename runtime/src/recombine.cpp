@@ -1,4 +1,5 @@
 #include "skyshade/runtime/recombine.hpp"
+#include "skyshade/runtime/recombine_probe.hpp"
 
 #include <algorithm>
 #include <atomic>
@@ -109,9 +110,6 @@ void RecombineOptions::validate() const {
     throw InvalidArgument("sun_edge_samples must be in [1, 1024], got " + std::to_string(sun_edge_samples));
   if (!(sun_reuse_texels >= 0 && sun_reuse_texels <= 10))
     throw InvalidArgument("sun_reuse_texels must be in [0, 10], got " + format_value(sun_reuse_texels));
-  if (probe != RecombineProbe::full && (!packed_layout || kernel == RecombineKernel::scalar))
-    throw InvalidArgument("probe " + to_string(probe) +
-                          " acts on the SIMD kernels' packed layout: set packed_layout and a kernel other than scalar");
   if (!kernel_supported(kernel))
     throw InvalidArgument("kernel " + to_string(kernel) +
                           " was asked for but this CPU lacks it (AVX2 + FMA + F16C; AVX-512F for avx512): use automatic or scalar");
@@ -1041,6 +1039,7 @@ struct Recombiner::Impl {
   std::vector<std::vector<float>> strip_values;  // per plane, per entry and strip
   std::vector<PackedStrips> packed;              // per plane, when the packed layout is used
   std::unique_ptr<WorkerPool> pool;              // kept from frame to frame
+  RecombineProbe probe = RecombineProbe::full;   // set_recombine_probe: benchmarks only
   std::vector<SunMask> sun_masks;                // per plane, kept for reuse
   std::vector<std::vector<std::uint8_t>> tile_zero;  // per plane and tile: its alpha is all 0 now
   Eigen::Vector3d model_min, model_max;          // the model's box (empty model: min > max)
@@ -1086,16 +1085,19 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
   impl_->pool = std::make_unique<WorkerPool>(resolve_threads(options_.threads));
   const std::size_t T2 = static_cast<std::size_t>(store.tile_size()) * static_cast<std::size_t>(store.tile_size());
   const bool pack = options_.packed_layout && resolve_kernel(options_.kernel, strip_length(T2)) != RecombineKernel::scalar;
-  // validate() refuses a probe with the scalar kernel asked for; here also where automatic
-  // found no SIMD kernel or the tiles need the portable strips: the probe would act on nothing.
-  if (options_.probe != RecombineProbe::full && !pack)
-    throw InvalidArgument("probe " + to_string(options_.probe) + " acts on the SIMD kernels' packed layout, which tile size " +
-                          std::to_string(store.tile_size()) + " on this CPU does not use (it needs AVX2 and tiles a multiple of 16)");
   if (pack)
     for (std::size_t j = 0; j < store.planes(); ++j)
       impl_->packed.push_back(pack_strips(store, store.plane(j), impl_->strip_values[j]));
 }
 Recombiner::~Recombiner() = default;
+
+void set_recombine_probe(Recombiner& recombiner, RecombineProbe probe) {
+  if (probe != RecombineProbe::full && recombiner.impl_->packed.empty())
+    throw InvalidArgument("probe " + to_string(probe) +
+                          " acts on the SIMD kernels' packed layout, which this recombiner does not use (packed_layout "
+                          "off, the scalar kernel, a CPU without AVX2, or tiles that are not a multiple of 16)");
+  recombiner.impl_->probe = probe;
+}
 Recombiner::Recombiner(Recombiner&&) noexcept = default;
 
 void Recombiner::set_plane_visible(std::vector<bool> visible) {
@@ -1538,7 +1540,7 @@ void Recombiner::Impl::sum_pass(const RecombineOptions& o, const std::vector<Til
   p.simd = p.kernel != RecombineKernel::scalar;
   p.avx512 = p.kernel == RecombineKernel::avx512;
   p.packed = !packed.empty();
-  p.probe = o.probe;
+  p.probe = probe;
   st.kernel = to_string(p.kernel);
   st.packed_layout = p.packed;
   pool->run(items.size(), [&](std::size_t item) { sum_tile_item(p, items, item); });

@@ -41,17 +41,6 @@ std::string to_string(RecombineKernel k);
 RecombineKernel parse_recombine_kernel(const std::string& name);  // InvalidArgument
 bool kernel_supported(RecombineKernel k);  // this CPU runs it (automatic and scalar: always)
 
-// For benchmarks only (bench_recombine --decompose): parts of a frame's work left out on the
-// planned tiles of the SIMD kernels' packed layout (the common case), so that the rest can be
-// timed alone. The images are then wrong; other tiles run as usual.
-enum class RecombineProbe : std::uint8_t {
-  full,              // the frame as it is
-  loads_only_sums,   // each streamed run read once with plain loads, no multiply-adds; then alpha and writes
-  no_loads,          // no streamed run read (its sums taken as 0); constants, alpha and writes as usual
-  loads_only,        // the runs read once; no alpha and no image writes
-  bookkeeping_only,  // neither: the per-tile and per-strip work alone
-};
-std::string to_string(RecombineProbe p);
 
 struct RecombineOptions {
   double negligible_relative = 1e-4;  // skip cell i when max_c S_ic C_ij < this * sum over cells
@@ -71,7 +60,6 @@ struct RecombineOptions {
   // them (one forward run per strip instead of one stream per entry; costs a copy of the
   // streamed bytes in memory). Results are bit-identical either way.
   bool packed_layout = true;
-  RecombineProbe probe = RecombineProbe::full;  // benchmarks only; not full: packed_layout, not scalar
   void validate() const;
 };
 
@@ -133,6 +121,8 @@ struct PlaneImage {
 // alpha in [0, 1] (NaN: 0) to unorm16, rounded to nearest (even), as the SIMD kernels round.
 std::uint16_t to_unorm16(float alpha);
 
+enum class RecombineProbe : std::uint8_t;  // benchmarks only: skyshade/runtime/recombine_probe.hpp
+
 class Recombiner {
  public:
   // Keeps a reference to the store; builds the Embree scene for the sun's rays.
@@ -147,6 +137,7 @@ class Recombiner {
   void set_plane_visible(std::vector<bool> visible);
 
  private:
+  friend void set_recombine_probe(Recombiner& recombiner, RecombineProbe probe);
   struct Impl;
   std::unique_ptr<Impl> impl_;
   RecombineOptions options_;
