@@ -33,9 +33,16 @@ add_test(NAME mrcal_python_crosscheck
 add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
-add_test(NAME cli_contract
+# One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Sun Dome Site Luminance Demo)
+foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
+  add_test(NAME cli_contract.${class}
+    COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
+            ${PROJECT_SOURCE_DIR} ${class})
+endforeach()
+add_test(NAME cli_contract.every_class_runs
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
-          ${PROJECT_SOURCE_DIR})
+          ${PROJECT_SOURCE_DIR} --expect-classes ${SKYSHADE_CLI_CONTRACT_CLASSES})
 skyshade_test(test_radiometry skyshade::luminance)
 skyshade_test(test_sky_simulator skyshade::sim skyshade::luminance)
 skyshade_test(test_sky_cells skyshade::sim skyshade::luminance)
@@ -113,3 +120,9 @@ add_test(NAME session_cli
 add_test(NAME session_demo
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/session_demo_test.py $<TARGET_FILE:skyshade>
           ${PROJECT_SOURCE_DIR})
+
+# The longest entries start first (CTest runs higher COST first; a fresh clone has no timing data
+# of its own), so that they overlap the many short GoogleTest cases instead of finishing alone.
+set_tests_properties(session_demo board_calibrate_cli session_cli capture_cli calibrate_crosscheck runtime_cli
+                     cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Model cli_contract.Demo
+                     PROPERTIES COST 1000)

@@ -497,4 +497,12 @@ class Demo(unittest.TestCase):
 
 if __name__ == "__main__":
     SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
-    unittest.main(argv=[sys.argv[0], "-v"])
+    if sys.argv[3:4] == ["--expect-classes"]:
+        # CTest runs one entry per class (they run in parallel); this entry fails when a class
+        # is added here but not to tests/CMakeLists.txt's list, so none is left unrun.
+        have = sorted(n for n, c in list(globals().items()) if isinstance(c, type) and issubclass(c, unittest.TestCase))
+        want = sorted(sys.argv[4:])
+        if have != want:
+            sys.exit(f"cli_contract_test.py has classes {have}, tests/CMakeLists.txt runs {want}")
+        sys.exit(0)
+    unittest.main(argv=[sys.argv[0], "-v"] + sys.argv[3:])  # optional: the classes to run
