@@ -19,6 +19,12 @@ def run(*args, stdin=""):
     return subprocess.run([SKYSHADE, *args], input=stdin, capture_output=True, text=True, timeout=120)
 
 
+def under_asan():
+    """True when the skyshade under test links AddressSanitizer (the ASan + UBSan suite)."""
+    r = subprocess.run(["ldd", SKYSHADE], capture_output=True, text=True)
+    return "libasan" in r.stdout
+
+
 def model(name):
     return os.path.join(ROOT, "fixtures", "camera-models", name)
 
@@ -218,7 +224,10 @@ class UntrustedInputs(unittest.TestCase):
     def test_detect_refuses_a_huge_image_before_decoding(self):
         p = self.path("huge.png")
         write_png(p, 30000, 30000, 0)  # 900 megapixels, a small file
-        r = subprocess.run(["prlimit", "--as=2000000000", SKYSHADE, "detect", "--tags", "tag36h11", p],
+        # 2 GB of address space proves it is refused before decoding; AddressSanitizer reserves
+        # terabytes of shadow memory at start, so under ASan the limit would only kill it.
+        limit = [] if under_asan() else ["prlimit", "--as=2000000000"]
+        r = subprocess.run(limit + [SKYSHADE, "detect", "--tags", "tag36h11", p],
                            capture_output=True, text=True, timeout=60)
         self.expect_refused(r, p, "30000 x 30000 px", "--max-image-pixels")
         r = run("detect", "--tags", "tag36h11", p, "--max-image-pixels", "0")
