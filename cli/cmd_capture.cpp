@@ -170,7 +170,10 @@ nlohmann::ordered_json measure_lag(const Args& args, const CaptureOptions& o, ca
   const capture::ExposureLagResult lag = capture::measure_exposure_lag(source, lo);
   bracket.set_settle_frames(lag.settle_frames);
   std::string steps;
-  for (int l : lag.step_lags) steps += (steps.empty() ? "" : " ") + std::to_string(l);
+  for (int l : lag.step_lags) {  // appended, not " " + std::string&& (GCC 12 -Wrestrict, bug 105329)
+    if (!steps.empty()) steps += ' ';
+    steps += std::to_string(l);
+  }
   if (!o.quiet)
     std::cerr << "capture: exposure lag " << lag.lag_frames << " frame(s) (steps: " << steps << "; levels "
               << lag.low_level * 100 << " % / " << lag.high_level * 100 << " %, "
@@ -220,7 +223,10 @@ std::map<std::string, std::string> recording_settings(const CaptureOptions& o, c
   if (o.open.exposure_s > 0) settings["exposure_s"] = std::to_string(o.open.exposure_s);
   if (!o.exposures_s.empty()) {
     std::string list;
-    for (double s : o.exposures_s) list += (list.empty() ? "" : ",") + std::to_string(s);
+    for (double s : o.exposures_s) {  // appended, not "," + std::string&& (GCC 12 -Wrestrict, bug 105329)
+      if (!list.empty()) list += ',';
+      list += std::to_string(s);
+    }
     settings["bracket_exposures_s"] = list;
 #ifdef SKYSHADE_CAPTURE_BRACKETS
     settings["bracket_settle_frames"] = std::to_string(cs.bracket->settle_frames());

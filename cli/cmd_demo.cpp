@@ -109,7 +109,7 @@ CellView cells_in_view(const luminance::Dome& dome, const calib::CameraModel& mo
     const Eigen::Vector3d v = R_cam_enu * dome.cell(i).dir_enu;
     for (int c = 0; c < 3; ++c) cell_dirs_cam[3 * i + c] = v[c];
   }
-  view.status.resize(dome.size());
+  view.status.assign(dome.size(), calib::PointStatus::kOk);  // every entry overwritten by project()
   model.project(cell_dirs_cam.data(), dome.size(), view.pixels.data(), view.status.data());
   for (std::size_t i = 0; i < dome.size(); ++i)
     if (view.status[i] == calib::PointStatus::kOk) ++view.cells_seen, view.sr_seen += dome.cell(i).solid_angle_sr;
