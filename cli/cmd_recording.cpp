@@ -1,5 +1,7 @@
 // skyshade recording check DIR [--json]: verifies every indexed frame (present, decodable, size,
-// CRC-32C), counts per camera and status, gaps; exit 1 when anything indexed is damaged.
+// CRC-32C), counts per camera and status, gaps; exit 1 when anything indexed is damaged or a
+// listed camera cannot be checked (no index, no folder, listed twice, no camera at all).
+// Suspicious but legal things are warnings: stderr and the JSON's "warnings".
 #include <nlohmann/json.hpp>
 
 #include <iostream>
@@ -22,6 +24,9 @@ int run_recording(const Argv& argv) {
     if (!quiet && total >= 1000 && (done % 1024 == 0 || done == total))
       std::cerr << "recording check: " << done << "/" << total << " frames\n";
   });
+  // Legal but suspicious: said on stderr (and in the JSON), not counted as damage.
+  for (const auto& w : r.warnings) std::cerr << "recording check: warning: " << w << "\n";
+  for (const auto& p : r.problems) std::cout << "DAMAGED " << p << "\n";
   for (const auto& d : r.damage)
     std::cout << "DAMAGED " << d.camera << " line " << d.line << " " << d.file << ": " << d.why << "\n";
   for (const auto& c : r.cameras) {
@@ -30,6 +35,8 @@ int run_recording(const Argv& argv) {
     for (const auto& [status, n] : c.by_status) std::cout << ", " << status << " " << n;
     std::cout << "; sequence gaps " << c.sequence_gaps << " in " << c.gap_events << " places, "
               << c.reorders << " timestamp reversals, " << c.orphan_files << " unindexed files"
+              << (c.duplicates ? ", " + std::to_string(c.duplicates) + " duplicated index lines" : "")
+              << (c.problems.empty() ? "" : ", NOT CHECKED: " + c.problems.front())
               << (c.torn_tail ? ", torn last index line (ignored)" : "") << "\n";
   }
   std::cout << (r.ok() ? "OK" : "DAMAGED") << ": " << r.frames << " frames, " << r.good_frames
@@ -61,12 +68,16 @@ int run_recording(const Argv& argv) {
       cj["orphan_files"] = c.orphan_files;
       cj["torn_tail"] = c.torn_tail;
       cj["bad_index_lines"] = c.bad_lines;
+      cj["duplicates"] = c.duplicates;
+      cj["problems"] = c.problems;
       cams.push_back(cj);
     }
     j["cameras"] = cams;
     nlohmann::ordered_json dmg = nlohmann::ordered_json::array();
     for (const auto& d : r.damage) dmg.push_back({{"camera", d.camera}, {"line", d.line}, {"file", d.file}, {"why", d.why}});
     j["damage"] = dmg;
+    j["problems"] = r.problems;
+    j["warnings"] = r.warnings;
     std::cout << json_text(j) << "\n";
   }
   return r.ok() ? 0 : 1;

@@ -33,6 +33,26 @@ def index_rows(rec, cam="cam0"):
         return [row for row in csv.reader(f) if row and not row[0].startswith("#")]
 
 
+def crc32c(data):
+    """CRC-32C (Castagnoli), as the index's line checksum."""
+    crc = 0xFFFFFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
+    return crc ^ 0xFFFFFFFF
+
+
+def with_fields(line, edits):
+    """An index line with fields replaced and its line checksum recomputed (a line the checksum
+    passes: only its values can be refused)."""
+    f = line.rstrip("\n").split(",")
+    for k, v in edits.items():
+        f[k] = v
+    body = ",".join(f[:-1]) + ","
+    return body + "%08x" % crc32c(body.encode())
+
+
 class Capture(unittest.TestCase):
     def setUp(self):
         self.tmp = tempfile.TemporaryDirectory(prefix="skyshade-capture-cli-")
@@ -240,6 +260,101 @@ class Capture(unittest.TestCase):
         self.assertIn("is a directory", r.stdout)
         self.assertIn("is a FIFO", r.stdout)
         self.assertEqual(last_json(r)["damaged"], 2)
+
+
+    def test_issue28_check_refuses_silent_nonsense(self):
+        """Each of these said OK (exit 0, no word) before: now exit 1 naming the file and the why."""
+        base = os.path.join(self.dir, "base")
+        r = self.capture("--camera", "v4l2-fake:64x48", "--frames", "5", "--out", base, "--durability", "kernel")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        import shutil
+
+        def damaged(name, damage):
+            rec = os.path.join(self.dir, name)
+            shutil.copytree(base, rec)
+            damage(rec)
+            r = run("recording", "check", rec, "--json", timeout=60)
+            self.assertEqual(r.returncode, 1, name + ": " + r.stdout + r.stderr)
+            self.assertIn("DAMAGED", r.stdout, name)
+            return r, last_json(r)
+
+        index = lambda rec: os.path.join(rec, "cam0", "data.csv")
+
+        def lines(rec):
+            with open(index(rec)) as f:
+                return f.readlines()
+
+        def write(rec, ls):
+            with open(index(rec), "w") as f:
+                f.write("".join(l if l.endswith("\n") else l + "\n" for l in ls))
+
+        # 1. cam0's index missing, empty or a directory: its 5 frames were never checked.
+        r, j = damaged("noindex", lambda rec: os.remove(index(rec)))
+        self.assertIn("cam0/data.csv: missing", r.stdout)
+        self.assertIn("5 files in cam0/data/ not checked", r.stdout)
+        self.assertEqual(j["cameras"][0]["problems"], [j["damage"][0]["why"]])
+        r, j = damaged("emptyindex", lambda rec: open(index(rec), "w").close())
+        self.assertIn("cam0/data.csv: empty", r.stdout)
+        r, j = damaged("dirindex", lambda rec: (os.remove(index(rec)), os.mkdir(index(rec))))
+        self.assertIn("is a directory", r.stdout)
+        self.assertIn("data.csv", r.stdout)
+
+        # 2. No camera in session.json (while cam0/ holds frames: a warning names it).
+        def no_cameras(rec):
+            with open(os.path.join(rec, "session.json")) as f:
+                s = json.load(f)
+            s["cameras"] = []
+            with open(os.path.join(rec, "session.json"), "w") as f:
+                json.dump(s, f)
+        r, j = damaged("nocameras", no_cameras)
+        self.assertIn("'cameras' is empty", r.stdout)
+        self.assertTrue(any("cam0/" in w for w in j["warnings"]), j["warnings"])
+        self.assertIn("warning: cam0/: a camera folder session.json does not list", r.stderr)
+
+        # 3. A camera folder missing, or listed twice.
+        r, j = damaged("nofolder", lambda rec: shutil.rmtree(os.path.join(rec, "cam0")))
+        self.assertIn("cam0/: missing", r.stdout)
+
+        def twice(rec):
+            with open(os.path.join(rec, "session.json")) as f:
+                s = json.load(f)
+            s["cameras"].append(s["cameras"][0])
+            with open(os.path.join(rec, "session.json"), "w") as f:
+                json.dump(s, f)
+        r, j = damaged("twice", twice)
+        self.assertIn("lists 'cam0' again", r.stdout)
+        self.assertEqual(len(j["cameras"]), 1)
+        self.assertEqual(j["frames"], 5, "cam0 read once")
+
+        # 4. The same frame twice in the index.
+        r, j = damaged("duplicate", lambda rec: write(rec, lines(rec) + [lines(rec)[2]]))
+        self.assertEqual(j["cameras"][0]["duplicates"], 1)
+        self.assertEqual(j["damage"][0]["line"], 7)
+        self.assertIn("the frame of line 3 again", j["damage"][0]["why"])
+
+        # 5. Impossible values in lines whose checksums hold: every one reported, not only the first.
+        def values(rec):
+            ls = lines(rec)
+            ls[1] = with_fields(ls[1], {7: "nan"})
+            ls[2] = with_fields(ls[2], {8: "-1"})
+            ls[3] = with_fields(ls[3], {6: "99"})
+            ls[4] = with_fields(ls[4], {13: "-20"})
+            ls[5] = with_fields(ls[5], {10: "0", 7: "0", 8: "0"})  # bracketed, no exposure (last line)
+            write(rec, ls)
+        r, j = damaged("values", values)
+        bad = j["cameras"][0]["bad_index_lines"]
+        self.assertEqual(len(bad), 5, bad)
+        for text in ("data.csv:2: exposure_requested_s nan", "data.csv:3: exposure_readback_s -1",
+                     "data.csv:4: bits_per_sample 99 (must be 1..16 for Mono16)", "data.csv:5: host_monotonic_ns -20",
+                     "data.csv:6: exposure 0 s in bracket"):
+            self.assertTrue(any(text in b for b in bad), text + " not in " + repr(bad))
+        self.assertFalse(j["cameras"][0]["torn_tail"], "a last line whose checksum holds is not torn")
+        self.assertEqual(j["damaged"], 5)
+
+        # The recording as recorded is still OK, with no warnings.
+        r = run("recording", "check", base, "--json")
+        self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
+        self.assertEqual(last_json(r)["warnings"], [])
 
 
 if __name__ == "__main__":

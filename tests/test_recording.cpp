@@ -790,3 +790,192 @@ TEST(Replay, RealTimePacingFollowsTheRecordedClock) {
   EXPECT_THROW(ReplaySource(dir, bad), skyshade::InvalidArgument);
   fs::remove_all(dir);
 }
+
+// ---- Issue 28: "silent nonsense" the check called OK -------------------------------------------
+
+namespace {
+
+// A closed recording of `cameras` cameras with `frames` Mono16 frames each.
+std::string small_recording(const std::string& name, int cameras, std::uint64_t frames) {
+  const std::string dir = temp_dir(name);
+  Recorder rec(dir);
+  for (int c = 0; c < cameras; ++c) {
+    const int cam = rec.add_camera(info("test:" + name + std::to_string(c)));
+    for (std::uint64_t s = 0; s < frames; ++s) rec.push(cam, make_frame(PixelFormat::Mono16, 16, 8, s, 12));
+  }
+  rec.close();
+  return dir;
+}
+
+std::vector<std::string> index_lines(const std::string& path) {
+  std::vector<std::string> out;
+  std::ifstream in(path);
+  for (std::string l; std::getline(in, l);) out.push_back(l);
+  return out;
+}
+
+void write_lines(const std::string& path, const std::vector<std::string>& lines) {
+  std::ofstream out(path, std::ios::trunc | std::ios::binary);
+  for (const auto& l : lines) out << l << "\n";
+}
+
+// The index line with field k replaced and its line checksum recomputed: a line as a recorder
+// that wrote these values would have written it (the checksum holds; the values must not pass).
+std::string with_field(const std::string& line, std::size_t k, const std::string& value) {
+  std::vector<std::string> f;
+  std::size_t start = 0;
+  for (std::size_t p; (p = line.find(',', start)) != std::string::npos; start = p + 1) f.push_back(line.substr(start, p - start));
+  f.push_back(line.substr(start));
+  f.at(k) = value;
+  std::string body;
+  for (std::size_t i = 0; i + 1 < f.size(); ++i) body += f[i] + ",";
+  char crc[16];
+  std::snprintf(crc, sizeof crc, "%08x", static_cast<unsigned>(crc32c(body)));
+  return body + crc;
+}
+
+bool any_contains(const std::vector<std::string>& v, const std::string& text) {
+  for (const auto& s : v)
+    if (s.find(text) != std::string::npos) return true;
+  return false;
+}
+
+}  // namespace
+
+TEST(Recording, AnIndexMissingEmptyOrADirectoryIsDamageAndTheOtherCamerasAreStillChecked) {
+  for (const std::string how : {"missing", "empty", "directory"}) {
+    const std::string dir = small_recording("noindex-" + how, 2, 4);
+    const std::string index = dir + "/cam0/data.csv";
+    fs::remove(index);
+    if (how == "empty") std::ofstream(index).close();
+    if (how == "directory") fs::create_directory(index);
+    const CheckReport r = check_recording(dir);
+    EXPECT_FALSE(r.ok()) << how;
+    ASSERT_EQ(r.cameras.size(), 2U);
+    ASSERT_EQ(r.cameras[0].problems.size(), 1U) << how;
+    const std::string& p = r.cameras[0].problems[0];
+    EXPECT_NE(p.find("data.csv"), std::string::npos) << p;
+    EXPECT_NE(p.find(how == "directory" ? "is a directory" : how), std::string::npos) << p;
+    EXPECT_NE(p.find("4 files in cam0/data/ not checked"), std::string::npos) << p;
+    EXPECT_EQ(r.cameras[1].good_frames, 4U) << "cam1 is still checked";
+    EXPECT_EQ(r.damaged, 1U);
+    fs::remove_all(dir);
+  }
+}
+
+TEST(Recording, NoCameraAMissingCameraFolderOrOneListedTwiceIsDamage) {
+  {
+    const std::string dir = temp_dir("nocamera");
+    { Recorder rec(dir); }
+    const CheckReport r = check_recording(dir);
+    EXPECT_FALSE(r.ok());
+    EXPECT_TRUE(any_contains(r.problems, "'cameras' is empty")) << testing::PrintToString(r.problems);
+    fs::remove_all(dir);
+  }
+  {
+    const std::string dir = small_recording("nofolder", 2, 3);
+    fs::remove_all(dir + "/cam1");
+    const CheckReport r = check_recording(dir);
+    EXPECT_FALSE(r.ok());
+    ASSERT_EQ(r.cameras.size(), 2U);
+    EXPECT_TRUE(any_contains(r.cameras[1].problems, "cam1/: missing")) << testing::PrintToString(r.cameras[1].problems);
+    EXPECT_EQ(r.cameras[0].good_frames, 3U);
+    fs::remove_all(dir);
+  }
+  {
+    // session.json lists cam0 twice (and no longer cam1): damage; cam0 is read once; cam1's
+    // folder is a warning (not listed, not checked), not damage.
+    const std::string dir = small_recording("twice", 2, 3);
+    std::string s = read_text(dir + "/session.json");
+    for (std::size_t p; (p = s.find("\"cam1\"")) != std::string::npos;) s.replace(p, 6, "\"cam0\"");
+    std::ofstream(dir + "/session.json", std::ios::trunc) << s;
+    const RecordingIndex idx = read_recording_index(dir);
+    EXPECT_EQ(idx.cameras.size(), 1U);
+    const CheckReport r = check_recording(dir);
+    EXPECT_FALSE(r.ok());
+    EXPECT_TRUE(any_contains(r.problems, "lists 'cam0' again")) << testing::PrintToString(r.problems);
+    EXPECT_TRUE(any_contains(r.warnings, "cam1/: a camera folder session.json does not list"))
+        << testing::PrintToString(r.warnings);
+    EXPECT_EQ(r.frames, 3U);
+    fs::remove_all(dir);
+  }
+}
+
+TEST(Recording, DuplicatedIndexLinesAreDamage) {
+  const std::string dir = small_recording("dup", 1, 5);
+  const std::string index = dir + "/cam0/data.csv";
+  std::vector<std::string> lines = index_lines(index);
+  ASSERT_EQ(lines.size(), 6U);
+  const std::string frame1 = lines[2], frame2 = lines[3];
+  lines.push_back(frame1);                  // frame 1 again at the end
+  lines.insert(lines.begin() + 4, frame2);  // frame 2 twice in a row
+  write_lines(index, lines);
+  const CheckReport r = check_recording(dir);
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ(r.cameras[0].duplicates, 2U);
+  EXPECT_EQ(r.damaged, 2U);
+  EXPECT_EQ(r.good_frames, 5U);
+  ASSERT_EQ(r.damage.size(), 2U);
+  EXPECT_EQ(r.damage[0].line, 5U);
+  EXPECT_NE(r.damage[0].why.find("the frame of line 4 again"), std::string::npos) << r.damage[0].why;
+  EXPECT_EQ(r.damage[1].line, 8U);
+  EXPECT_NE(r.damage[1].why.find("the frame of line 3 again"), std::string::npos) << r.damage[1].why;
+  fs::remove_all(dir);
+}
+
+TEST(Recording, ImpossibleValuesInAnIndexLineAreDamageEachReported) {
+  const std::string dir = small_recording("values", 1, 12);
+  const std::string index = dir + "/cam0/data.csv";
+  std::vector<std::string> lines = index_lines(index);
+  ASSERT_EQ(lines.size(), 13U);
+  // Fields: 0 t_ns, 6 bits_per_sample, 7/8 exposures, 9 gain, 10 bracket_index, 12 device_ns,
+  // 13 host_monotonic_ns, 14 wall_ns.
+  const std::vector<std::pair<std::size_t, std::string>> edits = {
+      {7, "nan"}, {8, "-0.001"}, {7, "inf"}, {6, "99"}, {6, "0"}, {13, "-5"}, {12, "-1"}, {9, "nan"}, {0, "17"},
+  };
+  for (std::size_t i = 0; i < edits.size(); ++i) lines[1 + i] = with_field(lines[1 + i], edits[i].first, edits[i].second);
+  // A bracketed frame without an exposure, on the last line: not a torn tail (its checksum holds).
+  lines[12] = with_field(with_field(lines[12], 7, "0"), 8, "0");
+  write_lines(index, lines);
+  const RecordingIndex idx = read_recording_index(dir);
+  EXPECT_FALSE(idx.cameras[0].torn_tail);
+  const auto& bad = idx.cameras[0].bad_lines;
+  ASSERT_EQ(bad.size(), edits.size() + 1) << testing::PrintToString(bad);
+  for (const char* what : {"data.csv:2: exposure_requested_s nan", "data.csv:3: exposure_readback_s -0.001",
+                           "data.csv:4: exposure_requested_s inf", "data.csv:5: bits_per_sample 99 (must be 1..16",
+                           "data.csv:6: bits_per_sample 0", "data.csv:7: host_monotonic_ns -5", "data.csv:8: device_ns -1",
+                           "data.csv:9: gain_db nan", "data.csv:10: t_ns 17 is not the frame's wall_ns",
+                           "data.csv:13: exposure 0 s in bracket"})
+    EXPECT_TRUE(any_contains(bad, what)) << what << "\n" << testing::PrintToString(bad);
+  const CheckReport r = check_recording(dir);
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ(r.damaged, edits.size() + 1);
+  EXPECT_EQ(r.good_frames, 2U);
+  // 8-bit formats hold at most 8 significant bits.
+  lines = index_lines(index);
+  lines[11] = with_field(with_field(lines[11], 3, "Mono8"), 6, "12");
+  write_lines(index, lines);
+  EXPECT_TRUE(any_contains(read_recording_index(dir).cameras[0].bad_lines, "bits_per_sample 12 (must be 1..8 for Mono8)"));
+  fs::remove_all(dir);
+}
+
+TEST(Recording, HeaderEmptyAndCommentLinesInTheMiddleAreDamage) {
+  const std::string dir = small_recording("midlines", 1, 4);
+  const std::string index = dir + "/cam0/data.csv";
+  std::vector<std::string> lines = index_lines(index);
+  const std::string header = lines[0];
+  lines.insert(lines.begin() + 2, "");
+  lines.insert(lines.begin() + 4, header);  // the header again
+  write_lines(index, lines);
+  CheckReport r = check_recording(dir);
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ(r.good_frames, 4U);
+  EXPECT_TRUE(any_contains(r.cameras[0].bad_lines, "data.csv:3: empty line")) << testing::PrintToString(r.cameras[0].bad_lines);
+  EXPECT_TRUE(any_contains(r.cameras[0].bad_lines, "data.csv:5: a '#' line after the header"));
+  lines = index_lines(dir + "/cam0/data.csv");
+  lines.erase(lines.begin(), lines.begin() + 1);
+  write_lines(index, lines);
+  r = check_recording(dir);
+  EXPECT_TRUE(any_contains(r.cameras[0].bad_lines, "data.csv:1: no header line"));
+  fs::remove_all(dir);
+}

@@ -6,6 +6,7 @@
 
 #include <charconv>
 #include <cinttypes>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 
@@ -76,7 +77,44 @@ std::string format_index_line(const std::string& file, const Frame& m, std::uint
   return line + tail;
 }
 
-std::optional<IndexEntry> parse_index_line(const std::string& line, std::string& why) {
+std::string invalid_index_values(const IndexEntry& e, std::int64_t t_ns) {
+  const Frame& m = e.meta;
+  auto text = [](double v) {
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.17g", v);
+    return std::string(buf);
+  };
+  // Exposures: 0 means unknown (Frame), anything else must be a real duration.
+  if (!std::isfinite(m.exposure_requested_s) || m.exposure_requested_s < 0)
+    return "exposure_requested_s " + text(m.exposure_requested_s) + " (must be finite and >= 0; 0 = unknown)";
+  if (!std::isfinite(m.exposure_readback_s) || m.exposure_readback_s < 0)
+    return "exposure_readback_s " + text(m.exposure_readback_s) + " (must be finite and >= 0; 0 = unknown)";
+  if (m.bracket_index >= 0 && !(m.exposure_requested_s > 0) && !(m.exposure_readback_s > 0))
+    return "exposure " + text(m.exposure_requested_s) + " s in bracket " + std::to_string(m.bracket_id) + " slot " +
+           std::to_string(m.bracket_index) + " (a bracketed frame needs its exposure > 0)";
+  if (m.bracket_index < -1) return "bracket_index " + std::to_string(m.bracket_index) + " (-1 or >= 0)";
+  if (!std::isfinite(m.gain_db)) return "gain_db " + text(m.gain_db) + " (not finite)";
+  // Uncompressed: no more bits than the format's sample holds; MJPEG: JPEG's 8, 12 or 16.
+  const int max_bits = m.format == PixelFormat::Mjpeg ? 16 : 8 * (is_16bit(m.format) ? 2 : 1);
+  if (m.bits_per_sample < 1 || m.bits_per_sample > max_bits)
+    return "bits_per_sample " + std::to_string(m.bits_per_sample) + " (must be 1.." + std::to_string(max_bits) +
+           " for " + to_string(m.format) + ")";
+  if (m.width < 0 || m.height < 0)
+    return "size " + std::to_string(m.width) + "x" + std::to_string(m.height) + " (negative)";
+  if (m.t.device_ns < 0) return "device_ns " + std::to_string(m.t.device_ns) + " (negative)";
+  if (m.t.host_monotonic_ns < 0) return "host_monotonic_ns " + std::to_string(m.t.host_monotonic_ns) + " (negative)";
+  if (m.t.wall_ns < 0) return "wall_ns " + std::to_string(m.t.wall_ns) + " (negative)";
+  const std::int64_t expect_t = m.t.wall_ns != 0 ? m.t.wall_ns : m.t.host_monotonic_ns;
+  if (t_ns != expect_t)
+    return "t_ns " + std::to_string(t_ns) + " is not the frame's " + (m.t.wall_ns != 0 ? "wall_ns " : "host_monotonic_ns ") +
+           std::to_string(expect_t);
+  if (m.status == FrameStatus::Good && (e.bytes == 0 || e.file.empty()))
+    return "a good frame without data (bytes " + std::to_string(e.bytes) + ", file '" + e.file + "')";
+  return {};
+}
+
+std::optional<IndexEntry> parse_index_line(const std::string& line, std::string& why, bool* torn) {
+  if (torn) *torn = true;
   const std::size_t last_comma = line.rfind(',');
   if (last_comma == std::string::npos) {
     why = "not an index line";
@@ -93,6 +131,7 @@ std::optional<IndexEntry> parse_index_line(const std::string& line, std::string&
     why = "line checksum mismatch";
     return std::nullopt;
   }
+  if (torn) *torn = false;  // the line is as the recorder wrote it: what follows is its content
   const auto f = split(line, ',');
   if (f.size() != kIndexFields) {
     why = "expected " + std::to_string(kIndexFields) + " fields, found " + std::to_string(f.size());
@@ -125,6 +164,8 @@ std::optional<IndexEntry> parse_index_line(const std::string& line, std::string&
     why = "file name '" + e.file + "' leaves the data directory";
     return std::nullopt;
   }
+  why = invalid_index_values(e, t_ns);
+  if (!why.empty()) return std::nullopt;
   return e;
 }
 

@@ -14,6 +14,7 @@ void ReplayOptions::validate() const {
 ReplaySource::ReplaySource(const std::string& dir, ReplayOptions options)
     : dir_(dir), options_(std::move(options)), index_(read_recording_index(dir)) {
   options_.validate();
+  for (const auto& p : index_.problems) note("", 0, p);
   for (std::size_t k = 0; k < index_.cameras.size(); ++k) {
     const auto& c = index_.cameras[k];
     if (!options_.camera.empty() && options_.camera != c.dir && options_.camera != c.info.camera_id)
@@ -22,6 +23,7 @@ ReplaySource::ReplaySource(const std::string& dir, ReplayOptions options)
     report_.indexed += c.entries.size();
     if (c.torn_tail) report_.torn_tails.push_back(c.dir + "/" + c.torn_tail_text);
     for (const auto& b : c.bad_lines) note(c.dir, 0, "bad index line " + b);
+    for (const auto& p : c.problems) note(c.dir, 0, p);
   }
   if (cursors_.empty())
     throw InvalidArgument("recording " + dir + " has no camera '" + options_.camera + "'");

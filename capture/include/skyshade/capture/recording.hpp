@@ -153,6 +153,10 @@ struct CameraIndex {
   std::string torn_tail_text;
   // Lines before the last that fail to parse or fail their checksum (real damage).
   std::vector<std::string> bad_lines;  // "data.csv:LINE: why"
+  // The camera cannot be read as recorded: its folder or data.csv missing, not a regular file,
+  // unreadable or empty ("cam0/data.csv: missing; 35 files in cam0/data/ not checked"). Its
+  // entries are then whatever could be read (usually none).
+  std::vector<std::string> problems;
 };
 
 struct RecordingIndex {
@@ -163,10 +167,17 @@ struct RecordingIndex {
   std::int64_t start_monotonic_ns = 0;
   std::int64_t start_wall_ns = 0;
   std::vector<CameraIndex> cameras;
+  // What is wrong with the recording as a whole: no camera listed, a camera listed twice (the
+  // second is dropped), "session.json: ...".
+  std::vector<std::string> problems;
+  // Legal but suspicious: a camera folder on disk that session.json does not list, ...
+  std::vector<std::string> warnings;
 };
 
 // Reads session.json and every camera's data.csv. Throws IoError (no session.json), ParseError
-// (malformed session.json, wrong format, newer version).
+// (malformed session.json, wrong format, newer version). What is wrong with one camera or index
+// (missing, a directory, empty, bad lines) does not throw: it is reported in the result's
+// problems, bad_lines and warnings, so that every camera is still read.
 RecordingIndex read_recording_index(const std::string& dir);
 
 enum class FrameLoad : std::uint8_t { Ok, Missing, Unreadable, ChecksumMismatch };
@@ -199,6 +210,8 @@ struct CameraCheck {
   std::uint64_t orphan_files = 0;  // files in data/ no index line names (crash leftovers)
   bool torn_tail = false;
   std::vector<std::string> bad_lines;
+  std::vector<std::string> problems;  // CameraIndex::problems: the camera could not be checked
+  std::uint64_t duplicates = 0;       // index lines naming a frame an earlier line already names
 };
 
 struct CheckReport {
@@ -208,11 +221,15 @@ struct CheckReport {
   std::string stop_reason;
   std::uint64_t frames = 0;
   std::uint64_t good_frames = 0;
-  std::uint64_t damaged = 0;       // damaged frames + bad index lines
+  std::uint64_t damaged = 0;       // damaged frames + bad index lines + duplicates + problems
   std::vector<CameraCheck> cameras;
   std::vector<DamagedFrame> damage;  // every damaged frame, in order
-  // True when nothing indexed is damaged (a torn tail or an unclean close is not damage: the
-  // recording up to its last complete frame is intact).
+  // RecordingIndex::problems (no camera, one listed twice); each counts as damage.
+  std::vector<std::string> problems;
+  // Legal but suspicious (not damage): unlisted camera folders, sequence numbers going back.
+  std::vector<std::string> warnings;
+  // True when nothing indexed is damaged and every listed camera could be checked (a torn tail or
+  // an unclean close is not damage: the recording up to its last complete frame is intact).
   bool ok() const { return damaged == 0; }
 };
 
