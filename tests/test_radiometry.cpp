@@ -478,7 +478,7 @@ TEST(Model, JsonRoundTripIsExact) {
   m.vignetting.radius_px = 1000 / 7.0;
   m.vignetting.coefficients = {-0.1 / 3, 1e-17, -4.4e-05};
   m.camera_to_rgb << 1.0 / 3, 2, 3, 4, 5, 6, 7, 8, 9.000000000000002;
-  m.scale = 6.02214076e23;
+  m.scale = 6.02214076e-3;  // within what load() takes as plausible ([1e-15, 1e15])
   m.nd_transmittance = 1e-5 / 3;
   m.read_noise_dn = 2.5e-7;
   m.gain_e_per_dn = 0.7;
@@ -555,6 +555,47 @@ TEST(Model, BadJsonFilesAreRefusedNamingTheFile) {
   invalid.scale = -1;
   EXPECT_THROW(invalid.save(temp_path("never.json")), InvalidArgument);
   EXPECT_THROW(RadiometricModel{}.save("/nonexistent-dir/x.json"), IoError);
+}
+
+// Issue 28: a scale of 1e308 was read, and gave S_rgb null and a NaN illuminance. A file's
+// values must be finite, > 0 where a ratio, and within decades of any camera's.
+TEST(Model, AbsurdFieldsInAFileAreRefusedNamingFileAndField) {
+  const std::string head = R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, )";
+  const std::vector<std::pair<std::string, std::string>> bad = {
+      {"scale", R"("scale": 1e308)"},
+      {"scale", R"("scale": 1e-300)"},
+      {"nd_transmittance", R"("nd_transmittance": 1e-300)"},
+      {"camera_to_rgb[1][1]", R"("camera_to_rgb": [[1,0,0],[0,1e20,0],[0,0,1]])"},
+      {"camera_to_rgb", R"("camera_to_rgb": [[0,0,0],[0,0,0],[0,0,0]])"},
+      {"inverse_response[1]", R"("inverse_response": [0, 1e300])"},
+      {"vignetting.radius_px", R"("vignetting": {"radius_px": 1e300})"},
+      {"vignetting.coefficients", R"("vignetting": {"radius_px": 100, "coefficients": [-0.4444443]})"},
+      {"gain_e_per_dn", R"("gain_e_per_dn": 1e300)"},
+      {"gain_e_per_dn", R"("gain_e_per_dn": 1e-300)"},
+      {"read_noise_dn", R"("read_noise_dn": 1e300)"},
+  };
+  for (const auto& [field, text] : bad) {
+    const std::string path = temp_path("absurd.json");
+    write_text(path, head + text + "}");
+    try {
+      RadiometricModel::load(path);
+      ADD_FAILURE() << text << " accepted";
+    } catch (const ParseError& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find(path), std::string::npos) << what;
+      EXPECT_NE(what.find(field), std::string::npos) << what;
+    }
+    std::filesystem::remove(path);
+  }
+  // The same values in memory stay valid: the merge keeps every intermediate finite (above).
+  RadiometricModel m;
+  m.scale = 1e30;
+  EXPECT_NO_THROW(m.validate());
+  // An ordinary model round-trips through the file.
+  const std::string path = temp_path("plausible.json");
+  write_text(path, head + R"("scale": 0.0025, "nd_transmittance": 1e-5, "gain_e_per_dn": 2.5})");
+  EXPECT_NO_THROW(RadiometricModel::load(path));
+  std::filesystem::remove(path);
 }
 
 TEST(Model, WritesExr) {

@@ -4,6 +4,7 @@
 #include <array>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
@@ -774,6 +775,57 @@ void RadiometricModel::validate() const {
   if (!(gain_e_per_dn > 0)) bad_field("gain_e_per_dn", gain_e_per_dn, "must be > 0");
 }
 
+namespace {
+
+// What a radiometric model read from a file may hold. validate() takes any finite model (the
+// merge keeps every intermediate finite, tests drive it to 1e30); a *file* with values far outside
+// what any camera has is a typo or a hostile input, and would give radiances that overflow float
+// (scale 1e308: S_rgb null, NaN illuminance) or vanish. Ranges are wide: decades beyond real
+// cameras (scale ~1e-3..1e1 cd/m^2 per DN/s, colour matrices |m| < 10, ND filters down to OD 5).
+constexpr double kMaxScale = 1e15, kMinScale = 1e-15;
+constexpr double kMinNdTransmittance = 1e-12;        // optical density 12
+constexpr double kMaxColourMatrix = 1e3;
+constexpr double kMaxTableValue = 1e15;              // inverse_response, linear units
+constexpr double kMaxPixels = 1e6;                   // vignetting centre and radius
+constexpr double kMinVignetting = 1e-6, kMaxVignetting = 1e6;
+constexpr double kMinGainEPerDn = 1e-6, kMaxGainEPerDn = 1e6;
+
+void require_plausible(const RadiometricModel& m) {
+  auto bound = [](double v) {
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%g", v);
+    return std::string(buf);
+  };
+  auto within = [&](const std::string& field, double v, double lo, double hi, const std::string& what) {
+    if (!(v >= lo && v <= hi)) bad_field(field, v, "is outside " + what + " [" + bound(lo) + ", " + bound(hi) + "]");
+  };
+  within("scale", m.scale, kMinScale, kMaxScale, "the plausible range");
+  within("nd_transmittance", m.nd_transmittance, kMinNdTransmittance, 1, "the plausible range");
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k)
+      within("camera_to_rgb[" + std::to_string(r) + "][" + std::to_string(k) + "]", m.camera_to_rgb(r, k),
+             -kMaxColourMatrix, kMaxColourMatrix, "the plausible range");
+  if (m.camera_to_rgb.isZero()) bad_field("camera_to_rgb", 0, "is all zeros (every radiance would be 0)");
+  for (std::size_t i = 0; i < m.inverse_response.size(); ++i)
+    within("inverse_response[" + std::to_string(i) + "]", m.inverse_response[i], -kMaxTableValue, kMaxTableValue,
+           "the plausible range");
+  within("vignetting.centre_px.x", m.vignetting.centre_px.x(), -kMaxPixels, kMaxPixels, "the plausible range");
+  within("vignetting.centre_px.y", m.vignetting.centre_px.y(), -kMaxPixels, kMaxPixels, "the plausible range");
+  within("vignetting.radius_px", m.vignetting.radius_px, 1e-3, kMaxPixels, "the plausible range");
+  for (int s = 0; s <= 1500; s += 10) {
+    const double r = s / 1000.0;
+    const double v = m.vignetting.at(m.vignetting.centre_px.x() + r * m.vignetting.radius_px, m.vignetting.centre_px.y());
+    if (!(v >= kMinVignetting && v <= kMaxVignetting))
+      bad_field("vignetting.coefficients", v, "give v(r = " + format_value(r) + ") = " + format_value(v) +
+                                                  " (must stay in [" + bound(kMinVignetting) + ", " +
+                                                  bound(kMaxVignetting) + "] for r in [0, 1.5])");
+  }
+  within("read_noise_dn", m.read_noise_dn, 0, 65535, "the plausible range");
+  within("gain_e_per_dn", m.gain_e_per_dn, kMinGainEPerDn, kMaxGainEPerDn, "the plausible range");
+}
+
+}  // namespace
+
 RadiometricModel RadiometricModel::load(const std::string& path) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) throw IoError("cannot read radiometry '" + path + "': is a directory");
@@ -834,8 +886,9 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   }
   try {
     m.validate();
+    require_plausible(m);
   } catch (const InvalidArgument& e) {
-    r.fail(e.what());  // well-formed JSON, invalid content: a malformed file
+    r.fail(e.what());  // well-formed JSON, invalid or absurd content: a malformed file
   }
   return m;
 }

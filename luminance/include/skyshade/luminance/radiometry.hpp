@@ -60,7 +60,10 @@ struct RadiometricModel {
   // radius_px, coefficients []}, camera_to_rgb as 3 rows of 3). format_version, black_level_dn and
   // saturation_dn are required, the rest default as above; unknown fields are refused (a typo
   // would otherwise silently take the default). Throws IoError (unreadable) or ParseError (naming
-  // the file: garbled, wrong type, non-finite, unknown version, invalid values).
+  // the file: garbled, wrong type, non-finite, unknown version, invalid values, or values far
+  // outside any camera's: scale outside [1e-15, 1e15], nd_transmittance below 1e-12, a colour
+  // matrix entry beyond +-1e3 or an all-zero matrix, table values beyond +-1e15, vignetting
+  // outside [1e-6, 1e6], gain_e_per_dn outside [1e-6, 1e6], read_noise_dn above 65535).
   static RadiometricModel load(const std::string& path);
   void save(const std::string& path) const;  // validates first; IoError if it cannot write
 
