@@ -526,6 +526,40 @@ TEST(SkyTable, RefusesBadInput) {
   for (double s : night.S) EXPECT_EQ(s, 0);
 }
 
+// Issue 28: an all-saturated bracket gave 6.3e9 lux without a word, and a radiometric scale of
+// 1e308 gave S_rgb null and a NaN horizontal illuminance.
+TEST(SkyTable, SaturatedBracketWarnsAndOverflowIsRefused) {
+  const Dome dome = Dome::geodesic(2);
+  const auto model = all_sky_lens(96);
+  const SkyTable table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome);
+  const ImageF radiance = render(model, Eigen::Matrix3d::Identity(), smooth_sky, 1);
+  RadiometricModel r;
+  r.black_level_dn = 64;
+  r.saturation_dn = 4095;
+  r.scale = 1;
+  // Well exposed: nothing clipped, no warning.
+  const SkyMeasurement ok = measure_sky_bracket(table, bracket_of(radiance, r, {1e-3, 1e-2, 1e-1}), r);
+  EXPECT_GT(ok.samples, 0U);
+  EXPECT_EQ(ok.samples_clipped, 0U);
+  EXPECT_TRUE(ok.warnings.empty());
+  // Every exposure far too long: every sample clipped, a lower bound, and a warning that says so.
+  const SkyMeasurement saturated = measure_sky_bracket(table, bracket_of(radiance, r, {10, 20}), r);
+  EXPECT_EQ(saturated.samples_clipped, saturated.samples);
+  ASSERT_EQ(saturated.warnings.size(), 1U);
+  EXPECT_NE(saturated.warnings[0].find("every exposure is saturated at 100.0 % of the sky pixels"), std::string::npos)
+      << saturated.warnings[0];
+  // A scale the model accepts (finite, > 0: RadiometricModel::load refuses it, validate() does
+  // not) but whose radiances overflow: refused, never NaN or null in the output.
+  RadiometricModel huge = r;
+  huge.scale = 1e308;
+  try {
+    measure_sky_bracket(table, bracket_of(radiance, r, {1e-3, 1e-2, 1e-1}), huge);
+    ADD_FAILURE() << "an overflowing measurement accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("is not finite"), std::string::npos) << e.what();
+  }
+}
+
 }  // namespace
 }  // namespace skyshade::luminance
 

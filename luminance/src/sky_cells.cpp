@@ -4,6 +4,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <chrono>
+#include <cstdio>
 #include <cmath>
 #include <deque>
 #include <numbers>
@@ -478,7 +479,8 @@ namespace {
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                   const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
                                   Peak* peak_out, std::vector<double>* horizontal,
-                                  BracketWorkspace* workspace) const {
+                                  BracketWorkspace* workspace, std::size_t* samples_merged,
+                                  std::size_t* samples_clipped) const {
   std::vector<double> H_local;
   std::vector<double>& H = horizontal ? *horizontal : H_local;
   BracketWorkspace local;
@@ -548,6 +550,12 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) { work(static_cast<int>(t)); });
   for (const auto& e : errors)
     if (!e.empty()) throw InvalidArgument(e);
+  if (samples_merged) *samples_merged = n;
+  if (samples_clipped) {
+    *samples_clipped = 0;
+    for (int t = 0; t < T; ++t)
+      if (n * (t + 1) / T > n * t / T) *samples_clipped += merged[t].clipped_pixels;  // an empty part merged one dummy
+  }
   // A cursor over the parts, for samples visited in increasing order.
   struct Cursor {
     const std::vector<MergeResult>* parts;
@@ -812,6 +820,26 @@ void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, c
       out.horizontal_illuminance_sky_lux + (sun.visible ? sun.illuminance_lux * std::max(0.0, sun.dir_enu.z()) : 0.0);
 }
 
+// A result that overflowed (a radiometric scale near DBL_MAX, exposures that make the radiance
+// infinite) is refused, never written as null / NaN.
+void require_finite(const SkyMeasurement& m) {
+  auto bad = [](const std::string& what, double v) {
+    throw InvalidArgument("sky measurement: " + what + " = " + format_value(v) +
+                          " is not finite (the radiometric model's scale or the exposures overflow the radiance)");
+  };
+  for (std::size_t i = 0; i < m.S_rgb.size(); ++i)
+    for (int c = 0; c < 3; ++c)
+      if (!std::isfinite(m.S_rgb[i][c])) bad("S_rgb of cell " + std::to_string(i), m.S_rgb[i][c]);
+  for (std::size_t i = 0; i < m.S.size(); ++i)
+    if (!std::isfinite(m.S[i])) bad("S of cell " + std::to_string(i), m.S[i]);
+  for (int k = 0; k < 9; ++k)
+    for (int c = 0; c < 3; ++c)
+      if (!std::isfinite(m.sh9[k][c])) bad("sh9[" + std::to_string(k) + "]", m.sh9[k][c]);
+  if (!std::isfinite(m.sun.illuminance_lux)) bad("the sun's illuminance", m.sun.illuminance_lux);
+  if (!std::isfinite(m.horizontal_illuminance_sky_lux)) bad("the sky's horizontal illuminance", m.horizontal_illuminance_sky_lux);
+  if (!std::isfinite(m.horizontal_illuminance_lux)) bad("the horizontal illuminance", m.horizontal_illuminance_lux);
+}
+
 }  // namespace
 
 SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const std::vector<std::uint8_t>* clipped,
@@ -847,6 +875,7 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
     measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &H, &out.sun);
 
   finish_measurement(table, S, H, &out);
+  require_finite(out);
   out.sun_ms = seconds_since(t1) * 1e3;
   return out;
 }
@@ -863,7 +892,8 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   std::vector<Vector3d> S;
   SkyTable::Peak peak;
   std::vector<double> H;
-  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, workspace);
+  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, workspace, &out.samples,
+                           &out.samples_clipped);
   out.reduce_ms = seconds_since(t0) * 1e3;
   const auto t1 = std::chrono::steady_clock::now();
   double seen_total = 0, Y_total = 0;
@@ -900,6 +930,19 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
                 &out.sun);
   }
   finish_measurement(table, S, H, &out);
+  require_finite(out);
+  // Clipped in every exposure: the value is the shortest exposure's saturation, a lower bound,
+  // and so is every S_i and illuminance summed from it. Legal (a sky too bright for the bracket)
+  // but never to be taken for a measurement without a word.
+  if (out.samples > 0 && static_cast<double>(out.samples_clipped) > kSaturatedSkyWarnFraction * static_cast<double>(out.samples)) {
+    char percent[32];
+    std::snprintf(percent, sizeof percent, "%.1f", 100.0 * static_cast<double>(out.samples_clipped) / static_cast<double>(out.samples));
+    out.warnings.push_back("every exposure is saturated at " + std::string(percent) + " % of the sky pixels (" +
+                           std::to_string(out.samples_clipped) + " of " + std::to_string(out.samples) +
+                           " samples clipped; saturation_dn " + format_value(radiometry.saturation_dn) +
+                           "): S_i and the illuminances there are only lower bounds; shorten the exposures or "
+                           "check the saturation level");
+  }
   out.sun_ms = seconds_since(t1) * 1e3;
   return out;
 }

@@ -99,7 +99,8 @@ class SkyTable {
   void accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                           const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                           Peak* peak, std::vector<double>* horizontal_seen = nullptr,
-                          BracketWorkspace* workspace = nullptr) const;
+                          BracketWorkspace* workspace = nullptr, std::size_t* samples_merged = nullptr,
+                          std::size_t* samples_clipped = nullptr) const;
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
@@ -174,10 +175,20 @@ struct SkyMeasurement {
   double horizontal_illuminance_sky_lux = 0;
   double horizontal_illuminance_lux = 0;  // + sun
   double reduce_ms = 0, sun_ms = 0;
+  // Sky samples merged (measure_sky_bracket) and of them those clipped in every exposure: their
+  // radiance is only a lower bound (the shortest exposure's saturation).
+  std::size_t samples = 0, samples_clipped = 0;
+  // Legal but suspicious: "every exposure is saturated at 100.0 % of the sky pixels ...".
+  std::vector<std::string> warnings;
 };
 
+// Above this fraction of the sky samples clipped in every exposure, measure_sky_bracket warns:
+// the sun's disc and blooming stay far below it (a 5 deg blob is 0.4 % of the hemisphere).
+inline constexpr double kSaturatedSkyWarnFraction = 0.01;
+
 // clipped (optional, one byte per pixel, from merge_bracket) says where the radiance is only a
-// lower bound. Never returns NaN: non-finite radiance is refused with InvalidArgument.
+// lower bound. Never returns NaN: non-finite radiance, and results that overflow to non-finite
+// values (S_i, SH9, illuminances), are refused with InvalidArgument.
 SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance,
                            const std::vector<std::uint8_t>* clipped = nullptr,
                            const SunMeasureOptions& options = {});
@@ -201,7 +212,9 @@ struct BracketMeasureOptions {
 // are gathered into a compact bracket and merged by merge_bracket (the same per-pixel merge as
 // on a whole frame, threads over parts), then reduced; a window around the sun is merged in
 // full for the sun's measurement.
-// Throws InvalidArgument (empty bracket, sizes that differ from the table's imager).
+// Throws InvalidArgument (empty bracket, sizes that differ from the table's imager, a result that
+// is not finite: a radiometric model whose scale overflows). Warns (SkyMeasurement::warnings) when
+// more than kSaturatedSkyWarnFraction of the sky samples are clipped in every exposure.
 SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<BracketFrame>& frames,
                                    const RadiometricModel& radiometry, const BracketMeasureOptions& options = {},
                                    BracketWorkspace* workspace = nullptr);
