@@ -30,6 +30,39 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
 
 nlohmann::ordered_json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
+// Without --radiometry and --saturation the saturation is the 16-bit maximum. Right for a sensor
+// that clips at 65535; for one that clips lower (12-bit data: 4095) its clipped pixels are merged
+// as measurements without a word: a clipped sun reads ~1,000 lux instead of its ~80,000 estimate.
+// Legal (16-bit sensors have black levels too), so a warning, not a refusal; and a second one when
+// the frames show it: no value reaches the saturation cut, and many pixels sit at the largest.
+std::vector<std::string> saturation_warnings(const Args& args, const luminance::RadiometricModel& radiometry,
+                                             const std::vector<luminance::BracketFrame>& frames,
+                                             const luminance::MergeOptions& merge) {
+  std::vector<std::string> out;
+  if (args.value("radiometry") || args.value("saturation")) return out;
+  if (args.value("black-level"))
+    out.push_back("--black-level without --saturation: the saturation is taken as " +
+                  format_value(radiometry.saturation_dn) +
+                  " DN (the 16-bit maximum); give --saturation unless the frames really clip there");
+  std::uint16_t top = 0;
+  for (const auto& f : frames)
+    for (const std::uint16_t v : f.image.data) top = std::max(top, v);
+  std::size_t at_top = 0, pixels = 0;
+  std::string where;
+  for (const auto& f : frames) {
+    const auto n = static_cast<std::size_t>(std::count(f.image.data.begin(), f.image.data.end(), top));
+    if (n > at_top) at_top = n, pixels = f.image.data.size(), where = f.path;
+  }
+  const double cut = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
+  if (top < cut && at_top >= std::max<std::size_t>(16, pixels / 10000))
+    out.push_back("no value reaches the saturation cut (" + std::to_string(static_cast<long>(std::floor(cut))) +
+                  " DN): the largest is " + std::to_string(top) + " DN, held by " + std::to_string(at_top) +
+                  " pixel values of '" + where +
+                  "'; if the sensor clips there, clipped pixels are merged as measurements (the sun and S_i too "
+                  "low): give --saturation " + std::to_string(top) + " or --radiometry");
+  return out;
+}
+
 }  // namespace
 
 int run_luminance(const Argv& argv) {
@@ -82,6 +115,10 @@ int run_luminance(const Argv& argv) {
   t = std::chrono::steady_clock::now();
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   const double measure_ms = ms_since(t);
+  // Legal but suspicious: on stderr (also with --quiet) and in the JSON's "warnings".
+  std::vector<std::string> warnings = saturation_warnings(args, radiometry, frames, measure_options.merge);
+  warnings.insert(warnings.end(), m.warnings.begin(), m.warnings.end());
+  for (const auto& w : warnings) std::fprintf(stderr, "luminance: warning: %s\n", w.c_str());
 
   // The sky as luminance's value, written by its writer; the members below are informational
   // extras the format does not define (format_sky_json merges them in after its own).
@@ -109,6 +146,8 @@ int run_luminance(const Argv& argv) {
     }
     j["sun"]["spa"] = s;
   }
+  j["warnings"] = warnings;
+  j["sky_samples"] = {{"merged", m.samples}, {"clipped", m.samples_clipped}};
   j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
   j["table"] = {{"samples", table.stats().samples},
                 {"boundary_samples", table.stats().boundary_samples},

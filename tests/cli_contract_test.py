@@ -375,6 +375,7 @@ class Luminance(unittest.TestCase):
             self.assertIn(key, j["sun"])
         self.assertTrue(j["sun"]["visible"])
         self.assertTrue(all(math.isfinite(x) for x in j["S"]))
+        self.assertEqual(j["warnings"], [], "a well exposed bracket with its radiometry: nothing to warn about")
         e = j["errors_vs_truth"]
         # The issue's accuracy goals (cells above 5 deg).
         self.assertLess(e["S_rms"], 1e-3)
@@ -473,6 +474,66 @@ class Luminance(unittest.TestCase):
         r = run("luminance", "--model", model("figueroa-opencv8.cameramodel"), *base[3:], "--quiet")
         self.assertEqual(r.returncode, 1)
         self.assertIn("imager", r.stderr)
+
+    def luminance_args(self, sky, out, dome="geodesic:6"):
+        return ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(sky, "bracket.csv"), "--dome", dome, "--json", out, "--quiet"]
+
+    def test_issue28_absurd_radiometry_is_refused(self):
+        # scale 1e308 wrote S_rgb: null and a NaN horizontal illuminance with exit 0.
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        with open(os.path.join(self.sky, "radiometry.json")) as f:
+            good = json.load(f)
+        out = os.path.join(self.tmp.name, "absurd.json")
+        for field, value in (("scale", 1e308), ("scale", 1e-300), ("nd_transmittance", 1e-300),
+                             ("gain_e_per_dn", 1e300), ("camera_to_rgb", [[1e20, 0, 0], [0, 1, 0], [0, 0, 1]])):
+            bad = dict(good)
+            bad[field] = value
+            path = os.path.join(self.tmp.name, "absurd-%s.json" % field)
+            with open(path, "w") as f:
+                json.dump(bad, f)
+            r = run(*self.luminance_args(self.sky, out), "--radiometry", path)
+            self.assertEqual(r.returncode, 1, "%s = %r: %s" % (field, value, r.stderr))
+            self.assertIn(path, r.stderr)
+            self.assertIn(field, r.stderr)
+            self.assertIn("plausible range", r.stderr)
+        self.assertFalse(os.path.exists(out))
+
+    def test_issue28_all_saturated_bracket_warns(self):
+        # Every exposure saturated everywhere: 6.3e9 lux, no word. Now a warning, stderr and JSON.
+        sky = os.path.join(self.tmp.name, "saturated")
+        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--sun-azimuth-deg", "135",
+                "--sun-elevation-deg", "40", "--dome", "geodesic:4", "--exposures-us", "10000,20000", "--scale", "0.001",
+                "--out", sky)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        out = os.path.join(self.tmp.name, "saturated.json")
+        r = run(*self.luminance_args(sky, out, "geodesic:4"), "--radiometry", os.path.join(sky, "radiometry.json"))
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("warning: every exposure is saturated at", r.stderr)
+        with open(out) as f:
+            j = json.load(f)
+        self.assertEqual(len(j["warnings"]), 1, j["warnings"])
+        self.assertIn("every exposure is saturated at", j["warnings"][0])
+        self.assertIn("lower bounds", j["warnings"][0])
+        self.assertGreater(j["sky_samples"]["clipped"], 0.99 * j["sky_samples"]["merged"])
+
+    def test_issue28_black_level_without_saturation_warns(self):
+        # --black-level alone kept saturation at 65535 for 12-bit frames: the clipped sun went from
+        # ~80,000 lux to ~1,000 without a word.
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        out = os.path.join(self.tmp.name, "black.json")
+        r = run(*self.luminance_args(self.sky, out), "--black-level", "64")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("warning: --black-level without --saturation", r.stderr)
+        with open(out) as f:
+            w = json.load(f)["warnings"]
+        self.assertTrue(any("--black-level without --saturation" in x for x in w), w)
+        self.assertTrue(any("the largest is 4095 DN" in x and "--saturation 4095" in x for x in w), w)
+        # Given both, nothing to say about the saturation.
+        r = run(*self.luminance_args(self.sky, out), "--black-level", "64", "--saturation", "4095")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            self.assertEqual(json.load(f)["warnings"], [])
 
 
 class Demo(unittest.TestCase):
