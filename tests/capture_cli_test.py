@@ -9,6 +9,7 @@ usage: capture_cli_test.py SKYSHADE
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -267,7 +268,6 @@ class Capture(unittest.TestCase):
         base = os.path.join(self.dir, "base")
         r = self.capture("--camera", "v4l2-fake:64x48", "--frames", "5", "--out", base, "--durability", "kernel")
         self.assertEqual(r.returncode, 0, r.stderr)
-        import shutil
 
         def damaged(name, damage):
             rec = os.path.join(self.dir, name)
