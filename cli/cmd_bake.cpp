@@ -14,14 +14,6 @@
 
 namespace skyshade::cli {
 
-namespace {
-int integer(const Args& args, const std::string& name, int fallback) {
-  const double v = args.number_or(name, fallback);
-  if (v != std::floor(v) || std::abs(v) > 1e9) throw UsageError("--" + name + " must be an integer");
-  return static_cast<int>(v);
-}
-}  // namespace
-
 int run_bake(const Argv& argv) {
   const Args args(argv, {"scene", "dome", "out", "samples", "quantisation", "tile", "threads", "seed"},
                   {"json", "quiet"});
@@ -31,10 +23,10 @@ int run_bake(const Argv& argv) {
   const std::string out = args.required("out");
   const runtime::Quantisation q = runtime::parse_quantisation(args.value("quantisation").value_or("u8"));
   runtime::BakeOptions o;
-  o.samples_per_cell = integer(args, "samples", o.samples_per_cell);
-  o.tile_size = integer(args, "tile", o.tile_size);
-  o.threads = integer(args, "threads", o.threads);
-  o.seed = static_cast<std::uint64_t>(integer(args, "seed", static_cast<int>(o.seed)));
+  o.samples_per_cell = args.int_or("samples", o.samples_per_cell, 1);
+  o.tile_size = args.int_or("tile", o.tile_size, 1);
+  o.threads = args.threads_or("threads", o.threads);
+  if (const auto seed = args.value("seed")) o.seed = parse_unsigned(*seed, "--seed");
   const bool quiet = args.flag("quiet");
   if (!quiet) {
     o.progress = [last = -1](double f) mutable {

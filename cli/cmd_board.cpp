@@ -10,21 +10,12 @@
 #include "skyshade/calib/board.hpp"
 
 namespace skyshade::cli {
-namespace {
-
-int integer(const Args& args, const std::string& name, int fallback) {
-  const double v = args.number_or(name, fallback);
-  if (v != std::floor(v) || std::abs(v) > 1e6) throw UsageError("--" + name + " must be an integer");
-  return static_cast<int>(v);
-}
-
-}  // namespace
-
 int run_board(const Argv& argv) {
   const Args args(argv,
                   {"layout", "cols", "rows", "tag-size-mm", "gap-mm", "square-mm", "marker-mm", "family",
                    "first-id", "margin-mm", "dpi", "out", "kalibr"},
                   {"json"});
+  args.allow_positionals(0);
   calib::BoardDefinition b;
   if (auto k = args.value("kalibr")) {
     if (args.value("layout")) throw UsageError("--kalibr and --layout exclude each other");
@@ -33,21 +24,21 @@ int run_board(const Argv& argv) {
     b.layout = calib::board_layout_from_string(args.value("layout").value_or("aprilgrid"));
     b.family = args.value("family").value_or(b.family);
     if (b.layout == calib::BoardLayout::kAprilGrid) {
-      b.cols = integer(args, "cols", 6);
-      b.rows = integer(args, "rows", 6);
-      b.tag_size_m = args.number_or("tag-size-mm", 30) / 1000;
-      b.gap_m = args.number_or("gap-mm", b.tag_size_m * 1000) / 1000;  // default: gap = tag size
-      b.margin_m = args.number_or("margin-mm", 10) / 1000;
+      b.cols = args.int_or("cols", 6, 1, 1000000);
+      b.rows = args.int_or("rows", 6, 1, 1000000);
+      b.tag_size_m = args.number_or("tag-size-mm", 30, Range::positive()) / 1000;
+      b.gap_m = args.number_or("gap-mm", b.tag_size_m * 1000, Range::positive()) / 1000;  // default: gap = tag size
+      b.margin_m = args.number_or("margin-mm", 10, Range::non_negative()) / 1000;
     } else {
-      b.cols = integer(args, "cols", b.layout == calib::BoardLayout::kCharuco ? 7 : 8);
-      b.rows = integer(args, "rows", 5);
-      b.square_size_m = args.number_or("square-mm", 40) / 1000;
-      b.tag_size_m = args.number_or("marker-mm", 30) / 1000;
-      b.margin_m = args.number_or("margin-mm", 10) / 1000;
+      b.cols = args.int_or("cols", b.layout == calib::BoardLayout::kCharuco ? 7 : 8, 1, 1000000);
+      b.rows = args.int_or("rows", 5, 1, 1000000);
+      b.square_size_m = args.number_or("square-mm", 40, Range::positive()) / 1000;
+      b.tag_size_m = args.number_or("marker-mm", 30, Range::positive()) / 1000;
+      b.margin_m = args.number_or("margin-mm", 10, Range::non_negative()) / 1000;
     }
-    b.first_id = integer(args, "first-id", 0);
+    b.first_id = args.int_or("first-id", 0, 0, 1000000);
   }
-  const double dpi = args.number_or("dpi", 300);
+  const double dpi = args.number_or("dpi", 300, Range::between(10, 10000));
   const calib::BoardFiles f = calib::write_board_files(b, args.required("out"), dpi);
   const calib::BoardDefinition fb = calib::finalize_board(b);
   const Eigen::Vector2d page = calib::board_page_size_m(fb);

@@ -51,9 +51,7 @@ Argv fold_imagersize(const Argv& in) {
 }
 
 int parse_positive_int(const std::string& text, const std::string& what) {
-  const double v = parse_number(text, what);
-  if (v != std::floor(v) || v < 1 || v > 1e6) throw UsageError(what + " must be a positive integer, got '" + text + "'");
-  return static_cast<int>(v);
+  return static_cast<int>(parse_integer(text, what, 1, 1000000));
 }
 
 }  // namespace
@@ -83,11 +81,12 @@ int run_calibrate(const Argv& raw) {
     std::string text = *size;
     for (auto& c : text)
       if (c == 'x') c = ',';
-    const auto wh = parse_number_list(text, "--imagersize");
-    if (wh.size() != 2) throw UsageError("--imagersize takes W H, got '" + *size + "'");
-    o.imager_width_px = parse_positive_int(std::to_string(static_cast<long long>(wh[0])), "--imagersize W");
-    o.imager_height_px = parse_positive_int(std::to_string(static_cast<long long>(wh[1])), "--imagersize H");
-    o.object_spacing_m = args.number("object-spacing");
+    const std::size_t comma = text.find(',');
+    if (comma == std::string::npos || text.find(',', comma + 1) != std::string::npos)
+      throw UsageError("--imagersize takes W H, got '" + *size + "'");
+    o.imager_width_px = parse_positive_int(text.substr(0, comma), "--imagersize W");
+    o.imager_height_px = parse_positive_int(text.substr(comma + 1), "--imagersize H");
+    o.object_spacing_m = args.number("object-spacing", Range::positive());
     o.object_width_n = parse_positive_int(args.required("object-width-n"), "--object-width-n");
     o.object_height_n = args.value("object-height-n")
                             ? parse_positive_int(*args.value("object-height-n"), "--object-height-n")
@@ -121,11 +120,12 @@ int run_calibrate(const Argv& raw) {
     o.object_height_n = board.height_n;
     o.object_spacing_m = board.spacing_m;
   }
-  o.focal_px = args.number_or("focal", 0);
-  o.seed_fov_deg = args.number_or("fov", 0);
-  o.max_rms_px = args.number_or("max-rms", o.max_rms_px);
-  o.uncertainty_range_m = args.number_or("uncertainty-range", 0);
-  o.observed_pixel_uncertainty_px = args.number_or("observed-pixel-uncertainty", 0);
+  // 0 means "estimate it" in the options; given on the command line, each must be positive.
+  o.focal_px = args.number_or("focal", 0, Range::positive());
+  o.seed_fov_deg = args.number_or("fov", 0, Range::positive());
+  o.max_rms_px = args.number_or("max-rms", o.max_rms_px, Range::positive());
+  o.uncertainty_range_m = args.number_or("uncertainty-range", 0, Range::positive());
+  o.observed_pixel_uncertainty_px = args.number_or("observed-pixel-uncertainty", 0, Range::positive());
   o.outlier_rejection = !args.flag("no-outlier-rejection");
   o.optimize_warp = !args.flag("no-warp");
   o.compute_uncertainty = !args.flag("no-uncertainty");

@@ -55,13 +55,8 @@ double saturation_fraction(const capture::Frame& f) {
 }
 
 std::vector<double> parse_exposures_us(const std::string& text) {
-  std::vector<double> us = parse_number_list(text, "--exposures-us");
   std::vector<double> s;
-  for (double v : us) {
-    if (!(v > 0) || !std::isfinite(v)) throw UsageError("--exposures-us: " + std::to_string(v) + " is not > 0");
-    s.push_back(v * 1e-6);
-  }
-  if (s.empty()) throw UsageError("--exposures-us needs at least one exposure");
+  for (double v : parse_number_list(text, "--exposures-us", Range::positive())) s.push_back(v * 1e-6);
   return s;
 }
 
@@ -82,12 +77,12 @@ struct CaptureOptions {
 
 capture::OpenOptions parse_open_options(const Args& args) {
   capture::OpenOptions oo;
-  oo.width = static_cast<int>(args.number_or("width", 0));
-  oo.height = static_cast<int>(args.number_or("height", 0));
+  oo.width = args.int_or("width", 0, 0, 65535);  // 0: the camera's default
+  oo.height = args.int_or("height", 0, 0, 65535);
   if (auto pf = args.value("pixel-format")) oo.pixel_format = capture::pixel_format_from_string(*pf);
-  oo.exposure_s = args.number_or("exposure-us", 0) * 1e-6;
+  oo.exposure_s = args.number_or("exposure-us", 0, Range::positive()) * 1e-6;
   if (args.flag("realtime")) oo.replay.pacing = capture::ReplayPacing::RealTime;
-  oo.replay.speed = args.number_or("speed", 1.0);
+  oo.replay.speed = args.number_or("speed", 1.0, Range::positive());
   if (args.value("speed")) oo.replay.pacing = capture::ReplayPacing::RealTime;
   return oo;
 }
@@ -99,9 +94,10 @@ capture::RecorderOptions parse_recorder_options(const Args& args) {
     else if (*d == "kernel") ro.durability = capture::Durability::Kernel;
     else throw UsageError("--durability must be full or kernel, not '" + *d + "'");
   }
-  ro.min_free_bytes = static_cast<std::uint64_t>(args.number_or("min-free-mb", 256) * 1048576.0);
-  ro.png_compression = static_cast<int>(args.number_or("png-compression", ro.png_compression));
-  ro.queue_frames = static_cast<std::size_t>(args.number_or("queue-frames", static_cast<double>(ro.queue_frames)));
+  ro.min_free_bytes = static_cast<std::uint64_t>(args.integer_or("min-free-mb", 256, 0, 1 << 30)) * 1048576u;
+  ro.png_compression = args.int_or("png-compression", ro.png_compression, 0, 9);
+  ro.queue_frames = static_cast<std::size_t>(
+      args.integer_or("queue-frames", static_cast<std::int64_t>(ro.queue_frames), 1, 1 << 20));
   ro.validate();
   return ro;
 }
@@ -115,29 +111,20 @@ void parse_settle_options(const Args& args, CaptureOptions& o) {
     throw UsageError("--settle-frames and --lag-probe-us need --exposures-us");
   if (args.value("lag-probe-us") && !o.settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
   if (settle_arg && !o.settle_auto) {
-    char* end = nullptr;
-    const long v = std::strtol(settle_arg->c_str(), &end, 10);
-    if (settle_arg->empty() || *end != '\0' || v < 0 || v > 64)
-      throw UsageError("--settle-frames must be auto or a whole number 0..64, not '" + *settle_arg + "'");
-    o.settle_frames = static_cast<int>(v);
+    o.settle_frames = static_cast<int>(parse_integer(*settle_arg, "--settle-frames (auto or)", 0, 64));
   }
 }
 
 CaptureOptions parse_capture_options(const Args& args) {
   CaptureOptions o;
-  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
+  args.allow_positionals(0);
   o.spec = args.required("camera");
   o.out = args.required("out");
   if (o.spec.rfind("replay:", 0) == 0) refuse_out_inside_input(o.out, o.spec.substr(7));  // recording into its source
-  const double frames_d = args.number_or("frames", 0);
-  o.duration_s = args.number_or("duration", 0);
   // 0 is refused, not taken as "no limit": leaving the option out means that (until Ctrl-C).
-  if (args.value("frames") && (frames_d < 1 || frames_d != std::floor(frames_d)))
-    throw UsageError("--frames must be a whole number >= 1 (leave it out to record until Ctrl-C), got " +
-                     *args.value("frames"));
-  if (args.value("duration") && !(o.duration_s > 0))
-    throw UsageError("--duration must be > 0 s (leave it out to record until Ctrl-C), got " + *args.value("duration"));
-  o.max_frames = static_cast<std::uint64_t>(frames_d);
+  o.max_frames = static_cast<std::uint64_t>(
+      args.integer_or("frames", 0, 1, std::numeric_limits<std::int64_t>::max()));
+  o.duration_s = args.number_or("duration", 0, Range::positive());
   o.open = parse_open_options(args);
   o.recorder = parse_recorder_options(args);
   if (auto e = args.value("exposures-us")) {
@@ -161,7 +148,7 @@ CaptureOptions parse_capture_options(const Args& args) {
 nlohmann::ordered_json measure_lag(const Args& args, const CaptureOptions& o, capture::FrameSource& source,
                                    capture::BracketController& bracket) {
   capture::ExposureLagOptions lo;
-  lo.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+  lo.base_exposure_s = args.value("lag-probe-us") ? args.number("lag-probe-us", Range::positive()) * 1e-6
                                                   : capture::lag_probe_exposure_s(o.exposures_s);
   source.start();
   if (!o.quiet)

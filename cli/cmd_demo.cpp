@@ -52,10 +52,8 @@ DemoOptions parse_demo_options(const Args& args) {
   DemoOptions o;
   o.model_path = args.value("model").value_or("fixtures/camera-models/figueroa-splined.cameramodel");
   o.out_dir = args.required("out");
-  o.utc_offset_h = args.number_or("utc-offset", 9);
-  o.step_min = args.number_or("step-min", 10);
-  if (!(o.step_min >= 1 && o.step_min <= 240)) throw UsageError("--step-min must be in [1, 240]");
-  if (!(std::abs(o.utc_offset_h) <= 18)) throw UsageError("--utc-offset must be within +-18 h");
+  o.utc_offset_h = args.number_or("utc-offset", 9, Range::between(-18, 18));
+  o.step_min = args.number_or("step-min", 10, Range::between(1, 240));
   // Asuka, Nara: the site of the demo (issue: the demo a newcomer runs first).
   o.sun.latitude_deg = args.number_or("lat", 34.4700);
   o.sun.longitude_deg = args.number_or("lon", 135.8100);
@@ -231,6 +229,7 @@ void print_demo_summary(const DemoOptions& o, const calib::CameraModel& model, c
 int run_demo(const Argv& argv) {
   const Args args(argv, {"model", "date", "lat", "lon", "height", "utc-offset", "dome", "step-min", "out"},
                   {"json"});
+  args.allow_positionals(0);
   const DemoOptions o = parse_demo_options(args);
   const calib::CivilTime day = parse_date(o.date, static_cast<int>(std::lround(o.utc_offset_h * 60)));
   const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:8"));

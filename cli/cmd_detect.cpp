@@ -35,14 +35,10 @@ std::vector<std::string> expand_glob(const std::string& pattern) {
 calib::DetectOptions options(const Args& args) {
   calib::DetectOptions o;
   if (auto r = args.value("refine")) o.refine = calib::corner_refine_from_string(*r);
-  const double t = args.number_or("threads", 0);
-  if (t != std::floor(t)) throw UsageError("--threads must be an integer");
-  o.threads = static_cast<int>(t);
-  o.quad_decimate = args.number_or("decimate", 1);
-  const double max_pixels = args.number_or("max-image-pixels", static_cast<double>(o.max_image_pixels));
-  if (!(max_pixels >= 64 && max_pixels <= 1e12) || max_pixels != std::floor(max_pixels))
-    throw UsageError("--max-image-pixels must be a whole number in [64, 1e12], got " + *args.value("max-image-pixels"));
-  o.max_image_pixels = static_cast<std::uint64_t>(max_pixels);
+  o.threads = args.threads_or("threads", 0);
+  o.quad_decimate = args.number_or("decimate", 1, Range::between(1, 64));
+  o.max_image_pixels = static_cast<std::uint64_t>(args.integer_or(
+      "max-image-pixels", static_cast<std::int64_t>(o.max_image_pixels), 64, 1000000000000));
   o.validate();
   return o;
 }
@@ -133,6 +129,7 @@ int detect_board_cmd(const Args& args) {
 int run_detect(const Argv& argv) {
   const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate", "max-image-pixels"}, {"json", "quiet"});
   if (args.value("tags") && args.value("board")) throw UsageError("--tags and --board exclude each other");
+  args.allow_positionals(args.value("tags") ? 1 : 0);  // --tags FAMILY IMAGE; --board takes --images
   if (args.value("tags")) return detect_tags_cmd(args);
   if (args.value("board")) return detect_board_cmd(args);
   throw UsageError("give --tags FAMILY IMAGE or --board BOARD.json --images GLOB --out corners.vnl");

@@ -21,6 +21,7 @@ constexpr double kDeg = 180.0 / std::numbers::pi;
 
 int run_dome(const Argv& argv) {
   const Args args(argv, {"svg"}, {"json", "polygons"});
+  args.allow_positionals(1);
   const luminance::Dome dome = luminance::Dome::from_spec(args.positional(0, "dome spec geodesic:F"));
   if (auto svg = args.value("svg")) write_dome_svg(dome, *svg);
   double total = 0, min_sr = 1e9, max_sr = 0, max_radius = 0;

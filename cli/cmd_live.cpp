@@ -134,19 +134,16 @@ struct LiveOptions {
 
 LiveOptions parse_live_options(const Args& args) {
   LiveOptions o;
-  if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
+  args.allow_positionals(0);
   o.sky_spec = args.required("sky");
   o.hmd_spec = args.value("hmd");
   if (o.hmd_spec && !args.value("scene")) throw UsageError("--hmd needs --scene SCENE.json (and --site) to composite");
-  o.duration_s = args.number_or("duration", 0);
-  if (!(o.duration_s >= 0)) throw UsageError("--duration must be >= 0");
-  o.speed = args.number_or("replay-speed", 1);
-  if (!(o.speed > 0)) throw UsageError("--replay-speed must be > 0");
+  o.duration_s = args.number_or("duration", 0, Range::non_negative());
+  o.speed = args.number_or("replay-speed", 1, Range::positive());
   o.quiet = args.flag("quiet");
-  for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"), "--exposures-us")) {
-    if (!(us > 0)) throw UsageError("--exposures-us: exposures must be > 0");
+  for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"),
+                                     "--exposures-us", Range::positive()))
     o.exposures_s.push_back(us * 1e-6);
-  }
   capture::BracketOptions& bo = o.bracket;
   bo.exposures_s = o.exposures_s;
   // --settle-frames N | auto: auto measures the sky camera's exposure lag from its images
@@ -155,10 +152,11 @@ LiveOptions parse_live_options(const Args& args) {
   const std::optional<std::string> settle_arg = args.value("settle-frames");
   o.settle_auto = settle_arg && *settle_arg == "auto";
   if (args.value("lag-probe-us") && !o.settle_auto) throw UsageError("--lag-probe-us needs --settle-frames auto");
-  if (settle_arg && !o.settle_auto) bo.settle_frames = static_cast<int>(args.number_or("settle-frames", bo.settle_frames));
+  if (settle_arg && !o.settle_auto)
+    bo.settle_frames = static_cast<int>(parse_integer(*settle_arg, "--settle-frames (auto or)", 0, 64));
   bo.validate();
   if (o.settle_auto) {
-    o.lag.base_exposure_s = args.value("lag-probe-us") ? args.number_or("lag-probe-us", 0) * 1e-6
+    o.lag.base_exposure_s = args.value("lag-probe-us") ? args.number("lag-probe-us", Range::positive()) * 1e-6
                                                        : capture::lag_probe_exposure_s(o.exposures_s);
     o.lag.validate();
   }

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "dome_plot.hpp"
@@ -93,8 +94,8 @@ luminance::SkyTableOptions parse_table_options(const Args& args, const calib::Ca
   // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
   const std::string stride = args.value("stride").value_or("auto");
   options.stride_px = stride == "auto" ? luminance::auto_stride_px(model, options.cfa)
-                                       : static_cast<int>(args.number_or("stride", 1));
-  options.min_elevation_deg = args.number_or("min-elevation-deg", 0);
+                                       : static_cast<int>(parse_integer(stride, "--stride (auto or)", 1, 64));
+  options.min_elevation_deg = args.number_or("min-elevation-deg", 0, Range::between(-90, 90));
   if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
   return options;
 }
@@ -128,11 +129,10 @@ nlohmann::ordered_json spa_sun_json(const Args& args, const luminance::SkyMeasur
 // them too.
 nlohmann::ordered_json errors_vs_truth(const std::string& truth_path, const luminance::Dome& dome,
                                        const luminance::SkyMeasurement& m) {
-  std::ifstream in(truth_path);
-  if (!in) throw IoError("cannot open truth file '" + truth_path + "'");
+  const std::string text = read_regular_file(truth_path, 256u << 20, "truth file");
   nlohmann::json truth;
   try {
-    truth = nlohmann::json::parse(in);
+    truth = nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
     throw ParseError(truth_path + ": " + e.what());
   }
@@ -204,6 +204,7 @@ int run_luminance(const Argv& argv) {
                    "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
                    "time", "cfa"},
                   {"quiet"});
+  args.allow_positionals(0);
   const auto t_total = std::chrono::steady_clock::now();
   const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
   const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
@@ -223,7 +224,7 @@ int run_luminance(const Argv& argv) {
   const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
   times.table_ms = ms_since(t);
   luminance::BracketMeasureOptions measure_options;
-  measure_options.threads = static_cast<int>(args.number_or("threads", 1));
+  measure_options.threads = args.threads_or("threads", 1);
   t = std::chrono::steady_clock::now();
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   times.measure_ms = ms_since(t);

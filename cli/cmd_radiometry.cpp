@@ -33,9 +33,9 @@ double guess_saturation(const std::vector<BracketFrame>& frames) {
 }
 
 void levels(const Args& args, const std::vector<BracketFrame>& frames, RadiometricModel& m, bool& guessed) {
-  m.black_level_dn = args.number_or("black-level", m.black_level_dn);
+  m.black_level_dn = args.number_or("black-level", m.black_level_dn, Range::non_negative());
   guessed = !args.value("saturation");
-  m.saturation_dn = guessed ? guess_saturation(frames) : args.number("saturation");
+  m.saturation_dn = guessed ? guess_saturation(frames) : args.number("saturation", Range::positive());
   if (!(m.saturation_dn > m.black_level_dn))
     throw UsageError("--saturation (" + format_value(m.saturation_dn) + ") must exceed --black-level (" +
                      format_value(m.black_level_dn) + ")");
@@ -47,17 +47,17 @@ int calibrate(const Args& args) {
   RadiometricModel m;
   bool guessed = false;
   levels(args, frames, m, guessed);
-  m.nd_transmittance = args.number_or("nd", m.nd_transmittance);
-  m.read_noise_dn = args.number_or("read-noise", m.read_noise_dn);
-  m.gain_e_per_dn = args.number_or("gain-e-per-dn", m.gain_e_per_dn);
+  m.nd_transmittance = args.number_or("nd", m.nd_transmittance, Range{0, 1, true});
+  m.read_noise_dn = args.number_or("read-noise", m.read_noise_dn, Range::non_negative());
+  m.gain_e_per_dn = args.number_or("gain-e-per-dn", m.gain_e_per_dn, Range::positive());
   const bool has_lum = args.value("reference-luminance").has_value(), has_px = args.value("reference-pixel").has_value();
   if (has_lum != has_px) throw UsageError("--reference-luminance and --reference-pixel go together");
 
   luminance::RecoverOptions o;
   o.black_level_dn = m.black_level_dn;
   o.saturation_dn = m.saturation_dn;
-  if (args.value("knots")) o.knots = static_cast<int>(args.number("knots"));
-  o.lambda = args.number_or("lambda", o.lambda);
+  o.knots = args.int_or("knots", o.knots, 2, 2500);
+  o.lambda = args.number_or("lambda", o.lambda, Range::non_negative());
   const bool linear = args.flag("linear");
   luminance::RecoverReport fit;
   if (linear) {

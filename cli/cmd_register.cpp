@@ -6,12 +6,15 @@
 #include <cmath>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
 
 #include "args.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
+#include "skyshade/base/parse_number.hpp"
 #include "commands.hpp"
 #include "session_loop.hpp"
 #include "skyshade/capture/recording.hpp"
@@ -75,8 +78,7 @@ std::int64_t unix_ns_from_iso(const std::string& text) {
 //   wall_time_iso8601,u_px,v_px,sigma_px            (sun centroids, unprojected through the sky
 //                                                    camera's model; sigma_px -> angle locally)
 std::vector<calib::SunSighting> read_sun_track(const std::string& path, const calib::CameraModel* sky_model) {
-  std::ifstream in(path);
-  if (!in) throw IoError("cannot open sun track '" + path + "'");
+  std::istringstream in(read_regular_file(path, 256u << 20, "sun track"));
   std::string line;
   std::vector<std::string> header;
   std::vector<calib::SunSighting> out;
@@ -115,10 +117,17 @@ std::vector<calib::SunSighting> read_sun_track(const std::string& path, const ca
         v.push_back(std::nan(""));
         continue;
       }
-      v.push_back(parse_number(cells[k], where + header[k]));
+      v.push_back(base::parse_decimal(cells[k], where + header[k]));  // a file's error: exit 1, not 2
     }
+    // NaN marks a frame without a sun (flagged per sighting); a zero direction or a sigma <= 0
+    // is a broken file, refused with its line (issue 28: such rows were dropped without a word).
+    const double sigma = v.back();
+    if (std::isfinite(sigma) && !(sigma > 0))
+      throw ParseError(where + header.back() + " must be > 0, got " + format_value(sigma));
     if (!pixels) {
       s.dir_cam = {v[0], v[1], v[2]};
+      if (s.dir_cam.allFinite() && !(s.dir_cam.norm() > 0))
+        throw ParseError(where + "the direction (x_cam, y_cam, z_cam) is zero");
       s.sigma_deg = v[3];
     } else {
       // The angle one pixel spans there, from two unprojections.
@@ -140,11 +149,10 @@ std::vector<calib::SunSighting> read_sun_track(const std::string& path, const ca
 // TAGS.json: {"detections": [{"id": N, "corners": [[x, y] x 4]}, ...]} (skyshade detect --json),
 // pixels in the project's convention.
 std::vector<calib::TagObservation> read_tags(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw IoError("cannot open tag detections '" + path + "'");
+  const std::string text = read_regular_file(path, 64u << 20, "tag detections");
   nlohmann::json j;
   try {
-    in >> j;
+    j = nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
     throw ParseError(path + ": not valid JSON: " + e.what());
   }
@@ -158,7 +166,7 @@ std::vector<calib::TagObservation> read_tags(const std::string& path) {
         !d["corners"].is_array() || d["corners"].size() != 4)
       throw ParseError(where + ": expected {\"id\": integer, \"corners\": [[x, y] x 4]}");
     calib::TagObservation o;
-    o.tag_id = d["id"].get<int>();
+    o.tag_id = base::json_integer<int>(d["id"], where + ".id", 0, 1 << 20);
     for (std::size_t k = 0; k < 4; ++k) {
       const auto& c = d["corners"][k];
       if (!c.is_array() || c.size() != 2 || !c[0].is_number() || !c[1].is_number())
@@ -420,6 +428,24 @@ void register_placement(const calib::SiteFile& site, Registration& reg) {
 
 // Sky camera orientation from the sun's track: a --sun-track file or the sun found in a
 // --recording's brackets.
+// The sightings the fit did not use, counted by reason on stderr (each is in the report's
+// sightings too): a track whose rows are quietly left out reads as a shorter, weaker track.
+void warn_unused_sightings(const calib::SkyOrientationResult& r) {
+  std::map<std::string, std::vector<std::size_t>> unused;
+  for (std::size_t i = 0; i < r.sightings.size(); ++i)
+    if (r.sightings[i].status != calib::ItemStatus::kUsed)
+      unused[std::string(calib::to_string(r.sightings[i].status))].push_back(i);
+  if (unused.empty()) return;
+  std::size_t n = 0;
+  std::string what;
+  for (const auto& [status, rows] : unused) {
+    n += rows.size();
+    what += (what.empty() ? "" : ", ") + std::to_string(rows.size()) + " " + status + " (first: sighting " +
+            std::to_string(rows.front()) + ")";
+  }
+  std::cerr << "sky camera: " << n << " of " << r.sightings.size() << " sightings not used: " << what << "\n";
+}
+
 void register_sky_camera(const Args& args, const calib::SiteFile& site, const std::string& site_path,
                          Registration& reg) {
   if (args.value("sun-track") && args.value("recording"))
@@ -435,22 +461,22 @@ void register_sky_camera(const Args& args, const calib::SiteFile& site, const st
   } else {
     const std::string dir = *args.value("recording");
     if (!sky_model) throw InvalidArgument(site_path + ": cameras.sky is needed to find the sun in a recording");
-    const double sigma = args.number_or("sun-sigma-deg", 0.03);
-    if (!(sigma > 0)) throw UsageError("--sun-sigma-deg must be > 0");
+    const double sigma = args.number_or("sun-sigma-deg", 0.03, Range::positive());
     std::cerr << "sky camera: finding the sun in the brackets of " << dir << " ...\n";
     reg.track = sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma,
                                          &brackets);
     track_source = dir;
   }
   calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
-  so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg);
-  so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg);
+  so.max_heading_sigma_deg = args.number_or("max-heading-sigma-deg", so.max_heading_sigma_deg, Range::positive());
+  so.min_track_span_deg = args.number_or("min-track-span-deg", so.min_track_span_deg, Range::between(0, 180));
   if (args.value("delta-t")) so.sun.delta_t_s = args.number("delta-t");
   const calib::SkyOrientationResult r = calib::estimate_sky_orientation(reg.track, so);
   reg.report["sky_camera"] = sky_json(r);
   reg.report["sky_camera"]["sun_track"] = track_source;
   if (!brackets.empty()) reg.report["sky_camera"]["brackets"] = brackets;
   reg.sky_result = r;
+  warn_unused_sightings(r);
   if (!r.ok()) reg.refused.push_back("sky camera: " + r.message);
   std::cerr << "sky camera: " << calib::to_string(r.status) << ": " << r.message << "\n";
 }
@@ -504,7 +530,7 @@ void register_hmd_poses(const Args& args, const calib::SiteFile& site, Registrat
   const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
   const std::vector<calib::SurveyedCorner> survey = calib::surveyed_corners(site);
   calib::HmdPoseOptions po;
-  po.corner_sigma_px = args.number_or("corner-sigma-px", po.corner_sigma_px);
+  po.corner_sigma_px = args.number_or("corner-sigma-px", po.corner_sigma_px, Range::positive());
   capture::ReplayOptions ro;
   ro.camera = cam;
   capture::ReplaySource source(*dir, ro);
@@ -539,7 +565,7 @@ void register_hmd_from_tags(const Args& args, const calib::SiteFile& site, const
     throw InvalidArgument(site_path + ": cameras.hmd is needed to register the HMD from tags");
   const calib::CameraModel hmd = calib::CameraModel::load(site.hmd_camera_model);
   calib::HmdPoseOptions ho;
-  ho.corner_sigma_px = args.number_or("corner-sigma-px", ho.corner_sigma_px);
+  ho.corner_sigma_px = args.number_or("corner-sigma-px", ho.corner_sigma_px, Range::positive());
   const calib::HmdPoseResult r = calib::estimate_hmd_pose(hmd, read_tags(*tags_path), calib::surveyed_corners(site), ho);
   reg.report["hmd"] = hmd_json(r);
   reg.report["hmd"]["tags"] = *tags_path;
@@ -562,6 +588,7 @@ int run_register(const Argv& argv) {
                   {"site", "sun-track", "tags", "out", "corner-sigma-px", "max-heading-sigma-deg",
                    "min-track-span-deg", "delta-t", "svg", "recording", "radiometry", "sun-sigma-deg"},
                   {"json"});
+  args.allow_positionals(0);
   const std::string site_path = args.required("site");
   const std::string out_path = args.required("out");
   const calib::SiteFile site = calib::load_site_file(site_path);

@@ -30,11 +30,11 @@ int run_relight(const Argv& argv) {
   const double ms_sky = ms_since(t_sky);
   const std::filesystem::path out = args.required("out");
   runtime::RecombineOptions o;
-  o.threads = static_cast<int>(args.number_or("threads", 0));
-  o.negligible_relative = args.number_or("negligible", o.negligible_relative);
+  o.threads = args.threads_or("threads", 0);
+  o.negligible_relative = args.number_or("negligible", o.negligible_relative, Range::between(0, 1));
   o.sun = !args.flag("no-sun");
   if (const auto k = args.value("kernel")) o.kernel = runtime::parse_recombine_kernel(*k);
-  o.sun_edge_samples = static_cast<int>(args.number_or("sun-edge-samples", o.sun_edge_samples));
+  o.sun_edge_samples = args.int_or("sun-edge-samples", o.sun_edge_samples, 1, 4096);
   // One frame: the packed copy (tens of ms to build) pays off only over many frames (replay, live).
   o.packed_layout = false;
   if (const auto names = args.value("planes")) {  // the planes in view; the rest are skipped

@@ -1,6 +1,7 @@
 // skyshade render: scene + basis + sky + HMD camera pose + frame -> the composited frame (PNG).
 // docs/RUNTIME.md "Compositor".
 #include <chrono>
+#include <optional>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -9,11 +10,13 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <filesystem>
 #include <sstream>
 
 #include <Eigen/Geometry>
 
 #include "args.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/calib/camera_model.hpp"
@@ -32,12 +35,11 @@ namespace {
 
 // 16 numbers, row-major, from "a,b,c,..." or a file holding them (JSON array or whitespace).
 Eigen::Matrix4d parse_matrix(const std::string& text_or_path, const std::string& what) {
-  std::string text = text_or_path;
-  if (std::ifstream f(text_or_path); f) {
-    std::stringstream ss;
-    ss << f.rdbuf();
-    text = ss.str();
-  }
+  // A path when such a file exists (a directory or FIFO is refused), else the numbers themselves.
+  std::error_code ec;
+  std::string text = std::filesystem::exists(text_or_path, ec)
+                               ? read_regular_file(text_or_path, 1u << 20, what + " file")
+                               : text_or_path;
   for (char& ch : text)
     if (ch == '[' || ch == ']' || ch == ',' || ch == '\n' || ch == '\t') ch = ' ';
   std::istringstream in(text);
@@ -51,11 +53,10 @@ Eigen::Matrix4d parse_matrix(const std::string& text_or_path, const std::string&
 }
 
 Eigen::Matrix4d pose_from_json(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw IoError("cannot open pose file '" + path + "'");
+  const std::string text = read_regular_file(path, 1u << 20, "pose file");
   nlohmann::json j;
   try {
-    j = nlohmann::json::parse(f);
+    j = nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
     throw ParseError(path + ": not JSON: " + e.what());
   }
@@ -100,8 +101,10 @@ int run_render(const Argv& argv) {
   if (const auto v = args.value("T-cam-enu")) T_cam_enu = parse_matrix(*v, "--T-cam-enu");
   if (const auto v = args.value("T-enu-hmd")) T_cam_enu = parse_matrix(*v, "--T-enu-hmd").inverse();
   if (const auto v = args.value("pose")) T_cam_enu = pose_from_json(*v);
-  const double albedo = args.number_or("albedo", 0.6);
-  if (!(albedo >= 0 && albedo <= 1)) throw UsageError("--albedo must be in [0, 1]");
+  const double albedo = args.number_or("albedo", 0.6, Range::between(0, 1));
+  // Every number checked before seconds of loading and baking (a bad --white-lux was found last).
+  const double white_lux = args.value("white-lux") ? args.number("white-lux", Range::positive()) : 0;  // 0: not given
+  const int threads = args.threads_or("threads", 0);
   runtime::ShadingOptions so;
   if (const auto v = args.value("shading")) so.method = runtime::shading_method_from_string(*v);
   so.sun_shadows = !args.flag("no-shadows");
@@ -129,7 +132,7 @@ int run_render(const Argv& argv) {
 
   // Recombination: alpha per plane (the sun exact).
   runtime::RecombineOptions ro;
-  ro.threads = static_cast<int>(args.number_or("threads", 0));
+  ro.threads = threads;
   ro.sun = !args.flag("no-sun");
   ro.packed_layout = false;  // one frame: the packed copy pays off only over many
   runtime::Recombiner rec(store, ro);
@@ -145,8 +148,8 @@ int run_render(const Argv& argv) {
   const runtime::Shader shader(light, so);
   const runtime::ShadedMesh shaded = runtime::shade_mesh(model_enu, shader, &caster);
   // White: the illuminance on a horizontal surface under the whole sky and sun, unless given.
-  const double white = args.number_or("white-lux", shader.irradiance({0, 0, 1}).maxCoeff());
-  if (!(white >= 0) || !std::isfinite(white)) throw UsageError("--white-lux must be finite and >= 0");
+  // Given, it must be > 0 (0 drew the model black); the default is 0 only under a black sky.
+  const double white = white_lux > 0 ? white_lux : shader.irradiance({0, 0, 1}).maxCoeff();
   std::vector<Eigen::Vector3f> colour(shaded.irradiance_rgb.size(), Eigen::Vector3f::Zero());
   if (white > 0)
     for (std::size_t k = 0; k < colour.size(); ++k)
@@ -155,7 +158,7 @@ int run_render(const Argv& argv) {
 
   const auto t_setup = Clock::now();
   runtime::CompositorOptions co;
-  co.supersample = args.number_or("supersample", co.supersample);
+  co.supersample = args.number_or("supersample", co.supersample, Range::between(0.25, 8));
   runtime::Compositor comp(hmd, co);
   comp.set_model(shaded.positions);
   std::vector<runtime::ShadowPlane> planes;

@@ -16,6 +16,7 @@
 #include <sstream>
 
 #include "args.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "session_loop.hpp"
@@ -137,8 +138,9 @@ struct TruthLine {
 // Each non-empty line of a JSONL file to `fn`; a missing file is no lines. ParseError names the
 // file and line of a bad one.
 void for_each_json_line(const std::string& path, const std::function<void(const nlohmann::json&)>& fn) {
-  std::ifstream in(path);
-  if (!in) return;
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) return;
+  std::istringstream in(read_regular_file(path, 1ull << 30, "JSON lines file"));
   std::string line;
   std::size_t number = 0;
   while (std::getline(in, line)) {
@@ -396,10 +398,10 @@ runtime::SessionOptions session_options(const Args& args) {
   // --stride N, or auto (the default): the largest of 1, 2, 4 that keeps samples <= 0.6 deg apart.
   so.sky_table.stride_px = args.value("stride").value_or("auto") == "auto"
                                ? -1
-                               : static_cast<int>(args.number_or("stride", 1));
-  so.measure.threads = static_cast<int>(args.number_or("threads", 1));
-  so.sky_unchanged_relative = args.number_or("unchanged", so.sky_unchanged_relative);
-  so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s);
+                               : static_cast<int>(parse_integer(*args.value("stride"), "--stride (auto or)", 1, 64));
+  so.measure.threads = args.threads_or("threads", 1);
+  so.sky_unchanged_relative = args.number_or("unchanged", so.sky_unchanged_relative, Range::between(0, 1));
+  so.max_sky_age_s = args.number_or("max-sky-age-s", so.max_sky_age_s, Range::non_negative());
   if (args.flag("no-skip")) so.sky_unchanged_relative = so.sun_unchanged_relative = so.sun_unchanged_deg = 0;
   return so;
 }
@@ -567,7 +569,7 @@ void SessionLoop::open_outputs() {
   if (!frames_out_) throw IoError("cannot write '" + (out_ / "frames.jsonl").string() + "'");
   frames_dir_ = out_ / "frames";
   write_frames_ = !args_.flag("no-frames");
-  budget_ms_ = args_.number_or("budget-ms", 33);
+  budget_ms_ = args_.number_or("budget-ms", 33, Range::positive());
   if (hmd_half_) open_hmd_half();
 }
 
@@ -581,8 +583,8 @@ void SessionLoop::open_hmd_half() {
   std::vector<runtime::ShadowPlane> planes;
   for (std::size_t j = 0; j < basis_.planes(); ++j) planes.push_back(basis_.plane(j).plane);
   runtime::HmdViewOptions vo;
-  vo.albedo = args_.number_or("albedo", vo.albedo);
-  vo.compositor.supersample = args_.number_or("supersample", vo.compositor.supersample);
+  vo.albedo = args_.number_or("albedo", vo.albedo, Range::between(0, 1));
+  vo.compositor.supersample = args_.number_or("supersample", vo.compositor.supersample, Range::between(0.25, 8));
   view_.emplace(hmd_model, *scene_, planes, calib::surveyed_corners(site), vo);
   if (!dir_.empty()) hmd_truth_ = read_hmd_truth(dir_ + "/hmd_truth.jsonl");
   if (const auto p = args_.value("poses")) {

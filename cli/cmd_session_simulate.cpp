@@ -265,6 +265,7 @@ int run_session_simulate(const Argv& argv) {
   std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
   for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
   const Args args(argv, options, {"no-noise", "json"});
+  args.allow_positionals(0);
   const fs::path out = args.required("out");
   if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
   std::error_code ec;
@@ -274,11 +275,9 @@ int run_session_simulate(const Argv& argv) {
   HmdSimOptions ho;
   ho.model_path = args.required("hmd-model");
   const calib::CameraModel hmd = calib::CameraModel::load(ho.model_path);
-  ho.per_bracket = static_cast<int>(args.number_or("hmd-frames", 3));
-  if (ho.per_bracket < 0 || ho.per_bracket > 1000) throw UsageError("--hmd-frames (per bracket) must be in 0..1000");
-  ho.quality = static_cast<int>(args.number_or("jpeg-quality", 92));
-  if (ho.quality < 50 || ho.quality > 100) throw UsageError("--jpeg-quality must be in 50..100");
-  ho.supersample = static_cast<int>(args.number_or("hmd-supersample", 3));
+  ho.per_bracket = args.int_or("hmd-frames", 3, 0, 1000);  // per bracket
+  ho.quality = args.int_or("jpeg-quality", 92, 50, 100);
+  ho.supersample = args.int_or("hmd-supersample", 3, 1, 16);
   const DemoSite site = demo_site();
 
   // Cameras beside the session, so the site file is self-contained.

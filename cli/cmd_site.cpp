@@ -13,6 +13,7 @@ namespace skyshade::cli {
 
 int run_site(const Argv& argv) {
   const Args args(argv, {"origin"}, {"json", "orthometric"});
+  args.allow_positionals(1);
   const std::string action = args.positional(0, "action (to-enu, to-geodetic)");
   if (action != "to-enu" && action != "to-geodetic")
     throw UsageError("unknown site action '" + action + "' (to-enu, to-geodetic)");

@@ -31,10 +31,7 @@ constexpr double kDeg = std::numbers::pi / 180;
 nlohmann::ordered_json vec(const Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 
 int parse_int(const std::string& text, const std::string& what, int lo, int hi) {
-  const double v = parse_number(text, what);
-  if (v != std::floor(v) || v < lo || v > hi)
-    throw UsageError(what + ": expected an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + text + "'");
-  return static_cast<int>(v);
+  return static_cast<int>(parse_integer(text, what, lo, hi));
 }
 
 void write_json(const std::string& path, const nlohmann::ordered_json& j) {
@@ -76,9 +73,7 @@ sim::SimulatedCamera parse_camera(const Args& args, const std::string& model_pat
   if (const auto r = args.value("R-enu-cam")) camera.R_enu_cam = parse_rotation(*r);
   if (const auto b = args.value("bit-depth")) camera.bit_depth = parse_int(*b, "--bit-depth", 8, 16);
   if (const auto s = args.value("seed")) {
-    const double v = parse_number(*s, "--seed");
-    if (v < 0 || v != std::floor(v) || v > 9007199254740992.0) throw UsageError("--seed: expected a non-negative integer, got '" + *s + "'");
-    camera.seed = static_cast<std::uint64_t>(v);
+    camera.seed = parse_unsigned(*s, "--seed");
   }
   if (const auto s = args.value("supersample")) camera.supersample = parse_int(*s, "--supersample", 1, 64);
   camera.shot_noise = camera.read_noise = !args.flag("no-noise");
@@ -98,8 +93,8 @@ SceneSetup parse_scene(const Args& args) {
   SceneSetup ss;
   sim::SkyScene& scene = ss.scene;
   if (const auto t = args.value("cie-type")) scene.cie_type = parse_int(*t, "--cie-type", 1, 15);
-  scene.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000);
-  scene.sun_illuminance_lux = args.number_or("sun-illuminance", 80000);
+  scene.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000, Range::non_negative());
+  scene.sun_illuminance_lux = args.number_or("sun-illuminance", 80000, Range::non_negative());
   if (const auto h = args.value("horizon-deg")) scene.horizon_elevation_deg = parse_number_list(*h, "--horizon-deg");
   const bool by_angles = args.value("sun-azimuth-deg") || args.value("sun-elevation-deg");
   const bool by_time = args.value("time") || args.value("lat") || args.value("lon");
@@ -116,8 +111,8 @@ SceneSetup parse_scene(const Args& args) {
     ss.sun_source = {{"time", calib::format_iso8601(time)}, {"latitude_deg", o.latitude_deg},
                      {"longitude_deg", o.longitude_deg}, {"height_m", o.height_m}, {"spa_zenith_deg", sun.zenith_deg}};
   } else {
-    const double az = args.number_or("sun-azimuth-deg", 135), el = args.number_or("sun-elevation-deg", 45);
-    if (!(el >= -90 && el <= 90)) throw UsageError("--sun-elevation-deg must be in [-90, 90]");
+    const double az = args.number_or("sun-azimuth-deg", 135, Range::between(-360, 360));
+    const double el = args.number_or("sun-elevation-deg", 45, Range::between(-90, 90));
     scene.sun_dir_enu = calib::enu_from_azimuth_elevation(az, el);
   }
   ss.sun_elevation = elevation_deg(scene.sun_dir_enu);
@@ -164,8 +159,7 @@ double set_simulation_radiometry(const Args& args, const sim::SkyScene& scene, c
   // --scale (cd/m^2 per DN/s) overrides it, e.g. to keep the disc unclipped in the shortest
   // exposure of an ordinary ladder (the disc is ~3e5 x the zenith).
   if (args.value("scale")) {
-    rm.scale = args.number("scale");
-    if (!(rm.scale > 0)) throw UsageError("--scale must be positive");
+    rm.scale = args.number("scale", Range::positive());
   }
   return t_mid;
 }

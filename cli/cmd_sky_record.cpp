@@ -46,34 +46,31 @@ SkyTimelapse sky_timelapse_from_args(const Args& args) {
   tl.site.longitude_deg = args.number("lon");
   tl.site.height_m = args.number_or("height", 0);
   tl.start = calib::parse_iso8601(args.required("time"));
-  tl.interval_s = args.number_or("interval-s", 60);
-  const double brackets_d = args.number_or("brackets", 4);
-  if (!(tl.interval_s > 0)) throw UsageError("--interval-s must be > 0");
-  if (!(brackets_d >= 1 && brackets_d <= 100000 && brackets_d == std::floor(brackets_d)))
-    throw UsageError("--brackets must be an integer in [1, 100000]");
-  tl.brackets = static_cast<int>(brackets_d);
+  tl.interval_s = args.number_or("interval-s", 60, Range::positive());
+  tl.brackets = args.int_or("brackets", 4, 1, 100000);
   // Repeat a bracket's sky (new noise, same time) every N brackets: an unchanged sky to skip.
-  tl.repeat_every = static_cast<int>(args.number_or("repeat-every", 0));
+  // Left out: never (0 given is refused rather than read as "never").
+  tl.repeat_every = args.int_or("repeat-every", 0, 1, 100000);
   tl.cie_types.clear();
-  for (double t : parse_number_list(args.value("cie-types").value_or("12"), "--cie-types")) {
-    if (t != std::floor(t) || t < 1 || t > 15) throw UsageError("--cie-types: CIE types are 1..15");
-    tl.cie_types.push_back(static_cast<int>(t));
+  const std::string cie_types = args.value("cie-types").value_or("12");
+  for (std::size_t start = 0; start <= cie_types.size();) {
+    const std::size_t comma = std::min(cie_types.find(',', start), cie_types.size());
+    tl.cie_types.push_back(static_cast<int>(parse_integer(cie_types.substr(start, comma - start), "--cie-types", 1, 15)));
+    start = comma + 1;
   }
-  for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"), "--exposures-us")) {
-    if (!(us > 0)) throw UsageError("--exposures-us: exposures must be > 0");
+  for (double us : parse_number_list(args.value("exposures-us").value_or("2,40,800,16000,320000"),
+                                     "--exposures-us", Range::positive()))
     tl.exposures_s.push_back(us * 1e-6);
-  }
   luminance::RadiometricModel& rm = camera.radiometry;
   rm.black_level_dn = 64;
   rm.saturation_dn = 4095;
   rm.read_noise_dn = 2;
   rm.gain_e_per_dn = 2.5;
-  rm.scale = args.number_or("scale", 1);  // 1 cd/m^2 per DN/s keeps the disc unclipped at 2 us
+  rm.scale = args.number_or("scale", 1, Range::positive());  // 1 cd/m^2 per DN/s keeps the disc unclipped at 2 us
   rm.cfa = "RGGB";
-  if (!(rm.scale > 0)) throw UsageError("--scale must be > 0");
-  if (const auto s = args.value("seed")) camera.seed = static_cast<std::uint64_t>(parse_number(*s, "--seed"));
-  tl.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000);
-  tl.sun_illuminance_lux = args.number_or("sun-illuminance", 80000);
+  if (const auto s = args.value("seed")) camera.seed = parse_unsigned(*s, "--seed");
+  tl.zenith_luminance_cd_m2 = args.number_or("zenith-luminance", 5000, Range::non_negative());
+  tl.sun_illuminance_lux = args.number_or("sun-illuminance", 80000, Range::non_negative());
   tl.dome_spec = args.value("dome").value_or("geodesic:8");
   luminance::Dome::from_spec(tl.dome_spec);  // refuse a bad spec before recording
   return tl;
@@ -90,6 +87,7 @@ int run_sky_record(const Argv& argv) {
   std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
   options.insert("out");
   const Args args(argv, options, {"no-noise"});
+  args.allow_positionals(0);
   const std::string out_dir = args.required("out");
   const SkyTimelapse tl = sky_timelapse_from_args(args);
   capture::RecorderOptions recorder_options;

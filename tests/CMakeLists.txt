@@ -17,6 +17,8 @@ function(skyshade_test name)
 endfunction()
 
 include(GoogleTest)
+# base/: the number parser (issue 28).
+skyshade_test(test_base skyshade::base nlohmann_json::nlohmann_json)
 skyshade_test(test_camera_model skyshade::calib)
 skyshade_test(test_sun skyshade::calib)
 skyshade_test(test_site_frame skyshade::calib)
@@ -34,7 +36,7 @@ add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 # One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
-set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Sun Dome Site Luminance Demo)
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Sun Dome Site Luminance Demo)
 foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
   add_test(NAME cli_contract.${class}
     COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>

@@ -233,6 +233,25 @@ class UntrustedInputs(unittest.TestCase):
         r = run("detect", "--tags", "tag36h11", p, "--max-image-pixels", "0")
         self.expect_refused(r, "--max-image-pixels", code=2)
 
+    def test_sun_track_rows_are_refused_or_counted_never_dropped(self):
+        site = os.path.join(ROOT, "fixtures", "demo-session", "site.json")
+        header = "wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg\n"
+        rows = [f"2026-06-21T{9 + k // 6:02d}:{(k % 6) * 10:02d}:00+09:00,{0.1 * k},0.3,0.9,0.05\n" for k in range(12)]
+        for bad, fragment in [("2026-06-21T12:00:00+09:00,0,0,0,0.05\n", "is zero"),
+                              ("2026-06-21T12:00:00+09:00,0.1,0.2,0.9,-0.05\n", "sigma_deg must be > 0"),
+                              ("2026-06-21T12:00:00+09:00,0x1,0.2,0.9,0.05\n", "'0x1'")]:
+            track = self.path("track.csv")
+            with open(track, "w") as f:
+                f.write(header + "".join(rows[:3]) + bad + "".join(rows[3:]))
+            r = run("register", "--site", site, "--sun-track", track, "--out", self.path("reg"))
+            self.expect_refused(r, track + ":5:", fragment)
+        # A NaN row is a frame without a sun: allowed, and counted in the output.
+        track = self.path("nan.csv")
+        with open(track, "w") as f:
+            f.write(header + "".join(rows[:3]) + "2026-06-21T12:00:00+09:00,nan,nan,nan,0.05\n" + "".join(rows[3:]))
+        r = run("register", "--site", site, "--sun-track", track, "--out", self.path("reg2"))
+        self.assertIn("sightings not used: 1 not_finite", r.stderr)
+
     def test_detect_json_with_a_file_name_that_is_not_utf8(self):
         name = os.path.join(os.fsencode(self.d), b"view-\xff\xfe.png")
         write_png(name, 64, 64)
@@ -287,6 +306,70 @@ class Sun(unittest.TestCase):
             r = run(*args)
             self.assertNotEqual(r.returncode, 0, args)
             self.assertIn(fragment, r.stderr, args)
+
+
+class Numbers(unittest.TestCase):
+    """Issue 28: one checked number parser for every option. Decimal only, the whole text, finite,
+    in range, integers exact; each refusal is a usage error (exit 2) naming the option."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.d = self.tmp.name
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def expect_usage_error(self, args, *fragments):
+        r = run(*args)
+        self.assertEqual(r.returncode, 2, f"{args}: {r.stderr}")
+        for f in fragments:
+            self.assertIn(f, r.stderr, args)
+
+    def test_decimal_only_and_the_whole_text(self):
+        sun = ["sun", "--lon", "0", "--height", "0", "--time", "2026-01-01T00:00Z", "--lat"]
+        for text in ("0x10", " 5", "5 ", "inf", "1e999", "5,0", "1_0", ""):
+            self.expect_usage_error(sun + [text], "--lat", "'" + text + "'")
+        self.assertEqual(run(*sun, "+34.5").returncode, 0)
+
+    def test_integers_are_exact_and_in_range(self):
+        out = os.path.join(self.d, "board")
+        for opt, value in [("--cols", "6.5"), ("--rows", "1e1"), ("--first-id", "1099511627776"),
+                           ("--cols", "0"), ("--cols", "-3")]:
+            self.expect_usage_error(["board", "--layout", "aprilgrid", opt, value, "--out", out], opt, value)
+        self.assertFalse(os.path.exists(out))
+        image = os.path.join(self.d, "im.png")
+        write_png(image, 64, 64)
+        for opt, value in [("--threads", "-1"), ("--threads", "2.5"), ("--max-image-pixels", "1e6"),
+                           ("--decimate", "0")]:
+            self.expect_usage_error(["detect", "--tags", "tag36h11", image, opt, value], opt)
+        self.expect_usage_error(["capture", "--camera", "v4l2-fake:32x16", "--frames", "2", "--queue-frames", "1.5",
+                                 "--out", os.path.join(self.d, "rec")], "--queue-frames")
+        self.expect_usage_error(["calibrate", "--corners", os.path.join(self.d, "none.vnl"), "--imagersize", "6016.5",
+                                 "4016", "--lensmodel", "LENSMODEL_OPENCV8", "--object-spacing", "0.1",
+                                 "--object-width-n", "10", "--out", os.path.join(self.d, "m")], "--imagersize W", "6016.5")
+
+    def test_ranges_named_with_the_option(self):
+        self.expect_usage_error(["sky", "record", "--model", model("figueroa-splined.cameramodel"), "--lat", "34",
+                                 "--lon", "135", "--time", "2026-06-21T12:00:00+09:00", "--repeat-every", "0",
+                                 "--out", os.path.join(self.d, "rec")], "--repeat-every")
+        recording = os.path.join(ROOT, "fixtures", "demo-session", "recording")
+        self.expect_usage_error(["replay", recording, "--out", os.path.join(self.d, "r"), "--budget-ms", "-1"],
+                                "--budget-ms")
+        self.expect_usage_error(["replay", recording, "--out", os.path.join(self.d, "r"), "--threads", "-2"],
+                                "--threads")
+        vnl = os.path.join(ROOT, "..", "shared", "external", "mrcal-figueroa", "cam0-corners.vnl")
+        if os.path.exists(vnl):
+            self.expect_usage_error(["calibrate", "--corners", vnl, "--corners-cache-has-weights", "--imagersize",
+                                     "6016", "4016", "--lensmodel", "LENSMODEL_OPENCV8", "--object-spacing", "0.0588",
+                                     "--object-width-n", "10", "--observed-pixel-uncertainty", "0",
+                                     "--out", os.path.join(self.d, "m")], "--observed-pixel-uncertainty")
+
+    def test_stray_positionals_are_refused(self):
+        self.expect_usage_error(["dome", "geodesic:2", "geodesic:4"], "unexpected argument 'geodesic:4'")
+        self.expect_usage_error(["site", "to-enu", "stray", "--origin", "34,135,0"], "unexpected argument 'stray'")
+        self.expect_usage_error(["board", "stray", "--out", os.path.join(self.d, "b")], "unexpected argument 'stray'")
+        self.expect_usage_error(["sun", "stray", "--lat", "0", "--lon", "0", "--height", "0", "--time",
+                                 "2026-01-01T00:00Z"], "unexpected argument 'stray'")
 
 
 class Dome(unittest.TestCase):
