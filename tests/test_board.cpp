@@ -4,6 +4,9 @@
 #include <fstream>
 #include <regex>
 #include <sstream>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -172,6 +175,27 @@ TEST(Board, MalformedDefinitionFiles) {
   text = board_to_json(BoardDefinition{});
   text = std::regex_replace(text, std::regex("\"tag_size_m\": 0.03"), "\"tag_size_m\": -1");
   EXPECT_THROW(load_board(write_file("neg.json", text)), InvalidArgument);
+  // Issue 28: integers were truncated (cols 6.5 -> 6) or wrapped (a first id of 2^40 -> 0).
+  for (const auto& [from, to] : std::vector<std::pair<std::string, std::string>>{
+           {"\"cols\": 6", "\"cols\": 6.5"}, {"\"rows\": 6", "\"rows\": 1099511627776"},
+           {"\"cols\": 6", "\"cols\": \"6\""}, {"\"first_id\": 0", "\"first_id\": 1099511627776"},
+           {"\"first_id\": 0", "\"first_id\": -1"}, {"\"version\": 1", "\"version\": 1.5"}}) {
+    text = board_to_json(BoardDefinition{});
+    ASSERT_NE(text.find(from), std::string::npos) << from << " in " << text;
+    text.replace(text.find(from), from.size(), to);
+    SCOPED_TRACE(to);
+    EXPECT_THROW(load_board(write_file("int.json", text)), ParseError);
+  }
+  text = board_to_json(BoardDefinition{});
+  text.replace(text.find("\"cols\": 6"), 9, "\"cols\": 6.0");  // a writer's 6.0 is still 6
+  EXPECT_EQ(load_board(write_file("six.json", text)).cols, 6);
+  // A directory is named as one, not "not JSON".
+  try {
+    load_board(tmp_dir());
+    ADD_FAILURE();
+  } catch (const IoError& e) {
+    EXPECT_NE(std::string(e.what()).find("directory"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Board, KalibrAprilGridImport) {

@@ -49,6 +49,30 @@ TEST(CornersVnl, ExplicitColumnOverridesLegend) {
   o.column = VnlColumn::kWeight;
   const CornersVnl c = parse_corners_vnl("# filename x y level\na 1 2 3\n", o);
   EXPECT_EQ(c.views[0].points[0].z(), 3.0);
+  ASSERT_EQ(c.warnings.size(), 1u);  // said, not silent
+  EXPECT_NE(c.warnings[0].find("legend says"), std::string::npos) << c.warnings[0];
+}
+
+TEST(CornersVnl, GarbledOrMisplacedLegendIsRefused) {
+  // Issue 28: a garbled legend was read as a comment, silently changing what the 4th column means.
+  const CornersVnlReadOptions o;
+  for (const char* text : {"# filename x y wieght\na 1 2 3\n", "# filename x y level extra\na 1 2 3\n",
+                           "# filename y x level\na 1 2 3\n", "#filename x\na 1 2 3\n",
+                           "a 1 2 3\n# filename x y weight\na 1 2 3\n",
+                           "# filename x y weight\n# filename x y weight\na 1 2 3\n"}) {
+    SCOPED_TRACE(text);
+    EXPECT_THROW(parse_corners_vnl(text, o, "c.vnl"), ParseError);
+  }
+  // Other comments stay comments.
+  EXPECT_NO_THROW(parse_corners_vnl("# made by mrcal\n# filename x y weight\n## note\na 1 2 0.5\n", o, "c.vnl"));
+}
+
+TEST(CornersVnl, NumbersAreDecimalOnly) {
+  const CornersVnlReadOptions o;
+  for (const char* text : {"a 0x10 2 1\n", "a 1 2 0x1\n", "a 1,5 2 1\n"}) {
+    SCOPED_TRACE(text);
+    EXPECT_THROW(parse_corners_vnl(text, o, "c.vnl"), ParseError);
+  }
 }
 
 TEST(CornersVnl, RealFigueroaFileReads) {

@@ -7,6 +7,8 @@
 #include <fstream>
 #include <random>
 #include <sstream>
+#include <string>
+#include <vector>
 
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/error.hpp"
@@ -281,6 +283,28 @@ TEST_F(BadModelFile, NotFiniteIntrinsics) {
   } catch (const ParseError& e) {
     // mrcal may refuse it itself, or hand it to us; either way a clear parse error.
     EXPECT_NE(std::string(e.what()).find(path), std::string::npos);
+  }
+}
+
+TEST_F(BadModelFile, FiniteButAbsurdValues) {
+  // Issue 28: these loaded, and every projection through them was garbage or overflowed.
+  const std::string opencv4 =
+      "{ 'lensmodel': 'LENSMODEL_OPENCV4', 'intrinsics': [500, 500, 320, 240, 0.1, 0, 0, 0],\n"
+      "  'imagersize': [640, 480], 'extrinsics': [0, 0, 0, 0, 0, 0] }\n";
+  EXPECT_NO_THROW(CameraModel::load(write("opencv4.cameramodel", opencv4)));
+  struct Case {
+    std::string from, to, fragment;
+  };
+  for (const Case& c : std::vector<Case>{{"[500, 500,", "[1e-320, 500,", "fx="},
+                                         {"[500, 500,", "[500, 1e300,", "fy="},
+                                         {"320, 240, 0.1", "1e12, 240, 0.1", "cx="},
+                                         {"0.1, 0, 0, 0]", "1e308, 0, 0, 0]", "intrinsics[4]"},
+                                         {"[0, 0, 0, 0, 0, 0]", "[1e308, 0, 0, 0, 0, 0]", "rt_cam_ref[0]"},
+                                         {"[0, 0, 0, 0, 0, 0]", "[0, 0, 0, 0, 0, -1e300]", "rt_cam_ref[5]"}}) {
+    std::string text = opencv4;
+    text.replace(text.find(c.from), c.from.size(), c.to);
+    SCOPED_TRACE(c.to);
+    expect_parse_error(write("absurd.cameramodel", text), c.fragment);
   }
 }
 

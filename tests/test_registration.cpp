@@ -108,6 +108,13 @@ TEST(SiteFile, ErrorsNameTheField) {
       {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1, "corner": 0}}},
       {"name": "b", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1, "corner": 0}}}])"),
                       "surveyed twice", false);
+  // Issue 28: a tag id of 2^40 wrapped to 0 (and so matched tag 0's corners).
+  expect_error_naming(minimal_site(R"(, "control_points": [
+      {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1099511627776, "corner": 0}}}])"),
+                      "control_points[0].marks.tag.id", true);
+  expect_error_naming(minimal_site(R"(, "control_points": [
+      {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": -2147483649, "corner": 0}}}])"),
+                      "control_points[0].marks.tag.id", true);
   expect_error_naming(minimal_site(R"(, "control_points": [
       {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"model_anchor": [0, 0, 0]}},
       {"name": "a", "enu_m": [1, 2, 4], "sigma_m": 0.01, "marks": {"model_anchor": [0, 0, 1]}}])"),

@@ -15,7 +15,9 @@
 #include <sstream>
 
 #include "apriltag_family.hpp"
+#include "skyshade/base/parse_number.hpp"
 #include "skyshade/calib/board_pattern.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::calib {
@@ -320,12 +322,12 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
   try {
     if (!j.is_object() || j.value("format", "") != "skyshade-board")
       throw ParseError(source_name + ": not a skyshade board definition (format != skyshade-board)");
-    if (j.at("version").get<int>() != 1)
+    if (base::json_integer<int>(j.at("version"), source_name + ": version") != 1)
       throw ParseError(source_name + ": unsupported board version " + j.at("version").dump());
     b.layout = board_layout_from_string(j.at("layout").get<std::string>());
     b.family = j.value("family", std::string("tag36h11"));
-    b.cols = j.at("cols").get<int>();
-    b.rows = j.at("rows").get<int>();
+    b.cols = base::json_integer<int>(j.at("cols"), source_name + ": cols", 1, 100000);
+    b.rows = base::json_integer<int>(j.at("rows"), source_name + ": rows", 1, 100000);
     if (b.layout == BoardLayout::kAprilGrid) {
       b.tag_size_m = j.at("tag_size_m").get<double>();
       b.gap_m = j.at("gap_m").get<double>();
@@ -334,7 +336,7 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
       b.square_size_m = j.at("square_size_m").get<double>();
       if (b.layout == BoardLayout::kCharuco) b.tag_size_m = j.at("marker_size_m").get<double>();
     }
-    b.first_id = j.value("first_id", 0);
+    if (j.contains("first_id")) b.first_id = base::json_integer<int>(j["first_id"], source_name + ": first_id", 0, 1000000);
     b.margin_m = j.value("margin_m", b.margin_m);
     b.source = j.value("source", std::string());
   } catch (const nlohmann::json::exception& e) {
@@ -348,7 +350,8 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
   if (j.contains("lattice")) {
     const auto& l = j["lattice"];
     try {
-      if (l.at("width_n").get<int>() != b.width_n || l.at("height_n").get<int>() != b.height_n ||
+      if (base::json_integer<int>(l.at("width_n"), source_name + ": lattice.width_n") != b.width_n ||
+          base::json_integer<int>(l.at("height_n"), source_name + ": lattice.height_n") != b.height_n ||
           std::abs(l.at("spacing_m").get<double>() - b.spacing_m) > 1e-12 * std::max(1.0, b.spacing_m))
         throw ParseError(source_name + ": stored lattice " + l.dump() + " differs from the one the layout gives (" +
                          std::to_string(b.width_n) + " x " + std::to_string(b.height_n) + ", " +
@@ -361,14 +364,8 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
 }
 
 namespace {
-std::string read_text(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw IoError("cannot open '" + path + "'");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  if (f.bad()) throw IoError("cannot read '" + path + "'");
-  return ss.str();
-}
+// Board definitions and Kalibr target YAMLs are a few hundred bytes; 1 MB is far beyond any.
+std::string read_text(const std::string& path) { return read_regular_file(path, 1u << 20, "board file"); }
 void write_text(const std::string& path, const std::string& text) {
   const std::string tmp = path + ".tmp";
   {
@@ -418,14 +415,7 @@ BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
       throw ParseError(yaml_path + ": Kalibr aprilgrid needs '" + key + "'");
     return it->second;
   };
-  auto number = [&](const char* key) {
-    const std::string s = get(key);
-    char* end = nullptr;
-    const double v = std::strtod(s.c_str(), &end);
-    if (end == s.c_str() || *end != '\0' || !std::isfinite(v))
-      throw ParseError(yaml_path + ": '" + key + "' is not a number: '" + s + "'");
-    return v;
-  };
+  auto number = [&](const char* key) { return base::parse_decimal(get(key), yaml_path + ": '" + key + "'"); };
   const std::string type = get("target_type");
   if (type != "aprilgrid")
     throw ParseError(yaml_path + ": target_type '" + type + "' is not 'aprilgrid'");

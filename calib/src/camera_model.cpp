@@ -175,6 +175,31 @@ struct CameraModel::Impl {
     }
   }
 
+  // Finite is not enough (issue 28: fx 1e-320, k1 1e308 and extrinsics 1e308 loaded, and then
+  // every projection was garbage or overflowed). The bounds are far outside any real lens
+  // (focal lengths 1e-3..1e8 px, the centre within 100 imagers of the image, distortion and
+  // spline values within 1e6) and any real rig (a rotation within 1e3 rad, a translation within
+  // 1e8 m), so they refuse only nonsense.
+  void check_magnitudes(const std::string& source) const {
+    const double size = std::max(width_px, height_px);
+    for (std::size_t i = 0; i < 2 && i < intrinsics.size(); ++i)
+      if (!(intrinsics[i] >= 1e-3 && intrinsics[i] <= 1e8))
+        throw ParseError(source + ": focal length " + std::string(i == 0 ? "fx" : "fy") + "=" +
+                         format_value(intrinsics[i]) + " px is outside [1e-3, 1e8]");
+    for (std::size_t i = 2; i < 4 && i < intrinsics.size(); ++i)
+      if (!(std::abs(intrinsics[i]) <= 100 * size))
+        throw ParseError(source + ": principal point " + std::string(i == 2 ? "cx" : "cy") + "=" +
+                         format_value(intrinsics[i]) + " px is more than 100 imager widths away");
+    for (std::size_t i = 4; i < intrinsics.size(); ++i)
+      if (!(std::abs(intrinsics[i]) <= 1e6))
+        throw ParseError(source + ": intrinsics[" + std::to_string(i) + "]=" + format_value(intrinsics[i]) +
+                         " (a distortion or spline value) is outside [-1e6, 1e6]");
+    for (std::size_t i = 0; i < 6; ++i)
+      if (!(std::abs(rt_cam_ref[i]) <= (i < 3 ? 1e3 : 1e8)))
+        throw ParseError(source + ": extrinsics rt_cam_ref[" + std::to_string(i) + "]=" + format_value(rt_cam_ref[i]) +
+                         (i < 3 ? " rad is outside [-1e3, 1e3]" : " m is outside [-1e8, 1e8]"));
+  }
+
   // Validates everything and precomputes the knot region. Called once per construction.
   void validate_and_prepare(const std::string& source) {
     const int expected = mrcal_lensmodel_num_params(&lensmodel);
@@ -202,6 +227,7 @@ struct CameraModel::Impl {
       throw ParseError(source + ": bad imagersize " + std::to_string(width_px) + " x " +
                        std::to_string(height_px));
     }
+    check_magnitudes(source);
     if (const std::string why = lensmodel_domain_error(lensmodel); !why.empty())
       throw ParseError(source + ": lens model " + name + ": " + why);
     if (splined()) {

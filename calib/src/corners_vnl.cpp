@@ -1,12 +1,16 @@
 #include "skyshade/calib/corners_vnl.hpp"
 
 #include <cerrno>
+#include <cctype>
 #include <cmath>
+#include <limits>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <sstream>
 
+#include "skyshade/base/parse_number.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::calib {
@@ -26,14 +30,23 @@ std::vector<std::string_view> split_ws(std::string_view line) {
   return out;
 }
 
-// Parses a whole field as a double (strtod accepts "nan" and "inf": those are handled by the
-// caller as non-finite points, not as syntax errors).
+// Parses a whole field as a decimal number (base::parse_decimal: no "0x10", no blanks). "nan"
+// and "inf" are accepted here: the caller handles them as non-finite points, not syntax errors.
 bool parse_double(std::string_view field, double* value) {
-  const std::string text(field);
-  char* end = nullptr;
-  errno = 0;
-  *value = std::strtod(text.c_str(), &end);
-  return end != text.c_str() && *end == '\0';
+  std::string lower(field);
+  for (char& c : lower) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (!lower.empty() && (lower[0] == '+' || lower[0] == '-')) lower.erase(0, 1);
+  if (lower == "nan" || lower == "inf" || lower == "infinity") {
+    *value = lower == "nan" ? std::numeric_limits<double>::quiet_NaN() : std::numeric_limits<double>::infinity();
+    if (field[0] == '-') *value = -*value;
+    return true;
+  }
+  try {
+    *value = base::parse_decimal(field, "");
+    return true;
+  } catch (const ParseError&) {
+    return false;
+  }
 }
 
 std::string where(const std::string& source, std::size_t line_number) {
@@ -92,15 +105,27 @@ CornersVnl parse_corners_vnl(std::string_view text, const CornersVnlReadOptions&
         if (f == "#") continue;
         words.push_back(f[0] == '#' ? f.substr(1) : f);
       }
-      if (!legend_seen && words.size() >= 3 && words[0] == "filename" && words[1] == "x" &&
-          words[2] == "y") {
+      // A comment that starts like a legend is one, and must be whole: a garbled legend read
+      // as a comment would silently change what the 4th column means (issue 28).
+      if (!words.empty() && words[0] == "filename") {
+        const bool well_formed = (words.size() == 3 || words.size() == 4) && words[1] == "x" && words[2] == "y" &&
+                                 (words.size() == 3 || words[3] == "level" || words[3] == "weight");
+        if (!well_formed)
+          throw ParseError(where(source, line_number) + ": malformed legend '" + std::string(line) +
+                           "'; expected '# filename x y [level|weight]'");
+        if (legend_seen) throw ParseError(where(source, line_number) + ": a second legend");
+        if (out.nrows > 0)
+          throw ParseError(where(source, line_number) + ": the legend comes after " + std::to_string(out.nrows) +
+                           " rows; it must come first");
         legend_seen = true;
-        if (words.size() >= 4 && options.column == VnlColumn::kAuto) {
-          if (words[3] == "weight") weights = true;
-          else if (words[3] == "level") weights = false;
-          else
-            throw ParseError(where(source, line_number) + ": legend's 4th column is '" +
-                             std::string(words[3]) + "'; expected 'level' or 'weight'");
+        if (words.size() == 4) {
+          const bool legend_weights = words[3] == "weight";
+          // An explicit column wins, as in mrcal-calibrate-cameras; a disagreement is said.
+          if (options.column == VnlColumn::kAuto) weights = legend_weights;
+          else if (legend_weights != weights)
+            out.warnings.push_back(where(source, line_number) + ": the legend says the 4th column is '" +
+                                   std::string(words[3]) + "'; read as " +
+                                   (weights ? "weights" : "decimation levels") + " as asked");
         }
       }
       continue;
@@ -200,12 +225,8 @@ CornersVnl parse_corners_vnl(std::string_view text, const CornersVnlReadOptions&
 }
 
 CornersVnl read_corners_vnl(const std::string& path, const CornersVnlReadOptions& options) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw IoError("cannot open corners file '" + path + "'");
-  std::ostringstream buffer;
-  buffer << in.rdbuf();
-  if (in.bad()) throw IoError("cannot read corners file '" + path + "'");
-  return parse_corners_vnl(buffer.str(), options, path);
+  // mrcal's 186-view figueroa set is 0.8 MB; 1 GB is a thousand times that.
+  return parse_corners_vnl(read_regular_file(path, 1ull << 30, "corners file"), options, path);
 }
 
 std::string format_corners_vnl(const std::vector<ViewCorners>& views, bool with_weights) {

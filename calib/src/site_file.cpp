@@ -3,12 +3,15 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <cstdint>
 #include <initializer_list>
+#include <limits>
 #include <set>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
 
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::calib {
@@ -69,6 +72,11 @@ struct Node {
   }
   int integer() const {
     if (!j.is_number_integer()) parse_error("expected an integer, got " + j.dump());
+    // get<int>() would wrap 2^40 to 0 (issue 28): out of range is refused.
+    if (!j.is_number_unsigned() && j.get<std::int64_t>() < std::numeric_limits<int>::min()) parse_error("out of range: " + j.dump());
+    if (j.is_number_unsigned() ? j.get<std::uint64_t>() > static_cast<std::uint64_t>(std::numeric_limits<int>::max())
+                               : j.get<std::int64_t>() > std::numeric_limits<int>::max())
+      parse_error("out of range: " + j.dump());
     return j.get<int>();
   }
   bool boolean() const {
@@ -289,13 +297,9 @@ SiteFile parse_site_file(std::string_view text, const std::string& source_name, 
 }
 
 SiteFile load_site_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw IoError("cannot open site file '" + path + "'");
-  std::ostringstream s;
-  s << in.rdbuf();
-  if (in.bad()) throw IoError("cannot read site file '" + path + "'");
+  const std::string text = read_regular_file(path, 64u << 20, "site file");  // thousands of tags fit in 1 MB
   const std::string dir = std::filesystem::path(path).parent_path().string();
-  return parse_site_file(s.str(), path, dir.empty() ? "." : dir);
+  return parse_site_file(text, path, dir.empty() ? "." : dir);
 }
 
 }  // namespace skyshade::calib

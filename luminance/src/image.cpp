@@ -13,6 +13,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "skyshade/base/parse_number.hpp"
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::luminance {
@@ -61,8 +63,7 @@ void write_png16(const std::string& path, const Image16& image) {
 }
 
 std::vector<BracketFrame> read_bracket_csv(const std::string& csv_path) {
-  std::ifstream in(csv_path);
-  if (!in) throw IoError("cannot open bracket '" + csv_path + "': " + std::strerror(errno));
+  std::istringstream in(read_regular_file(csv_path, 16u << 20, "bracket"));  // a line per exposure
   const std::filesystem::path base = std::filesystem::path(csv_path).parent_path();
   std::string line;
   if (!std::getline(in, line)) throw ParseError(csv_path + ": empty bracket file");
@@ -83,10 +84,8 @@ std::vector<BracketFrame> read_bracket_csv(const std::string& csv_path) {
     if (with_gain) std::getline(fields, gain, ',');
     const std::string where = csv_path + " line " + std::to_string(line_number) + ": ";
     auto number = [&](const std::string& text, const char* what) {
-      char* end = nullptr;
-      const double v = std::strtod(text.c_str(), &end);
-      if (text.empty() || end != text.c_str() + text.size() || !std::isfinite(v) || !(v > 0))
-        throw ParseError(where + what + " must be a positive number, got '" + text + "'");
+      const double v = base::parse_decimal(text, where + what);
+      if (!(v > 0)) throw ParseError(where + what + " must be a positive number, got '" + text + "'");
       return v;
     };
     BracketFrame f;

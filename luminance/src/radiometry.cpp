@@ -17,6 +17,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::luminance {
@@ -827,17 +828,11 @@ void require_plausible(const RadiometricModel& m) {
 }  // namespace
 
 RadiometricModel RadiometricModel::load(const std::string& path) {
-  std::error_code ec;
-  if (std::filesystem::is_directory(path, ec)) throw IoError("cannot read radiometry '" + path + "': is a directory");
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw IoError("cannot open radiometry '" + path + "': " + std::strerror(errno));
-  std::stringstream text;
-  text << in.rdbuf();
-  if (in.bad()) throw IoError("cannot read radiometry '" + path + "'");
+  const std::string text = read_regular_file(path, 64u << 20, "radiometry");  // a response table is kilobytes
   const JsonReader r{path};
   nlohmann::json j;
   try {
-    j = nlohmann::json::parse(text.str());
+    j = nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
     r.fail(std::string("not valid JSON (") + e.what() + ")");
   }

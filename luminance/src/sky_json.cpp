@@ -8,6 +8,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/sky.hpp"
 
@@ -340,12 +341,8 @@ Sky parse_sky_json(const std::string& text, const std::string& name) {
 }
 
 Sky read_sky_json(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw IoError("cannot open sky file '" + path + "'");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  if (f.bad()) throw IoError("error reading sky file '" + path + "'");
-  return parse_sky_json(ss.str(), path);
+  // geodesic:64 (41k cells) writes about 10 MB; 256 MB is far beyond any dome.
+  return parse_sky_json(read_regular_file(path, 256u << 20, "sky file"), path);
 }
 
 }  // namespace skyshade::luminance
