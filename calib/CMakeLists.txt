@@ -16,6 +16,7 @@ set(CALIB_SOURCES
   # @anchor calib-sources-register
   src/site_file.cpp
   src/registration.cpp
+  src/sun_track.cpp
 )
 set(CALIB_PRIVATE_DEPS Mrcal::mrcal GeographicLib::GeographicLib)
 # @anchor calib-deps-detect

@@ -22,6 +22,7 @@
 #include "skyshade/luminance/sky_cells.hpp"
 #include "svg.hpp"
 #include "skyshade/calib/camera_model.hpp"
+#include "skyshade/calib/sun_track.hpp"
 #include "skyshade/calib/detect.hpp"
 #include "skyshade/runtime/hmd_view.hpp"
 #include "skyshade/calib/registration.hpp"
@@ -33,7 +34,6 @@ namespace skyshade::cli {
 namespace {
 
 using nlohmann::ordered_json;
-constexpr double kDeg = 3.14159265358979323846 / 180;
 
 ordered_json matrix_json(const Eigen::MatrixXd& m) {
   ordered_json rows = ordered_json::array();
@@ -51,100 +51,6 @@ ordered_json vec_json(const Eigen::VectorXd& v) {
 }
 // NaN is not JSON: null.
 ordered_json num(double v) { return std::isfinite(v) ? ordered_json(v) : ordered_json(nullptr); }
-
-std::string trim(const std::string& s) {
-  const auto a = s.find_first_not_of(" \t\r");
-  if (a == std::string::npos) return "";
-  return s.substr(a, s.find_last_not_of(" \t\r") - a + 1);
-}
-std::vector<std::string> split_csv(const std::string& line) {
-  std::vector<std::string> out;
-  std::stringstream ss(line);
-  std::string cell;
-  while (std::getline(ss, cell, ',')) out.push_back(trim(cell));
-  return out;
-}
-
-std::int64_t unix_ns_from_iso(const std::string& text) {
-  const calib::CivilTime t = calib::parse_iso8601(text);
-  const double whole = std::floor(t.second);
-  const std::int64_t s = calib::days_from_civil(t.year, t.month, t.day) * 86400 + t.hour * 3600 + t.minute * 60 +
-                         static_cast<std::int64_t>(whole) - static_cast<std::int64_t>(t.utc_offset_min) * 60;
-  return s * 1000000000LL + static_cast<std::int64_t>(std::llround((t.second - whole) * 1e9));
-}
-
-// TRACK.csv: a header, then one row per sky frame. Either
-//   wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg   (unit vectors towards the sun centroid), or
-//   wall_time_iso8601,u_px,v_px,sigma_px            (sun centroids, unprojected through the sky
-//                                                    camera's model; sigma_px -> angle locally)
-std::vector<calib::SunSighting> read_sun_track(const std::string& path, const calib::CameraModel* sky_model) {
-  std::istringstream in(read_regular_file(path, 256u << 20, "sun track"));
-  std::string line;
-  std::vector<std::string> header;
-  std::vector<calib::SunSighting> out;
-  long line_number = 0;
-  bool pixels = false;
-  while (std::getline(in, line)) {
-    ++line_number;
-    const std::string t = trim(line);
-    if (t.empty() || t[0] == '#') continue;
-    const auto cells = split_csv(t);
-    const std::string where = path + ":" + std::to_string(line_number) + ": ";
-    if (header.empty()) {
-      header = cells;
-      const std::vector<std::string> vec = {"wall_time_iso8601", "x_cam", "y_cam", "z_cam", "sigma_deg"};
-      const std::vector<std::string> pix = {"wall_time_iso8601", "u_px", "v_px", "sigma_px"};
-      if (header == pix) pixels = true;
-      else if (header != vec)
-        throw ParseError(where + "expected the header 'wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg' or "
-                                 "'wall_time_iso8601,u_px,v_px,sigma_px', got '" + t + "'");
-      if (pixels && !sky_model)
-        throw InvalidArgument(where + "pixel sun centroids need the sky camera model (site file cameras.sky)");
-      continue;
-    }
-    if (cells.size() != header.size())
-      throw ParseError(where + "expected " + std::to_string(header.size()) + " columns, got " + std::to_string(cells.size()));
-    calib::SunSighting s;
-    try {
-      s.wall_ns = unix_ns_from_iso(cells[0]);
-    } catch (const Error& e) {
-      throw ParseError(where + "wall_time_iso8601: " + e.what());
-    }
-    std::vector<double> v;
-    for (std::size_t k = 1; k < cells.size(); ++k) {
-      // NaN is allowed through (a frame without a sun): registration flags it per sighting.
-      if (cells[k] == "nan" || cells[k] == "NaN") {
-        v.push_back(std::nan(""));
-        continue;
-      }
-      v.push_back(base::parse_decimal(cells[k], where + header[k]));  // a file's error: exit 1, not 2
-    }
-    // NaN marks a frame without a sun (flagged per sighting); a zero direction or a sigma <= 0
-    // is a broken file, refused with its line (issue 28: such rows were dropped without a word).
-    const double sigma = v.back();
-    if (std::isfinite(sigma) && !(sigma > 0))
-      throw ParseError(where + header.back() + " must be > 0, got " + format_value(sigma));
-    if (!pixels) {
-      s.dir_cam = {v[0], v[1], v[2]};
-      if (s.dir_cam.allFinite() && !(s.dir_cam.norm() > 0))
-        throw ParseError(where + "the direction (x_cam, y_cam, z_cam) is zero");
-      s.sigma_deg = v[3];
-    } else {
-      // The angle one pixel spans there, from two unprojections.
-      const std::vector<Eigen::Vector2d> q = {{v[0], v[1]}, {v[0] + 1, v[1]}};
-      std::vector<calib::PointStatus> st;
-      const auto d = sky_model->unproject(q, &st);
-      if (calib::has_value(st[0]) && calib::has_value(st[1])) {
-        s.dir_cam = d[0];
-        s.sigma_deg = v[2] * std::acos(std::min(1.0, d[0].dot(d[1]))) / kDeg;
-      } else {
-        s.dir_cam = Eigen::Vector3d::Constant(std::nan(""));  // flagged not_finite
-      }
-    }
-    out.push_back(s);
-  }
-  return out;
-}
 
 // TAGS.json: {"detections": [{"id": N, "corners": [[x, y] x 4]}, ...]} (skyshade detect --json),
 // pixels in the project's convention.
@@ -456,7 +362,7 @@ void register_sky_camera(const Args& args, const calib::SiteFile& site, const st
   std::string track_source;
   ordered_json brackets = ordered_json::array();
   if (const auto track_path = args.value("sun-track")) {
-    reg.track = read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
+    reg.track = calib::read_sun_track(*track_path, sky_model ? &*sky_model : nullptr);
     track_source = *track_path;
   } else {
     const std::string dir = *args.value("recording");

@@ -9,6 +9,7 @@
 
 #include "skyshade/calib/registration.hpp"
 #include "skyshade/calib/site_file.hpp"
+#include "skyshade/calib/sun_track.hpp"
 #include "skyshade/calib/time.hpp"
 #include "skyshade/error.hpp"
 
@@ -617,3 +618,26 @@ TEST(HmdPose, SiteFileTagCornersDriveThePose) {
 
 }  // namespace
 }  // namespace skyshade::calib
+
+TEST(SunTrack, RowsAreReadRefusedOrMarkedNeverDropped) {
+  const std::string header = "wall_time_iso8601,x_cam,y_cam,z_cam,sigma_deg\n";
+  const auto track = skyshade::calib::parse_sun_track(
+      header + "# a comment\n2026-06-21T12:00:00+09:00,0.1,0.2,0.9,0.05\n2026-06-21T12:10:00+09:00,nan,nan,nan,0.05\n",
+      "t.csv");
+  ASSERT_EQ(track.size(), 2u);  // the NaN row is kept: the fit flags it not_finite
+  EXPECT_EQ(track[0].sigma_deg, 0.05);
+  EXPECT_FALSE(track[1].dir_cam.allFinite());
+  for (const std::string row : {"2026-06-21T12:00:00+09:00,0,0,0,0.05", "2026-06-21T12:00:00+09:00,0.1,0.2,0.9,-1",
+                                "2026-06-21T12:00:00+09:00,0.1,0.2,0.9,0", "2026-06-21T12:00:00+09:00,0x1,0.2,0.9,1",
+                                "2026-06-21T12:00:00+09:00,0.1,0.2,0.9", "2026-06-21T25:00:00+09:00,0.1,0.2,0.9,1"}) {
+    SCOPED_TRACE(row);
+    try {
+      skyshade::calib::parse_sun_track(header + row + "\n", "t.csv");
+      ADD_FAILURE() << "accepted";
+    } catch (const skyshade::ParseError& e) {
+      EXPECT_NE(std::string(e.what()).find("t.csv:2:"), std::string::npos) << e.what();
+    }
+  }
+  // Pixel rows need the sky camera's model.
+  EXPECT_THROW(skyshade::calib::parse_sun_track("wall_time_iso8601,u_px,v_px,sigma_px\n", "p.csv"), skyshade::InvalidArgument);
+}
