@@ -57,6 +57,11 @@ int run_bake(const Argv& argv) {
     j["planes"] = scene.planes.size();
     j["model_triangles"] = scene.model.triangles.size();
     j["model_degenerate_dropped"] = scene.model_stats.degenerate_dropped;
+    const runtime::MeshStats& ms = scene.model_stats;
+    j["model"] = {{"source", scene.model_source}, {"format", ms.format}, {"with_albedo", scene.model.has_albedo()}};
+    if (ms.format == "gltf" || ms.format == "glb")
+      j["model"].update({{"scene", ms.scene}, {"nodes", ms.nodes}, {"primitives", ms.primitives}, {"materials", ms.materials},
+                         {"textures_averaged", ms.textures_averaged}, {"textures_ignored", ms.textures_ignored}});
     j["samples_per_cell"] = o.samples_per_cell;
     j["quantisation"] = runtime::to_string(q);
     j["max_error"] = runtime::max_quantisation_error(q);
@@ -73,8 +78,9 @@ int run_bake(const Argv& argv) {
     std::cout << json_text(j) << "\n";
     return 0;
   }
-  std::printf("baked %zu planes x %zu cells (%s), %zu triangles (%zu degenerate dropped)\n", scene.planes.size(),
-              dome.size(), dome.spec().c_str(), scene.model.triangles.size(), scene.model_stats.degenerate_dropped);
+  std::printf("baked %zu planes x %zu cells (%s), %zu triangles (%zu degenerate dropped) of %s (%s)\n", scene.planes.size(),
+              dome.size(), dome.spec().c_str(), scene.model.triangles.size(), scene.model_stats.degenerate_dropped,
+              scene.model_source.c_str(), scene.model_stats.format.c_str());
   std::printf("%.2f s, %llu rays, %.2f M rays/s on %d threads (%.2f M rays per CPU-second)\n", s.seconds,
               static_cast<unsigned long long>(s.rays), s.rays_per_s / 1e6, s.threads, s.rays_per_cpu_s / 1e6);
   std::printf("(cell, tile) pairs: %llu; below horizon %llu, culled %llu, traced empty %llu, stored %llu\n",

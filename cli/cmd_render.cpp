@@ -136,7 +136,7 @@ int run_render(const Argv& argv) {
   const std::vector<runtime::PlaneImage>& alpha = rec.run(runtime::SkyFrame::of(sky));
   const double ms_recombine = rec.stats().ms_total;
 
-  // Shading: irradiance per corner, then a display value albedo * E / white.
+  // Shading: irradiance per corner, then a display value albedo * E / white per channel.
   const auto t_shade = Clock::now();
   runtime::SkyLighting light = runtime::SkyLighting::from(sky);
   if (args.flag("no-sun")) light.sun_visible = false, light.sun_rgb_lux.setZero();
@@ -147,10 +147,8 @@ int run_render(const Argv& argv) {
   // White: the illuminance on a horizontal surface under the whole sky and sun, unless given.
   const double white = args.number_or("white-lux", shader.irradiance({0, 0, 1}).maxCoeff());
   if (!(white >= 0) || !std::isfinite(white)) throw UsageError("--white-lux must be finite and >= 0");
-  std::vector<Eigen::Vector3f> colour(shaded.irradiance_rgb.size(), Eigen::Vector3f::Zero());
-  if (white > 0)
-    for (std::size_t k = 0; k < colour.size(); ++k)
-      colour[k] = shaded.irradiance_rgb[k] * static_cast<float>(albedo / white);
+  // Each triangle's own albedo (a glTF material's base colour), --albedo where it has none.
+  const std::vector<Eigen::Vector3f> colour = runtime::display_colours(shaded, model_enu, albedo, white);
   const double ms_shade = ms_since(t_shade);
 
   const auto t_setup = Clock::now();
@@ -194,7 +192,8 @@ int run_render(const Argv& argv) {
     j["shading"] = {{"method", runtime::to_string(so.method)}, {"sun_shadows", so.sun_shadows},
                     {"triangles", model_enu.triangles.size()}, {"sun_rays", shaded.stats.sun_rays},
                     {"sun_shadowed", shaded.stats.sun_shadowed}, {"degenerate", shaded.stats.degenerate},
-                    {"white_lux", white}, {"albedo", albedo}, {"sh9_from_json", !sky.sh9_projected}};
+                    {"white_lux", white}, {"albedo", albedo}, {"albedo_from_model", model_enu.has_albedo()},
+                    {"sh9_from_json", !sky.sh9_projected}};
     j["planes"] = planes.size();
     j["sun"] = {{"visible", light.sun_visible}, {"rays_planes", rec.stats().sun_rays}};
     j["timings_ms"] = {{"open", ms_open},           {"recombine", ms_recombine}, {"shade", ms_shade},

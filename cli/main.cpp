@@ -97,7 +97,8 @@ const std::vector<Command>& commands() {
       {"bake", "scene + dome -> basis store: per plane and dome cell, the model's shadow (Embree)",
        "skyshade bake --scene SCENE.json --dome geodesic:F --out BASIS [--samples N]\n"
        "              [--quantisation u8|u16|fp16|f32] [--tile N] [--threads N] [--seed N] [--json] [--quiet]\n"
-       "SCENE.json: docs/RUNTIME.md. A progress bar goes to stderr unless --quiet.",
+       "SCENE.json: docs/RUNTIME.md; its model: .gltf/.glb (glTF 2.0), .obj or procedural:pagoda.\n"
+       "A progress bar goes to stderr unless --quiet.",
        run_bake},
       {"relight", "basis store + sky (luminance JSON) -> alpha per shadowing plane (EXR)",
        "skyshade relight --basis BASIS --sky SKY.json --out DIR [--threads N] [--negligible REL]\n"
@@ -177,7 +178,8 @@ const std::vector<Command>& commands() {
        "                [--albedo A (0.6)] [--white-lux E] [--no-shadows] [--no-sun] [--supersample S]\n"
        "                [--threads N] [--json]\n"
        "--hmd-model is --camera. POSE.json: {\"T_cam_enu\": [16]} | {\"T_enu_cam\": [16]} | {\"rt_cam_enu\": [6]}.\n"
-       "The model's colour is albedo * irradiance / white (default: the horizontal illuminance), sRGB.\n"
+       "The model's colour is albedo * irradiance / white (default: the horizontal illuminance), sRGB;\n"
+       "albedo: each triangle's own (a glTF material's base colour), --albedo where it has none.\n"
        "Needs EGL (surfaceless Mesa or a GPU driver); --json prints timings_ms per stage.",
        run_render},
       // @anchor commands-session (replay, live)

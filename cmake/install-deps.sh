@@ -14,6 +14,7 @@ packages=(
   libceres-dev
   libgeographiclib-dev
   libembree-dev
+  libtinygltf-dev
   libgtest-dev libgmock-dev
   libegl-dev libgl-dev libgles-dev libegl-mesa0 libgl1-mesa-dri
 )

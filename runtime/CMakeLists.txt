@@ -2,10 +2,14 @@
 # scene file. docs/RUNTIME.md.
 find_package(embree 3 REQUIRED)
 find_package(Threads REQUIRED)
+# glTF 2.0 (runtime/gltf_mesh): Debian builds tinygltf as a shared library (README.Debian), so
+# no TINYGLTF_IMPLEMENTATION here and no warnings to relax.
+find_package(TinyGLTF REQUIRED)
 skyshade_module(runtime
   SOURCES
     src/shadow_plane.cpp
     src/mesh.cpp
+    src/gltf_mesh.cpp
     src/scene.cpp
     src/ray_caster.cpp
     src/bake.cpp
@@ -18,7 +22,7 @@ skyshade_module(runtime
     src/shading.cpp
     src/hmd_view.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
-  PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads)
+  PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads TinyGLTF::TinyGLTF)
 # render (shading, compositor)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SKYSHADE_EGL REQUIRED IMPORTED_TARGET egl opengl)

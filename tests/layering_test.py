@@ -32,6 +32,7 @@ OWNED = [
     (re.compile(r"^(linux/videodev2\.h|libv4l2\.h|libv4lconvert\.h)$"), {"capture", "sim"}),
     (re.compile(r"^embree3/"), {"runtime"}),
     (re.compile(r"^(EGL|GL|GLES\d?)/"), {"runtime"}),
+    (re.compile(r"^tiny_gltf\.h$"), {"runtime"}),
     (re.compile(r"^(apriltag\.h|tag\w+\.h|apriltag/)"), {"calib"}),
     (re.compile(r"^ceres/"), {"calib"}),
     (re.compile(r"^(mrcal/|mrcal\.h)"), {"calib"}),

@@ -239,6 +239,124 @@ class RuntimeCli(unittest.TestCase):
         self.assertIn("bogus", r.stderr)
 
 
+FIXTURES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "fixtures")
+
+
+def read_ppm(path):
+    """(width, height, bytes) of a binary P6 PPM as OpenCV writes it."""
+    with open(path, "rb") as f:
+        data = f.read()
+    fields, at = [], 0
+    while len(fields) < 4:
+        while data[at:at + 1].isspace():
+            at += 1
+        end = at
+        while not data[end:end + 1].isspace():
+            end += 1
+        fields.append(data[at:end])
+        at = end
+    assert fields[0] == b"P6" and fields[3] == b"255", fields
+    return int(fields[1]), int(fields[2]), data[at + 1:]
+
+
+class RuntimeGltfCli(unittest.TestCase):
+    """The glTF building (fixtures/gltf-building) through bake and render from the command line."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        d = cls.dir = cls.tmp.name
+        cls.gltf_dir = os.path.join(FIXTURES, "gltf-building")
+        with open(os.path.join(cls.gltf_dir, "scene.json")) as f:
+            scene = json.load(f)
+        for model in ("house.glb", "house.gltf"):  # the same scene, the model by absolute path
+            scene["model"] = os.path.join(cls.gltf_dir, model)
+            with open(os.path.join(d, model + ".scene.json"), "w") as f:
+                json.dump(scene, f)
+        r = run("dome", "geodesic:2", "--json")
+        assert r.returncode == 0, r.stderr
+        n = json.loads(r.stdout.splitlines()[-1])["n_cells"]
+        el, az = math.radians(50), math.radians(160)
+        sun = [math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)]
+        with open(os.path.join(d, "sky.json"), "w") as f:
+            json.dump({"format": "skyshade-sky", "format_version": 1, "dome": "geodesic:2",
+                       "S_rgb": [[400.0, 400.0, 400.0]] * n, "S": [400.0] * n,
+                       "sun": {"visible": True, "dir_enu": sun, "illuminance": 80000, "clipped": False}}, f)
+        write_png(os.path.join(d, "bg.png"), 1280, 720, lambda x, y: (40, 40, 40))
+        r = run("bake", "--scene", os.path.join(d, "house.glb.scene.json"), "--dome", "geodesic:2", "--out",
+                os.path.join(d, "basis.skb"), "--samples", "2", "--quiet", "--json")
+        assert r.returncode == 0, r.stderr
+        cls.bake = json.loads(r.stdout.splitlines()[-1])
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def p(self, name):
+        return os.path.join(self.dir, name)
+
+    def render(self, model, out, *extra):
+        return run("render", "--scene", self.p(model + ".scene.json"), "--basis", self.p("basis.skb"),
+                   "--sky", self.p("sky.json"), "--camera",
+                   os.path.join(FIXTURES, "camera-models", "hmd1280-opencv8.cameramodel"),
+                   "--background", self.p("bg.png"), "--pose", os.path.join(self.gltf_dir, "pose.json"),
+                   "--out", out, *extra)
+
+    def test_bake_reports_the_gltf_model(self):
+        self.assertEqual(self.bake["model_triangles"], 34)
+        m = self.bake["model"]
+        self.assertEqual((m["format"], m["scene"], m["nodes"], m["primitives"], m["materials"]), ("glb", 1, 5, 4, 3))
+        self.assertEqual((m["textures_averaged"], m["textures_ignored"]), (1, 0))
+        self.assertTrue(m["with_albedo"])
+        self.assertGreater(self.bake["tiles_stored"], 0, "the house casts a shadow on the ground")
+
+    def test_render_shows_the_roof_in_its_colour_from_glb_and_gltf_alike(self):
+        r = self.render("house.glb", self.p("glb.ppm"), "--json")
+        if r.returncode == 1 and "EGL" in r.stderr:
+            self.skipTest("EGL unavailable: " + r.stderr.strip())
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.splitlines()[-1])
+        self.assertTrue(j["shading"]["albedo_from_model"])
+        self.assertEqual(j["shading"]["triangles"], 34)
+        r = self.render("house.gltf", self.p("gltf.ppm"))
+        self.assertEqual(r.returncode, 0, r.stderr)
+        w, h, glb = read_ppm(self.p("glb.ppm"))
+        self.assertEqual((w, h), (1280, 720))
+        self.assertEqual(glb, read_ppm(self.p("gltf.ppm"))[2], "the .gltf and the .glb render the same")
+        # Roof tiles (0.55, 0.12, 0.08): red well above green; plaster (0.8, 0.7, 0.5) stays warm
+        # grey; --albedo only greys what has no material (the chimney), so the roof stays red.
+        px = [glb[k:k + 3] for k in range(0, len(glb), 3)]  # P6: RGB
+        roof = sum(1 for r_, g, b in px if r_ > 1.6 * g + 10 and g >= b)
+        plaster = sum(1 for r_, g, b in px if r_ > g > b + 5 and r_ < 1.3 * g)
+        self.assertGreater(roof, 5000, "roof-coloured pixels")
+        self.assertGreater(plaster, 5000, "plaster-coloured pixels")
+        r = self.render("house.glb", self.p("grey.ppm"), "--albedo", "0.2")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        grey = read_ppm(self.p("grey.ppm"))[2]
+        self.assertNotEqual(grey, glb, "the chimney took --albedo")
+        px = [grey[k:k + 3] for k in range(0, len(grey), 3)]
+        self.assertGreater(sum(1 for r_, g, b in px if r_ > 1.6 * g + 10 and g >= b), 0.9 * roof)
+
+    def test_hostile_models_are_refused_naming_the_file(self):
+        with open(os.path.join(self.gltf_dir, "house.gltf")) as f:
+            gltf = json.load(f)
+        gltf["buffers"][0]["uri"] = "../../../../etc/passwd"
+        bad = self.p("escape.gltf")
+        with open(bad, "w") as f:
+            json.dump(gltf, f)
+        with open(self.p("house.glb.scene.json")) as f:
+            scene = json.load(f)
+        for model, words in ((bad, "outside the model's folder"), (self.p("house.fbx"), "unknown format '.fbx'"),
+                             (self.p("missing.glb"), "missing.glb")):
+            scene["model"] = model
+            with open(self.p("bad.scene.json"), "w") as f:
+                json.dump(scene, f)
+            r = run("bake", "--scene", self.p("bad.scene.json"), "--dome", "geodesic:1", "--out", self.p("x.skb"), "--quiet")
+            self.assertEqual(r.returncode, 1, model + ": " + r.stderr)
+            self.assertIn(words, r.stderr, model)
+            self.assertIn(model, r.stderr, model)
+
+
 if __name__ == "__main__":
     SKYSHADE = sys.argv.pop(1)
     unittest.main()

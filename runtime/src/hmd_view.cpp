@@ -147,11 +147,7 @@ double HmdView::set_light(const SkyLighting& light, double white_lux) {
   if (!(white_lux >= 0) || !std::isfinite(white_lux)) throw InvalidArgument("hmd view: white_lux " + format_value(white_lux));
   const Shader shader(light, options_.shading);
   const ShadedMesh shaded = shade_mesh(model_enu_, shader, &caster_);
-  std::vector<Eigen::Vector3f> colour(shaded.irradiance_rgb.size(), Eigen::Vector3f::Zero());
-  if (white_lux > 0)
-    for (std::size_t k = 0; k < colour.size(); ++k)
-      colour[k] = shaded.irradiance_rgb[k] * static_cast<float>(options_.albedo / white_lux);
-  compositor_.set_model_colours(colour);
+  compositor_.set_model_colours(display_colours(shaded, model_enu_, options_.albedo, white_lux));
   shading_stats_ = shaded.stats;
   has_light_ = true;
   return ms_since(t0);

@@ -1,13 +1,18 @@
 #include "skyshade/runtime/mesh.hpp"
 
+#include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include <Eigen/Geometry>
 
 #include "skyshade/error.hpp"
+#include "skyshade/runtime/gltf_mesh.hpp"
 
 namespace skyshade::runtime {
 namespace {
@@ -37,10 +42,43 @@ double parse_double(std::string_view t, const std::string& at) {
 
 }  // namespace
 
+Eigen::Vector3f Mesh::albedo(std::size_t t, float fallback) const {
+  if (albedo_rgb.empty() || albedo_rgb[t].minCoeff() < 0) return Eigen::Vector3f::Constant(fallback);
+  return albedo_rgb[t];
+}
+
 void Mesh::append(const Mesh& other) {
   const auto base = static_cast<std::uint32_t>(vertices.size());
+  if (has_albedo() || other.has_albedo()) {
+    albedo_rgb.resize(triangles.size(), kAlbedoUnset);
+    if (other.has_albedo())
+      albedo_rgb.insert(albedo_rgb.end(), other.albedo_rgb.begin(), other.albedo_rgb.end());
+    else
+      albedo_rgb.resize(triangles.size() + other.triangles.size(), kAlbedoUnset);
+  }
   vertices.insert(vertices.end(), other.vertices.begin(), other.vertices.end());
   for (const auto& t : other.triangles) triangles.push_back({t[0] + base, t[1] + base, t[2] + base});
+}
+
+std::size_t drop_degenerate(Mesh& m) {
+  Eigen::Vector3d lo, hi;
+  m.bounds(lo, hi);
+  const double extent = m.empty() ? 0 : (hi - lo).norm();
+  const double min_area = 1e-12 * extent * extent;
+  std::size_t kept = 0;
+  for (std::size_t k = 0; k < m.triangles.size(); ++k) {
+    const auto& t = m.triangles[k];
+    const Eigen::Vector3d a = m.vertices[t[0]].cast<double>(), b = m.vertices[t[1]].cast<double>(),
+                          c = m.vertices[t[2]].cast<double>();
+    if (0.5 * (b - a).cross(c - a).norm() <= min_area) continue;
+    m.triangles[kept] = t;
+    if (m.has_albedo()) m.albedo_rgb[kept] = m.albedo_rgb[k];
+    ++kept;
+  }
+  const std::size_t dropped = m.triangles.size() - kept;
+  m.triangles.resize(kept);
+  if (m.has_albedo()) m.albedo_rgb.resize(kept);
+  return dropped;
 }
 
 void Mesh::bounds(Eigen::Vector3d& min, Eigen::Vector3d& max) const {
@@ -56,8 +94,8 @@ void Mesh::bounds(Eigen::Vector3d& min, Eigen::Vector3d& max) const {
 
 Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) {
   Mesh m;
-  ObjStats st;
-  std::vector<std::size_t> face_line;  // line of each triangle, for the degenerate count
+  MeshStats st;
+  st.format = "obj";
   std::size_t line_no = 0;
   std::vector<long> idx;
   while (!text.empty()) {
@@ -114,23 +152,7 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
       ++st.lines_ignored;
     }
   }
-  // Degenerate triangles: relative to the model's size so that millimetre and kilometre models
-  // are treated alike. They cannot cast a shadow and some BVH builders dislike them.
-  Eigen::Vector3d lo, hi;
-  m.bounds(lo, hi);
-  const double extent = m.empty() ? 0 : (hi - lo).norm();
-  const double min_area = 1e-12 * extent * extent;
-  std::vector<std::array<std::uint32_t, 3>> kept;
-  kept.reserve(m.triangles.size());
-  for (const auto& t : m.triangles) {
-    const Eigen::Vector3d a = m.vertices[t[0]].cast<double>(), b = m.vertices[t[1]].cast<double>(),
-                          c = m.vertices[t[2]].cast<double>();
-    if (0.5 * (b - a).cross(c - a).norm() <= min_area)
-      ++st.degenerate_dropped;
-    else
-      kept.push_back(t);
-  }
-  m.triangles = std::move(kept);
+  st.degenerate_dropped = drop_degenerate(m);
   st.triangles = m.triangles.size();
   if (stats) *stats = st;
   return m;
@@ -143,6 +165,14 @@ Mesh read_obj(const std::string& path, ObjStats* stats) {
   ss << f.rdbuf();
   if (f.bad()) throw IoError("cannot read OBJ file '" + path + "'");
   return parse_obj(ss.str(), path, stats);
+}
+
+Mesh read_model(const std::string& path, MeshStats* stats) {
+  std::string ext = std::filesystem::path(path).extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  if (ext == ".obj") return read_obj(path, stats);
+  if (ext == ".gltf" || ext == ".glb") return read_gltf(path, GltfOptions{}, stats);
+  throw InvalidArgument("model '" + path + "': unknown format '" + ext + "' (known: .obj, .gltf, .glb)");
 }
 
 void write_obj(const std::string& path, const Mesh& mesh) {

@@ -27,16 +27,17 @@ Eigen::Vector3d vec3(const json& j, const std::string& what) {
   return v;
 }
 
-Mesh load_mesh(const std::string& source, const std::string& base_dir, ObjStats& stats) {
+Mesh load_mesh(const std::string& source, const std::string& base_dir, MeshStats& stats) {
   if (source.rfind("procedural:", 0) == 0) {
     const std::string kind = source.substr(11);
     if (kind != "pagoda") throw InvalidArgument("unknown procedural model '" + kind + "' (known: pagoda)");
     Mesh m = procedural_pagoda();
+    stats.format = "procedural";
     stats.triangles = m.triangles.size();
     return m;
   }
   const std::filesystem::path p(source);
-  return read_obj(p.is_absolute() ? source : (std::filesystem::path(base_dir) / p).string(), &stats);
+  return read_model(p.is_absolute() ? source : (std::filesystem::path(base_dir) / p).string(), &stats);
 }
 
 }  // namespace
@@ -80,7 +81,8 @@ Scene parse_scene(const std::string& text, const std::string& base_dir, const st
     if (j.value("format_version", 0) != 1)
       throw ParseError(at + "unsupported format_version (this build reads 1)");
     Scene s;
-    if (!j.contains("model") || !j["model"].is_string()) throw ParseError(at + "\"model\" (a path or \"procedural:pagoda\") is required");
+    if (!j.contains("model") || !j["model"].is_string())
+      throw ParseError(at + "\"model\" (a .obj, .gltf or .glb path, or \"procedural:pagoda\") is required");
     s.model_source = j["model"].get<std::string>();
     s.model = load_mesh(s.model_source, base_dir, s.model_stats);
     if (j.contains("T_enu_model")) {
@@ -115,7 +117,7 @@ Scene parse_scene(const std::string& text, const std::string& base_dir, const st
       s.planes.push_back(p);
     }
     if (j.contains("proxy")) {
-      if (!j["proxy"].is_string()) throw ParseError(at + "\"proxy\" must be a path to an OBJ in ENU");
+      if (!j["proxy"].is_string()) throw ParseError(at + "\"proxy\" must be a path to a model (.obj, .gltf, .glb) in ENU");
       s.proxy_enu = load_mesh(j["proxy"].get<std::string>(), base_dir, s.proxy_stats);
     }
     s.validate();

@@ -285,4 +285,24 @@ ShadedMesh shade_mesh(const Mesh& mesh, const Shader& shader, const RayCaster* o
   return m;
 }
 
+std::vector<Eigen::Vector3f> display_colours(const ShadedMesh& shaded, const Mesh& mesh, double default_albedo, double white_lux) {
+  if (!(default_albedo >= 0 && default_albedo <= 1))
+    throw InvalidArgument("display_colours: default albedo " + format_value(default_albedo) + " not in [0, 1]");
+  if (!(white_lux >= 0) || !std::isfinite(white_lux)) throw InvalidArgument("display_colours: white_lux " + format_value(white_lux));
+  if (shaded.irradiance_rgb.size() != 3 * mesh.triangles.size() || (mesh.has_albedo() && mesh.albedo_rgb.size() != mesh.triangles.size()))
+    throw InvalidArgument("display_colours: " + std::to_string(shaded.irradiance_rgb.size()) + " shaded corners and " +
+                          std::to_string(mesh.albedo_rgb.size()) + " albedos for " + std::to_string(mesh.triangles.size()) + " triangles");
+  std::vector<Eigen::Vector3f> colour(shaded.irradiance_rgb.size(), Eigen::Vector3f::Zero());
+  if (white_lux == 0) return colour;
+  // albedo / white in double, then float: a mesh without albedos gives the very floats it gave
+  // before per-triangle albedo existed (the demo's frames stay byte-identical).
+  const float grey = static_cast<float>(default_albedo / white_lux);
+  for (std::size_t t = 0; t < mesh.triangles.size(); ++t) {
+    Eigen::Vector3f a = Eigen::Vector3f::Constant(grey);
+    if (mesh.has_albedo() && mesh.albedo_rgb[t].minCoeff() >= 0) a = (mesh.albedo_rgb[t].cast<double>() / white_lux).cast<float>();
+    for (std::size_t c = 0; c < 3; ++c) colour[3 * t + c] = shaded.irradiance_rgb[3 * t + c].cwiseProduct(a);
+  }
+  return colour;
+}
+
 }  // namespace skyshade::runtime

@@ -30,7 +30,7 @@ struct HmdViewOptions {
     return o;
   }();
   ShadingOptions shading;
-  double albedo = 0.6;                 // the model's (grey) albedo
+  double albedo = 0.6;                 // grey albedo of triangles without their own (Mesh::albedo_rgb)
   std::string family = "tag36h11";
   calib::DetectOptions detect;         // threads ignored: one frame at a time
   calib::HmdPoseOptions pose;

@@ -16,8 +16,8 @@ struct Scene {
   Eigen::Matrix4d T_enu_model = Eigen::Matrix4d::Identity();
   std::vector<ShadowPlane> planes;
   Mesh proxy_enu;                  // real geometry, already in ENU; may be empty
-  std::string model_source;        // "path.obj" or "procedural:pagoda", for the record
-  ObjStats model_stats, proxy_stats;
+  std::string model_source;        // "path.obj", "path.gltf", "path.glb" or "procedural:pagoda", for the record
+  MeshStats model_stats, proxy_stats;
 
   Mesh model_enu() const { return transformed(model, T_enu_model); }
   // Throws InvalidArgument: no planes, a bad plane, duplicate plane names, T not affine.

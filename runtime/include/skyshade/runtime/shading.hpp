@@ -123,4 +123,10 @@ struct ShadedMesh {
 };
 ShadedMesh shade_mesh(const Mesh& mesh_enu, const Shader& shader, const RayCaster* occluders);
 
+// The display value per corner: albedo x irradiance / white_lux, per channel, with each
+// triangle's own albedo (Mesh::albedo_rgb: a glTF material's base colour) and default_albedo
+// (grey, [0, 1]) where it has none. white_lux = 0 gives black. InvalidArgument on sizes that
+// disagree or values out of range.
+std::vector<Eigen::Vector3f> display_colours(const ShadedMesh& shaded, const Mesh& mesh, double default_albedo, double white_lux);
+
 }  // namespace skyshade::runtime
