@@ -39,3 +39,5 @@ skyshade_bench(bench_session skyshade::sim skyshade::runtime skyshade::luminance
 # Not a stage's benchmark: how much work this machine hides under a memory stream (the
 # recombination's bandwidth goal), docs/BENCHMARKS.md.
 skyshade_bench(probe_overlap)
+# @anchor bench-model-load
+skyshade_bench(bench_model_load skyshade::runtime)

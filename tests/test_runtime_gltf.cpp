@@ -395,6 +395,23 @@ TEST(GltfHostile, NodeGraphsThatAreNotTreesAreRefused) {
   }
 }
 
+// tinygltf converts extras recursively: 10^5 nested arrays overflowed its stack (SEGV).
+TEST(GltfHostile, DeeplyNestedJsonIsRefusedNotACrash) {
+  Scratch s;
+  json deep = json::array();
+  for (int k = 0; k < 100; ++k) deep = json::array({deep});
+  s.gltf["asset"]["extras"] = deep;  // 101 levels inside 2: fine
+  EXPECT_EQ(read_gltf(s.write()).triangles.size(), 34u);
+  std::string text = s.gltf.dump();
+  const std::string nested = std::string(100000, '[') + std::string(100000, ']');
+  text.insert(text.find('{') + 1, "\"extras\":" + nested + ",");
+  spit((s.dir / "deep.gltf").string(), text);
+  EXPECT_REFUSED(ParseError, (s.dir / "deep.gltf").string(), "nested deeper than 128 levels");
+  // Brackets inside strings do not count.
+  s.gltf["asset"]["extras"] = std::string(1000, '[');
+  EXPECT_EQ(read_gltf(s.write()).triangles.size(), 34u);
+}
+
 TEST(GltfHostile, TriangleBombsAreRefusedBeforeReading) {
   {
     Scratch s;  // one accessor claiming 10^8 triangles (its bytes are not there)

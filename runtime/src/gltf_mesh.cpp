@@ -176,6 +176,30 @@ void check_glb(const std::vector<std::uint8_t>& b, const std::string& path) {
   }
 }
 
+// ---- JSON nesting: tinygltf converts `extras` and `extensions` into its Value recursively, so
+// 10^5 nested brackets overflow the stack (SEGV); real files nest a handful deep.
+
+constexpr int kMaxJsonDepth = 128;
+
+void check_json_depth(const std::uint8_t* p, std::size_t n, const std::string& path) {
+  int depth = 0;
+  bool in_string = false;
+  for (std::size_t k = 0; k < n; ++k) {
+    const std::uint8_t c = p[k];
+    if (in_string) {
+      if (c == '\\') ++k;  // the escaped character, whatever it is
+      else if (c == '"') in_string = false;
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxJsonDepth)
+        throw ParseError(path + ": JSON nested deeper than " + std::to_string(kMaxJsonDepth) + " levels (at byte " + std::to_string(k) + ")");
+    } else if (c == ']' || c == '}') {
+      --depth;
+    }
+  }
+}
+
 // ---- accessors: every range checked against the buffer tinygltf filled.
 
 int component_bytes(int type) {
@@ -466,8 +490,12 @@ void load(const std::string& path, const GltfOptions& o, LoadContext& ctx, tinyg
   bool ok = false;
   if (binary) {
     check_glb(bytes, path);
+    std::uint32_t json_bytes = 0;
+    std::memcpy(&json_bytes, bytes.data() + 12, 4);  // chunk 0, inside the file (check_glb)
+    check_json_depth(bytes.data() + 20, json_bytes, path);
     ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), static_cast<unsigned>(bytes.size()), ctx.root.string());
   } else {
+    check_json_depth(bytes.data(), bytes.size(), path);
     ok = loader.LoadASCIIFromString(&model, &err, &warn, reinterpret_cast<const char*>(bytes.data()),
                                     static_cast<unsigned>(bytes.size()), ctx.root.string());
   }
