@@ -549,6 +549,40 @@ TEST(GltfHostile, BrokenGlbContainersAreRefused) {
   EXPECT_REFUSED(ParseError, put("{\"asset\": "), "not a readable glTF");
 }
 
+// Random byte damage to the .glb and the .gltf: read or refused with a skyshade::Error, never
+// a crash, hang or another exception (run under ASan in CI). Deterministic (fixed seed).
+TEST(GltfHostile, RandomCorruptionNeverCrashes) {
+  Scratch s;
+  for (const std::string name : {"house.glb", "house.gltf"}) {
+    const std::string good = slurp(kDir + "/" + name);
+    std::uint64_t state = 0x9E3779B97F4A7C15ull;
+    const auto next = [&] {
+      state ^= state << 13, state ^= state >> 7, state ^= state << 17;  // xorshift64
+      return state;
+    };
+    std::size_t read = 0, refused = 0;
+    for (int trial = 0; trial < 300; ++trial) {
+      std::string bad = good;
+      const int flips = 1 + static_cast<int>(next() % 4);
+      for (int f = 0; f < flips; ++f) bad[next() % bad.size()] = static_cast<char>(next() & 0xFF);
+      if (next() % 8 == 0) bad.resize(next() % bad.size());  // truncated too, sometimes
+      const std::string path = (s.dir / name).string();
+      spit(path, bad);
+      spit((s.dir / "house.bin").string(), s.bin);
+      try {
+        read_gltf(path);
+        ++read;
+      } catch (const Error&) {
+        ++refused;
+      } catch (const std::exception& e) {
+        ADD_FAILURE() << name << " trial " << trial << ": not a skyshade::Error: " << e.what();
+      }
+    }
+    EXPECT_GT(refused, 30u) << name;
+    SCOPED_TRACE(name + ": " + std::to_string(read) + " read, " + std::to_string(refused) + " refused");
+  }
+}
+
 // ---- the render: the roof's and the walls' pixels show their own colours.
 
 calib::CameraModel camera() {
