@@ -216,6 +216,20 @@ TEST(GltfBuilding, TheSceneFilePutsItInEnuWithTEnuModelOnTop) {
   EXPECT_TRUE(b.max().isApprox(Eigen::Vector3d(3.5, 14.5, 5.5), 1e-6)) << b.max().transpose();
 }
 
+TEST(GltfBuilding, WithoutADefaultSceneSceneZeroIsRead) {
+  Scratch s;
+  s.gltf.erase("scene");  // scene 0 is the decoy: the walls alone, 1 km along glTF x
+  MeshStats st;
+  const Mesh m = read_gltf(s.write(), {}, &st);
+  EXPECT_EQ(st.scene, 0);
+  EXPECT_EQ(m.triangles.size(), 12u);
+  const Eigen::AlignedBox3d b = bounding_box(m);
+  EXPECT_TRUE(b.min().isApprox(Eigen::Vector3d(996, -3, 0), 1e-6)) << b.min().transpose();
+  EXPECT_TRUE(b.max().isApprox(Eigen::Vector3d(1004, 3, 3), 1e-6)) << b.max().transpose();
+  s.gltf.erase("scenes");
+  EXPECT_REFUSED(ParseError, s.write(), "no scene");
+}
+
 TEST(GltfBuilding, ReadModelPicksTheReaderByExtension) {
   EXPECT_EQ(read_model(kDir + "/house.glb").triangles.size(), 34u);
   Scratch s;
@@ -319,6 +333,12 @@ TEST(GltfHostile, AccessorsAndViewsBeyondTheirBuffersAreRefused) {
     Scratch s;
     s.gltf["meshes"][0]["primitives"][0]["indices"] = 77;
     EXPECT_REFUSED(ParseError, s.write(), "indices accessor out of bounds");  // tinygltf checks this one
+  }
+  {
+    Scratch s;  // sparse accessors (not applied by tinygltf): refused, not misread
+    s.gltf["accessors"][0]["sparse"] = json{{"count", 1}, {"indices", json{{"bufferView", 1}, {"componentType", 5123}}},
+                                            {"values", json{{"bufferView", 0}}}};
+    EXPECT_REFUSED(ParseError, s.write(), "sparse accessors are not supported");
   }
   {
     Scratch s;  // POSITION quantized (KHR_mesh_quantization's kind): refused, not misread
