@@ -12,6 +12,8 @@ set(CALIB_SOURCES
   src/calibrate.cpp
   src/lm_solve.cpp
   src/uncertainty.cpp
+  src/optimization_inputs.cpp src/npz_writer.cpp
+  src/cross_validate.cpp
   src/calib_report.cpp
   # @anchor calib-sources-register
   src/site_file.cpp
@@ -26,6 +28,8 @@ list(APPEND CALIB_PRIVATE_DEPS apriltag::apriltag opencv_core opencv_imgproc ope
   opencv_aruco nlohmann_json::nlohmann_json Threads::Threads)
 # @anchor calib-deps-solve
 list(APPEND CALIB_PRIVATE_DEPS cholmod nlohmann_json::nlohmann_json)  # Jacobian from mrcal_optimizer_callback; report JSON
+find_package(ZLIB REQUIRED)
+list(APPEND CALIB_PRIVATE_DEPS ZLIB::ZLIB)  # the deflated .npz of a model's optimization_inputs
 # @anchor calib-deps-register
 find_package(Ceres 2.1 REQUIRED)
 list(APPEND CALIB_PRIVATE_DEPS Ceres::ceres nlohmann_json::nlohmann_json)

@@ -16,6 +16,7 @@
 #include "skyshade/calib/calib_report.hpp"
 #include "skyshade/calib/calibrate.hpp"
 #include "skyshade/calib/corners_vnl.hpp"
+#include "skyshade/calib/cross_validate.hpp"
 #include "skyshade/calib/detect.hpp"
 #include "skyshade/error.hpp"
 
@@ -50,6 +51,13 @@ Argv fold_imagersize(const Argv& in) {
   return out;
 }
 
+// MODEL.cameramodel -> MODEL.halfN.cameramodel (the cross-validation's models, beside the model).
+std::string half_model_path(const std::string& out, int half) {
+  const std::string ext = ".cameramodel";
+  const bool has_ext = out.size() > ext.size() && out.compare(out.size() - ext.size(), ext.size(), ext) == 0;
+  return (has_ext ? out.substr(0, out.size() - ext.size()) : out) + ".half" + std::to_string(half) + ext;
+}
+
 int parse_positive_int(const std::string& text, const std::string& what) {
   const double v = parse_number(text, what);
   if (v != std::floor(v) || v < 1 || v > 1e6) throw UsageError(what + " must be a positive integer, got '" + text + "'");
@@ -65,7 +73,7 @@ int run_calibrate(const Argv& raw) {
                    "object-width-n", "object-height-n", "focal", "fov", "out", "report",
                    "max-rms", "uncertainty-range", "observed-pixel-uncertainty", "threads", "solver"},
                   {"json", "corners-cache-has-weights", "no-outlier-rejection", "no-warp",
-                   "no-uncertainty", "accept-bad", "quiet", "verbose-solver"});
+                   "no-uncertainty", "accept-bad", "quiet", "verbose-solver", "cross-validate"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const bool json = args.flag("json");
   const bool quiet = args.flag("quiet");
@@ -140,9 +148,21 @@ int run_calibrate(const Argv& raw) {
       throw UsageError("--solver must be skyshade or mrcal, got '" + solver + "'");
   }
 
-  const auto result = calib::calibrate(views, o, [&](const std::string& stage, double f) {
+  const auto progress = [&](const std::string& stage, double f) {
     if (!quiet) std::fprintf(stderr, "[%3.0f%%] %s\n", 100 * f, stage.c_str());
-  });
+  };
+  auto result = calib::calibrate(views, o, progress);
+  if (args.flag("cross-validate")) {
+    // Each half solved alone, its model (with optimization_inputs) beside the model for
+    // mrcal-show-projection-diff.
+    auto run = calib::cross_validate(views, o, {}, progress);
+    for (int h = 0; h < 2; ++h) {
+      const std::string path = half_model_path(out, h + 1);
+      run.halves[static_cast<std::size_t>(h)].model->save(path);
+      run.summary.halves[static_cast<std::size_t>(h)].model_path = path;
+    }
+    result.cross_validation = std::move(run.summary);
+  }
   calib::ReportOptions ro;
   ro.title = "Calibration of " + (have_corners ? *args.value("corners") : *args.value("images"));
   ro.model_path = out;
@@ -167,6 +187,8 @@ int run_calibrate(const Argv& raw) {
     j["model_written"] = write_model;
     j["model"] = out;
     j.erase("views");
+    if (j["uncertainty"].is_object()) j["uncertainty"].erase("grid");  // report.json has the grids
+    if (j.contains("cross_validation")) j["cross_validation"].erase("grid");
     std::printf("%s\n", json_text(j).c_str());
   }
   return write_model ? (result.ok ? 0 : 1) : 1;

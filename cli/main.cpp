@@ -133,7 +133,11 @@ const std::vector<Command>& commands() {
        "Options: --max-rms PX (quality gate, default 2), --no-outlier-rejection, --no-warp, --no-uncertainty,\n"
        "--uncertainty-range M (0 = infinity), --observed-pixel-uncertainty PX, --accept-bad (write a model\n"
        "that failed the gate), --quiet, --verbose-solver, --solver skyshade|mrcal (who solves the final stage:\n"
-       "skyshade's own LM over mrcal's cost, the default, or mrcal_optimize). Exit 1 when the model fails the gate.",
+       "skyshade's own LM over mrcal's cost, the default, or mrcal_optimize), --cross-validate (solve two\n"
+       "alternating halves of the views alone, write MODEL.half1/.half2.cameramodel, report their projection\n"
+       "difference as mrcal's projection_diff computes it). The model carries mrcal's optimization_inputs:\n"
+       "mrcal-show-projection-uncertainty, -show-residuals*, -show-projection-diff work on it.\n"
+       "Exit 1 when the model fails the gate.",
        run_calibrate},
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",

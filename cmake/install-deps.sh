@@ -6,7 +6,7 @@ set -euo pipefail
 packages=(
   build-essential cmake ninja-build pkg-config git ccache
   libeigen3-dev nlohmann-json3-dev
-  libmrcal-dev mrcal python3-mrcal python3-numpy
+  libmrcal-dev mrcal python3-mrcal python3-numpy zlib1g-dev
   libopencv-dev
   libaravis-dev aravis-tools libusb-1.0-0-dev
   libv4l-dev

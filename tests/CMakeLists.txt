@@ -65,6 +65,11 @@ skyshade_test(test_detect skyshade::sim skyshade::calib)
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)
 # skyshade calibrate through the CLI on mrcal-made synthetic corners; mrcal's Python reads the model.
+# mrcal's Python and command-line tools on skyshade's models (optimization_inputs, uncertainty,
+# cross-validation); the plots need gnuplot.
+add_test(NAME mrcal_tools_crosscheck
+  COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/mrcal_tools_crosscheck.py $<TARGET_FILE:skyshade>
+          ${CMAKE_CURRENT_BINARY_DIR}/mrcal_tools_crosscheck)
 add_test(NAME calibrate_crosscheck
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/calibrate_crosscheck.py $<TARGET_FILE:skyshade>
           ${CMAKE_CURRENT_BINARY_DIR}/calibrate_crosscheck)
@@ -124,5 +129,6 @@ add_test(NAME session_demo
 # The longest entries start first (CTest runs higher COST first; a fresh clone has no timing data
 # of its own), so that they overlap the many short GoogleTest cases instead of finishing alone.
 set_tests_properties(session_demo board_calibrate_cli session_cli capture_cli calibrate_crosscheck runtime_cli
+                     mrcal_tools_crosscheck
                      cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Model cli_contract.Demo
                      PROPERTIES COST 1000)

@@ -38,6 +38,7 @@ OWNED = [
     (re.compile(r"^suitesparse/"), {"calib"}),
     (re.compile(r"^GeographicLib/"), {"calib"}),
     (re.compile(r"^opencv2/aruco"), {"calib"}),
+    (re.compile(r"^zlib\.h$"), {"calib"}),
 ]
 
 INCLUDE = re.compile(r'^\s*#\s*include\s*([<"])([^>"]+)[>"]', re.M)

@@ -10,6 +10,7 @@
 #include "skyshade/calib/calib_report.hpp"
 #include "skyshade/calib/calibrate.hpp"
 #include "skyshade/calib/corners_vnl.hpp"
+#include "skyshade/calib/cross_validate.hpp"
 #include "skyshade/error.hpp"
 #include "test_calibrate_synthetic.hpp"
 
@@ -72,6 +73,69 @@ TEST(Calibrate, RecoversALeanModelWithinATenthOfAPixel) {
   EXPECT_LT(r.uncertainty.centre_px, 0.1);
   // The predicted uncertainty is of the size of the actual error.
   EXPECT_GT(r.uncertainty.worst_px, 0.5 * d.median_px);
+}
+
+// The model carries mrcal's optimization_inputs (what they hold: tests/mrcal_tools_crosscheck.py).
+TEST(Calibrate, TheModelCarriesMrcalsOptimizationInputs) {
+  const CameraModel truth = lean_truth();
+  auto so = lean_scene();
+  so.nviews = 20;
+  const auto scene = synthetic::make_scene(truth, so);
+  auto o = options_for(truth, so, "LENSMODEL_OPENCV4");
+  o.compute_uncertainty = false;
+  const auto r = calibrate(scene.views, o);
+  ASSERT_TRUE(r.model);
+  EXPECT_TRUE(r.model->has_optimization_inputs());
+}
+
+// Two halves of a good capture differ by about what their uncertainties predict (mrcal's
+// cross-validation: more means a model that cannot fit, or errors that are not noise).
+TEST(CrossValidate, HalvesOfAGoodCaptureDifferByWhatTheirUncertaintiesPredict) {
+  const CameraModel truth = lean_truth();
+  const auto so = lean_scene();
+  const auto scene = synthetic::make_scene(truth, so);
+  CrossValidationOptions cvo;
+  cvo.grid_nx = 20;
+  const auto run = cross_validate(scene.views, options_for(truth, so, "LENSMODEL_OPENCV4"), cvo);
+  const CrossValidation& cv = run.summary;
+  ASSERT_TRUE(cv.ok) << cv.failure;
+  EXPECT_TRUE(cv.weighted_by_uncertainty);
+  EXPECT_EQ(cv.halves[0].nviews_used, 50);
+  EXPECT_EQ(cv.halves[1].nviews_used, 50);
+  EXPECT_EQ(cv.nx, 20);
+  EXPECT_EQ(cv.ny, 15);  // mrcal's rounding of 20 * 600 / 800
+  EXPECT_DOUBLE_EQ(cv.u_px.back(), 799.0);
+  EXPECT_GT(cv.nobserved, 100);
+  EXPECT_GT(cv.median_px, 0.0);
+  EXPECT_LT(cv.median_px, 2 * cv.expected_median_px) << "expected " << cv.expected_median_px;
+  EXPECT_GT(cv.median_px, 0.25 * cv.expected_median_px) << "expected " << cv.expected_median_px;
+  EXPECT_LE(cv.median_px, cv.p95_px);
+  EXPECT_LE(cv.p95_px, cv.max_px);
+  for (const auto& h : run.halves) EXPECT_TRUE(h.model->has_optimization_inputs());
+  // The report shows it (text, JSON, plot).
+  CalibrationResult r = run.halves[0];
+  r.cross_validation = cv;
+  const std::string json = calibration_json(r);
+  EXPECT_NE(json.find("\"cross_validation\""), std::string::npos);
+  const Verdict v = calibration_verdict(r);
+  EXPECT_TRUE(std::any_of(v.findings.begin(), v.findings.end(),
+                          [](const std::string& f) { return f.find("cross-validation") != std::string::npos; }));
+}
+
+TEST(CrossValidate, AHalfWithTooFewViewsIsRefusedByName) {
+  const CameraModel truth = lean_truth();
+  auto so = lean_scene();
+  so.nviews = 8;
+  const auto scene = synthetic::make_scene(truth, so);
+  try {
+    cross_validate(scene.views, options_for(truth, so, "LENSMODEL_OPENCV4"));
+    ADD_FAILURE() << "4 views a half were accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("cross-validation half 1 of 2 (4 views)"), std::string::npos) << e.what();
+  }
+  CrossValidationOptions bad;
+  bad.grid_nx = 1;
+  EXPECT_THROW(cross_validate(scene.views, options_for(truth, so, "LENSMODEL_OPENCV4"), bad), InvalidArgument);
 }
 
 CameraModel fisheye_truth() {

@@ -187,6 +187,34 @@ TEST(CameraModel, SaveLoadRoundTrip) {
   }
 }
 
+// A model with mrcal's optimization_inputs: save() writes them as mrcal's Python does
+// ('icam_intrinsics', then a b'...' literal), and our own reader (mrcal's C parser) still takes the
+// file. (mrcal's Python decoding them: tests/mrcal_tools_crosscheck.py.)
+TEST(CameraModel, OptimizationInputsAreWrittenAndTheFileStillLoads) {
+  CameraModel model = every_lens_model().front();
+  EXPECT_FALSE(model.has_optimization_inputs());
+  // Base 85 has '#', braces and parentheses: the pre-scan and mrcal's parser must see a string.
+  const std::string text = "P)h>@6aWAK2mk;8Apmb1{}()#$%&*+-;<=>?@^_`|~";
+  model.set_optimization_inputs(text, 0);
+  EXPECT_TRUE(model.has_optimization_inputs());
+  const std::string path = testing::TempDir() + "/with-inputs.cameramodel";
+  model.save(path);
+  std::ifstream in(path);
+  std::ostringstream read;
+  read << in.rdbuf();
+  const std::string file = read.str();
+  EXPECT_NE(file.find("'icam_intrinsics': 0,"), std::string::npos) << file;
+  EXPECT_NE(file.find("'optimization_inputs': b'" + text + "',"), std::string::npos) << file;
+  const CameraModel loaded = CameraModel::load(path);
+  EXPECT_EQ(loaded.intrinsics(), model.intrinsics());
+  EXPECT_FALSE(loaded.has_optimization_inputs());  // the C reader skips them
+  // Anything that could end the literal early, or a negative index, is refused.
+  EXPECT_THROW(model.set_optimization_inputs("abc'def"), InvalidArgument);
+  EXPECT_THROW(model.set_optimization_inputs("abc\\def"), InvalidArgument);
+  EXPECT_THROW(model.set_optimization_inputs("abc\ndef"), InvalidArgument);
+  EXPECT_THROW(model.set_optimization_inputs("abc", -1), InvalidArgument);
+}
+
 class BadModelFile : public testing::Test {
  protected:
   std::string write(const std::string& name, const std::string& content) {

@@ -179,12 +179,64 @@ std::string uncertainty_svg(const CalibrationResult& r) {
   return c.done();
 }
 
+// The two halves' projection difference over the grid; grey where either half did not see the
+// board (the fit still used it, weighted by the uncertainty, as mrcal does).
+std::string cross_validation_svg(const CalibrationResult& r) {
+  const auto& cv = *r.cross_validation;
+  const double W = r.options.imager_width_px, H = r.options.imager_height_px;
+  const double top = std::max(1e-9, std::max(2 * cv.p95_px, 0.4));
+  Canvas c(W, H, "Cross-validation: |projection difference| of the two halves (0 .. " + fmt(top) +
+                     " px); faded: not seen by both halves");
+  const double sx = (W - 1) / std::max(1, cv.nx - 1), sy = (H - 1) / std::max(1, cv.ny - 1);
+  for (int j = 0; j < cv.ny; ++j)
+    for (int i = 0; i < cv.nx; ++i) {
+      const std::size_t k = static_cast<std::size_t>(j) * cv.nx + i;
+      const double d = cv.diff_px[k];
+      c.s << "<rect x='" << c.X(cv.u_px[i] - sx / 2) << "' y='" << c.Y(cv.v_px[j] - sy / 2) << "' width='"
+          << sx * c.scale << "' height='" << sy * c.scale << "' fill='"
+          << (std::isfinite(d) ? ramp(d / top) : "#ffffff") << "' fill-opacity='" << (cv.observed[k] ? 1.0 : 0.25)
+          << "'><title>" << fmt(d) << " px" << (cv.observed[k] ? "" : " (not seen by both halves)")
+          << "</title></rect>\n";
+    }
+  return c.done();
+}
+
+nlohmann::json cross_validation_json(const CrossValidation& cv) {
+  using nlohmann::json;
+  auto num = [](double x) { return std::isfinite(x) ? json(x) : json(nullptr); };
+  json halves = json::array();
+  for (const auto& h : cv.halves)
+    halves.push_back({{"nviews_used", h.nviews_used}, {"rms_px", num(h.rms_px)}, {"noutliers", h.noutliers},
+                      {"ok", h.ok}, {"problems", h.problems}, {"model", h.model_path}});
+  json diff = json::array(), expected = json::array(), observed = json::array();
+  for (int j = 0; j < cv.ny; ++j) {
+    json drow = json::array(), erow = json::array(), orow = json::array();
+    for (int i = 0; i < cv.nx; ++i) {
+      const std::size_t k = static_cast<std::size_t>(j) * cv.nx + i;
+      if (k >= cv.diff_px.size()) break;
+      drow.push_back(num(cv.diff_px[k]));
+      erow.push_back(num(cv.expected_px[k]));
+      orow.push_back(cv.observed[k] != 0);
+    }
+    diff.push_back(drow);
+    expected.push_back(erow);
+    observed.push_back(orow);
+  }
+  return {{"ok", cv.ok}, {"failure", cv.failure}, {"halves", halves}, {"median_px", num(cv.median_px)},
+          {"p95_px", num(cv.p95_px)}, {"max_px", num(cv.max_px)}, {"expected_median_px", num(cv.expected_median_px)},
+          {"median_all_px", num(cv.median_all_px)}, {"nobserved", cv.nobserved},
+          {"weighted_by_uncertainty", cv.weighted_by_uncertainty}, {"r_ba", cv.r_ba}, {"wall_s", cv.wall_s},
+          {"grid", {{"u_px", cv.u_px}, {"v_px", cv.v_px}, {"diff_px", diff}, {"expected_px", expected},
+                    {"observed", observed}}}};
+}
+
 }  // namespace
 
 void ReportOptions::validate() const {
   if (!(edge_fraction > 0 && edge_fraction < 0.5))
     throw InvalidArgument("report: edge_fraction must be in (0, 0.5), got " + format_value(edge_fraction));
   if (!(good_uncertainty_px > 0)) throw InvalidArgument("report: good_uncertainty_px must be > 0");
+  if (!(good_cross_validation_px > 0)) throw InvalidArgument("report: good_cross_validation_px must be > 0");
 }
 
 Verdict calibration_verdict(const CalibrationResult& r, const ReportOptions& o) {
@@ -248,6 +300,25 @@ Verdict calibration_verdict(const CalibrationResult& r, const ReportOptions& o) 
   } else if (r.options.compute_uncertainty) {
     v.findings.push_back("projection uncertainty not computed: " + u.failure);
   }
+  if (r.cross_validation) {
+    const auto& cv = *r.cross_validation;
+    if (cv.ok) {
+      v.findings.push_back("cross-validation: the two halves' models (" + std::to_string(cv.halves[0].nviews_used) +
+                           " and " + std::to_string(cv.halves[1].nviews_used) + " views) differ by " +
+                           fmt(cv.median_px, 2) + " px (median), " + fmt(cv.p95_px, 2) + " px (p95), " +
+                           fmt(cv.max_px, 2) + " px (max) where both saw the board" +
+                           (std::isfinite(cv.expected_median_px)
+                                ? "; their uncertainties predict about " + fmt(cv.expected_median_px, 2) + " px"
+                                : std::string()));
+      if (cv.median_px > o.good_cross_validation_px)
+        v.next_steps.push_back(
+            "the halves differ by more than " + fmt(o.good_cross_validation_px, 2) +
+            " px: more views (each half has only part of the data), a richer lens model, or a check of the board "
+            "and corners (see cross_validation.svg; mrcal-show-projection-diff on the two half models)");
+    } else {
+      v.findings.push_back("cross-validation not computed: " + cv.failure);
+    }
+  }
   if (v.good && v.next_steps.empty())
     v.headline = "good: RMS " + fmt(r.rms_px) + " px over " + std::to_string(r.nviews_used) + " views";
   else if (v.good)
@@ -298,6 +369,16 @@ std::string calibration_json(const CalibrationResult& r, const ReportOptions& o)
                       {"observed_pixel_uncertainty_px", num(u.observed_pixel_uncertainty_px)},
                       {"centre_px", num(u.centre_px)}, {"corners_px", num(u.corners_px)},
                       {"worst_px", num(u.worst_px)}, {"wall_s", u.wall_s}};
+  if (u.ok) {
+    json grid = json::array();
+    for (int jj = 0; jj < u.ny; ++jj) {
+      json row = json::array();
+      for (int i = 0; i < u.nx; ++i) row.push_back(num(u.sigma_px[static_cast<std::size_t>(jj * u.nx + i)]));
+      grid.push_back(row);
+    }
+    j["uncertainty"]["grid"] = {{"u_px", u.u_px}, {"v_px", u.v_px}, {"sigma_px", grid}};
+  }
+  if (r.cross_validation) j["cross_validation"] = cross_validation_json(*r.cross_validation);
   // Image names are bytes: invalid UTF-8 becomes U+FFFD rather than a type_error.
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
@@ -314,6 +395,8 @@ void write_calibration_report(const CalibrationResult& r, const std::string& dir
   write_text(dir + "/coverage.svg", coverage_svg(r));
   write_text(dir + "/view_rms.svg", view_rms_svg(r));
   if (r.uncertainty.ok) write_text(dir + "/uncertainty.svg", uncertainty_svg(r));
+  const bool cv_plot = r.cross_validation && r.cross_validation->ok;
+  if (cv_plot) write_text(dir + "/cross_validation.svg", cross_validation_svg(r));
 
   std::ostringstream md;
   md << "# " << o.title << "\n\n";
@@ -353,6 +436,28 @@ void write_calibration_report(const CalibrationResult& r, const std::string& dir
   md << "\n## Plots\n\n![residual vectors](residuals.svg)\n\n![residual magnitudes](residual_magnitudes.svg)\n\n"
         "![coverage](coverage.svg)\n\n![per-view RMS](view_rms.svg)\n\n";
   if (r.uncertainty.ok) md << "![projection uncertainty](uncertainty.svg)\n\n";
+  if (r.cross_validation) {
+    const auto& cv = *r.cross_validation;
+    md << "## Cross-validation\n\nThe views in two alternating halves, each solved alone; the projection difference "
+          "between the two models as mrcal's projection_diff computes it (at infinity, a rotation between the camera "
+          "frames fitted "
+       << (cv.weighted_by_uncertainty ? "over the imager weighted by the models' uncertainties"
+                                      : "within min(W, H)/6 of the centre")
+       << ").\n\n| | half 1 | half 2 |\n| --- | --- | --- |\n";
+    md << "| views used | " << cv.halves[0].nviews_used << " | " << cv.halves[1].nviews_used << " |\n";
+    md << "| RMS px | " << fmt(cv.halves[0].rms_px, 4) << " | " << fmt(cv.halves[1].rms_px, 4) << " |\n";
+    md << "| outliers | " << cv.halves[0].noutliers << " | " << cv.halves[1].noutliers << " |\n";
+    md << "| model | `" << cv.halves[0].model_path << "` | `" << cv.halves[1].model_path << "` |\n\n";
+    if (cv.ok) {
+      md << "| difference where both halves saw the board (" << cv.nobserved << " grid points) | |\n| --- | --- |\n"
+         << "| median | " << fmt(cv.median_px) << " px |\n| p95 | " << fmt(cv.p95_px) << " px |\n| max | "
+         << fmt(cv.max_px) << " px |\n| predicted by the uncertainties (median) | " << fmt(cv.expected_median_px)
+         << " px |\n| median over the whole grid | " << fmt(cv.median_all_px) << " px |\n\n"
+         << "![cross-validation](cross_validation.svg)\n\n";
+    } else {
+      md << "Not computed: " << cv.failure << "\n\n";
+    }
+  }
   if (!r.notes.empty()) {
     md << "## Notes\n\n";
     for (const auto& n : r.notes) md << "- " << n << "\n";

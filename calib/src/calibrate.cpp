@@ -388,6 +388,10 @@ void CalibrateOptions::validate() const {
     throw InvalidArgument("calibrate: uncertainty_range_m must be >= 0 (0 = infinity)");
   if (!std::isfinite(observed_pixel_uncertainty_px) || observed_pixel_uncertainty_px < 0)
     throw InvalidArgument("calibrate: observed_pixel_uncertainty_px must be >= 0");
+  for (const auto& q : uncertainty_query_px)
+    if (!std::isfinite(q[0]) || !std::isfinite(q[1]))
+      throw InvalidArgument("calibrate: an uncertainty query pixel is not finite: (" + format_value(q[0]) + ", " +
+                            format_value(q[1]) + ")");
 }
 
 namespace {
@@ -863,6 +867,11 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
 
   result.model = CameraModel::from_parameters(detail::lensmodel_name(p.lensmodel), p.intrinsics,
                                               options.imager_width_px, options.imager_height_px);
+  // The solve as mrcal's tools need it (uncertainty, residuals, diffs, re-solves), at the state and
+  // with the outliers the final solve left.
+  std::vector<std::string> imagepaths;
+  for (int v : frame_view) imagepaths.push_back(input[static_cast<std::size_t>(v)].image);
+  result.model->set_optimization_inputs(detail::encode_optimization_inputs(p, imagepaths, options.outlier_rejection));
   result.ok = result.problems.empty();
 
   if (options.compute_uncertainty && finite) {
@@ -871,7 +880,8 @@ CalibrationResult calibrate(const std::vector<ViewCorners>& input, const Calibra
                              ? options.observed_pixel_uncertainty_px
                              : result.rms_px;  // per coordinate
     result.uncertainty = detail::projection_uncertainty(p, *result.model, options.uncertainty_grid_nx,
-                                                        options.uncertainty_range_m, sigma);
+                                                        options.uncertainty_range_m, sigma,
+                                                        options.uncertainty_query_px);
   } else {
     result.uncertainty.failure = finite ? "not requested" : "solve not finite";
   }

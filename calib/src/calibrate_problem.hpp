@@ -70,6 +70,14 @@ class CholmodJt {
   cholmod_common* common_ = nullptr;
 };
 
+// The optimization_inputs mrcal's Python keeps in a .cameramodel (mrcal.optimize()'s arguments,
+// as mrcal-calibrate-cameras stores them) for the problem at its current state: the base-85 text
+// of the .npz archive, to go into the file as b'...'. imagepaths: one per observation (frame).
+// outlier_rejection: what a re-solve from these inputs should do (the own solver rejects outliers
+// itself and runs mrcal's callback with it off; the cost is the same either way).
+std::string encode_optimization_inputs(const MrcalProblem& p, const std::vector<std::string>& imagepaths,
+                                       bool outlier_rejection);
+
 mrcal_lensmodel_t parse_lensmodel(const std::string& name);  // throws InvalidArgument
 std::string lensmodel_name(const mrcal_lensmodel_t& lensmodel);
 

@@ -158,6 +158,10 @@ struct CameraModel::Impl {
   std::array<double, 6> rt_cam_ref{};
   int width_px = 0;
   int height_px = 0;
+  // mrcal's optimization_inputs (base-85 text of the .npz) and this camera's index in them; empty
+  // when the model has none (loaded files: mrcal's C reader skips them).
+  std::string optimization_inputs_b85;
+  int icam_intrinsics = 0;
   // Splined models: the stereographic-u rectangle the knots fully define.
   double u_min[2] = {0, 0};
   double u_max[2] = {0, 0};
@@ -413,7 +417,15 @@ void CameraModel::save(const std::string& path) const {
     text += buffer;
   }
   text += " ],\n    'imagersize': [ " + std::to_string(impl_->width_px) + ", " +
-          std::to_string(impl_->height_px) + " ],\n}\n";
+          std::to_string(impl_->height_px) + " ],\n";
+  // As mrcal's Python writes them (cameramodel.py, _write): the camera's index, then the archive
+  // as a bytes literal. Base 85 has no quote or backslash: it goes in as it is.
+  if (!impl_->optimization_inputs_b85.empty())
+    text += "    'icam_intrinsics': " + std::to_string(impl_->icam_intrinsics) +
+            ",\n    # mrcal's optimization_inputs: every observation of the solve, its state and settings\n"
+            "    # (np.savez_compressed, base-85), for mrcal's uncertainty, residual and diff tools\n"
+            "    'optimization_inputs': b'" + impl_->optimization_inputs_b85 + "',\n";
+  text += "}\n";
   // The rename below would replace whatever `path` is: a device (/dev/full), a FIFO or a socket
   // would silently become a regular file. Only a regular file (or nothing) may be replaced.
   refuse_to_replace_non_regular(path, "camera model");
@@ -431,6 +443,20 @@ void CameraModel::save(const std::string& path) const {
     throw IoError("cannot rename '" + temporary + "' to '" + path + "': " + why);
   }
 }
+
+void CameraModel::set_optimization_inputs(std::string base85_npz, int icam_intrinsics) {
+  static constexpr std::string_view kAlphabet =
+      "0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz!#$%&()*+-;<=>?@^_`{|}~";
+  const std::size_t bad = base85_npz.find_first_not_of(kAlphabet);
+  if (bad != std::string::npos)
+    throw InvalidArgument("optimization_inputs: character " + std::to_string(bad) + " is not base 85");
+  if (icam_intrinsics < 0)
+    throw InvalidArgument("optimization_inputs: icam_intrinsics must be >= 0, got " + std::to_string(icam_intrinsics));
+  impl_->optimization_inputs_b85 = std::move(base85_npz);
+  impl_->icam_intrinsics = icam_intrinsics;
+}
+
+bool CameraModel::has_optimization_inputs() const { return !impl_->optimization_inputs_b85.empty(); }
 
 std::string CameraModel::lensmodel_name() const { return impl_->name; }
 int CameraModel::width_px() const { return impl_->width_px; }

@@ -1,5 +1,6 @@
 #include "skyshade/calib/uncertainty.hpp"
 
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -110,7 +111,8 @@ ProjectionJacobian projection_jacobian(const MrcalProblem& p, const std::vector<
 }  // namespace
 
 UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& model, int grid_nx,
-                                      double range_m, double sigma_px) {
+                                      double range_m, double sigma_px,
+                                      const std::vector<std::array<double, 2>>& query_px) {
   const auto t0 = std::chrono::steady_clock::now();
   UncertaintyMap map;
   map.range_m = range_m;
@@ -121,6 +123,7 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
   for (int i = 0; i < map.nx; ++i) map.u_px.push_back(-0.5 + (i + 0.5) * W / map.nx);
   for (int j = 0; j < map.ny; ++j) map.v_px.push_back(-0.5 + (j + 0.5) * H / map.ny);
   map.sigma_px.assign(static_cast<std::size_t>(map.nx) * map.ny, kNaN);
+  map.query_sigma_px.assign(query_px.size(), kNaN);
   auto finish = [&](const std::string& failure) {
     map.failure = failure;
     map.ok = failure.empty();
@@ -163,6 +166,8 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
   std::vector<Eigen::Vector2d> q;
   for (int j = 0; j < map.ny; ++j)
     for (int i = 0; i < map.nx; ++i) q.emplace_back(map.u_px[i], map.v_px[j]);
+  const std::size_t ngrid = q.size();
+  for (const auto& p_px : query_px) q.emplace_back(p_px[0], p_px[1]);
   std::vector<PointStatus> status;
   const std::vector<Eigen::Vector3d> v = model.unproject(q, &status);
 
@@ -182,7 +187,12 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> es(0.5 * (V + V.transpose()));
     const double lmax = es.eigenvalues().maxCoeff();
     const double sd = std::sqrt(std::max(0.0, lmax));
-    map.sigma_px[static_cast<std::size_t>(k)] = sd;
+    const std::size_t u = static_cast<std::size_t>(k);
+    if (u >= ngrid) {
+      map.query_sigma_px[u - ngrid] = sd;
+      continue;
+    }
+    map.sigma_px[u] = sd;
     worst = std::max(worst, sd);
   }
   map.worst_px = worst;
@@ -198,7 +208,8 @@ UncertaintyMap projection_uncertainty(const MrcalProblem& p, const CameraModel& 
     }
   }
   map.corners_px = n ? sum / n : kNaN;
-  if (valid.empty()) return finish("no grid pixel could be unprojected through the model");
+  if (valid.empty() || static_cast<std::size_t>(valid.front()) >= ngrid)
+    return finish("no grid pixel could be unprojected through the model");
   return finish("");
 }
 

@@ -14,6 +14,9 @@ struct ReportOptions {
   std::string model_path;         // shown in the report when set
   double edge_fraction = 0.15;    // "near the edge": within this fraction of the image size
   double good_uncertainty_px = 0.5;  // projection uncertainty above this is called out
+  // A cross-validation difference (median where both halves saw the board) above this is called
+  // out (mrcal's tour: about 0.2 px on a real fisheye).
+  double good_cross_validation_px = 0.2;
   void validate() const;          // throws InvalidArgument
 };
 

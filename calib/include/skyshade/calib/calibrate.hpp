@@ -56,6 +56,9 @@ struct CalibrateOptions {
   double uncertainty_range_m = 0;  // range of the projected points; 0 = infinity
   // Noise of an observation with weight 1, px per coordinate; 0 = estimated from the residuals.
   double observed_pixel_uncertainty_px = 0;
+  // Pixels where the uncertainty is wanted besides the grid (UncertaintyMap::query_sigma_px):
+  // the cross-validation's diff grid.
+  std::vector<std::array<double, 2>> uncertainty_query_px;
   CalibrateSolver solver = CalibrateSolver::kSkyshade;
   // The own solver's steps per outlier pass; a pass that needs more marks the result !ok (the
   // figueroa splined solve takes 50 over 4 passes).
@@ -118,6 +121,42 @@ struct UncertaintyMap {
   double centre_px = 0;           // at the image centre
   double worst_px = 0;            // largest over the grid
   double corners_px = 0;          // mean over the four image corners (NaN if none valid)
+  // At CalibrateOptions::uncertainty_query_px, in order (NaN where it cannot be unprojected).
+  std::vector<double> query_sigma_px;
+  double wall_s = 0;
+};
+
+// `skyshade calibrate --cross-validate` (cross_validate.hpp): the views split into two halves,
+// each solved alone, and the projection difference between the two models as mrcal's
+// projection_diff computes it (at infinity: a rotation between the two camera frames fitted over
+// the imager, weighted by both models' uncertainty, then |project_b(R unproject_a(q)) - q|).
+struct CrossValidationHalf {
+  int nviews_used = 0;
+  double rms_px = 0;
+  int noutliers = 0;
+  bool ok = false;                   // passed the quality gate
+  std::vector<std::string> problems;
+  std::string model_path;            // where the CLI wrote it (empty: not written)
+};
+
+struct CrossValidation {
+  bool ok = false;
+  std::string failure;               // why no difference could be computed
+  std::array<CrossValidationHalf, 2> halves;
+  // The grid: nx x ny pixels from (0, 0) to (W-1, H-1), as mrcal's sample_imager.
+  int nx = 0, ny = 0;
+  std::vector<double> u_px, v_px;
+  std::vector<double> diff_px;       // ny * nx, row-major; NaN where a model cannot (un)project
+  std::vector<char> observed;        // ny * nx: an inlier corner of each half within a grid step
+  // sqrt(sigma_a^2 + sigma_b^2) of the two models' worst-direction uncertainties: the size of
+  // difference noise alone would give (NaN where unknown).
+  std::vector<double> expected_px;
+  bool weighted_by_uncertainty = false;  // false: fitted within min(W,H)/6 of the centre, unweighted
+  std::array<double, 3> r_ba{};      // fitted rotation, camera a -> camera b (Rodrigues)
+  int nobserved = 0;                 // observed grid points with a difference
+  double median_px = 0, p95_px = 0, max_px = 0;  // over those
+  double expected_median_px = 0;     // median of expected_px over those
+  double median_all_px = 0;          // over every grid point with a difference
   double wall_s = 0;
 };
 
@@ -140,6 +179,7 @@ struct CalibrationResult {
   int nviews_used = 0;
   double wall_s = 0;
   UncertaintyMap uncertainty;
+  std::optional<CrossValidation> cross_validation;  // set by the caller of cross_validate()
   CalibrateOptions options;          // as used (with the seed focal filled in)
 };
 

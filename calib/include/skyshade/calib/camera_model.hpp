@@ -61,8 +61,16 @@ class CameraModel {
   CameraModel& operator=(const CameraModel& other);
   ~CameraModel();
 
-  // Writes a .cameramodel file mrcal's tools read (without optimization_inputs).
+  // Writes a .cameramodel file mrcal's tools read: every number with %.17g, and the
+  // optimization_inputs when the model has them (a calibration's; never a loaded file's).
   void save(const std::string& path) const;
+
+  // mrcal's optimization_inputs for this model: the base-85 text of the .npz archive mrcal's
+  // Python stores (calibrate() makes it), and the camera's index in them. save() writes both, so
+  // mrcal's uncertainty, residual and diff tools work on the file. Throws InvalidArgument for
+  // text outside base 85's alphabet or a negative index.
+  void set_optimization_inputs(std::string base85_npz, int icam_intrinsics = 0);
+  bool has_optimization_inputs() const;
 
   std::string lensmodel_name() const;
   int width_px() const;

@@ -15,7 +15,8 @@ struct MrcalProblem;
 // map.failure says why). The model is the solved one (for unprojecting the grid).
 UncertaintyMap projection_uncertainty(const MrcalProblem& problem, const CameraModel& model,
                                       int grid_nx, double range_m,
-                                      double observed_pixel_uncertainty_px);
+                                      double observed_pixel_uncertainty_px,
+                                      const std::vector<std::array<double, 2>>& query_px = {});
 }  // namespace detail
 
 }  // namespace skyshade::calib
