@@ -82,7 +82,8 @@ bool fit_rotation(const std::vector<Eigen::Vector3d>& va, const std::vector<Eige
   return true;
 }
 
-// Grid points within one grid step of an inlier corner of `r`.
+// Grid points whose cell (the pixels nearer to it than to any other grid point) holds an inlier
+// corner of `r`.
 std::vector<char> observed_nodes(const CalibrationResult& r, const CrossValidation& cv, double W, double H) {
   std::vector<char> mark(static_cast<std::size_t>(cv.nx) * cv.ny, 0);
   const double sx = (W - 1) / (cv.nx - 1), sy = (H - 1) / (cv.ny - 1);
@@ -92,17 +93,7 @@ std::vector<char> observed_nodes(const CalibrationResult& r, const CrossValidati
     const int j = std::clamp(static_cast<int>(std::lround(p.y_px / sy)), 0, cv.ny - 1);
     mark[static_cast<std::size_t>(j) * cv.nx + i] = 1;
   }
-  std::vector<char> out(mark.size(), 0);
-  for (int j = 0; j < cv.ny; ++j)
-    for (int i = 0; i < cv.nx; ++i) {
-      if (!mark[static_cast<std::size_t>(j) * cv.nx + i]) continue;
-      for (int dj = -1; dj <= 1; ++dj)
-        for (int di = -1; di <= 1; ++di) {
-          const int a = i + di, b = j + dj;
-          if (a >= 0 && b >= 0 && a < cv.nx && b < cv.ny) out[static_cast<std::size_t>(b) * cv.nx + a] = 1;
-        }
-    }
-  return out;
+  return mark;
 }
 
 // The difference of the two solved halves on the grid (mrcal's projection_diff at infinity).

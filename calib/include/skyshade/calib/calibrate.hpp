@@ -147,7 +147,7 @@ struct CrossValidation {
   int nx = 0, ny = 0;
   std::vector<double> u_px, v_px;
   std::vector<double> diff_px;       // ny * nx, row-major; NaN where a model cannot (un)project
-  std::vector<char> observed;        // ny * nx: an inlier corner of each half within a grid step
+  std::vector<char> observed;        // ny * nx: an inlier corner of each half in the point's grid cell
   // sqrt(sigma_a^2 + sigma_b^2) of the two models' worst-direction uncertainties: the size of
   // difference noise alone would give (NaN where unknown).
   std::vector<double> expected_px;
