@@ -216,6 +216,19 @@ print(f"cross-validation where both halves saw the board ({cv['nobserved']} poin
 assert abs(m_med - s_med) < max(0.02, 0.1 * m_med), (m_med, s_med)
 assert np.nanmax(np.abs(difflen[observed] - ours[observed])) < 0.02
 
+# Image names are bytes: UTF-8 comes through as it is, an invalid byte as U+FFFD.
+named = os.path.join(work, "named.vnl")
+make_corners(named, 12, 7)
+with open(named, "rb") as f:
+    text = f.read().replace(b"view000.png", "vüe-é.png".encode()).replace(b"view001.png", b"bad\xff.png")
+with open(named, "wb") as f:
+    f.write(text)
+named_model = os.path.join(work, "named.cameramodel")
+r = subprocess.run(calibrate_cmd(named, named_model)[:-1] + ["--no-uncertainty"], capture_output=True)
+assert r.returncode == 0, (r.returncode, r.stderr[-1000:])
+paths = list(mrcal.cameramodel(named_model).optimization_inputs()["imagepaths"][:2])
+assert paths == ["vüe-é.png", "bad\ufffd.png"], paths
+
 # A half without enough views is refused by name, not a crash.
 few = os.path.join(work, "few.vnl")
 make_corners(few, 8, 6)
