@@ -184,7 +184,8 @@ std::string uncertainty_svg(const CalibrationResult& r) {
 std::string cross_validation_svg(const CalibrationResult& r) {
   const auto& cv = *r.cross_validation;
   const double W = r.options.imager_width_px, H = r.options.imager_height_px;
-  const double top = std::max(1e-9, std::max(2 * cv.p95_px, 0.4));
+  // Up to 1 px (mrcal's docs plot diffs so), or 3x the median when that is more.
+  const double top = std::max(1.0, 3 * (std::isfinite(cv.median_px) ? cv.median_px : 0.0));
   Canvas c(W, H, "Cross-validation: |projection difference| of the two halves (0 .. " + fmt(top) +
                      " px); faded: not seen by both halves");
   const double sx = (W - 1) / std::max(1, cv.nx - 1), sy = (H - 1) / std::max(1, cv.ny - 1);
@@ -192,8 +193,11 @@ std::string cross_validation_svg(const CalibrationResult& r) {
     for (int i = 0; i < cv.nx; ++i) {
       const std::size_t k = static_cast<std::size_t>(j) * cv.nx + i;
       const double d = cv.diff_px[k];
-      c.s << "<rect x='" << c.X(cv.u_px[i] - sx / 2) << "' y='" << c.Y(cv.v_px[j] - sy / 2) << "' width='"
-          << sx * c.scale << "' height='" << sy * c.scale << "' fill='"
+      // The point's cell, clipped to the imager.
+      const double x0 = std::max(-0.5, cv.u_px[i] - sx / 2), x1 = std::min(W - 0.5, cv.u_px[i] + sx / 2);
+      const double y0 = std::max(-0.5, cv.v_px[j] - sy / 2), y1 = std::min(H - 0.5, cv.v_px[j] + sy / 2);
+      c.s << "<rect x='" << c.X(x0) << "' y='" << c.Y(y0) << "' width='" << (x1 - x0) * c.scale << "' height='"
+          << (y1 - y0) * c.scale << "' fill='"
           << (std::isfinite(d) ? ramp(d / top) : "#ffffff") << "' fill-opacity='" << (cv.observed[k] ? 1.0 : 0.25)
           << "'><title>" << fmt(d) << " px" << (cv.observed[k] ? "" : " (not seen by both halves)")
           << "</title></rect>\n";
