@@ -138,5 +138,27 @@ TEST(SceneFile, RefusesMalformedScenes) {
   EXPECT_THROW(parse_scene(missing, "/nonexistent", "s.json"), IoError);
 }
 
+TEST(SceneFile, RefusesAModelThatCastsNothing) {
+  // Issue 28: an empty, comment-only, binary or directory model baked a basis with 0 triangles.
+  const auto dir = std::filesystem::temp_directory_path() / "skyshade_scene_empty_model";
+  std::filesystem::create_directories(dir / "folder.obj");
+  std::ofstream(dir / "empty.obj") << "";
+  std::ofstream(dir / "comments.obj") << "# only a comment\nv 0 0 0\n";
+  std::ofstream(dir / "binary.obj") << std::string("\x7f" "ELF\0\0\x01 v 1 2 3", 16);
+  std::ofstream(dir / "flat.obj") << "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n";  // degenerate only
+  for (const char* name : {"empty.obj", "comments.obj", "binary.obj", "flat.obj", "folder.obj"}) {
+    SCOPED_TRACE(name);
+    std::string text = kScene;
+    text.replace(text.find("procedural:pagoda"), 17, name);
+    try {
+      parse_scene(text, dir.string(), "s.json");
+      ADD_FAILURE() << "accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(name), std::string::npos) << e.what();
+    }
+  }
+  std::filesystem::remove_all(dir);
+}
+
 }  // namespace
 }  // namespace skyshade::runtime

@@ -11,6 +11,7 @@
 
 #include <Eigen/Geometry>
 
+#include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/gltf_mesh.hpp"
 
@@ -98,6 +99,9 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
   st.format = "obj";
   std::size_t line_no = 0;
   std::vector<long> idx;
+  // OBJ is text: a NUL byte means a binary file given as a model (issue 28), not lines to skip.
+  if (const std::size_t nul = text.find('\0'); nul != std::string_view::npos)
+    throw ParseError(name + ": a NUL byte at offset " + std::to_string(nul) + ": not an OBJ text file");
   while (!text.empty()) {
     const std::size_t nl = text.find('\n');
     std::string_view line = text.substr(0, nl);
@@ -159,12 +163,8 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
 }
 
 Mesh read_obj(const std::string& path, ObjStats* stats) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw IoError("cannot open OBJ file '" + path + "'");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  if (f.bad()) throw IoError("cannot read OBJ file '" + path + "'");
-  return parse_obj(ss.str(), path, stats);
+  // 4 GB of text is ~50 M triangles, beyond the glTF reader's default triangle cap.
+  return parse_obj(read_regular_file(path, 4ull << 30, "OBJ file"), path, stats);
 }
 
 Mesh read_model(const std::string& path, MeshStats* stats) {

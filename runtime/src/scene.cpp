@@ -37,7 +37,13 @@ Mesh load_mesh(const std::string& source, const std::string& base_dir, MeshStats
     return m;
   }
   const std::filesystem::path p(source);
-  return read_model(p.is_absolute() ? source : (std::filesystem::path(base_dir) / p).string(), &stats);
+  const std::string path = p.is_absolute() ? source : (std::filesystem::path(base_dir) / p).string();
+  Mesh m = read_model(path, &stats);
+  // Issue 28: an empty, comment-only or binary file baked a basis with no shadow at all.
+  if (m.triangles.empty())
+    throw InvalidArgument("model '" + path + "' has no triangles (" + std::to_string(stats.degenerate_dropped) +
+                          " degenerate dropped): nothing would cast a shadow");
+  return m;
 }
 
 }  // namespace
