@@ -21,7 +21,7 @@ constexpr double kDeg = 180.0 / std::numbers::pi;
 
 int run_dome(const Argv& argv) {
   const Args args(argv, {"svg"}, {"json", "polygons"});
-  const luminance::Dome dome = luminance::Dome::from_spec(args.positional(0, "dome spec geodesic:F"));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.positional(0, "dome spec (geodesic:F, tregenza, reinhart:MF)"));
   if (auto svg = args.value("svg")) write_dome_svg(dome, *svg);
   double total = 0, min_sr = 1e9, max_sr = 0, max_radius = 0;
   for (const auto& c : dome.cells()) {
@@ -33,7 +33,12 @@ int run_dome(const Argv& argv) {
   if (args.flag("json")) {
     nlohmann::ordered_json j;
     j["spec"] = dome.spec();
-    j["frequency"] = dome.frequency();
+    if (dome.kind() == luminance::DomeKind::kGeodesic) {
+      j["frequency"] = dome.frequency();
+    } else {
+      j["reinhart_mf"] = dome.frequency();
+      j["radiance_rows"] = dome.size() + 1;  // with Radiance's ground patch (row 0)
+    }
     j["n_cells"] = dome.size();
     j["solid_angle_total_sr"] = total;
     j["max_cell_radius_deg"] = max_radius * kDeg;
@@ -46,6 +51,11 @@ int run_dome(const Argv& argv) {
       cj["solid_angle_sr"] = c.solid_angle_sr;
       cj["azimuth_deg"] = azimuth_deg(c.dir_enu);
       cj["elevation_deg"] = elevation_deg(c.dir_enu);
+      if (c.band) {  // Radiance's bin i + 1 (bin 0 is its ground)
+        cj["radiance_bin"] = i + 1;
+        cj["elevation_range_deg"] = {c.band->elevation_lo_rad * kDeg, c.band->elevation_hi_rad * kDeg};
+        cj["azimuth_range_deg"] = {c.band->azimuth_lo_rad * kDeg, c.band->azimuth_hi_rad * kDeg};
+      }
       if (args.flag("polygons")) {
         nlohmann::ordered_json poly = nlohmann::ordered_json::array();
         for (const auto& v : c.polygon) poly.push_back({v.x(), v.y(), v.z()});

@@ -17,6 +17,7 @@
 #include "skyshade/calib/time.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/image.hpp"
+#include "skyshade/luminance/radiance_skyvec.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 #include "skyshade/luminance/sky.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
@@ -141,7 +142,7 @@ struct LuminanceTimes {
 void print_luminance_summary(const luminance::Dome& dome, const luminance::SkyTable& table,
                              const luminance::SkyMeasurement& m, const nlohmann::ordered_json& j,
                              const std::optional<double>& spa_angle_deg, const LuminanceTimes& times,
-                             const std::string& out_path) {
+                             const std::vector<std::string>& written) {
   std::printf("cells             %zu (%s), sky seen %.1f %% of the dome\n", dome.size(), dome.spec().c_str(),
               100.0 * [&] { double s = 0; for (double c : table.seen_solid_angle_sr()) s += c; return s / (2 * M_PI); }());
   if (m.sun.visible) {
@@ -160,7 +161,36 @@ void print_luminance_summary(const luminance::Dome& dome, const luminance::SkyTa
   std::printf("horizontal        %.1f lux (sky %.1f)\n", m.horizontal_illuminance_lux, m.horizontal_illuminance_sky_lux);
   std::printf("time              per frame %.1f ms (merge+reduce %.1f, sun %.1f); table %.0f ms once per pose\n",
               times.measure_ms, m.reduce_ms, m.sun_ms, times.table_ms);
-  std::printf("wrote             %s\n", out_path.c_str());
+  for (const auto& path : written) std::printf("wrote             %s\n", path.c_str());
+}
+
+// --radiance-skyvec and its companions: the options, checked before the table is built.
+std::optional<luminance::RadianceSkyvecOptions> parse_radiance_options(const Args& args, const luminance::Dome& dome) {
+  const bool any = args.value("radiance-sun") || args.flag("radiance-sun-in-patches") ||
+                   args.value("ground-reflectance") || args.value("ground-radiance");
+  if (!args.value("radiance-skyvec")) {
+    if (any) throw UsageError("--radiance-sun, --radiance-sun-in-patches, --ground-reflectance and --ground-radiance go with --radiance-skyvec");
+    return std::nullopt;
+  }
+  // The patches are Radiance's own cells, measured with exact footprints; a geodesic dome's cells
+  // straddle them, and resampling would blur what the table measured exactly.
+  if (dome.kind() != luminance::DomeKind::kRadiance)
+    throw UsageError("--radiance-skyvec needs --dome tregenza or reinhart:MF (Radiance's patches), not " + dome.spec());
+  luminance::RadianceSkyvecOptions o;
+  if (args.flag("radiance-sun-in-patches")) {
+    if (args.value("radiance-sun")) throw UsageError("--radiance-sun writes the sun apart; --radiance-sun-in-patches puts it in the patches: give one");
+    o.sun = luminance::RadianceSunMode::kInPatches;
+  }
+  o.ground_reflectance = args.number_or("ground-reflectance", o.ground_reflectance);
+  if (auto g = args.value("ground-radiance")) {
+    if (args.value("ground-reflectance")) throw UsageError("give --ground-reflectance or --ground-radiance, not both");
+    const std::vector<double> v = parse_number_list(*g, "--ground-radiance");
+    if (v.size() != 3) throw UsageError("--ground-radiance takes R,G,B (cd/m^2, Rec. 709), got " + std::to_string(v.size()) + " numbers");
+    o.ground_radiance_rgb = Eigen::Vector3d(v[0], v[1], v[2]);
+  }
+  o.provenance = "skyshade luminance";
+  o.validate();
+  return o;
 }
 
 }  // namespace
@@ -169,13 +199,15 @@ int run_luminance(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
                    "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
-                   "time", "cfa"},
-                  {"quiet"});
+                   "time", "cfa", "radiance-skyvec", "radiance-sun", "ground-reflectance", "ground-radiance"},
+                  {"quiet", "radiance-sun-in-patches"});
   const auto t_total = std::chrono::steady_clock::now();
   const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
   const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
   const luminance::Dome dome = luminance::Dome::from_spec(args.required("dome"));
-  const std::string out_path = args.required("json");
+  const std::optional<std::string> out_path = args.value("json");
+  if (!out_path && !args.value("radiance-skyvec")) throw UsageError("missing --json OUT.json (or --radiance-skyvec OUT)");
+  const std::optional<luminance::RadianceSkyvecOptions> radiance = parse_radiance_options(args, dome);
   const luminance::RadiometricModel radiometry = parse_radiometry(args);
 
   LuminanceTimes times;
@@ -210,7 +242,22 @@ int run_luminance(const Argv& argv) {
   j["timings_ms"] = {{"read", times.read_ms},     {"table", times.table_ms}, {"merge_and_reduce", m.reduce_ms},
                      {"sun", m.sun_ms},            {"per_frame", times.measure_ms}, {"total", ms_since(t_total)}};
   if (auto truth_path = args.value("truth")) j["errors_vs_truth"] = errors_vs_truth(*truth_path, dome, m);
-  luminance::write_sky_json(out_path, sky, json_text(j));  // json_text: file names may not be UTF-8
+  std::vector<std::string> written;
+  if (out_path) {
+    luminance::write_sky_json(*out_path, sky, json_text(j));  // json_text: file names may not be UTF-8
+    written.push_back(*out_path);
+  }
+  if (radiance) {
+    luminance::write_radiance_skyvec(*args.value("radiance-skyvec"), sky, *radiance);
+    written.push_back(*args.value("radiance-skyvec"));
+    if (auto sun_path = args.value("radiance-sun")) {
+      if (!sky.sun.visible) throw InvalidArgument("--radiance-sun: no sun was measured in this sky (the sky vector says SKYSHADE_SUN=none)");
+      std::ofstream f(*sun_path);
+      f << luminance::format_radiance_sun(sky, *radiance);
+      if (!f) throw IoError("cannot write '" + *sun_path + "'");
+      written.push_back(*sun_path);
+    }
+  }
   if (auto svg = args.value("svg")) {
     DomePlot plot;
     plot.title = "S_i per cell (sun excluded), " + dome.spec();
@@ -219,7 +266,7 @@ int run_luminance(const Argv& argv) {
     if (m.sun.visible) plot.marker_enu = m.sun.dir_enu;
     write_dome_svg(dome, *svg, plot);
   }
-  print_luminance_summary(dome, table, m, j, spa_angle_deg, times, out_path);
+  print_luminance_summary(dome, table, m, j, spa_angle_deg, times, written);
   return 0;
 }
 

@@ -10,13 +10,14 @@
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "skyshade/error.hpp"
+#include "skyshade/luminance/radiance_skyvec.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/recombine.hpp"
 
 namespace skyshade::cli {
 
 int run_relight(const Argv& argv) {
-  const Args args(argv, {"basis", "sky", "out", "threads", "negligible", "planes", "kernel", "sun-edge-samples"},
+  const Args args(argv, {"basis", "sky", "radiance-skyvec", "out", "threads", "negligible", "planes", "kernel", "sun-edge-samples"},
                   {"json", "no-sun"});
   if (!args.positionals().empty()) throw UsageError("unexpected argument '" + args.positionals()[0] + "'");
   const auto t0 = std::chrono::steady_clock::now();
@@ -26,7 +27,12 @@ int run_relight(const Argv& argv) {
   const runtime::BasisStore store = runtime::BasisStore::open(args.required("basis"));
   const double ms_open = ms_since(t0);
   const auto t_sky = std::chrono::steady_clock::now();
-  const runtime::SkyFrame sky = runtime::read_sky(args.required("sky"));
+  // The sky: skyshade-sky JSON (--sky), or a Radiance sky vector (--radiance-skyvec, the
+  // basis baked on the same tregenza / reinhart:MF dome).
+  if (args.value("sky").has_value() == args.value("radiance-skyvec").has_value())
+    throw UsageError("give --sky SKY.json or --radiance-skyvec FILE (one of them)");
+  const runtime::SkyFrame sky = args.value("sky") ? runtime::read_sky(*args.value("sky"))
+                                                  : runtime::SkyFrame::of(luminance::read_radiance_skyvec(*args.value("radiance-skyvec")));
   const double ms_sky = ms_since(t_sky);
   const std::filesystem::path out = args.required("out");
   runtime::RecombineOptions o;

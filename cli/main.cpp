@@ -58,9 +58,10 @@ const std::vector<Command>& commands() {
        "ISO8601 needs an offset, e.g. 2003-10-17T12:30:30-07:00 or ...Z. Height is ellipsoidal.\n"
        "Without --delta-t, Delta-T is estimated (Espenak & Meeus).",
        run_sun},
-      {"dome", "the geodesic dome of sky cells (directions, solid angles, polygons)",
-       "skyshade dome geodesic:F [--json] [--polygons] [--svg FILE]\n"
-       "F in [1, 32]. --json prints one object with 'cells' (dir_enu, solid_angle_sr, ...).",
+      {"dome", "the dome of sky cells (geodesic, or Radiance's Tregenza/Reinhart patches)",
+       "skyshade dome geodesic:F|tregenza|reinhart:MF [--json] [--polygons] [--svg FILE]\n"
+       "F in [1, 32], MF in [1, 16] (reinhart:1 = tregenza, 145 patches; Radiance's ground patch is\n"
+       "not a cell). --json prints one object with 'cells' (dir_enu, solid_angle_sr, ...).",
        run_dome},
       {"site", "WGS84 <-> local ENU about a site origin (GeographicLib)",
        "skyshade site to-enu --origin LAT,LON,H [--orthometric] [--json]     < 'lat lon h' lines\n"
@@ -88,19 +89,24 @@ const std::vector<Command>& commands() {
       {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
        "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
-       "             --dome geodesic:F --json OUT.json [--svg S.svg] [--truth TRUTH.json] [--stride N|auto]\n"
+       "             --dome geodesic:F|tregenza|reinhart:MF --json OUT.json [--svg S.svg] [--truth TRUTH.json]\n"
+       "             [--stride N|auto]\n"
        "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]\n"
        "             [--lat DEG --lon DEG [--height M] --time ISO8601]   (adds sun.spa: SPA's direction and\n"
        "             its angle to the measured sun) [--cfa none|RGGB|GRBG|GBRG|BGGR] (raw mosaics; default:\n"
-       "             the radiometric model's cfa)",
+       "             the radiometric model's cfa)\n"
+       "             [--radiance-skyvec OUT.skyvec [--radiance-sun SUN.rad | --radiance-sun-in-patches]\n"
+       "              [--ground-reflectance R | --ground-radiance R,G,B]]   (a Radiance sky vector for\n"
+       "             dctimestep, --dome tregenza or reinhart:MF; --json then optional; docs/LUMINANCE.md)",
        run_luminance},
       {"bake", "scene + dome -> basis store: per plane and dome cell, the model's shadow (Embree)",
-       "skyshade bake --scene SCENE.json --dome geodesic:F --out BASIS [--samples N]\n"
+       "skyshade bake --scene SCENE.json --dome geodesic:F|tregenza|reinhart:MF --out BASIS [--samples N]\n"
        "              [--quantisation u8|u16|fp16|f32] [--tile N] [--threads N] [--seed N] [--json] [--quiet]\n"
        "SCENE.json: docs/RUNTIME.md. A progress bar goes to stderr unless --quiet.",
        run_bake},
-      {"relight", "basis store + sky (luminance JSON) -> alpha per shadowing plane (EXR)",
-       "skyshade relight --basis BASIS --sky SKY.json --out DIR [--threads N] [--negligible REL]\n"
+      {"relight", "basis store + sky (luminance JSON or Radiance sky vector) -> alpha per shadowing plane (EXR)",
+       "skyshade relight --basis BASIS (--sky SKY.json | --radiance-skyvec SKY.skyvec) --out DIR\n"
+       "                 [--threads N] [--negligible REL]\n"
        "                 [--kernel automatic|scalar|avx2|avx512] [--sun-edge-samples N]\n"
        "                 [--no-sun] [--planes NAME,NAME] [--json]\n"
        "Writes DIR/<plane>.exr: float RGB alpha (fraction of sky + sun light the model removes),\n"

@@ -9,5 +9,6 @@ skyshade_module(luminance
     src/sky_cells.cpp
     src/sh9.cpp
     src/sky_json.cpp
+    src/radiance_skyvec.cpp
   PUBLIC_DEPS skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS opencv_core opencv_imgproc opencv_imgcodecs nlohmann_json::nlohmann_json)

@@ -2,6 +2,7 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <charconv>
 #include <cmath>
 #include <map>
@@ -167,24 +168,37 @@ Vector3d unchart(const Vector2d& t) {
 
 }  // namespace
 
-Dome Dome::from_spec(std::string_view spec) {
-  constexpr std::string_view prefix = "geodesic:";
-  if (spec.substr(0, prefix.size()) != prefix) {
-    throw InvalidArgument("unknown dome spec '" + std::string(spec) +
-                          "': expected geodesic:F with F in [1, 32]");
-  }
+namespace {
+
+// The integer after `prefix` in `spec`, in [lo, hi]; InvalidArgument naming the spec otherwise.
+int spec_number(std::string_view spec, std::string_view prefix, int lo, int hi, const char* what) {
   const std::string_view number = spec.substr(prefix.size());
-  int frequency = 0;
-  const auto [end, error] = std::from_chars(number.data(), number.data() + number.size(), frequency);
+  const std::string range = "[" + std::to_string(lo) + ", " + std::to_string(hi) + "]";
+  int value = 0;
+  const auto [end, error] = std::from_chars(number.data(), number.data() + number.size(), value);
   if (error != std::errc() || end != number.data() + number.size() || number.empty()) {
-    throw InvalidArgument("bad frequency in dome spec '" + std::string(spec) +
-                          "': expected an integer in [1, 32]");
+    throw InvalidArgument("bad " + std::string(what) + " in dome spec '" + std::string(spec) +
+                          "': expected an integer in " + range);
   }
-  if (frequency < kMinFrequency || frequency > kMaxFrequency) {
-    throw InvalidArgument("dome frequency out of range [1, 32] in spec '" + std::string(spec) +
-                          "': " + std::to_string(frequency));
+  if (value < lo || value > hi) {
+    throw InvalidArgument("dome " + std::string(what) + " out of range " + range + " in spec '" +
+                          std::string(spec) + "': " + std::to_string(value));
   }
-  return geodesic(frequency);
+  return value;
+}
+
+}  // namespace
+
+Dome Dome::from_spec(std::string_view spec) {
+  constexpr std::string_view geodesic_prefix = "geodesic:", reinhart_prefix = "reinhart:";
+  if (spec.substr(0, geodesic_prefix.size()) == geodesic_prefix)
+    return geodesic(spec_number(spec, geodesic_prefix, kMinFrequency, kMaxFrequency, "frequency"));
+  if (spec == "tregenza") return reinhart(1);
+  if (spec.substr(0, reinhart_prefix.size()) == reinhart_prefix)
+    return reinhart(spec_number(spec, reinhart_prefix, 1, kMaxReinhart, "Reinhart subdivision MF"));
+  throw InvalidArgument("unknown dome spec '" + std::string(spec) +
+                        "': expected geodesic:F with F in [1, 32], tregenza, or reinhart:MF with MF in [1, " +
+                        std::to_string(kMaxReinhart) + "]");
 }
 
 Dome Dome::geodesic(int frequency) {
@@ -220,7 +234,129 @@ Dome Dome::geodesic(int frequency) {
   return dome;
 }
 
-std::string Dome::spec() const { return "geodesic:" + std::to_string(frequency_); }
+namespace {
+
+// Radiance's Tregenza row counts (reinhartb.cal's tnaz), horizon up; each is repeated MF times
+// with MF times the patches, then the zenith cap.
+constexpr std::array<int, 7> kTregenzaRowPatches = {30, 30, 24, 24, 18, 12, 6};
+
+Vector3d from_azimuth_elevation(double azimuth_rad, double elevation_rad) {
+  return {std::sin(azimuth_rad) * std::cos(elevation_rad), std::cos(azimuth_rad) * std::cos(elevation_rad),
+          std::sin(elevation_rad)};
+}
+
+// Chords per parallel edge so that the lenses between the parallel (geodesic curvature
+// tan e) and its chords, ~ (chord^3 tan e / 12) each, sum to at most `area_sr`.
+int chords_for(double elevation_rad, double azimuth_span_rad, double area_sr) {
+  if (elevation_rad <= 0) return 1;  // the horizon is a great circle
+  const double length = azimuth_span_rad * std::cos(elevation_rad);
+  const double m = std::sqrt(length * length * length * std::tan(elevation_rad) / (12 * area_sr));
+  return std::max(1, static_cast<int>(std::ceil(m)));
+}
+
+// A patch's cell: light at its centre, exact solid angle, outline polygon (parallels cut into
+// chords so that polygon and patch differ by < 1e-6 of the patch), radius from the outline
+// (the farthest point of a lat-long patch from its centre is a corner or on the cap's rim).
+DomeCell band_cell(const DomeBand& b, const Vector3d& centre) {
+  DomeCell cell;
+  cell.band = b;
+  cell.dir_enu = centre;
+  const double span = b.azimuth_hi_rad - b.azimuth_lo_rad;
+  const bool cap = b.elevation_hi_rad >= kPi / 2;
+  cell.solid_angle_sr = span * (std::sin(b.elevation_hi_rad) - std::sin(b.elevation_lo_rad));
+  constexpr double kLensFraction = 2.5e-7;  // per edge; the estimate is asymptotic, so 4x margin
+  const double lens_sr = kLensFraction * cell.solid_angle_sr;
+  if (cap) {
+    const int m = std::max(8, chords_for(b.elevation_lo_rad, span, lens_sr));
+    for (int k = 0; k < m; ++k)
+      cell.polygon.push_back(from_azimuth_elevation(b.azimuth_lo_rad + span * k / m, b.elevation_lo_rad));
+  } else {
+    const int m_lo = chords_for(b.elevation_lo_rad, span, lens_sr), m_hi = chords_for(b.elevation_hi_rad, span, lens_sr);
+    for (int k = 0; k <= m_lo; ++k)
+      cell.polygon.push_back(from_azimuth_elevation(b.azimuth_lo_rad + span * k / m_lo, b.elevation_lo_rad));
+    for (int k = 0; k <= m_hi; ++k)
+      cell.polygon.push_back(from_azimuth_elevation(b.azimuth_hi_rad - span * k / m_hi, b.elevation_hi_rad));
+  }
+  if (solid_angle(centre, cell.polygon) < 0) std::reverse(cell.polygon.begin(), cell.polygon.end());
+  const double polygon_sr = solid_angle(centre, cell.polygon);
+  if (!(std::abs(polygon_sr - cell.solid_angle_sr) <= 1e-6 * cell.solid_angle_sr)) {
+    throw Error("internal: the outline of a Radiance patch covers " + format_value(polygon_sr) + " sr, the patch " +
+                format_value(cell.solid_angle_sr) + " sr");
+  }
+  for (const auto& v : cell.polygon)
+    cell.radius_rad = std::max(cell.radius_rad, std::acos(std::clamp(centre.dot(v), -1.0, 1.0)));
+  return cell;
+}
+
+}  // namespace
+
+Dome Dome::reinhart(int mf) {
+  if (mf < 1 || mf > kMaxReinhart) {
+    throw InvalidArgument("Reinhart subdivision MF out of range [1, " + std::to_string(kMaxReinhart) +
+                          "]: " + std::to_string(mf));
+  }
+  Dome dome;
+  dome.kind_ = DomeKind::kRadiance;
+  dome.frequency_ = mf;
+  const int rows = 7 * mf;  // then the cap
+  const double alpha = (kPi / 2) / (rows + 0.5);
+  dome.row_height_rad_ = alpha;
+  double total = 0;
+  for (int r = 0; r < rows; ++r) {
+    const int n = mf * kTregenzaRowPatches[static_cast<std::size_t>(r / mf)];
+    const double width = 2 * kPi / n;
+    dome.row_patches_.push_back(n);
+    dome.row_first_.push_back(static_cast<int>(dome.cells_.size()));
+    for (int c = 0; c < n; ++c) {
+      const DomeBand b{r * alpha, (r + 1) * alpha, (c - 0.5) * width, (c + 0.5) * width};
+      dome.cells_.push_back(band_cell(b, from_azimuth_elevation(c * width, (r + 0.5) * alpha)));
+      total += dome.cells_.back().solid_angle_sr;
+    }
+  }
+  dome.row_patches_.push_back(1);
+  dome.row_first_.push_back(static_cast<int>(dome.cells_.size()));
+  dome.cells_.push_back(band_cell(DomeBand{rows * alpha, kPi / 2, 0, 2 * kPi}, Vector3d::UnitZ()));
+  total += dome.cells_.back().solid_angle_sr;
+  if (std::abs(total - 2 * kPi) > 1e-9) {
+    throw Error("internal: the patches of " + dome.spec() + " cover " + format_value(total) + " sr, not 2 pi");
+  }
+  return dome;
+}
+
+int Dome::radiance_cell_of(const Eigen::Vector3d& d) const {
+  if (!d.allFinite() || d.z() < 0) return -1;
+  const double h = std::hypot(d.x(), d.y());
+  if (!(h > 0 || d.z() > 0)) return -1;
+  const double e = std::atan2(d.z(), h);
+  const int rows = static_cast<int>(row_patches_.size()) - 1;
+  const int row = std::min(static_cast<int>(std::floor(e / row_height_rad_)), rows);
+  if (row == rows) return row_first_[static_cast<std::size_t>(row)];
+  const int n = row_patches_[static_cast<std::size_t>(row)];
+  int c = static_cast<int>(std::floor(azimuth_rad(d) * n / (2 * kPi) + 0.5));
+  if (c >= n) c -= n;
+  return row_first_[static_cast<std::size_t>(row)] + c;
+}
+
+double Dome::radiance_distance_to_boundary_rad(const Eigen::Vector3d& d, int cell) const {
+  const DomeBand& b = *cells_[static_cast<std::size_t>(cell)].band;
+  const double e = std::atan2(d.z(), std::hypot(d.x(), d.y()));
+  // Along a meridian the angular distance to a parallel is the elevation difference.
+  double best = e - b.elevation_lo_rad;
+  if (b.elevation_hi_rad < kPi / 2) {
+    best = std::min(best, b.elevation_hi_rad - e);
+    // The meridians' great circles: normal (cos a, -sin a, 0) is perpendicular to azimuth a.
+    for (const double a : {b.azimuth_lo_rad, b.azimuth_hi_rad}) {
+      const Vector3d n(std::cos(a), -std::sin(a), 0);
+      best = std::min(best, std::asin(std::clamp(std::abs(d.dot(n)), 0.0, 1.0)));
+    }
+  }
+  return std::clamp(best, 0.0, kCandidateMargin_rad);
+}
+
+std::string Dome::spec() const {
+  if (kind_ == DomeKind::kRadiance) return frequency_ == 1 ? "tregenza" : "reinhart:" + std::to_string(frequency_);
+  return "geodesic:" + std::to_string(frequency_);
+}
 
 void Dome::build_lookup() {
   const std::size_t n = cells_.size();
@@ -268,6 +404,7 @@ void Dome::build_lookup() {
 }
 
 int Dome::cell_of(const Eigen::Vector3d& d) const {
+  if (kind_ == DomeKind::kRadiance) return radiance_cell_of(d);
   if (!d.allFinite() || d.z() < 0) return -1;
   const double s = std::abs(d.x()) + std::abs(d.y()) + d.z();
   if (!(s > 0)) return -1;
@@ -288,6 +425,7 @@ int Dome::cell_of(const Eigen::Vector3d& d) const {
 }
 
 double Dome::distance_to_boundary_rad(const Eigen::Vector3d& d, int cell) const {
+  if (kind_ == DomeKind::kRadiance) return radiance_distance_to_boundary_rad(d, cell);
   double best = std::asin(std::clamp(d.z(), -1.0, 1.0));  // the horizon
   const Vector2d t = chart(d);
   const int G = grid_size_;
@@ -311,6 +449,18 @@ double Dome::distance_to_boundary_rad(const Eigen::Vector3d& d, int cell) const 
 int Dome::cell_of_brute_force(const Eigen::Vector3d& d) const {
   if (!d.allFinite() || d.z() < 0) return -1;
   if (!(std::abs(d.x()) + std::abs(d.y()) + d.z() > 0)) return -1;
+  if (kind_ == DomeKind::kRadiance) {  // the patch whose bounds hold it, by testing every patch
+    const double e = std::atan2(d.z(), std::hypot(d.x(), d.y())), a = azimuth_rad(d);
+    for (std::size_t i = 0; i < cells_.size(); ++i) {
+      const DomeBand& b = *cells_[i].band;
+      const bool top = b.elevation_hi_rad >= kPi / 2;
+      if (e < b.elevation_lo_rad || (e >= b.elevation_hi_rad && !top)) continue;
+      // Azimuth in [lo, hi): lo may be negative (the patch centred on north).
+      const double a_shift = a - b.azimuth_lo_rad < 0 ? a + 2 * kPi : a - b.azimuth_lo_rad >= 2 * kPi ? a - 2 * kPi : a;
+      if (a_shift >= b.azimuth_lo_rad && a_shift < b.azimuth_hi_rad) return static_cast<int>(i);
+    }
+    return -1;
+  }
   int best = -1;
   double best_dot = -2;
   for (std::size_t i = 0; i < cells_.size(); ++i) {

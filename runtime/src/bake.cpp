@@ -40,7 +40,11 @@ Eigen::Vector3d safe_normalized(const Eigen::Vector3d& v, const Eigen::Vector3d&
 }
 }  // namespace
 
-CellSampler::CellSampler(const luminance::DomeCell& cell) {
+CellSampler::CellSampler(const luminance::DomeCell& cell) : band_(cell.band) {
+  if (band_) {
+    if (!(cell.solid_angle_sr > 0)) throw InvalidArgument("dome cell with zero solid angle");
+    return;
+  }
   const auto& poly = cell.polygon;
   double total = 0;
   for (std::size_t k = 0; k < poly.size(); ++k) {
@@ -65,6 +69,12 @@ CellSampler::CellSampler(const luminance::DomeCell& cell) {
 }
 
 Eigen::Vector3d CellSampler::sample(double u1, double u2) const {
+  if (band_) {  // dOmega = d(azimuth) d(sin elevation): uniform in both is uniform by area
+    const double a = band_->azimuth_lo_rad + u1 * (band_->azimuth_hi_rad - band_->azimuth_lo_rad);
+    const double z0 = std::sin(band_->elevation_lo_rad), z1 = std::sin(band_->elevation_hi_rad);
+    const double z = std::clamp(z0 + u2 * (z1 - z0), 0.0, 1.0), r = std::sqrt(std::max(0.0, 1 - z * z));
+    return Eigen::Vector3d(r * std::sin(a), r * std::cos(a), z);
+  }
   std::size_t k = static_cast<std::size_t>(std::upper_bound(cdf_.begin(), cdf_.end(), u1) - cdf_.begin());
   k = std::min(k, tris_.size() - 1);
   const double lo = k == 0 ? 0 : cdf_[k - 1];
@@ -90,8 +100,23 @@ double CellSampler::mean_cosine(const Eigen::Vector3d& n, int k) const {
   return sum / (double(k) * k);
 }
 
+namespace {
+// Integral of n.d over a lat-long patch, d = (sin a cos e, cos a cos e, sin e),
+// dOmega = cos e de da: closed form.
+double band_cosine_integral(const luminance::DomeBand& b, const Eigen::Vector3d& n) {
+  const double a0 = b.azimuth_lo_rad, a1 = b.azimuth_hi_rad, e0 = b.elevation_lo_rad, e1 = b.elevation_hi_rad;
+  const double cos2 = 0.5 * (e1 - e0) + 0.25 * (std::sin(2 * e1) - std::sin(2 * e0));  // int cos^2 e de
+  const double sincos = 0.5 * (std::sin(e1) * std::sin(e1) - std::sin(e0) * std::sin(e0));
+  return (n.x() * (std::cos(a0) - std::cos(a1)) + n.y() * (std::sin(a1) - std::sin(a0))) * cos2 +
+         n.z() * (a1 - a0) * sincos;
+}
+}  // namespace
+
 double CellSampler::exact_mean_cosine(const luminance::DomeCell& cell, const Eigen::Vector3d& n) {
   const auto& in = cell.polygon;
+  if (cell.band && cell.solid_angle_sr > 0 &&
+      std::all_of(in.begin(), in.end(), [&](const Eigen::Vector3d& v) { return n.dot(v) >= 0; }))
+    return std::clamp(band_cosine_integral(*cell.band, n) / cell.solid_angle_sr, 0.0, 1.0);
   std::vector<Eigen::Vector3d> poly;
   for (std::size_t k = 0; k < in.size(); ++k) {  // Sutherland-Hodgman against the great circle
     const Eigen::Vector3d a = in[k].normalized(), b = in[(k + 1) % in.size()].normalized();

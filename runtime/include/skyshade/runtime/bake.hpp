@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <functional>
 #include <string>
+#include <optional>
 #include <vector>
 
 #include "skyshade/luminance/dome.hpp"
@@ -71,7 +72,8 @@ struct Basis {
 Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& options = {});
 
 // Samples a cell uniformly by area: (u1, u2) in [0,1)^2 -> a unit direction inside the cell.
-// Area-preserving (Arvo 1995 on the cell's fan of spherical triangles), so a stratified
+// Area-preserving (Arvo 1995 on the cell's fan of spherical triangles; a Radiance patch, bounded
+// by parallels, is uniform in azimuth and sin(elevation) over its exact bounds), so a stratified
 // (u1, u2) gives stratified directions.
 class CellSampler {
  public:
@@ -81,7 +83,9 @@ class CellSampler {
   // (a cross-check of exact_mean_cosine).
   double mean_cosine(const Eigen::Vector3d& n, int k = 64) const;
   // The same, exactly: the polygon clipped to n.d >= 0 (a great circle), then Lambert's
-  // formula (1/2) sum_k theta_k n.(unit normal of edge k), over the cell's solid angle.
+  // formula (1/2) sum_k theta_k n.(unit normal of edge k), over the cell's solid angle. A Radiance
+  // patch wholly in front of n: the closed-form integral over its exact bounds; one that n.d = 0
+  // cuts: its outline polygon (within 1e-6 of the patch, dome.hpp).
   static double exact_mean_cosine(const luminance::DomeCell& cell, const Eigen::Vector3d& n);
 
  private:
@@ -91,6 +95,7 @@ class CellSampler {
   };
   std::vector<Tri> tris_;
   std::vector<double> cdf_;
+  std::optional<luminance::DomeBand> band_;
 };
 
 }  // namespace skyshade::runtime
