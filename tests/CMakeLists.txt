@@ -34,7 +34,7 @@ add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 # One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
-set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Sun Dome Site Luminance Demo)
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Sun Dome Site Luminance Radiance Demo)
 foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
   add_test(NAME cli_contract.${class}
     COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
@@ -125,5 +125,6 @@ add_test(NAME session_demo
 # The longest entries start first (CTest runs higher COST first; a fresh clone has no timing data
 # of its own), so that they overlap the many short GoogleTest cases instead of finishing alone.
 set_tests_properties(session_demo board_calibrate_cli session_cli capture_cli calibrate_crosscheck runtime_cli
-                     cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Model cli_contract.Demo
+                     cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Radiance cli_contract.Model
+                     cli_contract.Demo
                      PROPERTIES COST 1000)

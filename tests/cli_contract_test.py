@@ -484,6 +484,128 @@ class Luminance(unittest.TestCase):
         self.assertIn("imager", r.stderr)
 
 
+def read_skyvec(path):
+    """A Radiance sky vector as genskyvec writes it: the header's keys, then the rows."""
+    with open(path) as f:
+        text = f.read()
+    header, data = text.split("\n\n", 1)
+    lines = header.split("\n")
+    keys = dict(l.split("=", 1) for l in lines[1:] if "=" in l)
+    rows = [[float(x) for x in l.split()] for l in data.strip("\n").split("\n")]
+    return lines, keys, rows, text
+
+
+def radiance_patches(mf):
+    """Radiance's sky patches (genskyvec.pl's rhcal): per bin 1.., its solid angle and centre."""
+    alpha = math.radians(90 / (7 * mf + 0.5))
+    out = []
+    for r in range(7 * mf):
+        n = mf * [30, 30, 24, 24, 18, 12, 6][r // mf]
+        for c in range(n):
+            omega = 2 * math.pi / n * (math.sin(alpha * (r + 1)) - math.sin(alpha * r))
+            out.append((omega, (r + 0.5) * alpha, c * 2 * math.pi / n))
+    out.append((2 * math.pi * (1 - math.cos(alpha / 2)), math.pi / 2, 0))
+    return out
+
+
+def radiance_luminance(rgb):
+    """Radiance's luminance of its RGB radiance (color.h's coefficients, 179 lm/W)."""
+    return 179 * (0.265074126 * rgb[0] + 0.670114631 * rgb[1] + 0.064811243 * rgb[2])
+
+
+class Radiance(unittest.TestCase):
+    """skyshade luminance --dome tregenza --radiance-skyvec on a simulated bracket with exact truth."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.sky = os.path.join(cls.tmp.name, "sky")
+        cls.simulate = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--cie-type", "12",
+                           "--sun-azimuth-deg", "135", "--sun-elevation-deg", "40", "--dome", "tregenza",
+                           "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", cls.sky)
+        with open(os.path.join(cls.sky, "truth.json")) as f:
+            cls.truth = json.load(f)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def luminance(self, *extra):
+        return run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                   "--bracket", os.path.join(self.sky, "bracket.csv"), "--radiometry",
+                   os.path.join(self.sky, "radiometry.json"), "--dome", "tregenza", "--quiet", *extra)
+
+    def test_sky_vector_against_the_truth(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        vec, sun, js = (os.path.join(self.tmp.name, n) for n in ("sky.skyvec", "sun.rad", "sky.json"))
+        r = self.luminance("--radiance-skyvec", vec, "--radiance-sun", sun, "--json", js)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        lines, keys, rows, text = read_skyvec(vec)
+        self.assertEqual(lines[0], "#?RADIANCE")
+        for k, v in (("NROWS", "146"), ("NCOLS", "1"), ("NCOMP", "3"), ("FORMAT", "ascii"),
+                     ("SKYSHADE_DOME", "tregenza"), ("SKYSHADE_SUN", "separate")):
+            self.assertEqual(keys.get(k), v, k)
+        self.assertEqual(len(rows), 146)
+        self.assertTrue(all(len(row) == 3 and all(math.isfinite(x) and x >= 0 for x in row) for row in rows))
+        self.assertTrue(text.endswith("\n"))
+        # Patch i + 1 is truth cell i: its mean radiance x Radiance's solid angle, Radiance's luminance.
+        patches = radiance_patches(1)
+        rel = [radiance_luminance(rows[i + 1]) * patches[i][0] / self.truth["S"][i] - 1 for i in range(145)]
+        above = rel[30:]  # the rows above the horizon row
+        self.assertLess(math.sqrt(sum(x * x for x in above) / len(above)), 1e-3)
+        self.assertLess(max(abs(x) for x in above), 5e-3)
+        # The horizon row: pixels straddling the horizon mix the (black) simulated ground in.
+        self.assertLess(max(abs(x) for x in rel[:30]), 1.5e-2)
+        # The sun apart: its direction, and radiance x solid angle = its direct normal illuminance.
+        d = [float(x) for x in keys["SKYSHADE_SUN_DIRECTION"].split()]
+        t = self.truth["sun"]["dir_enu"]
+        self.assertLess(math.degrees(math.acos(min(1, sum(a * b for a, b in zip(d, t))))), 0.05)
+        e_sun = radiance_luminance([float(x) for x in keys["SKYSHADE_SUN_RADIANCE"].split()]) * float(keys["SKYSHADE_SUN_SOLID_ANGLE_SR"])
+        self.assertLess(abs(e_sun / self.truth["sun"]["illuminance"] - 1), 0.02)
+        with open(js) as f:
+            h = json.load(f)["horizontal_illuminance_lux"]
+        self.assertLess(abs(radiance_luminance(rows[0]) / (0.2 * h / math.pi) - 1), 1e-3, "the ground: 0.2 E_h / pi")
+        with open(sun) as f:
+            rad = f.read()
+        self.assertIn("void light solar", rad)
+        self.assertIn("solar source sun", rad)
+
+    def test_sun_in_the_patches_as_genskyvec(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        apart, inside = (os.path.join(self.tmp.name, n) for n in ("apart.skyvec", "inside.skyvec"))
+        self.assertEqual(self.luminance("--radiance-skyvec", apart).returncode, 0)
+        r = self.luminance("--radiance-skyvec", inside, "--radiance-sun-in-patches", "--ground-reflectance", "0")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        _, k_apart, r_apart, _ = read_skyvec(apart)
+        _, k_in, r_in, _ = read_skyvec(inside)
+        self.assertEqual(k_in["SKYSHADE_SUN"], "in-patches")
+        self.assertNotIn("SKYSHADE_SUN_RADIANCE", k_in)
+        self.assertEqual(r_in[0], [0.0, 0.0, 0.0], "--ground-reflectance 0")
+        patches = radiance_patches(1)
+        added = [(radiance_luminance(r_in[i + 1]) - radiance_luminance(r_apart[i + 1])) * patches[i][0] for i in range(145)]
+        self.assertEqual(sum(1 for a in added if a > 1e-3), 3, "genskyvec shares the sun among 3 patches")
+        e_sun = radiance_luminance([float(x) for x in k_apart["SKYSHADE_SUN_RADIANCE"].split()]) * float(k_apart["SKYSHADE_SUN_SOLID_ANGLE_SR"])
+        self.assertLess(abs(sum(added) / e_sun - 1), 1e-6)
+
+    def test_refusals(self):
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        out = os.path.join(self.tmp.name, "x.skyvec")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--dome", "geodesic:6", "--radiance-skyvec", out)
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("tregenza", r.stderr)
+        r = self.luminance("--radiance-skyvec", out, "--radiance-sun", out + ".rad", "--radiance-sun-in-patches")
+        self.assertEqual(r.returncode, 2)
+        r = self.luminance("--json", out + ".json", "--radiance-sun", out + ".rad")
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("--radiance-skyvec", r.stderr)
+        for bad in ("-0.1", "1.5", "nan"):
+            r = self.luminance("--radiance-skyvec", out, "--ground-reflectance", bad)
+            self.assertNotEqual(r.returncode, 0, bad)
+            self.assertIn("reflectance", r.stderr, bad)
+        self.assertFalse(os.path.exists(out), "nothing written on a refusal")
+
+
 class Demo(unittest.TestCase):
     def test_writes_report_deterministically(self):
         outputs = []

@@ -160,6 +160,40 @@ class RuntimeCli(unittest.TestCase):
             self.assertEqual(r.returncode, 1, name + ": " + r.stderr)
             self.assertIn(path + ": " + words, r.stderr, name)
 
+    def test_relight_reads_a_radiance_sky_vector_on_a_tregenza_basis(self):
+        # A tregenza basis; the same sky as skyshade-sky JSON and as a Radiance sky vector
+        # (genskyvec's layout: ground row first, no skyshade keys, so no separate sun).
+        basis = self.p("tregenza.skb")
+        r = run("bake", "--scene", self.p("scene.json"), "--dome", "tregenza", "--out", basis, "--samples", "2", "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        rgb = [1.5, 1.6, 1.8]  # W/sr/m^2, Radiance RGB, every patch
+        head = "#?RADIANCE\ngenskyvec -m 1\nNROWS=146\nNCOLS=1\nNCOMP=3\nFORMAT=ascii\n\n"
+        with open(self.p("sky.skyvec"), "w") as f:
+            f.write(head + "0.1 0.1 0.1\n" + "".join("%g %g %g\n" % tuple(rgb) for _ in range(145)))
+        r = run("relight", "--basis", basis, "--radiance-skyvec", self.p("sky.skyvec"), "--out", self.p("relit-vec"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout.splitlines()[-1])
+        self.assertEqual(j["dome"], "tregenza")
+        self.assertIs(j["sun"]["visible"], False)
+        self.assertTrue(os.path.exists(self.p("relit-vec/ground.exr")))
+        # Refused, naming the file and what is wrong: a negative value (its row), a truncated
+        # file, a sky on another dome than the basis's, both skies given.
+        for name, text, words in (
+                ("negative", head + "0 0 0\n" * 7 + "1 -2 1\n" + "0 0 0\n" * 138, "row 7 component 1 = -2 is negative"),
+                ("cut", head + "0 0 0\n" * 100, "truncated"),
+                ("reinhart2", head.replace("146", "578") + "0 0 0\n" * 578, "reinhart:2")):
+            path = self.p(name + ".skyvec")
+            with open(path, "w") as f:
+                f.write(text)
+            r = run("relight", "--basis", basis, "--radiance-skyvec", path, "--out", self.p("relit-" + name))
+            self.assertEqual(r.returncode, 1, name + ": " + r.stderr)
+            self.assertIn(words, r.stderr, name)
+            if name != "reinhart2":
+                self.assertIn(path, r.stderr, name)
+        r = run("relight", "--basis", basis, "--radiance-skyvec", self.p("sky.skyvec"), "--sky", self.p("sky.json"),
+                "--out", self.p("relit-both"))
+        self.assertEqual(r.returncode, 2)
+
     def test_render_writes_the_frame_with_stage_timings(self):
         out = self.p("frame.png")
         r = self.render("--pose", self.p("pose.json"), "--out", out, "--json")
