@@ -21,6 +21,24 @@ std::vector<Eigen::Vector3d> arc(const Eigen::Vector3d& a, const Eigen::Vector3d
   return out;
 }
 
+// The outline to draw: a Radiance patch's parallels every <= 1 deg of azimuth (its polygon
+// cuts them much finer, for exactness, not for the eye); a geodesic cell's great-circle arcs.
+std::vector<Eigen::Vector3d> outline(const luminance::DomeCell& c) {
+  std::vector<Eigen::Vector3d> out;
+  if (c.band) {
+    const luminance::DomeBand& b = *c.band;
+    const int m = std::max(1, static_cast<int>(std::ceil((b.azimuth_hi_rad - b.azimuth_lo_rad) * kDeg)));
+    auto at = [](double a, double e) { return Eigen::Vector3d(std::sin(a) * std::cos(e), std::cos(a) * std::cos(e), std::sin(e)); };
+    for (int k = 0; k <= m; ++k) out.push_back(at(b.azimuth_lo_rad + (b.azimuth_hi_rad - b.azimuth_lo_rad) * k / m, b.elevation_lo_rad));
+    if (b.elevation_hi_rad < std::numbers::pi / 2)
+      for (int k = 0; k <= m; ++k) out.push_back(at(b.azimuth_hi_rad - (b.azimuth_hi_rad - b.azimuth_lo_rad) * k / m, b.elevation_hi_rad));
+    return out;
+  }
+  for (std::size_t k = 0; k < c.polygon.size(); ++k)
+    for (const auto& p : arc(c.polygon[k], c.polygon[(k + 1) % c.polygon.size()], 8)) out.push_back(p);
+  return out;
+}
+
 }  // namespace
 
 double azimuth_deg(const Eigen::Vector3d& d) {
@@ -50,8 +68,7 @@ void write_dome_svg(const luminance::Dome& dome, const std::string& path, const 
   for (std::size_t i = 0; i < dome.size(); ++i) {
     const auto& c = dome.cell(i);
     std::vector<std::pair<double, double>> pts;
-    for (std::size_t k = 0; k < c.polygon.size(); ++k)
-      for (const auto& p : arc(c.polygon[k], c.polygon[(k + 1) % c.polygon.size()], 8)) pts.push_back(map(p));
+    for (const auto& p : outline(c)) pts.push_back(map(p));
     double t = 0.5;
     if (v[i] > 0 && hi > lo) t = log_scale ? std::log(v[i] / lo) / std::log(hi / lo) : (v[i] - lo) / (hi - lo);
     char style[128];

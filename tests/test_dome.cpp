@@ -116,8 +116,9 @@ TEST(Dome, InvalidDirectionsHaveNoCell) {
   EXPECT_GE(dome.cell_of({1, 0, 0}), 0) << "the horizon belongs to the dome";
 }
 
+// (tregenza and reinhart:MF are domes since issue 27: tests/test_radiance_sky.cpp.)
 TEST(Dome, RefusesBadSpecs) {
-  for (const char* bad : {"geodesic:0", "geodesic:33", "geodesic:x", "geodesic:", "geodesic:8x", "tregenza",
+  for (const char* bad : {"geodesic:0", "geodesic:33", "geodesic:x", "geodesic:", "geodesic:8x", "tregenza:1", "reinhart:0",
                           "", "geodesic:-4", "Geodesic:4"}) {
     SCOPED_TRACE(bad);
     EXPECT_THROW(Dome::from_spec(bad), InvalidArgument);
