@@ -456,6 +456,8 @@ TEST(RadianceSkyvec, HostileFiles) {
   expect_refused(replace("FORMAT=ascii", "FORMAT=float"), "FORMAT=float", "binary");
   expect_refused(replace("FORMAT=ascii\n", ""), "FORMAT", "no format");
   expect_refused(replace("NCOLS=1\n", "NCOLS=1\nNCOLS=1\n"), "twice", "duplicate key");
+  EXPECT_NO_THROW(parse_radiance_skyvec(replace("NCOLS=1\n", "NCOLS=1\nSOFTWARE=a\nSOFTWARE=b\n"), "ok.skyvec"))
+      << "another tool's key may repeat";
   expect_refused(replace("SKYSHADE_DOME=tregenza", "SKYSHADE_DOME=geodesic:4"), "SKYSHADE_DOME", "not a Radiance dome");
   expect_refused(replace("SKYSHADE_DOME=tregenza", "SKYSHADE_DOME=reinhart:2"), "NROWS=146", "dome and rows differ");
   expect_refused(replace("SKYSHADE_DOME=tregenza", "SKYSHADE_DOME=reinhart:99"), "SKYSHADE_DOME", "bad dome");

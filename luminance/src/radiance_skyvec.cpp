@@ -218,7 +218,10 @@ Header read_header(const std::string& text, std::size_t& pos, const std::string&
     if (eq == std::string_view::npos || eq == 0) continue;  // an informational line
     const std::string key(trim(line.substr(0, eq)));
     if (key.find(' ') != std::string::npos) continue;  // text with an '=' in it, not a variable
-    if (!h.keys.emplace(key, std::string(trim(line.substr(eq + 1)))).second)
+    // A key this reader interprets may not be given twice (which one would be meant?); other
+    // tools' keys may repeat (headers accumulate along a pipeline): the first is kept.
+    const bool read_here = key == "NROWS" || key == "NCOLS" || key == "NCOMP" || key == "FORMAT" || key.rfind("SKYSHADE_", 0) == 0;
+    if (!h.keys.emplace(key, std::string(trim(line.substr(eq + 1)))).second && read_here)
       throw ParseError(name + ": header key " + key + " is given twice");
   }
 }

@@ -77,11 +77,12 @@ class Dome {
   const std::vector<DomeCell>& cells() const { return cells_; }
 
   // The cell holding a direction (need not be unit): the nearest light (geodesic; ties go to
-  // the lower index) or the patch it lies in (Radiance: a direction on a patch boundary belongs
-  // to the patch above it / clockwise of it). -1 when the direction is below the horizon
-  // (z < 0), zero or not finite.
+  // the lower index) or the patch it lies in (Radiance: a direction on a patch boundary goes to
+  // the patch above it or clockwise of it, up to the rounding of its elevation and azimuth).
+  // -1 when the direction is below the horizon (z < 0), zero or not finite.
   int cell_of(const Eigen::Vector3d& dir_enu) const;
-  // The same answer by testing every light; for tests and benchmarks.
+  // The same answer by testing every light (Radiance: every patch's bounds); for tests and
+  // benchmarks.
   int cell_of_brute_force(const Eigen::Vector3d& dir_enu) const;
   // Angular distance (rad) from a unit direction inside cell `cell` to that cell's boundary
   // (its Voronoi edges and the horizon). Exact for a convex cell: the minimum distance to the
