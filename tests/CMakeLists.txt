@@ -36,7 +36,7 @@ add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 # One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
-set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Sun Dome Site Luminance Demo)
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Sun Dome Site Luminance Radiance Demo)
 foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
   add_test(NAME cli_contract.${class}
     COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
@@ -49,6 +49,7 @@ skyshade_test(test_radiometry skyshade::luminance)
 skyshade_test(test_sky_simulator skyshade::sim skyshade::luminance)
 skyshade_test(test_sky_cells skyshade::sim skyshade::luminance)
 skyshade_test(test_sky_json skyshade::luminance nlohmann_json::nlohmann_json)
+skyshade_test(test_radiance_sky skyshade::sim skyshade::luminance skyshade::runtime)
 skyshade_test(test_runtime_mesh skyshade::runtime)
 skyshade_test(test_runtime_gltf skyshade::runtime nlohmann_json::nlohmann_json)
 skyshade_test(test_runtime_bake skyshade::runtime)
@@ -133,5 +134,6 @@ add_test(NAME session_demo
 # of its own), so that they overlap the many short GoogleTest cases instead of finishing alone.
 set_tests_properties(session_demo board_calibrate_cli session_cli capture_cli calibrate_crosscheck runtime_cli
                      mrcal_tools_crosscheck
-                     cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Model cli_contract.Demo
+                     cli_contract.UntrustedInputs cli_contract.Luminance cli_contract.Radiance cli_contract.Model
+                     cli_contract.Demo
                      PROPERTIES COST 1000)
