@@ -16,6 +16,7 @@ packages=(
   libembree-dev
   libtinygltf-dev
   libgtest-dev libgmock-dev
+  clang libfuzzer-14-dev  # the fuzz targets (scripts/fuzz.sh, docs/FUZZING.md)
   libegl-dev libgl-dev libgles-dev libegl-mesa0 libgl1-mesa-dri
 )
 

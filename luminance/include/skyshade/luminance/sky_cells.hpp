@@ -171,7 +171,13 @@ struct SkyMeasurement {
   std::vector<double> S;               // luminance of S_rgb
   std::vector<double> coverage;        // seen fraction of each cell
   SunEstimate sun;
-  std::array<Eigen::Vector3d, 9> sh9;  // of the sky without the sun, RGB, real SH (l <= 2)
+  // Of the sky without the sun, RGB, real SH (l <= 2). Zero until measured: Eigen leaves a
+  // default-constructed vector uninitialised, and a measurement built by hand read garbage.
+  std::array<Eigen::Vector3d, 9> sh9 = [] {
+    std::array<Eigen::Vector3d, 9> zero;
+    zero.fill(Eigen::Vector3d::Zero());
+    return zero;
+  }();
   double horizontal_illuminance_sky_lux = 0;
   double horizontal_illuminance_lux = 0;  // + sun
   double reduce_ms = 0, sun_ms = 0;

@@ -1,0 +1,27 @@
+# libFuzzer targets, one per reader of untrusted input (issue 28; docs/FUZZING.md). Built only
+# with -DSKYSHADE_FUZZ=ON and clang: every module is then compiled with fuzzer coverage and
+# ASan + UBSan (SkyshadeCompileOptions.cmake), and each target links libFuzzer's main.
+function(skyshade_fuzz_target name)
+  add_executable(${name} ${name}.cpp)
+  target_link_libraries(${name} PRIVATE ${ARGN} skyshade::compile_options)
+  target_link_options(${name} PRIVATE -fsanitize=fuzzer)
+  target_compile_definitions(${name} PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
+  list(APPEND SKYSHADE_FUZZ_TARGETS ${name})
+  set(SKYSHADE_FUZZ_TARGETS ${SKYSHADE_FUZZ_TARGETS} PARENT_SCOPE)
+endfunction()
+
+skyshade_fuzz_target(fuzz_cameramodel skyshade::calib)
+skyshade_fuzz_target(fuzz_corners_vnl skyshade::calib)
+skyshade_fuzz_target(fuzz_board skyshade::calib)
+skyshade_fuzz_target(fuzz_site skyshade::calib)
+skyshade_fuzz_target(fuzz_sun_track skyshade::calib)
+skyshade_fuzz_target(fuzz_image skyshade::calib skyshade::luminance)
+skyshade_fuzz_target(fuzz_sky_json skyshade::luminance)
+skyshade_fuzz_target(fuzz_radiometry skyshade::luminance)
+skyshade_fuzz_target(fuzz_bracket_csv skyshade::luminance)
+skyshade_fuzz_target(fuzz_obj skyshade::runtime)
+skyshade_fuzz_target(fuzz_gltf skyshade::runtime)
+skyshade_fuzz_target(fuzz_scene skyshade::runtime)
+skyshade_fuzz_target(fuzz_basis skyshade::runtime)
+skyshade_fuzz_target(fuzz_recording skyshade::capture)
+add_custom_target(fuzz_all DEPENDS ${SKYSHADE_FUZZ_TARGETS})
