@@ -1,6 +1,8 @@
 #include "skyshade/runtime/recombine.hpp"
 #include "skyshade/runtime/recombine_probe.hpp"
 
+#include <cpuid.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -61,8 +63,12 @@ SkyFrame read_sky(const std::string& path) { return SkyFrame::of(luminance::read
 
 bool kernel_supported(RecombineKernel k) {
   // AVX2 + FMA + F16C for the avx2 kernels (fp16 converts with F16C); AVX-512F on top for avx512.
-  static const bool avx2 =
-      __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  // F16C from CPUID leaf 1 (ECX bit 29): clang 14's __builtin_cpu_supports does not know "f16c".
+  static const bool f16c = [] {
+    unsigned eax = 0, ebx = 0, ecx = 0, edx = 0;
+    return __get_cpuid(1, &eax, &ebx, &ecx, &edx) && (ecx & bit_F16C) != 0;
+  }();
+  static const bool avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && f16c;
   static const bool avx512 = avx2 && __builtin_cpu_supports("avx512f");
   switch (k) {
     case RecombineKernel::automatic:
@@ -1401,7 +1407,10 @@ void Recombiner::Impl::sum_tile_item(SumPass& p, const std::vector<TileItem>& it
   const PlaneView& pv = store->plane(j);
   const PlaneFrame& f = frames[j];
   PlaneImage& im = images[j];
-  const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
+  // Named ints, not a structured binding: the lambdas below capture them (clang 14, which builds
+  // the fuzz targets, does not capture structured bindings).
+  const TileRect rect = tile_rect(pv, tile, T);
+  const int c0 = rect.c0, r0 = rect.r0, c1 = rect.c1, r1 = rect.r1;
   const int cw = c1 - c0, rh = r1 - r0;
   const bool sun_here = f.mask != nullptr;
   std::uint64_t my_used = 0, my_skipped = 0;
