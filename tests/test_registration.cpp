@@ -109,6 +109,8 @@ TEST(SiteFile, ErrorsNameTheField) {
       {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1, "corner": 0}}},
       {"name": "b", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1, "corner": 0}}}])"),
                       "surveyed twice", false);
+  // Found by fuzz_site: a number beyond a double (nlohmann's out_of_range escaped as exit 70).
+  expect_error_naming(minimal_site("", ", \"elevation\": 1e400"), "not valid JSON", true);
   // Issue 28: a tag id of 2^40 wrapped to 0 (and so matched tag 0's corners).
   expect_error_naming(minimal_site(R"(, "control_points": [
       {"name": "a", "enu_m": [1, 2, 3], "sigma_m": 0.01, "marks": {"tag": {"id": 1099511627776, "corner": 0}}}])"),
@@ -629,7 +631,9 @@ TEST(SunTrack, RowsAreReadRefusedOrMarkedNeverDropped) {
   EXPECT_FALSE(track[1].dir_cam.allFinite());
   for (const std::string row : {"2026-06-21T12:00:00+09:00,0,0,0,0.05", "2026-06-21T12:00:00+09:00,0.1,0.2,0.9,-1",
                                 "2026-06-21T12:00:00+09:00,0.1,0.2,0.9,0", "2026-06-21T12:00:00+09:00,0x1,0.2,0.9,1",
-                                "2026-06-21T12:00:00+09:00,0.1,0.2,0.9", "2026-06-21T25:00:00+09:00,0.1,0.2,0.9,1"}) {
+                                "2026-06-21T12:00:00+09:00,0.1,0.2,0.9", "2026-06-21T25:00:00+09:00,0.1,0.2,0.9,1",
+                                // found by fuzz_sun_track: nanoseconds since 1970 overflowed 64 bits
+                                "2826-06-21T12:00:00+09:00,0.1,0.2,0.9,1", "1600-06-21T12:00:00+09:00,0.1,0.2,0.9,1"}) {
     SCOPED_TRACE(row);
     try {
       skyshade::calib::parse_sun_track(header + row + "\n", "t.csv");

@@ -171,7 +171,7 @@ SiteFile parse_site_file(std::string_view text, const std::string& source_name, 
   json j;
   try {
     j = json::parse(text.begin(), text.end());
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, and out_of_range for a number like 1e400 (fuzz_site)
     throw ParseError(source_name + ": not valid JSON: " + e.what());
   }
   const Node root{j, "", source_name};

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numbers>
 #include <sstream>
 
@@ -34,6 +35,11 @@ std::int64_t unix_ns_from_iso(const std::string& text) {
   const double whole = std::floor(t.second);
   const std::int64_t s = days_from_civil(t.year, t.month, t.day) * 86400 + t.hour * 3600 + t.minute * 60 +
                          static_cast<std::int64_t>(whole) - static_cast<std::int64_t>(t.utc_offset_min) * 60;
+  // Nanoseconds since 1970 in 64 bits span 1677-09-21 .. 2262-04-11 (a year 2826 overflowed:
+  // found by fuzz_sun_track).
+  constexpr std::int64_t kMaxSeconds = std::numeric_limits<std::int64_t>::max() / 1000000000LL - 1;
+  if (s > kMaxSeconds || s < -kMaxSeconds)
+    throw InvalidArgument("'" + text + "' is outside the years a nanosecond clock holds (1678 to 2261)");
   return s * 1000000000LL + static_cast<std::int64_t>(std::llround((t.second - whole) * 1e9));
 }
 
