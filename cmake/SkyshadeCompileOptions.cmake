@@ -10,7 +10,12 @@ if(SKYSHADE_WERROR)
   target_compile_options(skyshade_compile_options INTERFACE -Werror
     $<$<AND:$<CXX_COMPILER_ID:GNU>,$<VERSION_LESS:$<CXX_COMPILER_VERSION>,13>>:-Wno-error=restrict>)
 endif()
-if(SKYSHADE_SANITIZE)
+if(SKYSHADE_FUZZ)
+  # Coverage for libFuzzer in every module; the sanitizers turn silent corruption into findings.
+  target_compile_options(skyshade_compile_options INTERFACE
+    -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  target_link_options(skyshade_compile_options INTERFACE -fsanitize=address,undefined)
+elseif(SKYSHADE_SANITIZE)
   target_compile_options(skyshade_compile_options INTERFACE
     -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   target_link_options(skyshade_compile_options INTERFACE -fsanitize=address,undefined)

@@ -21,7 +21,8 @@ for layout in aprilgrid chessboard charuco; do
 done
 [ -f "$ext/kalibr-aprilgrid-d435i/aprilgrid.yaml" ] && { printf '\1'; cat "$ext/kalibr-aprilgrid-d435i/aprilgrid.yaml"; } >"$out/board/kalibr.yaml"
 
-cp "$fx/site/asuka-site.json" "$fx/demo-session/site.json" "$out/site/" 2>/dev/null || cp "$fx/site/asuka-site.json" "$out/site/"
+cp "$fx/site/asuka-site.json" "$out/site/asuka.json"
+cp "$fx/demo-session/site.json" "$out/site/demo.json"
 head -c 4000 "$fx/site/sun-track.csv" >"$out/sun_track/sun-track.csv"
 printf 'wall_time_iso8601,u_px,v_px,sigma_px\n2026-06-21T12:00:00+09:00,100,200,0.5\n' >"$out/sun_track/pixels.csv"
 
@@ -31,9 +32,10 @@ printf 'wall_time_iso8601,u_px,v_px,sigma_px\n2026-06-21T12:00:00+09:00,100,200,
   --out "$tmp/sky" >/dev/null 2>&1
 "$skyshade" luminance --model "$fx/camera-models/allsky768-stereographic.cameramodel" --R-enu-cam 1,0,0,0,1,0,0,0,1 \
   --bracket "$tmp/sky/bracket.csv" --radiometry "$tmp/sky/radiometry.json" --dome geodesic:2 \
-  --json "$tmp/sky.json" --quiet >/dev/null
+  --json "$tmp/sky.json" --quiet >/dev/null 2>&1
 cp "$tmp/sky.json" "$out/sky_json/"
-cp "$tmp/sky/radiometry.json" "$fx/demo-session/recording/radiometry.json" "$out/radiometry/" 2>/dev/null || true
+cp "$tmp/sky/radiometry.json" "$out/radiometry/simulated.json"
+cp "$fx/demo-session/recording/radiometry.json" "$out/radiometry/demo.json"
 printf 'path,exposure_s\na.png,0.001\na.png,0.01\n' >"$out/bracket_csv/two.csv"
 printf 'path,exposure_s,gain\na.png,0.001,1\n' >"$out/bracket_csv/gain.csv"
 # Images: small ones only (the target caps pixels; big seeds only slow it down).
@@ -58,7 +60,8 @@ cat >"$tmp/scene.json" <<'JSON'
              "size_m": [4, 4], "texel_m": 0.5}]}
 JSON
 printf 'v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 5 6 7\nf 5 7 8\n' >"$tmp/wall.obj"
-cp "$tmp/scene.json" "$fx/demo-session/scene.json" "$out/scene/"
+cp "$tmp/scene.json" "$out/scene/box-scene.json"
+cp "$fx/demo-session/scene.json" "$out/scene/demo-scene.json"
 "$skyshade" bake --scene "$tmp/scene.json" --dome geodesic:1 --samples 4 --tile 8 --out "$tmp/wall.basis" --quiet >/dev/null
 cp "$tmp/wall.basis" "$out/basis/"
 
