@@ -69,10 +69,13 @@ TEST(CornersVnl, GarbledOrMisplacedLegendIsRefused) {
 
 TEST(CornersVnl, NumbersAreDecimalOnly) {
   const CornersVnlReadOptions o;
-  for (const char* text : {"a 0x10 2 1\n", "a 1 2 0x1\n", "a 1,5 2 1\n"}) {
+  // The last: a fractional level (it was truncated). Below: a negative level of -1.7e33, found by
+  // fuzz_corners_vnl, was cast to int (undefined behaviour); it is a refused point.
+  for (const char* text : {"a 0x10 2 1\n", "a 1 2 0x1\n", "a 1,5 2 1\n", "a 1 2 6.5\n"}) {
     SCOPED_TRACE(text);
     EXPECT_THROW(parse_corners_vnl(text, o, "c.vnl"), ParseError);
   }
+  EXPECT_NO_THROW(parse_corners_vnl("# filename x y level\na 1 2 -1.66667e+33\n", o, "c.vnl"));  // refused point, no UB
 }
 
 TEST(CornersVnl, RealFigueroaFileReads) {

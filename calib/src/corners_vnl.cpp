@@ -165,10 +165,11 @@ CornersVnl parse_corners_vnl(std::string_view text, const CornersVnlReadOptions&
             w = v;
           } else {
             weight_ok = v >= 0.0;
-            if (weight_ok && v > 60)
-              throw ParseError(where(source, line_number) + ": decimation level " +
-                               format_value(v) + " is absurd (weight 2^-level)");
-            w = std::ldexp(1.0, -static_cast<int>(v));
+            if (weight_ok && (v > 60 || v != std::floor(v)))
+              throw ParseError(where(source, line_number) + ": decimation level " + format_value(v) +
+                               " is not a whole number in [0, 60] (weight 2^-level)");
+            // Only a level in range is converted (-1.7e33 cast to int was undefined: fuzz_corners_vnl).
+            if (weight_ok) w = std::ldexp(1.0, -static_cast<int>(v));
           }
         }
       }
