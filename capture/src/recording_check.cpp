@@ -14,6 +14,7 @@
 #include "recording_format.hpp"
 #include "skyshade/capture/crc32c.hpp"
 #include "skyshade/capture/recording.hpp"
+#include "skyshade/base/parse_number.hpp"
 #include "skyshade/base/read_file.hpp"
 
 namespace skyshade::capture {
@@ -145,14 +146,18 @@ RecordingIndex read_recording_index(const std::string& dir) {
   try {
     if (j.value("format", std::string()) != kRecordingFormat)
       throw ParseError(session_path + ": format is not '" + std::string(kRecordingFormat) + "'");
-    r.version = j.at("version").get<int>();
+    // base::json_integer, not get<>(): a float beyond 64 bits converted to int64 is undefined
+    // (3.8e25 as start_monotonic_ns: found by fuzz_recording).
+    r.version = base::json_integer<int>(j.at("version"), session_path + ": version");
     if (r.version < 1 || r.version > kRecordingVersion)
       throw ParseError(session_path + ": version " + std::to_string(r.version) +
                        " (this build reads 1.." + std::to_string(kRecordingVersion) + ")");
     r.closed = j.contains("closed");
     r.stop_reason = j.value("stop_reason", std::string());
-    r.start_monotonic_ns = j.at("clocks").at("start_monotonic_ns").get<std::int64_t>();
-    r.start_wall_ns = j.at("clocks").at("start_wall_ns").get<std::int64_t>();
+    r.start_monotonic_ns = base::json_integer<std::int64_t>(j.at("clocks").at("start_monotonic_ns"),
+                                                            session_path + ": clocks.start_monotonic_ns");
+    r.start_wall_ns =
+        base::json_integer<std::int64_t>(j.at("clocks").at("start_wall_ns"), session_path + ": clocks.start_wall_ns");
     const auto& cameras = j.at("cameras");
     if (!cameras.is_array()) throw ParseError(session_path + ": 'cameras' is not an array");
     if (cameras.empty()) r.problems.push_back("session.json: 'cameras' is empty (the recording lists no camera)");
