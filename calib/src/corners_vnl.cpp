@@ -73,6 +73,43 @@ void CornersVnlReadOptions::validate() const {
                           format_value(out_of_image_margin_px));
 }
 
+namespace {
+// A comment line. The legend '# filename x y level|weight' (possibly '#filename') sets what the
+// 4th column means (`weights`) unless options.column is explicit; any other comment is skipped.
+void read_comment(const std::vector<std::string_view>& fields, std::string_view line, const std::string& at,
+                  const CornersVnlReadOptions& options, bool& legend_seen, bool& weights, CornersVnl& out) {
+  std::vector<std::string_view> words;
+  for (auto f : fields) {
+    if (f == "#") continue;
+    words.push_back(f[0] == '#' ? f.substr(1) : f);
+  }
+  // A comment that starts like a legend is one, and must be whole: a garbled legend read
+  // as a comment would silently change what the 4th column means (issue 28).
+  if (!words.empty() && words[0] == "filename") {
+    const bool well_formed = (words.size() == 3 || words.size() == 4) && words[1] == "x" && words[2] == "y" &&
+                             (words.size() == 3 || words[3] == "level" || words[3] == "weight");
+    if (!well_formed)
+      throw ParseError(at + ": malformed legend '" + std::string(line) +
+                       "'; expected '# filename x y [level|weight]'");
+    if (legend_seen) throw ParseError(at + ": a second legend");
+    if (out.nrows > 0)
+      throw ParseError(at + ": the legend comes after " + std::to_string(out.nrows) +
+                       " rows; it must come first");
+    legend_seen = true;
+    if (words.size() == 4) {
+      const bool legend_weights = words[3] == "weight";
+      // An explicit column wins, as in mrcal-calibrate-cameras; a disagreement is said.
+      if (options.column == VnlColumn::kAuto) weights = legend_weights;
+      else if (legend_weights != weights)
+        out.warnings.push_back(at + ": the legend says the 4th column is '" +
+                               std::string(words[3]) + "'; read as " +
+                               (weights ? "weights" : "decimation levels") + " as asked");
+    }
+  }
+}
+
+}  // namespace
+
 CornersVnl parse_corners_vnl(std::string_view text, const CornersVnlReadOptions& options,
                              const std::string& source) {
   options.validate();
@@ -99,35 +136,7 @@ CornersVnl parse_corners_vnl(std::string_view text, const CornersVnlReadOptions&
     const auto fields = split_ws(line);
     if (fields.empty()) continue;
     if (fields[0][0] == '#') {
-      // The legend: '# filename x y level|weight' (possibly '#filename').
-      std::vector<std::string_view> words;
-      for (auto f : fields) {
-        if (f == "#") continue;
-        words.push_back(f[0] == '#' ? f.substr(1) : f);
-      }
-      // A comment that starts like a legend is one, and must be whole: a garbled legend read
-      // as a comment would silently change what the 4th column means (issue 28).
-      if (!words.empty() && words[0] == "filename") {
-        const bool well_formed = (words.size() == 3 || words.size() == 4) && words[1] == "x" && words[2] == "y" &&
-                                 (words.size() == 3 || words[3] == "level" || words[3] == "weight");
-        if (!well_formed)
-          throw ParseError(where(source, line_number) + ": malformed legend '" + std::string(line) +
-                           "'; expected '# filename x y [level|weight]'");
-        if (legend_seen) throw ParseError(where(source, line_number) + ": a second legend");
-        if (out.nrows > 0)
-          throw ParseError(where(source, line_number) + ": the legend comes after " + std::to_string(out.nrows) +
-                           " rows; it must come first");
-        legend_seen = true;
-        if (words.size() == 4) {
-          const bool legend_weights = words[3] == "weight";
-          // An explicit column wins, as in mrcal-calibrate-cameras; a disagreement is said.
-          if (options.column == VnlColumn::kAuto) weights = legend_weights;
-          else if (legend_weights != weights)
-            out.warnings.push_back(where(source, line_number) + ": the legend says the 4th column is '" +
-                                   std::string(words[3]) + "'; read as " +
-                                   (weights ? "weights" : "decimation levels") + " as asked");
-        }
-      }
+      read_comment(fields, line, where(source, line_number), options, legend_seen, weights, out);
       continue;
     }
     if (fields.size() != 3 && fields.size() != 4)
