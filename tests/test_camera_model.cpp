@@ -373,6 +373,27 @@ TEST_F(BadModelFile, SplinesOutsideMrcalsDomain) {
   EXPECT_NO_THROW(validate_lensmodel_name("LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=170"));
 }
 
+// mrcal 2.2 stores the spline's configuration in unsigned 16-bit fields: a negative or too
+// large value wraps (fov_x_deg=-170 -> 65366, 65706 -> 170 silently); the text is checked.
+TEST(LensmodelName, SplineConfigThatMrcalWouldWrapIsRefused) {
+  const std::string prefix = "LENSMODEL_SPLINED_STEREOGRAPHIC_";
+  const std::pair<std::string, std::string> cases[] = {
+      {"order=3_Nx=30_Ny=20_fov_x_deg=-170", "fov_x_deg=-170 is not a whole number in [0, 65535]"},
+      {"order=3_Nx=30_Ny=20_fov_x_deg=65706", "fov_x_deg=65706 is not a whole number in [0, 65535] (mrcal 2.2 reads it as 170)"},
+      {"order=3_Nx=65566_Ny=20_fov_x_deg=170", "Nx=65566"},
+      {"order=3_Nx=30_Ny=-20_fov_x_deg=170", "Ny=-20"}};
+  for (const auto& [config, expected] : cases) {
+    SCOPED_TRACE(config);
+    try {
+      validate_lensmodel_name(prefix + config);
+      ADD_FAILURE() << "accepted";
+    } catch (const InvalidArgument& e) {
+      EXPECT_NE(std::string(e.what()).find(expected), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_NO_THROW(validate_lensmodel_name(prefix + "order=3_Nx=30_Ny=20_fov_x_deg=359"));
+}
+
 TEST_F(BadModelFile, HugeNumberIsRefusedBeforeMrcal) {
   // mrcal 2.2's parser crashed (SIGSEGV) on a number 16 million digits long.
   std::string text = good_;

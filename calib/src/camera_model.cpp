@@ -14,6 +14,7 @@ extern "C" {
 }
 
 #include "skyshade/error.hpp"
+#include "skyshade/base/parse_number.hpp"
 #include "skyshade/base/read_file.hpp"
 
 namespace skyshade::calib {
@@ -60,6 +61,31 @@ std::string lensmodel_domain_error(const mrcal_lensmodel_t& lensmodel) {
   return "";
 }
 
+// mrcal 2.2 parses the spline's configuration into unsigned 16-bit fields: "fov_x_deg=-170"
+// becomes 65366 and "fov_x_deg=65706" silently 170. Each field's text must be the number mrcal
+// stored. Returns why not, or "".
+std::string spline_config_text_error(const std::string& name, const mrcal_lensmodel_t& lensmodel) {
+  if (lensmodel.type != MRCAL_LENSMODEL_SPLINED_STEREOGRAPHIC) return "";
+  const auto& c = lensmodel.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
+  const std::pair<const char*, long> fields[] = {
+      {"order", c.order}, {"Nx", c.Nx}, {"Ny", c.Ny}, {"fov_x_deg", c.fov_x_deg}};
+  for (const auto& [key, stored] : fields) {
+    const std::string tag = std::string("_") + key + "=";
+    const std::size_t at = name.find(tag);
+    if (at == std::string::npos) continue;  // mrcal accepted the name, so it is there
+    const std::size_t begin = at + tag.size();
+    const std::string text = name.substr(begin, name.find('_', begin) - begin);
+    try {
+      const std::int64_t value = base::parse_integer(text, key, 0, 65535);
+      if (value == stored) continue;
+    } catch (const ParseError&) {
+    }
+    return std::string(key) + "=" + text + " is not a whole number in [0, 65535] (mrcal 2.2 reads it as " +
+           std::to_string(stored) + ")";
+  }
+  return "";
+}
+
 mrcal_lensmodel_t lensmodel_from_name(const std::string& name) {
   mrcal_lensmodel_t lensmodel{};
   if (!mrcal_lensmodel_from_name(&lensmodel, name.c_str()) ||
@@ -67,6 +93,8 @@ mrcal_lensmodel_t lensmodel_from_name(const std::string& name) {
     throw ParseError("unknown or badly configured lens model '" + name +
                      "'; mrcal 2.2 supports: " + supported_names());
   }
+  if (const std::string why = spline_config_text_error(name, lensmodel); !why.empty())
+    throw ParseError("lens model '" + name + "': " + why);
   if (const std::string why = lensmodel_domain_error(lensmodel); !why.empty())
     throw ParseError("lens model '" + name + "': " + why);
   return lensmodel;
