@@ -4,7 +4,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <numbers>
@@ -12,6 +11,7 @@
 #include "args.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/site_frame.hpp"
 #include "skyshade/calib/sun.hpp"
@@ -255,7 +255,7 @@ int run_demo(const Argv& argv) {
   const TrackSummary summary = summarize_track(samples, cell_visits);
   const nlohmann::ordered_json j = sun_track_json(o, model, dome, view, samples, summary, elapsed_s);
   const std::string json_path = o.out_dir + "/sun_track.json";
-  std::ofstream(json_path) << json_text(j, 1) << "\n";
+  write_file_replacing(json_path, json_text(j, 1) + "\n", "sun track");
 
   std::fprintf(stderr, "demo: %zu samples in %.1f ms\n", samples.size(), elapsed_s * 1e3);
   print_demo_summary(o, model, dome, view, summary, samples.size(), json_path, svg_path);

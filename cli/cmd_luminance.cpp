@@ -3,12 +3,12 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <iostream>
 #include <optional>
 #include <nlohmann/json.hpp>
 
 #include "args.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
@@ -292,9 +292,7 @@ int run_luminance(const Argv& argv) {
     written.push_back(*args.value("radiance-skyvec"));
     if (auto sun_path = args.value("radiance-sun")) {
       if (!sky.sun.visible) throw InvalidArgument("--radiance-sun: no sun was measured in this sky (the sky vector says SKYSHADE_SUN=none)");
-      std::ofstream f(*sun_path);
-      f << luminance::format_radiance_sun(sky, *radiance);
-      if (!f) throw IoError("cannot write '" + *sun_path + "'");
+      write_file_replacing(*sun_path, luminance::format_radiance_sun(sky, *radiance), "Radiance sun");
       written.push_back(*sun_path);
     }
   }

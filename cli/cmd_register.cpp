@@ -4,7 +4,6 @@
 // covariances.
 #include <algorithm>
 #include <cmath>
-#include <fstream>
 #include <iostream>
 #include <map>
 #include <nlohmann/json.hpp>
@@ -12,6 +11,7 @@
 #include <sstream>
 
 #include "args.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/base/read_file.hpp"
 #include "cli_io.hpp"
 #include "skyshade/base/parse_number.hpp"
@@ -481,10 +481,7 @@ void register_hmd_from_tags(const Args& args, const calib::SiteFile& site, const
 }
 
 void write_report(const std::string& out_path, const ordered_json& report) {
-  std::ofstream out(out_path);
-  if (!out) throw IoError("cannot write '" + out_path + "'");
-  out << json_text(report, 2) << "\n";
-  if (!out) throw IoError("cannot write '" + out_path + "'");
+  write_file_replacing(out_path, json_text(report, 2) + "\n", "registration report");
 }
 
 }  // namespace

@@ -10,7 +10,6 @@
 #include <set>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -20,6 +19,7 @@
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "sky_timelapse.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/error.hpp"
@@ -33,8 +33,7 @@ using nlohmann::ordered_json;
 namespace fs = std::filesystem;
 
 void write_file(const fs::path& path, const std::string& text) {
-  std::ofstream out(path);
-  if (!out || !(out << text)) throw IoError("cannot write '" + path.string() + "'");
+  write_file_replacing(path.string(), text, "session file");
 }
 
 ordered_json v3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }

@@ -5,7 +5,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <numbers>
@@ -14,6 +13,7 @@
 #include "args.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/calib/time.hpp"
@@ -35,10 +35,7 @@ int parse_int(const std::string& text, const std::string& what, int lo, int hi) 
 }
 
 void write_json(const std::string& path, const nlohmann::ordered_json& j) {
-  std::ofstream out(path);
-  if (!out) throw IoError("cannot write '" + path + "'");
-  out << json_text(j, 1) << "\n";
-  if (!out) throw IoError("error writing '" + path + "'");
+  write_file_replacing(path, json_text(j, 1) + "\n", "JSON output");
 }
 
 double elevation_deg(const Vector3d& d) { return std::asin(std::clamp(d.z(), -1.0, 1.0)) / kDeg; }

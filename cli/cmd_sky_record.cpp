@@ -6,7 +6,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <set>
 
@@ -14,6 +13,7 @@
 #include "cli_io.hpp"
 #include "commands.hpp"
 #include "sky_timelapse.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/calib/time.hpp"
@@ -26,10 +26,7 @@ namespace skyshade::cli {
 namespace {
 
 void write_text(const std::string& path, const std::string& text) {
-  std::ofstream out(path);
-  if (!out) throw IoError("cannot write '" + path + "'");
-  out << text;
-  if (!out) throw IoError("error writing '" + path + "'");
+  write_file_replacing(path, text, "sky recording file");
 }
 
 }  // namespace

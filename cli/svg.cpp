@@ -2,8 +2,9 @@
 
 #include <cerrno>
 #include <cstring>
-#include <fstream>
+#include <sstream>
 
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::cli {
@@ -36,13 +37,12 @@ void Svg::rect(double x, double y, double w, double h, const std::string& style)
 }
 
 void Svg::save(const std::string& path) const {
-  std::ofstream out(path);
-  if (!out) throw IoError("cannot write '" + path + "': " + std::strerror(errno));
+  std::ostringstream out;
   out << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\" width=\""
       << width_ << "\" height=\"" << height_ << "\" viewBox=\"0 0 " << width_ << ' ' << height_
       << "\">\n<rect width=\"100%\" height=\"100%\" style=\"fill:white\"/>\n"
       << body_.str() << "</svg>\n";
-  if (!out) throw IoError("error writing '" + path + "'");
+  write_file_replacing(path, out.str(), "plot");
 }
 
 }  // namespace skyshade::cli

@@ -2,14 +2,21 @@
 // truncated to 6, a tag id 2^40 wrapped to 0).
 #include <gtest/gtest.h>
 
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <cmath>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
 
 #include "skyshade/base/parse_number.hpp"
+#include "skyshade/base/read_file.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/error.hpp"
 
 namespace {
+using skyshade::IoError;
 using skyshade::ParseError;
 using skyshade::base::json_integer;
 using skyshade::base::parse_decimal;
@@ -107,3 +114,58 @@ TEST(JsonInteger, TruncatesNothingAndWrapsNothing) {
 }
 
 }  // namespace
+
+// Every writer replaces its output through write_file_replacing (docs/CONVENTIONS.md "Output").
+class WriteFileReplacing : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = std::filesystem::path(::testing::TempDir()) / ("write-file-" + std::to_string(::getpid()));
+    std::filesystem::remove_all(dir_);
+    std::filesystem::create_directories(dir_);
+  }
+  void TearDown() override { std::filesystem::remove_all(dir_); }
+  std::string path(const std::string& name) const { return (dir_ / name).string(); }
+  std::filesystem::path dir_;
+};
+
+TEST_F(WriteFileReplacing, WritesAndReplacesWholeFiles) {
+  const std::string p = path("out.txt");
+  skyshade::write_file_replacing(p, "first, longer content\n", "test output");
+  skyshade::write_file_replacing(p, "second\n", "test output");
+  EXPECT_EQ(skyshade::read_regular_file(p, 1000, "test output"), "second\n");
+  EXPECT_FALSE(std::filesystem::exists(p + ".tmp"));
+  skyshade::write_file_replacing(p, std::string(), "test output");  // empty is a valid file
+  EXPECT_EQ(std::filesystem::file_size(p), 0u);
+}
+
+TEST_F(WriteFileReplacing, RefusesWhatARenameWouldSilentlyReplace) {
+  const std::string fifo = path("fifo");
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+  const auto expect_refused = [](const std::string& p, const std::string& kind) {
+    try {
+      skyshade::write_file_replacing(p, "x", "test output");
+      ADD_FAILURE() << p << " was replaced";
+    } catch (const IoError& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find("test output '" + p + "'"), std::string::npos) << what;
+      EXPECT_NE(what.find(kind), std::string::npos) << what;
+    }
+  };
+  expect_refused(fifo, "a FIFO");
+  expect_refused(dir_.string(), "a directory");
+  expect_refused("/dev/full", "a character device");
+  struct stat st {};
+  ASSERT_EQ(::stat(fifo.c_str(), &st), 0);
+  EXPECT_TRUE(S_ISFIFO(st.st_mode));  // still a FIFO
+}
+
+TEST_F(WriteFileReplacing, AFailedWriteLeavesTheOldFile) {
+  const std::string p = path("kept.txt");
+  skyshade::write_file_replacing(p, "old\n", "test output");
+  // The temporary's name taken by a directory: the write fails before the rename.
+  std::filesystem::create_directories(p + ".tmp");
+  EXPECT_THROW(skyshade::write_file_replacing(p, "new\n", "test output"), IoError);
+  EXPECT_EQ(skyshade::read_regular_file(p, 1000, "test output"), "old\n");
+  EXPECT_TRUE(std::filesystem::is_directory(p + ".tmp"));  // not ours: left alone
+  EXPECT_THROW(skyshade::write_file_replacing(path("no-such-dir/x.txt"), "x", "test output"), IoError);
+}

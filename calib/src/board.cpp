@@ -1,4 +1,5 @@
 // Boards: definition file, lattice, printed pattern (SVG at exact scale, PNG). docs/DETECTION.md.
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/board.hpp"
 
 #include <apriltag.h>
@@ -7,7 +8,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/aruco.hpp>
@@ -366,18 +366,7 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
 namespace {
 // Board definitions and Kalibr target YAMLs are a few hundred bytes; 1 MB is far beyond any.
 std::string read_text(const std::string& path) { return read_regular_file(path, 1u << 20, "board file"); }
-void write_text(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw IoError("cannot write '" + tmp + "'");
-    f << text;
-    if (!f) throw IoError("cannot write '" + tmp + "'");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw IoError("cannot rename '" + tmp + "' to '" + path + "': " + ec.message());
-}
+void write_text(const std::string& path, const std::string& text) { write_file_replacing(path, text, "board file"); }
 }  // namespace
 
 BoardDefinition load_board(const std::string& path) { return board_from_json(read_text(path), path); }

@@ -1,10 +1,10 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/calib_report.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
@@ -22,12 +22,7 @@ std::string fmt(double v, int precision = 3) {
   return s.str();
 }
 
-void write_text(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) throw IoError("cannot write '" + path + "'");
-  out << text;
-  if (!out) throw IoError("cannot write '" + path + "'");
-}
+void write_text(const std::string& path, const std::string& text) { write_file_replacing(path, text, "report"); }
 
 // A colour ramp (dark blue -> green -> yellow -> red) for t in [0, 1].
 std::string ramp(double t) {

@@ -1,3 +1,4 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 
 #include <algorithm>
@@ -5,7 +6,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <fstream>
 #include <limits>
 #include <sstream>
 
@@ -480,22 +480,7 @@ void CameraModel::save(const std::string& path) const {
             "    # (np.savez_compressed, base-85), for mrcal's uncertainty, residual and diff tools\n"
             "    'optimization_inputs': b'" + impl_->optimization_inputs_b85 + "',\n";
   text += "}\n";
-  // The rename below would replace whatever `path` is: a device (/dev/full), a FIFO or a socket
-  // would silently become a regular file. Only a regular file (or nothing) may be replaced.
-  refuse_to_replace_non_regular(path, "camera model");
-  const std::string temporary = path + ".tmp";
-  {
-    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
-    if (!out) throw IoError("cannot write camera model '" + temporary + "': " + std::strerror(errno));
-    out << text;
-    out.flush();
-    if (!out) throw IoError("error writing camera model '" + temporary + "'");
-  }
-  if (std::rename(temporary.c_str(), path.c_str()) != 0) {
-    const std::string why = std::strerror(errno);
-    std::remove(temporary.c_str());
-    throw IoError("cannot rename '" + temporary + "' to '" + path + "': " + why);
-  }
+  write_file_replacing(path, text, "camera model");
 }
 
 void CameraModel::set_optimization_inputs(std::string base85_npz, int icam_intrinsics) {

@@ -1,3 +1,4 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/corners_vnl.hpp"
 
 #include <cerrno>
@@ -6,7 +7,6 @@
 #include <limits>
 #include <cstdio>
 #include <cstdlib>
-#include <fstream>
 #include <sstream>
 
 #include "skyshade/base/parse_number.hpp"
@@ -275,18 +275,7 @@ std::string format_corners_vnl(const std::vector<ViewCorners>& views, bool with_
 void write_corners_vnl(const std::string& path, const std::vector<ViewCorners>& views,
                        bool with_weights) {
   const std::string text = format_corners_vnl(views, with_weights);
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw IoError("cannot write corners file '" + tmp + "'");
-    out << text;
-    out.flush();
-    if (!out) throw IoError("cannot write corners file '" + tmp + "'");
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw IoError("cannot rename '" + tmp + "' to '" + path + "'");
-  }
+  write_file_replacing(path, text, "corners file");
 }
 
 }  // namespace skyshade::calib

@@ -1,6 +1,7 @@
 // Radiance sky vectors: writer and strict reader (radiance_skyvec.hpp). Hand-written: the format
 // is Radiance's header (lines up to a blank one) and whitespace-separated numbers; Debian ships
 // Radiance's programs but no library to read or write it (docs/DEPENDENCIES.md).
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/luminance/radiance_skyvec.hpp"
 
 #include <Eigen/Dense>
@@ -167,11 +168,7 @@ std::string format_radiance_skyvec(const Sky& sky, const RadianceSkyvecOptions& 
 }
 
 void write_radiance_skyvec(const std::string& path, const Sky& sky, const RadianceSkyvecOptions& options) {
-  const std::string text = format_radiance_skyvec(sky, options);
-  std::ofstream out(path);
-  if (!out) throw IoError("cannot write '" + path + "'");
-  out << text;
-  if (!out) throw IoError("error writing '" + path + "'");
+  write_file_replacing(path, format_radiance_skyvec(sky, options), "Radiance sky vector");
 }
 
 std::string format_radiance_sun(const Sky& sky, const RadianceSkyvecOptions& o) {

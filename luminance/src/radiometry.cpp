@@ -1,3 +1,4 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/luminance/radiometry.hpp"
 
 #include <algorithm>
@@ -8,7 +9,6 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <sstream>
 
@@ -906,12 +906,8 @@ void RadiometricModel::save(const std::string& path) const {
   j["cfa"] = cfa;
   j["read_noise_dn"] = read_noise_dn;
   j["gain_e_per_dn"] = gain_e_per_dn;
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) throw IoError("cannot write radiometry '" + path + "': " + std::strerror(errno));
   // nlohmann prints the shortest text that reads back to the same double: the round trip is exact.
-  out << j.dump(2) << "\n";
-  out.close();
-  if (!out) throw IoError("error writing radiometry '" + path + "'");
+  write_file_replacing(path, j.dump(2) + "\n", "radiometry");
 }
 
 void MergeOptions::validate() const {

@@ -1,13 +1,13 @@
 // The sky value (sky.hpp): from a measurement, validated, and as skyshade-sky JSON.
 #include <algorithm>
 #include <cmath>
-#include <fstream>
 #include <sstream>
 #include <string>
 #include <utility>
 
 #include <nlohmann/json.hpp>
 
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/sky.hpp"
@@ -323,10 +323,7 @@ std::string format_sky_json(const Sky& sky, const std::string& extra_members_jso
 
 void write_sky_json(const std::string& path, const Sky& sky, const std::string& extra_members_json) {
   const std::string text = format_sky_json(sky, extra_members_json);
-  std::ofstream out(path);
-  if (!out) throw IoError("cannot write '" + path + "'");
-  out << text;
-  if (!out) throw IoError("error writing '" + path + "'");
+  write_file_replacing(path, text, "sky file");
 }
 
 Sky parse_sky_json(const std::string& text, const std::string& name) {

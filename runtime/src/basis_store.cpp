@@ -1,3 +1,4 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 
 #include <fcntl.h>
@@ -10,7 +11,6 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
-#include <fstream>
 #include <tuple>
 
 #include <nlohmann/json.hpp>
@@ -252,11 +252,7 @@ std::vector<std::uint8_t> serialise_basis(const Basis& basis, Quantisation q) {
 
 void write_basis(const std::string& path, const Basis& basis, Quantisation q) {
   const std::vector<std::uint8_t> bytes = serialise_basis(basis, q);
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  if (!f) throw IoError("cannot write basis store '" + path + "'");
-  f.write(reinterpret_cast<const char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
-  f.close();
-  if (!f) throw IoError("cannot write basis store '" + path + "'");
+  write_file_replacing(path, std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()), "basis store");
 }
 
 // ---- Reading -------------------------------------------------------------------------------

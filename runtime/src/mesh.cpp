@@ -1,3 +1,4 @@
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
 #include <algorithm>
@@ -5,7 +6,6 @@
 #include <charconv>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <sstream>
 
@@ -176,12 +176,11 @@ Mesh read_model(const std::string& path, MeshStats* stats) {
 }
 
 void write_obj(const std::string& path, const Mesh& mesh) {
-  std::ofstream f(path);
-  if (!f) throw IoError("cannot write '" + path + "'");
+  std::ostringstream f;
   f.precision(9);
   for (const auto& v : mesh.vertices) f << "v " << v.x() << ' ' << v.y() << ' ' << v.z() << '\n';
   for (const auto& t : mesh.triangles) f << "f " << t[0] + 1 << ' ' << t[1] + 1 << ' ' << t[2] + 1 << '\n';
-  if (!f) throw IoError("cannot write '" + path + "'");
+  write_file_replacing(path, f.str(), "OBJ model");
 }
 
 Mesh transformed(const Mesh& mesh, const Eigen::Matrix4d& T_a_b) {
