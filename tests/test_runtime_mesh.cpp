@@ -138,6 +138,24 @@ TEST(SceneFile, RefusesMalformedScenes) {
   EXPECT_THROW(parse_scene(missing, "/nonexistent", "s.json"), IoError);
 }
 
+TEST(SceneFile, RefusesAPlacementBeyondTheSite) {
+  // Issue 28: a translation of 1e300 m or a scale of 1e200 overflowed the float vertices and
+  // Embree's check said "non-finite vertices"; the placement is now named.
+  for (const auto& [from, to] : {std::pair<std::string, std::string>{"[10, 0, 0]", "[1e300, 0, 0]"},
+                                 {"[10, 0, 0]", "[2e5, 0, 0]"},
+                                 {"\"translation_m\": [10, 0, 0]", "\"translation_m\": [10, 0, 0], \"scale\": 1e200"}}) {
+    SCOPED_TRACE(to);
+    std::string text = kScene;
+    text.replace(text.find(from), from.size(), to);
+    try {
+      parse_scene(text, ".", "s.json");
+      ADD_FAILURE() << "accepted";
+    } catch (const InvalidArgument& e) {
+      EXPECT_NE(std::string(e.what()).find("T_enu_model places the model up to"), std::string::npos) << e.what();
+    }
+  }
+}
+
 TEST(SceneFile, RefusesAModelThatCastsNothing) {
   // Issue 28: an empty, comment-only, binary or directory model baked a basis with 0 triangles.
   const auto dir = std::filesystem::temp_directory_path() / "skyshade_scene_empty_model";

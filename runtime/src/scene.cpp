@@ -1,5 +1,6 @@
 #include "skyshade/runtime/scene.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -70,6 +71,21 @@ void Scene::validate() const {
   if (!T_enu_model.allFinite() || (T_enu_model.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).norm() > 1e-12 ||
       std::abs(T_enu_model.topLeftCorner<3, 3>().determinant()) < 1e-12)
     throw InvalidArgument("T_enu_model must be a finite invertible affine transform (last row 0 0 0 1)");
+  // In double, before the float vertices of model_enu() overflow to inf (a translation of 1e300
+  // m was reported by Embree as "non-finite vertices").
+  if (!model.empty()) {
+    Eigen::Vector3d lo, hi;
+    model.bounds(lo, hi);
+    double farthest_m = 0;
+    for (int corner = 0; corner < 8; ++corner) {
+      const Eigen::Vector3d p((corner & 1) ? hi.x() : lo.x(), (corner & 2) ? hi.y() : lo.y(), (corner & 4) ? hi.z() : lo.z());
+      farthest_m = std::max(farthest_m, (T_enu_model.topLeftCorner<3, 3>() * p + T_enu_model.topRightCorner<3, 1>()).norm());
+    }
+    if (!(farthest_m <= ShadowPlane::kMaxOriginDistance_m))
+      throw InvalidArgument("T_enu_model places the model up to " + format_value(farthest_m) +
+                            " m from the ENU origin (at most " + format_value(ShadowPlane::kMaxOriginDistance_m) +
+                            "): check its translation_m and scale");
+  }
   validate_planes(planes, bounding_box(model_enu()));
 }
 
