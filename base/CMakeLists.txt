@@ -3,6 +3,6 @@
 # (docs/ARCHITECTURE.md).
 find_package(Threads REQUIRED)
 skyshade_module(base
-  SOURCES src/error.cpp src/parse_number.cpp src/read_file.cpp src/write_file.cpp
+  SOURCES src/error.cpp src/parse_number.cpp src/read_file.cpp src/resource_limits.cpp src/write_file.cpp
   PUBLIC_DEPS Threads::Threads
   PRIVATE_DEPS)

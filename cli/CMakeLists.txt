@@ -1,5 +1,5 @@
 add_executable(skyshade
-  main.cpp args.cpp cli_io.cpp svg.cpp dome_plot.cpp cmd_model.cpp cmd_sun.cpp cmd_dome.cpp cmd_site.cpp cmd_demo.cpp
+  main.cpp args.cpp limit_options.cpp cli_io.cpp svg.cpp dome_plot.cpp cmd_model.cpp cmd_sun.cpp cmd_dome.cpp cmd_site.cpp cmd_demo.cpp
   cmd_radiometry.cpp cmd_sky.cpp cmd_luminance.cpp cmd_bake.cpp cmd_relight.cpp
   # @anchor cli-detect
   cmd_board.cpp cmd_detect.cpp

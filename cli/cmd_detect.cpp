@@ -37,8 +37,6 @@ calib::DetectOptions options(const Args& args) {
   if (auto r = args.value("refine")) o.refine = calib::corner_refine_from_string(*r);
   o.threads = args.threads_or("threads", 0);
   o.quad_decimate = args.number_or("decimate", 1, Range::between(1, 64));
-  o.max_image_pixels = static_cast<std::uint64_t>(args.integer_or(
-      "max-image-pixels", static_cast<std::int64_t>(o.max_image_pixels), 64, 1000000000000));
   o.validate();
   return o;
 }
@@ -127,7 +125,7 @@ int detect_board_cmd(const Args& args) {
 }  // namespace
 
 int run_detect(const Argv& argv) {
-  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate", "max-image-pixels"}, {"json", "quiet"});
+  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate"}, {"json", "quiet"});
   if (args.value("tags") && args.value("board")) throw UsageError("--tags and --board exclude each other");
   args.allow_positionals(args.value("tags") ? 1 : 0);  // --tags FAMILY IMAGE; --board takes --images
   if (args.value("tags")) return detect_tags_cmd(args);

@@ -10,6 +10,7 @@
 
 #include "args.hpp"
 #include "commands.hpp"
+#include "limit_options.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::cli {
@@ -33,7 +34,7 @@ int run_help(const Argv& args) {
   std::cout << "usage: skyshade COMMAND [ARGS]\n\n"
                "Shading and shadowing of virtual architecture under the real sky.\n\ncommands:\n";
   for (const auto& c : commands()) std::printf("  %-10s %s\n", c.name, c.summary);
-  std::cout << "\n'skyshade help COMMAND' shows a command's usage.\n";
+  std::cout << "\n'skyshade help COMMAND' shows a command's usage.\n\n" << kLimitOptionsHelp;
   return 0;
 }
 
@@ -258,10 +259,17 @@ int main(int argc, char** argv) {
     return commands()[0].run({found->name});
   }
   try {
+    set_resource_limits(take_limit_options(rest));
     return found->run(rest);
   } catch (const UsageError& e) {
     std::cerr << "skyshade " << found->name << ": " << e.what() << "\nusage: " << found->usage << "\n";
     return 2;
+  } catch (const skyshade::LimitExceeded& e) {
+    const std::string option = limit_option(e.limit());
+    std::cerr << "skyshade " << found->name << ": error: " << e.what();
+    if (!option.empty()) std::cerr << " (resource limit " << e.limit() << "; " << option << " raises it)";
+    std::cerr << "\n";
+    return 1;
   } catch (const skyshade::Error& e) {
     std::cerr << "skyshade " << found->name << ": error: " << e.what() << "\n";
     return 1;

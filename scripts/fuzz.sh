@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds the libFuzzer targets (clang, ASan + UBSan, coverage) and runs each for a bounded time on
 # seeds made from fixtures/ and from the skyshade tool itself (docs/FUZZING.md).
-#   scripts/fuzz.sh [--ci] [SECONDS_PER_TARGET] [TARGET ...]     (default 20 s, every target)
+#   scripts/fuzz.sh [--ci] [--no-build] [SECONDS_PER_TARGET] [TARGET ...]     (default 20 s, every target)
 # --ci (what .ci/run does): the seeds and every regression input must pass (that is
 # deterministic and fails the run); what the timed mutation finds is reported and saved, but does
 # not fail the run, so that a new finding in CI's seconds never blocks a landing of other work.
@@ -11,8 +11,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
-ci=0
+ci=0 build=1
 [ "${1:-}" = "--ci" ] && { ci=1; shift; }
+# --no-build: use the targets and seeds an earlier run built (parallel lanes over one build dir).
+[ "${1:-}" = "--no-build" ] && { build=0; shift; }
 seconds=${1:-20}
 shift || true
 targets=("$@")
@@ -26,13 +28,14 @@ if command -v ccache >/dev/null; then
   export CCACHE_BASEDIR="$root" CCACHE_NOHASHDIR=1
   launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=ccache)
 fi
-cmake -S . -B build/fuzz -G Ninja -DSKYSHADE_FUZZ=ON -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ \
-  -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" "-DCMAKE_C_FLAGS_RELWITHDEBINFO=-O1 -g1" \
-  "${launcher[@]}" >/dev/null
-cmake --build build/fuzz -j "$(nproc)" --target "${targets[@]/#/fuzz_}"
-
 seeds=build/fuzz/seeds
-bash fuzz/make_seeds.sh "$skyshade" "$seeds"
+if [ "$build" = 1 ]; then
+  cmake -S . -B build/fuzz -G Ninja -DSKYSHADE_FUZZ=ON -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ \
+    -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" "-DCMAKE_C_FLAGS_RELWITHDEBINFO=-O1 -g1" \
+    "${launcher[@]}" >/dev/null
+  cmake --build build/fuzz -j "$(nproc)" --target "${targets[@]/#/fuzz_}"
+  bash fuzz/make_seeds.sh "$skyshade" "$seeds"
+fi
 
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=0:allocator_may_return_null=1
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1

@@ -372,6 +372,88 @@ class Numbers(unittest.TestCase):
                                  "2026-01-01T00:00Z"], "unexpected argument 'stray'")
 
 
+class Limits(unittest.TestCase):
+    """Issue 28: resource limits as options. Each default is beyond what a real site needs; an
+    input beyond one is refused (exit 1) naming the limit and the --max-* option that raises it,
+    and the option does raise it. Every command takes them (docs/CONVENTIONS.md "Limits")."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.d = self.tmp.name
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def expect_limit(self, args, limit, option):
+        r = run(*args)
+        self.assertEqual(r.returncode, 1, f"{args}: {r.stderr}")
+        self.assertIn(f"resource limit {limit}; {option} raises it", r.stderr, args)
+        return r
+
+    def test_file_size(self):
+        p = os.path.join(self.d, "two-mb.cameramodel")
+        with open(p, "w") as f:
+            f.truncate(2 << 20)  # sparse; under the camera model's own 256 MB cap
+        r = run("model", "info", p)
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertNotIn("too large", r.stderr)  # read, and refused as not a model
+        self.expect_limit(["model", "info", p, "--max-file-mb", "1"], "max_file_bytes", "--max-file-mb")
+        self.expect_limit(["model", "info", "--max-file-mb=1", p], "max_file_bytes", "--max-file-mb")
+
+    def test_triangles_and_texel_cells_in_a_bake(self):
+        scene = os.path.join(ROOT, "fixtures", "gltf-building", "scene.json")
+        out = os.path.join(self.d, "b.basis")
+        bake = ["bake", "--scene", scene, "--dome", "geodesic:2", "--out", out, "--quiet"]
+        r = self.expect_limit(bake + ["--max-triangles", "10"], "max_triangles", "--max-triangles")
+        self.assertIn("house.glb", r.stderr)
+        r = self.expect_limit(bake + ["--max-texel-cells", "1000"], "max_texel_cells", "--max-texel-cells")
+        self.assertIn("texel-cells, more than 1000", r.stderr)
+        self.assertFalse(os.path.exists(out))
+        r = run(*bake, "--max-texel-cells", "100000000")  # 10752 texels x 42 cells fits
+        self.assertEqual(r.returncode, 0, r.stderr)
+
+    def test_knots_in_a_calibration(self):
+        corners = os.path.join(ROOT, "..", "shared", "external", "mrcal-figueroa", "cam0-corners.vnl")
+        if not os.path.exists(corners):
+            self.skipTest("needs ../shared/external/mrcal-figueroa")
+        args = ["calibrate", "--corners", corners, "--imagersize", "6016", "4016", "--object-spacing", "0.077",
+                "--object-width-n", "10", "--out", os.path.join(self.d, "m.cameramodel"),
+                "--lensmodel", "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=60_Ny=50_fov_x_deg=170"]
+        r = self.expect_limit(args, "max_knots", "--max-knots")
+        self.assertIn("60 x 50 = 3000 knots; at most 2500", r.stderr)
+        r = self.expect_limit(args + ["--max-knots", "2999"], "max_knots", "--max-knots")
+        self.assertIn("at most 2999", r.stderr)
+
+    def test_frames_in_a_recording(self):
+        rec = os.path.join(ROOT, "fixtures", "demo-session", "recording")
+        self.assertEqual(run("recording", "check", rec).returncode, 0)
+        r = self.expect_limit(["recording", "check", rec, "--max-frames", "3"], "max_frames", "--max-frames")
+        self.assertIn("data.csv has more than 3 frame lines", r.stderr)
+
+    def test_image_pixels(self):
+        p = os.path.join(self.d, "im.png")
+        write_png(p, 64, 64)
+        self.expect_limit(["detect", "--tags", "tag36h11", p, "--max-image-pixels", "100"], "max_image_pixels",
+                          "--max-image-pixels")
+        self.assertEqual(run("detect", "--tags", "tag36h11", p, "--max-image-pixels", "4096").returncode, 0)
+
+    def test_bad_limit_values_are_usage_errors(self):
+        for opt, value in [("--max-knots", "0"), ("--max-knots", "2.5"), ("--max-file-mb", "-1"),
+                           ("--max-frames", "0x10"), ("--max-triangles", "1e3"), ("--max-image-pixels", "10")]:
+            r = run("model", "info", model("hmd1280-opencv8.cameramodel"), opt, value)
+            self.assertEqual(r.returncode, 2, f"{opt} {value}: {r.stderr}")
+            self.assertIn(opt, r.stderr)
+        r = run("model", "info", "--max-knots")
+        self.assertEqual(r.returncode, 2, r.stderr)
+        self.assertIn("--max-knots needs a value", r.stderr)
+
+    def test_help_lists_them(self):
+        r = run("help")
+        for opt in ("--max-file-mb", "--max-image-pixels", "--max-triangles", "--max-texel-cells", "--max-knots",
+                    "--max-frames"):
+            self.assertIn(opt, r.stdout)
+
+
 class Dome(unittest.TestCase):
     def test_json(self):
         r = run("dome", "geodesic:8", "--json")

@@ -420,7 +420,8 @@ TEST_F(BadModelFile, OnlyBoundedRegularFilesAreRead) {
   try {
     CameraModel::load(big);
     ADD_FAILURE() << "read a file over the cap";
-  } catch (const IoError& e) {
+  } catch (const LimitExceeded& e) {
+    EXPECT_EQ(e.limit(), "max_file_bytes");
     EXPECT_NE(std::string(e.what()).find("too large"), std::string::npos) << e.what();
   }
   std::filesystem::remove(big);

@@ -229,7 +229,7 @@ TEST(Detect, RefusesHugeImagesFromTheirHeader) {
   write_png_header(dir + "/huge.png", 30000, 30000);
   std::string m = error_of([&] { load_gray_image(dir + "/huge.png"); });
   EXPECT_NE(m.find("30000 x 30000 px"), std::string::npos) << m;
-  EXPECT_NE(m.find("--max-image-pixels"), std::string::npos) << m;
+  EXPECT_NE(m.find("more than the limit of 100000000 pixels"), std::string::npos) << m;
   // A JPEG header (SOI, an APP0 segment, SOF0 of 40000 x 20000) without a scan.
   const std::string jpeg("\xff\xd8\xff\xe0\x00\x04" "ab" "\xff\xc0\x00\x0b\x08\x4e\x20\x9c\x40\x01\x01\x11\x00", 21);
   std::ofstream(dir + "/huge.jpg", std::ios::binary) << jpeg;

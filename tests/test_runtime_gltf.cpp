@@ -523,7 +523,7 @@ TEST(GltfHostile, HugeOrUndecodableTexturesFallBackToTheFactor) {
 TEST(GltfHostile, FilesOverTheSizeCapAreRefused) {
   GltfOptions o;
   o.max_file_bytes = 1000;  // the .gltf is ~4 kB
-  EXPECT_REFUSED(IoError, kDir + "/house.gltf", "1000", o);
+  EXPECT_REFUSED(LimitExceeded, kDir + "/house.gltf", "1000", o);
   Scratch s;  // the .gltf fits, its .bin does not
   const std::string path = s.write();
   o.max_file_bytes = fs::file_size(path) + 100;

@@ -8,6 +8,7 @@
 #include <cerrno>
 #include <cstring>
 
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/base/unique_handle.hpp"
 #include "skyshade/error.hpp"
 
@@ -33,13 +34,14 @@ namespace {
 void check_regular(const struct stat& st, const std::string& path, std::uint64_t max_bytes, const std::string& what) {
   if (!S_ISREG(st.st_mode)) throw IoError(what + " '" + path + "' is " + file_type_name(st.st_mode) + ", not a regular file");
   if (static_cast<std::uint64_t>(st.st_size) > max_bytes)
-    throw IoError(what + " '" + path + "' is too large: " + std::to_string(st.st_size) + " bytes (at most " +
-                  std::to_string(max_bytes) + ")");
+    throw LimitExceeded("max_file_bytes", what + " '" + path + "' is too large: " + std::to_string(st.st_size) +
+                                              " bytes (at most " + std::to_string(max_bytes) + ")");
 }
 
 }  // namespace
 
 void require_regular_file(const std::string& path, const std::string& what, std::uint64_t max_bytes) {
+  max_bytes = file_size_cap(max_bytes);
   struct stat st {};
   if (::stat(path.c_str(), &st) != 0) throw IoError("cannot open " + what + " '" + path + "': " + std::strerror(errno));
   check_regular(st, path, max_bytes, what);
@@ -47,6 +49,7 @@ void require_regular_file(const std::string& path, const std::string& what, std:
 
 template <typename Bytes>
 Bytes read_regular_file(const std::string& path, std::uint64_t max_bytes, const std::string& what) {
+  max_bytes = file_size_cap(max_bytes);
   require_regular_file(path, what, max_bytes);
   // O_NONBLOCK: should the path turn into a FIFO after the check, open() must not wait for a
   // writer; fstat() below then refuses it.
@@ -73,7 +76,7 @@ Bytes read_regular_file(const std::string& path, std::uint64_t max_bytes, const 
     have += static_cast<std::size_t>(n);
   }
   if (have > max_bytes)
-    throw IoError(what + " '" + path + "' is too large: more than " + std::to_string(max_bytes) + " bytes");
+    throw LimitExceeded("max_file_bytes", what + " '" + path + "' is too large: more than " + std::to_string(max_bytes) + " bytes");
   content.resize(have);
   return content;
 }

@@ -1,3 +1,4 @@
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/calib/calibrate.hpp"
 
 #include <algorithm>
@@ -93,8 +94,8 @@ using detail::MrcalProblem;
 using Clock = std::chrono::steady_clock;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kPi = 3.14159265358979323846;
-// 2500 knots = 5004 intrinsics: the dense intrinsics block of the normal equations is 200 MB.
-constexpr long kMaxCalibrationKnots = 2500;
+// The knot limit (resource_limits().max_knots, default 2500 = 5004 intrinsics): the dense
+// intrinsics block of the normal equations is then 200 MB, and grows with its square.
 
 double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
@@ -347,11 +348,11 @@ void CalibrateOptions::validate() const {
     // so 400 x 300 knots would ask for terabytes (std::bad_alloc) long after the start.
     const auto& c = m.LENSMODEL_SPLINED_STEREOGRAPHIC__config;
     const long knots = long{c.Nx} * long{c.Ny};
-    if (knots > kMaxCalibrationKnots)
-      throw InvalidArgument("calibrate: " + lensmodel + " has " + std::to_string(c.Nx) + " x " +
-                            std::to_string(c.Ny) + " = " + std::to_string(knots) + " knots; at most " +
-                            std::to_string(kMaxCalibrationKnots) +
-                            " can be solved (mrcal recommends about 30 x 20)");
+    const std::uint64_t max_knots = resource_limits().max_knots;
+    if (static_cast<std::uint64_t>(knots) > max_knots)
+      throw LimitExceeded("max_knots", "calibrate: " + lensmodel + " has " + std::to_string(c.Nx) + " x " +
+                                           std::to_string(c.Ny) + " = " + std::to_string(knots) + " knots; at most " +
+                                           std::to_string(max_knots) + " are solved (mrcal recommends about 30 x 20)");
   }
   if (m.type == MRCAL_LENSMODEL_CAHVORE)
     throw InvalidArgument("calibrate: " + lensmodel +

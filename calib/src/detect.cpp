@@ -199,8 +199,8 @@ void check_header_size(const std::string& path, std::uint64_t max_pixels) {
   const std::string what = "image '" + path + "'";
   // Both sides first: a product of two huge sides would overflow.
   if (s->width > max_pixels || s->height > max_pixels || s->width * s->height > max_pixels)
-    throw InvalidArgument(what + " is " + size_text(s->width, s->height) + ", more than the limit of " +
-                          std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+    throw LimitExceeded("max_image_pixels", what + " is " + size_text(s->width, s->height) +
+                                                ", more than the limit of " + std::to_string(max_pixels) + " pixels");
   check_detectable_size(s->width, s->height, what);
 }
 
@@ -455,6 +455,8 @@ int GridObservation::npoints() const {
   return static_cast<int>(std::count_if(points.begin(), points.end(), [](const Eigen::Vector3d& p) { return p.z() >= 0; }));
 }
 
+GrayImage load_gray_image(const std::string& path) { return load_gray_image(path, resource_limits().max_image_pixels); }
+
 GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels) {
   {
     require_regular_file(path, "image");  // not a directory, FIFO or device
@@ -473,8 +475,9 @@ GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels) {
   if (m.empty()) throw ParseError("image '" + path + "' is not an image OpenCV can decode (corrupt or unknown format)");
   // Again after decoding: formats without a header probe, and headers that lied.
   if (static_cast<std::uint64_t>(m.cols) * static_cast<std::uint64_t>(m.rows) > max_pixels)
-    throw InvalidArgument("image '" + path + "' is " + size_text(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows)) +
-                          ", more than the limit of " + std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+    throw LimitExceeded("max_image_pixels", "image '" + path + "' is " +
+                                                size_text(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows)) +
+                                                ", more than the limit of " + std::to_string(max_pixels) + " pixels");
   check_detectable_size(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows), "image '" + path + "'");
   GrayImage g;
   g.width = m.cols;

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "recording_format.hpp"
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/capture/crc32c.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/base/parse_number.hpp"
@@ -96,8 +97,11 @@ void read_camera_index(const std::string& dir, CameraIndex& cam) {
   }
   std::size_t pos = 0;
   std::size_t line_no = 0;
+  const std::uint64_t max_lines = resource_limits().max_frames + 1;  // the frames and the header
   while (pos < text.size()) {
-    ++line_no;
+    if (++line_no > max_lines)
+      throw LimitExceeded("max_frames", cam.dir + "/data.csv has more than " + std::to_string(max_lines - 1) +
+                                            " frame lines");
     const std::size_t nl = text.find('\n', pos);
     const bool complete = nl != std::string::npos;
     const std::string line = text.substr(pos, complete ? nl - pos : std::string::npos);

@@ -1,3 +1,4 @@
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/runtime/bake.hpp"
 
 #include <algorithm>
@@ -438,9 +439,28 @@ struct TileBaker {
 
 // ---- The bake ------------------------------------------------------------------------------
 
+namespace {
+// The bake keeps every stored tile in memory as floats: its worst case is 4 bytes per texel-cell
+// and layer. Refused before any tracing, with the figure (resource_limits().max_texel_cells).
+void check_texel_cells(const Scene& scene, const luminance::Dome& dome) {
+  std::uint64_t texels = 0;
+  for (const auto& plane : scene.planes)
+    texels += static_cast<std::uint64_t>(plane.columns()) * static_cast<std::uint64_t>(plane.rows());
+  const std::uint64_t limit = resource_limits().max_texel_cells;
+  // texels < 2^26 a plane and a few hundred planes, cells < 2^14: the product fits 64 bits.
+  const std::uint64_t texel_cells = texels * dome.size();
+  if (texel_cells > limit)
+    throw LimitExceeded("max_texel_cells", "bake: " + std::to_string(texels) + " texels x " + std::to_string(dome.size()) +
+                                               " cells = " + std::to_string(texel_cells) + " texel-cells, more than " +
+                                               std::to_string(limit) + " (up to " + format_value(8.0 * static_cast<double>(texel_cells) / 1e9) +
+                                               " GB of shadow values): a coarser texel_m, smaller planes or a coarser dome");
+}
+}  // namespace
+
 Basis bake(const Scene& scene, const luminance::Dome& dome, const BakeOptions& options) {
   options.validate();
   scene.validate();
+  check_texel_cells(scene, dome);
   const auto t0 = std::chrono::steady_clock::now();
   Basis basis;
   basis.dome_spec = dome.spec();

@@ -572,7 +572,7 @@ Mesh read_gltf(const std::string& path, const GltfOptions& o, MeshStats* stats) 
       triangles += triangles_of(p.mode < 0 ? TINYGLTF_MODE_TRIANGLES : p.mode, refs, where);
       vertices += positions;
       if (triangles > o.max_triangles || vertices > 3 * o.max_triangles)
-        throw InvalidArgument(at + "more than " + std::to_string(o.max_triangles) + " triangles (or 3 x as many vertices) over the scene's " +
+        throw LimitExceeded("max_triangles", at + "more than " + std::to_string(o.max_triangles) + " triangles (or 3 x as many vertices) over the scene's " +
                               std::to_string(instances.size()) + " mesh instances (the limit; refused before reading them)");
     }
   }

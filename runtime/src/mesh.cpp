@@ -1,3 +1,4 @@
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/base/write_file.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
@@ -94,6 +95,7 @@ void Mesh::bounds(Eigen::Vector3d& min, Eigen::Vector3d& max) const {
 }
 
 Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) {
+  const std::uint64_t max_triangles = resource_limits().max_triangles;
   Mesh m;
   MeshStats st;
   st.format = "obj";
@@ -148,6 +150,8 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
         idx.push_back(resolved);
       }
       if (idx.size() < 3) throw ParseError(at + "face with " + std::to_string(idx.size()) + " vertices");
+      if (m.triangles.size() + idx.size() - 2 > max_triangles)
+        throw LimitExceeded("max_triangles", at + "more than " + std::to_string(max_triangles) + " triangles");
       for (std::size_t k = 1; k + 1 < idx.size(); ++k) {
         m.triangles.push_back({static_cast<std::uint32_t>(idx[0]), static_cast<std::uint32_t>(idx[k]),
                                static_cast<std::uint32_t>(idx[k + 1])});

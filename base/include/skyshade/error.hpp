@@ -3,6 +3,7 @@
 // Every message names the bad value. The CLI's main maps them to exit codes.
 #include <stdexcept>
 #include <string>
+#include <utility>
 
 namespace skyshade {
 
@@ -28,6 +29,18 @@ class IoError : public Error {
 class ParseError : public Error {
  public:
   using Error::Error;
+};
+
+// An input beyond one of the process's resource limits (base/resource_limits.hpp): legal in
+// form, but larger than a real site needs (a 30000 x 30000 image, 400 x 300 knots). limit() is
+// the ResourceLimits field; the command line names the --max-* option that raises it.
+class LimitExceeded : public InvalidArgument {
+ public:
+  LimitExceeded(std::string limit, const std::string& message) : InvalidArgument(message), limit_(std::move(limit)) {}
+  const std::string& limit() const noexcept { return limit_; }
+
+ private:
+  std::string limit_;
 };
 
 // Formats a double for error messages with full round-trip precision.

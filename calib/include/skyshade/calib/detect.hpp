@@ -12,6 +12,8 @@
 
 #include <Eigen/Core>
 
+#include "skyshade/base/resource_limits.hpp"
+
 #include "skyshade/calib/board.hpp"
 
 namespace skyshade::calib {
@@ -26,13 +28,14 @@ struct GrayImage {
 // Detection refuses images with a side below this: no tag fits, and libapriltag 3.3 crashes
 // (SIGSEGV) on images 1 or 2 pixels tall.
 inline constexpr int kMinDetectImageSide_px = 8;
-// load_gray_image's default pixel cap: OpenCV would decode a 30000 x 30000 PNG (6 GB) first.
-inline constexpr std::uint64_t kDefaultMaxImagePixels = 100'000'000;
 // Any format OpenCV reads, converted to grey. The size is read from the file's header (PNG,
 // JPEG, TIFF, BMP, PNM) before decoding, and images of more than max_pixels pixels or a side
-// under kMinDetectImageSide_px are refused (InvalidArgument naming the file and its size).
+// under kMinDetectImageSide_px are refused (LimitExceeded / InvalidArgument naming the file and
+// its size). The default cap is the process's (resource_limits().max_image_pixels): OpenCV would
+// decode a 30000 x 30000 PNG (6 GB) first.
 // Throws IoError (unreadable/missing/not a regular file), ParseError (not an image / corrupt).
-GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels = kDefaultMaxImagePixels);
+GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels);
+GrayImage load_gray_image(const std::string& path);  // resource_limits().max_image_pixels
 void save_gray_image(const GrayImage& image, const std::string& path);  // PNG; throws IoError
 
 enum class CornerRefine {
@@ -58,7 +61,7 @@ struct DetectOptions {
   // ChArUco / chessboard saddle refinement: half window, px (0 = from the square size).
   int saddle_half_window_px = 0;
   // detect_board_images: larger images are refused before decoding (load_gray_image).
-  std::uint64_t max_image_pixels = kDefaultMaxImagePixels;
+  std::uint64_t max_image_pixels = resource_limits().max_image_pixels;
   void validate() const;  // throws InvalidArgument
 };
 

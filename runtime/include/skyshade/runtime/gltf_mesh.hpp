@@ -5,22 +5,24 @@
 // name), and each material's base colour as the triangles' albedo. Hostile files (missing or
 // escaping URIs, accessors beyond their buffers, indices beyond the vertices, non-finite values,
 // node cycles, triangle bombs) are refused with the file and the reason.
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <string>
 
 #include <Eigen/Core>
 
+#include "skyshade/base/resource_limits.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
 namespace skyshade::runtime {
 
 struct GltfOptions {
   // The .gltf/.glb and every file it loads (buffers, images), together.
-  std::uint64_t max_file_bytes = std::uint64_t{1} << 30;
+  std::uint64_t max_file_bytes = std::min<std::uint64_t>(file_size_cap(std::uint64_t{1} << 30), 0xFFFFFFFFull);
   // Over every node instance of every primitive, counted from the accessors before anything is
   // read (a small file can instance one mesh 10^4 times).
-  std::uint64_t max_triangles = std::uint64_t{1} << 24;
+  std::uint64_t max_triangles = resource_limits().max_triangles;
   // A base colour texture larger than this is not decoded (its factor alone is used, counted).
   std::uint64_t max_texture_pixels = std::uint64_t{1} << 25;
   void validate() const;  // InvalidArgument
