@@ -7,6 +7,7 @@ set(CALIB_SOURCES
   src/site_frame.cpp
   # @anchor calib-sources-detect
   src/board.cpp src/detect.cpp src/tag_refine.cpp
+  src/chessboard_detect.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
   src/calibrate.cpp

@@ -83,6 +83,7 @@ int run_calibrate(const Argv& raw) {
   std::vector<calib::ViewCorners> views;
   const bool have_corners = args.value("corners").has_value(), have_images = args.value("images").has_value();
   if (have_corners == have_images) throw UsageError("give exactly one of --corners FILE.vnl or --images 'GLOB'");
+  std::string order_rule;  // a symmetric chessboard: how each view's order was fixed (in the report)
   if (have_corners) {
     const auto size = args.value("imagersize");
     if (!size) throw UsageError("--corners needs --imagersize W H");
@@ -109,6 +110,7 @@ int run_calibrate(const Argv& raw) {
     views = corners.views;
   } else {
     const calib::BoardDefinition board = calib::load_board(args.required("board"));
+    if (calib::board_half_turn_symmetric(board)) order_rule = calib::kSymmetricOrderRule;
     const auto paths = expand_glob(args.required("images"));
     calib::DetectOptions d;
     if (args.value("threads")) d.threads = parse_positive_int(*args.value("threads"), "--threads");
@@ -152,6 +154,7 @@ int run_calibrate(const Argv& raw) {
     if (!quiet) std::fprintf(stderr, "[%3.0f%%] %s\n", 100 * f, stage.c_str());
   };
   auto result = calib::calibrate(views, o, progress);
+  if (!order_rule.empty()) result.notes.push_back(order_rule);
   if (args.flag("cross-validate")) {
     // Each half solved alone, its model (with optimization_inputs) beside the model for
     // mrcal-show-projection-diff.

@@ -105,6 +105,8 @@ int detect_board_cmd(const Args& args) {
     views.push_back(std::move(v));
     per.push_back({{"image", g.image}, {"points", n}, {"tags", g.tags_found}, {"rejected", g.tags_rejected},
                    {"mirrored", g.mirrored}, {"notes", g.notes}});
+    if (!g.detector.empty()) per.back()["detector"] = g.detector;
+    if (!g.order.empty()) per.back()["order"] = g.order;
   }
   calib::write_corners_vnl(out, views, true);
   if (args.flag("json")) {
@@ -115,10 +117,13 @@ int detect_board_cmd(const Args& args) {
     j["points"] = npoints;
     j["grid"] = {board.width_n, board.height_n};
     j["refine"] = calib::to_string(o.refine);
+    if (board.layout == calib::BoardLayout::kChessboard)
+      j["order_rule"] = calib::board_half_turn_symmetric(board) ? calib::kSymmetricOrderRule : calib::kPatternOrderRule;
     j["per_image"] = per;
     std::cout << json_text(j) << "\n";
     return 0;
   }
+  if (calib::board_half_turn_symmetric(board)) std::printf("order             %s\n", calib::kSymmetricOrderRule);
   std::printf("images            %zu (board seen in %zu)\npoints            %zu of %zu x %d\nwrote             %s\n",
               paths.size(), nviews, npoints, paths.size(), board.width_n * board.height_n, out.c_str());
   return 0;

@@ -226,11 +226,12 @@ void BoardDefinition::validate() const {
     }
     case BoardLayout::kChessboard:
       check_positive(square_size_m, "square_size_m");
-      if (cols < 3 || rows < 3) throw InvalidArgument("chessboard needs at least 3 x 3 squares");
-      if (cols % 2 == rows % 2)
-        throw InvalidArgument("chessboard " + std::to_string(cols) + " x " + std::to_string(rows) +
-                              " squares is symmetric under a half turn: use one even and one odd "
-                              "count so the lattice order is unambiguous");
+      // Odd x odd and even x even boards are symmetric under a half turn (and odd x odd under
+      // mirroring too): accepted, detection then fixes each view's order by a stated rule
+      // (docs/DETECTION.md "Symmetric chessboards").
+      if (cols < 3 || rows < 3)
+        throw InvalidArgument("chessboard needs at least 3 x 3 squares, got " + std::to_string(cols) +
+                              " x " + std::to_string(rows));
       break;
   }
 }
@@ -248,6 +249,12 @@ BoardDefinition finalize_board(BoardDefinition b) {
     b.height_n = b.rows - 1;
   }
   return b;
+}
+
+bool board_half_turn_symmetric(const BoardDefinition& board) {
+  // Square (c, r) goes to (cols-1-c, rows-1-r) under a half turn; its colour parity changes by
+  // cols + rows - 2. Tags (aprilgrid, ChArUco) carry ids, so those layouts never are.
+  return board.layout == BoardLayout::kChessboard && board.cols % 2 == board.rows % 2;
 }
 
 int board_tag_count(const BoardDefinition& board) {

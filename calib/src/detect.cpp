@@ -23,6 +23,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "apriltag_family.hpp"
+#include "chessboard_detect.hpp"
 #include "skyshade/base/parallel.hpp"
 #include "skyshade/calib/board_pattern.hpp"
 #include "skyshade/error.hpp"
@@ -314,53 +315,6 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
   return g;
 }
 
-int saddle_half_window(const std::vector<cv::Point2f>& pts, double fraction, const DetectOptions& o) {
-  if (o.saddle_half_window_px > 0) return o.saddle_half_window_px;
-  // From the median spacing of neighbouring corners (the square size in pixels).
-  std::vector<double> nn;
-  for (std::size_t i = 0; i < pts.size(); ++i) {
-    double best = 1e30;
-    for (std::size_t j = 0; j < pts.size(); ++j)
-      if (i != j) best = std::min(best, static_cast<double>(cv::norm(pts[i] - pts[j])));
-    nn.push_back(best);
-  }
-  if (nn.empty()) return 3;
-  std::nth_element(nn.begin(), nn.begin() + static_cast<long>(nn.size() / 2), nn.end());
-  return std::clamp(static_cast<int>(fraction * nn[nn.size() / 2]), 2, 15);
-}
-
-void refine_saddles(const GrayImage& image, std::vector<cv::Point2f>& pts, int half_window) {
-  if (pts.empty()) return;
-  cv::cornerSubPix(as_mat(image), pts, cv::Size(half_window, half_window), cv::Size(-1, -1),
-                   cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 60, 0.0005));
-}
-
-GridObservation detect_chessboard(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
-  GridObservation g = empty_observation(b);
-  std::vector<cv::Point2f> pts;
-  const cv::Size size(b.width_n, b.height_n);
-  const bool found = cv::findChessboardCornersSB(as_mat(image), size, pts,
-                                                 cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY);
-  if (!found || pts.size() != static_cast<std::size_t>(b.width_n) * b.height_n) return g;
-  const int w = b.width_n;
-  // Orientation: the square diagonally outside lattice point 0 is black (the top-left square).
-  auto outside_dark = [&](const std::vector<cv::Point2f>& p) {
-    const cv::Point2f q = p[0] - 0.5f * (p[1] - p[0]) - 0.5f * (p[static_cast<std::size_t>(w)] - p[0]);
-    double v = 255;
-    return detail::sample_bilinear(image, q.x, q.y, &v) && v < 128;
-  };
-  if (!outside_dark(pts)) std::reverse(pts.begin(), pts.end());  // the half-turn
-  const cv::Point2f ux = pts[1] - pts[0], uy = pts[static_cast<std::size_t>(w)] - pts[0];
-  if (ux.x * uy.y - ux.y * uy.x < 0 || !outside_dark(pts)) {
-    g.mirrored = true;
-    g.notes.push_back("chessboard seen mirrored or its orientation is ambiguous: refused");
-    return g;
-  }
-  if (o.refine != CornerRefine::kNone) refine_saddles(image, pts, saddle_half_window(pts, 0.3, o));
-  for (std::size_t i = 0; i < pts.size(); ++i) g.points[i] = {pts[i].x, pts[i].y, 1.0};
-  return g;
-}
-
 int aruco_dictionary(const std::string& family) {
   if (family == "tag36h11") return cv::aruco::DICT_APRILTAG_36h11;
   if (family == "tag25h9") return cv::aruco::DICT_APRILTAG_25h9;
@@ -403,7 +357,7 @@ GridObservation detect_charuco(const GrayImage& image, const BoardDefinition& b,
   // Saddle refinement with a window that stays inside the white margin around the markers.
   if (o.refine != CornerRefine::kNone) {
     const double frac = std::clamp(0.45 * (b.square_size_m - b.tag_size_m) / b.square_size_m, 0.05, 0.3);
-    refine_saddles(image, cc, saddle_half_window(cc, frac, o));
+    detail::refine_saddles(img, cc, detail::saddle_half_window(cc, frac, o.saddle_half_window_px));
   }
   // OpenCV's chessboard corner k sits at ((k % w) + 1, (k / w) + 1) squares: our lattice index k.
   for (std::size_t i = 0; i < cc.size(); ++i)
@@ -510,7 +464,7 @@ GridObservation detect_board(const GrayImage& image, const BoardDefinition& boar
   const BoardDefinition b = finalize_board(board);
   switch (b.layout) {
     case BoardLayout::kAprilGrid: return detect_aprilgrid(image, b, o);
-    case BoardLayout::kChessboard: return detect_chessboard(image, b, o);
+    case BoardLayout::kChessboard: return detail::detect_chessboard(image, b, o);
     case BoardLayout::kCharuco: return detect_charuco(image, b, o);
   }
   return empty_observation(b);

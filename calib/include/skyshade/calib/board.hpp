@@ -74,6 +74,9 @@ std::vector<Eigen::Vector3d> board_points_m(const BoardDefinition& board);
 // (the order of TagDetection::corners_px), or {-1,-1,-1,-1} when the id is not on the board.
 std::array<int, 4> aprilgrid_corner_indices(const BoardDefinition& board, int id);
 int board_tag_count(const BoardDefinition& board);  // tags/markers on the board
+// A chessboard with cols % 2 == rows % 2 looks the same turned half round: the printed pattern
+// cannot tell its lattice order from the reversed one (detection picks one by a stated rule).
+bool board_half_turn_symmetric(const BoardDefinition& board);
 
 // A raster of the printed page, 255 = white, 0 = black; pixel (c, r) covers board
 // [origin_x + c/ppm, origin_x + (c+1)/ppm) x [origin_y + r/ppm, ...). The origin is a whole

@@ -82,9 +82,24 @@ struct GridObservation {
   int tags_found = 0;        // board tags/markers detected and used
   int tags_rejected = 0;     // detections refused (duplicated id, mirrored, off-board id, ...)
   bool mirrored = false;     // the board was seen mirrored: refused, every point missing
+  // Chessboards: how the lattice order was fixed. "pattern": the printed pattern gives one order
+  // (the black top-left square); "image-x": a board symmetric under a half turn, of the orders
+  // the pattern allows the one whose lattice +x points nearest the image's +x (docs/DETECTION.md).
+  std::string order;
+  // Chessboards: "sb" (findChessboardCornersSB) or "classic" (findChessboardCorners, tried when
+  // SB finds nothing).
+  std::string detector;
   std::vector<std::string> notes;  // why detections were refused
   int npoints() const;       // points with weight >= 0
 };
+
+// The chessboard order rules in words (detect's JSON `order_rule`, the calibration report).
+inline constexpr const char* kPatternOrderRule =
+    "chessboard order from the printed pattern: lattice point 0 at the black top-left square, right-handed";
+inline constexpr const char* kSymmetricOrderRule =
+    "chessboard symmetric under a half turn: of the two right-handed orders starting at a black corner "
+    "square, each view takes the one whose lattice +x points nearest the image's +x (with one camera and "
+    "free board poses both orders give the same calibration; docs/DETECTION.md)";
 
 GridObservation detect_board(const GrayImage& image, const BoardDefinition& board,
                              const DetectOptions& options = {});
