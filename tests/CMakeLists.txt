@@ -65,6 +65,14 @@ if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
 endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
+# Symmetric chessboards (issue 26): the order rule, half-turned images, mirrored views, the real
+# BoofCV fisheye set (~30 s in all, more under load: a COST so that they start early).
+add_executable(test_chessboard_symmetric test_chessboard_symmetric.cpp)
+target_link_libraries(test_chessboard_symmetric PRIVATE skyshade::sim skyshade::calib GTest::gtest_main
+                      skyshade::compile_options)
+target_compile_definitions(test_chessboard_symmetric PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
+                           SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
+gtest_discover_tests(test_chessboard_symmetric DISCOVERY_TIMEOUT 60 PROPERTIES COST 500)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)

@@ -88,7 +88,10 @@ TEST(Board, ChessboardAndCharucoLattices) {
   EXPECT_EQ(c.width_n, 7);
   EXPECT_EQ(c.height_n, 4);
   EXPECT_DOUBLE_EQ(c.spacing_m, 0.025);
-  c.rows = 6;  // 8 x 6: symmetric under a half turn
+  c.rows = 6;  // 8 x 6: symmetric under a half turn, accepted (detection fixes each view's order)
+  EXPECT_NO_THROW(finalize_board(c));
+  EXPECT_TRUE(board_half_turn_symmetric(c));
+  c.rows = 2;
   EXPECT_THROW(finalize_board(c), InvalidArgument);
 
   BoardDefinition ch;
