@@ -106,6 +106,36 @@ def peer_calibrate(vnl, outdir, data):
     return (path if ok else None), wall, tail
 
 
+def own_stats(model_path):
+    """Per-coordinate inlier RMS and rejected points of a solve, from its optimization_inputs
+    (skyshade's rms_px convention, for mrcal-calibrate-cameras' model)."""
+    oi = mrcal.cameramodel(model_path).optimization_inputs()
+    x = mrcal.optimizer_callback(**oi, no_jacobian=True)[1]
+    obs = oi["observations_board"]
+    w = obs[..., 2].ravel()
+    r = x[:w.size * 2].reshape(-1, 2)[w > 0]
+    return np.sqrt(np.mean(r ** 2)), int((w <= 0).sum())
+
+
+def split_vnl(path, out1, out2):
+    """The views with a detection, alternately into two halves (as --cross-validate splits)."""
+    views = read_vnl(path)
+    seen = [k for k in views if views[k] is not None]
+    write_vnl(out1, [(k, views[k]) for k in seen[0::2]])
+    write_vnl(out2, [(k, views[k]) for k in seen[1::2]])
+
+
+def halves_diff(a, b):
+    """mrcal.projection_diff of two half models, the same settings for every pair: at infinity,
+    40 x 45 grid, rotation fitted within 200 px of the centre, no uncertainties; median and p95
+    within 280 px of the centre (the observed field)."""
+    d, _, q0, _ = mrcal.projection_diff((mrcal.cameramodel(a), mrcal.cameramodel(b)), gridn_width=40,
+                                        use_uncertainties=False, focus_radius=200)
+    r = np.linalg.norm(q0 - np.array([319.5, 319.5]), axis=-1)
+    dd = d[(r < 280) & np.isfinite(d)]
+    return np.median(dd), np.percentile(dd, 95)
+
+
 def lattice_order(ref, pts):
     """pts (OpenCV's order) reordered to the lattice order of ref (skyshade's): the grid symmetry
     that puts each point nearest ref's."""
@@ -168,11 +198,8 @@ def judge(models, corner_sets, views_common, out):
     print("\n## Projection difference between the solutions (mrcal.projection_diff, at infinity, 40 x 45 grid, within 280 px of the centre)")
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
-            ma, mb = mrcal.cameramodel(models[names[a]]), mrcal.cameramodel(models[names[b]])
-            d, _, q0, _ = mrcal.projection_diff((ma, mb), gridn_width=40, use_uncertainties=False, focus_radius=200)
-            r = np.linalg.norm(q0 - np.array([319.5, 319.5]), axis=-1)
-            dd = d[(r < 280) & np.isfinite(d)]
-            print(f"- {names[a]} vs {names[b]}: median {np.median(dd):.3f} px, p95 {np.percentile(dd, 95):.3f} px")
+            med, p95 = halves_diff(models[names[a]], models[names[b]])
+            print(f"- {names[a]} vs {names[b]}: median {med:.3f} px, p95 {p95:.3f} px")
     print("\n## Projection uncertainty (mrcal.projection_uncertainty, at infinity, worst direction)")
     print("| model | centre | r = 150 px | r = 250 px |\n| --- | --- | --- | --- |")
     for name, (m, oi) in base.items():
@@ -221,11 +248,29 @@ def main():
         models[name] = f"{out}/{vnl[:-4]}.cameramodel"
     peer_model, wall, tail = peer_calibrate(f"{out}/peer.vnl", f"{out}/peer", data)
     if peer_model:
-        rms = [l for l in tail if "RMS" in l]
-        print(f"| peer: SB corners + mrcal-calibrate-cameras | {sum(c is not None for _, c in peer)} | {' '.join(rms) or tail} | | | | {wall:.1f} |")
+        rms = [l.split(":")[-1].strip() for l in tail if "RMS" in l]
+        inl, nout = own_stats(peer_model)
+        print(f"| peer: SB corners + mrcal-calibrate-cameras | {sum(c is not None for _, c in peer)} | {inl:.4f} "
+              f"(mrcal's {float(rms[0]) if rms else float('nan'):.4f}) | {nout} | see below | see below | {wall:.1f} |")
         models["peer (SB + mrcal-calibrate-cameras)"] = peer_model
     else:
         print(f"| peer: SB corners + mrcal-calibrate-cameras | FAILED after {wall:.1f} s: {' / '.join(tail)} |")
+    # Cross-validation measured the same way for both: each tool solves the two halves alone.
+    split_vnl(f"{out}/peer.vnl", f"{out}/peer_h1.vnl", f"{out}/peer_h2.vnl")
+    peer_halves = [peer_calibrate(f"{out}/peer_h{h}.vnl", f"{out}/peer_h{h}", data) for h in (1, 2)]
+    print("\n## Cross-validation, the same measure for every pair of halves (mrcal.projection_diff, at infinity, "
+          "rotation fitted within 200 px of the centre, no uncertainties; within 280 px of the centre)")
+    print("| halves | median px | p95 px |\n| --- | --- | --- |")
+    for name, a, b in (("skyshade (its detection)", f"{out}/ours.half1.cameramodel", f"{out}/ours.half2.cameramodel"),
+                       ("skyshade, SB views, cornerSubPix", f"{out}/refined_sb.half1.cameramodel", f"{out}/refined_sb.half2.cameramodel"),
+                       ("skyshade, SB views, SB raw", f"{out}/raw_sb.half1.cameramodel", f"{out}/raw_sb.half2.cameramodel"),
+                       ("skyshade on the peer's corners", f"{out}/peer.half1.cameramodel", f"{out}/peer.half2.cameramodel"),
+                       ("peer: mrcal-calibrate-cameras on each half", peer_halves[0][0], peer_halves[1][0])):
+        if a and b and os.path.exists(a) and os.path.exists(b):
+            med, p95 = halves_diff(a, b)
+            print(f"| {name} | {med:.3f} | {p95:.3f} |")
+        else:
+            print(f"| {name} | FAILED: {' / '.join(peer_halves[0][2] + peer_halves[1][2])} | |")
     common = sorted(set(peer_lat) & {os.path.basename(p) for p in paths if ours.get(p) is not None}, key=lambda s: int(s[:-4]))
     sets = {"skyshade's corners (cornerSubPix)": {os.path.basename(k): v for k, v in ours.items() if v is not None},
             "SB corners (the peer's)": peer_lat}
