@@ -26,6 +26,7 @@ SPACING = 0.030                # square 30 (units not stated at the source): met
 MODEL = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=10_Ny=11_fov_x_deg=200"
 FOCAL = 147                    # stereographic seed W / (4 tan(190 deg / 4))
 SB = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+RUNS = 3                       # timing runs of each tool's solve
 
 
 def images(data):
@@ -255,6 +256,18 @@ def main():
         models["peer (SB + mrcal-calibrate-cameras)"] = peer_model
     else:
         print(f"| peer: SB corners + mrcal-calibrate-cameras | FAILED after {wall:.1f} s: {' / '.join(tail)} |")
+    # Time against error on the same corners (peer.vnl), RUNS runs each: the solve alone.
+    walls = {"skyshade calibrate": [], "mrcal-calibrate-cameras": []}
+    for _ in range(RUNS):
+        t = time.time()
+        subprocess.run([skyshade, "calibrate", "--corners", f"{out}/peer.vnl", "--lensmodel", MODEL, "--imagersize", "640",
+                        "720", "--object-spacing", str(SPACING), "--object-width-n", str(W), "--object-height-n", str(H),
+                        "--focal", str(FOCAL), "--out", f"{out}/timing.cameramodel", "--quiet"], capture_output=True)
+        walls["skyshade calibrate"].append(time.time() - t)
+        walls["mrcal-calibrate-cameras"].append(peer_calibrate(f"{out}/peer.vnl", f"{out}/peer_t", data)[1])
+    print(f"\n## Solve wall time on the peer's corners, {RUNS} runs: median [min, max] s")
+    for k, v in walls.items():
+        print(f"- {k}: {np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]")
     # Cross-validation measured the same way for both: each tool solves the two halves alone.
     split_vnl(f"{out}/peer.vnl", f"{out}/peer_h1.vnl", f"{out}/peer_h2.vnl")
     peer_halves = [peer_calibrate(f"{out}/peer_h{h}.vnl", f"{out}/peer_h{h}", data) for h in (1, 2)]
