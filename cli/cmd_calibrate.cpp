@@ -108,6 +108,9 @@ int run_calibrate(const Argv& raw) {
     const auto corners = calib::read_corners_vnl(args.required("corners"), ro);
     for (const auto& w : corners.warnings) std::cerr << "skyshade calibrate: " << w << "\n";
     views = corners.views;
+    if (views.empty())  // said here, naming the file: the solver's "0 usable views" would not
+      throw InvalidArgument("corners file '" + args.required("corners") +
+                            "' holds no views (empty, or only comments): nothing to calibrate");
   } else {
     const calib::BoardDefinition board = calib::load_board(args.required("board"));
     if (calib::board_half_turn_symmetric(board)) order_rule = calib::kSymmetricOrderRule;

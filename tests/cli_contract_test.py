@@ -210,6 +210,20 @@ class UntrustedInputs(unittest.TestCase):
         self.expect_refused(r, "knots", "400")
         self.assertFalse(os.path.exists(self.path("out.cameramodel")))
 
+    def test_calibrate_names_the_file_and_the_wrapped_value(self):
+        # The misleading messages: a corners file without views was blamed on the views
+        # captured, and fov_x_deg=-170 ran 7 s, then blamed fx on a model printed as 65366.
+        for name, text in [("empty.vnl", ""), ("comments.vnl", "# filename x y weight\n# nothing else\n")]:
+            vnl = self.path(name)
+            with open(vnl, "w") as f:
+                f.write(text)
+            r = run("calibrate", "--corners", vnl, "--imagersize", "100", "100", "--object-spacing", "0.1",
+                    "--object-width-n", "10", "--lensmodel", "LENSMODEL_OPENCV4", "--out", self.path("m.cameramodel"))
+            self.expect_refused(r, vnl, "holds no views")
+        r = self.calibrate("LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=30_Ny=20_fov_x_deg=-170")
+        self.expect_refused(r, "fov_x_deg=-170 is not a whole number in [0, 65535] (mrcal 2.2 reads it as 65366)")
+        self.assertNotIn("fx=", r.stderr)
+
     def test_detect_refuses_images_too_small_for_a_tag(self):
         board = self.path("board")
         self.assertEqual(run("board", "--cols", "2", "--rows", "2", "--out", board).returncode, 0)
