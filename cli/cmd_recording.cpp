@@ -68,6 +68,7 @@ int run_recording(const Argv& argv) {
       cj["orphan_files"] = c.orphan_files;
       cj["torn_tail"] = c.torn_tail;
       cj["bad_index_lines"] = c.bad_lines;
+      cj["bad_index_lines_not_listed"] = c.bad_lines_not_listed;
       cj["duplicates"] = c.duplicates;
       cj["problems"] = c.problems;
       cams.push_back(cj);

@@ -39,7 +39,7 @@ const char* const kLimitOptionsHelp =
     "  --max-triangles N     a model or proxy (16777216)\n"
     "  --max-texel-cells N   a bake's plane texels x dome cells (17179869184)\n"
     "  --max-knots N         a splined model's Nx x Ny in a calibration (2500)\n"
-    "  --max-frames N        frames in one recording (100000000)\n";
+    "  --max-frames N        frames in one camera's recording index (10000000)\n";
 
 ResourceLimits take_limit_options(Argv& argv) {
   ResourceLimits limits = resource_limits();

@@ -959,6 +959,25 @@ TEST(Recording, ImpossibleValuesInAnIndexLineAreDamageEachReported) {
   fs::remove_all(dir);
 }
 
+// Issue 28: a 1 GB index of blank lines kept a message per line (~80 bytes each: 80 GB).
+// The first kMaxBadLinesListed are kept, the rest counted; the damage count has them all.
+TEST(Recording, BadLinesBeyondTheListedAreCountedNotKept) {
+  const std::string dir = small_recording("manybad", 1, 2);
+  const std::string index = dir + "/cam0/data.csv";
+  std::vector<std::string> lines = index_lines(index);
+  lines.insert(lines.begin() + 2, kMaxBadLinesListed + 500, "");
+  write_lines(index, lines);
+  const CheckReport r = check_recording(dir);
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ(r.good_frames, 2U);
+  EXPECT_EQ(r.cameras[0].bad_lines.size(), kMaxBadLinesListed);
+  EXPECT_EQ(r.cameras[0].bad_lines_not_listed, 500U);
+  EXPECT_EQ(r.damaged, kMaxBadLinesListed + 500);
+  EXPECT_TRUE(std::any_of(r.damage.begin(), r.damage.end(),
+                          [](const DamagedFrame& d) { return d.why.find("500 more bad lines, not listed") != std::string::npos; }));
+  fs::remove_all(dir);
+}
+
 TEST(Recording, HeaderEmptyAndCommentLinesInTheMiddleAreDamage) {
   const std::string dir = small_recording("midlines", 1, 4);
   const std::string index = dir + "/cam0/data.csv";

@@ -63,6 +63,13 @@ std::string unchecked(const CameraIndex& cam, const std::string& dir) {
   return n == 0 ? std::string() : "; " + std::to_string(n) + " files in " + cam.dir + "/data/ not checked";
 }
 
+void add_bad_line(CameraIndex& cam, std::string text) {
+  if (cam.bad_lines.size() < kMaxBadLinesListed)
+    cam.bad_lines.push_back(std::move(text));
+  else
+    ++cam.bad_lines_not_listed;
+}
+
 void read_camera_index(const std::string& dir, CameraIndex& cam) {
   const std::string cam_path = dir + "/" + cam.dir;
   struct stat st {};
@@ -109,10 +116,10 @@ void read_camera_index(const std::string& dir, CameraIndex& cam) {
     const bool last = pos >= text.size();
     const std::string where = "data.csv:" + std::to_string(line_no) + ": ";
     if (line_no == 1 && !line.empty() && line[0] == '#') continue;  // the header
-    if (line_no == 1) cam.bad_lines.push_back(where + "no header line (a recorder's index starts with '#t_ns,...')");
+    if (line_no == 1) add_bad_line(cam, where + "no header line (a recorder's index starts with '#t_ns,...')");
     if (complete && (line.empty() || line[0] == '#')) {
       // Neither a frame nor a cut write: the recorder writes a header once, then frame lines.
-      cam.bad_lines.push_back(where + (line.empty() ? "empty line" : "a '#' line after the header"));
+      add_bad_line(cam, where + (line.empty() ? "empty line" : "a '#' line after the header"));
       continue;
     }
     std::string why;
@@ -127,7 +134,7 @@ void read_camera_index(const std::string& dir, CameraIndex& cam) {
       cam.torn_tail = true;
       cam.torn_tail_text = where + why;
     } else {
-      cam.bad_lines.push_back(where + why);
+      add_bad_line(cam, where + why);
     }
   }
 }
@@ -267,6 +274,7 @@ CheckReport check_recording(const std::string& dir,
     cc.camera_id = cam.info.camera_id;
     cc.torn_tail = cam.torn_tail;
     cc.bad_lines = cam.bad_lines;
+    cc.bad_lines_not_listed = cam.bad_lines_not_listed;
     cc.problems = cam.problems;
     const std::string cam_dir = dir + "/" + cam.dir;
     std::map<std::string, std::size_t> named;  // file -> first line naming it
@@ -329,10 +337,12 @@ CheckReport check_recording(const std::string& dir,
     if (seq_backs > 10)
       r.warnings.push_back(cam.dir + "/data.csv: sequence goes back " + std::to_string(seq_backs) + " times in all");
     for (const auto& b : cam.bad_lines) r.damage.push_back({cam.dir, 0, "", "index " + b});
+    if (cam.bad_lines_not_listed)
+      r.damage.push_back({cam.dir, 0, "", "index: " + std::to_string(cam.bad_lines_not_listed) + " more bad lines, not listed"});
     for (const auto& p : cam.problems) r.damage.push_back({cam.dir, 0, "", p});
     r.frames += cc.frames;
     r.good_frames += cc.good_frames;
-    r.damaged += cc.damaged + cc.bad_lines.size() + cc.duplicates + cc.problems.size();
+    r.damaged += cc.damaged + cc.bad_lines.size() + cc.bad_lines_not_listed + cc.duplicates + cc.problems.size();
     r.cameras.push_back(std::move(cc));
   }
   r.damaged += r.problems.size();

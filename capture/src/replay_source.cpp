@@ -23,6 +23,7 @@ ReplaySource::ReplaySource(const std::string& dir, ReplayOptions options)
     report_.indexed += c.entries.size();
     if (c.torn_tail) report_.torn_tails.push_back(c.dir + "/" + c.torn_tail_text);
     for (const auto& b : c.bad_lines) note(c.dir, 0, "bad index line " + b);
+    if (c.bad_lines_not_listed) note(c.dir, 0, std::to_string(c.bad_lines_not_listed) + " more bad index lines, not listed");
     for (const auto& p : c.problems) note(c.dir, 0, p);
   }
   if (cursors_.empty())

@@ -21,7 +21,9 @@ struct ResourceLimits {
   // texel-cell and layer (a 4096 x 4096 plane under geodesic:8 is 1.1e10).
   std::uint64_t max_texel_cells = std::uint64_t{1} << 34;
   std::uint64_t max_knots = 2500;          // a splined model's Nx x Ny in a calibration
-  std::uint64_t max_frames = 100'000'000;  // frames in one recording (a month at 30 fps)
+  // Frames one camera's recording index may list: 10 M is 3.8 days at 30 fps (an index entry
+  // in memory is ~150 bytes: 1.5 GB).
+  std::uint64_t max_frames = 10'000'000;
 
   // Each must be >= 1 (max_file_bytes: 0 or >= 1); throws InvalidArgument naming the field.
   void validate() const;

@@ -142,6 +142,9 @@ struct IndexEntry {
   std::uint32_t crc32c = 0;   // of Frame::data
 };
 
+// Bad index lines kept with their text, per camera; the rest are counted.
+inline constexpr std::size_t kMaxBadLinesListed = 1000;
+
 struct CameraIndex {
   std::string dir;        // "cam0"
   SourceInfo info;
@@ -152,7 +155,8 @@ struct CameraIndex {
   bool torn_tail = false;
   std::string torn_tail_text;
   // Lines before the last that fail to parse or fail their checksum (real damage).
-  std::vector<std::string> bad_lines;  // "data.csv:LINE: why"
+  std::vector<std::string> bad_lines;  // "data.csv:LINE: why"; the first kMaxBadLinesListed
+  std::uint64_t bad_lines_not_listed = 0;  // beyond them: counted, not kept (a 1 GB file of blank lines)
   // The camera cannot be read as recorded: its folder or data.csv missing, not a regular file,
   // unreadable or empty ("cam0/data.csv: missing; 35 files in cam0/data/ not checked"). Its
   // entries are then whatever could be read (usually none).
@@ -210,6 +214,7 @@ struct CameraCheck {
   std::uint64_t orphan_files = 0;  // files in data/ no index line names (crash leftovers)
   bool torn_tail = false;
   std::vector<std::string> bad_lines;
+  std::uint64_t bad_lines_not_listed = 0;
   std::vector<std::string> problems;  // CameraIndex::problems: the camera could not be checked
   std::uint64_t duplicates = 0;       // index lines naming a frame an earlier line already names
 };
