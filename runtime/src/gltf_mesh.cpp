@@ -413,7 +413,7 @@ std::vector<Eigen::Vector3f> read_positions(const tinygltf::Model& m, int access
   for (std::size_t k = 0; k < v.count; ++k) {
     float f[3];
     std::memcpy(f, v.first + k * v.stride, sizeof f);
-    const Eigen::Vector3d p(f[0], f[1], f[2]);
+    const Eigen::Vector3d p = Eigen::Vector3f(f[0], f[1], f[2]).cast<double>();
     if (!p.allFinite()) throw ParseError(name + "non-finite vertex " + std::to_string(k));
     const Eigen::Vector3d q = A * p;
     if (!(q.cwiseAbs().maxCoeff() <= 1e30)) throw ParseError(name + "vertex " + std::to_string(k) + " beyond 1e30 m after the node transforms");

@@ -284,7 +284,9 @@ __attribute__((target("avx2,fma,f16c"))) void stream_planned_avx2(const std::uin
 // positive): silenced for these kernels only.
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wuninitialized"
+#if !defined(__clang__)  // GCC's own warning; clang does not know it
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 // The sums of `count` entries over S texels, 64 at a time in 12 accumulators of 16 lanes:
 // entry(t0, m) gives entry m's chunk of texels [t0, t0 + 64) and its three weights. `ahead`
 // bytes on from each chunk are prefetched while it sums.
@@ -497,7 +499,9 @@ __attribute__((target("avx2,fma"))) void interleave3_stream_avx2(const float* __
 // (GCC 12's -Wmaybe-uninitialized false positive inside avx512fintrin.h, as for stream_avx512.)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wuninitialized"
+#if !defined(__clang__)  // GCC's own warning; clang does not know it
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 // 16 alpha values in [0, 1] to unorm16 in int32 lanes, rounded as to_unorm16.
 __attribute__((target("avx512f,avx2,fma"))) inline __m512i unorm16_lanes(__m512 alpha) {
   return _mm512_cvtps_epi32(_mm512_mul_ps(alpha, _mm512_set1_ps(PlaneImage::kUnorm)));
