@@ -12,6 +12,7 @@ skyshade_bench(bench_luminance skyshade::sim skyshade::luminance opencv_core ope
 # OpenCV's own HDR merges (photo) are the comparison in bench_hdr.
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
 skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
+skyshade_bench(bench_sun_band skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-detect
 skyshade_bench(bench_detect skyshade::sim skyshade::calib)
 target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")

@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -487,6 +488,86 @@ TEST(Recombine, SunMaskIsKeptWhileTheSunStandsStill) {
   bad = RecombineOptions{};
   bad.sun_reuse_texels = std::nan("");
   EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
+// Issue 24: while the sun moves by little, only a band around the last mask's edges is recast.
+// Along a moving sun (small steps, then steps of a few texels, then a jump that needs the whole
+// mask) the band recast gives the same alpha as casting the whole mask every time, with fewer rays.
+TEST(Recombine, SunBandRecastEqualsTheFullRecastOnAMovingSun) {
+  const Fixture& fx = fixture();
+  SkyFrame sky = fx.sky_of(radiance);
+  sky.sun_visible = true;
+  sky.sun_illuminance_lux = 80;
+  const Eigen::Vector3d start = Eigen::Vector3d(0.3, -0.4, 0.6).normalized();
+  RecombineOptions full_options;
+  full_options.sun_band_max_texels = 0;
+  Recombiner band(fx.store), full(fx.store, full_options);
+  std::uint64_t band_rays = 0, full_rays = 0, band_frames = 0;
+  double angle_deg = 0;
+  for (const double step_deg : {0.0, 0.3, 0.3, 0.3, 1.0, 1.0, 2.0, 2.0, 0.5, 25.0, 0.4}) {
+    angle_deg += step_deg;
+    SCOPED_TRACE("sun turned " + std::to_string(angle_deg) + " deg");
+    sky.sun_dir_enu = (Eigen::AngleAxisd(angle_deg * M_PI / 180, Eigen::Vector3d::UnitZ()) * start).normalized();
+    const auto a = band.run(sky)[0].alpha_unorm16;
+    const auto b = full.run(sky)[0].alpha_unorm16;
+    ASSERT_EQ(a.size(), b.size());
+    std::size_t differ = 0;
+    for (std::size_t k = 0; k < a.size(); ++k) differ += a[k] != b[k];
+    EXPECT_EQ(differ, 0u);
+    EXPECT_EQ(full.stats().sun_masks_band, 0u);
+    if (step_deg == 25.0) {
+      EXPECT_EQ(band.stats().sun_masks_band, 0u) << "a jump of 25 deg recasts the whole mask";
+    }
+    band_frames += band.stats().sun_masks_band;
+    band_rays += band.stats().sun_rays;
+    full_rays += full.stats().sun_rays;
+    if (band.stats().sun_masks_band > 0) {
+      EXPECT_GT(band.stats().sun_band_texels, 0u);
+    }
+  }
+  EXPECT_GE(band_frames, 6u);
+  EXPECT_LT(band_rays, full_rays);  // here most rays resample the penumbra, which both do; bench_recombine measures a site
+  RecordProperty("band_rays", std::to_string(band_rays));
+  RecordProperty("full_rays", std::to_string(full_rays));
+  RecombineOptions bad;
+  bad.sun_band_max_texels = -1;
+  EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
+// The plane's border is an edge the mask's codes cannot show: a shadow that enters a plane
+// across it, from a caster beyond the plane, must be recast though the plane had no edge before.
+TEST(Recombine, SunBandRecastSeesAShadowEnteringAcrossThePlanesBorder) {
+  const Dome dome = Dome::geodesic(2);
+  Scene scene;
+  scene.model = box_mesh({-1, -1, 0}, {1, 1, 3});
+  ShadowPlane east;  // starts 2 m east of the box: its shadow reaches it below 56.3 deg
+  east.name = "east";
+  east.origin_enu = {3, -3, 0};
+  east.size_m = {4, 6};
+  east.texel_m = 0.1;
+  scene.planes.push_back(east);
+  BakeOptions bo;
+  bo.samples_per_cell = 1;
+  bo.tile_size = 16;
+  const BasisStore store = BasisStore::from_bytes(serialise_basis(bake(scene, dome, bo), Quantisation::u8));
+  SkyFrame sky = test::dark_sky(dome);
+  sky.sun_visible = true;
+  sky.sun_illuminance_lux = 1e5;
+  RecombineOptions full_options;
+  full_options.sun_band_max_texels = 0;
+  Recombiner band(store), full(store, full_options);
+  bool entered = false;
+  // The sun in the west going down: the box's shadow grows east and crosses onto the plane.
+  for (double el_deg = 66; el_deg >= 50; el_deg -= 0.5) {
+    SCOPED_TRACE("sun elevation " + std::to_string(el_deg));
+    const double el = el_deg * M_PI / 180;
+    sky.sun_dir_enu = Eigen::Vector3d(-std::cos(el), 0, std::sin(el));
+    const auto a = band.run(sky)[0].alpha_unorm16;
+    const auto b = full.run(sky)[0].alpha_unorm16;
+    ASSERT_EQ(a, b);
+    entered = entered || std::any_of(b.begin(), b.end(), [](std::uint16_t v) { return v > 0; });
+  }
+  EXPECT_TRUE(entered) << "the shadow never reached the plane: the test shows nothing";
 }
 
 }  // namespace

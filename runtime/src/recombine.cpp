@@ -116,6 +116,8 @@ void RecombineOptions::validate() const {
     throw InvalidArgument("sun_edge_samples must be in [1, 1024], got " + std::to_string(sun_edge_samples));
   if (!(sun_reuse_texels >= 0 && sun_reuse_texels <= 10))
     throw InvalidArgument("sun_reuse_texels must be in [0, 10], got " + format_value(sun_reuse_texels));
+  if (!(sun_band_max_texels >= 0 && sun_band_max_texels <= 64))
+    throw InvalidArgument("sun_band_max_texels must be in [0, 64], got " + format_value(sun_band_max_texels));
   if (!kernel_supported(kernel))
     throw InvalidArgument("kernel " + to_string(kernel) +
                           " was asked for but this CPU lacks it (AVX2 + FMA + F16C; AVX-512F for avx512): use automatic or scalar");
@@ -940,6 +942,7 @@ struct PlaneFrame {
   Eigen::Vector2d box_lo = Eigen::Vector2d::Zero(), box_hi = Eigen::Vector2d::Zero();
   double reach_m = 0;                 // farthest a caster lies from the plane along the sun's ray
   bool sun_cast = false;              // the mask is ray-cast this frame (else reused or none)
+  int band_radius = 0;                // > 0: cast only within this many texels of the last mask's edges
   const struct SunMask* mask = nullptr;  // the sun's mask for this frame, null: none needed
 };
 
@@ -954,6 +957,7 @@ struct SunMask {
   std::vector<float> lit, shadow;
   std::vector<std::uint8_t> code;      // coarse pass: bit 0 the model, bit 1 the proxy
   std::vector<std::uint8_t> resample;  // near a coarse edge: resampled over texel and disc
+  std::vector<std::uint8_t> band;      // a band recast's texels (near the last cast's coarse edges)
 };
 
 constexpr double kSunRadiusRad = 0.2666 * M_PI / 180;  // mean apparent radius (FACTS)
@@ -1068,7 +1072,8 @@ struct Recombiner::Impl {
   bool plan_sun_masks(const SkyFrame& sky, const RecombineOptions& o, RecombineStats& st);
   void cast_coarse(const SkyFrame& sky, const std::vector<TileItem>& items, double ray_offset,
                    std::atomic<std::uint64_t>& sun_rays);
-  void mark_edges(const SkyFrame& sky, const std::vector<TileItem>& items);
+  void mark_band(std::atomic<std::uint64_t>& band_texels);
+  void mark_edges(const SkyFrame& sky);
   void resample_edges(const SkyFrame& sky, const std::vector<TileItem>& items, int edge_samples, double ray_offset,
                       std::atomic<std::uint64_t>& sun_rays, std::atomic<std::uint64_t>& sun_edges);
   void sum_pass(const RecombineOptions& o, const std::vector<TileItem>& items, RecombineStats& st);
@@ -1198,10 +1203,65 @@ std::vector<TileItem> Recombiner::Impl::tile_items() const {
   return items;
 }
 
+// How far the penumbra reaches, in texels: a caster reach_m up the ray spreads the disc's
+// radius over reach_m * radius / cos.
+int sun_edge_radius(const PlaneFrame& f, const ShadowPlane& pl, const SkyFrame& sky) {
+  const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
+  const double reach_m = f.proxy_sun ? std::max(f.reach_m, 50.0) : f.reach_m;  // a proxy's extent: 50 m assumed
+  return std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
+}
+
+// Sets `target` (one plane, 0/1) to every texel within `rad` (a square) of a texel whose coarse
+// code differs from its right or lower neighbour's; with `border`, also every texel within
+// `rad` of the plane's border. Separable (a row pass, then a sliding column count): O(texels)
+// whatever the radius, where marking a square around each edge texel cost (2 rad + 1)^2 each.
+std::uint64_t dilate_code_edges(const std::vector<std::uint8_t>& code, int C, int R, int rad, bool border,
+                                std::vector<std::uint8_t>& target) {
+  const std::size_t W = static_cast<std::size_t>(C);
+  std::vector<std::uint8_t> rows(code.size(), 0);  // the row pass: within rad of an edge along the row
+  for (int r = 0; r < R; ++r) {
+    const std::uint8_t* c0 = code.data() + static_cast<std::size_t>(r) * W;
+    const std::uint8_t* below = r + 1 < R ? c0 + W : nullptr;
+    std::uint8_t* out = rows.data() + static_cast<std::size_t>(r) * W;
+    int last_edge = -1 - rad;  // forward: the nearest edge at or left of c
+    for (int c = 0; c < C; ++c) {
+      if ((c + 1 < C && c0[c + 1] != c0[c]) || (below && below[c] != c0[c])) last_edge = c;
+      if (c - last_edge <= rad) out[c] = 1;
+    }
+    int next_edge = C + rad;  // backward: the nearest edge right of c
+    for (int c = C - 1; c >= 0; --c) {
+      if ((c + 1 < C && c0[c + 1] != c0[c]) || (below && below[c] != c0[c])) next_edge = c;
+      if (next_edge - c <= rad) out[c] = 1;
+    }
+  }
+  target.assign(code.size(), 0);
+  std::vector<int> count(W, 0);  // per column: marked rows in [r - rad, r + rad]
+  const auto add_row = [&](int r, int sign) {
+    if (r < 0 || r >= R) return;
+    const std::uint8_t* row = rows.data() + static_cast<std::size_t>(r) * W;
+    for (std::size_t c = 0; c < W; ++c) count[c] += sign * row[c];
+  };
+  for (int r = 0; r < std::min(rad, R); ++r) add_row(r, 1);
+  std::uint64_t marked = 0;
+  for (int r = 0; r < R; ++r) {
+    add_row(r + rad, 1);
+    add_row(r - rad - 1, -1);
+    std::uint8_t* out = target.data() + static_cast<std::size_t>(r) * W;
+    const bool border_row = border && (r < rad || r >= R - rad);
+    for (int c = 0; c < C; ++c) {
+      const bool on = count[static_cast<std::size_t>(c)] > 0 || border_row || (border && (c < rad || c >= C - rad));
+      out[c] = on ? 1 : 0;
+      marked += on;
+    }
+  }
+  return marked;
+}
+
 // Which planes' sun masks are cast this frame, which reused. True when any is cast (else the
 // casting passes are not run at all).
 bool Recombiner::Impl::plan_sun_masks(const SkyFrame& sky, const RecombineOptions& o, RecombineStats& st) {
   bool casting = false;
+  for (auto& f : frames) f.band_radius = 0;
   for (std::size_t j = 0; j < store->planes(); ++j) {
     PlaneFrame& f = frames[j];
     SunMask& m = sun_masks[j];
@@ -1211,9 +1271,19 @@ bool Recombiner::Impl::plan_sun_masks(const SkyFrame& sky, const RecombineOption
     const double moved_rad = m.valid ? std::acos(std::clamp(m.dir.dot(sky.sun_dir_enu), -1.0, 1.0)) : 1e300;
     // A caster reach_m up the ray moves its shadow by about reach_m * angle / cos on the plane.
     const double reach_m = f.proxy_sun ? 1e300 : f.reach_m;
-    if (o.sun_reuse_texels > 0 && m.valid && m.box == f.sun_box && m.proxy == f.proxy_sun &&
-        reach_m * moved_rad / ns <= o.sun_reuse_texels * pl.texel_m) {
+    const bool same_casters = m.valid && m.box == f.sun_box && m.proxy == f.proxy_sun;
+    const double shift_texels = reach_m * moved_rad / (ns * pl.texel_m);
+    if (o.sun_reuse_texels > 0 && same_casters && shift_texels <= o.sun_reuse_texels) {
       ++st.sun_masks_reused;
+    } else if (o.sun_band_max_texels > 0 && same_casters && !f.proxy_sun && shift_texels <= o.sun_band_max_texels) {
+      // Only a ray that crossed an edge of the caster changes its result, and the edges' shadows
+      // moved by at most shift_texels: the last cast's coarse edges, widened by that and by the
+      // penumbra's resampling (which the last and this cast both did around their edges).
+      m.dir = sky.sun_dir_enu;
+      f.band_radius = static_cast<int>(std::ceil(shift_texels)) + 2 + sun_edge_radius(f, pl, sky);
+      f.sun_cast = true;
+      casting = true;
+      ++st.sun_masks_band;
     } else {
       const std::size_t texels = images[j].alpha_unorm16.size() / 3;
       m.valid = true;
@@ -1249,11 +1319,17 @@ void Recombiner::Impl::cast_coarse(const SkyFrame& sky, const std::vector<TileIt
     thread_local std::vector<std::size_t> texel;
     batch.clear();
     texel.clear();
+    const bool band_only = f.band_radius > 0;
     for (int r = r0; r < r1; ++r)
       for (int c = c0; c < c1; ++c) {
-        if (!in_sun_box(f, c, r)) continue;
+        const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(pl.columns()) + static_cast<std::size_t>(c);
+        if (band_only && !m.band[g]) continue;
+        if (!in_sun_box(f, c, r)) {  // the box moved off it: what a full cast leaves there
+          if (band_only) m.code[g] = 0, m.lit[g] = 1.f, m.shadow[g] = 0.f;
+          continue;
+        }
         batch.add(pl.texel_centre_enu(c, r) + lift, sky.sun_dir_enu);
-        texel.push_back(static_cast<std::size_t>(r) * static_cast<std::size_t>(pl.columns()) + static_cast<std::size_t>(c));
+        texel.push_back(g);
       }
     sun_rays.fetch_add(batch.cast(model, proxy, f.proxy_sun), std::memory_order_relaxed);
     for (std::size_t k = 0; k < texel.size(); ++k) {
@@ -1267,37 +1343,26 @@ void Recombiner::Impl::cast_coarse(const SkyFrame& sky, const std::vector<TileIt
 
 // Where the coarse code changes between neighbours, every texel within the widest penumbra (a
 // caster reach_m up the ray spreads the disc's radius over reach_m * radius / cos) is marked.
-void Recombiner::Impl::mark_edges(const SkyFrame& sky, const std::vector<TileItem>& items) {
-  const int T = store->tile_size();
-  std::vector<int> radius(store->planes(), 1);
-  for (std::size_t j = 0; j < store->planes(); ++j) {
-    PlaneFrame& f = frames[j];
-    if (!f.sun_cast) continue;
-    const ShadowPlane& pl = store->plane(j).plane;
-    const double ns = std::max(1e-9, pl.normal().dot(sky.sun_dir_enu));
-    const double reach_m = f.proxy_sun ? std::max(f.reach_m, 50.0) : f.reach_m;  // a proxy's extent: 50 m assumed
-    radius[j] = std::clamp(static_cast<int>(std::ceil(reach_m * kSunRadiusRad / (ns * pl.texel_m))) + 1, 1, 16);
-    sun_masks[j].resample.assign(sun_masks[j].code.size(), 0);
-  }
-  pool->run(items.size(), [&](std::size_t item) {
-    const auto [j, tile] = items[item];
+void Recombiner::Impl::mark_edges(const SkyFrame& sky) {
+  pool->run(store->planes(), [&](std::size_t j) {
     if (!frames[j].sun_cast) return;
-    SunMask& m = sun_masks[j];
-    const PlaneView& pv = store->plane(j);
-    const int C = pv.plane.columns(), R = pv.plane.rows(), rad = radius[j];
-    const auto [c0, r0, c1, r1] = tile_rect(pv, tile, T);
-    const auto mark = [&](int c, int r) {  // tiles mark across their borders: relaxed atomics
-      for (int rr = std::max(0, r - rad); rr <= std::min(R - 1, r + rad); ++rr)
-        for (int cc = std::max(0, c - rad); cc <= std::min(C - 1, c + rad); ++cc)
-          std::atomic_ref<std::uint8_t>(m.resample[static_cast<std::size_t>(rr) * static_cast<std::size_t>(C) + static_cast<std::size_t>(cc)])
-              .store(1, std::memory_order_relaxed);
-    };
-    for (int r = r0; r < r1; ++r)
-      for (int c = c0; c < c1; ++c) {
-        const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(C) + static_cast<std::size_t>(c);
-        if ((c + 1 < C && m.code[g + 1] != m.code[g]) || (r + 1 < R && m.code[g + static_cast<std::size_t>(C)] != m.code[g]))
-          mark(c, r);
-      }
+    const ShadowPlane& pl = store->plane(j).plane;
+    dilate_code_edges(sun_masks[j].code, pl.columns(), pl.rows(), sun_edge_radius(frames[j], pl, sky), false,
+                      sun_masks[j].resample);
+  });
+}
+
+// A band recast's texels: around the LAST cast's coarse edges (read before cast_coarse
+// rewrites the codes of the band), as wide as PlaneFrame::band_radius.
+void Recombiner::Impl::mark_band(std::atomic<std::uint64_t>& band_texels) {
+  // The plane's border is an edge the codes cannot show: a shadow can move in across it from
+  // beyond the plane (measured: 138 texels missed at 0.2 deg a step without it).
+  pool->run(store->planes(), [&](std::size_t j) {
+    if (frames[j].band_radius <= 0) return;
+    const ShadowPlane& pl = store->plane(j).plane;
+    band_texels.fetch_add(
+        dilate_code_edges(sun_masks[j].code, pl.columns(), pl.rows(), frames[j].band_radius, true, sun_masks[j].band),
+        std::memory_order_relaxed);
   });
 }
 
@@ -1360,18 +1425,20 @@ void Recombiner::Impl::sun_pass(const SkyFrame& sky, const RecombineOptions& o, 
                                 RecombineStats& st) {
   using clock = std::chrono::steady_clock;
   const auto t_sun = clock::now();
-  std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0};
+  std::atomic<std::uint64_t> sun_rays{0}, sun_edges{0}, band_texels{0};
   const bool casting = plan_sun_masks(sky, o, st);
   const double ray_offset = std::max(model.ray_offset_m(), proxy.ray_offset_m());
+  if (st.sun_masks_band > 0) mark_band(band_texels);
   if (casting) cast_coarse(sky, items, ray_offset, sun_rays);
   // Edges: marked near where the coarse result changes, then resampled over texel and disc.
   const int edge_samples = o.sun_edge_samples;
   if (casting && edge_samples > 1) {
-    mark_edges(sky, items);
+    mark_edges(sky);
     resample_edges(sky, items, edge_samples, ray_offset, sun_rays, sun_edges);
   }
   st.sun_rays = sun_rays.load();
   st.sun_edge_texels = sun_edges.load();
+  st.sun_band_texels = band_texels.load();
   st.ms_sun = std::chrono::duration<double, std::milli>(clock::now() - t_sun).count();
 }
 

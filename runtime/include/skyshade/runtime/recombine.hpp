@@ -53,6 +53,10 @@ struct RecombineOptions {
   // Keep the sun's mask while the sun's move shifts its shadows by at most this many texels
   // (estimated from the model's reach up the ray); 0: cast every frame.
   double sun_reuse_texels = 0.05;
+  // Beyond that, while the move shifts its shadows by at most this many texels, recast only the
+  // texels within that shift (plus the penumbra) of the last mask's edges: no other texel's ray
+  // can have crossed an edge (docs/RUNTIME.md "Sun band recast"). 0: the whole mask every time.
+  double sun_band_max_texels = 8;
   std::vector<bool> plane_visible;    // empty: all; else one flag per plane (the view's planes)
   int threads = 0;                    // 0: hardware concurrency
   RecombineKernel kernel = RecombineKernel::automatic;
@@ -72,6 +76,8 @@ struct RecombineStats {
   std::uint64_t sun_rays = 0;
   std::uint64_t sun_edge_texels = 0;    // resampled over texel and disc
   std::uint64_t sun_masks_reused = 0;   // planes whose sun mask was kept from the last cast
+  std::uint64_t sun_masks_band = 0;     // planes whose sun mask was recast in a band around its edges
+  std::uint64_t sun_band_texels = 0;    // texels in those bands (the rest kept their values)
   std::uint64_t bytes_read = 0;  // tile data only: the strips streamed
   // Strips (256 texels of a 64 x 64 tile) of the entries used: streamed through the sums, one
   // constant value added once, or all zero and skipped (classified when the Recombiner is built).
