@@ -15,6 +15,9 @@ skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-detect
 skyshade_bench(bench_detect skyshade::sim skyshade::calib)
 target_compile_definitions(bench_detect PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures")
+# @anchor bench-refine
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
+skyshade_bench(bench_refine skyshade::sim skyshade::calib opencv_core opencv_imgcodecs)
 # @anchor bench-solve
 skyshade_bench(bench_calibrate skyshade::calib)
 # @anchor bench-capture-record

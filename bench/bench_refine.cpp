@@ -1,0 +1,293 @@
+// Tag corner refinement: its tail, its tags found and its time per frame, against raw AprilTag
+// 3.3, for each refinement and decimation, on (a) tag lattice boards rendered through a
+// 200-degree stereographic fisheye and a strongly distorted OPENCV8 lens with blur, photon and
+// read noise, JPEG, vignetting and grazing views (tests/detect_imperfect.hpp), over several
+// seeds; (b) AprilTag's real test images against their reference corners.
+//   bench_refine [--seeds N] [--dump K] [--real DIR]
+// Each seed is one run over all 16 views: per-run statistics, then median [min, max] over runs.
+// --dump K prints the K worst corners of every refinement with what raw AprilTag gave there.
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "../tests/detect_imperfect.hpp"
+#include "bench_common.hpp"
+#include "skyshade/calib/detect.hpp"
+
+using namespace skyshade;
+using namespace skyshade::calib;
+
+namespace {
+
+struct Method {
+  std::string name;
+  CornerRefine refine;
+  double decimate;
+};
+
+std::vector<Method> methods() {
+  return {{"raw AprilTag 3.3, decimate 1", CornerRefine::kNone, 1},
+          {"edge fit, decimate 1", CornerRefine::kEdgeFit, 1},
+          {"raw AprilTag 3.3, decimate 2", CornerRefine::kNone, 2},
+          {"edge fit, decimate 2", CornerRefine::kEdgeFit, 2}};
+}
+
+double quantile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * static_cast<double>(v.size() - 1) + 0.5))];
+}
+
+struct Run {  // one method over one seed's views
+  std::vector<double> err;
+  int corners = 0, found = 0, tags_truth = 0, tags_complete = 0;
+  double time_s = 0;
+  int frames = 0;
+};
+
+struct Corner {  // for the dump
+  double err = 0, raw_err = NAN;
+  std::string where;
+  Eigen::Vector2d truth, got, raw;
+};
+
+// The tag (row-major among the board's tags) and corner of each lattice point of a gap = tag board.
+std::vector<std::pair<int, int>> point_owner(const BoardDefinition& b) {
+  std::vector<std::pair<int, int>> owner(static_cast<std::size_t>(b.width_n * b.height_n), {-1, -1});
+  for (int id = b.first_id; id < b.first_id + board_tag_count(b); ++id) {
+    const auto idx = aprilgrid_corner_indices(b, id);
+    for (int k = 0; k < 4; ++k)
+      if (idx[static_cast<std::size_t>(k)] >= 0) owner[static_cast<std::size_t>(idx[static_cast<std::size_t>(k)])] = {id, k};
+  }
+  return owner;
+}
+
+void score(const GridObservation& g, const test::Scene& s, const BoardDefinition& b, Run& r,
+           std::vector<Corner>* dump, const GridObservation* raw) {
+  const auto owner = point_owner(b);
+  std::map<int, std::pair<int, int>> per_tag;  // id -> (truth corners, found corners)
+  for (std::size_t i = 0; i < g.points.size(); ++i) {
+    if (s.view.truth_px[i].z() < 0) continue;
+    ++r.corners;
+    auto& t = per_tag[owner[i].first];
+    ++t.first;
+    if (g.points[i].z() < 0) continue;
+    ++r.found;
+    ++t.second;
+    const double e = (g.points[i].head<2>() - s.view.truth_px[i].head<2>()).norm();
+    r.err.push_back(e);
+    if (dump) {
+      Corner c;
+      c.err = e;
+      c.truth = s.view.truth_px[i].head<2>();
+      c.got = g.points[i].head<2>();
+      c.raw = raw && raw->points[i].z() >= 0 ? Eigen::Vector2d(raw->points[i].head<2>()) : Eigen::Vector2d(NAN, NAN);
+      c.raw_err = (c.raw - c.truth).norm();
+      c.where = s.lens + " pose " + std::to_string(s.pose) + " tag " + std::to_string(owner[i].first) + " corner " +
+                std::to_string(owner[i].second);
+      dump->push_back(c);
+    }
+  }
+  for (const auto& [id, t] : per_tag) {
+    if (t.first < 4) continue;  // a tag partly outside the view
+    ++r.tags_truth;
+    if (t.second == 4) ++r.tags_complete;
+  }
+}
+
+struct Range {
+  double med, lo, hi;
+};
+Range range(std::vector<double> v) {
+  if (v.empty()) return {NAN, NAN, NAN};
+  std::sort(v.begin(), v.end());
+  return {quantile(v, 0.5), v.front(), v.back()};
+}
+// "median [min, max]" with `digits` decimals.
+std::string fmt(const Range& r, int digits) {
+  char a[128];
+  std::snprintf(a, sizeof a, "%.*f [%.*f, %.*f]", digits, r.med, digits, r.lo, digits, r.hi);
+  return a;
+}
+
+void renders(int seeds, int dump_k) {
+  const BoardDefinition b = test::lattice_board();
+  const CameraModel fish = test::stereographic200(), cv8 = test::opencv8_strong();
+  const auto ms = methods();
+  std::vector<std::vector<Run>> runs(ms.size());
+  std::vector<std::vector<Corner>> worst(ms.size());
+  for (int seed = 1; seed <= seeds; ++seed) {
+    std::vector<test::Scene> scenes;
+    const auto fp = test::fisheye_poses(), cp = test::opencv8_poses();
+    for (std::size_t i = 0; i < fp.size(); ++i)
+      scenes.push_back(test::make_scene(b, fish, "stereo200", static_cast<int>(i), fp[i], static_cast<unsigned>(seed)));
+    for (std::size_t i = 0; i < cp.size(); ++i)
+      scenes.push_back(test::make_scene(b, cv8, "opencv8", static_cast<int>(i), cp[i], static_cast<unsigned>(seed)));
+    if (const char* dir = std::getenv("BENCH_REFINE_SAVE"))  // the views, to look at
+      for (const auto& sc : scenes)
+        save_gray_image(sc.view.image, std::string(dir) + "/" + sc.lens + "_" + std::to_string(sc.pose) + "_s" +
+                                           std::to_string(seed) + ".png");
+    for (std::size_t m = 0; m < ms.size(); ++m) {
+      Run r;
+      DetectOptions o;
+      o.refine = ms[m].refine;
+      o.quad_decimate = ms[m].decimate;
+      DetectOptions oraw = o;
+      oraw.refine = CornerRefine::kNone;
+      for (const auto& s : scenes) {
+        const auto t0 = std::chrono::steady_clock::now();
+        const GridObservation g = detect_board(s.view.image, b, o);
+        r.time_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        ++r.frames;
+        GridObservation raw;
+        if (dump_k > 0) raw = detect_board(s.view.image, b, oraw);
+        std::vector<Corner> cs;
+        score(g, s, b, r, dump_k > 0 ? &cs : nullptr, &raw);
+        for (auto& c : cs) c.where = "seed " + std::to_string(seed) + " " + c.where;
+        worst[m].insert(worst[m].end(), cs.begin(), cs.end());
+      }
+      std::printf("seed %d %-32s median %.4f p99 %.4f max %.4f corners %d/%d tags %d/%d %.0f ms/frame\n", seed,
+                  ms[m].name.c_str(), quantile(r.err, 0.5), quantile(r.err, 0.99), quantile(r.err, 1.0), r.found,
+                  r.corners, r.tags_complete, r.tags_truth, 1e3 * r.time_s / r.frames);
+      std::fflush(stdout);
+      runs[m].push_back(r);
+    }
+  }
+  std::printf("\nRenders: %d runs (seeds) x 16 views (8 stereographic 200 deg 1536x1536, 8 OPENCV8 1600x1200), "
+              "6x5 tag36h11 lattice; median [min, max] over runs\n", seeds);
+  std::printf("| method | ms/frame | time vs raw | median px | p99 px | max px | corners found | tags complete |\n"
+              "|---|---|---|---|---|---|---|---|\n");
+  for (std::size_t m = 0; m < ms.size(); ++m) {
+    std::vector<double> t, ratio, med, p99, mx, found, tags;
+    for (std::size_t k = 0; k < runs[m].size(); ++k) {
+      const Run& r = runs[m][k];
+      t.push_back(1e3 * r.time_s / r.frames);
+      ratio.push_back(r.time_s / runs[0][k].time_s);
+      med.push_back(quantile(r.err, 0.5));
+      p99.push_back(quantile(r.err, 0.99));
+      mx.push_back(quantile(r.err, 1.0));
+      found.push_back(r.found);
+      tags.push_back(r.tags_complete);
+    }
+    std::printf("| %s | %s | %s | %s | %s | %s | %s of %d | %s of %d |\n", ms[m].name.c_str(), fmt(range(t), 0).c_str(),
+                fmt(range(ratio), 2).c_str(), fmt(range(med), 3).c_str(), fmt(range(p99), 3).c_str(),
+                fmt(range(mx), 3).c_str(), fmt(range(found), 0).c_str(), runs[m][0].corners,
+                fmt(range(tags), 0).c_str(), runs[m][0].tags_truth);
+  }
+  for (std::size_t m = 0; m < ms.size() && dump_k > 0; ++m) {
+    auto& w = worst[m];
+    std::sort(w.begin(), w.end(), [](const Corner& a, const Corner& c) { return a.err > c.err; });
+    std::printf("\nworst corners, %s:\n", ms[m].name.c_str());
+    for (int i = 0; i < dump_k && i < static_cast<int>(w.size()); ++i)
+      std::printf("  %.3f px (raw %.3f) %s truth (%.2f, %.2f) got (%.2f, %.2f) raw (%.2f, %.2f)\n", w[i].err,
+                  w[i].raw_err, w[i].where.c_str(), w[i].truth.x(), w[i].truth.y(), w[i].got.x(), w[i].got.y(),
+                  w[i].raw.x(), w[i].raw.y());
+  }
+}
+
+// ---- AprilTag's real test images: reference corners at decimate 1, refine_edges 0, in
+// AprilTag's convention (+0.5 px against ours) ----
+struct RefTag {
+  int id;
+  std::array<Eigen::Vector2d, 4> c;
+};
+std::vector<RefTag> read_reference(const std::string& path) {
+  std::ifstream f(path);
+  std::vector<RefTag> out;
+  std::string line;
+  while (std::getline(f, line)) {
+    for (char& ch : line)
+      if (ch == ',' || ch == '(' || ch == ')') ch = ' ';
+    std::istringstream s(line);
+    RefTag t{};
+    if (!(s >> t.id)) continue;
+    for (auto& c : t.c) {
+      s >> c.x() >> c.y();
+      c -= Eigen::Vector2d(0.5, 0.5);  // into the project's convention
+    }
+    out.push_back(t);
+  }
+  return out;
+}
+
+// Per corner: distance of each method's corner from the reference, and from raw decimate 1.
+void real_images(const std::string& dir, int runs) {
+  std::vector<std::string> jpgs;
+  for (const auto& e : std::filesystem::directory_iterator(dir))
+    if (e.path().extension() == ".jpg") jpgs.push_back(e.path().string());
+  std::sort(jpgs.begin(), jpgs.end());
+  std::vector<GrayImage> ims;
+  std::vector<std::vector<RefTag>> refs;
+  for (const auto& p : jpgs) {
+    ims.push_back(load_gray_image(p));
+    refs.push_back(read_reference(p.substr(0, p.size() - 4) + ".txt"));
+  }
+  const auto ms = methods();
+  std::vector<std::vector<double>> ms_frame(ms.size());
+  std::printf("\nReal: AprilTag's %zu test images (%dx%d), corners vs the reference (AprilTag 3.x decimate 1, no "
+              "refine_edges, shifted by -0.5 px into our convention); %d runs\n",
+              jpgs.size(), ims.empty() ? 0 : ims[0].width, ims.empty() ? 0 : ims[0].height, runs);
+  std::printf("| method | ms/frame | time vs raw | tags matched | median px from ref | p99 | max |\n|---|---|---|---|---|---|---|\n");
+  std::vector<double> raw_times;
+  for (std::size_t m = 0; m < ms.size(); ++m) {
+    DetectOptions o;
+    o.refine = ms[m].refine;
+    o.quad_decimate = ms[m].decimate;
+    o.min_decision_margin = 0;
+    o.max_hamming = 2;
+    std::vector<double> d, times;
+    int matched = 0, total = 0;
+    for (int run = 0; run < runs; ++run) {
+      double t = 0;
+      for (std::size_t i = 0; i < ims.size(); ++i) {
+        const auto t0 = std::chrono::steady_clock::now();
+        const auto tags = detect_tags(ims[i], "tag36h11", o);
+        t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        if (run > 0) continue;
+        for (const auto& r : refs[i]) {  // ids repeat: the detection nearest in corners
+          ++total;
+          double best = 1e30;
+          std::array<double, 4> bd{};
+          for (const auto& tg : tags) {
+            if (tg.id != r.id) continue;
+            std::array<double, 4> e{};
+            for (std::size_t k = 0; k < 4; ++k) e[k] = (tg.corners_px[k] - r.c[k]).norm();
+            const double worst = *std::max_element(e.begin(), e.end());
+            if (worst < best) best = worst, bd = e;
+          }
+          if (best > 3) continue;  // not found
+          ++matched;
+          d.insert(d.end(), bd.begin(), bd.end());
+        }
+      }
+      times.push_back(1e3 * t / static_cast<double>(ims.size()));
+    }
+    if (m == 0) raw_times = times;
+    std::vector<double> ratio;
+    for (std::size_t k = 0; k < times.size(); ++k) ratio.push_back(times[k] / raw_times[k]);
+    std::printf("| %s | %s | %s | %d/%d | %.3f | %.3f | %.3f |\n", ms[m].name.c_str(), fmt(range(times), 1).c_str(),
+                fmt(range(ratio), 2).c_str(), matched, total, quantile(d, 0.5), quantile(d, 0.99), quantile(d, 1.0));
+    std::fflush(stdout);
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const char* s = bench::option(argc, argv, "--seeds");
+  const char* d = bench::option(argc, argv, "--dump");
+  const char* real = bench::option(argc, argv, "--real");
+  const int seeds = s ? std::atoi(s) : 5;
+  if (seeds > 0) renders(seeds, d ? std::atoi(d) : 0);
+  if (real) real_images(real, 5);
+  return 0;
+}
