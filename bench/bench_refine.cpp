@@ -152,6 +152,13 @@ void renders(int seeds, int dump_k) {
         if (dump_k > 0) raw = detect_board(s.view.image, b, oraw);
         std::vector<Corner> cs;
         score(g, s, b, r, dump_k > 0 ? &cs : nullptr, &raw);
+        if (std::getenv("BENCH_REFINE_VIEWS")) {  // per view, to see where the error comes from
+          Run one;
+          score(g, s, b, one, nullptr, nullptr);
+          std::printf("  %s view %s %d: median %.3f p99 %.3f max %.3f corners %d/%d\n", ms[m].name.c_str(),
+                      s.lens.c_str(), s.pose, quantile(one.err, 0.5), quantile(one.err, 0.99), quantile(one.err, 1.0),
+                      one.found, one.corners);
+        }
         for (auto& c : cs) c.where = "seed " + std::to_string(seed) + " " + c.where;
         worst[m].insert(worst[m].end(), cs.begin(), cs.end());
       }

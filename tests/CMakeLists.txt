@@ -65,6 +65,9 @@ if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
 endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
+# The refinement's tail on imperfect renders (detect_imperfect.hpp: JPEG through OpenCV).
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
+skyshade_test(test_detect_refine skyshade::sim skyshade::calib opencv_core opencv_imgcodecs)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)

@@ -259,6 +259,10 @@ double quad_winding(const std::array<Eigen::Vector2d, 4>& c) {
   return 0.5 * a;
 }
 
+bool inside(const GrayImage& image, const Eigen::Vector2d& c) {
+  return c.x() >= 0 && c.y() >= 0 && c.x() <= image.width - 1 && c.y() <= image.height - 1;
+}
+
 GridObservation empty_observation(const BoardDefinition& b) {
   GridObservation g;
   g.points.assign(static_cast<std::size_t>(b.width_n) * b.height_n, Eigen::Vector3d(-1, -1, -1));
@@ -305,8 +309,10 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
   for (std::size_t i = 0; i < kept.size(); ++i) {
     const auto idx = aprilgrid_corner_indices(b, kept[i].id);
     for (std::size_t k = 0; k < 4; ++k) {
-      if (!ok[i][k]) continue;  // refinement failed (e.g. cut by the image edge): missing
       const auto& c = kept[i].corners_px[k];
+      // Not refined (a thin, foreshortened border, a fit that scatters): AprilTag's own corner,
+      // measured better than dropping it (a lost tag) unless it lies outside the image.
+      if (!ok[i][k] && !inside(image, c)) continue;
       g.points[static_cast<std::size_t>(idx[k])] = {c.x(), c.y(), 1.0};
     }
   }

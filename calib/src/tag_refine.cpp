@@ -24,10 +24,20 @@ bool sample_bilinear(const GrayImage& im, double x, double y, double* value) {
 
 namespace {
 
+// Below these the step cannot be located without the data bits or the neighbouring edge in its
+// window (measured, docs/DETECTION.md "Tag corner refinement"): such corners keep AprilTag's.
+constexpr double kMinHalfWindow_px = 1.25;  // +-0.55 bit along the normal: a bit of >= 2.3 px
+constexpr double kCornerClearance_px = 1.5;   // samples stay this far from the adjacent edge
+constexpr double kMaxFitRms_px = 0.25;       // residual RMS of an edge's accepted samples
+constexpr double kMinInliers = 0.6;          // fraction of an edge's samples the fit keeps
+
 // One edge: from corner A to corner B, outward normal n (towards the white outside).
 struct EdgeCurve {
   Eigen::Vector2d a, u, n;
   double length = 0;
+  // Width of the tag's black border along n at each end, in px (a foreshortened tag is thinner
+  // across some edges than others), and the interior angle of the quad at each end.
+  double depth_a = 0, depth_b = 0, angle_a = 0, angle_b = 0;
   Eigen::VectorXd coef;  // offset along n as a polynomial in tau = t / length - 0.5
   bool ok = false;
 
@@ -56,7 +66,7 @@ double step_position(const GrayImage& im, const Eigen::Vector2d& base, const Eig
     const Eigen::Vector2d q = base + (i * ds) * n;
     if (!sample_bilinear(im, q.x(), q.y(), &prof[static_cast<std::size_t>(i + m)])) return NAN;
   }
-  // Levels: mean of the outermost quarter on each side.
+  // Levels: mean of the outermost sixth on each side.
   const int nq = std::max(2, (2 * m + 1) / 6);
   double black = 0, white = 0;
   for (int i = 0; i < nq; ++i) {
@@ -77,39 +87,53 @@ double step_position(const GrayImage& im, const Eigen::Vector2d& base, const Eig
   return e;
 }
 
-// Samples one edge against a predicted curve and fits the offset polynomial.
-bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, double half_width,
-              const EdgeCurve* predicted) {
+// The half window at position t along the edge: +-0.55 of a bit measured along this edge's
+// normal there (the window must stay inside the 1-bit black border and its white surround).
+double half_window(const EdgeCurve& e, double t, int border_cells) {
+  const double depth = e.depth_a + (e.depth_b - e.depth_a) * t / e.length;
+  return std::min(5.0, 0.55 * depth / border_cells);
+}
+
+// Distance along the edge the samples keep from a corner of interior angle `angle` so that the
+// window (half width hw, on the black side) stays kCornerClearance_px from the adjacent edge.
+double end_gap(double angle, double hw) {
+  const double s = std::max(0.2, std::sin(angle));
+  return std::max((kCornerClearance_px + hw * std::abs(std::cos(angle))) / s, 2.0);
+}
+
+// The step's offsets along the edge: (tau, offset along n) of each usable sample.
+void sample_edge(const GrayImage& im, const EdgeCurve& edge, int border_cells, const EdgeCurve* predicted,
+                 std::vector<double>& taus, std::vector<double>& offs) {
   const double L = edge.length;
-  const double end_gap = std::max(2.5, 0.08 * L);
-  if (L < 2 * end_gap + 4) return false;
-  std::vector<double> taus, offs;
-  const int ns = std::max(8, static_cast<int>((L - 2 * end_gap) / 0.75));
+  const double g0 = end_gap(edge.angle_a, half_window(edge, 0, border_cells));
+  const double g1 = end_gap(edge.angle_b, half_window(edge, L, border_cells));
+  const int ns = static_cast<int>((L - g0 - g1) / 0.75);
   for (int i = 0; i <= ns; ++i) {
-    const double t = end_gap + (L - 2 * end_gap) * i / ns;
+    const double t = g0 + (L - g0 - g1) * i / std::max(1, ns);
     const double tau = t / L - 0.5;
     Eigen::Vector2d base = edge.a + t * edge.u;
     Eigen::Vector2d nn = edge.n;
-    double pred = 0;
     if (predicted) {
-      pred = predicted->offset(tau);
-      base += pred * edge.n;
+      base += predicted->offset(tau) * edge.n;
       // Sample along the predicted curve's own normal (accurate where the edge curves).
       const Eigen::Vector2d tg = predicted->tangent(tau).normalized();
       nn = Eigen::Vector2d(tg.y(), -tg.x());
       if (nn.dot(edge.n) < 0) nn = -nn;
     }
-    const double e = step_position(im, base, nn, half_width);
+    const double e = step_position(im, base, nn, half_window(edge, t, border_cells));
     if (!std::isfinite(e)) continue;
-    const Eigen::Vector2d q = base + e * nn;  // the edge point in the image
-    const Eigen::Vector2d d = q - edge.a;
+    const Eigen::Vector2d d = base + e * nn - edge.a;  // the edge point, from corner A
     taus.push_back(d.dot(edge.u) / L - 0.5);
     offs.push_back(d.dot(edge.n));
   }
+}
+
+// Fits the offset polynomial to the samples with outliers (a data bit leaking into the profile,
+// a specular spot) beyond 3 MAD dropped; false when too few samples survive or they scatter.
+bool fit_offsets(const std::vector<double>& taus, const std::vector<double>& offs, int degree, Eigen::VectorXd& coef) {
   const int ncoef = degree + 1;
-  if (static_cast<int>(taus.size()) < std::max(6, 2 * ncoef)) return false;
-  std::vector<double> w(taus.size(), 1.0);
-  Eigen::VectorXd coef;
+  if (static_cast<int>(taus.size()) < std::max(6, 3 * ncoef)) return false;
+  std::vector<double> w(taus.size(), 1.0), res(taus.size());
   for (int iter = 0; iter < 3; ++iter) {
     Eigen::MatrixXd A(taus.size(), ncoef);
     Eigen::VectorXd b(taus.size());
@@ -119,8 +143,6 @@ bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, double half_widt
       b[static_cast<Eigen::Index>(i)] = w[i] * offs[i];
     }
     coef = A.colPivHouseholderQr().solve(b);
-    // Down-weight outliers (a data bit leaking into the profile, a specular spot): Tukey-like.
-    std::vector<double> res(taus.size());
     for (std::size_t i = 0; i < taus.size(); ++i) {
       double v = 0, p = 1;
       for (int k = 0; k < ncoef; ++k, p *= taus[i]) v += coef[k] * p;
@@ -131,9 +153,69 @@ bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, double half_widt
     const double mad = std::max(0.02, 1.4826 * sorted[sorted.size() / 2]);
     for (std::size_t i = 0; i < taus.size(); ++i) w[i] = res[i] < 3 * mad ? 1.0 : 0.0;
   }
-  edge.coef = coef;
-  edge.ok = coef.allFinite();
+  double n = 0, ss = 0;
+  for (std::size_t i = 0; i < taus.size(); ++i) n += w[i], ss += w[i] * res[i] * res[i];
+  return coef.allFinite() && n >= kMinInliers * static_cast<double>(taus.size()) && n >= 3 * ncoef &&
+         std::sqrt(ss / n) <= kMaxFitRms_px;
+}
+
+// Samples one edge against a predicted curve (or the straight quad edge) and fits it. A short
+// edge is fitted as a line: its curvature is below the noise, and a parabola extrapolated from
+// its middle to the corners amplifies the noise.
+bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, int border_cells, const EdgeCurve* predicted) {
+  if (half_window(edge, 0, border_cells) < kMinHalfWindow_px ||
+      half_window(edge, edge.length, border_cells) < kMinHalfWindow_px)
+    return false;
+  std::vector<double> taus, offs;
+  sample_edge(im, edge, border_cells, predicted, taus, offs);
+  if (taus.empty()) return false;
+  const double span = edge.length * (*std::max_element(taus.begin(), taus.end()) - *std::min_element(taus.begin(), taus.end()));
+  const int deg = span >= 20 ? degree : 1;
+  edge.ok = fit_offsets(taus, offs, deg, edge.coef);
   return edge.ok;
+}
+
+// The four edges of AprilTag's quad with their normals, border widths and corner angles.
+bool quad_edges(const std::array<Eigen::Vector2d, 4>& c, std::array<EdgeCurve, 4>& edges) {
+  const Eigen::Vector2d centre = 0.25 * (c[0] + c[1] + c[2] + c[3]);
+  for (std::size_t i = 0; i < 4; ++i) {
+    EdgeCurve& e = edges[i];
+    e.a = c[i];
+    const Eigen::Vector2d d = c[(i + 1) % 4] - e.a;
+    e.length = d.norm();
+    if (!(e.length > 1e-6)) return false;
+    e.u = d / e.length;
+    e.n = Eigen::Vector2d(e.u.y(), -e.u.x());
+    if (e.n.dot(e.a + 0.5 * d - centre) < 0) e.n = -e.n;  // outward
+    // Across the tag from each end: the far corner of the adjacent edge.
+    e.depth_a = std::max(0.0, -(c[(i + 3) % 4] - e.a).dot(e.n));
+    e.depth_b = std::max(0.0, -(c[(i + 2) % 4] - e.a).dot(e.n));
+    const Eigen::Vector2d da = (c[(i + 3) % 4] - c[i]).normalized(), db = (c[(i + 2) % 4] - c[(i + 1) % 4]).normalized();
+    e.angle_a = std::acos(std::clamp(da.dot(e.u), -1.0, 1.0));
+    e.angle_b = std::acos(std::clamp(db.dot(-e.u), -1.0, 1.0));
+  }
+  return true;
+}
+
+// Where the curve ending at a corner (p) meets the one starting there (q): 2-D Newton from the
+// quad's corner. False when they do not meet.
+bool intersect(const EdgeCurve& p, const EdgeCurve& q, Eigen::Vector2d& corner) {
+  double t1 = 0.5, t2 = -0.5;
+  for (int it = 0; it < 20; ++it) {
+    const Eigen::Vector2d f = p.point(t1) - q.point(t2);
+    Eigen::Matrix2d J;
+    J.col(0) = p.tangent(t1);
+    J.col(1) = -q.tangent(t2);
+    if (std::abs(J.determinant()) < 1e-9) return false;
+    const Eigen::Vector2d step = J.inverse() * f;
+    t1 -= step.x();
+    t2 -= step.y();
+    if (step.norm() < 1e-10) {
+      corner = 0.5 * (p.point(t1) + q.point(t2));
+      return corner.allFinite();
+    }
+  }
+  return false;
 }
 
 }  // namespace
@@ -141,56 +223,27 @@ bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, double half_widt
 void refine_tag_corners_edgefit(const GrayImage& im, std::array<Eigen::Vector2d, 4>& corners,
                                 int border_cells, int degree, std::array<bool, 4>& ok) {
   ok = {false, false, false, false};
-  const Eigen::Vector2d centre = 0.25 * (corners[0] + corners[1] + corners[2] + corners[3]);
   std::array<EdgeCurve, 4> edges;
-  double perimeter = 0;
-  for (int i = 0; i < 4; ++i) {
-    EdgeCurve& e = edges[static_cast<std::size_t>(i)];
-    e.a = corners[static_cast<std::size_t>(i)];
-    const Eigen::Vector2d d = corners[static_cast<std::size_t>((i + 1) % 4)] - e.a;
-    e.length = d.norm();
-    perimeter += e.length;
-    if (!(e.length > 1e-6)) return;
-    e.u = d / e.length;
-    e.n = Eigen::Vector2d(e.u.y(), -e.u.x());
-    if (e.n.dot(e.a + 0.5 * d - centre) < 0) e.n = -e.n;  // outward
-  }
-  const double cell_px = perimeter / 4 / border_cells;
-  const double half_width = std::clamp(0.55 * cell_px, 1.5, 5.0);
+  if (!quad_edges(corners, edges)) return;
   for (auto& e : edges) {
-    EdgeCurve first = e;
     // Pass 1 around the straight quad edge, pass 2 around the fitted curve.
-    if (!fit_edge(im, first, degree, half_width, nullptr)) continue;
+    EdgeCurve first = e;
+    e.ok = false;
+    if (!fit_edge(im, first, degree, border_cells, nullptr)) continue;
     EdgeCurve second = e;
-    if (fit_edge(im, second, degree, half_width, &first)) e = second;
+    if (fit_edge(im, second, degree, border_cells, &first)) e = second;
   }
-  const double max_move = std::max(1.0, 0.6 * cell_px);
   std::array<Eigen::Vector2d, 4> out = corners;
-  for (int i = 0; i < 4; ++i) {
-    const EdgeCurve& p = edges[static_cast<std::size_t>((i + 3) % 4)];  // ends at corner i
-    const EdgeCurve& q = edges[static_cast<std::size_t>(i)];            // starts at corner i
-    if (!p.ok || !q.ok) continue;
-    double t1 = 0.5, t2 = -0.5;
-    bool conv = false;
-    for (int it = 0; it < 20; ++it) {
-      const Eigen::Vector2d f = p.point(t1) - q.point(t2);
-      Eigen::Matrix2d J;
-      J.col(0) = p.tangent(t1);
-      J.col(1) = -q.tangent(t2);
-      if (std::abs(J.determinant()) < 1e-9) break;
-      const Eigen::Vector2d step = J.inverse() * f;
-      t1 -= step.x();
-      t2 -= step.y();
-      if (step.norm() < 1e-10) {
-        conv = true;
-        break;
-      }
-    }
-    if (!conv) continue;
-    const Eigen::Vector2d c = 0.5 * (p.point(t1) + q.point(t2));
-    if (!c.allFinite() || (c - corners[static_cast<std::size_t>(i)]).norm() > max_move) continue;
-    out[static_cast<std::size_t>(i)] = c;
-    ok[static_cast<std::size_t>(i)] = true;
+  for (std::size_t i = 0; i < 4; ++i) {
+    const EdgeCurve& p = edges[(i + 3) % 4];  // ends at corner i
+    const EdgeCurve& q = edges[i];            // starts at corner i
+    Eigen::Vector2d c;
+    if (!p.ok || !q.ok || !intersect(p, q, c)) continue;
+    // AprilTag's corner is within a pixel or so; a larger move is a fit gone wrong.
+    const double bit = std::min(p.depth_b, q.depth_a) / border_cells;
+    if ((c - corners[i]).norm() > std::max(1.0, 0.6 * bit)) continue;
+    out[i] = c;
+    ok[i] = true;
   }
   corners = out;
 }
