@@ -3,7 +3,7 @@
 // 200-degree stereographic fisheye and a strongly distorted OPENCV8 lens with blur, photon and
 // read noise, JPEG, vignetting and grazing views (tests/detect_imperfect.hpp), over several
 // seeds; (b) AprilTag's real test images against their reference corners.
-//   bench_refine [--seeds N] [--dump K] [--real DIR]
+//   bench_refine [--seeds N] [--dump K] [--real DIR [--write-corners OUTDIR]] [--decimate1]
 // Each seed is one run over all 16 views: per-run statistics, then median [min, max] over runs.
 // --dump K prints the K worst corners of every refinement with what raw AprilTag gave there.
 #include <algorithm>
@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iomanip>
 #include <map>
 #include <sstream>
 #include <string>
@@ -32,13 +33,19 @@ struct Method {
   std::string name;
   CornerRefine refine;
   double decimate;
+  int edge_degree = 2;
 };
 
+bool g_decimate1_only = false;
+std::string g_corners_dir;  // --write-corners DIR: each method's corners on the real images  // --decimate1: skip the decimate 2 rows (quicker)
+
 std::vector<Method> methods() {
-  return {{"raw AprilTag 3.3, decimate 1", CornerRefine::kNone, 1},
-          {"edge fit, decimate 1", CornerRefine::kEdgeFit, 1},
-          {"raw AprilTag 3.3, decimate 2", CornerRefine::kNone, 2},
-          {"edge fit, decimate 2", CornerRefine::kEdgeFit, 2}};
+  std::vector<Method> m = {{"raw AprilTag 3.3, decimate 1", CornerRefine::kNone, 1},
+                           {"edge fit, decimate 1", CornerRefine::kEdgeFit, 1},
+                           {"edge fit with lines (edge_degree 1), decimate 1", CornerRefine::kEdgeFit, 1, 1}};
+  if (!g_decimate1_only)
+    m.insert(m.end(), {{"raw AprilTag 3.3, decimate 2", CornerRefine::kNone, 2}, {"edge fit, decimate 2", CornerRefine::kEdgeFit, 2}});
+  return m;
 }
 
 double quantile(std::vector<double> v, double q) {
@@ -141,6 +148,7 @@ void renders(int seeds, int dump_k) {
       DetectOptions o;
       o.refine = ms[m].refine;
       o.quad_decimate = ms[m].decimate;
+      o.edge_degree = ms[m].edge_degree;
       DetectOptions oraw = o;
       oraw.refine = CornerRefine::kNone;
       for (const auto& s : scenes) {
@@ -249,6 +257,7 @@ void real_images(const std::string& dir, int runs) {
     DetectOptions o;
     o.refine = ms[m].refine;
     o.quad_decimate = ms[m].decimate;
+    o.edge_degree = ms[m].edge_degree;
     o.min_decision_margin = 0;
     o.max_hamming = 2;
     std::vector<double> d, times;
@@ -260,6 +269,16 @@ void real_images(const std::string& dir, int runs) {
         const auto tags = detect_tags(ims[i], "tag36h11", o);
         t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         if (run > 0) continue;
+        if (!g_corners_dir.empty()) {  // for bench/judge_tag_corners.py
+          const std::string stem = std::filesystem::path(jpgs[i]).stem().string();
+          std::ofstream f(g_corners_dir + "/" + stem + ".method" + std::to_string(m) + ".txt");
+          f << std::setprecision(10);
+          for (const auto& tg : tags) {
+            f << tg.id;
+            for (const auto& c : tg.corners_px) f << " " << c.x() << " " << c.y();
+            f << "\n";
+          }
+        }
         for (const auto& r : refs[i]) {  // ids repeat: the detection nearest in corners
           ++total;
           double best = 1e30;
@@ -294,6 +313,8 @@ int main(int argc, char** argv) {
   const char* d = bench::option(argc, argv, "--dump");
   const char* real = bench::option(argc, argv, "--real");
   const int seeds = s ? std::atoi(s) : 5;
+  g_decimate1_only = bench::has_flag(argc, argv, "--decimate1");
+  if (const char* w = bench::option(argc, argv, "--write-corners")) g_corners_dir = w;
   if (seeds > 0) renders(seeds, d ? std::atoi(d) : 0);
   if (real) real_images(real, 5);
   return 0;

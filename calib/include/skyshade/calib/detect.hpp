@@ -53,7 +53,8 @@ struct DetectOptions {
   int max_hamming = 1;              // accepted bit errors per tag
   double min_decision_margin = 20;  // weaker detections are dropped
   // Edge fit: polynomial degree of each edge (offset along the normal as a function of the
-  // position along the edge); 2 captures the curvature a fisheye gives a straight edge.
+  // position along the edge); 2 captures the curvature a fisheye gives a straight edge; 1 was
+  // measured better on near-pinhole photographs with small tags (docs/DETECTION.md).
   int edge_degree = 2;
   // ChArUco / chessboard saddle refinement: half window, px (0 = from the square size).
   int saddle_half_window_px = 0;
