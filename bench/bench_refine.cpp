@@ -3,7 +3,7 @@
 // 200-degree stereographic fisheye and a strongly distorted OPENCV8 lens with blur, photon and
 // read noise, JPEG, vignetting and grazing views (tests/detect_imperfect.hpp), over several
 // seeds; (b) AprilTag's real test images against their reference corners.
-//   bench_refine [--seeds N] [--dump K] [--real DIR [--write-corners OUTDIR]] [--decimate1]
+//   bench_refine [--seeds N] [--dump K] [--real DIR [--write-corners OUTDIR]] [--decimate1] [--pinhole]
 // Each seed is one run over all 16 views: per-run statistics, then median [min, max] over runs.
 // --dump K prints the K worst corners of every refinement with what raw AprilTag gave there.
 #include <algorithm>
@@ -37,6 +37,7 @@ struct Method {
 };
 
 bool g_decimate1_only = false;
+bool g_pinhole = false;  // --pinhole: 8 views through a pinhole lens (800x600, f 800) instead
 std::string g_corners_dir;  // --write-corners DIR: each method's corners on the real images  // --decimate1: skip the decimate 2 rows (quicker)
 
 std::vector<Method> methods() {
@@ -135,9 +136,17 @@ void renders(int seeds, int dump_k) {
   for (int seed = 1; seed <= seeds; ++seed) {
     std::vector<test::Scene> scenes;
     const auto fp = test::fisheye_poses(), cp = test::opencv8_poses();
-    for (std::size_t i = 0; i < fp.size(); ++i)
+    if (g_pinhole) {  // like AprilTag's real images: a narrow lens, tags of 20-35 px
+      const CameraModel pin = CameraModel::from_parameters("LENSMODEL_PINHOLE", {800, 800, 399.5, 299.5}, 800, 600);
+      const std::vector<test::Pose> pp = {{0, 0, 1.0, 15, 5},  {10, 40, 1.0, 35, 20}, {15, 160, 1.1, 45, 40},
+                                          {12, 250, 0.9, 25, 70}, {5, 80, 1.2, 20, 10}, {8, 320, 1.3, 55, 60},
+                                          {10, 110, 1.1, 60, 30}, {3, 210, 1.4, 30, 0}};
+      for (std::size_t i = 0; i < pp.size(); ++i)
+        scenes.push_back(test::make_scene(b, pin, "pinhole", static_cast<int>(i), pp[i], static_cast<unsigned>(seed)));
+    }
+    for (std::size_t i = 0; i < fp.size() && !g_pinhole; ++i)
       scenes.push_back(test::make_scene(b, fish, "stereo200", static_cast<int>(i), fp[i], static_cast<unsigned>(seed)));
-    for (std::size_t i = 0; i < cp.size(); ++i)
+    for (std::size_t i = 0; i < cp.size() && !g_pinhole; ++i)
       scenes.push_back(test::make_scene(b, cv8, "opencv8", static_cast<int>(i), cp[i], static_cast<unsigned>(seed)));
     if (const char* dir = std::getenv("BENCH_REFINE_SAVE"))  // the views, to look at
       for (const auto& sc : scenes)
@@ -177,8 +186,8 @@ void renders(int seeds, int dump_k) {
       runs[m].push_back(r);
     }
   }
-  std::printf("\nRenders: %d runs (seeds) x 16 views (8 stereographic 200 deg 1536x1536, 8 OPENCV8 1600x1200), "
-              "6x5 tag36h11 lattice; median [min, max] over runs\n", seeds);
+  std::printf("\nRenders: %d runs (seeds) x %s, 6x5 tag36h11 lattice; median [min, max] over runs\n", seeds,
+              g_pinhole ? "8 pinhole views 800x600" : "16 views (8 stereographic 200 deg 1536x1536, 8 OPENCV8 1600x1200)");
   std::printf("| method | ms/frame | time vs raw | median px | p99 px | max px | corners found | tags complete |\n"
               "|---|---|---|---|---|---|---|---|\n");
   for (std::size_t m = 0; m < ms.size(); ++m) {
@@ -314,6 +323,7 @@ int main(int argc, char** argv) {
   const char* real = bench::option(argc, argv, "--real");
   const int seeds = s ? std::atoi(s) : 5;
   g_decimate1_only = bench::has_flag(argc, argv, "--decimate1");
+  g_pinhole = bench::has_flag(argc, argv, "--pinhole");
   if (const char* w = bench::option(argc, argv, "--write-corners")) g_corners_dir = w;
   if (seeds > 0) renders(seeds, d ? std::atoi(d) : 0);
   if (real) real_images(real, 5);
