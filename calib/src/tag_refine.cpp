@@ -175,6 +175,30 @@ bool fit_edge(const GrayImage& im, EdgeCurve& edge, int degree, int border_cells
   return edge.ok;
 }
 
+// A lens bends a small tag's opposite edges alike: their curvature vectors (in the image) point
+// roughly the same way with sizes of the same order. Where a pair disagrees (opposite ways, or
+// one over 6x the other), what the parabolas fitted is not the lens but the data bits beside
+// the border, sharpening or a bent print: both become lines. Measured (bench_refine, judge):
+// on AprilTag's real images the parabolas moved corners away from the best blurred quad, lines
+// towards it; through the fisheye the rule keeps the curvature it needs.
+std::array<int, 4> pass2_degrees(const std::array<EdgeCurve, 4>& first, int degree) {
+  constexpr double kMinCos = -0.3, kMinRatio = 0.15;
+  std::array<int, 4> deg = {degree, degree, degree, degree};
+  if (degree < 2) return deg;
+  for (std::size_t i = 0; i < 2; ++i) {
+    const EdgeCurve &a = first[i], &b = first[i + 2];
+    bool agree = a.ok && b.ok && a.coef.size() > 2 && b.coef.size() > 2;
+    if (agree) {
+      // Curvature ~ the tau^2 coefficient over the length squared, along each outward normal.
+      const Eigen::Vector2d va = a.coef[2] / (a.length * a.length) * a.n, vb = b.coef[2] / (b.length * b.length) * b.n;
+      const double na = va.norm(), nb = vb.norm();
+      agree = va.dot(vb) > kMinCos * na * nb && std::min(na, nb) > kMinRatio * std::max(na, nb);
+    }
+    if (!agree) deg[i] = deg[i + 2] = 1;
+  }
+  return deg;
+}
+
 // The four edges of AprilTag's quad with their normals, border widths and corner angles.
 bool quad_edges(const std::array<Eigen::Vector2d, 4>& c, std::array<EdgeCurve, 4>& edges) {
   const Eigen::Vector2d centre = 0.25 * (c[0] + c[1] + c[2] + c[3]);
@@ -225,13 +249,15 @@ void refine_tag_corners_edgefit(const GrayImage& im, std::array<Eigen::Vector2d,
   ok = {false, false, false, false};
   std::array<EdgeCurve, 4> edges;
   if (!quad_edges(corners, edges)) return;
-  for (auto& e : edges) {
-    // Pass 1 around the straight quad edge, pass 2 around the fitted curve.
-    EdgeCurve first = e;
-    e.ok = false;
-    if (!fit_edge(im, first, degree, border_cells, nullptr)) continue;
-    EdgeCurve second = e;
-    if (fit_edge(im, second, degree, border_cells, &first)) e = second;
+  // Pass 1 around the straight quad edges, pass 2 around the fitted curves.
+  std::array<EdgeCurve, 4> first = edges;
+  for (auto& e : first) fit_edge(im, e, degree, border_cells, nullptr);
+  const std::array<int, 4> deg2 = pass2_degrees(first, degree);
+  for (std::size_t i = 0; i < 4; ++i) {
+    edges[i].ok = false;
+    if (!first[i].ok) continue;
+    EdgeCurve second = edges[i];
+    if (fit_edge(im, second, deg2[i], border_cells, &first[i])) edges[i] = second;
   }
   std::array<Eigen::Vector2d, 4> out = corners;
   for (std::size_t i = 0; i < 4; ++i) {
