@@ -73,6 +73,9 @@ target_link_libraries(test_chessboard_symmetric PRIVATE skyshade::sim skyshade::
 target_compile_definitions(test_chessboard_symmetric PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
                            SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
 gtest_discover_tests(test_chessboard_symmetric DISCOVERY_TIMEOUT 60 PROPERTIES COST 500)
+# The refinement's tail on imperfect renders (detect_imperfect.hpp: JPEG through OpenCV).
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
+skyshade_test(test_detect_refine skyshade::sim skyshade::calib opencv_core opencv_imgcodecs)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)
