@@ -7,13 +7,19 @@ endif()
 set(SKYSHADE_EXTERNAL_DIR "${PROJECT_SOURCE_DIR}/../shared/external" CACHE PATH
     "Real data nobody on the project made (../shared/external)")
 
+# skyshade_test(NAME LIBS... [COST N]): COST for the long ones, so that CTest starts them first.
 function(skyshade_test name)
+  cmake_parse_arguments(T "" "COST" "" ${ARGN})
   add_executable(${name} ${name}.cpp)
-  target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest_main skyshade::compile_options)
+  target_link_libraries(${name} PRIVATE ${T_UNPARSED_ARGUMENTS} GTest::gtest_main skyshade::compile_options)
   target_compile_definitions(${name} PRIVATE
     SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
     SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
+  if(T_COST)
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES COST ${T_COST})
+  else()
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
+  endif()
 endfunction()
 
 include(GoogleTest)
@@ -75,7 +81,7 @@ target_compile_definitions(test_chessboard_symmetric PRIVATE SKYSHADE_FIXTURES_D
 gtest_discover_tests(test_chessboard_symmetric DISCOVERY_TIMEOUT 60 PROPERTIES COST 500)
 # The refinement's tail on imperfect renders (detect_imperfect.hpp: JPEG through OpenCV).
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgcodecs)
-skyshade_test(test_detect_refine skyshade::sim skyshade::calib opencv_core opencv_imgcodecs)
+skyshade_test(test_detect_refine skyshade::sim skyshade::calib opencv_core opencv_imgcodecs COST 400)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)
