@@ -6,7 +6,7 @@ set(CALIB_SOURCES
   src/sun.cpp
   src/site_frame.cpp
   # @anchor calib-sources-detect
-  src/board.cpp src/detect.cpp src/tag_refine.cpp
+  src/board.cpp src/detect.cpp src/tag_refine.cpp src/kalibr_family.cpp
   # @anchor calib-sources-solve
   src/corners_vnl.cpp
   src/calibrate.cpp

@@ -19,7 +19,7 @@ int run_board(const Argv& argv) {
   calib::BoardDefinition b;
   if (auto k = args.value("kalibr")) {
     if (args.value("layout")) throw UsageError("--kalibr and --layout exclude each other");
-    b = calib::import_kalibr_aprilgrid(*k);
+    b = calib::import_kalibr_target(*k);
   } else {
     b.layout = calib::board_layout_from_string(args.value("layout").value_or("aprilgrid"));
     b.family = args.value("family").value_or(b.family);

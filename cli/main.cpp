@@ -119,7 +119,7 @@ const std::vector<Command>& commands() {
        "               aprilgrid: [--tag-size-mm S (30)] [--gap-mm G (= S)] [--family tag36h11] [--first-id N]\n"
        "               charuco/chessboard: [--square-mm Q (40)] [--marker-mm M (30)] (charuco rows odd)\n"
        "               [--margin-mm M (10)] [--dpi D (300)]\n"
-       "skyshade board --kalibr aprilgrid.yaml --out DIR     import a Kalibr AprilGrid (tagSpacing 1)\n"
+       "skyshade board --kalibr target.yaml --out DIR        a Kalibr aprilgrid/checkerboard as printed\n"
        "Board file, lattice order and pixel convention: docs/DETECTION.md.",
        run_board},
       {"detect", "AprilTags in an image, or a board in many images -> mrcal corners.vnl",

@@ -14,10 +14,16 @@
 
 namespace skyshade::calib::detail {
 
+// Rewrites a family created by libapriltag for tags whose black border is border_bits wide
+// (Kalibr prints 2): the same codes, the data bits moved inwards, width_at_border and
+// total_width grown. kalibr_family.cpp. Throws InvalidArgument for border_bits outside 1..2.
+void widen_family_border(apriltag_family_t* family, int border_bits);
+
 class AprilTagFamily {
  public:
-  // InvalidArgument for a family libapriltag's build here does not have.
-  explicit AprilTagFamily(const std::string& name) {
+  // InvalidArgument for a family libapriltag's build here does not have. border_bits 2: the
+  // family's variant with Kalibr's 2-bit black border.
+  explicit AprilTagFamily(const std::string& name, int border_bits = 1) {
     if (name == "tag36h11") {
       family_ = tag36h11_create();
       destroy_ = tag36h11_destroy;
@@ -29,6 +35,14 @@ class AprilTagFamily {
       destroy_ = tag16h5_destroy;
     } else {
       throw InvalidArgument("unknown tag family '" + name + "' (known: tag36h11, tag25h9, tag16h5)");
+    }
+    if (border_bits != 1) {
+      try {
+        widen_family_border(family_, border_bits);
+      } catch (...) {
+        destroy_(family_);
+        throw;
+      }
     }
   }
   ~AprilTagFamily() {

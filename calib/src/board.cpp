@@ -48,15 +48,24 @@ void check_positive(double v, const char* name) {
 
 AprilGridSteps aprilgrid_steps(const BoardDefinition& board) {
   const double r = board.gap_m / board.tag_size_m;
-  for (int k = 1; k <= 4; ++k) {
-    if (near_integer(r * k) && std::round(r * k) >= 1)
-      return {k, static_cast<int>(std::round(r * k))};
+  // The coarsest lattice holding every tag corner: pitch tag / k with gap = m pitches.
+  for (int k = 1; k <= kMaxAprilGridSteps; ++k) {
+    if (!near_integer(r * k, 1e-6 * std::max(1.0, r * k)) || std::round(r * k) < 1) continue;
+    const int m = static_cast<int>(std::round(r * k));
+    const long width_n = static_cast<long>(board.cols - 1) * (k + m) + k + 1;
+    const long height_n = static_cast<long>(board.rows - 1) * (k + m) + k + 1;
+    if (width_n * height_n > kMaxLatticePoints)
+      throw InvalidArgument("aprilgrid gap / tag size = " + format_value(r) + " (" + std::to_string(m) + "/" +
+                            std::to_string(k) + ") needs a lattice of " + std::to_string(width_n) + " x " +
+                            std::to_string(height_n) + " points, more than " + std::to_string(kMaxLatticePoints) +
+                            " (memory and solve time grow with the lattice: docs/DETECTION.md)");
+    return {k, m};
   }
   throw InvalidArgument(
       "aprilgrid gap / tag size = " + format_value(r) +
-      ": its tag corners are not one regular lattice (mrcal needs one grid with one spacing; "
-      "ratios m/k with k <= 4 are accepted, with the lattice points between tags missing). "
-      "Use gap = tag size (ratio 1, Kalibr tagSpacing 1.0)");
+      ": its tag corners are on no lattice of pitch tag / k for k <= " + std::to_string(kMaxAprilGridSteps) +
+      " (mrcal needs one grid with one spacing; the lattice points between tags are left missing). "
+      "Use a ratio with at most two decimals, e.g. Kalibr's 0.3 or 1.0");
 }
 
 int family_code_count(const std::string& family) {
@@ -64,8 +73,8 @@ int family_code_count(const std::string& family) {
   return static_cast<int>(f->ncodes);
 }
 
-TagBits apriltag_bits(const std::string& family, int id) {
-  const AprilTagFamily f(family);
+TagBits apriltag_bits(const std::string& family, int id, int border_bits) {
+  const AprilTagFamily f(family, border_bits);
   if (id < 0 || id >= static_cast<int>(f->ncodes))
     throw InvalidArgument("tag id " + std::to_string(id) + " is not in " + family + " (0.." +
                           std::to_string(f->ncodes - 1) + ")");
@@ -116,7 +125,7 @@ BoardPattern::BoardPattern(const BoardDefinition& board) : board_(finalize_board
     y0_ = -b.margin_m;
     x1_ = b.cols * b.tag_size_m + (b.cols - 1) * b.gap_m + b.margin_m;
     y1_ = b.rows * b.tag_size_m + (b.rows - 1) * b.gap_m + b.margin_m;
-    for (int i = 0; i < b.cols * b.rows; ++i) bits_.push_back(apriltag_bits(b.family, b.first_id + i));
+    for (int i = 0; i < b.cols * b.rows; ++i) bits_.push_back(apriltag_bits(b.family, b.first_id + i, b.border_bits));
   } else {
     const double sq = b.square_size_m;
     x0_ = -sq - b.margin_m;
@@ -140,8 +149,12 @@ int BoardPattern::value(double x, double y) const {
   if (b.layout == BoardLayout::kAprilGrid) {
     const int tc = static_cast<int>(std::floor(x / pitch_m_));
     const int tr = static_cast<int>(std::floor(y / pitch_m_));
-    if (tc < 0 || tr < 0 || tc >= b.cols || tr >= b.rows) return 1;
     const double fx = x - tc * pitch_m_, fy = y - tr * pitch_m_;
+    // Kalibr's squares: the gap crossings right/below of tag (tc, tr), tc and tr from -1.
+    if (b.corner_squares && fx >= b.tag_size_m && fy >= b.tag_size_m && tc >= -1 && tr >= -1 && tc < b.cols &&
+        tr < b.rows)
+      return 0;
+    if (tc < 0 || tr < 0 || tc >= b.cols || tr >= b.rows) return 1;
     if (fx >= b.tag_size_m || fy >= b.tag_size_m) return 1;
     const int row = b.ids_from_bottom ? b.rows - 1 - tr : tr;
     const TagBits& t = bits_[static_cast<std::size_t>(row * b.cols + tc)];
@@ -203,10 +216,16 @@ void BoardDefinition::validate() const {
         throw InvalidArgument("aprilgrid needs ids " + std::to_string(first_id) + ".." +
                               std::to_string(first_id + cols * rows - 1) + " but " + family +
                               " has " + std::to_string(n));
+      if (border_bits < 1 || border_bits > 2)
+        throw InvalidArgument("aprilgrid border_bits must be 1 (AprilTag) or 2 (Kalibr), got " +
+                              std::to_string(border_bits));
       if (margin_m < tag_size_m / 8 * (1 - 1e-9))
         throw InvalidArgument("aprilgrid margin_m " + format_value(margin_m) +
                               " is less than one tag bit (" + format_value(tag_size_m / 8) +
                               "): the outer tags need their white quiet zone");
+      if (corner_squares && margin_m < gap_m * (1 - 1e-9))
+        throw InvalidArgument("aprilgrid margin_m " + format_value(margin_m) + " is less than the gap " +
+                              format_value(gap_m) + ": the outer corner squares would leave the page");
       break;
     }
     case BoardLayout::kCharuco: {
@@ -297,6 +316,8 @@ std::string board_to_json(const BoardDefinition& board) {
     j["tag_size_m"] = b.tag_size_m;
     j["gap_m"] = b.gap_m;
     j["ids_from_bottom"] = b.ids_from_bottom;
+    j["border_bits"] = b.border_bits;
+    j["corner_squares"] = b.corner_squares;
   } else {
     j["square_size_m"] = b.square_size_m;
     if (b.layout == BoardLayout::kCharuco) j["marker_size_m"] = b.tag_size_m;
@@ -332,6 +353,9 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
       b.tag_size_m = j.at("tag_size_m").get<double>();
       b.gap_m = j.at("gap_m").get<double>();
       b.ids_from_bottom = j.value("ids_from_bottom", false);
+      if (j.contains("border_bits"))
+        b.border_bits = base::json_integer<int>(j["border_bits"], source_name + ": border_bits", 1, 2);
+      b.corner_squares = j.value("corner_squares", false);
     } else {
       b.square_size_m = j.at("square_size_m").get<double>();
       if (b.layout == BoardLayout::kCharuco) b.tag_size_m = j.at("marker_size_m").get<double>();
@@ -386,22 +410,25 @@ void save_board(const BoardDefinition& board, const std::string& path) {
   write_text(path, board_to_json(board));
 }
 
-BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
+namespace {
+
+// Kalibr's target YAMLs are flat 'key: value' lines (comments after '#').
+std::map<std::string, std::string> read_flat_yaml(const std::string& yaml_path) {
   const std::string text = read_text(yaml_path);
   std::map<std::string, std::string> kv;
   std::istringstream in(text);
   std::string line;
   int lineno = 0;
+  const auto trim = [](const std::string& t) {
+    const auto a = t.find_first_not_of(" \t\r'\"");
+    const auto e = t.find_last_not_of(" \t\r'\"");
+    return a == std::string::npos ? std::string() : t.substr(a, e - a + 1);
+  };
   while (std::getline(in, line)) {
     ++lineno;
     const auto hash = line.find('#');
     if (hash != std::string::npos) line.resize(hash);
     const auto colon = line.find(':');
-    auto trim = [](std::string s) {
-      const auto a = s.find_first_not_of(" \t\r'\"");
-      const auto e = s.find_last_not_of(" \t\r'\"");
-      return a == std::string::npos ? std::string() : s.substr(a, e - a + 1);
-    };
     if (colon == std::string::npos) {
       if (!trim(line).empty())
         throw ParseError(yaml_path + ":" + std::to_string(lineno) + ": expected 'key: value', got '" + line + "'");
@@ -409,35 +436,87 @@ BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
     }
     kv[trim(line.substr(0, colon))] = trim(line.substr(colon + 1));
   }
-  auto get = [&](const char* key) {
+  return kv;
+}
+
+struct KalibrKeys {
+  const std::string& path;
+  const std::map<std::string, std::string>& kv;
+  std::string text(const char* key) const {
     auto it = kv.find(key);
-    if (it == kv.end() || it->second.empty())
-      throw ParseError(yaml_path + ": Kalibr aprilgrid needs '" + key + "'");
+    if (it == kv.end() || it->second.empty()) throw ParseError(path + ": Kalibr target needs '" + key + "'");
     return it->second;
-  };
-  auto number = [&](const char* key) { return base::parse_decimal(get(key), yaml_path + ": '" + key + "'"); };
-  const std::string type = get("target_type");
-  if (type != "aprilgrid")
-    throw ParseError(yaml_path + ": target_type '" + type + "' is not 'aprilgrid'");
+  }
+  double number(const char* key) const { return base::parse_decimal(text(key), path + ": '" + key + "'"); }
+  int count(const char* key) const {
+    const double v = number(key);
+    if (!near_integer(v, 1e-12) || v < 1 || v > 1000)
+      throw ParseError(path + ": '" + key + "' must be a whole number 1..1000, got " + text(key));
+    return static_cast<int>(std::lround(v));
+  }
+};
+
+BoardDefinition kalibr_aprilgrid(const KalibrKeys& k) {
   BoardDefinition b;
   b.layout = BoardLayout::kAprilGrid;
-  const double cols = number("tagCols"), rows = number("tagRows");
-  if (!near_integer(cols, 1e-12) || !near_integer(rows, 1e-12))
-    throw ParseError(yaml_path + ": tagCols/tagRows must be integers");
-  b.cols = static_cast<int>(cols);
-  b.rows = static_cast<int>(rows);
-  b.tag_size_m = number("tagSize");
-  const double spacing = number("tagSpacing");
-  const std::string spacing_text = get("tagSpacing");
+  b.cols = k.count("tagCols");
+  b.rows = k.count("tagRows");
+  b.tag_size_m = k.number("tagSize");
+  const double spacing = k.number("tagSpacing");
+  check_positive(b.tag_size_m, "tagSize");
+  if (!std::isfinite(spacing) || spacing <= 0)
+    throw InvalidArgument(k.path + ": tagSpacing must be finite and > 0, got " + k.text("tagSpacing"));
   b.gap_m = spacing * b.tag_size_m;
   b.ids_from_bottom = true;  // Kalibr: tag 0 at the bottom-left, ids row by row upwards
-  b.margin_m = std::max(b.tag_size_m / 4, 0.0);
-  b.source = "imported from Kalibr " + yaml_path;
+  b.border_bits = 2;         // Kalibr prints a 2-bit black border
+  b.corner_squares = true;   // and the squares at the gaps' crossings
+  b.margin_m = b.gap_m + 0.2 * b.tag_size_m;  // the outer squares plus two bits of white
+  b.source = "imported from Kalibr " + k.path;
   try {
     return finalize_board(b);
   } catch (const InvalidArgument& e) {
-    throw InvalidArgument(yaml_path + ": tagSpacing " + spacing_text + ": " + e.what());
+    throw InvalidArgument(k.path + ": tagSpacing " + k.text("tagSpacing") + ": " + e.what());
   }
+}
+
+BoardDefinition kalibr_checkerboard(const KalibrKeys& k) {
+  BoardDefinition b;
+  b.layout = BoardLayout::kChessboard;
+  b.cols = k.count("targetCols") + 1;  // Kalibr counts inner corners
+  b.rows = k.count("targetRows") + 1;
+  const double row = k.number("rowSpacingMeters"), col = k.number("colSpacingMeters");
+  check_positive(row, "rowSpacingMeters");
+  check_positive(col, "colSpacingMeters");
+  if (std::abs(row - col) > 1e-9 * std::max(row, col))
+    throw InvalidArgument(k.path + ": rowSpacingMeters " + k.text("rowSpacingMeters") + " differs from colSpacingMeters " +
+                          k.text("colSpacingMeters") + ": the solver takes square cells only");
+  b.square_size_m = col;
+  b.margin_m = col / 2;
+  b.source = "imported from Kalibr " + k.path;
+  try {
+    return finalize_board(b);
+  } catch (const InvalidArgument& e) {
+    throw InvalidArgument(k.path + ": " + e.what());
+  }
+}
+
+}  // namespace
+
+BoardDefinition import_kalibr_target(const std::string& yaml_path) {
+  const auto kv = read_flat_yaml(yaml_path);
+  const KalibrKeys k{yaml_path, kv};
+  const std::string type = k.text("target_type");
+  if (type == "aprilgrid") return kalibr_aprilgrid(k);
+  if (type == "checkerboard") return kalibr_checkerboard(k);
+  throw ParseError(yaml_path + ": target_type '" + type + "' is not 'aprilgrid' or 'checkerboard'");
+}
+
+BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path) {
+  const auto kv = read_flat_yaml(yaml_path);
+  const KalibrKeys k{yaml_path, kv};
+  const std::string type = k.text("target_type");
+  if (type != "aprilgrid") throw ParseError(yaml_path + ": target_type '" + type + "' is not 'aprilgrid'");
+  return kalibr_aprilgrid(k);
 }
 
 Eigen::Vector2d board_page_size_m(const BoardDefinition& board) {
@@ -452,7 +531,7 @@ BoardRaster board_raster(const BoardDefinition& board, double px_per_m) {
     // Coarsest raster on which the pattern is exact where possible: one pixel per tag bit
     // (aprilgrid) / per square (chessboard); ChArUco: 10 px per marker bit.
     if (b.layout == BoardLayout::kAprilGrid)
-      px_per_m = 8.0 / b.tag_size_m;
+      px_per_m = p.bits(0).border_cells / b.tag_size_m;
     else if (b.layout == BoardLayout::kChessboard)
       px_per_m = 1.0 / b.square_size_m;
     else
@@ -519,6 +598,9 @@ std::string board_svg(const BoardDefinition& board) {
         const double c = b.tag_size_m / t.border_cells;
         bits(t, tc * pitch - t.border_offset * c, tr * pitch - t.border_offset * c, c);
       }
+    if (b.corner_squares)
+      for (int tr = -1; tr < b.rows; ++tr)
+        for (int tc = -1; tc < b.cols; ++tc) rect(tc * pitch + b.tag_size_m, tr * pitch + b.tag_size_m, b.gap_m, b.gap_m);
   } else {
     const double sq = b.square_size_m;
     for (int sy = 0; sy < b.rows; ++sy)

@@ -27,6 +27,7 @@
 #include "skyshade/calib/board_pattern.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/base/read_file.hpp"
+#include "kalibr_family.hpp"
 #include "tag_refine.hpp"
 
 namespace skyshade::calib {
@@ -35,7 +36,8 @@ namespace {
 // ---- RAII around libapriltag ----
 class AprilTagDetector {
  public:
-  AprilTagDetector(const std::string& family, const DetectOptions& o) : family_(family) {
+  AprilTagDetector(const std::string& family, const DetectOptions& o, int border_bits = 1)
+      : family_(family, border_bits) {
     td_ = apriltag_detector_create();
     if (!td_) throw Error("apriltag_detector_create failed");
     // bits_corrected sizes AprilTag's decode table; 1 keeps it small (36h11 at 2 costs ~100 MB).
@@ -265,10 +267,33 @@ GridObservation empty_observation(const BoardDefinition& b) {
   return g;
 }
 
+// Kalibr's corner squares: libapriltag on each pass image (kalibr_family.hpp), a tag kept from
+// the first pass that finds it. An id seen twice within one pass is passed on twice, so the
+// duplicate rule below refuses it.
+std::vector<TagDetection> run_apriltag_passes(const GrayImage& image, const AprilTagDetector& det,
+                                              const DetectOptions& o) {
+  std::vector<TagDetection> out;
+  std::map<int, bool> seen;
+  for (const detail::KalibrPass& pass : detail::kalibr_passes()) {
+    double sx = 1, sy = 1;
+    const GrayImage pi = detail::kalibr_pass_image(image, pass, &sx, &sy);
+    std::vector<TagDetection> tags = run_apriltag(pi, det, o);
+    std::map<int, bool> here;
+    for (auto& t : tags) {
+      if (seen.count(t.id)) continue;
+      here[t.id] = true;
+      detail::kalibr_pass_corners_to_image(t.corners_px, sx, sy, pass.erode);
+      out.push_back(t);
+    }
+    seen.insert(here.begin(), here.end());
+  }
+  return out;
+}
+
 GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
   GridObservation g = empty_observation(b);
-  AprilTagDetector det(b.family, o);
-  std::vector<TagDetection> tags = run_apriltag(image, det, o);
+  AprilTagDetector det(b.family, o, b.border_bits);
+  std::vector<TagDetection> tags = b.corner_squares ? run_apriltag_passes(image, det, o) : run_apriltag(image, det, o);
   // Duplicated ids: which one is the board's cannot be told; refuse them all.
   std::map<int, int> count;
   for (const auto& t : tags) ++count[t.id];
@@ -301,7 +326,15 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
     g.tags_rejected += static_cast<int>(kept.size());
     return g;
   }
-  const auto ok = refine(image, kept, det.border_cells(), o);
+  std::vector<std::array<bool, 4>> ok;
+  if (b.corner_squares && o.refine != CornerRefine::kNone && o.refine != CornerRefine::kAprilTagEdges) {
+    // Every corner is an X-junction with a corner square: refined as a saddle (the edge fit's
+    // edges end in the squares).
+    ok.assign(kept.size(), {true, true, true, true});
+    detail::refine_saddle_corners(image, kept, det.border_cells(), ok);
+  } else {
+    ok = refine(image, kept, det.border_cells(), o);
+  }
   for (std::size_t i = 0; i < kept.size(); ++i) {
     const auto idx = aprilgrid_corner_indices(b, kept[i].id);
     for (std::size_t k = 0; k < 4; ++k) {

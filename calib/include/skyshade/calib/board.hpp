@@ -37,6 +37,12 @@ struct BoardDefinition {
   int first_id = 0;  // id of the first tag/marker; ids run row-major from the top-left
   // Aprilgrid only: true when ids run row-major from the BOTTOM-left (Kalibr's order).
   bool ids_from_bottom = false;
+  // Aprilgrid only: width of each tag's black border in tag bits: 1 = AprilTag's own tags,
+  // 2 = Kalibr's (a 36h11 tag is then 10 bits across, not 8). Detection uses the family variant.
+  int border_bits = 1;
+  // Aprilgrid only: Kalibr's black squares (gap x gap) at every crossing of the gaps, the outer
+  // ones included; each touches its tags' corners diagonally, so every tag corner is a saddle.
+  bool corner_squares = false;
   double margin_m = 0.01;  // white margin around the pattern on the printed page
   std::string source;      // provenance note (e.g. "imported from Kalibr aprilgrid.yaml X")
 
@@ -60,11 +66,14 @@ void save_board(const BoardDefinition& board, const std::string& path);
 std::string board_to_json(const BoardDefinition& board);
 BoardDefinition board_from_json(const std::string& text, const std::string& source_name);
 
-// Kalibr's aprilgrid.yaml (target_type 'aprilgrid', tagCols, tagRows, tagSize, tagSpacing).
-// tagSpacing = gap / tag size. 1.0 maps to the default lattice; m/k with k <= 4 (0.5, 0.25, ...)
-// to a finer lattice whose points between tags are always missing; anything else (Kalibr's
-// default 0.3) is refused with the reason (its tag corners are not one regular lattice). Kalibr numbers ids from the
-// bottom-left: ids_from_bottom is set. Throws IoError / ParseError / InvalidArgument.
+// Kalibr's target YAML. 'aprilgrid' (tagCols, tagRows, tagSize, tagSpacing = gap / tag size):
+// Kalibr's print (2-bit tag borders, corner squares, ids from the bottom-left); ratio 1 maps to
+// the default lattice, m/k (k <= kMaxAprilGridSteps, e.g. Kalibr's default 0.3 = 3/10) to a
+// finer lattice of pitch tag/k whose points between tags are always missing. 'checkerboard'
+// (targetCols x targetRows inner corners, rowSpacingMeters = colSpacingMeters): a chessboard of
+// (targetCols+1) x (targetRows+1) squares. Throws IoError / ParseError / InvalidArgument.
+BoardDefinition import_kalibr_target(const std::string& yaml_path);
+// The same, refusing any target_type but 'aprilgrid' (ParseError).
 BoardDefinition import_kalibr_aprilgrid(const std::string& yaml_path);
 
 // Lattice points in the board frame (z = 0), row-major, width_n * height_n of them.

@@ -9,7 +9,10 @@
 namespace skyshade::calib {
 
 // Points per tag edge (k) and per gap (m) of an aprilgrid lattice: spacing = tag / k,
-// gap = m * spacing. Throws InvalidArgument when gap / tag is not m / k with k <= 4.
+// gap = m * spacing. Throws InvalidArgument when gap / tag is not m / k with k <= kMaxAprilGridSteps
+// or the lattice would exceed kMaxLatticePoints (docs/DETECTION.md: memory of the fine lattice).
+inline constexpr int kMaxAprilGridSteps = 100;
+inline constexpr long kMaxLatticePoints = 250000;
 struct AprilGridSteps {
   int k = 1;
   int m = 1;
@@ -25,7 +28,8 @@ struct TagBits {
   int border_cells = 0;    // cells across the black border's outer edge (the tag size)
   std::vector<unsigned char> bits;
 };
-TagBits apriltag_bits(const std::string& family, int id);   // throws InvalidArgument
+// border_bits 2: the family's Kalibr variant (its codes, a 2-bit black border).
+TagBits apriltag_bits(const std::string& family, int id, int border_bits = 1);  // throws InvalidArgument
 TagBits aruco_bits(const std::string& family, int id);      // throws InvalidArgument
 int family_code_count(const std::string& family);           // throws InvalidArgument
 
