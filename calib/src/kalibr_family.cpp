@@ -11,7 +11,6 @@
 #include <opencv2/imgproc.hpp>
 
 #include "apriltag_family.hpp"
-#include "tag_refine.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade::calib::detail {
@@ -72,23 +71,6 @@ void kalibr_pass_corners_to_image(std::array<Eigen::Vector2d, 4>& c, double sx, 
   }
 }
 
-namespace {
-// A saddle spoilt (e.g. by a screw on the corner square: the 4 outer corners of the real board
-// measured) is refined from the tag's own edges instead, kept when within the guard.
-void edge_fit_fallback(const GrayImage& image, const std::vector<cv::Point2f>& start, int border_cells, double guard,
-                       const std::vector<std::size_t>& failed, std::array<Eigen::Vector2d, 4>& c, std::array<bool, 4>& ok) {
-  std::array<Eigen::Vector2d, 4> e;
-  for (std::size_t q = 0; q < 4; ++q) e[q] = {start[q].x, start[q].y};
-  std::array<bool, 4> eok{true, true, true, true};
-  refine_tag_corners_edgefit(image, e, border_cells, 2, eok);
-  for (std::size_t k : failed) {
-    if (!eok[k] || !e[k].allFinite() || (e[k] - Eigen::Vector2d(start[k].x, start[k].y)).norm() > guard) continue;
-    c[k] = e[k];
-    ok[k] = true;
-  }
-}
-}  // namespace
-
 void refine_saddle_corners(const GrayImage& image, std::vector<TagDetection>& tags, int border_cells,
                            std::vector<std::array<bool, 4>>& ok) {
   const cv::Mat im(image.height, image.width, CV_8UC1, const_cast<std::uint8_t*>(image.pixels.data()));
@@ -120,18 +102,18 @@ void refine_saddle_corners(const GrayImage& image, std::vector<TagDetection>& ta
     }
     if (in_pts.empty()) continue;
     cv::cornerSubPix(im, in_pts, cv::Size(half, half), cv::Size(-1, -1), stop);
-    std::vector<std::size_t> failed;
     for (std::size_t n = 0; n < which.size(); ++n) {
       const std::size_t k = which[n];
       const cv::Point2f d = in_pts[n] - start[k];
-      // cornerSubPix returns the start point unchanged when it left its window: diverged.
+      // cornerSubPix returns the start point unchanged when it left its window: diverged. On
+      // the real board these are the 4 outer corners, whose squares carry the mounting screws;
+      // an edge-fit fallback there kept them but made cross-validation worse (DETECTION.md).
       if (in_pts[n] == start[k] || std::hypot(static_cast<double>(d.x), static_cast<double>(d.y)) > guard) {
-        failed.push_back(k);
+        ok[i][k] = false;
         continue;
       }
       c[k] = {in_pts[n].x, in_pts[n].y};
     }
-    if (!failed.empty()) edge_fit_fallback(image, start, border_cells, guard, failed, c, ok[i]);
   }
 }
 

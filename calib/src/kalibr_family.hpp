@@ -29,9 +29,8 @@ void kalibr_pass_corners_to_image(std::array<Eigen::Vector2d, 4>& corners, doubl
 
 // Saddle refinement (cv::cornerSubPix) of every corner of each tag, in a window of 1.2 tag bits
 // (the X-junction is clean for 2 bits: the tag's border, the gap and the square). A corner whose
-// refinement diverged or moved more than max(1.5 px, 0.7 bit) is refined from the tag's edges
-// instead (the edge fit, tag_refine.hpp), and marked not ok (reported missing) when that fails or
-// moves it as far. border_cells: bits across a tag's outer border (10 for Kalibr's 36h11).
+// refinement diverged or moved more than max(1.5 px, 0.7 bit) is marked not ok (reported
+// missing). border_cells: bits across a tag's outer border (10 for Kalibr's 36h11).
 void refine_saddle_corners(const GrayImage& image, std::vector<TagDetection>& tags, int border_cells,
                            std::vector<std::array<bool, 4>>& ok);
 
