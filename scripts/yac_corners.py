@@ -50,10 +50,16 @@ def main():
     ap.add_argument("--write")
     ap.add_argument("--compare")
     ap.add_argument("--image-dir", default="")
+    ap.add_argument("--without-outer-corners", action="store_true",
+                    help="leave out the board's 4 outermost corners (the real board's screws cover their squares)")
     a = ap.parse_args()
     board = json.load(open(a.board))
     n = board["lattice"]["width_n"] * board["lattice"]["height_n"]
     ref = yac_points(board, a.grid_dir)
+    if a.without_outer_corners:
+        w = board["lattice"]["width_n"]
+        outer = {0, w - 1, n - w, n - 1}
+        ref = {ts: {i: p for i, p in pts.items() if i not in outer} for ts, pts in ref.items()}
     if a.write:
         with open(a.write, "w") as o:
             o.write("# filename x y weight\n")
@@ -71,7 +77,7 @@ def main():
             v = ours.get(ts, [None] * n)
             nref += len(pts)
             for i, p in enumerate(v):
-                if p is None:
+                if p is None or (a.without_outer_corners and i in outer):
                     continue
                 q = pts.get(i)
                 if q is None:

@@ -65,6 +65,8 @@ if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
 endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
+# Kalibr's AprilGrid and checkerboard: import, print, renders, the real D435i frames.
+skyshade_test(test_kalibr skyshade::sim skyshade::calib)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)

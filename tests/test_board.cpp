@@ -74,7 +74,11 @@ TEST(Board, FinerLatticeForGapHalfTheTagAndRefusalOtherwise) {
   EXPECT_EQ(idx[3], 3);
   EXPECT_EQ(idx[2], 5);
   EXPECT_EQ(idx[1], 2 * b.width_n + 5);
-  b.gap_m = 0.3 * 0.04;  // Kalibr's default ratio
+  b.gap_m = 0.3 * 0.04;  // Kalibr's default ratio 3/10: pitch tag / 10
+  b = finalize_board(b);
+  EXPECT_DOUBLE_EQ(b.spacing_m, 0.004);
+  EXPECT_EQ(b.width_n, 2 * 13 + 11);
+  b.gap_m = 0.333 * 0.04;  // 333/1000: no lattice of pitch tag / k with k <= 100
   EXPECT_THROW(finalize_board(b), InvalidArgument);
 }
 
@@ -219,11 +223,14 @@ TEST(Board, KalibrAprilGridImport) {
 
   const std::string r03 = write_file("kalibr03.yaml",
                                      "target_type: 'aprilgrid'\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: 0.3\n");
+  EXPECT_EQ(import_kalibr_aprilgrid(r03).width_n, 76);  // Kalibr's default: tests/test_kalibr.cpp
+  const std::string r3 = write_file("kalibr033.yaml",
+                                    "target_type: 'aprilgrid'\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: 0.333\n");
   try {
-    import_kalibr_aprilgrid(r03);
-    FAIL() << "tagSpacing 0.3 must be refused";
+    import_kalibr_aprilgrid(r3);
+    FAIL() << "tagSpacing 0.333 must be refused";
   } catch (const InvalidArgument& e) {
-    EXPECT_NE(std::string(e.what()).find("tagSpacing 0.3"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("tagSpacing 0.333"), std::string::npos) << e.what();
   }
   const std::string r05 = write_file("kalibr05.yaml",
                                      "target_type: aprilgrid\ntagCols: 2\ntagRows: 2\ntagSize: 0.04\ntagSpacing: 0.5\n");

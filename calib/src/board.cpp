@@ -448,6 +448,11 @@ struct KalibrKeys {
     return it->second;
   }
   double number(const char* key) const { return base::parse_decimal(text(key), path + ": '" + key + "'"); }
+  double positive(const char* key) const {
+    const double v = number(key);
+    if (!std::isfinite(v) || v <= 0) throw InvalidArgument(path + ": '" + key + "' must be finite and > 0, got " + text(key));
+    return v;
+  }
   int count(const char* key) const {
     const double v = number(key);
     if (!near_integer(v, 1e-12) || v < 1 || v > 1000)
@@ -461,11 +466,8 @@ BoardDefinition kalibr_aprilgrid(const KalibrKeys& k) {
   b.layout = BoardLayout::kAprilGrid;
   b.cols = k.count("tagCols");
   b.rows = k.count("tagRows");
-  b.tag_size_m = k.number("tagSize");
-  const double spacing = k.number("tagSpacing");
-  check_positive(b.tag_size_m, "tagSize");
-  if (!std::isfinite(spacing) || spacing <= 0)
-    throw InvalidArgument(k.path + ": tagSpacing must be finite and > 0, got " + k.text("tagSpacing"));
+  b.tag_size_m = k.positive("tagSize");
+  const double spacing = k.positive("tagSpacing");
   b.gap_m = spacing * b.tag_size_m;
   b.ids_from_bottom = true;  // Kalibr: tag 0 at the bottom-left, ids row by row upwards
   b.border_bits = 2;         // Kalibr prints a 2-bit black border
@@ -484,9 +486,7 @@ BoardDefinition kalibr_checkerboard(const KalibrKeys& k) {
   b.layout = BoardLayout::kChessboard;
   b.cols = k.count("targetCols") + 1;  // Kalibr counts inner corners
   b.rows = k.count("targetRows") + 1;
-  const double row = k.number("rowSpacingMeters"), col = k.number("colSpacingMeters");
-  check_positive(row, "rowSpacingMeters");
-  check_positive(col, "colSpacingMeters");
+  const double row = k.positive("rowSpacingMeters"), col = k.positive("colSpacingMeters");
   if (std::abs(row - col) > 1e-9 * std::max(row, col))
     throw InvalidArgument(k.path + ": rowSpacingMeters " + k.text("rowSpacingMeters") + " differs from colSpacingMeters " +
                           k.text("colSpacingMeters") + ": the solver takes square cells only");
