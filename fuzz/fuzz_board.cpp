@@ -11,7 +11,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   fuzz::expect_only_skyshade_errors([&] {
     const calib::BoardDefinition b = data[0] % 2 == 0
                                          ? calib::board_from_json(std::string(text), "fuzz-board.json")
-                                         : calib::import_kalibr_aprilgrid(fuzz::write_scratch("target.yaml", text));
+                                         : calib::import_kalibr_target(fuzz::write_scratch("target.yaml", text));
     calib::board_to_json(b);  // what loads must also finalize and write
   });
   return 0;

@@ -15,6 +15,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <thread>
 
 #include <opencv2/aruco/charuco.hpp>
@@ -273,15 +274,15 @@ GridObservation empty_observation(const BoardDefinition& b) {
 std::vector<TagDetection> run_apriltag_passes(const GrayImage& image, const AprilTagDetector& det,
                                               const DetectOptions& o) {
   std::vector<TagDetection> out;
-  std::map<int, bool> seen;
+  std::set<int> seen;
   for (const detail::KalibrPass& pass : detail::kalibr_passes()) {
     double sx = 1, sy = 1;
     const GrayImage pi = detail::kalibr_pass_image(image, pass, &sx, &sy);
     std::vector<TagDetection> tags = run_apriltag(pi, det, o);
-    std::map<int, bool> here;
+    std::set<int> here;
     for (auto& t : tags) {
       if (seen.count(t.id)) continue;
-      here[t.id] = true;
+      here.insert(t.id);
       detail::kalibr_pass_corners_to_image(t.corners_px, sx, sy, pass.erode);
       out.push_back(t);
     }
