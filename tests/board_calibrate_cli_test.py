@@ -134,3 +134,24 @@ print(f"board_calibrate_cli: calibrate --images: RMS {summary['rms_px']:.4f} px 
       f"points, projection error vs truth median {np.median(err):.4f} px, p95 {np.percentile(err, 95):.4f} px")
 assert summary["rms_px"] < 0.2, summary["rms_px"]
 assert np.median(err) < 0.15, np.median(err)
+
+# ---- board --kalibr: Kalibr's default AprilGrid (tagSpacing 0.3) and a checkerboard, as printed;
+# a hostile value is refused naming it.
+def kalibr(name, text, ok=True):
+    path = os.path.join(work, name + ".yaml")
+    with open(path, "w") as f:
+        f.write(text)
+    res = subprocess.run([exe, "board", "--kalibr", path, "--out", os.path.join(work, name), "--dpi", "30", "--json"],
+                         capture_output=True, text=True)
+    assert (res.returncode == 0) == ok, (name, res.returncode, res.stdout, res.stderr)
+    return json.loads(res.stdout.strip().splitlines()[-1]) if ok else res.stderr
+
+
+grid = kalibr("kalibr_grid", "target_type: 'aprilgrid'\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: 0.3\n")
+assert (grid["lattice"]["width_n"], grid["border_bits"], grid["corner_squares"]) == (76, 2, True), grid
+cb = kalibr("kalibr_cb", "target_type: checkerboard\ntargetCols: 6\ntargetRows: 7\nrowSpacingMeters: 0.06\n"
+            "colSpacingMeters: 0.06\n")
+assert (cb["layout"], cb["lattice"]["width_n"], cb["lattice"]["height_n"]) == ("chessboard", 6, 7), cb
+err = kalibr("kalibr_bad", "target_type: aprilgrid\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: -0.3\n", ok=False)
+assert "-0.3" in err, err
+print("board_calibrate_cli: board --kalibr: tagSpacing 0.3 -> 76 x 76 lattice, checkerboard 6 x 7, -0.3 refused")
