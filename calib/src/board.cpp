@@ -48,16 +48,21 @@ void check_positive(double v, const char* name) {
 
 AprilGridSteps aprilgrid_steps(const BoardDefinition& board) {
   const double r = board.gap_m / board.tag_size_m;
+  // Beyond this the lattice could never fit kMaxLatticePoints (and m would overflow an int).
+  if (!(r > 0 && r <= static_cast<double>(kMaxLatticePoints)))
+    throw InvalidArgument("aprilgrid gap / tag size = " + format_value(r) + " is out of range (0, " +
+                          std::to_string(kMaxLatticePoints) + "]");
   // The coarsest lattice holding every tag corner: pitch tag / k with gap = m pitches.
   for (int k = 1; k <= kMaxAprilGridSteps; ++k) {
     if (!near_integer(r * k, 1e-6 * std::max(1.0, r * k)) || std::round(r * k) < 1) continue;
     const int m = static_cast<int>(std::round(r * k));
-    const long width_n = static_cast<long>(board.cols - 1) * (k + m) + k + 1;
-    const long height_n = static_cast<long>(board.rows - 1) * (k + m) + k + 1;
-    if (width_n * height_n > kMaxLatticePoints)
+    // In double: cols up to 1000 times k + m up to 2.5e7 would overflow a 64-bit product.
+    const double width_n = static_cast<double>(board.cols - 1) * (k + m) + k + 1;
+    const double height_n = static_cast<double>(board.rows - 1) * (k + m) + k + 1;
+    if (width_n * height_n > static_cast<double>(kMaxLatticePoints))
       throw InvalidArgument("aprilgrid gap / tag size = " + format_value(r) + " (" + std::to_string(m) + "/" +
-                            std::to_string(k) + ") needs a lattice of " + std::to_string(width_n) + " x " +
-                            std::to_string(height_n) + " points, more than " + std::to_string(kMaxLatticePoints) +
+                            std::to_string(k) + ") needs a lattice of " + format_value(width_n) + " x " +
+                            format_value(height_n) + " points, more than " + std::to_string(kMaxLatticePoints) +
                             " (memory and solve time grow with the lattice: docs/DETECTION.md)");
     return {k, m};
   }
