@@ -37,8 +37,6 @@ calib::DetectOptions options(const Args& args) {
   if (auto r = args.value("refine")) o.refine = calib::corner_refine_from_string(*r);
   o.threads = args.threads_or("threads", 0);
   o.quad_decimate = args.number_or("decimate", 1, Range::between(1, 64));
-  o.max_image_pixels = static_cast<std::uint64_t>(args.integer_or(
-      "max-image-pixels", static_cast<std::int64_t>(o.max_image_pixels), 64, 1000000000000));
   o.validate();
   return o;
 }
@@ -105,6 +103,8 @@ int detect_board_cmd(const Args& args) {
     views.push_back(std::move(v));
     per.push_back({{"image", g.image}, {"points", n}, {"tags", g.tags_found}, {"rejected", g.tags_rejected},
                    {"mirrored", g.mirrored}, {"notes", g.notes}});
+    if (!g.detector.empty()) per.back()["detector"] = g.detector;
+    if (!g.order.empty()) per.back()["order"] = g.order;
   }
   calib::write_corners_vnl(out, views, true);
   if (args.flag("json")) {
@@ -115,10 +115,13 @@ int detect_board_cmd(const Args& args) {
     j["points"] = npoints;
     j["grid"] = {board.width_n, board.height_n};
     j["refine"] = calib::to_string(o.refine);
+    if (board.layout == calib::BoardLayout::kChessboard)
+      j["order_rule"] = calib::board_half_turn_symmetric(board) ? calib::kSymmetricOrderRule : calib::kPatternOrderRule;
     j["per_image"] = per;
     std::cout << json_text(j) << "\n";
     return 0;
   }
+  if (calib::board_half_turn_symmetric(board)) std::printf("order             %s\n", calib::kSymmetricOrderRule);
   std::printf("images            %zu (board seen in %zu)\npoints            %zu of %zu x %d\nwrote             %s\n",
               paths.size(), nviews, npoints, paths.size(), board.width_n * board.height_n, out.c_str());
   return 0;
@@ -127,7 +130,7 @@ int detect_board_cmd(const Args& args) {
 }  // namespace
 
 int run_detect(const Argv& argv) {
-  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate", "max-image-pixels"}, {"json", "quiet"});
+  const Args args(argv, {"tags", "board", "images", "out", "refine", "threads", "decimate"}, {"json", "quiet"});
   if (args.value("tags") && args.value("board")) throw UsageError("--tags and --board exclude each other");
   args.allow_positionals(args.value("tags") ? 1 : 0);  // --tags FAMILY IMAGE; --board takes --images
   if (args.value("tags")) return detect_tags_cmd(args);

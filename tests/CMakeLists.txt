@@ -36,7 +36,7 @@ add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 # One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
-set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Sun Dome Site Luminance Radiance Demo)
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Limits Sun Dome Site Luminance Radiance Demo)
 foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
   add_test(NAME cli_contract.${class}
     COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
@@ -67,6 +67,14 @@ endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
 # Kalibr's AprilGrid and checkerboard: import, print, renders, the real D435i frames.
 skyshade_test(test_kalibr skyshade::sim skyshade::calib)
+# Symmetric chessboards (issue 26): the order rule, half-turned images, mirrored views, the real
+# BoofCV fisheye set (~30 s in all, more under load: a COST so that they start early).
+add_executable(test_chessboard_symmetric test_chessboard_symmetric.cpp)
+target_link_libraries(test_chessboard_symmetric PRIVATE skyshade::sim skyshade::calib GTest::gtest_main
+                      skyshade::compile_options)
+target_compile_definitions(test_chessboard_symmetric PRIVATE SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
+                           SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
+gtest_discover_tests(test_chessboard_symmetric DISCOVERY_TIMEOUT 60 PROPERTIES COST 500)
 # @anchor tests-solve
 skyshade_test(test_calibrate_vnl skyshade::calib)
 skyshade_test(test_calibrate skyshade::calib)

@@ -1,4 +1,5 @@
 // Boards: definition file, lattice, printed pattern (SVG at exact scale, PNG). docs/DETECTION.md.
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/board.hpp"
 
 #include <apriltag.h>
@@ -7,7 +8,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/aruco.hpp>
@@ -250,11 +250,12 @@ void BoardDefinition::validate() const {
     }
     case BoardLayout::kChessboard:
       check_positive(square_size_m, "square_size_m");
-      if (cols < 3 || rows < 3) throw InvalidArgument("chessboard needs at least 3 x 3 squares");
-      if (cols % 2 == rows % 2)
-        throw InvalidArgument("chessboard " + std::to_string(cols) + " x " + std::to_string(rows) +
-                              " squares is symmetric under a half turn: use one even and one odd "
-                              "count so the lattice order is unambiguous");
+      // Odd x odd and even x even boards are symmetric under a half turn (and odd x odd under
+      // mirroring too): accepted, detection then fixes each view's order by a stated rule
+      // (docs/DETECTION.md "Symmetric chessboards").
+      if (cols < 3 || rows < 3)
+        throw InvalidArgument("chessboard needs at least 3 x 3 squares, got " + std::to_string(cols) +
+                              " x " + std::to_string(rows));
       break;
   }
 }
@@ -272,6 +273,12 @@ BoardDefinition finalize_board(BoardDefinition b) {
     b.height_n = b.rows - 1;
   }
   return b;
+}
+
+bool board_half_turn_symmetric(const BoardDefinition& board) {
+  // Square (c, r) goes to (cols-1-c, rows-1-r) under a half turn; its colour parity changes by
+  // cols + rows - 2. Tags (aprilgrid, ChArUco) carry ids, so those layouts never are.
+  return board.layout == BoardLayout::kChessboard && board.cols % 2 == board.rows % 2;
 }
 
 int board_tag_count(const BoardDefinition& board) {
@@ -395,18 +402,7 @@ BoardDefinition board_from_json(const std::string& text, const std::string& sour
 namespace {
 // Board definitions and Kalibr target YAMLs are a few hundred bytes; 1 MB is far beyond any.
 std::string read_text(const std::string& path) { return read_regular_file(path, 1u << 20, "board file"); }
-void write_text(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw IoError("cannot write '" + tmp + "'");
-    f << text;
-    if (!f) throw IoError("cannot write '" + tmp + "'");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw IoError("cannot rename '" + tmp + "' to '" + path + "': " + ec.message());
-}
+void write_text(const std::string& path, const std::string& text) { write_file_replacing(path, text, "board file"); }
 }  // namespace
 
 BoardDefinition load_board(const std::string& path) { return board_from_json(read_text(path), path); }

@@ -24,6 +24,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "apriltag_family.hpp"
+#include "chessboard_detect.hpp"
 #include "skyshade/base/parallel.hpp"
 #include "skyshade/calib/board_pattern.hpp"
 #include "skyshade/error.hpp"
@@ -202,8 +203,8 @@ void check_header_size(const std::string& path, std::uint64_t max_pixels) {
   const std::string what = "image '" + path + "'";
   // Both sides first: a product of two huge sides would overflow.
   if (s->width > max_pixels || s->height > max_pixels || s->width * s->height > max_pixels)
-    throw InvalidArgument(what + " is " + size_text(s->width, s->height) + ", more than the limit of " +
-                          std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+    throw LimitExceeded("max_image_pixels", what + " is " + size_text(s->width, s->height) +
+                                                ", more than the limit of " + std::to_string(max_pixels) + " pixels");
   check_detectable_size(s->width, s->height, what);
 }
 
@@ -348,53 +349,6 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
   return g;
 }
 
-int saddle_half_window(const std::vector<cv::Point2f>& pts, double fraction, const DetectOptions& o) {
-  if (o.saddle_half_window_px > 0) return o.saddle_half_window_px;
-  // From the median spacing of neighbouring corners (the square size in pixels).
-  std::vector<double> nn;
-  for (std::size_t i = 0; i < pts.size(); ++i) {
-    double best = 1e30;
-    for (std::size_t j = 0; j < pts.size(); ++j)
-      if (i != j) best = std::min(best, static_cast<double>(cv::norm(pts[i] - pts[j])));
-    nn.push_back(best);
-  }
-  if (nn.empty()) return 3;
-  std::nth_element(nn.begin(), nn.begin() + static_cast<long>(nn.size() / 2), nn.end());
-  return std::clamp(static_cast<int>(fraction * nn[nn.size() / 2]), 2, 15);
-}
-
-void refine_saddles(const GrayImage& image, std::vector<cv::Point2f>& pts, int half_window) {
-  if (pts.empty()) return;
-  cv::cornerSubPix(as_mat(image), pts, cv::Size(half_window, half_window), cv::Size(-1, -1),
-                   cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 60, 0.0005));
-}
-
-GridObservation detect_chessboard(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
-  GridObservation g = empty_observation(b);
-  std::vector<cv::Point2f> pts;
-  const cv::Size size(b.width_n, b.height_n);
-  const bool found = cv::findChessboardCornersSB(as_mat(image), size, pts,
-                                                 cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY);
-  if (!found || pts.size() != static_cast<std::size_t>(b.width_n) * b.height_n) return g;
-  const int w = b.width_n;
-  // Orientation: the square diagonally outside lattice point 0 is black (the top-left square).
-  auto outside_dark = [&](const std::vector<cv::Point2f>& p) {
-    const cv::Point2f q = p[0] - 0.5f * (p[1] - p[0]) - 0.5f * (p[static_cast<std::size_t>(w)] - p[0]);
-    double v = 255;
-    return detail::sample_bilinear(image, q.x, q.y, &v) && v < 128;
-  };
-  if (!outside_dark(pts)) std::reverse(pts.begin(), pts.end());  // the half-turn
-  const cv::Point2f ux = pts[1] - pts[0], uy = pts[static_cast<std::size_t>(w)] - pts[0];
-  if (ux.x * uy.y - ux.y * uy.x < 0 || !outside_dark(pts)) {
-    g.mirrored = true;
-    g.notes.push_back("chessboard seen mirrored or its orientation is ambiguous: refused");
-    return g;
-  }
-  if (o.refine != CornerRefine::kNone) refine_saddles(image, pts, saddle_half_window(pts, 0.3, o));
-  for (std::size_t i = 0; i < pts.size(); ++i) g.points[i] = {pts[i].x, pts[i].y, 1.0};
-  return g;
-}
-
 int aruco_dictionary(const std::string& family) {
   if (family == "tag36h11") return cv::aruco::DICT_APRILTAG_36h11;
   if (family == "tag25h9") return cv::aruco::DICT_APRILTAG_25h9;
@@ -437,7 +391,7 @@ GridObservation detect_charuco(const GrayImage& image, const BoardDefinition& b,
   // Saddle refinement with a window that stays inside the white margin around the markers.
   if (o.refine != CornerRefine::kNone) {
     const double frac = std::clamp(0.45 * (b.square_size_m - b.tag_size_m) / b.square_size_m, 0.05, 0.3);
-    refine_saddles(image, cc, saddle_half_window(cc, frac, o));
+    detail::refine_saddles(img, cc, detail::saddle_half_window(cc, frac, o.saddle_half_window_px));
   }
   // OpenCV's chessboard corner k sits at ((k % w) + 1, (k / w) + 1) squares: our lattice index k.
   for (std::size_t i = 0; i < cc.size(); ++i)
@@ -489,6 +443,8 @@ int GridObservation::npoints() const {
   return static_cast<int>(std::count_if(points.begin(), points.end(), [](const Eigen::Vector3d& p) { return p.z() >= 0; }));
 }
 
+GrayImage load_gray_image(const std::string& path) { return load_gray_image(path, resource_limits().max_image_pixels); }
+
 GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels) {
   {
     require_regular_file(path, "image");  // not a directory, FIFO or device
@@ -507,8 +463,9 @@ GrayImage load_gray_image(const std::string& path, std::uint64_t max_pixels) {
   if (m.empty()) throw ParseError("image '" + path + "' is not an image OpenCV can decode (corrupt or unknown format)");
   // Again after decoding: formats without a header probe, and headers that lied.
   if (static_cast<std::uint64_t>(m.cols) * static_cast<std::uint64_t>(m.rows) > max_pixels)
-    throw InvalidArgument("image '" + path + "' is " + size_text(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows)) +
-                          ", more than the limit of " + std::to_string(max_pixels) + " pixels (--max-image-pixels raises it)");
+    throw LimitExceeded("max_image_pixels", "image '" + path + "' is " +
+                                                size_text(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows)) +
+                                                ", more than the limit of " + std::to_string(max_pixels) + " pixels");
   check_detectable_size(static_cast<std::uint64_t>(m.cols), static_cast<std::uint64_t>(m.rows), "image '" + path + "'");
   GrayImage g;
   g.width = m.cols;
@@ -544,7 +501,7 @@ GridObservation detect_board(const GrayImage& image, const BoardDefinition& boar
   const BoardDefinition b = finalize_board(board);
   switch (b.layout) {
     case BoardLayout::kAprilGrid: return detect_aprilgrid(image, b, o);
-    case BoardLayout::kChessboard: return detect_chessboard(image, b, o);
+    case BoardLayout::kChessboard: return detail::detect_chessboard(image, b, o);
     case BoardLayout::kCharuco: return detect_charuco(image, b, o);
   }
   return empty_observation(b);

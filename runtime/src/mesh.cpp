@@ -1,3 +1,5 @@
+#include "skyshade/base/resource_limits.hpp"
+#include "skyshade/base/write_file.hpp"
 #include "skyshade/runtime/mesh.hpp"
 
 #include <algorithm>
@@ -5,7 +7,6 @@
 #include <charconv>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <sstream>
 
@@ -94,6 +95,7 @@ void Mesh::bounds(Eigen::Vector3d& min, Eigen::Vector3d& max) const {
 }
 
 Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) {
+  const std::uint64_t max_triangles = resource_limits().max_triangles;
   Mesh m;
   MeshStats st;
   st.format = "obj";
@@ -148,6 +150,8 @@ Mesh parse_obj(std::string_view text, const std::string& name, ObjStats* stats) 
         idx.push_back(resolved);
       }
       if (idx.size() < 3) throw ParseError(at + "face with " + std::to_string(idx.size()) + " vertices");
+      if (m.triangles.size() + idx.size() - 2 > max_triangles)
+        throw LimitExceeded("max_triangles", at + "more than " + std::to_string(max_triangles) + " triangles");
       for (std::size_t k = 1; k + 1 < idx.size(); ++k) {
         m.triangles.push_back({static_cast<std::uint32_t>(idx[0]), static_cast<std::uint32_t>(idx[k]),
                                static_cast<std::uint32_t>(idx[k + 1])});
@@ -176,12 +180,11 @@ Mesh read_model(const std::string& path, MeshStats* stats) {
 }
 
 void write_obj(const std::string& path, const Mesh& mesh) {
-  std::ofstream f(path);
-  if (!f) throw IoError("cannot write '" + path + "'");
+  std::ostringstream f;
   f.precision(9);
   for (const auto& v : mesh.vertices) f << "v " << v.x() << ' ' << v.y() << ' ' << v.z() << '\n';
   for (const auto& t : mesh.triangles) f << "f " << t[0] + 1 << ' ' << t[1] + 1 << ' ' << t[2] + 1 << '\n';
-  if (!f) throw IoError("cannot write '" + path + "'");
+  write_file_replacing(path, f.str(), "OBJ model");
 }
 
 Mesh transformed(const Mesh& mesh, const Eigen::Matrix4d& T_a_b) {
