@@ -71,6 +71,8 @@ if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
 endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
+# Kalibr's AprilGrid and checkerboard: import, print, renders, the real D435i frames.
+skyshade_test(test_kalibr skyshade::sim skyshade::calib)
 # Symmetric chessboards (issue 26): the order rule, half-turned images, mirrored views, the real
 # BoofCV fisheye set (~30 s in all, more under load: a COST so that they start early).
 add_executable(test_chessboard_symmetric test_chessboard_symmetric.cpp)
