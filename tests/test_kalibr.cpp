@@ -190,8 +190,9 @@ TEST(KalibrBoard, HostileValuesAreRefusedNamingThem) {
 
 // ---- Rendered Kalibr boards: exact truth ----
 struct Match {
-  std::vector<double> e;
+  std::vector<double> e;  // the refined corners (weight 1)
   int visible = 0;
+  int weak = 0;           // diverged saddles kept at AprilTag's corner with a low weight
 };
 
 void match_truth(const GridObservation& g, const sim::RenderedView& v, const BoardDefinition& b, Match& m) {
@@ -208,7 +209,8 @@ void match_truth(const GridObservation& g, const sim::RenderedView& v, const Boa
       continue;
     }
     ++m.visible;
-    if (g.points[i].z() >= 0) m.e.push_back((g.points[i].head<2>() - v.truth_px[i].head<2>()).norm());
+    if (g.points[i].z() >= 1) m.e.push_back((g.points[i].head<2>() - v.truth_px[i].head<2>()).norm());
+    else if (g.points[i].z() >= 0) ++m.weak;
   }
 }
 
@@ -238,9 +240,9 @@ TEST(KalibrDetect, RenderedBoardWithKnownTruth) {
   }
   ASSERT_GT(saddle.visible, 400);
   const double found = static_cast<double>(saddle.e.size()) / saddle.visible;
-  std::printf("rendered Kalibr board: %zu of %d corners (raw %zu); median %.3f / p99 %.3f / max %.3f px "
+  std::printf("rendered Kalibr board: %zu of %d corners refined, %d weak (raw %zu); refined median %.3f / p99 %.3f / max %.3f px "
               "(raw %.3f / %.3f / %.3f)\n",
-              saddle.e.size(), saddle.visible, raw.e.size(), quantile(saddle.e, 0.5), quantile(saddle.e, 0.99),
+              saddle.e.size(), saddle.visible, saddle.weak, raw.e.size(), quantile(saddle.e, 0.5), quantile(saddle.e, 0.99),
               quantile(saddle.e, 1.0), quantile(raw.e, 0.5), quantile(raw.e, 0.99), quantile(raw.e, 1.0));
   EXPECT_GE(found, 0.9);  // per pose: all at 10 and 25 deg of tilt, 92 % at 35, 73 % at 50
   EXPECT_LE(quantile(saddle.e, 0.5), 0.1);
@@ -291,7 +293,7 @@ TEST(KalibrDetect, RealFramesMatchYacOnAll30) {
   const std::vector<GridObservation> obs = detect_board_images(paths, b, {});
   const std::set<int> outer = {0, b.width_n - 1, b.width_n * (b.height_n - 1), b.width_n * b.height_n - 1};
   int ref = 0, found = 0, ref_inner = 0, found_inner = 0;
-  std::vector<double> d;
+  std::vector<double> d, d_weak;  // to yac's corners: refined (weight 1), weak (AprilTag's corner)
   for (std::size_t k = 0; k < ts.size(); ++k) {
     const auto yac = read_yac(data_dir() + "/grid0/cam0/data/" + ts[k] + ".csv", b);
     ref += static_cast<int>(yac.size());
@@ -302,20 +304,27 @@ TEST(KalibrDetect, RealFramesMatchYacOnAll30) {
       if (p.z() < 0) continue;
       ++found;
       found_inner += inner;
-      d.push_back((p.head<2>() - px).norm());
+      const double dist = (p.head<2>() - px).norm();
+      (p.z() >= 1 ? d : d_weak).push_back(dist);
       // A wrong id would put the corner a tag pitch (>= 30 px here) away.
-      EXPECT_LT(d.back(), 5.0) << ts[k] << " lattice point " << idx;
+      EXPECT_LT(dist, 5.0) << ts[k] << " lattice point " << idx;
     }
   }
   std::printf("yac reference: %d of %d corners (%.1f %%), %d of %d (%.1f %%) without the 4 outer ones; "
-              "median %.3f p99 %.3f max %.3f px\n",
-              found, ref, 100.0 * found / ref, found_inner, ref_inner, 100.0 * found_inner / ref_inner,
-              quantile(d, 0.5), quantile(d, 0.99), quantile(d, 1.0));
-  // The board's 4 outer corner squares carry its mounting screws: those saddles are refused.
+              "refined %zu: median %.3f p99 %.3f max %.3f px; weak %zu: median %.3f max %.3f px\n",
+              found, ref, 100.0 * found / ref, found_inner, ref_inner, 100.0 * found_inner / ref_inner, d.size(),
+              quantile(d, 0.5), quantile(d, 0.99), quantile(d, 1.0), d_weak.size(), quantile(d_weak, 0.5),
+              quantile(d_weak, 1.0));
+  // The goal: >= 95 % of the other detector's corners, median distance <= 0.3 px. The
+  // board's 4 outer corner squares carry its mounting screws: their saddles diverge and are kept
+  // at AprilTag's corner with weight 1/16.
+  EXPECT_GE(static_cast<double>(found) / ref, 0.95);
   EXPECT_GE(static_cast<double>(found_inner) / ref_inner, 0.95);
-  EXPECT_GE(static_cast<double>(found) / ref, 0.94);
   EXPECT_LE(quantile(d, 0.5), 0.15);
   EXPECT_LE(quantile(d, 0.99), 0.8);
+  std::vector<double> all = d;
+  all.insert(all.end(), d_weak.begin(), d_weak.end());
+  EXPECT_LE(quantile(all, 0.5), 0.3);
 }
 
 }  // namespace

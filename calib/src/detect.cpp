@@ -296,6 +296,9 @@ std::vector<TagDetection> run_apriltag_passes(const GrayImage& image, const Apri
   return out;
 }
 
+// mrcal weight of a Kalibr corner whose saddle refinement diverged (AprilTag's corner kept).
+constexpr double kDivergedSaddleWeight = 1.0 / 16;
+
 GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& b, const DetectOptions& o) {
   GridObservation g = empty_observation(b);
   AprilTagDetector det(b.family, o, b.border_bits);
@@ -333,7 +336,8 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
     return g;
   }
   std::vector<std::array<bool, 4>> ok;
-  if (b.corner_squares && o.refine != CornerRefine::kNone && o.refine != CornerRefine::kAprilTagEdges) {
+  const bool saddles = b.corner_squares && o.refine != CornerRefine::kNone && o.refine != CornerRefine::kAprilTagEdges;
+  if (saddles) {
     // Every corner is an X-junction with a corner square: refined as a saddle (the edge fit's
     // edges end in the squares).
     ok.assign(kept.size(), {true, true, true, true});
@@ -346,9 +350,13 @@ GridObservation detect_aprilgrid(const GrayImage& image, const BoardDefinition& 
     for (std::size_t k = 0; k < 4; ++k) {
       const auto& c = kept[i].corners_px[k];
       // Not refined (a thin, foreshortened border, a fit that scatters): AprilTag's own corner,
-      // measured better than dropping it (a lost tag) unless it lies outside the image.
+      // measured better than dropping it (a lost tag) unless it lies outside the image. A
+      // saddle that diverged (on the real Kalibr board: the screw-covered outer corners) keeps
+      // AprilTag's corner with weight 1/16 (mrcal: 16x the pixel sigma), as it can be 4-6 px off:
+      // at weight 1 it doubled the cross-validation difference; at 1/16 the calibration is
+      // unchanged (DETECTION.md "Kalibr AprilGrid").
       if (!ok[i][k] && !inside(image, c)) continue;
-      g.points[static_cast<std::size_t>(idx[k])] = {c.x(), c.y(), 1.0};
+      g.points[static_cast<std::size_t>(idx[k])] = {c.x(), c.y(), !ok[i][k] && saddles ? kDivergedSaddleWeight : 1.0};
     }
   }
   g.tags_found = static_cast<int>(kept.size());
