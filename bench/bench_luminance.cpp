@@ -7,12 +7,19 @@
 // Then the speed of the per-frame work against the memory floor, and time vs error over
 // stride and dome size.
 //   bench_luminance [--quick] [--json] [--model FILE] [--stride N] [--no-naive] [--speed-only]
+//                   [--noise SPEC]   the sensor of the accuracy and speed parts (default realistic)
+//   bench_luminance --floor [--quick] [--runs N] [--noise SPEC ...]   the photon-floor study only:
+//       per case and noise level, the S_i error expected from the electrons per cell (photon
+//       floor) beside the measured error and time of strides 1 (every pixel, exact), 2, 4 (auto
+//       for this camera) and the naive centre binning, median and range over N noise seeds.
+//       Noise levels default to none, realistic, low-light (sim::SensorNoise::from_spec).
 #include <Eigen/Geometry>
 #include <chrono>
 #include <functional>
 #include <cmath>
 #include <cstdio>
 #include <string>
+#include <vector>
 
 #include <opencv2/core.hpp>
 #include <opencv2/photo.hpp>
@@ -121,6 +128,272 @@ cv::Mat opencv_merge(const std::vector<BracketFrame>& frames, const SimulatedCam
   return hdr;
 }
 
+// --- The photon floor -------------------------------------------------------------------------
+
+// Each pixel once: the cell of its centre ray, its solid angle (from its corner rays) and the
+// centre's height, unprojected exactly by mrcal (the naive binning's geometry, computed once).
+struct PixelGeometry {
+  int W = 0, H = 0;
+  std::vector<int> cell;  // -1 = no cell / no valid ray
+  std::vector<float> sr;
+  std::vector<float> z;
+};
+PixelGeometry pixel_geometry(const SimulatedCamera& camera, const Dome& dome) {
+  PixelGeometry g;
+  g.W = camera.model.width_px(), g.H = camera.model.height_px();
+  const int W = g.W, H = g.H;
+  std::vector<double> q, v;
+  q.reserve(static_cast<std::size_t>(W + 1) * (H + 1) * 2);
+  for (int y = 0; y <= H; ++y)
+    for (int x = 0; x <= W; ++x) q.insert(q.end(), {x - 0.5, y - 0.5});
+  v.resize(q.size() / 2 * 3);
+  std::vector<calib::PointStatus> st(q.size() / 2);
+  camera.model.unproject(q.data(), st.size(), v.data(), st.data());
+  auto ray = [&](int x, int y) {
+    const std::size_t k = static_cast<std::size_t>(y) * (W + 1) + x;
+    return Vector3d(camera.R_enu_cam * Vector3d(v[3 * k], v[3 * k + 1], v[3 * k + 2]));
+  };
+  const std::size_t n = static_cast<std::size_t>(W) * H;
+  g.cell.assign(n, -1), g.sr.assign(n, 0), g.z.assign(n, 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const Vector3d a = ray(x, y), b = ray(x + 1, y), c = ray(x + 1, y + 1), d = ray(x, y + 1);
+      if (!(a.allFinite() && b.allFinite() && c.allFinite() && d.allFinite())) continue;
+      const Vector3d centre = (a + b + c + d).normalized();
+      const std::size_t k = static_cast<std::size_t>(y) * W + x;
+      g.cell[k] = dome.cell_of(centre);
+      g.sr[k] = static_cast<float>(0.5 * ((b - a).cross(d - a).norm() + (b - c).cross(d - c).norm()));
+      g.z[k] = static_cast<float>(centre.z());
+    }
+  return g;
+}
+
+// Centre binning on a merged radiance image with the precomputed geometry.
+std::vector<double> bin_by_centre(const PixelGeometry& g, const ImageF& radiance, std::size_t cells) {
+  std::vector<double> S(cells, 0);
+  for (std::size_t k = 0; k < g.cell.size(); ++k)
+    if (g.cell[k] >= 0) S[static_cast<std::size_t>(g.cell[k])] += luminance_of(&radiance.data[3 * k]) * double(g.sr[k]);
+  return S;
+}
+
+// The variance (cd/m^2)^2 of the merge's luminance at a pixel of noise-free radiance L (RGB,
+// camera = Rec. 709, no vignetting): per channel the merge's inverse-variance weights with its
+// tapers, judged at the expected signal of each exposure, and the sensor's true variance
+// (read + shot of signal and dark + rounding) in each; luminance = 0.2126 R + 0.7152 G + 0.0722 B.
+// Returns -1 when some channel has no usable exposure (clipped or dark: not a noise question).
+struct FloorModel {
+  std::vector<double> a;       // per exposure: DN above black per cd/m^2
+  std::vector<double> dark_e;  // per exposure: dark electrons
+  double e_per_dn = 1, read_dn = 0, l_thr = 1, floor_x = 0, taper = 0.1;
+  bool noisy = true;
+};
+FloorModel floor_model(const SimulatedCamera& camera, const std::vector<double>& exposures) {
+  const RadiometricModel& rm = camera.radiometry;
+  const MergeOptions mo;
+  FloorModel f;
+  for (double t : exposures) {
+    f.a.push_back(t * camera.gain * rm.nd_transmittance / rm.scale);
+    f.dark_e.push_back(camera.dark_current_e_per_s * t);
+  }
+  f.e_per_dn = rm.gain_e_per_dn / camera.gain;
+  f.read_dn = rm.read_noise_dn;
+  const double range = rm.saturation_dn - rm.black_level_dn;
+  f.l_thr = rm.saturation_dn - mo.saturation_margin * range - rm.black_level_dn;
+  f.floor_x = mo.noise_floor_sigma * std::sqrt(f.read_dn * f.read_dn + 1.0 / 12);
+  f.taper = mo.taper_fraction;
+  f.noisy = camera.shot_noise;
+  return f;
+}
+double luminance_variance(const FloorModel& f, const float* L) {
+  static constexpr double kY[3] = {0.2126, 0.7152, 0.0722};
+  double var_Y = 0;
+  for (int c = 0; c < 3; ++c) {
+    double sw = 0, sw2v = 0;
+    for (std::size_t k = 0; k < f.a.size(); ++k) {
+      const double x = double(L[c]) * f.a[k];
+      if (!(x < f.l_thr && x > f.floor_x)) continue;
+      const double p = x / f.l_thr, pf = f.floor_x / f.l_thr;
+      const double h = std::clamp(std::min((1 - p) / f.taper, (p - pf) / pf), 1e-3, 1.0);
+      const double var_dn = f.noisy ? f.read_dn * f.read_dn + (x + f.dark_e[k] / f.e_per_dn) / f.e_per_dn + 1.0 / 12 : 1.0 / 12;
+      const double var_L = var_dn / (f.a[k] * f.a[k]);
+      // The merge's weight uses its own model (read + shot of the signal + rounding, no dark).
+      const double model_var = (f.read_dn * f.read_dn + x / f.e_per_dn + 1.0 / 12) / (f.a[k] * f.a[k]);
+      const double w = h / model_var;
+      sw += w, sw2v += w * w * var_L;
+    }
+    if (!(sw > 0)) return -1;
+    var_Y += kY[c] * kY[c] * sw2v / (sw * sw);
+  }
+  return var_Y;
+}
+
+// Per cell: the sigma (cd/m^2 sr) of S_i from noise, for point sampling at `stride` (one pixel
+// per stride x stride block, weight stride^2 x its solid angle; stride 1 = every pixel): the sum
+// over the cell's pixels of (weight)^2 var(Y). Clipped and dark pixels add nothing.
+std::vector<double> cell_sigma(const PixelGeometry& g, const ImageF& radiance, const FloorModel& f, int stride,
+                               std::size_t cells) {
+  std::vector<double> var(cells, 0);
+  const double s2 = double(stride) * stride;
+  for (int y = 0; y < g.H; y += stride)
+    for (int x = 0; x < g.W; x += stride) {
+      const std::size_t k = static_cast<std::size_t>(y) * g.W + x;
+      if (g.cell[k] < 0) continue;
+      const double v = luminance_variance(f, &radiance.data[3 * k]);
+      if (v > 0) var[static_cast<std::size_t>(g.cell[k])] += s2 * s2 * double(g.sr[k]) * double(g.sr[k]) * v;
+    }
+  for (double& v : var) v = std::sqrt(v);
+  return var;
+}
+
+// The floor over the compared cells (above 5 deg, none within 1 deg of the sun: the sun's own
+// pixels are not sky noise): the RMS of the relative sigmas, and the median of the worst |error|
+// (q with prod_i P(|N(0, s_i)| < q) = 1/2).
+struct Floor {
+  double rms = 0, worst = 0;
+};
+Floor floor_of(const std::vector<double>& sigma, const SkyTruth& truth, const Dome& dome) {
+  const bool skip_near_sun = true;
+  std::vector<double> rel;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    const bool near_sun = std::acos(std::clamp(dome.cell(i).dir_enu.dot(truth.sun_dir_enu), -1.0, 1.0)) <
+                          dome.cell(i).radius_rad + 1 * kDeg;
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg) || (skip_near_sun && near_sun)) continue;
+    rel.push_back(sigma[i] / truth.S[i]);
+  }
+  Floor fl;
+  for (double r : rel) fl.rms += r * r;
+  fl.rms = std::sqrt(fl.rms / double(rel.size()));
+  double lo = 0, hi = 10 * (rel.empty() ? 1.0 : *std::max_element(rel.begin(), rel.end()));
+  for (int it = 0; it < 60; ++it) {
+    const double q = 0.5 * (lo + hi);
+    double log_p = 0;
+    for (double r : rel) log_p += r > 0 ? std::log(std::max(1e-300, std::erf(q / (r * std::sqrt(2.0))))) : 0;
+    (log_p < std::log(0.5) ? lo : hi) = q;
+  }
+  fl.worst = 0.5 * (lo + hi);
+  return fl;
+}
+
+struct RunStats {  // median and range over the noise seeds
+  std::vector<double> rms, worst, ms;
+};
+std::string med_range(std::vector<double> v, double scale, int digits) {
+  std::sort(v.begin(), v.end());
+  char buf[96];
+  std::snprintf(buf, sizeof buf, "%.*f (%.*f..%.*f)", digits, scale * v[v.size() / 2], digits, scale * v.front(), digits,
+                scale * v.back());
+  return buf;
+}
+double median_of(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+// The study: per case, per noise level, strides 1 (every pixel), 2, 4 and the centre binning.
+int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std::vector<double>& exposures,
+                       const Dome& dome, bool quick, bool json) {
+  std::vector<std::string> specs;
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--noise") specs.push_back(argv[i + 1]);
+  if (specs.empty()) specs = {"none", "realistic", "low-light"};
+  const char* runs_arg = bench::option(argc, argv, "--runs");
+  const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
+  const int auto_stride = auto_stride_px(camera.model);
+  const std::vector<int> strides = {1, 2, 4};
+  std::vector<SkyTable> tables;
+  for (int s : strides) {
+    SkyTableOptions o;
+    o.stride_px = s;
+    tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
+  }
+  const PixelGeometry geom = pixel_geometry(camera, dome);
+  const std::vector<int> types = quick ? std::vector<int>{1, 12} : std::vector<int>{1, 7, 12, 15};
+  const std::vector<double> elevations = quick ? std::vector<double>{30} : std::vector<double>{5, 30, 60, 85};
+  if (!json) {
+    std::printf("photon floor: %s, %s, auto stride = %d, %d noise seeds per case, 1 thread; S_i over cells above 5 deg\n"
+                "floor = the S_i error the electrons per cell allow (rms; worst = median of the max over cells);\n"
+                "cells within 1 deg of the sun left out of every column (the sun's pixels are not sky noise)\n",
+                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), auto_stride, runs);
+    std::printf("%4s %3s %-16s %-9s | %8s %8s | %-26s %-26s | %-24s | %9s\n", "CIE", "el", "noise", "method", "floor",
+                "fl worst", "S rms % (range)", "S worst % (range)", "ms (range)", "rms/floor");
+  }
+  // Summary: per noise level and method, the worst rms/floor and rms/(every-pixel rms).
+  std::vector<std::vector<double>> worst_ratio(specs.size(), std::vector<double>(strides.size() + 1, 0)),
+      worst_vs_exact(specs.size(), std::vector<double>(strides.size() + 1, 0));
+  for (int type : types) {
+    for (double elevation : elevations) {
+      SkyScene scene;
+      scene.cie_type = type;
+      scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
+      scene.sun_illuminance_lux = 80000;
+      scene.zenith_luminance_cd_m2 = 8000;
+      scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+      const SkyTruth truth = sky_truth(scene, dome);
+      const ImageF radiance = render_radiance(scene, camera);
+      for (std::size_t n = 0; n < specs.size(); ++n) {
+        SimulatedCamera cam = camera;
+        apply_sensor_noise(cam, SensorNoise::from_spec(specs[n]));
+        const FloorModel fm = floor_model(cam, exposures);
+        // Methods 0..2: the strides; 3: centre binning on the merge (sun's cells left out).
+        std::vector<RunStats> st(strides.size() + 1);
+        for (int r = 0; r < runs; ++r) {
+          cam.seed = 1000 + static_cast<std::uint64_t>(r);
+          const std::vector<BracketFrame> frames = expose_bracket(radiance, cam, exposures);
+          for (std::size_t m = 0; m < strides.size(); ++m) {
+            const auto t0 = std::chrono::steady_clock::now();
+            const SkyMeasurement meas = measure_sky_bracket(tables[m], frames, cam.radiometry);
+            st[m].ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+            const Errors e = compare(truth, dome, meas.S, meas.horizontal_illuminance_lux, &meas.sun, true);
+            st[m].rms.push_back(e.S_rms), st[m].worst.push_back(e.S_worst);
+          }
+          const auto t0 = std::chrono::steady_clock::now();
+          const MergeResult merged = merge_bracket(frames, cam.radiometry);
+          const std::vector<double> S = bin_by_centre(geom, merged.radiance, dome.size());
+          st.back().ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+          const Errors e = compare(truth, dome, S, truth.horizontal_illuminance_lux, nullptr, true);
+          st.back().rms.push_back(e.S_rms), st.back().worst.push_back(e.S_worst);
+        }
+        const double exact_rms = median_of(st[0].rms);
+        for (std::size_t m = 0; m <= strides.size(); ++m) {
+          const bool binning = m == strides.size();
+          const int stride = binning ? 1 : strides[m];
+          const Floor fl = floor_of(cell_sigma(geom, radiance, fm, stride, dome.size()), truth, dome);
+          const double rms = median_of(st[m].rms);
+          worst_ratio[n][m] = std::max(worst_ratio[n][m], rms / fl.rms);
+          worst_vs_exact[n][m] = std::max(worst_vs_exact[n][m], rms / exact_rms);
+          const std::string method = binning ? "binning" : "stride " + std::to_string(stride) + (stride == auto_stride ? "*" : "");
+          if (json) {
+            std::printf("{\"cie\":%d,\"elevation_deg\":%g,\"noise\":\"%s\",\"method\":\"%s\",\"floor_rms\":%.3e,"
+                        "\"floor_worst\":%.3e,\"S_rms_median\":%.3e,\"S_worst_median\":%.3e,\"ms_median\":%.2f,"
+                        "\"ms_min\":%.2f,\"ms_max\":%.2f,\"runs\":%d}\n",
+                        type, elevation, cam.shot_noise ? specs[n].c_str() : "none", method.c_str(), fl.rms, fl.worst,
+                        rms, median_of(st[m].worst), median_of(st[m].ms),
+                        *std::min_element(st[m].ms.begin(), st[m].ms.end()),
+                        *std::max_element(st[m].ms.begin(), st[m].ms.end()), runs);
+          } else {
+            std::printf("%4d %3.0f %-16s %-9s | %7.4f%% %7.4f%% | %-26s %-26s | %-24s | %9.2f\n", type, elevation,
+                        specs[n].c_str(), method.c_str(), 100 * fl.rms, 100 * fl.worst,
+                        med_range(st[m].rms, 100, 4).c_str(), med_range(st[m].worst, 100, 4).c_str(),
+                        med_range(st[m].ms, 1, 1).c_str(), fl.rms > 0 ? rms / fl.rms : std::nan(""));
+          }
+          std::fflush(stdout);
+        }
+      }
+    }
+  }
+  if (!json) {
+    std::printf("\nworst over the cases, per noise level: S rms / floor, and S rms / the every-pixel (stride 1) rms\n");
+    for (std::size_t n = 0; n < specs.size(); ++n) {
+      std::printf("%-16s", specs[n].c_str());
+      for (std::size_t m = 0; m <= strides.size(); ++m)
+        std::printf(" | %s %6.2f %6.2f", m == strides.size() ? "binning" : ("stride " + std::to_string(strides[m])).c_str(),
+                    worst_ratio[n][m], worst_vs_exact[n][m]);
+      std::printf("\n");
+    }
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -135,14 +408,16 @@ int main(int argc, char** argv) {
   camera.bit_depth = 12;
   camera.radiometry.black_level_dn = 64;
   camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.read_noise_dn = 2;
-  camera.radiometry.gain_e_per_dn = 4;
+  // The sensor (--noise, default realistic: 10 000 e- full well, 5 e- read, 20 e-/s dark).
+  const char* noise_spec = bench::option(argc, argv, "--noise");
+  apply_sensor_noise(camera, SensorNoise::from_spec(noise_spec ? noise_spec : "realistic"));
   // DN = radiance * t / scale. The disc centre (~1.4e9 cd/m^2) stays below 4095 DN at 2 us and
   // a dim sky (1e3 cd/m^2) reaches 300 DN at 0.32 s: 5 exposures, x20 apart, span 1.6e5.
   camera.radiometry.scale = 1;
   camera.seed = 7;
   const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 0.32};
   const Dome dome = Dome::geodesic(8);
+  if (bench::has_flag(argc, argv, "--floor")) return photon_floor_study(argc, argv, camera, exposures, dome, quick, json);
   // --stride N: the accuracy cases on a table that samples one pixel per N x N block (the
   // speed table below shows what each stride costs and saves).
   SkyTableOptions accuracy_options;
@@ -156,8 +431,9 @@ int main(int argc, char** argv) {
   if (speed_only) types.clear();
   const std::vector<double> elevations = quick ? std::vector<double>{5, 30, 60, 85} : std::vector<double>{5, 15, 30, 45, 60, 85};
   if (!json) {
-    std::printf("accuracy: %s, %s, stride %d px, 12-bit, 5 exposures 2 us..0.32 s, noise on, cells above 5 deg\n",
-                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), accuracy_options.stride_px);
+    std::printf("accuracy: %s, %s, stride %d px, 12-bit, 5 exposures 2 us..0.32 s, noise %s, cells above 5 deg\n",
+                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), accuracy_options.stride_px,
+                noise_spec ? noise_spec : "realistic");
     std::printf("ours: own merge + split table + sun as its own light; naive: OpenCV MergeDebevec (8-bit) + per-frame\n"
                 "unprojection + centre binning + no sun handling; binning: centre binning alone on our merge (cells within 1 deg of the sun left out)\n");
     std::printf("%4s %5s | %9s %9s %9s %9s %9s %8s %8s | %9s %9s %9s %8s %8s | %8s %8s\n", "CIE", "el", "S rms",

@@ -73,9 +73,21 @@ sim::SimulatedCamera parse_camera(const Args& args, const std::string& model_pat
     camera.seed = parse_unsigned(*s, "--seed");
   }
   if (const auto s = args.value("supersample")) camera.supersample = parse_int(*s, "--supersample", 1, 64);
-  camera.shot_noise = camera.read_noise = !args.flag("no-noise");
   camera.bayer = args.flag("bayer");
   return camera;
+}
+
+// --noise none|realistic|low-light|FULLWELL_E,READ_E,DARK_E_PER_S (default realistic: 10 000 e-,
+// 5 e- read, 20 e-/s dark); --no-noise is --noise none.
+sim::SensorNoise parse_noise(const Args& args) {
+  const auto spec = args.value("noise");
+  if (spec && args.flag("no-noise")) throw UsageError("give --noise or --no-noise, not both");
+  if (args.flag("no-noise")) return sim::SensorNoise::from_spec("none");
+  try {
+    return sim::SensorNoise::from_spec(spec.value_or("realistic"));
+  } catch (const InvalidArgument& e) {
+    throw UsageError(std::string("--noise: ") + e.what());
+  }
 }
 
 // The sky scene and where its sun came from (null for --sun-azimuth-deg/--sun-elevation-deg).
@@ -137,7 +149,8 @@ std::vector<double> parse_sky_exposures(const Args& args) {
 }
 
 // Radiometry for simulation: a 12-bit machine-vision sensor (black 64, saturation 4095; both
-// scaled by 2^(bits - 12) for other depths), read noise 2 DN, 2.5 e-/DN (a ~10 ke- well), and
+// scaled by 2^(bits - 12) for other depths), the --noise sensor's gain and read noise in DN
+// (realistic: 10 000 e- over 4031 DN = 2.48 e-/DN, 5 e- = 2.0 DN read noise), and
 // `scale` chosen so that the zenith sits mid-range in the middle exposure:
 // L_z t_mid / scale = (saturation - black) / 2. Returns t_mid.
 double set_simulation_radiometry(const Args& args, const sim::SkyScene& scene, const std::vector<double>& exposures_s,
@@ -146,8 +159,7 @@ double set_simulation_radiometry(const Args& args, const sim::SkyScene& scene, c
   const double depth_scale = std::ldexp(1.0, camera.bit_depth - 12);
   rm.black_level_dn = 64 * depth_scale;
   rm.saturation_dn = std::ldexp(1.0, camera.bit_depth) - 1;
-  rm.read_noise_dn = 2;
-  rm.gain_e_per_dn = 2.5;
+  sim::apply_sensor_noise(camera, parse_noise(args));
   std::vector<double> sorted = exposures_s;
   std::sort(sorted.begin(), sorted.end());
   const double t_mid = sorted[sorted.size() / 2];
@@ -206,6 +218,8 @@ nlohmann::ordered_json camera_json(const std::string& model_path, const sim::Sim
   cj["bit_depth"] = camera.bit_depth;
   cj["shot_noise"] = camera.shot_noise;
   cj["read_noise"] = camera.read_noise;
+  cj["dark_current_e_per_s"] = camera.dark_current_e_per_s;
+  cj["full_well_e"] = camera.radiometry.gain_e_per_dn * (camera.radiometry.saturation_dn - camera.radiometry.black_level_dn);
   cj["bayer"] = camera.bayer;
   cj["supersample"] = camera.supersample;
   cj["seed"] = camera.seed;
@@ -258,6 +272,11 @@ void print_sky_summary(const std::string& model_path, const std::string& out_dir
               truth.sun_visible ? "visible" : "hidden");
   std::printf("camera            %s, %dx%d, %d-bit%s%s\n", model_path.c_str(), camera.model.width_px(),
               camera.model.height_px(), camera.bit_depth, camera.bayer ? ", RGGB" : "", camera.shot_noise ? "" : ", no noise");
+  if (camera.shot_noise)
+    std::printf("noise             %.0f e- full well (%.3g e-/DN), read %.3g e- (%.3g DN), dark %.3g e-/s%s\n",
+                rm.gain_e_per_dn * (rm.saturation_dn - rm.black_level_dn), rm.gain_e_per_dn,
+                rm.read_noise_dn * rm.gain_e_per_dn, rm.read_noise_dn, camera.dark_current_e_per_s,
+                camera.dark_black_clamp ? " (mean clamped)" : "");
   std::printf("radiometry        black %g, saturation %g DN, scale %.6g (zenith mid-range at %g us)\n", rm.black_level_dn,
               rm.saturation_dn, rm.scale, t_mid * 1e6);
   for (std::size_t k = 0; k < frames.size(); ++k) {
@@ -280,7 +299,7 @@ int run_sky(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "cie-type", "sun-azimuth-deg", "sun-elevation-deg", "lat", "lon", "height",
                    "time", "zenith-luminance", "sun-illuminance", "exposures-us", "bit-depth", "seed", "dome", "scale",
-                   "horizon-deg", "supersample", "out"},
+                   "horizon-deg", "supersample", "noise", "out"},
                   {"no-noise", "bayer"});
   if (args.positionals().empty()) throw UsageError("sky: missing the action (simulate, record)");
   if (args.positionals()[0] != "simulate") throw UsageError("sky: unknown action '" + args.positionals()[0] + "'");

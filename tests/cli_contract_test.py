@@ -522,6 +522,38 @@ class Luminance(unittest.TestCase):
     def tearDownClass(cls):
         cls.tmp.cleanup()
 
+    def test_simulate_records_the_sensor_noise(self):
+        """The default --noise realistic: 10 000 e- over 4031 DN, 5 e- read, 20 e-/s dark."""
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        with open(os.path.join(self.sky, "radiometry.json")) as f:
+            rm = json.load(f)
+        self.assertAlmostEqual(rm["gain_e_per_dn"], 10000 / 4031, places=9)
+        self.assertAlmostEqual(rm["read_noise_dn"], 5 / (10000 / 4031), places=9)
+        with open(os.path.join(self.sky, "truth.json")) as f:
+            camera = json.load(f)["camera"]
+        self.assertAlmostEqual(camera["full_well_e"], 10000, places=6)
+        self.assertEqual(camera["dark_current_e_per_s"], 20)
+        self.assertIn("10000 e- full well", self.simulate.stdout)
+
+    def test_noise_specs(self):
+        out = os.path.join(self.tmp.name, "noise")
+        base = ["sky", "simulate", "--model", model("allsky768-stereographic.cameramodel"), "--dome", "geodesic:2",
+                "--exposures-us", "100,1000", "--out", out]
+        for bad in ("10000,5", "loud", "0,5,20", "10000,5,nan"):
+            r = run(*base, "--noise", bad)
+            self.assertNotEqual(r.returncode, 0, bad)
+            self.assertIn("--noise", r.stderr, bad)
+            self.assertTrue(bad in r.stderr or "SensorNoise" in r.stderr, r.stderr)
+        r = run(*base, "--noise", "none", "--no-noise")
+        self.assertNotEqual(r.returncode, 0)
+        self.assertIn("not both", r.stderr)
+        r = run(*base, "--noise", "30000,7,50")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(os.path.join(out, "truth.json")) as f:
+            camera = json.load(f)["camera"]
+        self.assertAlmostEqual(camera["full_well_e"], 30000, places=6)
+        self.assertEqual(camera["dark_current_e_per_s"], 50)
+
     def test_simulate_writes_a_bracket_and_truth(self):
         self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
         for name in ("bracket.csv", "radiometry.json", "truth.json"):

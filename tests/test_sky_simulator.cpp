@@ -681,6 +681,119 @@ TEST(Bracket, ReadNoiseAndQuantisation) {
   EXPECT_NEAR(std::sqrt(sum2 / n), std::sqrt(9 + 1.0 / 12), 0.05);
 }
 
+// --- Sensor noise in electrons ------------------------------------------------------------------
+
+// A flat field: every pixel the same radiance, so each frame is N = 128^2 x 3 draws of one
+// distribution. Model (DN): mean = black + x (+ d without the clamp), variance = read^2 +
+// (x + d) / (e-/DN) + 1/12 (rounding), x = signal, d = dark electrons in DN. Tolerances: 5 sigma
+// of the sample mean (sqrt(var / N)) and of the sample variance (var sqrt(2 / (N - 1)), nearly
+// Gaussian at these counts); a model missing any term fails them by far more.
+struct FlatStats {
+  double mean = 0, var = 0;
+  std::size_t n = 0;
+};
+FlatStats flat_stats(const BracketFrame& f) {
+  FlatStats st;
+  double sum = 0, sum2 = 0;
+  for (std::uint16_t v : f.image.data) sum += v, sum2 += double(v) * v;
+  st.n = f.image.data.size();
+  st.mean = sum / double(st.n);
+  st.var = (sum2 - sum * st.mean) / double(st.n - 1);
+  return st;
+}
+
+TEST(SensorNoise, FlatFieldMeanAndVarianceMatchTheModel) {
+  SimulatedCamera camera = test_camera(128);
+  SensorNoise noise;  // realistic: 10 000 e-, 5 e-, 20 e-/s
+  noise.dark_current_e_per_s = 100;  // 500 e- (200 DN) in the 5 s frame: large enough to resolve
+  apply_sensor_noise(camera, noise);
+  const RadiometricModel& rm = camera.radiometry;
+  const double e_per_dn = 10000 / 4031.0;
+  ASSERT_DOUBLE_EQ(rm.gain_e_per_dn, e_per_dn);
+  ASSERT_DOUBLE_EQ(rm.read_noise_dn, 5 / e_per_dn);
+  ImageF flat(128, 128, 3);
+  const double L = 0.5;  // DN/s above black: x = L t / scale
+  std::fill(flat.data.begin(), flat.data.end(), static_cast<float>(L));
+  const std::vector<double> exposures = {0.5 * rm.scale * 200 / L, 0.5 * rm.scale * 2000 / L};
+  for (bool clamp : {true, false}) {
+    camera.dark_black_clamp = clamp;
+    const auto frames = expose_bracket(flat, camera, exposures);
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      const double t = exposures[k];
+      const double x = L * t / rm.scale, d = 100 * t / e_per_dn;
+      const double mean = 64 + x + (clamp ? 0 : d);
+      const double var = rm.read_noise_dn * rm.read_noise_dn + (x + d) / e_per_dn + 1.0 / 12;
+      const FlatStats st = flat_stats(frames[k]);
+      const double n = double(st.n);
+      EXPECT_NEAR(st.mean, mean, 5 * std::sqrt(var / n)) << "exposure " << t << " clamp " << clamp;
+      EXPECT_NEAR(st.var, var, 5 * var * std::sqrt(2 / (n - 1))) << "exposure " << t << " clamp " << clamp;
+    }
+  }
+  // The dark term is what the tolerance resolves: in the 5 s frame its variance, d / (e-/DN) =
+  // 81 DN^2 of 489, is 5x the variance tolerance.
+  const double t = exposures[1], x = L * t / rm.scale, d = 100 * t / e_per_dn;
+  const double var = rm.read_noise_dn * rm.read_noise_dn + (x + d) / e_per_dn + 1.0 / 12;
+  EXPECT_GT(d / e_per_dn, 5 * (5 * var * std::sqrt(2 / (3.0 * 128 * 128 - 1))));
+}
+
+TEST(SensorNoise, NoneGivesTheNoiseFreeChainAndSeedsAreDeterministic) {
+  SimulatedCamera camera = test_camera(64);
+  apply_sensor_noise(camera, SensorNoise::from_spec("none"));
+  EXPECT_FALSE(camera.shot_noise);
+  EXPECT_FALSE(camera.read_noise);
+  EXPECT_EQ(camera.dark_current_e_per_s, 0);
+  EXPECT_GT(camera.radiometry.read_noise_dn, 0) << "the merge's noise floor keeps the sensor's read noise";
+  ImageF flat(64, 64, 3);
+  std::fill(flat.data.begin(), flat.data.end(), 0.25f);
+  const double t = camera.radiometry.scale * 1000.4 / 0.25;
+  for (std::uint16_t v : expose_bracket(flat, camera, {t})[0].image.data) ASSERT_EQ(v, 1064);
+  apply_sensor_noise(camera, SensorNoise::from_spec("low-light"));
+  camera.seed = 11;
+  const auto a = expose_bracket(flat, camera, {t, 3 * t});
+  const auto b = expose_bracket(flat, camera, {t, 3 * t});
+  EXPECT_EQ(a[0].image.data, b[0].image.data);
+  EXPECT_EQ(a[1].image.data, b[1].image.data);
+  camera.threads = 1;
+  EXPECT_EQ(expose_bracket(flat, camera, {t, 3 * t})[1].image.data, a[1].image.data) << "thread count does not matter";
+  camera.seed = 12;
+  EXPECT_NE(expose_bracket(flat, camera, {t, 3 * t})[1].image.data, a[1].image.data);
+}
+
+TEST(SensorNoise, SpecsParseAndBadOnesNameThemselves) {
+  const SensorNoise r = SensorNoise::from_spec("realistic");
+  EXPECT_TRUE(r.enabled);
+  EXPECT_EQ(r.full_well_e, 10000);
+  EXPECT_EQ(r.read_noise_e, 5);
+  EXPECT_EQ(r.dark_current_e_per_s, 20);
+  EXPECT_EQ(r.spec(), "10000,5,20");
+  EXPECT_FALSE(SensorNoise::from_spec("none").enabled);
+  EXPECT_EQ(SensorNoise::from_spec("none").spec(), "none");
+  EXPECT_EQ(SensorNoise::from_spec("low-light").spec(), "2500,8,100");
+  const SensorNoise c = SensorNoise::from_spec("30000,7.5,0");
+  EXPECT_EQ(c.full_well_e, 30000);
+  EXPECT_EQ(c.read_noise_e, 7.5);
+  EXPECT_EQ(c.dark_current_e_per_s, 0);
+  for (const char* bad : {"", "loud", "10000,5", "10000,5,20,1", "a,5,20", "10000,,20", "10000,5,20x", "0,5,20",
+                          "10000,-1,20", "10000,5,nan", "1e9,5,20"}) {
+    try {
+      SensorNoise::from_spec(bad);
+      ADD_FAILURE() << "accepted '" << bad << "'";
+    } catch (const InvalidArgument& e) {
+      const std::string what = e.what();
+      const bool names = what.find(std::string("'") + bad + "'") != std::string::npos ||
+                         what.find("SensorNoise:") != std::string::npos;
+      EXPECT_TRUE(names) << bad << ": " << what;
+    }
+  }
+  SimulatedCamera camera = test_camera(64);
+  camera.radiometry.saturation_dn = 64;
+  EXPECT_THROW(apply_sensor_noise(camera, r), InvalidArgument);
+  camera = test_camera(64);
+  camera.dark_current_e_per_s = -1;
+  ImageF flat(64, 64, 3);
+  EXPECT_THROW(expose_bracket(flat, camera, {1e-3}), InvalidArgument);
+}
+
 TEST(Bracket, BayerKeepsEachPixelsChannel) {
   SimulatedCamera camera = test_camera(64);
   camera.shot_noise = camera.read_noise = false;

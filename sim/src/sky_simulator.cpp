@@ -1113,8 +1113,80 @@ void check_camera(const SimulatedCamera& camera) {
   if (!(camera.gain > 0 && std::isfinite(camera.gain)))
     throw InvalidArgument("SimulatedCamera: gain " + format_value(camera.gain) + " must be finite and > 0");
   check_rotation(camera.R_enu_cam, "SimulatedCamera: R_enu_cam");
+  if (!(std::isfinite(camera.dark_current_e_per_s) && camera.dark_current_e_per_s >= 0))
+    throw InvalidArgument("SimulatedCamera: dark_current_e_per_s " + format_value(camera.dark_current_e_per_s) +
+                          " must be finite and >= 0");
 }
 }  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// The sensor's noise in electrons
+
+void SensorNoise::validate() const {
+  const auto check = [](const char* field, double v, double lo, double hi, const char* unit) {
+    if (!(std::isfinite(v) && v >= lo && v <= hi))
+      throw InvalidArgument(std::string("SensorNoise: ") + field + " " + format_value(v) + " is not in [" + format_value(lo) +
+                            ", " + format_value(hi) + "] " + unit);
+  };
+  check("full_well_e", full_well_e, 1, 1e7, "e-");
+  check("read_noise_e", read_noise_e, 0, 1e4, "e-");
+  check("dark_current_e_per_s", dark_current_e_per_s, 0, 1e7, "e-/s");
+}
+
+SensorNoise SensorNoise::from_spec(const std::string& spec) {
+  SensorNoise n;
+  if (spec == "realistic") return n;
+  if (spec == "none") {
+    n.enabled = false;
+    return n;
+  }
+  if (spec == "low-light") {
+    n.full_well_e = 2500, n.read_noise_e = 8, n.dark_current_e_per_s = 100;
+    return n;
+  }
+  // FULLWELL_E,READ_E,DARK_E_PER_S: three finite numbers, nothing else.
+  double v[3];
+  std::size_t pos = 0;
+  for (int k = 0; k < 3; ++k) {
+    const std::size_t end = k < 2 ? spec.find(',', pos) : spec.size();
+    const std::string field = end == std::string::npos ? std::string() : spec.substr(pos, end - pos);
+    std::size_t used = 0;
+    bool ok = !field.empty();
+    try {
+      if (ok) v[k] = std::stod(field, &used);
+    } catch (const std::exception&) {
+      ok = false;
+    }
+    if (!ok || used != field.size() || (k < 2 && end == std::string::npos))
+      throw InvalidArgument("noise spec '" + spec +
+                            "' is not none, realistic, low-light or FULLWELL_E,READ_E,DARK_E_PER_S (e.g. 10000,5,20)");
+    pos = end + 1;
+  }
+  n.full_well_e = v[0], n.read_noise_e = v[1], n.dark_current_e_per_s = v[2];
+  n.validate();
+  return n;
+}
+
+std::string SensorNoise::spec() const {
+  if (!enabled) return "none";
+  return format_value(full_well_e) + "," + format_value(read_noise_e) + "," + format_value(dark_current_e_per_s);
+}
+
+void apply_sensor_noise(SimulatedCamera& camera, const SensorNoise& noise) {
+  noise.validate();
+  RadiometricModel& rm = camera.radiometry;
+  const double range_dn = rm.saturation_dn - rm.black_level_dn;
+  if (!(std::isfinite(range_dn) && range_dn > 0))
+    throw InvalidArgument("apply_sensor_noise: saturation_dn " + format_value(rm.saturation_dn) +
+                          " must be above black_level_dn " + format_value(rm.black_level_dn));
+  rm.gain_e_per_dn = noise.full_well_e / range_dn;
+  // The merge's weights need some read noise even for noise-free frames (its noise floor): keep
+  // the sensor's value, only the switches go off.
+  rm.read_noise_dn = noise.read_noise_e / rm.gain_e_per_dn;
+  camera.shot_noise = camera.read_noise = noise.enabled;
+  camera.dark_current_e_per_s = noise.enabled ? noise.dark_current_e_per_s : 0;
+  camera.dark_black_clamp = noise.black_clamp;
+}
 
 ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& camera, const std::function<void(double)>& progress) {
   check_camera(camera);
@@ -1260,6 +1332,9 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
     frame.gain = camera.gain;
     frame.image = Image16(W, H, channels);
     const double factor = exposures_s[f] * camera.gain * rm.nd_transmittance / rm.scale;
+    // Dark electrons over this exposure, in DN; the black clamp removes their mean, not their noise.
+    const double dark_dn = camera.dark_current_e_per_s * exposures_s[f] * dn_per_electron;
+    const double dark_offset_dn = camera.dark_black_clamp ? 0.0 : dark_dn;
     // One generator per (frame, row), seeded from the camera's seed: rows can run on any thread
     // and the frames stay identical for a seed.
     parallel_for(static_cast<std::size_t>(H), threads, [&](std::size_t yy) {
@@ -1276,8 +1351,8 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
           const int c = camera.bayer ? ((y & 1) == 0 ? ((x & 1) == 0 ? 0 : 1) : ((x & 1) == 0 ? 1 : 2)) : o;
           const double dn_above = response(std::max(0.0, cam[c] * k));
           double var = read_var;
-          if (camera.shot_noise) var += std::max(0.0, dn_above) * dn_per_electron;  // electrons' variance, in DN^2
-          double value = dn_above + rm.black_level_dn;
+          if (camera.shot_noise) var += (std::max(0.0, dn_above) + dark_dn) * dn_per_electron;  // electrons' variance, in DN^2
+          double value = dn_above + rm.black_level_dn + dark_offset_dn;
           // Far above the clip (the sun, long exposures) noise cannot change the result: skip
           // drawing it (the stream stays a function of the data, so frames stay deterministic).
           if (var > 0 && !(value - 12 * std::sqrt(var) > max_dn)) value += std::sqrt(var) * normal();

@@ -8,6 +8,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <functional>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -124,6 +125,28 @@ struct SkyTruth {
 };
 SkyTruth sky_truth(const SkyScene& scene, const luminance::Dome& dome, const SkyTruthOptions& options = {});
 
+// The sensor's noise in physical units (electrons), mapped onto a SimulatedCamera by
+// apply_sensor_noise. Defaults ("realistic"): a 12-bit machine-vision CMOS sensor of the
+// all-sky kind, 10 000 e- at saturation, 5 e- rms read noise, 20 e-/s dark current (a warm
+// enclosure in the sun), its mean removed by the sensor's optical-black clamp (its shot noise
+// stays). Shot noise of the photo-electrons is always on unless `enabled` is false.
+struct SensorNoise {
+  bool enabled = true;               // false = noise-free frames (only clipping and rounding)
+  double full_well_e = 10000;        // electrons at saturation (saturation - black DN) at gain 1
+  double read_noise_e = 5;           // rms, per frame read
+  double dark_current_e_per_s = 20;  // mean dark electrons per pixel per second (Poisson)
+  bool black_clamp = true;           // the dark current's mean is subtracted (optical-black rows)
+
+  // Throws InvalidArgument naming the field: full well in [1, 1e7] e-, read noise in [0, 1e4] e-,
+  // dark current in [0, 1e7] e-/s, all finite.
+  void validate() const;
+  // "none", "realistic" (the defaults), "low-light" (a small-pixel sensor: 2500 e-, 8 e- read,
+  // 100 e-/s) or "FULLWELL_E,READ_E,DARK_E_PER_S" (e.g. "10000,5,20"). Throws InvalidArgument
+  // naming the spec; validates.
+  static SensorNoise from_spec(const std::string& spec);
+  std::string spec() const;  // "none" or "FULLWELL_E,READ_E,DARK_E_PER_S"
+};
+
 struct SimulatedCamera {
   calib::CameraModel model;
   Eigen::Matrix3d R_enu_cam = Eigen::Matrix3d::Identity();  // camera-frame vectors -> ENU
@@ -132,12 +155,23 @@ struct SimulatedCamera {
   int bit_depth = 12;                 // DN in [0, 2^bit_depth - 1], 1..16
   bool shot_noise = true;             // Poisson-like (Gaussian, variance = signal in electrons)
   bool read_noise = true;             // Gaussian, radiometry.read_noise_dn
+  // Dark current, electrons per second per pixel (to DN like the signal's electrons: x gain /
+  // gain_e_per_dn): its shot noise is added when shot_noise is on; its mean too unless
+  // dark_black_clamp (the sensor's optical-black clamp removes it).
+  double dark_current_e_per_s = 0;    // >= 0, finite
+  bool dark_black_clamp = true;
   bool bayer = false;                 // RGGB mosaic: one channel per pixel, 1-channel frames
   int supersample = 2;                // samples per pixel per axis (more within 1 deg of the sun)
   int ray_grid_stride_px = 8;         // exact unprojection every <= this many px (see PixelRays)
   std::uint64_t seed = 1;
   int threads = 0;                    // 0 = hardware concurrency (results do not depend on it)
 };
+
+// Sets camera.radiometry's gain_e_per_dn = full_well_e / (saturation_dn - black_level_dn) and
+// read_noise_dn = read_noise_e / gain_e_per_dn (so the merge's weights see the same sensor), and
+// the camera's shot/read noise switches and dark current. Call after black and saturation are
+// set. Validates noise; throws InvalidArgument (also when saturation <= black).
+void apply_sensor_noise(SimulatedCamera& camera, const SensorNoise& noise);
 
 // The ENU ray through any imager point, without unprojecting every sample (mrcal: ~1 us a
 // point): mrcal unprojects a grid of pixel corners every stride px; in between, rays are
@@ -219,7 +253,9 @@ luminance::ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& 
 //   signal   = relative * exposure_s * gain * vignetting(x, y) * nd_transmittance
 //   x        = forward response(signal)                  (inverse_response's table inverted by
 //                                                         search; identity when empty)
-//   DN       = round(x + black_level + N(0, x * gain / gain_e_per_dn [shot] + read_noise^2 [read]))
+//   dark     = dark_current_e_per_s * exposure_s electrons, d = dark * gain / gain_e_per_dn DN
+//   DN       = round(x + black_level + d [unless dark_black_clamp]
+//                    + N(0, (x + d) * gain / gain_e_per_dn [shot] + read_noise^2 [read]))
 //   clipped to [0, min(saturation_dn, 2^bit_depth - 1)]
 // Shot noise is added after the response (exact for a linear camera). Bayer: the pixel's RGGB
 // channel only, 1-channel frames. Frames carry exposure_s and camera.gain; path is empty.
