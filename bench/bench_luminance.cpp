@@ -11,7 +11,8 @@
 //   bench_luminance --floor [--quick] [--runs N] [--noise SPEC ...]   the photon-floor study only:
 //       per case and noise level, the S_i error expected from the electrons per cell (photon
 //       floor) beside the measured error and time of strides 1 (every pixel, exact), 2, 4 (auto
-//       for this camera) and the naive centre binning, median and range over N noise seeds.
+//       for this camera), footprint means at 2 and 4 (BracketMeasureOptions::block_sums) and the
+//       naive centre binning, median and range over N noise seeds.
 //       Noise levels default to none, realistic, low-light (sim::SensorNoise::from_spec).
 #include <Eigen/Geometry>
 #include <chrono>
@@ -299,9 +300,16 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
   const char* runs_arg = bench::option(argc, argv, "--runs");
   const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
   const int auto_stride = auto_stride_px(camera.model);
-  const std::vector<int> strides = {1, 2, 4};
+  // Methods: point samples at strides 1 (every pixel, exact), 2, 4; footprint means (block sums)
+  // at 2 and 4; then the naive centre binning.
+  struct Method {
+    int stride;
+    bool blocks;
+    std::size_t table;
+  };
+  const std::vector<Method> methods = {{1, false, 0}, {2, false, 1}, {4, false, 2}, {2, true, 1}, {4, true, 2}};
   std::vector<SkyTable> tables;
-  for (int s : strides) {
+  for (int s : {1, 2, 4}) {
     SkyTableOptions o;
     o.stride_px = s;
     tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
@@ -318,8 +326,8 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
                 "fl worst", "S rms % (range)", "S worst % (range)", "ms (range)", "rms/floor");
   }
   // Summary: per noise level and method, the worst rms/floor and rms/(every-pixel rms).
-  std::vector<std::vector<double>> worst_ratio(specs.size(), std::vector<double>(strides.size() + 1, 0)),
-      worst_vs_exact(specs.size(), std::vector<double>(strides.size() + 1, 0));
+  std::vector<std::vector<double>> worst_ratio(specs.size(), std::vector<double>(methods.size() + 1, 0)),
+      worst_vs_exact(specs.size(), std::vector<double>(methods.size() + 1, 0));
   for (int type : types) {
     for (double elevation : elevations) {
       SkyScene scene;
@@ -335,13 +343,15 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
         apply_sensor_noise(cam, SensorNoise::from_spec(specs[n]));
         const FloorModel fm = floor_model(cam, exposures);
         // Methods 0..2: the strides; 3: centre binning on the merge (sun's cells left out).
-        std::vector<RunStats> st(strides.size() + 1);
+        std::vector<RunStats> st(methods.size() + 1);
         for (int r = 0; r < runs; ++r) {
           cam.seed = 1000 + static_cast<std::uint64_t>(r);
           const std::vector<BracketFrame> frames = expose_bracket(radiance, cam, exposures);
-          for (std::size_t m = 0; m < strides.size(); ++m) {
+          for (std::size_t m = 0; m < methods.size(); ++m) {
+            BracketMeasureOptions bo;
+            bo.block_sums = methods[m].blocks;
             const auto t0 = std::chrono::steady_clock::now();
-            const SkyMeasurement meas = measure_sky_bracket(tables[m], frames, cam.radiometry);
+            const SkyMeasurement meas = measure_sky_bracket(tables[methods[m].table], frames, cam.radiometry, bo);
             st[m].ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
             const Errors e = compare(truth, dome, meas.S, meas.horizontal_illuminance_lux, &meas.sun, true);
             st[m].rms.push_back(e.S_rms), st[m].worst.push_back(e.S_worst);
@@ -354,14 +364,18 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
           st.back().rms.push_back(e.S_rms), st.back().worst.push_back(e.S_worst);
         }
         const double exact_rms = median_of(st[0].rms);
-        for (std::size_t m = 0; m <= strides.size(); ++m) {
-          const bool binning = m == strides.size();
-          const int stride = binning ? 1 : strides[m];
-          const Floor fl = floor_of(cell_sigma(geom, radiance, fm, stride, dome.size()), truth, dome);
+        for (std::size_t m = 0; m <= methods.size(); ++m) {
+          const bool binning = m == methods.size();
+          const int stride = binning ? 1 : methods[m].stride;
+          // Footprint means and the binning use every pixel: their floor is stride 1's.
+          const bool every_pixel = binning || methods[m].blocks;
+          const Floor fl = floor_of(cell_sigma(geom, radiance, fm, every_pixel ? 1 : stride, dome.size()), truth, dome);
           const double rms = median_of(st[m].rms);
           worst_ratio[n][m] = std::max(worst_ratio[n][m], rms / fl.rms);
           worst_vs_exact[n][m] = std::max(worst_vs_exact[n][m], rms / exact_rms);
-          const std::string method = binning ? "binning" : "stride " + std::to_string(stride) + (stride == auto_stride ? "*" : "");
+          const std::string method = binning ? "binning"
+                                             : (methods[m].blocks ? "blocks " : "stride ") + std::to_string(stride) +
+                                                   (stride == auto_stride && !methods[m].blocks ? "*" : "");
           if (json) {
             std::printf("{\"cie\":%d,\"elevation_deg\":%g,\"noise\":\"%s\",\"method\":\"%s\",\"floor_rms\":%.3e,"
                         "\"floor_worst\":%.3e,\"S_rms_median\":%.3e,\"S_worst_median\":%.3e,\"ms_median\":%.2f,"
@@ -385,8 +399,10 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
     std::printf("\nworst over the cases, per noise level: S rms / floor, and S rms / the every-pixel (stride 1) rms\n");
     for (std::size_t n = 0; n < specs.size(); ++n) {
       std::printf("%-16s", specs[n].c_str());
-      for (std::size_t m = 0; m <= strides.size(); ++m)
-        std::printf(" | %s %6.2f %6.2f", m == strides.size() ? "binning" : ("stride " + std::to_string(strides[m])).c_str(),
+      for (std::size_t m = 0; m <= methods.size(); ++m)
+        std::printf(" | %s %5.2f %5.2f",
+                    m == methods.size() ? "binning"
+                                        : ((methods[m].blocks ? "blocks " : "stride ") + std::to_string(methods[m].stride)).c_str(),
                     worst_ratio[n][m], worst_vs_exact[n][m]);
       std::printf("\n");
     }

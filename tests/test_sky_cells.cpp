@@ -2,6 +2,7 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <cstdio>
 #include <functional>
 #include <string>
 
@@ -134,6 +135,82 @@ TEST(SkyTable, StrideTwoCostsLittle) {
     if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
     const double truth = integrate_cell(dome.cell(i), [](const Vector3d& d) { return smooth_sky(d).y(); });
     EXPECT_NEAR(m.S_rgb[i].y() / truth, 1.0, 5e-3) << "cell " << i;
+  }
+}
+
+// The photon floor at every stride. A uniform sky (CIE 5, no sun) in one exposure of x = 1000 DN
+// through the realistic sensor (10 000 e-, 5 e-, 20 e-/s): each channel's DN variance is
+// v = read^2 + (x + dark) / (e-/DN) + 1/12, the same in every pixel, so cell i's relative sigma is
+//   sigma_i = sqrt(sum_c Y_c^2) sqrt(v) / x * sqrt(sum_p sr_p^2) / sr_i
+// over the pixels p whose centre is in the cell (every pixel used once, at its own solid angle).
+// Over 8 seeds x the cells above 5 deg (~700 errors) the measured RMS estimates the floor's to
+// ~3 %: every pixel (stride 1) and the footprint means at strides 2 and 4 must sit within 12 % of
+// it (the goal: 1.1x the every-pixel result); point samples at stride 4 throw away 15 of
+// 16 pixels and sit near 4x (checked > 2.5x, so the test can tell them apart).
+TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
+  const Dome dome = Dome::geodesic(4);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  apply_sensor_noise(camera, SensorNoise::from_spec("realistic"));
+  SkyScene scene;
+  scene.cie_type = 5;
+  scene.sun_visible = false;
+  scene.zenith_luminance_cd_m2 = 5000;
+  const double x_dn = 1000, t = x_dn / scene.zenith_luminance_cd_m2;  // scale 1: DN = L t
+  const ImageF radiance = render_radiance(scene, camera);
+  // The floor, from the pixels' solid angles and centre rays.
+  const PixelRays rays(camera.model, camera.R_enu_cam);
+  std::vector<double> sum_sr2(dome.size(), 0);
+  for (int y = 0; y < 512; ++y)
+    for (int x = 0; x < 512; ++x) {
+      Vector3d d;
+      if (!rays.pixel_valid(x, y) || !rays.ray(x, y, &d)) continue;
+      const int cell = dome.cell_of(d);
+      const double sr = rays.pixel_solid_angle_sr(x, y);
+      if (cell >= 0) sum_sr2[static_cast<std::size_t>(cell)] += sr * sr;
+    }
+  const RadiometricModel& rm = camera.radiometry;
+  const double v = rm.read_noise_dn * rm.read_noise_dn + (x_dn + 20 * t / rm.gain_e_per_dn) / rm.gain_e_per_dn + 1.0 / 12;
+  const double kY = std::sqrt(0.2126 * 0.2126 + 0.7152 * 0.7152 + 0.0722 * 0.0722);
+  double floor2 = 0;
+  int cells = 0;
+  for (std::size_t i = 0; i < dome.size(); ++i) {
+    if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+    const double sigma = kY * std::sqrt(v) / x_dn * std::sqrt(sum_sr2[i]) / dome.cell(i).solid_angle_sr;
+    floor2 += sigma * sigma, ++cells;
+  }
+  const double floor_rms = std::sqrt(floor2 / cells);
+  ASSERT_GT(floor_rms, 1e-4) << "the noise must dominate the geometry for this test to mean anything";
+  struct Case {
+    int stride;
+    bool blocks;
+    double lo, hi;  // measured RMS / floor
+  };
+  for (const Case c : {Case{1, false, 0.88, 1.12}, Case{2, true, 0.88, 1.12}, Case{4, true, 0.88, 1.12},
+                       Case{4, false, 2.5, 6.0}}) {
+    SkyTableOptions to;
+    to.stride_px = c.stride;
+    const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, to);
+    BracketMeasureOptions bo;
+    bo.block_sums = c.blocks;
+    double sum2 = 0;
+    int n = 0;
+    for (std::uint64_t seed = 1; seed <= 8; ++seed) {
+      camera.seed = seed;
+      const SkyMeasurement m = measure_sky_bracket(table, expose_bracket(radiance, camera, {t}), rm, bo);
+      for (std::size_t i = 0; i < dome.size(); ++i) {
+        if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+        const double rel = m.S[i] / (scene.zenith_luminance_cd_m2 * dome.cell(i).solid_angle_sr) - 1;
+        sum2 += rel * rel, ++n;
+      }
+    }
+    const double ratio = std::sqrt(sum2 / n) / floor_rms;
+    std::printf("stride %d %s: S rms %.4f %% = %.3f x the photon floor %.4f %%\n", c.stride, c.blocks ? "footprint means" : "points",
+                100 * std::sqrt(sum2 / n), ratio, 100 * floor_rms);
+    EXPECT_GT(ratio, c.lo) << "stride " << c.stride << (c.blocks ? " blocks" : " points") << ", floor " << floor_rms;
+    EXPECT_LT(ratio, c.hi) << "stride " << c.stride << (c.blocks ? " blocks" : " points") << ", floor " << floor_rms;
   }
 }
 

@@ -474,13 +474,48 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
 
 namespace {
 
+// The mean DN of sample (x, y)'s footprint, [x - s/2, x + s/2] x [y - s/2, y + s/2] in imager
+// coordinates: s + 1 pixels per axis, the two end ones at weight 1/2 (even s; odd s: s pixels at
+// weight 1), each channel, rounded to the nearest DN. Any pixel at or above cut_dn makes that
+// channel clipped (clip_dn). Pixels beyond the imager's edge are clamped to it. Integer sums in
+// weights doubled per axis (ends 1, inside 2): exact, and 2-3x faster than doubles.
+template <int C>
+void footprint_mean_c(const Image16& image, int x, int y, int s, unsigned cut_dn, unsigned clip_dn, std::uint16_t* out) {
+  const int W = image.width, H = image.height;
+  const bool even = s % 2 == 0;
+  const int n = even ? s + 1 : s, start = even ? -s / 2 : -(s - 1) / 2;
+  std::uint32_t sum[C] = {}, hi[C] = {};
+  const bool inside = x + start >= 0 && y + start >= 0 && x + start + n <= W && y + start + n <= H;
+  for (int j = 0; j < n; ++j) {
+    const std::uint32_t wy = (even && (j == 0 || j == n - 1)) ? 1 : 2;
+    const int yy = inside ? y + start + j : std::clamp(y + start + j, 0, H - 1);
+    const std::uint16_t* row = image.data.data() + static_cast<std::size_t>(yy) * W * C;
+    for (int i = 0; i < n; ++i) {
+      const std::uint32_t w = wy * ((even && (i == 0 || i == n - 1)) ? 1 : 2);
+      const int xx = inside ? x + start + i : std::clamp(x + start + i, 0, W - 1);
+      const std::uint16_t* p = row + static_cast<std::size_t>(xx) * C;
+      for (int ch = 0; ch < C; ++ch) sum[ch] += w * p[ch], hi[ch] = std::max<std::uint32_t>(hi[ch], p[ch]);
+    }
+  }
+  const std::uint32_t total = 4u * static_cast<std::uint32_t>(s) * static_cast<std::uint32_t>(s);
+  for (int ch = 0; ch < C; ++ch)
+    out[ch] = hi[ch] >= cut_dn ? static_cast<std::uint16_t>(std::min(clip_dn, 65535u))
+                               : static_cast<std::uint16_t>(std::min<std::uint32_t>((sum[ch] + total / 2) / total, 65535u));
+}
+void footprint_mean(const Image16& image, int x, int y, int s, double cut_dn, unsigned clip_dn, std::uint16_t* out) {
+  // DN are integers: a DN at or above cut_dn is one at or above its ceiling.
+  const unsigned cut = static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0));
+  if (image.channels == 3) footprint_mean_c<3>(image, x, y, s, cut, clip_dn, out);
+  else footprint_mean_c<1>(image, x, y, s, cut, clip_dn, out);
+}
+
 }  // namespace
 
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                   const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
                                   Peak* peak_out, std::vector<double>* horizontal,
                                   BracketWorkspace* workspace, std::size_t* samples_merged,
-                                  std::size_t* samples_clipped) const {
+                                  std::size_t* samples_clipped, bool block_sums) const {
   std::vector<double> H_local;
   std::vector<double>& H = horizontal ? *horizontal : H_local;
   BracketWorkspace local;
@@ -514,6 +549,10 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   const Vignetting vignetting_at_samples = bayer ? binned_vignetting(radiometry.vignetting) : radiometry.vignetting;
   const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{};
   const unsigned clip_dn = static_cast<unsigned>(std::clamp(std::ceil(radiometry.saturation_dn), 0.0, 65536.0));
+  // Footprint means (see BracketMeasureOptions::block_sums): a footprint is clipped in an exposure
+  // when any of its pixels reaches the merge's saturation cut.
+  const bool blocks = block_sums && !bayer && options_.stride_px > 1;
+  const double cut_dn = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
   const int T = std::clamp(threads, 1, 8);
   ws.merged.resize(T);
   ws.compact.resize(T);
@@ -537,6 +576,11 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
           for (std::size_t i = p0; i < p1; ++i)
             superpixel(src, raw_w, raw_h, static_cast<int>(pixels[i] % static_cast<std::uint32_t>(width_)),
                        static_cast<int>(pixels[i] / static_cast<std::uint32_t>(width_)), quad, clip_dn, dst + 3 * (i - p0));
+        } else if (blocks) {
+          for (std::size_t i = p0; i < p1; ++i)
+            footprint_mean(frames[k].image, static_cast<int>(pixels[i] % static_cast<std::uint32_t>(width_)),
+                           static_cast<int>(pixels[i] / static_cast<std::uint32_t>(width_)), options_.stride_px, cut_dn,
+                           clip_dn, dst + static_cast<std::size_t>(c) * (i - p0));
         } else {
           for (std::size_t i = p0; i < p1; ++i)
             for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
@@ -893,7 +937,7 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   SkyTable::Peak peak;
   std::vector<double> H;
   table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, workspace, &out.samples,
-                           &out.samples_clipped);
+                           &out.samples_clipped, options.block_sums);
   out.reduce_ms = seconds_since(t0) * 1e3;
   const auto t1 = std::chrono::steady_clock::now();
   double seen_total = 0, Y_total = 0;

@@ -100,7 +100,7 @@ class SkyTable {
                           const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                           Peak* peak, std::vector<double>* horizontal_seen = nullptr,
                           BracketWorkspace* workspace = nullptr, std::size_t* samples_merged = nullptr,
-                          std::size_t* samples_clipped = nullptr) const;
+                          std::size_t* samples_clipped = nullptr, bool block_sums = false) const;
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
@@ -212,6 +212,13 @@ struct BracketMeasureOptions {
   MergeOptions merge;
   int threads = 1;             // for the streaming merge-and-reduce pass
   double sun_window_deg = 8;   // half-size of the fully merged window around the sun
+  // At stride > 1 (RGB/mono tables; Bayer tables keep point samples): each sample takes the mean
+  // DN of its whole footprint (stride x stride pixels, the half pixels on its edges shared with
+  // the neighbours, so every pixel's light counts once) per exposure and channel before the
+  // merge, instead of one pixel; a footprint with any pixel at the merge's saturation cut counts
+  // as clipped in that exposure. Exact for a linear response (no inverse_response table); with a
+  // table the mean is taken before linearising (a second-order bias inside one footprint).
+  bool block_sums = false;
 };
 
 // The per-frame path from a raw bracket: merges only what S_i needs. The table's sample pixels
