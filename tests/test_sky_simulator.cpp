@@ -746,7 +746,8 @@ TEST(SensorNoise, NoneGivesTheNoiseFreeChainAndSeedsAreDeterministic) {
   ImageF flat(64, 64, 3);
   std::fill(flat.data.begin(), flat.data.end(), 0.25f);
   const double t = camera.radiometry.scale * 1000.4 / 0.25;
-  for (std::uint16_t v : expose_bracket(flat, camera, {t})[0].image.data) ASSERT_EQ(v, 1064);
+  const auto clean = expose_bracket(flat, camera, {t});  // kept: a temporary's element would dangle in the loop
+  for (std::uint16_t v : clean[0].image.data) ASSERT_EQ(v, 1064);
   apply_sensor_noise(camera, SensorNoise::from_spec("low-light"));
   camera.seed = 11;
   const auto a = expose_bracket(flat, camera, {t, 3 * t});
