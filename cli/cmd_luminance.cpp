@@ -233,7 +233,7 @@ int run_luminance(const Argv& argv) {
                   {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
                    "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
                    "time", "cfa", "radiance-skyvec", "radiance-sun", "ground-reflectance", "ground-radiance"},
-                  {"quiet", "radiance-sun-in-patches"});
+                  {"quiet", "radiance-sun-in-patches", "footprint-means"});
   args.allow_positionals(0);
   const auto t_total = std::chrono::steady_clock::now();
   const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
@@ -257,6 +257,9 @@ int run_luminance(const Argv& argv) {
   times.table_ms = ms_since(t);
   luminance::BracketMeasureOptions measure_options;
   measure_options.threads = args.threads_or("threads", 1);
+  // --footprint-means: at stride > 1 each sample averages its whole footprint (every pixel's
+  // light; docs/LUMINANCE.md), instead of reading one pixel.
+  measure_options.block_sums = args.flag("footprint-means");
   t = std::chrono::steady_clock::now();
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   times.measure_ms = ms_since(t);
@@ -276,7 +279,8 @@ int run_luminance(const Argv& argv) {
   j["bracket"] = {{"frames", frames.size()}, {"shortest_s", frames.front().exposure_s}, {"longest_s", frames.back().exposure_s}};
   j["table"] = {{"samples", table.stats().samples},
                 {"boundary_samples", table.stats().boundary_samples},
-                {"stride_px", options.stride_px}};
+                {"stride_px", options.stride_px},
+                {"footprint_means", measure_options.block_sums}};
   // Per frame: merge_and_reduce (the fused pass over the sample pixels) + sun (window merge,
   // detection, fill). The table is built once per camera pose.
   j["timings_ms"] = {{"read", times.read_ms},     {"table", times.table_ms}, {"merge_and_reduce", m.reduce_ms},

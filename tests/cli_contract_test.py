@@ -535,6 +535,22 @@ class Luminance(unittest.TestCase):
         self.assertEqual(camera["dark_current_e_per_s"], 20)
         self.assertIn("10000 e- full well", self.simulate.stdout)
 
+    def test_footprint_means_at_stride_4(self):
+        """--footprint-means at stride 4: recorded in the JSON, and on the goals against the truth."""
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        out = os.path.join(self.tmp.name, "footprint.json")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--radiometry", os.path.join(self.sky, "radiometry.json"),
+                "--dome", "geodesic:6", "--stride", "4", "--footprint-means", "--json", out,
+                "--truth", os.path.join(self.sky, "truth.json"), "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            j = json.load(f)
+        self.assertTrue(j["table"]["footprint_means"])
+        self.assertEqual(j["table"]["stride_px"], 4)
+        e = j["errors_vs_truth"]
+        self.assertLess(e["S_rms"], 1e-3, e)
+
     def test_noise_specs(self):
         out = os.path.join(self.tmp.name, "noise")
         base = ["sky", "simulate", "--model", model("allsky768-stereographic.cameramodel"), "--dome", "geodesic:2",

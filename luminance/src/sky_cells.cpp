@@ -509,6 +509,45 @@ void footprint_mean(const Image16& image, int x, int y, int s, double cut_dn, un
   else footprint_mean_c<1>(image, x, y, s, cut, clip_dn, out);
 }
 
+// Point samples (one pixel each, as without block sums) for the samples within kPointBoxPx of
+// the brightest footprint mean (by G): their indices (increasing) and their merge.
+constexpr int kPointBoxPx = 64;
+void box_point_samples(const std::vector<BracketFrame>& frames, const RadiometricModel& flat, const MergeOptions& merge,
+                       const std::vector<std::uint32_t>& pixels, const std::vector<MergeResult>& merged, std::size_t n,
+                       std::size_t T, std::vector<std::size_t>* box_idx, MergeResult* box_merged) {
+  const int W = frames[0].image.width;
+  float best = -1;
+  std::size_t best_i = 0;
+  double sum = 0;
+  for (std::size_t t = 0; t < T; ++t) {
+    const std::size_t p0 = n * t / T, p1 = n * (t + 1) / T;
+    for (std::size_t i = p0; i < p1; ++i) {
+      const float g = merged[t].radiance.data[3 * (i - p0) + 1];
+      sum += static_cast<double>(g);
+      if (g > best) best = g, best_i = i;
+    }
+  }
+  // Only around a sun candidate: a peak 100x the mean (sun_detected asks 200x by default), so a
+  // sky without a sun keeps footprint means everywhere.
+  if (n == 0 || !(static_cast<double>(best) > 100 * sum / static_cast<double>(n))) return;
+  const int bx = static_cast<int>(pixels[best_i] % static_cast<std::uint32_t>(W));
+  const int by = static_cast<int>(pixels[best_i] / static_cast<std::uint32_t>(W));
+  for (std::size_t i = 0; i < n; ++i) {
+    const int x = static_cast<int>(pixels[i] % static_cast<std::uint32_t>(W)), y = static_cast<int>(pixels[i] / static_cast<std::uint32_t>(W));
+    if (std::abs(x - bx) <= kPointBoxPx && std::abs(y - by) <= kPointBoxPx) box_idx->push_back(i);
+  }
+  std::vector<BracketFrame> compact(frames.size());
+  for (std::size_t k = 0; k < frames.size(); ++k) {
+    const int c = frames[k].image.channels;
+    compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
+    compact[k].image = Image16(static_cast<int>(box_idx->size()), 1, c);
+    for (std::size_t b = 0; b < box_idx->size(); ++b)
+      for (int ch = 0; ch < c; ++ch)
+        compact[k].image.data[b * c + ch] = frames[k].image.data[static_cast<std::size_t>(pixels[(*box_idx)[b]]) * c + ch];
+  }
+  merge_bracket(compact, flat, merge, *box_merged);
+}
+
 }  // namespace
 
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
@@ -621,10 +660,32 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   Peak best;
   Cursor cursor{&merged, n, static_cast<std::size_t>(T)};
   cursor.end = n / T;
-  auto consider = [&](const float* L, std::uint32_t pixel, std::size_t i) {
+  // Footprint means around the brightest sample (the sun, if any) are replaced by point samples
+  // within kPointBoxPx: measure_sun takes the sun out sample by sample from the full-resolution
+  // window's pixel at each sample, which a footprint mean (the sun's light spread over its
+  // neighbours' footprints) would not match.
+  std::vector<std::size_t> box_idx;
+  MergeResult box_merged;
+  if (blocks) {
+    box_point_samples(frames, flat, merge, pixels, merged, n, T, &box_idx, &box_merged);
+  }
+  auto value_at = [&](std::size_t i, bool* clipped) -> const float* {
+    if (!box_idx.empty()) {
+      const auto it = std::lower_bound(box_idx.begin(), box_idx.end(), i);
+      if (it != box_idx.end() && *it == i) {
+        const std::size_t k = static_cast<std::size_t>(it - box_idx.begin());
+        *clipped = box_merged.clipped[k] != 0;
+        return box_merged.radiance.data.data() + 3 * k;
+      }
+    }
+    const float* L = cursor.at(i);
+    *clipped = merged[cursor.part].clipped[i - cursor.start] != 0;
+    return L;
+  };
+  auto consider = [&](const float* L, std::uint32_t pixel, bool clipped) {
     if (L[1] > best.value) {
       best.value = L[1], best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
-      best.clipped = merged[cursor.part].clipped[i - cursor.start] != 0;
+      best.clipped = clipped;
     }
   };
   std::size_t i = 0;
@@ -633,7 +694,8 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     const float* wz = weights_z_.data() + run.weight;
     double sr = 0, sg = 0, sb = 0, h = 0;
     for (std::uint32_t k = 0; k < run.count; ++k, ++i) {
-      const float* L = cursor.at(i);
+      bool clipped = false;
+      const float* L = value_at(i, &clipped);
       double f = w[k], fz = wz[k];
       if (vignetting) {
         const double v = vignetting_at_samples.at(pixels[i] % W, pixels[i] / W);
@@ -641,7 +703,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
       }
       sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
       h += fz * luminance_of(L);
-      consider(L, pixels[i], i);
+      consider(L, pixels[i], clipped);
     }
     (*S_out)[run.cell] += Vector3d(sr, sg, sb);
     H[run.cell] += h;
@@ -649,7 +711,8 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   std::size_t j = interior;
   for (std::size_t k = 0; k < splits_.size(); ++k) {
     if (k > 0 && splits_[k].pixel != splits_[k - 1].pixel) ++j;
-    const float* L = cursor.at(j);
+    bool clipped = false;
+    const float* L = value_at(j, &clipped);
     double f = splits_[k].weight_sr, fz = splits_[k].weight_z;
     if (vignetting) {
       const double v = vignetting_at_samples.at(splits_[k].pixel % W, splits_[k].pixel / W);
@@ -657,7 +720,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     }
     (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
     H[splits_[k].cell] += fz * luminance_of(L);
-    consider(L, splits_[k].pixel, j);
+    consider(L, splits_[k].pixel, clipped);
   }
   if (peak_out) *peak_out = best;
 }
