@@ -316,7 +316,7 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
   }
   const PixelGeometry geom = pixel_geometry(camera, dome);
   const std::vector<int> types = quick ? std::vector<int>{1, 12} : std::vector<int>{1, 7, 12, 15};
-  const std::vector<double> elevations = quick ? std::vector<double>{30} : std::vector<double>{5, 30, 60, 85};
+  const std::vector<double> elevations = quick ? std::vector<double>{30} : std::vector<double>{5, 45};
   if (!json) {
     std::printf("photon floor: %s, %s, auto stride = %d, %d noise seeds per case, 1 thread; S_i over cells above 5 deg\n"
                 "floor = the S_i error the electrons per cell allow (rms; worst = median of the max over cells);\n"
