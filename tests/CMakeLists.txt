@@ -53,7 +53,7 @@ add_test(NAME cli_contract.every_class_runs
           ${PROJECT_SOURCE_DIR} --expect-classes ${SKYSHADE_CLI_CONTRACT_CLASSES})
 skyshade_test(test_radiometry skyshade::luminance)
 skyshade_test(test_sky_simulator skyshade::sim skyshade::luminance)
-skyshade_test(test_sky_cells skyshade::sim skyshade::luminance)
+skyshade_test(test_sky_cells skyshade::sim skyshade::luminance COST 300)
 skyshade_test(test_sky_json skyshade::luminance nlohmann_json::nlohmann_json)
 skyshade_test(test_radiance_sky skyshade::sim skyshade::luminance skyshade::runtime)
 skyshade_test(test_runtime_mesh skyshade::runtime)
