@@ -351,7 +351,8 @@ struct BasisStore::Impl {
     if (fnv1a64(base + kHeaderBytes, std::size_t{count} * kSectionBytes) != table_sum)
       throw ParseError(at + "section table checksum mismatch (corrupt)");
     std::vector<Section> table(count);
-    std::memcpy(table.data(), base + kHeaderBytes, std::size_t{count} * kSectionBytes);
+    // An empty table: no memcpy from/to a null data() (undefined even for 0 bytes; fuzz_basis).
+    if (count > 0) std::memcpy(table.data(), base + kHeaderBytes, std::size_t{count} * kSectionBytes);
     const auto find = [&](const char* tag, std::uint32_t index) -> std::pair<const std::uint8_t*, std::size_t> {
       for (const Section& s : table)
         if (std::memcmp(s.tag, tag, 4) == 0 && s.index == index) return {base + s.offset, s.size};

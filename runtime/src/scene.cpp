@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "skyshade/error.hpp"
+#include "skyshade/base/parse_number.hpp"
 #include "skyshade/base/read_file.hpp"
 
 namespace skyshade::runtime {
@@ -100,7 +101,8 @@ Scene parse_scene(const std::string& text, const std::string& base_dir, const st
   try {
     if (j.value("format", std::string()) != "skyshade-scene")
       throw ParseError(at + "\"format\" must be \"skyshade-scene\"");
-    if (j.value("format_version", 0) != 1)
+    // json_integer: nlohmann's value<int>() converted 1.3e78 to int (undefined; fuzz_scene).
+    if (!j.contains("format_version") || base::json_integer<int>(j["format_version"], at + "format_version") != 1)
       throw ParseError(at + "unsupported format_version (this build reads 1)");
     Scene s;
     if (!j.contains("model") || !j["model"].is_string())
