@@ -4,6 +4,8 @@
 // planes out of view are found, and a composite with nothing to draw is the frame itself.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+
 #include <cmath>
 #include <optional>
 
@@ -58,18 +60,25 @@ TEST(SiteSim, RenderedTagsAreWhereTheirSurveyedCornersProject) {
   ASSERT_EQ(found.size(), l.tags.size());
   const Eigen::Isometry3d T_cam_enu = kTruePose.inverse();
   double worst = 0;
+  std::vector<double> errors;
   for (const calib::TagDetection& d : found) {
     ASSERT_GE(d.id, 0);
     ASSERT_LT(d.id, 4);
     const auto c = ground_tag_corners_enu(l.tags[static_cast<std::size_t>(d.id)]);
     for (std::size_t k = 0; k < 4; ++k) {
       const Eigen::Vector2d q = hmd().project(std::vector<Eigen::Vector3d>{T_cam_enu * c[k]})[0];
-      worst = std::max(worst, (q - d.corners_px[k]).norm());
-      if ((q - d.corners_px[k]).norm() > 0.5) ADD_FAILURE() << "tag " << d.id << " corner " << k << " off by " << (q - d.corners_px[k]).transpose();
+      errors.push_back((q - d.corners_px[k]).norm());
+      worst = std::max(worst, errors.back());
+      if (errors.back() > 1.0) ADD_FAILURE() << "tag " << d.id << " corner " << k << " off by " << (q - d.corners_px[k]).transpose();
     }
   }
-  // AprilTag's corner order and the project's pixel convention both match the survey's.
-  EXPECT_LT(worst, 0.5);
+  // AprilTag's corner order and the project's pixel convention both match the survey's: a
+  // convention slip of 0.5 px would move the median (refined corners, ~0.2 px) past 0.3. The
+  // worst is a corner the edge fit declined at this grazing view and left at AprilTag's (0.79 px;
+  // issue 26: a declined corner keeps AprilTag's position rather than losing its tag).
+  std::sort(errors.begin(), errors.end());
+  EXPECT_LT(errors[errors.size() / 2], 0.3);
+  EXPECT_LT(worst, 1.0);
 }
 
 TEST(SiteSim, TheHmdPoseComesBackFromTheTagsAndNoTagsIsSaid) {
