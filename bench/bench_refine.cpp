@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "../tests/apriltag_reference.hpp"
 #include "../tests/detect_imperfect.hpp"
 #include "bench_common.hpp"
 #include "skyshade/calib/detect.hpp"
@@ -220,28 +221,8 @@ void renders(int seeds, int dump_k) {
 
 // ---- AprilTag's real test images: reference corners at decimate 1, refine_edges 0, in
 // AprilTag's convention (+0.5 px against ours) ----
-struct RefTag {
-  int id;
-  std::array<Eigen::Vector2d, 4> c;
-};
-std::vector<RefTag> read_reference(const std::string& path) {
-  std::ifstream f(path);
-  std::vector<RefTag> out;
-  std::string line;
-  while (std::getline(f, line)) {
-    for (char& ch : line)
-      if (ch == ',' || ch == '(' || ch == ')') ch = ' ';
-    std::istringstream s(line);
-    RefTag t{};
-    if (!(s >> t.id)) continue;
-    for (auto& c : t.c) {
-      s >> c.x() >> c.y();
-      c -= Eigen::Vector2d(0.5, 0.5);  // into the project's convention
-    }
-    out.push_back(t);
-  }
-  return out;
-}
+using test::read_apriltag_reference;
+using RefTag = test::ReferenceTag;
 
 // Per corner: distance of each method's corner from the reference, and from raw decimate 1.
 void real_images(const std::string& dir, int runs) {
@@ -253,7 +234,7 @@ void real_images(const std::string& dir, int runs) {
   std::vector<std::vector<RefTag>> refs;
   for (const auto& p : jpgs) {
     ims.push_back(load_gray_image(p));
-    refs.push_back(read_reference(p.substr(0, p.size() - 4) + ".txt"));
+    refs.push_back(read_apriltag_reference(p.substr(0, p.size() - 4) + ".txt"));
   }
   const auto ms = methods();
   std::vector<std::vector<double>> ms_frame(ms.size());
@@ -295,7 +276,7 @@ void real_images(const std::string& dir, int runs) {
           for (const auto& tg : tags) {
             if (tg.id != r.id) continue;
             std::array<double, 4> e{};
-            for (std::size_t k = 0; k < 4; ++k) e[k] = (tg.corners_px[k] - r.c[k]).norm();
+            for (std::size_t k = 0; k < 4; ++k) e[k] = (tg.corners_px[k] - r.corners_px[k]).norm();
             const double worst = *std::max_element(e.begin(), e.end());
             if (worst < best) best = worst, bd = e;
           }

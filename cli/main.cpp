@@ -38,10 +38,9 @@ int run_help(const Argv& args) {
   return 0;
 }
 
-}  // namespace
-
-const std::vector<Command>& commands() {
-  static const std::vector<Command> list = {
+// Help, models, the sun, the dome, the site, skies, luminance, bake and relight.
+std::vector<Command> general_commands() {
+  return {
       kHelp,
       {"model", "camera models: info, project, unproject, copy (mrcal .cameramodel)",
        "skyshade model info FILE [--json]\n"
@@ -115,6 +114,12 @@ const std::vector<Command>& commands() {
        "Writes DIR/<plane>.exr: float RGB alpha (fraction of sky + sun light the model removes),\n"
        "rows along v, columns along u. The sky must be on the basis's dome.",
        run_relight},
+  };
+}
+
+// Boards, detection and the calibration solve.
+std::vector<Command> calibration_commands() {
+  return {
       // @anchor commands-detect (boards, detect)
       {"board", "a calibration board: print-ready SVG (exact mm scale), PNG, definition JSON",
        "skyshade board [--layout aprilgrid|charuco|chessboard] [--cols N --rows N] --out DIR [--json]\n"
@@ -148,6 +153,12 @@ const std::vector<Command>& commands() {
        "mrcal-show-projection-uncertainty, -show-residuals*, -show-projection-diff work on it.\n"
        "Exit 1 when the model fails the gate.",
        run_calibrate},
+  };
+}
+
+// Cameras, capture, recordings and registration.
+std::vector<Command> capture_commands() {
+  return {
       // @anchor commands-capture-record (capture, recording)
       {"capture", "record any camera (aravis:, v4l2:, replay:) into a crash-safe recording",
        "skyshade capture --camera aravis:ID|v4l2:/dev/videoN|replay:DIR --out DIR [--frames N] [--duration S]\n"
@@ -182,6 +193,12 @@ const std::vector<Command>& commands() {
        "TAGS.json: {\"detections\": [{\"id\": N, \"corners\": [[x, y] x 4]}]}. docs/REGISTRATION.md.\n"
        "Exit 1 when a requested part is refused (the file is still written, with the reasons).",
        run_register},
+  };
+}
+
+// Rendering, replay, live sessions, session simulation and the demo.
+std::vector<Command> render_and_session_commands() {
+  return {
       // @anchor commands-render (render)
       {"render", "scene + basis + sky + HMD pose + frame -> the model shaded and its shadows composited (PNG)",
        "skyshade render --scene SCENE.json --basis BASIS --sky SKY.json --camera HMD.cameramodel\n"
@@ -228,6 +245,17 @@ const std::vector<Command>& commands() {
        "              [--utc-offset HOURS] [--dome geodesic:F] [--step-min N] --out DIR [--json]",
        run_demo},
   };
+}
+
+}  // namespace
+
+const std::vector<Command>& commands() {
+  static const std::vector<Command> list = [] {
+    std::vector<Command> all;
+    for (auto group : {general_commands, calibration_commands, capture_commands, render_and_session_commands})
+      for (Command& c : group()) all.push_back(c);
+    return all;
+  }();
   return list;
 }
 

@@ -11,6 +11,7 @@
 
 #include <gtest/gtest.h>
 
+#include "apriltag_reference.hpp"
 #include "detect_views.hpp"
 #include "skyshade/calib/board.hpp"
 #include "skyshade/sim/board_render.hpp"
@@ -30,25 +31,7 @@ namespace {
 }
 
 // ---- AprilTag's own test images (references at decimate 1, refine_edges 0, its convention) ----
-struct RefTag {
-  int id;
-  std::array<Eigen::Vector2d, 4> c;
-};
-std::vector<RefTag> read_reference(const std::string& path) {
-  std::ifstream f(path);
-  std::vector<RefTag> out;
-  std::string line;
-  while (std::getline(f, line)) {
-    for (char& ch : line)
-      if (ch == ',' || ch == '(' || ch == ')') ch = ' ';
-    std::istringstream s(line);
-    RefTag t{};
-    if (!(s >> t.id)) continue;
-    for (auto& c : t.c) s >> c.x() >> c.y();
-    out.push_back(t);
-  }
-  return out;
-}
+using test::read_apriltag_reference;
 
 TEST(Detect, AprilTagReferenceImages) {
   const std::string dir = test::external_dir() + "/apriltag-test-images";
@@ -63,7 +46,7 @@ TEST(Detect, AprilTagReferenceImages) {
     o.min_decision_margin = 0;
     o.max_hamming = 2;
     const auto tags = detect_tags(im, "tag36h11", o);
-    auto ref = read_reference(e.path().parent_path().string() + "/" + e.path().stem().string() + ".txt");
+    auto ref = read_apriltag_reference(e.path().parent_path().string() + "/" + e.path().stem().string() + ".txt");
     ASSERT_FALSE(ref.empty());
     EXPECT_EQ(tags.size(), ref.size()) << e.path();
     // Match each reference tag (ids repeat) to the detection nearest in corners.
@@ -73,8 +56,8 @@ TEST(Detect, AprilTagReferenceImages) {
       for (const auto& t : tags) {
         if (t.id != r.id) continue;
         double m = 0;
-        for (int k = 0; k < 4; ++k)  // reference is in AprilTag's convention: +0.5 px
-          m = std::max(m, (t.corners_px[k] + Eigen::Vector2d(0.5, 0.5) - r.c[k]).norm());
+        for (std::size_t k = 0; k < 4; ++k)  // both in the project's convention
+          m = std::max(m, (t.corners_px[k] - r.corners_px[k]).norm());
         best = std::min(best, m);
       }
       worst = std::max(worst, best);

@@ -13,6 +13,7 @@
 
 #include <gtest/gtest.h>
 
+#include "apriltag_reference.hpp"
 #include "detect_imperfect.hpp"
 #include "skyshade/calib/detect.hpp"
 #include "test_paths.hpp"
@@ -111,25 +112,6 @@ TEST(DetectRefine, ThinBordersKeepAprilTagsCorners) {
   EXPECT_GT(moved, 0);
 }
 
-std::vector<std::pair<int, std::array<Eigen::Vector2d, 4>>> read_reference(const std::string& path) {
-  std::ifstream f(path);
-  std::vector<std::pair<int, std::array<Eigen::Vector2d, 4>>> out;
-  std::string line;
-  while (std::getline(f, line)) {
-    for (char& ch : line)
-      if (ch == ',' || ch == '(' || ch == ')') ch = ' ';
-    std::istringstream s(line);
-    int id = -1;
-    std::array<Eigen::Vector2d, 4> c;
-    if (!(s >> id)) continue;
-    for (auto& p : c) {
-      s >> p.x() >> p.y();
-      p -= Eigen::Vector2d(0.5, 0.5);  // AprilTag's convention into ours
-    }
-    out.emplace_back(id, c);
-  }
-  return out;
-}
 
 // Real photographs: every reference tag found with the refinement on; a refined corner moves
 // at most the cap (max(1 px, 0.6 bit)) from AprilTag's reference corner, plus its 0.14 px.
@@ -146,7 +128,7 @@ TEST(DetectRefine, AprilTagRealImagesNoTagLostMovesBounded) {
     o.min_decision_margin = 0;
     o.max_hamming = 2;
     const auto found = detect_tags(im, "tag36h11", o);
-    for (const auto& [id, c] : read_reference(e.path().parent_path().string() + "/" + e.path().stem().string() + ".txt")) {
+    for (const auto& [id, c] : test::read_apriltag_reference(e.path().parent_path().string() + "/" + e.path().stem().string() + ".txt")) {
       ++tags;
       const double bit = (c[0] - c[1]).norm() / 8;
       double best = 1e30;

@@ -548,6 +548,57 @@ void box_point_samples(const std::vector<BracketFrame>& frames, const Radiometri
   merge_bracket(compact, flat, merge, *box_merged);
 }
 
+// Frames of the table's imager size, raw (1 channel) for a Bayer table, 1 or 3 channels else.
+void check_bracket_frames(const std::vector<BracketFrame>& frames, int width, int height, Cfa cfa) {
+  if (frames.empty()) throw InvalidArgument("empty bracket");
+  const bool bayer = cfa != Cfa::None;
+  for (const auto& f : frames)
+    if (f.image.width != width || f.image.height != height ||
+        (bayer ? f.image.channels != 1 : (f.image.channels != 1 && f.image.channels != 3)))
+      throw InvalidArgument("bracket frame '" + f.path + "' is " + std::to_string(f.image.width) + "x" +
+                            std::to_string(f.image.height) + "x" + std::to_string(f.image.channels) +
+                            ", the sky table wants " + std::to_string(width) + "x" + std::to_string(height) +
+                            (bayer ? std::string(" raw ") + to_string(cfa) + " (1 channel)" : " with 1 or 3 channels"));
+}
+
+// How accumulate_bracket reads its samples [p0, p1) of each frame into a compact bracket (one
+// row): a pixel's value, a Bayer quad binned to RGB, or the footprint's mean.
+struct SampleGather {
+  enum Mode { kPixel, kBayerQuad, kFootprintMean } mode;
+  int image_width;
+  int stride_px;
+  std::array<int, 4> quad;  // CFA offsets (kBayerQuad)
+  unsigned clip_dn;
+  double cut_dn;  // the merge's saturation cut (kFootprintMean)
+
+  void run(const std::vector<BracketFrame>& frames, const std::vector<std::uint32_t>& pixels, std::size_t p0,
+           std::size_t p1, std::vector<BracketFrame>& compact) const {
+    compact.resize(frames.size());
+    const auto W = static_cast<std::uint32_t>(image_width);
+    for (std::size_t k = 0; k < frames.size(); ++k) {
+      const int c = mode == kBayerQuad ? 3 : frames[k].image.channels;
+      compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
+      const int width = static_cast<int>(std::max<std::size_t>(p1 - p0, 1));
+      if (compact[k].image.width != width || compact[k].image.channels != c) compact[k].image = Image16(width, 1, c);
+      const std::uint16_t* src = frames[k].image.data.data();
+      std::uint16_t* dst = compact[k].image.data.data();
+      // One loop per mode: this runs per sample and exposure.
+      if (mode == kBayerQuad) {  // each sample is a quad of the mosaic: gathered and binned in one step
+        for (std::size_t i = p0; i < p1; ++i)
+          superpixel(src, frames[k].image.width, frames[k].image.height, static_cast<int>(pixels[i] % W),
+                     static_cast<int>(pixels[i] / W), quad, clip_dn, dst + 3 * (i - p0));
+      } else if (mode == kFootprintMean) {
+        for (std::size_t i = p0; i < p1; ++i)
+          footprint_mean(frames[k].image, static_cast<int>(pixels[i] % W), static_cast<int>(pixels[i] / W), stride_px,
+                         cut_dn, clip_dn, dst + static_cast<std::size_t>(c) * (i - p0));
+      } else {
+        for (std::size_t i = p0; i < p1; ++i)
+          for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
+      }
+    }
+  }
+};
+
 }  // namespace
 
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
@@ -559,16 +610,8 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   std::vector<double>& H = horizontal ? *horizontal : H_local;
   BracketWorkspace local;
   BracketWorkspace& ws = workspace ? *workspace : local;
-  if (frames.empty()) throw InvalidArgument("empty bracket");
+  check_bracket_frames(frames, model_.width_px(), model_.height_px(), options_.cfa);
   const bool bayer = options_.cfa != Cfa::None;
-  for (const auto& f : frames)
-    if (f.image.width != model_.width_px() || f.image.height != model_.height_px() ||
-        (bayer ? f.image.channels != 1 : (f.image.channels != 1 && f.image.channels != 3)))
-      throw InvalidArgument("bracket frame '" + f.path + "' is " + std::to_string(f.image.width) + "x" +
-                            std::to_string(f.image.height) + "x" + std::to_string(f.image.channels) +
-                            ", the sky table wants " + std::to_string(model_.width_px()) + "x" +
-                            std::to_string(model_.height_px()) +
-                            (bayer ? std::string(" raw ") + to_string(options_.cfa) + " (1 channel)" : " with 1 or 3 channels"));
   // The sample pixels in table order: runs, then the split samples (each once).
   std::vector<std::uint32_t>& pixels = ws.pixels;
   pixels.clear();
@@ -598,33 +641,12 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   std::vector<MergeResult>& merged = ws.merged;
   // (merge_bracket applies camera_to_rgb and scale: the sums come back in RGB.)
   std::vector<std::string> errors(T);
+  const SampleGather gather{bayer ? SampleGather::kBayerQuad : blocks ? SampleGather::kFootprintMean : SampleGather::kPixel,
+                            width_, options_.stride_px, quad, clip_dn, cut_dn};
   auto work = [&](int t) {
     try {
-      const std::size_t p0 = n * t / T, p1 = n * (t + 1) / T;
       std::vector<BracketFrame>& compact = ws.compact[t];
-      compact.resize(frames.size());
-      for (std::size_t k = 0; k < frames.size(); ++k) {
-        const int c = bayer ? 3 : frames[k].image.channels;
-        compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
-        const int width = static_cast<int>(std::max<std::size_t>(p1 - p0, 1));
-        if (compact[k].image.width != width || compact[k].image.channels != c) compact[k].image = Image16(width, 1, c);
-        const std::uint16_t* src = frames[k].image.data.data();
-        std::uint16_t* dst = compact[k].image.data.data();
-        if (bayer) {  // each sample is a quad of the mosaic: gather and bin it in one step
-          const int raw_w = frames[k].image.width, raw_h = frames[k].image.height;
-          for (std::size_t i = p0; i < p1; ++i)
-            superpixel(src, raw_w, raw_h, static_cast<int>(pixels[i] % static_cast<std::uint32_t>(width_)),
-                       static_cast<int>(pixels[i] / static_cast<std::uint32_t>(width_)), quad, clip_dn, dst + 3 * (i - p0));
-        } else if (blocks) {
-          for (std::size_t i = p0; i < p1; ++i)
-            footprint_mean(frames[k].image, static_cast<int>(pixels[i] % static_cast<std::uint32_t>(width_)),
-                           static_cast<int>(pixels[i] / static_cast<std::uint32_t>(width_)), options_.stride_px, cut_dn,
-                           clip_dn, dst + static_cast<std::size_t>(c) * (i - p0));
-        } else {
-          for (std::size_t i = p0; i < p1; ++i)
-            for (int ch = 0; ch < c; ++ch) dst[(i - p0) * c + ch] = src[static_cast<std::size_t>(pixels[i]) * c + ch];
-        }
-      }
+      gather.run(frames, pixels, n * t / T, n * (t + 1) / T, compact);
       merge_bracket(compact, flat, merge, merged[t]);
     } catch (const std::exception& e) {
       errors[t] = e.what();
