@@ -39,6 +39,8 @@ skyshade_bench(bench_shadows skyshade::sim skyshade::runtime skyshade::luminance
 # @anchor bench-session
 skyshade_bench(bench_session skyshade::sim skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
                opencv_imgcodecs)
+# The live loop over a long simulated session, through the CLI (issue 24 item 5).
+skyshade_bench(bench_long_session nlohmann_json::nlohmann_json)
 # @anchor probe-overlap
 # Not a stage's benchmark: how much work this machine hides under a memory stream (the
 # recombination's bandwidth goal), docs/BENCHMARKS.md.

@@ -24,6 +24,7 @@
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/site_file.hpp"
 #include "skyshade/capture/bracket.hpp"
+#include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/open_source.hpp"
 #include "skyshade/sim/fake_uvc_device.hpp"
 #include "skyshade/capture/recording.hpp"
@@ -298,7 +299,11 @@ class LiveCapture {
         src->start();
         while (!time_up()) {
           std::optional<capture::Frame> f = src->next(std::chrono::milliseconds(200));
-          if (f) queue_.push({true, std::move(*f)});
+          if (!f) continue;
+          // A replayed frame arrives when its pacing releases it: that moment is its capture
+          // time as the loop sees it (a camera's own stamp), so latency counts from there.
+          if (hmd_is_replay_) f->t.host_monotonic_ns = capture::monotonic_now_ns();
+          queue_.push({true, std::move(*f)});
         }
         src->stop();
       } catch (const capture::EndOfStream&) {
@@ -313,6 +318,7 @@ class LiveCapture {
 
   const LiveOptions& o_;
   const capture::OpenOptions hmd_open_;
+  const bool hmd_is_replay_ = o_.hmd_spec && o_.hmd_spec->rfind("replay:", 0) == 0;
   FrameQueue queue_;
   Events events_;
   std::atomic<bool> stop_{false};
@@ -327,7 +333,7 @@ SessionFeed live_feed(const LiveOptions& o, LiveCapture& cameras) {
   feed.title = "Live session: sky " + o.sky_spec + (o.hmd_spec ? ", HMD " + *o.hmd_spec : std::string());
   feed.hmd_half = o.hmd_spec.has_value();
   feed.bracket_size = o.exposures_s.size();
-  feed.live = !o.hmd_spec || o.hmd_spec->rfind("replay:", 0) != 0;
+  feed.live = true;  // latency from each frame's arrival (a replay's: when its pacing released it)
   feed.next = [&cameras]() { return cameras.next(); };
   feed.summary = [&cameras]() { return cameras.summary(); };
   return feed;

@@ -5,6 +5,7 @@
 // cameras: the sky camera's raw brackets over a clear-to-overcast time-lapse and the HMD
 // camera's MJPEG frames of the real scene (no pagoda) walking past the tags.
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <set>
@@ -154,6 +155,15 @@ ordered_json site_json(const SkyTimelapse& tl, const DemoSite& site) {
 struct HmdSimOptions {
   std::string model_path;
   int per_bracket = 3;  // frames after each sky bracket
+  // 0: 0.5 s apart after each bracket's last frame (the demo's). > 0: a steady stream at this
+  // rate from each bracket's start, as a headset camera runs while the sky camera brackets.
+  double fps = 0;
+  // Render every N-th frame; the frames between repeat it (the head held still for them): a
+  // long session's thousands of frames in minutes. 1: every frame its own view.
+  int render_every = 1;
+  // Every look_away_every_s seconds the walker looks away from the tags for look_away_for_s
+  // (the last part of each period): frames with the pose lost, then found again. 0: never.
+  double look_away_every_s = 0, look_away_for_s = 1;
   int quality = 92;     // JPEG
   int supersample = 3;
 };
@@ -197,9 +207,14 @@ class HmdRecorder {
   }
 
   // A walk from the south-east to the south-west past the tags, looking at the pagoda.
-  Eigen::Isometry3d pose(std::size_t k) const {
+  // t_s: the frame's time from the session's start.
+  Eigen::Isometry3d pose(std::size_t k, double t_s) const {
     const double u = total_ > 1 ? static_cast<double>(done_) / (total_ - 1) : 0.5;
     const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
+    // Looking away (south, at the paving behind the walker): no tag in view, the pose is lost
+    // until the walker turns back.
+    if (o_.look_away_every_s > 0 && std::fmod(t_s, o_.look_away_every_s) >= o_.look_away_every_s - o_.look_away_for_s)
+      return sim::look_at(eye, eye + Eigen::Vector3d(0, -10, -1.2));
     // After the fourth bracket the walker looks east for a while: the wall leaves the view
     // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
     const bool look_east = brackets_.size() >= 6 && k == 4;
@@ -217,18 +232,27 @@ class HmdRecorder {
 
   // Frame j after bracket k: rendered, encoded, its truth line appended, pushed.
   void record_frame(std::size_t k, int j, const sim::SkyEvaluator& sky, double white) {
-    const Eigen::Isometry3d T_enu_hmd = pose(k);
-    const runtime::RgbImage view = renderer_.render(T_enu_hmd, site_.look, sky, white);
+    // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
+    // At a steady rate the frames start with the bracket (the sky then was the bracket's too).
+    const std::int64_t dt_ns = o_.fps > 0 ? static_cast<std::int64_t>(std::llround(j * 1e9 / o_.fps))
+                                          : brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
+    const double t_s = static_cast<double>(brackets_[k].wall_ns - brackets_.front().wall_ns + dt_ns) * 1e-9;
+    // A new view every render_every frames and at every bracket (its sky is new).
+    if (j == 0 || done_ % o_.render_every == 0) {
+      last_pose_ = pose(k, t_s);
+      const runtime::RgbImage view = renderer_.render(last_pose_, site_.look, sky, white);
+      last_size_ = {view.width, view.height};
+      last_jpeg_ = jpeg_of(view);
+    }
+    const Eigen::Isometry3d& T_enu_hmd = last_pose_;
     capture::Frame f;
     f.camera_id = info_.camera_id;
     f.sequence = sequence_++;
     f.format = capture::PixelFormat::Mjpeg;
-    f.width = view.width, f.height = view.height;
+    f.width = last_size_[0], f.height = last_size_[1];
     f.bits_per_sample = 8;
-    f.data = jpeg_of(view);
+    f.data = last_jpeg_;
     f.exposure_requested_s = f.exposure_readback_s = 0.002;
-    // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
-    const std::int64_t dt_ns = brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
     f.t.wall_ns = brackets_[k].wall_ns + dt_ns;
     f.t.host_monotonic_ns = f.t.device_ns = f.t.wall_ns - brackets_.front().wall_ns;
     ordered_json line;
@@ -253,6 +277,9 @@ class HmdRecorder {
   const int cam_;  // added before the renderer is made, as it always was
   const sim::SiteRenderer renderer_;
   const int total_;
+  Eigen::Isometry3d last_pose_ = Eigen::Isometry3d::Identity();
+  std::array<int, 2> last_size_{0, 0};
+  std::vector<std::uint8_t> last_jpeg_;
   int done_ = 0;
   std::uint64_t sequence_ = 0;
   std::string truth_;
@@ -262,7 +289,7 @@ class HmdRecorder {
 
 int run_session_simulate(const Argv& argv) {
   std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
-  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
+  for (const char* o : {"out", "hmd-model", "hmd-frames", "hmd-fps", "hmd-render-every", "look-away-every-s", "look-away-for-s", "jpeg-quality", "hmd-supersample"}) options.insert(o);
   const Args args(argv, options, {"no-noise", "json"});
   args.allow_positionals(0);
   const fs::path out = args.required("out");
@@ -275,6 +302,16 @@ int run_session_simulate(const Argv& argv) {
   ho.model_path = args.required("hmd-model");
   const calib::CameraModel hmd = calib::CameraModel::load(ho.model_path);
   ho.per_bracket = args.int_or("hmd-frames", 3, 0, 1000);  // per bracket
+  ho.fps = args.number_or("hmd-fps", 0, Range::between(0, 240));
+  ho.render_every = args.int_or("hmd-render-every", 1, 1, 1000);
+  ho.look_away_every_s = args.number_or("look-away-every-s", 0, Range::non_negative());
+  ho.look_away_for_s = args.number_or("look-away-for-s", 1, Range::positive());
+  if (ho.look_away_every_s > 0 && !(ho.look_away_for_s < ho.look_away_every_s))
+    throw UsageError("--look-away-for-s " + format_value(ho.look_away_for_s) + " must be shorter than --look-away-every-s " +
+                     format_value(ho.look_away_every_s));
+  if (ho.fps > 0 && ho.per_bracket > ho.fps * tl.interval_s + 1e-9)
+    throw UsageError("--hmd-frames " + std::to_string(ho.per_bracket) + " at --hmd-fps " + format_value(ho.fps) +
+                     " do not fit between brackets --interval-s " + format_value(tl.interval_s) + " apart");
   ho.quality = args.int_or("jpeg-quality", 92, 50, 100);
   ho.supersample = args.int_or("hmd-supersample", 3, 1, 16);
   const DemoSite site = demo_site();

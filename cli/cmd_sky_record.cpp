@@ -32,7 +32,7 @@ void write_text(const std::string& path, const std::string& text) {
 }  // namespace
 
 SkyTimelapse sky_timelapse_from_args(const Args& args) {
-  SkyTimelapse tl{sim::SimulatedCamera{calib::CameraModel::load(args.required("model"))}, {}, {}, {}, 60, 4, 0, {12}, {}, 5000, 80000, "geodesic:8"};
+  SkyTimelapse tl{.camera = sim::SimulatedCamera{calib::CameraModel::load(args.required("model"))}};
   sim::SimulatedCamera& camera = tl.camera;
   tl.camera_model_path = args.required("model");
   camera.bayer = true;  // a sky camera's raw mosaic
@@ -44,6 +44,7 @@ SkyTimelapse sky_timelapse_from_args(const Args& args) {
   tl.site.height_m = args.number_or("height", 0);
   tl.start = calib::parse_iso8601(args.required("time"));
   tl.interval_s = args.number_or("interval-s", 60, Range::positive());
+  tl.sun_time_scale = args.number_or("sun-time-scale", 1, Range::between(1e-3, 1e4));
   tl.brackets = args.int_or("brackets", 4, 1, 100000);
   // Repeat a bracket's sky (new noise, same time) every N brackets: an unchanged sky to skip.
   // Left out: never (0 given is refused rather than read as "never").
@@ -74,7 +75,7 @@ SkyTimelapse sky_timelapse_from_args(const Args& args) {
 }
 
 const std::vector<std::string>& sky_timelapse_options() {
-  static const std::vector<std::string> o{"model", "R-enu-cam", "lat", "lon", "height", "time", "interval-s", "brackets",
+  static const std::vector<std::string> o{"model", "R-enu-cam", "lat", "lon", "height", "time", "interval-s", "sun-time-scale", "brackets",
                                           "cie-types", "exposures-us", "scale", "zenith-luminance", "sun-illuminance",
                                           "seed", "dome", "repeat-every"};
   return o;

@@ -83,7 +83,7 @@ std::vector<Command> general_commands() {
        "             [--seed N] [--bayer] [--dome geodesic:F]\n"
        "             --out DIR   (writes frames, bracket.csv, radiometry.json, truth.json)\n"
        "       skyshade sky record --model SKY.cameramodel --lat DEG --lon DEG --time ISO8601 [--interval-s S]\n"
-       "             [--brackets N] [--cie-types 12,7,1] [--repeat-every N] [--exposures-us A,B,C] [--scale S]\n"
+       "             [--sun-time-scale K] [--brackets N] [--cie-types 12,7,1] [--repeat-every N] [--exposures-us A,B,C] [--scale S]\n"
        "             [--R-enu-cam ...] [--dome geodesic:F] [--seed N] --out DIR\n"
        "             (a time-lapse of raw RGGB brackets as a capture recording, truth.jsonl beside it)",
        run_sky},
@@ -225,9 +225,11 @@ std::vector<Command> render_and_session_commands() {
        run_replay},
       {"session", "simulate a whole site session with exact truth (the demo's recording)",
        "skyshade session simulate --model SKY.cameramodel --hmd-model HMD.cameramodel --lat DEG --lon DEG\n"
-       "                 --time ISO8601 [--height M] [--interval-s S] [--brackets N] [--cie-types A,B,..]\n"
-       "                 [--repeat-every N] [--exposures-us A,B,..] [--dome geodesic:F] [--no-noise]\n"
-       "                 [--hmd-frames N (per bracket, 3)] [--jpeg-quality Q (92)] [--hmd-supersample S (3)]\n"
+       "                 --time ISO8601 [--height M] [--interval-s S] [--sun-time-scale K] [--brackets N]\n"
+       "                 [--cie-types A,B,..] [--repeat-every N] [--exposures-us A,B,..] [--dome geodesic:F]\n"
+       "                 [--no-noise] [--hmd-frames N (per bracket, 3)] [--hmd-fps F (0: 0.5 s after each bracket)]\n"
+       "                 [--hmd-render-every N (1: each frame its own view)] [--jpeg-quality Q (92)]\n"
+       "                 [--hmd-supersample S (3)] [--look-away-every-s P --look-away-for-s D (tags out of view)]\n"
        "                 --out DIR [--json]\n"
        "Writes DIR/site.json, scene.json, wall.obj, sky.cameramodel, hmd.cameramodel and DIR/recording\n"
        "(cam0: raw sky brackets; cam1: the HMD's MJPEG frames) with truth.jsonl and hmd_truth.jsonl.",

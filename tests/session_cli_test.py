@@ -113,6 +113,69 @@ class Replay(unittest.TestCase):
         self.assertIn("below the horizon", r.stderr)
 
 
+class LongSessionOptions(unittest.TestCase):
+    """`session simulate`'s options for long sessions (bench_long_session): a steady HMD frame
+    rate, views rendered every N-th frame, the sun's clock sped up, the tags looked away from."""
+
+    def simulate(self, out, *extra):
+        return run("session", "simulate", "--model", os.path.join(ROOT, "fixtures", "camera-models",
+                                                                    "allsky768-stereographic.cameramodel"),
+                   "--hmd-model", os.path.join(ROOT, "fixtures", "camera-models", "hmd1280-opencv8.cameramodel"),
+                   "--lat", "34.47", "--lon", "135.81", "--time", "2026-06-21T09:00:00+09:00", "--brackets", "2",
+                   "--interval-s", "1", "--dome", "geodesic:4", "--no-noise", "--hmd-supersample", "1",
+                   "--out", out, *extra)
+
+    def test_rate_repeats_sun_clock_and_looking_away(self):
+        with tempfile.TemporaryDirectory() as t:
+            out = os.path.join(t, "s")
+            p = self.simulate(out, "--hmd-frames", "6", "--hmd-fps", "6", "--hmd-render-every", "2",
+                              "--sun-time-scale", "600", "--look-away-every-s", "1", "--look-away-for-s", "0.4")
+            self.assertEqual(p.returncode, 0, p.stderr)
+            sky = [json.loads(l) for l in open(os.path.join(out, "recording", "truth.jsonl"))]
+            hmd = [json.loads(l) for l in open(os.path.join(out, "recording", "hmd_truth.jsonl"))]
+            self.assertEqual(len(hmd), 12)
+            # 6 frames a second from each bracket's start, the brackets 1 s apart on the recording's clock.
+            t0 = sky[0]["wall_ns"]
+            for i, l in enumerate(hmd):
+                self.assertEqual(l["wall_ns"] - t0, round(i * 1e9 / 6))
+            self.assertEqual(sky[1]["wall_ns"] - t0, 1000000000)
+            # The sun's clock at 600x: 10 minutes of sun between the brackets (~1.5-2.5 deg of arc).
+            e0, e1 = sky[0]["sun"]["elevation_deg"], sky[1]["sun"]["elevation_deg"]
+            a0, a1 = sky[0]["sun"]["azimuth_deg"], sky[1]["sun"]["azimuth_deg"]
+            moved = ((e1 - e0) ** 2 + (a1 - a0) ** 2) ** 0.5
+            self.assertGreater(moved, 1.0)
+            self.assertLess(moved, 4.0)
+            # Every second frame repeats the view before it: the same pose, the same JPEG bytes.
+            jpgs = sorted(os.listdir(os.path.join(out, "recording", "cam1", "data")))
+            self.assertEqual(len(jpgs), 12)
+            data = [open(os.path.join(out, "recording", "cam1", "data", j), "rb").read() for j in jpgs]
+            for i in range(0, 12, 2):
+                self.assertEqual(hmd[i]["T_enu_hmd"], hmd[i + 1]["T_enu_hmd"])
+                self.assertEqual(data[i], data[i + 1])
+            self.assertNotEqual(hmd[2]["T_enu_hmd"], hmd[4]["T_enu_hmd"])
+            # Looking away in the last 0.4 s of each second (frames at 4/6 and 5/6 s): the camera's
+            # z axis (T_enu_hmd's third column) points south, away from the tags north of the walk.
+            for i, l in enumerate(hmd):
+                T = l["T_enu_hmd"]
+                z_north = T[6]  # row 1 (north), column 2 (camera z)
+                if (i % 6) in (4, 5):
+                    self.assertLess(z_north, -0.9)
+                else:
+                    self.assertGreater(z_north, 0.5)
+
+    def test_refusals(self):
+        with tempfile.TemporaryDirectory() as t:
+            p = self.simulate(os.path.join(t, "a"), "--hmd-frames", "20", "--hmd-fps", "6")
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("--hmd-frames 20", p.stderr)
+            p = self.simulate(os.path.join(t, "b"), "--look-away-every-s", "1", "--look-away-for-s", "1")
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("--look-away-for-s 1", p.stderr)
+            p = self.simulate(os.path.join(t, "c"), "--sun-time-scale", "0")
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("--sun-time-scale", p.stderr)
+
+
 if __name__ == "__main__":
     SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
     unittest.main(argv=[sys.argv[0], "-v"])

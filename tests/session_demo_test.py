@@ -147,6 +147,10 @@ class DemoSession(unittest.TestCase):
         self.assertEqual(h["frames"] + j["frames_dropped"], 21)
         self.assertGreaterEqual(h["composited"], 1)  # how many depends on the machine (drops are counted)
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
+        # A replayed HMD frame's latency counts from when its pacing released it.
+        for l in read_jsonl(os.path.join(out, "hmd.jsonl")):
+            self.assertGreaterEqual(l["latency_ms"], 0)
+            self.assertLess(l["latency_ms"], 60000)
         # The HMD through the real V4L2 capture loop (the in-memory UVC device, YUYV at the lens
         # model's 1280 x 720, as fast as it can): no tags in its test pattern, so every frame is
         # passed through with the pose lost; the loop keeps the newest frame and counts the rest.

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/calib/board.hpp"
 #include "skyshade/error.hpp"
 
@@ -170,8 +171,11 @@ RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook
   RgbImage out;
   out.width = width_, out.height = height_;
   out.rgb.resize(static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_) * 3);
-  std::size_t k = 0;
-  for (int y = 0; y < height_; ++y)
+  // Rows in parallel: every pixel is its own, so the image is the same for any thread count.
+  const std::size_t per_row = static_cast<std::size_t>(width_) * static_cast<std::size_t>(S * S);
+  parallel_for(static_cast<std::size_t>(height_), resolve_threads(0), [&](std::size_t row) {
+    const int y = static_cast<int>(row);
+    std::size_t k = row * per_row;
     for (int x = 0; x < width_; ++x) {
       Eigen::Vector3d sum = Eigen::Vector3d::Zero();
       for (int s = 0; s < S * S; ++s, ++k) {
@@ -239,6 +243,7 @@ RgbImage SiteRenderer::render(const Eigen::Isometry3d& T_enu_hmd, const SiteLook
       std::uint8_t* px = &out.rgb[(static_cast<std::size_t>(y) * static_cast<std::size_t>(width_) + static_cast<std::size_t>(x)) * 3];
       for (int c = 0; c < 3; ++c) px[c] = to_byte(v[c]);
     }
+  });
   return out;
 }
 

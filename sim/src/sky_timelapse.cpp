@@ -40,7 +40,7 @@ std::vector<TimelapseBracket> record_sky_timelapse(capture::Recorder& recorder, 
   const int brackets = tl.brackets;
   for (int k = 0; k < brackets; ++k) {
     const int sky_index = (tl.repeat_every > 0 && k % tl.repeat_every == tl.repeat_every - 1) ? k - 1 : k;
-    const double t_s = sky_index * tl.interval_s;
+    const double t_s = sky_index * tl.interval_s * tl.sun_time_scale;
     const calib::SunPosition sun = calib::sun_position(jd0 + t_s / 86400.0, tl.site);
     SkyScene scene;
     scene.cie_type = tl.cie_types[std::min(tl.cie_types.size() - 1, static_cast<std::size_t>(sky_index) * tl.cie_types.size() /

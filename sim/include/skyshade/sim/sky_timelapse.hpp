@@ -16,14 +16,17 @@ namespace skyshade::sim {
 
 struct SkyTimelapse {
   SimulatedCamera camera;     // model, pose, radiometry, noise
-  std::string camera_model_path;         // stored in the recording's settings
-  calib::SunOptions site;
-  calib::CivilTime start;
-  double interval_s = 60;
+  std::string camera_model_path{};       // stored in the recording's settings
+  calib::SunOptions site{};
+  calib::CivilTime start{};
+  double interval_s = 60;               // between brackets, on the recording's clock
+  // The sun's clock runs this many times the recording's: a long session's shadows cross several
+  // texels in a few minutes of replay (the sun at bracket k is at start + k * interval_s * scale).
+  double sun_time_scale = 1;
   int brackets = 4;
   int repeat_every = 0;                  // every N-th bracket repeats the previous sky (0: never)
   std::vector<int> cie_types{12};        // spread over the brackets in order
-  std::vector<double> exposures_s;
+  std::vector<double> exposures_s{};
   double zenith_luminance_cd_m2 = 5000;
   double sun_illuminance_lux = 80000;
   std::string dome_spec = "geodesic:8";  // of the truth's S
