@@ -1,7 +1,8 @@
 cmake_minimum_required(VERSION 3.25)
 project(skyshade VERSION 0.1.0 LANGUAGES C CXX)
 
-# Layering (docs/ARCHITECTURE.md): base <- calib <- luminance <- runtime; base <- capture; cli on top.
+# Layering (docs/ARCHITECTURE.md): base <- calib <- luminance <- runtime; base <- capture;
+# runtime, capture <- session; cli on top.
 # tests/layering_test.py checks every module's includes and links against that table.
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -43,6 +44,7 @@ if(SKYSHADE_FUZZ)
   return()
 endif()
 add_subdirectory(sim)
+add_subdirectory(session)
 add_subdirectory(cli)
 
 if(SKYSHADE_BUILD_TESTS)

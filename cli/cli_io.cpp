@@ -1,9 +1,5 @@
 #include "cli_io.hpp"
 
-#include <cstdlib>
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "args.hpp"
@@ -32,22 +28,6 @@ void refuse_out_inside_input(const std::filesystem::path& out, const std::filesy
     if (oe == o.end() || *oe != *ie) return;
   throw UsageError(option + " '" + out.string() + "' is " + (o == i ? "" : "inside ") + "the input '" +
                    input.string() + "': choose a directory outside it");
-}
-
-void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image) {
-  // Some OpenCV builds gate EXR behind this variable; Debian's does not, but it costs nothing.
-  ::setenv("OPENCV_IO_ENABLE_OPENEXR", "1", 0);
-  const cv::Mat unorm(image.rows, image.columns, CV_16UC3, const_cast<std::uint16_t*>(image.alpha_unorm16.data()));
-  cv::Mat rgb, bgr;
-  unorm.convertTo(rgb, CV_32F, 1.0 / double(runtime::PlaneImage::kUnorm));  // the file keeps float alpha
-  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, bgr, {cv::IMWRITE_EXR_TYPE, cv::IMWRITE_EXR_TYPE_FLOAT});
-  } catch (const cv::Exception& e) {
-    throw IoError("cannot write '" + path + "': " + e.what());
-  }
-  if (!ok) throw IoError("cannot write '" + path + "' (OpenCV imwrite failed)");
 }
 
 }  // namespace skyshade::cli

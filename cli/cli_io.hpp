@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "skyshade/runtime/recombine.hpp"
+#include "skyshade/session/recorded_frames.hpp"
 
 namespace skyshade::cli {
 
@@ -25,7 +26,7 @@ std::string json_text(const Json& j, int indent = -1) {
 void refuse_out_inside_input(const std::filesystem::path& out, const std::filesystem::path& input,
                              const std::string& option = "--out");
 
-// A plane's alpha as a float RGB EXR (rows along v). Throws IoError naming the path.
-void write_alpha_exr(const std::string& path, const runtime::PlaneImage& image);
+// A plane's alpha as a float RGB EXR (the session library's writer).
+using session::write_alpha_exr;
 
 }  // namespace skyshade::cli

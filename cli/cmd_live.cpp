@@ -347,7 +347,7 @@ int run_live(const Argv& argv) {
   SessionFeed feed = live_feed(o, cameras);
   int rc = 1;
   try {
-    rc = run_session_loop(args, feed);
+    rc = run_session(args, feed, std::string());
   } catch (...) {
     cameras.stop();
     std::signal(SIGINT, previous);

@@ -16,10 +16,10 @@
 #include "cli_io.hpp"
 #include "skyshade/base/parse_number.hpp"
 #include "commands.hpp"
-#include "session_loop.hpp"
+#include "skyshade/session/recorded_frames.hpp"
+#include "skyshade/session/sun_track.hpp"
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/capture/replay.hpp"
-#include "skyshade/luminance/sky_cells.hpp"
 #include "svg.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun_track.hpp"
@@ -224,80 +224,16 @@ void write_svg(const std::string& path, const calib::SkyOrientationResult* sky,
   svg.save(path);
 }
 
-// The sun's track from a recording's sky brackets: each complete bracket measured with the
-// camera frame standing in for ENU (R = identity), so the sun's measured direction is dir_cam;
-// its wall time is the bracket's first frame's. A bracket without a visible disc gives a NaN
-// sighting, which the registration reports as such. `brackets` gets one line per bracket.
-std::vector<calib::SunSighting> sun_track_from_recording(const std::string& dir, const calib::CameraModel& sky_model,
-                                                         const std::string& radiometry_path, double sigma_deg,
-                                                         ordered_json* brackets) {
-  const capture::RecordingIndex index = capture::read_recording_index(dir);
-  std::string cam;
-  for (const auto& c : index.cameras)
-    if (const auto r = c.settings.find("role"); r != c.settings.end() && r->second == "sky") cam = c.dir;
-  if (cam.empty()) cam = "cam0";
-  luminance::RadiometricModel radiometry = luminance::RadiometricModel::load(radiometry_path);
-  capture::ReplayOptions ro;
-  ro.camera = cam;
-  capture::ReplaySource source(dir, ro);
-  std::optional<luminance::SkyTable> table;
-  luminance::BracketWorkspace workspace;
-  std::vector<calib::SunSighting> out;
-  std::vector<capture::Frame> pending;
-  auto flush = [&]() {
-    if (pending.empty()) return;
-    ordered_json line;
-    line["bracket_id"] = pending.front().bracket_id;
-    line["wall_ns"] = pending.front().t.wall_ns;
-    calib::SunSighting s;
-    s.wall_ns = pending.front().t.wall_ns;
-    s.sigma_deg = sigma_deg;
-    s.dir_cam = Eigen::Vector3d::Constant(std::nan(""));
-    try {
-      std::vector<luminance::BracketFrame> frames;
-      for (const capture::Frame& f : pending) {
-        if (f.status != capture::FrameStatus::Good) throw InvalidArgument(std::string("a frame ") + capture::to_string(f.status));
-        frames.push_back(bracket_frame_of(f));
-      }
-      if (!table) {
-        luminance::SkyTableOptions to;
-        const std::string cfa = cfa_of(pending.front().format);
-        if (cfa != "none") radiometry.cfa = cfa;
-        to.cfa = luminance::cfa_from_string(radiometry.cfa);
-        to.stride_px = luminance::auto_stride_px(sky_model, to.cfa);
-        table.emplace(luminance::SkyTable::build(sky_model, Eigen::Matrix3d::Identity(), luminance::Dome::from_spec("geodesic:2"), to));
-      }
-      const luminance::SkyMeasurement m = luminance::measure_sky_bracket(*table, frames, radiometry, {}, &workspace);
-      if (m.sun.visible) {
-        s.dir_cam = m.sun.dir_enu;  // R = identity: the camera frame
-        line["centroid_px"] = {m.sun.centroid_px.x(), m.sun.centroid_px.y()};
-        line["dir_cam"] = {s.dir_cam.x(), s.dir_cam.y(), s.dir_cam.z()};
-      }
-      line["sun"] = m.sun.visible;
-    } catch (const Error& e) {
-      line["sun"] = false;
-      line["note"] = e.what();
-    }
-    if (brackets) brackets->push_back(line);
-    out.push_back(s);
-    pending.clear();
-  };
-  source.start();
-  while (true) {
-    std::optional<capture::Frame> f;
-    try {
-      f = source.next(std::chrono::seconds(1));
-    } catch (const capture::EndOfStream&) {
-      break;
-    }
-    if (!f || f->bracket_index < 0) continue;
-    if (!pending.empty() && f->bracket_id != pending.front().bracket_id) flush();
-    pending.push_back(std::move(*f));
-  }
-  flush();
-  source.stop();
-  if (out.empty()) throw InvalidArgument("recording '" + dir + "' holds no sky brackets (camera " + cam + ")");
-  return out;
+// One bracket of the sun's track as a line of the registration's report.
+ordered_json sun_track_line(const session::SunTrackBracket& b) {
+  ordered_json line;
+  line["bracket_id"] = b.bracket_id;
+  line["wall_ns"] = b.wall_ns;
+  if (b.centroid_px) line["centroid_px"] = {b.centroid_px->x(), b.centroid_px->y()};
+  if (b.dir_cam) line["dir_cam"] = {b.dir_cam->x(), b.dir_cam->y(), b.dir_cam->z()};
+  line["sun"] = b.sun;
+  if (!b.note.empty()) line["note"] = b.note;
+  return line;
 }
 
 // What the steps found: the report as it grows, the refusals, and what the plot needs.
@@ -369,8 +305,10 @@ void register_sky_camera(const Args& args, const calib::SiteFile& site, const st
     if (!sky_model) throw InvalidArgument(site_path + ": cameras.sky is needed to find the sun in a recording");
     const double sigma = args.number_or("sun-sigma-deg", 0.03, Range::positive());
     std::cerr << "sky camera: finding the sun in the brackets of " << dir << " ...\n";
-    reg.track = sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma,
-                                         &brackets);
+    const session::SunTrack track =
+        session::sun_track_from_recording(dir, *sky_model, args.value("radiometry").value_or(dir + "/radiometry.json"), sigma);
+    reg.track = track.sightings;
+    for (const session::SunTrackBracket& b : track.brackets) brackets.push_back(sun_track_line(b));
     track_source = dir;
   }
   calib::SkyOrientationOptions so = calib::sky_orientation_options(site);
@@ -397,7 +335,7 @@ ordered_json hmd_pose_line(const capture::Frame& f, const calib::SiteFile& site,
   line["wall_ns"] = f.t.wall_ns;
   try {
     if (f.status != capture::FrameStatus::Good) throw InvalidArgument(std::string("frame ") + capture::to_string(f.status));
-    const runtime::RgbImage rgb = rgb_of(f, hmd.width_px(), hmd.height_px());
+    const runtime::RgbImage rgb = session::rgb_of(f, hmd.width_px(), hmd.height_px());
     const calib::GrayImage g = runtime::to_gray(rgb);
     std::vector<calib::TagObservation> tags;
     for (const calib::TagDetection& d : calib::detect_tags(g, "tag36h11"))

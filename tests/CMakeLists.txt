@@ -137,8 +137,10 @@ add_test(NAME runtime_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-session
 skyshade_test(test_session skyshade::sim skyshade::runtime)
+# The session library: the demo recording through the loop in C++ (bakes the demo's basis once).
+skyshade_test(test_session_loop skyshade::session COST 60)
 # The CLI's header-only plot helpers (the CLI itself is tested through its commands, below).
-skyshade_test(test_cli_plot)
+skyshade_test(test_cli_plot skyshade::session)
 target_include_directories(test_cli_plot PRIVATE ${PROJECT_SOURCE_DIR}/cli)
 # The session's sky loop end to end through the CLI: sky record -> bake -> replay.
 add_test(NAME session_cli

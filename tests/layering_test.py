@@ -21,7 +21,8 @@ ALLOWED = {
     "runtime": {"base", "calib", "luminance"},
     "capture": {"base"},
     "sim": {"base", "calib", "luminance", "runtime", "capture"},
-    "cli": {"base", "calib", "luminance", "runtime", "capture", "sim"},
+    "session": {"base", "calib", "luminance", "runtime", "capture"},
+    "cli": {"base", "calib", "luminance", "runtime", "capture", "sim", "session"},
 }
 MODULES = [m for m in ALLOWED if m != "cli"]
 

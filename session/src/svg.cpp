@@ -1,4 +1,4 @@
-#include "svg.hpp"
+#include "skyshade/session/svg.hpp"
 
 #include <cerrno>
 #include <cstring>
@@ -7,7 +7,7 @@
 #include "skyshade/base/write_file.hpp"
 #include "skyshade/error.hpp"
 
-namespace skyshade::cli {
+namespace skyshade::session {
 
 Svg::Svg(double width, double height) : width_(width), height_(height) { body_.precision(6); }
 
@@ -45,4 +45,4 @@ void Svg::save(const std::string& path) const {
   write_file_replacing(path, out.str(), "plot");
 }
 
-}  // namespace skyshade::cli
+}  // namespace skyshade::session

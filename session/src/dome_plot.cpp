@@ -1,4 +1,4 @@
-#include "dome_plot.hpp"
+#include "skyshade/session/dome_plot.hpp"
 
 #include <Eigen/Geometry>
 #include <algorithm>
@@ -7,9 +7,9 @@
 #include <numbers>
 
 #include "skyshade/error.hpp"
-#include "svg.hpp"
+#include "skyshade/session/svg.hpp"
 
-namespace skyshade::cli {
+namespace skyshade::session {
 namespace {
 
 constexpr double kDeg = 180.0 / std::numbers::pi;
@@ -108,4 +108,4 @@ void write_dome_svg(const luminance::Dome& dome, const std::string& path, const 
   svg.save(path);
 }
 
-}  // namespace skyshade::cli
+}  // namespace skyshade::session
