@@ -75,17 +75,19 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
 
 std::set<std::string> session_value_options(std::initializer_list<const char*> extra) {
   std::set<std::string> o{"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "stride", "threads", "unchanged",
-                          "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses"};
+                          "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses",
+                          "sky-thread", "sky-nice"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
 std::set<std::string> session_flags(std::initializer_list<const char*> extra) {
-  std::set<std::string> o{"json", "quiet", "no-skip", "no-frames"};
+  std::set<std::string> o{"json", "quiet", "no-skip", "no-frames", "deterministic", "latest-sky"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
 
-session::SessionLoopOptions session_loop_options(const Args& args, const std::string& dir, bool hmd_half) {
+session::SessionLoopOptions session_loop_options(const Args& args, const std::string& dir, bool hmd_half,
+                                                 bool deterministic_default) {
   session::SessionLoopOptions o;
   o.out_dir = args.required("out");
   // The values first, so that a bad one is said before any file is read.
@@ -102,6 +104,13 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
   o.supersample = args.number_or("supersample", o.supersample, Range::between(0.25, 8));
   o.write_frames = !args.flag("no-frames");
   o.progress = !args.flag("quiet");
+  // The sky half's thread (docs/SESSION.md "Threads"): on unless --sky-thread off (today's loop).
+  const std::string sky_thread = args.value("sky-thread").value_or("on");
+  if (sky_thread != "on" && sky_thread != "off") throw UsageError("--sky-thread: expected on or off, got '" + sky_thread + "'");
+  o.sky_thread = sky_thread == "on";
+  if (args.flag("deterministic") && args.flag("latest-sky")) throw UsageError("give one of --deterministic and --latest-sky");
+  o.deterministic = args.flag("deterministic") || (deterministic_default && !args.flag("latest-sky"));
+  o.sky_nice = args.int_or("sky-nice", o.sky_nice, 0, 19);
   if (const auto r = args.value("R-enu-cam")) o.R_enu_cam = parse_rotation(*r);
   o.sky_model = sky_model_path(args);
   if (!args.value("radiometry") && dir.empty()) throw UsageError("give the sky camera's radiometric model: --radiometry FILE");
@@ -120,7 +129,8 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
 }
 
 int run_session(const Args& args, SessionFeed& feed, const std::string& data_dir) {
-  const session::SessionLoopOptions o = session_loop_options(args, data_dir, feed.hmd_half);
+  // replay: deterministic unless --latest-sky; live: the latest sky unless --deterministic.
+  const session::SessionLoopOptions o = session_loop_options(args, data_dir, feed.hmd_half, feed.command != "live");
   const session::SessionResult r = session::run_session_loop(o, feed);
   print_summary(args, r, o.out_dir);
   if (r.failure.empty()) return 0;

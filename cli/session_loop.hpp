@@ -17,7 +17,8 @@ using session::SourceSummary;
 
 // The session options from the command line; `data_dir` (a recording, or empty) gives the
 // defaults for radiometry.json and the truth files. UsageError for what the line gets wrong.
-session::SessionLoopOptions session_loop_options(const Args& args, const std::string& data_dir, bool hmd_half);
+session::SessionLoopOptions session_loop_options(const Args& args, const std::string& data_dir, bool hmd_half,
+                                                 bool deterministic_default);
 
 // The loop over `feed`, its summary on stdout (JSON with --json). Returns the exit code.
 int run_session(const Args& args, SessionFeed& feed, const std::string& data_dir);

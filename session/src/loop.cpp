@@ -14,6 +14,13 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <thread>
+#include <deque>
+#include <mutex>
+#include <condition_variable>
+#include <unistd.h>
 
 #include "plots.hpp"
 #include "skyshade/calib/camera_model.hpp"
@@ -26,6 +33,7 @@
 #include "skyshade/runtime/scene.hpp"
 #include "skyshade/session/dome_plot.hpp"
 #include "skyshade/session/recorded_frames.hpp"
+#include "skyshade/session/sky_snapshot.hpp"
 #include "skyshade/session/truth.hpp"
 
 namespace skyshade::session {
@@ -57,6 +65,7 @@ void SessionLoopOptions::validate() const {
   in(supersample, 0.25, 8, false, "supersample");
   in(budget_ms, 0, 1e300, true, "budget_ms");
   if (!R_enu_cam.allFinite()) throw InvalidArgument("session: R_enu_cam is not finite");
+  if (sky_nice < 0 || sky_nice > 19) throw InvalidArgument("session: sky_nice " + std::to_string(sky_nice) + " is not 0..19");
 }
 
 namespace {
@@ -72,6 +81,8 @@ ordered_json vec3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
 // A progress line on stderr written over the one before it (\r), padded to the widest line so
 // far so that no tail of a longer earlier line shows; `newline` keeps it (a note) and starts the next.
 __attribute__((format(printf, 2, 3))) void progress_line(bool newline, const char* format, ...) {
+  static std::mutex m;  // the sky thread's lines and the HMD half's share stderr
+  std::lock_guard lock(m);
   static int widest = 0;
   char text[512];
   va_list args;
@@ -101,15 +112,26 @@ class SessionLoop {
   SessionLoop(const SessionLoopOptions& options, SessionFeed& feed);
   SessionLoop(const SessionLoop&) = delete;
   SessionLoop& operator=(const SessionLoop&) = delete;
+  ~SessionLoop();
   SessionResult run();
 
  private:
   void open_outputs();
   void open_hmd_half();
-  // Brackets: consecutive frames with one bracket_id.
+  // Brackets: consecutive frames with one bracket_id, processed here (sky thread off) or
+  // handed to the sky thread.
   void flush_bracket();
-  runtime::SkyBracket assemble_bracket();
-  void start_engine();
+  void process_bracket(std::vector<capture::Frame> frames);
+  runtime::SkyBracket assemble_bracket(const std::vector<capture::Frame>& frames);
+  void start_engine(capture::PixelFormat format);
+  // The engine's state as the HMD half's snapshot: planes copied (copy, for another thread) or
+  // borrowed (the loop's own thread), shared with `previous` where unchanged.
+  std::shared_ptr<const SkySnapshot> snapshot_of_engine(const std::shared_ptr<const SkySnapshot>& previous, bool copy) const;
+  // The sky thread: brackets in order from jobs_, each published when processed.
+  void sky_thread_main();
+  void stop_sky_thread();
+  // The sky an HMD frame is composited on (docs/SESSION.md "Threads").
+  std::shared_ptr<const SkySnapshot> sky_for_frame(double& ms_waited);
   void compare_with_truth(std::uint64_t bracket_id, const runtime::SessionFrame& f, ordered_json& j);
   void bracket_progress(const runtime::SessionFrame& f) const;
   // One HMD frame: pose from tags -> planes in view (refresh stale ones) -> shading when the sky
@@ -118,7 +140,8 @@ class SessionLoop {
   runtime::HmdPose hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb);
   void compare_pose_with_truth(const capture::Frame& frame, const runtime::HmdPose& pose, ordered_json& j);
   runtime::RgbImage shade_and_composite(const capture::Frame& frame, const runtime::RgbImage& rgb,
-                                        const runtime::HmdPose& pose, HmdFrameRecord& rec, ordered_json& j);
+                                        const runtime::HmdPose& pose, std::shared_ptr<const SkySnapshot> sky,
+                                        HmdFrameRecord& rec, ordered_json& j);
   // After the last frame.
   std::vector<std::string> write_sky_outputs() const;
   void write_report(const SourceSummary& rr, const HmdStats& h) const;
@@ -155,7 +178,7 @@ class SessionLoop {
   double pending_ms_sky_ = 0, pending_ms_recombine_ = 0;  // sky work since the last HMD frame
   double worst_pose_m_ = 0, worst_pose_deg_ = 0;
   std::optional<Eigen::Isometry3d> last_pose_;
-  std::int64_t last_sky_wall_ns_ = 0;  // the last bracket measured (held skies keep the older one)
+  std::int64_t last_sky_wall_ns_ = 0;  // the last bracket measured (held skies keep the older one); the sky half's
   std::uint64_t hmd_sky_stale_ = 0;
   std::uint64_t shaded_sky_version_ = 0;
   std::vector<std::uint64_t> uploaded_version_;
@@ -166,6 +189,18 @@ class SessionLoop {
   double worst_S_rms_ = 0;
   std::size_t compared_ = 0, expected_size_ = 0;
   std::vector<capture::Frame> pending_;
+
+  // Between the halves: with the sky thread, published snapshots; without it, the one snapshot
+  // of the engine the loop's thread keeps current.
+  SkyPublisher publisher_;
+  std::shared_ptr<const SkySnapshot> current_;
+  std::uint64_t submitted_ = 0;  // brackets flushed (the version the next HMD frame's sky has)
+  std::mutex jobs_m_;
+  std::condition_variable jobs_cv_;
+  std::deque<std::vector<capture::Frame>> jobs_;
+  bool jobs_done_ = false;
+  std::exception_ptr sky_failure_;
+  std::thread sky_worker_;  // last: joined (~SessionLoop) before the members it uses go
 };
 
 SessionLoop::SessionLoop(const SessionLoopOptions& options, SessionFeed& feed)
@@ -228,12 +263,12 @@ void SessionLoop::open_hmd_half() {
 }
 
 // The pending frames as one bracket, with what is wrong with it said in its problem.
-runtime::SkyBracket SessionLoop::assemble_bracket() {
+runtime::SkyBracket SessionLoop::assemble_bracket(const std::vector<capture::Frame>& pending) {
   runtime::SkyBracket b;
-  b.t_ns = pending_.front().t.wall_ns;
-  expected_size_ = std::max(expected_size_, pending_.size());
-  for (std::size_t i = 0; i < pending_.size(); ++i) {
-    const capture::Frame& f = pending_[i];
+  b.t_ns = pending.front().t.wall_ns;
+  expected_size_ = std::max(expected_size_, pending.size());
+  for (std::size_t i = 0; i < pending.size(); ++i) {
+    const capture::Frame& f = pending[i];
     if (f.status != capture::FrameStatus::Good) {
       b.complete = false;
       b.problem += "frame " + std::to_string(f.sequence) + " " + capture::to_string(f.status) + "; ";
@@ -250,16 +285,16 @@ runtime::SkyBracket SessionLoop::assemble_bracket() {
       b.problem += std::string(e.what()) + "; ";
     }
   }
-  if (pending_.size() < expected_size_) {
+  if (pending.size() < expected_size_) {
     b.complete = false;
-    b.problem += std::to_string(expected_size_ - pending_.size()) + " exposure(s) missing; ";
+    b.problem += std::to_string(expected_size_ - pending.size()) + " exposure(s) missing; ";
   }
   return b;
 }
 
 // The engine, on the first bracket: its pixel format says the CFA.
-void SessionLoop::start_engine() {
-  const std::string cfa = cfa_of(pending_.front().format);
+void SessionLoop::start_engine(capture::PixelFormat format) {
+  const std::string cfa = cfa_of(format);
   if (cfa != "none") {
     radiometry_.cfa = cfa;
     so_.sky_table.cfa = luminance::cfa_from_string(cfa);
@@ -310,13 +345,30 @@ void SessionLoop::bracket_progress(const runtime::SessionFrame& f) const {
 
 void SessionLoop::flush_bracket() {
   if (pending_.empty()) return;
-  const runtime::SkyBracket b = assemble_bracket();
-  const std::uint64_t id = pending_.front().bracket_id;
-  if (!engine_) start_engine();
+  ++submitted_;
+  if (!o_.sky_thread) {
+    process_bracket(std::move(pending_));
+  } else {
+    {
+      std::lock_guard lock(jobs_m_);
+      jobs_.push_back(std::move(pending_));
+    }
+    jobs_cv_.notify_one();
+  }
+  pending_.clear();
+}
+
+// One bracket: the engine, its record, the snapshot the HMD half will composite on.
+void SessionLoop::process_bracket(std::vector<capture::Frame> pending) {
+  const runtime::SkyBracket b = assemble_bracket(pending);
+  const std::uint64_t id = pending.front().bracket_id;
+  if (!engine_) start_engine(pending.front().format);
   runtime::SessionFrame f = engine_->process(b);
   if (f.state == runtime::SkyState::Measured || f.state == runtime::SkyState::Unchanged) last_sky_wall_ns_ = b.t_ns;
-  pending_ms_sky_ += f.ms_sky;
-  pending_ms_recombine_ += f.ms_recombine;
+  if (!o_.sky_thread) {  // on the HMD path: counted on the next HMD frame
+    pending_ms_sky_ += f.ms_sky;
+    pending_ms_recombine_ += f.ms_recombine;
+  }
   ordered_json j;
   j["bracket_id"] = id;
   j["wall_ns"] = f.t_ns;
@@ -337,7 +389,89 @@ void SessionLoop::flush_bracket() {
   if (f.sun_visible) sun_track_.push_back(f.sun_dir_enu);
   bracket_progress(f);
   frames_.push_back(std::move(f));
-  pending_.clear();
+  if (!hmd_half_) return;
+  if (o_.sky_thread) publisher_.publish(snapshot_of_engine(publisher_.latest(), true));
+  else current_ = snapshot_of_engine(current_, false);
+}
+
+std::shared_ptr<const SkySnapshot> SessionLoop::snapshot_of_engine(const std::shared_ptr<const SkySnapshot>& previous,
+                                                                   bool copy) const {
+  auto s = std::make_shared<SkySnapshot>();
+  s->version = frames_.size();
+  s->last_sky_wall_ns = last_sky_wall_ns_;
+  s->has_alpha = engine_->has_alpha();
+  s->sky_version = engine_->sky_version();
+  if (!s->has_alpha) return s;
+  const std::vector<runtime::PlaneImage>& alpha = engine_->alpha();
+  for (std::size_t p = 0; p < alpha.size(); ++p) {
+    s->plane_version.push_back(engine_->plane_version(p));
+    if (previous && p < previous->alpha.size() && previous->plane_version[p] == s->plane_version[p])
+      s->alpha.push_back(previous->alpha[p]);
+    else if (copy)
+      s->alpha.push_back(std::make_shared<const runtime::PlaneImage>(alpha[p]));
+    else  // borrowed: valid while the engine is untouched, i.e. within this thread's frame
+      s->alpha.push_back(std::shared_ptr<const runtime::PlaneImage>(std::shared_ptr<void>(), &alpha[p]));
+  }
+  if (previous && previous->lighting && previous->sky_version == s->sky_version) {
+    s->lighting = previous->lighting;
+    s->white_lux = previous->white_lux;
+  } else {
+    // Lit by the sky the shadows were made from (luminance's value: SH9, the sun, cells).
+    const luminance::Sky& sky = engine_->measured_sky();
+    s->lighting = std::make_shared<const runtime::SkyLighting>(runtime::SkyLighting::from(sky));
+    s->white_lux = sky.horizontal_illuminance_lux.value_or(0);
+  }
+  return s;
+}
+
+void SessionLoop::sky_thread_main() {
+  // Below the HMD thread on a shared core (docs/SESSION.md "Threads"): nice applies per thread
+  // on Linux, and the engine's worker threads, started from here, inherit it.
+  if (o_.sky_nice > 0) ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), o_.sky_nice);
+  try {
+    while (true) {
+      std::vector<capture::Frame> job;
+      {
+        std::unique_lock lock(jobs_m_);
+        jobs_cv_.wait(lock, [&] { return !jobs_.empty() || jobs_done_; });
+        if (jobs_.empty()) return;
+        job = std::move(jobs_.front());
+        jobs_.pop_front();
+      }
+      process_bracket(std::move(job));
+    }
+  } catch (...) {
+    sky_failure_ = std::current_exception();
+    publisher_.fail(sky_failure_);
+  }
+}
+
+void SessionLoop::stop_sky_thread() {
+  if (!sky_worker_.joinable()) return;
+  {
+    std::lock_guard lock(jobs_m_);
+    jobs_done_ = true;
+  }
+  jobs_cv_.notify_one();
+  sky_worker_.join();
+}
+
+SessionLoop::~SessionLoop() { stop_sky_thread(); }
+
+// Off: the engine's state now. On, deterministic: the sky of every bracket fed before this
+// frame, waited for if still in work (the frame then shows what the loop without the thread
+// shows). On, live: whatever the sky thread has published; never waits.
+std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited) {
+  ms_waited = 0;
+  if (!o_.sky_thread) return current_;
+  if (!o_.deterministic) return publisher_.latest();
+  const auto t0 = std::chrono::steady_clock::now();
+  std::shared_ptr<const SkySnapshot> s = publisher_.wait_for(submitted_);
+  ms_waited = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  if (s && s->version != submitted_)
+    throw Error("session: the sky thread published version " + std::to_string(s->version) + " for frame expecting " +
+                std::to_string(submitted_));
+  return s;
 }
 
 // The frame's pose: from its tags, or from the pose stream when one was given.
@@ -369,10 +503,10 @@ void SessionLoop::compare_pose_with_truth(const capture::Frame& frame, const run
 // A located frame on a sky: planes in view (refresh stale ones), shading when the sky changed,
 // the composite.
 runtime::RgbImage SessionLoop::shade_and_composite(const capture::Frame& frame, const runtime::RgbImage& rgb,
-                                                   const runtime::HmdPose& pose, HmdFrameRecord& rec,
-                                                   ordered_json& j) {
+                                                   const runtime::HmdPose& pose, std::shared_ptr<const SkySnapshot> sky,
+                                                   HmdFrameRecord& rec, ordered_json& j) {
   // The sky's age at this frame: a lost sky camera leaves the last sky in use, flagged.
-  const double sky_age_s = static_cast<double>(frame.t.wall_ns - last_sky_wall_ns_) * 1e-9;
+  const double sky_age_s = static_cast<double>(frame.t.wall_ns - sky->last_sky_wall_ns) * 1e-9;
   j["sky_age_s"] = sky_age_s;
   if (sky_age_s > so_.max_sky_age_s) {
     j["sky_stale"] = true;
@@ -384,21 +518,26 @@ runtime::RgbImage SessionLoop::shade_and_composite(const capture::Frame& frame, 
   for (bool v : visible) shown += v ? 1 : 0;
   hmd_planes_total_ += visible.size();
   hmd_planes_skipped_ += visible.size() - shown;
-  engine_->set_plane_visible(visible);
-  rec.ms_recombine += engine_->refresh_planes(visible);
-  if (engine_->sky_version() != shaded_sky_version_ || no_skip_) {
-    // Lit by the sky the shadows were made from (luminance's value: SH9, the sun, cells).
-    const luminance::Sky& sky = engine_->measured_sky();
-    rec.ms_shade = view_->set_light(runtime::SkyLighting::from(sky), sky.horizontal_illuminance_lux.value_or(0));
-    shaded_sky_version_ = engine_->sky_version();
+  if (!o_.sky_thread) {
+    // Today's loop: the engine recombines only the planes in view, so a plane coming into view
+    // is recombined here, on the HMD path. (The sky thread recombines every plane.)
+    engine_->set_plane_visible(visible);
+    const double ms = engine_->refresh_planes(visible);
+    rec.ms_recombine += ms;
+    if (ms > 0) current_ = snapshot_of_engine(current_, false);
+    sky = current_;
+  }
+  if (sky->sky_version != shaded_sky_version_ || no_skip_) {
+    rec.ms_shade = view_->set_light(*sky->lighting, sky->white_lux);
+    shaded_sky_version_ = sky->sky_version;
     ++hmd_shaded_;
   }
-  uploaded_version_.resize(engine_->alpha().size(), 0);
+  uploaded_version_.resize(sky->alpha.size(), 0);
   const auto t_comp = std::chrono::steady_clock::now();
-  for (std::size_t p = 0; p < engine_->alpha().size(); ++p)
-    if (engine_->plane_version(p) != uploaded_version_[p] || no_skip_) {
-      view_->set_plane_alpha(p, engine_->alpha()[p]);
-      uploaded_version_[p] = engine_->plane_version(p);
+  for (std::size_t p = 0; p < sky->alpha.size(); ++p)
+    if (sky->plane_version[p] != uploaded_version_[p] || no_skip_) {
+      view_->set_plane_alpha(p, *sky->alpha[p]);
+      uploaded_version_[p] = sky->plane_version[p];
     }
   runtime::CompositorTimings ct;
   runtime::RgbImage composite = view_->render(rgb, pose.result.T_enu_hmd, &ct);
@@ -456,11 +595,14 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
     last_pose_ = pose.result.T_enu_hmd;
     rec.pose_rms_px = pose.result.rms_px;
     compare_pose_with_truth(frame, pose, j);
-    if (!engine_ || !engine_->has_alpha()) {
+    double ms_wait = 0;
+    std::shared_ptr<const SkySnapshot> sky = sky_for_frame(ms_wait);
+    rec.ms_sky_wait = ms_wait;
+    if (!sky || !sky->has_alpha) {
       ++hmd_no_sky_;
       state = "no_sky";
     } else {
-      composite = shade_and_composite(frame, *rgb, pose, rec, j);
+      composite = shade_and_composite(frame, *rgb, pose, std::move(sky), rec, j);
       state = "composited";
     }
   }
@@ -477,6 +619,7 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
   j["ms"] = {{"sky", rec.ms_sky}, {"recombine", rec.ms_recombine}, {"shade", rec.ms_shade},
              {"composite", rec.ms_composite}, {"work", rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite},
              {"locate", rec.ms_locate}};
+  if (o_.sky_thread) j["ms"]["sky_wait"] = rec.ms_sky_wait;
   if (write_frames_) {
     char name[64];
     std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(frame.sequence));
@@ -603,6 +746,7 @@ std::string SessionLoop::failure_message() const {
 }
 
 SessionResult SessionLoop::run() {
+  if (o_.sky_thread) sky_worker_ = std::thread([this] { sky_thread_main(); });
   while (true) {
     std::optional<FeedFrame> f = feed_.next();
     if (!f) break;
@@ -618,6 +762,8 @@ SessionResult SessionLoop::run() {
     pending_.push_back(std::move(f->frame));
   }
   flush_bracket();
+  stop_sky_thread();
+  if (sky_failure_) std::rethrow_exception(sky_failure_);
   if (o_.progress) std::fprintf(stderr, "\n");
   if (!engine_) throw InvalidArgument(feed_.title + ": no bracketed sky frames came");
 

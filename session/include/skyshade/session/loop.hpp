@@ -41,7 +41,15 @@ struct SessionLoopOptions {
   double budget_ms = 33;          // per HMD frame, drawn in the plots
   bool write_frames = true;       // the composites as frames/NNNNNN.png
   bool progress = true;           // progress lines on stderr
-  bool hash_frames = false;       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
+  bool hash_frames = false;
+  // The sky half on its own thread (docs/SESSION.md "Threads"); off: today's loop, the sky's
+  // work on the HMD frame's path.
+  bool sky_thread = true;
+  // With the sky thread: each HMD frame on the sky of every bracket fed before it, waited for
+  // when still in work (the same frames on every run and thread count, and as sky_thread off);
+  // false (live): on whatever sky is published, never waiting.
+  bool deterministic = true;
+  int sky_nice = 10;              // the sky thread's nice value (0..19): below the HMD thread       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
   void validate() const;          // InvalidArgument naming the field and value
 };
 
@@ -74,6 +82,7 @@ struct HmdFrameRecord {
   std::string state;               // composited, pose_lost, no_sky, refused
   bool composited = false, pose_ok = false;
   double ms_sky = 0, ms_recombine = 0, ms_shade = 0, ms_composite = 0, ms_locate = 0;
+  double ms_sky_wait = 0;          // deterministic with the sky thread: waited for the frame's sky
   double pose_rms_px = 0;
   double latency_ms = -1;          // live only
   std::uint64_t frame_hash = 0;    // FNV-1a of the frame shown (composite or pass-through); 0 refused
