@@ -14,8 +14,13 @@
 //   over the shadowed ones (either alpha > 0.01), the work per frame (mean, p95, max) and by
 //   stage. The heading from a 30-minute sun track is bench_registration's (docs/BENCHMARKS.md).
 //   The truth is the mean over --subpixel^2 points of the pixel (a camera's pixel integrates).
+//   The sky thread (issue 24): the same recording through today's loop (--sky-thread off: the sky's
+//   work on the HMD frame's path), the threaded loop (the default: deterministic, each frame waits
+//   for its bracket's sky) and the sky thread at nice 0 instead of 10, interleaved --repeat times: per loop the median and range over the
+//   repeats of the HMD frame's work, the pose, the wait for the sky, and the run's wall time.
+//   --loops-only prints that table and skips the truth (minutes per frame).
 //   bench_session SKYSHADE_EXE SESSION_DIR [--grid PX (16)] [--directions N (1024)] [--subpixel S (2)]
-//                 [--frames K (all)] [--out DIR (/tmp/bench_session)] [--json]
+//                 [--frames K (all)] [--out DIR (/tmp/bench_session)] [--repeat R (1)] [--loops-only] [--json]
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -85,6 +90,43 @@ struct Errors {
   }
 };
 
+// Median [min, max] over the repeats of one number of the run's JSON.
+template <class Run, class Get>
+std::string median_range(const Run& run, Get get) {
+  std::vector<double> v;
+  for (const json& j : run.reps) v.push_back(get(j));
+  std::sort(v.begin(), v.end());
+  char s[96];
+  if (v.size() == 1) std::snprintf(s, sizeof s, "%.1f", v[0]);
+  else std::snprintf(s, sizeof s, "%.1f [%.1f, %.1f]", v[v.size() / 2], v.front(), v.back());
+  return s;
+}
+
+// The loops side by side (issue 24 item 2): today's, the threaded one, its variants.
+template <class Run>
+void print_loops_table(const std::vector<Run>& runs, int repeats) {
+  std::printf("Loops, median [min, max] over %d interleaved repeat(s), ms per HMD frame (composited frames):\n\n", repeats);
+  std::printf("| loop | work mean | work p95 | work max | pose mean | waited for the sky, mean | work + pose + wait, mean | wall s |\n");
+  std::printf("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
+  auto ms = [](const json& j, const char* stage, const char* stat) {
+    const json& v = j["hmd"]["ms"][stage];
+    return v.is_null() ? 0.0 : v[stat].get<double>();
+  };
+  // The wait is in hmd.jsonl only (per frame); its mean over the run comes from the JSON's
+  // frames: work + pose + wait is the HMD thread's time per frame.
+  for (const Run& r : runs) {
+    std::printf("| %s | %s | %s | %s | %s | %s | %s | %s |\n", r.name,
+                median_range(r, [&](const json& j) { return ms(j, "work", "mean"); }).c_str(),
+                median_range(r, [&](const json& j) { return ms(j, "work", "p95"); }).c_str(),
+                median_range(r, [&](const json& j) { return ms(j, "work", "max"); }).c_str(),
+                median_range(r, [&](const json& j) { return ms(j, "locate", "mean"); }).c_str(),
+                median_range(r, [&](const json& j) { return ms(j, "sky_wait", "mean"); }).c_str(),
+                median_range(r, [&](const json& j) { return ms(j, "work", "mean") + ms(j, "locate", "mean") + ms(j, "sky_wait", "mean"); }).c_str(),
+                median_range(r, [&](const json& j) { return j["timings_ms"]["wall"].get<double>() / 1000; }).c_str());
+  }
+  std::printf("\n");
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -112,23 +154,32 @@ int main(int argc, char** argv) {
     struct Run {
       const char* name;
       std::string flags;
-      json result;
+      json result;  // the first repeat's (its frames are the truth's)
       Errors err;
+      std::vector<json> reps;
     };
     const std::string truth_poses = " --poses '" + s + "/recording/hmd_truth.jsonl'";
-    std::vector<Run> runs = {{"skyshade (skips on, pose from tags)", "", {}, {}},
-                             {"no skips (every bracket, every plane)", " --no-skip", {}, {}},
-                             {"skips on, true pose (the pose's share)", truth_poses, {}, {}},
-                             {"true pose, pinhole supersample 1.5", truth_poses + " --supersample 1.5", {}, {}}};
-    for (std::size_t r = 0; r < runs.size(); ++r) {
-      const fs::path o = out / ("run" + std::to_string(r));
-      fs::remove_all(o);
-      const std::string cmd = q + exe + q + " replay " + q + s + "/recording' --site " + q + s + "/site.json' --scene " + q + s +
-                              "/scene.json' --basis " + q + basis + q + " --max-sky-age-s 3600 --quiet --json --out " + q +
-                              o.string() + q + runs[r].flags;
-      std::fprintf(stderr, "bench_session: %s\n", runs[r].name);
-      runs[r].result = last_json_line(cmd);
-    }
+    std::vector<Run> runs = {{"skyshade (skips on, pose from tags, sky thread)", "", {}, {}, {}},
+                             {"no skips (every bracket, every plane)", " --no-skip", {}, {}, {}},
+                             {"skips on, true pose (the pose's share)", truth_poses, {}, {}, {}},
+                             {"true pose, pinhole supersample 1.5", truth_poses + " --supersample 1.5", {}, {}, {}},
+                             {"today's loop (--sky-thread off)", " --sky-thread off", {}, {}, {}},
+                             {"sky thread at nice 0 (--sky-nice 0)", " --sky-nice 0", {}, {}, {}}};
+    const bool loops_only = skyshade::bench::has_flag(argc, argv, "--loops-only");
+    const int repeats = std::max(1, std::stoi(arg(argc, argv, "--repeat", "1")));
+    for (int k = 0; k < repeats; ++k)
+      for (std::size_t r = 0; r < runs.size(); ++r) {  // interleaved: a slower minute of the machine hits every loop
+        const fs::path o = out / ("run" + std::to_string(r) + (k ? "-" + std::to_string(k) : std::string()));
+        fs::remove_all(o);
+        const std::string cmd = q + exe + q + " replay " + q + s + "/recording' --site " + q + s + "/site.json' --scene " + q + s +
+                                "/scene.json' --basis " + q + basis + q + " --max-sky-age-s 3600 --quiet --json --out " + q +
+                                o.string() + q + runs[r].flags + (k ? " --no-frames" : "");
+        std::fprintf(stderr, "bench_session: %s (%d of %d)\n", runs[r].name, k + 1, repeats);
+        runs[r].reps.push_back(last_json_line(cmd));
+        if (k == 0) runs[r].result = runs[r].reps.back();
+      }
+    print_loops_table(runs, repeats);
+    if (loops_only) return 0;
 
     // Truth for every composited frame of the first run (the second composites the same frames).
     const skyshade::runtime::Scene scene = skyshade::runtime::read_scene((session / "scene.json").string());

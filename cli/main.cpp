@@ -218,6 +218,10 @@ std::vector<Command> render_and_session_commands() {
        "                 [--albedo A] [--supersample S (1)] [--budget-ms MS (33)] [--no-frames]] [--no-skip]\n"
        "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
        "                [--stride N|auto] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
+       "                [--sky-thread on|off (on)] [--latest-sky] [--sky-nice N (10)]\n"
+       "The sky half runs on its own thread (--sky-thread off: on the HMD frames' path, as before); each HMD\n"
+       "frame is composited on the sky of the brackets before it, waited for (deterministic: the same frames\n"
+       "on every run), or with --latest-sky on whatever sky is published (live's default).\n"
        "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
        "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md; with --scene, per HMD\n"
        "frame (pose from the site's surveyed tags -> shading -> composite) OUT/frames/NNNNNN.png, hmd.jsonl,\n"
@@ -235,7 +239,8 @@ std::vector<Command> render_and_session_commands() {
       {"live", "the session loop on live cameras: sky brackets + HMD frames -> composited frames and a report",
        "skyshade live --sky aravis:ID|replay:DIR --hmd v4l2:/dev/videoN|replay:DIR --site SITE.json --scene SCENE.json\n"
        "              --basis BASIS --radiometry SKY-RADIOMETRY.json --out OUT [--exposures-us A,B,.. (2,40,800,16000,320000)]\n"
-       "              [--settle-frames N|auto [--lag-probe-us E]] [--duration S] [--replay-speed X] [replay's loop options] [--json]\n"
+       "              [--settle-frames N|auto [--lag-probe-us E]] [--duration S] [--replay-speed X] [--deterministic]\n"
+       "              [replay's loop options] [--json]\n"
        "Two capture threads (the sky's bracket controller, the HMD camera) feed the replay loop; the newest HMD\n"
        "frame is kept when processing falls behind (drops counted); a lost camera is reopened with backoff,\n"
        "the last sky held and flagged. Ctrl-C ends it cleanly. Writes what replay writes.",

@@ -49,7 +49,7 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
                   {"no_sky", r.no_sky}, {"refused", r.refused}, {"planes_skipped", r.planes_skipped},
                   {"planes_total", r.planes_total}, {"reshaded", r.reshaded}, {"sky_stale", r.sky_stale},
                   {"ms", {{"sky", js(h.sky)}, {"recombine", js(h.recombine)}, {"shade", js(h.shade)},
-                          {"composite", js(h.composite)}, {"work", js(h.work)}, {"locate", js(h.locate)},
+                          {"composite", js(h.composite)}, {"work", js(h.work)}, {"locate", js(h.locate)}, {"sky_wait", js(h.sky_wait)},
                           {"latency", r.live ? js(h.latency) : ordered_json(nullptr)}}},
                   {"worst_pose_error", !r.has_pose_truth ? ordered_json(nullptr)
                                                           : ordered_json{{"position_m", r.worst_pose_m}, {"rotation_deg", r.worst_pose_deg}}},

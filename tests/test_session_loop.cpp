@@ -1,10 +1,15 @@
 // The session library (skyshade/session/loop.hpp) in C++: the demo recording
 // (fixtures/demo-session, made by `skyshade session simulate`: 7 sky brackets, 21 HMD frames,
-// truth for both) through the loop, its records and files, and the options' refusals.
+// truth for both) through the loop, its records and files, and the options' refusals; the sky
+// thread's determinism (the same frames with it off and on, for 1 and 2 threads, run after
+// run) and its publication (a snapshot read while others are published is never mixed).
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <filesystem>
 #include <string>
+#include <thread>
+#include <vector>
 #include <unistd.h>
 
 #include "skyshade/error.hpp"
@@ -14,6 +19,7 @@
 #include "skyshade/runtime/scene.hpp"
 #include "skyshade/session/loop.hpp"
 #include "skyshade/session/recording_feed.hpp"
+#include "skyshade/session/sky_snapshot.hpp"
 
 namespace skyshade::session {
 namespace {
@@ -145,6 +151,142 @@ TEST_F(SessionLoopTest, AnHmdCameraTheRecordingLacksIsNamed) {
   } catch (const InvalidArgument& e) {
     EXPECT_NE(std::string(e.what()).find("cam7"), std::string::npos) << e.what();
   }
+}
+
+
+std::vector<std::uint64_t> hashes(const SessionResult& r) {
+  std::vector<std::uint64_t> h;
+  for (const HmdFrameRecord& f : r.frames) h.push_back(f.frame_hash);
+  return h;
+}
+
+// Deterministic replay: each frame on the sky of the brackets fed before it, whether the sky
+// half runs on the HMD path (off), on its own thread, with 1 or 2 measurement threads, and
+// run after run: the composites hash the same.
+TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSkyThread) {
+  SessionLoopOptions o = demo_options("det-off");
+  o.sky_thread = false;
+  const SessionResult off = run_demo(o);
+  o = demo_options("det-on-1");
+  o.threads = 1;
+  const SessionResult on1 = run_demo(o);
+  o = demo_options("det-on-2");
+  o.threads = 2;
+  const SessionResult on2 = run_demo(o);
+  o = demo_options("det-on-1-again");
+  const SessionResult again = run_demo(o);
+  ASSERT_EQ(off.frames.size(), 21u);
+  EXPECT_EQ(off.hmd.composited, 21u);
+  EXPECT_EQ(hashes(on1), hashes(off));
+  EXPECT_EQ(hashes(on2), hashes(off));
+  EXPECT_EQ(hashes(again), hashes(on1));
+  // The sky's work is off the HMD path with the thread: no frame counts it.
+  for (const HmdFrameRecord& f : on1.frames) EXPECT_EQ(f.ms_sky + f.ms_recombine, 0) << f.sequence;
+  double off_sky = 0;
+  for (const HmdFrameRecord& f : off.frames) off_sky += f.ms_sky;
+  EXPECT_GT(off_sky, 0);
+  // The same brackets and states either way.
+  ASSERT_EQ(on1.brackets.size(), off.brackets.size());
+  for (std::size_t k = 0; k < off.brackets.size(); ++k) EXPECT_EQ(on1.brackets[k].state, off.brackets[k].state) << k;
+}
+
+// The latest sky (live's way): frames never wait; every frame still composites on a whole sky.
+TEST_F(SessionLoopTest, TheLatestSkyModeRunsTheDemo) {
+  SessionLoopOptions o = demo_options("latest");
+  o.deterministic = false;
+  const SessionResult r = run_demo(o);
+  EXPECT_EQ(r.sky.brackets, 7u);
+  ASSERT_EQ(r.frames.size(), 21u);
+  EXPECT_EQ(r.hmd.composited + r.no_sky, 21u);
+  for (const HmdFrameRecord& f : r.frames) EXPECT_EQ(f.ms_sky_wait, 0) << f.sequence;
+}
+
+// A snapshot whose every field says its version n: alpha n in each texel of each plane, the
+// sun's colour and the white level n.
+std::shared_ptr<const SkySnapshot> numbered_snapshot(std::uint64_t n, const std::shared_ptr<const SkySnapshot>& previous) {
+  auto s = std::make_shared<SkySnapshot>();
+  s->version = n;
+  s->has_alpha = true;
+  s->sky_version = n;
+  for (std::size_t p = 0; p < 2; ++p) {
+    if (p == 1 && previous && n % 2 == 1) {  // plane 1 changes every other version: shared, as the loop shares it
+      s->alpha.push_back(previous->alpha[1]);
+      s->plane_version.push_back(previous->plane_version[1]);
+      continue;
+    }
+    auto im = std::make_shared<runtime::PlaneImage>();
+    im->columns = 16, im->rows = 16;
+    im->alpha_unorm16.assign(16 * 16 * 3, static_cast<std::uint16_t>(n % 60000));
+    s->alpha.push_back(im);
+    s->plane_version.push_back(n);
+  }
+  auto light = std::make_shared<runtime::SkyLighting>();
+  light->sun_rgb_lux = Eigen::Vector3d::Constant(static_cast<double>(n));
+  s->lighting = light;
+  s->white_lux = static_cast<double>(n);
+  s->last_sky_wall_ns = static_cast<std::int64_t>(n);
+  return s;
+}
+
+// One writer publishes as fast as it can while two readers "composite" (read every texel of
+// every plane and the lighting) from the snapshot they hold: none ever sees two versions in one
+// frame, and the versions a reader sees never go back.
+TEST(SkyPublisher, AFrameNeverSeesAMixedSky) {
+  SkyPublisher pub;
+  constexpr std::uint64_t kVersions = 20000;
+  std::atomic<bool> done{false};
+  std::atomic<std::uint64_t> mixed{0}, frames{0};
+  auto reader = [&] {
+    std::uint64_t last = 0;
+    while (!done.load()) {
+      const std::shared_ptr<const SkySnapshot> s = pub.latest();
+      if (!s) continue;
+      const std::uint64_t n = s->version;
+      bool ok = n >= last && s->white_lux == static_cast<double>(n) && s->lighting->sun_rgb_lux.x() == static_cast<double>(n) &&
+                s->last_sky_wall_ns == static_cast<std::int64_t>(n);
+      for (std::size_t p = 0; p < s->alpha.size(); ++p) {
+        const std::uint16_t want = static_cast<std::uint16_t>(s->plane_version[p] % 60000);
+        for (std::uint16_t a : s->alpha[p]->alpha_unorm16) ok = ok && a == want;
+        ok = ok && s->plane_version[p] <= n && n - s->plane_version[p] <= 1;
+      }
+      if (!ok) ++mixed;
+      last = n;
+      ++frames;
+    }
+  };
+  std::thread r1(reader), r2(reader);
+  std::shared_ptr<const SkySnapshot> previous;
+  for (std::uint64_t n = 1; n <= kVersions; ++n) {
+    auto s = numbered_snapshot(n, previous);
+    pub.publish(s);
+    previous = s;
+  }
+  done.store(true);
+  r1.join();
+  r2.join();
+  EXPECT_EQ(mixed.load(), 0u);
+  EXPECT_GT(frames.load(), 0u);
+  EXPECT_EQ(pub.latest()->version, kVersions);
+}
+
+// wait_for: the version asked for exactly when the writer publishes in order, and the writer's
+// failure rethrown to a waiter instead of a hang.
+TEST(SkyPublisher, WaitForGivesTheVersionAskedForOrTheWritersFailure) {
+  SkyPublisher pub;
+  EXPECT_EQ(pub.wait_for(0), nullptr);
+  std::thread writer([&] {
+    std::shared_ptr<const SkySnapshot> previous;
+    for (std::uint64_t n = 1; n <= 50; ++n) {
+      previous = numbered_snapshot(n, previous);
+      pub.publish(previous);
+      std::this_thread::yield();
+    }
+  });
+  for (std::uint64_t v = 1; v <= 50; v += 7) EXPECT_GE(pub.wait_for(v)->version, v);
+  writer.join();
+  EXPECT_EQ(pub.wait_for(50)->version, 50u);
+  pub.fail(std::make_exception_ptr(IoError("the sky thread's disk is full")));
+  EXPECT_THROW(pub.wait_for(51), IoError);
 }
 
 }  // namespace

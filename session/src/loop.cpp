@@ -464,10 +464,12 @@ SessionLoop::~SessionLoop() { stop_sky_thread(); }
 std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited) {
   ms_waited = 0;
   if (!o_.sky_thread) return current_;
-  if (!o_.deterministic) return publisher_.latest();
+  if (!o_.deterministic) return publisher_.latest_or_failure();
   const auto t0 = std::chrono::steady_clock::now();
   std::shared_ptr<const SkySnapshot> s = publisher_.wait_for(submitted_);
-  ms_waited = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  // The first sky's wait is mostly the sky table's build (the engine's set-up, seconds), which
+  // the loop without the thread does outside every frame's record too: not counted as a wait.
+  if (submitted_ > 1) ms_waited = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   if (s && s->version != submitted_)
     throw Error("session: the sky thread published version " + std::to_string(s->version) + " for frame expecting " +
                 std::to_string(submitted_));
@@ -684,7 +686,8 @@ void SessionLoop::write_report(const SourceSummary& rr, const HmdStats& h) const
        << "| " << hmd_frames_.size() << " | " << h.composited << " | " << hmd_pose_lost_ << " | " << hmd_no_sky_ << " | "
        << hmd_refused_ << " | " << hmd_planes_skipped_ << " of " << hmd_planes_total_ << " | " << hmd_shaded_ << " | "
        << hmd_sky_stale_ << " |\n\n"
-       << "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n"
+       << (o_.sky_thread ? "Per composited frame (ms; the sky's work is on its own thread, not the frame's):\n\n"
+                         : "Per composited frame (ms; the sky's work counted on the first frame after its bracket):\n\n")
        << "| stage | mean | p95 | max |\n| --- | --- | --- | --- |\n";
     const std::pair<const char*, StageStats> rows[] = {{"S_i + sun", h.sky},     {"recombination", h.recombine},
                                                        {"shading", h.shade},     {"composite", h.composite},
@@ -695,7 +698,15 @@ void SessionLoop::write_report(const SourceSummary& rr, const HmdStats& h) const
       std::snprintf(row, sizeof row, "| %s | %.2f | %.2f | %.2f |\n", name, v.mean, v.p95, v.max);
       md << row;
     }
+    if (o_.sky_thread) {
+      std::snprintf(row, sizeof row, "| waited for the sky (deterministic replay; not in the work) | %.2f | %.2f | %.2f |\n",
+                    h.sky_wait.mean, h.sky_wait.p95, h.sky_wait.max);
+      md << row;
+    }
     md << "\nBudget " << budget_ms_ << " ms per frame.";
+    md << (o_.sky_thread ? (o_.deterministic ? " The sky on its own thread; each frame on the sky of the brackets before it."
+                                             : " The sky on its own thread; each frame on the latest published sky.")
+                         : " The sky on the HMD frames' path (--sky-thread off).");
     if (!hmd_truth_.empty())
       md << " Pose against the recording's truth: worst position " << worst_pose_m_ * 1000 << " mm, worst rotation "
          << worst_pose_deg_ << " deg.";

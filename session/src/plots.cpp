@@ -179,6 +179,7 @@ HmdStats hmd_stats(const std::vector<HmdFrameRecord>& hmd_frames) {
   h.work = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_sky + f.ms_recombine + f.ms_shade + f.ms_composite; });
   h.locate = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_locate; });
   h.latency = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.latency_ms; });
+  h.sky_wait = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_sky_wait; });
   for (const auto& f : hmd_frames) h.composited += f.composited ? 1 : 0;
   return h;
 }

@@ -94,7 +94,7 @@ struct StageStats {
 };
 
 struct HmdStats {
-  StageStats sky, recombine, shade, composite, work, locate, latency;
+  StageStats sky, recombine, shade, composite, work, locate, latency, sky_wait;
   std::uint64_t composited = 0;
 };
 

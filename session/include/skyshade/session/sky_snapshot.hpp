@@ -49,6 +49,12 @@ class SkyPublisher {
     if (failure_) std::rethrow_exception(failure_);
     return latest_;
   }
+  // The latest, or the writer's failure rethrown (a reader that never waits still stops).
+  std::shared_ptr<const SkySnapshot> latest_or_failure() const {
+    std::lock_guard lock(m_);
+    if (failure_) std::rethrow_exception(failure_);
+    return latest_;
+  }
   void fail(std::exception_ptr e) {
     {
       std::lock_guard lock(m_);
