@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cerrno>
 #include <cstdarg>
 #include <cstdio>
 #include <filesystem>
@@ -425,9 +426,16 @@ std::shared_ptr<const SkySnapshot> SessionLoop::snapshot_of_engine(const std::sh
 }
 
 void SessionLoop::sky_thread_main() {
-  // Below the HMD thread on a shared core (docs/SESSION.md "Threads"): nice applies per thread
-  // on Linux, and the engine's worker threads, started from here, inherit it.
-  if (o_.sky_nice > 0) ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), o_.sky_nice);
+  // Below the HMD thread on a shared core (docs/SESSION.md "Threads"): sky_nice above the
+  // process's own nice (a session started under `nice -n 10` keeps its order). Nice applies per
+  // thread on Linux, and the engine's worker threads, started from here, inherit it. A refusal
+  // leaves the thread as it was (a priority is a preference, not a requirement).
+  if (o_.sky_nice > 0) {
+    const id_t tid = static_cast<id_t>(::syscall(SYS_gettid));
+    errno = 0;
+    const int base = ::getpriority(PRIO_PROCESS, tid);
+    if (errno == 0) (void)::setpriority(PRIO_PROCESS, tid, std::min(19, base + o_.sky_nice));
+  }
   try {
     while (true) {
       std::vector<capture::Frame> job;

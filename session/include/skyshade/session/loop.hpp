@@ -49,7 +49,7 @@ struct SessionLoopOptions {
   // when still in work (the same frames on every run and thread count, and as sky_thread off);
   // false (live): on whatever sky is published, never waiting.
   bool deterministic = true;
-  int sky_nice = 10;              // the sky thread's nice value (0..19): below the HMD thread       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
+  int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
   void validate() const;          // InvalidArgument naming the field and value
 };
 
