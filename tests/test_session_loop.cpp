@@ -190,7 +190,8 @@ TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSk
   for (std::size_t k = 0; k < off.brackets.size(); ++k) EXPECT_EQ(on1.brackets[k].state, off.brackets[k].state) << k;
 }
 
-// The latest sky (live's way): frames never wait; every frame still composites on a whole sky.
+// The latest sky (live's way): frames wait for nothing but the first sky (the set-up), and
+// composite on a whole sky.
 TEST_F(SessionLoopTest, TheLatestSkyModeRunsTheDemo) {
   SessionLoopOptions o = demo_options("latest");
   o.deterministic = false;
@@ -198,6 +199,7 @@ TEST_F(SessionLoopTest, TheLatestSkyModeRunsTheDemo) {
   EXPECT_EQ(r.sky.brackets, 7u);
   ASSERT_EQ(r.frames.size(), 21u);
   EXPECT_EQ(r.hmd.composited + r.no_sky, 21u);
+  EXPECT_GT(r.hmd.composited, 0u);
   for (const HmdFrameRecord& f : r.frames) EXPECT_EQ(f.ms_sky_wait, 0) << f.sequence;
 }
 

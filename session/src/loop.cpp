@@ -468,11 +468,16 @@ SessionLoop::~SessionLoop() { stop_sky_thread(); }
 
 // Off: the engine's state now. On, deterministic: the sky of every bracket fed before this
 // frame, waited for if still in work (the frame then shows what the loop without the thread
-// shows). On, live: whatever the sky thread has published; never waits.
+// shows). On, live: whatever the sky thread has published; waits only for the first sky.
 std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited) {
   ms_waited = 0;
   if (!o_.sky_thread) return current_;
-  if (!o_.deterministic) return publisher_.latest_or_failure();
+  if (!o_.deterministic) {
+    // The session's set-up is the one wait: the first bracket's sky (with the sky table's build,
+    // seconds), as the loop without the thread blocks on it; after that, never.
+    std::shared_ptr<const SkySnapshot> s = publisher_.latest_or_failure();
+    return s || submitted_ == 0 ? s : publisher_.wait_for(1);
+  }
   const auto t0 = std::chrono::steady_clock::now();
   std::shared_ptr<const SkySnapshot> s = publisher_.wait_for(submitted_);
   // The first sky's wait is mostly the sky table's build (the engine's set-up, seconds), which

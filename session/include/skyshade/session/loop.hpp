@@ -47,7 +47,7 @@ struct SessionLoopOptions {
   bool sky_thread = true;
   // With the sky thread: each HMD frame on the sky of every bracket fed before it, waited for
   // when still in work (the same frames on every run and thread count, and as sky_thread off);
-  // false (live): on whatever sky is published, never waiting.
+  // false (live): on whatever sky is published, waiting only for the first (the set-up).
   bool deterministic = true;
   int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
   void validate() const;          // InvalidArgument naming the field and value
