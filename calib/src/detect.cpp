@@ -208,15 +208,14 @@ void check_header_size(const std::string& path, std::uint64_t max_pixels) {
   check_detectable_size(s->width, s->height, what);
 }
 
-std::vector<TagDetection> run_apriltag(const GrayImage& image, const AprilTagDetector& det,
-                                       const DetectOptions& o) {
-  image_u8_t im{image.width, image.height, image.width, const_cast<std::uint8_t*>(image.pixels.data())};
-  std::unique_ptr<zarray_t, DetectionsDeleter> dets(apriltag_detector_detect(det.get(), &im));
+// AprilTag's detections that pass the options, in the project's pixel convention (of the image
+// AprilTag was given).
+std::vector<TagDetection> from_apriltag(zarray_t* dets, const DetectOptions& o) {
   std::vector<TagDetection> out;
   if (!dets) return out;
-  for (int i = 0; i < zarray_size(dets.get()); ++i) {
+  for (int i = 0; i < zarray_size(dets); ++i) {
     apriltag_detection_t* d = nullptr;
-    zarray_get(dets.get(), i, &d);
+    zarray_get(dets, i, &d);
     if (d->hamming > o.max_hamming || static_cast<double>(d->decision_margin) < o.min_decision_margin) continue;
     TagDetection t;
     t.id = d->id;
@@ -226,9 +225,21 @@ std::vector<TagDetection> run_apriltag(const GrayImage& image, const AprilTagDet
     for (int k = 0; k < 4; ++k) t.corners_px[static_cast<std::size_t>(k)] = {d->p[k][0] - 0.5, d->p[k][1] - 0.5};
     out.push_back(t);
   }
-  std::sort(out.begin(), out.end(), [](const TagDetection& a, const TagDetection& b) {
+  return out;
+}
+
+void sort_detections(std::vector<TagDetection>& tags) {
+  std::sort(tags.begin(), tags.end(), [](const TagDetection& a, const TagDetection& b) {
     return a.id != b.id ? a.id < b.id : a.corners_px[0].x() < b.corners_px[0].x();
   });
+}
+
+std::vector<TagDetection> run_apriltag(const GrayImage& image, const AprilTagDetector& det,
+                                       const DetectOptions& o) {
+  image_u8_t im{image.width, image.height, image.width, const_cast<std::uint8_t*>(image.pixels.data())};
+  std::unique_ptr<zarray_t, DetectionsDeleter> dets(apriltag_detector_detect(det.get(), &im));
+  std::vector<TagDetection> out = from_apriltag(dets.get(), o);
+  sort_detections(out);
   return out;
 }
 
@@ -506,6 +517,77 @@ std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string&
   AprilTagDetector det(family, o);
   std::vector<TagDetection> tags = run_apriltag(image, det, o);
   refine(image, tags, det.border_cells(), o);
+  return tags;
+}
+
+// ---- TagDetector ----
+struct TagDetector::Impl {
+  Impl(const std::string& f, const DetectOptions& o) : family(f), options((o.validate(), o)), det(f, o) {}
+  std::string family;
+  DetectOptions options;
+  AprilTagDetector det;
+};
+
+TagDetector::TagDetector(const std::string& family, const DetectOptions& options)
+    : impl_(std::make_unique<Impl>(family, options)) {}
+TagDetector::~TagDetector() = default;
+TagDetector::TagDetector(TagDetector&&) noexcept = default;
+TagDetector& TagDetector::operator=(TagDetector&&) noexcept = default;
+const std::string& TagDetector::family() const { return impl_->family; }
+
+std::vector<TagDetection> TagDetector::detect(const GrayImage& image) {
+  check_detectable(image);
+  std::vector<TagDetection> tags = run_apriltag(image, impl_->det, impl_->options);
+  refine(image, tags, impl_->det.border_cells(), impl_->options);
+  return tags;
+}
+
+std::vector<PixelRect> merge_windows(std::vector<PixelRect> windows, int width, int height) {
+  std::vector<PixelRect> clipped;
+  for (const PixelRect& r : windows) {
+    // In 64 bits: a window from a wild prediction may hold any int.
+    const std::int64_t x0 = std::max<std::int64_t>(0, r.x0), y0 = std::max<std::int64_t>(0, r.y0);
+    const std::int64_t x1 = std::min<std::int64_t>(width, std::int64_t{r.x0} + std::max(0, r.width));
+    const std::int64_t y1 = std::min<std::int64_t>(height, std::int64_t{r.y0} + std::max(0, r.height));
+    if (x1 > x0 && y1 > y0)
+      clipped.push_back({static_cast<int>(x0), static_cast<int>(y0), static_cast<int>(x1 - x0), static_cast<int>(y1 - y0)});
+  }
+  const auto overlap = [](const PixelRect& a, const PixelRect& b) {
+    return a.x0 < b.x0 + b.width && b.x0 < a.x0 + a.width && a.y0 < b.y0 + b.height && b.y0 < a.y0 + a.height;
+  };
+  for (bool merged = true; merged;) {  // n is a handful of tags: quadratic is fine
+    merged = false;
+    for (std::size_t i = 0; i < clipped.size() && !merged; ++i)
+      for (std::size_t j = i + 1; j < clipped.size() && !merged; ++j) {
+        if (!overlap(clipped[i], clipped[j])) continue;
+        PixelRect& a = clipped[i];
+        const PixelRect& b = clipped[j];
+        const int x1 = std::max(a.x0 + a.width, b.x0 + b.width), y1 = std::max(a.y0 + a.height, b.y0 + b.height);
+        a.x0 = std::min(a.x0, b.x0), a.y0 = std::min(a.y0, b.y0);
+        a.width = x1 - a.x0, a.height = y1 - a.y0;
+        clipped.erase(clipped.begin() + static_cast<std::ptrdiff_t>(j));
+        merged = true;
+      }
+  }
+  return clipped;
+}
+
+std::vector<TagDetection> TagDetector::detect_in(const GrayImage& image, const std::vector<PixelRect>& windows) {
+  check_image(image);
+  std::vector<TagDetection> tags;
+  for (const PixelRect& r : merge_windows(windows, image.width, image.height)) {
+    if (r.width < kMinDetectImageSide_px || r.height < kMinDetectImageSide_px) continue;  // 3.3 crashes on tiny images
+    // The crop as a view into the frame: AprilTag reads through the stride and writes nothing.
+    image_u8_t crop{r.width, r.height, image.width,
+                    const_cast<std::uint8_t*>(image.pixels.data()) + static_cast<std::size_t>(r.y0) * image.width + r.x0};
+    std::unique_ptr<zarray_t, DetectionsDeleter> dets(apriltag_detector_detect(impl_->det.get(), &crop));
+    for (TagDetection& t : from_apriltag(dets.get(), impl_->options)) {
+      for (Eigen::Vector2d& c : t.corners_px) c += Eigen::Vector2d(r.x0, r.y0);
+      tags.push_back(t);
+    }
+  }
+  sort_detections(tags);
+  refine(image, tags, impl_->det.border_cells(), impl_->options);
   return tags;
 }
 

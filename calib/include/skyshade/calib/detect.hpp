@@ -7,6 +7,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -77,6 +78,41 @@ struct TagDetection {
 // InvalidArgument (unknown family, bad options, empty image).
 std::vector<TagDetection> detect_tags(const GrayImage& image, const std::string& family,
                                       const DetectOptions& options = {});
+
+// A rectangle of pixels: columns x0 .. x0 + width - 1, rows y0 .. y0 + height - 1.
+struct PixelRect {
+  int x0 = 0, y0 = 0, width = 0, height = 0;
+};
+
+// A detector kept between frames (detect_tags builds AprilTag's decode tables per call, ~1 ms
+// for tag36h11) that can also look only inside windows of a frame: the pose tracker's
+// (runtime/pose_tracker.hpp) crops around the tags it predicts. Not thread-safe: one per thread.
+class TagDetector {
+ public:
+  // InvalidArgument (unknown family, bad options).
+  explicit TagDetector(const std::string& family, const DetectOptions& options = {});
+  ~TagDetector();
+  TagDetector(TagDetector&&) noexcept;
+  TagDetector& operator=(TagDetector&&) noexcept;
+
+  // As detect_tags. InvalidArgument (empty or inconsistent image).
+  std::vector<TagDetection> detect(const GrayImage& image);
+  // Only inside `windows` (clipped to the image; overlapping ones merged first, so a tag is
+  // decoded once; under kMinDetectImageSide_px a side skips the window). AprilTag runs on each
+  // crop in place (no copy); corners come back in the whole image's pixels (the project's
+  // convention) and are refined on the whole image. Sorted as detect_tags; a tag seen in two
+  // windows that do not overlap is reported twice (the pose solve refuses duplicates).
+  std::vector<TagDetection> detect_in(const GrayImage& image, const std::vector<PixelRect>& windows);
+  const std::string& family() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// Clips each window to a width x height image and merges overlapping ones into their bounding
+// box until none overlap; empty windows are dropped.
+std::vector<PixelRect> merge_windows(std::vector<PixelRect> windows, int width, int height);
 
 // One view of a board: points.size() == width_n * height_n, each (x_px, y_px, weight), weight < 0
 // for a point not observed (or refused). Row-major lattice order (board.hpp).
