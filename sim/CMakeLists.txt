@@ -8,6 +8,7 @@ skyshade_module(sim
   SOURCES
     src/sky_simulator.cpp
     src/site_sim.cpp
+    src/demo_site.cpp
     src/board_render.cpp
     src/sky_timelapse.cpp
     src/fake_uvc_device.cpp
