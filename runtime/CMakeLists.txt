@@ -21,6 +21,7 @@ skyshade_module(runtime
     src/compositor.cpp
     src/shading.cpp
     src/hmd_view.cpp
+    src/pose_tracker.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads TinyGLTF::TinyGLTF)
 # render (shading, compositor)

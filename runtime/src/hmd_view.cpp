@@ -28,23 +28,10 @@ void HmdViewOptions::validate() const {
   shading.validate();
   detect.validate();
   pose.validate();
+  tracking.validate();
   if (!(albedo >= 0 && albedo <= 1)) throw InvalidArgument("hmd view: albedo " + format_value(albedo) + " not in [0, 1]");
   if (plane_view_samples < 2 || plane_view_samples > 256)
     throw InvalidArgument("hmd view: plane_view_samples " + std::to_string(plane_view_samples) + " not in 2..256");
-}
-
-calib::GrayImage to_gray(const RgbImage& rgb) {
-  calib::GrayImage g;
-  g.width = rgb.width, g.height = rgb.height;
-  const std::size_t n = static_cast<std::size_t>(rgb.width) * static_cast<std::size_t>(rgb.height);
-  if (rgb.rgb.size() != 3 * n) throw InvalidArgument("to_gray: " + std::to_string(rgb.rgb.size()) + " bytes for " +
-                                                     std::to_string(rgb.width) + "x" + std::to_string(rgb.height) + " RGB");
-  g.pixels.resize(n);
-  for (std::size_t p = 0; p < n; ++p) {
-    const std::uint8_t* c = &rgb.rgb[3 * p];
-    g.pixels[p] = static_cast<std::uint8_t>((299 * c[0] + 587 * c[1] + 114 * c[2] + 500) / 1000);
-  }
-  return g;
 }
 
 HmdView::HmdView(const calib::CameraModel& hmd, const Scene& scene, const std::vector<ShadowPlane>& planes,
@@ -53,6 +40,11 @@ HmdView::HmdView(const calib::CameraModel& hmd, const Scene& scene, const std::v
       options_(options),
       planes_(planes),
       survey_(std::move(survey)),
+      tracker_(hmd, survey_, [&] {
+        PoseTrackerOptions t;
+        t.family = options.family, t.detect = options.detect, t.pose = options.pose, t.tracking = options.tracking;
+        return t;
+      }()),
       model_enu_(scene.model_enu()),
       caster_(model_enu_),
       compositor_((options.validate(), hmd), options.compositor) {
@@ -98,12 +90,14 @@ HmdPose HmdView::locate(const RgbImage& frame, const std::optional<Eigen::Isomet
     return out;
   }
   try {
-    out.result = calib::estimate_hmd_pose(hmd_, tags, survey_, options_.pose, seed);
+    const bool seed_ok = seed && seed->matrix().allFinite();
+    out.result = calib::estimate_hmd_pose(hmd_, tags, survey_, options_.pose, seed_ok ? seed : std::nullopt);
   } catch (const Error& e) {
     out.result.status = calib::RegistrationStatus::kTooFewInputs;
     out.result.message = std::string("pose refused: ") + e.what();
   }
   out.ms_pose = ms_since(t0);
+  out.source = out.ok() ? PoseSource::kFullFrame : PoseSource::kLost;
   return out;
 }
 

@@ -15,6 +15,7 @@
 #include "skyshade/calib/detect.hpp"
 #include "skyshade/calib/registration.hpp"
 #include "skyshade/runtime/compositor.hpp"
+#include "skyshade/runtime/pose_tracker.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/scene.hpp"
 #include "skyshade/runtime/shading.hpp"
@@ -34,16 +35,9 @@ struct HmdViewOptions {
   std::string family = "tag36h11";
   calib::DetectOptions detect;         // threads ignored: one frame at a time
   calib::HmdPoseOptions pose;
+  TrackingOptions tracking;            // track(): windows around the predicted tags (pose_tracker.hpp)
   int plane_view_samples = 17;         // per side of a plane: its grid projected to find if in view
   void validate() const;               // InvalidArgument
-};
-
-struct HmdPose {
-  calib::HmdPoseResult result;
-  int tags_detected = 0;               // of the family, surveyed or not
-  int tags_surveyed = 0;               // of those, with surveyed corners
-  double ms_detect = 0, ms_pose = 0;
-  bool ok() const { return result.ok(); }
 };
 
 class HmdView {
@@ -58,7 +52,13 @@ class HmdView {
   const calib::CameraModel& camera() const { return hmd_; }
   // Tags in the frame -> T_enu_hmd. Never throws for what the frame shows (no tags, a failed
   // solve): the result's status says it. `seed`: the previous frame's pose, if any.
+  // A seed that is not finite is ignored.
   HmdPose locate(const RgbImage& frame, const std::optional<Eigen::Isometry3d>& seed = std::nullopt) const;
+  // The next frame of the sequence through the tag tracker (docs/SESSION.md "Pose tracking"):
+  // windows around the tags predicted from the last poses, a full frame when they fall short.
+  // Keeps its own history (no seed); never throws for what the frame shows.
+  HmdPose track(const RgbImage& frame) { return tracker_.track(frame); }
+  PoseTracker& tracker() { return tracker_; }
   // Planes the view from T_enu_hmd shows: seen from their front, some of their area inside the
   // image (a grid of plane_view_samples^2 points, and the image centre's ray).
   std::vector<bool> planes_in_view(const Eigen::Isometry3d& T_enu_hmd) const;
@@ -78,14 +78,12 @@ class HmdView {
   HmdViewOptions options_;
   std::vector<ShadowPlane> planes_;
   std::vector<calib::SurveyedCorner> survey_;
+  PoseTracker tracker_;
   Mesh model_enu_;
   RayCaster caster_;
   Compositor compositor_;
   bool has_light_ = false;
   ShadingStats shading_stats_;
 };
-
-// RGB (8-bit) -> grey by Rec. 601 luma, for the detector.
-calib::GrayImage to_gray(const RgbImage& rgb);
 
 }  // namespace skyshade::runtime
