@@ -137,6 +137,8 @@ add_test(NAME runtime_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-session
 skyshade_test(test_session skyshade::sim skyshade::runtime)
+# The pose tracker on rendered walks (~200 HMD frames rendered and tracked).
+skyshade_test(test_pose_tracker skyshade::sim skyshade::runtime opencv_core opencv_imgcodecs COST 200)
 # The CLI's header-only plot helpers (the CLI itself is tested through its commands, below).
 skyshade_test(test_cli_plot)
 target_include_directories(test_cli_plot PRIVATE ${PROJECT_SOURCE_DIR}/cli)
