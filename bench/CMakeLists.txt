@@ -39,6 +39,10 @@ skyshade_bench(bench_shadows skyshade::sim skyshade::runtime skyshade::luminance
 # @anchor bench-session
 skyshade_bench(bench_session skyshade::sim skyshade::runtime skyshade::luminance skyshade::calib nlohmann_json::nlohmann_json opencv_core
                opencv_imgcodecs)
+# @anchor bench-pose-track
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
+skyshade_bench(bench_pose_track skyshade::sim skyshade::runtime skyshade::calib nlohmann_json::nlohmann_json opencv_core
+               opencv_imgproc opencv_imgcodecs)
 # @anchor probe-overlap
 # Not a stage's benchmark: how much work this machine hides under a memory stream (the
 # recombination's bandwidth goal), docs/BENCHMARKS.md.

@@ -10,7 +10,7 @@ cmake --build build/release >/dev/null
 external=../shared/external
 all=(bench_sun bench_camera_model bench_dome bench_detect bench_calibrate bench_registration bench_hdr
      bench_luminance bench_shadows bench_shading bench_recombine bench_capture_record bench_capture_aravis
-     bench_session)
+     bench_session bench_pose_track)
 names=("$@")
 [ ${#names[@]} -eq 0 ] && names=("${all[@]}")
 for b in "${names[@]}"; do
@@ -20,6 +20,7 @@ for b in "${names[@]}"; do
     # The end-to-end benchmark replays the demo session through the CLI (BENCHMARKS "Session").
     bench_session) build/release/bench/bench_session build/release/cli/skyshade fixtures/demo-session ;;
     bench_shadows) build/release/bench/bench_shadows --out out/shadows ;;
+    bench_pose_track) build/release/bench/bench_pose_track --demo fixtures/demo-session ;;
     # Not a stage's benchmark (so not in `all`): how much work hides under a memory stream here.
     probe_overlap) build/release/bench/probe_overlap ;;
     bench_*) [ -x "build/release/bench/$b" ] || { echo "no benchmark '$b' (have: ${all[*]})" >&2; exit 2; }
