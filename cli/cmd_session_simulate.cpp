@@ -119,6 +119,10 @@ struct HmdSimOptions {
   int per_bracket = 3;  // frames after each sky bracket
   int quality = 92;     // JPEG
   int supersample = 3;
+  // Stretches with no tag in view (item 5's long sessions: the pose lost and found again): the
+  // walker looks away, south, over the last tags_lost_for_s of every tags_lost_every_s seconds
+  // of the session's clock (0: never).
+  double tags_lost_every_s = 0, tags_lost_for_s = 0;
 };
 
 // The HMD's frames, rendered and pushed after the sky's brackets, each with its truth line.
@@ -160,9 +164,11 @@ class HmdRecorder {
   }
 
   // A walk from the south-east to the south-west past the tags, looking at the pagoda.
-  Eigen::Isometry3d pose(std::size_t k) const {
+  Eigen::Isometry3d pose(std::size_t k, bool tags_lost) const {
     const double u = total_ > 1 ? static_cast<double>(done_) / (total_ - 1) : 0.5;
     const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
+    // Every tag lies north of the walk (y >= -30): looking south, none is in view.
+    if (tags_lost) return sim::look_at(eye, eye + Eigen::Vector3d(3, -20, -1));
     // After the fourth bracket the walker looks east for a while: the wall leaves the view
     // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
     const bool look_east = brackets_.size() >= 6 && k == 4;
@@ -180,7 +186,11 @@ class HmdRecorder {
 
   // Frame j after bracket k: rendered, encoded, its truth line appended, pushed.
   void record_frame(std::size_t k, int j, const sim::SkyEvaluator& sky, double white) {
-    const Eigen::Isometry3d T_enu_hmd = pose(k);
+    // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
+    const std::int64_t dt_ns = brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
+    const double t_s = static_cast<double>(brackets_[k].wall_ns + dt_ns - brackets_.front().wall_ns) * 1e-9;
+    const bool tags_lost = o_.tags_lost_every_s > 0 && std::fmod(t_s, o_.tags_lost_every_s) >= o_.tags_lost_every_s - o_.tags_lost_for_s;
+    const Eigen::Isometry3d T_enu_hmd = pose(k, tags_lost);
     const runtime::RgbImage view = renderer_.render(T_enu_hmd, site_.look, sky, white);
     capture::Frame f;
     f.camera_id = info_.camera_id;
@@ -190,8 +200,6 @@ class HmdRecorder {
     f.bits_per_sample = 8;
     f.data = jpeg_of(view);
     f.exposure_requested_s = f.exposure_readback_s = 0.002;
-    // After the bracket, 0.5 s apart: the sun moves < 0.01 deg, the bracket's sky is the truth.
-    const std::int64_t dt_ns = brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
     f.t.wall_ns = brackets_[k].wall_ns + dt_ns;
     f.t.host_monotonic_ns = f.t.device_ns = f.t.wall_ns - brackets_.front().wall_ns;
     ordered_json line;
@@ -199,6 +207,7 @@ class HmdRecorder {
     line["wall_ns"] = f.t.wall_ns;
     line["bracket_id"] = k;
     line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
+    if (tags_lost) line["tags_in_view"] = false;  // only with --tags-lost-every: the default output is unchanged
     const sim::SkyScene& sc = brackets_[k].scene;
     line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
                    {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
@@ -225,10 +234,19 @@ class HmdRecorder {
 
 int run_session_simulate(const Argv& argv) {
   std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
-  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample"}) options.insert(o);
+  for (const char* o : {"out", "hmd-model", "hmd-frames", "jpeg-quality", "hmd-supersample", "tags-lost-every", "tags-lost-for"})
+    options.insert(o);
   const Args args(argv, options, {"no-noise", "json"});
   args.allow_positionals(0);
   const fs::path out = args.required("out");
+  double lost_every_s = 0, lost_for_s = 0;  // checked before anything is written
+  if (args.value("tags-lost-every") || args.value("tags-lost-for")) {
+    lost_every_s = args.number("tags-lost-every", {0.001, 1e6});
+    lost_for_s = args.number("tags-lost-for", {0.001, 1e6});
+    if (!(lost_for_s < lost_every_s))
+      throw UsageError("--tags-lost-for " + format_value(lost_for_s) + " must be shorter than --tags-lost-every " +
+                       format_value(lost_every_s));
+  }
   if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
   std::error_code ec;
   fs::create_directories(out, ec);
@@ -240,6 +258,7 @@ int run_session_simulate(const Argv& argv) {
   ho.per_bracket = args.int_or("hmd-frames", 3, 0, 1000);  // per bracket
   ho.quality = args.int_or("jpeg-quality", 92, 50, 100);
   ho.supersample = args.int_or("hmd-supersample", 3, 1, 16);
+  ho.tags_lost_every_s = lost_every_s, ho.tags_lost_for_s = lost_for_s;
   const DemoSite site = demo_site();
 
   // Cameras beside the session, so the site file is self-contained.

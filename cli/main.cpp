@@ -228,7 +228,7 @@ std::vector<Command> render_and_session_commands() {
        "                 --time ISO8601 [--height M] [--interval-s S] [--brackets N] [--cie-types A,B,..]\n"
        "                 [--repeat-every N] [--exposures-us A,B,..] [--dome geodesic:F] [--no-noise]\n"
        "                 [--hmd-frames N (per bracket, 3)] [--jpeg-quality Q (92)] [--hmd-supersample S (3)]\n"
-       "                 --out DIR [--json]\n"
+       "                 [--tags-lost-every S --tags-lost-for S (the HMD looks away from every tag)] --out DIR [--json]\n"
        "Writes DIR/site.json, scene.json, wall.obj, sky.cameramodel, hmd.cameramodel and DIR/recording\n"
        "(cam0: raw sky brackets; cam1: the HMD's MJPEG frames) with truth.jsonl and hmd_truth.jsonl.",
        run_session},

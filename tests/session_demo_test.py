@@ -270,6 +270,48 @@ class DemoSession(unittest.TestCase):
         self.assertIn("cam7", p.stderr)
 
 
+class SimulateTagsLost(unittest.TestCase):
+    """`session simulate --tags-lost-every S --tags-lost-for S`: HMD frames looking away from every
+    tag (test data for the pose tracker's lost-and-found path); without it the output is the demo's."""
+
+    def simulate(self, out, *extra):
+        cams = os.path.join(ROOT, "fixtures", "camera-models")
+        return run("session", "simulate", "--model", os.path.join(cams, "allsky768-stereographic.cameramodel"),
+                   "--hmd-model", os.path.join(cams, "hmd1280-opencv8.cameramodel"), "--lat", "34.47", "--lon", "135.81",
+                   "--time", "2026-06-21T09:00:00+09:00", "--brackets", "1", "--hmd-frames", "4", "--hmd-supersample", "1",
+                   "--no-noise", "--dome", "geodesic:2", "--out", out, *extra)
+
+    def test_the_frames_in_the_stretch_show_no_tag_and_say_so(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "s")
+            p = self.simulate(out, "--tags-lost-every", "2", "--tags-lost-for", "1")
+            self.assertEqual(p.returncode, 0, p.stderr)
+            truth = read_jsonl(os.path.join(out, "recording", "hmd_truth.jsonl"))
+            self.assertEqual(len(truth), 4)
+            # Frames 0.5 s apart after the bracket (~0.44 s): t mod 2 >= 1 for the last two.
+            self.assertEqual([t.get("tags_in_view", True) for t in truth], [True, True, False, False])
+            for t in truth:
+                jpg = os.path.join(out, "recording", "cam1", "data", "%d.jpg" % t["wall_ns"])
+                d = run("detect", "--tags", "tag36h11", jpg, "--json")
+                self.assertEqual(d.returncode, 0, d.stderr)
+                found = len(last_json(d)["detections"])
+                if t.get("tags_in_view", True):
+                    self.assertGreaterEqual(found, 4)
+                else:
+                    self.assertEqual(found, 0)
+
+    def test_a_stretch_longer_than_its_period_is_refused_before_anything_is_written(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "s")
+            p = self.simulate(out, "--tags-lost-every", "2", "--tags-lost-for", "3")
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("--tags-lost-for 3 must be shorter than --tags-lost-every 2", p.stderr)
+            self.assertFalse(os.path.exists(out))
+            p = self.simulate(out, "--tags-lost-every", "2")
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("--tags-lost-for", p.stderr)
+
+
 if __name__ == "__main__":
     SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
     unittest.main(argv=[sys.argv[0]], verbosity=2)
