@@ -84,9 +84,9 @@ struct PixelRect {
   int x0 = 0, y0 = 0, width = 0, height = 0;
 };
 
-// A detector kept between frames (detect_tags builds AprilTag's decode tables per call, ~1 ms
-// for tag36h11) that can also look only inside windows of a frame: the pose tracker's
-// (runtime/pose_tracker.hpp) crops around the tags it predicts. Not thread-safe: one per thread.
+// A detector kept between frames (detect_tags builds one and its decode tables per call) that
+// can also look only inside windows of a frame: the pose tracker's (runtime/pose_tracker.hpp)
+// crops around the tags it predicts. Not thread-safe: one per thread.
 class TagDetector {
  public:
   // InvalidArgument (unknown family, bad options).
