@@ -45,9 +45,6 @@ calib::PixelRect window_around(const std::array<Eigen::Vector2d, 4>& q, double m
   return r;
 }
 
-// Why the tracked attempt was not taken (HmdPose::fallback; PoseTrackerStats counts them).
-enum class Fallback { kNone, kDisabled, kNoHistory, kPeriodic, kTagLost, kTooFewTags, kPoorSolve };
-
 }  // namespace
 
 const char* to_string(PoseSource source) {
@@ -234,7 +231,7 @@ HmdPose PoseTracker::full_frame(const RgbImage& frame, const std::optional<Eigen
   return out;
 }
 
-HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason) {
+HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason, Fallback& why) {
   const auto t0 = Clock::now();
   const std::vector<Prediction> pred = predict(prediction);
   std::vector<calib::PixelRect> windows;
@@ -243,7 +240,7 @@ HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& pre
   HmdPose out;
   out.windows = static_cast<int>(windows.size());
   if (windows.empty()) {
-    reason = "no surveyed tag predicted in view";
+    why = Fallback::kTooFewTags, reason = "no surveyed tag predicted in view";
     return out;
   }
   // Grey only where detection and refinement look: the windows and a rim for the edge fit's
@@ -259,7 +256,7 @@ HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& pre
   for (const Prediction& p : pred) {
     const int id = tags_[static_cast<std::size_t>(p.tag)].id;
     if (p.expected && std::none_of(found.begin(), found.end(), [&](const calib::TagDetection& d) { return d.id == id; })) {
-      reason = "tag " + std::to_string(id) + " lost";
+      why = Fallback::kTagLost, reason = "tag " + std::to_string(id) + " lost";
       return out;
     }
   }
@@ -268,11 +265,11 @@ HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& pre
   out.windows = static_cast<int>(windows.size());
   const TrackingOptions& o = options_.tracking;
   if (out.tags_surveyed < o.min_tags)
-    reason = "too few tags in the windows (" + std::to_string(out.tags_surveyed) + " < " + std::to_string(o.min_tags) + ")";
+    why = Fallback::kTooFewTags, reason = "too few tags in the windows (" + std::to_string(out.tags_surveyed) + " < " + std::to_string(o.min_tags) + ")";
   else if (!out.ok())
-    reason = "poor solve: " + out.result.message;
+    why = Fallback::kPoorSolve, reason = "poor solve: " + out.result.message;
   else if (out.result.used < o.min_corners || !(out.result.rms_px <= o.max_rms_px))
-    reason = "poor solve: " + std::to_string(out.result.used) + " corners, RMS " + format_value(out.result.rms_px) + " px";
+    why = Fallback::kPoorSolve, reason = "poor solve: " + std::to_string(out.result.used) + " corners, RMS " + format_value(out.result.rms_px) + " px";
   out.source = PoseSource::kTracked;
   return out;
 }
@@ -304,14 +301,13 @@ HmdPose PoseTracker::track(const RgbImage& frame) {
   else if (!prediction) why = Fallback::kNoHistory, reason = "no previous pose";
   else if (since_full_ + 1 >= o.full_frame_every) why = Fallback::kPeriodic, reason = "periodic (every " + std::to_string(o.full_frame_every) + " frames)";
   if (why == Fallback::kNone) {
-    HmdPose t = tracked(frame, *prediction, reason);
-    if (reason.empty()) {
+    HmdPose t = tracked(frame, *prediction, reason, why);
+    if (why == Fallback::kNone) {
       ++stats_.tracked, ++since_full_;
       remember(t);
       t.ms_total = ms_since(t0);
       return t;
     }
-    why = reason.rfind("tag ", 0) == 0 ? Fallback::kTagLost : reason.rfind("poor", 0) == 0 ? Fallback::kPoorSolve : Fallback::kTooFewTags;
   }
   switch (why) {
     case Fallback::kNoHistory: ++stats_.no_history; break;

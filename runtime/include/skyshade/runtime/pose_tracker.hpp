@@ -123,8 +123,10 @@ class PoseTracker {
   // resolution in windows around them; otherwise AprilTag on the whole frame at full resolution.
   HmdPose full_frame(const RgbImage& frame, const std::optional<Eigen::Isometry3d>& seed, bool coarse,
                      const std::optional<Eigen::Isometry3d>& prediction = std::nullopt);
-  // The tracked attempt; empty reason = accepted.
-  HmdPose tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason);
+  // The tracked attempt; why == kNone: accepted.
+  // Why the tracked attempt was not taken (PoseTrackerStats counts them).
+  enum class Fallback { kNone, kDisabled, kNoHistory, kPeriodic, kTagLost, kTooFewTags, kPoorSolve };
+  HmdPose tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason, Fallback& why);
   void remember(const HmdPose& pose);
 
   calib::CameraModel hmd_;
