@@ -218,10 +218,11 @@ std::vector<Command> render_and_session_commands() {
        "                 [--albedo A] [--supersample S (1)] [--budget-ms MS (33)] [--no-frames]] [--no-skip]\n"
        "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
        "                [--stride N|auto] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
-       "                [--sky-thread on|off (on)] [--latest-sky] [--sky-nice N (10)]\n"
+       "                [--sky-thread on|off (on)] [--latest-sky] [--sky-nice N (10)] [--pose tracked|full-frame]\n"
        "The sky half runs on its own thread (--sky-thread off: on the HMD frames' path, as before); each HMD\n"
        "frame is composited on the sky of the brackets before it, waited for (deterministic: the same frames\n"
-       "on every run), or with --latest-sky on whatever sky is published (live's default).\n"
+       "on every run), or with --latest-sky on whatever sky is published (live's default). The pose: the\n"
+       "surveyed tags tracked frame to frame (a full-frame search when one is lost), or --pose full-frame.\n"
        "Writes OUT/frames.jsonl (per bracket: state measured|unchanged|held|stale|none, note, sun, ms),\n"
        "OUT/<plane>.exr (the last good sky's alpha), sky.svg, timing.svg and report.md; with --scene, per HMD\n"
        "frame (pose from the site's surveyed tags -> shading -> composite) OUT/frames/NNNNNN.png, hmd.jsonl,\n"
@@ -232,7 +233,7 @@ std::vector<Command> render_and_session_commands() {
        "                 --time ISO8601 [--height M] [--interval-s S] [--brackets N] [--cie-types A,B,..]\n"
        "                 [--repeat-every N] [--exposures-us A,B,..] [--dome geodesic:F] [--no-noise]\n"
        "                 [--hmd-frames N (per bracket, 3)] [--jpeg-quality Q (92)] [--hmd-supersample S (3)]\n"
-       "                 --out DIR [--json]\n"
+       "                 [--tags-lost-every S --tags-lost-for S (the HMD looks away from every tag)] --out DIR [--json]\n"
        "Writes DIR/site.json, scene.json, wall.obj, sky.cameramodel, hmd.cameramodel and DIR/recording\n"
        "(cam0: raw sky brackets; cam1: the HMD's MJPEG frames) with truth.jsonl and hmd_truth.jsonl.",
        run_session},

@@ -76,7 +76,7 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
 std::set<std::string> session_value_options(std::initializer_list<const char*> extra) {
   std::set<std::string> o{"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "stride", "threads", "unchanged",
                           "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses",
-                          "sky-thread", "sky-nice"};
+                          "sky-thread", "sky-nice", "pose"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
@@ -111,6 +111,10 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
   if (args.flag("deterministic") && args.flag("latest-sky")) throw UsageError("give one of --deterministic and --latest-sky");
   o.deterministic = args.flag("deterministic") || (deterministic_default && !args.flag("latest-sky"));
   o.sky_nice = args.int_or("sky-nice", o.sky_nice, 0, 19);
+  // The HMD pose: tracked frame to frame (default) or searched over the whole frame every time.
+  const std::string pose = args.value("pose").value_or("tracked");
+  if (pose != "tracked" && pose != "full-frame") throw UsageError("--pose: expected tracked or full-frame, got '" + pose + "'");
+  o.pose_tracking = pose == "tracked";
   if (const auto r = args.value("R-enu-cam")) o.R_enu_cam = parse_rotation(*r);
   o.sky_model = sky_model_path(args);
   if (!args.value("radiometry") && dir.empty()) throw UsageError("give the sky camera's radiometric model: --radiometry FILE");

@@ -139,6 +139,8 @@ add_test(NAME runtime_cli
 skyshade_test(test_session skyshade::sim skyshade::runtime)
 # The session library: the demo recording through the loop in C++ (bakes the demo's basis once).
 skyshade_test(test_session_loop skyshade::session COST 60)
+# The pose tracker on rendered walks (~200 HMD frames rendered and tracked).
+skyshade_test(test_pose_tracker skyshade::sim skyshade::runtime opencv_core opencv_imgcodecs COST 200)
 # The CLI's header-only plot helpers (the CLI itself is tested through its commands, below).
 skyshade_test(test_cli_plot skyshade::session)
 target_include_directories(test_cli_plot PRIVATE ${PROJECT_SOURCE_DIR}/cli)
