@@ -72,7 +72,7 @@ std::string make_command(const std::string& exe, const fs::path& dir) {
          " --hmd-model fixtures/camera-models/hmd1280-opencv8.cameramodel --lat 34.47 --lon 135.81 --height 140"
          " --time 2026-06-21T09:00:00+09:00 --interval-s 2 --brackets 50 --sun-time-scale 30"
          " --cie-types 12,12,12,7,5,3,1,1,1,3,5,7,12,12,12 --dome geodesic:8 --hmd-frames 60 --hmd-fps 30"
-         " --hmd-render-every 3 --hmd-supersample 1 --look-away-every-s 20 --look-away-for-s 1.5 --out " +
+         " --hmd-render-every 3 --hmd-supersample 1 --tags-lost-every 20 --tags-lost-for 1.5 --out " +
          quoted(dir.string());
 }
 

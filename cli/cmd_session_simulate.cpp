@@ -25,6 +25,7 @@
 #include "skyshade/capture/recording.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/mesh.hpp"
+#include "skyshade/sim/demo_site.hpp"
 #include "skyshade/sim/site_sim.hpp"
 
 namespace skyshade::cli {
@@ -32,6 +33,8 @@ namespace {
 
 using nlohmann::ordered_json;
 namespace fs = std::filesystem;
+using sim::DemoSite;
+using sim::demo_site;
 
 void write_file(const fs::path& path, const std::string& text) {
   write_file_replacing(path.string(), text, "session file");
@@ -44,46 +47,6 @@ ordered_json matrix_json(const Eigen::Matrix4d& T) {
   for (int r = 0; r < 4; ++r)
     for (int c = 0; c < 4; ++c) a.push_back(T(r, c));
   return a;
-}
-
-// The demo site's real things, in ENU (the site origin at the pagoda's centre on the ground).
-struct DemoSite {
-  Eigen::Matrix4d T_enu_model = Eigen::Matrix4d::Identity();
-  sim::SiteLook look;
-  runtime::ShadowPlane ground, wall_face;
-  Eigen::Vector3d wall_min{-16.5, -12, 0}, wall_max{-16, 14, 8};
-};
-
-DemoSite demo_site() {
-  DemoSite s;
-  const double yaw = 15 * M_PI / 180;  // the pagoda turned 15 deg anticlockwise from the axes
-  s.T_enu_model.block<3, 3>(0, 0) << std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0, 0, 0, 1;
-  // Ground: 32 m east-west from the wall's face, 50 m north-south, 0.25 m texels.
-  s.ground.name = "ground";
-  s.ground.origin_enu = {-16, -30, 0};
-  s.ground.u_axis = Eigen::Vector3d::UnitX();
-  s.ground.v_axis = Eigen::Vector3d::UnitY();
-  s.ground.size_m = {36, 50};
-  s.ground.texel_m = 0.25;
-  // The wall's east face (normal +E: u north, v up), where the morning shadow reaches.
-  s.wall_face.name = "wall";
-  s.wall_face.origin_enu = {-16, -12, 0};
-  s.wall_face.u_axis = Eigen::Vector3d::UnitY();
-  s.wall_face.v_axis = Eigen::Vector3d::UnitZ();
-  s.wall_face.size_m = {26, 8};
-  s.wall_face.texel_m = 0.25;
-  s.look.walls.push_back({s.wall_face, {0.55, 0.52, 0.48}});
-  // Tags on stands along the walk (0.6 m, centres 0.55-0.75 m up, facing the walker), 6 m ahead
-  // of the path, and two lying on the ground nearer: surveyed corners for the HMD's pose.
-  int id = 0;
-  for (double x = -16; x <= 20.01; x += 4, ++id)
-    s.look.tags.push_back({id, {x, -28.0 + ((id % 2) ? 0.7 : 0.0), 0.55 + 0.1 * (id % 3)}, 0.6, (id % 3 - 1) * 10.0, true});
-  for (double x : {-2.0, 8.0}) s.look.tags.push_back({id++, {x, -30.0, 0}, 0.9, 0, false});
-  // Three larger ones near the building (1 m, 20 m from the walk): the long baseline that holds
-  // the pose's rotation where the shadows are, 30 m away (6 m of tags alone leave ~0.2 deg).
-  for (const Eigen::Vector3d& c : {Eigen::Vector3d(-14, -13, 0.9), Eigen::Vector3d(11, -14, 0.9), Eigen::Vector3d(19, -5, 0.9)})
-    s.look.tags.push_back({id++, c, 1.0, 0, true});
-  return s;
 }
 
 // An OBJ of an axis-aligned box (the wall as proxy geometry, ENU).
@@ -161,11 +124,12 @@ struct HmdSimOptions {
   // Render every N-th frame; the frames between repeat it (the head held still for them): a
   // long session's thousands of frames in minutes. 1: every frame its own view.
   int render_every = 1;
-  // Every look_away_every_s seconds the walker looks away from the tags for look_away_for_s
-  // (the last part of each period): frames with the pose lost, then found again. 0: never.
-  double look_away_every_s = 0, look_away_for_s = 1;
   int quality = 92;     // JPEG
   int supersample = 3;
+  // Stretches with no tag in view (item 5's long sessions: the pose lost and found again): the
+  // walker looks away, south, over the last tags_lost_for_s of every tags_lost_every_s seconds
+  // of the session's clock (0: never).
+  double tags_lost_every_s = 0, tags_lost_for_s = 0;
 };
 
 // The HMD's frames, rendered and pushed after the sky's brackets, each with its truth line.
@@ -207,14 +171,11 @@ class HmdRecorder {
   }
 
   // A walk from the south-east to the south-west past the tags, looking at the pagoda.
-  // t_s: the frame's time from the session's start.
-  Eigen::Isometry3d pose(std::size_t k, double t_s) const {
+  Eigen::Isometry3d pose(std::size_t k, bool tags_lost) const {
     const double u = total_ > 1 ? static_cast<double>(done_) / (total_ - 1) : 0.5;
     const Eigen::Vector3d eye(14 - 26 * u, -34 + 1.5 * std::sin(3 * M_PI * u), 1.7 + 0.05 * std::sin(17 * u));
-    // Looking away (south, at the paving behind the walker): no tag in view, the pose is lost
-    // until the walker turns back.
-    if (o_.look_away_every_s > 0 && std::fmod(t_s, o_.look_away_every_s) >= o_.look_away_every_s - o_.look_away_for_s)
-      return sim::look_at(eye, eye + Eigen::Vector3d(0, -10, -1.2));
+    // Every tag lies north of the walk (y >= -30): looking south, none is in view.
+    if (tags_lost) return sim::look_at(eye, eye + Eigen::Vector3d(3, -20, -1));
     // After the fourth bracket the walker looks east for a while: the wall leaves the view
     // (its recombination is skipped) and comes back (recombined then, for the sky it missed).
     const bool look_east = brackets_.size() >= 6 && k == 4;
@@ -236,13 +197,15 @@ class HmdRecorder {
     // At a steady rate the frames start with the bracket (the sky then was the bracket's too).
     const std::int64_t dt_ns = o_.fps > 0 ? static_cast<std::int64_t>(std::llround(j * 1e9 / o_.fps))
                                           : brackets_[k].duration_ns + static_cast<std::int64_t>(j) * 500'000'000;
-    const double t_s = static_cast<double>(brackets_[k].wall_ns - brackets_.front().wall_ns + dt_ns) * 1e-9;
+    const double t_s = static_cast<double>(brackets_[k].wall_ns + dt_ns - brackets_.front().wall_ns) * 1e-9;
+    const bool tags_lost = o_.tags_lost_every_s > 0 && std::fmod(t_s, o_.tags_lost_every_s) >= o_.tags_lost_every_s - o_.tags_lost_for_s;
     // A new view every render_every frames and at every bracket (its sky is new).
     if (j == 0 || done_ % o_.render_every == 0) {
-      last_pose_ = pose(k, t_s);
+      last_pose_ = pose(k, tags_lost);
       const runtime::RgbImage view = renderer_.render(last_pose_, site_.look, sky, white);
       last_size_ = {view.width, view.height};
       last_jpeg_ = jpeg_of(view);
+      last_tags_lost_ = tags_lost;
     }
     const Eigen::Isometry3d& T_enu_hmd = last_pose_;
     capture::Frame f;
@@ -260,6 +223,7 @@ class HmdRecorder {
     line["wall_ns"] = f.t.wall_ns;
     line["bracket_id"] = k;
     line["T_enu_hmd"] = matrix_json(T_enu_hmd.matrix());
+    if (last_tags_lost_) line["tags_in_view"] = false;  // only with --tags-lost-every: the default output is unchanged
     const sim::SkyScene& sc = brackets_[k].scene;
     line["sky"] = {{"cie_type", sc.cie_type}, {"sun_dir_enu", v3(sc.sun_dir_enu)}, {"sun_visible", sc.sun_visible},
                    {"sun_illuminance_lux", sc.sun_illuminance_lux}, {"zenith_luminance_cd_m2", sc.zenith_luminance_cd_m2},
@@ -280,6 +244,7 @@ class HmdRecorder {
   Eigen::Isometry3d last_pose_ = Eigen::Isometry3d::Identity();
   std::array<int, 2> last_size_{0, 0};
   std::vector<std::uint8_t> last_jpeg_;
+  bool last_tags_lost_ = false;
   int done_ = 0;
   std::uint64_t sequence_ = 0;
   std::string truth_;
@@ -289,10 +254,20 @@ class HmdRecorder {
 
 int run_session_simulate(const Argv& argv) {
   std::set<std::string> options(sky_timelapse_options().begin(), sky_timelapse_options().end());
-  for (const char* o : {"out", "hmd-model", "hmd-frames", "hmd-fps", "hmd-render-every", "look-away-every-s", "look-away-for-s", "jpeg-quality", "hmd-supersample"}) options.insert(o);
+  for (const char* o : {"out", "hmd-model", "hmd-frames", "hmd-fps", "hmd-render-every", "jpeg-quality", "hmd-supersample",
+                        "tags-lost-every", "tags-lost-for"})
+    options.insert(o);
   const Args args(argv, options, {"no-noise", "json"});
   args.allow_positionals(0);
   const fs::path out = args.required("out");
+  double lost_every_s = 0, lost_for_s = 0;  // checked before anything is written
+  if (args.value("tags-lost-every") || args.value("tags-lost-for")) {
+    lost_every_s = args.number("tags-lost-every", {0.001, 1e6});
+    lost_for_s = args.number("tags-lost-for", {0.001, 1e6});
+    if (!(lost_for_s < lost_every_s))
+      throw UsageError("--tags-lost-for " + format_value(lost_for_s) + " must be shorter than --tags-lost-every " +
+                       format_value(lost_every_s));
+  }
   if (fs::exists(out / "recording")) throw IoError("'" + (out / "recording").string() + "' exists; give a new --out");
   std::error_code ec;
   fs::create_directories(out, ec);
@@ -304,16 +279,12 @@ int run_session_simulate(const Argv& argv) {
   ho.per_bracket = args.int_or("hmd-frames", 3, 0, 1000);  // per bracket
   ho.fps = args.number_or("hmd-fps", 0, Range::between(0, 240));
   ho.render_every = args.int_or("hmd-render-every", 1, 1, 1000);
-  ho.look_away_every_s = args.number_or("look-away-every-s", 0, Range::non_negative());
-  ho.look_away_for_s = args.number_or("look-away-for-s", 1, Range::positive());
-  if (ho.look_away_every_s > 0 && !(ho.look_away_for_s < ho.look_away_every_s))
-    throw UsageError("--look-away-for-s " + format_value(ho.look_away_for_s) + " must be shorter than --look-away-every-s " +
-                     format_value(ho.look_away_every_s));
   if (ho.fps > 0 && ho.per_bracket > ho.fps * tl.interval_s + 1e-9)
     throw UsageError("--hmd-frames " + std::to_string(ho.per_bracket) + " at --hmd-fps " + format_value(ho.fps) +
                      " do not fit between brackets --interval-s " + format_value(tl.interval_s) + " apart");
   ho.quality = args.int_or("jpeg-quality", 92, 50, 100);
   ho.supersample = args.int_or("hmd-supersample", 3, 1, 16);
+  ho.tags_lost_every_s = lost_every_s, ho.tags_lost_for_s = lost_for_s;
   const DemoSite site = demo_site();
 
   // Cameras beside the session, so the site file is self-contained.

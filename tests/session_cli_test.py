@@ -129,7 +129,7 @@ class LongSessionOptions(unittest.TestCase):
         with tempfile.TemporaryDirectory() as t:
             out = os.path.join(t, "s")
             p = self.simulate(out, "--hmd-frames", "6", "--hmd-fps", "6", "--hmd-render-every", "2",
-                              "--sun-time-scale", "600", "--look-away-every-s", "1", "--look-away-for-s", "0.4")
+                              "--sun-time-scale", "600", "--tags-lost-every", "1", "--tags-lost-for", "0.4")
             self.assertEqual(p.returncode, 0, p.stderr)
             sky = [json.loads(l) for l in open(os.path.join(out, "recording", "truth.jsonl"))]
             hmd = [json.loads(l) for l in open(os.path.join(out, "recording", "hmd_truth.jsonl"))]
@@ -160,17 +160,16 @@ class LongSessionOptions(unittest.TestCase):
                 z_north = T[6]  # row 1 (north), column 2 (camera z)
                 if (i % 6) in (4, 5):
                     self.assertLess(z_north, -0.9)
+                    self.assertFalse(l["tags_in_view"])
                 else:
                     self.assertGreater(z_north, 0.5)
+                    self.assertNotIn("tags_in_view", l)
 
     def test_refusals(self):
         with tempfile.TemporaryDirectory() as t:
             p = self.simulate(os.path.join(t, "a"), "--hmd-frames", "20", "--hmd-fps", "6")
             self.assertEqual(p.returncode, 2)
             self.assertIn("--hmd-frames 20", p.stderr)
-            p = self.simulate(os.path.join(t, "b"), "--look-away-every-s", "1", "--look-away-for-s", "1")
-            self.assertEqual(p.returncode, 2)
-            self.assertIn("--look-away-for-s 1", p.stderr)
             p = self.simulate(os.path.join(t, "c"), "--sun-time-scale", "0")
             self.assertEqual(p.returncode, 2)
             self.assertIn("--sun-time-scale", p.stderr)

@@ -107,6 +107,26 @@ TEST_F(SessionLoopTest, TheDemoSessionComposesEveryFrameOnItsSky) {
   EXPECT_EQ(r.written.size(), 2u);
 }
 
+// The loop's pose from tracked tags (the default) against every frame searched whole: the demo's
+// frames all posed either way, within the same error of the truth (the demo's frames are 0.5 s
+// apart, so the tracker mostly falls back to full frames here; test_pose_tracker has the 30 fps walks).
+TEST_F(SessionLoopTest, TrackedAndFullFramePosesAgreeOnTheDemo) {
+  SessionLoopOptions o = demo_options("pose-full");
+  o.pose_tracking = false;
+  const SessionResult full = run_demo(o);
+  o = demo_options("pose-tracked");
+  ASSERT_TRUE(o.pose_tracking);
+  const SessionResult tracked = run_demo(o);
+  ASSERT_EQ(full.frames.size(), 21u);
+  ASSERT_EQ(tracked.frames.size(), 21u);
+  EXPECT_EQ(full.hmd.composited, 21u);
+  EXPECT_EQ(tracked.hmd.composited, 21u);
+  EXPECT_LT(tracked.worst_pose_m, 0.0094 + 0.002);  // the loop's bar before tracking: 9.4 mm, 0.064 deg
+  EXPECT_LT(tracked.worst_pose_deg, 0.064 + 0.01);
+  EXPECT_LT(full.worst_pose_m, 0.0094 + 0.002);
+  for (std::size_t i = 0; i < 21; ++i) EXPECT_LT(tracked.frames[i].pose_rms_px, 1.0) << i;
+}
+
 TEST_F(SessionLoopTest, TheSkyHalfAloneGivesTheSameSkies) {
   SessionLoopOptions o = demo_options("sky-only");
   RecordingFeed rec(kDemo + "/recording");  // the sky camera only

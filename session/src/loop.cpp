@@ -493,7 +493,7 @@ std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited)
 runtime::HmdPose SessionLoop::hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb) {
   runtime::HmdPose pose;
   if (pose_stream_.empty()) {
-    pose = view_->locate(rgb, last_pose_);
+    pose = o_.pose_tracking ? view_->track(rgb) : view_->locate(rgb, last_pose_);
   } else if (const auto ps = pose_stream_.find(frame.sequence); ps != pose_stream_.end()) {
     pose.result.status = calib::RegistrationStatus::kOk;
     pose.result.T_enu_hmd = ps->second.T_enu_hmd;

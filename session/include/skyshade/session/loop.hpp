@@ -41,7 +41,10 @@ struct SessionLoopOptions {
   double budget_ms = 33;          // per HMD frame, drawn in the plots
   bool write_frames = true;       // the composites as frames/NNNNNN.png
   bool progress = true;           // progress lines on stderr
-  bool hash_frames = false;
+  bool hash_frames = false;       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
+  // The pose from tags tracked frame to frame (windows around the predicted tags, a full-frame
+  // search when one is lost: runtime::PoseTracker); false: every frame searched whole (today's).
+  bool pose_tracking = true;
   // The sky half on its own thread (docs/SESSION.md "Threads"); off: today's loop, the sky's
   // work on the HMD frame's path.
   bool sky_thread = true;
@@ -49,7 +52,7 @@ struct SessionLoopOptions {
   // when still in work (the same frames on every run and thread count, and as sky_thread off);
   // false (live): on whatever sky is published, waiting only for the first (the set-up).
   bool deterministic = true;
-  int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread       // HmdFrameRecord::frame_hash (tests: the frames without writing them)
+  int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread
   void validate() const;          // InvalidArgument naming the field and value
 };
 
