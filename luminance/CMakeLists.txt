@@ -6,6 +6,7 @@ skyshade_module(luminance
     src/dome.cpp
     src/image.cpp
     src/radiometry.cpp
+    src/radiometry_fit.cpp
     src/sky_cells.cpp
     src/sh9.cpp
     src/sky_json.cpp

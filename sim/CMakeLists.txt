@@ -7,6 +7,7 @@ find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
 skyshade_module(sim
   SOURCES
     src/sky_simulator.cpp
+    src/calibration_targets.cpp
     src/site_sim.cpp
     src/board_render.cpp
     src/sky_timelapse.cpp

@@ -52,6 +52,7 @@ add_test(NAME cli_contract.every_class_runs
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>
           ${PROJECT_SOURCE_DIR} --expect-classes ${SKYSHADE_CLI_CONTRACT_CLASSES})
 skyshade_test(test_radiometry skyshade::luminance)
+skyshade_test(test_radiometry_fit skyshade::sim skyshade::luminance COST 60)
 skyshade_test(test_sky_simulator skyshade::sim skyshade::luminance)
 skyshade_test(test_sky_cells skyshade::sim skyshade::luminance COST 300)
 skyshade_test(test_sky_json skyshade::luminance nlohmann_json::nlohmann_json)

@@ -437,7 +437,11 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
   std::vector<std::uint8_t> state(row_n);
   // Internal units -> radiance: linear = u l_thr, relative = linear / (a' a_max v nd), times scale.
   const double to_radiance = l_thr / a_max * model.scale / model.nd_transmittance;
-  const Eigen::Matrix3d M = model.camera_to_rgb * to_radiance;
+  // A coloured ND filter: per camera channel, before the colour matrix (mono frames ignore it).
+  const bool neutral = model.nd_colour == Eigen::Vector3d::Ones();
+  const Eigen::Matrix3d camera_to_rgb =
+      neutral ? model.camera_to_rgb : Eigen::Matrix3d(model.camera_to_rgb * model.nd_colour.cwiseInverse().asDiagonal());
+  const Eigen::Matrix3d M = camera_to_rgb * to_radiance;
   const bool vignetting = !model.vignetting.coefficients.empty();
   // Float output arithmetic unless the largest possible value could overflow it (absurd scales
   // or matrices), then double with clamping: the output is never Inf or NaN.
@@ -451,7 +455,7 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
     for (int s = 0; s <= 1000; ++s)
       min_v = std::min(min_v, model.vignetting.at(model.vignetting.centre_px.x() + far * s / 1000.0, model.vignetting.centre_px.y()));
   }
-  const double row_sum = C == 3 ? (model.camera_to_rgb.cwiseAbs().rowwise().sum()).maxCoeff() : 1.0;
+  const double row_sum = C == 3 ? (camera_to_rgb.cwiseAbs().rowwise().sum()).maxCoeff() : 1.0;
   const double bound = max_u * static_cast<double>(fr[0].inv_a) * to_radiance * row_sum / std::max(min_v, 1e-300);
   const bool fast = std::isfinite(bound) && bound < 1e37 && min_v > 1e-30;
   float Mf[9];
@@ -768,6 +772,11 @@ void RadiometricModel::validate() const {
   if (!(scale > 0)) bad_field("scale", scale, "must be > 0");
   finite("nd_transmittance", nd_transmittance);
   if (!(nd_transmittance > 0) || nd_transmittance > 1) bad_field("nd_transmittance", nd_transmittance, "must be in (0, 1]");
+  for (int c = 0; c < 3; ++c) {
+    const std::string f = "nd_colour[" + std::to_string(c) + "]";
+    finite(f, nd_colour[c]);
+    if (!(nd_colour[c] >= 1e-3 && nd_colour[c] <= 1e3)) bad_field(f, nd_colour[c], "must be in [1e-3, 1e3]");
+  }
   if (cfa != "none" && cfa != "RGGB" && cfa != "GRBG" && cfa != "GBRG" && cfa != "BGGR")
     throw InvalidArgument("radiometric model: cfa '" + cfa + "' is not one of none, RGGB, GRBG, GBRG, BGGR");
   finite("read_noise_dn", read_noise_dn);
@@ -839,7 +848,7 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   if (!j.is_object()) r.fail("not a JSON object");
   r.only_keys(j, "the radiometric model",
               {"format_version", "black_level_dn", "saturation_dn", "inverse_response", "vignetting", "camera_to_rgb",
-               "scale", "nd_transmittance", "read_noise_dn", "gain_e_per_dn", "cfa"});
+               "scale", "nd_transmittance", "nd_colour", "read_noise_dn", "gain_e_per_dn", "cfa"});
   if (!j.contains("format_version")) r.fail("missing field 'format_version'");
   const auto& version = j["format_version"];
   if (!version.is_number_integer() || version.get<long long>() != kFormatVersion)
@@ -873,6 +882,11 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   }
   if (j.contains("scale")) m.scale = r.number(j["scale"], "scale");
   if (j.contains("nd_transmittance")) m.nd_transmittance = r.number(j["nd_transmittance"], "nd_transmittance");
+  if (j.contains("nd_colour")) {
+    const auto c = r.numbers(j["nd_colour"], "nd_colour");
+    if (c.size() != 3) r.fail("field 'nd_colour' must be [r, g, b]");
+    m.nd_colour = {c[0], c[1], c[2]};
+  }
   if (j.contains("read_noise_dn")) m.read_noise_dn = r.number(j["read_noise_dn"], "read_noise_dn");
   if (j.contains("gain_e_per_dn")) m.gain_e_per_dn = r.number(j["gain_e_per_dn"], "gain_e_per_dn");
   if (j.contains("cfa")) {
@@ -903,6 +917,7 @@ void RadiometricModel::save(const std::string& path) const {
   j["camera_to_rgb"] = M;
   j["scale"] = scale;
   j["nd_transmittance"] = nd_transmittance;
+  if (nd_colour != Eigen::Vector3d::Ones()) j["nd_colour"] = {nd_colour[0], nd_colour[1], nd_colour[2]};
   j["cfa"] = cfa;
   j["read_noise_dn"] = read_noise_dn;
   j["gain_e_per_dn"] = gain_e_per_dn;

@@ -1288,6 +1288,8 @@ void check_radiometry(const RadiometricModel& m) {
     bad("saturation_dn", m.saturation_dn, "must be finite and above black_level_dn");
   if (!(std::isfinite(m.scale) && m.scale > 0)) bad("scale", m.scale, "must be finite and > 0");
   if (!(m.nd_transmittance > 0 && m.nd_transmittance <= 1)) bad("nd_transmittance", m.nd_transmittance, "is not in (0, 1]");
+  for (int c = 0; c < 3; ++c)
+    if (!(m.nd_colour[c] > 0 && std::isfinite(m.nd_colour[c]))) bad("nd_colour", m.nd_colour[c], "must be finite and > 0");
   if (!(std::isfinite(m.read_noise_dn) && m.read_noise_dn >= 0)) bad("read_noise_dn", m.read_noise_dn, "must be finite and >= 0");
   if (!(std::isfinite(m.gain_e_per_dn) && m.gain_e_per_dn > 0)) bad("gain_e_per_dn", m.gain_e_per_dn, "must be finite and > 0");
   if (!m.camera_to_rgb.allFinite() || !(std::abs(m.camera_to_rgb.determinant()) > 1e-12))
@@ -1319,6 +1321,7 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
   const ForwardResponse response(rm);
   const bool identity = rm.camera_to_rgb == Eigen::Matrix3d::Identity();
   const Eigen::Matrix3d rgb_to_camera = identity ? Eigen::Matrix3d::Identity() : Eigen::Matrix3d(rm.camera_to_rgb.inverse());
+  const bool neutral_nd = rm.nd_colour == Eigen::Vector3d::Ones();
   const double max_dn = std::floor(std::min(rm.saturation_dn, std::ldexp(1.0, camera.bit_depth) - 1));
   // DN per electron at this gain: electrons = DN * gain_e_per_dn / gain.
   const double dn_per_electron = camera.gain / rm.gain_e_per_dn;
@@ -1344,6 +1347,7 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
         const float* L = radiance.pixel(x, y);
         Vector3d cam = Vector3d(L[0], L[1], L[2]);
         if (!identity) cam = rgb_to_camera * cam;
+        if (!neutral_nd) cam = cam.cwiseProduct(rm.nd_colour);  // a coloured ND filter, per camera channel
         const double k = factor * vignetting_at(rm.vignetting, x, y);
         std::uint16_t* out = frame.image.pixel(x, y);
         for (int o = 0; o < channels; ++o) {

@@ -4,7 +4,7 @@
 //
 // Chain, per pixel and channel (c), for a frame of exposure t and gain g:
 //   linear_c  = inverse_response[DN - black_level]            (identity when the table is empty)
-//   relative  = linear_c / (t * g * vignetting(x, y) * nd_transmittance)
+//   relative  = linear_c / (t * g * vignetting(x, y) * nd_transmittance * nd_colour_c)
 //   radiance  = camera_to_rgb * relative  * scale              (cd/m^2 per channel; Y = luminance)
 // with luminance Y = 0.2126 R + 0.7152 G + 0.0722 B (linear Rec. 709 / sRGB primaries).
 //
@@ -46,6 +46,11 @@ struct RadiometricModel {
   Eigen::Matrix3d camera_to_rgb = Eigen::Matrix3d::Identity();  // camera RGB -> linear Rec. 709
   double scale = 1;              // cd/m^2 per (linear unit / (s * gain))
   double nd_transmittance = 1;   // of a neutral-density filter, (0, 1]
+  // The filter's transmission per camera channel relative to nd_transmittance (a real "neutral"
+  // filter is a few per cent off neutral): channel c transmits nd_transmittance * nd_colour[c].
+  // Each in [1e-3, 1e3]; (1, 1, 1) = neutral, and then not written to the file. Mono frames use
+  // nd_transmittance alone.
+  Eigen::Vector3d nd_colour{1, 1, 1};
   // Colour filter array of the raw frames: "none" (RGB or mono frames), "RGGB", "GRBG", "GBRG"
   // or "BGGR" (1-channel mosaics; luminance/ reads them as 2x2 superpixels).
   std::string cfa = "none";
@@ -57,7 +62,7 @@ struct RadiometricModel {
   // Throws InvalidArgument naming the bad field.
   void validate() const;
   // JSON file (format_version 1; field names as the members, vignetting as {centre_px [x, y],
-  // radius_px, coefficients []}, camera_to_rgb as 3 rows of 3). format_version, black_level_dn and
+  // radius_px, coefficients []}, camera_to_rgb as 3 rows of 3, nd_colour as [r, g, b]). format_version, black_level_dn and
   // saturation_dn are required, the rest default as above; unknown fields are refused (a typo
   // would otherwise silently take the default). Throws IoError (unreadable) or ParseError (naming
   // the file: garbled, wrong type, non-finite, unknown version, invalid values, or values far

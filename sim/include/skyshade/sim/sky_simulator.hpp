@@ -250,7 +250,7 @@ luminance::ImageF render_radiance(const SkyScene& scene, const SimulatedCamera& 
 // A bracket: one frame per exposure, through the full radiometric chain, clipped and quantised,
 // per pixel and channel (radiometry.hpp's chain run forwards):
 //   relative = camera_to_rgb^-1 (radiance / scale)      (the inverse skipped for the identity)
-//   signal   = relative * exposure_s * gain * vignetting(x, y) * nd_transmittance
+//   signal   = relative * exposure_s * gain * vignetting(x, y) * nd_transmittance * nd_colour_c
 //   x        = forward response(signal)                  (inverse_response's table inverted by
 //                                                         search; identity when empty)
 //   dark     = dark_current_e_per_s * exposure_s electrons, d = dark * gain / gain_e_per_dn DN
