@@ -1,9 +1,11 @@
-// skyshade radiometry calibrate | merge: the sky camera's radiometric model from a bracket, and
-// brackets merged into calibrated float radiance (OpenEXR).
+// skyshade radiometry calibrate | merge: the sky camera's radiometric model from a bracket, its
+// field calibration fits (flat field, chart, ND filter, luxmeter: luminance/radiometry_fit.hpp),
+// and brackets merged into calibrated float radiance (OpenEXR).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <iostream>
 #include <nlohmann/json.hpp>
 
@@ -12,7 +14,11 @@
 #include "commands.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/image.hpp"
+#include "skyshade/calib/camera_model.hpp"
+#include "skyshade/luminance/dome.hpp"
 #include "skyshade/luminance/radiometry.hpp"
+#include "skyshade/luminance/radiometry_fit.hpp"
+#include "skyshade/luminance/sky_cells.hpp"
 
 namespace skyshade::cli {
 namespace {
@@ -146,6 +152,211 @@ int calibrate(const Args& args) {
   return 0;
 }
 
+// --- Field calibration fits: each updates --radiometry IN into --out OUT. ---------------------
+
+// --flat-field: a directory (each subdirectory holding a bracket.csv is one view, in name order)
+// or a comma-separated list of bracket CSVs.
+std::vector<std::vector<BracketFrame>> read_views(const std::string& spec) {
+  std::vector<std::string> csvs;
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (fs::is_directory(spec, ec)) {
+    for (const auto& e : fs::directory_iterator(spec, ec))
+      if (e.is_directory() && fs::is_regular_file(e.path() / "bracket.csv")) csvs.push_back((e.path() / "bracket.csv").string());
+    std::sort(csvs.begin(), csvs.end());
+    if (csvs.empty()) throw InvalidArgument("--flat-field " + spec + ": no subdirectory holds a bracket.csv");
+  } else {
+    std::size_t at = 0;
+    while (at <= spec.size()) {
+      const std::size_t comma = std::min(spec.find(',', at), spec.size());
+      if (comma > at) csvs.push_back(spec.substr(at, comma - at));
+      at = comma + 1;
+    }
+    if (csvs.empty()) throw UsageError("--flat-field takes a directory or CSV,CSV,...");
+  }
+  std::vector<std::vector<BracketFrame>> views;
+  for (const auto& c : csvs) views.push_back(luminance::read_bracket_csv(c));
+  return views;
+}
+
+nlohmann::ordered_json vector_json(const Eigen::Vector3d& v) { return {v[0], v[1], v[2]}; }
+
+void fit_flat(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) {
+  luminance::FlatFieldOptions o;
+  if (auto c = args.value("vignetting-centre")) {
+    const std::vector<double> xy = parse_number_list(*c, "--vignetting-centre");
+    if (xy.size() != 2) throw UsageError("--vignetting-centre takes X,Y (pixels)");
+    o.centre_px = {xy[0], xy[1]};
+  }
+  o.radius_px = args.number_or("vignetting-radius", 0, Range::non_negative());
+  o.terms = args.int_or("vignetting-terms", o.terms, 1, 4);
+  o.min_frames = args.int_or("min-frames", o.min_frames, 1, 1000);
+  o.max_nonuniformity = args.number_or("max-nonuniformity", o.max_nonuniformity, Range{0, 1, false});
+  const auto views = read_views(args.required("flat-field"));
+  const luminance::FlatFieldFit f = luminance::fit_flat_field(views, m, o);
+  luminance::apply(f, m);
+  j["fit"] = "flat-field";
+  j["views"] = f.frames;
+  j["pixels_used"] = f.pixels_used;
+  j["centre_px"] = {f.vignetting.centre_px.x(), f.vignetting.centre_px.y()};
+  j["radius_px"] = f.vignetting.radius_px;
+  j["coefficients"] = f.vignetting.coefficients;
+  j["channel_coefficients"] = {f.channel_coefficients[0], f.channel_coefficients[1], f.channel_coefficients[2]};
+  j["channel_deviation"] = vector_json(f.channel_deviation);
+  j["r_max"] = f.r_max;
+  j["edge_falloff"] = f.edge_falloff;
+  j["rms_residual"] = f.rms_residual;
+  j["max_residual"] = f.max_residual;
+  j["nonuniformity"] = f.nonuniformity;
+  j["view_level"] = f.frame_level;
+  if (args.flag("json")) return;
+  std::printf("flat field         %zu views, %zu pixels; centre %.1f,%.1f px, radius %.1f px\n", f.frames, f.pixels_used,
+              f.vignetting.centre_px.x(), f.vignetting.centre_px.y(), f.vignetting.radius_px);
+  std::printf("falloff            v(r) = 1");
+  for (std::size_t k = 0; k < f.vignetting.coefficients.size(); ++k)
+    std::printf(" %+.5f r^%zu", f.vignetting.coefficients[k], 2 * (k + 1));
+  std::printf("; v(r_max = %.3f) = %.4f\n", f.r_max, f.edge_falloff);
+  std::printf("residuals          rings rms %.3f %%, max %.3f %%; azimuthal %.3f %%\n", 100 * f.rms_residual,
+              100 * f.max_residual, 100 * f.nonuniformity);
+  std::printf("per channel        R G B differ from the common falloff by at most %.3f %% %.3f %% %.3f %%\n",
+              100 * f.channel_deviation[0], 100 * f.channel_deviation[1], 100 * f.channel_deviation[2]);
+  double lo = 1, hi = 1;
+  for (double l : f.frame_level) lo = std::min(lo, l), hi = std::max(hi, l);
+  std::printf("source stability   view levels %.4f..%.4f of the first\n", lo, hi);
+}
+
+void fit_chart(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) {
+  luminance::ChartOptions o;
+  o.white_balance = args.flag("white-balance");
+  o.inset = args.number_or("patch-inset", o.inset, Range{0, 0.5, false});
+  const luminance::Chart chart = luminance::Chart::load(args.required("chart"));
+  const auto frames = luminance::read_bracket_csv(args.required("bracket"));
+  const luminance::ColourFit f = luminance::fit_colour_matrix(frames, chart, m, o);
+  luminance::apply(f, m);
+  j["fit"] = "chart";
+  j["patches"] = f.patches.size();
+  j["white_balanced"] = f.white_balanced;
+  nlohmann::ordered_json M = nlohmann::ordered_json::array();
+  for (int r = 0; r < 3; ++r) M.push_back({f.camera_to_rgb(r, 0), f.camera_to_rgb(r, 1), f.camera_to_rgb(r, 2)});
+  j["camera_to_rgb"] = M;
+  j["rms_delta_e"] = f.rms_delta_e;
+  j["max_delta_e"] = f.max_delta_e;
+  j["rms_rgb"] = f.rms_rgb;
+  nlohmann::ordered_json ps = nlohmann::ordered_json::array();
+  for (const auto& p : f.patches)
+    ps.push_back({{"name", p.name}, {"pixels", p.pixels}, {"camera", vector_json(p.camera)}, {"fitted_rgb", vector_json(p.fitted)},
+                  {"reference_rgb", vector_json(p.reference)}, {"delta_e", p.delta_e}});
+  j["residuals"] = ps;
+  if (args.flag("json")) return;
+  std::printf("chart              %zu patches%s; dE*ab rms %.2f, max %.2f; linear RGB rms %.4f\n", f.patches.size(),
+              f.white_balanced ? " (white balanced)" : "", f.rms_delta_e, f.max_delta_e, f.rms_rgb);
+  for (int r = 0; r < 3; ++r)
+    std::printf("camera_to_rgb      %+.5f %+.5f %+.5f\n", f.camera_to_rgb(r, 0), f.camera_to_rgb(r, 1), f.camera_to_rgb(r, 2));
+  std::printf("%-18s %8s  %-26s %-26s %6s\n", "patch", "pixels", "fitted rgb", "reference rgb", "dE");
+  for (const auto& p : f.patches)
+    std::printf("%-18s %8zu  %.4f %.4f %.4f    %.4f %.4f %.4f    %6.2f\n", p.name.c_str(), p.pixels, p.fitted[0], p.fitted[1],
+                p.fitted[2], p.reference[0], p.reference[1], p.reference[2], p.delta_e);
+}
+
+void fit_nd(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) {
+  luminance::NdOptions o;
+  o.max_spread = args.number_or("max-spread", o.max_spread, Range{0, 10, false});
+  const auto with = luminance::read_bracket_csv(args.required("nd-with"));
+  const auto without = luminance::read_bracket_csv(args.required("nd-without"));
+  const luminance::NdFit f = luminance::fit_nd_filter(with, without, m, o);
+  luminance::apply(f, m);
+  j["fit"] = "nd";
+  j["transmittance"] = vector_json(f.transmittance);
+  j["nd_transmittance"] = f.mean_transmittance;
+  j["nd_colour"] = vector_json(f.colour);
+  j["optical_density"] = -std::log10(f.mean_transmittance);
+  j["spread"] = vector_json(f.spread);
+  j["pixels_valid"] = f.pixels_valid;
+  j["pixels"] = f.pixels;
+  j["with_clipped"] = f.with_clipped;
+  j["with_dark"] = f.with_dark;
+  j["without_clipped"] = f.without_clipped;
+  j["without_dark"] = f.without_dark;
+  if (args.flag("json")) return;
+  std::printf("nd filter          transmits R %.6g G %.6g B %.6g (camera channels)\n", f.transmittance[0], f.transmittance[1],
+              f.transmittance[2]);
+  std::printf("model              nd_transmittance %.6g (OD %.3f), nd_colour %.4f %.4f %.4f\n", f.mean_transmittance,
+              -std::log10(f.mean_transmittance), f.colour[0], f.colour[1], f.colour[2]);
+  std::printf("residuals          per-pixel ratio spread R %.2f %% G %.2f %% B %.2f %% (noise + scene change)\n",
+              100 * f.spread[0], 100 * f.spread[1], 100 * f.spread[2]);
+  std::printf("overlap            %zu of %zu pixels valid in both (with: %zu clipped, %zu dark; without: %zu clipped, %zu dark)\n",
+              f.pixels_valid, f.pixels, f.with_clipped, f.with_dark, f.without_clipped, f.without_dark);
+}
+
+void fit_luxmeter(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) {
+  luminance::LuxmeterOptions o;
+  o.max_factor = args.number_or("luxmeter-max-factor", o.max_factor, Range::non_negative());
+  const double lux = args.number("luxmeter");
+  const calib::CameraModel model = calib::CameraModel::load(args.required("model"));
+  const Eigen::Matrix3d R_enu_cam = parse_rotation(args.required("R-enu-cam"));
+  const luminance::Dome dome = luminance::Dome::from_spec(args.value("dome").value_or("geodesic:6"));
+  const auto frames = luminance::read_bracket_csv(args.required("bracket"));
+  luminance::SkyTableOptions to;
+  to.cfa = luminance::cfa_from_string(m.cfa);
+  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, to);
+  luminance::BracketMeasureOptions bo;
+  bo.threads = args.threads_or("threads", 1);
+  const luminance::SkyMeasurement sky = luminance::measure_sky_bracket(table, frames, m, bo);
+  const luminance::LuxmeterFit f = luminance::fit_scale_to_luxmeter(sky, dome, m.scale, lux, o);
+  luminance::apply(f, m);
+  j["fit"] = "luxmeter";
+  j["luxmeter_lux"] = f.luxmeter_lux;
+  j["frames_lux"] = f.frames_lux;
+  j["frames_sky_lux"] = f.frames_sky_lux;
+  j["frames_sun_lux"] = f.frames_sun_lux;
+  j["ratio"] = f.ratio;
+  j["previous_scale"] = f.previous_scale;
+  j["scale"] = f.scale;
+  j["coverage"] = f.coverage;
+  j["sun_visible"] = f.sun_visible;
+  j["warnings"] = sky.warnings;
+  for (const auto& w : sky.warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
+  if (args.flag("json")) return;
+  std::printf("luxmeter           %.6g lux; frames %.6g lux (sky %.6g + sun %.6g) with the present scale\n", f.luxmeter_lux,
+              f.frames_lux, f.frames_sky_lux, f.frames_sun_lux);
+  std::printf("scale              %.9g -> %.9g cd/m^2 per unit (frames / luxmeter = %.4f)\n", f.previous_scale, f.scale, f.ratio);
+  std::printf("coverage           %.2f %% of the cosine-weighted upper hemisphere; sun %s\n", 100 * f.coverage,
+              f.sun_visible ? "measured" : "not visible");
+}
+
+// The fit named by its option, or none (the response calibration).
+const char* field_fit(const Args& args) {
+  const char* found = nullptr;
+  for (const char* k : {"flat-field", "chart", "nd-with", "luxmeter"})
+    if (args.value(k)) {
+      if (found) throw UsageError(std::string("--") + found + " and --" + k + " are separate fits: one per run");
+      found = k;
+    }
+  return found;
+}
+
+int calibrate_field(const Args& args, const std::string& fit) {
+  for (const char* only : {"black-level", "saturation", "reference-luminance", "reference-pixel", "nd", "knots", "lambda",
+                           "read-noise", "gain-e-per-dn"})
+    if (args.value(only)) throw UsageError(std::string("--") + only + " is for the response calibration, not --" + fit);
+  if (args.flag("linear")) throw UsageError("--linear is for the response calibration, not --" + fit);
+  if (fit == "nd-with" && !args.value("nd-without")) throw UsageError("--nd-with needs --nd-without");
+  if (fit != "nd-with" && args.value("nd-without")) throw UsageError("--nd-without goes with --nd-with");
+  const std::string in = args.required("radiometry"), out = args.required("out");
+  RadiometricModel m = RadiometricModel::load(in);
+  nlohmann::ordered_json j;
+  j["in"] = in;
+  j["out"] = out;
+  if (fit == "flat-field") fit_flat(args, m, j);
+  else if (fit == "chart") fit_chart(args, m, j);
+  else if (fit == "nd-with") fit_nd(args, m, j);
+  else fit_luxmeter(args, m, j);
+  m.save(out);
+  if (args.flag("json")) std::cout << json_text(j) << "\n";
+  else std::printf("wrote              %s (from %s)\n", out.c_str(), in.c_str());
+  return 0;
+}
+
 int merge(const Args& args) {
   const std::string out = args.required("out");
   const std::vector<BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
@@ -203,11 +414,31 @@ int merge(const Args& args) {
 int run_radiometry(const Argv& argv) {
   const Args args(argv,
                   {"bracket", "black-level", "saturation", "reference-luminance", "reference-pixel", "nd", "out",
-                   "radiometry", "knots", "lambda", "read-noise", "gain-e-per-dn"},
-                  {"json", "linear"});
+                   "radiometry", "knots", "lambda", "read-noise", "gain-e-per-dn",
+                   // field fits
+                   "flat-field", "vignetting-centre", "vignetting-radius", "vignetting-terms", "min-frames",
+                   "max-nonuniformity", "chart", "patch-inset", "nd-with", "nd-without", "max-spread", "luxmeter",
+                   "luxmeter-max-factor", "model", "R-enu-cam", "dome", "threads"},
+                  {"json", "linear", "white-balance"});
   const std::string sub = args.positional(0, "subcommand (calibrate or merge)");
   if (args.positionals().size() > 1) throw UsageError("unexpected argument '" + args.positionals()[1] + "'");
-  if (sub == "calibrate") return calibrate(args);
+  const char* fit = field_fit(args);
+  // Options that belong to one fit only.
+  const std::pair<const char*, const char*> owner[] = {
+      {"vignetting-centre", "flat-field"}, {"vignetting-radius", "flat-field"}, {"vignetting-terms", "flat-field"},
+      {"min-frames", "flat-field"},        {"max-nonuniformity", "flat-field"}, {"patch-inset", "chart"},
+      {"white-balance", "chart"},          {"max-spread", "nd-with"},          {"luxmeter-max-factor", "luxmeter"},
+      {"model", "luxmeter"},               {"R-enu-cam", "luxmeter"},          {"dome", "luxmeter"},
+      {"threads", "luxmeter"}};
+  for (const auto& [option, of] : owner)
+    if ((args.value(option) || args.flag(option)) && !(fit && std::string(fit) == of))
+      throw UsageError(std::string("--") + option + " is for calibrate --" + of);
+  if (sub == "calibrate") {
+    if (fit) return calibrate_field(args, fit);
+    if (args.value("nd-without")) throw UsageError("--nd-without goes with --nd-with");
+    return calibrate(args);
+  }
+  if (fit || args.value("nd-without")) throw UsageError("--flat-field, --chart, --nd-with and --luxmeter are for calibrate");
   if (sub == "merge") {
     for (const char* only : {"reference-luminance", "reference-pixel", "nd", "knots", "lambda", "read-noise", "gain-e-per-dn"})
       if (args.value(only)) throw UsageError(std::string("--") + only + " is for calibrate");

@@ -72,6 +72,17 @@ std::vector<Command> general_commands() {
        "skyshade radiometry calibrate --bracket BRACKET.csv [--black-level N] [--saturation N] [--linear]\n"
        "             [--knots N] [--lambda L] [--read-noise DN] [--gain-e-per-dn G] [--nd T]\n"
        "             [--reference-luminance CD_M2 --reference-pixel U,V] --out RADIOMETRY.json [--json]\n"
+       "Field fits, each updating --radiometry IN into --out OUT, residuals in text or --json:\n"
+       "skyshade radiometry calibrate --radiometry IN --out OUT --flat-field DIR|A.csv,B.csv,..\n"
+       "             [--vignetting-centre X,Y] [--vignetting-radius PX] [--vignetting-terms N (3)] [--min-frames N (3)]\n"
+       "             [--max-nonuniformity F (0.01)]                    vignetting from a sphere or overcast headings\n"
+       "skyshade radiometry calibrate --radiometry IN --out OUT --chart CHART.json --bracket CHART.csv\n"
+       "             [--white-balance] [--patch-inset F (0.25)]          colour matrix from a reflectance chart\n"
+       "skyshade radiometry calibrate --radiometry IN --out OUT --nd-with A.csv --nd-without B.csv\n"
+       "             [--max-spread F (0.1)]                              ND transmission per channel\n"
+       "skyshade radiometry calibrate --radiometry IN --out OUT --luxmeter LUX --bracket SKY.csv\n"
+       "             --model SKY.cameramodel --R-enu-cam r00,...,r22 [--dome geodesic:6] [--luxmeter-max-factor F (3; 0 = off)]\n"
+       "             [--threads N]                                       absolute scale from horizontal illuminance\n"
        "skyshade radiometry merge --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
        "             --out RADIANCE.exr [--json]",
        run_radiometry},

@@ -735,6 +735,35 @@ class Luminance(unittest.TestCase):
             self.assertIn("plausible range", r.stderr)
         self.assertFalse(os.path.exists(out))
 
+    def test_issue25_luxmeter_sets_the_scale_and_refuses_a_wrong_reading(self):
+        """radiometry calibrate --luxmeter: the true illuminance keeps the simulator's scale within 1 %;
+        a reading 10x off (klux typed as lux) is refused with exit 1, naming both values, and writes nothing."""
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        with open(os.path.join(self.sky, "truth.json")) as f:
+            lux = json.load(f)["horizontal_illuminance_lux"]
+        args = ["radiometry", "calibrate", "--radiometry", os.path.join(self.sky, "radiometry.json"),
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--model", model("fisheye200-splined.cameramodel"),
+                "--R-enu-cam", "1,0,0,0,1,0,0,0,1", "--dome", "geodesic:4"]
+        out = os.path.join(self.tmp.name, "lux.json")
+        r = run(*args, "--luxmeter", repr(lux), "--out", out, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout)
+        self.assertEqual(j["fit"], "luxmeter")
+        self.assertAlmostEqual(j["scale"], 1.0, delta=0.01)
+        self.assertTrue(j["sun_visible"])
+        with open(out) as f:
+            self.assertAlmostEqual(json.load(f)["scale"], j["scale"], places=12)
+        wrong = os.path.join(self.tmp.name, "lux-wrong.json")
+        r = run(*args, "--luxmeter", "%.1f" % (lux / 10), "--out", wrong)
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("disagrees with the frames'", r.stderr)
+        self.assertIn("at most 3", r.stderr)
+        self.assertFalse(os.path.exists(wrong))
+        # A fit option with a response-calibration option: a usage error (exit 2).
+        r = run(*args, "--luxmeter", "1000", "--knots", "8", "--out", wrong)
+        self.assertEqual(r.returncode, 2, r.stderr)
+        self.assertIn("--knots is for the response calibration", r.stderr)
+
     def test_issue28_all_saturated_bracket_warns(self):
         # Every exposure saturated everywhere: 6.3e9 lux, no word. Now a warning, stderr and JSON.
         sky = os.path.join(self.tmp.name, "saturated")

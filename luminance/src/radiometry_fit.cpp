@@ -17,6 +17,12 @@ namespace {
 
 constexpr double kPi = 3.14159265358979323846;
 
+std::string short_value(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.5g", v);
+  return b;
+}
+
 std::string percent(double fraction) {
   char b[32];
   std::snprintf(b, sizeof b, "%.3g %%", 100 * fraction);
@@ -142,7 +148,7 @@ void check_vignetting_range(const Vignetting& v, int terms) {
   for (int s = 0; s <= 150; ++s) {
     const double r = s / 100.0, value = poly_at(v.coefficients, r);
     if (!(value >= 1e-6 && value <= 1e6))
-      throw InvalidArgument("flat field: the fitted falloff gives v(r = " + format_value(r) + ") = " + format_value(value) +
+      throw InvalidArgument("flat field: the fitted falloff gives v(r = " + short_value(r) + ") = " + short_value(value) +
                             " (the model needs v in [1e-6, 1e6] up to r = 1.5); with " + std::to_string(terms) +
                             " terms the polynomial runs away beyond the data: fit fewer terms or give a larger radius");
   }
@@ -526,7 +532,7 @@ ColourFit fit_colour_matrix(const std::vector<BracketFrame>& frames, const Chart
   const double condition = eig.eigenvalues().maxCoeff() / std::max(eig.eigenvalues().minCoeff(), 1e-300);
   if (!(condition <= o.max_condition))
     throw InvalidArgument("chart: the patches' colours are too alike to fit a 3x3 matrix (condition number " +
-                          format_value(condition) + ", at most " + format_value(o.max_condition) +
+                          short_value(condition) + ", at most " + format_value(o.max_condition) +
                           "): the chart needs saturated colours, not only greys");
   const Eigen::Matrix3d Ainv = A.inverse();
   Eigen::Matrix3d M = B * Ainv;
@@ -622,7 +628,7 @@ NdFit fit_nd_filter(const std::vector<BracketFrame>& with_nd, const std::vector<
   const char* channel[3] = {"R", "G", "B"};
   for (int c = 0; c < 3; ++c) {
     if (!(fit.transmittance[c] > 0 && fit.transmittance[c] <= 1.02))
-      throw InvalidArgument("nd: channel " + std::string(channel[c]) + " transmits " + format_value(fit.transmittance[c]) +
+      throw InvalidArgument("nd: channel " + std::string(channel[c]) + " transmits " + short_value(fit.transmittance[c]) +
                             " (must be in (0, 1.02]): are the brackets with and without the filter swapped, or their exposures wrong?");
     if (fit.spread[c] > o.max_spread)
       throw InvalidArgument("nd: channel " + std::string(channel[c]) + "'s per-pixel ratios spread by " + percent(fit.spread[c]) +
@@ -647,9 +653,9 @@ void LuxmeterOptions::validate() const {
 LuxmeterFit fit_scale_to_luxmeter(const SkyMeasurement& m, const Dome& dome, double previous_scale, double lux,
                                   const LuxmeterOptions& o) {
   o.validate();
-  if (!(std::isfinite(lux) && lux > 0)) throw InvalidArgument("luxmeter: reading " + format_value(lux) + " lux must be finite and > 0");
+  if (!(std::isfinite(lux) && lux > 0)) throw InvalidArgument("luxmeter: reading " + short_value(lux) + " lux must be finite and > 0");
   if (!(std::isfinite(previous_scale) && previous_scale > 0))
-    throw InvalidArgument("luxmeter: the model's scale " + format_value(previous_scale) + " must be finite and > 0");
+    throw InvalidArgument("luxmeter: the model's scale " + short_value(previous_scale) + " must be finite and > 0");
   if (m.coverage.size() != dome.size())
     throw InvalidArgument("luxmeter: the measurement has " + std::to_string(m.coverage.size()) + " cells, the dome " +
                           std::to_string(dome.size()));
@@ -667,19 +673,19 @@ LuxmeterFit fit_scale_to_luxmeter(const SkyMeasurement& m, const Dome& dome, dou
                           percent(o.min_coverage) + "): coverage incomplete, the illuminance would be extrapolated");
   fit.sun_visible = m.sun.visible;
   if (m.sun.visible && (m.sun.clipped || m.sun.estimated))
-    throw InvalidArgument("luxmeter: the sun is clipped in every exposure, so its illuminance (" + format_value(m.sun.illuminance_lux) +
+    throw InvalidArgument("luxmeter: the sun is clipped in every exposure, so its illuminance (" + short_value(m.sun.illuminance_lux) +
                           " lux normal) is a clear-sky estimate, not a measurement: add a shorter exposure or the ND filter");
   fit.frames_lux = m.horizontal_illuminance_lux;
   fit.frames_sky_lux = m.horizontal_illuminance_sky_lux;
   fit.frames_sun_lux = fit.frames_lux - fit.frames_sky_lux;
   if (!(std::isfinite(fit.frames_lux) && fit.frames_lux > 0))
-    throw InvalidArgument("luxmeter: the frames measure a horizontal illuminance of " + format_value(fit.frames_lux) +
+    throw InvalidArgument("luxmeter: the frames measure a horizontal illuminance of " + short_value(fit.frames_lux) +
                           " (must be > 0)");
   fit.ratio = fit.frames_lux / lux;
   if (o.max_factor > 0 && (fit.ratio > o.max_factor || fit.ratio < 1 / o.max_factor))
-    throw InvalidArgument("luxmeter: the reading " + format_value(lux) + " lux disagrees with the frames' " +
-                          format_value(fit.frames_lux) + " lux (factor " + format_value(std::max(fit.ratio, 1 / fit.ratio)) +
-                          ", at most " + format_value(o.max_factor) +
+    throw InvalidArgument("luxmeter: the reading " + short_value(lux) + " lux disagrees with the frames' " +
+                          short_value(fit.frames_lux) + " lux (factor " + short_value(std::max(fit.ratio, 1 / fit.ratio)) +
+                          ", at most " + short_value(o.max_factor) +
                           "): check the unit (lux, not klux), that the luxmeter was level, unshaded and read with the "
                           "frames, and the model's present scale");
   fit.scale = previous_scale / fit.ratio;
