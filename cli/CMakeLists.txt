@@ -14,7 +14,7 @@ add_executable(skyshade
   # @anchor cli-render
   cmd_render.cpp
   # @anchor cli-session
-  cmd_replay.cpp cmd_live.cpp cmd_sky_record.cpp cmd_session_simulate.cpp
+  cmd_replay.cpp cmd_live.cpp cmd_sky_record.cpp cmd_sky_target.cpp cmd_session_simulate.cpp
 )
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc imgcodecs)
 target_link_libraries(skyshade PRIVATE

@@ -296,12 +296,13 @@ void print_sky_summary(const std::string& model_path, const std::string& out_dir
 
 int run_sky(const Argv& argv) {
   if (!argv.empty() && argv[0] == "record") return run_sky_record(Argv(argv.begin() + 1, argv.end()));
+  if (!argv.empty() && argv[0] == "target") return run_sky_target(Argv(argv.begin() + 1, argv.end()));
   const Args args(argv,
                   {"model", "R-enu-cam", "cie-type", "sun-azimuth-deg", "sun-elevation-deg", "lat", "lon", "height",
                    "time", "zenith-luminance", "sun-illuminance", "exposures-us", "bit-depth", "seed", "dome", "scale",
                    "horizon-deg", "supersample", "noise", "out"},
                   {"no-noise", "bayer"});
-  if (args.positionals().empty()) throw UsageError("sky: missing the action (simulate, record)");
+  if (args.positionals().empty()) throw UsageError("sky: missing the action (simulate, record, target)");
   if (args.positionals()[0] != "simulate") throw UsageError("sky: unknown action '" + args.positionals()[0] + "'");
   if (args.positionals().size() > 1) throw UsageError("unexpected argument '" + args.positionals()[1] + "'");
   const std::string model_path = args.required("model");

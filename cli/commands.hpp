@@ -45,6 +45,7 @@ int run_render(const Argv& args);
 int run_replay(const Argv& args);
 int run_live(const Argv& args);
 int run_sky_record(const Argv& args);  // skyshade sky record (cmd_sky_record.cpp)
+int run_sky_target(const Argv& args);  // skyshade sky target (cmd_sky_target.cpp)
 int run_session(const Argv& args);
 int run_session_simulate(const Argv& args);  // skyshade session simulate
 

@@ -96,7 +96,10 @@ std::vector<Command> general_commands() {
        "       skyshade sky record --model SKY.cameramodel --lat DEG --lon DEG --time ISO8601 [--interval-s S]\n"
        "             [--brackets N] [--cie-types 12,7,1] [--repeat-every N] [--exposures-us A,B,C] [--scale S]\n"
        "             [--R-enu-cam ...] [--dome geodesic:F] [--seed N] --out DIR\n"
-       "             (a time-lapse of raw RGGB brackets as a capture recording, truth.jsonl beside it)",
+       "             (a time-lapse of raw RGGB brackets as a capture recording, truth.jsonl beside it)\n"
+       "       skyshade sky target --out DIR [--size W,H (640,480)] [--views N (4)] [--gradient GX,GY (per px)]\n"
+       "             [--vignetting A1,A2,..] [--camera-to-rgb m00,...,m22] [--nd T] [--nd-colour R,G,B] [--noise ..] [--seed N]\n"
+       "             (calibration targets with truth: flat-field views, a ColorChecker, a scene with and without ND)",
        run_sky},
       {"luminance", "sky bracket -> S_i per dome cell, the sun, SH9",
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
