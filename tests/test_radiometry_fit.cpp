@@ -57,10 +57,11 @@ Vignetting truth_vignetting(int w, int h) {
 
 // Views of a flat field, each one exposure (its own noise seed), the gradient turned by heading.
 std::vector<std::vector<BracketFrame>> flat_views(int n, const Vector2d& gradient, double level_dn = 2000, int w = 256,
-                                                  int h = 256) {
+                                                  int h = 256, bool bayer = false) {
   std::vector<std::vector<BracketFrame>> views;
   for (int k = 0; k < n; ++k) {
     sim::SimulatedCamera camera = bench_camera(w, h, 100 + k);
+    camera.bayer = bayer;
     camera.radiometry.vignetting = truth_vignetting(w, h);
     const ImageF L = sim::flat_field_radiance(w, h, Vector3d(1.0, 0.8, 0.6) * level_dn, gradient, 360.0 * k / n);
     views.push_back(sim::expose_bracket(L, camera, {1.0}));
@@ -140,6 +141,18 @@ TEST(FlatField, RefusesTooFewFramesAndClippedFrames) {
   EXPECT_THROW(fit_flat_field(flat_views(3, Vector2d::Zero(), 6000), m), InvalidArgument);
 }
 
+// Raw RGGB frames (the sky camera's own): fitted on 2x2 superpixels, the result in imager pixels.
+TEST(FlatField, RawBayerViewsGiveTheVignettingInImagerPixels) {
+  RadiometricModel m = levels_of(bench_camera(256, 256));
+  m.cfa = "RGGB";
+  FlatFieldOptions o;
+  o.radius_px = truth_vignetting(256, 256).radius_px;
+  const FlatFieldFit fit = fit_flat_field(flat_views(3, Vector2d::Zero(), 2000, 256, 256, true), m, o);
+  EXPECT_NEAR(fit.vignetting.centre_px.x(), 127.5, 1e-9);
+  EXPECT_NEAR(fit.vignetting.radius_px, o.radius_px, 1e-9);
+  EXPECT_LT(worst_vignetting_error(fit, truth_vignetting(256, 256)), 0.005);
+}
+
 // --- Colour chart ----------------------------------------------------------------------------
 
 Eigen::Matrix3d truth_matrix() {
@@ -185,6 +198,20 @@ TEST(ColourChart, RecoversTheMatrixOfAColorChecker) {
   const ColourFit balanced = fit_colour_matrix(chart_bracket(patches), chart, m, wb);
   EXPECT_TRUE(balanced.white_balanced);
   EXPECT_LT(balanced.rms_delta_e, 0.6);
+}
+
+TEST(ColourChart, RawBayerChartFitsOnSuperpixels) {
+  const auto patches = sim::chart_layout({12, 20}, 30, 8);
+  sim::SimulatedCamera camera = bench_camera(256, 192, 9);
+  camera.bayer = true;
+  camera.radiometry.camera_to_rgb = truth_matrix();
+  const ImageF L = sim::chart_radiance(256, 192, patches, Vector3d::Constant(2500), Vector3d::Constant(250));
+  RadiometricModel m = levels_of(camera);
+  m.cfa = "RGGB";
+  const ColourFit fit = fit_colour_matrix(sim::expose_bracket(L, camera, {0.25, 1.0}), Chart{patches}, m);
+  const Eigen::Matrix3d T = truth_matrix();
+  EXPECT_LT((fit.camera_to_rgb / fit.camera_to_rgb.norm() - T / T.norm()).cwiseAbs().maxCoeff(), 0.005);
+  EXPECT_LT(fit.rms_delta_e, 0.8);
 }
 
 void expect_refused(const std::function<void()>& f, const std::string& fragment) {
@@ -245,6 +272,20 @@ TEST(NdFilter, RecoversTheTransmissionPerChannel) {
   const std::string path = ::testing::TempDir() + "nd_model.json";
   fitted.save(path);
   EXPECT_LT((RadiometricModel::load(path).nd_colour - fitted.nd_colour).norm(), 1e-15);
+}
+
+TEST(NdFilter, RawBayerBracketsGiveEachChannel) {
+  const int w = 256, h = 192;
+  const ImageF scene = sim::chart_radiance(w, h, sim::chart_layout({12, 20}, 30, 8), Vector3d::Constant(3000), Vector3d::Constant(300));
+  const Vector3d truth = 0.01 * Vector3d(1.04, 1.0, 0.93);
+  sim::SimulatedCamera plain = bench_camera(w, h, 3), filtered = bench_camera(w, h, 4);
+  plain.bayer = filtered.bayer = true;
+  filtered.radiometry.nd_transmittance = 0.01;
+  filtered.radiometry.nd_colour = truth / 0.01;
+  RadiometricModel m = levels_of(plain);
+  m.cfa = "RGGB";
+  const NdFit fit = fit_nd_filter(sim::expose_bracket(scene, filtered, {25, 120}), sim::expose_bracket(scene, plain, {0.25, 1.2}), m);
+  for (int c = 0; c < 3; ++c) EXPECT_NEAR(fit.transmittance[c] / truth[c], 1.0, 0.005) << c;
 }
 
 TEST(NdFilter, RefusesBracketsThatDoNotOverlapOrAreSwapped) {

@@ -43,6 +43,18 @@ RadiometricModel relative_model(const RadiometricModel& m, bool keep_vignetting)
 
 double luminance_of_rgb(const Eigen::Vector3d& rgb) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 
+// Raw Bayer frames (the model's cfa, 1 channel) as 2x2 superpixels, RGB at the quad centres
+// (bin_bayer, as the sky table reads them); other frames as they are. A superpixel (x, y) is
+// the imager point (2x + 0.5, 2y + 0.5).
+bool is_mosaic(const std::vector<BracketFrame>& frames, const RadiometricModel& m) {
+  return m.cfa != "none" && !frames.empty() && frames.front().image.channels == 1;
+}
+std::vector<BracketFrame> superpixels(const std::vector<BracketFrame>& frames, const RadiometricModel& m) {
+  const double cut = m.saturation_dn - MergeOptions{}.saturation_margin * (m.saturation_dn - m.black_level_dn);
+  return bin_bayer(frames, cfa_from_string(m.cfa), 0, 0, 0, 0, cut);
+}
+Eigen::Vector2d to_superpixel(const Eigen::Vector2d& p) { return (p - Eigen::Vector2d::Constant(0.5)) / 2; }
+
 std::string view_name(const std::vector<BracketFrame>& view) {
   return view.empty() ? std::string("(empty)") : "'" + view.front().path + "'";
 }
@@ -180,10 +192,16 @@ FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views,
                           std::to_string(o.min_frames) +
                           " needed (an integrating sphere: repeated shots; an overcast sky: evenly spaced headings)");
   if (views.front().empty()) throw InvalidArgument("flat field: view 1 has no frames");
-  const Image16& im0 = views.front().front().image;
-  const Eigen::Vector2d centre = std::isfinite(o.centre_px.x()) ? o.centre_px
-                                                                : Eigen::Vector2d((im0.width - 1) / 2.0, (im0.height - 1) / 2.0);
-  const FlatViews fv = merge_views(views, relative_model(model, false), centre);
+  // Raw Bayer views are fitted on superpixels, the result mapped back to imager pixels.
+  const bool mosaic = is_mosaic(views.front(), model);
+  std::vector<std::vector<BracketFrame>> binned;
+  if (mosaic)
+    for (const auto& v : views) binned.push_back(superpixels(v, model));
+  const std::vector<std::vector<BracketFrame>>& use = mosaic ? binned : views;
+  const Image16& im0 = use.front().front().image;
+  Eigen::Vector2d centre = Eigen::Vector2d((im0.width - 1) / 2.0, (im0.height - 1) / 2.0);
+  if (std::isfinite(o.centre_px.x())) centre = mosaic ? to_superpixel(o.centre_px) : o.centre_px;
+  const FlatViews fv = merge_views(use, relative_model(model, false), centre);
   const int W = fv.W, H = fv.H;
   // Lit pixels: valid in every view and above the signal floor (inside the image circle).
   std::vector<std::uint8_t> lit(fv.mean.size(), 0);
@@ -207,7 +225,7 @@ FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views,
                             " of the lit pixels in every exposure (at most " + percent(o.max_clipped_fraction) +
                             "): shorten the exposure");
   }
-  const double radius = o.radius_px > 0 ? o.radius_px : r_far;
+  const double radius = o.radius_px > 0 ? (mosaic ? o.radius_px / 2 : o.radius_px) : r_far;
   // Clipped pixels of any view leave the fit (their mean is a lower bound).
   RadialCells cells(o.radial_bins, o.azimuth_sectors, o.terms);
   const double r_max = r_far / radius;
@@ -231,11 +249,11 @@ FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views,
     }
   FlatFieldFit fit;
   fit.frames = views.size();
-  fit.pixels_used = used;
+  fit.pixels_used = used * (mosaic ? 4 : 1);
   fit.r_max = r_max;
   for (const auto& l : fv.level) fit.frame_level.push_back(l.mean() / fv.level[0].mean());
-  fit.vignetting.centre_px = centre;
-  fit.vignetting.radius_px = radius;
+  fit.vignetting.centre_px = mosaic ? Eigen::Vector2d(2 * centre + Eigen::Vector2d::Constant(0.5)) : centre;
+  fit.vignetting.radius_px = mosaic ? 2 * radius : radius;
   fit.vignetting.coefficients = fit_radial(cells, [](const Eigen::Vector3d& v) { return v.mean(); });
   for (int c = 0; c < 3; ++c) fit.channel_coefficients[std::size_t(c)] = fit_radial(cells, [c](const Eigen::Vector3d& v) { return v[c]; });
   check_vignetting_range(fit.vignetting, o.terms);
@@ -510,16 +528,22 @@ ColourFit fit_colour_matrix(const std::vector<BracketFrame>& frames, const Chart
   if (chart.patches.size() < static_cast<std::size_t>(o.min_patches))
     throw InvalidArgument("chart: " + std::to_string(chart.patches.size()) + " patches, at least " +
                           std::to_string(o.min_patches) + " needed");
-  const MergeResult r = merge_bracket(frames, relative_model(model, true));
-  if (!frames.empty() && frames.front().image.channels != 3)
+  if (!frames.empty() && frames.front().image.channels != 3 && !is_mosaic(frames, model))
     throw InvalidArgument("chart: frame '" + frames.front().path + "' has " + std::to_string(frames.front().image.channels) +
-                          " channel(s): a colour matrix needs RGB frames (demosaic raw frames first)");
+                          " channel(s) and the model's cfa is none: a colour matrix needs RGB or raw Bayer frames");
+  // Raw Bayer: superpixels, the patch corners and the vignetting in their coordinates.
+  const bool mosaic = is_mosaic(frames, model);
+  const MergeResult r = mosaic ? merge_bracket(superpixels(frames, model), binned_radiometry(relative_model(model, true)))
+                               : merge_bracket(frames, relative_model(model, true));
   std::vector<std::uint8_t> mark(r.radiance.pixel_count(), 0);
   ColourFit fit;
   for (const ChartPatch& p : chart.patches) {
     if (!(p.reference_rgb.allFinite() && p.reference_rgb.minCoeff() >= 0 && p.reference_rgb.maxCoeff() <= 2))
       throw InvalidArgument("chart: patch '" + p.name + "' reference rgb must be finite and in [0, 2]");
-    fit.patches.push_back(sample_patch(p, r, o, mark));
+    ChartPatch q = p;
+    if (mosaic)
+      for (auto& c : q.corners_px) c = to_superpixel(c);
+    fit.patches.push_back(sample_patch(q, r, o, mark));
   }
   // Weighted least squares M c ~ reference, relative errors (weight 1 / luminance of the reference).
   Eigen::Matrix3d A = Eigen::Matrix3d::Zero(), B = Eigen::Matrix3d::Zero();
@@ -580,8 +604,10 @@ NdFit fit_nd_filter(const std::vector<BracketFrame>& with_nd, const std::vector<
                     const RadiometricModel& model, const NdOptions& o) {
   o.validate();
   model.validate();
-  const RadiometricModel rel = relative_model(model, true);
-  const MergeResult a = merge_bracket(with_nd, rel), b = merge_bracket(without_nd, rel);
+  const bool mosaic = is_mosaic(with_nd, model) && is_mosaic(without_nd, model);
+  const RadiometricModel rel = mosaic ? binned_radiometry(relative_model(model, true)) : relative_model(model, true);
+  const MergeResult a = merge_bracket(mosaic ? superpixels(with_nd, model) : with_nd, rel);
+  const MergeResult b = merge_bracket(mosaic ? superpixels(without_nd, model) : without_nd, rel);
   if (a.radiance.width != b.radiance.width || a.radiance.height != b.radiance.height)
     throw InvalidArgument("nd: the bracket with the filter (" + view_name(with_nd) + ", " + std::to_string(a.radiance.width) +
                           "x" + std::to_string(a.radiance.height) + ") and without (" + view_name(without_nd) + ", " +
@@ -634,7 +660,7 @@ NdFit fit_nd_filter(const std::vector<BracketFrame>& with_nd, const std::vector<
       throw InvalidArgument("nd: channel " + std::string(channel[c]) + "'s per-pixel ratios spread by " + percent(fit.spread[c]) +
                             " (at most " + percent(o.max_spread) + "): the scene changed between the brackets");
   }
-  if (with_nd.front().image.channels == 1) fit.transmittance.setConstant(fit.transmittance[0]);
+  if (!mosaic && with_nd.front().image.channels == 1) fit.transmittance.setConstant(fit.transmittance[0]);  // mono
   const Eigen::Vector3d w = camera_luminance_weights(model.camera_to_rgb);
   fit.mean_transmittance = std::min(1.0, w.dot(fit.transmittance));
   fit.colour = fit.transmittance / fit.mean_transmittance;

@@ -5,7 +5,9 @@
 // absolute scale from a luxmeter's horizontal illuminance. Each fit returns its residuals and
 // refuses degenerate input with InvalidArgument naming the value or file; none changes a model:
 // apply_* writes a fit's result into one. The worked example is docs/LUMINANCE.md "Radiometric
-// calibration in the field".
+// calibration in the field". Raw Bayer frames (1 channel, the model's cfa not "none") are read
+// as 2x2 superpixels (bin_bayer, as the sky table reads them); corners and centres stay in
+// imager pixels.
 #include <array>
 #include <cstddef>
 #include <limits>
