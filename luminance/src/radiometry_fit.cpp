@@ -183,6 +183,50 @@ void FlatFieldOptions::validate() const {
   if (azimuth_sectors < 4 || azimuth_sectors > 360) bad("azimuth_sectors", azimuth_sectors, "must be in [4, 360]");
 }
 
+namespace {
+
+// Residuals: rings against the fit (the fit's level b0 is the rings' weighted mean ratio), and
+// the azimuthal spread over coarse cells (8 rings' worth each), both relative.
+void flat_residuals(const RadialCells& cells, const FlatFieldOptions& o, FlatFieldFit& fit) {
+  const auto model_at = [&](const RadialCells& cs, std::size_t i) {
+    double v = cs.basis[i][0];
+    for (int k = 1; k <= o.terms; ++k) v += fit.vignetting.coefficients[std::size_t(k - 1)] * cs.basis[i][std::size_t(k)];
+    return v;  // sum over the cell's pixels of v(r)
+  };
+  double sy = 0, sm = 0;
+  for (std::size_t i = 0; i < cells.n.size(); ++i) sy += cells.value[i].mean(), sm += model_at(cells, i);
+  const double level = sy / sm;
+  double ss = 0, sn = 0;
+  for (int ring = 0; ring < o.radial_bins; ++ring) {
+    double y = 0, m = 0, n = 0;
+    for (int s = 0; s < o.azimuth_sectors; ++s) {
+      const std::size_t i = std::size_t(ring) * std::size_t(o.azimuth_sectors) + std::size_t(s);
+      y += cells.value[i].mean(), m += level * model_at(cells, i), n += cells.n[i];
+    }
+    if (n < 1) continue;
+    const double d = y / m - 1;
+    ss += n * d * d, sn += n;
+    fit.max_residual = std::max(fit.max_residual, std::abs(d));
+  }
+  fit.rms_residual = std::sqrt(ss / sn);
+  const int group = std::max(1, o.radial_bins / 8);
+  double su = 0, nu = 0;
+  for (int g = 0; g * group < o.radial_bins; ++g)
+    for (int s = 0; s < o.azimuth_sectors; ++s) {
+      double y = 0, m = 0, n = 0;
+      for (int ring = g * group; ring < std::min(o.radial_bins, (g + 1) * group); ++ring) {
+        const std::size_t i = std::size_t(ring) * std::size_t(o.azimuth_sectors) + std::size_t(s);
+        y += cells.value[i].mean(), m += level * model_at(cells, i), n += cells.n[i];
+      }
+      if (n < 16) continue;
+      const double d = y / m - 1;
+      su += n * d * d, nu += n;
+    }
+  fit.nonuniformity = nu > 0 ? std::sqrt(su / nu) : 0;
+}
+
+}  // namespace
+
 FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views, const RadiometricModel& model,
                             const FlatFieldOptions& o) {
   o.validate();
@@ -263,43 +307,7 @@ FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views,
     for (int c = 0; c < 3; ++c)
       fit.channel_deviation[c] = std::max(fit.channel_deviation[c], std::abs(poly_at(fit.channel_coefficients[std::size_t(c)], r) / v - 1));
   }
-  // Residuals: rings against the fit (the fit's level b0 is the rings' weighted mean ratio), and
-  // the azimuthal spread over coarse cells (8 rings' worth each), both relative.
-  const auto model_at = [&](const RadialCells& cs, std::size_t i) {
-    double v = cs.basis[i][0];
-    for (int k = 1; k <= o.terms; ++k) v += fit.vignetting.coefficients[std::size_t(k - 1)] * cs.basis[i][std::size_t(k)];
-    return v;  // sum over the cell's pixels of v(r)
-  };
-  double sy = 0, sm = 0;
-  for (std::size_t i = 0; i < cells.n.size(); ++i) sy += cells.value[i].mean(), sm += model_at(cells, i);
-  const double level = sy / sm;
-  double ss = 0, sn = 0;
-  for (int ring = 0; ring < o.radial_bins; ++ring) {
-    double y = 0, m = 0, n = 0;
-    for (int s = 0; s < o.azimuth_sectors; ++s) {
-      const std::size_t i = std::size_t(ring) * std::size_t(o.azimuth_sectors) + std::size_t(s);
-      y += cells.value[i].mean(), m += level * model_at(cells, i), n += cells.n[i];
-    }
-    if (n < 1) continue;
-    const double d = y / m - 1;
-    ss += n * d * d, sn += n;
-    fit.max_residual = std::max(fit.max_residual, std::abs(d));
-  }
-  fit.rms_residual = std::sqrt(ss / sn);
-  const int group = std::max(1, o.radial_bins / 8);
-  double su = 0, nu = 0;
-  for (int g = 0; g * group < o.radial_bins; ++g)
-    for (int s = 0; s < o.azimuth_sectors; ++s) {
-      double y = 0, m = 0, n = 0;
-      for (int ring = g * group; ring < std::min(o.radial_bins, (g + 1) * group); ++ring) {
-        const std::size_t i = std::size_t(ring) * std::size_t(o.azimuth_sectors) + std::size_t(s);
-        y += cells.value[i].mean(), m += level * model_at(cells, i), n += cells.n[i];
-      }
-      if (n < 16) continue;
-      const double d = y / m - 1;
-      su += n * d * d, nu += n;
-    }
-  fit.nonuniformity = nu > 0 ? std::sqrt(su / nu) : 0;
+  flat_residuals(cells, o, fit);
   if (fit.nonuniformity > o.max_nonuniformity)
     throw InvalidArgument("flat field: the mean view is not uniform about the centre: azimuthal RMS " +
                           percent(fit.nonuniformity) + " (at most " + percent(o.max_nonuniformity) +
