@@ -764,6 +764,49 @@ class Luminance(unittest.TestCase):
         self.assertEqual(r.returncode, 2, r.stderr)
         self.assertIn("--knots is for the response calibration", r.stderr)
 
+    def test_issue25_field_fits_and_their_refusals(self):
+        """sky target -> radiometry calibrate --flat-field / --chart / --nd-with: each updates the model;
+        too few views, a chart off the image and swapped ND brackets are refused with exit 1 and a named cause."""
+        cal = os.path.join(self.tmp.name, "cal")
+        r = run("sky", "target", "--out", cal, "--size", "192,144", "--gradient", "0.001,0")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        model_path = os.path.join(cal, "model.json")
+        base = ["radiometry", "calibrate", "--radiometry", os.path.join(cal, "radiometry.json"), "--out", model_path]
+        r = run(*base, "--flat-field", os.path.join(cal, "flat"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout)
+        self.assertEqual(j["views"], 4)
+        self.assertAlmostEqual(1 + j["coefficients"][0] + j["coefficients"][1] + j["coefficients"][2], 0.71, delta=0.005)
+        two = ",".join(os.path.join(cal, "flat", "view_%02d" % k, "bracket.csv") for k in (0, 1))
+        r = run(*base, "--flat-field", two)
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("2 view(s), at least 3", r.stderr)
+        update = ["radiometry", "calibrate", "--radiometry", model_path, "--out", model_path]
+        r = run(*update, "--chart", os.path.join(cal, "chart.json"), "--bracket", os.path.join(cal, "chart", "bracket.csv"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertLess(json.loads(r.stdout)["rms_delta_e"], 1.0)
+        with open(os.path.join(cal, "chart.json")) as f:
+            chart = json.load(f)
+        for c in chart["grid"]["corners_px"]:
+            c[0] += 100
+        off = os.path.join(cal, "chart-off.json")
+        with open(off, "w") as f:
+            json.dump(chart, f)
+        r = run(*update, "--chart", off, "--bracket", os.path.join(cal, "chart", "bracket.csv"))
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("chart not found", r.stderr)
+        nd = [os.path.join(cal, "nd", d, "bracket.csv") for d in ("with", "without")]
+        r = run(*update, "--nd-with", nd[1], "--nd-without", nd[0])
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("swapped", r.stderr)
+        r = run(*update, "--nd-with", nd[0], "--nd-without", nd[1], "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertAlmostEqual(json.loads(r.stdout)["transmittance"][0], 0.0104, delta=0.0001)
+        with open(model_path) as f:
+            m = json.load(f)
+        self.assertEqual(len(m["vignetting"]["coefficients"]), 3)
+        self.assertAlmostEqual(m["nd_colour"][2] / m["nd_colour"][1], 0.93, delta=0.005)
+
     def test_issue28_all_saturated_bracket_warns(self):
         # Every exposure saturated everywhere: 6.3e9 lux, no word. Now a warning, stderr and JSON.
         sky = os.path.join(self.tmp.name, "saturated")
