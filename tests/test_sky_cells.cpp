@@ -183,18 +183,24 @@ TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
   }
   const double floor_rms = std::sqrt(floor2 / cells);
   ASSERT_GT(floor_rms, 1e-4) << "the noise must dominate the geometry for this test to mean anything";
+  // Block means (the default) at every stride; point samples, alone and as footprint means
+  // (BracketMeasureOptions::block_sums), for comparison.
+  enum Mode { kBlocks, kPoints, kFootprintMeans };
   struct Case {
     int stride;
-    bool blocks;
+    Mode mode;
     double lo, hi;  // measured RMS / floor
   };
-  for (const Case c : {Case{1, false, 0.88, 1.12}, Case{2, true, 0.88, 1.12}, Case{4, true, 0.88, 1.12},
-                       Case{4, false, 2.5, 6.0}}) {
+  const char* names[] = {"blocks", "points", "footprint means"};
+  for (const Case c : {Case{1, kBlocks, 0.88, 1.12}, Case{2, kBlocks, 0.88, 1.12}, Case{3, kBlocks, 0.88, 1.12},
+                       Case{4, kBlocks, 0.88, 1.12}, Case{8, kBlocks, 0.88, 1.12}, Case{4, kFootprintMeans, 0.88, 1.12},
+                       Case{4, kPoints, 2.5, 6.0}}) {
     SkyTableOptions to;
     to.stride_px = c.stride;
+    to.sampling = c.mode == kBlocks ? Sampling::Blocks : Sampling::Points;
     const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, to);
     BracketMeasureOptions bo;
-    bo.block_sums = c.blocks;
+    bo.block_sums = c.mode == kFootprintMeans;
     double sum2 = 0;
     int n = 0;
     for (std::uint64_t seed = 1; seed <= 8; ++seed) {
@@ -207,10 +213,10 @@ TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
       }
     }
     const double ratio = std::sqrt(sum2 / n) / floor_rms;
-    std::printf("stride %d %s: S rms %.4f %% = %.3f x the photon floor %.4f %%\n", c.stride, c.blocks ? "footprint means" : "points",
+    std::printf("stride %d %s: S rms %.4f %% = %.3f x the photon floor %.4f %%\n", c.stride, names[c.mode],
                 100 * std::sqrt(sum2 / n), ratio, 100 * floor_rms);
-    EXPECT_GT(ratio, c.lo) << "stride " << c.stride << (c.blocks ? " blocks" : " points") << ", floor " << floor_rms;
-    EXPECT_LT(ratio, c.hi) << "stride " << c.stride << (c.blocks ? " blocks" : " points") << ", floor " << floor_rms;
+    EXPECT_GT(ratio, c.lo) << "stride " << c.stride << " " << names[c.mode] << ", floor " << floor_rms;
+    EXPECT_LT(ratio, c.hi) << "stride " << c.stride << " " << names[c.mode] << ", floor " << floor_rms;
   }
 }
 
@@ -554,7 +560,16 @@ TEST(SkyTable, BracketPathEqualsMergeThenReduce) {
   r.vignetting.radius_px = 256;
   r.vignetting.coefficients = {-0.2};
   const auto frames = bracket_of(radiance, r, {2e-4, 4e-3, 8e-2, 1.6});
-  for (int stride : {1, 2}) {
+  // Stride 1: the same per-pixel merge, so to float rounding (1e-5). Block tables (stride 2, 4)
+  // merge each block's mean DN, rounded to a whole DN (half to even, so unbiased), and a block
+  // with one pixel at the saturation cut of an exposure takes the next shorter one (20x fewer
+  // DN, whose rounding on this smooth noise-free sky is correlated from pixel to pixel) where the
+  // per-pixel merge still uses the longer one for the block's other pixels: measured 0.8e-4 at
+  // stride 2 and 1.0e-4 at stride 4 in the worst cell; 2.5e-4 bounds that DN rounding (a block
+  // centre half a pixel off in the vignetting would give ~4e-4, a wrong weight or sun removal
+  // 1e-3 or more).
+  for (int stride : {1, 2, 4}) {
+    const double tolerance = stride == 1 ? 1e-5 : 2.5e-4;
     for (int threads : {1, 2}) {
       SCOPED_TRACE(testing::Message() << "stride " << stride << " threads " << threads);
       SkyTableOptions options;
@@ -569,9 +584,15 @@ TEST(SkyTable, BracketPathEqualsMergeThenReduce) {
         const SkyMeasurement fused = measure_sky_bracket(table, frames, r, bo, &workspace);
         ASSERT_EQ(fused.sun.visible, two_stage.sun.visible);
         EXPECT_LT(std::acos(std::clamp(fused.sun.dir_enu.dot(two_stage.sun.dir_enu), -1.0, 1.0)) / kDeg, 1e-6);
-        EXPECT_NEAR(fused.sun.illuminance_lux, two_stage.sun.illuminance_lux, 1e-5 * two_stage.sun.illuminance_lux);
-        for (std::size_t i = 0; i < dome.size(); ++i)
-          EXPECT_NEAR(fused.S[i], two_stage.S[i], 1e-5 * two_stage.S[i]) << "cell " << i;
+        EXPECT_NEAR(fused.sun.illuminance_lux, two_stage.sun.illuminance_lux, tolerance * two_stage.sun.illuminance_lux);
+        EXPECT_NEAR(fused.horizontal_illuminance_lux, two_stage.horizontal_illuminance_lux,
+                    tolerance * two_stage.horizontal_illuminance_lux);
+        double worst = 0;
+        for (std::size_t i = 0; i < dome.size(); ++i) {
+          EXPECT_NEAR(fused.S[i], two_stage.S[i], tolerance * two_stage.S[i]) << "cell " << i << " el " << std::asin(dome.cell(i).dir_enu.z()) / kDeg << " from sun " << std::acos(std::clamp(dome.cell(i).dir_enu.dot(sun_dir), -1.0, 1.0)) / kDeg << " coverage " << fused.coverage[i];
+          worst = std::max(worst, std::abs(fused.S[i] / two_stage.S[i] - 1));
+        }
+        if (repeat == 0) std::printf("stride %d, %d threads: fused vs two-stage S within %.2e; sky H %.3f %.3f sun E %.3f %.3f\n", stride, threads, worst, fused.horizontal_illuminance_sky_lux, two_stage.horizontal_illuminance_sky_lux, fused.sun.illuminance_lux, two_stage.sun.illuminance_lux);
       }
     }
   }

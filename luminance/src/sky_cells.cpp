@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cmath>
 #include <deque>
 #include <numbers>
@@ -148,6 +149,14 @@ int auto_stride_px(const calib::CameraModel& model, Cfa cfa, double max_spacing_
   return stride;
 }
 
+Sampling sampling_from_string(const std::string& text) {
+  if (text == "blocks") return Sampling::Blocks;
+  if (text == "points") return Sampling::Points;
+  throw InvalidArgument("unknown sampling '" + text + "' (blocks, points)");
+}
+
+const char* to_string(Sampling sampling) { return sampling == Sampling::Blocks ? "blocks" : "points"; }
+
 Cfa cfa_from_string(const std::string& text) {
   for (const auto& [c, name] : kCfaNames)
     if (text == name) return c;
@@ -224,6 +233,7 @@ double SkyTable::coverage(std::size_t cell) const { return seen_sr_[cell] / dome
 
 bool SkyTable::is_sample(int x, int y) const {
   const int s = options_.stride_px;
+  if (blocks_) return x >= 0 && y >= 0 && x < block_w_ * s && y < block_h_ * s;
   return x >= 0 && y >= 0 && x < width_ && y < height_ && x % s == s / 2 && y % s == s / 2;
 }
 
@@ -231,16 +241,18 @@ void SkyTable::sample_entries(int x, int y, std::vector<std::pair<int, float>>* 
   out->clear();
   if (!is_sample(x, y)) return;
   const int s = options_.stride_px;
-  const int lw = (width_ - s / 2 + s - 1) / s;
+  const int lw = blocks_ ? block_w_ : (width_ - s / 2 + s - 1) / s;
   const std::size_t k = static_cast<std::size_t>(y / s) * lw + x / s;
+  // A block's pixel holds 1 / s^2 of the block's mean.
+  const float share = blocks_ ? 1.0f / static_cast<float>(s * s) : 1.0f;
   const std::int32_t cell = sample_cell_[k];
   if (cell >= 0) {
-    out->emplace_back(cell, sample_weight_[k]);
+    out->emplace_back(cell, sample_weight_[k] * share);
   } else if (cell == -2) {
-    const std::uint32_t pixel = static_cast<std::uint32_t>(y) * width_ + x;
+    const std::uint32_t pixel = blocks_ ? static_cast<std::uint32_t>(k) : static_cast<std::uint32_t>(y) * width_ + x;
     auto it = std::lower_bound(splits_.begin(), splits_.end(), pixel,
                                [](const Split& a, std::uint32_t p) { return a.pixel < p; });
-    for (; it != splits_.end() && it->pixel == pixel; ++it) out->emplace_back(it->cell, it->weight_sr);
+    for (; it != splits_.end() && it->pixel == pixel; ++it) out->emplace_back(it->cell, it->weight_sr * share);
   }
 }
 
@@ -310,20 +322,33 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
     for (int k = 0; k < 9; ++k) t.sh_integrals_[cell][k] += w * y[k];
   };
 
-  const int lw = (W - s / 2 + s - 1) / s, lh = (H - s / 2 + s - 1) / s;
+  // Point samples: pixel (kx s + s/2, ky s + s/2), footprint s x s centred on it. Blocks: the
+  // block's pixels [kx s, kx s + s) x [ky s, ky s + s) (whole blocks only), centre between them.
+  const bool blocks = options.sampling == Sampling::Blocks && s > 1;
+  const int lw = blocks ? W / s : (W - s / 2 + s - 1) / s, lh = blocks ? H / s : (H - s / 2 + s - 1) / s;
+  t.blocks_ = blocks;
+  t.block_w_ = blocks ? lw : 0, t.block_h_ = blocks ? lh : 0;
+  t.block_spans_.assign(blocks ? static_cast<std::size_t>(lh) : 0, {0, 0});
   t.sample_cell_.assign(static_cast<std::size_t>(lw) * lh, -1);
   t.sample_weight_.assign(static_cast<std::size_t>(lw) * lh, 0.0f);
   std::vector<Vector3d> sub((m + 1) * (m + 1));
   const double half = 0.5 * s;
+  const double sample_at = blocks ? 0.5 * (s - 1) : s / 2;
   for (int ky = 0; ky < lh; ++ky) {
-    const int y = ky * s + s / 2;
+    const double y = ky * s + sample_at;
     Run run{0, 0, 0, 0};
     auto close_run = [&] {
       if (run.count) t.runs_.push_back(run);
       run.count = 0;
     };
+    auto note_sample = [&](int kx) {
+      if (!blocks) return;
+      auto& span = t.block_spans_[static_cast<std::size_t>(ky)];
+      if (span.second == span.first) span = {kx, kx + 1};
+      else span.second = kx + 1;
+    };
     for (int kx = 0; kx < lw; ++kx) {
-      const int x = kx * s + s / 2;
+      const double x = kx * s + sample_at;
       const std::size_t k = static_cast<std::size_t>(ky) * lw + kx;
       const Vector3d d = grid.at(x, y);
       const Vector3d c[4] = {grid.at(x - half, y - half), grid.at(x + half, y - half), grid.at(x + half, y + half),
@@ -349,8 +374,10 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
         close_run();
         continue;  // wholly outside the lens's valid region
       }
-      const std::uint32_t pixel = static_cast<std::uint32_t>(y) * W + x;
+      const std::uint32_t pixel = blocks ? static_cast<std::uint32_t>(k)
+                                         : static_cast<std::uint32_t>(y) * W + static_cast<std::uint32_t>(x);
       if (interior) {
+        note_sample(kx);
         const double w = quad_sr(c[0], c[1], c[2], c[3]);
         add_integrals(cell, d, w);
         t.sample_cell_[k] = cell;
@@ -396,6 +423,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
         }
       }
       if (used == 0) continue;
+      note_sample(kx);
       t.sample_cell_[k] = -2;
       ++t.stats_.samples;
       ++t.stats_.boundary_samples;
@@ -410,19 +438,14 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   return t;
 }
 
-void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak,
-                          std::vector<double>* horizontal) const {
-  if (radiance.width != width_ || radiance.height != height_ || radiance.channels != 3)
-    throw InvalidArgument("sky radiance is " + std::to_string(radiance.width) + "x" + std::to_string(radiance.height) +
-                          "x" + std::to_string(radiance.channels) + ", the sky table wants " + std::to_string(width_) +
-                          "x" + std::to_string(height_) + "x3" +
-                          (options_.cfa != Cfa::None ? " (Bayer superpixels: bin_bayer, then merge)" : ""));
+void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<double>* H_out, std::uint32_t* best_pixel,
+                      float* best_value) const {
   S->assign(dome_.size(), Vector3d::Zero());
-  std::vector<double> H_local;
-  std::vector<double>& H = horizontal ? *horizontal : H_local;
+  std::vector<double>& H = *H_out;
   H.assign(dome_.size(), 0.0);
-  const float* image = radiance.data.data();
-  const std::size_t step = 3 * static_cast<std::size_t>(options_.stride_px);
+  // Point tables read the imager's pixels stride apart; block tables their block means, in turn.
+  const std::uint32_t pixel_step = blocks_ ? 1u : static_cast<std::uint32_t>(options_.stride_px);
+  const std::size_t step = 3 * static_cast<std::size_t>(pixel_step);
   float best = -1;
   std::size_t best_run = 0;
   for (std::size_t r = 0; r < runs_.size(); ++r) {
@@ -460,16 +483,72 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
     H[sp.cell] += static_cast<double>(sp.weight_z) * luminance_of(p);
     if (p[1] > best) best = p[1], best_split_pixel = sp.pixel, best_is_split = true;
   }
-  if (!peak) return;
-  peak->value = best;
   std::uint32_t pixel = best_split_pixel;
   if (!best_is_split && !runs_.empty()) {
     const Run& run = runs_[best_run];
     for (std::uint32_t i = 0; i < run.count; ++i)
-      if (image[3 * (run.pixel + i * options_.stride_px) + 1] == best) pixel = run.pixel + i * options_.stride_px;
+      if (image[3 * (run.pixel + i * pixel_step) + 1] == best) pixel = run.pixel + i * pixel_step;
   }
-  peak->x = static_cast<int>(pixel % static_cast<std::uint32_t>(width_));
-  peak->y = static_cast<int>(pixel / static_cast<std::uint32_t>(width_));
+  *best_pixel = pixel;
+  *best_value = best;
+}
+
+namespace {
+// Per-channel means of each s x s block of a float RGB image (blocks_x x blocks_y, row spans
+// only), into means (3 per block).
+void block_means_f(const ImageF& image, int s, int bw, const std::vector<std::pair<int, int>>& spans,
+                   std::vector<float>* means) {
+  means->assign(3 * static_cast<std::size_t>(bw) * spans.size(), 0.0f);
+  const float inv = 1.0f / static_cast<float>(s * s);
+  for (std::size_t by = 0; by < spans.size(); ++by) {
+    const auto [b0, b1] = spans[by];
+    float* out = means->data() + 3 * (by * static_cast<std::size_t>(bw));
+    for (int j = 0; j < s; ++j) {
+      const float* row = image.pixel(0, static_cast<int>(by) * s + j);
+      for (int b = b0; b < b1; ++b) {
+        const float* p = row + 3 * static_cast<std::size_t>(b) * s;
+        float r = 0, g = 0, bl = 0;
+        for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
+        out[3 * b] += r, out[3 * b + 1] += g, out[3 * b + 2] += bl;
+      }
+    }
+    for (int b = b0; b < b1; ++b)
+      for (int c = 0; c < 3; ++c) out[3 * b + c] *= inv;
+  }
+}
+}  // namespace
+
+void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak* peak,
+                          std::vector<double>* horizontal) const {
+  if (radiance.width != width_ || radiance.height != height_ || radiance.channels != 3)
+    throw InvalidArgument("sky radiance is " + std::to_string(radiance.width) + "x" + std::to_string(radiance.height) +
+                          "x" + std::to_string(radiance.channels) + ", the sky table wants " + std::to_string(width_) +
+                          "x" + std::to_string(height_) + "x3" +
+                          (options_.cfa != Cfa::None ? " (Bayer superpixels: bin_bayer, then merge)" : ""));
+  std::vector<double> H_local;
+  std::vector<double>& H = horizontal ? *horizontal : H_local;
+  std::uint32_t best_pixel = 0;
+  float best = -1;
+  if (!blocks_) {
+    reduce(radiance.data.data(), S, &H, &best_pixel, &best);
+  } else {
+    std::vector<float> means;
+    block_means_f(radiance, options_.stride_px, block_w_, block_spans_, &means);
+    std::uint32_t best_block = 0;
+    reduce(means.data(), S, &H, &best_block, &best);
+    // The peak: the brightest pixel (by G) of the brightest block, for the sun's search.
+    const int s = options_.stride_px;
+    const int bx = static_cast<int>(best_block % static_cast<std::uint32_t>(block_w_));
+    const int by = static_cast<int>(best_block / static_cast<std::uint32_t>(block_w_));
+    best = -1;
+    for (int y = by * s; y < by * s + s; ++y)
+      for (int x = bx * s; x < bx * s + s; ++x)
+        if (radiance.pixel(x, y)[1] > best) best = radiance.pixel(x, y)[1], best_pixel = static_cast<std::uint32_t>(y) * width_ + x;
+  }
+  if (!peak) return;
+  peak->value = best;
+  peak->x = static_cast<int>(best_pixel % static_cast<std::uint32_t>(width_));
+  peak->y = static_cast<int>(best_pixel / static_cast<std::uint32_t>(width_));
 }
 
 namespace {
@@ -601,6 +680,198 @@ struct SampleGather {
 
 }  // namespace
 
+namespace {
+
+// --- Block means in one streaming pass --------------------------------------------------------
+// Each block row is read once, row by row: a vertical pass adds each row's values into per-
+// element sums and maxima (contiguous, vectorised), then a horizontal pass folds every s (RGB) or
+// 2s (raw Bayer) columns into the block's per-channel means. A block channel with any pixel at or
+// above the merge's saturation cut gets that pixel's value, so the merge sees it clipped there.
+template <int kDummy>
+[[gnu::always_inline]] inline void add_row_impl(const std::uint16_t* row, std::size_t n, std::uint32_t* sum,
+                                                std::uint16_t* hi) {
+  for (std::size_t e = 0; e < n; ++e) {
+    sum[e] += row[e];
+    hi[e] = row[e] > hi[e] ? row[e] : hi[e];
+  }
+}
+void add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi) {
+  add_row_impl<0>(row, n, sum, hi);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void add_row_avx2(const std::uint16_t* row, std::size_t n, std::uint32_t* sum,
+                                                  std::uint16_t* hi) {
+  add_row_impl<0>(row, n, sum, hi);
+}
+#endif
+using AddRowFn = void (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*);
+AddRowFn choose_add_row() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_row_avx2;
+#endif
+  return add_row_base;
+}
+
+// The mean rounded half to even: rounding halves up biased every even-sized block by +1/8 DN
+// on average (1.3e-4 of S_i at ~1000 DN in test_sky_cells' BracketPathEqualsMergeThenReduce).
+inline std::uint16_t block_value(std::uint32_t sum, std::uint32_t n, std::uint16_t hi, unsigned cut) {
+  if (hi >= cut) return hi;
+  std::uint32_t q = sum / n;
+  const std::uint32_t r2 = 2 * (sum % n);
+  q += (r2 > n || (r2 == n && (q & 1u))) ? 1u : 0u;
+  return static_cast<std::uint16_t>(std::min<std::uint32_t>(q, 65535u));
+}
+
+struct BlockMeans {
+  int s;                       // block size in table pixels
+  bool bayer;
+  std::array<int, 4> quad;     // CFA offsets (Bayer)
+  unsigned cut;                // the merge's saturation cut, DN
+  AddRowFn add_row;
+
+  // Block row `by` of `image`, blocks [b0, b1), into out (3 channels per block for Bayer, else the
+  // image's), zero elsewhere untouched. sum / hi: scratch of at least 2 x the row's elements.
+  void row(const Image16& image, int by, int b0, int b1, std::uint16_t* out, std::vector<std::uint32_t>& sum,
+           std::vector<std::uint16_t>& hi) const {
+    if (b1 <= b0) return;
+    const int C = image.channels, W = image.width;
+    const int px = bayer ? 2 * s : s;  // imager pixels per block side
+    const std::size_t e0 = static_cast<std::size_t>(b0) * px * C, n = static_cast<std::size_t>(b1 - b0) * px * C;
+    const int planes = bayer ? 2 : 1;  // Bayer: even and odd rows apart
+    sum.assign(planes * n, 0u);
+    hi.assign(planes * n, 0);
+    for (int j = 0; j < px; ++j) {
+      const int plane = bayer ? (j & 1) : 0;
+      const std::uint16_t* r = image.data.data() + (static_cast<std::size_t>(by) * px + j) * W * C + e0;
+      add_row(r, n, sum.data() + plane * n, hi.data() + plane * n);
+    }
+    if (!bayer) {
+      const std::uint32_t count = static_cast<std::uint32_t>(s * s);
+      for (int b = b0; b < b1; ++b) {
+        const std::size_t base = static_cast<std::size_t>(b - b0) * s * C;
+        for (int c = 0; c < C; ++c) {
+          std::uint32_t t = 0;
+          std::uint16_t m = 0;
+          for (int i = 0; i < s; ++i) t += sum[base + i * C + c], m = std::max(m, hi[base + i * C + c]);
+          out[static_cast<std::size_t>(b) * C + c] = block_value(t, count, m, cut);
+        }
+      }
+      return;
+    }
+    // Channel of each position in the quad (dx + 2 dy): R 0, G 1, B 2.
+    int chan[4];
+    chan[quad[0]] = 0, chan[quad[1]] = 1, chan[quad[2]] = 1, chan[quad[3]] = 2;
+    const std::uint32_t count[3] = {static_cast<std::uint32_t>(s * s), static_cast<std::uint32_t>(2 * s * s),
+                                    static_cast<std::uint32_t>(s * s)};
+    for (int b = b0; b < b1; ++b) {
+      const std::size_t base = static_cast<std::size_t>(b - b0) * px;
+      std::uint32_t t[3] = {0, 0, 0};
+      std::uint16_t m[3] = {0, 0, 0};
+      for (int dy = 0; dy < 2; ++dy)
+        for (int i = 0; i < px; ++i) {
+          const int c = chan[(i & 1) + 2 * dy];
+          t[c] += sum[dy * n + base + i], m[c] = std::max(m[c], hi[dy * n + base + i]);
+        }
+      for (int c = 0; c < 3; ++c) out[3 * static_cast<std::size_t>(b) + c] = block_value(t[c], count[c], m[c], cut);
+    }
+  }
+};
+
+}  // namespace
+
+void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                         const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
+                                         Peak* peak_out, std::vector<double>* horizontal, BracketWorkspace& ws,
+                                         std::size_t* samples_merged, std::size_t* samples_clipped) const {
+  const auto t0 = std::chrono::steady_clock::now();
+  const bool bayer = options_.cfa != Cfa::None;
+  const int s = options_.stride_px, bw = block_w_, bh = block_h_;
+  const int T = std::clamp(threads, 1, std::max(1, std::min(8, bh)));
+  const double cut_dn = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
+  const BlockMeans means{s, bayer, bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{},
+                         static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0)), choose_add_row()};
+  // Vignetting at the block centres: table pixel (s bx + (s - 1) / 2, ...), shifted per part.
+  RadiometricModel flat = radiometry;
+  Vignetting& v = flat.vignetting;
+  if (bayer) v = binned_vignetting(radiometry.vignetting);
+  v.centre_px = (v.centre_px - Eigen::Vector2d::Constant(0.5 * (s - 1))) / s;
+  v.radius_px /= s;
+  ws.merged.resize(T);
+  ws.compact.resize(T);
+  ws.block_sums.resize(T);
+  ws.block_max.resize(T);
+  std::vector<std::string> errors(T);
+  std::vector<double> gather_s(T, 0), merge_s(T, 0);
+  auto work = [&](int t) {
+    try {
+      const auto ta = std::chrono::steady_clock::now();
+      const int r0 = bh * t / T, r1 = bh * (t + 1) / T;
+      std::vector<BracketFrame>& compact = ws.compact[t];
+      compact.resize(frames.size());
+      for (std::size_t k = 0; k < frames.size(); ++k) {
+        const int c = bayer ? 3 : frames[k].image.channels;
+        compact[k].exposure_s = frames[k].exposure_s, compact[k].gain = frames[k].gain, compact[k].path = frames[k].path;
+        if (compact[k].image.width != bw || compact[k].image.height != r1 - r0 || compact[k].image.channels != c)
+          compact[k].image = Image16(bw, r1 - r0, c);
+        for (int by = r0; by < r1; ++by)
+          means.row(frames[k].image, by, block_spans_[by].first, block_spans_[by].second,
+                    compact[k].image.pixel(0, by - r0), ws.block_sums[t], ws.block_max[t]);
+      }
+      const auto tb = std::chrono::steady_clock::now();
+      RadiometricModel part = flat;
+      part.vignetting.centre_px.y() -= r0;
+      merge_bracket(compact, part, merge, ws.merged[t]);
+      gather_s[t] = std::chrono::duration<double>(tb - ta).count();
+      merge_s[t] = seconds_since(tb);
+    } catch (const std::exception& e) {
+      errors[t] = e.what();
+    }
+  };
+  parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) { work(static_cast<int>(t)); });
+  for (const auto& e : errors)
+    if (!e.empty()) throw InvalidArgument(e);
+  const auto t1 = std::chrono::steady_clock::now();
+  // The parts' block means as one image (blocks_x x blocks_y), then the table's reduction.
+  const std::size_t nb = static_cast<std::size_t>(bw) * bh;
+  ws.block_values.resize(3 * nb);
+  ws.block_clipped.resize(nb);
+  for (int t = 0; t < T; ++t) {
+    const std::size_t r0 = static_cast<std::size_t>(bh * t / T);
+    std::copy(ws.merged[t].radiance.data.begin(), ws.merged[t].radiance.data.end(),
+              ws.block_values.begin() + static_cast<std::ptrdiff_t>(3 * r0 * bw));
+    std::copy(ws.merged[t].clipped.begin(), ws.merged[t].clipped.end(),
+              ws.block_clipped.begin() + static_cast<std::ptrdiff_t>(r0 * bw));
+  }
+  std::vector<double> H_local;
+  std::uint32_t best_block = 0;
+  float best = -1;
+  reduce(ws.block_values.data(), S_out, horizontal ? horizontal : &H_local, &best_block, &best);
+  std::size_t clipped = 0;
+  for (const Run& run : runs_)
+    for (std::uint32_t i = 0; i < run.count; ++i) clipped += ws.block_clipped[run.pixel + i];
+  for (std::size_t k = 0; k < splits_.size(); ++k)
+    if (k == 0 || splits_[k].pixel != splits_[k - 1].pixel) clipped += ws.block_clipped[splits_[k].pixel];
+  if (samples_merged) *samples_merged = static_cast<std::size_t>(stats_.samples);
+  if (samples_clipped) *samples_clipped = clipped;
+  if (peak_out) {
+    // The brightest block, at its centre pixel (measure_sky_bracket finds the brightest pixel
+    // of the block in the sun's full-resolution window).
+    Peak peak;
+    if (best >= 0 && stats_.samples > 0) {
+      peak.value = best;
+      peak.x = static_cast<int>(best_block % static_cast<std::uint32_t>(bw)) * s + s / 2;
+      peak.y = static_cast<int>(best_block / static_cast<std::uint32_t>(bw)) * s + s / 2;
+      peak.clipped = ws.block_clipped[best_block] != 0;
+    }
+    *peak_out = peak;
+  }
+  ws.timings.gather_s = *std::max_element(gather_s.begin(), gather_s.end());
+  ws.timings.merge_s = *std::max_element(merge_s.begin(), merge_s.end());
+  ws.timings.reduce_s = seconds_since(t1);
+  (void)t0;
+}
+
 void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                   const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
                                   Peak* peak_out, std::vector<double>* horizontal,
@@ -611,6 +882,11 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   BracketWorkspace local;
   BracketWorkspace& ws = workspace ? *workspace : local;
   check_bracket_frames(frames, model_.width_px(), model_.height_px(), options_.cfa);
+  if (blocks_) {
+    accumulate_bracket_blocks(frames, radiometry, merge, threads, S_out, peak_out, &H, ws, samples_merged, samples_clipped);
+    return;
+  }
+  const auto t_gather = std::chrono::steady_clock::now();
   const bool bayer = options_.cfa != Cfa::None;
   // The sample pixels in table order: runs, then the split samples (each once).
   std::vector<std::uint32_t>& pixels = ws.pixels;
@@ -643,11 +919,17 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   std::vector<std::string> errors(T);
   const SampleGather gather{bayer ? SampleGather::kBayerQuad : blocks ? SampleGather::kFootprintMean : SampleGather::kPixel,
                             width_, options_.stride_px, quad, clip_dn, cut_dn};
+  std::vector<double> gather_s(T, 0), merge_s(T, 0);
+  const double list_s = seconds_since(t_gather);
   auto work = [&](int t) {
     try {
+      const auto ta = std::chrono::steady_clock::now();
       std::vector<BracketFrame>& compact = ws.compact[t];
       gather.run(frames, pixels, n * t / T, n * (t + 1) / T, compact);
+      const auto tb = std::chrono::steady_clock::now();
       merge_bracket(compact, flat, merge, merged[t]);
+      gather_s[t] = std::chrono::duration<double>(tb - ta).count();
+      merge_s[t] = seconds_since(tb);
     } catch (const std::exception& e) {
       errors[t] = e.what();
     }
@@ -655,6 +937,9 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) { work(static_cast<int>(t)); });
   for (const auto& e : errors)
     if (!e.empty()) throw InvalidArgument(e);
+  ws.timings.gather_s = list_s + *std::max_element(gather_s.begin(), gather_s.end());
+  ws.timings.merge_s = *std::max_element(merge_s.begin(), merge_s.end());
+  const auto t_reduce = std::chrono::steady_clock::now();
   if (samples_merged) *samples_merged = n;
   if (samples_clipped) {
     *samples_clipped = 0;
@@ -745,6 +1030,7 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
     consider(L, splits_[k].pixel, clipped);
   }
   if (peak_out) *peak_out = best;
+  ws.timings.reduce_s = seconds_since(t_reduce);
 }
 
 double clear_sky_direct_normal_lux(double sun_elevation_deg) {
@@ -921,6 +1207,57 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
   }
 }
 
+// Half-size (px) of the window of sun_window_deg around the peak.
+constexpr double kSunWindowDeg = 8;
+int sun_window_half_px(const SkyTable& table, const SkyTable::Peak& peak, double sun_window_deg) {
+  const Vector3d a = table.ray_enu(peak.x - 0.5, peak.y), b = table.ray_enu(peak.x + 0.5, peak.y);
+  double pixel_angle = 0.1 * kDeg;
+  if (a.allFinite() && b.allFinite()) pixel_angle = std::max(1e-6, std::acos(std::clamp(a.dot(b), -1.0, 1.0)));
+  return std::clamp(static_cast<int>(std::ceil(sun_window_deg * kDeg / pixel_angle)), 16, 2048);
+}
+
+// Block tables: inside the sun's window, every pixel is merged on its own; the blocks the window
+// covers take the mean of those pixels instead of their merged block mean (near the sun the two
+// differ: a block holding sun and sky merges at the exposure that the sun leaves unclipped, or
+// none), so that measure_sun, which replaces window pixels within the exclusion radius by the
+// fill at 1 / s^2 of their block's weight each, takes out exactly what the block holds. The peak
+// moves from its block's centre to the block's brightest pixel, where the disc's search starts.
+// block_value(bx, by): the block's mean as the table's reduction took it. (From a merged frame the
+// mean is the window's own, and only the horizontal sums change: the block's cos(zenith) at its
+// centre becomes each pixel's own, which matters where the sun is in the block.)
+template <typename BlockValue>
+void use_window_in_blocks(const SkyTable& table, const RadianceWindow& win, BlockValue&& block_value,
+                          SkyTable::Peak* peak, std::vector<Vector3d>* S, std::vector<double>* H) {
+  const int s = table.options().stride_px, bw = table.blocks_x();
+  const int x1 = win.x0 + win.image->width, y1 = win.y0 + win.image->height;
+  const int pbx = peak->x / s, pby = peak->y / s;
+  float best = -1;
+  for (int y = pby * s; y < pby * s + s; ++y)
+    for (int x = pbx * s; x < pbx * s + s; ++x)
+      if (win.contains(x, y) && win.pixel(x, y)[1] > best) {
+        best = win.pixel(x, y)[1];
+        peak->x = x, peak->y = y, peak->value = best, peak->clipped = win.is_clipped(x, y);
+      }
+  std::vector<std::pair<int, float>> entries;
+  const Vector3d kY(0.2126, 0.7152, 0.0722);
+  for (int by = (win.y0 + s - 1) / s; (by + 1) * s <= y1 && by < table.blocks_y(); ++by)
+    for (int bx = (win.x0 + s - 1) / s; (bx + 1) * s <= x1 && bx < bw; ++bx) {
+      table.sample_entries(bx * s, by * s, &entries);
+      if (entries.empty()) continue;
+      const Vector3d block = block_value(bx, by);
+      for (int y = by * s; y < by * s + s; ++y)
+        for (int x = bx * s; x < bx * s + s; ++x) {
+          const float* L = win.pixel(x, y);
+          const Vector3d d = Vector3d(L[0], L[1], L[2]) - block;
+          const double z = table.ray_enu(x, y).z();
+          for (const auto& [cell, w] : entries) {
+            (*S)[cell] += static_cast<double>(w) * d;
+            (*H)[cell] += static_cast<double>(w) * (std::isfinite(z) ? z : 0.0) * d.dot(kY);
+          }
+        }
+    }
+}
+
 // Scales each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
 void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, const std::vector<double>& H,
                         SkyMeasurement* out_ptr) {
@@ -1000,8 +1337,36 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
 
   // The sun: a peak far above the mean sky.
   if (clipped && peak.x >= 0) peak.clipped = (*clipped)[static_cast<std::size_t>(peak.y) * radiance.width + peak.x] != 0;
-  if (sun_detected(peak, mean_sky, options))
-    measure_sun(table, RadianceWindow{&radiance, 0, 0, clipped}, peak, mean_sky, options, &S, &H, &out.sun);
+  if (sun_detected(peak, mean_sky, options)) {
+    const RadianceWindow whole{&radiance, 0, 0, clipped};
+    if (table.block_sampling()) {
+      // Around the sun, as measure_sky_bracket does with its window (the block means are the
+      // image's here, so only the horizontal sums change).
+      const int half = sun_window_half_px(table, peak, kSunWindowDeg);
+      const int x0 = std::max(0, peak.x - half), y0 = std::max(0, peak.y - half);
+      const int x1 = std::min(table.width_px(), peak.x + half + 1), y1 = std::min(table.height_px(), peak.y + half + 1);
+      ImageF crop(x1 - x0, y1 - y0, 3);
+      std::vector<std::uint8_t> crop_clipped(crop.pixel_count(), 0);
+      for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+          std::copy(radiance.pixel(x, y), radiance.pixel(x, y) + 3, crop.pixel(x - x0, y - y0));
+          if (clipped)
+            crop_clipped[static_cast<std::size_t>(y - y0) * crop.width + (x - x0)] =
+                (*clipped)[static_cast<std::size_t>(y) * radiance.width + x];
+        }
+      const int s = table.options().stride_px;
+      auto image_block = [&](int bx, int by) {
+        double m[3] = {0, 0, 0};
+        for (int y = by * s; y < by * s + s; ++y)
+          for (int x = bx * s; x < bx * s + s; ++x)
+            for (int c = 0; c < 3; ++c) m[c] += static_cast<double>(radiance.pixel(x, y)[c]);
+        const double inv = 1.0 / (s * s);
+        return Vector3d(m[0] * inv, m[1] * inv, m[2] * inv);
+      };
+      use_window_in_blocks(table, RadianceWindow{&crop, x0, y0, &crop_clipped}, image_block, &peak, &S, &H);
+    }
+    measure_sun(table, whole, peak, mean_sky, options, &S, &H, &out.sun);
+  }
 
   finish_measurement(table, S, H, &out);
   require_finite(out);
@@ -1021,7 +1386,9 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   std::vector<Vector3d> S;
   SkyTable::Peak peak;
   std::vector<double> H;
-  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, workspace, &out.samples,
+  BracketWorkspace local;
+  BracketWorkspace& ws = workspace ? *workspace : local;
+  table.accumulate_bracket(frames, radiometry, options.merge, options.threads, &S, &peak, &H, &ws, &out.samples,
                            &out.samples_clipped, options.block_sums);
   out.reduce_ms = seconds_since(t0) * 1e3;
   const auto t1 = std::chrono::steady_clock::now();
@@ -1031,10 +1398,7 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
   const double mean_sky = seen_total > 0 ? Y_total / seen_total : 0;
   if (sun_detected(peak, mean_sky, options.sun)) {
     // Merge a window around the sun in full (every pixel, every exposure), then measure there.
-    const Vector3d a = table.ray_enu(peak.x - 0.5, peak.y), b = table.ray_enu(peak.x + 0.5, peak.y);
-    double pixel_angle = 0.1 * kDeg;
-    if (a.allFinite() && b.allFinite()) pixel_angle = std::max(1e-6, std::acos(std::clamp(a.dot(b), -1.0, 1.0)));
-    const int half = std::clamp(static_cast<int>(std::ceil(options.sun_window_deg * kDeg / pixel_angle)), 16, 2048);
+    const int half = sun_window_half_px(table, peak, options.sun_window_deg);
     const int x0 = std::max(0, peak.x - half), y0 = std::max(0, peak.y - half);
     const int x1 = std::min(table.width_px(), peak.x + half + 1), y1 = std::min(table.height_px(), peak.y + half + 1);
     const bool bayer = table.options().cfa != Cfa::None;
@@ -1055,8 +1419,16 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
     RadiometricModel shifted = bayer ? binned_radiometry(radiometry) : radiometry;
     shifted.vignetting.centre_px -= Eigen::Vector2d(x0, y0);
     const MergeResult window = merge_bracket(crops, shifted, options.merge);
-    measure_sun(table, RadianceWindow{&window.radiance, x0, y0, &window.clipped}, peak, mean_sky, options.sun, &S, &H,
-                &out.sun);
+    const RadianceWindow win{&window.radiance, x0, y0, &window.clipped};
+    if (table.block_sampling()) {
+      const int bw = table.blocks_x();
+      auto merged_block = [&](int bx, int by) {
+        const float* B = ws.block_values.data() + 3 * (static_cast<std::size_t>(by) * bw + bx);
+        return Vector3d(B[0], B[1], B[2]);
+      };
+      use_window_in_blocks(table, win, merged_block, &peak, &S, &H);
+    }
+    measure_sun(table, win, peak, mean_sky, options.sun, &S, &H, &out.sun);
   }
   finish_measurement(table, S, H, &out);
   require_finite(out);

@@ -31,12 +31,25 @@ enum class Cfa { None, RGGB, GRBG, GBRG, BGGR };
 Cfa cfa_from_string(const std::string& text);
 const char* to_string(Cfa cfa);
 
+// How a table at stride s > 1 reads the image (docs/LUMINANCE.md "Every pixel counts"):
+//  Blocks (the default): one sample per s x s block of pixels (superpixels with a CFA), its
+//    footprint the whole block; the per-frame paths reduce each block to its per-channel mean
+//    (every pixel's light, read once, in one streaming pass) before merging and reducing.
+//  Points: one pixel per s x s block (the one at (s/2, s/2)) stands for its footprint; faster
+//    to merge but it drops the rest of the light (s x the photon-noise floor). For comparison.
+// At stride 1 both are the same every-pixel table.
+enum class Sampling { Blocks, Points };
+// "blocks", "points"; throws InvalidArgument naming the text.
+Sampling sampling_from_string(const std::string& text);
+const char* to_string(Sampling sampling);
+
 struct SkyTableOptions {
   // Raw Bayer frames: the table works on 2x2 superpixels (R, mean of the two G, B), one RGB
   // sample per quad, without demosaicing; its image is (W/2) x (H/2) and its pixel (x, y) is the
   // imager's quad centred at (2x + 0.5, 2y + 0.5). A stride then counts superpixels.
   Cfa cfa = Cfa::None;
-  int stride_px = 1;             // sample one pixel per stride x stride block (1 = every pixel)
+  int stride_px = 1;             // one sample per stride x stride block (1 = every pixel)
+  Sampling sampling = Sampling::Blocks;  // at stride > 1: block means or point samples
   int boundary_subsamples = 8;   // per axis, for footprints straddling a cell edge or the horizon
   int unproject_grid_px = 4;     // exact mrcal unprojection every this many px, bilinear between
   double min_elevation_deg = 0;  // rays below are not sky
@@ -59,6 +72,13 @@ struct SkyTableStats {
   std::size_t boundary_samples = 0;  // of which split between cells / the horizon
   std::size_t runs = 0;              // interior runs (consecutive samples in one cell)
   double build_s = 0;
+};
+
+// Where accumulate_bracket's time went, per call (the last one with this workspace).
+struct BracketTimings {
+  double gather_s = 0;  // pixel list + gathering samples (point tables) / block means (block tables)
+  double merge_s = 0;   // merge_bracket of the gathered samples
+  double reduce_s = 0;  // weighting into the cells
 };
 
 class SkyTable {
@@ -102,8 +122,16 @@ class SkyTable {
                           BracketWorkspace* workspace = nullptr, std::size_t* samples_merged = nullptr,
                           std::size_t* samples_clipped = nullptr, bool block_sums = false) const;
   // The cells and weights of the sample at (x, y), if (x, y) is a sample pixel that sees sky.
+  // Block tables: every pixel of a sample block is a sample pixel, with the block's entries
+  // times 1 / (s x s), its share of the block's mean.
   void sample_entries(int x, int y, std::vector<std::pair<int, float>>* out) const;
   bool is_sample(int x, int y) const;
+  // Block tables (Sampling::Blocks at stride > 1): samples are blocks, numbered y * blocks_x + x.
+  bool block_sampling() const { return blocks_; }
+  int blocks_x() const { return block_w_; }
+  int blocks_y() const { return block_h_; }
+  // Per block row: the blocks [first, second) that hold every sample of that row (empty if none).
+  const std::vector<std::pair<int, int>>& block_row_spans() const { return block_spans_; }
   // ENU unit ray at image position (x, y), from the table's ray grid (bilinear between exactly
   // unprojected rays at most 0.3 deg apart); NaN outside the lens's valid region.
   Eigen::Vector3d ray_enu(double x, double y) const;
@@ -119,8 +147,19 @@ class SkyTable {
   Eigen::Matrix3d R_enu_cam_;
   SkyTableOptions options_;
   SkyTableStats stats_;
+  bool blocks_ = false;
+  int block_w_ = 0, block_h_ = 0;
+  std::vector<std::pair<int, int>> block_spans_;
+  // The per-frame reduction into S and H of RGB values at the samples (point tables: the imager's
+  // image; block tables: block means, blocks_x wide), and the brightest sample (by G).
+  void reduce(const float* image, std::vector<Eigen::Vector3d>* S, std::vector<double>* H, std::uint32_t* best_pixel,
+              float* best_value) const;
+  void accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                 const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
+                                 Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
+                                 std::size_t* samples_merged, std::size_t* samples_clipped) const;
   struct Run {
-    std::uint32_t pixel;   // index of the first sample pixel in the image (y * W + x)
+    std::uint32_t pixel;   // index of the first sample pixel in the image (y * W + x); block tables: of the block
     std::uint32_t weight;  // index of its weight in weights_
     std::uint32_t count;   // samples in the run (stride apart)
     std::uint32_t cell;
@@ -205,6 +244,13 @@ struct BracketWorkspace {
   std::vector<std::uint32_t> pixels;
   std::vector<std::vector<BracketFrame>> compact;  // per part
   std::vector<MergeResult> merged;                 // per part
+  std::vector<std::vector<std::uint32_t>> block_sums;  // per part: vertical sums of a block row
+  std::vector<std::vector<std::uint16_t>> block_max;   // per part: the same rows' maxima
+  // Block tables, after accumulate_bracket: the merged block means (RGB, blocks_x x blocks_y)
+  // and whether each is clipped in every exposure; the sun's window replaces those it covers.
+  std::vector<float> block_values;
+  std::vector<std::uint8_t> block_clipped;
+  BracketTimings timings;
 };
 
 struct BracketMeasureOptions {
