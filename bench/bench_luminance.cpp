@@ -15,10 +15,12 @@
 //       naive centre binning, median and range over N noise seeds.
 //       Noise levels default to none, realistic, low-light (sim::SensorNoise::from_spec).
 #include <Eigen/Geometry>
+#include <sys/resource.h>
 #include <chrono>
 #include <functional>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <string>
 #include <vector>
 
@@ -26,6 +28,7 @@
 #include <opencv2/photo.hpp>
 
 #include "bench_common.hpp"
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/calib/sun.hpp"
 #include "skyshade/luminance/sky_cells.hpp"
 #include "skyshade/sim/sky_simulator.hpp"
@@ -38,6 +41,36 @@ using Eigen::Vector3d;
 namespace {
 
 constexpr double kDeg = M_PI / 180;
+
+// The read floor of 16-bit data: a plain sum, widened to 32 bits in vector registers (AVX2
+// where present, as the block-means pass); gcc -O2 leaves a plain loop of widening adds scalar,
+// which made the floor ~10x too slow (a 32 ms "floor" for the 126 MB RGB bracket, loaded).
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+[[gnu::always_inline]] inline std::uint32_t sum_u16_impl(const std::uint16_t* d, std::size_t n) {
+  typedef std::uint16_t U __attribute__((vector_size(32)));
+  typedef std::uint32_t V __attribute__((vector_size(64)));
+  V acc = V{};
+  std::size_t i = 0;
+  for (; i + 16 <= n; i += 16) {
+    U r;
+    std::memcpy(&r, d + i, sizeof r);
+    acc += __builtin_convertvector(r, V);
+  }
+  std::uint32_t s = 0;
+  for (int l = 0; l < 16; ++l) s += acc[l];
+  for (; i < n; ++i) s += d[i];
+  return s;
+}
+std::uint32_t sum_u16_base(const std::uint16_t* d, std::size_t n) { return sum_u16_impl(d, n); }
+__attribute__((target("avx2"))) std::uint32_t sum_u16_avx2(const std::uint16_t* d, std::size_t n) {
+  return sum_u16_impl(d, n);
+}
+#pragma GCC diagnostic pop
+std::uint32_t sum_u16(const std::uint16_t* d, std::size_t n) {
+  static const bool avx2 = __builtin_cpu_supports("avx2");
+  return avx2 ? sum_u16_avx2(d, n) : sum_u16_base(d, n);
+}
 
 struct Errors {
   double S_rms = 0, S_worst = 0, behind_sun = 0, sun_dir_deg = NAN, sun_E = NAN, horizontal = 0;
@@ -300,20 +333,27 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
   const char* runs_arg = bench::option(argc, argv, "--runs");
   const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
   const int auto_stride = auto_stride_px(camera.model);
-  // Methods: point samples at strides 1 (every pixel, exact), 2, 4; footprint means (block sums)
-  // at 2 and 4; then the naive centre binning.
+  // Methods: point samples at strides 1 (every pixel, exact) and 4 (the auto stride), footprint
+  // means (point samples that average their footprint, BracketMeasureOptions::block_sums) at 4,
+  // block means (Sampling::Blocks, the default) at 2 and 4; then the naive centre binning.
+  enum Kind { kPoints, kFootprint, kBlocks };
   struct Method {
     int stride;
-    bool blocks;
+    Kind kind;
     std::size_t table;
   };
-  const std::vector<Method> methods = {{1, false, 0}, {2, false, 1}, {4, false, 2}, {2, true, 1}, {4, true, 2}};
+  const std::vector<Method> methods = {{1, kPoints, 0}, {4, kPoints, 1}, {4, kFootprint, 1}, {2, kBlocks, 2}, {4, kBlocks, 3}};
   std::vector<SkyTable> tables;
-  for (int s : {1, 2, 4}) {
+  for (const auto& [s, sampling] : {std::pair{1, Sampling::Points}, {4, Sampling::Points}, {2, Sampling::Blocks}, {4, Sampling::Blocks}}) {
     SkyTableOptions o;
     o.stride_px = s;
+    o.sampling = sampling;
     tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
   }
+  auto method_name = [&](const Method& m) {
+    const char* kind = m.kind == kPoints ? (m.stride == 1 ? "exact " : "points ") : m.kind == kFootprint ? "footpr " : "blocks ";
+    return std::string(kind) + std::to_string(m.stride) + (m.stride == auto_stride && m.kind == kBlocks ? "*" : "");
+  };
   const PixelGeometry geom = pixel_geometry(camera, dome);
   const std::vector<int> types = quick ? std::vector<int>{1, 12} : std::vector<int>{1, 7, 12, 15};
   const std::vector<double> elevations = quick ? std::vector<double>{30} : std::vector<double>{5, 45};
@@ -349,7 +389,7 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
           const std::vector<BracketFrame> frames = expose_bracket(radiance, cam, exposures);
           for (std::size_t m = 0; m < methods.size(); ++m) {
             BracketMeasureOptions bo;
-            bo.block_sums = methods[m].blocks;
+            bo.block_sums = methods[m].kind == kFootprint;
             const auto t0 = std::chrono::steady_clock::now();
             const SkyMeasurement meas = measure_sky_bracket(tables[methods[m].table], frames, cam.radiometry, bo);
             st[m].ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
@@ -367,15 +407,13 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
         for (std::size_t m = 0; m <= methods.size(); ++m) {
           const bool binning = m == methods.size();
           const int stride = binning ? 1 : methods[m].stride;
-          // Footprint means and the binning use every pixel: their floor is stride 1's.
-          const bool every_pixel = binning || methods[m].blocks;
+          // Footprint and block means and the binning use every pixel: their floor is stride 1's.
+          const bool every_pixel = binning || methods[m].kind != kPoints;
           const Floor fl = floor_of(cell_sigma(geom, radiance, fm, every_pixel ? 1 : stride, dome.size()), truth, dome);
           const double rms = median_of(st[m].rms);
           worst_ratio[n][m] = std::max(worst_ratio[n][m], rms / fl.rms);
           worst_vs_exact[n][m] = std::max(worst_vs_exact[n][m], rms / exact_rms);
-          const std::string method = binning ? "binning"
-                                             : (methods[m].blocks ? "blocks " : "stride ") + std::to_string(stride) +
-                                                   (stride == auto_stride && !methods[m].blocks ? "*" : "");
+          const std::string method = binning ? "binning" : method_name(methods[m]);
           if (json) {
             std::printf("{\"cie\":%d,\"elevation_deg\":%g,\"noise\":\"%s\",\"method\":\"%s\",\"floor_rms\":%.3e,"
                         "\"floor_worst\":%.3e,\"S_rms_median\":%.3e,\"S_worst_median\":%.3e,\"ms_median\":%.2f,"
@@ -400,9 +438,7 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
     for (std::size_t n = 0; n < specs.size(); ++n) {
       std::printf("%-16s", specs[n].c_str());
       for (std::size_t m = 0; m <= methods.size(); ++m)
-        std::printf(" | %s %5.2f %5.2f",
-                    m == methods.size() ? "binning"
-                                        : ((methods[m].blocks ? "blocks " : "stride ") + std::to_string(methods[m].stride)).c_str(),
+        std::printf(" | %s %5.2f %5.2f", m == methods.size() ? "binning" : method_name(methods[m]).c_str(),
                     worst_ratio[n][m], worst_vs_exact[n][m]);
       std::printf("\n");
     }
@@ -533,14 +569,29 @@ int main(int argc, char** argv) {
     std::printf("\n");
   }
 
-  // Speed: the per-frame reduction against reading the frame once (the memory floor).
+  // Speed, against the read floor of the same bytes in the same run: the merged float frame
+  // (for the reduction of a merged frame) and the 16-bit bracket (RGB, or the raw mosaic), read
+  // once by a plain sum in eight independent lanes on the same threads. Median and range over
+  // --speed-runs N (default 5) after one warm-up; the bracket paths reuse a BracketWorkspace, as
+  // a stream of brackets does. --all-domes: also geodesic:2, 4, 12, 16.
   SkyScene scene;
   scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, 40);
   const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
   const MergeResult merged = merge_bracket(frames, camera.radiometry);
+  const char* speed_runs_arg = bench::option(argc, argv, "--speed-runs");
+  const int speed_runs = speed_runs_arg ? std::max(1, std::atoi(speed_runs_arg)) : 5;
+  auto timed = [&](const std::function<void()>& fn) {
+    fn();
+    std::vector<double> ms;
+    for (int r = 0; r < speed_runs; ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      fn();
+      ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    }
+    return ms;
+  };
   float sink = 0;
-  // Eight independent sums so that the read vectorises: the memory floor, not an add chain.
-  const double read_s = bench::best_time_s([&] {
+  const std::vector<double> frame_read = timed([&] {
     float lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
     const std::vector<float>& data = merged.radiance.data;
     std::size_t i = 0;
@@ -549,41 +600,112 @@ int main(int argc, char** argv) {
     for (; i < data.size(); ++i) lane[0] += data[i];
     for (const float v : lane) sink += v;
   });
+  // A 16-bit bracket read once on `threads` threads (each its share of every frame).
+  auto bracket_read = [&](const std::vector<BracketFrame>& fr, int threads) {
+    return timed([&] {
+      std::vector<std::uint32_t> part(static_cast<std::size_t>(threads), 0);
+      parallel_for(static_cast<std::size_t>(threads), threads, [&](std::size_t t) {
+        for (const auto& f : fr) {
+          const std::size_t n = f.image.data.size(), i0 = n * t / threads, i1 = n * (t + 1) / threads;
+          part[t] += sum_u16(f.image.data.data() + i0, i1 - i0);
+        }
+      });
+      for (const auto v : part) sink += static_cast<float>(v);
+    });
+  };
+  const std::vector<double> rgb_read[2] = {bracket_read(frames, 1), bracket_read(frames, 2)};
   bench::keep(sink);
   const double merge_s = bench::best_time_s([&] { bench::keep(merge_bracket(frames, camera.radiometry)); }, 3);
+  const double mb = 1e-6 * 2.0 * static_cast<double>(frames.size() * frames[0].image.data.size());
   if (!json) {
-    std::printf("\nspeed: the %dx%d frame read once (memory floor) %.2f ms; merge_bracket of 5 exposures %.1f ms\n",
-                merged.radiance.width, merged.radiance.height, read_s * 1e3, merge_s * 1e3);
-    std::printf("%-12s %6s %7s | %12s %9s | %14s %10s | %9s %9s\n", "dome", "stride", "threads", "reduce ms",
-                "x read", "bracket ms", "(2-stage)", "S rms", "S worst");
+    std::printf("\nspeed (%d runs, median (range) ms): the %dx%d float frame read once %s; the RGB bracket (%.0f MB) read "
+                "once %s (1 thread), %s (2 threads); merge_bracket of the whole bracket %.1f ms\n",
+                speed_runs, merged.radiance.width, merged.radiance.height, med_range(frame_read, 1, 2).c_str(), mb,
+                med_range(rgb_read[0], 1, 2).c_str(), med_range(rgb_read[1], 1, 2).c_str(), merge_s * 1e3);
+    std::printf("%-11s %-7s %2s | %-20s %6s | %-22s %6s | %-20s | %8s %8s\n", "dome", "table", "th", "reduce merged ms",
+                "x read", "bracket ms", "x read", "gather/merge/reduce", "S rms", "S worst");
   }
   const SkyTruth truth = sky_truth(scene, dome);
-  for (int F : {2, 4, 8, 12, 16}) {
+  struct Row {
+    int stride;
+    Sampling sampling;
+  };
+  const std::vector<Row> rows = {{1, Sampling::Points}, {2, Sampling::Points}, {4, Sampling::Points},
+                                 {2, Sampling::Blocks}, {4, Sampling::Blocks}};
+  const bool all_domes = bench::has_flag(argc, argv, "--all-domes");
+  for (int F : all_domes ? std::vector<int>{2, 4, 8, 12, 16} : std::vector<int>{8}) {
     const Dome d = Dome::geodesic(F);
     const SkyTruth t = F == 8 ? truth : sky_truth(scene, d);
-    for (int stride : {1, 2, 4}) {
+    for (const Row& row : rows) {
       SkyTableOptions options;
-      options.stride_px = stride;
+      options.stride_px = row.stride;
+      options.sampling = row.sampling;
       const SkyTable tb = SkyTable::build(camera.model, camera.R_enu_cam, d, options);
+      const std::string name = std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
+      SkyMeasurement reduced;
+      const std::vector<double> reduce_ms = timed([&] { reduced = measure_sky(tb, merged.radiance, &merged.clipped); });
       for (int threads : {1, 2}) {
-        if (threads == 2 && F != 8) continue;
-        SkyMeasurement reduced, fused;
-        const double reduce_s = bench::best_time_s([&] { reduced = measure_sky(tb, merged.radiance, &merged.clipped); });
+        SkyMeasurement fused;
         BracketMeasureOptions bo;
         bo.threads = threads;
-        const double fused_s = bench::best_time_s([&] { fused = measure_sky_bracket(tb, frames, camera.radiometry, bo); });
+        BracketWorkspace ws;
+        const std::vector<double> bracket_ms = timed([&] { fused = measure_sky_bracket(tb, frames, camera.radiometry, bo, &ws); });
         const Errors e = compare(t, d, fused.S, fused.horizontal_illuminance_lux, &fused.sun);
+        const BracketTimings& st = ws.timings;
         if (json) {
-          std::printf("{\"dome\":\"%s\",\"stride\":%d,\"threads\":%d,\"table_s\":%.2f,\"reduce_ms\":%.2f,\"read_ms\":%.2f,"
-                      "\"bracket_ms\":%.2f,\"two_stage_ms\":%.2f,\"S_rms\":%.3e,\"S_worst\":%.3e}\n",
-                      d.spec().c_str(), stride, threads, tb.stats().build_s, reduce_s * 1e3, read_s * 1e3, fused_s * 1e3,
-                      (merge_s + reduce_s) * 1e3, e.S_rms, e.S_worst);
+          std::printf("{\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"reduce_ms\":%.2f,\"frame_read_ms\":%.2f,"
+                      "\"bracket_ms\":%.2f,\"bracket_read_ms\":%.2f,\"gather_ms\":%.2f,\"merge_ms\":%.2f,"
+                      "\"reduce_stage_ms\":%.2f,\"S_rms\":%.3e,\"S_worst\":%.3e}\n",
+                      d.spec().c_str(), name.c_str(), threads, median_of(reduce_ms), median_of(frame_read),
+                      median_of(bracket_ms), median_of(rgb_read[threads - 1]), st.gather_s * 1e3, st.merge_s * 1e3,
+                      st.reduce_s * 1e3, e.S_rms, e.S_worst);
         } else {
-          std::printf("%-12s %6d %7d | %12.2f %9.2f | %14.1f %10.1f | %8.3f%% %8.3f%%\n", d.spec().c_str(), stride, threads,
-                      reduce_s * 1e3, reduce_s / read_s, fused_s * 1e3, (merge_s + reduce_s) * 1e3, 100 * e.S_rms,
-                      100 * e.S_worst);
+          char stages[64];
+          std::snprintf(stages, sizeof stages, "%.1f/%.1f/%.1f", st.gather_s * 1e3, st.merge_s * 1e3, st.reduce_s * 1e3);
+          std::printf("%-11s %-7s %2d | %-20s %6.2f | %-22s %6.2f | %-20s | %7.3f%% %7.3f%%\n", d.spec().c_str(),
+                      name.c_str(), threads, threads == 1 ? med_range(reduce_ms, 1, 2).c_str() : "",
+                      median_of(reduce_ms) / median_of(frame_read), med_range(bracket_ms, 1, 1).c_str(),
+                      median_of(bracket_ms) / median_of(rgb_read[threads - 1]), stages, 100 * e.S_rms, 100 * e.S_worst);
         }
         std::fflush(stdout);
+      }
+      // The every-pixel path the old way (fresh buffers each call, no workspace) and the
+      // two-stage path (merge the whole frame, then reduce): the 456 vs 191 ms of issue 25.
+      if (row.stride == 1 && F == 8 && !json) {
+        const std::vector<double> fresh = timed([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry).S[0]); });
+        MergeResult reuse;
+        const std::vector<double> two_stage = timed([&] {
+          merge_bracket(frames, camera.radiometry, MergeOptions{}, reuse);
+          bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
+        });
+        const std::vector<double> two_fresh = timed([&] {
+          const MergeResult m = merge_bracket(frames, camera.radiometry);
+          bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
+        });
+        // Minor page faults per call (getrusage): the cost of fresh buffers, counted, not timed.
+        auto faults = [&](const std::function<void()>& fn) {
+          rusage a{}, b{};
+          getrusage(RUSAGE_SELF, &a);
+          fn();
+          getrusage(RUSAGE_SELF, &b);
+          return b.ru_minflt - a.ru_minflt;
+        };
+        BracketWorkspace ws;
+        const long f_fresh = faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry).S[0]); });
+        faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry, {}, &ws).S[0]); });
+        const long f_ws = faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry, {}, &ws).S[0]); });
+        const long f_two_fresh = faults([&] {
+          const MergeResult m = merge_bracket(frames, camera.radiometry);
+          bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
+        });
+        const long f_two = faults([&] {
+          merge_bracket(frames, camera.radiometry, MergeOptions{}, reuse);
+          bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
+        });
+        std::printf("  exact 1, 1 thread: fused without a workspace %s ms (%ld minor faults per call; with one %ld); "
+                    "two-stage (merge whole frame + reduce) %s ms reusing its MergeResult (%ld faults), %s ms fresh (%ld)\n",
+                    med_range(fresh, 1, 1).c_str(), f_fresh, f_ws, med_range(two_stage, 1, 1).c_str(), f_two,
+                    med_range(two_fresh, 1, 1).c_str(), f_two_fresh);
       }
     }
   }
@@ -593,39 +715,40 @@ int main(int argc, char** argv) {
   SimulatedCamera bayer_camera = camera;
   bayer_camera.bayer = true;
   const std::vector<BracketFrame> raw = render_bracket(scene, bayer_camera, exposures);
-  const double raw_read_s = bench::best_time_s([&] {
-    unsigned s = 0;
-    for (const auto& f : raw)
-      for (std::uint16_t v : f.image.data) s += v;
-    bench::keep(static_cast<float>(s));
-  });
+  const std::vector<double> raw_read[2] = {bracket_read(raw, 1), bracket_read(raw, 2)};
   if (!json) {
-    std::printf("\nBayer RGGB: the raw 5-exposure bracket read once %.2f ms (%.1f MB)\n", raw_read_s * 1e3,
-                5.0 * static_cast<double>(raw[0].image.data.size()) * 2 / 1e6);
-    std::printf("%-12s %6s %7s | %14s %9s | %9s %9s %9s %9s\n", "dome", "stride", "threads", "bracket ms", "x read",
-                "S rms", "S worst", "sun deg", "sun E");
+    std::printf("\nBayer RGGB: the raw 5-exposure bracket (%.1f MB) read once %s ms (1 thread), %s ms (2 threads)\n",
+                5.0 * static_cast<double>(raw[0].image.data.size()) * 2 / 1e6, med_range(raw_read[0], 1, 2).c_str(),
+                med_range(raw_read[1], 1, 2).c_str());
+    std::printf("%-11s %-7s %2s | %-22s %6s | %-20s | %8s %8s %9s %8s\n", "dome", "table", "th", "bracket ms", "x read",
+                "gather/merge/reduce", "S rms", "S worst", "sun deg", "sun E");
   }
-  for (int stride : {1, 2}) {
+  for (const Row& row : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
     SkyTableOptions options;
     options.cfa = Cfa::RGGB;
-    options.stride_px = stride;
+    options.stride_px = row.stride;
+    options.sampling = row.sampling;
     const SkyTable tb = SkyTable::build(camera.model, camera.R_enu_cam, dome, options);
+    const std::string name = std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
     for (int threads : {1, 2}) {
       BracketMeasureOptions bo;
       bo.threads = threads;
       BracketWorkspace ws;
       SkyMeasurement m;
-      const double s_bracket = bench::best_time_s([&] { m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws); });
+      const std::vector<double> ms = timed([&] { m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws); });
       const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
+      const BracketTimings& st = ws.timings;
       if (json) {
-        std::printf("{\"bayer\":true,\"dome\":\"%s\",\"stride\":%d,\"threads\":%d,\"bracket_ms\":%.2f,\"read_ms\":%.2f,"
+        std::printf("{\"bayer\":true,\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"bracket_ms\":%.2f,\"read_ms\":%.2f,"
                     "\"S_rms\":%.3e,\"S_worst\":%.3e,\"sun_dir_deg\":%.4f,\"sun_E\":%.4f}\n",
-                    dome.spec().c_str(), stride, threads, s_bracket * 1e3, raw_read_s * 1e3, e.S_rms, e.S_worst,
-                    e.sun_dir_deg, e.sun_E);
+                    dome.spec().c_str(), name.c_str(), threads, median_of(ms), median_of(raw_read[threads - 1]), e.S_rms,
+                    e.S_worst, e.sun_dir_deg, e.sun_E);
       } else {
-        std::printf("%-12s %6d %7d | %14.1f %9.2f | %8.3f%% %8.3f%% %9.4f %8.2f%%\n", dome.spec().c_str(), stride, threads,
-                    s_bracket * 1e3, s_bracket / raw_read_s, 100 * e.S_rms, 100 * e.S_worst, e.sun_dir_deg,
-                    100 * e.sun_E);
+        char stages[64];
+        std::snprintf(stages, sizeof stages, "%.1f/%.1f/%.1f", st.gather_s * 1e3, st.merge_s * 1e3, st.reduce_s * 1e3);
+        std::printf("%-11s %-7s %2d | %-22s %6.2f | %-20s | %7.3f%% %7.3f%% %9.4f %7.2f%%\n", dome.spec().c_str(),
+                    name.c_str(), threads, med_range(ms, 1, 1).c_str(), median_of(ms) / median_of(raw_read[threads - 1]),
+                    stages, 100 * e.S_rms, 100 * e.S_worst, e.sun_dir_deg, 100 * e.sun_E);
       }
       std::fflush(stdout);
     }

@@ -96,6 +96,9 @@ luminance::SkyTableOptions parse_table_options(const Args& args, const calib::Ca
   const std::string stride = args.value("stride").value_or("auto");
   options.stride_px = stride == "auto" ? luminance::auto_stride_px(model, options.cfa)
                                        : static_cast<int>(parse_integer(stride, "--stride (auto or)", 1, 64));
+  // --sampling blocks (the default: each sample is its whole block's mean, every pixel's light)
+  // or points (one pixel per block, the old, faster-to-merge and noisier way).
+  options.sampling = luminance::sampling_from_string(args.value("sampling").value_or("blocks"));
   options.min_elevation_deg = args.number_or("min-elevation-deg", 0, Range::between(-90, 90));
   if (auto skyline = args.value("skyline-deg")) options.horizon_elevation_deg = parse_number_list(*skyline, "--skyline-deg");
   return options;
@@ -232,7 +235,7 @@ int run_luminance(const Argv& argv) {
   const Args args(argv,
                   {"model", "R-enu-cam", "bracket", "radiometry", "black-level", "saturation", "dome", "json",
                    "stride", "min-elevation-deg", "skyline-deg", "svg", "truth", "threads", "lat", "lon", "height",
-                   "time", "cfa", "radiance-skyvec", "radiance-sun", "ground-reflectance", "ground-radiance"},
+                   "time", "cfa", "radiance-skyvec", "radiance-sun", "ground-reflectance", "ground-radiance", "sampling"},
                   {"quiet", "radiance-sun-in-patches", "footprint-means"});
   args.allow_positionals(0);
   const auto t_total = std::chrono::steady_clock::now();
@@ -257,9 +260,11 @@ int run_luminance(const Argv& argv) {
   times.table_ms = ms_since(t);
   luminance::BracketMeasureOptions measure_options;
   measure_options.threads = args.threads_or("threads", 1);
-  // --footprint-means: at stride > 1 each sample averages its whole footprint (every pixel's
-  // light; docs/LUMINANCE.md), instead of reading one pixel.
+  // --footprint-means (with --sampling points): each point sample averages its footprint before
+  // the merge (issue 25's first try, kept for comparison; docs/LUMINANCE.md).
   measure_options.block_sums = args.flag("footprint-means");
+  if (measure_options.block_sums && options.sampling != luminance::Sampling::Points)
+    throw UsageError("--footprint-means applies to --sampling points (block sampling already uses every pixel)");
   t = std::chrono::steady_clock::now();
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   times.measure_ms = ms_since(t);
@@ -280,6 +285,7 @@ int run_luminance(const Argv& argv) {
   j["table"] = {{"samples", table.stats().samples},
                 {"boundary_samples", table.stats().boundary_samples},
                 {"stride_px", options.stride_px},
+                {"sampling", luminance::to_string(options.sampling)},
                 {"footprint_means", measure_options.block_sums}};
   // Per frame: merge_and_reduce (the fused pass over the sample pixels) + sun (window merge,
   // detection, fill). The table is built once per camera pose.

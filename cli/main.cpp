@@ -91,7 +91,7 @@ std::vector<Command> general_commands() {
        "skyshade luminance --model SKY.cameramodel --R-enu-cam r00,r01,r02,r10,r11,r12,r20,r21,r22\n"
        "             --bracket BRACKET.csv [--radiometry FILE | --black-level N --saturation N]\n"
        "             --dome geodesic:F|tregenza|reinhart:MF --json OUT.json [--svg S.svg] [--truth TRUTH.json]\n"
-       "             [--stride N|auto] [--footprint-means]   (stride > 1: each sample averages its footprint)\n"
+       "             [--stride N|auto] [--sampling blocks|points] [--footprint-means]   (blocks: every pixel's light)\n"
        "             [--threads N] [--min-elevation-deg E] [--skyline-deg E1,E2,...]\n"
        "             [--lat DEG --lon DEG [--height M] --time ISO8601]   (adds sun.spa: SPA's direction and\n"
        "             its angle to the measured sun) [--cfa none|RGGB|GRBG|GBRG|BGGR] (raw mosaics; default:\n"

@@ -550,20 +550,48 @@ class Luminance(unittest.TestCase):
         self.assertIn("10000 e- full well", self.simulate.stdout)
 
     def test_footprint_means_at_stride_4(self):
-        """--footprint-means at stride 4: recorded in the JSON, and on the goals against the truth."""
+        """--sampling points --footprint-means at stride 4: recorded in the JSON, and on the goals against the truth."""
         self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
         out = os.path.join(self.tmp.name, "footprint.json")
-        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+        base = ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
                 "--bracket", os.path.join(self.sky, "bracket.csv"), "--radiometry", os.path.join(self.sky, "radiometry.json"),
-                "--dome", "geodesic:6", "--stride", "4", "--footprint-means", "--json", out,
-                "--truth", os.path.join(self.sky, "truth.json"), "--quiet")
+                "--dome", "geodesic:6", "--stride", "4", "--json", out, "--truth", os.path.join(self.sky, "truth.json"),
+                "--quiet"]
+        r = run(*base, "--sampling", "points", "--footprint-means")
         self.assertEqual(r.returncode, 0, r.stderr)
         with open(out) as f:
             j = json.load(f)
         self.assertTrue(j["table"]["footprint_means"])
+        self.assertEqual(j["table"]["sampling"], "points")
         self.assertEqual(j["table"]["stride_px"], 4)
         e = j["errors_vs_truth"]
         self.assertLess(e["S_rms"], 1e-3, e)
+        # Block sampling (the default) already uses every pixel: --footprint-means goes with points.
+        r = run(*base, "--footprint-means")
+        self.assertNotEqual(r.returncode, 0)
+        self.assertIn("--sampling points", r.stderr)
+        r = run(*base, "--sampling", "pixels")
+        self.assertNotEqual(r.returncode, 0)
+        self.assertIn("pixels", r.stderr)
+
+    def test_blocks_by_default_at_stride_4(self):
+        """The default sampling: block means at stride 4, every pixel's light, on the goals against the truth."""
+        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        out = os.path.join(self.tmp.name, "blocks.json")
+        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+                "--bracket", os.path.join(self.sky, "bracket.csv"), "--radiometry", os.path.join(self.sky, "radiometry.json"),
+                "--dome", "geodesic:6", "--stride", "4", "--json", out, "--truth", os.path.join(self.sky, "truth.json"),
+                "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            j = json.load(f)
+        self.assertEqual(j["table"]["sampling"], "blocks")
+        self.assertFalse(j["table"]["footprint_means"])
+        e = j["errors_vs_truth"]
+        self.assertLess(e["S_rms"], 1e-3, e)
+        self.assertLess(e["S_worst"], 5e-3, e)
+        self.assertLess(abs(e["sun_illuminance"]), 0.02, e)
+        self.assertLess(abs(e["horizontal_illuminance"]), 5e-3, e)
 
     def test_noise_specs(self):
         out = os.path.join(self.tmp.name, "noise")

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <cmath>
 #include <deque>
 #include <numbers>
@@ -495,25 +496,39 @@ void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<
 
 namespace {
 // Per-channel means of each s x s block of a float RGB image (blocks_x x blocks_y, row spans
-// only), into means (3 per block).
+// only), into means (3 per block): rows added into one accumulator row (vectorised), then folded.
 void block_means_f(const ImageF& image, int s, int bw, const std::vector<std::pair<int, int>>& spans,
                    std::vector<float>* means) {
   means->assign(3 * static_cast<std::size_t>(bw) * spans.size(), 0.0f);
   const float inv = 1.0f / static_cast<float>(s * s);
+  std::vector<float> acc;
   for (std::size_t by = 0; by < spans.size(); ++by) {
     const auto [b0, b1] = spans[by];
-    float* out = means->data() + 3 * (by * static_cast<std::size_t>(bw));
+    if (b1 <= b0) continue;
+    const std::size_t e0 = 3 * static_cast<std::size_t>(b0) * s, n = 3 * static_cast<std::size_t>(b1 - b0) * s;
+    acc.assign(n, 0.0f);
+    float* __restrict a = acc.data();
     for (int j = 0; j < s; ++j) {
-      const float* row = image.pixel(0, static_cast<int>(by) * s + j);
-      for (int b = b0; b < b1; ++b) {
-        const float* p = row + 3 * static_cast<std::size_t>(b) * s;
-        float r = 0, g = 0, bl = 0;
-        for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
-        out[3 * b] += r, out[3 * b + 1] += g, out[3 * b + 2] += bl;
+      const float* __restrict row = image.pixel(0, static_cast<int>(by) * s + j) + e0;
+      // Eight at a time (gcc -O2 leaves the plain loop scalar).
+      typedef float F __attribute__((vector_size(16)));
+      std::size_t e = 0;
+      for (; e + 8 <= n; e += 8) {
+        F x0, x1, y0, y1;
+        std::memcpy(&x0, a + e, 16), std::memcpy(&x1, a + e + 4, 16);
+        std::memcpy(&y0, row + e, 16), std::memcpy(&y1, row + e + 4, 16);
+        x0 += y0, x1 += y1;
+        std::memcpy(a + e, &x0, 16), std::memcpy(a + e + 4, &x1, 16);
       }
+      for (; e < n; ++e) a[e] += row[e];
     }
-    for (int b = b0; b < b1; ++b)
-      for (int c = 0; c < 3; ++c) out[3 * b + c] *= inv;
+    float* out = means->data() + 3 * (by * static_cast<std::size_t>(bw));
+    for (int b = b0; b < b1; ++b) {
+      const float* p = a + 3 * static_cast<std::size_t>(b - b0) * s;
+      float r = 0, g = 0, bl = 0;
+      for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
+      out[3 * b] = r * inv, out[3 * b + 1] = g * inv, out[3 * b + 2] = bl * inv;
+    }
   }
 }
 }  // namespace
@@ -687,24 +702,49 @@ namespace {
 // element sums and maxima (contiguous, vectorised), then a horizontal pass folds every s (RGB) or
 // 2s (raw Bayer) columns into the block's per-channel means. A block channel with any pixel at or
 // above the merge's saturation cut gets that pixel's value, so the merge sees it clipped there.
-template <int kDummy>
-[[gnu::always_inline]] inline void add_row_impl(const std::uint16_t* row, std::size_t n, std::uint32_t* sum,
-                                                std::uint16_t* hi) {
-  for (std::size_t e = 0; e < n; ++e) {
+// The vertical pass in GCC/Clang vector extensions (as merge_bracket's kernel; gcc -O2's cheap
+// vectoriser left the plain loop scalar: 6 ns per element, 7x the read floor, bench_luminance).
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+// Returns the row's largest value.
+[[gnu::always_inline]] inline std::uint16_t add_row_impl(const std::uint16_t* __restrict row, std::size_t n,
+                                                         std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+  typedef std::uint16_t U __attribute__((vector_size(16)));
+  typedef std::uint32_t V __attribute__((vector_size(32)));
+  U top = U{};
+  std::size_t e = 0;
+  for (; e + 8 <= n; e += 8) {
+    U r, h;
+    V t;
+    std::memcpy(&r, row + e, sizeof r);
+    std::memcpy(&h, hi + e, sizeof h);
+    std::memcpy(&t, sum + e, sizeof t);
+    t += __builtin_convertvector(r, V);
+    h = r > h ? r : h;
+    top = r > top ? r : top;
+    std::memcpy(sum + e, &t, sizeof t);
+    std::memcpy(hi + e, &h, sizeof h);
+  }
+  std::uint16_t m = 0;
+  for (int l = 0; l < 8; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
+  for (; e < n; ++e) {
     sum[e] += row[e];
     hi[e] = row[e] > hi[e] ? row[e] : hi[e];
+    m = std::max(m, row[e]);
   }
+  return m;
 }
-void add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi) {
-  add_row_impl<0>(row, n, sum, hi);
+std::uint16_t add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi) {
+  return add_row_impl(row, n, sum, hi);
 }
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-__attribute__((target("avx2"))) void add_row_avx2(const std::uint16_t* row, std::size_t n, std::uint32_t* sum,
-                                                  std::uint16_t* hi) {
-  add_row_impl<0>(row, n, sum, hi);
+__attribute__((target("avx2"))) std::uint16_t add_row_avx2(const std::uint16_t* row, std::size_t n,
+                                                           std::uint32_t* sum, std::uint16_t* hi) {
+  return add_row_impl(row, n, sum, hi);
 }
 #endif
-using AddRowFn = void (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*);
+#pragma GCC diagnostic pop
+using AddRowFn = std::uint16_t (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
   const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
@@ -715,10 +755,17 @@ AddRowFn choose_add_row() {
 
 // The mean rounded half to even: rounding halves up biased every even-sized block by +1/8 DN
 // on average (1.3e-4 of S_i at ~1000 DN in test_sky_cells' BracketPathEqualsMergeThenReduce).
+// A power-of-two n (strides 2, 4, 8) divides by shifts: a division per block and channel was
+// most of the pass's time at stride 2 (bench_luminance: 150 ms of a 190 ms bracket, loaded).
 inline std::uint16_t block_value(std::uint32_t sum, std::uint32_t n, std::uint16_t hi, unsigned cut) {
   if (hi >= cut) return hi;
-  std::uint32_t q = sum / n;
-  const std::uint32_t r2 = 2 * (sum % n);
+  std::uint32_t q, r2;
+  if ((n & (n - 1)) == 0) {
+    const int shift = __builtin_ctz(n);
+    q = sum >> shift, r2 = 2 * (sum & (n - 1));
+  } else {
+    q = sum / n, r2 = 2 * (sum % n);
+  }
   q += (r2 > n || (r2 == n && (q & 1u))) ? 1u : 0u;
   return static_cast<std::uint16_t>(std::min<std::uint32_t>(q, 65535u));
 }
@@ -729,6 +776,36 @@ struct BlockMeans {
   std::array<int, 4> quad;     // CFA offsets (Bayer)
   unsigned cut;                // the merge's saturation cut, DN
   AddRowFn add_row;
+
+  // Blocks [b0, b1) of a block row's vertical sums (C channels interleaved) into their means;
+  // the maxima are folded only where some value in the row reaches the cut (S, C constant: the
+  // folds unroll, 3-4x faster than with a run-time s).
+  template <int C, int S>
+  static void fold(const std::uint32_t* __restrict sum, const std::uint16_t* __restrict hi, int b0, int b1, int s_rt,
+                   unsigned cut, bool any_clipped, std::uint16_t* __restrict out) {
+    const int s = S > 0 ? S : s_rt;
+    const std::uint32_t count = static_cast<std::uint32_t>(s * s);
+    for (int b = b0; b < b1; ++b) {
+      const std::size_t base = static_cast<std::size_t>(b - b0) * s * C;
+      std::uint32_t t[C] = {};
+      for (int i = 0; i < s; ++i)
+        for (int c = 0; c < C; ++c) t[c] += sum[base + i * C + c];
+      std::uint16_t m[C] = {};
+      if (any_clipped)
+        for (int i = 0; i < s; ++i)
+          for (int c = 0; c < C; ++c) m[c] = std::max(m[c], hi[base + i * C + c]);
+      for (int c = 0; c < C; ++c) out[static_cast<std::size_t>(b) * C + c] = block_value(t[c], count, m[c], cut);
+    }
+  }
+  template <int C>
+  void fold_c(const std::uint32_t* sum, const std::uint16_t* hi, int b0, int b1, bool any_clipped, std::uint16_t* out) const {
+    switch (s) {
+      case 2: fold<C, 2>(sum, hi, b0, b1, s, cut, any_clipped, out); break;
+      case 4: fold<C, 4>(sum, hi, b0, b1, s, cut, any_clipped, out); break;
+      case 8: fold<C, 8>(sum, hi, b0, b1, s, cut, any_clipped, out); break;
+      default: fold<C, 0>(sum, hi, b0, b1, s, cut, any_clipped, out); break;
+    }
+  }
 
   // Block row `by` of `image`, blocks [b0, b1), into out (3 channels per block for Bayer, else the
   // image's), zero elsewhere untouched. sum / hi: scratch of at least 2 x the row's elements.
@@ -741,22 +818,15 @@ struct BlockMeans {
     const int planes = bayer ? 2 : 1;  // Bayer: even and odd rows apart
     sum.assign(planes * n, 0u);
     hi.assign(planes * n, 0);
+    std::uint16_t top = 0;
     for (int j = 0; j < px; ++j) {
       const int plane = bayer ? (j & 1) : 0;
       const std::uint16_t* r = image.data.data() + (static_cast<std::size_t>(by) * px + j) * W * C + e0;
-      add_row(r, n, sum.data() + plane * n, hi.data() + plane * n);
+      top = std::max(top, add_row(r, n, sum.data() + plane * n, hi.data() + plane * n));
     }
     if (!bayer) {
-      const std::uint32_t count = static_cast<std::uint32_t>(s * s);
-      for (int b = b0; b < b1; ++b) {
-        const std::size_t base = static_cast<std::size_t>(b - b0) * s * C;
-        for (int c = 0; c < C; ++c) {
-          std::uint32_t t = 0;
-          std::uint16_t m = 0;
-          for (int i = 0; i < s; ++i) t += sum[base + i * C + c], m = std::max(m, hi[base + i * C + c]);
-          out[static_cast<std::size_t>(b) * C + c] = block_value(t, count, m, cut);
-        }
-      }
+      if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
+      else fold_c<1>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       return;
     }
     // Channel of each position in the quad (dx + 2 dy): R 0, G 1, B 2.
@@ -797,6 +867,12 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   if (bayer) v = binned_vignetting(radiometry.vignetting);
   v.centre_px = (v.centre_px - Eigen::Vector2d::Constant(0.5 * (s - 1))) / s;
   v.radius_px /= s;
+  // The merge's noise model for a mean of N = s^2 pixels (R and B; G has 2 s^2 in a Bayer
+  // block, so its noise is overstated by sqrt 2, as the G of a superpixel already was): read
+  // noise / sqrt N, shot variance / N (electrons per DN x N); the mean's rounding stays 1/12 DN^2.
+  // So the noise floor and the outlier test judge a block by its own noise, not a pixel's.
+  flat.read_noise_dn /= s;
+  flat.gain_e_per_dn *= static_cast<double>(s) * s;
   ws.merged.resize(T);
   ws.compact.resize(T);
   ws.block_sums.resize(T);
