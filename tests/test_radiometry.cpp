@@ -173,6 +173,49 @@ TEST(Merge, NoisyMergeIsUnbiasedPerBandAndBeatsEverySingleExposure) {
   }
 }
 
+// merge_bracket_rows: rows merged in parts into one result (as threads do) equal the whole merge,
+// vignetting (evaluated at each row's own y) and counts included; a result of another size or
+// rows outside the frames are refused.
+TEST(Merge, RowsMergedInPartsEqualTheWholeMerge) {
+  const int W = 37, H = 23;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::vector<double> L(static_cast<std::size_t>(W) * H * 3);
+  for (double& v : L) v = 5 * std::pow(1e5, u(rng));  // 5 .. 5e5 DN/s: dark, merged and clipped
+  std::vector<BracketFrame> frames;
+  for (double t : {0.1, 1.0, 10.0})
+    frames.push_back(make_frame(W, H, 3, t, [&](int x, int y, int c) { return 64 + t * L[(static_cast<std::size_t>(y) * W + x) * 3 + c]; }));
+  RadiometricModel m;
+  m.black_level_dn = 64;
+  m.saturation_dn = 4095;
+  m.vignetting.centre_px = {18, 11};
+  m.vignetting.radius_px = 20;
+  m.vignetting.coefficients = {-0.3};
+  const MergeResult whole = merge_bracket(frames, m);
+  ASSERT_GT(whole.clipped_pixels, 0u);
+  ASSERT_GT(whole.dark_pixels + whole.outliers_rejected, 0u);
+  MergeResult parts;
+  parts.radiance = ImageF(W, H, 3);
+  parts.clipped.resize(static_cast<std::size_t>(W) * H);
+  parts.dark.resize(static_cast<std::size_t>(W) * H);
+  MergeCounts total;
+  for (const auto& [y0, y1] : {std::pair{0, 7}, {7, 8}, {8, 23}}) {
+    const MergeCounts c = merge_bracket_rows(frames, m, MergeOptions{}, y0, y1, parts);
+    total.clipped_pixels += c.clipped_pixels, total.dark_pixels += c.dark_pixels, total.outliers_rejected += c.outliers_rejected;
+  }
+  EXPECT_EQ(parts.radiance.data, whole.radiance.data);
+  EXPECT_EQ(parts.clipped, whole.clipped);
+  EXPECT_EQ(parts.dark, whole.dark);
+  EXPECT_EQ(total.clipped_pixels, whole.clipped_pixels);
+  EXPECT_EQ(total.dark_pixels, whole.dark_pixels);
+  EXPECT_EQ(total.outliers_rejected, whole.outliers_rejected);
+  MergeResult wrong;
+  wrong.radiance = ImageF(W, H - 1, 3);
+  EXPECT_THROW(merge_bracket_rows(frames, m, MergeOptions{}, 0, 5, wrong), InvalidArgument);
+  EXPECT_THROW(merge_bracket_rows(frames, m, MergeOptions{}, 20, 24, parts), InvalidArgument);
+  EXPECT_THROW(merge_bracket_rows(frames, m, MergeOptions{}, 5, 4, parts), InvalidArgument);
+}
+
 TEST(Merge, SaturatedSamplesHaveZeroWeight) {
   // The long exposure reads within the saturation margin (or at 65535) though the truth would
   // have been higher; the result must be the short exposures' value exactly.

@@ -356,8 +356,10 @@ void check_bracket(const std::vector<const BracketFrame*>& frames) {
   }
 }
 
+// rows (optional): merge only rows [first, second) into those rows of a result already of the
+// frames' size, counts into *counts instead of result's.
 void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricModel& model, const MergeOptions& options,
-                  MergeResult& result) {
+                  MergeResult& result, const std::pair<int, int>* rows = nullptr, MergeCounts* counts = nullptr) {
   model.validate();
   options.validate();
   check_bracket(frames);
@@ -427,12 +429,30 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
   const std::size_t row_n = static_cast<std::size_t>(W) * static_cast<std::size_t>(C);
   // Reuse the caller's buffers when the size is unchanged (a stream of brackets): allocating and
   // faulting in 50 MB per 2048 x 2048 merge costs as much as the merge.
-  if (result.radiance.width != W || result.radiance.height != H || result.radiance.channels != 3 ||
-      result.radiance.data.size() != first.pixel_count() * 3)
-    result.radiance = ImageF(W, H, 3);
-  result.clipped.resize(first.pixel_count());
-  result.dark.resize(first.pixel_count());
-  result.clipped_pixels = result.dark_pixels = result.outliers_rejected = 0;
+  const bool sized = result.radiance.width == W && result.radiance.height == H && result.radiance.channels == 3 &&
+                     result.radiance.data.size() == first.pixel_count() * 3 &&
+                     result.clipped.size() == first.pixel_count() && result.dark.size() == first.pixel_count();
+  MergeCounts local;
+  MergeCounts& n_out = counts ? *counts : local;
+  int y_begin = 0, y_end = H;
+  if (rows) {
+    if (!sized) throw InvalidArgument("merge_bracket_rows: the result is not of the frames' size");
+    if (rows->first < 0 || rows->second > H || rows->first > rows->second)
+      throw InvalidArgument("merge_bracket_rows: rows [" + std::to_string(rows->first) + ", " +
+                            std::to_string(rows->second) + ") outside 0.." + std::to_string(H));
+    y_begin = rows->first, y_end = rows->second;
+    n_out = MergeCounts{};
+  } else {
+    if (!sized) {
+      result.radiance = ImageF(W, H, 3);
+      result.clipped.resize(first.pixel_count());
+      result.dark.resize(first.pixel_count());
+    }
+    result.clipped_pixels = result.dark_pixels = result.outliers_rejected = 0;
+  }
+  std::size_t& clipped_total = rows ? n_out.clipped_pixels : result.clipped_pixels;
+  std::size_t& dark_total = rows ? n_out.dark_pixels : result.dark_pixels;
+  std::size_t& outliers_total = rows ? n_out.outliers_rejected : result.outliers_rejected;
   std::vector<float> value(row_n);
   std::vector<std::uint8_t> state(row_n);
   // Internal units -> radiance: linear = u l_thr, relative = linear / (a' a_max v nd), times scale.
@@ -462,8 +482,8 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
   auto to_float = [](double v) { return static_cast<float>(std::clamp(v, -kFloatMax, kFloatMax)); };
 
   const RunFn run = choose_kernel(linear);
-  for (int y = 0; y < H; ++y) {
-    run(c, fr.data(), K, static_cast<std::size_t>(y) * row_n, row_n, value.data(), state.data(), result.outliers_rejected);
+  for (int y = y_begin; y < y_end; ++y) {
+    run(c, fr.data(), K, static_cast<std::size_t>(y) * row_n, row_n, value.data(), state.data(), outliers_total);
     float* out = result.radiance.pixel(0, y);
     std::uint8_t* clipped = result.clipped.data() + static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
     std::uint8_t* dark = result.dark.data() + static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
@@ -498,8 +518,8 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
       n_clipped += clipped[x];
       n_dark += dark[x];
     }
-    result.clipped_pixels += n_clipped;
-    result.dark_pixels += n_dark;
+    clipped_total += n_clipped;
+    dark_total += n_dark;
   }
 }
 
@@ -938,6 +958,17 @@ void merge_bracket(const std::vector<BracketFrame>& frames, const RadiometricMod
   ptrs.reserve(frames.size());
   for (const auto& f : frames) ptrs.push_back(&f);
   merge_frames(std::move(ptrs), model, options, result);
+}
+
+MergeCounts merge_bracket_rows(const std::vector<BracketFrame>& frames, const RadiometricModel& model,
+                               const MergeOptions& options, int y0, int y1, MergeResult& result) {
+  std::vector<const BracketFrame*> ptrs;
+  ptrs.reserve(frames.size());
+  for (const auto& f : frames) ptrs.push_back(&f);
+  MergeCounts counts;
+  const std::pair<int, int> rows{y0, y1};
+  merge_frames(std::move(ptrs), model, options, result, &rows, &counts);
+  return counts;
 }
 
 MergeResult radiance_of_frame(const BracketFrame& frame, const RadiometricModel& model, const MergeOptions& options) {

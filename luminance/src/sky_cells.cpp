@@ -706,7 +706,9 @@ namespace {
 // vectoriser left the plain loop scalar: 6 ns per element, 7x the read floor, bench_luminance).
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
-// Returns the row's largest value.
+// Returns the row's largest value. kFirst: the block row's first row sets sum and hi (zeroing
+// them first wrote more bytes than the frames hold at stride 2).
+template <bool kFirst>
 [[gnu::always_inline]] inline std::uint16_t add_row_impl(const std::uint16_t* __restrict row, std::size_t n,
                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
   typedef std::uint16_t U __attribute__((vector_size(16)));
@@ -717,10 +719,15 @@ namespace {
     U r, h;
     V t;
     std::memcpy(&r, row + e, sizeof r);
-    std::memcpy(&h, hi + e, sizeof h);
-    std::memcpy(&t, sum + e, sizeof t);
-    t += __builtin_convertvector(r, V);
-    h = r > h ? r : h;
+    if constexpr (kFirst) {
+      t = __builtin_convertvector(r, V);
+      h = r;
+    } else {
+      std::memcpy(&h, hi + e, sizeof h);
+      std::memcpy(&t, sum + e, sizeof t);
+      t += __builtin_convertvector(r, V);
+      h = r > h ? r : h;
+    }
     top = r > top ? r : top;
     std::memcpy(sum + e, &t, sizeof t);
     std::memcpy(hi + e, &h, sizeof h);
@@ -728,23 +735,23 @@ namespace {
   std::uint16_t m = 0;
   for (int l = 0; l < 8; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
   for (; e < n; ++e) {
-    sum[e] += row[e];
-    hi[e] = row[e] > hi[e] ? row[e] : hi[e];
+    sum[e] = kFirst ? row[e] : sum[e] + row[e];
+    hi[e] = kFirst ? row[e] : std::max(row[e], hi[e]);
     m = std::max(m, row[e]);
   }
   return m;
 }
-std::uint16_t add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi) {
-  return add_row_impl(row, n, sum, hi);
+std::uint16_t add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi, bool first) {
+  return first ? add_row_impl<true>(row, n, sum, hi) : add_row_impl<false>(row, n, sum, hi);
 }
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 __attribute__((target("avx2"))) std::uint16_t add_row_avx2(const std::uint16_t* row, std::size_t n,
-                                                           std::uint32_t* sum, std::uint16_t* hi) {
-  return add_row_impl(row, n, sum, hi);
+                                                           std::uint32_t* sum, std::uint16_t* hi, bool first) {
+  return first ? add_row_impl<true>(row, n, sum, hi) : add_row_impl<false>(row, n, sum, hi);
 }
 #endif
 #pragma GCC diagnostic pop
-using AddRowFn = std::uint16_t (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*);
+using AddRowFn = std::uint16_t (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*, bool);
 AddRowFn choose_add_row() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
   const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
@@ -816,39 +823,118 @@ struct BlockMeans {
     const int px = bayer ? 2 * s : s;  // imager pixels per block side
     const std::size_t e0 = static_cast<std::size_t>(b0) * px * C, n = static_cast<std::size_t>(b1 - b0) * px * C;
     const int planes = bayer ? 2 : 1;  // Bayer: even and odd rows apart
-    sum.assign(planes * n, 0u);
-    hi.assign(planes * n, 0);
+    if (sum.size() < planes * n) sum.resize(planes * n), hi.resize(planes * n);
     std::uint16_t top = 0;
     for (int j = 0; j < px; ++j) {
       const int plane = bayer ? (j & 1) : 0;
       const std::uint16_t* r = image.data.data() + (static_cast<std::size_t>(by) * px + j) * W * C + e0;
-      top = std::max(top, add_row(r, n, sum.data() + plane * n, hi.data() + plane * n));
+      top = std::max(top, add_row(r, n, sum.data() + plane * n, hi.data() + plane * n, j < planes));
     }
     if (!bayer) {
       if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       else fold_c<1>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       return;
     }
-    // Channel of each position in the quad (dx + 2 dy): R 0, G 1, B 2.
-    int chan[4];
+    switch (s) {
+      case 1: fold_bayer<1>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
+      case 2: fold_bayer<2>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
+      case 4: fold_bayer<4>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
+      default: fold_bayer<0>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
+    }
+  }
+
+  // A raw block row's two planes (even, odd rows) of vertical sums into R, G, B means: per quad
+  // position first (constant pattern, unrolled), then per channel.
+  template <int S>
+  void fold_bayer(const std::uint32_t* __restrict sum, const std::uint16_t* __restrict hi, std::size_t n, int b0, int b1,
+                  bool any_clipped, std::uint16_t* __restrict out) const {
+    const int ss = S > 0 ? S : s, px = 2 * ss;
+    int chan[4];  // channel of each position in the quad (dx + 2 dy): R 0, G 1, B 2
     chan[quad[0]] = 0, chan[quad[1]] = 1, chan[quad[2]] = 1, chan[quad[3]] = 2;
-    const std::uint32_t count[3] = {static_cast<std::uint32_t>(s * s), static_cast<std::uint32_t>(2 * s * s),
-                                    static_cast<std::uint32_t>(s * s)};
+    const std::uint32_t count[3] = {static_cast<std::uint32_t>(ss * ss), static_cast<std::uint32_t>(2 * ss * ss),
+                                    static_cast<std::uint32_t>(ss * ss)};
     for (int b = b0; b < b1; ++b) {
       const std::size_t base = static_cast<std::size_t>(b - b0) * px;
+      std::uint32_t tq[4] = {0, 0, 0, 0};
+      std::uint16_t mq[4] = {0, 0, 0, 0};
+      for (int dy = 0; dy < 2; ++dy) {
+        const std::uint32_t* p = sum + dy * n + base;
+        for (int i = 0; i < px; i += 2) tq[2 * dy] += p[i], tq[2 * dy + 1] += p[i + 1];
+        if (any_clipped) {
+          const std::uint16_t* h = hi + dy * n + base;
+          for (int i = 0; i < px; i += 2) mq[2 * dy] = std::max(mq[2 * dy], h[i]), mq[2 * dy + 1] = std::max(mq[2 * dy + 1], h[i + 1]);
+        }
+      }
       std::uint32_t t[3] = {0, 0, 0};
       std::uint16_t m[3] = {0, 0, 0};
-      for (int dy = 0; dy < 2; ++dy)
-        for (int i = 0; i < px; ++i) {
-          const int c = chan[(i & 1) + 2 * dy];
-          t[c] += sum[dy * n + base + i], m[c] = std::max(m[c], hi[dy * n + base + i]);
-        }
+      for (int q = 0; q < 4; ++q) t[chan[q]] += tq[q], m[chan[q]] = std::max(m[chan[q]], mq[q]);
       for (int c = 0; c < 3; ++c) out[3 * static_cast<std::size_t>(b) + c] = block_value(t[c], count[c], m[c], cut);
     }
   }
 };
 
 }  // namespace
+
+// Every pixel (stride 1, RGB or mono): the rows that hold samples merged in place into one
+// frame-sized result (threads on disjoint rows, no gathered copy), then the table's float
+// reduction, as merge-then-reduce. The gathered path cost 2.4x the two-stage one here: the copy
+// into a compact bracket, a per-sample double reduction with vignetting, and, without a
+// workspace, twice the fresh buffers (2.7x the page faults; bench_luminance, BENCHMARKS.md).
+void SkyTable::accumulate_bracket_every_pixel(const std::vector<BracketFrame>& frames,
+                                              const RadiometricModel& radiometry, const MergeOptions& merge,
+                                              int threads, std::vector<Vector3d>* S_out, Peak* peak_out,
+                                              std::vector<double>* horizontal, BracketWorkspace& ws,
+                                              std::size_t* samples_merged, std::size_t* samples_clipped) const {
+  const auto t0 = std::chrono::steady_clock::now();
+  const int W = width_, Hpx = height_;
+  // Rows with samples: runs and splits are in row order.
+  int y_first = Hpx, y_last = -1;
+  for (const Run& run : runs_) y_first = std::min(y_first, static_cast<int>(run.pixel / W)), y_last = std::max(y_last, static_cast<int>(run.pixel / W));
+  for (const Split& sp : splits_) y_first = std::min(y_first, static_cast<int>(sp.pixel / W)), y_last = std::max(y_last, static_cast<int>(sp.pixel / W));
+  ws.merged.resize(1);
+  MergeResult& m = ws.merged[0];
+  if (m.radiance.width != W || m.radiance.height != Hpx || m.radiance.channels != 3) m.radiance = ImageF(W, Hpx, 3);
+  m.clipped.resize(m.radiance.pixel_count());
+  m.dark.resize(m.radiance.pixel_count());
+  const int rows = std::max(0, y_last - y_first + 1);
+  const int T = std::clamp(threads, 1, std::max(1, std::min(8, rows)));
+  std::vector<std::string> errors(T);
+  if (rows > 0)
+    parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) {
+      try {
+        merge_bracket_rows(frames, radiometry, merge, y_first + static_cast<int>(rows * t / T),
+                           y_first + static_cast<int>(rows * (t + 1) / T), m);
+      } catch (const std::exception& e) {
+        errors[t] = e.what();
+      }
+    });
+  for (const auto& e : errors)
+    if (!e.empty()) throw InvalidArgument(e);
+  const auto t1 = std::chrono::steady_clock::now();
+  std::uint32_t best_pixel = 0;
+  float best = -1;
+  reduce(m.radiance.data.data(), S_out, horizontal, &best_pixel, &best);
+  std::size_t clipped = 0;
+  for (const Run& run : runs_)
+    for (std::uint32_t i = 0; i < run.count; ++i) clipped += m.clipped[run.pixel + i];
+  for (std::size_t k = 0; k < splits_.size(); ++k)
+    if (k == 0 || splits_[k].pixel != splits_[k - 1].pixel) clipped += m.clipped[splits_[k].pixel];
+  if (samples_merged) *samples_merged = stats_.samples;
+  if (samples_clipped) *samples_clipped = clipped;
+  if (peak_out) {
+    Peak peak;
+    if (stats_.samples > 0) {
+      peak.value = best;
+      peak.x = static_cast<int>(best_pixel % static_cast<std::uint32_t>(W));
+      peak.y = static_cast<int>(best_pixel / static_cast<std::uint32_t>(W));
+      peak.clipped = m.clipped[best_pixel] != 0;
+    }
+    *peak_out = peak;
+  }
+  ws.timings.gather_s = 0;
+  ws.timings.merge_s = std::chrono::duration<double>(t1 - t0).count();
+  ws.timings.reduce_s = seconds_since(t1);
+}
 
 void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                          const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
@@ -960,6 +1046,11 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
   check_bracket_frames(frames, model_.width_px(), model_.height_px(), options_.cfa);
   if (blocks_) {
     accumulate_bracket_blocks(frames, radiometry, merge, threads, S_out, peak_out, &H, ws, samples_merged, samples_clipped);
+    return;
+  }
+  if (options_.stride_px == 1 && options_.cfa == Cfa::None) {
+    accumulate_bracket_every_pixel(frames, radiometry, merge, threads, S_out, peak_out, &H, ws, samples_merged,
+                                   samples_clipped);
     return;
   }
   const auto t_gather = std::chrono::steady_clock::now();

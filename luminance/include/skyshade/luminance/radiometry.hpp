@@ -132,6 +132,17 @@ MergeResult merge_bracket(const std::vector<BracketFrame>& frames, const Radiome
 void merge_bracket(const std::vector<BracketFrame>& frames, const RadiometricModel& model, const MergeOptions& options,
                    MergeResult& result);
 
+// Rows [y0, y1) only, into the same rows of `result`, which must already have the frames' size
+// (from merge_bracket, or sized by hand: radiance W x H x 3, clipped and dark W x H): threads
+// sharing one result merge disjoint rows, without copying the frames. The counts are those
+// rows' (result's own counts are left alone). Throws as merge_bracket, and InvalidArgument for
+// a result of another size or rows outside the frames.
+struct MergeCounts {
+  std::size_t clipped_pixels = 0, dark_pixels = 0, outliers_rejected = 0;
+};
+MergeCounts merge_bracket_rows(const std::vector<BracketFrame>& frames, const RadiometricModel& model,
+                               const MergeOptions& options, int y0, int y1, MergeResult& result);
+
 // Converts one frame alone (no merge): the radiance of every pixel, clipped ones flagged.
 MergeResult radiance_of_frame(const BracketFrame& frame, const RadiometricModel& model,
                               const MergeOptions& options = {});

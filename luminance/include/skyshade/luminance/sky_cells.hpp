@@ -154,6 +154,10 @@ class SkyTable {
   // image; block tables: block means, blocks_x wide), and the brightest sample (by G).
   void reduce(const float* image, std::vector<Eigen::Vector3d>* S, std::vector<double>* H, std::uint32_t* best_pixel,
               float* best_value) const;
+  void accumulate_bracket_every_pixel(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                      const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
+                                      Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
+                                      std::size_t* samples_merged, std::size_t* samples_clipped) const;
   void accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                  const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                  Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
