@@ -181,7 +181,7 @@ TEST(Merge, RowsMergedInPartsEqualTheWholeMerge) {
   std::mt19937 rng(5);
   std::uniform_real_distribution<double> u(0, 1);
   std::vector<double> L(static_cast<std::size_t>(W) * H * 3);
-  for (double& v : L) v = 5 * std::pow(1e5, u(rng));  // 5 .. 5e5 DN/s: dark, merged and clipped
+  for (double& v : L) v = 0.05 * std::pow(1e7, u(rng));  // 0.05 .. 5e5 DN/s: dark, merged and clipped
   std::vector<BracketFrame> frames;
   for (double t : {0.1, 1.0, 10.0})
     frames.push_back(make_frame(W, H, 3, t, [&](int x, int y, int c) { return 64 + t * L[(static_cast<std::size_t>(y) * W + x) * 3 + c]; }));
