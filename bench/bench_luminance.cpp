@@ -42,23 +42,17 @@ namespace {
 
 constexpr double kDeg = M_PI / 180;
 
-// The read floor of 16-bit data: a plain sum, widened to 32 bits in vector registers (AVX2
-// where present, as the block-means pass); gcc -O2 leaves a plain loop of widening adds scalar,
-// which made the floor ~10x too slow (a 32 ms "floor" for the 126 MB RGB bracket, loaded).
+// The read floor of 16-bit data: a plain sum in 16 lanes, compiled for AVX2 where present (as
+// the block-means pass): 4x faster than the same loop at the x86-64 baseline.
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
 [[gnu::always_inline]] inline std::uint32_t sum_u16_impl(const std::uint16_t* d, std::size_t n) {
-  typedef std::uint16_t U __attribute__((vector_size(32)));
-  typedef std::uint32_t V __attribute__((vector_size(64)));
-  V acc = V{};
+  std::uint32_t lane[16] = {};
   std::size_t i = 0;
-  for (; i + 16 <= n; i += 16) {
-    U r;
-    std::memcpy(&r, d + i, sizeof r);
-    acc += __builtin_convertvector(r, V);
-  }
+  for (; i + 16 <= n; i += 16)
+    for (std::size_t k = 0; k < 16; ++k) lane[k] += d[i + k];
   std::uint32_t s = 0;
-  for (int l = 0; l < 16; ++l) s += acc[l];
+  for (const auto v : lane) s += v;
   for (; i < n; ++i) s += d[i];
   return s;
 }

@@ -706,58 +706,56 @@ namespace {
 // vectoriser left the plain loop scalar: 6 ns per element, 7x the read floor, bench_luminance).
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
-// Returns the row's largest value. kFirst: the block row's first row sets sum and hi (zeroing
-// them first wrote more bytes than the frames hold at stride 2).
-template <bool kFirst>
-[[gnu::always_inline]] inline std::uint16_t add_row_impl(const std::uint16_t* __restrict row, std::size_t n,
-                                                         std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
-  typedef std::uint16_t U __attribute__((vector_size(16)));
-  typedef std::uint32_t V __attribute__((vector_size(32)));
+// rows[0..count): the block row's rows (of one plane); their per-element sums and maxima into
+// sum and hi, 16 elements at a time kept in registers over all rows (one store per element, not
+// one per row and element: 4x faster than adding row by row). Returns the largest value.
+[[gnu::always_inline]] inline std::uint16_t add_rows_impl(const std::uint16_t* const* rows, int count, std::size_t n,
+                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+  typedef std::uint16_t U __attribute__((vector_size(32)));
+  typedef std::uint32_t V __attribute__((vector_size(64)));
   U top = U{};
   std::size_t e = 0;
-  for (; e + 8 <= n; e += 8) {
-    U r, h;
-    V t;
-    std::memcpy(&r, row + e, sizeof r);
-    if constexpr (kFirst) {
-      t = __builtin_convertvector(r, V);
-      h = r;
-    } else {
-      std::memcpy(&h, hi + e, sizeof h);
-      std::memcpy(&t, sum + e, sizeof t);
+  for (; e + 16 <= n; e += 16) {
+    V t = V{};
+    U h = U{};
+    for (int j = 0; j < count; ++j) {
+      U r;
+      std::memcpy(&r, rows[j] + e, sizeof r);
       t += __builtin_convertvector(r, V);
       h = r > h ? r : h;
     }
-    top = r > top ? r : top;
+    top = h > top ? h : top;
     std::memcpy(sum + e, &t, sizeof t);
     std::memcpy(hi + e, &h, sizeof h);
   }
   std::uint16_t m = 0;
-  for (int l = 0; l < 8; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
+  for (int l = 0; l < 16; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
   for (; e < n; ++e) {
-    sum[e] = kFirst ? row[e] : sum[e] + row[e];
-    hi[e] = kFirst ? row[e] : std::max(row[e], hi[e]);
-    m = std::max(m, row[e]);
+    std::uint32_t t = 0;
+    std::uint16_t h = 0;
+    for (int j = 0; j < count; ++j) t += rows[j][e], h = std::max(h, rows[j][e]);
+    sum[e] = t, hi[e] = h, m = std::max(m, h);
   }
   return m;
 }
-std::uint16_t add_row_base(const std::uint16_t* row, std::size_t n, std::uint32_t* sum, std::uint16_t* hi, bool first) {
-  return first ? add_row_impl<true>(row, n, sum, hi) : add_row_impl<false>(row, n, sum, hi);
+std::uint16_t add_rows_base(const std::uint16_t* const* rows, int count, std::size_t n, std::uint32_t* sum,
+                            std::uint16_t* hi) {
+  return add_rows_impl(rows, count, n, sum, hi);
 }
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-__attribute__((target("avx2"))) std::uint16_t add_row_avx2(const std::uint16_t* row, std::size_t n,
-                                                           std::uint32_t* sum, std::uint16_t* hi, bool first) {
-  return first ? add_row_impl<true>(row, n, sum, hi) : add_row_impl<false>(row, n, sum, hi);
+__attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t* const* rows, int count,
+                                                            std::size_t n, std::uint32_t* sum, std::uint16_t* hi) {
+  return add_rows_impl(rows, count, n, sum, hi);
 }
 #endif
 #pragma GCC diagnostic pop
-using AddRowFn = std::uint16_t (*)(const std::uint16_t*, std::size_t, std::uint32_t*, std::uint16_t*, bool);
+using AddRowFn = std::uint16_t (*)(const std::uint16_t* const*, int, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
   const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_row_avx2;
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_avx2;
 #endif
-  return add_row_base;
+  return add_rows_base;
 }
 
 // The mean rounded half to even: rounding halves up biased every even-sized block by +1/8 DN
@@ -825,10 +823,12 @@ struct BlockMeans {
     const int planes = bayer ? 2 : 1;  // Bayer: even and odd rows apart
     if (sum.size() < planes * n) sum.resize(planes * n), hi.resize(planes * n);
     std::uint16_t top = 0;
-    for (int j = 0; j < px; ++j) {
-      const int plane = bayer ? (j & 1) : 0;
-      const std::uint16_t* r = image.data.data() + (static_cast<std::size_t>(by) * px + j) * W * C + e0;
-      top = std::max(top, add_row(r, n, sum.data() + plane * n, hi.data() + plane * n, j < planes));
+    const std::uint16_t* rows[32];  // px <= 32 (stride <= 16)
+    for (int plane = 0; plane < planes; ++plane) {
+      int count = 0;
+      for (int j = plane; j < px; j += planes)
+        rows[count++] = image.data.data() + (static_cast<std::size_t>(by) * px + j) * W * C + e0;
+      top = std::max(top, add_row(rows, count, n, sum.data() + plane * n, hi.data() + plane * n));
     }
     if (!bayer) {
       if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
