@@ -750,6 +750,62 @@ __attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t*
   return add_rows_impl(rows, count, n, sum, hi);
 }
 #endif
+
+// The horizontal fold, vectorised (power-of-two blocks, RGB or mono): per element k of a block
+// row's vertical sums, Q[k] = the mean of elements k, k + C, ..., k + (s - 1) C rounded half to
+// even, branch-free ((w + n/2 - 1 + parity) >> log2 n), or their maximum where that reaches the
+// cut; the block's channel c is then Q[b s C + c]. The scalar fold (4 loads, adds and a
+// branchy rounding per block and channel) took 2.5-6x the vertical pass (micro-benchmark).
+[[gnu::always_inline]] inline void fold_q_impl(const std::uint32_t* __restrict v, const std::uint16_t* __restrict h,
+                                               std::size_t n_out, int s, int C, int shift, unsigned cut,
+                                               std::uint32_t* __restrict q) {
+  typedef std::uint32_t V __attribute__((vector_size(32)));
+  typedef std::uint16_t U __attribute__((vector_size(16)));
+  const std::uint32_t half_m1 = (1u << shift) / 2 - 1;
+  std::size_t k = 0;
+  for (; k + 8 <= n_out; k += 8) {
+    V t = V{};
+    U m = U{};
+    for (int i = 0; i < s; ++i) {
+      V a;
+      U b;
+      std::memcpy(&a, v + k + static_cast<std::size_t>(i) * C, sizeof a);
+      std::memcpy(&b, h + k + static_cast<std::size_t>(i) * C, sizeof b);
+      t += a;
+      m = b > m ? b : m;
+    }
+    V r = (t + half_m1 + ((t >> shift) & 1u)) >> shift;
+    r = r > 65535u ? V{} + 65535u : r;
+    const V mw = __builtin_convertvector(m, V);
+    r = mw >= cut ? mw : r;
+    std::memcpy(q + k, &r, sizeof r);
+  }
+  for (; k < n_out; ++k) {
+    std::uint32_t t = 0;
+    std::uint16_t m = 0;
+    for (int i = 0; i < s; ++i) t += v[k + static_cast<std::size_t>(i) * C], m = std::max(m, h[k + static_cast<std::size_t>(i) * C]);
+    const std::uint32_t r = std::min<std::uint32_t>((t + half_m1 + ((t >> shift) & 1u)) >> shift, 65535u);
+    q[k] = m >= cut ? m : r;
+  }
+}
+void fold_q_base(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s, int C, int shift, unsigned cut,
+                 std::uint32_t* q) {
+  fold_q_impl(v, h, n_out, s, C, shift, cut, q);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void fold_q_avx2(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out,
+                                                 int s, int C, int shift, unsigned cut, std::uint32_t* q) {
+  fold_q_impl(v, h, n_out, s, C, shift, cut, q);
+}
+#endif
+using FoldQFn = void (*)(const std::uint32_t*, const std::uint16_t*, std::size_t, int, int, int, unsigned, std::uint32_t*);
+FoldQFn choose_fold_q() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return fold_q_avx2;
+#endif
+  return fold_q_base;
+}
 #pragma GCC diagnostic pop
 using AddRowFn = std::uint16_t (*)(const std::uint16_t* const*, int, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
@@ -783,6 +839,7 @@ struct BlockMeans {
   std::array<int, 4> quad;     // CFA offsets (Bayer)
   unsigned cut;                // the merge's saturation cut, DN
   AddRowFn add_row;
+  FoldQFn fold_q;
 
   // Blocks [b0, b1) of a block row's vertical sums (C channels interleaved) into their means;
   // the maxima are folded only where some value in the row reaches the cut (S, C constant: the
@@ -833,6 +890,18 @@ struct BlockMeans {
       top = std::max(top, add_row(rows, count, n, sum.data() + plane * n, hi.data() + plane * n));
     }
     if (!bayer) {
+      if ((s & (s - 1)) == 0 && s > 1) {
+        // Vectorised: Q for every element that starts a block's channel run, then picked.
+        const std::size_t n_out = n - static_cast<std::size_t>(s - 1) * C;
+        thread_local std::vector<std::uint32_t> qbuf;  // one block row's folded means (~24 kB)
+        if (qbuf.size() < n_out) qbuf.resize(n_out);
+        fold_q(sum.data(), hi.data(), n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
+        for (int b = b0; b < b1; ++b)
+          for (int c = 0; c < C; ++c)
+            out[static_cast<std::size_t>(b) * C + c] =
+                static_cast<std::uint16_t>(qbuf[static_cast<std::size_t>(b - b0) * s * C + c]);
+        return;
+      }
       if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       else fold_c<1>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       return;
@@ -948,7 +1017,8 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   const int T = std::clamp(threads, 1, std::max(1, std::min(8, bh)));
   const double cut_dn = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
   const BlockMeans means{s, bayer, bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{},
-                         static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0)), choose_add_row()};
+                         static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0)), choose_add_row(),
+                         choose_fold_q()};
   // Vignetting at the block centres: table pixel (s bx + (s - 1) / 2, ...), shifted per part.
   RadiometricModel flat = radiometry;
   Vignetting& v = flat.vignetting;
