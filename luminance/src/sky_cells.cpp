@@ -1481,19 +1481,24 @@ void use_window_in_blocks(const SkyTable& table, const RadianceWindow& win, Bloc
   const Vector3d kY(0.2126, 0.7152, 0.0722);
   for (int by = (win.y0 + s - 1) / s; (by + 1) * s <= y1 && by < table.blocks_y(); ++by)
     for (int bx = (win.x0 + s - 1) / s; (bx + 1) * s <= x1 && bx < bw; ++bx) {
-      table.sample_entries(bx * s, by * s, &entries);
+      table.sample_entries(bx * s, by * s, &entries);  // each pixel's share of the block
       if (entries.empty()) continue;
       const Vector3d block = block_value(bx, by);
+      // Over the block's pixels: the sum of (L - block), and of cos(zenith) (Y - Y_block).
+      Vector3d dS = Vector3d::Zero();
+      double dH = 0;
       for (int y = by * s; y < by * s + s; ++y)
         for (int x = bx * s; x < bx * s + s; ++x) {
           const float* L = win.pixel(x, y);
           const Vector3d d = Vector3d(L[0], L[1], L[2]) - block;
           const double z = table.ray_enu(x, y).z();
-          for (const auto& [cell, w] : entries) {
-            (*S)[cell] += static_cast<double>(w) * d;
-            (*H)[cell] += static_cast<double>(w) * (std::isfinite(z) ? z : 0.0) * d.dot(kY);
-          }
+          dS += d;
+          dH += (std::isfinite(z) ? z : 0.0) * d.dot(kY);
         }
+      for (const auto& [cell, w] : entries) {
+        (*S)[cell] += static_cast<double>(w) * dS;
+        (*H)[cell] += static_cast<double>(w) * dH;
+      }
     }
 }
 
