@@ -622,6 +622,27 @@ TEST(SkyTable, RefusesBadInput) {
   const SkyMeasurement night = measure_sky(table, ImageF(64, 64, 3, 0.0f));
   EXPECT_FALSE(night.sun.visible);
   for (double s : night.S) EXPECT_EQ(s, 0);
+  // Block tables (the default at stride > 1) refuse the same: NaN in a block, wrong sizes, a
+  // bracket frame of another size or channel count.
+  SkyTableOptions blocks;
+  blocks.stride_px = 4;
+  const SkyTable block_table = SkyTable::build(model, Eigen::Matrix3d::Identity(), dome, blocks);
+  ASSERT_TRUE(block_table.block_sampling());
+  EXPECT_THROW(measure_sky(block_table, image), InvalidArgument);  // the NaN at (32, 20)
+  EXPECT_THROW(measure_sky(block_table, ImageF(63, 64, 3)), InvalidArgument);
+  RadiometricModel r;
+  r.black_level_dn = 64;
+  r.saturation_dn = 4095;
+  BracketFrame f;
+  f.exposure_s = 1e-3, f.path = "f.png";
+  f.image = Image16(64, 64, 3, 1000);
+  EXPECT_NO_THROW(measure_sky_bracket(block_table, {f}, r));
+  BracketFrame g = f;
+  g.image = Image16(64, 60, 3, 1000);
+  EXPECT_THROW(measure_sky_bracket(block_table, {f, g}, r), InvalidArgument);
+  g.image = Image16(64, 64, 2, 1000);
+  EXPECT_THROW(measure_sky_bracket(block_table, {g}, r), InvalidArgument);
+  EXPECT_THROW(measure_sky_bracket(block_table, {}, r), InvalidArgument);
 }
 
 // Issue 28: an all-saturated bracket gave 6.3e9 lux without a word, and a radiometric scale of
