@@ -111,14 +111,28 @@ Figures run_once(const std::string& exe, const fs::path& session, const std::str
       quoted((session / "site.json").string()) + " --scene " + quoted((session / "scene.json").string()) + " --basis " +
       quoted(basis) + " --radiometry " + quoted(rec + "/radiometry.json") + " --replay-speed " + std::to_string(speed) +
       " --max-sky-age-s 3600 --quiet --json --out " + quoted(out.string()) + " " + flags);
-  std::vector<double> latency, work, locate, sky, recombine, shade, composite;
-  double composited = 0, pose_lost = 0, frames = 0;
+  std::vector<double> latency, work, locate, sky, recombine, shade, composite, decode, step;
+  // The set-up: the loop waits for its first sky (the sky table's build, the first bracket), and
+  // the HMD frames released meanwhile are dropped but the newest. The statistics start after the
+  // first composited frame (its own latency is that wait); drops after it are the gaps in the
+  // processed frames' sequence numbers.
+  double composited = 0, pose_lost = 0, frames = 0, before_first = 0, dropped_after = 0;
+  bool started = false;
+  std::uint64_t previous_sequence = 0;
   std::ifstream in(out / "hmd.jsonl");
   for (std::string line; std::getline(in, line);) {
     if (line.empty()) continue;
     const json j = json::parse(line);
     ++frames;
     const std::string state = j.value("state", "");
+    const std::uint64_t sequence = j.value("sequence", std::uint64_t{0});
+    if (!started) {
+      ++before_first;
+      if (state == "composited") ++composited, started = true, previous_sequence = sequence;
+      continue;
+    }
+    if (sequence > previous_sequence + 1) dropped_after += static_cast<double>(sequence - previous_sequence - 1);
+    previous_sequence = sequence;
     if (state == "composited") ++composited;
     if (state == "pose_lost") ++pose_lost;
     if (!j.contains("ms")) continue;
@@ -130,11 +144,15 @@ Figures run_once(const std::string& exe, const fs::path& session, const std::str
     recombine.push_back(ms["recombine"].get<double>());
     shade.push_back(ms["shade"].get<double>());
     composite.push_back(ms["composite"].get<double>());
+    decode.push_back(ms.value("decode", 0.0));
+    step.push_back(ms.value("step", 0.0));
   }
   Figures f;
   f["frames"] = frames;
   f["dropped"] = summary.value("frames_dropped", 0.0);
+  f["dropped after start-up"] = dropped_after;
   f["composited"] = composited;
+  f["start-up frames"] = before_first;
   f["pose lost"] = pose_lost;
   describe(f, "latency", latency);
   describe(f, "work", work);
@@ -145,6 +163,8 @@ Figures run_once(const std::string& exe, const fs::path& session, const std::str
   f["recombine mean"] = mean_of(recombine);
   f["shade mean"] = mean_of(shade);
   f["composite mean"] = mean_of(composite);
+  f["decode mean"] = mean_of(decode);
+  f["step mean"] = mean_of(step);
   f["sky max"] = sky.empty() ? kNaN : *std::max_element(sky.begin(), sky.end());
   return f;
 }
@@ -204,29 +224,34 @@ int main(int argc, char** argv) {
 
     std::printf("Long session %s replayed at %.3gx by `skyshade live` (both cameras paced from the recording); median [range] over %d run(s)\n\n",
                 session.string().c_str(), speed, runs);
-    std::printf("| loop | HMD frames | dropped | composited | pose lost | latency mean ms | p50 | p95 | p99 | max | > 33 ms | > 50 ms |\n");
-    std::printf("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    std::printf("| loop | HMD frames | dropped in all | of them after start-up | start-up frames | composited | pose lost | latency mean ms | p50 | p95 | p99 | max | > 33 ms | > 50 ms |\n");
+    std::printf("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (std::size_t l = 0; l < loops.size(); ++l) {
       const auto& f = figures[l];
-      std::printf("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", loops[l].first.c_str(),
-                  spread(f, "frames", 0).c_str(), spread(f, "dropped", 0).c_str(), spread(f, "composited", 0).c_str(),
+      std::printf("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", loops[l].first.c_str(),
+                  spread(f, "frames", 0).c_str(), spread(f, "dropped", 0).c_str(), spread(f, "dropped after start-up", 0).c_str(),
+                  spread(f, "start-up frames", 0).c_str(),
+                  spread(f, "composited", 0).c_str(),
                   spread(f, "pose lost", 0).c_str(), spread(f, "latency mean", 1).c_str(),
                   spread(f, "latency p50", 1).c_str(), spread(f, "latency p95", 1).c_str(),
                   spread(f, "latency p99", 1).c_str(), spread(f, "latency max", 1).c_str(),
                   spread(f, "latency > 33 ms", 0).c_str(), spread(f, "latency > 50 ms", 0).c_str());
     }
-    std::printf("\n| loop | work+pose mean ms | p50 | p95 | p99 | max | pose | S_i+sun | recomb. | shading | composite | S_i+sun max |\n");
-    std::printf("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    std::printf("\n| loop | work+pose mean ms | p50 | p95 | p99 | max | decode | pose | S_i+sun | recomb. | shading | composite | S_i+sun max | whole step |\n");
+    std::printf("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (std::size_t l = 0; l < loops.size(); ++l) {
       const auto& f = figures[l];
-      std::printf("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", loops[l].first.c_str(),
+      std::printf("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", loops[l].first.c_str(),
                   spread(f, "work mean", 1).c_str(), spread(f, "work p50", 1).c_str(), spread(f, "work p95", 1).c_str(),
-                  spread(f, "work p99", 1).c_str(), spread(f, "work max", 1).c_str(),
+                  spread(f, "work p99", 1).c_str(), spread(f, "work max", 1).c_str(), spread(f, "decode mean", 2).c_str(),
                   spread(f, "locate mean", 2).c_str(), spread(f, "sky mean", 2).c_str(),
                   spread(f, "recombine mean", 2).c_str(), spread(f, "shade mean", 2).c_str(),
-                  spread(f, "composite mean", 2).c_str(), spread(f, "sky max", 1).c_str());
+                  spread(f, "composite mean", 2).c_str(), spread(f, "sky max", 1).c_str(), spread(f, "step mean", 2).c_str());
     }
-    std::printf("\nwork+pose: the frame's own work on the HMD path (pose, and the sky's share where the loop runs it there);"
+    std::printf("\nStart-up: the frames up to the first composited one (the loop waits for its first sky; frames released meanwhile are dropped).\n");
+    std::printf("Every other statistic is over the frames after it (composited counts every frame).\n");
+    std::printf("whole step: decode to the frame's records written (its PNG too, unless --no-frames), the loop's own time per frame.\n");
+    std::printf("work+pose: the frame's own work on the HMD path (pose, and the sky's share where the loop runs it there);"
                 " latency: release by the pacing -> composited\n");
     std::printf("goals: p99 latency <= 33 ms, no frame over 50 ms, no frame dropped at 1x\n");
     if (skyshade::bench::has_flag(argc, argv, "--json")) {

@@ -566,6 +566,7 @@ runtime::RgbImage SessionLoop::shade_and_composite(const capture::Frame& frame, 
 }
 
 void SessionLoop::hmd_step(const capture::Frame& frame) {
+  const auto t_step = std::chrono::steady_clock::now();
   HmdFrameRecord rec;
   rec.sequence = frame.sequence;
   ordered_json j;
@@ -582,6 +583,7 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
       note = e.what();
     }
   }
+  rec.ms_decode = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_step).count();
   if (!rgb) {
     ++hmd_refused_;
     rec.state = "refused";
@@ -633,7 +635,7 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
   j["state"] = state;
   j["ms"] = {{"sky", rec.ms_sky}, {"recombine", rec.ms_recombine}, {"shade", rec.ms_shade},
              {"composite", rec.ms_composite}, {"work", rec.ms_sky + rec.ms_recombine + rec.ms_shade + rec.ms_composite},
-             {"locate", rec.ms_locate}};
+             {"locate", rec.ms_locate}, {"decode", rec.ms_decode}};
   if (o_.sky_thread) j["ms"]["sky_wait"] = rec.ms_sky_wait;
   if (write_frames_) {
     char name[64];
@@ -641,6 +643,9 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
     write_png((frames_dir_ / name).string(), composite);
     j["out"] = std::string("frames/") + name;
   }
+  // The whole step, decode to the records written (the frame's PNG included): what the loop
+  // spends per frame, so 1000 / step_ms is the rate it can keep up with.
+  j["ms"]["step"] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_step).count();
   hmd_out_ << json_text(j) << "\n";
   hmd_out_.flush();
   rec.state = state;

@@ -85,6 +85,7 @@ struct HmdFrameRecord {
   std::string state;               // composited, pose_lost, no_sky, refused
   bool composited = false, pose_ok = false;
   double ms_sky = 0, ms_recombine = 0, ms_shade = 0, ms_composite = 0, ms_locate = 0;
+  double ms_decode = 0;            // the frame to RGB (MJPEG, YUYV, ...)
   double ms_sky_wait = 0;          // deterministic with the sky thread: waited for the frame's sky
   double pose_rms_px = 0;
   double latency_ms = -1;          // live only
