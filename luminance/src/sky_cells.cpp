@@ -1125,6 +1125,16 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
                                    samples_clipped);
     return;
   }
+  accumulate_bracket_points(frames, radiometry, merge, threads, S_out, peak_out, &H, ws, samples_merged, samples_clipped,
+                            block_sums);
+}
+
+void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                         const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
+                                         Peak* peak_out, std::vector<double>* horizontal, BracketWorkspace& ws,
+                                         std::size_t* samples_merged, std::size_t* samples_clipped,
+                                         bool block_sums) const {
+  std::vector<double>& H = *horizontal;
   const auto t_gather = std::chrono::steady_clock::now();
   const bool bayer = options_.cfa != Cfa::None;
   // The sample pixels in table order: runs, then the split samples (each once).

@@ -162,6 +162,12 @@ class SkyTable {
                                  const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                  Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
                                  std::size_t* samples_merged, std::size_t* samples_clipped) const;
+  // Point tables at stride > 1 and Bayer tables: the samples gathered, merged as a compact
+  // bracket, reduced (footprint means with block_sums).
+  void accumulate_bracket_points(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
+                                 const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
+                                 Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
+                                 std::size_t* samples_merged, std::size_t* samples_clipped, bool block_sums) const;
   struct Run {
     std::uint32_t pixel;   // index of the first sample pixel in the image (y * W + x); block tables: of the block
     std::uint32_t weight;  // index of its weight in weights_
