@@ -1129,6 +1129,26 @@ void SkyTable::accumulate_bracket(const std::vector<BracketFrame>& frames, const
                             block_sums);
 }
 
+namespace {
+
+// A cursor over the per-thread merged parts of n gathered samples (part t holds samples
+// [n t / T, n (t + 1) / T)), for samples visited in increasing order.
+struct PartCursor {
+  const std::vector<MergeResult>* parts;
+  std::size_t n, T;
+  std::size_t part = 0, start = 0, end = 0;
+  const float* at(std::size_t i) {
+    while (i >= end || i < start) {
+      if (i < start) part = 0;
+      else ++part;
+      start = n * part / T, end = n * (part + 1) / T;
+    }
+    return (*parts)[part].radiance.data.data() + 3 * (i - start);
+  }
+};
+
+}  // namespace
+
 void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                          const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
                                          Peak* peak_out, std::vector<double>* horizontal, BracketWorkspace& ws,
@@ -1195,26 +1215,12 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     for (int t = 0; t < T; ++t)
       if (n * (t + 1) / T > n * t / T) *samples_clipped += merged[t].clipped_pixels;  // an empty part merged one dummy
   }
-  // A cursor over the parts, for samples visited in increasing order.
-  struct Cursor {
-    const std::vector<MergeResult>* parts;
-    std::size_t n, T;
-    std::size_t part = 0, start = 0, end = 0;
-    const float* at(std::size_t i) {
-      while (i >= end || i < start) {
-        if (i < start) part = 0;
-        else ++part;
-        start = n * part / T, end = n * (part + 1) / T;
-      }
-      return (*parts)[part].radiance.data.data() + 3 * (i - start);
-    }
-  };
   const bool vignetting = !radiometry.vignetting.coefficients.empty();
   const int W = width_;
   S_out->assign(dome_.size(), Vector3d::Zero());
   H.assign(dome_.size(), 0.0);
   Peak best;
-  Cursor cursor{&merged, n, static_cast<std::size_t>(T)};
+  PartCursor cursor{&merged, n, static_cast<std::size_t>(T)};
   cursor.end = n / T;
   // Footprint means around the brightest sample (the sun, if any) are replaced by point samples
   // within kPointBoxPx: measure_sun takes the sun out sample by sample from the full-resolution
