@@ -3,6 +3,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -35,6 +36,62 @@ double triangle_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c) {
 }
 double quad_sr(const Vector3d& a, const Vector3d& b, const Vector3d& c, const Vector3d& d) {
   return triangle_sr(a, b, c) + triangle_sr(a, c, d);
+}
+
+// One footprint's solid angle by cell: at most 8 cells (a pixel meets far fewer at F <= 32).
+struct CellShares {
+  int id[8] = {};
+  double w[8] = {}, wz[8] = {};
+  int used = 0;
+  void add(int cell, double weight, double z) {
+    int slot = 0;
+    while (slot < used && id[slot] != cell) ++slot;
+    if (slot == used) {
+      if (used == 8) return;
+      id[used++] = cell;
+    }
+    w[slot] += weight;
+    wz[slot] += weight * z;
+  }
+};
+
+// A footprint straddling a cell edge or the sky mask, split adaptively: a piece wholly inside
+// one cell and above the mask is taken whole, one wholly below the mask is dropped, one that
+// straddles is split in four, down to pieces of `leaf` px that go to the cell of their centre.
+// The same answer as splitting the whole footprint into leaves (to the rounding of the pieces'
+// areas), with pieces only along the edges: ~4m instead of m^2 for an edge across it.
+// Corners c: (x0, y0), (x0 + size, y0), (x0 + size, y0 + size), (x0, y0 + size).
+template <class Rays, class Mask, class Integrals>
+void split_footprint(const Rays& rays, const Mask& mask, const Integrals& add_integrals, const Dome& dome, double leaf,
+                     double x0, double y0, double size, const std::array<Vector3d, 4>& c, CellShares& shares) {
+  const bool finite = c[0].allFinite() && c[1].allFinite() && c[2].allFinite() && c[3].allFinite();
+  const bool is_leaf = size <= leaf * (1 + 1e-9);
+  if (finite) {
+    const Vector3d centre = (c[0] + c[1] + c[2] + c[3]).normalized();
+    const double margin = mask(centre);
+    double radius = 0;
+    if (!is_leaf)
+      for (const Vector3d& ci : c) radius = std::max(radius, std::acos(std::clamp(centre.dot(ci), -1.0, 1.0)));
+    const double r = radius * 1.01 + 1e-12;
+    if (is_leaf ? margin < 0 : margin < -r) return;  // below the sky mask
+    const int cell = dome.cell_of(centre);
+    if (is_leaf || (cell >= 0 && margin > r && dome.distance_to_boundary_rad(centre, cell) > r)) {
+      if (cell < 0) return;
+      const double w = quad_sr(c[0], c[1], c[2], c[3]);
+      add_integrals(cell, centre, w);
+      shares.add(cell, w, centre.z());
+      return;
+    }
+  } else if (is_leaf) {
+    return;  // a piece over the lens's valid edge
+  }
+  const double h = 0.5 * size;
+  const Vector3d top = rays.at(x0 + h, y0), right = rays.at(x0 + size, y0 + h), bottom = rays.at(x0 + h, y0 + size),
+                 left = rays.at(x0, y0 + h), mid = rays.at(x0 + h, y0 + h);
+  split_footprint(rays, mask, add_integrals, dome, leaf, x0, y0, h, {c[0], top, mid, left}, shares);
+  split_footprint(rays, mask, add_integrals, dome, leaf, x0 + h, y0, h, {top, c[1], right, mid}, shares);
+  split_footprint(rays, mask, add_integrals, dome, leaf, x0 + h, y0 + h, h, {mid, right, c[2], bottom}, shares);
+  split_footprint(rays, mask, add_integrals, dome, leaf, x0, y0 + h, h, {left, mid, bottom, c[3]}, shares);
 }
 
 // Piecewise-linear periodic skyline (deg) at an azimuth (deg from north, clockwise).
@@ -332,7 +389,9 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   t.block_spans_.assign(blocks ? static_cast<std::size_t>(lh) : 0, {0, 0});
   t.sample_cell_.assign(static_cast<std::size_t>(lw) * lh, -1);
   t.sample_weight_.assign(static_cast<std::size_t>(lw) * lh, 0.0f);
-  std::vector<Vector3d> sub((m + 1) * (m + 1));
+  // The finest boundary piece: s / m rounded down to a power-of-two fraction of the footprint.
+  double leaf = s;
+  while (leaf > s / static_cast<double>(m) * (1 + 1e-9)) leaf *= 0.5;
   const double half = 0.5 * s;
   const double sample_at = blocks ? 0.5 * (s - 1) : s / 2;
   for (int ky = 0; ky < lh; ++ky) {
@@ -394,43 +453,18 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
         continue;
       }
       close_run();
-      // Split: subsample the footprint; each piece goes to the cell of its centre.
-      for (int j = 0; j <= m; ++j)
-        for (int i = 0; i <= m; ++i) sub[j * (m + 1) + i] = grid.at(x - half + s * double(i) / m, y - half + s * double(j) / m);
-      double cell_w[8] = {0}, cell_wz[8] = {0};
-      int cell_id[8];
-      int used = 0;
-      for (int j = 0; j < m; ++j) {
-        for (int i = 0; i < m; ++i) {
-          const Vector3d& a = sub[j * (m + 1) + i];
-          const Vector3d& b = sub[j * (m + 1) + i + 1];
-          const Vector3d& cc = sub[(j + 1) * (m + 1) + i + 1];
-          const Vector3d& dd = sub[(j + 1) * (m + 1) + i];
-          if (!(a.allFinite() && b.allFinite() && cc.allFinite() && dd.allFinite())) continue;
-          const Vector3d centre = (a + b + cc + dd).normalized();
-          if (above_mask(centre) < 0) continue;
-          const int ci = dome.cell_of(centre);
-          if (ci < 0) continue;
-          const double w = quad_sr(a, b, cc, dd);
-          add_integrals(ci, centre, w);
-          int slot = 0;
-          while (slot < used && cell_id[slot] != ci) ++slot;
-          if (slot == used) {
-            if (used == 8) continue;  // more than 8 cells in one pixel: cannot happen at F <= 32
-            cell_id[used++] = ci;
-          }
-          cell_w[slot] += w;
-          cell_wz[slot] += w * centre.z();
-        }
-      }
+      // Split: the footprint's pieces go to the cells of their centres.
+      CellShares shares;
+      split_footprint(grid, above_mask, add_integrals, dome, leaf, x - half, y - half, s, {c[0], c[1], c[2], c[3]}, shares);
+      const int used = shares.used;
       if (used == 0) continue;
       note_sample(kx);
       t.sample_cell_[k] = -2;
       ++t.stats_.samples;
       ++t.stats_.boundary_samples;
       for (int slot = 0; slot < used; ++slot)
-        t.splits_.push_back(Split{pixel, static_cast<std::uint32_t>(cell_id[slot]), static_cast<float>(cell_w[slot]),
-                                  static_cast<float>(cell_wz[slot])});
+        t.splits_.push_back(Split{pixel, static_cast<std::uint32_t>(shares.id[slot]), static_cast<float>(shares.w[slot]),
+                                  static_cast<float>(shares.wz[slot])});
     }
     close_run();
   }

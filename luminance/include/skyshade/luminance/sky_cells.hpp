@@ -50,7 +50,7 @@ struct SkyTableOptions {
   Cfa cfa = Cfa::None;
   int stride_px = 1;             // one sample per stride x stride block (1 = every pixel)
   Sampling sampling = Sampling::Blocks;  // at stride > 1: block means or point samples
-  int boundary_subsamples = 8;   // per axis, for footprints straddling a cell edge or the horizon
+  int boundary_subsamples = 8;   // finest split per axis (to a power of 2) of footprints straddling a cell edge or the mask
   int unproject_grid_px = 4;     // exact mrcal unprojection every this many px, bilinear between
   double min_elevation_deg = 0;  // rays below are not sky
   // Skyline (deg) at equally spaced azimuths from north, clockwise; below it is not sky.
