@@ -394,8 +394,17 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
   while (leaf > s / static_cast<double>(m) * (1 + 1e-9)) leaf *= 0.5;
   const double half = 0.5 * s;
   const double sample_at = blocks ? 0.5 * (s - 1) : s / 2;
+  // The footprints' corner rays, a row above and a row below the samples: neighbours share
+  // them (x + half of one sample is exactly x - half of the next, all multiples of 0.5).
+  std::vector<Vector3d> top(static_cast<std::size_t>(lw) + 1), bottom(top.size());
+  auto corner_row = [&](std::vector<Vector3d>& row, double y_edge) {
+    for (int kx = 0; kx <= lw; ++kx) row[static_cast<std::size_t>(kx)] = grid.at(kx * s + sample_at - half, y_edge);
+  };
+  if (lh > 0) corner_row(bottom, sample_at - half);
   for (int ky = 0; ky < lh; ++ky) {
     const double y = ky * s + sample_at;
+    std::swap(top, bottom);
+    corner_row(bottom, y + half);
     Run run{0, 0, 0, 0};
     auto close_run = [&] {
       if (run.count) t.runs_.push_back(run);
@@ -411,8 +420,7 @@ SkyTable SkyTable::build(const calib::CameraModel& model, const Eigen::Matrix3d&
       const double x = kx * s + sample_at;
       const std::size_t k = static_cast<std::size_t>(ky) * lw + kx;
       const Vector3d d = grid.at(x, y);
-      const Vector3d c[4] = {grid.at(x - half, y - half), grid.at(x + half, y - half), grid.at(x + half, y + half),
-                             grid.at(x - half, y + half)};
+      const Vector3d c[4] = {top[kx], top[kx + 1], bottom[kx + 1], bottom[kx]};
       bool corners_valid = d.allFinite();
       double radius = 0;
       for (const auto& ci : c) {
