@@ -7,16 +7,24 @@ endif()
 set(SKYSHADE_EXTERNAL_DIR "${PROJECT_SOURCE_DIR}/../shared/external" CACHE PATH
     "Real data nobody on the project made (../shared/external)")
 
-# skyshade_test(NAME LIBS... [COST N]): COST for the long ones, so that CTest starts them first.
+# skyshade_test(NAME LIBS... [COST N] [FIXTURES F]): COST for the long ones, so that CTest starts
+# them first; FIXTURES for the CTest fixtures its cases read (e.g. demo_basis, below).
 function(skyshade_test name)
-  cmake_parse_arguments(T "" "COST" "" ${ARGN})
+  cmake_parse_arguments(T "" "COST;FIXTURES" "" ${ARGN})
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE ${T_UNPARSED_ARGUMENTS} GTest::gtest_main skyshade::compile_options)
   target_compile_definitions(${name} PRIVATE
     SKYSHADE_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/fixtures"
     SKYSHADE_EXTERNAL_DIR="${SKYSHADE_EXTERNAL_DIR}")
+  set(props)
   if(T_COST)
-    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES COST ${T_COST})
+    list(APPEND props COST ${T_COST})
+  endif()
+  if(T_FIXTURES)
+    list(APPEND props FIXTURES_REQUIRED ${T_FIXTURES})
+  endif()
+  if(props)
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${props})
   else()
     gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
   endif()
@@ -138,9 +146,18 @@ add_test(NAME runtime_cli
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.py $<TARGET_FILE:skyshade>)
 # @anchor tests-session
 skyshade_test(test_session skyshade::sim skyshade::runtime)
-# The session library: the demo recording through the loop in C++ (bakes the demo's basis once).
-skyshade_test(test_session_loop skyshade::session COST 60)
-# The pose tracker on rendered walks (~200 HMD frames rendered and tracked).
+# The demo's basis (`skyshade bake --dome geodesic:8 --samples 4`), baked once for every test that
+# replays the demo: each GoogleTest case is its own process, and the bake is the longest part of
+# a short case under ASan. A test run by hand without it bakes its own.
+set(SKYSHADE_DEMO_BASIS ${CMAKE_CURRENT_BINARY_DIR}/demo-geodesic8.basis)
+add_test(NAME demo_basis_bake
+  COMMAND skyshade bake --scene ${PROJECT_SOURCE_DIR}/fixtures/demo-session/scene.json --dome geodesic:8 --samples 4
+          --out ${SKYSHADE_DEMO_BASIS} --quiet)
+set_tests_properties(demo_basis_bake PROPERTIES FIXTURES_SETUP demo_basis COST 5000)
+# The session library: the demo recording through the loop in C++.
+skyshade_test(test_session_loop skyshade::session COST 60 FIXTURES demo_basis)
+target_compile_definitions(test_session_loop PRIVATE SKYSHADE_DEMO_BASIS="${SKYSHADE_DEMO_BASIS}")
+# The pose tracker on rendered walks (~150 HMD frames rendered and tracked; ~110 under the sanitizers).
 skyshade_test(test_pose_tracker skyshade::sim skyshade::runtime opencv_core opencv_imgcodecs COST 200)
 # The CLI's header-only plot helpers (the CLI itself is tested through its commands, below).
 skyshade_test(test_cli_plot skyshade::session)
@@ -152,7 +169,8 @@ add_test(NAME session_cli
 # The whole loop on the committed demo recording: HMD poses, composites, faults, determinism.
 add_test(NAME session_demo
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/session_demo_test.py $<TARGET_FILE:skyshade>
-          ${PROJECT_SOURCE_DIR})
+          ${PROJECT_SOURCE_DIR} ${SKYSHADE_DEMO_BASIS})
+set_tests_properties(session_demo PROPERTIES FIXTURES_REQUIRED demo_basis)
 
 # The longest entries start first (CTest runs higher COST first; a fresh clone has no timing data
 # of its own), so that they overlap the many short GoogleTest cases instead of finishing alone.

@@ -5,7 +5,7 @@ HMD frame accounted for, composited frames written, the pose within a few cm of 
 truth, a frame without enough tags passed through and said, the output identical across runs; and
 the faults: a corrupt HMD frame, a recording cut short mid-line.
 
-usage: session_demo_test.py SKYSHADE ROOT
+usage: session_demo_test.py SKYSHADE ROOT [DEMO_BASIS]
 """
 import hashlib
 import json
@@ -16,7 +16,7 @@ import sys
 import tempfile
 import unittest
 
-SKYSHADE = ROOT = None
+SKYSHADE = ROOT = BASIS = None
 
 
 def run(*args):
@@ -50,6 +50,9 @@ class DemoSession(unittest.TestCase):
         cls.tmp = tempfile.TemporaryDirectory()
         cls.session = os.path.join(cls.tmp.name, "session")
         shutil.copytree(os.path.join(ROOT, "fixtures", "demo-session"), cls.session)
+        if BASIS and os.path.exists(BASIS):
+            cls.basis = BASIS  # CTest's fixture demo_basis_bake: the same bake, done once for the suite
+            return
         cls.basis = os.path.join(cls.tmp.name, "pagoda.basis")
         b = run("bake", "--scene", os.path.join(cls.session, "scene.json"), "--dome", "geodesic:8", "--samples", "4",
                 "--out", cls.basis)
@@ -318,4 +321,5 @@ class SimulateTagsLost(unittest.TestCase):
 
 if __name__ == "__main__":
     SKYSHADE, ROOT = sys.argv[1], sys.argv[2]
+    BASIS = sys.argv[3] if len(sys.argv) > 3 else None  # the demo's basis, baked by CTest's fixture
     unittest.main(argv=[sys.argv[0]], verbosity=2)

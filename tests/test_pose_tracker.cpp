@@ -13,6 +13,7 @@
 #include "skyshade/calib/detect.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/runtime/pose_tracker.hpp"
+#include "sanitizer_budget.hpp"
 #include "test_paths.hpp"
 
 namespace skyshade {
@@ -104,7 +105,8 @@ TEST(TagDetectorWindows, MergeClipsAndJoinsOverlappingWindows) {
 }
 
 TEST(PoseTracker, TrackedPosesEqualFullFramePosesOnANoisyWalk) {
-  const std::vector<test::WalkFrame> walk = plain_walk(45);  // 1.5 s
+  // 1.5 s; under the sanitizers 31 frames, still past the periodic full frame (frame 30).
+  const std::vector<test::WalkFrame> walk = plain_walk(test::kUnderSanitizer ? 31 : 45);
   PoseTracker tracker(hmd(), survey());
   PoseTracker full(hmd(), survey());
   std::optional<Eigen::Isometry3d> last;
@@ -138,22 +140,28 @@ TEST(PoseTracker, TrackedPosesEqualFullFramePosesOnANoisyWalk) {
 }
 
 TEST(PoseTracker, AnOccludedTagFallsBackOnceAndIsTrackedAgainWhenItReturns) {
-  // Which tags frame 9 of the walk uses: hide one of them over frames 10..19.
-  std::vector<test::WalkFrame> walk = plain_walk(10);
+  // Which tags frame 9 of the walk uses: hide one of them over frames 10..19. The tracker
+  // starts at frame `lead` (a full frame, then tracked); under the sanitizers with a shorter
+  // lead-in and tail (the same events, fewer frames around them).
+  test::WalkOptions lead_in;
+  lead_in.first = test::kUnderSanitizer ? 6 : 0, lead_in.frames = 10;
+  std::vector<test::WalkFrame> walk = test::render_walk(hmd(), lead_in);
+  const int lead = lead_in.first;
+  auto frame = [&](int i) -> const test::WalkFrame& { return walk[static_cast<std::size_t>(i - lead)]; };
   PoseTracker tracker(hmd(), survey());
   std::vector<int> used;
-  for (int i = 0; i < 10; ++i) used = used_tags(tracker.track(test::decode_rgb(walk[static_cast<std::size_t>(i)])));
+  for (int i = lead; i < 10; ++i) used = used_tags(tracker.track(test::decode_rgb(frame(i))));
   ASSERT_GE(used.size(), 4u);
   test::WalkOptions o;
-  o.first = 10, o.frames = 28;
+  o.first = 10, o.frames = test::kUnderSanitizer ? 22 : 28;
   o.hide_tag = used[used.size() / 2];
   o.hide_from = 10, o.hide_frames = 10;
   for (test::WalkFrame& f : test::render_walk(hmd(), o)) walk.push_back(std::move(f));
   int back_at = -1;
   for (int i = 10; i < o.frames; ++i) {
-    const HmdPose p = tracker.track(test::decode_rgb(walk[static_cast<std::size_t>(i)]));
+    const HmdPose p = tracker.track(test::decode_rgb(frame(i)));
     ASSERT_TRUE(p.ok()) << "frame " << i << ": " << p.result.message;
-    EXPECT_LT(position_error_m(p.result.T_enu_hmd, walk[static_cast<std::size_t>(i)].T_enu_hmd), 0.03) << "frame " << i;
+    EXPECT_LT(position_error_m(p.result.T_enu_hmd, frame(i).T_enu_hmd), 0.03) << "frame " << i;
     const std::vector<int> u = used_tags(p);
     const bool uses = std::find(u.begin(), u.end(), o.hide_tag) != u.end();
     if (i == 10) {
@@ -172,14 +180,17 @@ TEST(PoseTracker, AnOccludedTagFallsBackOnceAndIsTrackedAgainWhenItReturns) {
 
 TEST(PoseTracker, TurningAwayFromEveryTagLosesThePoseAndFindsItAgain) {
   test::WalkOptions o;
-  o.frames = 70;
+  // Under the sanitizers from frame 8 (the turn starts at 12) to 60 (tracked again by ~44).
+  o.first = test::kUnderSanitizer ? 8 : 0;
+  o.frames = test::kUnderSanitizer ? 60 : 70;
   o.turn_s = 0.4;
   o.look_away_from = 24, o.look_away_frames = 16;  // turned away from every tag for 16 frames
   const std::vector<test::WalkFrame> walk = test::render_walk(hmd(), o);
   PoseTracker tracker(hmd(), survey());
   int lost = 0, first_lost = -1, found_again = -1, tracked_after = 0;
-  for (int i = 0; i < o.frames; ++i) {
-    const HmdPose p = tracker.track(test::decode_rgb(walk[static_cast<std::size_t>(i)]));
+  for (int i = o.first; i < o.frames; ++i) {
+    const test::WalkFrame& f = walk[static_cast<std::size_t>(i - o.first)];
+    const HmdPose p = tracker.track(test::decode_rgb(f));
     if (!p.ok()) {
       EXPECT_EQ(p.source, PoseSource::kLost);
       EXPECT_FALSE(p.result.message.empty());
@@ -188,7 +199,7 @@ TEST(PoseTracker, TurningAwayFromEveryTagLosesThePoseAndFindsItAgain) {
       continue;
     }
     EXPECT_NE(p.source, PoseSource::kLost);
-    EXPECT_LT(position_error_m(p.result.T_enu_hmd, walk[static_cast<std::size_t>(i)].T_enu_hmd), 0.15) << "frame " << i;
+    EXPECT_LT(position_error_m(p.result.T_enu_hmd, f.T_enu_hmd), 0.15) << "frame " << i;
     if (found_again >= 0) tracked_after += p.source == PoseSource::kTracked;
     if (first_lost >= 0 && found_again < 0) {
       found_again = i;

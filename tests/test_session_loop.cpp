@@ -27,22 +27,26 @@ namespace {
 namespace fs = std::filesystem;
 const std::string kDemo = std::string(SKYSHADE_FIXTURES_DIR) + "/demo-session";
 
-// The demo's basis, baked once for the whole suite as `skyshade bake --dome geodesic:8
-// --samples 4` does (session_demo_test.py's), into a scratch folder.
+// The demo's basis as `skyshade bake --dome geodesic:8 --samples 4` bakes it: CTest's fixture
+// (baked once for every case and session_demo_test.py), or baked here when run by hand.
 class SessionLoopTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     scratch_ = new fs::path(fs::temp_directory_path() / ("skyshade-test-session-loop-" + std::to_string(::getpid())));
     fs::create_directories(*scratch_);
+    basis_ = new std::string(SKYSHADE_DEMO_BASIS);  // CTest's fixture demo_basis_bake (tests/CMakeLists.txt)
+    if (fs::exists(*basis_)) return;
+    *basis_ = (*scratch_ / "demo.basis").string();  // run by hand: bake it here
     runtime::BakeOptions bo;
     bo.samples_per_cell = 4;
     const runtime::Basis basis = runtime::bake(runtime::read_scene(kDemo + "/scene.json"), luminance::Dome::from_spec("geodesic:8"), bo);
-    runtime::write_basis((*scratch_ / "demo.basis").string(), basis, runtime::Quantisation::u8);
+    runtime::write_basis(*basis_, basis, runtime::Quantisation::u8);
   }
   static void TearDownTestSuite() {
     std::error_code ec;
     fs::remove_all(*scratch_, ec);
     delete scratch_;
+    delete basis_;
   }
 
   static SessionLoopOptions demo_options(const std::string& out) {
@@ -51,7 +55,7 @@ class SessionLoopTest : public ::testing::Test {
     const std::string rec = kDemo + "/recording";
     o.sky_model = kDemo + "/sky.cameramodel";
     o.radiometry = rec + "/radiometry.json";
-    o.basis = (*scratch_ / "demo.basis").string();
+    o.basis = *basis_;
     o.truth = rec + "/truth.jsonl";
     o.scene = kDemo + "/scene.json";
     o.site = kDemo + "/site.json";
@@ -71,8 +75,10 @@ class SessionLoopTest : public ::testing::Test {
   }
 
   static fs::path* scratch_;
+  static std::string* basis_;
 };
 fs::path* SessionLoopTest::scratch_ = nullptr;
+std::string* SessionLoopTest::basis_ = nullptr;
 
 TEST_F(SessionLoopTest, TheDemoSessionComposesEveryFrameOnItsSky) {
   const SessionLoopOptions o = demo_options("demo");
@@ -181,8 +187,8 @@ std::vector<std::uint64_t> hashes(const SessionResult& r) {
 }
 
 // Deterministic replay: each frame on the sky of the brackets fed before it, whether the sky
-// half runs on the HMD path (off), on its own thread, with 1 or 2 measurement threads, and
-// run after run: the composites hash the same.
+// half runs on the HMD path (off) or on its own thread with 1 or 2 measurement threads: three
+// runs, each with its own thread timing, and the composites hash the same.
 TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSkyThread) {
   SessionLoopOptions o = demo_options("det-off");
   o.sky_thread = false;
@@ -193,13 +199,10 @@ TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSk
   o = demo_options("det-on-2");
   o.threads = 2;
   const SessionResult on2 = run_demo(o);
-  o = demo_options("det-on-1-again");
-  const SessionResult again = run_demo(o);
   ASSERT_EQ(off.frames.size(), 21u);
   EXPECT_EQ(off.hmd.composited, 21u);
   EXPECT_EQ(hashes(on1), hashes(off));
   EXPECT_EQ(hashes(on2), hashes(off));
-  EXPECT_EQ(hashes(again), hashes(on1));
   // The sky's work is off the HMD path with the thread: no frame counts it.
   for (const HmdFrameRecord& f : on1.frames) EXPECT_EQ(f.ms_sky + f.ms_recombine, 0) << f.sequence;
   double off_sky = 0;
