@@ -76,7 +76,7 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
 std::set<std::string> session_value_options(std::initializer_list<const char*> extra) {
   std::set<std::string> o{"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "stride", "threads", "unchanged",
                           "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses",
-                          "sky-thread", "sky-nice", "pose"};
+                          "sky-thread", "sky-nice", "pose", "first-sky-wait-s"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
@@ -111,6 +111,8 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
   if (args.flag("deterministic") && args.flag("latest-sky")) throw UsageError("give one of --deterministic and --latest-sky");
   o.deterministic = args.flag("deterministic") || (deterministic_default && !args.flag("latest-sky"));
   o.sky_nice = args.int_or("sky-nice", o.sky_nice, 0, 19);
+  // Latest sky: frames pass through until the first sky is published; a bounded wait for it on request.
+  o.first_sky_wait_s = args.number_or("first-sky-wait-s", o.first_sky_wait_s, Range::between(0, 3600));
   // The HMD pose: tracked frame to frame (default) or searched over the whole frame every time.
   const std::string pose = args.value("pose").value_or("tracked");
   if (pose != "tracked" && pose != "full-frame") throw UsageError("--pose: expected tracked or full-frame, got '" + pose + "'");

@@ -133,19 +133,26 @@ class DemoSession(unittest.TestCase):
     def test_live_runs_the_same_loop_from_two_capture_threads(self):
         # Both cameras from the recording (its role=sky and role=hmd streams), paced in real
         # time 300x faster: the capture threads, the queue and its drop policy run as on site.
+        # A live frame never waits for the sky; at 300x the whole recording (6 s) is not much
+        # longer than the sky table's build, so the first posed frame may wait for the first sky
+        # (--first-sky-wait-s, once) for this run to composite something on every machine.
         out = os.path.join(self.tmp.name, "live")
         s = self.session
         p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--hmd", "replay:" + os.path.join(s, "recording"),
                 "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
                 "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--replay-speed", "300",
-                "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out)
+                "--first-sky-wait-s", "120", "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out)
         self.assertEqual(p.returncode, 0, p.stderr)
         j = last_json(p)
         self.assertEqual(j["brackets"], 7)
         h = j["hmd"]
-        # Every HMD frame is either processed or counted as dropped (processing fell behind).
+        # Every HMD frame is either processed or counted as dropped (processing fell behind), and
+        # every processed one composited or passed through for a reason that is counted.
         self.assertEqual(h["frames"] + j["frames_dropped"], 21)
+        self.assertEqual(h["composited"] + h["pose_lost"] + h["no_sky"] + h["refused"], h["frames"])
         self.assertGreaterEqual(h["composited"], 1)  # how many depends on the machine (drops are counted)
+        waited = [l for l in read_jsonl(os.path.join(out, "hmd.jsonl")) if l.get("ms", {}).get("sky_wait", 0) > 0]
+        self.assertLessEqual(len(waited), 1)  # the one bounded wait for the first sky, at most
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
         # A replayed HMD frame's latency counts from when its pacing released it.
         for l in read_jsonl(os.path.join(out, "hmd.jsonl")):

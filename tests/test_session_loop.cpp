@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <filesystem>
 #include <string>
 #include <thread>
@@ -158,6 +159,8 @@ TEST_F(SessionLoopTest, OptionsAreValidatedInOnePlace) {
   refused(o, "stride_px");
   o = good, o.threads = -1;
   refused(o, "threads");
+  o = good, o.first_sky_wait_s = std::nan("");
+  refused(o, "first_sky_wait_s");
   EXPECT_NO_THROW(good.validate());
 }
 
@@ -210,17 +213,36 @@ TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSk
   for (std::size_t k = 0; k < off.brackets.size(); ++k) EXPECT_EQ(on1.brackets[k].state, off.brackets[k].state) << k;
 }
 
-// The latest sky (live's way): frames wait for nothing but the first sky (the set-up), and
-// composite on a whole sky.
-TEST_F(SessionLoopTest, TheLatestSkyModeRunsTheDemo) {
+// The latest sky (live's way): a frame never waits for the sky, not even the first (the sky
+// table's build): the frames before it pass through, counted as no_sky, and every frame after
+// the first composited one is composited too (the published sky is whole and stays published).
+// With first_sky_wait_s the first posed frame waits for it once (a replay faster than the
+// set-up), so frames are composited whatever the machine's speed.
+TEST_F(SessionLoopTest, TheLatestSkyModeNeverWaitsAndPassesFramesThroughUntilTheFirstSky) {
   SessionLoopOptions o = demo_options("latest");
   o.deterministic = false;
   const SessionResult r = run_demo(o);
   EXPECT_EQ(r.sky.brackets, 7u);
   ASSERT_EQ(r.frames.size(), 21u);
   EXPECT_EQ(r.hmd.composited + r.no_sky, 21u);
-  EXPECT_GT(r.hmd.composited, 0u);
-  for (const HmdFrameRecord& f : r.frames) EXPECT_EQ(f.ms_sky_wait, 0) << f.sequence;
+  EXPECT_EQ(r.pose_lost + r.refused, 0u);
+  bool composited = false;
+  for (const HmdFrameRecord& f : r.frames) {
+    EXPECT_EQ(f.ms_sky_wait, 0) << f.sequence;
+    if (composited) {
+      EXPECT_EQ(f.state, "composited") << f.sequence;  // no_sky only before the first sky
+    }
+    composited = composited || f.composited;
+  }
+  SessionLoopOptions w = demo_options("latest-wait");
+  w.deterministic = false;
+  w.first_sky_wait_s = 600;
+  const SessionResult rw = run_demo(w);
+  ASSERT_EQ(rw.frames.size(), 21u);
+  EXPECT_EQ(rw.hmd.composited, 21u);  // the first frame waited for the first sky: all composited
+  EXPECT_EQ(rw.no_sky, 0u);
+  // The wait, if the sky was not already published, is the first frame's alone.
+  for (std::size_t k = 1; k < rw.frames.size(); ++k) EXPECT_EQ(rw.frames[k].ms_sky_wait, 0) << k;
 }
 
 // A snapshot whose every field says its version n: alpha n in each texel of each plane, the

@@ -66,6 +66,7 @@ void SessionLoopOptions::validate() const {
   in(supersample, 0.25, 8, false, "supersample");
   in(budget_ms, 0, 1e300, true, "budget_ms");
   if (!R_enu_cam.allFinite()) throw InvalidArgument("session: R_enu_cam is not finite");
+  in(first_sky_wait_s, 0, 3600, false, "first_sky_wait_s");
   if (sky_nice < 0 || sky_nice > 19) throw InvalidArgument("session: sky_nice " + std::to_string(sky_nice) + " is not 0..19");
 }
 
@@ -196,6 +197,7 @@ class SessionLoop {
   SkyPublisher publisher_;
   std::shared_ptr<const SkySnapshot> current_;
   std::uint64_t submitted_ = 0;  // brackets flushed (the version the next HMD frame's sky has)
+  bool first_sky_waited_ = false;  // latest sky: the one bounded wait for the first sky was taken
   std::mutex jobs_m_;
   std::condition_variable jobs_cv_;
   std::deque<std::vector<capture::Frame>> jobs_;
@@ -468,17 +470,21 @@ SessionLoop::~SessionLoop() { stop_sky_thread(); }
 
 // Off: the engine's state now. On, deterministic: the sky of every bracket fed before this
 // frame, waited for if still in work (the frame then shows what the loop without the thread
-// shows). On, live: whatever the sky thread has published; waits only for the first sky.
+// shows). On, live: whatever the sky thread has published, never waited for: before the first
+// sky (the sky table's build and the first bracket, seconds) frames pass through as no_sky.
 std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited) {
   ms_waited = 0;
   if (!o_.sky_thread) return current_;
-  if (!o_.deterministic) {
-    // The session's set-up is the one wait: the first bracket's sky (with the sky table's build,
-    // seconds), as the loop without the thread blocks on it; after that, never.
-    std::shared_ptr<const SkySnapshot> s = publisher_.latest_or_failure();
-    return s || submitted_ == 0 ? s : publisher_.wait_for(1);
-  }
   const auto t0 = std::chrono::steady_clock::now();
+  if (!o_.deterministic) {
+    std::shared_ptr<const SkySnapshot> s = publisher_.latest_or_failure();
+    if (s || submitted_ == 0 || first_sky_waited_ || o_.first_sky_wait_s <= 0) return s;
+    // A bounded wait, once (first_sky_wait_s: tests, fast replays), counted as a wait.
+    first_sky_waited_ = true;
+    s = publisher_.wait_for(1, o_.first_sky_wait_s);
+    ms_waited = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    return s;
+  }
   std::shared_ptr<const SkySnapshot> s = publisher_.wait_for(submitted_);
   // The first sky's wait is mostly the sky table's build (the engine's set-up, seconds), which
   // the loop without the thread does outside every frame's record too: not counted as a wait.

@@ -50,8 +50,13 @@ struct SessionLoopOptions {
   bool sky_thread = true;
   // With the sky thread: each HMD frame on the sky of every bracket fed before it, waited for
   // when still in work (the same frames on every run and thread count, and as sky_thread off);
-  // false (live): on whatever sky is published, waiting only for the first (the set-up).
+  // false (live): on whatever sky is published, never waited for: the frames before the first
+  // sky pass through unaltered (no_sky, "before the first sky").
   bool deterministic = true;
+  // Latest sky only: how long the first posed frame after the first bracket may wait for that
+  // bracket's sky (its wait recorded in ms_sky_wait); 0 (the default): never. For a replay run
+  // faster than the sky table's build (a test) that still wants frames composited.
+  double first_sky_wait_s = 0;
   int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread
   void validate() const;          // InvalidArgument naming the field and value
 };

@@ -3,6 +3,7 @@
 // processed bracket, published whole. The compositor reads only a snapshot it holds, so a frame
 // never sees half an update: a new sky is a new object, swapped in under the publisher's lock,
 // and the one a frame holds stays alive (shared_ptr) until the frame lets it go.
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <exception>
@@ -46,6 +47,14 @@ class SkyPublisher {
   std::shared_ptr<const SkySnapshot> wait_for(std::uint64_t version) const {
     std::unique_lock lock(m_);
     cv_.wait(lock, [&] { return failure_ || version == 0 || (latest_ && latest_->version >= version); });
+    if (failure_) std::rethrow_exception(failure_);
+    return latest_;
+  }
+  // As wait_for, but for at most `timeout_s`: then the latest (null if none yet).
+  std::shared_ptr<const SkySnapshot> wait_for(std::uint64_t version, double timeout_s) const {
+    std::unique_lock lock(m_);
+    cv_.wait_for(lock, std::chrono::duration<double>(timeout_s),
+                 [&] { return failure_ || version == 0 || (latest_ && latest_->version >= version); });
     if (failure_) std::rethrow_exception(failure_);
     return latest_;
   }
