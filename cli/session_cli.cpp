@@ -51,6 +51,12 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
                   {"ms", {{"sky", js(h.sky)}, {"recombine", js(h.recombine)}, {"shade", js(h.shade)},
                           {"composite", js(h.composite)}, {"work", js(h.work)}, {"locate", js(h.locate)}, {"sky_wait", js(h.sky_wait)},
                           {"latency", r.live ? js(h.latency) : ordered_json(nullptr)}}},
+                  {"latency_shown", !r.live ? ordered_json(nullptr)
+                                            : ordered_json{{"frames", h.latency_shown.frames}, {"mean", h.latency_shown.mean},
+                                                           {"p50", h.latency_shown.p50}, {"p95", h.latency_shown.p95},
+                                                           {"p99", h.latency_shown.p99}, {"max", h.latency_shown.max},
+                                                           {"over_33_ms", h.latency_shown.over_33_ms},
+                                                           {"over_50_ms", h.latency_shown.over_50_ms}}},
                   {"worst_pose_error", !r.has_pose_truth ? ordered_json(nullptr)
                                                           : ordered_json{{"position_m", r.worst_pose_m}, {"rotation_deg", r.worst_pose_deg}}},
                   {"renderer", r.renderer}};

@@ -153,6 +153,15 @@ class DemoSession(unittest.TestCase):
         self.assertGreaterEqual(h["composited"], 1)  # how many depends on the machine (drops are counted)
         waited = [l for l in read_jsonl(os.path.join(out, "hmd.jsonl")) if l.get("ms", {}).get("sky_wait", 0) > 0]
         self.assertLessEqual(len(waited), 1)  # the one bounded wait for the first sky, at most
+        # The wearer's latency over every frame shown (composited or passed through), in the
+        # JSON and the report, with the frames over 33 and 50 ms.
+        ls = h["latency_shown"]
+        self.assertEqual(ls["frames"], h["frames"] - h["refused"])
+        self.assertLessEqual(ls["p50"], ls["p95"])
+        self.assertLessEqual(ls["p99"], ls["max"])
+        self.assertLessEqual(ls["over_50_ms"], ls["over_33_ms"])
+        with open(os.path.join(out, "report.md")) as f:
+            self.assertIn("Latency, capture to shown, over every frame shown", f.read())
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
         # A replayed HMD frame's latency counts from when its pacing released it.
         for l in read_jsonl(os.path.join(out, "hmd.jsonl")):

@@ -127,9 +127,11 @@ TEST(PoseTracker, TrackedPosesEqualFullFramePosesOnANoisyWalk) {
     worst_truth_m = std::max(worst_truth_m, position_error_m(t.result.T_enu_hmd, walk[i].T_enu_hmd));
     worst_truth_full_m = std::max(worst_truth_full_m, position_error_m(f.result.T_enu_hmd, walk[i].T_enu_hmd));
   }
-  // Nearly every frame tracked: the first and a periodic one (30) are full frames.
+  // Nearly every frame tracked: the first is a full frame, and frame 30 (tag 1, at the image's
+  // left edge, missed in its clipped window: a full frame); no whole-frame periodic search (it is
+  // spread over bands: the next test).
   EXPECT_GE(tracked, static_cast<int>(walk.size()) - 4);
-  EXPECT_EQ(tracker.stats().periodic, 1u);
+  EXPECT_EQ(tracker.stats().periodic, 0u);
   // The same corners to a small fraction of a pixel, so the same pose to a millimetre or two.
   EXPECT_LT(worst_dp, 0.003);
   EXPECT_LT(worst_dr, 0.01);
@@ -233,6 +235,85 @@ TEST(PoseTracker, FramesWithNoTagsOrTheWrongSizeAreLostNeverAThrow) {
   EXPECT_EQ(tracker.stats().lost, 4u);
 }
 
+// The periodic search spread over bands: with full_frame_every 3 and 3 bands, frames 3, 4, 5
+// are tracked, each also searching one band of the frame; the poses are the full frame's.
+TEST(PoseTracker, ThePeriodicSearchIsSpreadOverBandsOfTrackedFrames) {
+  const std::vector<test::WalkFrame> walk = plain_walk(8);
+  runtime::PoseTrackerOptions o;
+  o.tracking.full_frame_every = 3;
+  PoseTracker tracker(hmd(), survey(), o);
+  PoseTracker full(hmd(), survey());
+  std::vector<int> bands;
+  for (std::size_t i = 0; i < walk.size(); ++i) {
+    const runtime::RgbImage rgb = test::decode_rgb(walk[i]);
+    const HmdPose t = tracker.track(rgb, static_cast<std::int64_t>(i) * 33'333'333);
+    const HmdPose f = full.locate(rgb);
+    ASSERT_TRUE(t.ok() && f.ok()) << "frame " << i << ": " << t.result.message << " " << t.fallback;
+    if (i > 0) {
+      EXPECT_EQ(t.source, PoseSource::kTracked) << "frame " << i << ": " << t.fallback;
+    }
+    bands.push_back(t.band);
+    EXPECT_LT(position_error_m(t.result.T_enu_hmd, f.result.T_enu_hmd), 0.003) << "frame " << i;
+    EXPECT_LT(rotation_error_deg(t.result.T_enu_hmd, f.result.T_enu_hmd), 0.01) << "frame " << i;
+  }
+  EXPECT_EQ(bands, (std::vector<int>{-1, -1, -1, 0, 1, 2, -1, -1}));
+  EXPECT_EQ(tracker.stats().band_searches, 3u);
+  EXPECT_EQ(tracker.stats().periodic, 0u);
+  EXPECT_EQ(tracker.stats().full_frame, 1u);
+}
+
+// While lost, the full frame is searched once every lost_search_every (3) frames; those between
+// are lost unsearched and counted, and a frame that shows the tags again in that gap waits for the
+// next search (the throttle's cost, said in the message).
+TEST(PoseTracker, WhileLostTheFullFrameIsSearchedOnlyEveryFewFrames) {
+  const std::vector<test::WalkFrame> walk = plain_walk(4);
+  PoseTracker tracker(hmd(), survey());
+  ASSERT_TRUE(tracker.track(test::decode_rgb(walk[0])).ok());
+  runtime::RgbImage black;
+  black.width = hmd().width_px(), black.height = hmd().height_px();
+  black.rgb.assign(static_cast<std::size_t>(black.width) * black.height * 3, 0);
+  std::vector<HmdPose> p;
+  for (int i = 0; i < 4; ++i) p.push_back(tracker.track(black));
+  for (int i = 1; i <= 3; ++i) p.push_back(tracker.track(test::decode_rgb(walk[static_cast<std::size_t>(i)])));
+  for (int i = 0; i < 6; ++i) {
+    EXPECT_FALSE(p[static_cast<std::size_t>(i)].ok()) << i;
+    EXPECT_EQ(p[static_cast<std::size_t>(i)].source, PoseSource::kLost) << i;
+  }
+  EXPECT_NE(p[0].fallback, "");  // searched (the windows found nothing, then the full frame)
+  EXPECT_EQ(p[1].fallback, "");   // not searched
+  EXPECT_NE(p[1].result.message.find("every 3 frames while lost"), std::string::npos) << p[1].result.message;
+  EXPECT_EQ(p[3].fallback, "no previous pose");  // searched: black still
+  EXPECT_EQ(p[4].fallback, "");                  // walk[1]: tags in view, not searched
+  ASSERT_TRUE(p[6].ok()) << p[6].result.message;
+  EXPECT_EQ(p[6].fallback, "no previous pose");
+  EXPECT_LT(position_error_m(p[6].result.T_enu_hmd, walk[3].T_enu_hmd), 0.03);
+  EXPECT_EQ(tracker.stats().lost, 6u);
+  EXPECT_EQ(tracker.stats().lost_unsearched, 4u);
+}
+
+// The velocity prediction from two poses and their times: one step when the next frame is one
+// interval later (or the times are unknown), two after a dropped frame, none at the last pose's time.
+TEST(PoseTracker, ThePredictionScalesTheLastStepByTheFramesTimes) {
+  // A screw along z (turning about z while moving along it): its steps compose exactly.
+  Eigen::Isometry3d step = Eigen::Isometry3d::Identity();
+  step.linear() = Eigen::AngleAxisd(0.05, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  step.translation() = Eigen::Vector3d(0, 0, 0.04);
+  Eigen::Isometry3d a = Eigen::Isometry3d::Identity();
+  a.linear() = Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+  a.translation() = Eigen::Vector3d(1, -2, 1.6);
+  const Eigen::Isometry3d b = a * step;
+  const std::int64_t dt = 33'333'333, ta = 1'000'000'000, tb = ta + dt;
+  const auto near = [](const Eigen::Isometry3d& x, const Eigen::Isometry3d& y) {
+    return position_error_m(x, y) < 1e-12 && rotation_error_deg(x, y) < 1e-9;
+  };
+  EXPECT_TRUE(near(runtime::extrapolate_pose(a, ta, b, tb, tb + dt), b * step));
+  EXPECT_TRUE(near(runtime::extrapolate_pose(a, -1, b, -1, -1), b * step));  // unknown: one step
+  EXPECT_TRUE(near(runtime::extrapolate_pose(a, ta, b, tb, tb + 2 * dt), b * step * step));
+  EXPECT_TRUE(near(runtime::extrapolate_pose(a, ta, b, tb, tb), b));
+  const Eigen::Isometry3d half = runtime::extrapolate_pose(a, ta, b, tb, tb + dt / 2);
+  EXPECT_TRUE(near(runtime::extrapolate_pose(b, tb, half, tb + dt / 2, tb + dt), b * step));
+}
+
 TEST(PoseTracker, ANonFiniteSeedIsIgnored) {
   PoseTracker tracker(hmd(), survey());
   Eigen::Isometry3d nan = Eigen::Isometry3d::Identity();
@@ -261,6 +342,10 @@ TEST(PoseTracker, OptionsAreValidatedInOnePlace) {
   refuses([](runtime::PoseTrackerOptions& o) { o.tracking.min_corners = 3; }, "min_corners");
   refuses([](runtime::PoseTrackerOptions& o) { o.tracking.max_rms_px = 0; }, "max_rms_px");
   refuses([](runtime::PoseTrackerOptions& o) { o.tracking.full_frame_decimate = 0.5; }, "full_frame_decimate");
+  refuses([](runtime::PoseTrackerOptions& o) { o.tracking.lost_search_every = 0; }, "lost_search_every");
+  refuses([](runtime::PoseTrackerOptions& o) { o.tracking.periodic_bands = 0; }, "periodic_bands");
+  refuses([](runtime::PoseTrackerOptions& o) { o.tracking.band_overlap_px = std::nan(""); }, "band_overlap_px");
+  refuses([](runtime::PoseTrackerOptions& o) { o.tracking.max_predict_steps = 0.5; }, "max_predict_steps");
   refuses([](runtime::PoseTrackerOptions& o) { o.family = "tag99"; }, "tag99");
   refuses([](runtime::PoseTrackerOptions& o) { o.pose.min_points = 2; }, "min_points");
   EXPECT_THROW(PoseTracker(hmd(), {}), InvalidArgument);

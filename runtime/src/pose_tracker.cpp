@@ -69,6 +69,30 @@ void TrackingOptions::validate() const {
   if (!(max_rms_px > 0 && max_rms_px <= 100)) bad("max_rms_px", max_rms_px, "in (0, 100]");
   if (!(lost_edge_px >= 0 && lost_edge_px <= 1000)) bad("lost_edge_px", lost_edge_px, "in [0, 1000]");
   if (!(full_frame_decimate >= 1 && full_frame_decimate <= 8)) bad("full_frame_decimate", full_frame_decimate, "in [1, 8]");
+  if (periodic_bands < 1 || periodic_bands > 16) bad("periodic_bands", periodic_bands, "in 1..16");
+  if (!(band_overlap_px >= 0 && band_overlap_px <= 10000)) bad("band_overlap_px", band_overlap_px, "in [0, 10000]");
+  if (lost_search_every < 1 || lost_search_every > 1000) bad("lost_search_every", lost_search_every, "in 1..1000");
+  if (!(max_predict_steps >= 1 && max_predict_steps <= 1000)) bad("max_predict_steps", max_predict_steps, "in [1, 1000]");
+}
+
+Eigen::Isometry3d extrapolate_pose(const Eigen::Isometry3d& a, std::int64_t t_a_ns, const Eigen::Isometry3d& b,
+                                   std::int64_t t_b_ns, std::int64_t t_ns) {
+  const Eigen::Isometry3d step = a.inverse() * b;
+  double s = 1;
+  if (t_a_ns >= 0 && t_b_ns > t_a_ns && t_ns >= 0)
+    s = static_cast<double>(t_ns - t_b_ns) / static_cast<double>(t_b_ns - t_a_ns);
+  Eigen::Isometry3d p;
+  if (s == 1) {
+    p = b * step;
+  } else {
+    const Eigen::AngleAxisd r(step.rotation());
+    Eigen::Isometry3d scaled = Eigen::Isometry3d::Identity();
+    scaled.linear() = Eigen::AngleAxisd(s * r.angle(), r.axis()).toRotationMatrix();
+    scaled.translation() = s * step.translation();
+    p = b * scaled;
+  }
+  p.linear() = Eigen::Quaterniond(p.rotation()).normalized().toRotationMatrix();
+  return p;
 }
 
 void PoseTrackerOptions::validate() const {
@@ -115,19 +139,24 @@ PoseTracker& PoseTracker::operator=(PoseTracker&&) noexcept = default;
 
 void PoseTracker::reset() {
   history_.clear();
+  history_t_ns_.clear();
   used_last_.clear();
   since_full_ = 0;
+  band_next_ = 0;
+  lost_skip_ = 0;
 }
 
-// Constant velocity in the camera's own frame: the last step applied once more.
-std::optional<Eigen::Isometry3d> PoseTracker::predicted_pose() const {
+// Constant velocity in the camera's own frame: the last step, scaled by the frames' times (one
+// step when they are unknown), applied once more.
+std::optional<Eigen::Isometry3d> PoseTracker::predicted_pose(std::int64_t t_ns) const {
   if (history_.empty()) return std::nullopt;
   if (history_.size() < 2 || !options_.tracking.constant_velocity) return history_.back();
-  const Eigen::Isometry3d& a = history_[history_.size() - 2];
-  const Eigen::Isometry3d& b = history_.back();
-  Eigen::Isometry3d p = b * (a.inverse() * b);
-  p.linear() = Eigen::Quaterniond(p.rotation()).normalized().toRotationMatrix();
-  return p;
+  const std::int64_t ta = history_t_ns_[0], tb = history_t_ns_[1];
+  if (t_ns >= 0 && ta >= 0 && tb > ta) {
+    const double steps = static_cast<double>(t_ns - tb) / static_cast<double>(tb - ta);
+    if (!(steps >= 0 && steps <= options_.tracking.max_predict_steps)) return history_.back();  // too old to extrapolate
+  }
+  return extrapolate_pose(history_[0], ta, history_[1], tb, t_ns);
 }
 
 std::vector<PoseTracker::Prediction> PoseTracker::predict(const Eigen::Isometry3d& T_enu_hmd) const {
@@ -231,10 +260,31 @@ HmdPose PoseTracker::full_frame(const RgbImage& frame, const std::optional<Eigen
   return out;
 }
 
-HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason, Fallback& why) {
+// The periodic sweep's band: the coarse pass on its rows (grown by the overlap), a window around
+// each surveyed tag it finds (the fine pass then detects it with the predicted ones).
+std::vector<calib::PixelRect> PoseTracker::band_windows(const RgbImage& frame, int band) {
+  const TrackingOptions& o = options_.tracking;
+  const int overlap = static_cast<int>(std::ceil(o.band_overlap_px));
+  const int y0 = std::max(0, band * frame.height / o.periodic_bands - overlap);
+  const int y1 = std::min(frame.height, (band + 1) * frame.height / o.periodic_bands + overlap);
+  const calib::PixelRect r{0, y0, frame.width, y1 - y0};
+  gray_rect(frame, r, gray_);
+  std::vector<calib::PixelRect> windows;
+  try {
+    for (const calib::TagDetection& d : coarse_.detect_in(gray_, {r}))
+      if (std::any_of(tags_.begin(), tags_.end(), [&](const Tag& t) { return t.id == d.id; }))
+        windows.push_back(window_around(d.corners_px, 8, 0.15));
+  } catch (const Error&) {
+    // The band refused (too small): the frame is tracked without it.
+  }
+  return windows;
+}
+
+HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::vector<calib::PixelRect> extra,
+                             std::string& reason, Fallback& why) {
   const auto t0 = Clock::now();
   const std::vector<Prediction> pred = predict(prediction);
-  std::vector<calib::PixelRect> windows;
+  std::vector<calib::PixelRect> windows = std::move(extra);
   for (const Prediction& p : pred) windows.push_back(p.window);
   windows = calib::merge_windows(std::move(windows), frame.width, frame.height);
   HmdPose out;
@@ -274,16 +324,28 @@ HmdPose PoseTracker::tracked(const RgbImage& frame, const Eigen::Isometry3d& pre
   return out;
 }
 
-void PoseTracker::remember(const HmdPose& pose) {
+void PoseTracker::remember(const HmdPose& pose, std::int64_t t_ns) {
   history_.push_back(pose.result.T_enu_hmd);
-  if (history_.size() > 2) history_.erase(history_.begin());
+  history_t_ns_.push_back(t_ns);
+  if (history_.size() > 2) history_.erase(history_.begin()), history_t_ns_.erase(history_t_ns_.begin());
   used_last_.clear();
   for (const calib::CornerResult& c : pose.result.corners)
     if (c.status == calib::ItemStatus::kUsed && std::find(used_last_.begin(), used_last_.end(), c.tag_id) == used_last_.end())
       used_last_.push_back(c.tag_id);
 }
 
-HmdPose PoseTracker::track(const RgbImage& frame) {
+// A lost frame let pass without a search (lost_search_every).
+HmdPose PoseTracker::lost_unsearched() {
+  HmdPose out;
+  out.result.status = calib::RegistrationStatus::kTooFewInputs;
+  out.result.message = "pose lost: the full frame is searched every " + std::to_string(options_.tracking.lost_search_every) +
+                       " frames while lost (the next in " + std::to_string(lost_skip_ + 1) + ")";
+  out.source = PoseSource::kLost;
+  ++stats_.lost, ++stats_.lost_unsearched;
+  return out;
+}
+
+HmdPose PoseTracker::track(const RgbImage& frame, std::int64_t t_ns) {
   const auto t0 = Clock::now();
   ++stats_.frames;
   HmdPose out;
@@ -293,18 +355,36 @@ HmdPose PoseTracker::track(const RgbImage& frame) {
     out.ms_total = ms_since(t0);
     return out;
   }
+  if (lost_skip_ > 0) {
+    --lost_skip_;
+    out = lost_unsearched();
+    out.ms_total = ms_since(t0);
+    return out;
+  }
   const TrackingOptions& o = options_.tracking;
-  const std::optional<Eigen::Isometry3d> prediction = predicted_pose();
+  const std::optional<Eigen::Isometry3d> prediction = predicted_pose(t_ns);
   std::string reason;
   Fallback why = Fallback::kNone;
+  bool sweep = false;  // the periodic search spread over bands, this frame one of them
   if (!o.enabled) why = Fallback::kDisabled, reason = "tracking disabled";
   else if (!prediction) why = Fallback::kNoHistory, reason = "no previous pose";
+  else if (since_full_ + 1 >= o.full_frame_every && o.periodic_bands > 1) sweep = true;
   else if (since_full_ + 1 >= o.full_frame_every) why = Fallback::kPeriodic, reason = "periodic (every " + std::to_string(o.full_frame_every) + " frames)";
   if (why == Fallback::kNone) {
-    HmdPose t = tracked(frame, *prediction, reason, why);
+    const auto t_band = Clock::now();
+    std::vector<calib::PixelRect> extra;
+    if (sweep) extra = band_windows(frame, band_next_);
+    const double ms_band = ms_since(t_band);
+    HmdPose t = tracked(frame, *prediction, std::move(extra), reason, why);
     if (why == Fallback::kNone) {
       ++stats_.tracked, ++since_full_;
-      remember(t);
+      if (sweep) {
+        ++stats_.band_searches;
+        t.band = band_next_;
+        t.ms_detect += ms_band;
+        if (++band_next_ >= o.periodic_bands) band_next_ = 0, since_full_ = 0;  // the sweep is done
+      }
+      remember(t, t_ns);
       t.ms_total = ms_since(t0);
       return t;
     }
@@ -320,12 +400,14 @@ HmdPose PoseTracker::track(const RgbImage& frame) {
   out = full_frame(frame, history_.empty() ? std::nullopt : std::optional<Eigen::Isometry3d>(history_.back()), why != Fallback::kDisabled, prediction);
   out.fallback = reason;
   since_full_ = 0;
+  band_next_ = 0;  // a full frame is a whole sweep
   if (out.ok()) {
     ++stats_.full_frame;
-    remember(out);
+    remember(out, t_ns);
   } else {
     ++stats_.lost;
     reset();
+    if (o.enabled) lost_skip_ = o.lost_search_every - 1;
   }
   out.ms_total = ms_since(t0);
   return out;

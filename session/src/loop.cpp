@@ -499,7 +499,8 @@ std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited)
 runtime::HmdPose SessionLoop::hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb) {
   runtime::HmdPose pose;
   if (pose_stream_.empty()) {
-    pose = o_.pose_tracking ? view_->track(rgb) : view_->locate(rgb, last_pose_);
+    // The frame's capture time: a dropped or late frame scales the velocity prediction's step.
+    pose = o_.pose_tracking ? view_->track(rgb, frame.t.wall_ns) : view_->locate(rgb, last_pose_);
   } else if (const auto ps = pose_stream_.find(frame.sequence); ps != pose_stream_.end()) {
     pose.result.status = calib::RegistrationStatus::kOk;
     pose.result.T_enu_hmd = ps->second.T_enu_hmd;
@@ -608,6 +609,9 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
                {"tags", pose.tags_surveyed}, {"corners_used", pose.result.used},
                {"rms_px", pose.ok() ? ordered_json(pose.result.rms_px) : ordered_json(nullptr)},
                {"ms_detect", pose.ms_detect}, {"ms_pose", pose.ms_pose}};
+  if (pose_stream_.empty()) j["pose"]["source"] = runtime::to_string(pose.source);  // tracked, full-frame, lost
+  if (!pose.fallback.empty()) j["pose"]["fallback"] = pose.fallback;
+  if (pose.band >= 0) j["pose"]["band"] = pose.band;
   runtime::RgbImage composite = *rgb;
   std::string state;
   if (!pose.ok()) {
@@ -725,6 +729,17 @@ void SessionLoop::write_report(const SourceSummary& rr, const HmdStats& h) const
     if (o_.sky_thread) {
       std::snprintf(row, sizeof row, "| waited for the sky (deterministic replay; not in the work) | %.2f | %.2f | %.2f |\n",
                     h.sky_wait.mean, h.sky_wait.p95, h.sky_wait.max);
+      md << row;
+    }
+    if (feed_.live) {
+      const LatencyStats& l = h.latency_shown;
+      std::snprintf(row, sizeof row,
+                    "\nLatency, capture to shown, over every frame shown (composited or passed through; frames "
+                    "dropped: %llu):\n\n| frames | mean ms | p50 | p95 | p99 | max | over 33 ms | over 50 ms |\n"
+                    "| --- | --- | --- | --- | --- | --- | --- | --- |\n| %llu | %.1f | %.1f | %.1f | %.1f | %.1f | %llu | %llu |\n",
+                    static_cast<unsigned long long>(rr.dropped), static_cast<unsigned long long>(l.frames), l.mean, l.p50,
+                    l.p95, l.p99, l.max, static_cast<unsigned long long>(l.over_33_ms),
+                    static_cast<unsigned long long>(l.over_50_ms));
       md << row;
     }
     md << "\nBudget " << budget_ms_ << " ms per frame.";

@@ -181,7 +181,31 @@ HmdStats hmd_stats(const std::vector<HmdFrameRecord>& hmd_frames) {
   h.latency = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.latency_ms; });
   h.sky_wait = stage_stats(hmd_frames, [](const HmdFrameRecord& f) { return f.ms_sky_wait; });
   for (const auto& f : hmd_frames) h.composited += f.composited ? 1 : 0;
+  h.latency_shown = latency_stats(hmd_frames);
   return h;
+}
+
+LatencyStats latency_stats(const std::vector<HmdFrameRecord>& hmd_frames) {
+  std::vector<double> v;
+  for (const auto& f : hmd_frames)
+    if (f.latency_ms >= 0) v.push_back(f.latency_ms);  // refused frames and replays have none
+  LatencyStats st;
+  st.frames = v.size();
+  if (v.empty()) return st;
+  std::sort(v.begin(), v.end());
+  const auto quantile = [&](double q) {
+    const double pos = q * static_cast<double>(v.size() - 1);
+    const std::size_t i = static_cast<std::size_t>(pos);
+    const double f = pos - static_cast<double>(i);
+    return i + 1 < v.size() ? v[i] * (1 - f) + v[i + 1] * f : v[i];
+  };
+  for (double x : v) {
+    st.mean += x / static_cast<double>(v.size());
+    st.over_33_ms += x > 33 ? 1 : 0;
+    st.over_50_ms += x > 50 ? 1 : 0;
+  }
+  st.p50 = quantile(0.5), st.p95 = quantile(0.95), st.p99 = quantile(0.99), st.max = v.back();
+  return st;
 }
 
 // Each run of brackets with the same state and note is one line, and at most kNoteLines of

@@ -17,6 +17,7 @@ void write_hmd_timing_svg(const std::string& path, const std::vector<HmdFrameRec
 void write_pose_svg(const std::string& path, const std::vector<HmdFrameRecord>& frames);
 // Per stage over the composited frames.
 HmdStats hmd_stats(const std::vector<HmdFrameRecord>& hmd_frames);
+LatencyStats latency_stats(const std::vector<HmdFrameRecord>& hmd_frames);
 // The brackets' notes, runs of one state and note as one line, at most 200 lines.
 void write_bracket_notes(std::ostringstream& md, const std::vector<runtime::SessionFrame>& frames);
 

@@ -57,7 +57,7 @@ class HmdView {
   // The next frame of the sequence through the tag tracker (docs/SESSION.md "Pose tracking"):
   // windows around the tags predicted from the last poses, a full frame when they fall short.
   // Keeps its own history (no seed); never throws for what the frame shows.
-  HmdPose track(const RgbImage& frame) { return tracker_.track(frame); }
+  HmdPose track(const RgbImage& frame, std::int64_t t_ns = -1) { return tracker_.track(frame, t_ns); }
   PoseTracker& tracker() { return tracker_; }
   // Planes the view from T_enu_hmd shows: seen from their front, some of their area inside the
   // image (a grid of plane_view_samples^2 points, and the image centre's ray).

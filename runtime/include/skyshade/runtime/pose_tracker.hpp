@@ -45,8 +45,30 @@ struct TrackingOptions {
   // the coarse pass misses tags under ~50 px across (3 of 6 on its turn east, 26 mm of error);
   // at 1.5, those under ~30 px, whose windows come back once the pose is tracked again.
   double full_frame_decimate = 1.5;
+  // The periodic search (full_frame_every) for tags the prediction does not place, spread over
+  // this many consecutive frames: each tracks as usual and also runs the coarse pass on one
+  // horizontal band of the frame (its 1/periodic_bands of the rows, grown by band_overlap_px
+  // above and below, so a tag up to that tall on a band's border is whole in one of them), so no
+  // frame pays a whole-frame search. 1: a full frame every full_frame_every frames (before).
+  int periodic_bands = 3;
+  double band_overlap_px = 64;
+  // While the pose is lost (a full-frame search found none), search the full frame only every
+  // this many frames; the frames between are lost without a search (PoseTrackerStats::
+  // lost_unsearched): a lost frame costs the whole-frame search, and a wearer turned away from
+  // every tag keeps turning for a while. The cost: up to lost_search_every - 1 frames (67 ms at
+  // 30 fps with 3) more before the pose is found again. 1: every lost frame searched (before).
+  int lost_search_every = 3;
+  // The velocity prediction scales the last step by the frames' time stamps (a dropped frame:
+  // two steps), at most this many steps ahead; further, the last pose alone.
+  double max_predict_steps = 4;
   void validate() const;  // InvalidArgument naming the value
 };
+
+// Constant velocity from two poses at t_a_ns < t_b_ns, to t_ns: the step a -> b (in the
+// camera's own frame) scaled by (t - t_b) / (t_b - t_a), on the rotation's angle and the
+// translation (b * (a^-1 b) when the step is one frame; b itself at t_b).
+Eigen::Isometry3d extrapolate_pose(const Eigen::Isometry3d& a, std::int64_t t_a_ns, const Eigen::Isometry3d& b,
+                                   std::int64_t t_b_ns, std::int64_t t_ns);
 
 struct PoseTrackerOptions {
   std::string family = "tag36h11";
@@ -76,6 +98,7 @@ struct HmdPose {
   PoseSource source = PoseSource::kLost;
   int windows = 0;                     // detection windows of the tracked attempt (after merging)
   std::string fallback;                // why a full frame was taken ("" when tracked, or none tried)
+  int band = -1;                       // the periodic sweep's band also searched (-1: none)
   bool ok() const { return result.ok(); }
 };
 
@@ -83,6 +106,8 @@ struct PoseTrackerStats {
   std::uint64_t frames = 0, tracked = 0, full_frame = 0, lost = 0;
   // Full frames by reason.
   std::uint64_t no_history = 0, periodic = 0, tag_lost = 0, too_few_tags = 0, poor_solve = 0;
+  std::uint64_t band_searches = 0;    // tracked frames that also searched a band (periodic_bands > 1)
+  std::uint64_t lost_unsearched = 0;  // lost frames not searched (lost_search_every), in `lost` too
 };
 
 class PoseTracker {
@@ -94,8 +119,9 @@ class PoseTracker {
   PoseTracker(PoseTracker&&) noexcept;
   PoseTracker& operator=(PoseTracker&&) noexcept;
 
-  // The next frame of the sequence (same camera, in time order).
-  HmdPose track(const RgbImage& frame);
+  // The next frame of the sequence (same camera, in time order), taken at t_ns (any clock, the
+  // same for every frame; < 0: unknown, the frames taken as evenly spaced).
+  HmdPose track(const RgbImage& frame, std::int64_t t_ns = -1);
   // Today's path: a full-frame detection and the solve, seeded with `seed` (ignored when not
   // finite). Leaves the tracker's history alone.
   HmdPose locate(const RgbImage& frame, const std::optional<Eigen::Isometry3d>& seed = std::nullopt);
@@ -115,7 +141,10 @@ class PoseTracker {
     calib::PixelRect window;
     bool expected = false;  // used last frame and wholly inside: missing it means lost
   };
-  std::optional<Eigen::Isometry3d> predicted_pose() const;
+  std::optional<Eigen::Isometry3d> predicted_pose(std::int64_t t_ns) const;
+  // The periodic sweep's band `band` of the frame: the coarse pass there, windows around what it found.
+  std::vector<calib::PixelRect> band_windows(const RgbImage& frame, int band);
+  HmdPose lost_unsearched();
   std::vector<Prediction> predict(const Eigen::Isometry3d& T_enu_hmd) const;
   bool frame_ok(const RgbImage& frame, HmdPose& out) const;
   HmdPose solve(const std::vector<calib::TagDetection>& found, const std::optional<Eigen::Isometry3d>& seed) const;
@@ -126,8 +155,9 @@ class PoseTracker {
   // The tracked attempt; why == kNone: accepted.
   // Why the tracked attempt was not taken (PoseTrackerStats counts them).
   enum class Fallback { kNone, kDisabled, kNoHistory, kPeriodic, kTagLost, kTooFewTags, kPoorSolve };
-  HmdPose tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::string& reason, Fallback& why);
-  void remember(const HmdPose& pose);
+  HmdPose tracked(const RgbImage& frame, const Eigen::Isometry3d& prediction, std::vector<calib::PixelRect> extra,
+                  std::string& reason, Fallback& why);
+  void remember(const HmdPose& pose, std::int64_t t_ns);
 
   calib::CameraModel hmd_;
   PoseTrackerOptions options_;
@@ -137,6 +167,9 @@ class PoseTracker {
   calib::TagDetector coarse_;           // decimated, unrefined: where the tags are
   calib::GrayImage gray_;               // reused: a tracked frame converts only its windows
   std::vector<Eigen::Isometry3d> history_;  // the last two good poses, newest last
+  std::vector<std::int64_t> history_t_ns_;  // their frames' times (-1: unknown)
+  int band_next_ = 0;                   // the periodic sweep's next band
+  int lost_skip_ = 0;                   // lost frames still to pass without a search
   std::vector<int> used_last_;          // tag ids the last good pose used
   int since_full_ = 0;                  // frames since the last full-frame detection
   PoseTrackerStats stats_;

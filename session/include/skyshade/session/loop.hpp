@@ -102,8 +102,17 @@ struct StageStats {
   double mean = 0, p95 = 0, max = 0;
 };
 
+// Latency (capture to shown) over every frame shown, composited or passed through (live only):
+// what bench_long_session reports. Quantiles interpolated between the sorted values.
+struct LatencyStats {
+  std::uint64_t frames = 0;
+  double mean = 0, p50 = 0, p95 = 0, p99 = 0, max = 0;
+  std::uint64_t over_33_ms = 0, over_50_ms = 0;
+};
+
 struct HmdStats {
-  StageStats sky, recombine, shade, composite, work, locate, latency, sky_wait;
+  StageStats sky, recombine, shade, composite, work, locate, latency, sky_wait;  // composited frames
+  LatencyStats latency_shown;
   std::uint64_t composited = 0;
 };
 
