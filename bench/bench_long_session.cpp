@@ -112,10 +112,10 @@ Figures run_once(const std::string& exe, const fs::path& session, const std::str
       quoted(basis) + " --radiometry " + quoted(rec + "/radiometry.json") + " --replay-speed " + std::to_string(speed) +
       " --max-sky-age-s 3600 --quiet --json --out " + quoted(out.string()) + " " + flags);
   std::vector<double> latency, work, locate, sky, recombine, shade, composite, decode, step;
-  // The set-up: the loop waits for its first sky (the sky table's build, the first bracket), and
-  // the HMD frames released meanwhile are dropped but the newest. The statistics start after the
-  // first composited frame (its own latency is that wait); drops after it are the gaps in the
-  // processed frames' sequence numbers.
+  // The set-up (the sky table's build, the first bracket): the loop without the sky thread waits
+  // for it, and the HMD frames released meanwhile are dropped but the newest; with it (latest
+  // sky) they pass through unaltered. The statistics start after the first composited frame;
+  // drops after it are the gaps in the processed frames' sequence numbers.
   double composited = 0, pose_lost = 0, frames = 0, before_first = 0, dropped_after = 0;
   bool started = false;
   std::uint64_t previous_sequence = 0;
@@ -248,7 +248,7 @@ int main(int argc, char** argv) {
                   spread(f, "recombine mean", 2).c_str(), spread(f, "shade mean", 2).c_str(),
                   spread(f, "composite mean", 2).c_str(), spread(f, "sky max", 1).c_str(), spread(f, "step mean", 2).c_str());
     }
-    std::printf("\nStart-up: the frames up to the first composited one (the loop waits for its first sky; frames released meanwhile are dropped).\n");
+    std::printf("\nStart-up: the frames up to the first composited one (the loop without the sky thread waits for its first sky and drops the frames released meanwhile; with it, in latest-sky mode, they pass through unaltered).\n");
     std::printf("Every other statistic is over the frames after it (composited counts every frame).\n");
     std::printf("whole step: decode to the frame's records written (its PNG too, unless --no-frames), the loop's own time per frame.\n");
     std::printf("work+pose: the frame's own work on the HMD path (pose, and the sky's share where the loop runs it there);"

@@ -6,7 +6,7 @@
 //    read + photon noise, JPEG 85), with a stretch turned away from every tag and a tag hidden.
 // Per method: per-frame ms mean / p50 / p99 / max (median and range over the runs), the pose's
 // error against truth (mm, deg: mean and worst), frames without a pose, the tracker's fallbacks.
-//   bench_pose_track [--demo DIR] [--frames N] [--runs R] [--no-walk]
+//   bench_pose_track [--demo DIR] [--frames N] [--runs R] [--no-walk] [--trackers (the tracker before and now only)]
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -84,12 +84,15 @@ struct RunResult {
   runtime::PoseTrackerStats stats;
 };
 
-enum class Method { kToday, kFullKept, kTracked };
+// kTrackedBefore: the tracker as it was before 2026-12-24 (a whole-frame periodic search, every
+// lost frame searched: periodic_bands 1, lost_search_every 1), beside today's defaults.
+enum class Method { kToday, kFullKept, kTracked, kTrackedBefore };
 const char* name_of(Method m) {
   switch (m) {
     case Method::kToday: return "today: detect_tags + solve (HmdView::locate)";
     case Method::kFullKept: return "full frame, detector kept (PoseTracker::locate)";
     case Method::kTracked: return "tracked (PoseTracker::track)";
+    case Method::kTrackedBefore: return "tracked, before 2026-12-24 (periodic full frame, every lost frame searched)";
   }
   return "?";
 }
@@ -115,8 +118,11 @@ bool today(const Sequence& s, const runtime::RgbImage& rgb, std::optional<Eigen:
 
 RunResult run(const Sequence& s, Method m, bool demo_colours) {
   RunResult out;
-  runtime::PoseTracker tracker(s.hmd, s.survey);
+  runtime::PoseTrackerOptions po;
+  if (m == Method::kTrackedBefore) po.tracking.periodic_bands = 1, po.tracking.lost_search_every = 1;
+  runtime::PoseTracker tracker(s.hmd, s.survey, po);
   std::optional<Eigen::Isometry3d> last;
+  const bool tracks = m == Method::kTracked || m == Method::kTrackedBefore;
   for (const test::WalkFrame& f : s.frames) {
     const runtime::RgbImage rgb = demo_colours ? decode_demo(f) : test::decode_rgb(f);
     FrameResult fr;
@@ -125,7 +131,7 @@ RunResult run(const Sequence& s, Method m, bool demo_colours) {
     if (m == Method::kToday) {
       fr.ok = today(s, rgb, last, T);
     } else {
-      const runtime::HmdPose p = m == Method::kTracked ? tracker.track(rgb) : tracker.locate(rgb, last);
+      const runtime::HmdPose p = tracks ? tracker.track(rgb) : tracker.locate(rgb, last);
       fr.ok = p.ok();
       T = p.result.T_enu_hmd;
       fr.tracked = p.source == runtime::PoseSource::kTracked;
@@ -175,16 +181,16 @@ std::string over_runs(const std::vector<double>& v) {
   return b;
 }
 
-void compare(const Sequence& s, int runs, bool demo_colours) {
+void compare(const Sequence& s, int runs, bool demo_colours, const std::vector<Method>& methods) {
   std::printf("\n### %s: %zu frames, %d runs\n\n", s.name.c_str(), s.frames.size(), runs);
   std::printf("| method | mean ms | p50 ms | p99 ms | max ms | error mm mean / worst | error deg mean / worst | no pose | tracked / full-frame (fallbacks: no history, periodic, tag lost, too few tags, poor solve) |\n");
   std::printf("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
   std::map<Method, std::vector<RunResult>> all;
   for (int r = 0; r < runs; ++r)  // interleaved: the machine's load falls on every method alike
-    for (Method m : {Method::kToday, Method::kFullKept, Method::kTracked}) all[m].push_back(run(s, m, demo_colours));
+    for (Method m : methods) all[m].push_back(run(s, m, demo_colours));
   double today_mean = 0;
   char where[256] = "";
-  for (Method m : {Method::kToday, Method::kFullKept, Method::kTracked}) {
+  for (Method m : methods) {
     std::vector<double> mean, p50, p99, mx;
     for (const RunResult& r : all[m]) {
       const Row t = timing(r);
@@ -196,13 +202,14 @@ void compare(const Sequence& s, int runs, bool demo_colours) {
     for (const auto& f : r0.frames)
       if (f.ok) ++ok, mm += f.err_mm, deg += f.err_deg, worst_mm = std::max(worst_mm, f.err_mm), worst_deg = std::max(worst_deg, f.err_deg);
     char counts[160] = "-";
-    if (m == Method::kTracked) {
+    if (m == Method::kTracked || m == Method::kTrackedBefore) {
       const auto& st = r0.stats;
-      std::snprintf(counts, sizeof counts, "%llu / %llu (%llu, %llu, %llu, %llu, %llu)", static_cast<unsigned long long>(st.tracked),
-                    static_cast<unsigned long long>(st.frames - st.tracked),
+      std::snprintf(counts, sizeof counts, "%llu / %llu (%llu, %llu, %llu, %llu, %llu); band searches %llu, lost unsearched %llu",
+                    static_cast<unsigned long long>(st.tracked), static_cast<unsigned long long>(st.frames - st.tracked),
                     static_cast<unsigned long long>(st.no_history), static_cast<unsigned long long>(st.periodic),
                     static_cast<unsigned long long>(st.tag_lost), static_cast<unsigned long long>(st.too_few_tags),
-                    static_cast<unsigned long long>(st.poor_solve));
+                    static_cast<unsigned long long>(st.poor_solve), static_cast<unsigned long long>(st.band_searches),
+                    static_cast<unsigned long long>(st.lost_unsearched));
     }
     if (m == Method::kTracked) {
       double det = 0, pose = 0, fdet = 0, fpose = 0;
@@ -214,7 +221,7 @@ void compare(const Sequence& s, int runs, bool demo_colours) {
                     n ? det / n : 0.0, n ? pose / n : 0.0, nf ? fdet / nf : 0.0, nf ? fpose / nf : 0.0);
     }
     const double med_mean = percentile(mean, 0.5);
-    if (m == Method::kToday) today_mean = med_mean;
+    if (m == Method::kToday || today_mean == 0) today_mean = med_mean;  // the ratio to the first method run
     std::printf("| %s | %s (x%.2f) | %s | %s | %s | %.2f / %.2f | %.4f / %.4f | %d | %s |\n", name_of(m), over_runs(mean).c_str(),
                 today_mean / med_mean, over_runs(p50).c_str(), over_runs(p99).c_str(), over_runs(mx).c_str(), ok ? mm / ok : 0.0,
                 worst_mm, ok ? deg / ok : 0.0, worst_deg, static_cast<int>(r0.frames.size()) - ok, counts);
@@ -233,8 +240,13 @@ int main(int argc, char** argv) {
     g_verbose = bench::has_flag(argc, argv, "--verbose");
     if (runs < 1 || frames < 10) throw std::runtime_error("--runs >= 1, --frames >= 10");
     std::printf("bench_pose_track: one thread; ms per frame from the decoded RGB frame to the pose (grey conversion included)\n");
+    // --trackers: only the tracker, before and now (the whole-frame methods are the slow part).
+    const std::vector<Method> methods =
+        bench::has_flag(argc, argv, "--trackers")
+            ? std::vector<Method>{Method::kTrackedBefore, Method::kTracked}
+            : std::vector<Method>{Method::kToday, Method::kFullKept, Method::kTrackedBefore, Method::kTracked};
     const Sequence d = demo_sequence(demo);
-    compare(d, runs, true);
+    compare(d, runs, true, methods);
     if (!bench::has_flag(argc, argv, "--no-walk")) {
       test::WalkOptions o;
       o.frames = frames;
@@ -244,7 +256,7 @@ int main(int argc, char** argv) {
       Sequence w{"simulated walk at 30 fps (head scan; " + std::to_string(o.look_away_frames) + " frames turned away from every tag, tag 3 hidden for " +
                      std::to_string(o.hide_frames) + ")",
                  d.hmd, test::survey_of(sim::demo_site().look), test::render_walk(d.hmd, o)};
-      compare(w, runs, false);
+      compare(w, runs, false, methods);
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "bench_pose_track: %s\n", e.what());

@@ -180,8 +180,13 @@ class DemoSession(unittest.TestCase):
         self.assertGreaterEqual(h["frames"], 2)
         self.assertEqual(h["pose_lost"], h["frames"])
         self.assertGreater(last_json(p)["frames_dropped"], 0)
-        for l in read_jsonl(os.path.join(out2, "hmd.jsonl")):
-            self.assertEqual(l["pose"]["message"], "no tag in view")
+        lines = read_jsonl(os.path.join(out2, "hmd.jsonl"))
+        # Searched, or (lost) left unsearched until the next search, every third frame.
+        searched = [l for l in lines if l["pose"]["message"] == "no tag in view"]
+        self.assertGreaterEqual(len(searched), len(lines) // 3)
+        for l in lines:
+            if l["pose"]["message"] != "no tag in view":
+                self.assertIn("the full frame is searched every 3 frames while lost", l["pose"]["message"])
             # Capture to composite on this machine's clock: after the capture, within the 3 s run.
             self.assertGreaterEqual(l["latency_ms"], 0)
             self.assertLess(l["latency_ms"], 3000 + 60000)
