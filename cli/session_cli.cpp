@@ -51,6 +51,12 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
                   {"ms", {{"sky", js(h.sky)}, {"recombine", js(h.recombine)}, {"shade", js(h.shade)},
                           {"composite", js(h.composite)}, {"work", js(h.work)}, {"locate", js(h.locate)}, {"sky_wait", js(h.sky_wait)},
                           {"latency", r.live ? js(h.latency) : ordered_json(nullptr)}}},
+                  {"latency_shown", !r.live ? ordered_json(nullptr)
+                                            : ordered_json{{"frames", h.latency_shown.frames}, {"mean", h.latency_shown.mean},
+                                                           {"p50", h.latency_shown.p50}, {"p95", h.latency_shown.p95},
+                                                           {"p99", h.latency_shown.p99}, {"max", h.latency_shown.max},
+                                                           {"over_33_ms", h.latency_shown.over_33_ms},
+                                                           {"over_50_ms", h.latency_shown.over_50_ms}}},
                   {"worst_pose_error", !r.has_pose_truth ? ordered_json(nullptr)
                                                           : ordered_json{{"position_m", r.worst_pose_m}, {"rotation_deg", r.worst_pose_deg}}},
                   {"renderer", r.renderer}};
@@ -76,7 +82,7 @@ void print_summary(const Args& args, const session::SessionResult& r, const std:
 std::set<std::string> session_value_options(std::initializer_list<const char*> extra) {
   std::set<std::string> o{"sky-model", "site", "R-enu-cam", "radiometry", "basis", "out", "stride", "threads", "unchanged",
                           "max-sky-age-s", "scene", "hmd-model", "albedo", "budget-ms", "supersample", "poses",
-                          "sky-thread", "sky-nice", "pose"};
+                          "sky-thread", "sky-nice", "pose", "first-sky-wait-s"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
@@ -111,6 +117,8 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
   if (args.flag("deterministic") && args.flag("latest-sky")) throw UsageError("give one of --deterministic and --latest-sky");
   o.deterministic = args.flag("deterministic") || (deterministic_default && !args.flag("latest-sky"));
   o.sky_nice = args.int_or("sky-nice", o.sky_nice, 0, 19);
+  // Latest sky: frames pass through until the first sky is published; a bounded wait for it on request.
+  o.first_sky_wait_s = args.number_or("first-sky-wait-s", o.first_sky_wait_s, Range::between(0, 3600));
   // The HMD pose: tracked frame to frame (default) or searched over the whole frame every time.
   const std::string pose = args.value("pose").value_or("tracked");
   if (pose != "tracked" && pose != "full-frame") throw UsageError("--pose: expected tracked or full-frame, got '" + pose + "'");

@@ -136,19 +136,35 @@ class DemoSession(unittest.TestCase):
     def test_live_runs_the_same_loop_from_two_capture_threads(self):
         # Both cameras from the recording (its role=sky and role=hmd streams), paced in real
         # time 300x faster: the capture threads, the queue and its drop policy run as on site.
+        # A live frame never waits for the sky; at 300x the whole recording (6 s) is not much
+        # longer than the sky table's build, so the first posed frame may wait for the first sky
+        # (--first-sky-wait-s, once) for this run to composite something on every machine.
         out = os.path.join(self.tmp.name, "live")
         s = self.session
         p = run("live", "--sky", "replay:" + os.path.join(s, "recording"), "--hmd", "replay:" + os.path.join(s, "recording"),
                 "--site", os.path.join(s, "site.json"), "--scene", os.path.join(s, "scene.json"), "--basis", self.basis,
                 "--radiometry", os.path.join(s, "recording", "radiometry.json"), "--replay-speed", "300",
-                "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out)
+                "--first-sky-wait-s", "120", "--max-sky-age-s", "3600", "--quiet", "--json", "--out", out)
         self.assertEqual(p.returncode, 0, p.stderr)
         j = last_json(p)
         self.assertEqual(j["brackets"], 7)
         h = j["hmd"]
-        # Every HMD frame is either processed or counted as dropped (processing fell behind).
+        # Every HMD frame is either processed or counted as dropped (processing fell behind), and
+        # every processed one composited or passed through for a reason that is counted.
         self.assertEqual(h["frames"] + j["frames_dropped"], 21)
+        self.assertEqual(h["composited"] + h["pose_lost"] + h["no_sky"] + h["refused"], h["frames"])
         self.assertGreaterEqual(h["composited"], 1)  # how many depends on the machine (drops are counted)
+        waited = [l for l in read_jsonl(os.path.join(out, "hmd.jsonl")) if l.get("ms", {}).get("sky_wait", 0) > 0]
+        self.assertLessEqual(len(waited), 1)  # the one bounded wait for the first sky, at most
+        # The wearer's latency over every frame shown (composited or passed through), in the
+        # JSON and the report, with the frames over 33 and 50 ms.
+        ls = h["latency_shown"]
+        self.assertEqual(ls["frames"], h["frames"] - h["refused"])
+        self.assertLessEqual(ls["p50"], ls["p95"])
+        self.assertLessEqual(ls["p99"], ls["max"])
+        self.assertLessEqual(ls["over_50_ms"], ls["over_33_ms"])
+        with open(os.path.join(out, "report.md")) as f:
+            self.assertIn("Latency, capture to shown, over every frame shown", f.read())
         self.assertTrue(os.path.exists(os.path.join(out, "report.md")))
         # A replayed HMD frame's latency counts from when its pacing released it.
         for l in read_jsonl(os.path.join(out, "hmd.jsonl")):
@@ -167,8 +183,13 @@ class DemoSession(unittest.TestCase):
         self.assertGreaterEqual(h["frames"], 2)
         self.assertEqual(h["pose_lost"], h["frames"])
         self.assertGreater(last_json(p)["frames_dropped"], 0)
-        for l in read_jsonl(os.path.join(out2, "hmd.jsonl")):
-            self.assertEqual(l["pose"]["message"], "no tag in view")
+        lines = read_jsonl(os.path.join(out2, "hmd.jsonl"))
+        # Searched, or (lost) left unsearched until the next search, every third frame.
+        searched = [l for l in lines if l["pose"]["message"] == "no tag in view"]
+        self.assertGreaterEqual(len(searched), len(lines) // 3)
+        for l in lines:
+            if l["pose"]["message"] != "no tag in view":
+                self.assertIn("the full frame is searched every 3 frames while lost", l["pose"]["message"])
             # Capture to composite on this machine's clock: after the capture, within the 3 s run.
             self.assertGreaterEqual(l["latency_ms"], 0)
             self.assertLess(l["latency_ms"], 3000 + 60000)

@@ -66,6 +66,7 @@ void SessionLoopOptions::validate() const {
   in(supersample, 0.25, 8, false, "supersample");
   in(budget_ms, 0, 1e300, true, "budget_ms");
   if (!R_enu_cam.allFinite()) throw InvalidArgument("session: R_enu_cam is not finite");
+  in(first_sky_wait_s, 0, 3600, false, "first_sky_wait_s");
   if (sky_nice < 0 || sky_nice > 19) throw InvalidArgument("session: sky_nice " + std::to_string(sky_nice) + " is not 0..19");
 }
 
@@ -196,6 +197,7 @@ class SessionLoop {
   SkyPublisher publisher_;
   std::shared_ptr<const SkySnapshot> current_;
   std::uint64_t submitted_ = 0;  // brackets flushed (the version the next HMD frame's sky has)
+  bool first_sky_waited_ = false;  // latest sky: the one bounded wait for the first sky was taken
   std::mutex jobs_m_;
   std::condition_variable jobs_cv_;
   std::deque<std::vector<capture::Frame>> jobs_;
@@ -468,17 +470,21 @@ SessionLoop::~SessionLoop() { stop_sky_thread(); }
 
 // Off: the engine's state now. On, deterministic: the sky of every bracket fed before this
 // frame, waited for if still in work (the frame then shows what the loop without the thread
-// shows). On, live: whatever the sky thread has published; waits only for the first sky.
+// shows). On, live: whatever the sky thread has published, never waited for: before the first
+// sky (the sky table's build and the first bracket, seconds) frames pass through as no_sky.
 std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited) {
   ms_waited = 0;
   if (!o_.sky_thread) return current_;
-  if (!o_.deterministic) {
-    // The session's set-up is the one wait: the first bracket's sky (with the sky table's build,
-    // seconds), as the loop without the thread blocks on it; after that, never.
-    std::shared_ptr<const SkySnapshot> s = publisher_.latest_or_failure();
-    return s || submitted_ == 0 ? s : publisher_.wait_for(1);
-  }
   const auto t0 = std::chrono::steady_clock::now();
+  if (!o_.deterministic) {
+    std::shared_ptr<const SkySnapshot> s = publisher_.latest_or_failure();
+    if (s || submitted_ == 0 || first_sky_waited_ || o_.first_sky_wait_s <= 0) return s;
+    // A bounded wait, once (first_sky_wait_s: tests, fast replays), counted as a wait.
+    first_sky_waited_ = true;
+    s = publisher_.wait_for(1, o_.first_sky_wait_s);
+    ms_waited = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    return s;
+  }
   std::shared_ptr<const SkySnapshot> s = publisher_.wait_for(submitted_);
   // The first sky's wait is mostly the sky table's build (the engine's set-up, seconds), which
   // the loop without the thread does outside every frame's record too: not counted as a wait.
@@ -493,7 +499,8 @@ std::shared_ptr<const SkySnapshot> SessionLoop::sky_for_frame(double& ms_waited)
 runtime::HmdPose SessionLoop::hmd_pose(const capture::Frame& frame, const runtime::RgbImage& rgb) {
   runtime::HmdPose pose;
   if (pose_stream_.empty()) {
-    pose = o_.pose_tracking ? view_->track(rgb) : view_->locate(rgb, last_pose_);
+    // The frame's capture time: a dropped or late frame scales the velocity prediction's step.
+    pose = o_.pose_tracking ? view_->track(rgb, frame.t.wall_ns) : view_->locate(rgb, last_pose_);
   } else if (const auto ps = pose_stream_.find(frame.sequence); ps != pose_stream_.end()) {
     pose.result.status = calib::RegistrationStatus::kOk;
     pose.result.T_enu_hmd = ps->second.T_enu_hmd;
@@ -602,6 +609,9 @@ void SessionLoop::hmd_step(const capture::Frame& frame) {
                {"tags", pose.tags_surveyed}, {"corners_used", pose.result.used},
                {"rms_px", pose.ok() ? ordered_json(pose.result.rms_px) : ordered_json(nullptr)},
                {"ms_detect", pose.ms_detect}, {"ms_pose", pose.ms_pose}};
+  if (pose_stream_.empty()) j["pose"]["source"] = runtime::to_string(pose.source);  // tracked, full-frame, lost
+  if (!pose.fallback.empty()) j["pose"]["fallback"] = pose.fallback;
+  if (pose.band >= 0) j["pose"]["band"] = pose.band;
   runtime::RgbImage composite = *rgb;
   std::string state;
   if (!pose.ok()) {
@@ -719,6 +729,17 @@ void SessionLoop::write_report(const SourceSummary& rr, const HmdStats& h) const
     if (o_.sky_thread) {
       std::snprintf(row, sizeof row, "| waited for the sky (deterministic replay; not in the work) | %.2f | %.2f | %.2f |\n",
                     h.sky_wait.mean, h.sky_wait.p95, h.sky_wait.max);
+      md << row;
+    }
+    if (feed_.live) {
+      const LatencyStats& l = h.latency_shown;
+      std::snprintf(row, sizeof row,
+                    "\nLatency, capture to shown, over every frame shown (composited or passed through; frames "
+                    "dropped: %llu):\n\n| frames | mean ms | p50 | p95 | p99 | max | over 33 ms | over 50 ms |\n"
+                    "| --- | --- | --- | --- | --- | --- | --- | --- |\n| %llu | %.1f | %.1f | %.1f | %.1f | %.1f | %llu | %llu |\n",
+                    static_cast<unsigned long long>(rr.dropped), static_cast<unsigned long long>(l.frames), l.mean, l.p50,
+                    l.p95, l.p99, l.max, static_cast<unsigned long long>(l.over_33_ms),
+                    static_cast<unsigned long long>(l.over_50_ms));
       md << row;
     }
     md << "\nBudget " << budget_ms_ << " ms per frame.";
