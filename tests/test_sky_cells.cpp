@@ -3,6 +3,7 @@
 #include <Eigen/Geometry>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <functional>
 #include <string>
 
@@ -593,6 +594,66 @@ TEST(SkyTable, BracketPathEqualsMergeThenReduce) {
           worst = std::max(worst, std::abs(fused.S[i] / two_stage.S[i] - 1));
         }
         if (repeat == 0) std::printf("stride %d, %d threads: fused vs two-stage S within %.2e; sky H %.3f %.3f sun E %.3f %.3f\n", stride, threads, worst, fused.horizontal_illuminance_sky_lux, two_stage.horizontal_illuminance_sky_lux, fused.sun.illuminance_lux, two_stage.sun.illuminance_lux);
+      }
+    }
+  }
+}
+
+// The block means' vector folds (fold_q, the Bayer halving fold; AVX2 and baseline clones)
+// against the scalar folds (SKYSHADE_SCALAR_BLOCKS) on a noisy bracket with saturated, zero and
+// hot pixels, at odd sizes (partial blocks, block rows whose spans are no multiple of the vector
+// width): the means are integers, so everything after them must be identical.
+TEST(SkyTable, VectorBlockFoldsEqualTheScalarOnes) {
+  SkyScene scene;
+  scene.cie_type = 12;
+  scene.sun_dir_enu = Vector3d(0.3, -0.4, 0.87).normalized();
+  const Dome dome = Dome::geodesic(4);
+  const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2};
+  for (const bool bayer : {false, true}) {
+    // Odd, non-square imagers (a 200 deg lens centred off the middle).
+    const int W = bayer ? 418 : 211, H = bayer ? 362 : 183;
+    const double f = (bayer ? 362 : 183) / (4 * std::tan(200.0 * kDeg / 4));
+    SimulatedCamera camera{calib::CameraModel::from_parameters("LENSMODEL_STEREOGRAPHIC", {f, f, W / 2.0 - 3, H / 2.0 + 2}, W, H)};
+    camera.radiometry.black_level_dn = 64;
+    camera.radiometry.saturation_dn = 4095;
+    camera.radiometry.scale = 1;
+    camera.bayer = bayer;
+    camera.supersample = 1;
+    std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
+    std::uint32_t state = 12345;
+    auto next = [&] { return state = state * 1664525u + 1013904223u; };
+    for (BracketFrame& frame : frames)
+      for (std::uint16_t& v : frame.image.data) {
+        const std::uint32_t r = next() >> 8;
+        if (r % 97 == 0) v = 4095;           // saturated
+        else if (r % 89 == 0) v = 0;         // dead / below black
+        else if (r % 211 == 0) v = 65535;    // above the bit depth (a corrupt value)
+      }
+    for (const int stride : bayer ? std::vector<int>{1, 2, 3, 4} : std::vector<int>{2, 3, 4, 8}) {
+      SkyTableOptions options;
+      options.stride_px = stride;
+      if (bayer) options.cfa = Cfa::RGGB;
+      const SkyTable table = SkyTable::build(camera.model, Eigen::Matrix3d::Identity(), dome, options);
+      for (const bool avx2 : {true, false}) {
+        for (const int threads : {1, 2}) {
+          SCOPED_TRACE(testing::Message() << (bayer ? "Bayer" : "RGB") << " stride " << stride << " avx2 " << avx2
+                                          << " threads " << threads);
+          if (!avx2) setenv("SKYSHADE_DISABLE_AVX2", "1", 1);
+          BracketMeasureOptions bo;
+          bo.threads = threads;
+          const SkyMeasurement vec = measure_sky_bracket(table, frames, camera.radiometry, bo);
+          setenv("SKYSHADE_SCALAR_BLOCKS", "1", 1);
+          const SkyMeasurement scalar = measure_sky_bracket(table, frames, camera.radiometry, bo);
+          unsetenv("SKYSHADE_SCALAR_BLOCKS");
+          unsetenv("SKYSHADE_DISABLE_AVX2");
+          ASSERT_EQ(vec.S_rgb.size(), scalar.S_rgb.size());
+          for (std::size_t i = 0; i < vec.S_rgb.size(); ++i)
+            for (int c = 0; c < 3; ++c) ASSERT_EQ(vec.S_rgb[i][c], scalar.S_rgb[i][c]) << "cell " << i << " channel " << c;
+          EXPECT_EQ(vec.samples_clipped, scalar.samples_clipped);
+          EXPECT_EQ(vec.sun.visible, scalar.sun.visible);
+          EXPECT_EQ(vec.sun.illuminance_lux, scalar.sun.illuminance_lux);
+          EXPECT_EQ(vec.horizontal_illuminance_lux, scalar.horizontal_illuminance_lux);
+        }
       }
     }
   }

@@ -806,6 +806,140 @@ FoldQFn choose_fold_q() {
 #endif
   return fold_q_base;
 }
+
+// The Bayer fold, vectorised (power-of-two s): a block row's two planes (even, odd raw rows) of
+// vertical sums hold, per block, 2s elements with the quad's two columns alternating. Halving
+// steps add neighbouring column pairs ((e0, e1) + (e2, e3) -> the even and odd sums of 4
+// columns) until each block keeps one even and one odd sum per plane; then each channel takes
+// its quad positions (G two), is rounded half to even as block_value does, and where its
+// maximum reaches the cut takes that maximum. q: 3 planes of nb values (R, G, B). The scalar
+// fold (fold_bayer) took 17 ns per block, 22x the raw bracket's read floor (bench_luminance).
+#if defined(__clang__)
+#define SKY_SHUFFLE2(a, b, ...) __builtin_shufflevector(a, b, __VA_ARGS__)
+#else
+#define SKY_SHUFFLE2(a, b, ...) __builtin_shuffle(a, b, decltype(a){__VA_ARGS__})
+#endif
+[[gnu::always_inline]] inline std::uint32_t round_half_even(std::uint32_t t, int shift) {
+  if (shift == 0) return t;
+  return (t + ((1u << shift) / 2 - 1) + ((t >> shift) & 1u)) >> shift;
+}
+template <typename T>
+[[gnu::always_inline]] inline void halve_scalar(T* p, std::size_t from4, std::size_t len, bool max) {
+  for (std::size_t k = from4; k + 4 <= len; k += 4) {
+    const T a0 = max ? std::max(p[k], p[k + 2]) : static_cast<T>(p[k] + p[k + 2]);
+    const T a1 = max ? std::max(p[k + 1], p[k + 3]) : static_cast<T>(p[k + 1] + p[k + 3]);
+    p[k / 2] = a0, p[k / 2 + 1] = a1;
+  }
+}
+[[gnu::always_inline]] inline void fold_bayer_v_impl(std::uint32_t* __restrict sum, std::uint16_t* __restrict hi,
+                                                     std::size_t n, int s, bool any_clipped,
+                                                     const std::array<int, 4>& quad, unsigned cut,
+                                                     std::uint32_t* __restrict q) {
+  typedef std::uint32_t V __attribute__((vector_size(32)));
+  typedef std::uint16_t U __attribute__((vector_size(16)));
+  const std::size_t nb = n / (2 * static_cast<std::size_t>(s));
+  for (int plane = 0; plane < 2; ++plane) {
+    std::uint32_t* p = sum + plane * n;
+    std::uint16_t* h = hi + plane * n;
+    for (std::size_t len = n; len > 2 * nb; len /= 2) {
+      // In place: group g writes [8g, 8g + 8) after reading [16g, 16g + 16).
+      std::size_t k = 0;
+      for (; k + 16 <= len; k += 16) {
+        V a, b;
+        std::memcpy(&a, p + k, sizeof a), std::memcpy(&b, p + k + 8, sizeof b);
+        const V r = SKY_SHUFFLE2(a, b, 0, 1, 4, 5, 8, 9, 12, 13) + SKY_SHUFFLE2(a, b, 2, 3, 6, 7, 10, 11, 14, 15);
+        std::memcpy(p + k / 2, &r, sizeof r);
+      }
+      halve_scalar(p, k, len, false);
+      if (!any_clipped) continue;
+      k = 0;
+      for (; k + 16 <= len; k += 16) {
+        U a, b;
+        std::memcpy(&a, h + k, sizeof a), std::memcpy(&b, h + k + 8, sizeof b);
+        const U lo = SKY_SHUFFLE2(a, b, 0, 1, 4, 5, 8, 9, 12, 13), up = SKY_SHUFFLE2(a, b, 2, 3, 6, 7, 10, 11, 14, 15);
+        const U r = lo > up ? lo : up;
+        std::memcpy(h + k / 2, &r, sizeof r);
+      }
+      halve_scalar(h, k, len, true);
+    }
+  }
+  // Quad position (dx + 2 dy) -> plane dy, column parity dx; R quad[0], G quad[1] + quad[2], B quad[3].
+  auto at = [&](int pos) { return static_cast<std::size_t>(pos / 2) * n + static_cast<std::size_t>(pos % 2); };
+  const std::size_t src[4] = {at(quad[0]), at(quad[1]), at(quad[2]), at(quad[3])};
+  const int shift_rb = 2 * __builtin_ctz(static_cast<unsigned>(s)), shift_g = shift_rb + 1;
+  const std::uint32_t hm_rb = shift_rb ? (1u << shift_rb) / 2 - 1 : 0u, pm_rb = shift_rb ? 1u : 0u;
+  const std::uint32_t hm_g = (1u << shift_g) / 2 - 1;
+  std::size_t b = 0;
+  // Every other element of 16 (macros: a vector-returning lambda changes the ABI, -Wpsabi).
+#define SKY_EVENS(x, out)                                                   \
+  do {                                                                      \
+    V a_, c_;                                                               \
+    std::memcpy(&a_, (x), sizeof a_), std::memcpy(&c_, (x) + 8, sizeof c_); \
+    out = SKY_SHUFFLE2(a_, c_, 0, 2, 4, 6, 8, 10, 12, 14);                  \
+  } while (0)
+#define SKY_EVENS_MAX(x, out)                                                          \
+  do {                                                                                 \
+    U a_, c_;                                                                          \
+    std::memcpy(&a_, (x), sizeof a_), std::memcpy(&c_, (x) + 8, sizeof c_);            \
+    out = __builtin_convertvector(SKY_SHUFFLE2(a_, c_, 0, 2, 4, 6, 8, 10, 12, 14), V); \
+  } while (0)
+  // 8 blocks at a time; reads reach 2 b + 17 elements into a plane (b + 9 <= nb keeps them inside).
+  for (; b + 9 <= nb; b += 8) {
+    V tr, tg, tg2, tb;
+    SKY_EVENS(sum + src[0] + 2 * b, tr);
+    SKY_EVENS(sum + src[1] + 2 * b, tg);
+    SKY_EVENS(sum + src[2] + 2 * b, tg2);
+    SKY_EVENS(sum + src[3] + 2 * b, tb);
+    tg += tg2;
+    V r = (tr + hm_rb + ((tr >> shift_rb) & pm_rb)) >> shift_rb;
+    V g = (tg + hm_g + ((tg >> shift_g) & 1u)) >> shift_g;
+    V bl = (tb + hm_rb + ((tb >> shift_rb) & pm_rb)) >> shift_rb;
+    if (any_clipped) {
+      V mr, mg, mg2, mb;
+      SKY_EVENS_MAX(hi + src[0] + 2 * b, mr);
+      SKY_EVENS_MAX(hi + src[1] + 2 * b, mg);
+      SKY_EVENS_MAX(hi + src[2] + 2 * b, mg2);
+      SKY_EVENS_MAX(hi + src[3] + 2 * b, mb);
+      mg = mg2 > mg ? mg2 : mg;
+      r = mr >= cut ? mr : r, g = mg >= cut ? mg : g, bl = mb >= cut ? mb : bl;
+    }
+    std::memcpy(q + b, &r, sizeof r), std::memcpy(q + nb + b, &g, sizeof g), std::memcpy(q + 2 * nb + b, &bl, sizeof bl);
+  }
+  for (; b < nb; ++b) {
+    const std::size_t i = 2 * b;
+    std::uint32_t t[3] = {sum[src[0] + i], sum[src[1] + i] + sum[src[2] + i], sum[src[3] + i]};
+    const int sh[3] = {shift_rb, shift_g, shift_rb};
+    for (int c = 0; c < 3; ++c) t[c] = round_half_even(t[c], sh[c]);
+    if (any_clipped) {
+      const std::uint32_t m[3] = {hi[src[0] + i], std::max(hi[src[1] + i], hi[src[2] + i]), hi[src[3] + i]};
+      for (int c = 0; c < 3; ++c) t[c] = m[c] >= cut ? m[c] : t[c];
+    }
+    q[b] = t[0], q[nb + b] = t[1], q[2 * nb + b] = t[2];
+  }
+}
+#undef SKY_EVENS
+#undef SKY_EVENS_MAX
+#undef SKY_SHUFFLE2
+void fold_bayer_v_base(std::uint32_t* sum, std::uint16_t* hi, std::size_t n, int s, bool any_clipped,
+                       const std::array<int, 4>& quad, unsigned cut, std::uint32_t* q) {
+  fold_bayer_v_impl(sum, hi, n, s, any_clipped, quad, cut, q);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void fold_bayer_v_avx2(std::uint32_t* sum, std::uint16_t* hi, std::size_t n, int s,
+                                                       bool any_clipped, const std::array<int, 4>& quad, unsigned cut,
+                                                       std::uint32_t* q) {
+  fold_bayer_v_impl(sum, hi, n, s, any_clipped, quad, cut, q);
+}
+#endif
+using FoldBayerFn = void (*)(std::uint32_t*, std::uint16_t*, std::size_t, int, bool, const std::array<int, 4>&, unsigned,
+                             std::uint32_t*);
+FoldBayerFn choose_fold_bayer() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return fold_bayer_v_avx2;
+#endif
+  return fold_bayer_v_base;
+}
 #pragma GCC diagnostic pop
 using AddRowFn = std::uint16_t (*)(const std::uint16_t* const*, int, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
@@ -814,6 +948,11 @@ AddRowFn choose_add_row() {
   if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_avx2;
 #endif
   return add_rows_base;
+}
+
+bool scalar_block_folds() {
+  const char* v = std::getenv("SKYSHADE_SCALAR_BLOCKS");
+  return v && *v && std::string(v) != "0";
 }
 
 // The mean rounded half to even: rounding halves up biased every even-sized block by +1/8 DN
@@ -840,6 +979,8 @@ struct BlockMeans {
   unsigned cut;                // the merge's saturation cut, DN
   AddRowFn add_row;
   FoldQFn fold_q;
+  FoldBayerFn fold_bayer_v;
+  bool scalar_folds;           // SKYSHADE_SCALAR_BLOCKS: the scalar folds, the vector ones' reference (tests)
 
   // Blocks [b0, b1) of a block row's vertical sums (C channels interleaved) into their means;
   // the maxima are folded only where some value in the row reaches the cut (S, C constant: the
@@ -890,20 +1031,29 @@ struct BlockMeans {
       top = std::max(top, add_row(rows, count, n, sum.data() + plane * n, hi.data() + plane * n));
     }
     if (!bayer) {
-      if ((s & (s - 1)) == 0 && s > 1) {
+      if ((s & (s - 1)) == 0 && s > 1 && !scalar_folds) {
         // Vectorised: Q for every element that starts a block's channel run, then picked.
         const std::size_t n_out = n - static_cast<std::size_t>(s - 1) * C;
         thread_local std::vector<std::uint32_t> qbuf;  // one block row's folded means (~24 kB)
         if (qbuf.size() < n_out) qbuf.resize(n_out);
         fold_q(sum.data(), hi.data(), n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
-        for (int b = b0; b < b1; ++b)
-          for (int c = 0; c < C; ++c)
-            out[static_cast<std::size_t>(b) * C + c] =
-                static_cast<std::uint16_t>(qbuf[static_cast<std::size_t>(b - b0) * s * C + c]);
+        if (C == 3) pick<3>(qbuf.data(), b0, b1, out);
+        else pick<1>(qbuf.data(), b0, b1, out);
         return;
       }
       if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       else fold_c<1>(sum.data(), hi.data(), b0, b1, top >= cut, out);
+      return;
+    }
+    if ((s & (s - 1)) == 0 && !scalar_folds) {
+      const std::size_t nb = static_cast<std::size_t>(b1 - b0);
+      thread_local std::vector<std::uint32_t> qbuf;  // R, G, B planes of the block row's means
+      if (qbuf.size() < 3 * nb) qbuf.resize(3 * nb);
+      fold_bayer_v(sum.data(), hi.data(), n, s, top >= cut, quad, cut, qbuf.data());
+      std::uint16_t* o = out + 3 * static_cast<std::size_t>(b0);
+      for (std::size_t b = 0; b < nb; ++b)
+        o[3 * b] = static_cast<std::uint16_t>(qbuf[b]), o[3 * b + 1] = static_cast<std::uint16_t>(qbuf[nb + b]),
+        o[3 * b + 2] = static_cast<std::uint16_t>(qbuf[2 * nb + b]);
       return;
     }
     switch (s) {
@@ -912,6 +1062,15 @@ struct BlockMeans {
       case 4: fold_bayer<4>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
       default: fold_bayer<0>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
     }
+  }
+
+  // The vector fold's means (Q at every element) of blocks [b0, b1): each block's first C.
+  template <int C>
+  void pick(const std::uint32_t* __restrict qv, int b0, int b1, std::uint16_t* __restrict out) const {
+    const std::size_t step = static_cast<std::size_t>(s) * C;
+    std::uint16_t* o = out + static_cast<std::size_t>(b0) * C;
+    for (std::size_t b = 0, nb = static_cast<std::size_t>(b1 - b0); b < nb; ++b)
+      for (int c = 0; c < C; ++c) o[b * C + c] = static_cast<std::uint16_t>(qv[b * step + c]);
   }
 
   // A raw block row's two planes (even, odd rows) of vertical sums into R, G, B means: per quad
@@ -1018,7 +1177,7 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   const double cut_dn = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
   const BlockMeans means{s, bayer, bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{},
                          static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0)), choose_add_row(),
-                         choose_fold_q()};
+                         choose_fold_q(), choose_fold_bayer(), scalar_block_folds()};
   // Vignetting at the block centres: table pixel (s bx + (s - 1) / 2, ...), shifted per part.
   RadiometricModel flat = radiometry;
   Vignetting& v = flat.vignetting;
