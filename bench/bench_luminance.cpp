@@ -6,7 +6,7 @@
 //   skyshade = own merge, precomputed split table, the sun as its own light.
 // Then the speed of the per-frame work against the memory floor, and time vs error over
 // stride and dome size.
-//   bench_luminance [--quick] [--json] [--model FILE] [--stride N] [--no-naive] [--speed-only]
+//   bench_luminance [--quick] [--json] [--model FILE] [--stride N] [--no-naive] [--speed-only] [--blocks-only]
 //                   [--noise SPEC]   the sensor of the accuracy and speed parts (default realistic)
 //   bench_luminance --floor [--quick] [--runs N] [--noise SPEC ...]   the photon-floor study only:
 //       per case and noise level, the S_i error expected from the electrons per cell (photon
@@ -624,8 +624,22 @@ int main(int argc, char** argv) {
     int stride;
     Sampling sampling;
   };
-  const std::vector<Row> rows = {{1, Sampling::Points}, {2, Sampling::Points}, {4, Sampling::Points},
-                                 {2, Sampling::Blocks}, {4, Sampling::Blocks}};
+  // --blocks-only: the block tables alone (the default path; a quick re-measurement).
+  const bool blocks_only = bench::has_flag(argc, argv, "--blocks-only");
+  const std::vector<Row> rows = blocks_only ? std::vector<Row>{{2, Sampling::Blocks}, {4, Sampling::Blocks}}
+                                            : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points},
+                                                               {4, Sampling::Points}, {2, Sampling::Blocks},
+                                                               {4, Sampling::Blocks}};
+  // Stage times (BracketWorkspace::timings), median over the timed calls.
+  struct Stages {
+    std::vector<double> gather, merge, reduce;
+    void add(const BracketTimings& t) { gather.push_back(t.gather_s), merge.push_back(t.merge_s), reduce.push_back(t.reduce_s); }
+    std::string text() const {
+      char b[64];
+      std::snprintf(b, sizeof b, "%.1f/%.1f/%.1f", median_of(gather) * 1e3, median_of(merge) * 1e3, median_of(reduce) * 1e3);
+      return b;
+    }
+  };
   const bool all_domes = bench::has_flag(argc, argv, "--all-domes");
   for (int F : all_domes ? std::vector<int>{2, 4, 8, 12, 16} : std::vector<int>{8}) {
     const Dome d = Dome::geodesic(F);
@@ -643,23 +657,25 @@ int main(int argc, char** argv) {
         BracketMeasureOptions bo;
         bo.threads = threads;
         BracketWorkspace ws;
-        const std::vector<double> bracket_ms = timed([&] { fused = measure_sky_bracket(tb, frames, camera.radiometry, bo, &ws); });
+        Stages stages;
+        const std::vector<double> bracket_ms = timed([&] {
+          fused = measure_sky_bracket(tb, frames, camera.radiometry, bo, &ws);
+          stages.add(ws.timings);
+        });
         const Errors e = compare(t, d, fused.S, fused.horizontal_illuminance_lux, &fused.sun);
-        const BracketTimings& st = ws.timings;
         if (json) {
           std::printf("{\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"reduce_ms\":%.2f,\"frame_read_ms\":%.2f,"
                       "\"bracket_ms\":%.2f,\"bracket_read_ms\":%.2f,\"gather_ms\":%.2f,\"merge_ms\":%.2f,"
                       "\"reduce_stage_ms\":%.2f,\"S_rms\":%.3e,\"S_worst\":%.3e}\n",
                       d.spec().c_str(), name.c_str(), threads, median_of(reduce_ms), median_of(frame_read),
-                      median_of(bracket_ms), median_of(rgb_read[threads - 1]), st.gather_s * 1e3, st.merge_s * 1e3,
-                      st.reduce_s * 1e3, e.S_rms, e.S_worst);
+                      median_of(bracket_ms), median_of(rgb_read[threads - 1]), median_of(stages.gather) * 1e3,
+                      median_of(stages.merge) * 1e3, median_of(stages.reduce) * 1e3, e.S_rms, e.S_worst);
         } else {
-          char stages[64];
-          std::snprintf(stages, sizeof stages, "%.1f/%.1f/%.1f", st.gather_s * 1e3, st.merge_s * 1e3, st.reduce_s * 1e3);
           std::printf("%-11s %-7s %2d | %-20s %6.2f | %-22s %6.2f | %-20s | %7.3f%% %7.3f%%\n", d.spec().c_str(),
                       name.c_str(), threads, threads == 1 ? med_range(reduce_ms, 1, 2).c_str() : "",
                       median_of(reduce_ms) / median_of(frame_read), med_range(bracket_ms, 1, 1).c_str(),
-                      median_of(bracket_ms) / median_of(rgb_read[threads - 1]), stages, 100 * e.S_rms, 100 * e.S_worst);
+                      median_of(bracket_ms) / median_of(rgb_read[threads - 1]), stages.text().c_str(), 100 * e.S_rms,
+                      100 * e.S_worst);
         }
         std::fflush(stdout);
       }
@@ -717,7 +733,8 @@ int main(int argc, char** argv) {
     std::printf("%-11s %-7s %2s | %-22s %6s | %-20s | %8s %8s %9s %8s\n", "dome", "table", "th", "bracket ms", "x read",
                 "gather/merge/reduce", "S rms", "S worst", "sun deg", "sun E");
   }
-  for (const Row& row : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
+  for (const Row& row : blocks_only ? std::vector<Row>{{2, Sampling::Blocks}}
+                                    : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
     SkyTableOptions options;
     options.cfa = Cfa::RGGB;
     options.stride_px = row.stride;
@@ -729,20 +746,21 @@ int main(int argc, char** argv) {
       bo.threads = threads;
       BracketWorkspace ws;
       SkyMeasurement m;
-      const std::vector<double> ms = timed([&] { m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws); });
+      Stages stages;
+      const std::vector<double> ms = timed([&] {
+        m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws);
+        stages.add(ws.timings);
+      });
       const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
-      const BracketTimings& st = ws.timings;
       if (json) {
         std::printf("{\"bayer\":true,\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"bracket_ms\":%.2f,\"read_ms\":%.2f,"
                     "\"S_rms\":%.3e,\"S_worst\":%.3e,\"sun_dir_deg\":%.4f,\"sun_E\":%.4f}\n",
                     dome.spec().c_str(), name.c_str(), threads, median_of(ms), median_of(raw_read[threads - 1]), e.S_rms,
                     e.S_worst, e.sun_dir_deg, e.sun_E);
       } else {
-        char stages[64];
-        std::snprintf(stages, sizeof stages, "%.1f/%.1f/%.1f", st.gather_s * 1e3, st.merge_s * 1e3, st.reduce_s * 1e3);
         std::printf("%-11s %-7s %2d | %-22s %6.2f | %-20s | %7.3f%% %7.3f%% %9.4f %7.2f%%\n", dome.spec().c_str(),
                     name.c_str(), threads, med_range(ms, 1, 1).c_str(), median_of(ms) / median_of(raw_read[threads - 1]),
-                    stages, 100 * e.S_rms, 100 * e.S_worst, e.sun_dir_deg, 100 * e.sun_E);
+                    stages.text().c_str(), 100 * e.S_rms, 100 * e.S_worst, e.sun_dir_deg, 100 * e.sun_E);
       }
       std::fflush(stdout);
     }

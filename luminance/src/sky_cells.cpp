@@ -496,38 +496,95 @@ void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<
 
 namespace {
 // Per-channel means of each s x s block of a float RGB image (blocks_x x blocks_y, row spans
-// only), into means (3 per block): rows added into one accumulator row (vectorised), then folded.
+// only), into means (3 per block): the s rows added per element in registers (vectorised, the
+// row count a constant for 2, 4, 8), then every s pixels folded. The sums' order is the plain
+// loop's (0 + row 0 + row 1 ...; then pixel 0 + pixel 1 ...), so the means are bit for bit
+// those of the first version, which added row by row into a memset accumulator (16-byte
+// vectors, no AVX2 clone, 3.3x the frame's read floor with the reduction; bench_luminance).
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+template <int N>
+[[gnu::always_inline]] inline void add_rows_f_n(const float* const* rows_in, int count_rt, std::size_t n,
+                                                float* __restrict acc) {
+  typedef float F __attribute__((vector_size(32)));
+  const int count = N > 0 ? N : count_rt;
+  const float* rows[32];
+  for (int j = 0; j < count; ++j) rows[j] = rows_in[j];
+  std::size_t e = 0;
+  for (; e + 16 <= n; e += 16) {
+    F t0 = F{}, t1 = F{};
+    for (int j = 0; j < count; ++j) {
+      F r0, r1;
+      std::memcpy(&r0, rows[j] + e, sizeof r0), std::memcpy(&r1, rows[j] + e + 8, sizeof r1);
+      __builtin_prefetch(rows[j] + e + 256);
+      t0 += r0, t1 += r1;
+    }
+    std::memcpy(acc + e, &t0, sizeof t0), std::memcpy(acc + e + 8, &t1, sizeof t1);
+  }
+  for (; e < n; ++e) {
+    float t = 0;
+    for (int j = 0; j < count; ++j) t += rows[j][e];
+    acc[e] = t;
+  }
+}
+[[gnu::always_inline]] inline void add_rows_f_impl(const float* const* rows, int count, std::size_t n, float* acc) {
+  switch (count) {
+    case 2: add_rows_f_n<2>(rows, count, n, acc); break;
+    case 4: add_rows_f_n<4>(rows, count, n, acc); break;
+    case 8: add_rows_f_n<8>(rows, count, n, acc); break;
+    default: add_rows_f_n<0>(rows, count, n, acc); break;
+  }
+}
+void add_rows_f_base(const float* const* rows, int count, std::size_t n, float* acc) {
+  add_rows_f_impl(rows, count, n, acc);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void add_rows_f_avx2(const float* const* rows, int count, std::size_t n, float* acc) {
+  add_rows_f_impl(rows, count, n, acc);
+}
+#endif
+#pragma GCC diagnostic pop
+using AddRowsFFn = void (*)(const float* const*, int, std::size_t, float*);
+AddRowsFFn choose_add_rows_f() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_f_avx2;
+#endif
+  return add_rows_f_base;
+}
+
+template <int S>
+void fold_f(const float* __restrict a, int b0, int b1, int s_rt, float inv, float* __restrict out) {
+  const int s = S > 0 ? S : s_rt;
+  for (int b = b0; b < b1; ++b) {
+    const float* p = a + 3 * static_cast<std::size_t>(b - b0) * s;
+    float r = 0, g = 0, bl = 0;
+    for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
+    out[3 * b] = r * inv, out[3 * b + 1] = g * inv, out[3 * b + 2] = bl * inv;
+  }
+}
+
 void block_means_f(const ImageF& image, int s, int bw, const std::vector<std::pair<int, int>>& spans,
                    std::vector<float>* means) {
-  means->assign(3 * static_cast<std::size_t>(bw) * spans.size(), 0.0f);
+  // Blocks outside the spans are not written: the table's runs and splits read only blocks inside.
+  means->resize(3 * static_cast<std::size_t>(bw) * spans.size());
   const float inv = 1.0f / static_cast<float>(s * s);
-  std::vector<float> acc;
+  const AddRowsFFn add_rows = choose_add_rows_f();
+  thread_local std::vector<float> acc;
+  const float* rows[32];  // s <= 16
   for (std::size_t by = 0; by < spans.size(); ++by) {
     const auto [b0, b1] = spans[by];
     if (b1 <= b0) continue;
     const std::size_t e0 = 3 * static_cast<std::size_t>(b0) * s, n = 3 * static_cast<std::size_t>(b1 - b0) * s;
-    acc.assign(n, 0.0f);
-    float* __restrict a = acc.data();
-    for (int j = 0; j < s; ++j) {
-      const float* __restrict row = image.pixel(0, static_cast<int>(by) * s + j) + e0;
-      // Eight at a time (gcc -O2 leaves the plain loop scalar).
-      typedef float F __attribute__((vector_size(16)));
-      std::size_t e = 0;
-      for (; e + 8 <= n; e += 8) {
-        F x0, x1, y0, y1;
-        std::memcpy(&x0, a + e, 16), std::memcpy(&x1, a + e + 4, 16);
-        std::memcpy(&y0, row + e, 16), std::memcpy(&y1, row + e + 4, 16);
-        x0 += y0, x1 += y1;
-        std::memcpy(a + e, &x0, 16), std::memcpy(a + e + 4, &x1, 16);
-      }
-      for (; e < n; ++e) a[e] += row[e];
-    }
+    if (acc.size() < n) acc.resize(n);
+    for (int j = 0; j < s; ++j) rows[j] = image.pixel(0, static_cast<int>(by) * s + j) + e0;
+    add_rows(rows, s, n, acc.data());
     float* out = means->data() + 3 * (by * static_cast<std::size_t>(bw));
-    for (int b = b0; b < b1; ++b) {
-      const float* p = a + 3 * static_cast<std::size_t>(b - b0) * s;
-      float r = 0, g = 0, bl = 0;
-      for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
-      out[3 * b] = r * inv, out[3 * b + 1] = g * inv, out[3 * b + 2] = bl * inv;
+    switch (s) {
+      case 2: fold_f<2>(acc.data(), b0, b1, s, inv, out); break;
+      case 4: fold_f<4>(acc.data(), b0, b1, s, inv, out); break;
+      case 8: fold_f<8>(acc.data(), b0, b1, s, inv, out); break;
+      default: fold_f<0>(acc.data(), b0, b1, s, inv, out); break;
     }
   }
 }
@@ -547,7 +604,7 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
   if (!blocks_) {
     reduce(radiance.data.data(), S, &H, &best_pixel, &best);
   } else {
-    std::vector<float> means;
+    thread_local std::vector<float> means;  // 3 MB at 2048 px, stride 4: fresh pages cost more than the fold
     block_means_f(radiance, options_.stride_px, block_w_, block_spans_, &means);
     std::uint32_t best_block = 0;
     reduce(means.data(), S, &H, &best_block, &best);
@@ -711,24 +768,34 @@ namespace {
 // one per row and element). 8, not 16: a 64-byte generic vector under AVX2 (no AVX-512) is
 // split badly by gcc and ran 40x slower (a micro-benchmark of this loop: 1.5 ms per 2048 x 2048
 // RGB frame at stride 4 with 8 lanes, 100 ms with 16). Returns the largest value.
-[[gnu::always_inline]] inline std::uint16_t add_rows_impl(const std::uint16_t* const* rows, int count, std::size_t n,
-                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+// N > 0: the row count at compile time (the loads' pointers stay in registers, the row loop
+// unrolls). 16 elements a step, each row's next cache lines prefetched: the first version (8 a
+// step, run-time count) stalled on its loads (perf: 62 % of its samples on the first use of a
+// load) and ran at ~14 GB/s where the read floor reaches ~45.
+template <int N>
+[[gnu::always_inline]] inline std::uint16_t add_rows_n(const std::uint16_t* const* rows_in, int count_rt, std::size_t n,
+                                                       std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
   typedef std::uint16_t U __attribute__((vector_size(16)));
   typedef std::uint32_t V __attribute__((vector_size(32)));
+  const int count = N > 0 ? N : count_rt;
+  const std::uint16_t* rows[32];
+  for (int j = 0; j < count; ++j) rows[j] = rows_in[j];
   U top = U{};
   std::size_t e = 0;
-  for (; e + 8 <= n; e += 8) {
-    V t = V{};
-    U h = U{};
+  for (; e + 16 <= n; e += 16) {
+    V t0 = V{}, t1 = V{};
+    U h0 = U{}, h1 = U{};
     for (int j = 0; j < count; ++j) {
-      U r;
-      std::memcpy(&r, rows[j] + e, sizeof r);
-      t += __builtin_convertvector(r, V);
-      h = r > h ? r : h;
+      U r0, r1;
+      std::memcpy(&r0, rows[j] + e, sizeof r0);
+      std::memcpy(&r1, rows[j] + e + 8, sizeof r1);
+      __builtin_prefetch(rows[j] + e + 512);
+      t0 += __builtin_convertvector(r0, V), t1 += __builtin_convertvector(r1, V);
+      h0 = r0 > h0 ? r0 : h0, h1 = r1 > h1 ? r1 : h1;
     }
-    top = h > top ? h : top;
-    std::memcpy(sum + e, &t, sizeof t);
-    std::memcpy(hi + e, &h, sizeof h);
+    top = h0 > top ? h0 : top, top = h1 > top ? h1 : top;
+    std::memcpy(sum + e, &t0, sizeof t0), std::memcpy(sum + e + 8, &t1, sizeof t1);
+    std::memcpy(hi + e, &h0, sizeof h0), std::memcpy(hi + e + 8, &h1, sizeof h1);
   }
   std::uint16_t m = 0;
   for (int l = 0; l < 8; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
@@ -739,6 +806,16 @@ namespace {
     sum[e] = t, hi[e] = h, m = std::max(m, h);
   }
   return m;
+}
+[[gnu::always_inline]] inline std::uint16_t add_rows_impl(const std::uint16_t* const* rows, int count, std::size_t n,
+                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+  switch (count) {
+    case 1: return add_rows_n<1>(rows, count, n, sum, hi);
+    case 2: return add_rows_n<2>(rows, count, n, sum, hi);
+    case 4: return add_rows_n<4>(rows, count, n, sum, hi);
+    case 8: return add_rows_n<8>(rows, count, n, sum, hi);
+    default: return add_rows_n<0>(rows, count, n, sum, hi);
+  }
 }
 std::uint16_t add_rows_base(const std::uint16_t* const* rows, int count, std::size_t n, std::uint32_t* sum,
                             std::uint16_t* hi) {
