@@ -833,11 +833,15 @@ __attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t*
 // even, branch-free ((w + n/2 - 1 + parity) >> log2 n), or their maximum where that reaches the
 // cut; the block's channel c is then Q[b s C + c]. The scalar fold (4 loads, adds and a
 // branchy rounding per block and channel) took 2.5-6x the vertical pass (micro-benchmark).
-[[gnu::always_inline]] inline void fold_q_impl(const std::uint32_t* __restrict v, const std::uint16_t* __restrict h,
-                                               std::size_t n_out, int s, int C, int shift, unsigned cut,
-                                               std::uint32_t* __restrict q) {
+// kMax: a value of the block row reaches the cut (else the maxima are not read); S > 0: s at
+// compile time (the block loop unrolls).
+template <bool kMax, int S>
+[[gnu::always_inline]] inline void fold_q_t(const std::uint32_t* __restrict v, const std::uint16_t* __restrict h,
+                                            std::size_t n_out, int s_rt, int C, int shift, unsigned cut,
+                                            std::uint32_t* __restrict q) {
   typedef std::uint32_t V __attribute__((vector_size(32)));
   typedef std::uint16_t U __attribute__((vector_size(16)));
+  const int s = S > 0 ? S : s_rt;
   const std::uint32_t half_m1 = (1u << shift) / 2 - 1;
   std::size_t k = 0;
   for (; k + 8 <= n_out; k += 8) {
@@ -845,25 +849,48 @@ __attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t*
     U m = U{};
     for (int i = 0; i < s; ++i) {
       V a;
-      U b;
       std::memcpy(&a, v + k + static_cast<std::size_t>(i) * C, sizeof a);
-      std::memcpy(&b, h + k + static_cast<std::size_t>(i) * C, sizeof b);
       t += a;
-      m = b > m ? b : m;
+      if constexpr (kMax) {
+        U b;
+        std::memcpy(&b, h + k + static_cast<std::size_t>(i) * C, sizeof b);
+        m = b > m ? b : m;
+      }
     }
     V r = (t + half_m1 + ((t >> shift) & 1u)) >> shift;
     r = r > 65535u ? V{} + 65535u : r;
-    const V mw = __builtin_convertvector(m, V);
-    r = mw >= cut ? mw : r;
+    if constexpr (kMax) {
+      const V mw = __builtin_convertvector(m, V);
+      r = mw >= cut ? mw : r;
+    }
     std::memcpy(q + k, &r, sizeof r);
   }
   for (; k < n_out; ++k) {
     std::uint32_t t = 0;
     std::uint16_t m = 0;
-    for (int i = 0; i < s; ++i) t += v[k + static_cast<std::size_t>(i) * C], m = std::max(m, h[k + static_cast<std::size_t>(i) * C]);
+    for (int i = 0; i < s; ++i) {
+      t += v[k + static_cast<std::size_t>(i) * C];
+      if constexpr (kMax) m = std::max(m, h[k + static_cast<std::size_t>(i) * C]);
+    }
     const std::uint32_t r = std::min<std::uint32_t>((t + half_m1 + ((t >> shift) & 1u)) >> shift, 65535u);
-    q[k] = m >= cut ? m : r;
+    q[k] = kMax && m >= cut ? m : r;
   }
+}
+template <bool kMax>
+[[gnu::always_inline]] inline void fold_q_s(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s,
+                                            int C, int shift, unsigned cut, std::uint32_t* q) {
+  switch (s) {
+    case 2: fold_q_t<kMax, 2>(v, h, n_out, s, C, shift, cut, q); break;
+    case 4: fold_q_t<kMax, 4>(v, h, n_out, s, C, shift, cut, q); break;
+    case 8: fold_q_t<kMax, 8>(v, h, n_out, s, C, shift, cut, q); break;
+    default: fold_q_t<kMax, 0>(v, h, n_out, s, C, shift, cut, q); break;
+  }
+}
+// h = nullptr: no value of the block row reaches the cut.
+[[gnu::always_inline]] inline void fold_q_impl(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s,
+                                               int C, int shift, unsigned cut, std::uint32_t* q) {
+  if (h) fold_q_s<true>(v, h, n_out, s, C, shift, cut, q);
+  else fold_q_s<false>(v, h, n_out, s, C, shift, cut, q);
 }
 void fold_q_base(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s, int C, int shift, unsigned cut,
                  std::uint32_t* q) {
@@ -1113,7 +1140,7 @@ struct BlockMeans {
         const std::size_t n_out = n - static_cast<std::size_t>(s - 1) * C;
         thread_local std::vector<std::uint32_t> qbuf;  // one block row's folded means (~24 kB)
         if (qbuf.size() < n_out) qbuf.resize(n_out);
-        fold_q(sum.data(), hi.data(), n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
+        fold_q(sum.data(), top >= cut ? hi.data() : nullptr, n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
         if (C == 3) pick<3>(qbuf.data(), b0, b1, out);
         else pick<1>(qbuf.data(), b0, b1, out);
         return;
