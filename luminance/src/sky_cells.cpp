@@ -764,10 +764,10 @@ namespace {
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
 // rows[0..count): the block row's rows (of one plane); their per-element sums and maxima into
-// sum and hi, 8 elements at a time kept in registers over all rows (one store per element, not
-// one per row and element). 8, not 16: a 64-byte generic vector under AVX2 (no AVX-512) is
-// split badly by gcc and ran 40x slower (a micro-benchmark of this loop: 1.5 ms per 2048 x 2048
-// RGB frame at stride 4 with 8 lanes, 100 ms with 16). Returns the largest value.
+// sum and hi, kept in registers over all rows (one store per element, not one per row and
+// element), in 32-byte vectors of 8 sums: a 64-byte generic vector under AVX2 (no AVX-512) is
+// split badly by gcc and ran 40x slower (a micro-benchmark: 1.5 ms per 2048 x 2048 RGB frame
+// at stride 4 with 8 lanes, 100 ms with 16 in one vector). Returns the largest value.
 // N > 0: the row count at compile time (the loads' pointers stay in registers, the row loop
 // unrolls). 16 elements a step, each row's next cache lines prefetched: the first version (8 a
 // step, run-time count) stalled on its loads (perf: 62 % of its samples on the first use of a
