@@ -538,38 +538,95 @@ void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<
 
 namespace {
 // Per-channel means of each s x s block of a float RGB image (blocks_x x blocks_y, row spans
-// only), into means (3 per block): rows added into one accumulator row (vectorised), then folded.
+// only), into means (3 per block): the s rows added per element in registers (vectorised, the
+// row count a constant for 2, 4, 8), then every s pixels folded. The sums' order is the plain
+// loop's (0 + row 0 + row 1 ...; then pixel 0 + pixel 1 ...), so the means are bit for bit
+// those of the first version, which added row by row into a memset accumulator (16-byte
+// vectors, no AVX2 clone, 3.3x the frame's read floor with the reduction; bench_luminance).
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+template <int N>
+[[gnu::always_inline]] inline void add_rows_f_n(const float* const* rows_in, int count_rt, std::size_t n,
+                                                float* __restrict acc) {
+  typedef float F __attribute__((vector_size(32)));
+  const int count = N > 0 ? N : count_rt;
+  const float* rows[32];
+  for (int j = 0; j < count; ++j) rows[j] = rows_in[j];
+  std::size_t e = 0;
+  for (; e + 16 <= n; e += 16) {
+    F t0 = F{}, t1 = F{};
+    for (int j = 0; j < count; ++j) {
+      F r0, r1;
+      std::memcpy(&r0, rows[j] + e, sizeof r0), std::memcpy(&r1, rows[j] + e + 8, sizeof r1);
+      __builtin_prefetch(rows[j] + e + 256);
+      t0 += r0, t1 += r1;
+    }
+    std::memcpy(acc + e, &t0, sizeof t0), std::memcpy(acc + e + 8, &t1, sizeof t1);
+  }
+  for (; e < n; ++e) {
+    float t = 0;
+    for (int j = 0; j < count; ++j) t += rows[j][e];
+    acc[e] = t;
+  }
+}
+[[gnu::always_inline]] inline void add_rows_f_impl(const float* const* rows, int count, std::size_t n, float* acc) {
+  switch (count) {
+    case 2: add_rows_f_n<2>(rows, count, n, acc); break;
+    case 4: add_rows_f_n<4>(rows, count, n, acc); break;
+    case 8: add_rows_f_n<8>(rows, count, n, acc); break;
+    default: add_rows_f_n<0>(rows, count, n, acc); break;
+  }
+}
+void add_rows_f_base(const float* const* rows, int count, std::size_t n, float* acc) {
+  add_rows_f_impl(rows, count, n, acc);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void add_rows_f_avx2(const float* const* rows, int count, std::size_t n, float* acc) {
+  add_rows_f_impl(rows, count, n, acc);
+}
+#endif
+#pragma GCC diagnostic pop
+using AddRowsFFn = void (*)(const float* const*, int, std::size_t, float*);
+AddRowsFFn choose_add_rows_f() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_f_avx2;
+#endif
+  return add_rows_f_base;
+}
+
+template <int S>
+void fold_f(const float* __restrict a, int b0, int b1, int s_rt, float inv, float* __restrict out) {
+  const int s = S > 0 ? S : s_rt;
+  for (int b = b0; b < b1; ++b) {
+    const float* p = a + 3 * static_cast<std::size_t>(b - b0) * s;
+    float r = 0, g = 0, bl = 0;
+    for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
+    out[3 * b] = r * inv, out[3 * b + 1] = g * inv, out[3 * b + 2] = bl * inv;
+  }
+}
+
 void block_means_f(const ImageF& image, int s, int bw, const std::vector<std::pair<int, int>>& spans,
                    std::vector<float>* means) {
-  means->assign(3 * static_cast<std::size_t>(bw) * spans.size(), 0.0f);
+  // Blocks outside the spans are not written: the table's runs and splits read only blocks inside.
+  means->resize(3 * static_cast<std::size_t>(bw) * spans.size());
   const float inv = 1.0f / static_cast<float>(s * s);
-  std::vector<float> acc;
+  const AddRowsFFn add_rows = choose_add_rows_f();
+  thread_local std::vector<float> acc;
+  const float* rows[32];  // s <= 16
   for (std::size_t by = 0; by < spans.size(); ++by) {
     const auto [b0, b1] = spans[by];
     if (b1 <= b0) continue;
     const std::size_t e0 = 3 * static_cast<std::size_t>(b0) * s, n = 3 * static_cast<std::size_t>(b1 - b0) * s;
-    acc.assign(n, 0.0f);
-    float* __restrict a = acc.data();
-    for (int j = 0; j < s; ++j) {
-      const float* __restrict row = image.pixel(0, static_cast<int>(by) * s + j) + e0;
-      // Eight at a time (gcc -O2 leaves the plain loop scalar).
-      typedef float F __attribute__((vector_size(16)));
-      std::size_t e = 0;
-      for (; e + 8 <= n; e += 8) {
-        F x0, x1, y0, y1;
-        std::memcpy(&x0, a + e, 16), std::memcpy(&x1, a + e + 4, 16);
-        std::memcpy(&y0, row + e, 16), std::memcpy(&y1, row + e + 4, 16);
-        x0 += y0, x1 += y1;
-        std::memcpy(a + e, &x0, 16), std::memcpy(a + e + 4, &x1, 16);
-      }
-      for (; e < n; ++e) a[e] += row[e];
-    }
+    if (acc.size() < n) acc.resize(n);
+    for (int j = 0; j < s; ++j) rows[j] = image.pixel(0, static_cast<int>(by) * s + j) + e0;
+    add_rows(rows, s, n, acc.data());
     float* out = means->data() + 3 * (by * static_cast<std::size_t>(bw));
-    for (int b = b0; b < b1; ++b) {
-      const float* p = a + 3 * static_cast<std::size_t>(b - b0) * s;
-      float r = 0, g = 0, bl = 0;
-      for (int i = 0; i < s; ++i) r += p[3 * i], g += p[3 * i + 1], bl += p[3 * i + 2];
-      out[3 * b] = r * inv, out[3 * b + 1] = g * inv, out[3 * b + 2] = bl * inv;
+    switch (s) {
+      case 2: fold_f<2>(acc.data(), b0, b1, s, inv, out); break;
+      case 4: fold_f<4>(acc.data(), b0, b1, s, inv, out); break;
+      case 8: fold_f<8>(acc.data(), b0, b1, s, inv, out); break;
+      default: fold_f<0>(acc.data(), b0, b1, s, inv, out); break;
     }
   }
 }
@@ -589,7 +646,7 @@ void SkyTable::accumulate(const ImageF& radiance, std::vector<Vector3d>* S, Peak
   if (!blocks_) {
     reduce(radiance.data.data(), S, &H, &best_pixel, &best);
   } else {
-    std::vector<float> means;
+    thread_local std::vector<float> means;  // 3 MB at 2048 px, stride 4: fresh pages cost more than the fold
     block_means_f(radiance, options_.stride_px, block_w_, block_spans_, &means);
     std::uint32_t best_block = 0;
     reduce(means.data(), S, &H, &best_block, &best);
@@ -749,28 +806,38 @@ namespace {
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
 // rows[0..count): the block row's rows (of one plane); their per-element sums and maxima into
-// sum and hi, 8 elements at a time kept in registers over all rows (one store per element, not
-// one per row and element). 8, not 16: a 64-byte generic vector under AVX2 (no AVX-512) is
-// split badly by gcc and ran 40x slower (a micro-benchmark of this loop: 1.5 ms per 2048 x 2048
-// RGB frame at stride 4 with 8 lanes, 100 ms with 16). Returns the largest value.
-[[gnu::always_inline]] inline std::uint16_t add_rows_impl(const std::uint16_t* const* rows, int count, std::size_t n,
-                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+// sum and hi, kept in registers over all rows (one store per element, not one per row and
+// element), in 32-byte vectors of 8 sums: a 64-byte generic vector under AVX2 (no AVX-512) is
+// split badly by gcc and ran 40x slower (a micro-benchmark: 1.5 ms per 2048 x 2048 RGB frame
+// at stride 4 with 8 lanes, 100 ms with 16 in one vector). Returns the largest value.
+// N > 0: the row count at compile time (the loads' pointers stay in registers, the row loop
+// unrolls). 16 elements a step, each row's next cache lines prefetched: the first version (8 a
+// step, run-time count) stalled on its loads (perf: 62 % of its samples on the first use of a
+// load) and ran at ~14 GB/s where the read floor reaches ~45.
+template <int N>
+[[gnu::always_inline]] inline std::uint16_t add_rows_n(const std::uint16_t* const* rows_in, int count_rt, std::size_t n,
+                                                       std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
   typedef std::uint16_t U __attribute__((vector_size(16)));
   typedef std::uint32_t V __attribute__((vector_size(32)));
+  const int count = N > 0 ? N : count_rt;
+  const std::uint16_t* rows[32];
+  for (int j = 0; j < count; ++j) rows[j] = rows_in[j];
   U top = U{};
   std::size_t e = 0;
-  for (; e + 8 <= n; e += 8) {
-    V t = V{};
-    U h = U{};
+  for (; e + 16 <= n; e += 16) {
+    V t0 = V{}, t1 = V{};
+    U h0 = U{}, h1 = U{};
     for (int j = 0; j < count; ++j) {
-      U r;
-      std::memcpy(&r, rows[j] + e, sizeof r);
-      t += __builtin_convertvector(r, V);
-      h = r > h ? r : h;
+      U r0, r1;
+      std::memcpy(&r0, rows[j] + e, sizeof r0);
+      std::memcpy(&r1, rows[j] + e + 8, sizeof r1);
+      __builtin_prefetch(rows[j] + e + 512);
+      t0 += __builtin_convertvector(r0, V), t1 += __builtin_convertvector(r1, V);
+      h0 = r0 > h0 ? r0 : h0, h1 = r1 > h1 ? r1 : h1;
     }
-    top = h > top ? h : top;
-    std::memcpy(sum + e, &t, sizeof t);
-    std::memcpy(hi + e, &h, sizeof h);
+    top = h0 > top ? h0 : top, top = h1 > top ? h1 : top;
+    std::memcpy(sum + e, &t0, sizeof t0), std::memcpy(sum + e + 8, &t1, sizeof t1);
+    std::memcpy(hi + e, &h0, sizeof h0), std::memcpy(hi + e + 8, &h1, sizeof h1);
   }
   std::uint16_t m = 0;
   for (int l = 0; l < 8; ++l) m = std::max(m, static_cast<std::uint16_t>(top[l]));
@@ -781,6 +848,16 @@ namespace {
     sum[e] = t, hi[e] = h, m = std::max(m, h);
   }
   return m;
+}
+[[gnu::always_inline]] inline std::uint16_t add_rows_impl(const std::uint16_t* const* rows, int count, std::size_t n,
+                                                          std::uint32_t* __restrict sum, std::uint16_t* __restrict hi) {
+  switch (count) {
+    case 1: return add_rows_n<1>(rows, count, n, sum, hi);
+    case 2: return add_rows_n<2>(rows, count, n, sum, hi);
+    case 4: return add_rows_n<4>(rows, count, n, sum, hi);
+    case 8: return add_rows_n<8>(rows, count, n, sum, hi);
+    default: return add_rows_n<0>(rows, count, n, sum, hi);
+  }
 }
 std::uint16_t add_rows_base(const std::uint16_t* const* rows, int count, std::size_t n, std::uint32_t* sum,
                             std::uint16_t* hi) {
@@ -798,11 +875,15 @@ __attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t*
 // even, branch-free ((w + n/2 - 1 + parity) >> log2 n), or their maximum where that reaches the
 // cut; the block's channel c is then Q[b s C + c]. The scalar fold (4 loads, adds and a
 // branchy rounding per block and channel) took 2.5-6x the vertical pass (micro-benchmark).
-[[gnu::always_inline]] inline void fold_q_impl(const std::uint32_t* __restrict v, const std::uint16_t* __restrict h,
-                                               std::size_t n_out, int s, int C, int shift, unsigned cut,
-                                               std::uint32_t* __restrict q) {
+// kMax: a value of the block row reaches the cut (else the maxima are not read); S > 0: s at
+// compile time (the block loop unrolls).
+template <bool kMax, int S>
+[[gnu::always_inline]] inline void fold_q_t(const std::uint32_t* __restrict v, const std::uint16_t* __restrict h,
+                                            std::size_t n_out, int s_rt, int C, int shift, unsigned cut,
+                                            std::uint32_t* __restrict q) {
   typedef std::uint32_t V __attribute__((vector_size(32)));
   typedef std::uint16_t U __attribute__((vector_size(16)));
+  const int s = S > 0 ? S : s_rt;
   const std::uint32_t half_m1 = (1u << shift) / 2 - 1;
   std::size_t k = 0;
   for (; k + 8 <= n_out; k += 8) {
@@ -810,25 +891,48 @@ __attribute__((target("avx2"))) std::uint16_t add_rows_avx2(const std::uint16_t*
     U m = U{};
     for (int i = 0; i < s; ++i) {
       V a;
-      U b;
       std::memcpy(&a, v + k + static_cast<std::size_t>(i) * C, sizeof a);
-      std::memcpy(&b, h + k + static_cast<std::size_t>(i) * C, sizeof b);
       t += a;
-      m = b > m ? b : m;
+      if constexpr (kMax) {
+        U b;
+        std::memcpy(&b, h + k + static_cast<std::size_t>(i) * C, sizeof b);
+        m = b > m ? b : m;
+      }
     }
     V r = (t + half_m1 + ((t >> shift) & 1u)) >> shift;
     r = r > 65535u ? V{} + 65535u : r;
-    const V mw = __builtin_convertvector(m, V);
-    r = mw >= cut ? mw : r;
+    if constexpr (kMax) {
+      const V mw = __builtin_convertvector(m, V);
+      r = mw >= cut ? mw : r;
+    }
     std::memcpy(q + k, &r, sizeof r);
   }
   for (; k < n_out; ++k) {
     std::uint32_t t = 0;
     std::uint16_t m = 0;
-    for (int i = 0; i < s; ++i) t += v[k + static_cast<std::size_t>(i) * C], m = std::max(m, h[k + static_cast<std::size_t>(i) * C]);
+    for (int i = 0; i < s; ++i) {
+      t += v[k + static_cast<std::size_t>(i) * C];
+      if constexpr (kMax) m = std::max(m, h[k + static_cast<std::size_t>(i) * C]);
+    }
     const std::uint32_t r = std::min<std::uint32_t>((t + half_m1 + ((t >> shift) & 1u)) >> shift, 65535u);
-    q[k] = m >= cut ? m : r;
+    q[k] = kMax && m >= cut ? m : r;
   }
+}
+template <bool kMax>
+[[gnu::always_inline]] inline void fold_q_s(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s,
+                                            int C, int shift, unsigned cut, std::uint32_t* q) {
+  switch (s) {
+    case 2: fold_q_t<kMax, 2>(v, h, n_out, s, C, shift, cut, q); break;
+    case 4: fold_q_t<kMax, 4>(v, h, n_out, s, C, shift, cut, q); break;
+    case 8: fold_q_t<kMax, 8>(v, h, n_out, s, C, shift, cut, q); break;
+    default: fold_q_t<kMax, 0>(v, h, n_out, s, C, shift, cut, q); break;
+  }
+}
+// h = nullptr: no value of the block row reaches the cut.
+[[gnu::always_inline]] inline void fold_q_impl(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s,
+                                               int C, int shift, unsigned cut, std::uint32_t* q) {
+  if (h) fold_q_s<true>(v, h, n_out, s, C, shift, cut, q);
+  else fold_q_s<false>(v, h, n_out, s, C, shift, cut, q);
 }
 void fold_q_base(const std::uint32_t* v, const std::uint16_t* h, std::size_t n_out, int s, int C, int shift, unsigned cut,
                  std::uint32_t* q) {
@@ -848,6 +952,140 @@ FoldQFn choose_fold_q() {
 #endif
   return fold_q_base;
 }
+
+// The Bayer fold, vectorised (power-of-two s): a block row's two planes (even, odd raw rows) of
+// vertical sums hold, per block, 2s elements with the quad's two columns alternating. Halving
+// steps add neighbouring column pairs ((e0, e1) + (e2, e3) -> the even and odd sums of 4
+// columns) until each block keeps one even and one odd sum per plane; then each channel takes
+// its quad positions (G two), is rounded half to even as block_value does, and where its
+// maximum reaches the cut takes that maximum. q: 3 planes of nb values (R, G, B). The scalar
+// fold (fold_bayer) took 17 ns per block, 22x the raw bracket's read floor (bench_luminance).
+#if defined(__clang__)
+#define SKY_SHUFFLE2(a, b, ...) __builtin_shufflevector(a, b, __VA_ARGS__)
+#else
+#define SKY_SHUFFLE2(a, b, ...) __builtin_shuffle(a, b, decltype(a){__VA_ARGS__})
+#endif
+[[gnu::always_inline]] inline std::uint32_t round_half_even(std::uint32_t t, int shift) {
+  if (shift == 0) return t;
+  return (t + ((1u << shift) / 2 - 1) + ((t >> shift) & 1u)) >> shift;
+}
+template <typename T>
+[[gnu::always_inline]] inline void halve_scalar(T* p, std::size_t from4, std::size_t len, bool max) {
+  for (std::size_t k = from4; k + 4 <= len; k += 4) {
+    const T a0 = max ? std::max(p[k], p[k + 2]) : static_cast<T>(p[k] + p[k + 2]);
+    const T a1 = max ? std::max(p[k + 1], p[k + 3]) : static_cast<T>(p[k + 1] + p[k + 3]);
+    p[k / 2] = a0, p[k / 2 + 1] = a1;
+  }
+}
+[[gnu::always_inline]] inline void fold_bayer_v_impl(std::uint32_t* __restrict sum, std::uint16_t* __restrict hi,
+                                                     std::size_t n, int s, bool any_clipped,
+                                                     const std::array<int, 4>& quad, unsigned cut,
+                                                     std::uint32_t* __restrict q) {
+  typedef std::uint32_t V __attribute__((vector_size(32)));
+  typedef std::uint16_t U __attribute__((vector_size(16)));
+  const std::size_t nb = n / (2 * static_cast<std::size_t>(s));
+  for (int plane = 0; plane < 2; ++plane) {
+    std::uint32_t* p = sum + plane * n;
+    std::uint16_t* h = hi + plane * n;
+    for (std::size_t len = n; len > 2 * nb; len /= 2) {
+      // In place: group g writes [8g, 8g + 8) after reading [16g, 16g + 16).
+      std::size_t k = 0;
+      for (; k + 16 <= len; k += 16) {
+        V a, b;
+        std::memcpy(&a, p + k, sizeof a), std::memcpy(&b, p + k + 8, sizeof b);
+        const V r = SKY_SHUFFLE2(a, b, 0, 1, 4, 5, 8, 9, 12, 13) + SKY_SHUFFLE2(a, b, 2, 3, 6, 7, 10, 11, 14, 15);
+        std::memcpy(p + k / 2, &r, sizeof r);
+      }
+      halve_scalar(p, k, len, false);
+      if (!any_clipped) continue;
+      k = 0;
+      for (; k + 16 <= len; k += 16) {
+        U a, b;
+        std::memcpy(&a, h + k, sizeof a), std::memcpy(&b, h + k + 8, sizeof b);
+        const U lo = SKY_SHUFFLE2(a, b, 0, 1, 4, 5, 8, 9, 12, 13), up = SKY_SHUFFLE2(a, b, 2, 3, 6, 7, 10, 11, 14, 15);
+        const U r = lo > up ? lo : up;
+        std::memcpy(h + k / 2, &r, sizeof r);
+      }
+      halve_scalar(h, k, len, true);
+    }
+  }
+  // Quad position (dx + 2 dy) -> plane dy, column parity dx; R quad[0], G quad[1] + quad[2], B quad[3].
+  auto at = [&](int pos) { return static_cast<std::size_t>(pos / 2) * n + static_cast<std::size_t>(pos % 2); };
+  const std::size_t src[4] = {at(quad[0]), at(quad[1]), at(quad[2]), at(quad[3])};
+  const int shift_rb = 2 * __builtin_ctz(static_cast<unsigned>(s)), shift_g = shift_rb + 1;
+  const std::uint32_t hm_rb = shift_rb ? (1u << shift_rb) / 2 - 1 : 0u, pm_rb = shift_rb ? 1u : 0u;
+  const std::uint32_t hm_g = (1u << shift_g) / 2 - 1;
+  std::size_t b = 0;
+  // Every other element of 16 (macros: a vector-returning lambda changes the ABI, -Wpsabi).
+#define SKY_EVENS(x, out)                                                   \
+  do {                                                                      \
+    V a_, c_;                                                               \
+    std::memcpy(&a_, (x), sizeof a_), std::memcpy(&c_, (x) + 8, sizeof c_); \
+    out = SKY_SHUFFLE2(a_, c_, 0, 2, 4, 6, 8, 10, 12, 14);                  \
+  } while (0)
+#define SKY_EVENS_MAX(x, out)                                                          \
+  do {                                                                                 \
+    U a_, c_;                                                                          \
+    std::memcpy(&a_, (x), sizeof a_), std::memcpy(&c_, (x) + 8, sizeof c_);            \
+    out = __builtin_convertvector(SKY_SHUFFLE2(a_, c_, 0, 2, 4, 6, 8, 10, 12, 14), V); \
+  } while (0)
+  // 8 blocks at a time; reads reach 2 b + 17 elements into a plane (b + 9 <= nb keeps them inside).
+  for (; b + 9 <= nb; b += 8) {
+    V tr, tg, tg2, tb;
+    SKY_EVENS(sum + src[0] + 2 * b, tr);
+    SKY_EVENS(sum + src[1] + 2 * b, tg);
+    SKY_EVENS(sum + src[2] + 2 * b, tg2);
+    SKY_EVENS(sum + src[3] + 2 * b, tb);
+    tg += tg2;
+    V r = (tr + hm_rb + ((tr >> shift_rb) & pm_rb)) >> shift_rb;
+    V g = (tg + hm_g + ((tg >> shift_g) & 1u)) >> shift_g;
+    V bl = (tb + hm_rb + ((tb >> shift_rb) & pm_rb)) >> shift_rb;
+    if (any_clipped) {
+      V mr, mg, mg2, mb;
+      SKY_EVENS_MAX(hi + src[0] + 2 * b, mr);
+      SKY_EVENS_MAX(hi + src[1] + 2 * b, mg);
+      SKY_EVENS_MAX(hi + src[2] + 2 * b, mg2);
+      SKY_EVENS_MAX(hi + src[3] + 2 * b, mb);
+      mg = mg2 > mg ? mg2 : mg;
+      r = mr >= cut ? mr : r, g = mg >= cut ? mg : g, bl = mb >= cut ? mb : bl;
+    }
+    std::memcpy(q + b, &r, sizeof r), std::memcpy(q + nb + b, &g, sizeof g), std::memcpy(q + 2 * nb + b, &bl, sizeof bl);
+  }
+  for (; b < nb; ++b) {
+    const std::size_t i = 2 * b;
+    std::uint32_t t[3] = {sum[src[0] + i], sum[src[1] + i] + sum[src[2] + i], sum[src[3] + i]};
+    const int sh[3] = {shift_rb, shift_g, shift_rb};
+    for (int c = 0; c < 3; ++c) t[c] = round_half_even(t[c], sh[c]);
+    if (any_clipped) {
+      const std::uint32_t m[3] = {hi[src[0] + i], std::max(hi[src[1] + i], hi[src[2] + i]), hi[src[3] + i]};
+      for (int c = 0; c < 3; ++c) t[c] = m[c] >= cut ? m[c] : t[c];
+    }
+    q[b] = t[0], q[nb + b] = t[1], q[2 * nb + b] = t[2];
+  }
+}
+#undef SKY_EVENS
+#undef SKY_EVENS_MAX
+#undef SKY_SHUFFLE2
+void fold_bayer_v_base(std::uint32_t* sum, std::uint16_t* hi, std::size_t n, int s, bool any_clipped,
+                       const std::array<int, 4>& quad, unsigned cut, std::uint32_t* q) {
+  fold_bayer_v_impl(sum, hi, n, s, any_clipped, quad, cut, q);
+}
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx2"))) void fold_bayer_v_avx2(std::uint32_t* sum, std::uint16_t* hi, std::size_t n, int s,
+                                                       bool any_clipped, const std::array<int, 4>& quad, unsigned cut,
+                                                       std::uint32_t* q) {
+  fold_bayer_v_impl(sum, hi, n, s, any_clipped, quad, cut, q);
+}
+#endif
+using FoldBayerFn = void (*)(std::uint32_t*, std::uint16_t*, std::size_t, int, bool, const std::array<int, 4>&, unsigned,
+                             std::uint32_t*);
+FoldBayerFn choose_fold_bayer() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
+  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return fold_bayer_v_avx2;
+#endif
+  return fold_bayer_v_base;
+}
 #pragma GCC diagnostic pop
 using AddRowFn = std::uint16_t (*)(const std::uint16_t* const*, int, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
@@ -856,6 +1094,11 @@ AddRowFn choose_add_row() {
   if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_avx2;
 #endif
   return add_rows_base;
+}
+
+bool scalar_block_folds() {
+  const char* v = std::getenv("SKYSHADE_SCALAR_BLOCKS");
+  return v && *v && std::string(v) != "0";
 }
 
 // The mean rounded half to even: rounding halves up biased every even-sized block by +1/8 DN
@@ -882,6 +1125,8 @@ struct BlockMeans {
   unsigned cut;                // the merge's saturation cut, DN
   AddRowFn add_row;
   FoldQFn fold_q;
+  FoldBayerFn fold_bayer_v;
+  bool scalar_folds;           // SKYSHADE_SCALAR_BLOCKS: the scalar folds, the vector ones' reference (tests)
 
   // Blocks [b0, b1) of a block row's vertical sums (C channels interleaved) into their means;
   // the maxima are folded only where some value in the row reaches the cut (S, C constant: the
@@ -932,20 +1177,29 @@ struct BlockMeans {
       top = std::max(top, add_row(rows, count, n, sum.data() + plane * n, hi.data() + plane * n));
     }
     if (!bayer) {
-      if ((s & (s - 1)) == 0 && s > 1) {
+      if ((s & (s - 1)) == 0 && s > 1 && !scalar_folds) {
         // Vectorised: Q for every element that starts a block's channel run, then picked.
         const std::size_t n_out = n - static_cast<std::size_t>(s - 1) * C;
         thread_local std::vector<std::uint32_t> qbuf;  // one block row's folded means (~24 kB)
         if (qbuf.size() < n_out) qbuf.resize(n_out);
-        fold_q(sum.data(), hi.data(), n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
-        for (int b = b0; b < b1; ++b)
-          for (int c = 0; c < C; ++c)
-            out[static_cast<std::size_t>(b) * C + c] =
-                static_cast<std::uint16_t>(qbuf[static_cast<std::size_t>(b - b0) * s * C + c]);
+        fold_q(sum.data(), top >= cut ? hi.data() : nullptr, n_out, s, C, 2 * __builtin_ctz(static_cast<unsigned>(s)), cut, qbuf.data());
+        if (C == 3) pick<3>(qbuf.data(), b0, b1, out);
+        else pick<1>(qbuf.data(), b0, b1, out);
         return;
       }
       if (C == 3) fold_c<3>(sum.data(), hi.data(), b0, b1, top >= cut, out);
       else fold_c<1>(sum.data(), hi.data(), b0, b1, top >= cut, out);
+      return;
+    }
+    if ((s & (s - 1)) == 0 && !scalar_folds) {
+      const std::size_t nb = static_cast<std::size_t>(b1 - b0);
+      thread_local std::vector<std::uint32_t> qbuf;  // R, G, B planes of the block row's means
+      if (qbuf.size() < 3 * nb) qbuf.resize(3 * nb);
+      fold_bayer_v(sum.data(), hi.data(), n, s, top >= cut, quad, cut, qbuf.data());
+      std::uint16_t* o = out + 3 * static_cast<std::size_t>(b0);
+      for (std::size_t b = 0; b < nb; ++b)
+        o[3 * b] = static_cast<std::uint16_t>(qbuf[b]), o[3 * b + 1] = static_cast<std::uint16_t>(qbuf[nb + b]),
+        o[3 * b + 2] = static_cast<std::uint16_t>(qbuf[2 * nb + b]);
       return;
     }
     switch (s) {
@@ -954,6 +1208,15 @@ struct BlockMeans {
       case 4: fold_bayer<4>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
       default: fold_bayer<0>(sum.data(), hi.data(), n, b0, b1, top >= cut, out); break;
     }
+  }
+
+  // The vector fold's means (Q at every element) of blocks [b0, b1): each block's first C.
+  template <int C>
+  void pick(const std::uint32_t* __restrict qv, int b0, int b1, std::uint16_t* __restrict out) const {
+    const std::size_t step = static_cast<std::size_t>(s) * C;
+    std::uint16_t* o = out + static_cast<std::size_t>(b0) * C;
+    for (std::size_t b = 0, nb = static_cast<std::size_t>(b1 - b0); b < nb; ++b)
+      for (int c = 0; c < C; ++c) o[b * C + c] = static_cast<std::uint16_t>(qv[b * step + c]);
   }
 
   // A raw block row's two planes (even, odd rows) of vertical sums into R, G, B means: per quad
@@ -1060,7 +1323,7 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   const double cut_dn = radiometry.saturation_dn - merge.saturation_margin * (radiometry.saturation_dn - radiometry.black_level_dn);
   const BlockMeans means{s, bayer, bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{},
                          static_cast<unsigned>(std::clamp(std::ceil(cut_dn), 0.0, 65536.0)), choose_add_row(),
-                         choose_fold_q()};
+                         choose_fold_q(), choose_fold_bayer(), scalar_block_folds()};
   // Vignetting at the block centres: table pixel (s bx + (s - 1) / 2, ...), shifted per part.
   RadiometricModel flat = radiometry;
   Vignetting& v = flat.vignetting;
