@@ -247,17 +247,8 @@ int run_luminance(const Argv& argv) {
   const std::optional<luminance::RadianceSkyvecOptions> radiance = parse_radiance_options(args, dome);
   const luminance::RadiometricModel radiometry = parse_radiometry(args);
 
-  LuminanceTimes times;
-  auto t = std::chrono::steady_clock::now();
-  const std::vector<luminance::BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
-  times.read_ms = ms_since(t);
-  check_bracket_size(frames, model);
-
+  // Every option checked before the bracket is read and the table built (seconds at 2048 px).
   const luminance::SkyTableOptions options = parse_table_options(args, model, radiometry);
-  if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());
-  t = std::chrono::steady_clock::now();
-  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
-  times.table_ms = ms_since(t);
   luminance::BracketMeasureOptions measure_options;
   measure_options.threads = args.threads_or("threads", 1);
   // --footprint-means (with --sampling points): each point sample averages its footprint before
@@ -265,6 +256,17 @@ int run_luminance(const Argv& argv) {
   measure_options.block_sums = args.flag("footprint-means");
   if (measure_options.block_sums && options.sampling != luminance::Sampling::Points)
     throw UsageError("--footprint-means applies to --sampling points (block sampling already uses every pixel)");
+
+  LuminanceTimes times;
+  auto t = std::chrono::steady_clock::now();
+  const std::vector<luminance::BracketFrame> frames = luminance::read_bracket_csv(args.required("bracket"));
+  times.read_ms = ms_since(t);
+  check_bracket_size(frames, model);
+
+  if (!args.flag("quiet")) std::fprintf(stderr, "luminance: building the pixel->cell table for %s ...\n", dome.spec().c_str());
+  t = std::chrono::steady_clock::now();
+  const luminance::SkyTable table = luminance::SkyTable::build(model, R_enu_cam, dome, options);
+  times.table_ms = ms_since(t);
   t = std::chrono::steady_clock::now();
   const luminance::SkyMeasurement m = luminance::measure_sky_bracket(table, frames, radiometry, measure_options);
   times.measure_ms = ms_since(t);

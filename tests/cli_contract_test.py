@@ -29,6 +29,9 @@ def model(name):
     return os.path.join(ROOT, "fixtures", "camera-models", name)
 
 
+SMALL = "allsky768-stereographic.cameramodel"  # 768 x 768, 190 deg: the cheap all-sky camera
+
+
 class Help(unittest.TestCase):
     def test_lists_subcommands(self):
         r = run("help")
@@ -531,6 +534,13 @@ class Luminance(unittest.TestCase):
                 # x20 apart; scale 1 cd/m^2 per DN/s keeps the disc (~1.5e9 cd/m^2) at ~2900 DN at 2 us.
                 "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", cls.sky)
         cls.simulate = r
+        # The contracts that do not depend on the lens's resolution (warnings, refusals, the
+        # luxmeter fit, the sun against SPA) run on a 768 px all-sky camera: ~4x cheaper to
+        # simulate and measure than the 2048 px fisheye, which keeps the accuracy goals' cases.
+        cls.small = os.path.join(cls.tmp.name, "small")
+        cls.simulate_small = run("sky", "simulate", "--model", model(SMALL), "--cie-type", "12", "--sun-azimuth-deg", "135",
+                                 "--sun-elevation-deg", "40", "--dome", "geodesic:4", "--exposures-us", "2,40,800,16000,320000",
+                                 "--scale", "1", "--out", cls.small)
 
     @classmethod
     def tearDownClass(cls):
@@ -652,11 +662,11 @@ class Luminance(unittest.TestCase):
 
     def test_clipped_sun_is_found_and_flagged(self):
         sky = os.path.join(self.tmp.name, "clipped")
-        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--sun-azimuth-deg", "200",
+        r = run("sky", "simulate", "--model", model(SMALL), "--sun-azimuth-deg", "200",
                 "--sun-elevation-deg", "50", "--dome", "geodesic:4", "--out", sky)  # default exposures: clipped
         self.assertEqual(r.returncode, 0, r.stderr)
         out = os.path.join(self.tmp.name, "clipped.json")
-        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+        r = run("luminance", "--model", model(SMALL), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
                 "--bracket", os.path.join(sky, "bracket.csv"), "--radiometry", os.path.join(sky, "radiometry.json"),
                 "--dome", "geodesic:4", "--json", out, "--truth", os.path.join(sky, "truth.json"), "--quiet")
         self.assertEqual(r.returncode, 0, r.stderr)
@@ -703,11 +713,11 @@ class Luminance(unittest.TestCase):
         # luminance command measures it and reports the angle to SPA's direction.
         sky = os.path.join(self.tmp.name, "asuka")
         place = ["--lat", "34.47", "--lon", "135.81", "--time", "2026-06-21T10:00:00+09:00"]
-        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), *place, "--dome", "geodesic:4",
+        r = run("sky", "simulate", "--model", model(SMALL), *place, "--dome", "geodesic:4",
                 "--exposures-us", "2,40,800,16000,320000", "--scale", "1", "--out", sky)
         self.assertEqual(r.returncode, 0, r.stderr)
         out = os.path.join(self.tmp.name, "asuka.json")
-        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+        r = run("luminance", "--model", model(SMALL), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
                 "--bracket", os.path.join(sky, "bracket.csv"), "--radiometry", os.path.join(sky, "radiometry.json"),
                 "--dome", "geodesic:4", "--json", out, *place, "--quiet")
         self.assertEqual(r.returncode, 0, r.stderr)
@@ -715,7 +725,7 @@ class Luminance(unittest.TestCase):
             spa = json.load(f)["sun"]["spa"]
         self.assertAlmostEqual(spa["azimuth_deg"], 105.236, delta=0.01)
         self.assertLess(spa["angle_to_measured_deg"], 0.05)
-        r = run("luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+        r = run("luminance", "--model", model(SMALL), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
                 "--bracket", os.path.join(sky, "bracket.csv"), "--dome", "geodesic:4", "--json", out,
                 "--lat", "34.47", "--quiet")
         self.assertEqual(r.returncode, 2, "--lat without --lon/--time is a usage error")
@@ -739,8 +749,8 @@ class Luminance(unittest.TestCase):
         self.assertEqual(r.returncode, 1)
         self.assertIn("imager", r.stderr)
 
-    def luminance_args(self, sky, out, dome="geodesic:6"):
-        return ["luminance", "--model", model("fisheye200-splined.cameramodel"), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
+    def luminance_args(self, sky, out, dome="geodesic:6", lens="fisheye200-splined.cameramodel"):
+        return ["luminance", "--model", model(lens), "--R-enu-cam", "1,0,0,0,1,0,0,0,1",
                 "--bracket", os.path.join(sky, "bracket.csv"), "--dome", dome, "--json", out, "--quiet"]
 
     def test_issue28_absurd_radiometry_is_refused(self):
@@ -766,11 +776,11 @@ class Luminance(unittest.TestCase):
     def test_issue25_luxmeter_sets_the_scale_and_refuses_a_wrong_reading(self):
         """radiometry calibrate --luxmeter: the true illuminance keeps the simulator's scale within 1 %;
         a reading 10x off (klux typed as lux) is refused with exit 1, naming both values, and writes nothing."""
-        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
-        with open(os.path.join(self.sky, "truth.json")) as f:
+        self.assertEqual(self.simulate_small.returncode, 0, self.simulate_small.stderr)
+        with open(os.path.join(self.small, "truth.json")) as f:
             lux = json.load(f)["horizontal_illuminance_lux"]
-        args = ["radiometry", "calibrate", "--radiometry", os.path.join(self.sky, "radiometry.json"),
-                "--bracket", os.path.join(self.sky, "bracket.csv"), "--model", model("fisheye200-splined.cameramodel"),
+        args = ["radiometry", "calibrate", "--radiometry", os.path.join(self.small, "radiometry.json"),
+                "--bracket", os.path.join(self.small, "bracket.csv"), "--model", model(SMALL),
                 "--R-enu-cam", "1,0,0,0,1,0,0,0,1", "--dome", "geodesic:4"]
         out = os.path.join(self.tmp.name, "lux.json")
         r = run(*args, "--luxmeter", repr(lux), "--out", out, "--json")
@@ -838,12 +848,12 @@ class Luminance(unittest.TestCase):
     def test_issue28_all_saturated_bracket_warns(self):
         # Every exposure saturated everywhere: 6.3e9 lux, no word. Now a warning, stderr and JSON.
         sky = os.path.join(self.tmp.name, "saturated")
-        r = run("sky", "simulate", "--model", model("fisheye200-splined.cameramodel"), "--sun-azimuth-deg", "135",
+        r = run("sky", "simulate", "--model", model(SMALL), "--sun-azimuth-deg", "135",
                 "--sun-elevation-deg", "40", "--dome", "geodesic:4", "--exposures-us", "10000,20000", "--scale", "0.001",
                 "--out", sky)
         self.assertEqual(r.returncode, 0, r.stderr)
         out = os.path.join(self.tmp.name, "saturated.json")
-        r = run(*self.luminance_args(sky, out, "geodesic:4"), "--radiometry", os.path.join(sky, "radiometry.json"))
+        r = run(*self.luminance_args(sky, out, "geodesic:4", SMALL), "--radiometry", os.path.join(sky, "radiometry.json"))
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertIn("warning: every exposure is saturated at", r.stderr)
         with open(out) as f:
@@ -856,9 +866,9 @@ class Luminance(unittest.TestCase):
     def test_issue28_black_level_without_saturation_warns(self):
         # --black-level alone kept saturation at 65535 for 12-bit frames: the clipped sun went from
         # ~80,000 lux to ~1,000 without a word.
-        self.assertEqual(self.simulate.returncode, 0, self.simulate.stderr)
+        self.assertEqual(self.simulate_small.returncode, 0, self.simulate_small.stderr)
         out = os.path.join(self.tmp.name, "black.json")
-        r = run(*self.luminance_args(self.sky, out), "--black-level", "64")
+        r = run(*self.luminance_args(self.small, out, "geodesic:4", SMALL), "--black-level", "64")
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertIn("warning: --black-level without --saturation", r.stderr)
         with open(out) as f:
@@ -866,7 +876,7 @@ class Luminance(unittest.TestCase):
         self.assertTrue(any("--black-level without --saturation" in x for x in w), w)
         self.assertTrue(any("the largest is 4095 DN" in x and "--saturation 4095" in x for x in w), w)
         # Given both, nothing to say about the saturation.
-        r = run(*self.luminance_args(self.sky, out), "--black-level", "64", "--saturation", "4095")
+        r = run(*self.luminance_args(self.small, out, "geodesic:4", SMALL), "--black-level", "64", "--saturation", "4095")
         self.assertEqual(r.returncode, 0, r.stderr)
         with open(out) as f:
             self.assertEqual(json.load(f)["warnings"], [])

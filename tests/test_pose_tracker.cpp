@@ -105,7 +105,8 @@ TEST(TagDetectorWindows, MergeClipsAndJoinsOverlappingWindows) {
 }
 
 TEST(PoseTracker, TrackedPosesEqualFullFramePosesOnANoisyWalk) {
-  // 1.5 s; under the sanitizers 31 frames, still past the periodic full frame (frame 30).
+  // 1.5 s; under the sanitizers 31 frames, still through frame 30 (the periodic search, and tag 1
+  // at the left edge, below).
   const std::vector<test::WalkFrame> walk = plain_walk(test::kUnderSanitizer ? 31 : 45);
   PoseTracker tracker(hmd(), survey());
   PoseTracker full(hmd(), survey());
