@@ -320,8 +320,8 @@ Sky parse_radiance_skyvec(const std::string& text, const std::string& name) {
   if (format == h.keys.end()) throw ParseError(name + ": the header has no FORMAT (ascii is read)");
   if (format->second != "ascii")
     throw InvalidArgument(name + ": FORMAT=" + format->second + " is not read; convert it to text (rmtxop -fa)");
-  const Dome dome = dome_of_header(h, rows, name);
-
+  // The rows are checked before the dome is built (its lookup tables cost far more than a
+  // truncated file's refusal should).
   const std::vector<std::string_view> tokens = split(std::string_view(text).substr(pos));
   const std::size_t expected = static_cast<std::size_t>(rows) * 3;
   if (tokens.size() < expected)
@@ -339,6 +339,7 @@ Sky parse_radiance_skyvec(const std::string& text, const std::string& name) {
       values[r][k] = v;
     }
   }
+  const Dome dome = dome_of_header(h, rows, name);
   Sky s;
   s.dome_spec = dome.spec();
   for (std::size_t i = 0; i < dome.size(); ++i) {
