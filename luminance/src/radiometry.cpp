@@ -356,33 +356,42 @@ void check_bracket(const std::vector<const BracketFrame*>& frames) {
   }
 }
 
-// rows (optional): merge only rows [first, second) into those rows of a result already of the
-// frames' size, counts into *counts instead of result's.
-void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricModel& model, const MergeOptions& options,
-                  MergeResult& result, const std::pair<int, int>* rows = nullptr, MergeCounts* counts = nullptr) {
+// The merge's constants for one bracket: thresholds and the noise model in internal units
+// (above), the response tables, each frame's coefficients. Filled in place: c.lut_u and c.lut_q
+// point into lut_u and lut_q.
+struct MergePlan {
+  MergeConsts c;
+  std::vector<float> lut_u, lut_q;
+  std::vector<FrameCoef> fr;
+  bool linear = true;
+  double l_thr = 1;  // linear(thr_dn - black): the internal unit
+  double a_max = 1;  // the longest exposure x gain
+};
+
+void plan_merge(std::vector<const BracketFrame*>& frames, const RadiometricModel& model, const MergeOptions& options,
+                MergePlan& p) {
   model.validate();
   options.validate();
   check_bracket(frames);
   std::stable_sort(frames.begin(), frames.end(), [](const BracketFrame* a, const BracketFrame* b) {
     return a->exposure_s * a->gain < b->exposure_s * b->gain;
   });
-  const int K = static_cast<int>(frames.size());
-  const double a_max = frames.back()->exposure_s * frames.back()->gain;
+  p.a_max = frames.back()->exposure_s * frames.back()->gain;
   const double a_min = frames.front()->exposure_s * frames.front()->gain;
-  if (a_max / a_min > kMaxExposureRatio)
-    throw InvalidArgument("merge: exposure x gain spans a ratio of " + format_value(a_max / a_min) +
+  if (p.a_max / a_min > kMaxExposureRatio)
+    throw InvalidArgument("merge: exposure x gain spans a ratio of " + format_value(p.a_max / a_min) +
                           " (at most " + format_value(kMaxExposureRatio) + ")");
 
-  // Thresholds and the noise model, in internal units (see above).
   const double black = model.black_level_dn, sat = model.saturation_dn, range = sat - black;
   const double thr_dn = sat - options.saturation_margin * range;
-  const bool linear = model.inverse_response.empty();
-  const double l_thr = model.linear_of(thr_dn - black);
+  p.linear = model.inverse_response.empty();
+  p.l_thr = model.linear_of(thr_dn - black);
+  const double l_thr = p.l_thr;
   if (!(l_thr > 0))
     throw InvalidArgument("merge: the inverse response is not positive at the saturation cut (" + format_value(l_thr) + ")");
-  const double slope0 = linear ? 1.0 : table_slope(model.inverse_response, range, 1.0);
+  const double slope0 = p.linear ? 1.0 : table_slope(model.inverse_response, range, 1.0);
   const double read_var = model.read_noise_dn * model.read_noise_dn;
-  MergeConsts c;
+  MergeConsts& c = p.c;
   c.black = static_cast<float>(black);
   c.thr_dn = static_cast<float>(thr_dn);
   c.inv_lthr = static_cast<float>(1.0 / l_thr);
@@ -394,37 +403,130 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
   c.r2 = static_cast<float>(read_var / (l_thr * l_thr));
   c.q_lin = static_cast<float>(1.0 / 12.0 / (l_thr * l_thr));  // a uniform rounding error of 1 DN
   c.s2 = static_cast<float>(options.outlier_sigma * options.outlier_sigma);
-  std::vector<float> lut_u, lut_q;
-  if (!linear) {
+  if (!p.linear) {
     // A per-DN table: DN is 16-bit, so the lookup replaces interpolation in the inner loop.
     // Up to saturation; above it only the clip test (on DN) looks at a sample, so the tail repeats.
-    lut_u.resize(65536);
-    lut_q.resize(65536);
+    p.lut_u.resize(65536);
+    p.lut_q.resize(65536);
     const std::size_t top = static_cast<std::size_t>(std::ceil(sat));
     for (std::size_t dn = 0; dn <= top; ++dn) {
       const double x = static_cast<double>(dn) - black;
-      const double s = table_slope(model.inverse_response, range, x);
-      lut_u[dn] = static_cast<float>(model.linear_of(x) / l_thr);
-      lut_q[dn] = static_cast<float>(std::max(s * s / 12.0, 1e-6) / (l_thr * l_thr));
+      const double sl = table_slope(model.inverse_response, range, x);
+      p.lut_u[dn] = static_cast<float>(model.linear_of(x) / l_thr);
+      p.lut_q[dn] = static_cast<float>(std::max(sl * sl / 12.0, 1e-6) / (l_thr * l_thr));
     }
-    std::fill(lut_u.begin() + static_cast<std::ptrdiff_t>(top) + 1, lut_u.end(), lut_u[top]);
-    std::fill(lut_q.begin() + static_cast<std::ptrdiff_t>(top) + 1, lut_q.end(), lut_q[top]);
-    c.lut_u = lut_u.data();
-    c.lut_q = lut_q.data();
+    std::fill(p.lut_u.begin() + static_cast<std::ptrdiff_t>(top) + 1, p.lut_u.end(), p.lut_u[top]);
+    std::fill(p.lut_q.begin() + static_cast<std::ptrdiff_t>(top) + 1, p.lut_q.end(), p.lut_q[top]);
+    c.lut_u = p.lut_u.data();
+    c.lut_q = p.lut_q.data();
   }
-  std::vector<FrameCoef> fr(frames.size());
+  p.fr.resize(frames.size());
   for (std::size_t k = 0; k < frames.size(); ++k) {
-    const double a = frames[k]->exposure_s * frames[k]->gain / a_max;
-    fr[k].data = frames[k]->image.data.data();
-    fr[k].inv_a = static_cast<float>(1.0 / a);
-    fr[k].a = static_cast<float>(a);
-    fr[k].c1 = static_cast<float>(1.0 / (a * a));
-    fr[k].c2 = static_cast<float>(frames[k]->gain / (model.gain_e_per_dn * l_thr * a));
-    fr[k].var0 = (c.r2 + c.q_lin) * fr[k].c1;
-    fr[k].clipval = c.lsat_u * fr[k].inv_a;
+    FrameCoef& f = p.fr[k];
+    const double a = frames[k]->exposure_s * frames[k]->gain / p.a_max;
+    f.data = frames[k]->image.data.data();
+    f.inv_a = static_cast<float>(1.0 / a);
+    f.a = static_cast<float>(a);
+    f.c1 = static_cast<float>(1.0 / (a * a));
+    f.c2 = static_cast<float>(frames[k]->gain / (model.gain_e_per_dn * l_thr * a));
+    f.var0 = (c.r2 + c.q_lin) * f.c1;
+    f.clipval = c.lsat_u * f.inv_a;
   }
+}
 
+// Internal units -> output radiance: linear = u l_thr, relative = linear / (a' a_max v nd),
+// times scale; a coloured ND filter per camera channel before the colour matrix (mono frames
+// ignore it). Float arithmetic unless the largest possible value could overflow it (absurd
+// scales or matrices), then double with clamping: the output is never Inf or NaN.
+struct MergeOutput {
+  const RadiometricModel* model = nullptr;
+  Eigen::Matrix3d M;  // camera_to_rgb x to_radiance
+  float Mf[9] = {};
+  double to_radiance = 1;
+  float to_radiance_f = 1;
+  bool vignetting = false;
+  bool fast = true;
+};
+
+MergeOutput plan_output(const RadiometricModel& model, const MergePlan& p, int W, int H, int C) {
+  MergeOutput o;
+  o.model = &model;
+  o.to_radiance = p.l_thr / p.a_max * model.scale / model.nd_transmittance;
+  const bool neutral = model.nd_colour == Eigen::Vector3d::Ones();
+  const Eigen::Matrix3d camera_to_rgb =
+      neutral ? model.camera_to_rgb : Eigen::Matrix3d(model.camera_to_rgb * model.nd_colour.cwiseInverse().asDiagonal());
+  o.M = camera_to_rgb * o.to_radiance;
+  o.vignetting = !model.vignetting.coefficients.empty();
+  const double black = model.black_level_dn;
+  double max_u = p.linear ? (65535 - black) / p.l_thr : 0;
+  for (const float v : p.lut_u) max_u = std::max(max_u, std::abs(static_cast<double>(v)));
+  max_u = std::max({max_u, static_cast<double>(p.c.lsat_u), 2.0 * static_cast<double>(p.c.floor_u)});
+  double min_v = 1;
+  if (o.vignetting) {
+    const Eigen::Vector2d& centre = model.vignetting.centre_px;
+    const double far = std::hypot(std::max(centre.x(), W - 1 - centre.x()), std::max(centre.y(), H - 1 - centre.y()));
+    for (int s = 0; s <= 1000; ++s) min_v = std::min(min_v, model.vignetting.at(centre.x() + far * s / 1000.0, centre.y()));
+  }
+  const double row_sum = C == 3 ? (camera_to_rgb.cwiseAbs().rowwise().sum()).maxCoeff() : 1.0;
+  const double bound = max_u * static_cast<double>(p.fr[0].inv_a) * o.to_radiance * row_sum / std::max(min_v, 1e-300);
+  o.fast = std::isfinite(bound) && bound < 1e37 && min_v > 1e-30;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) o.Mf[3 * r + k] = static_cast<float>(o.M(r, k));
+  o.to_radiance_f = static_cast<float>(o.to_radiance);
+  return o;
+}
+
+// One merged row (internal units and states per sample) to radiance, clipped and dark flags;
+// adds the row's clipped and dark pixels to the totals.
+void write_merged_row(const MergeOutput& o, const float* value, const std::uint8_t* state, int y, int W, int C,
+                      float* out, std::uint8_t* clipped, std::uint8_t* dark, std::size_t& clipped_total,
+                      std::size_t& dark_total) {
+  static constexpr double kFloatMax = static_cast<double>(std::numeric_limits<float>::max());
+  auto to_float = [](double v) { return static_cast<float>(std::clamp(v, -kFloatMax, kFloatMax)); };
+  const float* Mf = o.Mf;
+  std::size_t n_clipped = 0, n_dark = 0;
+  for (int x = 0; x < W; ++x) {
+    const double f = o.vignetting ? 1.0 / o.model->vignetting.at(x, y) : 1.0;
+    const std::size_t e = static_cast<std::size_t>(x) * static_cast<std::size_t>(C);
+    float* px = out + 3 * x;
+    if (C == 3) {
+      if (o.fast) {
+        const float ff = static_cast<float>(f), v0 = value[e] * ff, v1 = value[e + 1] * ff, v2 = value[e + 2] * ff;
+        px[0] = Mf[0] * v0 + Mf[1] * v1 + Mf[2] * v2;
+        px[1] = Mf[3] * v0 + Mf[4] * v1 + Mf[5] * v2;
+        px[2] = Mf[6] * v0 + Mf[7] * v1 + Mf[8] * v2;
+      } else {
+        const Eigen::Vector3d v(static_cast<double>(value[e]), static_cast<double>(value[e + 1]),
+                                static_cast<double>(value[e + 2]));
+        const Eigen::Vector3d rgb = o.M * v * f;
+        for (int ch = 0; ch < 3; ++ch) px[ch] = to_float(rgb[ch]);
+      }
+      const std::uint8_t s0 = state[e], s1 = state[e + 1], s2 = state[e + 2];
+      clipped[x] = static_cast<std::uint8_t>((s0 == kClipped) | (s1 == kClipped) | (s2 == kClipped));
+      dark[x] = static_cast<std::uint8_t>((s0 == kDark) | (s1 == kDark) | (s2 == kDark));
+    } else {
+      // Mono: a sensor without colour filters; camera_to_rgb does not apply.
+      const float v = o.fast ? value[e] * static_cast<float>(f) * o.to_radiance_f
+                             : to_float(static_cast<double>(value[e]) * f * o.to_radiance);
+      px[0] = px[1] = px[2] = v;
+      clipped[x] = state[e] == kClipped;
+      dark[x] = state[e] == kDark;
+    }
+    n_clipped += clipped[x];
+    n_dark += dark[x];
+  }
+  clipped_total += n_clipped;
+  dark_total += n_dark;
+}
+
+// rows (optional): merge only rows [first, second) into those rows of a result already of the
+// frames' size, counts into *counts instead of result's.
+void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricModel& model, const MergeOptions& options,
+                  MergeResult& result, const std::pair<int, int>* rows = nullptr, MergeCounts* counts = nullptr) {
+  MergePlan plan;
+  plan_merge(frames, model, options, plan);
   const Image16& first = frames[0]->image;
+  const int K = static_cast<int>(frames.size());
   const int W = first.width, H = first.height, C = first.channels;
   const std::size_t row_n = static_cast<std::size_t>(W) * static_cast<std::size_t>(C);
   // Reuse the caller's buffers when the size is unchanged (a stream of brackets): allocating and
@@ -453,77 +555,15 @@ void merge_frames(std::vector<const BracketFrame*> frames, const RadiometricMode
   std::size_t& clipped_total = rows ? n_out.clipped_pixels : result.clipped_pixels;
   std::size_t& dark_total = rows ? n_out.dark_pixels : result.dark_pixels;
   std::size_t& outliers_total = rows ? n_out.outliers_rejected : result.outliers_rejected;
+  const MergeOutput output = plan_output(model, plan, W, H, C);
   std::vector<float> value(row_n);
   std::vector<std::uint8_t> state(row_n);
-  // Internal units -> radiance: linear = u l_thr, relative = linear / (a' a_max v nd), times scale.
-  const double to_radiance = l_thr / a_max * model.scale / model.nd_transmittance;
-  // A coloured ND filter: per camera channel, before the colour matrix (mono frames ignore it).
-  const bool neutral = model.nd_colour == Eigen::Vector3d::Ones();
-  const Eigen::Matrix3d camera_to_rgb =
-      neutral ? model.camera_to_rgb : Eigen::Matrix3d(model.camera_to_rgb * model.nd_colour.cwiseInverse().asDiagonal());
-  const Eigen::Matrix3d M = camera_to_rgb * to_radiance;
-  const bool vignetting = !model.vignetting.coefficients.empty();
-  // Float output arithmetic unless the largest possible value could overflow it (absurd scales
-  // or matrices), then double with clamping: the output is never Inf or NaN.
-  double max_u = linear ? (65535 - black) / l_thr : 0;
-  for (const float v : lut_u) max_u = std::max(max_u, std::abs(static_cast<double>(v)));
-  max_u = std::max({max_u, static_cast<double>(c.lsat_u), 2.0 * static_cast<double>(c.floor_u)});
-  double min_v = 1;
-  if (vignetting) {
-    const double far = std::hypot(std::max(model.vignetting.centre_px.x(), W - 1 - model.vignetting.centre_px.x()),
-                                  std::max(model.vignetting.centre_px.y(), H - 1 - model.vignetting.centre_px.y()));
-    for (int s = 0; s <= 1000; ++s)
-      min_v = std::min(min_v, model.vignetting.at(model.vignetting.centre_px.x() + far * s / 1000.0, model.vignetting.centre_px.y()));
-  }
-  const double row_sum = C == 3 ? (camera_to_rgb.cwiseAbs().rowwise().sum()).maxCoeff() : 1.0;
-  const double bound = max_u * static_cast<double>(fr[0].inv_a) * to_radiance * row_sum / std::max(min_v, 1e-300);
-  const bool fast = std::isfinite(bound) && bound < 1e37 && min_v > 1e-30;
-  float Mf[9];
-  for (int r = 0; r < 3; ++r)
-    for (int k = 0; k < 3; ++k) Mf[3 * r + k] = static_cast<float>(M(r, k));
-  const float to_radiance_f = static_cast<float>(to_radiance);
-  static constexpr double kFloatMax = static_cast<double>(std::numeric_limits<float>::max());
-  auto to_float = [](double v) { return static_cast<float>(std::clamp(v, -kFloatMax, kFloatMax)); };
-
-  const RunFn run = choose_kernel(linear);
+  const RunFn run = choose_kernel(plan.linear);
   for (int y = y_begin; y < y_end; ++y) {
-    run(c, fr.data(), K, static_cast<std::size_t>(y) * row_n, row_n, value.data(), state.data(), outliers_total);
-    float* out = result.radiance.pixel(0, y);
-    std::uint8_t* clipped = result.clipped.data() + static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
-    std::uint8_t* dark = result.dark.data() + static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
-    std::size_t n_clipped = 0, n_dark = 0;
-    for (int x = 0; x < W; ++x) {
-      const double f = vignetting ? 1.0 / model.vignetting.at(x, y) : 1.0;
-      const std::size_t e = static_cast<std::size_t>(x) * static_cast<std::size_t>(C);
-      float* o = out + 3 * x;
-      if (C == 3) {
-        if (fast) {
-          const float ff = static_cast<float>(f), v0 = value[e] * ff, v1 = value[e + 1] * ff, v2 = value[e + 2] * ff;
-          o[0] = Mf[0] * v0 + Mf[1] * v1 + Mf[2] * v2;
-          o[1] = Mf[3] * v0 + Mf[4] * v1 + Mf[5] * v2;
-          o[2] = Mf[6] * v0 + Mf[7] * v1 + Mf[8] * v2;
-        } else {
-          const Eigen::Vector3d v(static_cast<double>(value[e]), static_cast<double>(value[e + 1]),
-                                  static_cast<double>(value[e + 2]));
-          const Eigen::Vector3d rgb = M * v * f;
-          for (int ch = 0; ch < 3; ++ch) o[ch] = to_float(rgb[ch]);
-        }
-        const std::uint8_t s0 = state[e], s1 = state[e + 1], s2 = state[e + 2];
-        clipped[x] = static_cast<std::uint8_t>((s0 == kClipped) | (s1 == kClipped) | (s2 == kClipped));
-        dark[x] = static_cast<std::uint8_t>((s0 == kDark) | (s1 == kDark) | (s2 == kDark));
-      } else {
-        // Mono: a sensor without colour filters; camera_to_rgb does not apply.
-        const float v = fast ? value[e] * static_cast<float>(f) * to_radiance_f
-                             : to_float(static_cast<double>(value[e]) * f * to_radiance);
-        o[0] = o[1] = o[2] = v;
-        clipped[x] = state[e] == kClipped;
-        dark[x] = state[e] == kDark;
-      }
-      n_clipped += clipped[x];
-      n_dark += dark[x];
-    }
-    clipped_total += n_clipped;
-    dark_total += n_dark;
+    run(plan.c, plan.fr.data(), K, static_cast<std::size_t>(y) * row_n, row_n, value.data(), state.data(), outliers_total);
+    const std::size_t row0 = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
+    write_merged_row(output, value.data(), state.data(), y, W, C, result.radiance.pixel(0, y), result.clipped.data() + row0,
+                     result.dark.data() + row0, clipped_total, dark_total);
   }
 }
 
