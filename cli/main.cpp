@@ -232,7 +232,7 @@ std::vector<Command> render_and_session_commands() {
        "                 [--albedo A] [--supersample S (1)] [--budget-ms MS (33)] [--no-frames]] [--no-skip]\n"
        "                [--R-enu-cam r00,...,r22] [--radiometry FILE (default DIR/radiometry.json)] [--camera cam0]\n"
        "                [--stride N|auto] [--threads N] [--unchanged REL] [--max-sky-age-s S] [--truth FILE] [--json]\n"
-       "                [--sky-thread on|off (on)] [--latest-sky [--first-sky-wait-s S (0)]] [--sky-nice N (10)]\n"
+       "                [--sky-thread on|off (on)] [--latest-sky [--first-sky-wait-s S (0)]] [--sky-nice N (10)] [--pin-threads]\n"
        "                [--pose tracked|full-frame]\n"
        "The sky half runs on its own thread (--sky-thread off: on the HMD frames' path, as before); each HMD\n"
        "frame is composited on the sky of the brackets before it, waited for (deterministic: the same frames\n"

@@ -87,7 +87,7 @@ std::set<std::string> session_value_options(std::initializer_list<const char*> e
   return o;
 }
 std::set<std::string> session_flags(std::initializer_list<const char*> extra) {
-  std::set<std::string> o{"json", "quiet", "no-skip", "no-frames", "deterministic", "latest-sky"};
+  std::set<std::string> o{"json", "quiet", "no-skip", "no-frames", "deterministic", "latest-sky", "pin-threads"};
   for (const char* e : extra) o.insert(e);
   return o;
 }
@@ -117,6 +117,7 @@ session::SessionLoopOptions session_loop_options(const Args& args, const std::st
   if (args.flag("deterministic") && args.flag("latest-sky")) throw UsageError("give one of --deterministic and --latest-sky");
   o.deterministic = args.flag("deterministic") || (deterministic_default && !args.flag("latest-sky"));
   o.sky_nice = args.int_or("sky-nice", o.sky_nice, 0, 19);
+  o.pin_threads = args.flag("pin-threads");
   // Latest sky: frames pass through until the first sky is published; a bounded wait for it on request.
   o.first_sky_wait_s = args.number_or("first-sky-wait-s", o.first_sky_wait_s, Range::between(0, 3600));
   // The HMD pose: tracked frame to frame (default) or searched over the whole frame every time.

@@ -4,6 +4,7 @@
 // thread's determinism (the same frames with it off and on, for 1 and 2 threads, run after
 // run) and its publication (a snapshot read while others are published is never mixed).
 #include <gtest/gtest.h>
+#include <sched.h>
 
 #include <atomic>
 #include <cmath>
@@ -214,6 +215,23 @@ TEST_F(SessionLoopTest, DeterministicReplayGivesTheSameFramesWithAndWithoutTheSk
   // The same brackets and states either way.
   ASSERT_EQ(on1.brackets.size(), off.brackets.size());
   for (std::size_t k = 0; k < off.brackets.size(); ++k) EXPECT_EQ(on1.brackets[k].state, off.brackets[k].state) << k;
+}
+
+// --pin-threads (docs/SESSION.md "Priority and pinning"): the HMD thread on one CPU, the sky
+// thread on another; the same frames as unpinned, and the caller's own CPUs back afterwards.
+TEST_F(SessionLoopTest, PinnedThreadsGiveTheSameFramesAndTheCallersCpusBack) {
+  cpu_set_t before;
+  ASSERT_EQ(::sched_getaffinity(0, sizeof before, &before), 0);
+  SessionLoopOptions o = demo_options("pin-off");
+  const SessionResult plain = run_demo(o);
+  o = demo_options("pin-on");
+  o.pin_threads = true;
+  const SessionResult pinned = run_demo(o);
+  ASSERT_EQ(pinned.frames.size(), 21u);
+  EXPECT_EQ(hashes(pinned), hashes(plain));
+  cpu_set_t after;
+  ASSERT_EQ(::sched_getaffinity(0, sizeof after, &after), 0);
+  EXPECT_TRUE(CPU_EQUAL(&before, &after));
 }
 
 // The latest sky (live's way): a frame never waits for the sky, not even the first (the sky

@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
+#include <sched.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <thread>
@@ -109,6 +110,36 @@ runtime::SessionOptions engine_options(const SessionLoopOptions& o) {
 // The session loop's state: the sky half (brackets -> engine) and the HMD half (frames -> pose
 // -> shading -> composite), their per-frame records and the totals for the report. Members in
 // the order the loop first set them up (and so tears them down).
+// pin_threads: the calling (HMD) thread on the first CPU it may use, the second left for the sky
+// thread; the caller's own affinity comes back at the end of the loop (RAII). Not pinned with
+// fewer than 2 CPUs or when the kernel refuses (a preference, as the nice is).
+class ThreadPinning {
+ public:
+  explicit ThreadPinning(bool wanted) {
+    if (!wanted || ::sched_getaffinity(0, sizeof saved_, &saved_) != 0) return;
+    int first = -1;
+    for (int cpu = 0; cpu < CPU_SETSIZE && sky_cpu_ < 0; ++cpu)
+      if (CPU_ISSET(cpu, &saved_)) (first < 0 ? first : sky_cpu_) = cpu;
+    if (sky_cpu_ < 0) return;
+    cpu_set_t one;
+    CPU_ZERO(&one);
+    CPU_SET(first, &one);
+    if (::sched_setaffinity(0, sizeof one, &one) != 0) sky_cpu_ = -1;
+    else pinned_ = true;
+  }
+  ~ThreadPinning() {
+    if (pinned_) (void)::sched_setaffinity(0, sizeof saved_, &saved_);
+  }
+  ThreadPinning(const ThreadPinning&) = delete;
+  ThreadPinning& operator=(const ThreadPinning&) = delete;
+  int sky_cpu() const { return sky_cpu_; }
+
+ private:
+  cpu_set_t saved_{};
+  int sky_cpu_ = -1;
+  bool pinned_ = false;
+};
+
 class SessionLoop {
  public:
   SessionLoop(const SessionLoopOptions& options, SessionFeed& feed);
@@ -203,6 +234,7 @@ class SessionLoop {
   std::deque<std::vector<capture::Frame>> jobs_;
   bool jobs_done_ = false;
   std::exception_ptr sky_failure_;
+  int pinned_sky_cpu_ = -1;  // pin_threads: the sky thread's CPU (-1: not pinned)
   std::thread sky_worker_;  // last: joined (~SessionLoop) before the members it uses go
 };
 
@@ -428,6 +460,12 @@ std::shared_ptr<const SkySnapshot> SessionLoop::snapshot_of_engine(const std::sh
 }
 
 void SessionLoop::sky_thread_main() {
+  if (pinned_sky_cpu_ >= 0) {  // --pin-threads: the CPU the HMD thread left free (its workers inherit it)
+    cpu_set_t one;
+    CPU_ZERO(&one);
+    CPU_SET(pinned_sky_cpu_, &one);
+    (void)::sched_setaffinity(0, sizeof one, &one);
+  }
   // Below the HMD thread on a shared core (docs/SESSION.md "Threads"): sky_nice above the
   // process's own nice (a session started under `nice -n 10` keeps its order). Nice applies per
   // thread on Linux, and the engine's worker threads, started from here, inherit it. A refusal
@@ -796,6 +834,8 @@ std::string SessionLoop::failure_message() const {
 }
 
 SessionResult SessionLoop::run() {
+  const ThreadPinning pinning(o_.pin_threads && o_.sky_thread);
+  pinned_sky_cpu_ = pinning.sky_cpu();
   if (o_.sky_thread) sky_worker_ = std::thread([this] { sky_thread_main(); });
   while (true) {
     std::optional<FeedFrame> f = feed_.next();

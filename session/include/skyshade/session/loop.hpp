@@ -58,6 +58,10 @@ struct SessionLoopOptions {
   // faster than the sky table's build (a test) that still wants frames composited.
   double first_sky_wait_s = 0;
   int sky_nice = 10;              // the sky thread's nice above the process's (0..19, capped at 19): below the HMD thread
+  // The alternative to the nice (docs/SESSION.md "Priority and pinning"): the HMD thread on the
+  // first CPU the process may use, the sky thread and its workers on the second; the caller's
+  // affinity is restored when the loop returns. Fewer than 2 CPUs, or a refusal: not pinned.
+  bool pin_threads = false;
   void validate() const;          // InvalidArgument naming the field and value
 };
 
