@@ -90,6 +90,16 @@ struct Errors {
   }
 };
 
+// One loop's replays: its flags, the first repeat's JSON (its frames are the truth's), every
+// repeat's, and its alpha errors against the truth.
+struct Run {
+  const char* name;
+  std::string flags;
+  json result;
+  Errors err;
+  std::vector<json> reps;
+};
+
 // Median [min, max] over the repeats of one number of the run's JSON.
 template <class Run, class Get>
 std::string median_range(const Run& run, Get get) {
@@ -127,6 +137,122 @@ void print_loops_table(const std::vector<Run>& runs, int repeats) {
   std::printf("\n");
 }
 
+
+// The simulator's truth per HMD frame (sequence -> its line of hmd_truth.jsonl).
+std::map<std::uint64_t, json> read_hmd_truth(const fs::path& session) {
+  std::map<std::uint64_t, json> truth;
+  std::ifstream in(session / "recording" / "hmd_truth.jsonl");
+  for (std::string line; std::getline(in, line);)
+    if (!line.empty()) {
+      json j = json::parse(line);
+      truth[j["sequence"].get<std::uint64_t>()] = j;
+    }
+  return truth;
+}
+
+// Sequence -> the recorded JPEG of that HMD frame (the file name is its wall_ns: recording format).
+std::map<std::uint64_t, std::string> recorded_backgrounds(const fs::path& session, const std::map<std::uint64_t, json>& truth) {
+  std::map<std::int64_t, std::uint64_t> by_wall;
+  for (const auto& [seq, t] : truth) by_wall[t["wall_ns"].get<std::int64_t>()] = seq;
+  std::map<std::uint64_t, std::string> background;
+  for (const auto& e : fs::directory_iterator(session / "recording" / "cam1" / "data")) {
+    const std::int64_t w = std::stoll(e.path().stem().string());
+    if (const auto it = by_wall.find(w); it != by_wall.end()) background[it->second] = e.path().string();
+  }
+  return background;
+}
+
+// What the truth of one frame needs: the scene's casters, the HMD lens, the sampling.
+struct TruthContext {
+  const skyshade::runtime::Scene& scene;
+  const skyshade::runtime::RayCaster& model_caster;
+  const skyshade::runtime::RayCaster& proxy_caster;
+  const skyshade::calib::CameraModel& hmd;
+  int grid, directions, subpixel;
+};
+
+// One composited frame against the truth: on a grid of pixels off the model, the attenuation
+// every loop's output shows against the true one over the pixel's area, into each run's errors.
+void compare_frame_with_truth(const TruthContext& tc, std::uint64_t seq, const json& t, const cv::Mat& bg,
+                              const std::vector<cv::Mat>& outs, std::vector<Run>& runs) {
+  Eigen::Matrix4d T;
+  for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = t["T_enu_hmd"][static_cast<std::size_t>(k)].get<double>();
+  skyshade::sim::SkyScene sky;
+  sky.cie_type = t["sky"]["cie_type"].get<int>();
+  const auto& sd = t["sky"]["sun_dir_enu"];
+  sky.sun_dir_enu = Vector3d(sd[0].get<double>(), sd[1].get<double>(), sd[2].get<double>()).normalized();
+  sky.sun_visible = t["sky"]["sun_visible"].get<bool>();
+  sky.sun_illuminance_lux = t["sky"]["sun_illuminance_lux"].get<double>();
+  sky.zenith_luminance_cd_m2 = t["sky"]["zenith_luminance_cd_m2"].get<double>();
+  const skyshade::sim::SkyEvaluator eval(sky);
+  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+  const Vector3d eye = T.topRightCorner<3, 1>();
+  const int grid = tc.grid, subpixel = tc.subpixel;
+  for (int y = grid / 2; y < tc.hmd.height_px(); y += grid)
+    for (int x = grid / 2; x < tc.hmd.width_px(); x += grid) {
+      // The true ray, and 4 neighbours 2 px away: on or next to the model -> left out.
+      bool near_model = false;
+      std::vector<Eigen::Vector2d> px = {{x, y}, {x - 2, y}, {x + 2, y}, {x, y - 2}, {x, y + 2}};
+      std::vector<skyshade::calib::PointStatus> st;
+      const std::vector<Vector3d> rays = tc.hmd.unproject(px, &st);
+      for (std::size_t k = 0; k < rays.size(); ++k)
+        if (st[k] == skyshade::calib::PointStatus::kOk &&
+            tc.model_caster.occluded(eye.cast<float>(), (R * rays[k]).normalized().cast<float>()))
+          near_model = true;
+      if (near_model || st[0] != skyshade::calib::PointStatus::kOk) continue;
+      const Vector3d d = (R * rays[0]).normalized();
+      // The nearest plane the ray meets (from its front), within its rectangle.
+      double best = 1e300;
+      Vector3d hit = Vector3d::Zero(), normal = Vector3d::UnitZ();
+      for (const auto& pl : tc.scene.planes) {
+        const Vector3d n = pl.normal();
+        const double den = d.dot(n);
+        if (den >= 0) continue;
+        const double tt = (pl.origin_enu - eye).dot(n) / den;
+        if (!(tt > 0 && tt < best)) continue;
+        const Vector3d h = eye + tt * d - pl.origin_enu;
+        const double u = h.dot(pl.u_axis), v = h.dot(pl.v_axis);
+        if (u < 0 || v < 0 || u > pl.size_m.x() || v > pl.size_m.y()) continue;
+        best = tt, hit = eye + tt * d, normal = n;
+      }
+      if (best > 1e299) continue;
+      const cv::Vec3b b = bg.at<cv::Vec3b>(y, x);
+      double blin = 0;
+      for (int c = 0; c < 3; ++c) blin += srgb_lin(b[c]) / 3;
+      if (blin < 0.02) continue;
+      // The truth over the pixel's area (what the camera's pixel integrates): sub x sub points
+      // of the pixel, each ray to its own point of the plane.
+      skyshade::sim::AttenuationTruthOptions to;
+      to.directions = tc.directions;
+      double a_true = 0;
+      int used = 0;
+      for (int sy = 0; sy < subpixel; ++sy)
+        for (int sx = 0; sx < subpixel; ++sx) {
+          const Eigen::Vector2d qs(x - 0.5 + (sx + 0.5) / subpixel, y - 0.5 + (sy + 0.5) / subpixel);
+          std::vector<skyshade::calib::PointStatus> st1;
+          const Vector3d r1 = tc.hmd.unproject(std::vector<Eigen::Vector2d>{qs}, &st1)[0];
+          if (st1[0] != skyshade::calib::PointStatus::kOk) continue;
+          const Vector3d d1 = (R * r1).normalized();
+          const double den = d1.dot(normal);
+          if (!(den < 0)) continue;
+          const Vector3d p1 = eye + ((hit - eye).dot(normal) / den) * d1;
+          a_true += skyshade::sim::true_attenuation(p1, normal, tc.model_caster, tc.proxy_caster, eval, to,
+                                                    seq * 1000003ULL + static_cast<std::uint64_t>((y * 4096 + x) * 16 + sy * 4 + sx))
+                        .mean();
+          ++used;
+        }
+      if (used == 0) continue;
+      a_true /= used;
+      for (std::size_t r = 0; r < runs.size(); ++r) {
+        const cv::Vec3b o = outs[r].at<cv::Vec3b>(y, x);
+        double a = 0;
+        for (int c = 0; c < 3; ++c) a += (1 - srgb_lin(o[c]) / std::max(1e-6, srgb_lin(b[c]))) / 3;
+        runs[r].err.all.push_back(a - a_true);
+        if (a > 0.01 || a_true > 0.01) runs[r].err.shadowed.push_back(a - a_true);
+      }
+    }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -150,14 +276,7 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "bench_session: baking the basis ...\n");
       std::system((q + exe + q + " bake --scene " + q + s + "/scene.json' --dome geodesic:8 --samples 4 --out " + q + basis + q + " >/dev/null").c_str());
     }
-    // The two loops, same recording, same machine, one after the other.
-    struct Run {
-      const char* name;
-      std::string flags;
-      json result;  // the first repeat's (its frames are the truth's)
-      Errors err;
-      std::vector<json> reps;
-    };
+    // The loops, same recording, same machine, one after the other.
     const std::string truth_poses = " --poses '" + s + "/recording/hmd_truth.jsonl'";
     std::vector<Run> runs = {{"skyshade (skips on, pose from tags, sky thread)", "", {}, {}, {}},
                              {"no skips (every bracket, every plane)", " --no-skip", {}, {}, {}},
@@ -186,25 +305,9 @@ int main(int argc, char** argv) {
     const skyshade::runtime::Mesh model = scene.model_enu();
     const skyshade::runtime::RayCaster model_caster(model), proxy_caster(scene.proxy_enu);
     const skyshade::calib::CameraModel hmd = skyshade::calib::CameraModel::load((session / "hmd.cameramodel").string());
-    std::map<std::uint64_t, json> truth;
-    {
-      std::ifstream in(session / "recording" / "hmd_truth.jsonl");
-      for (std::string line; std::getline(in, line);)
-        if (!line.empty()) {
-          json j = json::parse(line);
-          truth[j["sequence"].get<std::uint64_t>()] = j;
-        }
-    }
-    std::map<std::uint64_t, std::string> background;  // sequence -> recorded JPEG
-    {
-      // The file name is the frame's wall_ns (recording format); match by wall_ns.
-      std::map<std::int64_t, std::uint64_t> by_wall;
-      for (const auto& [seq, t] : truth) by_wall[t["wall_ns"].get<std::int64_t>()] = seq;
-      for (const auto& e : fs::directory_iterator(session / "recording" / "cam1" / "data")) {
-        const std::int64_t w = std::stoll(e.path().stem().string());
-        if (const auto it = by_wall.find(w); it != by_wall.end()) background[it->second] = e.path().string();
-      }
-    }
+    const TruthContext tc{scene, model_caster, proxy_caster, hmd, grid, directions, subpixel};
+    const std::map<std::uint64_t, json> truth = read_hmd_truth(session);
+    const std::map<std::uint64_t, std::string> background = recorded_backgrounds(session, truth);
     std::ifstream hmd_lines(out / "run0" / "hmd.jsonl");
     int done = 0;
     double truth_s = 0;
@@ -213,91 +316,18 @@ int main(int argc, char** argv) {
       if (f["state"] != "composited") continue;
       const std::uint64_t seq = f["sequence"].get<std::uint64_t>();
       const json& t = truth.at(seq);
-      Eigen::Matrix4d T;
-      for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = t["T_enu_hmd"][static_cast<std::size_t>(k)].get<double>();
-      skyshade::sim::SkyScene sky;
-      sky.cie_type = t["sky"]["cie_type"].get<int>();
-      const auto& sd = t["sky"]["sun_dir_enu"];
-      sky.sun_dir_enu = Vector3d(sd[0].get<double>(), sd[1].get<double>(), sd[2].get<double>()).normalized();
-      sky.sun_visible = t["sky"]["sun_visible"].get<bool>();
-      sky.sun_illuminance_lux = t["sky"]["sun_illuminance_lux"].get<double>();
-      sky.zenith_luminance_cd_m2 = t["sky"]["zenith_luminance_cd_m2"].get<double>();
-      const skyshade::sim::SkyEvaluator eval(sky);
       const cv::Mat bg = cv::imread(background.at(seq), cv::IMREAD_COLOR);
       std::vector<cv::Mat> outs;
       for (std::size_t r = 0; r < runs.size(); ++r)
         outs.push_back(cv::imread((out / ("run" + std::to_string(r)) / f["out"].get<std::string>()).string(), cv::IMREAD_COLOR));
-      const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
-      const Vector3d eye = T.topRightCorner<3, 1>();
       const auto t0 = std::chrono::steady_clock::now();
-      for (int y = grid / 2; y < hmd.height_px(); y += grid)
-        for (int x = grid / 2; x < hmd.width_px(); x += grid) {
-          // The true ray, and 4 neighbours 2 px away: on or next to the model -> left out.
-          bool near_model = false;
-          std::vector<Eigen::Vector2d> px = {{x, y}, {x - 2, y}, {x + 2, y}, {x, y - 2}, {x, y + 2}};
-          std::vector<skyshade::calib::PointStatus> st;
-          const std::vector<Vector3d> rays = hmd.unproject(px, &st);
-          for (std::size_t k = 0; k < rays.size(); ++k)
-            if (st[k] == skyshade::calib::PointStatus::kOk &&
-                model_caster.occluded(eye.cast<float>(), (R * rays[k]).normalized().cast<float>()))
-              near_model = true;
-          if (near_model || st[0] != skyshade::calib::PointStatus::kOk) continue;
-          const Vector3d d = (R * rays[0]).normalized();
-          // The nearest plane the ray meets (from its front), within its rectangle.
-          double best = 1e300;
-          Vector3d hit = Vector3d::Zero(), normal = Vector3d::UnitZ();
-          for (const auto& pl : scene.planes) {
-            const Vector3d n = pl.normal();
-            const double den = d.dot(n);
-            if (den >= 0) continue;
-            const double tt = (pl.origin_enu - eye).dot(n) / den;
-            if (!(tt > 0 && tt < best)) continue;
-            const Vector3d h = eye + tt * d - pl.origin_enu;
-            const double u = h.dot(pl.u_axis), v = h.dot(pl.v_axis);
-            if (u < 0 || v < 0 || u > pl.size_m.x() || v > pl.size_m.y()) continue;
-            best = tt, hit = eye + tt * d, normal = n;
-          }
-          if (best > 1e299) continue;
-          const cv::Vec3b b = bg.at<cv::Vec3b>(y, x);
-          double blin = 0;
-          for (int c = 0; c < 3; ++c) blin += srgb_lin(b[c]) / 3;
-          if (blin < 0.02) continue;
-          // The truth over the pixel's area (what the camera's pixel integrates): sub x sub points
-          // of the pixel, each ray to its own point of the plane.
-          skyshade::sim::AttenuationTruthOptions to;
-          to.directions = directions;
-          double a_true = 0;
-          int used = 0;
-          for (int sy = 0; sy < subpixel; ++sy)
-            for (int sx = 0; sx < subpixel; ++sx) {
-              const Eigen::Vector2d qs(x - 0.5 + (sx + 0.5) / subpixel, y - 0.5 + (sy + 0.5) / subpixel);
-              std::vector<skyshade::calib::PointStatus> st1;
-              const Vector3d r1 = hmd.unproject(std::vector<Eigen::Vector2d>{qs}, &st1)[0];
-              if (st1[0] != skyshade::calib::PointStatus::kOk) continue;
-              const Vector3d d1 = (R * r1).normalized();
-              const double den = d1.dot(normal);
-              if (!(den < 0)) continue;
-              const Vector3d p1 = eye + ((hit - eye).dot(normal) / den) * d1;
-              a_true += skyshade::sim::true_attenuation(p1, normal, model_caster, proxy_caster, eval, to,
-                                                            seq * 1000003ULL + static_cast<std::uint64_t>((y * 4096 + x) * 16 + sy * 4 + sx))
-                            .mean();
-              ++used;
-            }
-          if (used == 0) continue;
-          a_true /= used;
-          for (std::size_t r = 0; r < runs.size(); ++r) {
-            const cv::Vec3b o = outs[r].at<cv::Vec3b>(y, x);
-            double a = 0;
-            for (int c = 0; c < 3; ++c) a += (1 - srgb_lin(o[c]) / std::max(1e-6, srgb_lin(b[c]))) / 3;
-            runs[r].err.all.push_back(a - a_true);
-            if (a > 0.01 || a_true > 0.01) runs[r].err.shadowed.push_back(a - a_true);
-          }
-        }
+      compare_frame_with_truth(tc, seq, t, bg, outs, runs);
       if (skyshade::bench::has_flag(argc, argv, "--per-frame")) {
         for (std::size_t r = 0; r < runs.size(); ++r) {
           const auto& e = runs[r].err.shadowed;
           std::fprintf(stderr, "frame %llu cie %d run %zu: shadowed so far %zu, RMS %.3f %%, bias %+.3f %%\n",
-                       static_cast<unsigned long long>(seq), sky.cie_type, r, e.size(), 100 * Errors::rms(e), 100 * Errors::mean(e));
+                       static_cast<unsigned long long>(seq), t["sky"]["cie_type"].get<int>(), r, e.size(), 100 * Errors::rms(e),
+                       100 * Errors::mean(e));
         }
       }
       truth_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
