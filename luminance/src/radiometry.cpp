@@ -17,6 +17,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "cpu_dispatch.hpp"
 #include "skyshade/base/read_file.hpp"
 #include "skyshade/error.hpp"
 
@@ -321,9 +322,7 @@ __attribute__((target("avx2"))) void run_avx2(const MergeConsts& c, const FrameC
 
 RunFn choose_kernel(bool linear) {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  // SKYSHADE_DISABLE_AVX2 forces the 4-lane path (tests run both; like OPENCV_CPU_DISABLE).
-  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0"))
+  if (detail::avx2_enabled())
     return linear ? run_avx2<true> : run_avx2<false>;
 #endif
   return linear ? run_base<true> : run_base<false>;

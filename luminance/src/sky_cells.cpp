@@ -13,6 +13,7 @@
 #include <numbers>
 #include <thread>
 
+#include "cpu_dispatch.hpp"
 #include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/luminance/radiometry.hpp"
@@ -589,8 +590,7 @@ __attribute__((target("avx2"))) void add_rows_f_avx2(const float* const* rows, i
 using AddRowsFFn = void (*)(const float* const*, int, std::size_t, float*);
 AddRowsFFn choose_add_rows_f() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_f_avx2;
+  if (detail::avx2_enabled()) return add_rows_f_avx2;
 #endif
   return add_rows_f_base;
 }
@@ -947,8 +947,7 @@ __attribute__((target("avx2"))) void fold_q_avx2(const std::uint32_t* v, const s
 using FoldQFn = void (*)(const std::uint32_t*, const std::uint16_t*, std::size_t, int, int, int, unsigned, std::uint32_t*);
 FoldQFn choose_fold_q() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return fold_q_avx2;
+  if (detail::avx2_enabled()) return fold_q_avx2;
 #endif
   return fold_q_base;
 }
@@ -1081,8 +1080,7 @@ using FoldBayerFn = void (*)(std::uint32_t*, std::uint16_t*, std::size_t, int, b
                              std::uint32_t*);
 FoldBayerFn choose_fold_bayer() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return fold_bayer_v_avx2;
+  if (detail::avx2_enabled()) return fold_bayer_v_avx2;
 #endif
   return fold_bayer_v_base;
 }
@@ -1090,8 +1088,7 @@ FoldBayerFn choose_fold_bayer() {
 using AddRowFn = std::uint16_t (*)(const std::uint16_t* const*, int, std::size_t, std::uint32_t*, std::uint16_t*);
 AddRowFn choose_add_row() {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  const char* off = std::getenv("SKYSHADE_DISABLE_AVX2");  // as merge_bracket
-  if (__builtin_cpu_supports("avx2") && !(off && *off && std::string(off) != "0")) return add_rows_avx2;
+  if (detail::avx2_enabled()) return add_rows_avx2;
 #endif
   return add_rows_base;
 }

@@ -46,15 +46,14 @@ class SkyPublisher {
   // the writer's failure.
   std::shared_ptr<const SkySnapshot> wait_for(std::uint64_t version) const {
     std::unique_lock lock(m_);
-    cv_.wait(lock, [&] { return failure_ || version == 0 || (latest_ && latest_->version >= version); });
+    cv_.wait(lock, [&] { return ready(version); });
     if (failure_) std::rethrow_exception(failure_);
     return latest_;
   }
   // As wait_for, but for at most `timeout_s`: then the latest (null if none yet).
   std::shared_ptr<const SkySnapshot> wait_for(std::uint64_t version, double timeout_s) const {
     std::unique_lock lock(m_);
-    cv_.wait_for(lock, std::chrono::duration<double>(timeout_s),
-                 [&] { return failure_ || version == 0 || (latest_ && latest_->version >= version); });
+    cv_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] { return ready(version); });
     if (failure_) std::rethrow_exception(failure_);
     return latest_;
   }
@@ -73,6 +72,8 @@ class SkyPublisher {
   }
 
  private:
+  // Under m_: the failure, or a snapshot of at least `version` (version 0: nothing to wait for).
+  bool ready(std::uint64_t version) const { return failure_ || version == 0 || (latest_ && latest_->version >= version); }
   mutable std::mutex m_;
   mutable std::condition_variable cv_;
   std::shared_ptr<const SkySnapshot> latest_;
