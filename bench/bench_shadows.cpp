@@ -708,88 +708,116 @@ void write_montage(const std::string& path, const std::vector<PlaneTruth>& truth
   if (!cv::imwrite(path, img, {cv::IMWRITE_PNG_COMPRESSION, 9})) throw std::runtime_error("cannot write " + path);
 }
 
-}  // namespace
 
-int main(int argc, char** argv) {
-  const auto t_start = std::chrono::steady_clock::now();
-  const bool quick = bench::has_flag(argc, argv, "--quick"), json_out = bench::has_flag(argc, argv, "--json");
-  const int threads = std::max(1, int_arg(argc, argv, "--threads", 1));
-  const double texel = double_arg(argc, argv, "--texel", quick ? 0.25 : 0.125);
-  const int grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--directions", 10000)))) - 1e-9));
-  const int sun_grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--sun-rays", 256)))) - 1e-9));
-  const std::string out_dir = str_arg(argc, argv, "--out");
-  std::FILE* log = json_out ? stderr : stdout;
+// ---- The run, step by step -----------------------------------------------------------------
 
-  const double sun_az = 137.5 * kPi / 180, sun_el = 40 * kPi / 180;
-  const Vector3d sun(std::sin(sun_az) * std::cos(sun_el), std::cos(sun_az) * std::cos(sun_el), std::sin(sun_el));
-  Scene scene = make_scene(texel);
-  scene.validate();
-  const std::vector<Sky> skies = make_skies(sun);
-  std::vector<sim::SkyEvaluator> ev;
-  for (const Sky& s : skies) ev.emplace_back(s.scene);
+struct Options {
+  bool quick = false, json_out = false;
+  int threads = 1;
+  double texel = 0.125;
+  int grid = 100, sun_grid = 16;  // the truth's strata per side: sky directions, sun-disc rays
+  std::string out_dir;
+};
 
-  // Truth.
-  const Mesh model = scene.model_enu();
-  const RayCaster rc(model);
-  Eigen::Vector3d lo, hi;
-  model.bounds(lo, hi);
-  const Box box{(lo - Vector3d::Constant(0.01)).cast<float>(), (hi + Vector3d::Constant(0.01)).cast<float>()};
-  std::fprintf(log, "scene: pagoda %zu triangles; ", model.triangles.size());
-  for (const auto& p : scene.planes) std::fprintf(log, "%s %dx%d ", p.name.c_str(), p.columns(), p.rows());
-  std::fprintf(log, "texels of %.3f m; sun az %.1f el %.1f deg, %.0f lux, radius %.4f deg; %d threads\n", texel,
-               sun_az * 180 / kPi, sun_el * 180 / kPi, kSunLux, kSunRadiusDeg, threads);
-  std::fprintf(log, "truth: %d sky directions (%d^2 stratified, cosine-weighted) and %d sun-disc rays per texel...\n",
-               grid * grid, grid, sun_grid * sun_grid);
-  std::fflush(log);
-  const auto t_truth = std::chrono::steady_clock::now();
-  std::vector<PlaneTruth> truth;
-  for (std::size_t j = 0; j < scene.planes.size(); ++j)
-    truth.push_back(compute_truth(scene.planes[j], rc, box, ev, sun, grid, sun_grid, threads, j));
-  const double truth_s = seconds_since(t_truth);
-  std::uint64_t truth_traced = 0, truth_total = 0;
-  for (const auto& t : truth) truth_traced += t.rays_traced, truth_total += t.rays_total;
-  // The truth's own noise: a second, independent estimate of the sky part on every 8th row, every 2nd column.
-  double truth_noise[2] = {0, 0};
-  for (int k = 0; k < 2; ++k) {
-    double s2 = 0;
-    std::size_t n = 0;
-    for (const auto& t : truth)
-      for (int r = 3; r < t.R; r += 8)
-        for (int c = 0; c < t.C; c += 2) {
-          const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(t.C) + static_cast<std::size_t>(c);
-          for (std::size_t ch = 0; ch < 3; ++ch) {
-            const double den = t.total[k][ch] + (k == 0 ? kSunLux * t.sun_cos : 0);
-            const double d = (t.check[k][g][ch] - t.blocked[k][g][ch]) / den;
-            s2 += d * d;
-            ++n;
-          }
+Options parse_options(int argc, char** argv) {
+  Options o;
+  o.quick = bench::has_flag(argc, argv, "--quick");
+  o.json_out = bench::has_flag(argc, argv, "--json");
+  o.threads = std::max(1, int_arg(argc, argv, "--threads", 1));
+  o.texel = double_arg(argc, argv, "--texel", o.quick ? 0.25 : 0.125);
+  o.grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--directions", 10000)))) - 1e-9));
+  o.sun_grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--sun-rays", 256)))) - 1e-9));
+  o.out_dir = str_arg(argc, argv, "--out");
+  return o;
+}
+
+constexpr double kSunAz = 137.5 * kPi / 180, kSunEl = 40 * kPi / 180;
+
+// What every step reads: the options, the scene, its skies and the ray caster on its model.
+struct Setup {
+  const Options& opt;
+  std::FILE* log;
+  const Vector3d& sun;
+  const Scene& scene;
+  const std::vector<Sky>& skies;
+  const Mesh& model;
+  const RayCaster& rc;
+  const Box& box;
+};
+
+struct TruthRun {
+  std::vector<PlaneTruth> planes;
+  double seconds = 0;
+  std::uint64_t traced = 0, total = 0;
+  double noise[2] = {0, 0};        // per sky: the truth's own noise (RMS of alpha, two seeds / sqrt 2)
+  double horiz_check[2] = {0, 0};  // per sky: ground's unblocked sky / the simulator's horizontal illuminance - 1
+  std::vector<Probe> probes;
+};
+
+// The truth's own noise for sky k: a second, independent estimate of the sky part on every 8th
+// row, every 2nd column.
+double truth_noise(const std::vector<PlaneTruth>& truth, int k) {
+  double s2 = 0;
+  std::size_t n = 0;
+  for (const auto& t : truth)
+    for (int r = 3; r < t.R; r += 8)
+      for (int c = 0; c < t.C; c += 2) {
+        const std::size_t g = static_cast<std::size_t>(r) * static_cast<std::size_t>(t.C) + static_cast<std::size_t>(c);
+        for (std::size_t ch = 0; ch < 3; ++ch) {
+          const double den = t.total[k][ch] + (k == 0 ? kSunLux * t.sun_cos : 0);
+          const double d = (t.check[k][g][ch] - t.blocked[k][g][ch]) / den;
+          s2 += d * d;
+          ++n;
         }
-    truth_noise[k] = std::sqrt(s2 / double(std::max<std::size_t>(1, n)) / 2);
-  }
-  const std::vector<Probe> probes = find_probes(truth);
-  std::fprintf(log, "truth: %.1f s, %.3g rays traced of %.3g (the rest miss the model's box); own noise (RMS of alpha, "
-               "two seeds / sqrt 2): clear %.2e, overcast %.2e; %zu sun-edge probes\n",
-               truth_s, double(truth_traced), double(truth_total), truth_noise[0], truth_noise[1], probes.size());
-  // Cross-check of the truth's quadrature: the ground's unblocked sky irradiance (luminance) against
-  // the simulator's own horizontal illuminance (adaptive quadrature over the dome's cells).
-  double horiz_check[2] = {0, 0};
-  for (int k = 0; k < 2; ++k) {
-    sim::SkyTruthOptions so;
-    so.threads = threads;
-    const double ref = sim::sky_truth(skies[static_cast<std::size_t>(k)].scene, luminance::Dome::geodesic(4), so)
-                           .horizontal_illuminance_sky_lux;
-    const auto& tt = truth[0].total[k];
-    horiz_check[k] = (0.2126 * tt[0] + 0.7152 * tt[1] + 0.0722 * tt[2]) / ref - 1;
-  }
-  for (std::size_t j = 0; j < truth.size(); ++j)
-    std::fprintf(log, "  %s: sky irradiance clear %.0f / overcast %.0f lux (G), sun %.0f lux (cos %.3f)\n",
-                 scene.planes[j].name.c_str(), truth[j].total[0][1], truth[j].total[1][1], kSunLux * truth[j].sun_cos,
-                 truth[j].sun_cos);
-  std::fprintf(log, "  ground's unblocked sky vs the simulator's horizontal illuminance: clear %+.1e, overcast %+.1e (relative)\n",
-               horiz_check[0], horiz_check[1]);
-  std::fflush(log);
+      }
+  return std::sqrt(s2 / double(std::max<std::size_t>(1, n)) / 2);
+}
 
-  // Variants.
+// Cross-check of the truth's quadrature: the ground's unblocked sky irradiance (luminance) against
+// the simulator's own horizontal illuminance (adaptive quadrature over the dome's cells).
+double horizontal_check(const Sky& sky, const PlaneTruth& ground, int k, int threads) {
+  sim::SkyTruthOptions so;
+  so.threads = threads;
+  const double ref = sim::sky_truth(sky.scene, luminance::Dome::geodesic(4), so).horizontal_illuminance_sky_lux;
+  const auto& tt = ground.total[k];
+  return (0.2126 * tt[0] + 0.7152 * tt[1] + 0.0722 * tt[2]) / ref - 1;
+}
+
+TruthRun run_truth(const Setup& s) {
+  const Options& opt = s.opt;
+  std::fprintf(s.log, "scene: pagoda %zu triangles; ", s.model.triangles.size());
+  for (const auto& p : s.scene.planes) std::fprintf(s.log, "%s %dx%d ", p.name.c_str(), p.columns(), p.rows());
+  std::fprintf(s.log, "texels of %.3f m; sun az %.1f el %.1f deg, %.0f lux, radius %.4f deg; %d threads\n", opt.texel,
+               kSunAz * 180 / kPi, kSunEl * 180 / kPi, kSunLux, kSunRadiusDeg, opt.threads);
+  std::fprintf(s.log, "truth: %d sky directions (%d^2 stratified, cosine-weighted) and %d sun-disc rays per texel...\n",
+               opt.grid * opt.grid, opt.grid, opt.sun_grid * opt.sun_grid);
+  std::fflush(s.log);
+  std::vector<sim::SkyEvaluator> ev;
+  for (const Sky& sky : s.skies) ev.emplace_back(sky.scene);
+  TruthRun t;
+  const auto t_truth = std::chrono::steady_clock::now();
+  for (std::size_t j = 0; j < s.scene.planes.size(); ++j)
+    t.planes.push_back(compute_truth(s.scene.planes[j], s.rc, s.box, ev, s.sun, opt.grid, opt.sun_grid, opt.threads, j));
+  t.seconds = seconds_since(t_truth);
+  for (const auto& p : t.planes) t.traced += p.rays_traced, t.total += p.rays_total;
+  for (int k = 0; k < 2; ++k) t.noise[k] = truth_noise(t.planes, k);
+  t.probes = find_probes(t.planes);
+  std::fprintf(s.log, "truth: %.1f s, %.3g rays traced of %.3g (the rest miss the model's box); own noise (RMS of alpha, "
+               "two seeds / sqrt 2): clear %.2e, overcast %.2e; %zu sun-edge probes\n",
+               t.seconds, double(t.traced), double(t.total), t.noise[0], t.noise[1], t.probes.size());
+  for (int k = 0; k < 2; ++k)
+    t.horiz_check[k] = horizontal_check(s.skies[static_cast<std::size_t>(k)], t.planes[0], k, opt.threads);
+  for (std::size_t j = 0; j < t.planes.size(); ++j)
+    std::fprintf(s.log, "  %s: sky irradiance clear %.0f / overcast %.0f lux (G), sun %.0f lux (cos %.3f)\n",
+                 s.scene.planes[j].name.c_str(), t.planes[j].total[0][1], t.planes[j].total[1][1],
+                 kSunLux * t.planes[j].sun_cos, t.planes[j].sun_cos);
+  std::fprintf(s.log, "  ground's unblocked sky vs the simulator's horizontal illuminance: clear %+.1e, overcast %+.1e (relative)\n",
+               t.horiz_check[0], t.horiz_check[1]);
+  std::fflush(s.log);
+  return t;
+}
+
+std::vector<Variant> make_variants(bool quick) {
   std::vector<Variant> variants;
   const auto add = [&](std::string name, std::string label, bool paper, int F, int n, bool exact, bool in_quick,
                        int edge_samples = RecombineOptions{}.sun_edge_samples) {
@@ -807,189 +835,240 @@ int main(int argc, char** argv) {
   add("paper geodesic:8, 1 dir/cell, exact sun", "paper F8, exact sun", true, 8, 1, true, true);
   add("paper geodesic:16, 1 dir/cell, sun in cell", "paper F16", true, 16, 1, false, false);
   add("paper geodesic:16, 1 dir/cell, exact sun", "paper F16, exact sun", true, 16, 1, true, false);
+  return variants;
+}
 
-  std::vector<std::unique_ptr<Result>> results;
-  std::string have_key;
+// The last bake, kept while the next variant shares its basis (same method, dome and samples).
+struct BakeCache {
+  std::string key;
   std::unique_ptr<BasisStore> store;
-  double have_bake_s = 0;
-  std::uint64_t have_rays = 0;
-  for (const Variant& v : variants) {
+  double bake_s = 0;
+  std::uint64_t rays = 0;
+};
+
+const BasisStore& baked(BakeCache& cache, const Setup& s, const Variant& v, const luminance::Dome& dome) {
+  const std::string key = std::to_string(v.paper) + "/" + std::to_string(v.F) + "/" + std::to_string(v.samples);
+  if (key == cache.key) return *cache.store;
+  std::fprintf(s.log, "bake: %s...\n", v.name.c_str());
+  std::fflush(s.log);
+  Basis basis;
+  if (v.paper) {
+    basis = paper_basis(s.scene, dome, 64);
+  } else {
+    BakeOptions bo;
+    bo.samples_per_cell = v.samples;
+    bo.threads = s.opt.threads;
+    basis = bake(s.scene, dome, bo);
+  }
+  cache.bake_s = basis.stats.seconds;
+  cache.rays = basis.stats.rays;
+  cache.store.reset();
+  cache.store = std::make_unique<BasisStore>(BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8)));
+  cache.key = key;
+  return *cache.store;
+}
+
+// The same light, scaled: alpha is unchanged but the recombiner's reuse skip is defeated.
+SkyFrame nudged(const SkyFrame& f, bool sun_too) {
+  SkyFrame f2 = f;
+  for (auto& sv : f2.S_rgb)
+    for (auto& x : sv) x *= 1.000001;
+  if (sun_too) f2.sun_illuminance_lux *= 1.000001;
+  return f2;
+}
+
+// One variant under both skies: the best frame time of 5 (alternating frames, so none is skipped
+// as unchanged), then the errors of a frame against the truth.
+void time_and_measure(Recombiner& rec, const Setup& s, const TruthRun& truth, const luminance::Dome& dome, Result& res) {
+  for (int k = 0; k < 2; ++k) {
+    const SkyFrame f = make_frame(dome, s.skies[static_cast<std::size_t>(k)], !res.v.exact_sun, s.opt.threads);
+    const SkyFrame f2 = nudged(f, true);
+    int flip = 0;
+    double sun_ms = 1e300;
+    res.frame_ms[k] = 1e3 * bench::best_time_s([&] {
+      rec.run((flip++ & 1) ? f2 : f);
+      sun_ms = std::min(sun_ms, rec.stats().ms_sun);
+    }, 5);
+    res.sun_ms[k] = sun_ms;
+    res.sun_rays[k] = rec.stats().sun_rays;
+    res.images[k] = rec.run(f2);
+    res.images[k] = rec.run(f);
+    res.err[k] = measure(truth.planes, res.images[k], k, truth.probes);
+  }
+}
+
+// What-if on the default's basis (bench-side, not the library): the same sky sums, the sun's
+// shadow from n rays per texel over the texel and the disc instead of one from the centre.
+void add_soft_sun(const Setup& s, const TruthRun& truth, const BasisStore& store, const luminance::Dome& dome,
+                  RecombineOptions os, const Result& def, std::vector<std::unique_ptr<Result>>& results) {
+  os.sun = false;
+  Recombiner rec_sky(store, os);
+  const SkyFrame f = make_frame(dome, s.skies[0], false, s.opt.threads);
+  const SkyFrame f2 = nudged(f, false);
+  int flip = 0;
+  const double sky_ms = 1e3 * bench::best_time_s([&] { rec_sky.run((flip++ & 1) ? f2 : f); }, 5);
+  rec_sky.run(f2);
+  const std::vector<PlaneImage> sky_only = rec_sky.run(f);
+  for (const int g : {2, 4}) {
+    auto w = std::make_unique<Result>();
+    w->v = {"what-if: default + sun " + std::to_string(g * g) + " rays/texel", "soft sun", false, 8, 16, true};
+    w->bake_s = def.bake_s;
+    w->bake_rays = def.bake_rays;
+    w->store_bytes = def.store_bytes;
+    std::vector<std::vector<double>> sb;
+    w->sun_ms[0] = 1e3 * bench::best_time_s([&] { sb = soft_sun(s.scene, s.rc, s.box, s.sun, g, s.opt.threads, w->sun_rays[0]); }, 1);
+    w->frame_ms[0] = sky_ms + w->sun_ms[0];
+    w->images[0] = sky_only;
+    for (std::size_t j = 0; j < s.scene.planes.size(); ++j) {
+      const PlaneView& pv = store.plane(j);
+      const double e = kSunLux * std::max(0.0, pv.plane.normal().dot(s.sun));
+      for (std::size_t c = 0; c < 3; ++c) {
+        double den = 0;
+        for (std::size_t i = 0; i < dome.size(); ++i)
+          if (pv.cos_weight[i] > 0) den += f.S_rgb[i][c] * pv.cos_weight[i];
+        for (std::size_t t = 0; t < sb[j].size(); ++t) {
+          std::uint16_t& a = w->images[0][j].alpha_unorm16[3 * t + c];
+          a = to_unorm16(static_cast<float>((double(w->images[0][j].value(3 * t + c)) * den + e * sb[j][t]) / (den + e)));
+        }
+      }
+    }
+    w->err[0] = measure(truth.planes, w->images[0], 0, truth.probes);
+    w->frame_ms[1] = def.frame_ms[1];  // no sun in the overcast sky: the default's result
+    w->sun_ms[1] = def.sun_ms[1];
+    w->sun_rays[1] = def.sun_rays[1];
+    w->images[1] = def.images[1];
+    w->err[1] = def.err[1];
+    results.push_back(std::move(w));
+  }
+}
+
+std::vector<std::unique_ptr<Result>> run_variants(const Setup& s, const TruthRun& truth) {
+  std::vector<std::unique_ptr<Result>> results;
+  BakeCache cache;
+  for (const Variant& v : make_variants(s.opt.quick)) {
     auto res = std::make_unique<Result>();
     res->v = v;
     const luminance::Dome dome = luminance::Dome::geodesic(v.F);
-    const std::string key = std::to_string(v.paper) + "/" + std::to_string(v.F) + "/" + std::to_string(v.samples);
-    if (key != have_key) {
-      std::fprintf(log, "bake: %s...\n", v.name.c_str());
-      std::fflush(log);
-      Basis basis;
-      if (v.paper) {
-        basis = paper_basis(scene, dome, 64);
-      } else {
-        BakeOptions bo;
-        bo.samples_per_cell = v.samples;
-        bo.threads = threads;
-        basis = bake(scene, dome, bo);
-      }
-      have_bake_s = basis.stats.seconds;
-      have_rays = basis.stats.rays;
-      store.reset();
-      store = std::make_unique<BasisStore>(BasisStore::from_bytes(serialise_basis(basis, Quantisation::u8)));
-      have_key = key;
-    }
-    res->bake_s = have_bake_s;
-    res->bake_rays = have_rays;
-    res->store_bytes = store->size_bytes();
+    const BasisStore& store = baked(cache, s, v, dome);
+    res->bake_s = cache.bake_s;
+    res->bake_rays = cache.rays;
+    res->store_bytes = store.size_bytes();
     RecombineOptions o;
     o.sun = v.exact_sun;
-    o.threads = threads;
+    o.threads = s.opt.threads;
     o.sun_edge_samples = v.sun_edge_samples;
     o.sun_reuse_texels = 0;  // every timed frame casts the sun's mask (live, it is kept while the sun stands still)
-    Recombiner rec(*store, o);
-    for (int k = 0; k < 2; ++k) {
-      const SkyFrame f = make_frame(dome, skies[static_cast<std::size_t>(k)], !v.exact_sun, threads);
-      SkyFrame f2 = f;  // the same light, scaled: alpha is unchanged but the reuse skip is defeated
-      for (auto& s : f2.S_rgb)
-        for (auto& x : s) x *= 1.000001;
-      f2.sun_illuminance_lux *= 1.000001;
-      int flip = 0;
-      double sun_ms = 1e300;
-      res->frame_ms[k] = 1e3 * bench::best_time_s([&] {
-        rec.run((flip++ & 1) ? f2 : f);
-        sun_ms = std::min(sun_ms, rec.stats().ms_sun);
-      }, 5);
-      res->sun_ms[k] = sun_ms;
-      res->sun_rays[k] = rec.stats().sun_rays;
-      res->images[k] = rec.run(f2);
-      res->images[k] = rec.run(f);
-      res->err[k] = measure(truth, res->images[k], k, probes);
-    }
+    Recombiner rec(store, o);
+    time_and_measure(rec, s, truth, dome, *res);
     results.push_back(std::move(res));
-    if (v.label != "skyshade") continue;
-    // What-if on the default's basis (bench-side, not the library): the same sky sums, the sun's
-    // shadow from n rays per texel over the texel and the disc instead of one from the centre.
-    const Result& def = *results.back();
-    RecombineOptions os = o;
-    os.sun = false;
-    Recombiner rec_sky(*store, os);
-    const SkyFrame f = make_frame(dome, skies[0], false, threads);
-    SkyFrame f2 = f;
-    for (auto& sv : f2.S_rgb)
-      for (auto& x : sv) x *= 1.000001;
-    int flip = 0;
-    const double sky_ms = 1e3 * bench::best_time_s([&] { rec_sky.run((flip++ & 1) ? f2 : f); }, 5);
-    rec_sky.run(f2);
-    const std::vector<PlaneImage> sky_only = rec_sky.run(f);
-    for (const int g : {2, 4}) {
-      auto w = std::make_unique<Result>();
-      w->v = {"what-if: default + sun " + std::to_string(g * g) + " rays/texel", "soft sun", false, 8, 16, true};
-      w->bake_s = def.bake_s;
-      w->bake_rays = def.bake_rays;
-      w->store_bytes = def.store_bytes;
-      std::vector<std::vector<double>> sb;
-      w->sun_ms[0] = 1e3 * bench::best_time_s([&] { sb = soft_sun(scene, rc, box, sun, g, threads, w->sun_rays[0]); }, 1);
-      w->frame_ms[0] = sky_ms + w->sun_ms[0];
-      w->images[0] = sky_only;
-      for (std::size_t j = 0; j < scene.planes.size(); ++j) {
-        const PlaneView& pv = store->plane(j);
-        const double e = kSunLux * std::max(0.0, pv.plane.normal().dot(sun));
-        for (std::size_t c = 0; c < 3; ++c) {
-          double den = 0;
-          for (std::size_t i = 0; i < dome.size(); ++i)
-            if (pv.cos_weight[i] > 0) den += f.S_rgb[i][c] * pv.cos_weight[i];
-          for (std::size_t t = 0; t < sb[j].size(); ++t) {
-            std::uint16_t& a = w->images[0][j].alpha_unorm16[3 * t + c];
-            a = to_unorm16(static_cast<float>((double(w->images[0][j].value(3 * t + c)) * den + e * sb[j][t]) / (den + e)));
-          }
-        }
-      }
-      w->err[0] = measure(truth, w->images[0], 0, probes);
-      w->frame_ms[1] = def.frame_ms[1];  // no sun in the overcast sky: the default's result
-      w->sun_ms[1] = def.sun_ms[1];
-      w->sun_rays[1] = def.sun_rays[1];
-      w->images[1] = def.images[1];
-      w->err[1] = def.err[1];
-      results.push_back(std::move(w));
-    }
+    if (v.label == "skyshade") add_soft_sun(s, truth, store, dome, o, *results.back(), results);
   }
-  store.reset();
+  return results;
+}
 
+void print_tables(const Setup& s, const TruthRun& truth, const std::vector<std::unique_ptr<Result>>& results) {
   const auto pct = [](double x) { return 100 * x; };
-  if (!json_out) {
-    for (int k = 0; k < 2; ++k) {
-      const bool clear = k == 0;
-      std::printf("\n== %s sky (%s): alpha error in %% (absolute, alpha in [0, 1])%s\n", skies[static_cast<std::size_t>(k)].name.c_str(),
-                  clear ? "CIE 12 + sun" : "CIE 1, no sun", clear ? "; sun edge in texels along rows/columns" : "");
-      std::printf("%-44s %5s %7s %8s %6s | %6s %6s %6s", "variant", "cells", "bake s", "frame ms", "sun ms", "RMS",
-                  scene.planes[0].name.c_str(), scene.planes[1].name.c_str());
-      if (clear) std::printf(" %8s %8s %7s", "off-edge", "on-edge", "ctr-sun");
-      std::printf(" %6s", "max");
-      if (clear) std::printf(" | %5s %5s %5s %6s %9s", "edge", "p95", "max", "bias", "found");
-      std::printf("\n");
-      for (const auto& r : results) {
-        const Errors& e = r->err[k];
-        std::printf("%-44s %5zu %7.2f %8.2f %6.2f | %6.3f %6.3f %6.3f", r->v.name.c_str(), luminance::Dome::geodesic(r->v.F).size(),
-                    r->bake_s, r->frame_ms[k], r->sun_ms[k], pct(e.rms_all), pct(e.rms_plane[0]), pct(e.rms_plane[1]));
-        if (clear) std::printf(" %8.3f %8.2f %7.3f", pct(e.rms_off_edge), pct(e.rms_edge), pct(e.rms_centre_sun));
-        std::printf(" %6.2f", pct(e.max));
-        if (clear) std::printf(" | %5.2f %5.2f %5.2f %+6.2f %4zu/%-4zu", e.edge_mean, e.edge_p95, e.edge_max, e.edge_bias, e.found, e.probes);
-        std::printf("\n");
-      }
-    }
-    const Errors& e0 = results[0]->err[0];
-    std::printf("\nRMS over all %zu texels x 3 channels (and per plane); off-edge / on-edge: without / only the %zu texels "
-                "inside the truth's sun penumbra or edge (0 < V_sun < 1 over the texel); ctr-sun: against the truth with "
-                "the sun seen from each texel centre (its penumbra kept); edge: |crossing - truth's| of the truth's mid "
-                "level, nearest within +-48 texels, on %zu rows/columns crossing a clean sun edge; bias > 0: shadow too "
-                "small. Times on %d thread(s); frame = sky sums + sun.\n",
-                e0.texels, e0.edge_texels, probes.size(), threads);
-    for (const auto& r : results)
-      if (r->v.label == "skyshade" || r->v.label == "soft sun")
-        std::printf("sun rays per frame, %s: %llu%s\n", r->v.name.c_str(), static_cast<unsigned long long>(r->sun_rays[0]),
-                    r->v.label == "soft sun" ? " (the bench's own loop, not optimised like the recombiner's)" : " (the recombiner's)");
-  } else {
-    nlohmann::ordered_json j;
-    j["scene"] = {{"model", "procedural:pagoda"}, {"triangles", model.triangles.size()}, {"texel_m", texel}, {"threads", threads}};
-    for (std::size_t p = 0; p < scene.planes.size(); ++p)
-      j["scene"]["planes"].push_back({{"name", scene.planes[p].name}, {"columns", truth[p].C}, {"rows", truth[p].R},
-                                      {"sky_irradiance_clear_g", truth[p].total[0][1]}, {"sky_irradiance_overcast_g", truth[p].total[1][1]},
-                                      {"sun_cos", truth[p].sun_cos}});
-    j["sun"] = {{"azimuth_deg", sun_az * 180 / kPi}, {"elevation_deg", sun_el * 180 / kPi}, {"illuminance_lux", kSunLux},
-                {"radius_deg", kSunRadiusDeg}};
-    j["truth"] = {{"directions_per_texel", grid * grid}, {"sun_rays_per_texel", sun_grid * sun_grid}, {"seconds", truth_s},
-                  {"rays_traced", truth_traced}, {"rays_total", truth_total}, {"noise_rms_clear", truth_noise[0]},
-                  {"noise_rms_overcast", truth_noise[1]}, {"sun_edge_probes", probes.size()},
-                  {"horizontal_vs_simulator_clear", horiz_check[0]}, {"horizontal_vs_simulator_overcast", horiz_check[1]}};
+  for (int k = 0; k < 2; ++k) {
+    const bool clear = k == 0;
+    std::printf("\n== %s sky (%s): alpha error in %% (absolute, alpha in [0, 1])%s\n", s.skies[static_cast<std::size_t>(k)].name.c_str(),
+                clear ? "CIE 12 + sun" : "CIE 1, no sun", clear ? "; sun edge in texels along rows/columns" : "");
+    std::printf("%-44s %5s %7s %8s %6s | %6s %6s %6s", "variant", "cells", "bake s", "frame ms", "sun ms", "RMS",
+                s.scene.planes[0].name.c_str(), s.scene.planes[1].name.c_str());
+    if (clear) std::printf(" %8s %8s %7s", "off-edge", "on-edge", "ctr-sun");
+    std::printf(" %6s", "max");
+    if (clear) std::printf(" | %5s %5s %5s %6s %9s", "edge", "p95", "max", "bias", "found");
+    std::printf("\n");
     for (const auto& r : results) {
-      nlohmann::ordered_json v = {{"name", r->v.name}, {"method", r->v.paper ? "paper" : "skyshade"}, {"dome", "geodesic:" + std::to_string(r->v.F)},
-                                  {"samples_per_cell", r->v.samples}, {"exact_sun", r->v.exact_sun}, {"sun_edge_samples", r->v.sun_edge_samples}, {"bake_s", r->bake_s},
-                                  {"bake_rays", r->bake_rays}, {"store_bytes_u8", r->store_bytes}};
-      for (int k = 0; k < 2; ++k) {
-        const Errors& e = r->err[k];
-        nlohmann::ordered_json s = {{"frame_ms", r->frame_ms[k]}, {"sun_ms", r->sun_ms[k]}, {"sun_rays", r->sun_rays[k]}, {"rms", e.rms_all}, {"max", e.max},
-                                    {"rms_off_sun_edge", e.rms_off_edge}, {"rms_on_sun_edge", e.rms_edge},
-                                    {"rms_vs_centre_sun_truth", e.rms_centre_sun}, {"rms_per_plane", e.rms_plane}};
-        if (k == 0)
-          s["sun_edge"] = {{"probes", e.probes}, {"found", e.found}, {"mean_texels", e.edge_mean}, {"p95_texels", e.edge_p95},
-                           {"max_texels", e.edge_max}, {"bias_texels", e.edge_bias}};
-        v[skies[static_cast<std::size_t>(k)].name] = s;
-      }
-      j["variants"].push_back(v);
+      const Errors& e = r->err[k];
+      std::printf("%-44s %5zu %7.2f %8.2f %6.2f | %6.3f %6.3f %6.3f", r->v.name.c_str(), luminance::Dome::geodesic(r->v.F).size(),
+                  r->bake_s, r->frame_ms[k], r->sun_ms[k], pct(e.rms_all), pct(e.rms_plane[0]), pct(e.rms_plane[1]));
+      if (clear) std::printf(" %8.3f %8.2f %7.3f", pct(e.rms_off_edge), pct(e.rms_edge), pct(e.rms_centre_sun));
+      std::printf(" %6.2f", pct(e.max));
+      if (clear) std::printf(" | %5.2f %5.2f %5.2f %+6.2f %4zu/%-4zu", e.edge_mean, e.edge_p95, e.edge_max, e.edge_bias, e.found, e.probes);
+      std::printf("\n");
     }
-    j["seconds_total"] = seconds_since(t_start);
-    std::cout << j.dump(1) << "\n";
   }
+  const Errors& e0 = results[0]->err[0];
+  std::printf("\nRMS over all %zu texels x 3 channels (and per plane); off-edge / on-edge: without / only the %zu texels "
+              "inside the truth's sun penumbra or edge (0 < V_sun < 1 over the texel); ctr-sun: against the truth with "
+              "the sun seen from each texel centre (its penumbra kept); edge: |crossing - truth's| of the truth's mid "
+              "level, nearest within +-48 texels, on %zu rows/columns crossing a clean sun edge; bias > 0: shadow too "
+              "small. Times on %d thread(s); frame = sky sums + sun.\n",
+              e0.texels, e0.edge_texels, truth.probes.size(), s.opt.threads);
+  for (const auto& r : results)
+    if (r->v.label == "skyshade" || r->v.label == "soft sun")
+      std::printf("sun rays per frame, %s: %llu%s\n", r->v.name.c_str(), static_cast<unsigned long long>(r->sun_rays[0]),
+                  r->v.label == "soft sun" ? " (the bench's own loop, not optimised like the recombiner's)" : " (the recombiner's)");
+}
 
-  if (!out_dir.empty()) {
-    std::filesystem::create_directories(out_dir);
-    std::vector<const Result*> cols;
-    for (const auto& r : results)
-      if (r->v.label == "skyshade" || r->v.label == "paper") cols.push_back(r.get());
-    for (std::size_t p = 0; p < truth.size(); ++p) {
-      const std::string path = out_dir + "/shadows_" + scene.planes[p].name + ".png";
-      write_montage(path, truth, p, cols, skies);
-      std::fprintf(log, "wrote %s\n", path.c_str());
+void print_json(const Setup& s, const TruthRun& truth, const std::vector<std::unique_ptr<Result>>& results,
+                std::chrono::steady_clock::time_point t_start) {
+  nlohmann::ordered_json j;
+  j["scene"] = {{"model", "procedural:pagoda"}, {"triangles", s.model.triangles.size()}, {"texel_m", s.opt.texel}, {"threads", s.opt.threads}};
+  for (std::size_t p = 0; p < s.scene.planes.size(); ++p)
+    j["scene"]["planes"].push_back({{"name", s.scene.planes[p].name}, {"columns", truth.planes[p].C}, {"rows", truth.planes[p].R},
+                                    {"sky_irradiance_clear_g", truth.planes[p].total[0][1]}, {"sky_irradiance_overcast_g", truth.planes[p].total[1][1]},
+                                    {"sun_cos", truth.planes[p].sun_cos}});
+  j["sun"] = {{"azimuth_deg", kSunAz * 180 / kPi}, {"elevation_deg", kSunEl * 180 / kPi}, {"illuminance_lux", kSunLux},
+              {"radius_deg", kSunRadiusDeg}};
+  j["truth"] = {{"directions_per_texel", s.opt.grid * s.opt.grid}, {"sun_rays_per_texel", s.opt.sun_grid * s.opt.sun_grid}, {"seconds", truth.seconds},
+                {"rays_traced", truth.traced}, {"rays_total", truth.total}, {"noise_rms_clear", truth.noise[0]},
+                {"noise_rms_overcast", truth.noise[1]}, {"sun_edge_probes", truth.probes.size()},
+                {"horizontal_vs_simulator_clear", truth.horiz_check[0]}, {"horizontal_vs_simulator_overcast", truth.horiz_check[1]}};
+  for (const auto& r : results) {
+    nlohmann::ordered_json v = {{"name", r->v.name}, {"method", r->v.paper ? "paper" : "skyshade"}, {"dome", "geodesic:" + std::to_string(r->v.F)},
+                                {"samples_per_cell", r->v.samples}, {"exact_sun", r->v.exact_sun}, {"sun_edge_samples", r->v.sun_edge_samples}, {"bake_s", r->bake_s},
+                                {"bake_rays", r->bake_rays}, {"store_bytes_u8", r->store_bytes}};
+    for (int k = 0; k < 2; ++k) {
+      const Errors& e = r->err[k];
+      nlohmann::ordered_json sk = {{"frame_ms", r->frame_ms[k]}, {"sun_ms", r->sun_ms[k]}, {"sun_rays", r->sun_rays[k]}, {"rms", e.rms_all}, {"max", e.max},
+                                   {"rms_off_sun_edge", e.rms_off_edge}, {"rms_on_sun_edge", e.rms_edge},
+                                   {"rms_vs_centre_sun_truth", e.rms_centre_sun}, {"rms_per_plane", e.rms_plane}};
+      if (k == 0)
+        sk["sun_edge"] = {{"probes", e.probes}, {"found", e.found}, {"mean_texels", e.edge_mean}, {"p95_texels", e.edge_p95},
+                          {"max_texels", e.edge_max}, {"bias_texels", e.edge_bias}};
+      v[s.skies[static_cast<std::size_t>(k)].name] = sk;
     }
+    j["variants"].push_back(v);
   }
-  std::fprintf(log, "total %.1f s\n", seconds_since(t_start));
+  j["seconds_total"] = seconds_since(t_start);
+  std::cout << j.dump(1) << "\n";
+}
+
+// A montage per plane (truth, then the default's and the paper's alpha and error) under --out.
+void write_images(const Setup& s, const TruthRun& truth, const std::vector<std::unique_ptr<Result>>& results) {
+  std::filesystem::create_directories(s.opt.out_dir);
+  std::vector<const Result*> cols;
+  for (const auto& r : results)
+    if (r->v.label == "skyshade" || r->v.label == "paper") cols.push_back(r.get());
+  for (std::size_t p = 0; p < truth.planes.size(); ++p) {
+    const std::string path = s.opt.out_dir + "/shadows_" + s.scene.planes[p].name + ".png";
+    write_montage(path, truth.planes, p, cols, s.skies);
+    std::fprintf(s.log, "wrote %s\n", path.c_str());
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const auto t_start = std::chrono::steady_clock::now();
+  const Options opt = parse_options(argc, argv);
+  const Vector3d sun(std::sin(kSunAz) * std::cos(kSunEl), std::cos(kSunAz) * std::cos(kSunEl), std::sin(kSunEl));
+  Scene scene = make_scene(opt.texel);
+  scene.validate();
+  const std::vector<Sky> skies = make_skies(sun);
+  const Mesh model = scene.model_enu();
+  const RayCaster rc(model);
+  Eigen::Vector3d lo, hi;
+  model.bounds(lo, hi);
+  const Box box{(lo - Vector3d::Constant(0.01)).cast<float>(), (hi + Vector3d::Constant(0.01)).cast<float>()};
+  const Setup s{opt, opt.json_out ? stderr : stdout, sun, scene, skies, model, rc, box};
+
+  const TruthRun truth = run_truth(s);
+  const std::vector<std::unique_ptr<Result>> results = run_variants(s, truth);
+  if (!opt.json_out) print_tables(s, truth, results);
+  else print_json(s, truth, results, t_start);
+  if (!opt.out_dir.empty()) write_images(s, truth, results);
+  std::fprintf(s.log, "total %.1f s\n", seconds_since(t_start));
   return 0;
 }
