@@ -24,10 +24,6 @@ using namespace skyshade::calib;
 
 namespace {
 
-double now_s() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
-
 // Grid-wide projection difference of two models of the same camera, as mrcal-show-projection-diff
 // does it: fit the implied rotation on the central region, then compare everywhere both are valid.
 synthetic::ModelDifference diff_models(const CameraModel& a, const CameraModel& b,
@@ -85,9 +81,9 @@ int figueroa(const std::string& ext, bool with_peer) {
                             " --corners-cache-has-weights --lensmodel " + kFigueroaModel +
                             " --focal 1641 --object-spacing 0.077 --object-width-n 10 --imagersize 6016 4016"
                             " --outdir " + dir + " 'frame*-cam0.jpg' > " + dir + "/out.txt 2> " + dir + "/err.txt";
-    const double t0 = now_s();
+    const double t0 = bench::now_s();
     const int rc = std::system(cmd.c_str());
-    const double peer_s = now_s() - t0;
+    const double peer_s = bench::now_s() - t0;
     std::ifstream in(dir + "/out.txt");
     std::stringstream ss;
     ss << in.rdbuf();

@@ -20,6 +20,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench_common.hpp"
 #include "skyshade/capture/aravis_source.hpp"
 #include "skyshade/capture/clock.hpp"
 #include "skyshade/error.hpp"
@@ -52,13 +53,6 @@ class FakeProcess {
   pid_t pid_ = -1;
 };
 
-double cpu_s() {
-  rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
-         static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec) * 1e-6;
-}
-
 std::unique_ptr<sc::AravisSource> open_when_up(const sc::AravisOptions& o) {
   const auto t0 = sc::monotonic_now_ns();
   for (;;) {
@@ -84,7 +78,7 @@ Result run(sc::AravisOptions o, double seconds) {
   // Warm-up: the first frames include the stream's start.
   for (int i = 0; i < 3; ++i) src->next(2s);
   const auto s0 = src->stats();
-  const double c0 = cpu_s();
+  const double c0 = skyshade::bench::cpu_s();
   const auto t0 = sc::monotonic_now_ns();
   std::uint64_t bytes = 0, frames = 0;
   while (sc::monotonic_now_ns() - t0 < static_cast<std::int64_t>(seconds * 1e9)) {
@@ -94,7 +88,7 @@ Result run(sc::AravisOptions o, double seconds) {
     bytes += f->data.size();
   }
   const double dt = static_cast<double>(sc::monotonic_now_ns() - t0) * 1e-9;
-  const double dc = cpu_s() - c0;
+  const double dc = skyshade::bench::cpu_s() - c0;
   const auto s1 = src->stats();
   src->stop();
   Result r;

@@ -85,13 +85,6 @@ struct Result {
   int errors = -1;          // frames not bit-identical on replay (-1: not checked)
 };
 
-double cpu_s() {
-  rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
-         1e-6 * static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
-}
-
 int verify_replay(const std::string& dir, const std::vector<Frame>& truth, double* replay_fps,
                   double* replay_mb_s) {
   ReplaySource src(dir);
@@ -216,7 +209,7 @@ void v4l2_loop(std::uint32_t fourcc, PixelFormat pf, int w, int h, int frames) {
   o.pixel_format = pf;
   V4l2Source src(c.path, o, dev);
   src.start();
-  const double c0 = cpu_s();
+  const double c0 = skyshade::bench::cpu_s();
   const std::int64_t t0 = monotonic_now_ns();
   int good = 0;
   int errors = 0;
@@ -229,7 +222,7 @@ void v4l2_loop(std::uint32_t fourcc, PixelFormat pf, int w, int h, int frames) {
     if (i < 8 && f->data != dev->frame_bytes(f->sequence, fourcc)) ++errors;  // truth, first 8
   }
   const double s = static_cast<double>(monotonic_now_ns() - t0) * 1e-9;
-  const double cpu = cpu_s() - c0;
+  const double cpu = skyshade::bench::cpu_s() - c0;
   src.stop();
   // Naive lower bound: one memcpy of the same bytes per frame (what the loop must at least do).
   std::vector<std::uint8_t> a(bytes / std::max(1, frames)), b(a.size());

@@ -40,12 +40,6 @@ struct Result {
   int images = 0;
 };
 
-double quantile(std::vector<double> v, double q) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * static_cast<double>(v.size() - 1) + 0.5))];
-}
-
 Result run(const std::vector<View>& views, const BoardDefinition& b, const Method& m) {
   Result r;
   DetectOptions o;
@@ -77,11 +71,11 @@ void table(const char* title, const std::vector<View>& views, const BoardDefinit
   double raw_median = NAN;
   for (const auto& m : methods) {
     const Result r = run(views, b, m);
-    const double med = quantile(r.err, 0.5);
+    const double med = bench::nearest_rank_quantile(r.err, 0.5);
     if (std::isnan(raw_median)) raw_median = med;
     std::printf("| %s | %.1f | %d/%d (%.1f %%) | %.4f | %.4f | %.4f | %.2fx |\n", m.name, 1e3 * r.time_s / r.images,
-                r.found, r.truth, 100.0 * r.found / std::max(1, r.truth), med, quantile(r.err, 0.99),
-                quantile(r.err, 1.0), med / raw_median);
+                r.found, r.truth, 100.0 * r.found / std::max(1, r.truth), med, bench::nearest_rank_quantile(r.err, 0.99),
+                bench::nearest_rank_quantile(r.err, 1.0), med / raw_median);
     std::fflush(stdout);
   }
 }

@@ -30,12 +30,6 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-std::string arg(int argc, char** argv, const char* name, const std::string& fallback) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return argv[i + 1];
-  return fallback;
-}
-
 std::vector<std::string> args_named(int argc, char** argv, const char* name) {
   std::vector<std::string> v;
   for (int i = 1; i + 1 < argc; ++i)
@@ -47,20 +41,6 @@ std::string quoted(const std::string& s) { return "'" + s + "'"; }
 
 void run_or_throw(const std::string& command) {
   if (std::system(command.c_str()) != 0) throw std::runtime_error("failed: " + command);
-}
-
-json last_json_line(const std::string& command) {
-  std::string out;
-  FILE* p = popen(command.c_str(), "r");
-  if (!p) throw std::runtime_error("cannot run: " + command);
-  char buf[4096];
-  while (std::fgets(buf, sizeof buf, p)) out += buf;
-  const int rc = pclose(p);
-  if (rc != 0) throw std::runtime_error("failed (" + std::to_string(rc) + "): " + command);
-  const auto end = out.find_last_not_of('\n');
-  const auto start = out.rfind('\n', end);
-  const std::size_t from = start == std::string::npos ? 0 : start + 1;
-  return json::parse(out.substr(from, end - from + 1));
 }
 
 // The long session: 50 brackets 2 s apart (100 s), 60 HMD frames after each at 30 fps, a new
@@ -106,11 +86,11 @@ Figures run_once(const std::string& exe, const fs::path& session, const std::str
                  double speed, const fs::path& out) {
   fs::remove_all(out);
   const std::string rec = (session / "recording").string();
-  const json summary = last_json_line(
+  const json summary = json::parse(skyshade::bench::last_line_of(
       quoted(exe) + " live --sky " + quoted("replay:" + rec) + " --hmd " + quoted("replay:" + rec) + " --site " +
       quoted((session / "site.json").string()) + " --scene " + quoted((session / "scene.json").string()) + " --basis " +
       quoted(basis) + " --radiometry " + quoted(rec + "/radiometry.json") + " --replay-speed " + std::to_string(speed) +
-      " --max-sky-age-s 3600 --quiet --json --out " + quoted(out.string()) + " " + flags);
+      " --max-sky-age-s 3600 --quiet --json --out " + quoted(out.string()) + " " + flags));
   std::vector<double> latency, work, locate, sky, recombine, shade, composite, decode, step;
   // The set-up (the sky table's build, the first bracket): the loop without the sky thread waits
   // for it, and the HMD frames released meanwhile are dropped but the newest; with it (latest
@@ -191,9 +171,9 @@ int main(int argc, char** argv) {
   try {
     const std::string exe = argv[1];
     const fs::path session = argv[2];
-    const int runs = std::stoi(arg(argc, argv, "--runs", "2"));
-    const double speed = std::stod(arg(argc, argv, "--speed", "1"));
-    const fs::path out = arg(argc, argv, "--out", "/tmp/bench_long_session");
+    const int runs = std::stoi(skyshade::bench::option_or(argc, argv, "--runs", "2"));
+    const double speed = std::stod(skyshade::bench::option_or(argc, argv, "--speed", "1"));
+    const fs::path out = skyshade::bench::option_or(argc, argv, "--out", "/tmp/bench_long_session");
     if (skyshade::bench::has_flag(argc, argv, "--make") || !fs::exists(session / "recording")) {
       fs::remove_all(session);
       const std::string cmd = make_command(exe, session);

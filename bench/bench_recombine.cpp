@@ -33,11 +33,6 @@ using namespace skyshade::runtime;
 
 namespace {
 
-int int_arg(int argc, char** argv, const char* name, int fallback) {
-  const char* v = bench::option(argc, argv, name);
-  return v ? std::stoi(v) : fallback;
-}
-
 Scene reference_scene() {
   Scene s;
   s.model = procedural_pagoda();
@@ -210,9 +205,9 @@ struct Setup {
 Setup prepare(int argc, char** argv) {
   Setup s;
   s.json_out = bench::has_flag(argc, argv, "--json");
-  s.samples = int_arg(argc, argv, "--samples", 4);
+  s.samples = bench::int_option(argc, argv, "--samples", 4);
   const int hw = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  s.threads = int_arg(argc, argv, "--threads", hw);
+  s.threads = bench::int_option(argc, argv, "--threads", hw);
   s.scene = reference_scene();
   s.out_bytes = s.scene.planes.size() * 512 * 512 * 3 * sizeof(std::uint16_t);
   std::fprintf(stderr, "pagoda %zu triangles, %zu planes of 512x512, %s (%zu cells), %d samples/cell, %d threads\n",
@@ -224,7 +219,7 @@ Setup prepare(int argc, char** argv) {
   one.planes = {s.scene.planes[0]};
   BakeOptions bo;
   bo.samples_per_cell = s.samples;
-  bo.tile_size = int_arg(argc, argv, "--tile", bo.tile_size);
+  bo.tile_size = bench::int_option(argc, argv, "--tile", bo.tile_size);
   bo.threads = 1;
   s.packets = bake(one, s.dome, bo).stats;
   bo.packets = false;
@@ -774,9 +769,9 @@ int table(const Setup& s) {
 int main(int argc, char** argv) {
   const Setup s = prepare(argc, argv);
   if (const char* dump = bench::option(argc, argv, "--dump-tiles")) return dump_tiles(s.basis, dump);
-  if (const int profile = int_arg(argc, argv, "--profile", 0); profile > 0)
+  if (const int profile = bench::int_option(argc, argv, "--profile", 0); profile > 0)
     return profile_frames(s, profile, bench::has_flag(argc, argv, "--automatic-only"), bench::has_flag(argc, argv, "--packed-only"));
-  if (const int rounds = int_arg(argc, argv, "--decompose", 0); rounds > 0) {
+  if (const int rounds = bench::int_option(argc, argv, "--decompose", 0); rounds > 0) {
     print_decomposition(s, decompose(s, rounds), rounds);
     return 0;
   }

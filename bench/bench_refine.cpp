@@ -50,12 +50,6 @@ std::vector<Method> methods() {
   return m;
 }
 
-double quantile(std::vector<double> v, double q) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * static_cast<double>(v.size() - 1) + 0.5))];
-}
-
 struct Run {  // one method over one seed's views
   std::vector<double> err;
   int corners = 0, found = 0, tags_truth = 0, tags_complete = 0;
@@ -119,7 +113,7 @@ struct Range {
 Range range(std::vector<double> v) {
   if (v.empty()) return {NAN, NAN, NAN};
   std::sort(v.begin(), v.end());
-  return {quantile(v, 0.5), v.front(), v.back()};
+  return {bench::nearest_rank_quantile(v, 0.5), v.front(), v.back()};
 }
 // "median [min, max]" with `digits` decimals.
 std::string fmt(const Range& r, int digits) {
@@ -174,14 +168,14 @@ void renders(int seeds, int dump_k) {
           Run one;
           score(g, s, b, one, nullptr, nullptr);
           std::printf("  %s view %s %d: median %.3f p99 %.3f max %.3f corners %d/%d\n", ms[m].name.c_str(),
-                      s.lens.c_str(), s.pose, quantile(one.err, 0.5), quantile(one.err, 0.99), quantile(one.err, 1.0),
+                      s.lens.c_str(), s.pose, bench::nearest_rank_quantile(one.err, 0.5), bench::nearest_rank_quantile(one.err, 0.99), bench::nearest_rank_quantile(one.err, 1.0),
                       one.found, one.corners);
         }
         for (auto& c : cs) c.where = "seed " + std::to_string(seed) + " " + c.where;
         worst[m].insert(worst[m].end(), cs.begin(), cs.end());
       }
       std::printf("seed %d %-32s median %.4f p99 %.4f max %.4f corners %d/%d tags %d/%d %.0f ms/frame\n", seed,
-                  ms[m].name.c_str(), quantile(r.err, 0.5), quantile(r.err, 0.99), quantile(r.err, 1.0), r.found,
+                  ms[m].name.c_str(), bench::nearest_rank_quantile(r.err, 0.5), bench::nearest_rank_quantile(r.err, 0.99), bench::nearest_rank_quantile(r.err, 1.0), r.found,
                   r.corners, r.tags_complete, r.tags_truth, 1e3 * r.time_s / r.frames);
       std::fflush(stdout);
       runs[m].push_back(r);
@@ -197,9 +191,9 @@ void renders(int seeds, int dump_k) {
       const Run& r = runs[m][k];
       t.push_back(1e3 * r.time_s / r.frames);
       ratio.push_back(r.time_s / runs[0][k].time_s);
-      med.push_back(quantile(r.err, 0.5));
-      p99.push_back(quantile(r.err, 0.99));
-      mx.push_back(quantile(r.err, 1.0));
+      med.push_back(bench::nearest_rank_quantile(r.err, 0.5));
+      p99.push_back(bench::nearest_rank_quantile(r.err, 0.99));
+      mx.push_back(bench::nearest_rank_quantile(r.err, 1.0));
       found.push_back(r.found);
       tags.push_back(r.tags_complete);
     }
@@ -291,7 +285,7 @@ void real_images(const std::string& dir, int runs) {
     std::vector<double> ratio;
     for (std::size_t k = 0; k < times.size(); ++k) ratio.push_back(times[k] / raw_times[k]);
     std::printf("| %s | %s | %s | %d/%d | %.3f | %.3f | %.3f |\n", ms[m].name.c_str(), fmt(range(times), 1).c_str(),
-                fmt(range(ratio), 2).c_str(), matched, total, quantile(d, 0.5), quantile(d, 0.99), quantile(d, 1.0));
+                fmt(range(ratio), 2).c_str(), matched, total, bench::nearest_rank_quantile(d, 0.5), bench::nearest_rank_quantile(d, 0.99), bench::nearest_rank_quantile(d, 1.0));
     std::fflush(stdout);
   }
 }

@@ -27,10 +27,6 @@ namespace {
 
 constexpr double kDeg = M_PI / 180;
 
-double now_s() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
-
 Eigen::Matrix3d sky_camera(double heading_deg, double tilt_deg, double tilt_axis_az_deg) {
   const double h = heading_deg * kDeg;
   const Eigen::Vector3d top(std::sin(h), std::cos(h), 0), z(0, 0, 1);
@@ -79,9 +75,9 @@ void bench_heading(bool quick) {
           track.push_back(x);
         }
         n = track.size();
-        const double a = now_s();
+        const double a = bench::now_s();
         const SkyOrientationResult r = estimate_sky_orientation(track, o);
-        st += now_s() - a;
+        st += bench::now_s() - a;
         se += std::pow(wrap(r.heading_deg - truth), 2);
         // The same track with a level / IMU prior of 0.05 deg (its own error drawn too).
         SkyOrientationOptions op = o;
@@ -198,18 +194,18 @@ void bench_pnp(bool quick) {
     for (int t = 0; t < trials; ++t) {
       const Scene s = make_scene(model, noise, 500 + static_cast<unsigned>(t));
       corners = 4 * s.tags.size();
-      double a = now_s();
+      double a = bench::now_s();
       HmdPoseOptions ho;  // the corner sigma the data has (a wrong one makes good corners outliers)
       ho.corner_sigma_px = std::max(noise, 0.05);
       const HmdPoseResult r = estimate_hmd_pose(model, s.tags, s.survey, ho);
-      accumulate(ours, r.T_enu_hmd, s.T_enu_cam, now_s() - a);
+      accumulate(ours, r.T_enu_hmd, s.T_enu_cam, bench::now_s() - a);
       accumulate(seed, r.T_enu_hmd_seed, s.T_enu_cam, 0);
-      a = now_s();
+      a = bench::now_s();
       const Eigen::Isometry3d Tp = opencv_pnp(s, K, cv::Mat());
-      accumulate(cv_pin, Tp, s.T_enu_cam, now_s() - a);
-      a = now_s();
+      accumulate(cv_pin, Tp, s.T_enu_cam, bench::now_s() - a);
+      a = bench::now_s();
       const Eigen::Isometry3d T8 = opencv_pnp(s, K, dist8);
-      accumulate(cv_8, T8, s.T_enu_cam, now_s() - a);
+      accumulate(cv_8, T8, s.T_enu_cam, bench::now_s() - a);
     }
     auto row = [&](const char* name, const PoseError& e) {
       std::printf("%6.2f | %-40s | %12.4f %12.5f %10.3f\n", noise, name, 1e3 * std::sqrt(e.pos_m / trials),

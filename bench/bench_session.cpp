@@ -49,25 +49,6 @@ using nlohmann::json;
 
 namespace {
 
-std::string arg(int argc, char** argv, const char* name, const std::string& fallback) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return argv[i + 1];
-  return fallback;
-}
-
-json last_json_line(const std::string& command) {
-  std::string out;
-  FILE* p = popen(command.c_str(), "r");
-  if (!p) throw std::runtime_error("cannot run: " + command);
-  char buf[4096];
-  while (std::fgets(buf, sizeof buf, p)) out += buf;
-  const int rc = pclose(p);
-  if (rc != 0) throw std::runtime_error("failed (" + std::to_string(rc) + "): " + command);
-  const auto end = out.find_last_not_of('\n');
-  const auto start = out.rfind('\n', end);
-  return json::parse(out.substr(start == std::string::npos ? 0 : start + 1, end - (start == std::string::npos ? 0 : start + 1) + 1));
-}
-
 double srgb_lin(int v) { return skyshade::sim::srgb_decode(v / 255.0); }
 
 struct Errors {
@@ -263,11 +244,11 @@ int main(int argc, char** argv) {
   try {
     const std::string exe = argv[1];
     const fs::path session = argv[2];
-    const int grid = std::stoi(arg(argc, argv, "--grid", "16"));
-    const int directions = std::stoi(arg(argc, argv, "--directions", "1024"));
-    const int max_frames = std::stoi(arg(argc, argv, "--frames", "100000"));
-    const int subpixel = std::stoi(arg(argc, argv, "--subpixel", "2"));
-    const fs::path out = arg(argc, argv, "--out", "/tmp/bench_session");
+    const int grid = std::stoi(skyshade::bench::option_or(argc, argv, "--grid", "16"));
+    const int directions = std::stoi(skyshade::bench::option_or(argc, argv, "--directions", "1024"));
+    const int max_frames = std::stoi(skyshade::bench::option_or(argc, argv, "--frames", "100000"));
+    const int subpixel = std::stoi(skyshade::bench::option_or(argc, argv, "--subpixel", "2"));
+    const fs::path out = skyshade::bench::option_or(argc, argv, "--out", "/tmp/bench_session");
     fs::create_directories(out);
     const std::string q = "'";
     const std::string basis = (out / "pagoda.basis").string();
@@ -285,7 +266,7 @@ int main(int argc, char** argv) {
                              {"today's loop (--sky-thread off)", " --sky-thread off", {}, {}, {}},
                              {"sky thread at nice 0 (--sky-nice 0)", " --sky-nice 0", {}, {}, {}}};
     const bool loops_only = skyshade::bench::has_flag(argc, argv, "--loops-only");
-    const int repeats = std::max(1, std::stoi(arg(argc, argv, "--repeat", "1")));
+    const int repeats = std::max(1, std::stoi(skyshade::bench::option_or(argc, argv, "--repeat", "1")));
     for (int k = 0; k < repeats; ++k)
       for (std::size_t r = 0; r < runs.size(); ++r) {  // interleaved: a slower minute of the machine hits every loop
         const fs::path o = out / ("run" + std::to_string(r) + (k ? "-" + std::to_string(k) : std::string()));
@@ -294,7 +275,7 @@ int main(int argc, char** argv) {
                                 "/scene.json' --basis " + q + basis + q + " --max-sky-age-s 3600 --quiet --json --out " + q +
                                 o.string() + q + runs[r].flags + (k ? " --no-frames" : "");
         std::fprintf(stderr, "bench_session: %s (%d of %d)\n", runs[r].name, k + 1, repeats);
-        runs[r].reps.push_back(last_json_line(cmd));
+        runs[r].reps.push_back(json::parse(skyshade::bench::last_line_of(cmd)));
         if (k == 0) runs[r].result = runs[r].reps.back();
       }
     print_loops_table(runs, repeats);

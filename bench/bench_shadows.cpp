@@ -65,10 +65,6 @@ constexpr double kSunRadiusDeg = 0.2665;
 constexpr double kSunLux = 80000;
 constexpr int kChannel = 1;  // G: the channel of the edge measurement and the images
 
-int int_arg(int argc, char** argv, const char* name, int fallback) {
-  const char* v = bench::option(argc, argv, name);
-  return v ? std::stoi(v) : fallback;
-}
 double double_arg(int argc, char** argv, const char* name, double fallback) {
   const char* v = bench::option(argc, argv, name);
   return v ? std::stod(v) : fallback;
@@ -723,10 +719,10 @@ Options parse_options(int argc, char** argv) {
   Options o;
   o.quick = bench::has_flag(argc, argv, "--quick");
   o.json_out = bench::has_flag(argc, argv, "--json");
-  o.threads = std::max(1, int_arg(argc, argv, "--threads", 1));
+  o.threads = std::max(1, bench::int_option(argc, argv, "--threads", 1));
   o.texel = double_arg(argc, argv, "--texel", o.quick ? 0.25 : 0.125);
-  o.grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--directions", 10000)))) - 1e-9));
-  o.sun_grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, int_arg(argc, argv, "--sun-rays", 256)))) - 1e-9));
+  o.grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, bench::int_option(argc, argv, "--directions", 10000)))) - 1e-9));
+  o.sun_grid = static_cast<int>(std::ceil(std::sqrt(double(std::max(1, bench::int_option(argc, argv, "--sun-rays", 256)))) - 1e-9));
   o.out_dir = str_arg(argc, argv, "--out");
   return o;
 }
