@@ -440,292 +440,297 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
   return 0;
 }
 
-}  // namespace
+// ---- The accuracy cases ----------------------------------------------------------------------
 
-int main(int argc, char** argv) {
-  const bool quick = bench::has_flag(argc, argv, "--quick"), json = bench::has_flag(argc, argv, "--json");
-  const bool speed_only = bench::has_flag(argc, argv, "--speed-only");  // skip the accuracy cases
-  const bool no_naive = bench::has_flag(argc, argv, "--no-naive");      // skip the OpenCV baseline columns
-  std::string model_path = "fixtures/camera-models/fisheye200-splined.cameramodel";
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == "--model") model_path = argv[i + 1];
-
+// The sky camera of every part: the model, 12 bits, the sensor of --noise (default realistic:
+// 10 000 e- full well, 5 e- read, 20 e-/s dark).
+SimulatedCamera make_camera(const std::string& model_path, const char* noise_spec) {
   SimulatedCamera camera{calib::CameraModel::load(model_path)};
   camera.bit_depth = 12;
   camera.radiometry.black_level_dn = 64;
   camera.radiometry.saturation_dn = 4095;
-  // The sensor (--noise, default realistic: 10 000 e- full well, 5 e- read, 20 e-/s dark).
-  const char* noise_spec = bench::option(argc, argv, "--noise");
   apply_sensor_noise(camera, SensorNoise::from_spec(noise_spec ? noise_spec : "realistic"));
   // DN = radiance * t / scale. The disc centre (~1.4e9 cd/m^2) stays below 4095 DN at 2 us and
   // a dim sky (1e3 cd/m^2) reaches 300 DN at 0.32 s: 5 exposures, x20 apart, span 1.6e5.
   camera.radiometry.scale = 1;
   camera.seed = 7;
-  const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 0.32};
-  const Dome dome = Dome::geodesic(8);
-  if (bench::has_flag(argc, argv, "--floor")) return photon_floor_study(argc, argv, camera, exposures, dome, quick, json);
-  // --stride N: the accuracy cases on a table that samples one pixel per N x N block (the
-  // speed table below shows what each stride costs and saves).
-  SkyTableOptions accuracy_options;
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == "--stride") accuracy_options.stride_px = std::stoi(argv[i + 1]);
-  const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, accuracy_options);
-  std::fprintf(stderr, "sky table: %zu samples (%zu split) in %.2f s\n", table.stats().samples,
-               table.stats().boundary_samples, table.stats().build_s);
+  return camera;
+}
 
-  std::vector<int> types = quick ? std::vector<int>{1, 7, 12, 15} : std::vector<int>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
-  if (speed_only) types.clear();
-  const std::vector<double> elevations = quick ? std::vector<double>{5, 30, 60, 85} : std::vector<double>{5, 15, 30, 45, 60, 85};
-  if (!json) {
-    std::printf("accuracy: %s, %s, stride %d px, 12-bit, 5 exposures 2 us..0.32 s, noise %s, cells above 5 deg\n",
-                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), accuracy_options.stride_px,
-                noise_spec ? noise_spec : "realistic");
-    std::printf("ours: own merge + split table + sun as its own light; naive: OpenCV MergeDebevec (8-bit) + per-frame\n"
-                "unprojection + centre binning + no sun handling; binning: centre binning alone on our merge (cells within 1 deg of the sun left out)\n");
-    std::printf("%4s %5s | %9s %9s %9s %9s %9s %8s %8s | %9s %9s %9s %8s %8s | %8s %8s\n", "CIE", "el", "S rms",
-                "S worst", "behind", "sun deg", "sun E", "horiz", "ms", "naive rms", "worst", "behind", "horiz", "ms",
-                "bin rms", "worst");
-  }
+// The worst of our errors over the cases, the naive method's worst S rms, and both methods'
+// summed times over the cases where both ran.
+struct Accuracy {
   Errors worst_ours;
   double worst_naive_rms = 0, sum_ours_ms = 0, sum_naive_ms = 0;
   int cases = 0;
-  for (int type : types) {
-    for (double elevation : elevations) {
-      SkyScene scene;
-      scene.cie_type = type;
-      scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
-      scene.sun_illuminance_lux = 80000;
-      scene.zenith_luminance_cd_m2 = 8000;
-      scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
-      const SkyTruth truth = sky_truth(scene, dome);
-      const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
-      // Ours: the per-frame path skyshade luminance runs (fused merge + reduce, one thread).
-      auto t0 = std::chrono::steady_clock::now();
-      const SkyMeasurement m = measure_sky_bracket(table, frames, camera.radiometry);
-      const double ours_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-      const MergeResult merged = merge_bracket(frames, camera.radiometry);  // for the binning column
-      const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
-      // Naive on a subset (it unprojects 4 M pixels per frame): types 1, 7, 12, 15.
-      const bool run_naive = !no_naive && (type == 1 || type == 7 || type == 12 || type == 15);
-      Naive naive, binning;
-      Errors en, eb;
-      if (run_naive) {
-        const cv::Mat hdr = opencv_merge(frames, camera, &naive.merge_ms);
-        const double scale = camera.radiometry.scale;
-        naive_reduce(camera, dome, [&](int x, int y) {
-          const cv::Vec3f L = hdr.at<cv::Vec3f>(y, x);  // BGR
-          return scale * (0.2126 * double(L[2]) + 0.7152 * double(L[1]) + 0.0722 * double(L[0]));
-        }, &naive);
-        en = compare(truth, dome, naive.S, naive.horizontal, nullptr);
-        // Centre binning alone, on skyshade's merge with the sun's pixels left in: isolates the geometry.
-        naive_reduce(camera, dome, [&](int x, int y) { return luminance_of(merged.radiance.pixel(x, y)); }, &binning);
-        eb = compare(truth, dome, binning.S, binning.horizontal, nullptr, true);
-      }
-      if (run_naive) sum_ours_ms += ours_ms, sum_naive_ms += naive.merge_ms + naive.reduce_ms;
-      ++cases;
-      worst_ours.S_rms = std::max(worst_ours.S_rms, e.S_rms);
-      worst_ours.S_worst = std::max(worst_ours.S_worst, e.S_worst);
-      worst_ours.behind_sun = std::max(worst_ours.behind_sun, e.behind_sun);
-      worst_ours.sun_dir_deg = std::isnan(worst_ours.sun_dir_deg) ? e.sun_dir_deg : std::max(worst_ours.sun_dir_deg, e.sun_dir_deg);
-      worst_ours.sun_E = std::isnan(worst_ours.sun_E) ? e.sun_E : std::max(worst_ours.sun_E, e.sun_E);
-      worst_ours.horizontal = std::max(worst_ours.horizontal, e.horizontal);
-      if (run_naive) worst_naive_rms = std::max(worst_naive_rms, en.S_rms);
-      if (json) {
-        std::printf("{\"cie\":%d,\"elevation_deg\":%g,\"S_rms\":%.3e,\"S_worst\":%.3e,\"behind_sun\":%.3e,"
-                    "\"sun_dir_deg\":%.4f,\"sun_E\":%.4f,\"sun_clipped\":%s,\"horizontal\":%.3e,\"naive_S_rms\":%.3e,"
-                    "\"naive_S_worst\":%.3e,\"naive_behind_sun\":%.3e,\"naive_horizontal\":%.3e,\"binning_S_rms\":%.3e,"
-                    "\"binning_S_worst\":%.3e,\"ms\":%.1f,\"naive_ms\":%.1f}\n",
-                    type, elevation, e.S_rms, e.S_worst, e.behind_sun, e.sun_dir_deg, e.sun_E,
-                    m.sun.clipped ? "true" : "false", e.horizontal, en.S_rms, en.S_worst, en.behind_sun, en.horizontal,
-                    eb.S_rms, eb.S_worst, ours_ms, naive.merge_ms + naive.reduce_ms);
-      } else {
-        std::printf("%4d %5.0f | %8.3f%% %8.3f%% %8.3f%% %9.4f %8.2f%%%s %7.3f%% %8.0f |", type, elevation,
-                    100 * e.S_rms, 100 * e.S_worst, 100 * e.behind_sun, e.sun_dir_deg, 100 * e.sun_E,
-                    m.sun.estimated ? "*" : " ", 100 * e.horizontal, ours_ms);
-        if (run_naive) {
-          std::printf(" %8.1f%% %8.1f%% %8.0f%% %7.2f%% %8.0f | %7.3f%% %7.3f%%\n", 100 * en.S_rms, 100 * en.S_worst,
-                      100 * en.behind_sun, 100 * en.horizontal, naive.merge_ms + naive.reduce_ms, 100 * eb.S_rms,
-                      100 * eb.S_worst);
-        } else {
-          std::printf("\n");
-        }
-      }
-      std::fflush(stdout);
+  void add(const Errors& e) {
+    ++cases;
+    worst_ours.S_rms = std::max(worst_ours.S_rms, e.S_rms);
+    worst_ours.S_worst = std::max(worst_ours.S_worst, e.S_worst);
+    worst_ours.behind_sun = std::max(worst_ours.behind_sun, e.behind_sun);
+    worst_ours.sun_dir_deg = std::isnan(worst_ours.sun_dir_deg) ? e.sun_dir_deg : std::max(worst_ours.sun_dir_deg, e.sun_dir_deg);
+    worst_ours.sun_E = std::isnan(worst_ours.sun_E) ? e.sun_E : std::max(worst_ours.sun_E, e.sun_E);
+    worst_ours.horizontal = std::max(worst_ours.horizontal, e.horizontal);
+  }
+};
+
+void print_accuracy_header(const SimulatedCamera& camera, const Dome& dome, int stride_px, const char* noise_spec) {
+  std::printf("accuracy: %s, %s, stride %d px, 12-bit, 5 exposures 2 us..0.32 s, noise %s, cells above 5 deg\n",
+              camera.model.lensmodel_name().c_str(), dome.spec().c_str(), stride_px,
+              noise_spec ? noise_spec : "realistic");
+  std::printf("ours: own merge + split table + sun as its own light; naive: OpenCV MergeDebevec (8-bit) + per-frame\n"
+              "unprojection + centre binning + no sun handling; binning: centre binning alone on our merge (cells within 1 deg of the sun left out)\n");
+  std::printf("%4s %5s | %9s %9s %9s %9s %9s %8s %8s | %9s %9s %9s %8s %8s | %8s %8s\n", "CIE", "el", "S rms",
+              "S worst", "behind", "sun deg", "sun E", "horiz", "ms", "naive rms", "worst", "behind", "horiz", "ms",
+              "bin rms", "worst");
+}
+
+// One case (CIE type, sun elevation): ours, and with run_naive the naive method and the centre
+// binning alone; one row of the table (or one JSON line).
+void accuracy_case(const SimulatedCamera& camera, const std::vector<double>& exposures, const Dome& dome,
+                   const SkyTable& table, int type, double elevation, bool run_naive, bool json, Accuracy& acc) {
+  SkyScene scene;
+  scene.cie_type = type;
+  scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
+  scene.sun_illuminance_lux = 80000;
+  scene.zenith_luminance_cd_m2 = 8000;
+  scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+  const SkyTruth truth = sky_truth(scene, dome);
+  const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
+  // Ours: the per-frame path skyshade luminance runs (fused merge + reduce, one thread).
+  auto t0 = std::chrono::steady_clock::now();
+  const SkyMeasurement m = measure_sky_bracket(table, frames, camera.radiometry);
+  const double ours_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  const MergeResult merged = merge_bracket(frames, camera.radiometry);  // for the binning column
+  const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
+  Naive naive, binning;
+  Errors en, eb;
+  if (run_naive) {
+    const cv::Mat hdr = opencv_merge(frames, camera, &naive.merge_ms);
+    const double scale = camera.radiometry.scale;
+    naive_reduce(camera, dome, [&](int x, int y) {
+      const cv::Vec3f L = hdr.at<cv::Vec3f>(y, x);  // BGR
+      return scale * (0.2126 * double(L[2]) + 0.7152 * double(L[1]) + 0.0722 * double(L[0]));
+    }, &naive);
+    en = compare(truth, dome, naive.S, naive.horizontal, nullptr);
+    // Centre binning alone, on skyshade's merge with the sun's pixels left in: isolates the geometry.
+    naive_reduce(camera, dome, [&](int x, int y) { return luminance_of(merged.radiance.pixel(x, y)); }, &binning);
+    eb = compare(truth, dome, binning.S, binning.horizontal, nullptr, true);
+  }
+  if (run_naive) acc.sum_ours_ms += ours_ms, acc.sum_naive_ms += naive.merge_ms + naive.reduce_ms;
+  acc.add(e);
+  if (run_naive) acc.worst_naive_rms = std::max(acc.worst_naive_rms, en.S_rms);
+  if (json) {
+    std::printf("{\"cie\":%d,\"elevation_deg\":%g,\"S_rms\":%.3e,\"S_worst\":%.3e,\"behind_sun\":%.3e,"
+                "\"sun_dir_deg\":%.4f,\"sun_E\":%.4f,\"sun_clipped\":%s,\"horizontal\":%.3e,\"naive_S_rms\":%.3e,"
+                "\"naive_S_worst\":%.3e,\"naive_behind_sun\":%.3e,\"naive_horizontal\":%.3e,\"binning_S_rms\":%.3e,"
+                "\"binning_S_worst\":%.3e,\"ms\":%.1f,\"naive_ms\":%.1f}\n",
+                type, elevation, e.S_rms, e.S_worst, e.behind_sun, e.sun_dir_deg, e.sun_E,
+                m.sun.clipped ? "true" : "false", e.horizontal, en.S_rms, en.S_worst, en.behind_sun, en.horizontal,
+                eb.S_rms, eb.S_worst, ours_ms, naive.merge_ms + naive.reduce_ms);
+  } else {
+    std::printf("%4d %5.0f | %8.3f%% %8.3f%% %8.3f%% %9.4f %8.2f%%%s %7.3f%% %8.0f |", type, elevation,
+                100 * e.S_rms, 100 * e.S_worst, 100 * e.behind_sun, e.sun_dir_deg, 100 * e.sun_E,
+                m.sun.estimated ? "*" : " ", 100 * e.horizontal, ours_ms);
+    if (run_naive) {
+      std::printf(" %8.1f%% %8.1f%% %8.0f%% %7.2f%% %8.0f | %7.3f%% %7.3f%%\n", 100 * en.S_rms, 100 * en.S_worst,
+                  100 * en.behind_sun, 100 * en.horizontal, naive.merge_ms + naive.reduce_ms, 100 * eb.S_rms,
+                  100 * eb.S_worst);
+    } else {
+      std::printf("\n");
     }
   }
-  if (!json && cases > 0) {
-    std::printf("worst over %d cases: S rms %.3f%%, S worst %.3f%%, behind sun %.3f%%, sun %.4f deg, sun E %.2f%%, "
-                "horizontal %.3f%%",
-                cases, 100 * worst_ours.S_rms, 100 * worst_ours.S_worst, 100 * worst_ours.behind_sun,
-                worst_ours.sun_dir_deg, 100 * worst_ours.sun_E, 100 * worst_ours.horizontal);
-    if (sum_naive_ms > 0)
-      std::printf("; naive S rms up to %.2f%%; time ours/naive %.3f", 100 * worst_naive_rms, sum_ours_ms / sum_naive_ms);
-    std::printf("\n");
-  }
+  std::fflush(stdout);
+}
 
-  // Speed, against the read floor of the same bytes in the same run: the merged float frame
-  // (for the reduction of a merged frame) and the 16-bit bracket (RGB, or the raw mosaic), read
-  // once by a plain sum in eight independent lanes on the same threads. Median and range over
-  // --speed-runs N (default 5) after one warm-up; the bracket paths reuse a BracketWorkspace, as
-  // a stream of brackets does. --all-domes: also geodesic:2, 4, 12, 16.
-  SkyScene scene;
-  scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, 40);
-  const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
-  const MergeResult merged = merge_bracket(frames, camera.radiometry);
-  const char* speed_runs_arg = bench::option(argc, argv, "--speed-runs");
-  const int speed_runs = speed_runs_arg ? std::max(1, std::atoi(speed_runs_arg)) : 5;
-  auto timed = [&](const std::function<void()>& fn) {
+void print_accuracy_summary(const Accuracy& acc) {
+  const Errors& w = acc.worst_ours;
+  std::printf("worst over %d cases: S rms %.3f%%, S worst %.3f%%, behind sun %.3f%%, sun %.4f deg, sun E %.2f%%, "
+              "horizontal %.3f%%",
+              acc.cases, 100 * w.S_rms, 100 * w.S_worst, 100 * w.behind_sun, w.sun_dir_deg, 100 * w.sun_E, 100 * w.horizontal);
+  if (acc.sum_naive_ms > 0)
+    std::printf("; naive S rms up to %.2f%%; time ours/naive %.3f", 100 * acc.worst_naive_rms, acc.sum_ours_ms / acc.sum_naive_ms);
+  std::printf("\n");
+}
+
+// ---- Speed -----------------------------------------------------------------------------------
+
+// The times (ms) of `runs` calls of fn after one warm-up.
+struct Timer {
+  int runs = 5;
+  std::vector<double> operator()(const std::function<void()>& fn) const {
     fn();
     std::vector<double> ms;
-    for (int r = 0; r < speed_runs; ++r) {
+    for (int r = 0; r < runs; ++r) {
       const auto t0 = std::chrono::steady_clock::now();
       fn();
       ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     }
     return ms;
-  };
+  }
+};
+
+// The read floor of a merged float frame: a plain sum in eight independent lanes.
+std::vector<double> frame_read_ms(const Timer& timed, const ImageF& radiance) {
   float sink = 0;
-  const std::vector<double> frame_read = timed([&] {
+  std::vector<double> ms = timed([&] {
     float lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    const std::vector<float>& data = merged.radiance.data;
+    const std::vector<float>& data = radiance.data;
     std::size_t i = 0;
     for (; i + 8 <= data.size(); i += 8)
       for (std::size_t k = 0; k < 8; ++k) lane[k] += data[i + k];
     for (; i < data.size(); ++i) lane[0] += data[i];
     for (const float v : lane) sink += v;
   });
-  // A 16-bit bracket read once on `threads` threads (each its share of every frame).
-  auto bracket_read = [&](const std::vector<BracketFrame>& fr, int threads) {
-    return timed([&] {
-      std::vector<std::uint32_t> part(static_cast<std::size_t>(threads), 0);
-      parallel_for(static_cast<std::size_t>(threads), threads, [&](std::size_t t) {
-        for (const auto& f : fr) {
-          const std::size_t n = f.image.data.size(), i0 = n * t / threads, i1 = n * (t + 1) / threads;
-          part[t] += sum_u16(f.image.data.data() + i0, i1 - i0);
-        }
-      });
-      for (const auto v : part) sink += static_cast<float>(v);
-    });
-  };
-  const std::vector<double> rgb_read[2] = {bracket_read(frames, 1), bracket_read(frames, 2)};
   bench::keep(sink);
-  const double merge_s = bench::best_time_s([&] { bench::keep(merge_bracket(frames, camera.radiometry)); }, 3);
-  const double mb = 1e-6 * 2.0 * static_cast<double>(frames.size() * frames[0].image.data.size());
-  if (!json) {
-    std::printf("\nspeed (%d runs, median (range) ms): the %dx%d float frame read once %s; the RGB bracket (%.0f MB) read "
-                "once %s (1 thread), %s (2 threads); merge_bracket of the whole bracket %.1f ms\n",
-                speed_runs, merged.radiance.width, merged.radiance.height, med_range(frame_read, 1, 2).c_str(), mb,
-                med_range(rgb_read[0], 1, 2).c_str(), med_range(rgb_read[1], 1, 2).c_str(), merge_s * 1e3);
-    std::printf("%-11s %-7s %2s | %-20s %6s | %-22s %6s | %-20s | %8s %8s\n", "dome", "table", "th", "reduce merged ms",
-                "x read", "bracket ms", "x read", "gather/merge/reduce", "S rms", "S worst");
-  }
-  const SkyTruth truth = sky_truth(scene, dome);
-  struct Row {
-    int stride;
-    Sampling sampling;
-  };
-  // --blocks-only: the block tables alone (the default path; a quick re-measurement).
-  const bool blocks_only = bench::has_flag(argc, argv, "--blocks-only");
-  const std::vector<Row> rows = blocks_only ? std::vector<Row>{{2, Sampling::Blocks}, {4, Sampling::Blocks}}
-                                            : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points},
-                                                               {4, Sampling::Points}, {2, Sampling::Blocks},
-                                                               {4, Sampling::Blocks}};
-  // Stage times (BracketWorkspace::timings), median over the timed calls.
-  struct Stages {
-    std::vector<double> gather, merge, reduce;
-    void add(const BracketTimings& t) { gather.push_back(t.gather_s), merge.push_back(t.merge_s), reduce.push_back(t.reduce_s); }
-    std::string text() const {
-      char b[64];
-      std::snprintf(b, sizeof b, "%.1f/%.1f/%.1f", median_of(gather) * 1e3, median_of(merge) * 1e3, median_of(reduce) * 1e3);
-      return b;
-    }
-  };
-  const bool all_domes = bench::has_flag(argc, argv, "--all-domes");
-  for (int F : all_domes ? std::vector<int>{2, 4, 8, 12, 16} : std::vector<int>{8}) {
-    const Dome d = Dome::geodesic(F);
-    const SkyTruth t = F == 8 ? truth : sky_truth(scene, d);
-    for (const Row& row : rows) {
-      SkyTableOptions options;
-      options.stride_px = row.stride;
-      options.sampling = row.sampling;
-      const SkyTable tb = SkyTable::build(camera.model, camera.R_enu_cam, d, options);
-      const std::string name = std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
-      SkyMeasurement reduced;
-      const std::vector<double> reduce_ms = timed([&] { reduced = measure_sky(tb, merged.radiance, &merged.clipped); });
-      for (int threads : {1, 2}) {
-        SkyMeasurement fused;
-        BracketMeasureOptions bo;
-        bo.threads = threads;
-        BracketWorkspace ws;
-        Stages stages;
-        const std::vector<double> bracket_ms = timed([&] {
-          fused = measure_sky_bracket(tb, frames, camera.radiometry, bo, &ws);
-          stages.add(ws.timings);
-        });
-        const Errors e = compare(t, d, fused.S, fused.horizontal_illuminance_lux, &fused.sun);
-        if (json) {
-          std::printf("{\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"reduce_ms\":%.2f,\"frame_read_ms\":%.2f,"
-                      "\"bracket_ms\":%.2f,\"bracket_read_ms\":%.2f,\"gather_ms\":%.2f,\"merge_ms\":%.2f,"
-                      "\"reduce_stage_ms\":%.2f,\"S_rms\":%.3e,\"S_worst\":%.3e}\n",
-                      d.spec().c_str(), name.c_str(), threads, median_of(reduce_ms), median_of(frame_read),
-                      median_of(bracket_ms), median_of(rgb_read[threads - 1]), median_of(stages.gather) * 1e3,
-                      median_of(stages.merge) * 1e3, median_of(stages.reduce) * 1e3, e.S_rms, e.S_worst);
-        } else {
-          std::printf("%-11s %-7s %2d | %-20s %6.2f | %-22s %6.2f | %-20s | %7.3f%% %7.3f%%\n", d.spec().c_str(),
-                      name.c_str(), threads, threads == 1 ? med_range(reduce_ms, 1, 2).c_str() : "",
-                      median_of(reduce_ms) / median_of(frame_read), med_range(bracket_ms, 1, 1).c_str(),
-                      median_of(bracket_ms) / median_of(rgb_read[threads - 1]), stages.text().c_str(), 100 * e.S_rms,
-                      100 * e.S_worst);
-        }
-        std::fflush(stdout);
-      }
-      // The every-pixel path the old way (fresh buffers each call, no workspace) and the
-      // two-stage path (merge the whole frame, then reduce): the 456 vs 191 ms of issue 25.
-      if (row.stride == 1 && F == 8 && !json) {
-        const std::vector<double> fresh = timed([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry).S[0]); });
-        MergeResult reuse;
-        const std::vector<double> two_stage = timed([&] {
-          merge_bracket(frames, camera.radiometry, MergeOptions{}, reuse);
-          bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
-        });
-        const std::vector<double> two_fresh = timed([&] {
-          const MergeResult m = merge_bracket(frames, camera.radiometry);
-          bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
-        });
-        // Minor page faults per call (getrusage): the cost of fresh buffers, counted, not timed.
-        auto faults = [&](const std::function<void()>& fn) {
-          rusage a{}, b{};
-          getrusage(RUSAGE_SELF, &a);
-          fn();
-          getrusage(RUSAGE_SELF, &b);
-          return b.ru_minflt - a.ru_minflt;
-        };
-        BracketWorkspace ws;
-        const long f_fresh = faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry).S[0]); });
-        faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry, {}, &ws).S[0]); });
-        const long f_ws = faults([&] { bench::keep(measure_sky_bracket(tb, frames, camera.radiometry, {}, &ws).S[0]); });
-        const long f_two_fresh = faults([&] {
-          const MergeResult m = merge_bracket(frames, camera.radiometry);
-          bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
-        });
-        const long f_two = faults([&] {
-          merge_bracket(frames, camera.radiometry, MergeOptions{}, reuse);
-          bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
-        });
-        std::printf("  exact 1, 1 thread: fused without a workspace %s ms (%ld minor faults per call; with one %ld); "
-                    "two-stage (merge whole frame + reduce) %s ms reusing its MergeResult (%ld faults), %s ms fresh (%ld)\n",
-                    med_range(fresh, 1, 1).c_str(), f_fresh, f_ws, med_range(two_stage, 1, 1).c_str(), f_two,
-                    med_range(two_fresh, 1, 1).c_str(), f_two_fresh);
-      }
-    }
-  }
+  return ms;
+}
 
-  // Raw Bayer brackets (one channel per pixel) on 2x2 superpixels: a third of the bytes. The
-  // floor here is reading the raw bracket once.
-  SimulatedCamera bayer_camera = camera;
+// A 16-bit bracket read once on `threads` threads (each its share of every frame).
+std::vector<double> bracket_read_ms(const Timer& timed, const std::vector<BracketFrame>& fr, int threads) {
+  float sink = 0;
+  std::vector<double> ms = timed([&] {
+    std::vector<std::uint32_t> part(static_cast<std::size_t>(threads), 0);
+    parallel_for(static_cast<std::size_t>(threads), threads, [&](std::size_t t) {
+      for (const auto& f : fr) {
+        const std::size_t n = f.image.data.size(), i0 = n * t / threads, i1 = n * (t + 1) / threads;
+        part[t] += sum_u16(f.image.data.data() + i0, i1 - i0);
+      }
+    });
+    for (const auto v : part) sink += static_cast<float>(v);
+  });
+  bench::keep(sink);
+  return ms;
+}
+
+// The speed parts' bracket (the default scene, the sun at 40 deg), merged once, and its read floors.
+struct SpeedSetup {
+  const SimulatedCamera& camera;
+  const std::vector<double>& exposures;
+  Timer timed;
+  SkyScene scene;
+  std::vector<BracketFrame> frames;
+  MergeResult merged;
+  std::vector<double> frame_read, rgb_read[2];
+};
+
+struct TableRow {
+  int stride;
+  Sampling sampling;
+};
+std::string table_name(const TableRow& row) {
+  return std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
+}
+
+// Stage times (BracketWorkspace::timings), median over the timed calls.
+struct Stages {
+  std::vector<double> gather, merge, reduce;
+  void add(const BracketTimings& t) { gather.push_back(t.gather_s), merge.push_back(t.merge_s), reduce.push_back(t.reduce_s); }
+  std::string text() const {
+    char b[64];
+    std::snprintf(b, sizeof b, "%.1f/%.1f/%.1f", median_of(gather) * 1e3, median_of(merge) * 1e3, median_of(reduce) * 1e3);
+    return b;
+  }
+};
+
+void print_speed_header(const SpeedSetup& s, double merge_s) {
+  const double mb = 1e-6 * 2.0 * static_cast<double>(s.frames.size() * s.frames[0].image.data.size());
+  std::printf("\nspeed (%d runs, median (range) ms): the %dx%d float frame read once %s; the RGB bracket (%.0f MB) read "
+              "once %s (1 thread), %s (2 threads); merge_bracket of the whole bracket %.1f ms\n",
+              s.timed.runs, s.merged.radiance.width, s.merged.radiance.height, med_range(s.frame_read, 1, 2).c_str(), mb,
+              med_range(s.rgb_read[0], 1, 2).c_str(), med_range(s.rgb_read[1], 1, 2).c_str(), merge_s * 1e3);
+  std::printf("%-11s %-7s %2s | %-20s %6s | %-22s %6s | %-20s | %8s %8s\n", "dome", "table", "th", "reduce merged ms",
+              "x read", "bracket ms", "x read", "gather/merge/reduce", "S rms", "S worst");
+}
+
+// The every-pixel path the old way (fresh buffers each call, no workspace) and the two-stage
+// path (merge the whole frame, then reduce): the 456 vs 191 ms of issue 25.
+void print_exact_paths(const SpeedSetup& s, const SkyTable& tb) {
+  const auto& frames = s.frames;
+  const RadiometricModel& rm = s.camera.radiometry;
+  const std::vector<double> fresh = s.timed([&] { bench::keep(measure_sky_bracket(tb, frames, rm).S[0]); });
+  MergeResult reuse;
+  const std::vector<double> two_stage = s.timed([&] {
+    merge_bracket(frames, rm, MergeOptions{}, reuse);
+    bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
+  });
+  const std::vector<double> two_fresh = s.timed([&] {
+    const MergeResult m = merge_bracket(frames, rm);
+    bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
+  });
+  // Minor page faults per call (getrusage): the cost of fresh buffers, counted, not timed.
+  auto faults = [&](const std::function<void()>& fn) {
+    rusage a{}, b{};
+    getrusage(RUSAGE_SELF, &a);
+    fn();
+    getrusage(RUSAGE_SELF, &b);
+    return b.ru_minflt - a.ru_minflt;
+  };
+  BracketWorkspace ws;
+  const long f_fresh = faults([&] { bench::keep(measure_sky_bracket(tb, frames, rm).S[0]); });
+  faults([&] { bench::keep(measure_sky_bracket(tb, frames, rm, {}, &ws).S[0]); });
+  const long f_ws = faults([&] { bench::keep(measure_sky_bracket(tb, frames, rm, {}, &ws).S[0]); });
+  const long f_two_fresh = faults([&] {
+    const MergeResult m = merge_bracket(frames, rm);
+    bench::keep(measure_sky(tb, m.radiance, &m.clipped).S[0]);
+  });
+  const long f_two = faults([&] {
+    merge_bracket(frames, rm, MergeOptions{}, reuse);
+    bench::keep(measure_sky(tb, reuse.radiance, &reuse.clipped).S[0]);
+  });
+  std::printf("  exact 1, 1 thread: fused without a workspace %s ms (%ld minor faults per call; with one %ld); "
+              "two-stage (merge whole frame + reduce) %s ms reusing its MergeResult (%ld faults), %s ms fresh (%ld)\n",
+              med_range(fresh, 1, 1).c_str(), f_fresh, f_ws, med_range(two_stage, 1, 1).c_str(), f_two,
+              med_range(two_fresh, 1, 1).c_str(), f_two_fresh);
+}
+
+// One table on dome d: the reduction of the merged frame, then the fused bracket path on 1 and 2
+// threads, against their read floors; with exact_paths, the every-pixel alternatives after it.
+void speed_rows(const SpeedSetup& s, const Dome& d, const SkyTruth& t, const TableRow& row, bool json, bool exact_paths) {
+  SkyTableOptions options;
+  options.stride_px = row.stride;
+  options.sampling = row.sampling;
+  const SkyTable tb = SkyTable::build(s.camera.model, s.camera.R_enu_cam, d, options);
+  const std::string name = table_name(row);
+  SkyMeasurement reduced;
+  const std::vector<double> reduce_ms = s.timed([&] { reduced = measure_sky(tb, s.merged.radiance, &s.merged.clipped); });
+  for (int threads : {1, 2}) {
+    SkyMeasurement fused;
+    BracketMeasureOptions bo;
+    bo.threads = threads;
+    BracketWorkspace ws;
+    Stages stages;
+    const std::vector<double> bracket_ms = s.timed([&] {
+      fused = measure_sky_bracket(tb, s.frames, s.camera.radiometry, bo, &ws);
+      stages.add(ws.timings);
+    });
+    const Errors e = compare(t, d, fused.S, fused.horizontal_illuminance_lux, &fused.sun);
+    if (json) {
+      std::printf("{\"dome\":\"%s\",\"table\":\"%s\",\"threads\":%d,\"reduce_ms\":%.2f,\"frame_read_ms\":%.2f,"
+                  "\"bracket_ms\":%.2f,\"bracket_read_ms\":%.2f,\"gather_ms\":%.2f,\"merge_ms\":%.2f,"
+                  "\"reduce_stage_ms\":%.2f,\"S_rms\":%.3e,\"S_worst\":%.3e}\n",
+                  d.spec().c_str(), name.c_str(), threads, median_of(reduce_ms), median_of(s.frame_read),
+                  median_of(bracket_ms), median_of(s.rgb_read[threads - 1]), median_of(stages.gather) * 1e3,
+                  median_of(stages.merge) * 1e3, median_of(stages.reduce) * 1e3, e.S_rms, e.S_worst);
+    } else {
+      std::printf("%-11s %-7s %2d | %-20s %6.2f | %-22s %6.2f | %-20s | %7.3f%% %7.3f%%\n", d.spec().c_str(),
+                  name.c_str(), threads, threads == 1 ? med_range(reduce_ms, 1, 2).c_str() : "",
+                  median_of(reduce_ms) / median_of(s.frame_read), med_range(bracket_ms, 1, 1).c_str(),
+                  median_of(bracket_ms) / median_of(s.rgb_read[threads - 1]), stages.text().c_str(), 100 * e.S_rms,
+                  100 * e.S_worst);
+    }
+    std::fflush(stdout);
+  }
+  if (exact_paths) print_exact_paths(s, tb);
+}
+
+// Raw Bayer brackets (one channel per pixel) on 2x2 superpixels: a third of the bytes. The
+// floor here is reading the raw bracket once.
+void bayer_table(const SpeedSetup& s, const Dome& dome, const SkyTruth& truth, bool blocks_only, bool json) {
+  SimulatedCamera bayer_camera = s.camera;
   bayer_camera.bayer = true;
-  const std::vector<BracketFrame> raw = render_bracket(scene, bayer_camera, exposures);
-  const std::vector<double> raw_read[2] = {bracket_read(raw, 1), bracket_read(raw, 2)};
+  const std::vector<BracketFrame> raw = render_bracket(s.scene, bayer_camera, s.exposures);
+  const std::vector<double> raw_read[2] = {bracket_read_ms(s.timed, raw, 1), bracket_read_ms(s.timed, raw, 2)};
   if (!json) {
     std::printf("\nBayer RGGB: the raw 5-exposure bracket (%.1f MB) read once %s ms (1 thread), %s ms (2 threads)\n",
                 5.0 * static_cast<double>(raw[0].image.data.size()) * 2 / 1e6, med_range(raw_read[0], 1, 2).c_str(),
@@ -733,22 +738,22 @@ int main(int argc, char** argv) {
     std::printf("%-11s %-7s %2s | %-22s %6s | %-20s | %8s %8s %9s %8s\n", "dome", "table", "th", "bracket ms", "x read",
                 "gather/merge/reduce", "S rms", "S worst", "sun deg", "sun E");
   }
-  for (const Row& row : blocks_only ? std::vector<Row>{{2, Sampling::Blocks}}
-                                    : std::vector<Row>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
+  for (const TableRow& row : blocks_only ? std::vector<TableRow>{{2, Sampling::Blocks}}
+                                         : std::vector<TableRow>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
     SkyTableOptions options;
     options.cfa = Cfa::RGGB;
     options.stride_px = row.stride;
     options.sampling = row.sampling;
-    const SkyTable tb = SkyTable::build(camera.model, camera.R_enu_cam, dome, options);
-    const std::string name = std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
+    const SkyTable tb = SkyTable::build(s.camera.model, s.camera.R_enu_cam, dome, options);
+    const std::string name = table_name(row);
     for (int threads : {1, 2}) {
       BracketMeasureOptions bo;
       bo.threads = threads;
       BracketWorkspace ws;
       SkyMeasurement m;
       Stages stages;
-      const std::vector<double> ms = timed([&] {
-        m = measure_sky_bracket(tb, raw, camera.radiometry, bo, &ws);
+      const std::vector<double> ms = s.timed([&] {
+        m = measure_sky_bracket(tb, raw, s.camera.radiometry, bo, &ws);
         stages.add(ws.timings);
       });
       const Errors e = compare(truth, dome, m.S, m.horizontal_illuminance_lux, &m.sun);
@@ -765,5 +770,76 @@ int main(int argc, char** argv) {
       std::fflush(stdout);
     }
   }
+}
+
+// Speed, against the read floor of the same bytes in the same run: the merged float frame
+// (for the reduction of a merged frame) and the 16-bit bracket (RGB, or the raw mosaic), read
+// once by a plain sum in eight independent lanes on the same threads. Median and range over
+// --speed-runs N (default 5) after one warm-up; the bracket paths reuse a BracketWorkspace, as
+// a stream of brackets does. --all-domes: also geodesic:2, 4, 12, 16; --blocks-only: the block
+// tables alone (the default path; a quick re-measurement).
+void speed_part(int argc, char** argv, const SimulatedCamera& camera, const std::vector<double>& exposures,
+                const Dome& dome, bool json) {
+  const char* speed_runs_arg = bench::option(argc, argv, "--speed-runs");
+  SpeedSetup s{camera, exposures, Timer{speed_runs_arg ? std::max(1, std::atoi(speed_runs_arg)) : 5}, {}, {}, {}, {}, {}};
+  s.scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, 40);
+  s.frames = render_bracket(s.scene, camera, exposures);
+  s.merged = merge_bracket(s.frames, camera.radiometry);
+  s.frame_read = frame_read_ms(s.timed, s.merged.radiance);
+  s.rgb_read[0] = bracket_read_ms(s.timed, s.frames, 1);
+  s.rgb_read[1] = bracket_read_ms(s.timed, s.frames, 2);
+  const double merge_s = bench::best_time_s([&] { bench::keep(merge_bracket(s.frames, camera.radiometry)); }, 3);
+  if (!json) print_speed_header(s, merge_s);
+  const SkyTruth truth = sky_truth(s.scene, dome);
+  const bool blocks_only = bench::has_flag(argc, argv, "--blocks-only");
+  const std::vector<TableRow> rows = blocks_only ? std::vector<TableRow>{{2, Sampling::Blocks}, {4, Sampling::Blocks}}
+                                                 : std::vector<TableRow>{{1, Sampling::Points}, {2, Sampling::Points},
+                                                                         {4, Sampling::Points}, {2, Sampling::Blocks},
+                                                                         {4, Sampling::Blocks}};
+  const bool all_domes = bench::has_flag(argc, argv, "--all-domes");
+  for (int F : all_domes ? std::vector<int>{2, 4, 8, 12, 16} : std::vector<int>{8}) {
+    const Dome d = Dome::geodesic(F);
+    const SkyTruth t = F == 8 ? truth : sky_truth(s.scene, d);
+    for (const TableRow& row : rows) speed_rows(s, d, t, row, json, row.stride == 1 && F == 8 && !json);
+  }
+  bayer_table(s, dome, truth, blocks_only, json);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const bool quick = bench::has_flag(argc, argv, "--quick"), json = bench::has_flag(argc, argv, "--json");
+  const bool speed_only = bench::has_flag(argc, argv, "--speed-only");  // skip the accuracy cases
+  const bool no_naive = bench::has_flag(argc, argv, "--no-naive");      // skip the OpenCV baseline columns
+  std::string model_path = "fixtures/camera-models/fisheye200-splined.cameramodel";
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--model") model_path = argv[i + 1];
+  const char* noise_spec = bench::option(argc, argv, "--noise");
+  const SimulatedCamera camera = make_camera(model_path, noise_spec);
+  const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 0.32};
+  const Dome dome = Dome::geodesic(8);
+  if (bench::has_flag(argc, argv, "--floor")) return photon_floor_study(argc, argv, camera, exposures, dome, quick, json);
+  // --stride N: the accuracy cases on a table that samples one pixel per N x N block (the
+  // speed table below shows what each stride costs and saves).
+  SkyTableOptions accuracy_options;
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--stride") accuracy_options.stride_px = std::stoi(argv[i + 1]);
+  const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, accuracy_options);
+  std::fprintf(stderr, "sky table: %zu samples (%zu split) in %.2f s\n", table.stats().samples,
+               table.stats().boundary_samples, table.stats().build_s);
+
+  std::vector<int> types = quick ? std::vector<int>{1, 7, 12, 15} : std::vector<int>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
+  if (speed_only) types.clear();
+  const std::vector<double> elevations = quick ? std::vector<double>{5, 30, 60, 85} : std::vector<double>{5, 15, 30, 45, 60, 85};
+  if (!json) print_accuracy_header(camera, dome, accuracy_options.stride_px, noise_spec);
+  Accuracy acc;
+  for (int type : types)
+    for (double elevation : elevations) {
+      // Naive on a subset (it unprojects 4 M pixels per frame): types 1, 7, 12, 15.
+      const bool run_naive = !no_naive && (type == 1 || type == 7 || type == 12 || type == 15);
+      accuracy_case(camera, exposures, dome, table, type, elevation, run_naive, json, acc);
+    }
+  if (!json && acc.cases > 0) print_accuracy_summary(acc);
+  speed_part(argc, argv, camera, exposures, dome, json);
   return 0;
 }
