@@ -161,9 +161,12 @@ class FakeProcess {
   pid_t pid_ = -1;
 };
 
+// Wall-clock limits in these tests only stop a hang: far above anything a loaded machine takes.
+constexpr std::int64_t kHangGuardNs = 60'000'000'000;
+constexpr auto kHangGuard = 60s;
+
 bool have_fake_binary() { return std::strlen(SKYSHADE_ARV_FAKE_GV_CAMERA) > 0; }
 
-// Opens the source, retrying while the subprocess fake comes up.
 // Opens and starts the fake once it answers and lets us take control: a lost client of the
 // previous test (Aravis releases it on a background thread, ~10 s) can still hold the control
 // privilege of the 127.0.0.1 camera for a moment ("Controller privilege required").
@@ -175,9 +178,76 @@ std::unique_ptr<sc::AravisSource> open_when_up(const sc::AravisOptions& o) {
       src->start();
       return src;
     } catch (const skyshade::IoError&) {
-      if (sc::monotonic_now_ns() - t0 > 8'000'000'000) throw;
+      if (sc::monotonic_now_ns() - t0 > kHangGuardNs) throw;  // a hang guard, never a deadline
       std::this_thread::sleep_for(100ms);
     }
+  }
+}
+
+// --- The killed-camera test's records: every event in order, and every frame handed out.
+class EventLog {
+ public:
+  void add(sc::AravisEvent e, const std::string& detail) {
+    std::lock_guard<std::mutex> lock(mu_);
+    events_.emplace_back(e, detail);
+  }
+  std::size_t size() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return events_.size();
+  }
+  std::pair<sc::AravisEvent, std::string> at(std::size_t i) const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return events_.at(i);
+  }
+  // "lost reconnect-failed reconnected" from event `from` on: what the assertions compare.
+  std::string kinds(std::size_t from = 0) const {
+    std::lock_guard<std::mutex> lock(mu_);
+    std::string out;
+    for (std::size_t i = from; i < events_.size(); ++i)
+      out += (out.empty() ? "" : " ") + std::string(sc::to_string(events_[i].first));
+    return out;
+  }
+  std::string describe() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    std::string out;
+    for (const auto& [e, d] : events_) out += std::string("\n  ") + sc::to_string(e) + ": " + d;
+    return out;
+  }
+
+ private:
+  mutable std::mutex mu_;
+  std::vector<std::pair<sc::AravisEvent, std::string>> events_;
+};
+
+// Every frame next() handed out, by status, and the sequence numbers skipped between them
+// (counted as the source counts them: a late buffer is no gap), to hold against SourceStats.
+struct FrameTally {
+  std::uint64_t good = 0, flagged = 0, gaps = 0, late = 0, max_seq = 0;
+  bool any = false;
+  std::int64_t last_returned_ns = 0;      // host time just after the last frame came back
+  std::int64_t previous_returned_ns = 0;  // ... and the one before it
+  void add(const sc::Frame& f) {
+    if (any && f.sequence > max_seq + 1) gaps += f.sequence - max_seq - 1;
+    if (any && f.sequence <= max_seq) {
+      ++late;
+      EXPECT_NE(f.status, sc::FrameStatus::Good) << "a Good frame out of order: " << f.sequence;
+    }
+    max_seq = any ? std::max(max_seq, f.sequence) : f.sequence;
+    any = true;
+    ++(f.status == sc::FrameStatus::Good ? good : flagged);
+    previous_returned_ns = last_returned_ns;
+    last_returned_ns = sc::monotonic_now_ns();
+  }
+};
+
+// Polls GigE discovery until the camera answers (a GVCP broadcast: it takes no control).
+void wait_until_listed(const std::string& id) {
+  const auto t0 = sc::monotonic_now_ns();
+  for (;;) {
+    for (const auto& d : sc::list_aravis_devices())
+      if (d.camera_id == "aravis:" + id) return;
+    ASSERT_LT(sc::monotonic_now_ns() - t0, kHangGuardNs) << id << " never answered discovery";
+    std::this_thread::sleep_for(20ms);
   }
 }
 
@@ -237,6 +307,7 @@ TEST(AravisOptionsTest, BadValuesAreRefused) {
   bad([](sc::AravisOptions& o) { o.width = 0; });
   bad([](sc::AravisOptions& o) { o.gain = INFINITY; });
   bad([](sc::AravisOptions& o) { o.reconnect_max_backoff = 1ms; });
+  bad([](sc::AravisOptions& o) { o.give_up_after_attempts = -1; });
 }
 
 TEST(AravisOpen, MissingCameraIsAnIoErrorNamingIt) {
@@ -494,79 +565,138 @@ TEST(AravisSubprocess, PacketLossIsCountedAndNeverPassedOnAsGood) {
   src->stop();
 }
 
+// A camera killed mid-stream, restarted, and killed for good. Pass/fail rests on what the
+// source reports and in which order (its event log, link and frame statistics), never on how
+// long anything took: the wall clock only guards against a hang (60 s). The decisions the source
+// makes on its own clock have margins no load reaches: lost_after 2 s of silence on a 50 fps
+// loopback stream; giving up is a count of failed attempts. Latencies are printed, not asserted.
 TEST(AravisSubprocess, KilledCameraIsReportedReconnectedAndReconfigured) {
   if (!have_fake_binary()) GTEST_SKIP() << "arv-fake-gv-camera-0.8 not found at configure time";
   FakeProcess fake("SKYKILL");
   fake.start();
-  std::mutex mu;
-  std::vector<std::pair<sc::AravisEvent, std::int64_t>> events;
+  EventLog log;
   sc::AravisOptions o;
   o.device_id = fake.id();
   o.width = 320;
   o.height = 240;
   o.frame_rate_hz = 50;
   o.exposure_s = 0.0033;  // the restarted fake comes back at its default 10 ms
-  o.lost_after = 300ms;
-  o.give_up_after = 3s;
-  o.on_event = [&](sc::AravisEvent e, const std::string&) {
-    std::lock_guard<std::mutex> lock(mu);
-    events.emplace_back(e, sc::monotonic_now_ns());
-  };
+  o.lost_after = 2000ms;
+  o.reconnect_max_backoff = 400ms;
+  o.give_up_after = 600s;  // never reached: the attempts below decide
+  o.give_up_after_attempts = 3;
+  o.on_event = [&](sc::AravisEvent e, const std::string& detail) { log.add(e, detail); };
   auto src = open_when_up(o);  // started
-  for (int i = 0; i < 10; ++i) ASSERT_TRUE(src->next(2s));
+  FrameTally tally;
+  for (int i = 0; i < 10; ++i) {
+    auto f = src->next(kHangGuard);
+    ASSERT_TRUE(f) << "no frame " << i;
+    tally.add(*f);
+  }
+  ASSERT_EQ(log.size(), 0u) << "events before the camera was killed:" << log.describe();
 
+  // 1. Killed: reported lost once, by the silence timer (not Aravis' later control-lost).
   fake.stop(SIGKILL);
   const auto killed_ns = sc::monotonic_now_ns();
-  // Loss is reported from next() once lost_after passes without a frame. Frames the host had
-  // already received (socket buffer, stream queue) may still come out first: a few at 50 fps.
-  int late_frames = 0;
+  const std::uint64_t frames_before_kill = tally.good + tally.flagged;
   while (src->link_stats().losses == 0) {
-    if (src->next(50ms).has_value()) ++late_frames;
-    ASSERT_LT(sc::monotonic_now_ns() - killed_ns, 2'000'000'000) << "loss not reported";
+    if (auto f = src->next(50ms)) tally.add(*f);
+    ASSERT_LT(sc::monotonic_now_ns() - killed_ns, kHangGuardNs) << "loss not reported";
   }
-  // At most what the host had queued (the stream's buffers), however late this thread ran.
-  EXPECT_LE(late_frames, o.n_buffers) << "frames delivered after the camera was killed";
-  const double detect_s = static_cast<double>(src->link_stats().last_loss_host_ns - killed_ns) * 1e-9;
-  // lost_after after the last frame, plus however long this loop took to call next() again:
-  // bounded generously, since a loaded machine delays this thread, not the detection's logic.
-  EXPECT_LT(detect_s, 0.3 + 1.0);
-  EXPECT_FALSE(src->link_stats().connected);
-  ASSERT_FALSE(events.empty());
-  EXPECT_EQ(events.front().first, sc::AravisEvent::Lost);
+  // Frames the host had already received come out first: at most the stream's buffers.
+  const std::uint64_t late_frames = tally.good + tally.flagged - frames_before_kill;
+  EXPECT_LE(late_frames, static_cast<std::uint64_t>(o.n_buffers));
+  auto link = src->link_stats();
+  EXPECT_FALSE(link.connected);
+  EXPECT_EQ(link.losses, 1u);
+  ASSERT_GE(log.size(), 1u);
+  EXPECT_EQ(log.at(0).first, sc::AravisEvent::Lost);
+  EXPECT_NE(log.at(0).second.find("SKYKILL: no frame for 2000 ms"), std::string::npos) << log.at(0).second;
+  // The silence was timed from the last frame handed out, and never declared early.
+  EXPECT_GT(link.last_frame_before_loss_host_ns, tally.previous_returned_ns);
+  EXPECT_LE(link.last_frame_before_loss_host_ns, tally.last_returned_ns);
+  EXPECT_GE(link.last_loss_host_ns - link.last_frame_before_loss_host_ns,
+            std::chrono::nanoseconds(o.lost_after).count());
+  // A next() call attempts at most once after its deadline, so the loop above made <= 1.
+  EXPECT_LE(link.reconnect_attempts, 1u);
+  EXPECT_EQ(link.reconnect_failures, link.reconnect_attempts);
+  const std::uint64_t failed_while_dead = link.reconnect_failures;
+  const double silence_s = static_cast<double>(link.last_loss_host_ns - link.last_frame_before_loss_host_ns) * 1e-9;
+  const double kill_to_loss_s = static_cast<double>(link.last_loss_host_ns - killed_ns) * 1e-9;
 
+  // 2. Restarted: once it answers discovery, the next attempt reconnects and re-applies.
   fake.start();
+  wait_until_listed(fake.id());
+  const std::size_t events_at_listed = log.size();
+  const std::uint64_t seq_before = tally.max_seq;
+  const auto listed_ns = sc::monotonic_now_ns();
   std::optional<sc::Frame> f;
-  const auto restarted_ns = sc::monotonic_now_ns();
   while (!f) {
     f = src->next(100ms);
-    ASSERT_LT(sc::monotonic_now_ns() - restarted_ns, 5'000'000'000) << "no reconnect";
+    ASSERT_LT(sc::monotonic_now_ns() - listed_ns, kHangGuardNs) << "no reconnect:" << log.describe();
   }
+  const double listed_to_frame_s = static_cast<double>(sc::monotonic_now_ns() - listed_ns) * 1e-9;
+  EXPECT_EQ(log.kinds(events_at_listed), "reconnected") << log.describe();
+  EXPECT_EQ(f->sequence, seq_before + 1) << "the sequence continues after the last one handed out";
+  link = src->link_stats();
+  EXPECT_TRUE(link.connected);
+  EXPECT_EQ(link.failures_since_loss, 0u);
   EXPECT_EQ(src->stats().reconnects, 1u);
-  EXPECT_TRUE(src->link_stats().connected);
-  // Settings re-applied on the fresh camera: the read-back comes from the device.
-  EXPECT_NEAR(f->exposure_readback_s, 0.0033, 1e-6);
-  EXPECT_EQ(f->width, 320);
-  EXPECT_EQ(f->height, 240);
-  for (int i = 0; i < 5; ++i) {
-    auto g = src->next(2s);
-    ASSERT_TRUE(g);
-    EXPECT_GT(g->sequence, f->sequence);  // the sequence continues, never restarts
-    f = g;
+  // Settings re-applied on the fresh camera (read back from it) on every frame that follows.
+  int good_after = 0;
+  for (int i = 0; good_after < 10; ++i) {
+    ASSERT_LT(i, 100) << "too few Good frames after the reconnect";
+    if (i > 0) f = src->next(kHangGuard);
+    ASSERT_TRUE(f);
+    tally.add(*f);
+    EXPECT_NEAR(f->exposure_readback_s, 0.0033, 1e-6);
+    EXPECT_DOUBLE_EQ(f->exposure_requested_s, 0.0033);
+    if (f->status != sc::FrameStatus::Good) continue;
+    ++good_after;
+    EXPECT_EQ(f->format, sc::PixelFormat::Mono8);
+    EXPECT_EQ(f->width, 320);
+    EXPECT_EQ(f->height, 240);
+    EXPECT_EQ(f->data.size(), 320u * 240u);
   }
-  std::printf("[ info ] loss reported %.3f s after SIGKILL; streaming %.3f s after restart\n",
-              detect_s, static_cast<double>(sc::monotonic_now_ns() - restarted_ns) * 1e-9);
+  EXPECT_EQ(log.kinds(), "lost " + std::string(failed_while_dead ? "reconnect-failed " : "") + "reconnected");
 
-  // Gone for good: IoError once give_up_after has passed.
+  // 3. Gone for good: exactly give_up_after_attempts failures after the loss, then IoError.
+  const std::size_t events_at_second_kill = log.size();
   fake.stop(SIGKILL);
   const auto gone_ns = sc::monotonic_now_ns();
-  EXPECT_THROW(
-      {
-        for (;;) {
-          src->next(100ms);
-          if (sc::monotonic_now_ns() - gone_ns > 10'000'000'000) break;
-        }
-      },
-      skyshade::IoError);
-  EXPECT_EQ(src->link_stats().losses, 2u);
-  EXPECT_GE(src->link_stats().reconnect_attempts, 2u);
+  std::string gave_up;
+  for (;;) {
+    try {
+      if (auto g = src->next(100ms)) tally.add(*g);
+    } catch (const skyshade::IoError& e) {
+      gave_up = e.what();
+      break;
+    }
+    ASSERT_LT(sc::monotonic_now_ns() - gone_ns, kHangGuardNs) << "never gave up:" << log.describe();
+  }
+  EXPECT_EQ(log.kinds(events_at_second_kill), "lost reconnect-failed reconnect-failed reconnect-failed")
+      << log.describe();
+  EXPECT_NE(gave_up.find("aravis:Aravis-Fake-SKYKILL"), std::string::npos) << gave_up;
+  EXPECT_NE(gave_up.find("(3 failed reconnect attempts)"), std::string::npos) << gave_up;
+  link = src->link_stats();
+  EXPECT_EQ(link.losses, 2u);
+  EXPECT_EQ(link.failures_since_loss, 3u);
+  EXPECT_EQ(link.reconnect_attempts, failed_while_dead + 1 + 3);
+  EXPECT_EQ(link.reconnect_failures, failed_while_dead + 3);
+
+  // No frame silently dropped: what came out, by status, and the gaps between, are what the
+  // source counted.
+  const auto s = src->stats();
+  EXPECT_EQ(s.frames_good, tally.good);
+  EXPECT_EQ(s.frames_incomplete + s.frames_timeout + s.frames_corrupt, tally.flagged);
+  EXPECT_EQ(s.sequence_gaps, tally.gaps);
+  EXPECT_EQ(s.reconnects, 1u);
+  std::printf("[ info ] silence before the loss %.3f s (lost_after %.3f s), SIGKILL -> loss %.3f s, "
+              "%llu late frames; discovery -> streaming %.3f s; gave up %.3f s after the 2nd kill; "
+              "frames %llu good, %llu flagged, %llu gaps, %llu late\n",
+              silence_s, std::chrono::duration<double>(o.lost_after).count(), kill_to_loss_s,
+              static_cast<unsigned long long>(late_frames), listed_to_frame_s,
+              static_cast<double>(sc::monotonic_now_ns() - gone_ns) * 1e-9,
+              static_cast<unsigned long long>(tally.good), static_cast<unsigned long long>(tally.flagged),
+              static_cast<unsigned long long>(tally.gaps), static_cast<unsigned long long>(tally.late));
 }

@@ -113,6 +113,9 @@ void AravisOptions::validate() const {
       reconnect_max_backoff < reconnect_initial_backoff || give_up_after.count() <= 0)
     throw InvalidArgument(
         "aravis: lost_after, reconnect backoffs (initial <= max) and give_up_after must be > 0");
+  if (give_up_after_attempts < 0)
+    throw InvalidArgument("aravis: give_up_after_attempts = " + std::to_string(give_up_after_attempts) +
+                          " (must be >= 0; 0 = no limit)");
 }
 
 std::optional<AravisFormatMapping> map_aravis_pixel_format(std::uint32_t f) {
@@ -410,6 +413,7 @@ struct AravisSource::Impl {
     lost_since_ns = now;
     backoff_ns = to_ns(opt.reconnect_initial_backoff);
     next_attempt_ns = now + backoff_ns;
+    link.failures_since_loss = 0;
     close(false);  // returns at once: the release runs on a reaper thread
     emit(AravisEvent::Lost, source_info.camera_id + ": " + why);
   }
@@ -420,6 +424,7 @@ struct AravisSource::Impl {
       open();
       if (running) start_stream();
       ++stats.reconnects;
+      link.failures_since_loss = 0;
       have_raw = false;  // a restarted camera restarts its block ids; sequence continues
       const std::int64_t now = monotonic_now_ns();
       link.last_reconnect_s = static_cast<double>(now - lost_since_ns) * 1e-9;
@@ -428,6 +433,8 @@ struct AravisSource::Impl {
       return true;
     } catch (const Error& e) {
       close(false);
+      ++link.reconnect_failures;
+      ++link.failures_since_loss;
       const std::int64_t now = monotonic_now_ns();
       backoff_ns = std::min(backoff_ns * 2, to_ns(opt.reconnect_max_backoff));
       next_attempt_ns = now + backoff_ns;
@@ -616,10 +623,13 @@ std::optional<Frame> AravisSource::next(std::chrono::nanoseconds timeout) {
   for (;;) {
     std::int64_t now = monotonic_now_ns();
     if (!d.connected) {
-      if (now - d.lost_since_ns > to_ns(d.opt.give_up_after))
+      const bool out_of_attempts = d.opt.give_up_after_attempts > 0 &&
+                                   d.link.failures_since_loss >=
+                                       static_cast<std::uint64_t>(d.opt.give_up_after_attempts);
+      if (out_of_attempts || now - d.lost_since_ns > to_ns(d.opt.give_up_after))
         throw IoError("aravis: camera '" + d.source_info.camera_id + "' gone for " +
                       std::to_string((now - d.lost_since_ns) / 1000000) + " ms (" +
-                      std::to_string(d.link.reconnect_attempts) + " reconnect attempts)");
+                      std::to_string(d.link.failures_since_loss) + " failed reconnect attempts)");
       if (now >= d.next_attempt_ns) {
         if (d.try_reconnect()) continue;
         now = monotonic_now_ns();

@@ -51,6 +51,9 @@ struct AravisOptions {
   std::chrono::milliseconds reconnect_initial_backoff{100};
   std::chrono::milliseconds reconnect_max_backoff{2000};
   std::chrono::milliseconds give_up_after{30000};  // lost this long: next() throws IoError
+  // Also give up after this many failed reconnect attempts in a row since the loss (0 = no
+  // limit, only give_up_after). A count, not a time: it does not depend on how busy the host is.
+  int give_up_after_attempts = 0;
   std::function<void(AravisEvent, const std::string& detail)> on_event;  // optional
 
   void validate() const;  // throws InvalidArgument naming the bad value
@@ -61,6 +64,8 @@ struct AravisLinkStats {
   bool connected = false;
   std::uint64_t losses = 0;              // times the camera was declared lost
   std::uint64_t reconnect_attempts = 0;
+  std::uint64_t reconnect_failures = 0;     // attempts that failed (ReconnectFailed events)
+  std::uint64_t failures_since_loss = 0;    // failed attempts since the last loss, 0 once back
   std::uint64_t packets_resent = 0;      // ArvGvStream n_resent_packets, summed over streams
   std::uint64_t frames_size_mismatch = 0;   // counted as Corrupt too
   std::int64_t last_loss_host_ns = 0;       // when the last loss was declared
