@@ -128,10 +128,11 @@ target_link_libraries(test_aravis PRIVATE skyshade::capture PkgConfig::ARAVIS_TE
                       GTest::gtest_main skyshade::compile_options)
 target_compile_definitions(test_aravis PRIVATE
   SKYSHADE_ARV_FAKE_GV_CAMERA="${SKYSHADE_ARV_FAKE_GV_CAMERA}")
-# RUN_SERIAL: their loss, reconnect and exposure-lag timings are real time over loopback; another
-# test loading both cores made AravisSubprocess.KilledCamera... miss its bounds (~20 s in all).
+# Not RUN_SERIAL (it was, while AravisSubprocess.KilledCamera... asserted wall-clock bounds and
+# missed them under load): its pass/fail now rests on the source's events and counts, and the
+# whole binary passes with three busy loops on two cores (docs/CI.md). ~35 s in all.
 gtest_discover_tests(test_aravis DISCOVERY_TIMEOUT 60
-  PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120 RUN_SERIAL TRUE)
+  PROPERTIES RESOURCE_LOCK aravis_loopback TIMEOUT 120)
 # @anchor tests-register
 skyshade_test(test_registration skyshade::calib)
 # skyshade register on the example site and its inputs with exact truth (fixtures/site).
