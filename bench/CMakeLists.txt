@@ -11,7 +11,7 @@ find_package(OpenCV 4.6 REQUIRED COMPONENTS core photo)
 skyshade_bench(bench_luminance skyshade::sim skyshade::luminance opencv_core opencv_photo)
 # OpenCV's own HDR merges (photo) are the comparison in bench_hdr.
 skyshade_bench(bench_hdr skyshade::luminance opencv_core opencv_photo)
-skyshade_bench(bench_recombine skyshade::runtime nlohmann_json::nlohmann_json)
+skyshade_bench(bench_recombine skyshade::runtime_testing nlohmann_json::nlohmann_json)
 skyshade_bench(bench_sun_band skyshade::runtime nlohmann_json::nlohmann_json)
 # @anchor bench-detect
 skyshade_bench(bench_detect skyshade::sim skyshade::calib)

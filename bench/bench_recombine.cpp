@@ -26,7 +26,7 @@
 #include "skyshade/runtime/bake.hpp"
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/recombine.hpp"
-#include "skyshade/runtime/recombine_probe.hpp"
+#include "skyshade/runtime/testing/recombine_probe.hpp"
 
 using namespace skyshade;
 using namespace skyshade::runtime;

@@ -24,6 +24,13 @@ skyshade_module(runtime
     src/pose_tracker.cpp
   PUBLIC_DEPS skyshade::luminance skyshade::calib Eigen3::Eigen
   PRIVATE_DEPS embree nlohmann_json::nlohmann_json Threads::Threads TinyGLTF::TinyGLTF)
+# Test and benchmark support (runtime/testing/: the recombiner's probe), never a public header:
+# only tests/ and bench/ link this; recombine.cpp implements it.
+target_include_directories(skyshade_runtime PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/testing)
+add_library(skyshade_runtime_testing INTERFACE)
+add_library(skyshade::runtime_testing ALIAS skyshade_runtime_testing)
+target_include_directories(skyshade_runtime_testing INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/testing)
+target_link_libraries(skyshade_runtime_testing INTERFACE skyshade::runtime)
 # render (shading, compositor)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SKYSHADE_EGL REQUIRED IMPORTED_TARGET egl opengl)

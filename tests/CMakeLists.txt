@@ -69,7 +69,7 @@ skyshade_test(test_runtime_mesh skyshade::runtime)
 skyshade_test(test_runtime_gltf skyshade::runtime nlohmann_json::nlohmann_json)
 skyshade_test(test_runtime_bake skyshade::runtime)
 skyshade_test(test_runtime_store skyshade::runtime)
-skyshade_test(test_runtime_recombine skyshade::runtime)
+skyshade_test(test_runtime_recombine skyshade::runtime_testing)
 skyshade_test(test_site_sim skyshade::sim skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect

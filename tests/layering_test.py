@@ -76,10 +76,20 @@ class Layering(unittest.TestCase):
                     owner = header_module(inc)
                     if owner is not None and owner not in allowed:
                         bad.append(f"{f.relative_to(self.root)}: includes {inc} ({owner} is not below {module})")
+                    if re.match(r"^skyshade/\w+/testing/", inc) and (owner != module or "src" not in f.parts):
+                        bad.append(f"{f.relative_to(self.root)}: includes {inc} (test support: tests/, bench/ only)")
                     if kind == '"' and owner is None and "/" in inc:
                         target = (f.parent / inc).resolve()
                         if self.root / module not in target.parents:
                             bad.append(f"{f.relative_to(self.root)}: includes {inc} from outside {module}/")
+        self.assertEqual(bad, [], "\n" + "\n".join(bad))
+
+    def test_test_support_stays_out_of_cli(self):
+        bad = []
+        for f in sorted((self.root / "cli").rglob("*.[ch]pp")):
+            for _, inc in INCLUDE.findall(f.read_text(errors="replace")):
+                if re.match(r"^skyshade/\w+/testing/", inc):
+                    bad.append(f"{f.relative_to(self.root)}: includes the test-support header {inc}")
         self.assertEqual(bad, [], "\n" + "\n".join(bad))
 
     def test_private_headers_stay_in_their_module(self):
@@ -108,7 +118,7 @@ class Layering(unittest.TestCase):
         for module in ALLOWED:
             text = (self.root / module / "CMakeLists.txt").read_text()
             for target in sorted(set(re.findall(r"skyshade::(\w+)", text))):
-                if target in ("compile_options", module):
+                if target in ("compile_options", module, module + "_testing"):
                     continue
                 if target not in ALLOWED[module]:
                     bad.append(f"{module}/CMakeLists.txt links skyshade::{target}, not below {module}")

@@ -13,7 +13,7 @@
 #include "skyshade/runtime/basis_store.hpp"
 #include "skyshade/runtime/ray_caster.hpp"
 #include "skyshade/runtime/recombine.hpp"
-#include "skyshade/runtime/recombine_probe.hpp"
+#include "skyshade/runtime/testing/recombine_probe.hpp"
 #include "test_runtime_common.hpp"
 // The Recombiner's private worker pool, tested on its own.
 #include "skyshade/base/parallel.hpp"

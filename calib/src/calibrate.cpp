@@ -14,7 +14,7 @@
 
 #include "calibrate_problem.hpp"
 #include "lm_solve.hpp"
-#include "skyshade/calib/uncertainty.hpp"
+#include "uncertainty.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/ignore_leaks.hpp"
 

@@ -1,4 +1,4 @@
-#include "skyshade/calib/uncertainty.hpp"
+#include "uncertainty.hpp"
 
 #include <array>
 #include <chrono>

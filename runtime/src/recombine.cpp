@@ -1,5 +1,5 @@
 #include "skyshade/runtime/recombine.hpp"
-#include "skyshade/runtime/recombine_probe.hpp"
+#include "skyshade/runtime/testing/recombine_probe.hpp"
 
 #include <cpuid.h>
 
@@ -1106,13 +1106,19 @@ Recombiner::Recombiner(const BasisStore& store, RecombineOptions options)
 }
 Recombiner::~Recombiner() = default;
 
-void set_recombine_probe(Recombiner& recombiner, RecombineProbe probe) {
-  if (probe != RecombineProbe::full && recombiner.impl_->packed.empty())
-    throw InvalidArgument("probe " + to_string(probe) +
-                          " acts on the SIMD kernels' packed layout, which this recombiner does not use (packed_layout "
-                          "off, the scalar kernel, a CPU without AVX2, or tiles that are not a multiple of 16)");
-  recombiner.impl_->probe = probe;
-}
+// The one way in to a Recombiner's state from outside the class (its friend): for the probe.
+struct RecombinerAccess {
+  static void set_probe(Recombiner& recombiner, RecombineProbe probe) {
+    if (probe != RecombineProbe::full && recombiner.impl_->packed.empty())
+      throw InvalidArgument("probe " + to_string(probe) +
+                            " acts on the SIMD kernels' packed layout, which this recombiner does not use "
+                            "(packed_layout off, the scalar kernel, a CPU without AVX2, or tiles that are not a "
+                            "multiple of 16)");
+    recombiner.impl_->probe = probe;
+  }
+};
+
+void set_recombine_probe(Recombiner& recombiner, RecombineProbe probe) { RecombinerAccess::set_probe(recombiner, probe); }
 Recombiner::Recombiner(Recombiner&&) noexcept = default;
 
 void Recombiner::set_plane_visible(std::vector<bool> visible) {

@@ -49,10 +49,11 @@ struct RecorderOptions {
   // half is used; released at close(). 0: none (then a batch whose lines no longer fit loses
   // its frames). File systems without fallocate behave as 0.
   std::uint64_t index_reserve_bytes = std::uint64_t{64} << 10;  // 64 KiB: ~500 index lines
-  // Seam for tests: replaces ::write for frame and index files (e.g. to inject ENOSPC). Must
-  // behave like write(2): bytes written or -1 with errno set.
+  // Injection points for tests (empty, the default: the real system calls). write_fn replaces
+  // ::write for frame and index files (e.g. to inject ENOSPC); it must behave like write(2):
+  // bytes written or -1 with errno set.
   std::function<long(int fd, const void* data, std::size_t size)> write_fn;
-  // Seam for tests: replaces the statvfs free-space probe (bytes available to the caller).
+  // Injection point for tests: replaces the statvfs free-space query (bytes available to the caller).
   std::function<std::uint64_t(const std::string& dir)> free_bytes_fn;
 
   void validate() const;  // throws InvalidArgument naming the bad value

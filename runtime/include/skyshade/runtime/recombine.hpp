@@ -127,8 +127,6 @@ struct PlaneImage {
 // alpha in [0, 1] (NaN: 0) to unorm16, rounded to nearest (even), as the SIMD kernels round.
 std::uint16_t to_unorm16(float alpha);
 
-enum class RecombineProbe : std::uint8_t;  // benchmarks only: skyshade/runtime/recombine_probe.hpp
-
 class Recombiner {
  public:
   // Keeps a reference to the store; builds the Embree scene for the sun's rays.
@@ -143,7 +141,7 @@ class Recombiner {
   void set_plane_visible(std::vector<bool> visible);
 
  private:
-  friend void set_recombine_probe(Recombiner& recombiner, RecombineProbe probe);
+  friend struct RecombinerAccess;  // runtime's own code reaching Impl (defined in recombine.cpp)
   struct Impl;
   std::unique_ptr<Impl> impl_;
   RecombineOptions options_;

@@ -1,6 +1,7 @@
 #pragma once
-// For benchmarks only (bench_recombine --decompose): parts of a frame's work left out, so that
-// the rest can be timed alone. Kept out of recombine.hpp, the renderer's API.
+// For benchmarks and tests only (bench_recombine --decompose): parts of a frame's work left out,
+// so that the rest can be timed alone. Not part of the renderer's API: runtime/testing/ is on the
+// include path of tests/ and bench/ only (they link skyshade::runtime_testing) and of recombine.cpp.
 #include <cstdint>
 #include <string>
 
