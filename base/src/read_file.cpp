@@ -9,7 +9,7 @@
 #include <cstring>
 
 #include "skyshade/base/resource_limits.hpp"
-#include "skyshade/base/unique_handle.hpp"
+#include "skyshade/base/unique_fd.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade {

@@ -8,7 +8,7 @@
 #include <cstring>
 
 #include "skyshade/base/read_file.hpp"
-#include "skyshade/base/unique_handle.hpp"
+#include "skyshade/base/unique_fd.hpp"
 #include "skyshade/error.hpp"
 
 namespace skyshade {

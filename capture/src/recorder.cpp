@@ -15,6 +15,7 @@
 #include <fstream>
 
 #include "recording_format.hpp"
+#include "skyshade/base/unique_fd.hpp"
 #include "skyshade/capture/clock.hpp"
 #include "skyshade/capture/crc32c.hpp"
 #include "skyshade/capture/recording.hpp"
@@ -33,36 +34,10 @@ constexpr std::uint64_t kBatchLineBytes = kMaxBatch * 512;
 // A reserve is renewed when half is used, and that half must still hold two batches' lines.
 constexpr std::uint64_t kMinIndexReserve = 4 * kBatchLineBytes;
 
-class Fd {
- public:
-  Fd() = default;
-  explicit Fd(int fd) : fd_(fd) {}
-  Fd(Fd&& o) noexcept : fd_(o.fd_) { o.fd_ = -1; }
-  Fd& operator=(Fd&& o) noexcept {
-    if (this != &o) {
-      reset();
-      fd_ = o.fd_;
-      o.fd_ = -1;
-    }
-    return *this;
-  }
-  Fd(const Fd&) = delete;
-  Fd& operator=(const Fd&) = delete;
-  ~Fd() { reset(); }
-  int get() const { return fd_; }
-  void reset() {
-    if (fd_ >= 0) ::close(fd_);
-    fd_ = -1;
-  }
-
- private:
-  int fd_ = -1;
-};
-
-Fd open_dir(const std::string& path) {
+UniqueFd open_dir(const std::string& path) {
   const int fd = ::open(path.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (fd < 0) throw IoError("cannot open directory " + path + ": " + errno_text(errno));
-  return Fd(fd);
+  return UniqueFd(fd);
 }
 
 }  // namespace
@@ -84,8 +59,8 @@ struct Recorder::Camera {
   std::map<std::string, std::string> settings;
   std::string path;       // DIR/cam<k>
   std::string data_path;  // DIR/cam<k>/data
-  Fd data_dir;
-  Fd index;
+  UniqueFd data_dir;
+  UniqueFd index;
   off_t index_size = 0;
   off_t reserved_end = 0;       // index bytes allocated up to here (>= index_size) by fallocate
   bool reserve_active = false;  // false: no reserve asked for, or fallocate unsupported here
@@ -173,7 +148,7 @@ void Recorder::write_session(bool closed) {
   const std::string text = j.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
   const std::string tmp = dir_ + "/.session.json.tmp";
   const std::string final_path = dir_ + "/session.json";
-  Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+  UniqueFd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
   if (fd.get() < 0) throw IoError("cannot write " + tmp + ": " + errno_text(errno));
   // On any failure the old session.json stays as it was (the rename is atomic); no temp is left.
   auto fail = [&](const std::string& what) {
@@ -193,7 +168,7 @@ void Recorder::write_session(bool closed) {
   fd.reset();
   if (::rename(tmp.c_str(), final_path.c_str()) != 0) fail("cannot rename");
   if (options_.durability == Durability::Full) {
-    Fd d = open_dir(dir_);
+    UniqueFd d = open_dir(dir_);
     ::fsync(d.get());
   }
 }
@@ -216,7 +191,7 @@ int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std
   if (ec) throw IoError("cannot create " + cam->data_path + ": " + ec.message());
   cam->data_dir = open_dir(cam->data_path);
   const std::string index_path = cam->path + "/data.csv";
-  cam->index = Fd(::open(index_path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644));
+  cam->index = UniqueFd(::open(index_path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644));
   if (cam->index.get() < 0) throw IoError("cannot create " + index_path + ": " + errno_text(errno));
   const std::string header = std::string(detail::kIndexHeader) + "\n";
   if (::write(cam->index.get(), header.data(), header.size()) != static_cast<ssize_t>(header.size()))
@@ -234,7 +209,7 @@ int Recorder::add_camera(const SourceInfo& info, const std::map<std::string, std
   }
   if (options_.durability == Durability::Full) {
     ::fsync(cam->index.get());
-    Fd d = open_dir(cam->path);
+    UniqueFd d = open_dir(cam->path);
     ::fsync(d.get());
   }
   {
@@ -360,7 +335,7 @@ std::string Recorder::write_frame_file(Camera& cam, const Frame& f, std::string&
   const std::int64_t t_ns = f.t.wall_ns != 0 ? f.t.wall_ns : f.t.host_monotonic_ns;
   const std::string ext = detail::frame_extension(f);
   const std::string tmp = ".tmp-" + std::to_string(t_ns) + "." + ext;
-  Fd fd(::openat(cam.data_dir.get(), tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+  UniqueFd fd(::openat(cam.data_dir.get(), tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
   int err = fd.get() < 0 ? errno : write_all(fd.get(), file.data(), file.size());
   if (err == 0 && full && ::fsync(fd.get()) != 0) err = errno;
   fd.reset();

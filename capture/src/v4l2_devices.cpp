@@ -8,7 +8,7 @@
 #include <cstring>
 #include <filesystem>
 
-#include "skyshade/base/unique_handle.hpp"
+#include "skyshade/base/unique_fd.hpp"
 #include "skyshade/capture/v4l2.hpp"
 
 namespace skyshade::capture {

@@ -17,7 +17,7 @@
 
 #include "skyshade/error.hpp"
 #include "skyshade/base/read_file.hpp"
-#include "skyshade/base/unique_handle.hpp"
+#include "skyshade/base/unique_fd.hpp"
 #include "skyshade/runtime/scene.hpp"
 
 namespace skyshade::runtime {

@@ -6,7 +6,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <thread>
 #include <cstdio>
 #include <cstring>
 #include <numbers>
@@ -14,6 +13,7 @@
 
 #include <Eigen/Dense>
 
+#include "skyshade/base/parallel.hpp"
 #include "skyshade/error.hpp"
 #include "skyshade/ignore_leaks.hpp"
 #include "skyshade/runtime/egl_context.hpp"
@@ -432,10 +432,9 @@ void Compositor::Impl::warp_on_cpu(const RgbImage& bg, RgbImage& out) const {
     }
   };
   // Two halves: this thread and one more (the machine the project is built for has 2 cores).
+  // Each pixel is written by one half alone, so the image is the same on any schedule.
   const int mid = height / 2;
-  std::thread other(rows, mid, height);
-  rows(0, mid);
-  other.join();
+  parallel_for(2, 2, [&](std::size_t half) { half == 0 ? rows(0, mid) : rows(mid, height); });
 }
 
 Compositor::~Compositor() = default;

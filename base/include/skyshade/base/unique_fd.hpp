@@ -1,27 +1,13 @@
 #pragma once
-// RAII for C handles (docs/CONVENTIONS.md: "RAII around every C handle"). One owner per
-// handle, released by its destructor on every path, moved never copied.
-//   UniqueHandle<apriltag_detector_t, apriltag_detector_destroy> detector{apriltag_detector_create()};
+// RAII for file descriptors (docs/CONVENTIONS.md: "Every C handle lives in exactly one RAII
+// owner"). One owner per descriptor, closed by its destructor on every path, moved never copied.
 //   UniqueFd fd{::open(path, O_RDONLY | O_CLOEXEC)};
-#include <memory>
+// Pointer-like C handles take a std::unique_ptr with a deleter, next to the code that uses them.
 #include <utility>
 
 #include <unistd.h>
 
 namespace skyshade {
-
-// Calls `Release` on a non-null pointer.
-template <auto Release>
-struct ReleaseWith {
-  template <typename T>
-  void operator()(T* p) const noexcept {
-    if (p) Release(p);
-  }
-};
-
-// A pointer-like C handle released by `Release` (e.g. mrcal, apriltag, aravis, GLib objects).
-template <typename T, auto Release>
-using UniqueHandle = std::unique_ptr<T, ReleaseWith<Release>>;
 
 // A POSIX file descriptor, closed by its destructor; -1 holds nothing.
 class UniqueFd {
