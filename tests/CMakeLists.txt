@@ -74,11 +74,6 @@ skyshade_test(test_site_sim skyshade::sim skyshade::runtime)
 skyshade_test(test_image_io skyshade::luminance)
 # @anchor tests-detect
 skyshade_test(test_board skyshade::calib)
-# GCC's manual: -fsanitize=address makes -Wmaybe-uninitialized report false positives; GCC 12
-# does so inside libstdc++'s <regex>, which only this test includes. Visible, not fatal.
-if(SKYSHADE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  set_source_files_properties(test_board.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
-endif()
 skyshade_test(test_detect skyshade::sim skyshade::calib)
 # Kalibr's AprilGrid and checkerboard: import, print, renders, the real D435i frames.
 skyshade_test(test_kalibr skyshade::sim skyshade::calib)

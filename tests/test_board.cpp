@@ -2,7 +2,6 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-#include <regex>
 #include <sstream>
 #include <string>
 #include <utility>
@@ -169,6 +168,14 @@ TEST(Board, DefinitionFileRoundTrip) {
   EXPECT_DOUBLE_EQ(rc.tag_size_m, c.tag_size_m);
 }
 
+// `text` with every `from` replaced by `to` (plain text; at least one must be there).
+std::string replace_all(std::string text, const std::string& from, const std::string& to) {
+  EXPECT_NE(text.find(from), std::string::npos) << from << " in " << text;
+  for (std::size_t at = text.find(from); at != std::string::npos; at = text.find(from, at + to.size()))
+    text.replace(at, from.size(), to);
+  return text;
+}
+
 TEST(Board, MalformedDefinitionFiles) {
   EXPECT_THROW(load_board(tmp_dir() + "/does-not-exist.json"), IoError);
   EXPECT_THROW(load_board(write_file("garbage.json", "{not json")), ParseError);
@@ -177,10 +184,10 @@ TEST(Board, MalformedDefinitionFiles) {
                ParseError);
   // A stored lattice that disagrees with the layout is refused (a hand-edited file).
   std::string text = board_to_json(BoardDefinition{});
-  text = std::regex_replace(text, std::regex("\"width_n\": 12"), "\"width_n\": 11");
+  text = replace_all(text, "\"width_n\": 12", "\"width_n\": 11");
   EXPECT_THROW(load_board(write_file("lattice.json", text)), ParseError);
   text = board_to_json(BoardDefinition{});
-  text = std::regex_replace(text, std::regex("\"tag_size_m\": 0.03"), "\"tag_size_m\": -1");
+  text = replace_all(text, "\"tag_size_m\": 0.03", "\"tag_size_m\": -1");
   EXPECT_THROW(load_board(write_file("neg.json", text)), InvalidArgument);
   // Issue 28: integers were truncated (cols 6.5 -> 6) or wrapped (a first id of 2^40 -> 0).
   for (const auto& [from, to] : std::vector<std::pair<std::string, std::string>>{

@@ -171,7 +171,7 @@ GridObservation detect_chessboard(const GrayImage& image, const BoardDefinition&
   g.order = ordered.rule;
   if (o.refine != CornerRefine::kNone)
     refine_saddles(img, ordered.points, saddle_half_window(ordered.points, 0.3, o.saddle_half_window_px));
-  for (std::size_t i = 0; i < n; ++i) g.points[i] = {double{ordered.points[i].x}, double{ordered.points[i].y}, 1.0};
+  for (std::size_t i = 0; i < n; ++i) g.points[i] = {static_cast<double>(ordered.points[i].x), static_cast<double>(ordered.points[i].y), 1.0};
   return g;
 }
 

@@ -421,7 +421,7 @@ GridObservation detect_charuco(const GrayImage& image, const BoardDefinition& b,
   // OpenCV's chessboard corner k sits at ((k % w) + 1, (k / w) + 1) squares: our lattice index k.
   for (std::size_t i = 0; i < cc.size(); ++i)
     if (cid[i] >= 0 && cid[i] < b.width_n * b.height_n)
-      g.points[static_cast<std::size_t>(cid[i])] = {cc[i].x, cc[i].y, 1.0};
+      g.points[static_cast<std::size_t>(cid[i])] = {static_cast<double>(cc[i].x), static_cast<double>(cc[i].y), 1.0};
   return g;
 }
 

@@ -87,7 +87,7 @@ void refine_saddle_corners(const GrayImage& image, std::vector<TagDetection>& ta
     start = pts;
     // cornerSubPix needs its window inside the image; corners nearer the edge stay missing.
     const auto inside = [&](const cv::Point2f& p) {
-      const double x = p.x, y = p.y;
+      const double x = static_cast<double>(p.x), y = static_cast<double>(p.y);
       return x >= half + 1 && y >= half + 1 && x <= image.width - half - 2 && y <= image.height - half - 2;
     };
     std::vector<cv::Point2f> in_pts;

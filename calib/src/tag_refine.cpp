@@ -64,7 +64,7 @@ double step_position(const GrayImage& im, const Eigen::Vector2d& base, const Eig
   std::vector<double> prof(2 * m + 1);
   for (int i = -m; i <= m; ++i) {
     const Eigen::Vector2d q = base + (i * ds) * n;
-    if (!sample_bilinear(im, q.x(), q.y(), &prof[static_cast<std::size_t>(i + m)])) return NAN;
+    if (!sample_bilinear(im, q.x(), q.y(), &prof[static_cast<std::size_t>(i + m)])) return static_cast<double>(NAN);
   }
   // Levels: mean of the outermost sixth on each side.
   const int nq = std::max(2, (2 * m + 1) / 6);
@@ -76,14 +76,14 @@ double step_position(const GrayImage& im, const Eigen::Vector2d& base, const Eig
   black /= nq;
   white /= nq;
   const double contrast = white - black;
-  if (contrast < 15) return NAN;  // no clear step here
+  if (contrast < 15) return static_cast<double>(NAN);  // no clear step here
   // Area above black over [-hw, hw] (trapezoid) = contrast * (hw - e).
   double area = 0;
   for (std::size_t i = 0; i + 1 < prof.size(); ++i)
     area += 0.5 * ds * ((prof[i] - black) + (prof[i + 1] - black));
   const double hw = m * ds;
   const double e = hw - area / contrast;
-  if (!(std::abs(e) < hw * 0.8)) return NAN;
+  if (!(std::abs(e) < hw * 0.8)) return static_cast<double>(NAN);
   return e;
 }
 

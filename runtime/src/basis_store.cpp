@@ -177,7 +177,7 @@ std::vector<std::uint8_t> serialise_basis(const Basis& basis, Quantisation q) {
       if (bt.values.size() != T2) throw InvalidArgument("baked tile of the wrong size");
       float mx = 0;
       for (const float v : bt.values) {
-        if (!(v >= 0 && v <= 1)) throw InvalidArgument("baked value outside [0, 1]: " + format_value(v));
+        if (!(v >= 0 && v <= 1)) throw InvalidArgument("baked value outside [0, 1]: " + format_value(static_cast<double>(v)));
         mx = std::max(mx, v);
       }
       TileEntry e{bt.cell, bt.tile, bt.layer, {0, 0, 0}, 1.f, dat.bytes.size()};
