@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# Builds Release and runs the benchmarks, each with the arguments its docs/BENCHMARKS.md section
-# was made with, from the repository root. usage: bash scripts/bench.sh [NAME...]
+# Builds Release and runs the benchmarks from the repository root, each with its default
+# arguments plus the inputs it needs (the peer's data for bench_calibrate, the demo session, an
+# output folder: the cases below). Several docs/BENCHMARKS.md sections were made with other
+# arguments (bench_detect --quick, bench_capture_record --quick, bench_luminance --floor or
+# --speed-only, bench_recombine --decompose 5, bench_long_session --runs 2, ...), and some with
+# build/test's binaries: each section names its own command. usage: bash scripts/bench.sh [NAME...]
 # (no names: every benchmark, ~30-40 min on 2 cores; e.g. `bash scripts/bench.sh bench_calibrate`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
