@@ -14,6 +14,10 @@
 //       for this camera), footprint means at 2 and 4 (BracketMeasureOptions::block_sums) and the
 //       naive centre binning, median and range over N noise seeds.
 //       Noise levels default to none, realistic, low-light (sim::SensorNoise::from_spec).
+//   bench_luminance --bayer-blocks [--quick] [--runs N] [--noise SPEC ...]   raw RGGB brackets on the
+//       same skies: every superpixel (exact) against block means at strides 2 (auto) and 4,
+//       centred (the default) and uncentred, median and range over N noise seeds; noise levels
+//       default to none, realistic.
 #include <Eigen/Geometry>
 #include <sys/resource.h>
 #include <chrono>
@@ -440,6 +444,103 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
   return 0;
 }
 
+// Raw Bayer brackets (RGGB, 12 bit) on the same skies: the every-superpixel path (R and B
+// interpolated 9:3:3:1 to each quad's centre) against block means at strides 2 (the auto stride
+// for this camera's superpixels) and 4, with and without moving the blocks' R and B means to
+// the block centre (SkyTableOptions::centre_bayer_blocks), per noise level, in one run.
+int bayer_block_study(int argc, char** argv, SimulatedCamera camera, const std::vector<double>& exposures,
+                      const Dome& dome, bool quick, bool json) {
+  std::vector<std::string> specs;
+  for (int i = 1; i + 1 < argc; ++i)
+    if (std::string(argv[i]) == "--noise") specs.push_back(argv[i + 1]);
+  if (specs.empty()) specs = {"none", "realistic"};
+  const char* runs_arg = bench::option(argc, argv, "--runs");
+  const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
+  camera.bayer = true;
+  struct Method {
+    const char* name;
+    int stride;
+    Sampling sampling;
+    bool centre;
+  };
+  const std::vector<Method> methods = {{"exact 1", 1, Sampling::Points, true},
+                                       {"blocks 2", 2, Sampling::Blocks, true},
+                                       {"uncentred 2", 2, Sampling::Blocks, false},
+                                       {"blocks 4", 4, Sampling::Blocks, true},
+                                       {"uncentred 4", 4, Sampling::Blocks, false}};
+  std::vector<SkyTable> tables;
+  for (const Method& m : methods) {
+    SkyTableOptions o;
+    o.cfa = Cfa::RGGB;
+    o.stride_px = m.stride;
+    o.sampling = m.sampling;
+    o.centre_bayer_blocks = m.centre;
+    tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
+  }
+  const std::vector<int> types = quick ? std::vector<int>{1, 12} : std::vector<int>{1, 7, 12, 15};
+  const std::vector<double> elevations = quick ? std::vector<double>{30} : std::vector<double>{5, 45};
+  if (!json) {
+    std::printf("Bayer blocks: %s, %s, raw RGGB 12-bit, auto stride = %d superpixels, %d noise seeds per case, "
+                "1 thread; S_i over cells above 5 deg, none within 1 deg of the sun\n",
+                camera.model.lensmodel_name().c_str(), dome.spec().c_str(), auto_stride_px(camera.model, Cfa::RGGB), runs);
+    std::printf("%4s %3s %-10s %-11s | %-26s %-26s | %-22s | %8s\n", "CIE", "el", "noise", "method", "S rms % (range)",
+                "S worst % (range)", "ms (range)", "rms/exact");
+  }
+  std::vector<std::vector<double>> worst_vs_exact(specs.size(), std::vector<double>(methods.size(), 0));
+  for (int type : types)
+    for (double elevation : elevations) {
+      SkyScene scene;
+      scene.cie_type = type;
+      scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
+      scene.sun_illuminance_lux = 80000;
+      scene.zenith_luminance_cd_m2 = 8000;
+      scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+      const SkyTruth truth = sky_truth(scene, dome);
+      const ImageF radiance = render_radiance(scene, camera);
+      for (std::size_t n = 0; n < specs.size(); ++n) {
+        SimulatedCamera cam = camera;
+        apply_sensor_noise(cam, SensorNoise::from_spec(specs[n]));
+        std::vector<RunStats> st(methods.size());
+        for (int r = 0; r < runs; ++r) {
+          cam.seed = 1000 + static_cast<std::uint64_t>(r);
+          const std::vector<BracketFrame> frames = expose_bracket(radiance, cam, exposures);
+          for (std::size_t m = 0; m < methods.size(); ++m) {
+            const auto t0 = std::chrono::steady_clock::now();
+            const SkyMeasurement meas = measure_sky_bracket(tables[m], frames, cam.radiometry);
+            st[m].ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+            const Errors e = compare(truth, dome, meas.S, meas.horizontal_illuminance_lux, &meas.sun, true);
+            st[m].rms.push_back(e.S_rms), st[m].worst.push_back(e.S_worst);
+          }
+        }
+        const double exact_rms = median_of(st[0].rms);
+        for (std::size_t m = 0; m < methods.size(); ++m) {
+          const double rms = median_of(st[m].rms);
+          worst_vs_exact[n][m] = std::max(worst_vs_exact[n][m], rms / exact_rms);
+          if (json) {
+            std::printf("{\"bayer_blocks\":true,\"cie\":%d,\"elevation_deg\":%g,\"noise\":\"%s\",\"method\":\"%s\","
+                        "\"S_rms_median\":%.3e,\"S_worst_median\":%.3e,\"ms_median\":%.2f,\"runs\":%d}\n",
+                        type, elevation, specs[n].c_str(), methods[m].name, rms, median_of(st[m].worst),
+                        median_of(st[m].ms), runs);
+          } else {
+            std::printf("%4d %3.0f %-10s %-11s | %-26s %-26s | %-22s | %8.2f\n", type, elevation, specs[n].c_str(),
+                        methods[m].name, med_range(st[m].rms, 100, 4).c_str(), med_range(st[m].worst, 100, 4).c_str(),
+                        med_range(st[m].ms, 1, 1).c_str(), rms / exact_rms);
+          }
+          std::fflush(stdout);
+        }
+      }
+    }
+  if (!json) {
+    std::printf("\nworst over the cases, per noise level: S rms / the every-superpixel (exact 1) rms\n");
+    for (std::size_t n = 0; n < specs.size(); ++n) {
+      std::printf("%-10s", specs[n].c_str());
+      for (std::size_t m = 1; m < methods.size(); ++m) std::printf(" | %s %5.2f", methods[m].name, worst_vs_exact[n][m]);
+      std::printf("\n");
+    }
+  }
+  return 0;
+}
+
 // ---- The accuracy cases ----------------------------------------------------------------------
 
 // The sky camera of every part: the model, 12 bits, the sensor of --noise (default realistic:
@@ -819,6 +920,7 @@ int main(int argc, char** argv) {
   const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 0.32};
   const Dome dome = Dome::geodesic(8);
   if (bench::has_flag(argc, argv, "--floor")) return photon_floor_study(argc, argv, camera, exposures, dome, quick, json);
+  if (bench::has_flag(argc, argv, "--bayer-blocks")) return bayer_block_study(argc, argv, camera, exposures, dome, quick, json);
   // --stride N: the accuracy cases on a table that samples one pixel per N x N block (the
   // speed table below shows what each stride costs and saves).
   SkyTableOptions accuracy_options;

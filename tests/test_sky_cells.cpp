@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -457,6 +458,88 @@ TEST(SkyTable, BayerSuperpixelsMatchTheTruth) {
   EXPECT_LT(raw_worst, 1e-2) << "worst channel of a cell, Bayer (RGB: " << rgb_worst << ")";
   // The sun's centroid is reported in imager pixels in both.
   EXPECT_LT((raw.sun.centroid_px - rgb.sun.centroid_px).norm(), 1.0);
+}
+
+// Block means of a raw Bayer bracket (the default at stride > 1): each block's R and B pixels sit
+// half a raw pixel off its centre, which a sky's gradient turns into an error the every-
+// superpixel path (R and B interpolated 9:3:3:1 to the quad's centre) does not have; the merged
+// R and B block means are therefore moved back to the centre (SkyTableOptions::
+// centre_bayer_blocks). Noise-free frames of a steep sky (CIE 12, the sun at 30 deg), so the
+// geometry is all there is, mosaicked from the same RGB render for every CFA layout (each moves
+// R and B to a different side). Per channel and cell against the exact truth. Measured at 512 px
+// (RGGB): every superpixel 0.027 % rms, |R - B| 0.022 %; stride-2 blocks centred 0.056 / 0.010 %,
+// uncentred 0.289 / 0.571 %; RGB blocks over the same 4 x 4 raw pixels (stride 4) 0.043 %.
+TEST(SkyTable, BayerBlockMeansAreCentredLikeTheSuperpixels) {
+  SkyScene scene;
+  scene.cie_type = 12;
+  scene.sun_dir_enu = Vector3d(0.5, -0.6, 0.5).normalized();
+  scene.sky_rgb = Vector3d(0.8, 1.0, 1.3);
+  const Dome dome = Dome::geodesic(6);
+  const SkyTruth truth = sky_truth(scene, dome);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  SensorNoise off;
+  off.enabled = false;
+  apply_sensor_noise(camera, off);
+  const std::vector<BracketFrame> rgb = render_bracket(scene, camera, {2e-6, 4e-5, 8e-4, 1.6e-2, 3.2e-1});
+  // Per-channel relative error over the cells above 5 deg: {rms, mean |R - B|}.
+  auto errors = [&](const SkyMeasurement& m) {
+    double sum2 = 0, rb = 0;
+    int n = 0, cells = 0;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+      Vector3d rel;
+      for (int c = 0; c < 3; ++c) rel[c] = m.S_rgb[i][c] / truth.S_rgb[i][c] - 1, sum2 += rel[c] * rel[c], ++n;
+      rb += std::abs(rel[0] - rel[2]), ++cells;
+    }
+    return std::pair{std::sqrt(sum2 / n), rb / cells};
+  };
+  SkyTableOptions rgb_options;
+  rgb_options.stride_px = 4;
+  const double rgb_rms = errors(measure_sky_bracket(SkyTable::build(camera.model, camera.R_enu_cam, dome, rgb_options),
+                                                    rgb, camera.radiometry)).first;
+  for (const Cfa cfa : {Cfa::RGGB, Cfa::GRBG, Cfa::GBRG, Cfa::BGGR}) {
+    // The mosaic: each raw pixel takes its CFA colour's channel of the RGB frame.
+    // Channel at quad position dx + 2 dy (R 0, G 1, B 2).
+    const std::array<int, 4> channel_at = cfa == Cfa::RGGB   ? std::array<int, 4>{0, 1, 1, 2}
+                                          : cfa == Cfa::GRBG ? std::array<int, 4>{1, 0, 2, 1}
+                                          : cfa == Cfa::GBRG ? std::array<int, 4>{1, 2, 0, 1}
+                                                             : std::array<int, 4>{2, 1, 1, 0};
+    std::vector<BracketFrame> raw = rgb;
+    for (std::size_t k = 0; k < rgb.size(); ++k) {
+      raw[k].image = Image16(512, 512, 1);
+      for (int y = 0; y < 512; ++y)
+        for (int x = 0; x < 512; ++x) *raw[k].image.pixel(x, y) = rgb[k].image.pixel(x, y)[channel_at[x % 2 + 2 * (y % 2)]];
+    }
+    auto measure = [&](int stride, Sampling sampling, bool centre, int threads = 1) {
+      SkyTableOptions options;
+      options.cfa = cfa;
+      options.stride_px = stride;
+      options.sampling = sampling;
+      options.centre_bayer_blocks = centre;
+      BracketMeasureOptions bo;
+      bo.threads = threads;
+      return measure_sky_bracket(SkyTable::build(camera.model, camera.R_enu_cam, dome, options), raw, camera.radiometry, bo);
+    };
+    const auto [exact_rms, exact_rb] = errors(measure(1, Sampling::Points, true));
+    const SkyMeasurement centred = measure(2, Sampling::Blocks, true);
+    const auto [centred_rms, centred_rb] = errors(centred);
+    const auto [plain_rms, plain_rb] = errors(measure(2, Sampling::Blocks, false));
+    const std::string name = to_string(cfa);
+    std::printf("%s: every superpixel rms %.4f %%, |R - B| %.4f %%; stride-2 blocks centred %.4f / %.4f %%, "
+                "uncentred %.4f / %.4f %%; RGB stride-4 blocks %.4f %%\n",
+                name.c_str(), 100 * exact_rms, 100 * exact_rb, 100 * centred_rms, 100 * centred_rb, 100 * plain_rms,
+                100 * plain_rb, 100 * rgb_rms);
+    EXPECT_GT(plain_rb, 10 * exact_rb) << name << ": the case must show the half-pixel shift to mean anything";
+    EXPECT_LT(centred_rb, exact_rb) << name << ": R against B, centred blocks against every superpixel";
+    EXPECT_LT(centred_rms, 0.25 * plain_rms) << name;
+    EXPECT_LT(centred_rms, 1.5 * rgb_rms) << name << ": against RGB blocks over the same raw pixels";
+    // Bands of rows on two threads give the same values as one.
+    const SkyMeasurement two = measure(2, Sampling::Blocks, true, 2);
+    for (std::size_t i = 0; i < dome.size(); ++i) EXPECT_EQ(two.S_rgb[i], centred.S_rgb[i]) << name << " cell " << i;
+  }
 }
 
 TEST(SkyTable, BayerRefusals) {

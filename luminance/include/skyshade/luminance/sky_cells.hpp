@@ -50,6 +50,10 @@ struct SkyTableOptions {
   Cfa cfa = Cfa::None;
   int stride_px = 1;             // one sample per stride x stride block (1 = every pixel)
   Sampling sampling = Sampling::Blocks;  // at stride > 1: block means or point samples
+  // Bayer block means: a block's R and B pixels sit half a raw pixel off its centre (G is
+  // centred); true moves their merged means to the centre by interpolating towards the
+  // neighbouring block (false: the uncentred means, for comparison). docs/LUMINANCE.md.
+  bool centre_bayer_blocks = true;
   int boundary_subsamples = 8;   // finest split per axis (to a power of 2) of footprints straddling a cell edge or the mask
   int unproject_grid_px = 4;     // exact mrcal unprojection every this many px, bilinear between
   double min_elevation_deg = 0;  // rays below are not sky
@@ -158,6 +162,8 @@ class SkyTable {
                                       const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                       Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
                                       std::size_t* samples_merged, std::size_t* samples_clipped) const;
+  // Bayer block tables: the merged R and B block means moved to the block centres (sky_cells.cpp).
+  void centre_bayer_blocks(BracketWorkspace& ws, int threads) const;
   void accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                  const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                  Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
@@ -259,6 +265,7 @@ struct BracketWorkspace {
   // Block tables, after accumulate_bracket: the merged block means (RGB, blocks_x x blocks_y)
   // and whether each is clipped in every exposure; the sun's window replaces those it covers.
   std::vector<float> block_values;
+  std::vector<float> block_centred;  // Bayer centring: each thread band's row beyond its end
   std::vector<std::uint8_t> block_clipped;
   BracketTimings timings;
 };
