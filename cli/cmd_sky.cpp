@@ -13,6 +13,7 @@
 #include "args.hpp"
 #include "cli_io.hpp"
 #include "commands.hpp"
+#include "sky_timelapse.hpp"
 #include "skyshade/base/write_file.hpp"
 #include "skyshade/calib/camera_model.hpp"
 #include "skyshade/calib/sun.hpp"
@@ -75,19 +76,6 @@ sim::SimulatedCamera parse_camera(const Args& args, const std::string& model_pat
   if (const auto s = args.value("supersample")) camera.supersample = parse_int(*s, "--supersample", 1, 64);
   camera.bayer = args.flag("bayer");
   return camera;
-}
-
-// --noise none|realistic|low-light|FULLWELL_E,READ_E,DARK_E_PER_S (default realistic: 10 000 e-,
-// 5 e- read, 20 e-/s dark); --no-noise is --noise none.
-sim::SensorNoise parse_noise(const Args& args) {
-  const auto spec = args.value("noise");
-  if (spec && args.flag("no-noise")) throw UsageError("give --noise or --no-noise, not both");
-  if (args.flag("no-noise")) return sim::SensorNoise::from_spec("none");
-  try {
-    return sim::SensorNoise::from_spec(spec.value_or("realistic"));
-  } catch (const InvalidArgument& e) {
-    throw UsageError(std::string("--noise: ") + e.what());
-  }
 }
 
 // The sky scene and where its sun came from (null for --sun-azimuth-deg/--sun-elevation-deg).

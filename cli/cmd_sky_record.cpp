@@ -31,13 +31,23 @@ void write_text(const std::string& path, const std::string& text) {
 
 }  // namespace
 
+sim::SensorNoise parse_noise(const Args& args) {
+  const auto spec = args.value("noise");
+  if (spec && args.flag("no-noise")) throw UsageError("give --noise or --no-noise, not both");
+  if (args.flag("no-noise")) return sim::SensorNoise::from_spec("none");
+  try {
+    return sim::SensorNoise::from_spec(spec.value_or("realistic"));
+  } catch (const InvalidArgument& e) {
+    throw UsageError(std::string("--noise: ") + e.what());
+  }
+}
+
 SkyTimelapse sky_timelapse_from_args(const Args& args) {
   SkyTimelapse tl{.camera = sim::SimulatedCamera{calib::CameraModel::load(args.required("model"))}};
   sim::SimulatedCamera& camera = tl.camera;
   tl.camera_model_path = args.required("model");
   camera.bayer = true;  // a sky camera's raw mosaic
   camera.bit_depth = 12;
-  camera.shot_noise = camera.read_noise = !args.flag("no-noise");
   if (const auto r = args.value("R-enu-cam")) camera.R_enu_cam = parse_rotation(*r);
   tl.site.latitude_deg = args.number("lat");
   tl.site.longitude_deg = args.number("lon");
@@ -62,8 +72,9 @@ SkyTimelapse sky_timelapse_from_args(const Args& args) {
   luminance::RadiometricModel& rm = camera.radiometry;
   rm.black_level_dn = 64;
   rm.saturation_dn = 4095;
-  rm.read_noise_dn = 2;
-  rm.gain_e_per_dn = 2.5;
+  // The sensor (--noise, default realistic): gain and read noise in DN follow from it (2.48 e-/DN,
+  // 2.0 DN), written to radiometry.json beside the recording.
+  sim::apply_sensor_noise(camera, parse_noise(args));
   rm.scale = args.number_or("scale", 1, Range::positive());  // 1 cd/m^2 per DN/s keeps the disc unclipped at 2 us
   rm.cfa = "RGGB";
   if (const auto s = args.value("seed")) camera.seed = parse_unsigned(*s, "--seed");
@@ -77,7 +88,7 @@ SkyTimelapse sky_timelapse_from_args(const Args& args) {
 const std::vector<std::string>& sky_timelapse_options() {
   static const std::vector<std::string> o{"model", "R-enu-cam", "lat", "lon", "height", "time", "interval-s", "sun-time-scale", "brackets",
                                           "cie-types", "exposures-us", "scale", "zenith-luminance", "sun-illuminance",
-                                          "seed", "dome", "repeat-every"};
+                                          "seed", "dome", "repeat-every", "noise"};
   return o;
 }
 

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "args.hpp"
+#include "skyshade/sim/sky_simulator.hpp"
 #include "skyshade/sim/sky_timelapse.hpp"
 
 namespace skyshade::cli {
@@ -14,7 +15,11 @@ namespace skyshade::cli {
 using sim::SkyTimelapse;
 using sim::TimelapseBracket;
 
-// From the options sky_timelapse_options() names (and --no-noise).
+// --noise none|realistic|low-light|FULLWELL_E,READ_E,DARK_E_PER_S (default realistic: 10 000 e-,
+// 5 e- read, 20 e-/s dark); --no-noise is --noise none. Throws UsageError naming --noise.
+sim::SensorNoise parse_noise(const Args& args);
+
+// From the options sky_timelapse_options() names (--noise among them, and the flag --no-noise).
 SkyTimelapse sky_timelapse_from_args(const Args& args);
 const std::vector<std::string>& sky_timelapse_options();
 

@@ -381,6 +381,31 @@ class Numbers(unittest.TestCase):
                                      "--object-width-n", "10", "--observed-pixel-uncertainty", "0",
                                      "--out", os.path.join(self.d, "m")], "--observed-pixel-uncertainty")
 
+    def test_sky_record_noise_specs(self):
+        """`sky record` (and `session simulate`, the same options) take the sensor as `sky simulate`
+        does: the spec's gain and read noise in DN land in the recording's radiometry.json."""
+        base = ["sky", "record", "--model", model("allsky768-stereographic.cameramodel"), "--lat", "34.47",
+                "--lon", "135.81", "--time", "2026-06-21T12:00:00+09:00", "--brackets", "1",
+                "--exposures-us", "100,1000", "--dome", "geodesic:2"]
+        for bad in ("10000,5", "loud", "10000,5,-1"):
+            out = os.path.join(self.tmp.name, "rec-bad")
+            r = run(*base, "--noise", bad, "--out", out)
+            self.assertEqual(r.returncode, 2, bad + ": " + r.stderr)
+            self.assertIn("--noise", r.stderr, bad)
+            self.assertFalse(os.path.exists(out), "refused before anything is recorded")
+        r = run(*base, "--noise", "none", "--no-noise", "--out", os.path.join(self.tmp.name, "rec-both"))
+        self.assertEqual(r.returncode, 2)
+        self.assertIn("not both", r.stderr)
+        for spec, gain, read in (("low-light", 2500 / 4031, 8 / (2500 / 4031)), ("30000,7,50", 30000 / 4031, 7 / (30000 / 4031)),
+                                 (None, 10000 / 4031, 5 / (10000 / 4031))):
+            out = os.path.join(self.tmp.name, "rec-" + (spec or "default").replace(",", "-"))
+            r = run(*base, *(["--noise", spec] if spec else []), "--out", out)
+            self.assertEqual(r.returncode, 0, r.stderr)
+            with open(os.path.join(out, "radiometry.json")) as f:
+                rm = json.load(f)
+            self.assertAlmostEqual(rm["gain_e_per_dn"], gain, places=6, msg=spec)
+            self.assertAlmostEqual(rm["read_noise_dn"], read, places=6, msg=spec)
+
     def test_stray_positionals_are_refused(self):
         self.expect_usage_error(["dome", "geodesic:2", "geodesic:4"], "unexpected argument 'geodesic:4'")
         self.expect_usage_error(["site", "to-enu", "stray", "--origin", "34,135,0"], "unexpected argument 'stray'")
