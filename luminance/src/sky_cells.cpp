@@ -1318,73 +1318,44 @@ namespace {
 // (whose 9:3:3:1 R/B interpolation is centred; bench_luminance). Bilinear interpolation towards
 // the neighbouring blocks by 1 / (4 s) per axis puts the estimate back at the centre (x within
 // each of the two rows, then y between them); a neighbour outside its row's span (not read) or
-// clipped in every exposure leaves that axis unmoved. In place, per channel: rows and blocks are
-// visited away from the neighbour's side, so each neighbour is read before it moves; a band of
-// rows (one per thread) reads the row beyond its end from a copy taken before any band starts.
+// clipped in every exposure leaves that axis unmoved. Reads the merged parts, writes the
+// assembled image: rows are independent, so the threads' bands need no order.
 struct BayerCentring {
-  std::vector<float>& values;  // 3 x bw x bh merged block means
-  const std::vector<std::uint8_t>& clipped;
+  const std::vector<const float*>& rows;  // each block row's merged means (3 per block), as merged
+  const std::vector<std::uint8_t>& clipped;  // bw x bh
   int bw, bh;
   const std::vector<std::pair<int, int>>& spans;
-  float eps;  // 1 / (4 s)
+  float eps;            // 1 / (4 s)
+  int dx[3], dy[3];     // per channel (R 0, B 2): the neighbour towards the block centre
 
-  // Channel c (towards dx, dy) of rows [r0, r1); beyond: the original row past the band's end.
-  void band(int c, int dx, int dy, int r0, int r1, const float* beyond) const {
-    for (int k = 0; k < r1 - r0; ++k) {
-      const int by = dy > 0 ? r0 + k : r1 - 1 - k, by1 = by + dy;
-      const bool last = dy > 0 ? by == r1 - 1 : by == r0;
-      row(by, c, dx, by1 >= 0 && by1 < bh ? (last ? beyond : row_ptr(by1)) : nullptr, by1);
-    }
-  }
-  float* row_ptr(int by) const { return values.data() + 3 * static_cast<std::size_t>(by) * bw; }
-  // Row by of channel c; v1: row by1's original values (nullptr: no row there, y unmoved).
-  void row(int by, int c, int dx, const float* v1, int by1) const {
-    float* __restrict v0 = row_ptr(by) + c;
+  // Row by's R and B into out (the row's 3 x bw values, G and the rest already there).
+  void row(int by, float* __restrict out) const {
     const std::uint8_t* k0 = clipped.data() + static_cast<std::size_t>(by) * bw;
-    const std::uint8_t* k1 = v1 ? clipped.data() + static_cast<std::size_t>(by1) * bw : k0;
     const auto [a0, e0] = spans[by];
-    const auto [a1, e1] = v1 ? spans[by1] : std::pair<int, int>{0, 0};
-    if (v1) v1 += c;
-    for (int k = 0; k < e0 - a0; ++k) {
-      const int bx = dx > 0 ? a0 + k : e0 - 1 - k, nx = bx + dx;
-      if (k0[bx]) continue;
-      const bool x0_ok = nx >= a0 && nx < e0 && !k0[nx];
-      float x0 = v0[3 * bx];
-      if (x0_ok) x0 += eps * (v0[3 * nx] - x0);
-      if (bx >= a1 && bx < e1 && !k1[bx]) {
-        float x1 = v1[3 * bx];
-        if (nx >= a1 && nx < e1 && !k1[nx]) x1 += eps * (v1[3 * nx] - x1);
-        x0 += eps * (x1 - x0);
+    for (int c : {0, 2}) {
+      const int by1 = by + dy[c], ddx = dx[c];
+      const bool has1 = by1 >= 0 && by1 < bh;
+      const float* v0 = rows[by] + c;
+      const float* v1 = (has1 ? rows[by1] : rows[by]) + c;
+      const std::uint8_t* k1 = has1 ? clipped.data() + static_cast<std::size_t>(by1) * bw : k0;
+      const auto [a1, e1] = has1 ? spans[by1] : std::pair<int, int>{0, 0};
+      for (int bx = a0; bx < e0; ++bx) {
+        if (k0[bx]) continue;
+        const int nx = bx + ddx;
+        float x0 = v0[3 * bx];
+        if (nx >= a0 && nx < e0 && !k0[nx]) x0 += eps * (v0[3 * nx] - x0);
+        if (bx >= a1 && bx < e1 && !k1[bx]) {
+          float x1 = v1[3 * bx];
+          if (nx >= a1 && nx < e1 && !k1[nx]) x1 += eps * (v1[3 * nx] - x1);
+          x0 += eps * (x1 - x0);
+        }
+        out[3 * bx + c] = x0;
       }
-      v0[3 * bx] = x0;
     }
   }
 };
 
 }  // namespace
-
-void SkyTable::centre_bayer_blocks(BracketWorkspace& ws, int threads) const {
-  const std::array<int, 4> quad = cfa_offsets(options_.cfa);
-  const BayerCentring centring{ws.block_values, ws.block_clipped, block_w_, block_h_, block_spans_,
-                               1.0f / (4.0f * static_cast<float>(options_.stride_px))};
-  const int T = std::clamp(threads, 1, std::max(1, std::min(8, block_h_)));
-  const std::size_t row_len = 3 * static_cast<std::size_t>(block_w_);
-  for (const auto& [c, pos] : {std::pair{0, quad[0]}, std::pair{2, quad[3]}}) {
-    const int dx = pos % 2 == 0 ? 1 : -1, dy = pos / 2 == 0 ? 1 : -1;  // towards the block centre
-    // Each band's row beyond its end, as it is before any band moves it.
-    std::vector<float>& beyond = ws.block_centred;
-    beyond.resize(static_cast<std::size_t>(T) * row_len);
-    for (int t = 0; t < T; ++t) {
-      const int edge = dy > 0 ? block_h_ * (t + 1) / T : block_h_ * t / T - 1;
-      if (edge >= 0 && edge < block_h_)
-        std::copy_n(centring.row_ptr(edge), row_len, beyond.begin() + static_cast<std::ptrdiff_t>(t * row_len));
-    }
-    parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) {
-      centring.band(c, dx, dy, block_h_ * static_cast<int>(t) / T, block_h_ * (static_cast<int>(t) + 1) / T,
-                    beyond.data() + t * row_len);
-    });
-  }
-}
 
 void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                          const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
@@ -1445,18 +1416,32 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   for (const auto& e : errors)
     if (!e.empty()) throw InvalidArgument(e);
   const auto t1 = std::chrono::steady_clock::now();
-  // The parts' block means as one image (blocks_x x blocks_y), then the table's reduction.
+  // The parts' block means as one image (blocks_x x blocks_y), the threads on their own bands;
+  // a Bayer table's R and B moved to the block centres on the way (BayerCentring).
   const std::size_t nb = static_cast<std::size_t>(bw) * bh;
   ws.block_values.resize(3 * nb);
   ws.block_clipped.resize(nb);
+  std::vector<const float*>& rows = ws.block_rows;
+  rows.resize(static_cast<std::size_t>(bh));
   for (int t = 0; t < T; ++t) {
-    const std::size_t r0 = static_cast<std::size_t>(bh * t / T);
-    std::copy(ws.merged[t].radiance.data.begin(), ws.merged[t].radiance.data.end(),
-              ws.block_values.begin() + static_cast<std::ptrdiff_t>(3 * r0 * bw));
+    const int r0 = bh * t / T, r1 = bh * (t + 1) / T;
+    for (int by = r0; by < r1; ++by) rows[by] = ws.merged[t].radiance.pixel(0, by - r0);
     std::copy(ws.merged[t].clipped.begin(), ws.merged[t].clipped.end(),
-              ws.block_clipped.begin() + static_cast<std::ptrdiff_t>(r0 * bw));
+              ws.block_clipped.begin() + static_cast<std::ptrdiff_t>(r0) * bw);
   }
-  if (bayer && options_.centre_bayer_blocks) centre_bayer_blocks(ws, T);
+  auto towards_centre = [](int pos, int axis) { return (axis == 0 ? pos % 2 : pos / 2) == 0 ? 1 : -1; };
+  const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{0, 1, 2, 3};
+  const BayerCentring centring{rows, ws.block_clipped, bw, bh, block_spans_, 1.0f / (4.0f * static_cast<float>(s)),
+                               {towards_centre(quad[0], 0), 0, towards_centre(quad[3], 0)},
+                               {towards_centre(quad[0], 1), 0, towards_centre(quad[3], 1)}};
+  const bool centre = bayer && options_.centre_bayer_blocks;
+  parallel_for(static_cast<std::size_t>(T), T, [&](std::size_t t) {
+    for (int by = bh * static_cast<int>(t) / T, r1 = bh * (static_cast<int>(t) + 1) / T; by < r1; ++by) {
+      float* out = ws.block_values.data() + 3 * static_cast<std::size_t>(by) * bw;
+      std::copy_n(rows[by], 3 * static_cast<std::size_t>(bw), out);
+      if (centre) centring.row(by, out);
+    }
+  });
   std::vector<double> H_local;
   std::uint32_t best_block = 0;
   float best = -1;

@@ -162,8 +162,6 @@ class SkyTable {
                                       const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                       Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
                                       std::size_t* samples_merged, std::size_t* samples_clipped) const;
-  // Bayer block tables: the merged R and B block means moved to the block centres (sky_cells.cpp).
-  void centre_bayer_blocks(BracketWorkspace& ws, int threads) const;
   void accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                  const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                  Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
@@ -265,7 +263,7 @@ struct BracketWorkspace {
   // Block tables, after accumulate_bracket: the merged block means (RGB, blocks_x x blocks_y)
   // and whether each is clipped in every exposure; the sun's window replaces those it covers.
   std::vector<float> block_values;
-  std::vector<float> block_centred;  // Bayer centring: each thread band's row beyond its end
+  std::vector<const float*> block_rows;  // each block row's merged means, in its thread's part
   std::vector<std::uint8_t> block_clipped;
   BracketTimings timings;
 };
