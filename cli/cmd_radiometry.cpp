@@ -192,6 +192,7 @@ void fit_flat(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) 
   o.terms = args.int_or("vignetting-terms", o.terms, 1, 4);
   o.min_frames = args.int_or("min-frames", o.min_frames, 1, 1000);
   o.max_nonuniformity = args.number_or("max-nonuniformity", o.max_nonuniformity, Range{0, 1, false});
+  o.per_channel = !args.flag("one-falloff");
   const auto views = read_views(args.required("flat-field"));
   const luminance::FlatFieldFit f = luminance::fit_flat_field(views, m, o);
   luminance::apply(f, m);
@@ -203,6 +204,7 @@ void fit_flat(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) 
   j["coefficients"] = f.vignetting.coefficients;
   j["channel_coefficients"] = {f.channel_coefficients[0], f.channel_coefficients[1], f.channel_coefficients[2]};
   j["channel_deviation"] = vector_json(f.channel_deviation);
+  j["stored_per_channel"] = f.vignetting.per_channel();
   j["r_max"] = f.r_max;
   j["edge_falloff"] = f.edge_falloff;
   j["rms_residual"] = f.rms_residual;
@@ -220,6 +222,21 @@ void fit_flat(const Args& args, RadiometricModel& m, nlohmann::ordered_json& j) 
               100 * f.max_residual, 100 * f.nonuniformity);
   std::printf("per channel        R G B differ from the common falloff by at most %.3f %% %.3f %% %.3f %%\n",
               100 * f.channel_deviation[0], 100 * f.channel_deviation[1], 100 * f.channel_deviation[2]);
+  if (f.vignetting.per_channel()) {
+    const char* names[] = {"R", "G", "B"};
+    for (int c = 0; c < 3; ++c) {
+      const auto& k = f.vignetting.channel_coefficients[std::size_t(c)];
+      double v_edge = 1, p = 1;
+      for (double a : k) p *= f.r_max * f.r_max, v_edge += a * p;
+      std::printf("  %s falloff        v(r) = 1", names[c]);
+      for (std::size_t i = 0; i < k.size(); ++i) std::printf(" %+.5f r^%zu", k[i], 2 * (i + 1));
+      std::printf("; v(r_max) = %.4f\n", v_edge);
+    }
+    std::printf("stored             each channel's falloff (colour frames; mono frames use the common one)\n");
+  } else {
+    std::printf("stored             the common falloff for every channel%s\n",
+                args.flag("one-falloff") ? " (--one-falloff)" : " (mono views)");
+  }
   double lo = 1, hi = 1;
   for (double l : f.frame_level) lo = std::min(lo, l), hi = std::max(hi, l);
   std::printf("source stability   view levels %.4f..%.4f of the first\n", lo, hi);
@@ -419,14 +436,15 @@ int run_radiometry(const Argv& argv) {
                    "flat-field", "vignetting-centre", "vignetting-radius", "vignetting-terms", "min-frames",
                    "max-nonuniformity", "chart", "patch-inset", "nd-with", "nd-without", "max-spread", "luxmeter",
                    "luxmeter-max-factor", "model", "R-enu-cam", "dome", "threads"},
-                  {"json", "linear", "white-balance"});
+                  {"json", "linear", "white-balance", "one-falloff"});
   const std::string sub = args.positional(0, "subcommand (calibrate or merge)");
   if (args.positionals().size() > 1) throw UsageError("unexpected argument '" + args.positionals()[1] + "'");
   const char* fit = field_fit(args);
   // Options that belong to one fit only.
   const std::pair<const char*, const char*> owner[] = {
       {"vignetting-centre", "flat-field"}, {"vignetting-radius", "flat-field"}, {"vignetting-terms", "flat-field"},
-      {"min-frames", "flat-field"},        {"max-nonuniformity", "flat-field"}, {"patch-inset", "chart"},
+      {"min-frames", "flat-field"},        {"max-nonuniformity", "flat-field"}, {"one-falloff", "flat-field"},
+      {"patch-inset", "chart"},
       {"white-balance", "chart"},          {"max-spread", "nd-with"},          {"luxmeter-max-factor", "luxmeter"},
       {"model", "luxmeter"},               {"R-enu-cam", "luxmeter"},          {"dome", "luxmeter"},
       {"threads", "luxmeter"}};

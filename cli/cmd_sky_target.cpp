@@ -34,7 +34,9 @@ nlohmann::ordered_json vec(const Vector3d& v) { return {v[0], v[1], v[2]}; }
 }  // namespace
 
 int run_sky_target(const Argv& argv) {
-  const Args args(argv, {"out", "size", "views", "gradient", "vignetting", "camera-to-rgb", "nd", "nd-colour", "noise", "seed"}, {});
+  const Args args(argv, {"out", "size", "views", "gradient", "vignetting", "vignetting-r", "vignetting-g", "vignetting-b",
+                          "camera-to-rgb", "nd", "nd-colour", "noise", "seed"},
+                  {});
   args.allow_positionals(0);
   const std::string out = args.required("out");
   const std::vector<double> size = list_or(args, "size", {640, 480}, 2);
@@ -58,6 +60,13 @@ int run_sky_target(const Argv& argv) {
   rm.vignetting.centre_px = {(W - 1) / 2.0, (H - 1) / 2.0};
   rm.vignetting.radius_px = rm.vignetting.centre_px.norm();
   rm.vignetting.coefficients = list_or(args, "vignetting", {-0.35, 0.06});
+  // A lens whose falloff differs by colour: each channel's own (all three or none).
+  const int given = (args.value("vignetting-r") ? 1 : 0) + (args.value("vignetting-g") ? 1 : 0) + (args.value("vignetting-b") ? 1 : 0);
+  if (given != 0 && given != 3) throw UsageError("--vignetting-r, --vignetting-g and --vignetting-b go together (each A1,A2,..)");
+  if (given == 3) {
+    const char* names[] = {"vignetting-r", "vignetting-g", "vignetting-b"};
+    for (int c = 0; c < 3; ++c) rm.vignetting.channel_coefficients[std::size_t(c)] = parse_number_list(*args.value(names[c]), std::string("--") + names[c]);
+  }
   for (int r = 0; r < 3; ++r)
     for (int k = 0; k < 3; ++k) rm.camera_to_rgb(r, k) = m[std::size_t(3 * r + k)];
   rm.validate();
@@ -100,6 +109,9 @@ int run_sky_target(const Argv& argv) {
   truth["vignetting"] = {{"centre_px", {rm.vignetting.centre_px.x(), rm.vignetting.centre_px.y()}},
                          {"radius_px", rm.vignetting.radius_px},
                          {"coefficients", rm.vignetting.coefficients}};
+  if (rm.vignetting.per_channel())
+    truth["vignetting"]["channel_coefficients"] = {rm.vignetting.channel_coefficients[0], rm.vignetting.channel_coefficients[1],
+                                                   rm.vignetting.channel_coefficients[2]};
   truth["camera_to_rgb"] = {{m[0], m[1], m[2]}, {m[3], m[4], m[5]}, {m[6], m[7], m[8]}};
   truth["nd_transmittance_rgb"] = vec(nd * nd_colour);
   truth["noise"] = sim::SensorNoise::from_spec(args.value("noise").value_or("realistic")).spec();

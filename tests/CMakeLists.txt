@@ -50,7 +50,7 @@ add_test(NAME layering
   COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/layering_test.py ${PROJECT_SOURCE_DIR})
 # The CLI contracts, checked from outside by running the executable.
 # One CTest entry per class, so that they run in parallel (together ~2 min, ~6 under ASan).
-set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Limits Sun Dome Site Luminance Radiance Demo)
+set(SKYSHADE_CLI_CONTRACT_CLASSES Help Model UntrustedInputs Numbers Limits Sun Dome Site Luminance FieldFits Radiance Demo)
 foreach(class IN LISTS SKYSHADE_CLI_CONTRACT_CLASSES)
   add_test(NAME cli_contract.${class}
     COMMAND ${SKYSHADE_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/cli_contract_test.py $<TARGET_FILE:skyshade>

@@ -827,49 +827,6 @@ class Luminance(unittest.TestCase):
         self.assertEqual(r.returncode, 2, r.stderr)
         self.assertIn("--knots is for the response calibration", r.stderr)
 
-    def test_issue25_field_fits_and_their_refusals(self):
-        """sky target -> radiometry calibrate --flat-field / --chart / --nd-with: each updates the model;
-        too few views, a chart off the image and swapped ND brackets are refused with exit 1 and a named cause."""
-        cal = os.path.join(self.tmp.name, "cal")
-        r = run("sky", "target", "--out", cal, "--size", "192,144", "--gradient", "0.001,0")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        model_path = os.path.join(cal, "model.json")
-        base = ["radiometry", "calibrate", "--radiometry", os.path.join(cal, "radiometry.json"), "--out", model_path]
-        r = run(*base, "--flat-field", os.path.join(cal, "flat"), "--json")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        j = json.loads(r.stdout)
-        self.assertEqual(j["views"], 4)
-        self.assertAlmostEqual(1 + j["coefficients"][0] + j["coefficients"][1] + j["coefficients"][2], 0.71, delta=0.005)
-        two = ",".join(os.path.join(cal, "flat", "view_%02d" % k, "bracket.csv") for k in (0, 1))
-        r = run(*base, "--flat-field", two)
-        self.assertEqual(r.returncode, 1, r.stderr)
-        self.assertIn("2 view(s), at least 3", r.stderr)
-        update = ["radiometry", "calibrate", "--radiometry", model_path, "--out", model_path]
-        r = run(*update, "--chart", os.path.join(cal, "chart.json"), "--bracket", os.path.join(cal, "chart", "bracket.csv"), "--json")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        self.assertLess(json.loads(r.stdout)["rms_delta_e"], 1.0)
-        with open(os.path.join(cal, "chart.json")) as f:
-            chart = json.load(f)
-        for c in chart["grid"]["corners_px"]:
-            c[0] += 100
-        off = os.path.join(cal, "chart-off.json")
-        with open(off, "w") as f:
-            json.dump(chart, f)
-        r = run(*update, "--chart", off, "--bracket", os.path.join(cal, "chart", "bracket.csv"))
-        self.assertEqual(r.returncode, 1, r.stderr)
-        self.assertIn("chart not found", r.stderr)
-        nd = [os.path.join(cal, "nd", d, "bracket.csv") for d in ("with", "without")]
-        r = run(*update, "--nd-with", nd[1], "--nd-without", nd[0])
-        self.assertEqual(r.returncode, 1, r.stderr)
-        self.assertIn("swapped", r.stderr)
-        r = run(*update, "--nd-with", nd[0], "--nd-without", nd[1], "--json")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        self.assertAlmostEqual(json.loads(r.stdout)["transmittance"][0], 0.0104, delta=0.0001)
-        with open(model_path) as f:
-            m = json.load(f)
-        self.assertEqual(len(m["vignetting"]["coefficients"]), 3)
-        self.assertAlmostEqual(m["nd_colour"][2] / m["nd_colour"][1], 0.93, delta=0.005)
-
     def test_issue28_all_saturated_bracket_warns(self):
         # Every exposure saturated everywhere: 6.3e9 lux, no word. Now a warning, stderr and JSON.
         sky = os.path.join(self.tmp.name, "saturated")
@@ -934,6 +891,92 @@ def radiance_patches(mf):
 def radiance_luminance(rgb):
     """Radiance's luminance of its RGB radiance (color.h's coefficients, 179 lm/W)."""
     return 179 * (0.265074126 * rgb[0] + 0.670114631 * rgb[1] + 0.064811243 * rgb[2])
+
+
+class FieldFits(unittest.TestCase):
+    """sky target's calibration targets with truth through radiometry calibrate's field fits."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def test_issue25_field_fits_and_their_refusals(self):
+        """sky target -> radiometry calibrate --flat-field / --chart / --nd-with: each updates the model;
+        too few views, a chart off the image and swapped ND brackets are refused with exit 1 and a named cause."""
+        cal = os.path.join(self.tmp.name, "cal")
+        r = run("sky", "target", "--out", cal, "--size", "192,144", "--gradient", "0.001,0")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        model_path = os.path.join(cal, "model.json")
+        base = ["radiometry", "calibrate", "--radiometry", os.path.join(cal, "radiometry.json"), "--out", model_path]
+        r = run(*base, "--flat-field", os.path.join(cal, "flat"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout)
+        self.assertEqual(j["views"], 4)
+        self.assertAlmostEqual(1 + j["coefficients"][0] + j["coefficients"][1] + j["coefficients"][2], 0.71, delta=0.005)
+        two = ",".join(os.path.join(cal, "flat", "view_%02d" % k, "bracket.csv") for k in (0, 1))
+        r = run(*base, "--flat-field", two)
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("2 view(s), at least 3", r.stderr)
+        update = ["radiometry", "calibrate", "--radiometry", model_path, "--out", model_path]
+        r = run(*update, "--chart", os.path.join(cal, "chart.json"), "--bracket", os.path.join(cal, "chart", "bracket.csv"), "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertLess(json.loads(r.stdout)["rms_delta_e"], 1.0)
+        with open(os.path.join(cal, "chart.json")) as f:
+            chart = json.load(f)
+        for c in chart["grid"]["corners_px"]:
+            c[0] += 100
+        off = os.path.join(cal, "chart-off.json")
+        with open(off, "w") as f:
+            json.dump(chart, f)
+        r = run(*update, "--chart", off, "--bracket", os.path.join(cal, "chart", "bracket.csv"))
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("chart not found", r.stderr)
+        nd = [os.path.join(cal, "nd", d, "bracket.csv") for d in ("with", "without")]
+        r = run(*update, "--nd-with", nd[1], "--nd-without", nd[0])
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("swapped", r.stderr)
+        r = run(*update, "--nd-with", nd[0], "--nd-without", nd[1], "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertAlmostEqual(json.loads(r.stdout)["transmittance"][0], 0.0104, delta=0.0001)
+        with open(model_path) as f:
+            m = json.load(f)
+        self.assertEqual(len(m["vignetting"]["coefficients"]), 3)
+        self.assertAlmostEqual(m["nd_colour"][2] / m["nd_colour"][1], 0.93, delta=0.005)
+
+    def test_issue25_per_channel_vignetting(self):
+        """A lens whose red falls off faster than its blue (sky target --vignetting-r/g/b): the flat-field
+        fit stores each channel's falloff, within 0.5 % of the truth at the edge; --one-falloff stores the
+        channels' mean only; --vignetting-r alone is refused."""
+        cal = os.path.join(self.tmp.name, "cal-rgb")
+        truth = {"r": [-0.42, 0.08], "g": [-0.35, 0.06], "b": [-0.29, 0.04]}
+        colour = [x for c in "rgb" for x in ("--vignetting-" + c, ",".join(str(a) for a in truth[c]))]
+        r = run("sky", "target", "--out", cal, "--size", "192,144", "--vignetting-r", "-0.42,0.08")
+        self.assertEqual(r.returncode, 2, r.stderr)
+        self.assertIn("go together", r.stderr)
+        r = run("sky", "target", "--out", cal, "--size", "192,144", *colour)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        model_path = os.path.join(cal, "model.json")
+        base = ["radiometry", "calibrate", "--radiometry", os.path.join(cal, "radiometry.json"), "--out", model_path,
+                "--flat-field", os.path.join(cal, "flat")]
+        r = run(*base, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        j = json.loads(r.stdout)
+        self.assertTrue(j["stored_per_channel"])
+        self.assertGreater(j["channel_deviation"][0], 0.02, j)
+        with open(model_path) as f:
+            v = json.load(f)["vignetting"]
+        def at(coefficients, r):
+            return 1 + sum(a * r ** (2 * (k + 1)) for k, a in enumerate(coefficients))
+        for c, name in enumerate("rgb"):
+            # The fit's radius is the farthest lit pixel: the corner, as the truth's.
+            self.assertAlmostEqual(at(v["channel_coefficients"][c], 1.0) / at(truth[name], 1.0), 1.0, delta=0.005, msg=name)
+        r = run(*base, "--one-falloff")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("the common falloff for every channel (--one-falloff)", r.stdout)
+        with open(model_path) as f:
+            self.assertNotIn("channel_coefficients", json.load(f)["vignetting"])
 
 
 class Radiance(unittest.TestCase):

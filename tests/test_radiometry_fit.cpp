@@ -57,12 +57,13 @@ Vignetting truth_vignetting(int w, int h) {
 
 // Views of a flat field, each one exposure (its own noise seed), the gradient turned by heading.
 std::vector<std::vector<BracketFrame>> flat_views(int n, const Vector2d& gradient, double level_dn = 2000, int w = 256,
-                                                  int h = 256, bool bayer = false) {
+                                                  int h = 256, bool bayer = false, const Vignetting* truth = nullptr,
+                                                  std::uint64_t seed = 100) {
   std::vector<std::vector<BracketFrame>> views;
   for (int k = 0; k < n; ++k) {
-    sim::SimulatedCamera camera = bench_camera(w, h, 100 + k);
+    sim::SimulatedCamera camera = bench_camera(w, h, seed + static_cast<std::uint64_t>(k));
     camera.bayer = bayer;
-    camera.radiometry.vignetting = truth_vignetting(w, h);
+    camera.radiometry.vignetting = truth ? *truth : truth_vignetting(w, h);
     const ImageF L = sim::flat_field_radiance(w, h, Vector3d(1.0, 0.8, 0.6) * level_dn, gradient, 360.0 * k / n);
     views.push_back(sim::expose_bracket(L, camera, {1.0}));
     views.back().front().path = "view" + std::to_string(k) + ".png";
@@ -99,6 +100,74 @@ TEST(FlatField, SphereRecoversTheVignettingWithinHalfAPercent) {
   RadiometricModel updated = m;
   apply(fit, updated);
   EXPECT_NO_THROW(updated.validate());
+}
+
+// A real lens falls off differently per colour (here R 5 % more than B at the corner): each
+// channel's falloff is fitted and stored (Vignetting::channel_coefficients), and a flat view
+// merged through the fitted model is flat in every channel; one falloff for all leaves the colour
+// error at the edge. RGB and raw Bayer views; the model's file keeps the channels.
+TEST(FlatField, EachChannelsFalloffIsRecoveredAndApplied) {
+  Vignetting truth = truth_vignetting(256, 256);
+  truth.channel_coefficients = {std::vector<double>{-0.40, 0.07}, std::vector<double>{-0.35, 0.06},
+                                std::vector<double>{-0.31, 0.05}};
+  // Edge over centre per channel of a flat view merged through `model`.
+  // A raw view is read as the sky table reads it: 2x2 superpixels, the model in their coordinates.
+  auto edge_over_centre = [](const std::vector<BracketFrame>& view, const RadiometricModel& model) {
+    const bool raw = model.cfa != "none";
+    const MergeResult merged = raw ? merge_bracket(bin_bayer(view, Cfa::RGGB), binned_radiometry(model))
+                                   : merge_bracket(view, model);
+    const ImageF& L = merged.radiance;
+    const double cx = (L.width - 1) / 2.0, cy = (L.height - 1) / 2.0, R = std::hypot(cx, cy);
+    Vector3d edge = Vector3d::Zero(), centre = Vector3d::Zero();
+    int ne = 0, nc = 0;
+    for (int y = 0; y < L.height; ++y)
+      for (int x = 0; x < L.width; ++x) {
+        const double r = std::hypot(x - cx, y - cy) / R;
+        const float* p = L.pixel(x, y);
+        if (r > 0.9) edge += Vector3d(p[0], p[1], p[2]), ++ne;
+        if (r < 0.2) centre += Vector3d(p[0], p[1], p[2]), ++nc;
+      }
+    return Vector3d((edge / ne).cwiseQuotient(centre / nc));
+  };
+  for (const bool bayer : {false, true}) {
+    const char* what = bayer ? "Bayer" : "RGB";
+    RadiometricModel m = levels_of(bench_camera(256, 256));
+    if (bayer) m.cfa = "RGGB";
+    const auto views = flat_views(3, Vector2d::Zero(), 2000, 256, 256, bayer, &truth);
+    const FlatFieldFit fit = fit_flat_field(views, m);
+    ASSERT_TRUE(fit.vignetting.per_channel()) << what;
+    double worst[3] = {0, 0, 0};
+    for (int s = 0; s <= 100; ++s) {
+      const double px = fit.r_max * s / 100 * fit.vignetting.radius_px;
+      for (int c = 0; c < 3; ++c)
+        worst[c] = std::max(worst[c], std::abs(fit.vignetting.at(fit.vignetting.centre_px.x() + px, fit.vignetting.centre_px.y(), c) /
+                                                   truth.at(truth.centre_px.x() + px, truth.centre_px.y(), c) - 1));
+    }
+    std::printf("%s: worst per-channel falloff error R %.4f G %.4f B %.4f %%; channels off the mean by %.2f %.2f %.2f %%\n",
+                what, 100 * worst[0], 100 * worst[1], 100 * worst[2], 100 * fit.channel_deviation[0],
+                100 * fit.channel_deviation[1], 100 * fit.channel_deviation[2]);
+    for (int c = 0; c < 3; ++c) EXPECT_LT(worst[c], 0.005) << what << " channel " << c;
+    EXPECT_GT(fit.channel_deviation[0], 0.015) << what << ": the case must have colour in its falloff";
+    // A new flat view through the fitted model: flat per channel; with the mean falloff only, not.
+    const auto check = flat_views(1, Vector2d::Zero(), 2000, 256, 256, bayer, &truth, 900);
+    RadiometricModel per = m, common = m;
+    apply(fit, per);
+    FlatFieldOptions one_falloff;
+    one_falloff.per_channel = false;
+    apply(fit_flat_field(views, m, one_falloff), common);
+    EXPECT_FALSE(common.vignetting.per_channel());
+    const Vector3d flat_per = edge_over_centre(check.front(), per), flat_common = edge_over_centre(check.front(), common);
+    std::printf("%s: edge / centre of a flat view, per channel R %.4f G %.4f B %.4f; one falloff %.4f %.4f %.4f\n", what,
+                flat_per[0], flat_per[1], flat_per[2], flat_common[0], flat_common[1], flat_common[2]);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(flat_per[c], 1.0, 0.005) << what << " channel " << c;
+    EXPECT_GT(std::abs(flat_common[0] / flat_common[2] - 1), 0.02) << what << ": R against B at the edge, one falloff";
+    // The model's file keeps every channel's falloff.
+    const std::string path = testing::TempDir() + "/per-channel-radiometry.json";
+    per.save(path);
+    const RadiometricModel back = RadiometricModel::load(path);
+    for (int c = 0; c < 3; ++c)
+      EXPECT_EQ(back.vignetting.channel_coefficients[std::size_t(c)], per.vignetting.channel_coefficients[std::size_t(c)]);
+  }
 }
 
 TEST(FlatField, OvercastHeadingsCancelALinearGradient) {

@@ -542,6 +542,73 @@ TEST(SkyTable, BayerBlockMeansAreCentredLikeTheSuperpixels) {
   }
 }
 
+// Per-channel vignetting (Vignetting::channel_coefficients: a lens whose red falls off faster
+// than its blue) is undone on every path, before the colour matrix: the every-pixel merge, block
+// means, point samples (undone after their merge, through the matrix), raw Bayer superpixels and
+// blocks. Each path measures the vignetted frames through the model that knows the falloffs as it
+// measures frames without vignetting; with only the channels' mean falloff, R and B stay off.
+// Measured (worst channel of a cell): RGB 0.018-0.024 %, Bayer superpixels 0.049 %, Bayer blocks
+// 0.083 % (0.197 % before their R and B falloff was undone at the R and B centroids,
+// Vignetting::channel_shift_px); the mean falloff alone leaves 4.1 %.
+TEST(SkyTable, PerChannelVignettingIsUndoneOnEveryPath) {
+  SkyScene scene;
+  scene.cie_type = 7;
+  scene.sun_dir_enu = Vector3d(0.5, -0.6, 0.5).normalized();
+  scene.sky_rgb = Vector3d(0.8, 1.0, 1.3);
+  const Dome dome = Dome::geodesic(4);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  SensorNoise off;
+  off.enabled = false;
+  apply_sensor_noise(camera, off);
+  camera.radiometry.camera_to_rgb << 1.2, -0.15, -0.05, -0.1, 1.15, -0.05, 0.0, -0.2, 1.2;  // not diagonal
+  Vignetting v;
+  v.centre_px = {255.5, 255.5};
+  v.radius_px = 256;
+  v.coefficients = {-0.35, 0.06};
+  v.channel_coefficients = {std::vector<double>{-0.42, 0.08}, std::vector<double>{-0.35, 0.06}, std::vector<double>{-0.29, 0.04}};
+  const std::vector<double> exposures = {2e-6, 4e-5, 8e-4, 1.6e-2, 3.2e-1};
+  struct Path {
+    const char* name;
+    bool bayer;
+    int stride;
+    Sampling sampling;
+  };
+  for (const Path& p : {Path{"RGB every pixel", false, 1, Sampling::Blocks}, Path{"RGB blocks 2", false, 2, Sampling::Blocks},
+                        Path{"RGB points 2", false, 2, Sampling::Points}, Path{"Bayer superpixels", true, 1, Sampling::Points},
+                        Path{"Bayer blocks 2", true, 2, Sampling::Blocks}}) {
+    SimulatedCamera plain = camera, vignetted = camera;
+    plain.bayer = vignetted.bayer = p.bayer;
+    vignetted.radiometry.vignetting = v;
+    RadiometricModel common = vignetted.radiometry;
+    common.vignetting.channel_coefficients = {};
+    SkyTableOptions o;
+    if (p.bayer) o.cfa = Cfa::RGGB;
+    o.stride_px = p.stride;
+    o.sampling = p.sampling;
+    const SkyTable table = SkyTable::build(camera.model, camera.R_enu_cam, dome, o);
+    const SkyMeasurement ref = measure_sky_bracket(table, render_bracket(scene, plain, exposures), plain.radiometry);
+    const std::vector<BracketFrame> frames = render_bracket(scene, vignetted, exposures);
+    const SkyMeasurement per = measure_sky_bracket(table, frames, vignetted.radiometry);
+    const SkyMeasurement one = measure_sky_bracket(table, frames, common);
+    double worst_per = 0, worst_one = 0;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+      for (int c = 0; c < 3; ++c) {
+        worst_per = std::max(worst_per, std::abs(per.S_rgb[i][c] / ref.S_rgb[i][c] - 1));
+        worst_one = std::max(worst_one, std::abs(one.S_rgb[i][c] / ref.S_rgb[i][c] - 1));
+      }
+    }
+    std::printf("%s: worst channel of a cell against no vignetting: per-channel model %.4f %%, mean falloff %.3f %%\n",
+                p.name, 100 * worst_per, 100 * worst_one);
+    EXPECT_LT(worst_per, 1.2e-3) << p.name;
+    EXPECT_GT(worst_one, 0.02) << p.name << ": the mean falloff must leave the colour error for the test to mean anything";
+    EXPECT_LT(std::abs(per.horizontal_illuminance_lux / ref.horizontal_illuminance_lux - 1), 2e-3) << p.name;
+  }
+}
+
 TEST(SkyTable, BayerRefusals) {
   EXPECT_EQ(cfa_from_string("GRBG"), Cfa::GRBG);
   EXPECT_THROW(cfa_from_string("RGBG"), InvalidArgument);

@@ -444,6 +444,7 @@ struct MergeOutput {
   double to_radiance = 1;
   float to_radiance_f = 1;
   bool vignetting = false;
+  bool per_channel = false;  // colour frames and per-channel falloffs
   bool fast = true;
 };
 
@@ -455,7 +456,8 @@ MergeOutput plan_output(const RadiometricModel& model, const MergePlan& p, int W
   const Eigen::Matrix3d camera_to_rgb =
       neutral ? model.camera_to_rgb : Eigen::Matrix3d(model.camera_to_rgb * model.nd_colour.cwiseInverse().asDiagonal());
   o.M = camera_to_rgb * o.to_radiance;
-  o.vignetting = !model.vignetting.coefficients.empty();
+  o.vignetting = !model.vignetting.empty();
+  o.per_channel = o.vignetting && C == 3 && (model.vignetting.per_channel() || model.vignetting.shifted());
   const double black = model.black_level_dn;
   double max_u = p.linear ? (65535 - black) / p.l_thr : 0;
   for (const float v : p.lut_u) max_u = std::max(max_u, std::abs(static_cast<double>(v)));
@@ -464,7 +466,11 @@ MergeOutput plan_output(const RadiometricModel& model, const MergePlan& p, int W
   if (o.vignetting) {
     const Eigen::Vector2d& centre = model.vignetting.centre_px;
     const double far = std::hypot(std::max(centre.x(), W - 1 - centre.x()), std::max(centre.y(), H - 1 - centre.y()));
-    for (int s = 0; s <= 1000; ++s) min_v = std::min(min_v, model.vignetting.at(centre.x() + far * s / 1000.0, centre.y()));
+    for (int s = 0; s <= 1000; ++s)
+      for (int c = o.per_channel ? 0 : -1; c < (o.per_channel ? 3 : 0); ++c) {
+        const double x = centre.x() + far * s / 1000.0;
+        min_v = std::min(min_v, c < 0 ? model.vignetting.at(x, centre.y()) : model.vignetting.at(x, centre.y(), c));
+      }
   }
   const double row_sum = C == 3 ? (camera_to_rgb.cwiseAbs().rowwise().sum()).maxCoeff() : 1.0;
   const double bound = max_u * static_cast<double>(p.fr[0].inv_a) * o.to_radiance * row_sum / std::max(min_v, 1e-300);
@@ -486,18 +492,24 @@ void write_merged_row(const MergeOutput& o, const float* value, const std::uint8
   std::size_t n_clipped = 0, n_dark = 0;
   for (int x = 0; x < W; ++x) {
     const double f = o.vignetting ? 1.0 / o.model->vignetting.at(x, y) : 1.0;
+    // Per channel (in camera channels, before the colour matrix): each channel's own falloff.
+    const Eigen::Vector3d fc = o.per_channel ? Eigen::Vector3d(1.0 / o.model->vignetting.at(x, y, 0),
+                                                               1.0 / o.model->vignetting.at(x, y, 1),
+                                                               1.0 / o.model->vignetting.at(x, y, 2))
+                                             : Eigen::Vector3d::Constant(f);
     const std::size_t e = static_cast<std::size_t>(x) * static_cast<std::size_t>(C);
     float* px = out + 3 * x;
     if (C == 3) {
       if (o.fast) {
-        const float ff = static_cast<float>(f), v0 = value[e] * ff, v1 = value[e + 1] * ff, v2 = value[e + 2] * ff;
+        const float v0 = value[e] * static_cast<float>(fc[0]), v1 = value[e + 1] * static_cast<float>(fc[1]),
+                    v2 = value[e + 2] * static_cast<float>(fc[2]);
         px[0] = Mf[0] * v0 + Mf[1] * v1 + Mf[2] * v2;
         px[1] = Mf[3] * v0 + Mf[4] * v1 + Mf[5] * v2;
         px[2] = Mf[6] * v0 + Mf[7] * v1 + Mf[8] * v2;
       } else {
         const Eigen::Vector3d v(static_cast<double>(value[e]), static_cast<double>(value[e + 1]),
                                 static_cast<double>(value[e + 2]));
-        const Eigen::Vector3d rgb = o.M * v * f;
+        const Eigen::Vector3d rgb = o.per_channel ? Eigen::Vector3d(o.M * v.cwiseProduct(fc)) : Eigen::Vector3d(o.M * v * f);
         for (int ch = 0; ch < 3; ++ch) px[ch] = to_float(rgb[ch]);
       }
       const std::uint8_t s0 = state[e], s1 = state[e + 1], s2 = state[e + 2];
@@ -767,12 +779,22 @@ int output_knots(const RecoverOptions& o) {
 
 // ---------------------------------------------------------------------------------------------
 
-double Vignetting::at(double x, double y) const {
-  const double r2 = ((x - centre_px.x()) * (x - centre_px.x()) + (y - centre_px.y()) * (y - centre_px.y())) /
-                    (radius_px * radius_px);
+namespace {
+double falloff(const Vignetting& vg, const std::vector<double>& coefficients, double x, double y) {
+  const double r2 = ((x - vg.centre_px.x()) * (x - vg.centre_px.x()) + (y - vg.centre_px.y()) * (y - vg.centre_px.y())) /
+                    (vg.radius_px * vg.radius_px);
   double v = 1, p = 1;
   for (const double a : coefficients) p *= r2, v += a * p;
   return v;
+}
+}  // namespace
+
+double Vignetting::at(double x, double y) const { return falloff(*this, coefficients, x, y); }
+
+double Vignetting::at(double x, double y, int channel) const {
+  const std::size_t c = static_cast<std::size_t>(channel);
+  return falloff(*this, per_channel() ? channel_coefficients[c] : coefficients, x + channel_shift_px[c].x(),
+                 y + channel_shift_px[c].y());
 }
 
 double RadiometricModel::linear_of(double x_dn) const {
@@ -817,14 +839,23 @@ void RadiometricModel::validate() const {
   if (!(vignetting.radius_px > 0)) bad_field("vignetting.radius_px", vignetting.radius_px, "must be > 0");
   for (std::size_t i = 0; i < vignetting.coefficients.size(); ++i)
     finite("vignetting.coefficients[" + std::to_string(i) + "]", vignetting.coefficients[i]);
-  // v(r) must stay positive over the image circle and beyond (r <= 1.5): sampled every 0.001
-  // in r, enough for the low-order even polynomials used.
-  for (int s = 0; s <= 1500; ++s) {
-    const double r = s / 1000.0;
-    const double v = vignetting.at(vignetting.centre_px.x() + r * vignetting.radius_px, vignetting.centre_px.y());
-    if (!(v > 0) || !std::isfinite(v))
-      bad_field("vignetting.coefficients", v, "give v(r = " + format_value(r) + ") = " + format_value(v) + " (must be > 0 for r in [0, 1.5])");
-  }
+  if (vignetting.per_channel())
+    for (int c = 0; c < 3; ++c) {
+      const auto& k = vignetting.channel_coefficients[static_cast<std::size_t>(c)];
+      const std::string f = "vignetting.channel_coefficients[" + std::to_string(c) + "]";
+      if (k.empty()) bad_field(f + " size", 0, "(give all three channels' falloffs or none)");
+      for (std::size_t i = 0; i < k.size(); ++i) finite(f + "[" + std::to_string(i) + "]", k[i]);
+    }
+  // v(r) must stay positive over the image circle and beyond (r <= 1.5), every channel's:
+  // sampled every 0.001 in r, enough for the low-order even polynomials used.
+  for (int c = -1; c < (vignetting.per_channel() ? 3 : 0); ++c)
+    for (int s = 0; s <= 1500; ++s) {
+      const double r = s / 1000.0, x = vignetting.centre_px.x() + r * vignetting.radius_px, y = vignetting.centre_px.y();
+      const double v = c < 0 ? vignetting.at(x, y) : vignetting.at(x, y, c);
+      if (!(v > 0) || !std::isfinite(v))
+        bad_field(c < 0 ? std::string("vignetting.coefficients") : "vignetting.channel_coefficients[" + std::to_string(c) + "]",
+                  v, "give v(r = " + format_value(r) + ") = " + format_value(v) + " (must be > 0 for r in [0, 1.5])");
+    }
   for (int r = 0; r < 3; ++r)
     for (int k = 0; k < 3; ++k) finite("camera_to_rgb[" + std::to_string(r) + "][" + std::to_string(k) + "]", camera_to_rgb(r, k));
   finite("scale", scale);
@@ -881,14 +912,15 @@ void require_plausible(const RadiometricModel& m) {
   within("vignetting.centre_px.x", m.vignetting.centre_px.x(), -kMaxPixels, kMaxPixels, "the plausible range");
   within("vignetting.centre_px.y", m.vignetting.centre_px.y(), -kMaxPixels, kMaxPixels, "the plausible range");
   within("vignetting.radius_px", m.vignetting.radius_px, 1e-3, kMaxPixels, "the plausible range");
-  for (int s = 0; s <= 1500; s += 10) {
-    const double r = s / 1000.0;
-    const double v = m.vignetting.at(m.vignetting.centre_px.x() + r * m.vignetting.radius_px, m.vignetting.centre_px.y());
-    if (!(v >= kMinVignetting && v <= kMaxVignetting))
-      bad_field("vignetting.coefficients", v, "give v(r = " + format_value(r) + ") = " + format_value(v) +
-                                                  " (must stay in [" + bound(kMinVignetting) + ", " +
-                                                  bound(kMaxVignetting) + "] for r in [0, 1.5])");
-  }
+  for (int c = -1; c < (m.vignetting.per_channel() ? 3 : 0); ++c)
+    for (int s = 0; s <= 1500; s += 10) {
+      const double r = s / 1000.0, x = m.vignetting.centre_px.x() + r * m.vignetting.radius_px, y = m.vignetting.centre_px.y();
+      const double v = c < 0 ? m.vignetting.at(x, y) : m.vignetting.at(x, y, c);
+      if (!(v >= kMinVignetting && v <= kMaxVignetting))
+        bad_field(c < 0 ? std::string("vignetting.coefficients") : "vignetting.channel_coefficients[" + std::to_string(c) + "]",
+                  v, "give v(r = " + format_value(r) + ") = " + format_value(v) + " (must stay in [" +
+                         bound(kMinVignetting) + ", " + bound(kMaxVignetting) + "] for r in [0, 1.5])");
+    }
   within("read_noise_dn", m.read_noise_dn, 0, 65535, "the plausible range");
   within("gain_e_per_dn", m.gain_e_per_dn, kMinGainEPerDn, kMaxGainEPerDn, "the plausible range");
 }
@@ -921,7 +953,7 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
   if (j.contains("vignetting")) {
     const auto& v = j["vignetting"];
     if (!v.is_object()) r.fail("field 'vignetting' must be an object");
-    r.only_keys(v, "vignetting", {"centre_px", "radius_px", "coefficients"});
+    r.only_keys(v, "vignetting", {"centre_px", "radius_px", "coefficients", "channel_coefficients"});
     if (v.contains("centre_px")) {
       const auto c = r.numbers(v["centre_px"], "vignetting.centre_px");
       if (c.size() != 2) r.fail("field 'vignetting.centre_px' must be [x, y]");
@@ -929,6 +961,13 @@ RadiometricModel RadiometricModel::load(const std::string& path) {
     }
     if (v.contains("radius_px")) m.vignetting.radius_px = r.number(v["radius_px"], "vignetting.radius_px");
     if (v.contains("coefficients")) m.vignetting.coefficients = r.numbers(v["coefficients"], "vignetting.coefficients");
+    if (v.contains("channel_coefficients")) {
+      const auto& cc = v["channel_coefficients"];
+      if (!cc.is_array() || cc.size() != 3)
+        r.fail("field 'vignetting.channel_coefficients' must be 3 lists of numbers (R, G, B)");
+      for (std::size_t c = 0; c < 3; ++c)
+        m.vignetting.channel_coefficients[c] = r.numbers(cc[c], "vignetting.channel_coefficients[" + std::to_string(c) + "]");
+    }
   }
   if (j.contains("camera_to_rgb")) {
     const auto& M = j["camera_to_rgb"];
@@ -971,6 +1010,9 @@ void RadiometricModel::save(const std::string& path) const {
   j["vignetting"] = {{"centre_px", {vignetting.centre_px.x(), vignetting.centre_px.y()}},
                      {"radius_px", vignetting.radius_px},
                      {"coefficients", vignetting.coefficients}};
+  if (vignetting.per_channel())
+    j["vignetting"]["channel_coefficients"] = {vignetting.channel_coefficients[0], vignetting.channel_coefficients[1],
+                                               vignetting.channel_coefficients[2]};
   nlohmann::ordered_json M = nlohmann::ordered_json::array();
   for (int r = 0; r < 3; ++r) M.push_back({camera_to_rgb(r, 0), camera_to_rgb(r, 1), camera_to_rgb(r, 2)});
   j["camera_to_rgb"] = M;

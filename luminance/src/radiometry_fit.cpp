@@ -33,7 +33,7 @@ std::string percent(double fraction) {
 // asked, vignetting). The fits work in these units.
 RadiometricModel relative_model(const RadiometricModel& m, bool keep_vignetting) {
   RadiometricModel r = m;
-  if (!keep_vignetting) r.vignetting.coefficients.clear();
+  if (!keep_vignetting) r.vignetting.clear();
   r.camera_to_rgb = Eigen::Matrix3d::Identity();
   r.scale = 1;
   r.nd_transmittance = 1;
@@ -157,13 +157,16 @@ FlatViews merge_views(const std::vector<std::vector<BracketFrame>>& views, const
 }
 
 void check_vignetting_range(const Vignetting& v, int terms) {
-  for (int s = 0; s <= 150; ++s) {
-    const double r = s / 100.0, value = poly_at(v.coefficients, r);
-    if (!(value >= 1e-6 && value <= 1e6))
-      throw InvalidArgument("flat field: the fitted falloff gives v(r = " + short_value(r) + ") = " + short_value(value) +
-                            " (the model needs v in [1e-6, 1e6] up to r = 1.5); with " + std::to_string(terms) +
-                            " terms the polynomial runs away beyond the data: fit fewer terms or give a larger radius");
-  }
+  static const char* kNames[] = {"R", "G", "B"};
+  for (int c = -1; c < (v.per_channel() ? 3 : 0); ++c)
+    for (int s = 0; s <= 150; ++s) {
+      const double r = s / 100.0, value = poly_at(c < 0 ? v.coefficients : v.channel_coefficients[std::size_t(c)], r);
+      if (!(value >= 1e-6 && value <= 1e6))
+        throw InvalidArgument("flat field: the fitted " + std::string(c < 0 ? "" : kNames[c]) + (c < 0 ? "" : " ") +
+                              "falloff gives v(r = " + short_value(r) + ") = " + short_value(value) +
+                              " (the model needs v in [1e-6, 1e6] up to r = 1.5); with " + std::to_string(terms) +
+                              " terms the polynomial runs away beyond the data: fit fewer terms or give a larger radius");
+    }
 }
 
 }  // namespace
@@ -300,6 +303,9 @@ FlatFieldFit fit_flat_field(const std::vector<std::vector<BracketFrame>>& views,
   fit.vignetting.radius_px = mosaic ? 2 * radius : radius;
   fit.vignetting.coefficients = fit_radial(cells, [](const Eigen::Vector3d& v) { return v.mean(); });
   for (int c = 0; c < 3; ++c) fit.channel_coefficients[std::size_t(c)] = fit_radial(cells, [c](const Eigen::Vector3d& v) { return v[c]; });
+  // Colour views: each channel's own falloff in the model (mono views have one).
+  const bool colour = mosaic || im0.channels == 3;
+  if (colour && o.per_channel) fit.vignetting.channel_coefficients = fit.channel_coefficients;
   check_vignetting_range(fit.vignetting, o.terms);
   fit.edge_falloff = poly_at(fit.vignetting.coefficients, r_max);
   for (int s = 0; s <= 100; ++s) {

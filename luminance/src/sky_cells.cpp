@@ -1375,6 +1375,15 @@ void SkyTable::accumulate_bracket_blocks(const std::vector<BracketFrame>& frames
   if (bayer) v = binned_vignetting(radiometry.vignetting);
   v.centre_px = (v.centre_px - Eigen::Vector2d::Constant(0.5 * (s - 1))) / s;
   v.radius_px /= s;
+  if (bayer) {
+    // A block's R and B means sit at their pixels' centroid, half a raw pixel (1 / (4 s) of a
+    // block) off its centre towards their quad position: the falloff is undone there, before
+    // BayerCentring moves them to the centre (at the centre it left a first-order error of half
+    // a pixel's falloff gradient: 0.2 % at the edge of a 512 px fisheye, test_sky_cells).
+    const std::array<int, 4> quad = cfa_offsets(options_.cfa);
+    for (const auto& [c, pos] : {std::pair{0, quad[0]}, std::pair{2, quad[3]}})
+      v.channel_shift_px[static_cast<std::size_t>(c)] = Eigen::Vector2d(pos % 2 - 0.5, pos / 2 - 0.5) / (2.0 * s);
+  }
   // The merge's noise model for a mean of N = s^2 pixels (R and B; G has 2 s^2 in a Bayer
   // block, so its noise is overstated by sqrt 2, as the G of a superpixel already was): read
   // noise / sqrt N, shot variance / N (electrons per DN x N); the mean's rounding stays 1/12 DN^2.
@@ -1536,7 +1545,7 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
   // merge as merge_bracket on the whole frame, on a quarter of the bytes at stride 2. Vignetting
   // is applied afterwards, at the samples' own positions.
   RadiometricModel flat = radiometry;
-  flat.vignetting.coefficients.clear();
+  flat.vignetting.clear();
   // Vignetting at the samples' positions in the table's image (superpixels for a Bayer table).
   const Vignetting vignetting_at_samples = bayer ? binned_vignetting(radiometry.vignetting) : radiometry.vignetting;
   const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{};
@@ -1580,7 +1589,17 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     for (int t = 0; t < T; ++t)
       if (n * (t + 1) / T > n * t / T) *samples_clipped += merged[t].clipped_pixels;  // an empty part merged one dummy
   }
-  const bool vignetting = !radiometry.vignetting.coefficients.empty();
+  const bool vignetting = !radiometry.vignetting.empty();
+  // Per-channel falloffs act on the camera channels, before the colour matrix the merge applied:
+  // each sample's RGB goes back through it (camera_to_rgb; the ND's diagonal commutes).
+  const bool per_channel = vignetting && radiometry.vignetting.per_channel() && (bayer || frames.front().image.channels == 3);
+  const Eigen::Matrix3d to_rgb = radiometry.camera_to_rgb, to_camera = to_rgb.inverse();
+  auto devignetted = [&](const float* L, std::uint32_t pixel) {
+    const double x = pixel % static_cast<std::uint32_t>(width_), y = pixel / static_cast<std::uint32_t>(width_);
+    const Vector3d v(vignetting_at_samples.at(x, y, 0), vignetting_at_samples.at(x, y, 1), vignetting_at_samples.at(x, y, 2));
+    return Vector3d(to_rgb * (to_camera * Vector3d(L[0], L[1], L[2])).cwiseQuotient(v));
+  };
+  const Vector3d kY(0.2126, 0.7152, 0.0722);
   const int W = width_;
   S_out->assign(dome_.size(), Vector3d::Zero());
   H.assign(dome_.size(), 0.0);
@@ -1624,6 +1643,13 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
       bool clipped = false;
       const float* L = value_at(i, &clipped);
       double f = w[k], fz = wz[k];
+      if (per_channel) {
+        const Vector3d l = devignetted(L, pixels[i]);
+        sr += f * l[0], sg += f * l[1], sb += f * l[2];
+        h += fz * kY.dot(l);
+        consider(L, pixels[i], clipped);
+        continue;
+      }
       if (vignetting) {
         const double v = vignetting_at_samples.at(pixels[i] % W, pixels[i] / W);
         f /= v, fz /= v;
@@ -1641,6 +1667,13 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     bool clipped = false;
     const float* L = value_at(j, &clipped);
     double f = splits_[k].weight_sr, fz = splits_[k].weight_z;
+    if (per_channel) {
+      const Vector3d l = devignetted(L, splits_[k].pixel);
+      (*S_out)[splits_[k].cell] += f * l;
+      H[splits_[k].cell] += fz * kY.dot(l);
+      consider(L, splits_[k].pixel, clipped);
+      continue;
+    }
     if (vignetting) {
       const double v = vignetting_at_samples.at(splits_[k].pixel % W, splits_[k].pixel / W);
       f /= v, fz /= v;

@@ -1238,12 +1238,15 @@ class Normal {
 
 // Vignetting v(r) = 1 + a1 r^2 + a2 r^4 + ... (radiometry.hpp), evaluated here from the fields so
 // that the simulator does not depend on radiometry.cpp.
-double vignetting_at(const Vignetting& v, double x, double y) {
-  if (v.coefficients.empty()) return 1;
+// channel < 0: the common falloff; else channel c's where the model has per-channel ones.
+double vignetting_at(const Vignetting& v, double x, double y, int channel = -1) {
+  const std::vector<double>& k =
+      channel >= 0 && v.per_channel() ? v.channel_coefficients[static_cast<std::size_t>(channel)] : v.coefficients;
+  if (k.empty()) return 1;
   const double r2 = ((x - v.centre_px.x()) * (x - v.centre_px.x()) + (y - v.centre_px.y()) * (y - v.centre_px.y())) /
                     (v.radius_px * v.radius_px);
   double acc = 1, p = r2;
-  for (double a : v.coefficients) acc += a * p, p *= r2;
+  for (double a : k) acc += a * p, p *= r2;
   return std::max(acc, 0.0);
 }
 
@@ -1294,12 +1297,15 @@ void check_radiometry(const RadiometricModel& m) {
   if (!(std::isfinite(m.gain_e_per_dn) && m.gain_e_per_dn > 0)) bad("gain_e_per_dn", m.gain_e_per_dn, "must be finite and > 0");
   if (!m.camera_to_rgb.allFinite() || !(std::abs(m.camera_to_rgb.determinant()) > 1e-12))
     bad("camera_to_rgb determinant", m.camera_to_rgb.determinant(), "must be finite and non-zero (it is inverted)");
-  if (!m.vignetting.coefficients.empty()) {
+  if (!m.vignetting.empty()) {
     if (!(std::isfinite(m.vignetting.radius_px) && m.vignetting.radius_px > 0))
       bad("vignetting.radius_px", m.vignetting.radius_px, "must be finite and > 0");
     if (!m.vignetting.centre_px.allFinite()) bad("vignetting.centre_px x", m.vignetting.centre_px.x(), "must be finite");
     for (double a : m.vignetting.coefficients)
       if (!std::isfinite(a)) bad("vignetting coefficient", a, "must be finite");
+    for (const auto& k : m.vignetting.channel_coefficients)
+      for (double a : k)
+        if (!std::isfinite(a)) bad("vignetting channel coefficient", a, "must be finite");
   }
 }
 
@@ -1335,6 +1341,7 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
     frame.gain = camera.gain;
     frame.image = Image16(W, H, channels);
     const double factor = exposures_s[f] * camera.gain * rm.nd_transmittance / rm.scale;
+    const bool colour_falloff = (camera.bayer || channels == 3) && rm.vignetting.per_channel();
     // Dark electrons over this exposure, in DN; the black clamp removes their mean, not their noise.
     const double dark_dn = camera.dark_current_e_per_s * exposures_s[f] * dn_per_electron;
     const double dark_offset_dn = camera.dark_black_clamp ? 0.0 : dark_dn;
@@ -1348,11 +1355,13 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
         Vector3d cam = Vector3d(L[0], L[1], L[2]);
         if (!identity) cam = rgb_to_camera * cam;
         if (!neutral_nd) cam = cam.cwiseProduct(rm.nd_colour);  // a coloured ND filter, per camera channel
-        const double k = factor * vignetting_at(rm.vignetting, x, y);
+        const double k_common = factor * vignetting_at(rm.vignetting, x, y);
         std::uint16_t* out = frame.image.pixel(x, y);
         for (int o = 0; o < channels; ++o) {
           // RGGB: R at (even, even), B at (odd, odd), G elsewhere.
           const int c = camera.bayer ? ((y & 1) == 0 ? ((x & 1) == 0 ? 0 : 1) : ((x & 1) == 0 ? 1 : 2)) : o;
+          // Colour frames: each channel's own falloff where the model has them (mono: the common one).
+          const double k = colour_falloff ? factor * vignetting_at(rm.vignetting, x, y, c) : k_common;
           const double dn_above = response(std::max(0.0, cam[c] * k));
           double var = read_var;
           if (camera.shot_noise) var += (std::max(0.0, dn_above) + dark_dn) * dn_per_electron;  // electrons' variance, in DN^2

@@ -15,6 +15,7 @@
 // recover_inverse_response are normalised so that linear(x_mid) = x_mid at x_mid = (saturation -
 // black) / 2 and linear(0) = 0: the identity obeys the same normalisation, so a recovered table
 // and "linear" give radiances on the same scale; the absolute scale is `scale`.
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -31,8 +32,27 @@ struct Vignetting {
   // divided by radius_px. Empty coefficients = no vignetting.
   Eigen::Vector2d centre_px{0, 0};
   double radius_px = 1;
-  std::vector<double> coefficients;  // a1, a2, a3 (any count)
-  double at(double x, double y) const;
+  std::vector<double> coefficients;  // a1, a2, a3 (any count): every channel, or mono frames
+  // Each camera channel's own falloff (R, G, B; a real lens's differs by colour, a few per cent
+  // at the edge of a fisheye), about the same centre and radius; all three or none. Empty = every
+  // channel falls off as `coefficients`. Colour frames (RGB and raw Bayer) use these where given;
+  // mono frames use `coefficients` (fit_flat_field stores the channels' mean there).
+  std::array<std::vector<double>, 3> channel_coefficients;
+  // Where each channel's value of a pixel was sampled, relative to the pixel's centre (pixels):
+  // zero for RGB frames and superpixels; a sky table's Bayer blocks set it (their R and B means
+  // sit half a raw pixel off the block centre), so the falloff is undone where the light was
+  // seen. Not part of the model's file.
+  std::array<Eigen::Vector2d, 3> channel_shift_px{Eigen::Vector2d::Zero(), Eigen::Vector2d::Zero(), Eigen::Vector2d::Zero()};
+  bool per_channel() const { return !channel_coefficients[0].empty() || !channel_coefficients[1].empty() || !channel_coefficients[2].empty(); }
+  bool shifted() const { return !channel_shift_px[0].isZero() || !channel_shift_px[1].isZero() || !channel_shift_px[2].isZero(); }
+  bool empty() const { return coefficients.empty() && !per_channel(); }
+  void clear() {
+    coefficients.clear();
+    for (auto& c : channel_coefficients) c.clear();
+  }
+  double at(double x, double y) const;               // the common falloff
+  // Channel 0..2's (the common one without per_channel), at its sample's shifted position.
+  double at(double x, double y, int channel) const;
 };
 
 struct RadiometricModel {

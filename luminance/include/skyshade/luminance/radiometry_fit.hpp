@@ -45,14 +45,19 @@ struct FlatFieldOptions {
   double max_nonuniformity = 0.01;
   int radial_bins = 128;
   int azimuth_sectors = 16;
+  // Colour views: store each channel's falloff in the model (Vignetting::channel_coefficients);
+  // false = the channels' mean for all (their difference then stays in channel_deviation).
+  bool per_channel = true;
   void validate() const;  // throws InvalidArgument naming the field
 };
 
 struct FlatFieldFit {
-  Vignetting vignetting;                           // the channels' mean falloff (what the model stores)
+  // What the model stores: the channels' mean falloff, and each channel's own with colour views
+  // (unless FlatFieldOptions::per_channel is false).
+  Vignetting vignetting;
   std::array<std::vector<double>, 3> channel_coefficients;  // each channel's own fit
-  // Largest |v_c(r) / v(r) - 1| over the fitted range, per channel: the model holds one falloff
-  // for all channels, so this is the colour error of the edge it leaves.
+  // Largest |v_c(r) / v(r) - 1| over the fitted range, per channel: how far each channel's
+  // falloff is from the mean (the colour error at the edge that one falloff for all would leave).
   Eigen::Vector3d channel_deviation = Eigen::Vector3d::Zero();
   double rms_residual = 0;        // rings (radial means) against the fit, relative
   double max_residual = 0;
