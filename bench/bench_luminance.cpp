@@ -718,9 +718,11 @@ struct SpeedSetup {
 struct TableRow {
   int stride;
   Sampling sampling;
+  bool centre_bayer = true;  // Bayer blocks: R and B moved to the block centre (SkyTableOptions)
 };
 std::string table_name(const TableRow& row) {
-  return std::string(row.stride == 1 ? "exact" : to_string(row.sampling)) + " " + std::to_string(row.stride);
+  return std::string(row.stride == 1 ? "exact" : row.centre_bayer ? to_string(row.sampling) : "uncentr") + " " +
+         std::to_string(row.stride);
 }
 
 // Stage times (BracketWorkspace::timings), median over the timed calls.
@@ -839,12 +841,17 @@ void bayer_table(const SpeedSetup& s, const Dome& dome, const SkyTruth& truth, b
     std::printf("%-11s %-7s %2s | %-22s %6s | %-20s | %8s %8s %9s %8s\n", "dome", "table", "th", "bracket ms", "x read",
                 "gather/merge/reduce", "S rms", "S worst", "sun deg", "sun E");
   }
+  // The last row: blocks without moving R and B to the block centres (what centring costs and saves).
   for (const TableRow& row : blocks_only ? std::vector<TableRow>{{2, Sampling::Blocks}}
-                                         : std::vector<TableRow>{{1, Sampling::Points}, {2, Sampling::Points}, {2, Sampling::Blocks}}) {
+                                         : std::vector<TableRow>{{1, Sampling::Points},
+                                                                 {2, Sampling::Points},
+                                                                 {2, Sampling::Blocks},
+                                                                 {2, Sampling::Blocks, false}}) {
     SkyTableOptions options;
     options.cfa = Cfa::RGGB;
     options.stride_px = row.stride;
     options.sampling = row.sampling;
+    options.centre_bayer_blocks = row.centre_bayer;
     const SkyTable tb = SkyTable::build(s.camera.model, s.camera.R_enu_cam, dome, options);
     const std::string name = table_name(row);
     for (int threads : {1, 2}) {

@@ -503,6 +503,12 @@ TEST(Model, ValidateNamesTheBadField) {
   expect_bad([](RadiometricModel& m) { m.inverse_response = {1}; }, "inverse_response");
   expect_bad([](RadiometricModel& m) { m.vignetting.radius_px = 0; }, "vignetting.radius_px");
   expect_bad([](RadiometricModel& m) { m.vignetting.coefficients = {-0.5}; }, "vignetting.coefficients");  // v(1.5) < 0
+  expect_bad([](RadiometricModel& m) { m.vignetting.channel_coefficients = {std::vector<double>{-0.3}, {}, {}}; },
+             "vignetting.channel_coefficients[1] size");  // all three or none
+  expect_bad([](RadiometricModel& m) { m.vignetting.channel_coefficients = {std::vector<double>{-0.3}, {-0.3}, {-0.5}}; },
+             "vignetting.channel_coefficients[2]");  // B's v(1.5) < 0
+  expect_bad([&](RadiometricModel& m) { m.vignetting.channel_coefficients = {std::vector<double>{nan}, {-0.3}, {-0.3}}; },
+             "vignetting.channel_coefficients[0][0]");
   expect_bad([&](RadiometricModel& m) { m.camera_to_rgb(1, 2) = nan; }, "camera_to_rgb[1][2]");
   expect_bad([](RadiometricModel& m) { m.read_noise_dn = -1; }, "read_noise_dn");
   expect_bad([](RadiometricModel& m) { m.gain_e_per_dn = 0; }, "gain_e_per_dn");
@@ -520,6 +526,7 @@ TEST(Model, JsonRoundTripIsExact) {
   m.vignetting.centre_px = {1023.5 / 3, 767.25};
   m.vignetting.radius_px = 1000 / 7.0;
   m.vignetting.coefficients = {-0.1 / 3, 1e-17, -4.4e-05};
+  m.vignetting.channel_coefficients = {std::vector<double>{-0.4 / 3, 1e-3}, {-0.1 / 3}, {-0.2 / 7, 3e-17, 1e-6}};
   m.camera_to_rgb << 1.0 / 3, 2, 3, 4, 5, 6, 7, 8, 9.000000000000002;
   m.scale = 6.02214076e-3;  // within what load() takes as plausible ([1e-15, 1e15])
   m.nd_transmittance = 1e-5 / 3;
@@ -535,6 +542,7 @@ TEST(Model, JsonRoundTripIsExact) {
   EXPECT_EQ(b.vignetting.centre_px, m.vignetting.centre_px);
   EXPECT_EQ(b.vignetting.radius_px, m.vignetting.radius_px);
   EXPECT_EQ(b.vignetting.coefficients, m.vignetting.coefficients);
+  EXPECT_EQ(b.vignetting.channel_coefficients, m.vignetting.channel_coefficients);
   EXPECT_EQ(b.camera_to_rgb, m.camera_to_rgb);
   EXPECT_EQ(b.scale, m.scale);
   EXPECT_EQ(b.nd_transmittance, m.nd_transmittance);
@@ -574,6 +582,9 @@ TEST(Model, BadJsonFilesAreRefusedNamingTheFile) {
       {"unknown_field", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "black_level": 3})"},
       {"bad_matrix", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "camera_to_rgb": [[1,0],[0,1]]})"},
       {"bad_centre", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "vignetting": {"centre_px": [1]}})"},
+      {"two_channels", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "vignetting": {"channel_coefficients": [[-0.3], [-0.3]]}})"},
+      {"channel_not_list", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "vignetting": {"channel_coefficients": [[-0.3], "x", [-0.3]]}})"},
+      {"one_channel_empty", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "vignetting": {"channel_coefficients": [[-0.3], [], [-0.3]]}})"},
       {"invalid_value", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "nd_transmittance": 2})"},
       {"bad_cfa", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "cfa": "RGBG"})"},
       {"cfa_not_string", R"({"format_version": 1, "black_level_dn": 64, "saturation_dn": 4095, "cfa": 3})"},
@@ -613,6 +624,7 @@ TEST(Model, AbsurdFieldsInAFileAreRefusedNamingFileAndField) {
       {"inverse_response[1]", R"("inverse_response": [0, 1e300])"},
       {"vignetting.radius_px", R"("vignetting": {"radius_px": 1e300})"},
       {"vignetting.coefficients", R"("vignetting": {"radius_px": 100, "coefficients": [-0.4444443]})"},
+      {"vignetting.channel_coefficients[0]", R"("vignetting": {"radius_px": 100, "channel_coefficients": [[-0.4444443], [-0.3], [-0.3]]})"},
       {"gain_e_per_dn", R"("gain_e_per_dn": 1e300)"},
       {"gain_e_per_dn", R"("gain_e_per_dn": 1e-300)"},
       {"read_noise_dn", R"("read_noise_dn": 1e300)"},

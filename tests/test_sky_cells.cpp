@@ -222,6 +222,63 @@ TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
   }
 }
 
+// Raw Bayer brackets with realistic noise (3 exposures, the sun in the sky): block means at
+// stride 2 keep every raw pixel's light, so they sit with the every-superpixel path (the goal:
+// within 1.1x of its S_i RMS); point superpixels at stride 2 read a quarter of them (their cells
+// within 15 deg of the sun left out: the point path at stride > 1 mis-takes the sun out of a
+// Bayer neighbour cell at this lens's 1 px disc, +60..170 %, docs/LUMINANCE.md). Stride 4 of
+// 512 px superpixels is a 3 deg block, beyond what auto_stride_px picks (bench_luminance
+// --bayer-blocks measures stride 4 at 2048 px: 1.09x).
+TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
+  const Dome dome = Dome::geodesic(4);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  apply_sensor_noise(camera, SensorNoise::from_spec("realistic"));
+  camera.bayer = true;
+  SkyScene scene;
+  scene.cie_type = 7;
+  scene.sun_dir_enu = Vector3d(0.4, -0.5, 0.77).normalized();
+  scene.zenith_luminance_cd_m2 = 5000;
+  const SkyTruth truth = sky_truth(scene, dome);
+  const ImageF radiance = render_radiance(scene, camera);
+  const std::vector<double> exposures = {2e-6, 2e-4, 0.1};
+  const Sampling kinds[] = {Sampling::Points, Sampling::Blocks, Sampling::Points};
+  const int strides[] = {1, 2, 2};
+  std::vector<SkyTable> tables;
+  for (int k = 0; k < 3; ++k) {
+    SkyTableOptions o;
+    o.cfa = Cfa::RGGB;
+    o.stride_px = strides[k];
+    o.sampling = kinds[k];
+    tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
+  }
+  // Squared relative errors: [k][0] over the cells above 5 deg bar the sun's, [k][1] also > 15 deg from it.
+  double sum2[3][2] = {}, n[2] = {};
+  for (std::uint64_t seed = 1; seed <= 6; ++seed) {
+    camera.seed = seed;
+    const std::vector<BracketFrame> frames = expose_bracket(radiance, camera, exposures);
+    for (int k = 0; k < 3; ++k) {
+      const SkyMeasurement m = measure_sky_bracket(tables[k], frames, camera.radiometry);
+      for (std::size_t i = 0; i < dome.size(); ++i) {
+        if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg) || static_cast<int>(i) == dome.cell_of(scene.sun_dir_enu)) continue;
+        const double rel = m.S[i] / truth.S[i] - 1;
+        const bool far = dome.cell(i).dir_enu.dot(scene.sun_dir_enu) < std::cos(15 * kDeg);
+        sum2[k][0] += rel * rel, sum2[k][1] += far ? rel * rel : 0.0;
+        if (k == 0) n[0] += 1, n[1] += far ? 1 : 0;
+      }
+    }
+  }
+  auto rms = [&](int k, int set) { return std::sqrt(sum2[k][set] / n[set]); };
+  std::printf("every superpixel %.4f %%, blocks 2 %.4f %% (%.3fx); > 15 deg from the sun: every superpixel %.4f %%, "
+              "points 2 %.4f %% (%.2fx)\n",
+              100 * rms(0, 0), 100 * rms(1, 0), rms(1, 0) / rms(0, 0), 100 * rms(0, 1), 100 * rms(2, 1), rms(2, 1) / rms(0, 1));
+  EXPECT_LT(rms(1, 0), 1.1 * rms(0, 0)) << "blocks 2 against every superpixel";
+  EXPECT_GT(rms(0, 0), 3e-4) << "the noise must dominate the geometry for this test to mean anything";
+  EXPECT_GT(rms(2, 1), 1.5 * rms(0, 1)) << "point samples at stride 2 read a quarter of the light";
+}
+
 TEST(SkyTable, SunIsMeasuredAndTakenOut) {
   const Dome dome = Dome::geodesic(4);
   const auto model = all_sky_lens(1024);  // 0.2 deg per pixel: the disc spans about 3 px
