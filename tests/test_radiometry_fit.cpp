@@ -306,6 +306,17 @@ TEST(ColourChart, RefusesAChartNotFoundSaturatedOrTooDark) {
   expect_refused([&] { fit_colour_matrix(frames, greys, m); }, "too alike");
   Chart few{std::vector<ChartPatch>(patches.begin(), patches.begin() + 4)};
   expect_refused([&] { fit_colour_matrix(frames, few, m); }, "4 patches, at least 6");
+  // Inside the image but off the patches: shifted by half a patch (each sample across two
+  // colours), and turned by 180 deg (every patch on another's colours).
+  Chart shifted{patches};
+  for (auto& p : shifted.patches)
+    for (auto& c : p.corners_px) c += Vector2d(19, 0);
+  expect_refused([&] { fit_colour_matrix(frames, shifted, m); }, "is not uniform");
+  Chart turned{patches};
+  for (std::size_t k = 0; k < patches.size(); ++k) turned.patches[k].corners_px = patches[patches.size() - 1 - k].corners_px;
+  expect_refused([&] { fit_colour_matrix(frames, turned, m); }, "miss their reference colours");
+  // The right chart's patches are uniform to their photon noise.
+  for (const auto& p : fit_colour_matrix(frames, Chart{patches}, m).patches) EXPECT_LT(p.spread, 0.05) << p.name;
 }
 
 // --- ND filter -------------------------------------------------------------------------------

@@ -331,6 +331,8 @@ void ChartOptions::validate() const {
   if (min_patches < 3 || min_patches > 10000) bad("min_patches", min_patches, "must be in [3, 10000]");
   if (!(max_bad_fraction >= 0 && max_bad_fraction < 1)) bad("max_bad_fraction", max_bad_fraction, "must be in [0, 1)");
   if (!(max_condition > 1 && std::isfinite(max_condition))) bad("max_condition", max_condition, "must be finite and > 1");
+  if (!(max_patch_spread > 0 && max_patch_spread <= 10)) bad("max_patch_spread", max_patch_spread, "must be in (0, 10]");
+  if (!(max_rms_delta_e > 0 && std::isfinite(max_rms_delta_e))) bad("max_rms_delta_e", max_rms_delta_e, "must be finite and > 0");
 }
 
 std::vector<ChartPatch> Chart::colour_checker_24() {
@@ -508,12 +510,14 @@ PatchResidual sample_patch(const ChartPatch& patch, const MergeResult& r, const 
   out.name = patch.name;
   out.reference = patch.reference_rgb;
   std::size_t clipped = 0, dark = 0;
+  std::vector<double> level;  // each valid pixel's channel sum, for the patch's spread
   for (const std::size_t k : pixels) {
     mark[k] = 0;
     clipped += r.clipped[k], dark += r.dark[k];
     if (r.clipped[k] || r.dark[k]) continue;
     const float* L = r.radiance.data.data() + 3 * k;
     out.camera += Eigen::Vector3d(L[0], L[1], L[2]);
+    level.push_back(double(L[0]) + double(L[1]) + double(L[2]));
     ++out.pixels;
   }
   if (pixels.size() < 4)
@@ -530,6 +534,16 @@ PatchResidual sample_patch(const ChartPatch& patch, const MergeResult& r, const 
   if (!(out.camera.minCoeff() > 0))
     throw InvalidArgument("chart: patch '" + patch.name + "' measures a non-positive channel (" +
                           format_value(out.camera.minCoeff()) + "): too dark");
+  auto mid = level.begin() + std::ptrdiff_t(level.size() / 2);
+  std::nth_element(level.begin(), mid, level.end());
+  const double median = *mid;
+  for (double& l : level) l = std::abs(l - median);
+  std::nth_element(level.begin(), mid, level.end());
+  out.spread = median > 0 ? 1.4826 * *mid / median : 0;
+  if (out.spread > o.max_patch_spread)
+    throw InvalidArgument("chart not found: patch '" + patch.name + "' is not uniform: its pixels spread by " +
+                          percent(out.spread) + " (at most " + percent(o.max_patch_spread) +
+                          "): the grid is shifted or turned off the chart's patches (check the chart file's corners)");
   return out;
 }
 
@@ -599,6 +613,10 @@ ColourFit fit_colour_matrix(const std::vector<BracketFrame>& frames, const Chart
     y_new += luminance_of_rgb(p.fitted);
   }
   fit.rms_delta_e = std::sqrt(se / double(fit.patches.size()));
+  if (!(fit.rms_delta_e <= o.max_rms_delta_e))
+    throw InvalidArgument("chart not found: the fitted patches miss their reference colours by dE*ab " +
+                          short_value(fit.rms_delta_e) + " rms (at most " + format_value(o.max_rms_delta_e) +
+                          "): the grid is on the wrong patches (turned, mirrored, or another chart)");
   fit.rms_rgb = std::sqrt(sr / double(3 * fit.patches.size()));
   if (!(y_old > 0 && y_new > 0))
     throw InvalidArgument("chart: the patches' luminance is not positive through the " + std::string(y_old > 0 ? "fitted" : "model's") +

@@ -105,6 +105,13 @@ struct ChartOptions {
   // onto its reference: grey stays grey.
   bool white_balance = false;
   double max_condition = 1e4;      // of the patches' camera RGB moment matrix
+  // A patch whose pixels spread by more than this (robust: 1.4826 MAD over the median of their
+  // channel sum) is not one patch: the grid is shifted or rotated off the chart (photon noise
+  // at a usable exposure gives ~1-3 %, a patch across two colours tens of per cent).
+  double max_patch_spread = 0.1;
+  // Refused when the fitted patches miss their references by more than this (dE*ab RMS): the
+  // grid is on the wrong patches (turned by 180 deg, mirrored) or the chart is another one.
+  double max_rms_delta_e = 10;
   void validate() const;
 };
 
@@ -114,6 +121,7 @@ struct PatchResidual {
   Eigen::Vector3d fitted = Eigen::Vector3d::Zero();     // matrix x camera, reflectance units
   Eigen::Vector3d reference = Eigen::Vector3d::Zero();
   double delta_e = 0;              // CIE 1976 dE*ab (D65 white = reflectance 1)
+  double spread = 0;               // of its pixels, relative (see ChartOptions::max_patch_spread)
   std::size_t pixels = 0;
 };
 
@@ -130,8 +138,9 @@ struct ColourFit {
 
 // frames: one bracket of the chart (merged with the model's levels, response and vignetting;
 // its colour matrix, ND and scale not applied). Throws InvalidArgument "chart not found" when a
-// patch lies outside the image, a patch saturated or too dark (naming it), too few patches,
-// colours too alike to fit a matrix.
+// patch lies outside the image, is not uniform (the grid shifted or turned off the patches), or
+// the fit misses the references by more than max_rms_delta_e (the grid on the wrong patches); a
+// patch saturated or too dark (naming it), too few patches, colours too alike to fit a matrix.
 ColourFit fit_colour_matrix(const std::vector<BracketFrame>& frames, const Chart& chart, const RadiometricModel& model,
                             const ChartOptions& options = {});
 
