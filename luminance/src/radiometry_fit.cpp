@@ -139,7 +139,7 @@ FlatViews merge_views(const std::vector<std::vector<BracketFrame>>& views, const
         const std::size_t p = std::size_t(y) * std::size_t(out.W) + std::size_t(x);
         if (std::hypot(x - centre.x(), y - centre.y()) > rc || r.clipped[p] || r.dark[p]) continue;
         const float* L = r.radiance.pixel(x, y);
-        sum += Eigen::Vector3d(L[0], L[1], L[2]), n += 1;
+        sum += rgb_of(L), n += 1;
       }
     if (n < 4 || !(sum.minCoeff() > 0))
       throw InvalidArgument("flat field: view " + view_name(views[v]) +
@@ -516,7 +516,7 @@ PatchResidual sample_patch(const ChartPatch& patch, const MergeResult& r, const 
     clipped += r.clipped[k], dark += r.dark[k];
     if (r.clipped[k] || r.dark[k]) continue;
     const float* L = r.radiance.data.data() + 3 * k;
-    out.camera += Eigen::Vector3d(L[0], L[1], L[2]);
+    out.camera += rgb_of(L);
     level.push_back(double(L[0]) + double(L[1]) + double(L[2]));
     ++out.pixels;
   }
@@ -654,8 +654,8 @@ NdFit fit_nd_filter(const std::vector<BracketFrame>& with_nd, const std::vector<
     if (a.clipped[p] || a.dark[p] || b.clipped[p] || b.dark[p]) continue;
     const float* La = a.radiance.data.data() + 3 * p;
     const float* Lb = b.radiance.data.data() + 3 * p;
-    sa += Eigen::Vector3d(La[0], La[1], La[2]);
-    sb += Eigen::Vector3d(Lb[0], Lb[1], Lb[2]);
+    sa += rgb_of(La);
+    sb += rgb_of(Lb);
     valid.push_back(p);
   }
   fit.pixels_valid = valid.size();

@@ -515,7 +515,7 @@ void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<
       h0 += wz[i] * (0.2126f * p[0] + 0.7152f * p[1] + 0.0722f * p[2]);
       run_max = std::max(run_max, p[1]);
     }
-    (*S)[run.cell] += Vector3d(sr0 + sr1, sg0 + sg1, sb0 + sb1);
+    (*S)[run.cell] += Vector3d(static_cast<double>(sr0 + sr1), static_cast<double>(sg0 + sg1), static_cast<double>(sb0 + sb1));
     H[run.cell] += static_cast<double>(h0 + h1);
     if (run_max > best) best = run_max, best_run = r;
   }
@@ -523,7 +523,7 @@ void SkyTable::reduce(const float* image, std::vector<Vector3d>* S, std::vector<
   bool best_is_split = false;
   for (const Split& sp : splits_) {
     const float* p = image + 3 * static_cast<std::size_t>(sp.pixel);
-    (*S)[sp.cell] += static_cast<double>(sp.weight_sr) * Vector3d(p[0], p[1], p[2]);
+    (*S)[sp.cell] += static_cast<double>(sp.weight_sr) * rgb_of(p);
     H[sp.cell] += static_cast<double>(sp.weight_z) * luminance_of(p);
     if (p[1] > best) best = p[1], best_split_pixel = sp.pixel, best_is_split = true;
   }
@@ -1597,7 +1597,7 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
   auto devignetted = [&](const float* L, std::uint32_t pixel) {
     const double x = pixel % static_cast<std::uint32_t>(width_), y = pixel / static_cast<std::uint32_t>(width_);
     const Vector3d v(vignetting_at_samples.at(x, y, 0), vignetting_at_samples.at(x, y, 1), vignetting_at_samples.at(x, y, 2));
-    return Vector3d(to_rgb * (to_camera * Vector3d(L[0], L[1], L[2])).cwiseQuotient(v));
+    return Vector3d(to_rgb * (to_camera * rgb_of(L)).cwiseQuotient(v));
   };
   const Vector3d kY(0.2126, 0.7152, 0.0722);
   const int W = width_;
@@ -1642,7 +1642,7 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     for (std::uint32_t k = 0; k < run.count; ++k, ++i) {
       bool clipped = false;
       const float* L = value_at(i, &clipped);
-      double f = w[k], fz = wz[k];
+      double f = static_cast<double>(w[k]), fz = static_cast<double>(wz[k]);
       if (per_channel) {
         const Vector3d l = devignetted(L, pixels[i]);
         sr += f * l[0], sg += f * l[1], sb += f * l[2];
@@ -1666,7 +1666,7 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     if (k > 0 && splits_[k].pixel != splits_[k - 1].pixel) ++j;
     bool clipped = false;
     const float* L = value_at(j, &clipped);
-    double f = splits_[k].weight_sr, fz = splits_[k].weight_z;
+    double f = static_cast<double>(splits_[k].weight_sr), fz = static_cast<double>(splits_[k].weight_z);
     if (per_channel) {
       const Vector3d l = devignetted(L, splits_[k].pixel);
       (*S_out)[splits_[k].cell] += f * l;
@@ -1678,7 +1678,7 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
       const double v = vignetting_at_samples.at(splits_[k].pixel % W, splits_[k].pixel / W);
       f /= v, fz /= v;
     }
-    (*S_out)[splits_[k].cell] += f * Vector3d(L[0], L[1], L[2]);
+    (*S_out)[splits_[k].cell] += f * rgb_of(L);
     H[splits_[k].cell] += fz * luminance_of(L);
     consider(L, splits_[k].pixel, clipped);
   }
@@ -1819,7 +1819,7 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
       const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
       const float* L = win.pixel(p.x, p.y);
       A += f * f.transpose();
-      b += f * Eigen::RowVector3d(L[0], L[1], L[2]);
+      b += f * rgb_of(L).transpose();
       ++ring_count;
     }
     Eigen::Matrix<double, 4, 3> coeffs = Eigen::Matrix<double, 4, 3>::Zero();
@@ -1836,7 +1836,7 @@ void measure_sun(const SkyTable& table, const RadianceWindow& win, const SkyTabl
       const Eigen::Vector4d f(1, p.chi, p.chi * std::cos(p.phi), p.chi * std::sin(p.phi));
       const Eigen::Vector3d fill = (coeffs.transpose() * f).cwiseMax(0.0);
       const float* L = win.pixel(p.x, p.y);
-      const Vector3d here(L[0], L[1], L[2]);
+      const Vector3d here = rgb_of(L);
       energy += (luminance_of(L) - fill.dot(Vector3d(0.2126, 0.7152, 0.0722))) * p.sr * std::cos(p.chi);
       ++sun.pixels;
       sun.filled_sr += p.sr;
@@ -1904,7 +1904,7 @@ void use_window_in_blocks(const SkyTable& table, const RadianceWindow& win, Bloc
       for (int y = by * s; y < by * s + s; ++y)
         for (int x = bx * s; x < bx * s + s; ++x) {
           const float* L = win.pixel(x, y);
-          const Vector3d d = Vector3d(L[0], L[1], L[2]) - block;
+          const Vector3d d = rgb_of(L) - block;
           const double z = table.ray_enu(x, y).z();
           dS += d;
           dH += (std::isfinite(z) ? z : 0.0) * d.dot(kY);
@@ -1983,7 +1983,7 @@ SkyMeasurement measure_sky(const SkyTable& table, const ImageF& radiance, const 
       for (std::size_t p = 0; p < radiance.data.size(); ++p)
         if (!std::isfinite(radiance.data[p]))
           throw InvalidArgument("sky radiance is not finite at pixel (" + std::to_string(p / 3 % radiance.width) +
-                                ", " + std::to_string(p / 3 / radiance.width) + "): " + format_value(radiance.data[p]));
+                                ", " + std::to_string(p / 3 / radiance.width) + "): " + format_value(static_cast<double>(radiance.data[p])));
       throw InvalidArgument("sky radiance sums to a non-finite value in cell " + std::to_string(i));
     }
   }
@@ -2082,7 +2082,7 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
       const int bw = table.blocks_x();
       auto merged_block = [&](int bx, int by) {
         const float* B = ws.block_values.data() + 3 * (static_cast<std::size_t>(by) * bw + bx);
-        return Vector3d(B[0], B[1], B[2]);
+        return rgb_of(B);
       };
       use_window_in_blocks(table, win, merged_block, &peak, &S, &H);
     }

@@ -1352,7 +1352,7 @@ std::vector<BracketFrame> expose_bracket(const ImageF& radiance, const Simulated
       Normal normal(splitmix64(splitmix64(splitmix64(camera.seed) ^ f) ^ yy));
       for (int x = 0; x < W; ++x) {
         const float* L = radiance.pixel(x, y);
-        Vector3d cam = Vector3d(L[0], L[1], L[2]);
+        Vector3d cam = luminance::rgb_of(L);
         if (!identity) cam = rgb_to_camera * cam;
         if (!neutral_nd) cam = cam.cwiseProduct(rm.nd_colour);  // a coloured ND filter, per camera channel
         const double k_common = factor * vignetting_at(rm.vignetting, x, y);

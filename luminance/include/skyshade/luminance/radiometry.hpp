@@ -98,6 +98,10 @@ struct RadiometricModel {
   double dn_of_linear(double linear) const;
 };
 
+// A float RGB triple (an ImageF pixel) as doubles, for sums and vector maths.
+inline Eigen::Vector3d rgb_of(const float* rgb) {
+  return {static_cast<double>(rgb[0]), static_cast<double>(rgb[1]), static_cast<double>(rgb[2])};
+}
 inline double luminance_of(const float* rgb) {
   return 0.2126 * double(rgb[0]) + 0.7152 * double(rgb[1]) + 0.0722 * double(rgb[2]);
 }
