@@ -224,11 +224,11 @@ TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
 
 // Raw Bayer brackets with realistic noise (3 exposures, the sun in the sky): block means at
 // stride 2 keep every raw pixel's light, so they sit with the every-superpixel path (the goal:
-// within 1.1x of its S_i RMS); point superpixels at stride 2 read a quarter of them (their cells
-// within 15 deg of the sun left out: the point path at stride > 1 mis-takes the sun out of a
-// Bayer neighbour cell at this lens's 1 px disc, +60..170 %, docs/LUMINANCE.md). Stride 4 of
-// 512 px superpixels is a 3 deg block, beyond what auto_stride_px picks (bench_luminance
-// --bayer-blocks measures stride 4 at 2048 px: 1.09x).
+// within 1.1x of its S_i RMS); point superpixels at stride 2 read a quarter of them, ~2x, over
+// every cell bar the sun's (those near the sun included: the sun, ~1 px here, is found and taken
+// out whichever quad it is on, BayerPointsAtStride2FindTheSunOnAnyQuad). Stride 4 of 512 px
+// superpixels is a 3 deg block, beyond what auto_stride_px picks (bench_luminance --bayer-blocks
+// measures stride 4 at 2048 px: 1.09x).
 TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
   const Dome dome = Dome::geodesic(4);
   SimulatedCamera camera{all_sky_lens(512)};
@@ -254,8 +254,8 @@ TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
     o.sampling = kinds[k];
     tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
   }
-  // Squared relative errors: [k][0] over the cells above 5 deg bar the sun's, [k][1] also > 15 deg from it.
-  double sum2[3][2] = {}, n[2] = {};
+  // Squared relative errors over the cells above 5 deg bar the sun's.
+  double sum2[3] = {}, n = 0;
   for (std::uint64_t seed = 1; seed <= 6; ++seed) {
     camera.seed = seed;
     const std::vector<BracketFrame> frames = expose_bracket(radiance, camera, exposures);
@@ -264,19 +264,71 @@ TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
       for (std::size_t i = 0; i < dome.size(); ++i) {
         if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg) || static_cast<int>(i) == dome.cell_of(scene.sun_dir_enu)) continue;
         const double rel = m.S[i] / truth.S[i] - 1;
-        const bool far = dome.cell(i).dir_enu.dot(scene.sun_dir_enu) < std::cos(15 * kDeg);
-        sum2[k][0] += rel * rel, sum2[k][1] += far ? rel * rel : 0.0;
-        if (k == 0) n[0] += 1, n[1] += far ? 1 : 0;
+        sum2[k] += rel * rel;
+        if (k == 0) n += 1;
       }
     }
   }
-  auto rms = [&](int k, int set) { return std::sqrt(sum2[k][set] / n[set]); };
-  std::printf("every superpixel %.4f %%, blocks 2 %.4f %% (%.3fx); > 15 deg from the sun: every superpixel %.4f %%, "
-              "points 2 %.4f %% (%.2fx)\n",
-              100 * rms(0, 0), 100 * rms(1, 0), rms(1, 0) / rms(0, 0), 100 * rms(0, 1), 100 * rms(2, 1), rms(2, 1) / rms(0, 1));
-  EXPECT_LT(rms(1, 0), 1.1 * rms(0, 0)) << "blocks 2 against every superpixel";
-  EXPECT_GT(rms(0, 0), 3e-4) << "the noise must dominate the geometry for this test to mean anything";
-  EXPECT_GT(rms(2, 1), 1.5 * rms(0, 1)) << "point samples at stride 2 read a quarter of the light";
+  auto rms = [&](int k) { return std::sqrt(sum2[k] / n); };
+  std::printf("every superpixel %.4f %%, blocks 2 %.4f %% (%.3fx), points 2 %.4f %% (%.2fx)\n", 100 * rms(0),
+              100 * rms(1), rms(1) / rms(0), 100 * rms(2), rms(2) / rms(0));
+  EXPECT_LT(rms(1), 1.1 * rms(0)) << "blocks 2 against every superpixel";
+  EXPECT_GT(rms(0), 3e-4) << "the noise must dominate the geometry for this test to mean anything";
+  EXPECT_GT(rms(2), 1.5 * rms(0)) << "point samples at stride 2 read a quarter of the light";
+  EXPECT_LT(rms(2), 2.5 * rms(0)) << "point samples at stride 2: a cell near the sun is off (the sun left in it?)";
+}
+
+// Raw Bayer point samples at stride 2, noise-free, the sun (~1.4 raw px) centred on a quad of
+// each parity in turn: one time in four the sun's quad is a sample, otherwise only the R or B of
+// a neighbour sample sees it (9:3:3:1 interpolation) and a peak search on G missed the sun,
+// leaving that light in the cells (+590 % in the sun's cell, +66 % in its neighbour 9.3 deg
+// away). Every cell (the sun's included) within 1 %, and the sun as from every superpixel.
+TEST(SkyTable, BayerPointsAtStride2FindTheSunOnAnyQuad) {
+  const Dome dome = Dome::geodesic(4);
+  SimulatedCamera camera{all_sky_lens(512)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  SensorNoise off;
+  off.enabled = false;
+  apply_sensor_noise(camera, off);
+  camera.bayer = true;
+  std::vector<SkyTable> tables;
+  for (const int s : {1, 2}) {
+    SkyTableOptions o;
+    o.cfa = Cfa::RGGB, o.stride_px = s, o.sampling = Sampling::Points;
+    tables.push_back(SkyTable::build(camera.model, camera.R_enu_cam, dome, o));
+  }
+  for (int parity = 0; parity < 4; ++parity) {
+    // Quad (152 + px, 96 + py) of the 256 x 256 superpixels (samples at stride 2: odd x and y),
+    // at its centre in imager pixels.
+    const int qx = 152 + (parity & 1), qy = 96 + (parity >> 1);
+    const std::vector<Vector3d> v = camera.model.unproject({Eigen::Vector2d(2 * qx + 0.5, 2 * qy + 0.5)});
+    SkyScene scene;
+    scene.cie_type = 7;
+    scene.sun_dir_enu = (camera.R_enu_cam * v[0]).normalized();
+    scene.zenith_luminance_cd_m2 = 5000;
+    const SkyTruth truth = sky_truth(scene, dome);
+    const std::vector<BracketFrame> frames = expose_bracket(render_radiance(scene, camera), camera, {2e-6, 2e-4, 0.1});
+    const SkyMeasurement every = measure_sky_bracket(tables[0], frames, camera.radiometry);
+    const SkyMeasurement points = measure_sky_bracket(tables[1], frames, camera.radiometry);
+    ASSERT_TRUE(every.sun.visible) << "quad " << qx << ", " << qy;
+    EXPECT_TRUE(points.sun.visible) << "quad " << qx << ", " << qy << ": the sun missed at stride 2";
+    // (The disc's threshold follows the mean sky, which the two samplings weigh differently.)
+    EXPECT_NEAR(points.sun.illuminance_lux / every.sun.illuminance_lux, 1.0, 1e-3) << "quad " << qx << ", " << qy;
+    EXPECT_NEAR(points.sun.centroid_px.x(), every.sun.centroid_px.x(), 0.05) << "quad " << qx << ", " << qy;
+    EXPECT_NEAR(points.sun.centroid_px.y(), every.sun.centroid_px.y(), 0.05) << "quad " << qx << ", " << qy;
+    double worst = 0;
+    int worst_cell = -1;
+    for (std::size_t i = 0; i < dome.size(); ++i) {
+      if (dome.cell(i).dir_enu.z() < std::sin(5 * kDeg)) continue;
+      const double rel = std::abs(points.S[i] / truth.S[i] - 1);
+      if (rel > worst) worst = rel, worst_cell = static_cast<int>(i);
+    }
+    std::printf("quad %d, %d: worst cell %d (sun's %d) %.3f %%\n", qx, qy, worst_cell, dome.cell_of(scene.sun_dir_enu),
+                100 * worst);
+    EXPECT_LT(worst, 0.01) << "quad " << qx << ", " << qy << ": cell " << worst_cell;
+  }
 }
 
 TEST(SkyTable, SunIsMeasuredAndTakenOut) {

@@ -1628,9 +1628,15 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     *clipped = merged[cursor.part].clipped[i - cursor.start] != 0;
     return L;
   };
+  // The brightest sample: by G, or for a Bayer table by its brightest channel. A superpixel's R
+  // and B are interpolated 9:3:3:1 from its neighbour quads, its G is its own quad's: at stride
+  // > 1 the sun's quad is a sample one time in s^2, and otherwise only the R or B of a neighbour
+  // sample holds its light (a sun of 1 raw px was missed, and that light left in the cells).
+  // measure_sky_bracket moves the peak to the window's brightest pixel nearby (move_peak_to_window).
   auto consider = [&](const float* L, std::uint32_t pixel, bool clipped) {
-    if (L[1] > best.value) {
-      best.value = L[1], best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
+    const float v = bayer ? std::max(L[1], std::max(L[0], L[2])) : L[1];
+    if (v > best.value) {
+      best.value = v, best.x = static_cast<int>(pixel % W), best.y = static_cast<int>(pixel / W);
       best.clipped = clipped;
     }
   };
@@ -1916,6 +1922,20 @@ void use_window_in_blocks(const SkyTable& table, const RadianceWindow& win, Bloc
     }
 }
 
+// Bayer point tables: the peak (the sample with the brightest channel, which may be a neighbour of
+// the sun's quad that sees it only through its R or B) moves to the window's brightest pixel (G)
+// within `reach` px, so that measure_sun starts its disc where a stride-1 table would.
+void move_peak_to_window(const RadianceWindow& win, int reach, SkyTable::Peak* peak) {
+  const int px = peak->x, py = peak->y;
+  float best = -1;
+  for (int y = py - reach; y <= py + reach; ++y)
+    for (int x = px - reach; x <= px + reach; ++x)
+      if (win.contains(x, y) && win.pixel(x, y)[1] > best) {
+        best = win.pixel(x, y)[1];
+        peak->x = x, peak->y = y, peak->value = best, peak->clipped = win.is_clipped(x, y);
+      }
+}
+
 // Scales each cell from its seen part to the whole cell; SH9 and horizontal illuminance.
 void finish_measurement(const SkyTable& table, const std::vector<Vector3d>& S, const std::vector<double>& H,
                         SkyMeasurement* out_ptr) {
@@ -2085,6 +2105,10 @@ SkyMeasurement measure_sky_bracket(const SkyTable& table, const std::vector<Brac
         return rgb_of(B);
       };
       use_window_in_blocks(table, win, merged_block, &peak, &S, &H);
+    } else if (bayer) {
+      // The sun's quad is within the peak sample's footprint (s / 2) and one superpixel of
+      // interpolation of it.
+      move_peak_to_window(win, table.options().stride_px, &peak);
     }
     measure_sun(table, win, peak, mean_sky, options.sun, &S, &H, &out.sun);
   }
