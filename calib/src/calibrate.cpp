@@ -246,7 +246,6 @@ mrcal_stats_t optimize(MrcalProblem& p, std::vector<double>* x_out, bool verbose
 // Residuals (projected - observed) of every point of the problem, by our own projection.
 struct Reprojection {
   std::vector<Eigen::Vector2d> residual;  // per pool entry; NaN where the point was not observed
-  std::vector<bool> observed;             // weight >= 0
 };
 
 Reprojection reproject(const MrcalProblem& p) {
@@ -255,7 +254,6 @@ Reprojection reproject(const MrcalProblem& p) {
   const auto board = calibration_object_points(p.width_n, p.height_n, p.spacing_m,
                                                {p.warp.x2, p.warp.y2});
   out.residual.resize(p.pool.size(), Eigen::Vector2d(kNaN, kNaN));
-  out.observed.resize(p.pool.size(), false);
   std::vector<mrcal_point3_t> pc(static_cast<std::size_t>(per_view));
   std::vector<mrcal_point2_t> q(static_cast<std::size_t>(per_view));
   for (int v = 0; v < p.nframes(); ++v) {
@@ -273,7 +271,6 @@ Reprojection reproject(const MrcalProblem& p) {
     for (int i = 0; i < per_view; ++i) {
       const std::size_t k = static_cast<std::size_t>(v) * per_view + i;
       const mrcal_point3_t& o = p.pool[k];
-      out.observed[k] = o.z >= 0;
       out.residual[k] = Eigen::Vector2d(q[i].x - o.x, q[i].y - o.y);
     }
   }

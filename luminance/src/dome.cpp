@@ -173,7 +173,9 @@ namespace {
 // The integer after `prefix` in `spec`, in [lo, hi]; InvalidArgument naming the spec otherwise.
 int spec_number(std::string_view spec, std::string_view prefix, int lo, int hi, const char* what) {
   const std::string_view number = spec.substr(prefix.size());
-  const std::string range = "[" + std::to_string(lo) + ", " + std::to_string(hi) + "]";
+  // Appended, not chained with +: GCC 12 reports a false -Wrestrict on the chain (bug 105329).
+  std::string range = "[";
+  range.append(std::to_string(lo)).append(", ").append(std::to_string(hi)).append("]");
   int value = 0;
   const auto [end, error] = std::from_chars(number.data(), number.data() + number.size(), value);
   if (error != std::errc() || end != number.data() + number.size() || number.empty()) {

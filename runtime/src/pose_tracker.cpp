@@ -125,7 +125,11 @@ PoseTracker::PoseTracker(const calib::CameraModel& hmd, std::vector<calib::Surve
   for (const calib::SurveyedCorner& s : survey_) {
     if (s.corner < 0 || s.corner > 3 || !s.p_enu_m.allFinite()) continue;  // the solve says why it is not used
     auto t = std::find_if(tags_.begin(), tags_.end(), [&](const Tag& x) { return x.id == s.tag_id; });
-    if (t == tags_.end()) t = tags_.insert(tags_.end(), Tag{s.tag_id, {}, 0});
+    if (t == tags_.end()) {
+      Tag tag;  // corners zero until surveyed (`have`)
+      tag.id = s.tag_id;
+      t = tags_.insert(tags_.end(), tag);
+    }
     t->corners_enu[static_cast<std::size_t>(s.corner)] = s.p_enu_m;
     t->have |= 1 << s.corner;
   }

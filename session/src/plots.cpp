@@ -219,8 +219,10 @@ void write_bracket_notes(std::ostringstream& md, const std::vector<runtime::Sess
     while (end < frames.size() && frames[end].state == frames[k].state && frames[end].note == frames[k].note) ++end;
     if (!frames[k].note.empty()) {
       if (note_lines++ < kNoteLines) {
-        md << "- bracket" << (end - k > 1 ? "s " + std::to_string(k) + "-" + std::to_string(end - 1) : " " + std::to_string(k))
-           << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
+        md << "- bracket";
+        if (end - k > 1) md << "s " << k << "-" << end - 1;
+        else md << " " << k;
+        md << " (" << runtime::to_string(frames[k].state) << "): " << frames[k].note << "\n";
       } else {
         notes_left_out += end - k;
       }

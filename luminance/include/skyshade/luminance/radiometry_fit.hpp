@@ -80,7 +80,7 @@ struct ChartPatch {
   // Corners in pixels, in order around the patch (top-left, top-right, bottom-right,
   // bottom-left as seen), (0, 0) = centre of the top-left pixel.
   std::array<Eigen::Vector2d, 4> corners_px;
-  Eigen::Vector3d reference_rgb;  // linear Rec. 709 reflectance (white ~ 0.9)
+  Eigen::Vector3d reference_rgb = Eigen::Vector3d::Zero();  // linear Rec. 709 reflectance (white ~ 0.9)
 };
 
 struct Chart {

@@ -133,7 +133,8 @@ class PoseTracker {
  private:
   struct Tag {
     int id = -1;
-    std::array<Eigen::Vector3d, 4> corners_enu;
+    std::array<Eigen::Vector3d, 4> corners_enu{Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(),
+                                               Eigen::Vector3d::Zero()};  // meaningful where `have` says
     int have = 0;  // bit k: corner k surveyed
   };
   struct Prediction {
