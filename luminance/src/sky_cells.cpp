@@ -1523,6 +1523,51 @@ struct PartCursor {
 
 }  // namespace
 
+namespace {
+
+// The falloff undone at a point sample after its merge (superpixel coordinates for a Bayer
+// table). One falloff for all channels divides the sample's weights; per-channel falloffs act on
+// the camera channels, before the colour matrix the merge applied, so the sample's RGB goes back
+// through it (camera_to_rgb; the ND's diagonal commutes).
+struct SampleFalloff {
+  Vignetting at_samples;
+  bool any = false, per_channel = false;
+  Eigen::Matrix3d to_rgb = Eigen::Matrix3d::Identity(), to_camera = Eigen::Matrix3d::Identity();
+  std::uint32_t W = 1;
+
+  // The sample's RGB and luminance, and its S and horizontal weights f and fz, falloff undone.
+  void apply(const float* L, std::uint32_t pixel, double& f, double& fz, Vector3d& rgb, double& y) const {
+    if (per_channel) {
+      const double x = pixel % W, yy = pixel / W;
+      const Vector3d v(at_samples.at(x, yy, 0), at_samples.at(x, yy, 1), at_samples.at(x, yy, 2));
+      rgb = to_rgb * (to_camera * rgb_of(L)).cwiseQuotient(v);
+      y = Vector3d(0.2126, 0.7152, 0.0722).dot(rgb);
+      return;
+    }
+    rgb = rgb_of(L);
+    y = luminance_of(L);
+    if (any) {
+      const double v = at_samples.at(pixel % W, pixel / W);
+      f /= v, fz /= v;
+    }
+  }
+};
+
+}  // namespace
+
+// The sample pixels of a point table in table order: the runs', then the split samples' (each
+// once). Returns how many belong to the runs.
+std::size_t SkyTable::point_sample_pixels(std::vector<std::uint32_t>& pixels) const {
+  pixels.clear();
+  pixels.reserve(weights_.size() + splits_.size());
+  for (const Run& run : runs_)
+    for (std::uint32_t i = 0; i < run.count; ++i) pixels.push_back(run.pixel + i * options_.stride_px);
+  const std::size_t interior = pixels.size();
+  for (std::size_t k = 0; k < splits_.size(); ++k)
+    if (k == 0 || splits_[k].pixel != splits_[k - 1].pixel) pixels.push_back(splits_[k].pixel);
+  return interior;
+}
+
 void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                          const MergeOptions& merge, int threads, std::vector<Vector3d>* S_out,
                                          Peak* peak_out, std::vector<double>* horizontal, BracketWorkspace& ws,
@@ -1531,23 +1576,13 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
   std::vector<double>& H = *horizontal;
   const auto t_gather = std::chrono::steady_clock::now();
   const bool bayer = options_.cfa != Cfa::None;
-  // The sample pixels in table order: runs, then the split samples (each once).
   std::vector<std::uint32_t>& pixels = ws.pixels;
-  pixels.clear();
-  pixels.reserve(weights_.size() + splits_.size());
-  for (const Run& run : runs_)
-    for (std::uint32_t i = 0; i < run.count; ++i) pixels.push_back(run.pixel + i * options_.stride_px);
-  const std::size_t interior = pixels.size();
-  for (std::size_t k = 0; k < splits_.size(); ++k)
-    if (k == 0 || splits_[k].pixel != splits_[k - 1].pixel) pixels.push_back(splits_[k].pixel);
-  const std::size_t n = pixels.size();
+  const std::size_t interior = point_sample_pixels(pixels), n = pixels.size();
   // Merge the gathered samples as a compact bracket (one row per thread): the same per-pixel
   // merge as merge_bracket on the whole frame, on a quarter of the bytes at stride 2. Vignetting
   // is applied afterwards, at the samples' own positions.
   RadiometricModel flat = radiometry;
   flat.vignetting.clear();
-  // Vignetting at the samples' positions in the table's image (superpixels for a Bayer table).
-  const Vignetting vignetting_at_samples = bayer ? binned_vignetting(radiometry.vignetting) : radiometry.vignetting;
   const std::array<int, 4> quad = bayer ? cfa_offsets(options_.cfa) : std::array<int, 4>{};
   const unsigned clip_dn = static_cast<unsigned>(std::clamp(std::ceil(radiometry.saturation_dn), 0.0, 65536.0));
   // Footprint means (see BracketMeasureOptions::block_sums): a footprint is clipped in an exposure
@@ -1589,17 +1624,12 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     for (int t = 0; t < T; ++t)
       if (n * (t + 1) / T > n * t / T) *samples_clipped += merged[t].clipped_pixels;  // an empty part merged one dummy
   }
-  const bool vignetting = !radiometry.vignetting.empty();
-  // Per-channel falloffs act on the camera channels, before the colour matrix the merge applied:
-  // each sample's RGB goes back through it (camera_to_rgb; the ND's diagonal commutes).
-  const bool per_channel = vignetting && radiometry.vignetting.per_channel() && (bayer || frames.front().image.channels == 3);
-  const Eigen::Matrix3d to_rgb = radiometry.camera_to_rgb, to_camera = to_rgb.inverse();
-  auto devignetted = [&](const float* L, std::uint32_t pixel) {
-    const double x = pixel % static_cast<std::uint32_t>(width_), y = pixel / static_cast<std::uint32_t>(width_);
-    const Vector3d v(vignetting_at_samples.at(x, y, 0), vignetting_at_samples.at(x, y, 1), vignetting_at_samples.at(x, y, 2));
-    return Vector3d(to_rgb * (to_camera * rgb_of(L)).cwiseQuotient(v));
-  };
-  const Vector3d kY(0.2126, 0.7152, 0.0722);
+  SampleFalloff falloff;
+  falloff.at_samples = bayer ? binned_vignetting(radiometry.vignetting) : radiometry.vignetting;
+  falloff.any = !radiometry.vignetting.empty();
+  falloff.per_channel = falloff.any && radiometry.vignetting.per_channel() && (bayer || frames.front().image.channels == 3);
+  if (falloff.per_channel) falloff.to_rgb = radiometry.camera_to_rgb, falloff.to_camera = falloff.to_rgb.inverse();
+  falloff.W = static_cast<std::uint32_t>(width_);
   const int W = width_;
   S_out->assign(dome_.size(), Vector3d::Zero());
   H.assign(dome_.size(), 0.0);
@@ -1648,20 +1678,11 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     for (std::uint32_t k = 0; k < run.count; ++k, ++i) {
       bool clipped = false;
       const float* L = value_at(i, &clipped);
-      double f = static_cast<double>(w[k]), fz = static_cast<double>(wz[k]);
-      if (per_channel) {
-        const Vector3d l = devignetted(L, pixels[i]);
-        sr += f * l[0], sg += f * l[1], sb += f * l[2];
-        h += fz * kY.dot(l);
-        consider(L, pixels[i], clipped);
-        continue;
-      }
-      if (vignetting) {
-        const double v = vignetting_at_samples.at(pixels[i] % W, pixels[i] / W);
-        f /= v, fz /= v;
-      }
-      sr += f * static_cast<double>(L[0]), sg += f * static_cast<double>(L[1]), sb += f * static_cast<double>(L[2]);
-      h += fz * luminance_of(L);
+      double f = static_cast<double>(w[k]), fz = static_cast<double>(wz[k]), y = 0;
+      Vector3d rgb;
+      falloff.apply(L, pixels[i], f, fz, rgb, y);
+      sr += f * rgb[0], sg += f * rgb[1], sb += f * rgb[2];
+      h += fz * y;
       consider(L, pixels[i], clipped);
     }
     (*S_out)[run.cell] += Vector3d(sr, sg, sb);
@@ -1672,20 +1693,11 @@ void SkyTable::accumulate_bracket_points(const std::vector<BracketFrame>& frames
     if (k > 0 && splits_[k].pixel != splits_[k - 1].pixel) ++j;
     bool clipped = false;
     const float* L = value_at(j, &clipped);
-    double f = static_cast<double>(splits_[k].weight_sr), fz = static_cast<double>(splits_[k].weight_z);
-    if (per_channel) {
-      const Vector3d l = devignetted(L, splits_[k].pixel);
-      (*S_out)[splits_[k].cell] += f * l;
-      H[splits_[k].cell] += fz * kY.dot(l);
-      consider(L, splits_[k].pixel, clipped);
-      continue;
-    }
-    if (vignetting) {
-      const double v = vignetting_at_samples.at(splits_[k].pixel % W, splits_[k].pixel / W);
-      f /= v, fz /= v;
-    }
-    (*S_out)[splits_[k].cell] += f * rgb_of(L);
-    H[splits_[k].cell] += fz * luminance_of(L);
+    double f = static_cast<double>(splits_[k].weight_sr), fz = static_cast<double>(splits_[k].weight_z), y = 0;
+    Vector3d rgb;
+    falloff.apply(L, splits_[k].pixel, f, fz, rgb, y);
+    (*S_out)[splits_[k].cell] += f * rgb;
+    H[splits_[k].cell] += fz * y;
     consider(L, splits_[k].pixel, clipped);
   }
   if (peak_out) *peak_out = best;

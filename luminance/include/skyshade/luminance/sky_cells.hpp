@@ -162,6 +162,7 @@ class SkyTable {
                                       const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                       Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
                                       std::size_t* samples_merged, std::size_t* samples_clipped) const;
+  std::size_t point_sample_pixels(std::vector<std::uint32_t>& pixels) const;  // returns the runs' count
   void accumulate_bracket_blocks(const std::vector<BracketFrame>& frames, const RadiometricModel& radiometry,
                                  const MergeOptions& merge, int threads, std::vector<Eigen::Vector3d>* S_rgb_seen,
                                  Peak* peak, std::vector<double>* horizontal, BracketWorkspace& workspace,
