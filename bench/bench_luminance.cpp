@@ -321,15 +321,34 @@ double median_of(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
-// The study: per case, per noise level, strides 1 (every pixel), 2, 4 and the centre binning.
-int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std::vector<double>& exposures,
-                       const Dome& dome, bool quick, bool json) {
+// The scene of every accuracy case: CIE type, the sun at azimuth 135 deg and this elevation.
+SkyScene bench_scene(int type, double elevation_deg) {
+  SkyScene scene;
+  scene.cie_type = type;
+  scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation_deg);
+  scene.sun_illuminance_lux = 80000;
+  scene.zenith_luminance_cd_m2 = 8000;
+  scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+  return scene;
+}
+
+// The studies' noise levels (each --noise SPEC, else the defaults) and noise seeds (--runs, 3).
+std::vector<std::string> noise_specs(int argc, char** argv, std::vector<std::string> defaults) {
   std::vector<std::string> specs;
   for (int i = 1; i + 1 < argc; ++i)
     if (std::string(argv[i]) == "--noise") specs.push_back(argv[i + 1]);
-  if (specs.empty()) specs = {"none", "realistic", "low-light"};
+  return specs.empty() ? defaults : specs;
+}
+int runs_option(int argc, char** argv) {
   const char* runs_arg = bench::option(argc, argv, "--runs");
-  const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
+  return runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
+}
+
+// The study: per case, per noise level, strides 1 (every pixel), 2, 4 and the centre binning.
+int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std::vector<double>& exposures,
+                       const Dome& dome, bool quick, bool json) {
+  const std::vector<std::string> specs = noise_specs(argc, argv, {"none", "realistic", "low-light"});
+  const int runs = runs_option(argc, argv);
   const int auto_stride = auto_stride_px(camera.model);
   // Methods: point samples at strides 1 (every pixel, exact) and 4 (the auto stride), footprint
   // means (point samples that average their footprint, BracketMeasureOptions::block_sums) at 4,
@@ -368,12 +387,7 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
       worst_vs_exact(specs.size(), std::vector<double>(methods.size() + 1, 0));
   for (int type : types) {
     for (double elevation : elevations) {
-      SkyScene scene;
-      scene.cie_type = type;
-      scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
-      scene.sun_illuminance_lux = 80000;
-      scene.zenith_luminance_cd_m2 = 8000;
-      scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+      const SkyScene scene = bench_scene(type, elevation);
       const SkyTruth truth = sky_truth(scene, dome);
       const ImageF radiance = render_radiance(scene, camera);
       for (std::size_t n = 0; n < specs.size(); ++n) {
@@ -450,12 +464,8 @@ int photon_floor_study(int argc, char** argv, SimulatedCamera camera, const std:
 // the block centre (SkyTableOptions::centre_bayer_blocks), per noise level, in one run.
 int bayer_block_study(int argc, char** argv, SimulatedCamera camera, const std::vector<double>& exposures,
                       const Dome& dome, bool quick, bool json) {
-  std::vector<std::string> specs;
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == "--noise") specs.push_back(argv[i + 1]);
-  if (specs.empty()) specs = {"none", "realistic"};
-  const char* runs_arg = bench::option(argc, argv, "--runs");
-  const int runs = runs_arg ? std::max(1, std::atoi(runs_arg)) : 3;
+  const std::vector<std::string> specs = noise_specs(argc, argv, {"none", "realistic"});
+  const int runs = runs_option(argc, argv);
   camera.bayer = true;
   struct Method {
     const char* name;
@@ -489,12 +499,7 @@ int bayer_block_study(int argc, char** argv, SimulatedCamera camera, const std::
   std::vector<std::vector<double>> worst_vs_exact(specs.size(), std::vector<double>(methods.size(), 0));
   for (int type : types)
     for (double elevation : elevations) {
-      SkyScene scene;
-      scene.cie_type = type;
-      scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
-      scene.sun_illuminance_lux = 80000;
-      scene.zenith_luminance_cd_m2 = 8000;
-      scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+      const SkyScene scene = bench_scene(type, elevation);
       const SkyTruth truth = sky_truth(scene, dome);
       const ImageF radiance = render_radiance(scene, camera);
       for (std::size_t n = 0; n < specs.size(); ++n) {
@@ -590,12 +595,7 @@ void print_accuracy_header(const SimulatedCamera& camera, const Dome& dome, int 
 // binning alone; one row of the table (or one JSON line).
 void accuracy_case(const SimulatedCamera& camera, const std::vector<double>& exposures, const Dome& dome,
                    const SkyTable& table, int type, double elevation, bool run_naive, bool json, Accuracy& acc) {
-  SkyScene scene;
-  scene.cie_type = type;
-  scene.sun_dir_enu = calib::enu_from_azimuth_elevation(135, elevation);
-  scene.sun_illuminance_lux = 80000;
-  scene.zenith_luminance_cd_m2 = 8000;
-  scene.sky_rgb = Vector3d(0.8, 0.95, 1.25);
+  const SkyScene scene = bench_scene(type, elevation);
   const SkyTruth truth = sky_truth(scene, dome);
   const std::vector<BracketFrame> frames = render_bracket(scene, camera, exposures);
   // Ours: the per-frame path skyshade luminance runs (fused merge + reduce, one thread).

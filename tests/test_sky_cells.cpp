@@ -27,6 +27,17 @@ calib::CameraModel all_sky_lens(int size_px) {
                                              size_px, size_px);
 }
 
+// A 12-bit all-sky camera at scale 1 (DN = L t): black 64, saturation 4095, the sensor of a
+// SensorNoise spec ("realistic", "none": noise-free frames).
+SimulatedCamera twelve_bit_camera(int size_px, const char* noise) {
+  SimulatedCamera camera{all_sky_lens(size_px)};
+  camera.radiometry.black_level_dn = 64;
+  camera.radiometry.saturation_dn = 4095;
+  camera.radiometry.scale = 1;
+  apply_sensor_noise(camera, SensorNoise::from_spec(noise));
+  return camera;
+}
+
 // Mean radiance over each pixel footprint, by n x n point samples (denser near `hot`).
 ImageF render(const calib::CameraModel& model, const Eigen::Matrix3d& R_enu_cam,
               const std::function<Vector3d(const Vector3d&)>& radiance, int n = 3,
@@ -151,11 +162,7 @@ TEST(SkyTable, StrideTwoCostsLittle) {
 // 16 pixels and sit near 4x (checked > 2.5x, so the test can tell them apart).
 TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
   const Dome dome = Dome::geodesic(4);
-  SimulatedCamera camera{all_sky_lens(512)};
-  camera.radiometry.black_level_dn = 64;
-  camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.scale = 1;
-  apply_sensor_noise(camera, SensorNoise::from_spec("realistic"));
+  SimulatedCamera camera = twelve_bit_camera(512, "realistic");
   SkyScene scene;
   scene.cie_type = 5;
   scene.sun_visible = false;
@@ -231,11 +238,7 @@ TEST(SkyTable, NoisyBracketsSitOnThePhotonFloorAtEveryStride) {
 // measures stride 4 at 2048 px: 1.09x).
 TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
   const Dome dome = Dome::geodesic(4);
-  SimulatedCamera camera{all_sky_lens(512)};
-  camera.radiometry.black_level_dn = 64;
-  camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.scale = 1;
-  apply_sensor_noise(camera, SensorNoise::from_spec("realistic"));
+  SimulatedCamera camera = twelve_bit_camera(512, "realistic");
   camera.bayer = true;
   SkyScene scene;
   scene.cie_type = 7;
@@ -285,13 +288,7 @@ TEST(SkyTable, NoisyBayerBlocksSitWithTheEverySuperpixelPath) {
 // away). Every cell (the sun's included) within 1 %, and the sun as from every superpixel.
 TEST(SkyTable, BayerPointsAtStride2FindTheSunOnAnyQuad) {
   const Dome dome = Dome::geodesic(4);
-  SimulatedCamera camera{all_sky_lens(512)};
-  camera.radiometry.black_level_dn = 64;
-  camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.scale = 1;
-  SensorNoise off;
-  off.enabled = false;
-  apply_sensor_noise(camera, off);
+  SimulatedCamera camera = twelve_bit_camera(512, "none");
   camera.bayer = true;
   std::vector<SkyTable> tables;
   for (const int s : {1, 2}) {
@@ -585,13 +582,7 @@ TEST(SkyTable, BayerBlockMeansAreCentredLikeTheSuperpixels) {
   scene.sky_rgb = Vector3d(0.8, 1.0, 1.3);
   const Dome dome = Dome::geodesic(6);
   const SkyTruth truth = sky_truth(scene, dome);
-  SimulatedCamera camera{all_sky_lens(512)};
-  camera.radiometry.black_level_dn = 64;
-  camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.scale = 1;
-  SensorNoise off;
-  off.enabled = false;
-  apply_sensor_noise(camera, off);
+  SimulatedCamera camera = twelve_bit_camera(512, "none");
   const std::vector<BracketFrame> rgb = render_bracket(scene, camera, {2e-6, 4e-5, 8e-4, 1.6e-2, 3.2e-1});
   // Per-channel relative error over the cells above 5 deg: {rms, mean |R - B|}.
   auto errors = [&](const SkyMeasurement& m) {
@@ -665,13 +656,7 @@ TEST(SkyTable, PerChannelVignettingIsUndoneOnEveryPath) {
   scene.sun_dir_enu = Vector3d(0.5, -0.6, 0.5).normalized();
   scene.sky_rgb = Vector3d(0.8, 1.0, 1.3);
   const Dome dome = Dome::geodesic(4);
-  SimulatedCamera camera{all_sky_lens(512)};
-  camera.radiometry.black_level_dn = 64;
-  camera.radiometry.saturation_dn = 4095;
-  camera.radiometry.scale = 1;
-  SensorNoise off;
-  off.enabled = false;
-  apply_sensor_noise(camera, off);
+  SimulatedCamera camera = twelve_bit_camera(512, "none");
   camera.radiometry.camera_to_rgb << 1.2, -0.15, -0.05, -0.1, 1.15, -0.05, 0.0, -0.2, 1.2;  // not diagonal
   Vignetting v;
   v.centre_px = {255.5, 255.5};
